@@ -1,0 +1,140 @@
+"""Shared data types and conventions (layer 1: imports nothing else from the package).
+
+Coordinate convention (fixed once, here)
+----------------------------------------
+All coordinates in this package are ``(x, y)`` in pixels of the image *as given*, ``x`` = column,
+``y`` = row, and **the centre of the top-left pixel is (0, 0)** (the convention of
+``cv2.warpPerspective`` and of homographies in the shipped datasets). Converters at the edges:
+
+* SuperPoint (official) emits ``integer + 0.5``; we keep its keypoints exactly as the official
+  code does when parity is asked for, see :mod:`lightgluestick.features.superpoint`.
+* OpenCV's LSD puts endpoints about ``0.5 / scale`` px up-left of pytlsd's; the line detector
+  converts them, see :mod:`lightgluestick.lines.lsd`.
+
+Shapes use ``N`` keypoints, ``L`` line segments, ``J`` junctions, ``D`` descriptor channels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Dict, Tuple
+
+import torch
+
+ImageSize = Tuple[int, int]  # (W, H) in pixels
+
+
+@dataclass
+class Features:
+    """Local features of one image.
+
+    Attributes:
+        keypoints: ``[N, 2]`` float, (x, y) pixels.
+        scores: ``[N]`` float detection scores.
+        descriptors: ``[N, D]`` float, one row per keypoint (L2-normalised for the shipped extractors).
+        image_size: ``(W, H)`` of the image the features come from.
+    """
+
+    keypoints: torch.Tensor
+    scores: torch.Tensor
+    descriptors: torch.Tensor
+    image_size: ImageSize
+
+    def __len__(self) -> int:
+        return int(self.keypoints.shape[0])
+
+    def to(self, device) -> "Features":
+        return replace(
+            self,
+            keypoints=self.keypoints.to(device),
+            scores=self.scores.to(device),
+            descriptors=self.descriptors.to(device),
+        )
+
+
+@dataclass
+class Lines:
+    """Line segments of one image.
+
+    Attributes:
+        segments: ``[L, 2, 2]`` float, ``segments[l, e]`` = (x, y) of endpoint ``e`` of segment ``l``.
+        scores: ``[L]`` float ranking scores (higher = better), sorted descending by the detectors.
+        image_size: ``(W, H)``.
+    """
+
+    segments: torch.Tensor
+    scores: torch.Tensor
+    image_size: ImageSize
+
+    def __len__(self) -> int:
+        return int(self.segments.shape[0])
+
+
+@dataclass
+class Wireframe:
+    """The graph LightGlueStick matches: nodes = ``[J junctions; K keypoints]``.
+
+    Attributes:
+        nodes: ``[J + K, 2]`` (x, y) pixels, the ``J`` junctions first.
+        node_scores: ``[J + K]``.
+        node_descriptors: ``[J + K, D]``.
+        num_junctions: ``J``.
+        lines: ``[L, 2, 2]`` segments snapped to their junctions
+            (``lines[l, e] == nodes[lines_junc_idx[l, e]]``).
+        lines_junc_idx: ``[L, 2]`` int64 node index of each endpoint (``< J``).
+        line_scores: ``[L]`` normalised line scores.
+        orig_lines: ``[L, 2, 2]`` the detected segments before snapping (what users draw).
+        line_index: ``[L]`` int64 row of each line in the detector's :class:`Lines`.
+        keypoint_index: ``[K]`` int64 row in :class:`Features` of node ``J + k``.
+        image_size: ``(W, H)``.
+    """
+
+    nodes: torch.Tensor
+    node_scores: torch.Tensor
+    node_descriptors: torch.Tensor
+    num_junctions: int
+    lines: torch.Tensor
+    lines_junc_idx: torch.Tensor
+    line_scores: torch.Tensor
+    orig_lines: torch.Tensor
+    line_index: torch.Tensor
+    keypoint_index: torch.Tensor
+    image_size: ImageSize
+    extras: Dict[str, torch.Tensor] = field(default_factory=dict)
+
+    @property
+    def num_nodes(self) -> int:
+        return int(self.nodes.shape[0])
+
+    @property
+    def num_lines(self) -> int:
+        return int(self.lines.shape[0])
+
+    def matcher_inputs(self, i: int, with_image_size: bool = True) -> Dict[str, torch.Tensor]:
+        """The official matcher input keys of view ``i`` (0 or 1), batch size 1.
+
+        Returns ``keypoints{i}`` ``[1, N, 2]``, ``keypoint_scores{i}`` ``[1, N]``,
+        ``descriptors{i}`` ``[1, N, D]``, ``lines{i}`` ``[1, L, 2, 2]``, ``lines_junc_idx{i}``
+        ``[1, L, 2]``, ``line_scores{i}`` ``[1, L]`` and ``view{i}`` = ``{"image_size": [1, 2]}``
+        (``(W, H)``; omitted when ``with_image_size`` is False, as the official demo does).
+        """
+        w, h = self.image_size
+        view = {}
+        if with_image_size:
+            view["image_size"] = torch.tensor([[float(w), float(h)]], device=self.nodes.device)
+        return {
+            f"keypoints{i}": self.nodes[None],
+            f"keypoint_scores{i}": self.node_scores[None],
+            f"descriptors{i}": self.node_descriptors[None],
+            f"lines{i}": self.lines[None],
+            f"lines_junc_idx{i}": self.lines_junc_idx[None],
+            f"line_scores{i}": self.line_scores[None],
+            f"view{i}": view,
+        }
+
+
+def pair_inputs(wf0: Wireframe, wf1: Wireframe, with_image_size: bool = True) -> Dict[str, torch.Tensor]:
+    """Matcher input dictionary (batch size 1) for a pair of wireframes."""
+    data = wf0.matcher_inputs(0, with_image_size)
+    data.update(wf1.matcher_inputs(1, with_image_size))
+    return data
