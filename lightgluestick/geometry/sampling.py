@@ -1,0 +1,228 @@
+"""Random homographies for synthetic training pairs (reference_facts §1.1).
+
+The sampler follows glue-factory's ``sample_homography_corners`` (GF ``geometry/homography.py#L17-128``):
+a perspective/scale distortion from random corner offsets towards an inner rectangle (``difficulty``),
+a random in-plane rotation among ``n_angles`` candidates, then a random translation, all inside the
+source image. The homography maps **source-image pixels to patch pixels** with the
+``cv2.warpPerspective`` convention (the centre of the top-left pixel is (0, 0), see :mod:`lightgluestick.types`).
+
+Everything here is numpy + OpenCV, driven by an explicit :class:`numpy.random.Generator`: the same
+seed gives the same homographies and the same patches.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Tuple
+
+import cv2
+import numpy as np
+
+__all__ = [
+    "center_patch",
+    "is_convex",
+    "homography_from_corners",
+    "sample_homography_corners",
+    "sample_homography_pair",
+    "warp_points_np",
+]
+
+
+def _check_size(name: str, value) -> Tuple[float, float]:
+    try:
+        w, h = value
+        w, h = float(w), float(h)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name} must be a pair (width, height), got {value!r}") from None
+    if not (math.isfinite(w) and math.isfinite(h)) or w <= 0 or h <= 0:
+        raise ValueError(f"{name} must be positive and finite, got {value!r}")
+    return w, h
+
+
+def center_patch(shape: Tuple[float, float], patch_shape: Tuple[float, float] | None = None) -> np.ndarray:
+    """Integer corners of a ``patch_shape`` rectangle centred in a ``shape`` rectangle.
+
+    Args:
+        shape: ``(W, H)`` of the outer rectangle.
+        patch_shape: ``(w, h)`` of the centred rectangle (default: ``shape``).
+
+    Returns:
+        ``[4, 2]`` float64 corners in the order (left, bottom), (left, top), (right, top), (right, bottom),
+        where "bottom" is the smaller y (GF ``create_center_patch``, §1.1 step 1; ``int`` truncation).
+    """
+    W, H = shape
+    w, h = shape if patch_shape is None else patch_shape
+    left, bottom = int((W - w) / 2), int((H - h) / 2)
+    right, top = int((W + w) / 2), int((H + h) / 2)
+    return np.array([[left, bottom], [left, top], [right, top], [right, bottom]], dtype=np.float64)
+
+
+def is_convex(polygon: np.ndarray, min_convexity: float = 0.05) -> bool:
+    """Whether the cyclic polygon ``[P, 2]`` is convex with every turn at least ``min_convexity``.
+
+    The turn at vertex i is ``z = (x_i - x_{i-1})(y_{i+1} - y_i) - (x_{i+1} - x_i)(y_i - y_{i-1})``; the
+    polygon passes when every ``z <= -min_convexity`` (the corner order of :func:`center_patch`; §1.1 step 2).
+    """
+    p = np.asarray(polygon, dtype=np.float64)
+    prev, nxt = np.roll(p, 1, axis=0), np.roll(p, -1, axis=0)
+    z = (p[:, 0] - prev[:, 0]) * (nxt[:, 1] - p[:, 1]) - (nxt[:, 0] - p[:, 0]) * (p[:, 1] - prev[:, 1])
+    return bool(np.all(z <= -min_convexity))
+
+
+def homography_from_corners(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """The 4-point DLT with ``h33 = 1``: the ``[3, 3]`` float64 homography mapping ``src[k]`` to ``dst[k]``.
+
+    Args:
+        src, dst: ``[4, 2]`` (x, y) corners (no three collinear).
+    """
+    src = np.asarray(src, dtype=np.float64)
+    dst = np.asarray(dst, dtype=np.float64)
+    if src.shape != (4, 2) or dst.shape != (4, 2):
+        raise ValueError(f"src and dst must be [4, 2], got {src.shape} and {dst.shape}")
+    x, y = src[:, 0], src[:, 1]
+    u, v = dst[:, 0], dst[:, 1]
+    zeros, ones = np.zeros(4), np.ones(4)
+    rows_u = np.stack([x, y, ones, zeros, zeros, zeros, -x * u, -y * u], axis=1)
+    rows_v = np.stack([zeros, zeros, zeros, x, y, ones, -x * v, -y * v], axis=1)
+    A = np.stack([rows_u, rows_v], axis=1).reshape(8, 8)
+    b = np.stack([u, v], axis=1).reshape(8)
+    try:
+        h = np.linalg.solve(A, b)
+    except np.linalg.LinAlgError:
+        raise ValueError("degenerate corners: the homography is not defined") from None
+    return np.append(h, 1.0).reshape(3, 3)
+
+
+def warp_points_np(points: np.ndarray, H: np.ndarray) -> np.ndarray:
+    """Apply the ``[3, 3]`` homography to ``[..., 2]`` points (float64 out)."""
+    p = np.asarray(points, dtype=np.float64)
+    ph = np.concatenate([p, np.ones(p.shape[:-1] + (1,))], axis=-1) @ np.asarray(H, dtype=np.float64).T
+    return ph[..., :2] / ph[..., 2:]
+
+
+def sample_homography_corners(
+    shape: Tuple[float, float],
+    patch_shape: Tuple[float, float],
+    rng: np.random.Generator,
+    difficulty: float = 0.7,
+    translation: float = 1.0,
+    max_angle: float = 45.0,
+    n_angles: int = 10,
+    min_convexity: float = 0.05,
+    max_tries: int = 10000,
+) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Sample the source quadrilateral of a random patch (reference_facts §1.1, steps 1-6).
+
+    Defaults are the LightGlueStick homography config (d = 0.7, max angle 45 deg, 10 angles).
+
+    Args:
+        shape: ``(W, H)`` of the source image in pixels.
+        patch_shape: ``(pw, ph)`` of the patch.
+        rng: the only source of randomness.
+        difficulty: ``d`` in [0, 1): the corners move up to ``d/2`` of the image size inwards.
+        translation: scale of the random shift (times ``d``).
+        max_angle: degrees; candidate angles are ``linspace(-max_angle*d, max_angle*d, n_angles)``.
+        n_angles: number of candidate angles (0 disables rotation).
+        min_convexity: minimum turn of the normalised quadrilateral (see :func:`is_convex`).
+        max_tries: bound of the convexity rejection loop (raises ``RuntimeError`` past it).
+
+    Returns:
+        ``H`` ``[3, 3]`` float64 mapping source pixels to patch pixels (``h33 = 1``);
+        ``corners`` ``[4, 2]`` the sampled quadrilateral in source pixels (maps to the patch corners
+        (0,0), (0,ph), (pw,ph), (pw,0));
+        ``coords`` ``[4, 2]`` where the source-image corners (0,0), (0,H), (W,H), (W,0) land in the patch.
+    """
+    W, H = _check_size("shape", shape)
+    _check_size("patch_shape", patch_shape)
+    if not isinstance(rng, np.random.Generator):
+        raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+    if not 0.0 <= float(difficulty) < 1.0:
+        raise ValueError(f"difficulty must be in [0, 1), got {difficulty}")
+    if translation < 0 or n_angles < 0 or max_angle < 0:
+        raise ValueError("translation, n_angles and max_angle must be non-negative")
+    size = np.array([W, H])
+    full = center_patch((W, H))
+    inner = center_patch((W, H), (W * (1 - difficulty), H * (1 - difficulty)))
+    dst = center_patch(patch_shape)
+    span = inner - full
+
+    # Step 2: rejection sampling of a convex quadrilateral between the full and inner rectangles.
+    for _ in range(max_tries):
+        corners = full + rng.uniform(0.0, 1.0, size=(4, 2)) * span
+        if is_convex(corners / size, min_convexity):
+            break
+    else:
+        raise RuntimeError(f"no convex quadrilateral in {max_tries} tries (min_convexity={min_convexity})")
+
+    # Step 3: re-centre on the inner rectangle.
+    corners = corners - corners.mean(axis=0, keepdims=True) + inner.mean(axis=0, keepdims=True)
+
+    # Step 4: rotation; candidates 1..n_angles-1 of [0, shuffled angles] are tried in order (§1.1 step 4).
+    if n_angles > 0 and difficulty > 0:
+        a = math.radians(max_angle) * difficulty
+        angles = np.linspace(-a, a, n_angles)
+        rng.shuffle(angles)
+        rng.shuffle(angles)  # shuffled twice, as the reference does: it consumes the same random numbers
+        angles = np.concatenate([[0.0], angles])
+        c, s = np.cos(angles), np.sin(angles)
+        rot = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)  # [n+1, 2, 2] for row vectors
+        centre = corners.mean(axis=0, keepdims=True)
+        rotated = (corners - centre)[None] @ rot + centre  # [n+1, 4, 2]
+        inside = np.all((rotated / size >= 0.0) & (rotated / size < 1.0), axis=(1, 2))
+        for idx in range(1, n_angles):
+            if inside[idx]:
+                corners = rotated[idx]
+                break
+
+    # Step 5: translation within the image.
+    if translation > 0:
+        lo = -corners.min(axis=0)
+        hi = size - corners.max(axis=0)
+        corners = corners + rng.uniform(lo, hi)[None] * translation * difficulty
+
+    Hm = homography_from_corners(corners, dst)
+    coords = warp_points_np(full, Hm)
+    return Hm, corners, coords
+
+
+def sample_homography_pair(
+    image: np.ndarray,
+    rng: np.random.Generator,
+    patch_shape: Tuple[int, int] = (640, 480),
+    **cfg,
+) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Two independent random patches of one image and the homography between them (§1.1 "Pair composition").
+
+    Args:
+        image: ``[H, W, C]`` (or ``[H, W]``) float image, typically RGB in [0, 1]; not modified.
+        rng: the only source of randomness.
+        patch_shape: ``(pw, ph)`` of both patches.
+        **cfg: passed to :func:`sample_homography_corners` (``difficulty``, ``translation``, ``max_angle``,
+            ``n_angles``, ``min_convexity``).
+
+    Returns:
+        ``img0``, ``img1``: ``[ph, pw, C]`` float32 patches (``cv2.warpPerspective``, bilinear, black border);
+        ``H_0to1``: ``[3, 3]`` float64 mapping patch-0 pixels to patch-1 pixels (``h33 = 1``).
+    """
+    if not isinstance(image, np.ndarray):
+        raise TypeError(f"image must be a numpy array [H, W, C], got {type(image).__name__}")
+    if image.ndim not in (2, 3) or image.shape[0] < 2 or image.shape[1] < 2:
+        raise ValueError(f"image must be [H, W] or [H, W, C] with H, W >= 2, got shape {image.shape}")
+    if not np.issubdtype(image.dtype, np.floating):
+        raise TypeError(f"image must be a float array (e.g. RGB in [0, 1]), got dtype {image.dtype}")
+    pw, ph = (int(v) for v in patch_shape)
+    _check_size("patch_shape", (pw, ph))
+    unknown = set(cfg) - {"difficulty", "translation", "max_angle", "n_angles", "min_convexity"}
+    if unknown:
+        raise TypeError(f"unknown homography options: {sorted(unknown)}")
+    h, w = image.shape[:2]
+    src = np.ascontiguousarray(image, dtype=np.float32)
+    H0, _, c0 = sample_homography_corners((w, h), (pw, ph), rng, **cfg)
+    H1, _, c1 = sample_homography_corners((w, h), (pw, ph), rng, **cfg)
+    img0 = cv2.warpPerspective(src, H0, (pw, ph))
+    img1 = cv2.warpPerspective(src, H1, (pw, ph))
+    if image.ndim == 3 and img0.ndim == 2:  # OpenCV drops a singleton channel axis
+        img0, img1 = img0[..., None], img1[..., None]
+    # H_0to1 from the landed image corners, as the reference does (GF datasets/homographies.py#L252).
+    H_0to1 = homography_from_corners(c0, c1)
+    return img0, img1, H_0to1
