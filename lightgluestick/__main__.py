@@ -1,0 +1,7 @@
+"""``python -m lightgluestick`` = the ``lightgluestick`` command."""
+
+import sys
+
+from .cli import main
+
+sys.exit(main())
