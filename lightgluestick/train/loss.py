@@ -1,0 +1,187 @@
+"""Training losses of LightGlueStick (reference_facts §1.4).
+
+* :func:`nll_loss`: the balanced negative log-likelihood of one log-assignment matrix (GF
+  ``models/utils/losses.py#L6-74``): positives averaged over their count, the dustbin negatives of
+  **both** images pooled into one average, mixed with ``balance`` b = 0.5; labels -2 (ignore) weigh 0.
+* :func:`confidence_loss`: BCE of the per-layer confidence logits against "this layer's argmax equals
+  the final layer's argmax" (GF matcher ``#L81-107``, ``#L877-883``).
+* :func:`matcher_loss`: deep supervision, the plain mean over layers for points and for lines
+  (``loss.gamma`` = 1), ``total = (point + line) / 2 + confidence`` (GF matcher ``#L848-899``).
+
+Every function returns per-batch-element values ``[B]``; the loop takes the mean over the batch.
+"""
+
+from __future__ import annotations
+
+from typing import Dict, Optional, Sequence
+
+import torch
+import torch.nn.functional as F
+
+__all__ = ["nll_weights", "nll_loss", "confidence_loss", "matcher_loss", "matcher_val_loss"]
+
+
+def _check_labels(log_assignment: torch.Tensor, gt_matches0: torch.Tensor, gt_matches1: torch.Tensor,
+                  gt_assignment: torch.Tensor) -> None:
+    for name, t in (("log_assignment", log_assignment), ("gt_matches0", gt_matches0),
+                    ("gt_matches1", gt_matches1), ("gt_assignment", gt_assignment)):
+        if not isinstance(t, torch.Tensor):
+            raise TypeError(f"{name} must be a torch.Tensor, got {type(t).__name__}")
+    if log_assignment.ndim != 3:
+        raise ValueError(f"log_assignment must be [B, m+1, n+1], got {tuple(log_assignment.shape)}")
+    b, m1, n1 = log_assignment.shape
+    if tuple(gt_matches0.shape) != (b, m1 - 1):
+        raise ValueError(f"gt_matches0 must be [B, m] = {(b, m1 - 1)}, got {tuple(gt_matches0.shape)}")
+    if tuple(gt_matches1.shape) != (b, n1 - 1):
+        raise ValueError(f"gt_matches1 must be [B, n] = {(b, n1 - 1)}, got {tuple(gt_matches1.shape)}")
+    if tuple(gt_assignment.shape) != (b, m1 - 1, n1 - 1):
+        raise ValueError(f"gt_assignment must be [B, m, n] = {(b, m1 - 1, n1 - 1)}, "
+                         f"got {tuple(gt_assignment.shape)}")
+
+
+def nll_weights(gt_matches0: torch.Tensor, gt_matches1: torch.Tensor, gt_assignment: torch.Tensor,
+                dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """GT weights ``W [B, m+1, n+1]``: ``W[:m, :n]`` = assignment, ``W[i, n] = [m0_i == -1]``,
+    ``W[m, j] = [m1_j == -1]``, everything else (ignored labels -2 included) 0 (§1.4)."""
+    b, m = gt_matches0.shape
+    n = gt_matches1.shape[1]
+    W = torch.zeros(b, m + 1, n + 1, dtype=dtype, device=gt_matches0.device)
+    W[:, :m, :n] = gt_assignment.to(dtype)
+    W[:, :m, n] = (gt_matches0 == -1).to(dtype)
+    W[:, m, :n] = (gt_matches1 == -1).to(dtype)
+    return W
+
+
+def nll_loss(
+    log_assignment: torch.Tensor,
+    gt_matches0: torch.Tensor,
+    gt_matches1: torch.Tensor,
+    gt_assignment: torch.Tensor,
+    balance: float = 0.5,
+    weights: Optional[torch.Tensor] = None,
+) -> Dict[str, torch.Tensor]:
+    """Balanced NLL of one assignment (§1.4).
+
+    Args:
+        log_assignment: ``[B, m+1, n+1]`` log-probabilities, last row/column = dustbins. Entries of
+            padded (masked) nodes may be ``-inf``: they carry weight 0 and are skipped, never ``0 * inf``.
+        gt_matches0: ``[B, m]`` int labels (index >= 0, -1 unmatched, -2 ignore).
+        gt_matches1: ``[B, n]`` int labels.
+        gt_assignment: ``[B, m, n]`` bool positives.
+        balance: ``b`` in ``b * nll_pos + (1 - b) * nll_neg``.
+        weights: precomputed :func:`nll_weights` (reused over layers).
+
+    Returns:
+        dict of ``[B]`` tensors: ``nll``, ``nll_pos``, ``nll_neg``, ``num_pos``, ``num_neg``.
+    """
+    _check_labels(log_assignment, gt_matches0, gt_matches1, gt_assignment)
+    m, n = gt_matches0.shape[1], gt_matches1.shape[1]
+    W = nll_weights(gt_matches0, gt_matches1, gt_assignment, log_assignment.dtype) if weights is None else weights
+    W = W.to(log_assignment.dtype)
+    la = torch.where(W > 0, log_assignment, torch.zeros_like(log_assignment))  # no -inf * 0
+    sc = la * W
+    num_pos = W[:, :m, :n].sum((1, 2)).clamp(min=1.0)
+    num_neg0 = W[:, :m, n].sum(1).clamp(min=1.0)
+    num_neg1 = W[:, m, :n].sum(1).clamp(min=1.0)
+    nll_pos = -sc[:, :m, :n].sum((1, 2)) / num_pos
+    nll_neg = -(sc[:, :m, n].sum(1) + sc[:, m, :n].sum(1)) / (num_neg0 + num_neg1)  # pooled (§1.4)
+    nll = balance * nll_pos + (1.0 - balance) * nll_neg
+    return {"nll": nll, "nll_pos": nll_pos, "nll_neg": nll_neg, "num_pos": num_pos,
+            "num_neg": (num_neg0 + num_neg1) / 2.0}
+
+
+def _masked_mean(x: torch.Tensor, mask: Optional[torch.Tensor]) -> torch.Tensor:
+    if mask is None:
+        return x.mean(-1)
+    m = mask.to(x.dtype)
+    return (x * m).sum(-1) / m.sum(-1).clamp(min=1.0)
+
+
+def confidence_loss(
+    confidence_logits0: Sequence[torch.Tensor],
+    confidence_logits1: Sequence[torch.Tensor],
+    all_log_assignment: Sequence[torch.Tensor],
+    mask0: Optional[torch.Tensor] = None,
+    mask1: Optional[torch.Tensor] = None,
+) -> torch.Tensor:
+    """Confidence-classifier loss ``[B]`` (§1.4), averaged over layers ``0 .. n_layers - 2``.
+
+    Args:
+        confidence_logits0/1: per layer ``[B, m]`` / ``[B, n]`` logits (at least ``n_layers - 1`` entries;
+            entry ``i`` belongs to layer ``i``).
+        all_log_assignment: per layer ``[B, m+1, n+1]``; the last one is the final layer.
+        mask0/1: optional ``[B, m]`` / ``[B, n]`` bool, True = real node (padding is left out of the means).
+    """
+    L = len(all_log_assignment)
+    if L < 2:
+        b = all_log_assignment[0].shape[0]
+        return all_log_assignment[0].new_zeros(b)
+    if len(confidence_logits0) < L - 1 or len(confidence_logits1) < L - 1:
+        raise ValueError(f"need {L - 1} confidence logits per image, got "
+                         f"{len(confidence_logits0)} and {len(confidence_logits1)}")
+    final = all_log_assignment[-1].detach()
+    m, n = final.shape[1] - 1, final.shape[2] - 1
+    am0_final = final[:, :m, :].argmax(-1)  # dustbin column included
+    am1_final = final[:, :, :n].argmax(-2)  # dustbin row included
+    total = final.new_zeros(final.shape[0])
+    for i in range(L - 1):
+        la = all_log_assignment[i].detach()
+        t0 = (la[:, :m, :].argmax(-1) == am0_final).to(final.dtype)
+        t1 = (la[:, :, :n].argmax(-2) == am1_final).to(final.dtype)
+        l0 = F.binary_cross_entropy_with_logits(confidence_logits0[i].to(final.dtype), t0, reduction="none")
+        l1 = F.binary_cross_entropy_with_logits(confidence_logits1[i].to(final.dtype), t1, reduction="none")
+        total = total + (_masked_mean(l0, mask0) + _masked_mean(l1, mask1)) / 2.0
+    return total / (L - 1)
+
+
+def _layers_nll(layers: Sequence[torch.Tensor], m0, m1, assignment, balance) -> Dict[str, torch.Tensor]:
+    W = nll_weights(m0, m1, assignment, layers[-1].dtype)  # computed once, reused for every layer (§1.4)
+    per_layer = [nll_loss(la, m0, m1, assignment, balance, weights=W) for la in layers]
+    mean = torch.stack([p["nll"] for p in per_layer], 0).mean(0)
+    return {"mean": mean, "last": per_layer[-1]["nll"], "last_pos": per_layer[-1]["nll_pos"],
+            "last_neg": per_layer[-1]["nll_neg"]}
+
+
+def matcher_loss(pred: Dict, batch: Dict, balance: float = 0.5, with_confidence: bool = True) -> Dict[str, torch.Tensor]:
+    """Training loss of a LightGlueStick forward with ``return_all_layers=True`` (§1.4).
+
+    Args:
+        pred: model output with ``all_log_assignment`` and ``all_line_log_assignment`` (lists of
+            ``[B, N0+1, N1+1]`` / ``[B, L0+1, L1+1]``), and ``all_confidence_logits0/1`` (lists of ``[B, N]``).
+        batch: ``gt_matches0/1`` ``[B, N]``, ``gt_assignment`` ``[B, N0, N1]``, ``gt_line_matches0/1``,
+            ``gt_line_assignment``; optional ``keypoint_mask0/1`` for the confidence means.
+
+    Returns:
+        dict of ``[B]`` tensors: ``total``, ``point`` / ``line`` (mean over layers), ``point_last`` /
+        ``line_last``, ``confidence``.
+    """
+    for k in ("all_log_assignment", "all_line_log_assignment"):
+        if k not in pred or len(pred[k]) == 0:
+            raise KeyError(f"the model output lacks {k!r}: call the model with return_all_layers=True")
+    p = _layers_nll(pred["all_log_assignment"], batch["gt_matches0"], batch["gt_matches1"],
+                    batch["gt_assignment"], balance)
+    ln = _layers_nll(pred["all_line_log_assignment"], batch["gt_line_matches0"], batch["gt_line_matches1"],
+                     batch["gt_line_assignment"], balance)
+    total = (p["mean"] + ln["mean"]) / 2.0
+    out = {"point": p["mean"], "line": ln["mean"], "point_last": p["last"], "line_last": ln["last"],
+           "point_nll_pos": p["last_pos"], "point_nll_neg": p["last_neg"],
+           "line_nll_pos": ln["last_pos"], "line_nll_neg": ln["last_neg"]}
+    if with_confidence and "all_confidence_logits0" in pred:
+        conf = confidence_loss(pred["all_confidence_logits0"], pred["all_confidence_logits1"],
+                               pred["all_log_assignment"], batch.get("keypoint_mask0"),
+                               batch.get("keypoint_mask1"))
+        out["confidence"] = conf
+        total = total + conf
+    out["total"] = total
+    return out
+
+
+def matcher_val_loss(pred: Dict, batch: Dict, balance: float = 0.5) -> torch.Tensor:
+    """Validation loss ``[B]``: ``(point + line) / 2`` of the final layer only, no confidence term, as the
+    reference's eval-mode loss (reference_facts §1 addenda; its best-checkpoint key)."""
+    la = pred["all_log_assignment"][-1] if "all_log_assignment" in pred else pred["log_assignment"]
+    lla = pred["all_line_log_assignment"][-1] if "all_line_log_assignment" in pred else pred["line_log_assignment"]
+    p = nll_loss(la, batch["gt_matches0"], batch["gt_matches1"], batch["gt_assignment"], balance)["nll"]
+    ln = nll_loss(lla, batch["gt_line_matches0"], batch["gt_line_matches1"], batch["gt_line_assignment"],
+                  balance)["nll"]
+    return (p + ln) / 2.0
