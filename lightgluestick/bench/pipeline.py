@@ -1,0 +1,87 @@
+"""``python -m lightgluestick.bench pipeline``: median ms per stage for one 640×480 pair on CPU.
+
+Stages: image load, line detection, wireframe (endpoint merge + assembly), features (detection and
+junction description in one pass), matcher. The peer in the same run is the official-style
+front-end choice with ``pytlsd`` as the line detector (when installed), so the LSD cost of both
+detectors is reported side by side with their ratio.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from typing import Dict, List, Optional
+
+import numpy as np
+import torch
+
+
+def _pair(path0: Optional[str], path1: Optional[str]):
+    from ..cli import DEMO_PAIR
+    from ..io import load_image
+
+    ims = []
+    for p in (path0 or DEMO_PAIR[0], path1 or DEMO_PAIR[1]):
+        img, _ = load_image(p)
+        img = torch.nn.functional.interpolate(img[None], size=(480, 640), mode="bilinear",
+                                              antialias=True, align_corners=False)[0].clamp(0, 1)
+        ims.append(img)
+    return ims
+
+
+def run(features: str = "aliked", lines: List[str] = ("opencv", "pytlsd"), repeats: int = 5,
+        threads: int = 2, max_keypoints: int = 2048, max_lines: int = 250,
+        image0: Optional[str] = None, image1: Optional[str] = None) -> str:
+    from ..pipeline import Pipeline
+
+    torch.set_num_threads(threads)
+    im0, im1 = _pair(image0, image1)
+    pipes = {}
+    for det in lines:
+        try:
+            pipes[det] = Pipeline(features=features, lines=det, max_keypoints=max_keypoints,
+                                  max_lines=max_lines, device="cpu")
+        except (ValueError, ImportError) as exc:
+            print(f"skipping lines={det}: {exc}")
+    if not pipes:
+        raise SystemExit("no pipeline could be built")
+    stats: Dict[str, Dict[str, List[float]]] = {d: {} for d in pipes}
+    counts = {}
+    for p in pipes.values():  # warm-up
+        p.match(im0, im1)
+    for _ in range(repeats):
+        for det, p in pipes.items():  # interleaved, so that load changes hit both alike
+            r = p.match(im0, im1)
+            for k, v in r.timings_ms.items():
+                stats[det].setdefault(k, []).append(v)
+            counts[det] = (len(r.keypoints0), len(r.lines0), len(r.point_matches), len(r.line_matches))
+    keys = ["load", "lines", "wireframe", "features", "matcher", "total"]
+    head = "| stage | " + " | ".join(f"{d} (ms)" for d in pipes) + (" | pytlsd / opencv |" if len(pipes) == 2 else " |")
+    rows = [f"CPU, {threads} threads, 640x480 pair, features={features}, max_keypoints={max_keypoints}, "
+            f"max_lines={max_lines}, median of {repeats} (both images per stage)", "", head,
+            "|---" * (len(pipes) + 1 + (len(pipes) == 2)) + "|"]
+    for k in keys:
+        med = [statistics.median(stats[d].get(k, [0.0])) for d in pipes]
+        ratio = f" {med[1] / med[0]:.2f} |" if len(pipes) == 2 and med[0] > 0 else ""
+        rows.append(f"| {k} | " + " | ".join(f"{m:.1f}" for m in med) + " |" + ratio)
+    rows.append("")
+    for d, (n, l, pm, lm) in counts.items():
+        rows.append(f"- lines={d}: {n} nodes and {l} segments in image 0, {pm} point and {lm} line matches")
+    return "\n".join(rows)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m lightgluestick.bench pipeline", description=__doc__)
+    ap.add_argument("--features", default="aliked")
+    ap.add_argument("--lines", default="opencv,pytlsd")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--max-keypoints", type=int, default=2048)
+    ap.add_argument("--max-lines", type=int, default=250)
+    ap.add_argument("--image0")
+    ap.add_argument("--image1")
+    a = ap.parse_args(argv)
+    print(run(a.features, [s for s in a.lines.split(",") if s], a.repeats, a.threads, a.max_keypoints,
+              a.max_lines, a.image0, a.image1))
+    return 0

@@ -1,0 +1,110 @@
+"""Pipeline.match end to end on a real pair: consistent indices, scores, bounds; CLI outputs."""
+
+import json
+
+import numpy as np
+import pytest
+
+cv2 = pytest.importorskip("cv2")
+
+from lightgluestick import Pipeline
+from lightgluestick.cli import main
+
+
+@pytest.fixture(scope="module")
+def pipe():
+    return Pipeline(max_keypoints=512, max_lines=100, device="cpu", resize=640)
+
+
+@pytest.fixture(scope="module")
+def graf_pair(data_dir):
+    d = data_dir / "oxford_affine" / "graf"
+    files = sorted(d.glob("img1.*")) + sorted(d.glob("img2.*"))
+    if len(files) < 2:
+        pytest.skip("oxford_affine/graf not present")
+    return str(files[0]), str(files[1])
+
+
+@pytest.fixture(scope="module")
+def result(pipe, graf_pair):
+    return pipe.match(*graf_pair)
+
+
+def test_indices_scores_bounds(result):
+    r = result
+    (w0, h0), (w1, h1) = r.image_sizes
+    assert r.keypoints0.shape[1] == 2 and r.lines0.shape[1:] == (2, 2)
+    assert 0 < r.num_junctions0 <= len(r.keypoints0)
+    assert len(r.point_matches) > 20 and len(r.line_matches) > 5
+    for m, a, b in ((r.point_matches, r.keypoints0, r.keypoints1), (r.line_matches, r.lines0, r.lines1)):
+        assert m.dtype == np.int64 and m.shape[1] == 2
+        assert (m[:, 0] >= 0).all() and (m[:, 0] < len(a)).all()
+        assert (m[:, 1] >= 0).all() and (m[:, 1] < len(b)).all()
+        assert len(np.unique(m[:, 0])) == len(m) and len(np.unique(m[:, 1])) == len(m)  # one-to-one
+    for s in (r.point_scores, r.line_scores):
+        assert ((s >= 0) & (s <= 1)).all()
+    for pts, (w, h) in ((r.keypoints0, (w0, h0)), (r.lines0.reshape(-1, 2), (w0, h0)),
+                        (r.keypoints1, (w1, h1)), (r.lines1.reshape(-1, 2), (w1, h1))):
+        assert (pts >= -0.5 - 1e-3).all() and (pts[:, 0] <= w - 0.5 + 1e-3).all() and (pts[:, 1] <= h - 0.5 + 1e-3).all()
+    assert r.early_exit_layer == 9
+    assert {"lines", "wireframe", "features", "matcher", "total"} <= set(r.timings_ms)
+
+
+def test_matches_agree_with_ground_truth_homography(result, data_dir):
+    """graf 1→2 is a mild viewpoint change: most point matches must fit the GT homography."""
+    H = np.loadtxt(data_dir / "oxford_affine" / "graf" / "H1to2p")
+    r = result
+    p0 = r.keypoints0[r.point_matches[:, 0]]
+    p1 = r.keypoints1[r.point_matches[:, 1]]
+    q = np.c_[p0, np.ones(len(p0))] @ H.T
+    err = np.linalg.norm(q[:, :2] / q[:, 2:] - p1, axis=1)
+    assert np.mean(err < 5) > 0.7
+
+
+def test_junction_rows_are_the_wireframe_junctions(result):
+    """Junctions are merged endpoints: every detected segment endpoint lies within the merge radius
+    of a junction row (before snapping the radius is 3 px at the processing scale)."""
+    r = result
+    j = r.junctions(0)
+    ends = r.lines0.reshape(-1, 2)
+    d = np.linalg.norm(ends[:, None] - j[None], axis=-1).min(1)
+    assert np.all(d < 3.0 * 1.6 + 1e-3)
+
+
+def test_json_roundtrip(result, tmp_path):
+    p = tmp_path / "m.json"
+    result.to_json(p)
+    d = json.loads(p.read_text())
+    for k in ("keypoints0", "keypoints1", "lines0", "lines1", "point_matches", "line_matches",
+              "early_exit_layer", "timings_ms", "image_size0", "image_size1"):
+        assert k in d
+    assert len(d["point_matches"]) == len(result.point_matches)
+    assert all(len(row) == 3 for row in d["line_matches"])
+
+
+def test_inputs_not_modified(pipe):
+    rng = np.random.default_rng(0)
+    a = (rng.random((120, 160, 3)) * 255).astype(np.uint8)
+    b = a.copy()
+    before = a.copy()
+    r = pipe.match(a, b)
+    np.testing.assert_array_equal(a, before)
+    assert r.image_sizes == ((160, 120), (160, 120))
+
+
+@pytest.mark.slow
+def test_cli_match_writes_plots_and_json_on_16bit_and_rgba(tmp_path, graf_pair, capsys):
+    im = cv2.imread(graf_pair[0], cv2.IMREAD_COLOR)
+    im = cv2.resize(im, (400, 320))
+    p16 = tmp_path / "a16.png"
+    cv2.imwrite(str(p16), im.astype(np.uint16) * 257)
+    rgba = tmp_path / "b.png"
+    cv2.imwrite(str(rgba), np.dstack([im, np.full(im.shape[:2], 200, np.uint8)]))
+    out = tmp_path / "out"
+    code = main(["match", str(p16), str(rgba), "--out", str(out), "--json", str(tmp_path / "m.json"),
+                 "--max-keypoints", "256", "--max-lines", "60"])
+    assert code == 0, capsys.readouterr().err
+    for name in ("lines.png", "line_matches.png", "point_matches.png"):
+        assert (out / name).stat().st_size > 1000
+    d = json.loads((tmp_path / "m.json").read_text())
+    assert d["image_size0"] == [400, 320] and len(d["point_matches"]) > 10
