@@ -77,7 +77,7 @@ def check_matrix_batch(m, name: str, size: int, batch: int) -> torch.Tensor:
         raise TypeError(f"{name} must be a torch.Tensor, got {type(m).__name__}")
     if not m.is_floating_point():
         raise TypeError(f"{name} must be a floating-point tensor, got {m.dtype}")
-    if m.dim() == 2:
+    if m.dim() == 2 and tuple(m.shape) == (size, size):
         m = m[None].expand(batch, size, size)
     if m.dim() != 3 or tuple(m.shape[1:]) != (size, size):
         raise ValueError(f"{name} must have shape [B, {size}, {size}], got {list(m.shape)}")
