@@ -1,0 +1,115 @@
+"""ALIKED (aliked-n16) through :class:`kornia.feature.ALIKED`, the default point features.
+
+Coordinates (kornia 0.9.2, ``kornia/feature/aliked/aliked.py``): the detector (``DKD.forward``)
+forms the integer position of a score-map maximum (column, row), adds the soft-argmax residual and
+normalises with ``keypoints_xy / [w - 1, h - 1] * 2 - 1``; its score is read with
+``grid_sample(..., align_corners=True)``. ``ALIKED.forward`` returns ``[w - 1, h - 1] * (k + 1) / 2``
+and the descriptor head (``SDDH.forward``) maps the normalised points back with
+``(k / 2 + 0.5) * [w - 1, h - 1]`` and samples with ``align_corners=True``. With
+``align_corners=True`` the normalised value -1 is the centre of the first pixel and +1 that of the
+last, so kornia's ALIKED pixels are already this package's convention (centre of the top-left
+pixel = (0, 0)): the conversion is the identity, and extra points are normalised with the same
+``p / [W - 1, H - 1] * 2 - 1`` as the keypoints.
+"""
+
+from __future__ import annotations
+
+from typing import Optional, Tuple
+
+import torch
+
+from ..weights import resolve
+from .base import Extractor, PathLike, load_into, load_state_dict, sort_by_score, to_rgb
+
+
+def _channels_last(image: torch.Tensor) -> bool:
+    # the layout ALIKED.forward picks (kornia aliked.py `_reads_channels_last`): channels_last on CPU
+    # float32/float64 in eager. Following it keeps our outputs equal to kornia's own forward.
+    compiling = getattr(torch.compiler, "is_compiling", lambda: False)()
+    return image.device.type == "cpu" and image.dtype in (torch.float32, torch.float64) and not compiling
+
+
+class ALIKED(Extractor):
+    """ALIKED keypoints and 128-D descriptors (Zhao et al., TIM 2023), kornia's implementation.
+
+    Junction (extra point) descriptors come from ALIKED's own sparse deformable descriptor head
+    (SDDH), run once on the detected keypoints and the extra points together, so describing a
+    keypoint's own position reproduces its descriptor.
+
+    Args:
+        weights: registry name or path of an ALIKED state dict (default: the packaged fp16 copy of
+            ``aliked-n16.pth``, cast to float32 on load).
+        max_keypoints: at most this many keypoints (``None`` or ``<= 0``: kornia's cap of 20000).
+        detection_threshold: score a maximum must exceed (> 0: threshold mode, kornia's default 0.2;
+            an image with no maximum above it keeps the maxima above its mean score). ``<= 0``: the
+            ``max_keypoints`` strongest maxima (top-k mode).
+        nms_radius: non-maximum suppression radius (window ``2 r + 1``), also the border margin.
+        model_name: kornia configuration; only ``"aliked-n16"`` has packaged weights.
+        device: torch device (default CPU).
+
+    Scores are the score map (in (0, 1)) read bilinearly at the sub-pixel keypoint; keypoints are
+    returned sorted by descending score.
+    """
+
+    name = "aliked"
+    min_size = 8
+
+    def __init__(
+        self,
+        weights: Optional[PathLike] = None,
+        max_keypoints: Optional[int] = 2048,
+        detection_threshold: float = 0.2,
+        nms_radius: int = 2,
+        model_name: str = "aliked-n16",
+        device: Optional[torch.device] = None,
+    ) -> None:
+        super().__init__()
+        from kornia.feature import ALIKED as KorniaALIKED
+
+        if max_keypoints is not None and not isinstance(max_keypoints, int):
+            raise TypeError(f"max_keypoints must be an int or None, got {type(max_keypoints).__name__}")
+        if int(nms_radius) < 1:
+            raise ValueError(f"nms_radius must be >= 1, got {nms_radius}")
+        if weights is None and model_name != "aliked-n16":
+            raise ValueError(f"no packaged weights for {model_name!r}: pass weights=PATH")
+        self.max_keypoints = max_keypoints if (max_keypoints is not None and max_keypoints > 0) else -1
+        self.detection_threshold = float(detection_threshold)
+        self.nms_radius = int(nms_radius)
+        if self.detection_threshold <= 0 and self.max_keypoints <= 0:
+            raise ValueError("top-k mode (detection_threshold <= 0) needs max_keypoints > 0")
+        self.net = KorniaALIKED(
+            model_name=model_name,
+            max_num_keypoints=self.max_keypoints,
+            detection_threshold=self.detection_threshold,
+            nms_radius=self.nms_radius,
+        )
+        path = resolve(weights if weights is not None else "aliked-n16")
+        load_into(self.net, load_state_dict(path), path)
+        self.weights_path = path
+        self.descriptor_dim = int(self.net.desc_head.sf_conv.weight.shape[0])
+        self.to(device if device is not None else "cpu")
+        self.eval()
+
+    def _extract(
+        self, image: torch.Tensor, points: Optional[torch.Tensor]
+    ) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor, Optional[torch.Tensor]]:
+        img = to_rgb(image)
+        h, w = img.shape[-2:]
+        fmap, smap = self.net.extract_dense_map(img, channels_last=_channels_last(img))
+        kpts_n, kscores, _ = self.net.dkd(smap)  # normalised [-1, 1], align_corners=True
+        kn, sc = kpts_n[0], kscores[0]
+        n = kn.shape[0]
+        wh = torch.tensor([w - 1, h - 1], device=kn.device, dtype=kn.dtype)
+        allp = kn
+        if points is not None:
+            # clamp into the pixel-centre extent: SDDH samples with zero padding outside it
+            p = torch.stack([points[:, 0].clamp(0, w - 1), points[:, 1].clamp(0, h - 1)], -1).to(kn.dtype)
+            allp = torch.cat([kn, p / wh * 2 - 1], 0)
+        desc = self.net.desc_head(fmap, [allp])[0][0]
+        kpts = wh * (kn + 1) / 2.0  # kornia ALIKED.forward; = package pixels (identity, see module doc)
+        scores, kpts, kdesc = sort_by_score(kpts, desc[:n], scores=sc)
+        extra = desc[n:] if points is not None else None
+        return kpts, scores, kdesc, extra
+
+
+__all__ = ["ALIKED"]
