@@ -62,15 +62,16 @@ METHODS = ("opencv", "pytlsd")
 # OpenCV's LineSegmentDetectorModes (cv2.LSD_REFINE_NONE/STD/ADV), so that cv2 is imported lazily.
 _REFINE = {"none": 0, "std": 1, "adv": 2}
 
-#: OpenCV presets. ``"pytlsd"`` = pytlsd's parameters (reference_facts §5.1, TLSD PYAPI.cpp): advanced
-#: refinement, density_th 0, log_eps 0; ``"opencv_default"`` = ``cv2.createLineSegmentDetector()``.
+#: OpenCV presets. ``"pytlsd_like"`` (the default) = pytlsd's parameters (reference_facts §5.1,
+#: TLSD PYAPI.cpp): advanced refinement, density_th 0, log_eps 0; ``"opencv_default"`` =
+#: ``cv2.createLineSegmentDetector()``'s defaults (REFINE_STD, density_th 0.7).
 OPENCV_PRESETS: Dict[str, Dict[str, Any]] = {
-    "pytlsd": dict(refine="adv", scale=0.8, sigma_scale=0.6, quant=2.0, ang_th=22.5, log_eps=0.0,
-                   density_th=0.0, n_bins=1024),
+    "pytlsd_like": dict(refine="adv", scale=0.8, sigma_scale=0.6, quant=2.0, ang_th=22.5, log_eps=0.0,
+                        density_th=0.0, n_bins=1024),
     "opencv_default": dict(refine="std", scale=0.8, sigma_scale=0.6, quant=2.0, ang_th=22.5, log_eps=0.0,
                            density_th=0.7, n_bins=1024),
 }
-DEFAULT_OPENCV_PRESET = "pytlsd"
+DEFAULT_OPENCV_PRESET = "pytlsd_like"
 
 # pytlsd 0.0.2 ``lsd(img, scale, sigma_scale, density_th)`` defaults (TLSD src/PYAPI.cpp#L39-52).
 PYTLSD_DEFAULTS: Dict[str, Any] = dict(scale=0.8, sigma_scale=0.6, density_th=0.0)
@@ -241,7 +242,7 @@ class LineDetector:
             ``[0, W - 1] x [0, H - 1]`` along their line before ranking (LSD's rectangles can reach
             past the border), so every returned segment is inside the image and the length rule
             holds for what is returned. Segments entirely outside are dropped.
-        preset: OpenCV only, ``"pytlsd"`` (default: REFINE_ADV, density_th 0, log_eps 0, like
+        preset: OpenCV only, ``"pytlsd_like"`` (default: REFINE_ADV, density_th 0, log_eps 0, like
             pytlsd) or ``"opencv_default"`` (``cv2.createLineSegmentDetector()``'s defaults).
         refine, scale, sigma_scale, quant, ang_th, log_eps, density_th, n_bins: OpenCV parameters
             overriding the preset (``refine`` in ``"none" | "std" | "adv"`` or 0/1/2).

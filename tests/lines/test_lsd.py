@@ -75,6 +75,12 @@ def test_opencv_real_image(data_dir):
     # pytlsd-like preset gives real precisions: not a pure length ranking
     raw = LineDetector().detect_raw(gray)
     assert len(np.unique(raw[:, 4])) > 1
+    # the presets are what they claim to be
+    np.testing.assert_array_equal(LineDetector(preset="opencv_default").detect_raw(gray)[:, :4],
+                                  cv2.createLineSegmentDetector().detect(gray)[0].reshape(-1, 4))
+    adv = cv2.createLineSegmentDetector(cv2.LSD_REFINE_ADV, 0.8, 0.6, 2.0, 22.5, 0.0, 0.0, 1024).detect(gray)
+    np.testing.assert_array_equal(raw[:, :4], adv[0].reshape(-1, 4))
+    np.testing.assert_array_equal(raw[:, 4], adv[2].reshape(-1).astype(np.float32))
     # OpenCV defaults: constant precision = ang_th / 180, so the rule ranks by length
     dflt = detect_lines(gray, preset="opencv_default", max_lines=None)
     assert len(dflt) > len(detect_lines(gray, max_lines=None))
