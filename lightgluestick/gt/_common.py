@@ -179,11 +179,12 @@ def point_labels(
         m0 = torch.where(valid0 & neg_ok0, m0, torch.full_like(m0, IGNORE))
         m1 = torch.where(valid1 & neg_ok1, m1, torch.full_like(m1, IGNORE))
         return m0, m1, torch.zeros((B, N, M), dtype=torch.bool, device=dev)
-    pair_ok = valid0[:, :, None] & valid1[:, None, :]
-    inf = torch.full((), float("inf"), dtype=dist.dtype, device=dev)
-    dist = torch.where(pair_ok, dist, inf)
-    dist0 = torch.where(pair_ok, dist0, inf)
-    dist1 = torch.where(pair_ok, dist1, inf)
+    if not (bool(valid0.all()) and bool(valid1.all())):  # padded nodes take no part
+        pair_ok = valid0[:, :, None] & valid1[:, None, :]
+        inf = torch.full((), float("inf"), dtype=dist.dtype, device=dev)
+        dist = torch.where(pair_ok, dist, inf)
+        dist0 = torch.where(pair_ok, dist0, inf)
+        dist1 = torch.where(pair_ok, dist1, inf)
 
     val0, min0 = dist.min(-1)  # [B, N] nearest j of each i
     _, min1 = dist.min(-2)  # [B, M] nearest i of each j
@@ -247,6 +248,9 @@ def close_counts(
     perp = |u x c|; inside when along <= 0 and -along <= |p2 - p1|. The segment length is kept in
     the working dtype (GF casts it to float16, a <= len/2048 rounding we drop). Zero-length
     segments count nothing (their direction is undefined).
+
+    Only the pairs whose bounding boxes (the segment's grown by ``perp_th`` + 1 px) intersect
+    are evaluated: a counted sample lies within ``perp_th`` of the segment, so the others are 0.
     """
     B, Ls = segs.shape[:2]
     Lq, n = samples.shape[1:3]
@@ -258,18 +262,30 @@ def close_counts(
     nonzero = length > 0
     u = d / torch.where(nonzero, length, torch.ones_like(length))[..., None]
     p2 = segs[:, :, 1]
-    chunk = max(1, _MAX_BLOCK // max(1, Ls * Lq * n))
-    for b0 in range(0, B, chunk):  # chunks of batch items, to bound memory
-        sl = slice(b0, b0 + chunk)
-        c = samples[sl, None] - p2[sl, :, None, None]  # [b, Ls, Lq, n, 2]
-        ub = u[sl, :, None, None]
+
+    grow = perp_th + 1.0
+    seg_lo = segs.amin(2) - grow  # [B, Ls, 2]
+    seg_hi = segs.amax(2) + grow
+    smp_lo = samples.amin(2)  # [B, Lq, 2] (+inf samples make the box unbounded: kept)
+    smp_hi = samples.amax(2)
+    cand = (
+        (seg_lo[:, :, None] <= smp_hi[:, None]) & (smp_lo[:, None] <= seg_hi[:, :, None])
+    ).all(-1) & nonzero[:, :, None]
+    if sample_mask is not None:
+        cand &= sample_mask.any(-1)[:, None, :]
+    bi, ii, jj = cand.nonzero(as_tuple=True)
+    K = bi.numel()
+    step = max(1, _MAX_BLOCK // max(1, n))
+    for k0 in range(0, K, step):  # chunks of candidate pairs, to bound memory
+        b, i, j = bi[k0:k0 + step], ii[k0:k0 + step], jj[k0:k0 + step]
+        c = samples[b, j] - p2[b, i][:, None]  # [k, n, 2]
+        ub = u[b, i][:, None]  # [k, 1, 2]
         along = ub[..., 0] * c[..., 0] + ub[..., 1] * c[..., 1]
         perp = (ub[..., 0] * c[..., 1] - ub[..., 1] * c[..., 0]).abs()
-        ok = (perp < perp_th) & (along <= 0) & (-along <= length[sl, :, None, None])
-        ok &= nonzero[sl, :, None, None]
+        ok = (perp < perp_th) & (along <= 0) & (-along <= length[b, i][:, None])
         if sample_mask is not None:
-            ok &= sample_mask[sl, None]
-        out[sl] = ok.sum(-1)
+            ok &= sample_mask[b, j]
+        out[b, i, j] = ok.sum(-1)
     return out
 
 
