@@ -120,14 +120,28 @@ def confidence_loss(
         raise ValueError(f"need {L - 1} confidence logits per image, got "
                          f"{len(confidence_logits0)} and {len(confidence_logits1)}")
     final = all_log_assignment[-1].detach()
-    m, n = final.shape[1] - 1, final.shape[2] - 1
-    am0_final = final[:, :m, :].argmax(-1)  # dustbin column included
-    am1_final = final[:, :, :n].argmax(-2)  # dustbin row included
-    total = final.new_zeros(final.shape[0])
+    B, m, n = final.shape[0], final.shape[1] - 1, final.shape[2] - 1
+    # padded entries of the matcher's log-assignment hold 0 (the largest log-probability): keep them
+    # out of the argmaxes, the dustbins stay in
+    ones = torch.ones(B, 1, dtype=torch.bool, device=final.device)
+    cols = torch.cat([mask1.bool(), ones], 1) if mask1 is not None else None  # [B, n+1]
+    rows = torch.cat([mask0.bool(), ones], 1) if mask0 is not None else None  # [B, m+1]
+
+    def argmaxes(la: torch.Tensor):
+        a0 = la[:, :m, :]
+        a1 = la[:, :, :n]
+        if cols is not None:
+            a0 = a0.masked_fill(~cols[:, None, :], float("-inf"))
+        if rows is not None:
+            a1 = a1.masked_fill(~rows[:, :, None], float("-inf"))
+        return a0.argmax(-1), a1.argmax(-2)  # dustbin column / row included
+
+    am0_final, am1_final = argmaxes(final)
+    total = final.new_zeros(B)
     for i in range(L - 1):
-        la = all_log_assignment[i].detach()
-        t0 = (la[:, :m, :].argmax(-1) == am0_final).to(final.dtype)
-        t1 = (la[:, :, :n].argmax(-2) == am1_final).to(final.dtype)
+        am0, am1 = argmaxes(all_log_assignment[i].detach())
+        t0 = (am0 == am0_final).to(final.dtype)
+        t1 = (am1 == am1_final).to(final.dtype)
         l0 = F.binary_cross_entropy_with_logits(confidence_logits0[i].to(final.dtype), t0, reduction="none")
         l1 = F.binary_cross_entropy_with_logits(confidence_logits1[i].to(final.dtype), t1, reduction="none")
         total = total + (_masked_mean(l0, mask0) + _masked_mean(l1, mask1)) / 2.0

@@ -115,3 +115,27 @@ def test_matcher_loss_layers_mean():
     assert out["total"].item() == pytest.approx(((1.875 + 2.0) / 2) * LOG2, abs=1e-12)
     with pytest.raises(KeyError, match="return_all_layers"):
         matcher_loss({"log_assignment": P_a}, batch)
+
+
+def test_confidence_targets_ignore_padded_zeros():
+    # the matcher writes 0 (the largest log-probability) into padded entries; with the masks they must not
+    # win the argmax. Row 0 of the final layer prefers the dustbin (log 0.5 > log 0.1), layer 0 prefers
+    # column 0: they disagree, whatever the padded column 1 holds.
+    final = _P({(0, 2): 0.5})
+    layer0 = _P({(0, 0): 0.5})
+    final[0, :, 1] = 0.0
+    layer0[0, :, 1] = 0.0
+    logits0 = [torch.tensor([[0.0, 0.0]], dtype=torch.float64)]
+    logits1 = [torch.tensor([[0.0, 0.0]], dtype=torch.float64)]
+    m0 = torch.tensor([[True, False]])
+    m1 = torch.tensor([[True, False]])
+    # image 0 row 0: disagree -> target 0 -> BCE(0, 0) = log 2; image 1 column 0: final argmax over rows
+    # [0.1, 0.1, 0.1] (tie -> row 0) in both layers -> agree -> BCE(0, 1) = log 2. Loss = log 2 either way,
+    # so check the targets through a logit that separates them: logit0 = +3 on row 0 of image 0.
+    logits0 = [torch.tensor([[3.0, 0.0]], dtype=torch.float64)]
+    loss = confidence_loss(logits0, logits1, [layer0, final], m0, m1)
+    bce_neg = math.log1p(math.exp(3.0))  # BCE(3, target 0)
+    assert loss.item() == pytest.approx((bce_neg + LOG2) / 2, abs=1e-12)
+    # without the masks the padded column 1 (value 0) would be every row's argmax -> target 1
+    loss_nomask = confidence_loss(logits0, logits1, [layer0, final])
+    assert loss_nomask.item() != pytest.approx(loss.item())

@@ -1,0 +1,479 @@
+"""Feature cache for training (``lightgluestick train export``).
+
+The front-end is frozen during training and costs more than the matcher on a CPU, so the wireframe
+of both views of a fixed, seeded set of pairs is computed once (``Pipeline.extract``) and stored in
+an HDF5 file with the ground truth. Every view is padded to fixed sizes so that batches stack:
+``n_nodes`` node slots (junctions first, then keypoints; default ``2 * max_lines + max_keypoints``, the
+reference's 500 + 512, §1.3) and ``n_lines`` line slots, with masks ``keypoint_mask*`` / ``line_mask*``
+(True = real). The reference fills its slots with random points instead; here padded slots are
+masked out of the matcher and labelled IGNORE (-2) by the GT (§2.1, §2.2 with masks).
+
+File layout (``P`` pairs, ``N`` node slots, ``L`` line slots, ``D`` descriptor channels), one row per pair:
+
+=============================  ==============  ====================================================
+dataset                        shape           dtype
+=============================  ==============  ====================================================
+``keypoints{i}``               [P, N, 2]       float32, (x, y) px of view i
+``keypoint_scores{i}``         [P, N]          float32
+``descriptors{i}``             [P, N, D]       float16 (default) or float32
+``keypoint_mask{i}``           [P, N]          bool
+``num_junctions{i}``           [P]             int32
+``lines{i}``                   [P, L, 2, 2]    float32, snapped segments
+``lines_junc_idx{i}``          [P, L, 2]       int32
+``line_scores{i}``             [P, L]          float32
+``line_mask{i}``               [P, L]          bool
+``image_size{i}``              [P, 2]          float32, (W, H)
+``H_0to1``                     [P, 3, 3]       float32
+``gt_matches{i}``              [P, N]          int16 (index, -1 unmatched, -2 ignore)
+``gt_line_matches{i}``         [P, L]          int16
+``source``, ``done``           [P]             int32 image index, bool row written
+=============================  ==============  ====================================================
+
+``attrs["config"]`` holds the JSON of everything that produced the file; an interrupted export
+resumes when called again with the same settings (rows with ``done`` are kept).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any, Dict, List, Optional, Sequence, Union
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from ..types import Wireframe
+
+__all__ = ["pad_wireframe", "make_example", "add_ground_truth", "collate", "export_cache", "CachedPairs",
+           "default_n_nodes", "OnlineExamples"]
+
+VIEW_KEYS = ("keypoints", "keypoint_scores", "descriptors", "keypoint_mask", "lines", "lines_junc_idx",
+             "line_scores", "line_mask")
+
+
+def default_n_nodes(max_keypoints: int, max_lines: int) -> int:
+    """Node slots per view: every junction slot (two per line) plus every keypoint (§1.3)."""
+    return 2 * int(max_lines) + int(max_keypoints)
+
+
+def pad_wireframe(wf: Wireframe, n_nodes: int, n_lines: int) -> Dict[str, torch.Tensor]:
+    """One view padded to fixed sizes (new tensors on the wireframe's device; the input is not modified).
+
+    Keypoint rows beyond ``n_nodes`` (the lowest keypoints, never junctions) and lines beyond ``n_lines``
+    (the lowest-ranked) are dropped. Raises ``ValueError`` when the junctions alone exceed ``n_nodes``.
+
+    Returns:
+        ``keypoints [N, 2]``, ``keypoint_scores [N]``, ``descriptors [N, D]``, ``keypoint_mask [N]``,
+        ``lines [L, 2, 2]``, ``lines_junc_idx [L, 2]`` int64 (0 for padding), ``line_scores [L]``,
+        ``line_mask [L]``, ``num_junctions`` (0-d int64), ``image_size [2]`` ``(W, H)``.
+    """
+    if not isinstance(wf, Wireframe):
+        raise TypeError(f"expected a Wireframe, got {type(wf).__name__}")
+    J = int(wf.num_junctions)
+    if J > n_nodes:
+        raise ValueError(f"{J} junctions do not fit in {n_nodes} node slots: raise n_nodes "
+                         f"(>= 2 * max_lines + max_keypoints)")
+    dev = wf.nodes.device
+    k = min(wf.num_nodes, n_nodes)
+    nl = min(wf.num_lines, n_lines)
+    D = int(wf.node_descriptors.shape[-1])
+    out = {
+        "keypoints": torch.zeros(n_nodes, 2, device=dev),
+        "keypoint_scores": torch.zeros(n_nodes, device=dev),
+        "descriptors": torch.zeros(n_nodes, D, device=dev),
+        "keypoint_mask": torch.zeros(n_nodes, dtype=torch.bool, device=dev),
+        "lines": torch.zeros(n_lines, 2, 2, device=dev),
+        "lines_junc_idx": torch.zeros(n_lines, 2, dtype=torch.long, device=dev),
+        "line_scores": torch.zeros(n_lines, device=dev),
+        "line_mask": torch.zeros(n_lines, dtype=torch.bool, device=dev),
+    }
+    out["keypoints"][:k] = wf.nodes[:k].float()
+    out["keypoint_scores"][:k] = wf.node_scores[:k].float()
+    out["descriptors"][:k] = wf.node_descriptors[:k].float()
+    out["keypoint_mask"][:k] = True
+    out["lines"][:nl] = wf.lines[:nl].float()
+    out["lines_junc_idx"][:nl] = wf.lines_junc_idx[:nl].long()
+    out["line_scores"][:nl] = wf.line_scores[:nl].float()
+    out["line_mask"][:nl] = True
+    out["num_junctions"] = torch.tensor(J, dtype=torch.long)
+    out["image_size"] = torch.tensor([float(wf.image_size[0]), float(wf.image_size[1])])
+    return out
+
+
+def add_ground_truth(ex: Dict[str, torch.Tensor], pos_th: float = 3.0, neg_th: float = 5.0) -> Dict[str, torch.Tensor]:
+    """GT labels of one padded pair (unbatched ``ex`` from :func:`make_example`), returned as a new dict.
+
+    Points: §2.1 on all node slots (3 / 5 px), lines: §2.2 on the snapped lines; padded slots are IGNORE.
+    """
+    from ..gt import gt_line_matches_homography, gt_point_matches_homography
+
+    H = ex["H_0to1"][None].float()
+    p = gt_point_matches_homography(ex["keypoints0"][None], ex["keypoints1"][None], H, pos_th, neg_th,
+                                    mask0=ex["keypoint_mask0"][None], mask1=ex["keypoint_mask1"][None])
+    ln = gt_line_matches_homography(ex["lines0"][None], ex["lines1"][None], H,
+                                    ex["image_size0"][None], ex["image_size1"][None],
+                                    valid0=ex["line_mask0"][None], valid1=ex["line_mask1"][None])
+    out = dict(ex)
+    out["gt_matches0"], out["gt_matches1"] = p["matches0"][0], p["matches1"][0]
+    out["gt_assignment"] = p["assignment"][0]
+    out["gt_line_matches0"], out["gt_line_matches1"] = ln["line_matches0"][0], ln["line_matches1"][0]
+    out["gt_line_assignment"] = ln["line_assignment"][0]
+    return out
+
+
+def make_example(wf0: Wireframe, wf1: Wireframe, H_0to1: torch.Tensor, n_nodes: int, n_lines: int,
+                 with_gt: bool = True) -> Dict[str, torch.Tensor]:
+    """A training example (one pair, unbatched; the matcher's input keys plus GT) from two wireframes."""
+    ex: Dict[str, Any] = {}
+    for i, wf in enumerate((wf0, wf1)):
+        v = pad_wireframe(wf, n_nodes, n_lines)
+        for key in VIEW_KEYS:
+            ex[f"{key}{i}"] = v[key]
+        ex[f"num_junctions{i}"] = v["num_junctions"]
+        ex[f"image_size{i}"] = v["image_size"].to(v["keypoints"].device)
+    ex["H_0to1"] = torch.as_tensor(H_0to1, dtype=torch.float32).to(wf0.nodes.device).clone()
+    return add_ground_truth(ex) if with_gt else ex
+
+
+def _assignment_from_labels(m0: torch.Tensor, n1: int) -> torch.Tensor:
+    """``[m, n]`` bool with ``A[i, m0[i]] = True`` for the labels ``>= 0``."""
+    A = torch.zeros(m0.shape[0], n1, dtype=torch.bool)
+    rows = torch.nonzero(m0 >= 0).squeeze(1)
+    A[rows, m0[rows]] = True
+    return A
+
+
+def collate(items: Sequence[Dict[str, Any]]) -> Dict[str, Any]:
+    """Stack examples into a batch (all tensors share their sizes) and add the matcher's ``view{i}``."""
+    if not items:
+        raise ValueError("cannot collate an empty list of examples")
+    batch: Dict[str, Any] = {}
+    for key in items[0]:
+        vals = [it[key] for it in items]
+        if isinstance(vals[0], torch.Tensor):
+            batch[key] = torch.stack(vals, 0)
+        else:
+            batch[key] = vals
+    for i in (0, 1):
+        if f"image_size{i}" in batch:
+            batch[f"view{i}"] = {"image_size": batch[f"image_size{i}"]}
+    return batch
+
+
+def to_device(batch: Dict[str, Any], device: Union[str, torch.device], non_blocking: bool = False) -> Dict[str, Any]:
+    """Move every tensor of a (nested) batch to ``device``."""
+    out = {}
+    for k, v in batch.items():
+        if isinstance(v, torch.Tensor):
+            out[k] = v.to(device, non_blocking=non_blocking)
+        elif isinstance(v, dict):
+            out[k] = to_device(v, device, non_blocking)
+        else:
+            out[k] = v
+    return out
+
+
+# ------------------------------------------------------------------------------------------------- export
+def _specs(P: int, N: int, L: int, D: int, desc_dtype) -> Dict[str, tuple]:
+    s = {}
+    for i in (0, 1):
+        s[f"keypoints{i}"] = ((P, N, 2), np.float32)
+        s[f"keypoint_scores{i}"] = ((P, N), np.float32)
+        s[f"descriptors{i}"] = ((P, N, D), desc_dtype)
+        s[f"keypoint_mask{i}"] = ((P, N), np.bool_)
+        s[f"num_junctions{i}"] = ((P,), np.int32)
+        s[f"lines{i}"] = ((P, L, 2, 2), np.float32)
+        s[f"lines_junc_idx{i}"] = ((P, L, 2), np.int32)
+        s[f"line_scores{i}"] = ((P, L), np.float32)
+        s[f"line_mask{i}"] = ((P, L), np.bool_)
+        s[f"image_size{i}"] = ((P, 2), np.float32)
+        s[f"gt_matches{i}"] = ((P, N), np.int16)
+        s[f"gt_line_matches{i}"] = ((P, L), np.int16)
+    s["H_0to1"] = ((P, 3, 3), np.float32)
+    s["source"] = ((P,), np.int32)
+    s["done"] = ((P,), np.bool_)
+    return s
+
+
+def export_cache(
+    pairs,
+    path: Union[str, os.PathLike],
+    pipeline,
+    n_nodes: Optional[int] = None,
+    n_lines: Optional[int] = None,
+    half_descriptors: bool = True,
+    progress: bool = True,
+    settings: Optional[Dict[str, Any]] = None,
+    overwrite: bool = False,
+) -> Path:
+    """Extract, pad, label and store every pair of ``pairs`` in an HDF5 file (see the module docstring).
+
+    Args:
+        pairs: a :class:`~lightgluestick.train.data.HomographyPairs` (or any dataset of dicts with
+            ``image0``, ``image1`` ``[3, H, W]``, ``H_0to1`` ``[3, 3]`` and ``source``).
+        path: the ``.h5`` file. An existing file made with the same settings is completed (resumed);
+            with other settings it is an error unless ``overwrite``.
+        pipeline: an object with ``extract(image [C, H, W]) -> Wireframe``
+            (:class:`lightgluestick.pipeline.Pipeline`).
+        n_nodes, n_lines: slots per view (default ``2 * max_lines + max_keypoints`` and ``max_lines`` of
+            the pipeline).
+        half_descriptors: store descriptors in float16.
+        progress: tqdm progress bar.
+        settings: JSON-able description of how ``pairs`` and ``pipeline`` were made (stored, compared on resume).
+    """
+    import h5py
+    from tqdm import tqdm
+
+    path = Path(path)
+    if n_lines is None:
+        n_lines = int(getattr(pipeline, "max_lines"))
+    if n_nodes is None:
+        kp = getattr(getattr(pipeline, "extractor", None), "max_keypoints", None)
+        if kp is None:
+            raise ValueError("give n_nodes: the pipeline does not say its max_keypoints")
+        n_nodes = default_n_nodes(int(kp), n_lines)
+    P = len(pairs)
+    if P < 1:
+        raise ValueError("no pairs to export")
+    config = {"n_pairs": P, "n_nodes": int(n_nodes), "n_lines": int(n_lines),
+              "half_descriptors": bool(half_descriptors), **(settings or {})}
+    config_json = json.dumps(config, sort_keys=True)
+    mode = "a"
+    if path.exists():
+        try:
+            with h5py.File(path, "r") as f:
+                same = f.attrs.get("config") == config_json
+        except OSError:
+            same = False
+        if not same:
+            if not overwrite:
+                raise ValueError(f"'{path}' exists and was made with other settings (or is not a cache); "
+                                 f"remove it or pass overwrite")
+            path.unlink()
+    else:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    with h5py.File(path, mode) as f:
+        if "done" not in f:
+            f.attrs["config"] = config_json
+            f.attrs["format"] = "lightgluestick-train-cache-v1"
+        todo = [k for k in range(P)] if "done" not in f else [k for k in range(P) if not f["done"][k]]
+        bar = tqdm(todo, desc=f"export {path.name}", unit="pair", disable=not progress, dynamic_ncols=True)
+        for k in bar:
+            item = pairs[k]
+            wf0 = pipeline.extract(item["image0"])
+            wf1 = pipeline.extract(item["image1"])
+            ex = make_example(wf0, wf1, item["H_0to1"], n_nodes, n_lines)
+            if "done" not in f:  # create the datasets once the descriptor size is known
+                D = int(ex["descriptors0"].shape[-1])
+                for name, (shape, dt) in _specs(P, n_nodes, n_lines, D,
+                                                np.float16 if half_descriptors else np.float32).items():
+                    f.create_dataset(name, shape=shape, dtype=dt, chunks=(1,) + shape[1:] if len(shape) > 1 else None)
+            for name in f:
+                if name in ("source", "done"):
+                    continue
+                f[name][k] = ex[name].detach().cpu().numpy().astype(f[name].dtype)
+            f["source"][k] = int(item.get("source", -1))
+            f["done"][k] = True
+            if k % 16 == 0:
+                f.flush()
+        bar.close()
+    return path
+
+
+# ------------------------------------------------------------------------------------------------- reading
+class CachedPairs(Dataset):
+    """Training examples read from an export (:func:`export_cache`).
+
+    Items are the matcher's input keys (``keypoints{i}``, ``keypoint_scores{i}``, ``descriptors{i}`` float32,
+    ``lines{i}``, ``lines_junc_idx{i}`` int64, ``line_scores{i}``, ``keypoint_mask{i}``, ``line_mask{i}``,
+    ``image_size{i}``) plus ``H_0to1``, the GT labels ``gt_matches{i}``, ``gt_line_matches{i}`` (int64) and
+    the positives ``gt_assignment [N, N]`` / ``gt_line_assignment [L, L]`` (bool, rebuilt from the labels),
+    and ``index``. Batch them with :func:`collate`.
+
+    Args:
+        path: the ``.h5`` file.
+        indices: optional subset of rows (default all).
+        in_memory: read the whole file at construction (fast epochs for small caches).
+    """
+
+    def __init__(self, path: Union[str, os.PathLike], indices: Optional[Sequence[int]] = None, in_memory: bool = False):
+        import h5py
+
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise ValueError(f"feature cache not found: '{self.path}' (make it with 'lightgluestick train export')")
+        try:
+            with h5py.File(self.path, "r") as f:
+                if f.attrs.get("format") != "lightgluestick-train-cache-v1" or "done" not in f:
+                    raise ValueError(f"'{self.path}' is not a lightgluestick training cache")
+                self.config = json.loads(f.attrs["config"])
+                done = f["done"][:]
+                self.names = [n for n in f if n not in ("done",)]
+                self._mem = {n: f[n][:] for n in self.names} if in_memory else None
+        except OSError as exc:
+            raise ValueError(f"cannot read feature cache '{self.path}': {exc}") from None
+        if not done.all():
+            raise ValueError(f"'{self.path}' is incomplete ({int(done.sum())}/{len(done)} pairs): "
+                             f"run the export again to finish it")
+        P = len(done)
+        self.indices = list(range(P)) if indices is None else [int(i) for i in indices]
+        if any(not 0 <= i < P for i in self.indices):
+            raise ValueError(f"indices out of range [0, {P})")
+        self.n_nodes = int(self.config["n_nodes"])
+        self.n_lines = int(self.config["n_lines"])
+        self._file = None
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def _h5(self):
+        if self._file is None:  # opened lazily, once per worker process
+            import h5py
+
+            self._file = h5py.File(self.path, "r")
+        return self._file
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        state["_file"] = None
+        return state
+
+    def __getitem__(self, i: int) -> Dict[str, torch.Tensor]:
+        k = self.indices[i]
+        src = self._mem if self._mem is not None else self._h5()
+        ex: Dict[str, torch.Tensor] = {}
+        for n in self.names:
+            a = src[n][k]
+            t = torch.from_numpy(np.array(a))
+            if t.dtype in (torch.float16,):
+                t = t.float()
+            elif t.dtype in (torch.int16, torch.int32):
+                t = t.long()
+            ex[n] = t
+        ex["gt_assignment"] = _assignment_from_labels(ex["gt_matches0"], self.n_nodes)
+        ex["gt_line_assignment"] = _assignment_from_labels(ex["gt_line_matches0"], self.n_lines)
+        ex["index"] = torch.tensor(k)
+        return ex
+
+
+class OnlineExamples:
+    """Online extraction for GPU runs: turns a batch of :class:`HomographyPairs` items into a training batch
+    with a (frozen) pipeline on its device. Call ``online(batch) -> batch`` in the main process."""
+
+    def __init__(self, pipeline, n_nodes: Optional[int] = None, n_lines: Optional[int] = None):
+        self.pipeline = pipeline
+        self.n_lines = int(n_lines if n_lines is not None else pipeline.max_lines)
+        kp = getattr(getattr(pipeline, "extractor", None), "max_keypoints", None)
+        self.n_nodes = int(n_nodes if n_nodes is not None else default_n_nodes(int(kp), self.n_lines))
+
+    def __call__(self, batch: Dict[str, Any]) -> Dict[str, Any]:
+        dev = self.pipeline.device
+        items = []
+        for b in range(batch["image0"].shape[0]):
+            wf0 = self.pipeline.extract(batch["image0"][b].to(dev))
+            wf1 = self.pipeline.extract(batch["image1"][b].to(dev))
+            ex = make_example(wf0, wf1, batch["H_0to1"][b].to(dev), self.n_nodes, self.n_lines)
+            ex["index"] = batch["index"][b].to(dev)
+            items.append(ex)
+        return collate(items)
+
+
+# ------------------------------------------------------------------------------------------------- CLI
+def _export_settings(images: str, n_pairs: int, seed: int, cfg, augment: bool) -> Dict[str, Any]:
+    from .data import DEFAULT_HOMOGRAPHY
+
+    return {"images": str(images), "seed": int(seed), "patch_shape": list(cfg.patch_shape),
+            "augment": bool(augment), "homography": DEFAULT_HOMOGRAPHY, "features": cfg.features,
+            "lines": cfg.lines, "max_keypoints": cfg.max_keypoints, "max_lines": cfg.max_lines,
+            "merge_radius": cfg.merge_radius, "requested_pairs": n_pairs}
+
+
+def export_split(cfg, split: str, images: Optional[str] = None, out: Optional[str] = None,
+                 n_pairs: Optional[int] = None, seed: Optional[int] = None, pipeline=None,
+                 progress: bool = True, overwrite: bool = False, half_descriptors: bool = True) -> Path:
+    """Export the ``train`` or ``val`` cache described by a :class:`~lightgluestick.train.config.TrainConfig`
+    (``{split}_images``, ``n_{split}_pairs``, ``data_seed`` (+1 for val), ``{split}_cache``), each argument
+    overriding the config."""
+    from .data import HomographyPairs
+    from .loop import make_pipeline
+
+    if split not in ("train", "val"):
+        raise ValueError(f"split must be 'train' or 'val', got {split!r}")
+    images = images if images is not None else getattr(cfg, f"{split}_images")
+    out = out if out is not None else getattr(cfg, f"{split}_cache")
+    if images is None:
+        raise ValueError(f"no images for the {split} split: give --images or set {split}_images in the recipe")
+    if out is None:
+        raise ValueError(f"no output file for the {split} split: give --out or set {split}_cache in the recipe")
+    n_pairs = n_pairs if n_pairs is not None else getattr(cfg, f"n_{split}_pairs")
+    seed = seed if seed is not None else cfg.data_seed + (0 if split == "train" else 1)
+    pairs = HomographyPairs(images, n_pairs=n_pairs, seed=seed, patch_shape=tuple(cfg.patch_shape),
+                            augment=cfg.augment)
+    if pipeline is None:
+        dev = None if cfg.device == "auto" else cfg.device
+        pipeline = make_pipeline(cfg, dev)
+    settings = _export_settings(images, len(pairs), seed, cfg, cfg.augment)
+    return export_cache(pairs, out, pipeline, n_nodes=default_n_nodes(cfg.max_keypoints, cfg.max_lines),
+                        n_lines=cfg.max_lines, half_descriptors=half_descriptors, progress=progress,
+                        settings=settings, overwrite=overwrite)
+
+
+def main_export(argv: Optional[Sequence[str]] = None) -> int:
+    """``lightgluestick train export [--recipe cpu] [--split train|val|both] [--images SRC] [--out FILE.h5]
+    [--n-pairs N] [--seed S] [--overwrite] [key=value ...]``: returns 0, or 2 with a one-line message."""
+    import argparse
+    import sys
+    import time
+
+    from .config import load_config
+
+    prog = "lightgluestick train export"
+
+    class _P(argparse.ArgumentParser):
+        def error(self, message):
+            raise ValueError(message)
+
+    p = _P(prog=prog, description="Extract and label a fixed, seeded set of homography pairs into an HDF5 cache.")
+    p.add_argument("--recipe", default="cpu", help="recipe giving the data and front-end settings (default: cpu)")
+    p.add_argument("--split", default="both", choices=["train", "val", "both"])
+    p.add_argument("--images", default=None, help="folder or .txt list of images (default: the recipe's)")
+    p.add_argument("--out", default=None, help="output .h5 (default: the recipe's train_cache / val_cache)")
+    p.add_argument("--n-pairs", type=int, default=None)
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--overwrite", action="store_true", help="replace a cache made with other settings")
+    p.add_argument("--fp32-descriptors", action="store_true", help="store descriptors in float32 (default float16)")
+    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("overrides", nargs="*", help="config overrides key=value (e.g. max_keypoints=256)")
+    try:
+        args = p.parse_args(list(argv) if argv is not None else None)
+        cfg = load_config(args.recipe, args.overrides)
+        if cfg.num_threads:
+            torch.set_num_threads(cfg.num_threads)
+        splits = ["train", "val"] if args.split == "both" else [args.split]
+        if len(splits) > 1 and (args.images or args.out):
+            raise ValueError("--images / --out need a single --split (train or val)")
+        if args.n_pairs is not None and args.n_pairs < 1:
+            raise ValueError(f"--n-pairs must be positive, got {args.n_pairs}")
+        pipeline = None
+        for split in splits:
+            if split == "val" and not (args.images or cfg.val_images):
+                continue
+            t0 = time.perf_counter()
+            if pipeline is None:
+                from .loop import make_pipeline
+
+                pipeline = make_pipeline(cfg, None if cfg.device == "auto" else cfg.device)
+            path = export_split(cfg, split, args.images, args.out, args.n_pairs, args.seed, pipeline,
+                                progress=not args.no_progress, overwrite=args.overwrite,
+                                half_descriptors=not args.fp32_descriptors)
+            with __import__("h5py").File(path, "r") as f:
+                n = int(f["done"][:].sum())
+            dt = time.perf_counter() - t0
+            print(f"{split}: {n} pairs in '{path}' ({dt:.1f} s)")
+    except (ValueError, TypeError, FileNotFoundError, KeyError) as exc:
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        print(f"{prog}: error: {msg}", file=sys.stderr)
+        return 2
+    return 0

@@ -1,0 +1,179 @@
+"""Training configuration: one dataclass, defaults in one place, recipes in YAML.
+
+A recipe (``lightgluestick/train/recipes/{cpu,gpu}.yaml``, or any YAML file) sets a subset of the
+fields of :class:`TrainConfig`; command-line overrides ``key=value`` (YAML-parsed values) come last.
+Unknown keys are errors, never silently ignored.
+
+Learning-rate rule (reference_facts §1.2): ``lr(u) = lr * gamma ** max(0, u - start + 1)`` with
+``gamma = 10 ** (-1 / exp_div_10)`` and ``u`` the epoch (``lr_unit: epoch``, the reference) or the step.
+Left empty, ``start`` = half of the run and ``exp_div_10`` = a quarter of it, i.e. the reference's
+"40 epochs, decay from 20, /10 every 10" scaled to the recipe: the lr ends 100x lower.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any, Dict, List, Optional, Sequence, Union
+
+import yaml
+
+__all__ = ["TrainConfig", "load_config", "recipe_path", "RECIPES_DIR"]
+
+RECIPES_DIR = Path(__file__).resolve().parent / "recipes"
+
+
+@dataclass
+class TrainConfig:
+    # ---- data -------------------------------------------------------------------------------
+    #: HDF5 feature caches written by ``lightgluestick train export`` (the CPU path).
+    train_cache: Optional[str] = None
+    val_cache: Optional[str] = None
+    #: image sources (folder / .txt list) for online extraction (``online: true``, the GPU path).
+    train_images: Optional[str] = None
+    val_images: Optional[str] = None
+    online: bool = False
+    n_train_pairs: Optional[int] = None  # online: default one pair per image
+    n_val_pairs: Optional[int] = None
+    data_seed: int = 0  # pair list seed (val pairs use data_seed + 1)
+    patch_shape: List[int] = field(default_factory=lambda: [640, 480])
+    augment: bool = True
+    resample_each_epoch: bool = False
+    # front-end (online, and what the cache must have been made with)
+    features: str = "aliked"
+    lines: str = "opencv"
+    max_keypoints: int = 512  # §1.3 homography stage
+    max_lines: int = 250
+    merge_radius: float = 4.0  # wireframe endpoint merge / keypoint removal radius (§1.3: 4 in training)
+    num_workers: int = 0
+
+    # ---- model --------------------------------------------------------------------------------
+    #: a registry name (default: the converted LightGlue-ALIKED = "LightGlue on endpoints"), a
+    #: checkpoint in our format, or a training checkpoint of this loop (model weights only).
+    init: str = "lightgluestick-aliked"
+    n_layers: Optional[int] = None  # only for a fresh model (init: none), e.g. tiny tests
+    input_dim: int = 128  # descriptor size of the features (ALIKED: 128)
+    checkpointed: bool = False  # gradient checkpointing of every transformer layer
+    filter_threshold: float = 0.1  # match threshold at validation
+
+    # ---- optimisation ---------------------------------------------------------------------------
+    batch_size: int = 4  # global; divided by the number of processes under torchrun
+    epochs: int = 10
+    max_steps: Optional[int] = None  # stop early (counts optimiser steps)
+    lr: float = 1e-4
+    lr_schedule: str = "exp"  # "exp" (§1.2) or "constant"
+    lr_unit: str = "epoch"  # "epoch" or "step"
+    lr_decay_start: Optional[float] = None
+    lr_exp_div_10: Optional[float] = None
+    clip_grad: Optional[float] = None  # max gradient norm; the reference uses none
+    amp: bool = False  # mixed precision (CUDA only)
+    amp_dtype: str = "float16"  # "float16" (with GradScaler) or "bfloat16"
+    nll_balancing: float = 0.5
+
+    # ---- loop ---------------------------------------------------------------------------------
+    output_dir: str = "runs/train"
+    seed: int = 0
+    device: str = "auto"  # "auto", "cpu", "cuda", "cuda:1", ...
+    num_threads: Optional[int] = None  # torch CPU threads
+    log_every: int = 10
+    val_every: int = 200  # steps; 0 = only at the end
+    save_every: int = 200  # steps; the last checkpoint is also written at the end
+    tensorboard: bool = True  # used when the tensorboard package is installed
+    progress: bool = True  # tqdm bar
+    ddp_static_graph: bool = True
+
+    def validate(self) -> "TrainConfig":
+        def need(cond: bool, msg: str) -> None:
+            if not cond:
+                raise ValueError(msg)
+
+        pos_int = ("max_keypoints", "max_lines", "batch_size", "epochs", "log_every", "input_dim")
+        for k in pos_int:
+            v = getattr(self, k)
+            need(isinstance(v, int) and not isinstance(v, bool) and v > 0, f"{k} must be a positive integer, got {v!r}")
+        for k in ("val_every", "save_every", "num_workers", "seed", "data_seed"):
+            v = getattr(self, k)
+            need(isinstance(v, int) and not isinstance(v, bool) and v >= 0, f"{k} must be a non-negative integer, got {v!r}")
+        for k in ("max_steps", "n_train_pairs", "n_val_pairs", "n_layers", "num_threads"):
+            v = getattr(self, k)
+            need(v is None or (isinstance(v, int) and not isinstance(v, bool) and v > 0),
+                 f"{k} must be empty or a positive integer, got {v!r}")
+        need(isinstance(self.lr, (int, float)) and self.lr > 0, f"lr must be positive, got {self.lr!r}")
+        need(self.lr_schedule in ("exp", "constant"), f"lr_schedule must be 'exp' or 'constant', got {self.lr_schedule!r}")
+        need(self.lr_unit in ("epoch", "step"), f"lr_unit must be 'epoch' or 'step', got {self.lr_unit!r}")
+        need(self.lr_exp_div_10 is None or self.lr_exp_div_10 > 0, "lr_exp_div_10 must be positive")
+        need(self.clip_grad is None or self.clip_grad > 0, "clip_grad must be empty or positive")
+        need(self.amp_dtype in ("float16", "bfloat16"), f"amp_dtype must be float16 or bfloat16, got {self.amp_dtype!r}")
+        need(0.0 <= self.nll_balancing <= 1.0, "nll_balancing must be in [0, 1]")
+        need(isinstance(self.patch_shape, (list, tuple)) and len(self.patch_shape) == 2
+             and all(isinstance(v, int) and v >= 16 for v in self.patch_shape),
+             f"patch_shape must be [W, H] with integers >= 16, got {self.patch_shape!r}")
+        if self.online:
+            need(self.train_images is not None, "online training needs train_images (a folder or a .txt list)")
+        else:
+            need(self.train_cache is not None, "training from a cache needs train_cache (an .h5 from 'train export'); "
+                                               "or set online: true with train_images")
+        return self
+
+    def to_dict(self) -> Dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    # ---- learning rate ---------------------------------------------------------------------------
+    def lr_params(self, steps_per_epoch: int, total_steps: int) -> Dict[str, float]:
+        """``start`` and ``exp_div_10`` in units of ``lr_unit``, filled from the run length when empty."""
+        total_units = (total_steps / max(steps_per_epoch, 1)) if self.lr_unit == "epoch" else total_steps
+        total_units = max(1.0, float(math.ceil(total_units)))
+        half = max(1.0, float(math.floor(total_units / 2.0))) if self.lr_unit == "epoch" else total_units / 2.0
+        start = self.lr_decay_start if self.lr_decay_start is not None else half
+        div = self.lr_exp_div_10 if self.lr_exp_div_10 is not None else max((total_units - start) / 2.0, 1e-9)
+        return {"start": float(start), "exp_div_10": float(div),
+                "steps_per_unit": float(steps_per_epoch if self.lr_unit == "epoch" else 1)}
+
+
+def recipe_path(recipe: Union[str, os.PathLike]) -> Path:
+    """A shipped recipe name (``"cpu"``, ``"gpu"``) or a YAML path."""
+    p = Path(recipe)
+    if p.suffix in (".yaml", ".yml"):
+        if not p.is_file():
+            raise ValueError(f"recipe file not found: '{p}'")
+        return p
+    q = RECIPES_DIR / f"{recipe}.yaml"
+    if not q.is_file():
+        names = sorted(x.stem for x in RECIPES_DIR.glob("*.yaml"))
+        raise ValueError(f"unknown recipe {str(recipe)!r}; shipped recipes: {names} (or give a .yaml path)")
+    return q
+
+
+def _parse_overrides(overrides: Sequence[str]) -> Dict[str, Any]:
+    out = {}
+    for item in overrides:
+        if "=" not in item:
+            raise ValueError(f"override {item!r} is not key=value")
+        k, v = item.split("=", 1)
+        out[k.strip()] = yaml.safe_load(v) if v.strip() else None
+    return out
+
+
+def load_config(recipe: Union[str, os.PathLike, None] = None,
+                overrides: Union[Sequence[str], Dict[str, Any], None] = None) -> TrainConfig:
+    """Defaults, then the recipe, then the overrides (``["key=value", ...]`` or a dict); validated."""
+    values: Dict[str, Any] = {}
+    if recipe is not None:
+        path = recipe_path(recipe)
+        try:
+            loaded = yaml.safe_load(path.read_text()) or {}
+        except yaml.YAMLError as exc:
+            raise ValueError(f"recipe '{path}' is not valid YAML: {exc}") from None
+        if not isinstance(loaded, dict):
+            raise ValueError(f"recipe '{path}' must be a mapping of config keys")
+        values.update(loaded)
+    if overrides:
+        values.update(overrides if isinstance(overrides, dict) else _parse_overrides(overrides))
+    known = {f.name for f in fields(TrainConfig)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ValueError(f"unknown config keys {unknown}; known: {sorted(known)}")
+    return TrainConfig(**values).validate()

@@ -1,0 +1,186 @@
+"""Synthetic homography pairs for training (reference_facts §1.1).
+
+:class:`HomographyPairs` turns a folder (or list) of images into a torch ``Dataset`` of pairs: two
+independent random warps of one image (:func:`lightgluestick.geometry.sampling.sample_homography_pair`),
+each photometrically augmented on its own (:class:`lightgluestick.train.augment.LGAugmentation`).
+Pair ``k`` is a pure function of ``(seed, k)`` (and of the epoch when ``resample_each_epoch``): the
+same seed gives the same pairs in any order, in any worker, on any machine.
+
+Images of ``../shared/data/line_images`` are split by scene into ``train.txt`` / ``val.txt``
+(see its ``SOURCE.md``); :func:`image_list` reads such a list.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Dict, List, Optional, Sequence, Tuple, Union
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from ..geometry.sampling import sample_homography_pair
+from ..io import load_image
+from ..paths import data_root
+from .augment import Identity, LGAugmentation
+
+__all__ = ["IMAGE_SUFFIXES", "image_list", "line_images_split", "HomographyPairs", "DEFAULT_HOMOGRAPHY"]
+
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".ppm", ".pgm", ".bmp", ".tif", ".tiff", ".webp")
+
+# LightGlueStick homography config (GF configs/superpoint+lsd+lightgluestick_homography.yaml#L8-10; §1.1)
+DEFAULT_HOMOGRAPHY = {"difficulty": 0.7, "translation": 1.0, "max_angle": 45.0, "n_angles": 10,
+                      "min_convexity": 0.05}
+
+PathLike = Union[str, os.PathLike]
+
+
+def image_list(source: Union[PathLike, Sequence[PathLike]]) -> List[Path]:
+    """Image paths from a folder (its image files, sorted), a ``.txt`` list (one path per line, relative
+    to the list's folder; blank lines and ``#`` comments skipped) or a sequence of paths.
+
+    Raises ``ValueError`` when the source does not exist, a listed file is missing, or nothing is found.
+    """
+    if isinstance(source, (str, os.PathLike)):
+        p = Path(source)
+        if p.is_dir():
+            paths = sorted(q for q in p.iterdir() if q.suffix.lower() in IMAGE_SUFFIXES and q.is_file())
+            if not paths:
+                # a dataset folder with an images/ sub-folder
+                sub = p / "images"
+                if sub.is_dir():
+                    paths = sorted(q for q in sub.iterdir() if q.suffix.lower() in IMAGE_SUFFIXES)
+            where = f"folder '{p}'"
+        elif p.is_file():
+            lines = [ln.strip() for ln in p.read_text().splitlines()]
+            paths = [p.parent / ln for ln in lines if ln and not ln.startswith("#")]
+            where = f"list '{p}'"
+        else:
+            raise ValueError(f"image source not found: '{p}' (a folder, a .txt list, or a list of paths)")
+    elif isinstance(source, Sequence):
+        paths = [Path(s) for s in source]
+        where = "the given list"
+    else:
+        raise TypeError(f"images must be a folder, a .txt list or a list of paths, got {type(source).__name__}")
+    if not paths:
+        raise ValueError(f"no images in {where}")
+    missing = [str(q) for q in paths if not q.is_file()]
+    if missing:
+        raise ValueError(f"{len(missing)} image(s) of {where} not found, e.g. '{missing[0]}'")
+    return paths
+
+
+def line_images_split(split: str = "train") -> Path:
+    """The scene-disjoint split list ``line_images/{train,val}.txt`` under :func:`lightgluestick.paths.data_root`."""
+    if split not in ("train", "val"):
+        raise ValueError(f"split must be 'train' or 'val', got {split!r}")
+    return data_root() / "line_images" / f"{split}.txt"
+
+
+def _to_hwc(img: torch.Tensor) -> np.ndarray:
+    x = img
+    if x.shape[0] == 1:
+        x = x.expand(3, -1, -1)
+    return np.ascontiguousarray(x.permute(1, 2, 0).cpu().numpy(), dtype=np.float32)
+
+
+class HomographyPairs(Dataset):
+    """Pairs of random warps of one image, with their homography.
+
+    Args:
+        images: a folder, a ``.txt`` list (e.g. :func:`line_images_split`) or a list of image paths.
+        n_pairs: number of pairs (default: one per image, as the reference).
+        seed: base seed of the pair list and of every pair's warps and augmentations.
+        patch_shape: ``(W, H)`` of both views (reference: 640 x 480).
+        augment: apply the §1.1 "lg" photometric augmentation to each view independently (p = 0.75),
+            or pass an object with the :class:`LGAugmentation` call signature.
+        homography: overrides of :data:`DEFAULT_HOMOGRAPHY`.
+        resample_each_epoch: make pair ``k`` depend on the epoch set by :meth:`set_epoch` too
+            (default False: the same pairs every epoch, a fixed set like the feature cache).
+
+    Item ``k`` is a dict: ``image0``, ``image1`` ``[3, H, W]`` float32 in [0, 1]; ``H_0to1`` ``[3, 3]``
+    float32 (view-0 pixels to view-1 pixels, pixel centres at integers); ``image_size0/1`` ``[2]``
+    float32 ``(W, H)``; ``index`` (k) and ``source`` (the image's index in :attr:`paths`).
+    """
+
+    def __init__(
+        self,
+        images: Union[PathLike, Sequence[PathLike]],
+        n_pairs: Optional[int] = None,
+        seed: int = 0,
+        patch_shape: Tuple[int, int] = (640, 480),
+        augment: Union[bool, object] = True,
+        homography: Optional[Dict] = None,
+        resample_each_epoch: bool = False,
+    ):
+        self.paths = image_list(images)
+        if n_pairs is None:
+            n_pairs = len(self.paths)
+        if isinstance(n_pairs, bool) or not isinstance(n_pairs, int) or n_pairs < 1:
+            raise ValueError(f"n_pairs must be a positive integer, got {n_pairs!r}")
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+        try:
+            pw, ph = (int(v) for v in patch_shape)
+        except (TypeError, ValueError):
+            raise ValueError(f"patch_shape must be (W, H), got {patch_shape!r}") from None
+        if pw < 16 or ph < 16:
+            raise ValueError(f"patch_shape must be at least 16 x 16, got {patch_shape!r}")
+        unknown = set(homography or {}) - set(DEFAULT_HOMOGRAPHY)
+        if unknown:
+            raise ValueError(f"unknown homography options {sorted(unknown)}; known: {sorted(DEFAULT_HOMOGRAPHY)}")
+        self.n_pairs = n_pairs
+        self.seed = seed
+        self.patch_shape = (pw, ph)
+        self.homography = {**DEFAULT_HOMOGRAPHY, **(homography or {})}
+        if augment is True:
+            self.augment = LGAugmentation()
+        elif augment is False or augment is None:
+            self.augment = Identity()
+        elif callable(augment):
+            self.augment = augment
+        else:
+            raise TypeError(f"augment must be a bool or a callable, got {type(augment).__name__}")
+        self.resample_each_epoch = bool(resample_each_epoch)
+        self.epoch = 0
+        # image of each pair: shuffled passes over the images, seeded by `seed` only
+        order_rng = np.random.default_rng(np.random.SeedSequence([seed, 0x5EED]))
+        reps = -(-n_pairs // len(self.paths))
+        self.sources = np.concatenate([order_rng.permutation(len(self.paths)) for _ in range(reps)])[:n_pairs]
+
+    def __len__(self) -> int:
+        return self.n_pairs
+
+    def set_epoch(self, epoch: int) -> None:
+        """Epoch of the next items (matters only with ``resample_each_epoch``)."""
+        self.epoch = int(epoch)
+
+    def pair_rng(self, index: int) -> np.random.Generator:
+        """The generator behind pair ``index`` (warps, then the two augmentations)."""
+        key = [self.seed, int(index)] + ([self.epoch] if self.resample_each_epoch else [])
+        return np.random.default_rng(np.random.SeedSequence(key))
+
+    def __getitem__(self, index: int) -> Dict[str, torch.Tensor]:
+        if not -self.n_pairs <= index < self.n_pairs:
+            raise IndexError(f"pair {index} out of range [0, {self.n_pairs})")
+        index = index % self.n_pairs
+        src = int(self.sources[index])
+        img, _ = load_image(self.paths[src])
+        rng = self.pair_rng(index)
+        v0, v1, H = sample_homography_pair(_to_hwc(img), rng, self.patch_shape, **self.homography)
+        views = []
+        for v in (v0, v1):
+            t = torch.from_numpy(np.ascontiguousarray(v.transpose(2, 0, 1))).clamp_(0, 1)
+            views.append(self.augment(t, rng).contiguous())
+        size = torch.tensor(self.patch_shape, dtype=torch.float32)
+        return {
+            "image0": views[0],
+            "image1": views[1],
+            # float32 like the reference (GF homographies.py#L42, #L252)
+            "H_0to1": torch.from_numpy(H.astype(np.float32)),
+            "image_size0": size.clone(),
+            "image_size1": size.clone(),
+            "index": torch.tensor(index),
+            "source": torch.tensor(src),
+        }

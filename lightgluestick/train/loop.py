@@ -1,0 +1,579 @@
+"""The training loop (reference_facts §1.2, §1.4): Adam, the exponential lr rule, deep supervision.
+
+One process or many (``torchrun --nproc_per_node=G -m lightgluestick.cli train fit ...``: DDP, one GPU per
+process, the global batch divided among them, only rank 0 logs, validates and saves).
+
+Per step: zero_grad -> forward with ``return_all_layers`` -> ``mean(total)`` -> backward (GradScaler with
+float16 AMP on CUDA) -> optional gradient clipping -> a step whose gradients are not finite is skipped
+(the reference skips NaN losses) -> lr schedule. The data order of epoch ``e`` is a permutation seeded
+by ``seed + e``, so a run resumed from a checkpoint continues with exactly the batches, weights,
+optimiser moments and lr of the uninterrupted run.
+
+Outputs in ``output_dir``: ``last.pt`` / ``best.pt`` (training checkpoints: config, model, optimiser,
+scheduler, scaler, step, RNG states), ``best_weights.pth`` (the best model in the package's fp16 format,
+:func:`lightgluestick.matching.checkpoints.save_checkpoint`), ``train_log.csv``, ``val_log.csv``,
+``config.yaml`` and, when the ``tensorboard`` package is installed, TensorBoard events in ``tb/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import os
+import random
+import sys
+import time
+import warnings
+from pathlib import Path
+from typing import Any, Dict, Iterator, List, Optional, Sequence
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset, Sampler
+from torch.utils.data.distributed import DistributedSampler
+
+from .cache import CachedPairs, OnlineExamples, collate, to_device
+from .config import TrainConfig, load_config
+from .loss import matcher_loss, matcher_val_loss
+
+__all__ = ["ExpLR", "Trainer", "build_model", "make_pipeline", "TRAIN_FORMAT", "main_train"]
+
+TRAIN_FORMAT = "lightgluestick-train"
+DEFAULT_INIT = "lightgluestick-aliked"
+FALLBACK_INIT = "aliked-lightglue"
+_ALL_KEYS = ("all_log_assignment", "all_line_log_assignment", "all_confidence_logits0", "all_confidence_logits1")
+
+
+class ExpLR:
+    """``factor(step) = gamma ** max(0, u - start + 1)``, ``u = step // steps_per_unit`` (§1.2 rule).
+
+    A picklable callable for :class:`torch.optim.lr_scheduler.LambdaLR` (its state travels in the
+    scheduler's ``state_dict``).
+    """
+
+    def __init__(self, start: float, exp_div_10: float, steps_per_unit: float, enabled: bool = True):
+        self.start = float(start)
+        self.exp_div_10 = float(exp_div_10)
+        self.steps_per_unit = max(float(steps_per_unit), 1.0)
+        self.enabled = bool(enabled)
+
+    def __call__(self, step: int) -> float:
+        if not self.enabled:
+            return 1.0
+        u = math.floor(step / self.steps_per_unit)
+        return 10.0 ** (-max(0.0, u - self.start + 1) / self.exp_div_10)
+
+
+# ------------------------------------------------------------------------------------------ building
+def _is_train_checkpoint(path: str) -> bool:
+    p = Path(path)
+    if not p.is_file() or p.suffix not in (".pt", ".pth", ".tar"):
+        return False
+    try:
+        obj = torch.load(str(p), map_location="cpu", weights_only=True)
+    except Exception:
+        return False
+    return isinstance(obj, dict) and obj.get("format") == TRAIN_FORMAT
+
+
+def build_model(cfg: TrainConfig) -> torch.nn.Module:
+    """The matcher to train, initialised from ``cfg.init``.
+
+    ``init`` may be a registry name or weight file (official, LightGlue, or our format: e.g. the default
+    ``"lightgluestick-aliked"`` = LightGlue-ALIKED converted to "LightGlue on endpoints"), a training
+    checkpoint of this loop (``last.pt`` / ``best.pt``: its model weights), or ``"none"`` (random init,
+    ``n_layers`` / ``input_dim`` from the config). Early exit and pruning are off.
+    """
+    from ..matching import LightGlueStick
+    from ..matching import checkpoints
+    from ..weights import WeightsNotFoundError
+
+    opts = dict(depth_confidence=-1, width_confidence=-1, filter_threshold=cfg.filter_threshold,
+                checkpointed=cfg.checkpointed)
+    init = cfg.init
+    if init is None or str(init).lower() in ("none", "random", ""):
+        return LightGlueStick(weights=None, input_dim=cfg.input_dim, n_layers=cfg.n_layers or 9, **opts)
+    if _is_train_checkpoint(str(init)):
+        rec = torch.load(str(init), map_location="cpu", weights_only=True)
+        mconf = {k: v for k, v in dict(rec["model_config"]).items() if k not in opts}
+        model = LightGlueStick(weights=None, **mconf, **opts)
+        model.load_state_dict(rec["model"], strict=True)
+        return model
+    try:
+        record = checkpoints.read_checkpoint(init)
+    except (ValueError, OSError):
+        record = None
+    except Exception:  # e.g. a registry name that is not a file of our format
+        record = None
+    if record is not None:
+        return checkpoints.build_from_checkpoint(record, **opts)
+    kw = {"n_layers": cfg.n_layers} if cfg.n_layers else {}
+    try:
+        return LightGlueStick(weights=init, input_dim=cfg.input_dim, **kw, **opts)
+    except WeightsNotFoundError:
+        if init != DEFAULT_INIT:
+            raise
+        # the shipped default is LightGlue-ALIKED converted on load ("LightGlue on endpoints"): without the
+        # shipped file, convert the installed original the same way
+        warnings.warn(f"'{DEFAULT_INIT}' is not installed; initialising from '{FALLBACK_INIT}' converted on load")
+        return LightGlueStick(weights=FALLBACK_INIT, input_dim=cfg.input_dim, **kw, **opts)
+
+
+def make_pipeline(cfg: TrainConfig, device: Optional[str] = None):
+    """The frozen front-end (``Pipeline.extract``) with the config's feature / line settings."""
+    from ..pipeline import Pipeline
+    from ..weights import WeightsNotFoundError
+
+    kw = dict(features=cfg.features, lines=cfg.lines, max_keypoints=cfg.max_keypoints,
+              max_lines=cfg.max_lines, merge_radius=cfg.merge_radius, device=device)
+    try:
+        return Pipeline(**kw)
+    except WeightsNotFoundError:
+        # only the matcher part of the pipeline needs weights, and extract() never uses it
+        return Pipeline(weights="aliked-lightglue" if cfg.features == "aliked" else None, **kw)
+
+
+# ------------------------------------------------------------------------------------------ data order
+class _ListSampler(Sampler):
+    def __init__(self, indices: List[int]):
+        self.indices = indices
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(self.indices)
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+
+def _set_seed(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed % (2**32))
+    torch.manual_seed(seed)
+
+
+def _rng_state() -> Dict[str, Any]:
+    st = {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state()}
+    if torch.cuda.is_available():
+        st["cuda"] = torch.cuda.get_rng_state_all()
+    return st
+
+
+def _set_rng_state(st: Dict[str, Any]) -> None:
+    random.setstate(st["python"])
+    np.random.set_state(st["numpy"])
+    torch.set_rng_state(st["torch"])
+    if "cuda" in st and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(st["cuda"])
+
+
+class _Dist:
+    """torchrun environment (rank 0 of 1 without it)."""
+
+    def __init__(self):
+        self.world = int(os.environ.get("WORLD_SIZE", "1"))
+        self.rank = int(os.environ.get("RANK", "0"))
+        self.local_rank = int(os.environ.get("LOCAL_RANK", "0"))
+        self.enabled = self.world > 1
+        self.is_main = self.rank == 0
+
+    def init(self, device: torch.device) -> None:
+        if self.enabled and not torch.distributed.is_initialized():
+            backend = "nccl" if device.type == "cuda" else "gloo"
+            torch.distributed.init_process_group(backend=backend, init_method="env://")
+
+    def barrier(self) -> None:
+        if self.enabled:
+            torch.distributed.barrier()
+
+
+# ------------------------------------------------------------------------------------------ trainer
+class Trainer:
+    """Runs a :class:`TrainConfig`.
+
+    Args:
+        cfg: the validated config.
+        train_set, val_set: datasets overriding the config's caches / images (tests, notebooks).
+        model: a matcher overriding ``cfg.init``.
+        pipeline: a front-end for online extraction (default: :func:`make_pipeline`).
+    """
+
+    def __init__(self, cfg: TrainConfig, train_set: Optional[Dataset] = None, val_set: Optional[Dataset] = None,
+                 model: Optional[torch.nn.Module] = None, pipeline=None):
+        self.cfg = cfg
+        self.dist = _Dist()
+        if cfg.device == "auto":
+            dev = f"cuda:{self.dist.local_rank}" if torch.cuda.is_available() else "cpu"
+        else:
+            dev = cfg.device
+        self.device = torch.device(dev)
+        if self.device.type == "cuda":
+            torch.cuda.set_device(self.device)
+            torch.backends.cudnn.benchmark = True  # as the reference (§1.2)
+        if cfg.num_threads:
+            torch.set_num_threads(cfg.num_threads)
+        self.dist.init(self.device)
+        if cfg.batch_size % self.dist.world:
+            raise ValueError(f"batch_size {cfg.batch_size} is not divisible by the {self.dist.world} processes")
+        self.local_batch = cfg.batch_size // self.dist.world
+        _set_seed(cfg.seed)
+
+        self.online = None
+        if train_set is None:
+            train_set = self._dataset("train")
+        if val_set is None and (cfg.val_cache or cfg.val_images):
+            val_set = self._dataset("val")
+        self.train_set, self.val_set = train_set, val_set
+        if cfg.online:
+            self.online = OnlineExamples(pipeline if pipeline is not None else make_pipeline(cfg, str(self.device)))
+
+        self.model = (model if model is not None else build_model(cfg)).to(self.device)
+        self.model.train()
+        self.net = self.model
+        if self.dist.enabled:
+            kw = {"device_ids": [self.device.index]} if self.device.type == "cuda" else {}
+            self.net = torch.nn.parallel.DistributedDataParallel(self.model, static_graph=cfg.ddp_static_graph, **kw)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.lr)  # torch defaults (§1.2)
+
+        n_per_rank = len(self.train_set) // self.dist.world
+        self.steps_per_epoch = n_per_rank // self.local_batch
+        if self.steps_per_epoch < 1:
+            raise ValueError(f"{len(self.train_set)} training pairs cannot fill one batch of {cfg.batch_size}")
+        total = cfg.epochs * self.steps_per_epoch
+        self.total_steps = min(total, cfg.max_steps) if cfg.max_steps else total
+        lrp = cfg.lr_params(self.steps_per_epoch, cfg.epochs * self.steps_per_epoch)
+        self.lr_rule = ExpLR(lrp["start"], lrp["exp_div_10"], lrp["steps_per_unit"], cfg.lr_schedule == "exp")
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, self.lr_rule)
+        use_amp = bool(cfg.amp) and self.device.type == "cuda"
+        self.amp_dtype = torch.float16 if cfg.amp_dtype == "float16" else torch.bfloat16
+        self.use_amp = use_amp
+        self.scaler = torch.amp.GradScaler("cuda", enabled=use_amp and self.amp_dtype == torch.float16)
+        self.step = 0
+        self.best = {"line_ap": -math.inf, "step": -1}
+        self.out = Path(cfg.output_dir)
+        self._writer = None
+        self._csv_ready = set()
+
+    # ---- data ----------------------------------------------------------------------------------
+    def _dataset(self, split: str) -> Dataset:
+        cfg = self.cfg
+        if cfg.online:
+            from .data import HomographyPairs
+
+            src = cfg.train_images if split == "train" else cfg.val_images
+            n = cfg.n_train_pairs if split == "train" else cfg.n_val_pairs
+            if src is None:
+                raise ValueError(f"online {split} data needs {split}_images")
+            return HomographyPairs(src, n_pairs=n, seed=cfg.data_seed + (0 if split == "train" else 1),
+                                   patch_shape=tuple(cfg.patch_shape), augment=cfg.augment,
+                                   resample_each_epoch=cfg.resample_each_epoch and split == "train")
+        path = cfg.train_cache if split == "train" else cfg.val_cache
+        if path is None:
+            raise ValueError(f"no {split} cache configured")
+        return CachedPairs(path)
+
+    def epoch_indices(self, epoch: int) -> List[int]:
+        """This rank's sample order of ``epoch`` (whole batches only)."""
+        sampler = DistributedSampler(self.train_set, num_replicas=self.dist.world, rank=self.dist.rank,
+                                     shuffle=True, seed=self.cfg.seed, drop_last=True)
+        sampler.set_epoch(epoch)
+        idx = list(iter(sampler))
+        return idx[: self.steps_per_epoch * self.local_batch]
+
+    def _loader(self, indices: List[int], dataset: Dataset, batch_size: int) -> DataLoader:
+        return DataLoader(dataset, batch_size=batch_size, sampler=_ListSampler(indices),
+                          num_workers=self.cfg.num_workers, drop_last=False, collate_fn=collate,
+                          pin_memory=self.device.type == "cuda")
+
+    def batches(self) -> Iterator[Dict[str, Any]]:
+        """Batches from the current step on, epoch after epoch (resumes mid-epoch exactly)."""
+        while self.step < self.total_steps:
+            epoch, offset = divmod(self.step, self.steps_per_epoch)
+            if hasattr(self.train_set, "set_epoch"):
+                self.train_set.set_epoch(epoch)
+            idx = self.epoch_indices(epoch)[offset * self.local_batch:]
+            for batch in self._loader(idx, self.train_set, self.local_batch):
+                yield batch
+                if self.step >= self.total_steps:
+                    return
+
+    def _prepare(self, batch: Dict[str, Any]) -> Dict[str, Any]:
+        batch = to_device(batch, self.device, non_blocking=True)
+        if self.online is not None and "keypoints0" not in batch:
+            batch = self.online(batch)
+        return batch
+
+    # ---- one step ------------------------------------------------------------------------------
+    def train_step(self, batch: Dict[str, Any]) -> Dict[str, float]:
+        """One optimiser step on ``batch``; returns the batch-mean losses (before the step) and lr."""
+        cfg = self.cfg
+        self.model.train()
+        batch = self._prepare(batch)
+        lr = self.optimizer.param_groups[0]["lr"]
+        self.optimizer.zero_grad(set_to_none=True)
+        with torch.autocast(device_type=self.device.type, dtype=self.amp_dtype, enabled=self.use_amp):
+            pred = self.net(batch, return_all_layers=True)
+        pred = {k: ([t.float() for t in v] if k in _ALL_KEYS else v) for k, v in pred.items()}
+        losses = matcher_loss(pred, batch, balance=cfg.nll_balancing)
+        loss = losses["total"].mean()
+        if self.scaler.is_enabled():
+            self.scaler.scale(loss).backward()
+            self.scaler.unscale_(self.optimizer)
+        else:
+            loss.backward()
+        max_norm = cfg.clip_grad if cfg.clip_grad else float("inf")
+        gnorm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), max_norm)
+        finite = bool(torch.isfinite(gnorm))  # grads are all-reduced: every rank agrees
+        if self.scaler.is_enabled():
+            self.scaler.step(self.optimizer)  # skips non-finite steps itself
+            self.scaler.update()
+        elif finite:
+            self.optimizer.step()
+        else:
+            self.optimizer.zero_grad(set_to_none=True)
+        self.scheduler.step()
+        self.step += 1
+        out = {k: float(v.detach().mean()) for k, v in losses.items()}
+        out.update({"lr": lr, "grad_norm": float(gnorm), "skipped": float(not finite)})
+        return out
+
+    @torch.no_grad()
+    def batch_loss(self, batch: Dict[str, Any]) -> float:
+        """Training loss (all layers + confidence) of ``batch`` in training mode, without a step."""
+        self.model.train()
+        batch = self._prepare(batch)
+        pred = self.model(batch, return_all_layers=True)
+        return float(matcher_loss(pred, batch, balance=self.cfg.nll_balancing)["total"].mean())
+
+    # ---- validation ------------------------------------------------------------------------------
+    @torch.no_grad()
+    def validate(self, dataset: Optional[Dataset] = None, max_batches: Optional[int] = None) -> Dict[str, float]:
+        """Point and line AP / precision / recall (§3.2, pooled over pairs) and the validation loss
+        (final layer, no confidence term) on the validation set, in eval mode."""
+        from ..eval.metrics import APAccumulator
+
+        ds = self.val_set if dataset is None else dataset
+        if ds is None:
+            return {}
+        was_training = self.model.training
+        self.model.eval()
+        pt, ln = APAccumulator(), APAccumulator()
+        losses: List[torch.Tensor] = []
+        loader = self._loader(list(range(len(ds))), ds, self.local_batch)
+        for bi, batch in enumerate(loader):
+            if max_batches is not None and bi >= max_batches:
+                break
+            batch = self._prepare(batch)
+            with torch.autocast(device_type=self.device.type, dtype=self.amp_dtype, enabled=self.use_amp):
+                pred = self.model(batch)
+            losses.append(matcher_val_loss({k: (v.float() if isinstance(v, torch.Tensor) else v)
+                                            for k, v in pred.items()}, batch, self.cfg.nll_balancing).cpu())
+            # padded slots carry GT -2 and are dropped by the accumulator
+            pt.add(pred["matches0"].cpu(), pred["matching_scores0"].float().cpu(), batch["gt_matches0"].cpu())
+            ln.add(pred["line_matches0"].cpu(), pred["line_matching_scores0"].float().cpu(),
+                   batch["gt_line_matches0"].cpu())
+        self.model.train(was_training)
+        p, l = pt.compute(), ln.compute()  # percent
+        return {"val_loss": float(torch.cat(losses).mean()) if losses else float("nan"),
+                "point_ap": float(p["ap"]), "point_precision": float(p["precision"]),
+                "point_recall": float(p["recall"]), "line_ap": float(l["ap"]),
+                "line_precision": float(l["precision"]), "line_recall": float(l["recall"])}
+
+    # ---- checkpoints -----------------------------------------------------------------------------
+    def state_dict(self) -> Dict[str, Any]:
+        return {
+            "format": TRAIN_FORMAT, "version": 1,
+            "config": self.cfg.to_dict(),
+            "model_config": self.model.conf.to_dict(),
+            "model": self.model.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "scaler": self.scaler.state_dict(),
+            "step": self.step,
+            "best": dict(self.best),
+            "rng": _rng_state(),
+        }
+
+    def save(self, path: os.PathLike) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp")
+        torch.save(self.state_dict(), str(tmp))
+        os.replace(tmp, path)
+        return path
+
+    def load(self, path: os.PathLike) -> None:
+        """Restore a training checkpoint (model, optimiser, scheduler, scaler, step, best, RNG)."""
+        path = Path(path)
+        if not path.is_file():
+            raise ValueError(f"checkpoint not found: '{path}'")
+        st = torch.load(str(path), map_location="cpu", weights_only=False)
+        if not isinstance(st, dict) or st.get("format") != TRAIN_FORMAT:
+            raise ValueError(f"'{path}' is not a training checkpoint of this loop")
+        self.model.load_state_dict(st["model"], strict=True)
+        self.optimizer.load_state_dict(st["optimizer"])
+        self.scheduler.load_state_dict(st["scheduler"])
+        self.scheduler.lr_lambdas = [self.lr_rule]  # the rule of this run's config (same by default)
+        self.scaler.load_state_dict(st["scaler"])
+        self.step = int(st["step"])
+        self.best = dict(st["best"])
+        _set_rng_state(st["rng"])
+
+    def save_weights(self, path: os.PathLike, meta: Optional[Dict[str, Any]] = None) -> Path:
+        """The model alone, in the package's checkpoint format (fp16), for shipping / ``Pipeline(weights=...)``."""
+        from ..matching.checkpoints import save_checkpoint
+
+        return save_checkpoint(self.model, path, meta=meta, half=True)
+
+    # ---- logging ---------------------------------------------------------------------------------
+    def _log_csv(self, name: str, row: Dict[str, Any]) -> None:
+        path = self.out / name
+        new = name not in self._csv_ready and not path.exists()
+        with open(path, "a", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=list(row))
+            if new:
+                w.writeheader()
+            w.writerow(row)
+        self._csv_ready.add(name)
+
+    def _tb(self):
+        if self._writer is None and self.cfg.tensorboard:
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+            except Exception:  # tensorboard not installed: CSV only
+                self._writer = False
+            else:
+                self._writer = SummaryWriter(str(self.out / "tb"))
+        return self._writer or None
+
+    def _log(self, prefix: str, values: Dict[str, float]) -> None:
+        w = self._tb()
+        if w is not None:
+            for k, v in values.items():
+                if isinstance(v, (int, float)) and math.isfinite(v):
+                    w.add_scalar(f"{prefix}/{k}", v, self.step)
+
+    # ---- the run ---------------------------------------------------------------------------------
+    def fit(self) -> Dict[str, Any]:
+        """Train to ``total_steps`` (validating and saving on the way); returns the last metrics."""
+        cfg = self.cfg
+        main = self.dist.is_main
+        if main:
+            import yaml
+
+            self.out.mkdir(parents=True, exist_ok=True)
+            (self.out / "config.yaml").write_text(yaml.safe_dump(cfg.to_dict(), sort_keys=False))
+        bar = None
+        if main and cfg.progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=self.total_steps, initial=self.step, desc="train", unit="step", dynamic_ncols=True)
+        last_val: Dict[str, float] = {}
+        t_last = time.perf_counter()
+        acc: Dict[str, List[float]] = {}
+        for batch in self.batches():
+            t0 = time.perf_counter()
+            info = self.train_step(batch)
+            info["sec_per_step"] = time.perf_counter() - t0
+            for k, v in info.items():
+                acc.setdefault(k, []).append(v)
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(loss=f"{info['total']:.3f}", lr=f"{info['lr']:.2e}")
+            if main and (self.step % cfg.log_every == 0 or self.step == self.total_steps):
+                row = {"step": self.step, "epoch": (self.step - 1) // self.steps_per_epoch}
+                row.update({k: float(np.mean(v)) for k, v in acc.items()})
+                row["skipped"] = float(np.sum(acc.get("skipped", [0.0])))
+                row["wall_s"] = time.perf_counter() - t_last
+                self._log_csv("train_log.csv", row)
+                self._log("train", row)
+                acc, t_last = {}, time.perf_counter()
+            do_val = self.val_set is not None and (
+                (cfg.val_every and self.step % cfg.val_every == 0) or self.step == self.total_steps)
+            if do_val:
+                if main:
+                    last_val = self.validate()
+                    self._log_csv("val_log.csv", {"step": self.step, **last_val})
+                    self._log("val", last_val)
+                    if bar is not None:
+                        bar.write(f"step {self.step}: " + ", ".join(f"{k} {v:.4f}" for k, v in last_val.items()))
+                    if last_val["line_ap"] > self.best["line_ap"]:
+                        self.best = {"line_ap": last_val["line_ap"], "step": self.step, **last_val}
+                        self.save(self.out / "best.pt")
+                        self.save_weights(self.out / "best_weights.pth",
+                                          meta={"step": self.step, "val": last_val, "recipe": cfg.to_dict()})
+                self.dist.barrier()
+            if main and ((cfg.save_every and self.step % cfg.save_every == 0) or self.step == self.total_steps):
+                self.save(self.out / "last.pt")
+        if bar is not None:
+            bar.close()
+        if self._writer:
+            self._writer.close()
+        return {"step": self.step, "val": last_val, "best": self.best}
+
+
+# ------------------------------------------------------------------------------------------ CLI
+class _ArgError(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit code 2 through main_train
+        raise _ArgError(message)
+
+
+def _fail(prog: str, exc: BaseException) -> int:
+    msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    print(f"{prog}: error: {msg}", file=sys.stderr)
+    return 2
+
+
+def main_train(argv: Optional[Sequence[str]] = None) -> int:
+    """``lightgluestick train fit [--recipe cpu|gpu|FILE] [--resume PATH|auto] [key=value ...]``."""
+    prog = "lightgluestick train fit"
+    p = _Parser(prog=prog, description="Train LightGlueStick on homography pairs (cached or online features).")
+    p.add_argument("--recipe", default=None, help="shipped recipe name (cpu, gpu) or a YAML file (default: cpu, "
+                                                  "or the resumed run's config)")
+    p.add_argument("--resume", default=None, help="training checkpoint to continue, or 'auto' (OUTPUT_DIR/last.pt)")
+    p.add_argument("--output-dir", default=None, help="overrides output_dir")
+    p.add_argument("overrides", nargs="*", help="config overrides key=value (YAML values)")
+    try:
+        args = p.parse_args(list(argv) if argv is not None else None)
+        overrides = list(args.overrides)
+        if args.output_dir:
+            overrides.append(f"output_dir={args.output_dir}")
+        resume = args.resume
+        if resume is not None:
+            if resume == "auto":
+                base = load_config(args.recipe or "cpu", overrides)
+                resume = str(Path(base.output_dir) / "last.pt")
+            if not Path(resume).is_file():
+                raise ValueError(f"checkpoint to resume not found: '{resume}'")
+            stored = torch.load(resume, map_location="cpu", weights_only=False)
+            if not isinstance(stored, dict) or stored.get("format") != TRAIN_FORMAT:
+                raise ValueError(f"'{resume}' is not a training checkpoint of this loop")
+            if args.recipe:
+                cfg = load_config(args.recipe, overrides)
+            else:
+                values = dict(stored["config"])
+                from .config import _parse_overrides
+
+                values.update(_parse_overrides(overrides))
+                cfg = load_config(None, values)
+        else:
+            cfg = load_config(args.recipe or "cpu", overrides)
+        trainer = Trainer(cfg)
+        if resume is not None:
+            trainer.load(resume)
+    except _ArgError as exc:
+        return _fail(prog, exc)
+    except (ValueError, TypeError, FileNotFoundError, KeyError) as exc:
+        return _fail(prog, exc)
+    result = trainer.fit()
+    if trainer.dist.is_main:
+        best = result["best"]
+        print(f"done: {result['step']} steps; best line AP {best.get('line_ap', float('nan')):.4f} "
+              f"at step {best.get('step')}; outputs in {cfg.output_dir}")
+    if trainer.dist.enabled and torch.distributed.is_initialized():
+        torch.distributed.destroy_process_group()
+    return 0
