@@ -106,7 +106,8 @@ def to_gray_float(image: ImageLike) -> Tuple[torch.Tensor, ImageSize, torch.devi
         if t.ndim == 2:
             t = t[None]
         if t.ndim != 3 or t.shape[0] not in (1, 3):
-            raise ValueError(f"image tensor must be [H, W] or [C, H, W] with C in (1, 3); got shape {tuple(image.shape)}")
+            raise ValueError("image tensor must be [H, W] or [C, H, W] with C in (1, 3); "
+                             f"got shape {tuple(image.shape)}")
         t = t.to("cpu", torch.float32)
     elif isinstance(image, np.ndarray):
         a = image

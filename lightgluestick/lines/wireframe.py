@@ -220,7 +220,8 @@ def assemble_wireframe(
     if not isinstance(junction_descriptors, torch.Tensor):
         raise TypeError(f"junction_descriptors must be a tensor, got {type(junction_descriptors).__name__}")
     if tuple(junction_descriptors.shape) != (n_junc, dim):
-        raise ValueError(f"junction_descriptors must be [J, D] = [{n_junc}, {dim}], got {tuple(junction_descriptors.shape)}")
+        raise ValueError(f"junction_descriptors must be [J, D] = [{n_junc}, {dim}], "
+                         f"got {tuple(junction_descriptors.shape)}")
     device = kp.device
     for name, t in (("lines", lines.segments), ("junctions", junctions.junctions),
                     ("junction_descriptors", junction_descriptors)):
@@ -274,7 +275,8 @@ def build_wireframe(
     ``[J, D]`` tensor with the features' ``D``.
     """
     if not callable(describe):
-        raise TypeError(f"describe must be callable (junctions [J, 2] -> descriptors [J, D]), got {type(describe).__name__}")
+        raise TypeError("describe must be callable (junctions [J, 2] -> descriptors [J, D]), "
+                        f"got {type(describe).__name__}")
     _check_features(features)
     junctions = merge_endpoints(lines, radius)
     if len(junctions) == 0:

@@ -42,6 +42,10 @@ def test_step_edge_position(method, k, scale):
     img = step_image(k)
     x = vertical_edge_x(detect_lines(img, method, min_length=30, scale=scale), k)
     assert abs(x - (k - 0.5)) < 0.12
+    # transposed image: horizontal edge at y = k - 0.5 (the conversion holds on both axes)
+    t = detect_lines(np.ascontiguousarray(img.T), method, min_length=30, scale=scale)
+    t.segments = t.segments.flip(-1)  # back to the un-transposed axes
+    assert abs(vertical_edge_x(t, k) - (k - 0.5)) < 0.12
     # the official frame is the package frame + 0.5 / scale
     x_off = vertical_edge_x(detect_lines(img, method, min_length=30, scale=scale, official_coordinates=True), k + 1)
     assert abs(x_off - x - 0.5 / scale) < 1e-4
