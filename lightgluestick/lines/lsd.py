@@ -11,7 +11,7 @@ the top-left pixel = (0, 0)), ranked by the official rule (reference_facts §5.1
 keep segments with length >= ``min_length``, score = precision x sqrt(length), the ``max_lines``
 best first.
 
-Coordinate conversions (measured, see ``tests/lines/test_lsd.py::test_step_edge_position``)
+Coordinate conversions (measured, see ``tests/lines/test_lines_lsd.py::test_step_edge_position``)
 ------------------------------------------------------------------------------------------
 With ``scale`` the LSD sub-sampling factor (0.8 by default) and a step edge whose true position
 in the package convention is ``x0``:
