@@ -223,3 +223,12 @@ def test_lines_from_segments():
 def test_pytlsd_option_validation():
     with pytest.raises(TypeError, match="unknown pytlsd"):
         LineDetector("pytlsd", refine="adv")
+
+
+def test_pytlsd_missing_gives_install_hint(monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "pytlsd", None)  # makes `import pytlsd` raise ImportError
+    with pytest.raises(ImportError, match=r"lightgluestick\[pytlsd\]"):
+        LineDetector("pytlsd")
+    assert len(detect_lines(step_image(60), "opencv")) > 0  # the default path does not need it
