@@ -1,0 +1,478 @@
+"""Homography primitives (layer 1: numpy / torch only).
+
+Conventions: ``H`` maps image 0 to image 1, ``x1 ~ H @ [x0, y0, 1]``; coordinates are ``(x, y)`` pixels
+with the centre of the top-left pixel at (0, 0) (see :mod:`lightgluestick.types`). Segments are
+``[..., 2, 2]`` arrays, ``seg[..., e, :]`` = (x, y) of endpoint ``e``.
+
+Public functions accept numpy arrays or torch tensors; the result follows the type (and, for torch,
+the dtype and device) of the inputs unless stated otherwise.
+
+The linear solver treats points and lines uniformly: every correspondence yields two *incidence
+constraints* ``l^T H x0 = 0`` with ``x0`` a homogeneous point of image 0 and ``l`` a line of image 1
+normalised to ``a^2 + b^2 = 1``:
+
+* a point match ``x0 <-> (u, v)``: ``x0`` twice, with the lines ``x = u`` ``(1, 0, -u)`` and ``y = v``
+  ``(0, 1, -v)`` (this is exactly the classic 2-row point DLT);
+* a line match ``seg0 <-> seg1``: the two endpoints of ``seg0``, each with the line through ``seg1``.
+
+Each constraint is the row ``kron(l, x0)`` of a ``[2K, 9]`` system ``A h = 0`` for ``h`` = row-major
+``H``. Four correspondences give an 8 x 9 system whose null vector is ``H`` for 4 points, 3 points + 1
+line, 1 point + 3 lines and 4 lines. **2 points + 2 lines are not minimal**: consistent data give only 7
+independent rows (a 2-D null space), see :mod:`.ransac`; with 5 or more correspondences any mix works.
+"""
+
+from __future__ import annotations
+
+from typing import Optional, Sequence, Tuple, Union
+
+import numpy as np
+import torch
+
+Array = Union[np.ndarray, torch.Tensor]
+
+__all__ = [
+    "warp_points",
+    "warp_lines",
+    "hartley_normalization",
+    "normalize_points",
+    "line_through_segments",
+    "incidence_rows",
+    "solve_homography_dlt",
+    "solve_minimal_batched",
+    "homography_is_degenerate",
+    "point_transfer_error",
+    "line_transfer_error",
+    "sym_transfer_error",
+    "corner_error",
+]
+
+
+# --------------------------------------------------------------------------------------------- helpers
+def _is_torch(x) -> bool:
+    return isinstance(x, torch.Tensor)
+
+
+def _as_float64(x, name: str) -> np.ndarray:
+    """numpy float64 copy-free view of ``x`` (numpy / torch / nested lists)."""
+    if _is_torch(x):
+        x = x.detach().cpu().numpy()
+    try:
+        arr = np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"{name} must be a numeric array or tensor, got {type(x).__name__}") from exc
+    return arr
+
+
+def _check_h(H, name: str = "H") -> None:
+    if not (_is_torch(H) or isinstance(H, np.ndarray)):
+        raise TypeError(f"{name} must be a numpy array or torch tensor, got {type(H).__name__}")
+    if H.ndim < 2 or tuple(H.shape[-2:]) != (3, 3):
+        raise ValueError(f"{name} must have shape [..., 3, 3], got {tuple(H.shape)}")
+
+
+def _check_last(x, size: int, name: str) -> None:
+    if not (_is_torch(x) or isinstance(x, np.ndarray)):
+        raise TypeError(f"{name} must be a numpy array or torch tensor, got {type(x).__name__}")
+    if x.ndim < 1 or x.shape[-1] != size:
+        raise ValueError(f"{name} must have shape [..., {size}], got {tuple(x.shape)}")
+
+
+# ------------------------------------------------------------------------------------------ warping
+def warp_points(H: Array, points: Array) -> Array:
+    """Map points with a homography.
+
+    Args:
+        H: ``[3, 3]``, or ``[*B, 3, 3]`` batched (then ``points`` is ``[*B, N, 2]``, broadcasting).
+        points: ``[..., 2]`` (x, y) pixels in the source image.
+
+    Returns:
+        ``[..., 2]`` mapped points, same type as ``points`` (torch: dtype promoted with ``H``).
+        Points mapped to the line at infinity come out as ``inf``/``nan`` (no silent clamping).
+    """
+    _check_h(H)
+    _check_last(points, 2, "points")
+    if _is_torch(points) != _is_torch(H):
+        raise TypeError("H and points must both be numpy arrays or both be torch tensors")
+    if _is_torch(points):
+        dtype = torch.promote_types(points.dtype, H.dtype)
+        if not dtype.is_floating_point:
+            dtype = torch.get_default_dtype()
+        Ht = H.to(device=points.device, dtype=dtype)
+        p = points.to(dtype)
+        lin = Ht[..., :, :2].transpose(-1, -2)  # [*B, 2, 3]
+        off = Ht[..., :, 2]
+        if Ht.ndim > 2:
+            off = off.unsqueeze(-2)
+        q = p @ lin + off
+        return q[..., :2] / q[..., 2:3]
+    dtype = np.result_type(points.dtype, H.dtype, np.float32)
+    Hn = H.astype(dtype, copy=False)
+    lin = np.swapaxes(Hn[..., :, :2], -1, -2)
+    off = Hn[..., :, 2]
+    if Hn.ndim > 2:
+        off = off[..., None, :]
+    q = points.astype(dtype, copy=False) @ lin + off
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return q[..., :2] / q[..., 2:3]
+
+
+def warp_lines(H: Array, segments: Array) -> Array:
+    """Map line segments by mapping their endpoints.
+
+    Args:
+        H: ``[3, 3]`` (or ``[*B, 3, 3]`` with ``segments`` ``[*B, L, 2, 2]``).
+        segments: ``[..., 2, 2]`` endpoints (x, y) in the source image.
+
+    Returns:
+        ``[..., 2, 2]`` mapped endpoints.
+    """
+    _check_h(H)
+    _check_last(segments, 2, "segments")
+    if segments.ndim < 2 or segments.shape[-2] != 2:
+        raise ValueError(f"segments must have shape [..., 2, 2], got {tuple(segments.shape)}")
+    shape = tuple(segments.shape)
+    if H.ndim == 2:
+        return warp_points(H, segments)
+    # batched: flatten (L, 2) so warp_points sees [*B, 2L, 2]
+    flat = segments.reshape(*shape[:-3], -1, 2)
+    return warp_points(H, flat).reshape(shape)
+
+
+# ------------------------------------------------------------------------------------ normalisation
+def hartley_normalization(points: np.ndarray) -> np.ndarray:
+    """Hartley's isotropic normalisation of a point set.
+
+    Args:
+        points: ``[N, 2]`` numpy array.
+
+    Returns:
+        ``T`` ``[3, 3]`` float64 similarity (``x_n = s (x - c)``) that moves the centroid to the origin and
+        makes the mean distance to it ``sqrt(2)``. A set with zero spread (or no points) gets ``s = 1``.
+    """
+    pts = _as_float64(points, "points")
+    if pts.ndim != 2 or pts.shape[1] != 2:
+        raise ValueError(f"points must have shape [N, 2], got {pts.shape}")
+    T = np.eye(3)
+    if pts.shape[0] == 0:
+        return T
+    c = pts.mean(0)
+    d = np.sqrt(((pts - c) ** 2).sum(1)).mean()
+    s = np.sqrt(2.0) / d if d > 1e-12 and np.isfinite(d) else 1.0
+    T[0, 0] = T[1, 1] = s
+    T[:2, 2] = -s * c
+    return T
+
+
+def normalize_points(points: Array) -> Tuple[Array, Array]:
+    """Apply Hartley normalisation.
+
+    Args:
+        points: ``[N, 2]``.
+
+    Returns:
+        ``(points_n [N, 2], T [3, 3])`` with ``points_n = T * points`` (same type as ``points``).
+    """
+    _check_last(points, 2, "points")
+    T = hartley_normalization(_as_float64(points, "points"))
+    if _is_torch(points):
+        Tt = torch.as_tensor(T, dtype=points.dtype if points.dtype.is_floating_point else None,
+                             device=points.device)
+        return warp_points(Tt, points), Tt
+    out = points.astype(np.float64) * T[0, 0] + T[:2, 2]
+    return out, T
+
+
+def line_through_segments(segments: np.ndarray) -> np.ndarray:
+    """Homogeneous line through each segment, normalised to ``a^2 + b^2 = 1``.
+
+    Args:
+        segments: ``[..., 2, 2]`` numpy endpoints.
+
+    Returns:
+        ``[..., 3]`` float64 ``(a, b, c)`` with ``a x + b y + c = 0``; rows of zero-length segments are
+        ``nan`` (the line is undefined).
+    """
+    seg = _as_float64(segments, "segments")
+    p = seg[..., 0, :]
+    q = seg[..., 1, :]
+    a = p[..., 1] - q[..., 1]
+    b = q[..., 0] - p[..., 0]
+    c = p[..., 0] * q[..., 1] - p[..., 1] * q[..., 0]
+    n = np.sqrt(a * a + b * b)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = np.stack([a, b, c], -1) / n[..., None]
+    out[n <= 1e-12] = np.nan
+    return out
+
+
+def incidence_rows(points0: Optional[np.ndarray], points1: Optional[np.ndarray],
+                   lines0: Optional[np.ndarray] = None, lines1: Optional[np.ndarray] = None) -> np.ndarray:
+    """The two DLT rows of every correspondence (see the module docstring).
+
+    Args:
+        points0, points1: ``[N, 2]`` numpy (or ``None``).
+        lines0, lines1: ``[M, 2, 2]`` numpy segments (or ``None``).
+
+    Returns:
+        ``[N + M, 2, 9]`` float64: points first, then lines. Rows of zero-length segments of image 1 are
+        ``nan``.
+    """
+    blocks = []
+    if points0 is not None and len(points0):
+        p0 = _as_float64(points0, "points0")
+        p1 = _as_float64(points1, "points1")
+        n = p0.shape[0]
+        x0 = np.concatenate([p0, np.ones((n, 1))], 1)  # [N, 3]
+        l = np.zeros((n, 2, 3))
+        l[:, 0, 0] = 1.0
+        l[:, 0, 2] = -p1[:, 0]
+        l[:, 1, 1] = 1.0
+        l[:, 1, 2] = -p1[:, 1]
+        blocks.append((l[:, :, :, None] * x0[:, None, None, :]).reshape(n, 2, 9))
+    if lines0 is not None and len(lines0):
+        s0 = _as_float64(lines0, "lines0")
+        m = s0.shape[0]
+        e0 = np.concatenate([s0, np.ones((m, 2, 1))], 2)  # [M, 2, 3]
+        l1 = line_through_segments(lines1)  # [M, 3]
+        blocks.append((l1[:, None, :, None] * e0[:, :, None, :]).reshape(m, 2, 9))
+    if not blocks:
+        return np.zeros((0, 2, 9))
+    return np.concatenate(blocks, 0)
+
+
+# ------------------------------------------------------------------------------------------ solvers
+def _denormalize(Hn: np.ndarray, T0: np.ndarray, T1: np.ndarray) -> np.ndarray:
+    """``H = T1^-1 Hn T0`` for a batch ``[..., 3, 3]``; T1 is a similarity so its inverse is closed-form."""
+    s = T1[0, 0]
+    T1inv = np.array([[1.0 / s, 0.0, -T1[0, 2] / s], [0.0, 1.0 / s, -T1[1, 2] / s], [0.0, 0.0, 1.0]])
+    return T1inv @ Hn @ T0
+
+
+def normalize_h(H: np.ndarray) -> np.ndarray:
+    """Scale ``[..., 3, 3]`` homographies so that ``H[2, 2] = 1`` (by the Frobenius norm with a positive
+    ``H[2, 2]`` sign where ``|H[2, 2]|`` is tiny relative to the norm)."""
+    H = np.asarray(H, dtype=np.float64)
+    h22 = H[..., 2, 2]
+    nrm = np.sqrt((H * H).sum((-1, -2)))
+    small = np.abs(h22) <= 1e-12 * nrm
+    with np.errstate(divide="ignore", invalid="ignore"):
+        denom = np.where(small, np.where(h22 < 0, -nrm, nrm), h22)
+        return H / denom[..., None, None]
+
+
+def solve_minimal_batched(A: np.ndarray, rank_tol: float = 1e-9) -> Tuple[np.ndarray, np.ndarray]:
+    """Null vectors of a batch of DLT systems.
+
+    Args:
+        A: ``[S, R, 9]`` with ``R >= 8`` (``R = 8`` for minimal samples), normalised coordinates.
+        rank_tol: a system is rank-deficient (degenerate sample) when its 8th singular value is below
+            ``rank_tol`` times its largest.
+
+    Returns:
+        ``(H [S, 3, 3], ok [S] bool)``: ``H`` is the right singular vector of the smallest singular value
+        (unit Frobenius norm), ``ok`` is False for non-finite or rank-deficient systems.
+    """
+    A = np.asarray(A, dtype=np.float64)
+    if A.ndim != 3 or A.shape[2] != 9 or A.shape[1] < 8:
+        raise ValueError(f"A must have shape [S, R >= 8, 9], got {A.shape}")
+    S = A.shape[0]
+    finite = np.isfinite(A).all((1, 2))
+    A = np.where(finite[:, None, None], A, 0.0)
+    if S == 0:
+        return np.zeros((0, 3, 3)), np.zeros(0, bool)
+    # thin SVD for tall systems (Vt is 9 x 9 already); the 8 x 9 minimal case needs the full Vt
+    _, sv, vt = np.linalg.svd(A, full_matrices=A.shape[1] < 9)
+    h = vt[:, -1, :]
+    ok = finite & (sv[:, 7] > rank_tol * sv[:, 0]) & np.isfinite(h).all(1)
+    return h.reshape(S, 3, 3), ok
+
+
+def homography_is_degenerate(H: np.ndarray, cond_tol: float = 1e-7) -> np.ndarray:
+    """True for non-finite or near-singular homographies.
+
+    Args:
+        H: ``[..., 3, 3]`` numpy (best in Hartley-normalised coordinates, where a valid H is well-conditioned).
+        cond_tol: degenerate when ``sigma_min / sigma_max < cond_tol``.
+
+    Returns:
+        ``[...]`` bool.
+    """
+    H = np.asarray(H, dtype=np.float64)
+    finite = np.isfinite(H).all((-1, -2))
+    Hs = np.where(finite[..., None, None], H, 0.0)
+    sv = np.linalg.svd(Hs, compute_uv=False)
+    return ~finite | (sv[..., 2] <= cond_tol * sv[..., 0])
+
+
+def solve_homography_dlt(points0: Optional[Array] = None, points1: Optional[Array] = None,
+                         lines0: Optional[Array] = None, lines1: Optional[Array] = None,
+                         weights: Optional[Array] = None, normalize: bool = True) -> Optional[Array]:
+    """Linear (DLT) homography from any mix of >= 4 point and line correspondences.
+
+    Minimal (exactly 4 correspondences: 8 equations) or over-determined (least squares on the algebraic
+    incidence error, per-correspondence ``weights`` optional).
+
+    Args:
+        points0, points1: ``[N, 2]`` point matches (or ``None``).
+        lines0, lines1: ``[M, 2, 2]`` segment matches (or ``None``): the endpoints of ``lines0[i]`` mapped
+            by ``H`` lie on the infinite line through ``lines1[i]``.
+        weights: ``[N + M]`` non-negative weights (points first), optional.
+        normalize: Hartley-normalise each image (points and endpoints together) before solving.
+
+    Returns:
+        ``H`` ``[3, 3]`` with ``H[2, 2] = 1`` (numpy float64, or a float64 tensor when the inputs are
+        tensors), or ``None`` when the configuration is degenerate (rank-deficient system, singular H).
+    """
+    is_t = any(_is_torch(x) for x in (points0, points1, lines0, lines1))
+    p0, p1, l0, l1 = _validate_pairs(points0, points1, lines0, lines1)
+    n, m = len(p0), len(l0)
+    if n + m < 4:
+        raise ValueError(f"a homography needs >= 4 correspondences, got {n} points + {m} lines")
+    T0, T1 = _pair_normalizations(p0, p1, l0, l1) if normalize else (np.eye(3), np.eye(3))
+    rows = incidence_rows(p0 * T0[0, 0] + T0[:2, 2], p1 * T1[0, 0] + T1[:2, 2],
+                          l0 * T0[0, 0] + T0[:2, 2], l1 * T1[0, 0] + T1[:2, 2])
+    if weights is not None:
+        w = _as_float64(weights, "weights").reshape(-1)
+        if w.shape[0] != n + m or not np.isfinite(w).all() or (w < 0).any():
+            raise ValueError(f"weights must be {n + m} finite non-negative values")
+        rows = rows * w[:, None, None]
+    rows = rows[np.isfinite(rows).all((1, 2))]
+    A = rows.reshape(-1, 9)
+    if A.shape[0] < 8:
+        return None
+    Hn, ok = solve_minimal_batched(A[None])
+    if not ok[0] or homography_is_degenerate(Hn[0]):
+        return None
+    H = normalize_h(_denormalize(Hn[0], T0, T1))
+    return torch.from_numpy(H) if is_t else H
+
+
+def _validate_pairs(points0, points1, lines0, lines1):
+    """Validate and convert to numpy float64: ``p [N, 2]``, ``l [M, 2, 2]`` (empty when None)."""
+    if (points0 is None) != (points1 is None):
+        raise ValueError("points0 and points1 must be given together")
+    if (lines0 is None) != (lines1 is None):
+        raise ValueError("lines0 and lines1 must be given together")
+    if points0 is None:
+        p0 = p1 = np.zeros((0, 2))
+    else:
+        p0 = _as_float64(points0, "points0")
+        p1 = _as_float64(points1, "points1")
+        for name, p in (("points0", p0), ("points1", p1)):
+            if p.ndim != 2 or p.shape[1] != 2:
+                raise ValueError(f"{name} must have shape [N, 2], got {p.shape}")
+        if p0.shape[0] != p1.shape[0]:
+            raise ValueError(f"points0 and points1 differ in length: {p0.shape[0]} vs {p1.shape[0]}")
+        if not (np.isfinite(p0).all() and np.isfinite(p1).all()):
+            raise ValueError("points0/points1 contain NaN or inf")
+    if lines0 is None:
+        l0 = l1 = np.zeros((0, 2, 2))
+    else:
+        l0 = _as_float64(lines0, "lines0")
+        l1 = _as_float64(lines1, "lines1")
+        for name, l in (("lines0", l0), ("lines1", l1)):
+            if l.ndim != 3 or l.shape[1:] != (2, 2):
+                raise ValueError(f"{name} must have shape [M, 2, 2], got {l.shape}")
+        if l0.shape[0] != l1.shape[0]:
+            raise ValueError(f"lines0 and lines1 differ in length: {l0.shape[0]} vs {l1.shape[0]}")
+        if not (np.isfinite(l0).all() and np.isfinite(l1).all()):
+            raise ValueError("lines0/lines1 contain NaN or inf")
+    return p0, p1, l0, l1
+
+
+def _pair_normalizations(p0, p1, l0, l1) -> Tuple[np.ndarray, np.ndarray]:
+    """Hartley transforms of image 0 and image 1 computed on points and segment endpoints together."""
+    T0 = hartley_normalization(np.concatenate([p0, l0.reshape(-1, 2)], 0))
+    T1 = hartley_normalization(np.concatenate([p1, l1.reshape(-1, 2)], 0))
+    return T0, T1
+
+
+# ---------------------------------------------------------------------------------------- residuals
+def point_transfer_error(H: np.ndarray, points0: np.ndarray, points1: np.ndarray) -> np.ndarray:
+    """Forward transfer error ``||points1 - H(points0)||`` in pixels of image 1.
+
+    Args:
+        H: ``[3, 3]`` or batched ``[B, 3, 3]`` (numpy).
+        points0, points1: ``[N, 2]``.
+
+    Returns:
+        ``[N]`` (or ``[B, N]``) float64; points mapped to infinity give ``inf``.
+    """
+    H = _as_float64(H, "H")
+    p0 = _as_float64(points0, "points0")
+    p1 = _as_float64(points1, "points1")
+    d = warp_points(H, p0) - p1
+    e = np.sqrt((d * d).sum(-1))
+    return np.where(np.isfinite(e), e, np.inf)
+
+
+def line_transfer_error(H: np.ndarray, lines0: np.ndarray, lines1: np.ndarray) -> np.ndarray:
+    """Line residual of reference_facts §4: ``d1 + d2``, the distances of the two ``H``-mapped endpoints of
+    each segment of image 0 to the infinite line through its match in image 1, in pixels.
+
+    Args:
+        H: ``[3, 3]`` or ``[B, 3, 3]`` (numpy).
+        lines0, lines1: ``[M, 2, 2]``.
+
+    Returns:
+        ``[M]`` (or ``[B, M]``) float64; undefined lines (zero-length segment in image 1) give ``inf``.
+    """
+    H = _as_float64(H, "H")
+    l0 = _as_float64(lines0, "lines0")
+    l1 = line_through_segments(lines1)  # [M, 3]
+    e = warp_lines(H, l0) if H.ndim == 2 else warp_lines(H, np.broadcast_to(l0, H.shape[:-2] + l0.shape))
+    d = np.abs((e * l1[..., None, :2]).sum(-1) + l1[..., None, 2])  # [..., M, 2]
+    r = d.sum(-1)
+    return np.where(np.isfinite(r), r, np.inf)
+
+
+def sym_transfer_error(H: Array, points0: Array, points1: Array) -> Array:
+    """Symmetric transfer error: mean of the forward (in image 1) and backward (in image 0) errors
+    (reference_facts §3.2, GF ``eval/utils.py``).
+
+    Args:
+        H: ``[3, 3]`` image 0 -> image 1.
+        points0, points1: ``[N, 2]``.
+
+    Returns:
+        ``[N]`` pixels (numpy float64, or a tensor on the device of ``points0`` when it is a tensor).
+    """
+    _check_h(H)
+    is_t = _is_torch(points0)
+    Hn = _as_float64(H, "H")
+    p0 = _as_float64(points0, "points0")
+    p1 = _as_float64(points1, "points1")
+    if p0.shape != p1.shape or p0.ndim != 2 or p0.shape[1] != 2:
+        raise ValueError(f"points0/points1 must both be [N, 2], got {p0.shape} and {p1.shape}")
+    fwd = point_transfer_error(Hn, p0, p1)
+    bwd = point_transfer_error(np.linalg.inv(Hn), p1, p0)
+    err = 0.5 * (fwd + bwd)
+    if is_t:
+        return torch.from_numpy(err).to(device=points0.device,
+                                         dtype=points0.dtype if points0.dtype.is_floating_point else None)
+    return err
+
+
+def corner_error(H_est: Optional[Array], H_gt: Array, image_size: Sequence[float]) -> float:
+    """Mean distance between the image-0 corners mapped by ``H_est`` and by ``H_gt`` (reference_facts §3.1).
+
+    Args:
+        H_est: ``[3, 3]`` estimate (image 0 -> image 1), or ``None`` for a failed estimation.
+        H_gt: ``[3, 3]`` ground truth.
+        image_size: ``(W, H)`` of image 0; corners ``(0,0), (W,0), (W,H), (0,H)``.
+
+    Returns:
+        Pixels (float); ``inf`` when ``H_est`` is ``None`` or maps a corner to infinity.
+    """
+    _check_h(H_gt, "H_gt")
+    if len(image_size) != 2:
+        raise ValueError(f"image_size must be (W, H), got {image_size!r}")
+    if H_est is None:
+        return float("inf")
+    _check_h(H_est, "H_est")
+    W, Hh = (float(v) for v in image_size)
+    corners = np.array([[0.0, 0.0], [W, 0.0], [W, Hh], [0.0, Hh]])
+    a = warp_points(_as_float64(H_est, "H_est"), corners)
+    b = warp_points(_as_float64(H_gt, "H_gt"), corners)
+    err = float(np.sqrt(((a - b) ** 2).sum(-1)).mean())
+    return err if np.isfinite(err) else float("inf")

@@ -1,0 +1,568 @@
+"""Hybrid point + line homography RANSAC (layer 1: numpy / scipy only).
+
+:func:`estimate_homography` is an LO-MSAC over four minimal solvers (4 points, 3 points + 1 line,
+1 point + 3 lines, 4 lines), all solved by the same 8 x 9 incidence DLT (:mod:`.homography`).
+
+**There is no 2-point + 2-line solver**, although the paper lists one (reference_facts §4): 2 point and
+2 line matches give only 7 independent constraints. With ``p`` the intersection of the two lines, the
+points and ``p`` fix H up to ``diag(alpha, beta, gamma)`` in the basis ``(x_a, x_b, p)``; a line through
+``p`` is then mapped according to ``alpha / beta`` alone, so the second line repeats the first line's
+constraint and ``gamma`` stays free (the 8 x 9 system has a 2-D null space for every consistent sample;
+``tests/geometry/test_homography.py`` checks it). 3 + 1 and 1 + 3 are minimal (three points fix H up to
+``diag``, a general line fixes the two ratios; dually for three lines and a point). The facts it follows
+are those of the reference hybrid estimator (reference_facts §4, HE = rpautrat/homography_est) with the
+improvements §4 asks for (Hartley normalisation, mixed solvers, LO on both types, a defined failure):
+
+* residuals (pixels, image 1): point = forward transfer error ``||x1 - H x0||``; line = ``d1 + d2``, the
+  distances of the two ``H``-mapped endpoints of the image-0 segment to the infinite line through the
+  image-1 segment. Both are compared with the same threshold ``tau``; MSAC cost
+  ``sum_i min(r_i^2, tau^2)`` over points and lines with weights (1, 1) (§4 "MSAC score");
+* sampling: points uniform, lines with probability proportional to ``sqrt(length)`` of the image-1
+  segment, without repetition inside a sample; zero-length segments are never sampled (§4 "Sampling");
+* solver choice (Camposeco et al., CVPR 2018): each batch draws its solvers with probability
+  proportional to ``P_s = eps_p^{k_p(s)} eps_l^{k_l(s)}``, the chance that solver ``s`` draws an
+  all-inlier sample given the inlier ratios of the best model so far (uniform until a model exists).
+  HE's extra ``(1 - P_s)^(n_s - 1)`` factor, which only kicks in after 10 000 runs of a solver, is not
+  used; instead 10 % of every batch is spread uniformly over the feasible solvers (exploration, so that
+  a first model supported by one type alone does not starve the solvers of the other type). Stop once ``prod_s (1 - P_s)^{n_s} <= 1 - confidence`` (every solver's draws count towards the
+  confidence that an all-inlier sample has been seen) and at least ``min_iters`` hypotheses were drawn;
+* LO-MSAC à la Lebeda (§4 "Options"): whenever a batch yields a new best model, iterated least squares
+  on the inliers of *both* types, with the squared threshold starting at ``sqrt(2) tau^2`` and shrinking
+  linearly to ``tau^2`` at the 4th step;
+* final non-linear refinement (``scipy.optimize.least_squares``, Levenberg-Marquardt) of the 2-D point
+  reprojection errors and the signed endpoint-to-line distances of all inliers, kept only if the MSAC
+  cost improves (§4 "Refinement").
+
+Hypotheses are generated, checked and scored in batches (``[B, 8, 9]`` SVD, ``[B, N]`` residuals); no
+Python loop runs over correspondences or hypotheses.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Dict, Optional, Tuple, Union
+
+import numpy as np
+import torch
+from scipy.optimize import least_squares
+
+from .homography import (
+    _as_float64,
+    _denormalize,
+    _pair_normalizations,
+    _validate_pairs,
+    homography_is_degenerate,
+    incidence_rows,
+    line_through_segments,
+    normalize_h,
+    solve_minimal_batched,
+)
+
+__all__ = ["estimate_homography", "SOLVERS"]
+
+#: minimal solvers as (number of points, number of lines)
+SOLVERS: Tuple[Tuple[int, int], ...] = ((4, 0), (3, 1), (1, 3), (0, 4))
+SOLVER_NAMES: Tuple[str, ...] = ("4P", "3P1L", "1P3L", "4L")
+_TRIPLES = {3: np.array([[0, 1, 2]]), 4: np.array([[0, 1, 2], [0, 1, 3], [0, 2, 3], [1, 2, 3]])}
+_SQRT2 = math.sqrt(2.0)
+#: share of each batch drawn uniformly over the feasible solvers. Without it a first model supported by
+#: one type only (say points clustered in a corner, eps_lines = 0) gives every line solver probability 0
+#: and the search never samples lines again.
+_EXPLORE = 0.1
+
+
+class _Problem:
+    """Normalised data and batched residuals of one estimation problem (all numpy float64)."""
+
+    def __init__(self, p0, p1, l0, l1, threshold):
+        self.N, self.M = len(p0), len(l0)
+        self.p0, self.p1, self.l0, self.l1 = p0, p1, l0, l1
+        self.T0, self.T1 = _pair_normalizations(p0, p1, l0, l1)
+        s0, c0 = self.T0[0, 0], self.T0[:2, 2]
+        s1, c1 = self.T1[0, 0], self.T1[:2, 2]
+        self.s1 = s1
+        self.p0n, self.p1n = p0 * s0 + c0, p1 * s1 + c1
+        self.l0n, self.l1n = l0 * s0 + c0, l1 * s1 + c1
+        self.rows = incidence_rows(self.p0n, self.p1n, self.l0n, self.l1n)  # [N + M, 2, 9]
+        # threshold in normalised units of image 1 (T1 is a similarity of scale s1)
+        self.thr2 = float((threshold * s1) ** 2)
+        # scoring layout
+        self.X0 = np.concatenate([self.p0n, np.ones((self.N, 1))], 1).T.copy()  # [3, N]
+        self.E0 = np.concatenate([self.l0n.transpose(1, 0, 2), np.ones((2, self.M, 1))], 2)  # [2, M, 3]
+        self.E0 = self.E0.reshape(2 * self.M, 3).T.copy()  # [3, 2M]: endpoint 0 of all lines, then endpoint 1
+        self.L1 = line_through_segments(self.l1n)  # [M, 3], nan for zero-length
+        len0 = np.linalg.norm(l0[:, 0] - l0[:, 1], axis=-1) if self.M else np.zeros(0)
+        len1 = np.linalg.norm(l1[:, 0] - l1[:, 1], axis=-1) if self.M else np.zeros(0)
+        self.line_ok = (len0 > 1e-6) & (len1 > 1e-6) & np.isfinite(self.L1).all(1)
+        self.valid_lines = np.flatnonzero(self.line_ok)
+        w = np.sqrt(len1[self.valid_lines])  # reference_facts §4: lines sampled ∝ sqrt(length of segment 1)
+        self.line_w = w / w.sum() if len(w) else w
+        self.Mv = len(self.valid_lines)
+        # unit 3-vectors of lines in normalised coords (both images) for the concurrency test
+        l0h = line_through_segments(self.l0n)
+        self.lu0 = l0h / np.linalg.norm(l0h, axis=-1, keepdims=True)
+        self.lu1 = self.L1 / np.linalg.norm(self.L1, axis=-1, keepdims=True)
+        # pixel lines (a^2 + b^2 = 1) for the point-on-line sample test
+        self.lpx0 = line_through_segments(l0)
+        self.lpx1 = line_through_segments(l1)
+
+    # -------------------------------------------------------------------------------- residuals
+    def residuals2(self, Hn: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+        """Squared residuals (normalised units) of a batch ``Hn [B, 3, 3]``: ``([B, N], [B, M])``; undefined
+        values (points sent to infinity, zero-length lines) are ``inf``."""
+        B = Hn.shape[0]
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            if self.N:
+                P = Hn @ self.X0  # [B, 3, N]
+                iw = 1.0 / P[:, 2]
+                dx = P[:, 0] * iw - self.p1n[:, 0]
+                dy = P[:, 1] * iw - self.p1n[:, 1]
+                rp = dx * dx + dy * dy
+            else:
+                rp = np.zeros((B, 0))
+            if self.M:
+                Q = Hn @ self.E0  # [B, 3, 2M]
+                a, b, c = self.L1[:, 0], self.L1[:, 1], self.L1[:, 2]
+                a2, b2, c2 = (np.concatenate([v, v]) for v in (a, b, c))
+                num = Q[:, 0] * a2 + Q[:, 1] * b2 + Q[:, 2] * c2
+                d = np.abs(num / Q[:, 2]).reshape(B, 2, self.M)
+                s = d[:, 0] + d[:, 1]
+                rl = s * s
+            else:
+                rl = np.zeros((B, 0))
+        rp[~np.isfinite(rp)] = np.inf
+        rl[~np.isfinite(rl)] = np.inf
+        return rp, rl
+
+    def cost(self, Hn: np.ndarray) -> np.ndarray:
+        """MSAC cost ``[B]`` (normalised units) of a batch of hypotheses."""
+        rp, rl = self.residuals2(Hn)
+        t = self.thr2
+        return np.minimum(rp, t).sum(1) + np.minimum(rl, t).sum(1)
+
+    def inliers(self, Hn: np.ndarray, thr2: Optional[float] = None) -> Tuple[np.ndarray, np.ndarray]:
+        rp, rl = self.residuals2(Hn[None])
+        t = self.thr2 if thr2 is None else thr2
+        return rp[0] < t, rl[0] < t
+
+    # ------------------------------------------------------------------------------ least squares
+    def lsq(self, inl_p: np.ndarray, inl_l: np.ndarray) -> Optional[np.ndarray]:
+        """Linear least squares (DLT) on the inliers of both types; ``None`` if degenerate."""
+        rows = np.concatenate([self.rows[: self.N][inl_p], self.rows[self.N:][inl_l & self.line_ok]], 0)
+        if rows.shape[0] < 4:
+            return None
+        H = _null_vector_normal(rows.reshape(-1, 9))
+        if H is None or homography_is_degenerate(H):
+            return None
+        return H
+
+    def refine(self, Hn: np.ndarray, inl_p: np.ndarray, inl_l: np.ndarray) -> Optional[np.ndarray]:
+        """Levenberg-Marquardt on the inliers' point reprojection and signed endpoint-line distances."""
+        inl_l = inl_l & self.line_ok
+        x0p, x1p = self.X0[:, inl_p].T, self.p1n[inl_p]  # [n, 3], [n, 2]
+        idx = np.flatnonzero(inl_l)
+        e0 = np.concatenate([self.E0[:, idx].T, self.E0[:, idx + self.M].T], 0)  # [2m, 3]
+        ll = np.concatenate([self.L1[idx], self.L1[idx]], 0)  # [2m, 3]
+        nres = 2 * len(x0p) + len(e0)
+        if nres < 8:
+            return None
+        h0 = Hn.reshape(9) / np.linalg.norm(Hn)
+        fix = int(np.argmax(np.abs(h0)))
+        free = np.array([i for i in range(9) if i != fix])
+
+        def full(x):
+            h = h0.copy()
+            h[free] = x
+            return h.reshape(3, 3)
+
+        def fun(x):
+            H = full(x)
+            out = []
+            if len(x0p):
+                P = x0p @ H.T
+                out.append((P[:, :2] / P[:, 2:3] - x1p).reshape(-1))
+            if len(e0):
+                Q = e0 @ H.T
+                out.append((Q[:, 0] * ll[:, 0] + Q[:, 1] * ll[:, 1]) / Q[:, 2] + ll[:, 2])
+            return np.concatenate(out)
+
+        def jac(x):
+            H = full(x)
+            blocks = []
+            if len(x0p):
+                P = x0p @ H.T
+                iw = 1.0 / P[:, 2]
+                u, v = P[:, 0] * iw, P[:, 1] * iw
+                xs = x0p * iw[:, None]  # x_k / p2
+                J = np.zeros((len(x0p), 2, 9))
+                J[:, 0, 0:3] = xs
+                J[:, 0, 6:9] = -u[:, None] * xs
+                J[:, 1, 3:6] = xs
+                J[:, 1, 6:9] = -v[:, None] * xs
+                blocks.append(J.reshape(-1, 9))
+            if len(e0):
+                Q = e0 @ H.T
+                iw = 1.0 / Q[:, 2]
+                s = (Q[:, 0] * ll[:, 0] + Q[:, 1] * ll[:, 1]) * iw
+                xs = e0 * iw[:, None]
+                J = np.concatenate([ll[:, 0:1] * xs, ll[:, 1:2] * xs, -s[:, None] * xs], 1)
+                blocks.append(J)
+            return np.concatenate(blocks, 0)[:, free]
+
+        x_init = h0[free]
+        with np.errstate(all="ignore"):
+            if not np.isfinite(fun(x_init)).all():
+                return None
+            try:
+                res = least_squares(fun, x_init, jac=jac, method="lm", xtol=1e-10, ftol=1e-10, max_nfev=100)
+            except (ValueError, np.linalg.LinAlgError):
+                return None
+        H = full(res.x)
+        if not np.isfinite(H).all() or homography_is_degenerate(H):
+            return None
+        return H / np.linalg.norm(H)
+
+    # ------------------------------------------------------------------------------- degeneracy
+    def inlier_set_degenerate(self, inl_p: np.ndarray, inl_l: np.ndarray, tol_px: float) -> bool:
+        """True when the inliers cannot determine a homography: fewer than 4, a rank-deficient incidence
+        system, or all inlier points and segment endpoints (nearly) on one line in either image."""
+        inl_l = inl_l & self.line_ok
+        if int(inl_p.sum()) + int(inl_l.sum()) < 4:
+            return True
+        rows = np.concatenate([self.rows[: self.N][inl_p], self.rows[self.N:][inl_l]], 0).reshape(-1, 9)
+        if _null_vector_normal(rows) is None:
+            return True
+        for pts, segs in ((self.p0, self.l0), (self.p1, self.l1)):
+            x = np.concatenate([pts[inl_p], segs[inl_l].reshape(-1, 2)], 0)
+            x = x - x.mean(0)
+            # RMS distance to the best-fitting line
+            spread = np.linalg.svd(x, compute_uv=False)[-1] / math.sqrt(len(x))
+            if spread < tol_px:
+                return True
+        return False
+
+
+def _null_vector_normal(A: np.ndarray, rank_tol: float = 1e-9) -> Optional[np.ndarray]:
+    """Least-squares null vector of a tall ``A [R, 9]`` through the 9 x 9 normal matrix (well conditioned
+    in Hartley-normalised coordinates; ~10x faster than a thin SVD of a few thousand rows). ``None`` when
+    the system is rank-deficient (second-smallest singular value < ``rank_tol`` x largest)."""
+    if A.shape[0] < 8 or not np.isfinite(A).all():
+        return None
+    w, V = np.linalg.eigh(A.T @ A)  # ascending eigenvalues = squared singular values
+    if not w[1] > (rank_tol ** 2) * w[-1]:
+        return None
+    return V[:, 0].reshape(3, 3)
+
+
+def _sample(rng: np.random.Generator, n: int, k: int, count: int,
+            p: Optional[np.ndarray] = None) -> np.ndarray:
+    """``[count, k]`` indices in ``[0, n)``, distinct within each row, uniform or with weights ``p``.
+
+    Small populations use Efraimidis–Spirakis keys (weighted sampling without replacement); large ones
+    draw with replacement and redraw the rows that repeat an index (for uniform weights this is exactly
+    uniform sampling without replacement)."""
+    if k == 0 or count == 0:
+        return np.zeros((count, k), dtype=np.int64)
+    if n <= 512:
+        u = rng.random((count, n))
+        if p is None:
+            keys = u
+        else:
+            with np.errstate(divide="ignore"):
+                keys = np.log(u) / np.maximum(p, 1e-300)  # largest log(u)/w  <=>  largest u^(1/w)
+        return np.argpartition(-keys, k - 1, axis=1)[:, :k].astype(np.int64)
+    cdf = None if p is None else np.cumsum(p)
+
+    def draw(c):
+        if cdf is None:
+            return rng.integers(0, n, size=(c, k))
+        return np.minimum(np.searchsorted(cdf, rng.random((c, k)) * cdf[-1], side="right"), n - 1)
+
+    idx = draw(count)
+    for _ in range(100):
+        srt = np.sort(idx, 1)
+        bad = np.flatnonzero((srt[:, 1:] == srt[:, :-1]).any(1))
+        if len(bad) == 0:
+            break
+        idx[bad] = draw(len(bad))
+    return idx.astype(np.int64)
+
+
+def _point_triples_ok(P0: np.ndarray, P1: np.ndarray, tol_px: float, oriented: bool) -> np.ndarray:
+    """Sample check for the points of minimal samples ``P0, P1 [S, k, 2]`` (pixels), k in {3, 4}: no
+    point within ``tol_px`` of the line through two others (in either image) and, for 4 points, the
+    oriented constraint (the orientations of all triples flip consistently between the images)."""
+    k = P0.shape[1]
+    tri = _TRIPLES[k]
+    ok = np.ones(P0.shape[0], bool)
+    crosses = []
+    for P in (P0, P1):
+        a, b, c = P[:, tri[:, 0]], P[:, tri[:, 1]], P[:, tri[:, 2]]  # [S, T, 2]
+        u, v, w = b - a, c - a, c - b
+        cr = u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+        longest = np.maximum(np.maximum(np.hypot(u[..., 0], u[..., 1]), np.hypot(v[..., 0], v[..., 1])),
+                             np.hypot(w[..., 0], w[..., 1]))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            height = np.abs(cr) / longest
+        ok &= (height > tol_px).all(1)
+        crosses.append(np.sign(cr))
+    if oriented and k == 4:
+        rel = crosses[0] * crosses[1]
+        ok &= (rel == rel[:, :1]).all(1)
+    return ok
+
+
+def _points_off_lines(P0: np.ndarray, P1: np.ndarray, L0: np.ndarray, L1: np.ndarray, tol_px: float) -> np.ndarray:
+    """Sample check for mixed samples: no point ``P [S, p, 2]`` within ``tol_px`` of a line ``L [S, l, 3]``
+    (pixels, ``a^2 + b^2 = 1``) in either image (3P1L with the line through a point, or 1P3L with the point
+    on a line, leave a ratio of H undetermined)."""
+    ok = np.ones(P0.shape[0], bool)
+    for P, L in ((P0, L0), (P1, L1)):
+        d = np.abs(np.einsum("spk,slk->spl", P, L[..., :2]) + L[:, None, :, 2])
+        ok &= (d > tol_px).all((1, 2))
+    return ok
+
+
+def _line_triples_ok(U0: np.ndarray, U1: np.ndarray, tol: float) -> np.ndarray:
+    """Sample check for lines ``U [S, k, 3]`` (unit 3-vectors, normalised coordinates), k in {3, 4}: no
+    three lines (nearly) concurrent in either image (dual of collinear points), ``|det| > tol``."""
+    tri = _TRIPLES[U0.shape[1]]
+    ok = np.ones(U0.shape[0], bool)
+    for U in (U0, U1):
+        det = np.linalg.det(np.stack([U[:, tri[:, 0]], U[:, tri[:, 1]], U[:, tri[:, 2]]], -2))  # [S, T]
+        ok &= (np.abs(det) > tol).all(1)
+    return ok
+
+
+def _to_output(H: Optional[np.ndarray], info: dict, like: Optional[torch.Tensor]):
+    if like is None:
+        return H, info
+    dtype = like.dtype if like.dtype.is_floating_point else torch.float64
+    Ht = None if H is None else torch.as_tensor(H, dtype=dtype, device=like.device)
+    for key in ("point_inliers", "line_inliers"):
+        info[key] = torch.as_tensor(info[key], device=like.device)
+    return Ht, info
+
+
+def estimate_homography(
+    points0=None,
+    points1=None,
+    lines0=None,
+    lines1=None,
+    threshold: float = 2.0,
+    seed: Union[int, np.random.Generator, None] = None,
+    max_iters: int = 10000,
+    min_iters: int = 100,
+    confidence: float = 0.9999,
+    refine: bool = True,
+    batch_size: int = 256,
+    lo_iters: int = 10,
+    solvers: Optional[Tuple[str, ...]] = None,
+    degeneracy_px: Optional[float] = None,
+) -> Tuple[Optional[Union[np.ndarray, torch.Tensor]], Dict]:
+    """Robust homography from point and/or line-segment matches (hybrid LO-MSAC, see the module doc).
+
+    Args:
+        points0, points1: ``[N, 2]`` matched points (x, y) pixels in image 0 / image 1, or ``None``.
+        lines0, lines1: ``[M, 2, 2]`` matched segments (endpoints) in image 0 / image 1, or ``None``.
+            Endpoint order does not matter (the line residual is measured against infinite lines).
+        threshold: inlier threshold ``tau`` in pixels of image 1, for both residuals.
+        seed: int / ``numpy.random.Generator`` / ``None``; the same seed gives the same result.
+        max_iters: maximal number of hypotheses.
+        min_iters: minimal number of hypotheses before the confidence test may stop the loop (hypotheses
+            are drawn in batches of ``batch_size``, so at least one batch is always drawn).
+        confidence: stop once an all-inlier sample has been drawn with this probability.
+        refine: run the final non-linear least squares on all inliers.
+        batch_size: hypotheses generated and scored at once.
+        lo_iters: least-squares steps of each local optimisation (0 disables LO).
+        solvers: subset of ``("4P", "3P1L", "1P3L", "4L")`` to use (default: all feasible; "2P2L" is
+            refused: it is not a minimal configuration, see the module docstring).
+        degeneracy_px: a sample whose points include one within this distance (pixels) of the line
+            through two others is degenerate; also the minimal RMS spread of the final inliers around
+            a line. Default ``threshold / 2``.
+
+    Returns:
+        ``(H, info)``. ``H`` ``[3, 3]`` maps image 0 to image 1, ``H[2, 2] = 1`` (numpy float64; a tensor
+        with the dtype/device of ``points0`` or ``lines0`` when they are tensors), or ``None`` on failure.
+        ``info``: ``success`` (bool), ``point_inliers`` ``[N]`` bool, ``line_inliers`` ``[M]`` bool,
+        ``iterations`` (hypotheses drawn), ``score`` (MSAC cost ``sum min(r^2, tau^2)`` in pixels^2, lower
+        is better; ``inf`` on failure), ``solver_counts`` (hypotheses per solver), ``num_point_inliers``,
+        ``num_line_inliers``, ``lo_runs``, ``refined`` (the refinement was kept), ``degenerate_samples``
+        and ``reason`` (why it failed, else ``""``).
+
+    Raises:
+        ValueError / TypeError: bad shapes, mismatched lengths, NaN/inf, bad parameters.
+    """
+    like = next((x for x in (points0, lines0, points1, lines1) if isinstance(x, torch.Tensor)), None)
+    p0, p1, l0, l1 = _validate_pairs(points0, points1, lines0, lines1)
+    if not (isinstance(threshold, (int, float, np.floating)) and math.isfinite(threshold) and threshold > 0):
+        raise ValueError(f"threshold must be a positive finite number of pixels, got {threshold!r}")
+    if not (0.0 < confidence < 1.0):
+        raise ValueError(f"confidence must be in (0, 1), got {confidence!r}")
+    for name, v, lo in (("max_iters", max_iters, 1), ("min_iters", min_iters, 0), ("batch_size", batch_size, 1),
+                        ("lo_iters", lo_iters, 0)):
+        if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < lo:
+            raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
+    if solvers is None:
+        enabled = np.ones(len(SOLVERS), bool)
+    else:
+        if isinstance(solvers, str):
+            solvers = (solvers,)
+        if "2P2L" in solvers:
+            raise ValueError("2P2L is not a minimal solver: 2 points + 2 lines give only 7 independent "
+                             "constraints on H (see lightgluestick.geometry.ransac)")
+        unknown = set(solvers) - set(SOLVER_NAMES)
+        if unknown:
+            raise ValueError(f"unknown solvers {sorted(unknown)}; choose among {SOLVER_NAMES}")
+        enabled = np.array([n in solvers for n in SOLVER_NAMES])
+    tol_px = 0.5 * threshold if degeneracy_px is None else float(degeneracy_px)
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+
+    N, M = len(p0), len(l0)
+    info = {
+        "success": False,
+        "point_inliers": np.zeros(N, bool),
+        "line_inliers": np.zeros(M, bool),
+        "iterations": 0,
+        "score": float("inf"),
+        "solver_counts": {n: 0 for n in SOLVER_NAMES},
+        "num_point_inliers": 0,
+        "num_line_inliers": 0,
+        "lo_runs": 0,
+        "refined": False,
+        "degenerate_samples": 0,
+        "reason": "",
+    }
+    if N + M < 4:
+        info["reason"] = f"fewer than 4 correspondences ({N} points + {M} lines)"
+        return _to_output(None, info, like)
+
+    prob = _Problem(p0, p1, l0, l1, float(threshold))
+    kp = np.array([s[0] for s in SOLVERS])
+    kl = np.array([s[1] for s in SOLVERS])
+    feasible = enabled & (kp <= N) & (kl <= prob.Mv)
+    if not feasible.any():
+        info["reason"] = (f"no feasible minimal solver ({N} points, {prob.Mv} usable lines, "
+                          f"solvers {[n for n, e in zip(SOLVER_NAMES, enabled) if e]})")
+        return _to_output(None, info, like)
+
+    best_H, best_cost = None, np.inf
+    eps = None  # inlier ratios (points, lines) of the best model
+    n_s = np.zeros(len(SOLVERS), np.int64)
+    iters = n_degen = lo_runs = 0
+    log_stop = math.log(1.0 - confidence)
+
+    def success_probs():
+        if eps is None:
+            return np.full(len(SOLVERS), 0.5 ** 4)
+        return (eps[0] ** kp) * (eps[1] ** kl)
+
+    def update_eps(Hn):
+        ip, il = prob.inliers(Hn)
+        return (ip.sum() / max(N, 1), (il & prob.line_ok).sum() / max(prob.Mv, 1))
+
+    while iters < max_iters:
+        B = int(min(batch_size, max_iters - iters))
+        ps = np.where(feasible, success_probs(), 0.0)
+        uni = feasible / feasible.sum()
+        ps = uni if ps.sum() <= 0 else (1.0 - _EXPLORE) * ps / ps.sum() + _EXPLORE * uni
+        counts = rng.multinomial(B, ps)
+        A_list, ok_list = [], []
+        for si in np.flatnonzero(counts):  # loop over the (<= 4) solvers of the batch
+            c, (np_, nl) = int(counts[si]), SOLVERS[si]
+            ip = _sample(rng, N, np_, c)
+            il = prob.valid_lines[_sample(rng, prob.Mv, nl, c, prob.line_w)] if nl else np.zeros((c, 0), np.int64)
+            A = np.concatenate([prob.rows[ip], prob.rows[N + il]], 1).reshape(c, 8, 9)
+            ok = np.ones(c, bool)
+            if np_ >= 3:
+                ok &= _point_triples_ok(p0[ip], p1[ip], tol_px, oriented=True)
+            if nl >= 3:
+                ok &= _line_triples_ok(prob.lu0[il], prob.lu1[il], 1e-4)
+            if np_ and nl:
+                ok &= _points_off_lines(p0[ip], p1[ip], prob.lpx0[il], prob.lpx1[il], tol_px)
+            A_list.append(A)
+            ok_list.append(ok)
+        n_s += counts
+        iters += B
+        A = np.concatenate(A_list, 0)
+        ok = np.concatenate(ok_list, 0)
+        Hs, ok_svd = solve_minimal_batched(A[ok])
+        good = ok_svd & ~homography_is_degenerate(Hs)
+        Hs = Hs[good]
+        n_degen += B - len(Hs)
+        if len(Hs):
+            costs = prob.cost(Hs)
+            j = int(np.argmin(costs))
+            if costs[j] < best_cost:
+                cand, cand_cost = Hs[j], float(costs[j])
+                if lo_iters > 0:
+                    lo_runs += 1
+                    cand, cand_cost = _local_optimisation(prob, cand, cand_cost, lo_iters)
+                best_H, best_cost = cand, cand_cost
+                eps = update_eps(best_H)
+        if best_H is not None and iters >= min_iters:
+            P = np.clip(success_probs(), 0.0, 1.0)
+            with np.errstate(divide="ignore"):
+                used = n_s > 0
+                log_fail = float((n_s[used] * np.log1p(-P[used])).sum())
+            if log_fail <= log_stop:
+                break
+
+    info["iterations"] = int(iters)
+    info["solver_counts"] = {n: int(c) for n, c in zip(SOLVER_NAMES, n_s)}
+    info["degenerate_samples"] = int(n_degen)
+    info["lo_runs"] = int(lo_runs)
+    if best_H is None:
+        info["reason"] = "every sample was degenerate"
+        return _to_output(None, info, like)
+
+    inl_p, inl_l = prob.inliers(best_H)
+    if refine:
+        Hr = prob.refine(best_H, inl_p, inl_l)
+        if Hr is not None:
+            c = float(prob.cost(Hr[None])[0])
+            if c < best_cost:
+                best_H, best_cost = Hr, c
+                info["refined"] = True
+                inl_p, inl_l = prob.inliers(best_H)
+    inl_l = inl_l & prob.line_ok
+    if prob.inlier_set_degenerate(inl_p, inl_l, tol_px):
+        info["reason"] = "the best model's inliers are a degenerate configuration"
+        return _to_output(None, info, like)
+
+    H = normalize_h(_denormalize(best_H, prob.T0, prob.T1))
+    if not np.isfinite(H).all():
+        info["reason"] = "non-finite homography"
+        return _to_output(None, info, like)
+    info.update(
+        success=True,
+        point_inliers=inl_p,
+        line_inliers=inl_l,
+        score=float(best_cost / prob.s1 ** 2),
+        num_point_inliers=int(inl_p.sum()),
+        num_line_inliers=int(inl_l.sum()),
+    )
+    return _to_output(H, info, like)
+
+
+def _local_optimisation(prob: _Problem, Hn: np.ndarray, cost: float, steps: int) -> Tuple[np.ndarray, float]:
+    """LO-MSAC (Lebeda et al. 2012; reference_facts §4 "Options"): iterated least squares on the inliers
+    of both types, squared threshold ``sqrt(2) tau^2`` shrinking linearly to ``tau^2`` at the 4th step."""
+    best_H, best_c = Hn, cost
+    H = Hn
+    prev = None
+    for k in range(steps):
+        factor = _SQRT2 - k * (_SQRT2 - 1.0) / 3.0 if k < 4 else 1.0
+        inl_p, inl_l = prob.inliers(H, prob.thr2 * factor)
+        key = (inl_p.tobytes(), inl_l.tobytes())
+        if k >= 4 and key == prev:
+            break
+        prev = key
+        Hl = prob.lsq(inl_p, inl_l)
+        if Hl is None:
+            break
+        c = float(prob.cost(Hl[None])[0])
+        if c < best_c:
+            best_H, best_c = Hl, c
+        H = Hl
+    return best_H, best_c
