@@ -91,10 +91,13 @@ def test_opencv_real_image(data_dir):
     dl = (dflt.segments[:, 1] - dflt.segments[:, 0]).norm(dim=-1)
     assert bool((dl[:-1] >= dl[1:] - 1e-4).all())
     assert torch.allclose(dflt.scores, 0.125 * dl.sqrt(), rtol=1e-5)
-    # same result for every gray input form
+    # same result for every gray input form (on a crop, to keep the test short)
+    gray = np.ascontiguousarray(gray[:240, :320])
+    crop = detect_lines(gray)
+    assert len(crop) > 50
     t = torch.from_numpy(gray / 255.0).float()
     for img in (t, t[None], t[None, None], gray / 255.0, gray[..., None]):
-        assert torch.equal(detect_lines(img).segments, lines.segments)
+        assert torch.equal(detect_lines(img).segments, crop.segments)
     # RGB: 0.299 R + 0.587 G + 0.114 B in float32, then truncation (as the official LSD), so a gray
     # image given as RGB may lose one level here and there; uint8 RGB and float RGB agree exactly
     rgb = np.repeat(gray[..., None], 3, axis=2)
