@@ -416,3 +416,74 @@ def test_lines_inputs_not_modified_and_bad_inputs():
         gt_line_matches_homography(l0, l1, H, SIZE, SIZE, overlap_th=1.5)
     with pytest.raises(ValueError, match="batch size"):
         gt_line_matches_homography(l0, l1.expand(2, 1, 2, 2), H, SIZE, SIZE)
+
+
+def test_lines_float32_matches_float64():
+    g = torch.Generator().manual_seed(7)
+    Hs = perspective()[None]
+    l0 = _random_lines(g, 1, 60)
+    l1 = torch.from_numpy(hwarp(l0[0].numpy(), Hs[0]))[None] + (torch.rand(1, 60, 2, 2, generator=g,
+                                                                           dtype=D) - 0.5) * 6
+    o64 = gt_line_matches_homography(l0, l1, Hs, SIZE, SIZE)
+    o32 = gt_line_matches_homography(l0.float(), l1.float(), Hs.float(), SIZE, SIZE)
+    assert (o64["line_matches0"] >= 0).sum() > 30
+    assert (o32["line_matches0"] != o64["line_matches0"]).sum() <= 1
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_cuda_equals_cpu():
+    g = torch.Generator().manual_seed(2)
+    Hs = torch.stack([perspective(), rigid(10, 5, 3)]).float()
+    kp0 = torch.rand(2, 200, 2, generator=g) * 400
+    kp1 = kp0 + (torch.rand(2, 200, 2, generator=g) - 0.5) * 10
+    kp1 = torch.stack([torch.from_numpy(hwarp(kp1[b].double().numpy(), Hs[b].double())).float()
+                       for b in range(2)])
+    l0 = _random_lines(g, 2, 50).float()
+    l1 = torch.stack([torch.from_numpy(hwarp(l0[b].double().numpy(), Hs[b].double())).float()
+                      for b in range(2)])
+    cpu_p = gt_point_matches_homography(kp0, kp1, Hs)
+    gpu_p = gt_point_matches_homography(kp0.cuda(), kp1.cuda(), Hs.cuda())
+    assert gpu_p["matches0"].device.type == "cuda"
+    assert (gpu_p["matches0"].cpu() != cpu_p["matches0"]).sum() <= 2
+    cpu_l = gt_line_matches_homography(l0, l1, Hs, SIZE, SIZE)
+    gpu_l = gt_line_matches_homography(l0.cuda(), l1.cuda(), Hs.cuda(), SIZE, SIZE)
+    assert gpu_l["line_matches0"].device.type == "cuda"
+    assert (gpu_l["line_matches0"].cpu() != cpu_l["line_matches0"]).sum() <= 1
+
+
+def _read_lmb_groups(path):
+    import re
+
+    pairs = set()
+    for row in open(path):
+        g = re.findall(r"\(([^)]*)\)", row)
+        if len(g) == 2:
+            a = [int(v) for v in g[0].split(",")]
+            b = [int(v) for v in g[1].split(",")]
+            pairs.update((i, j) for i in a for j in b)
+    return pairs
+
+
+def test_lines_real_pair_agrees_with_manual_gt(data_dir):
+    # line_matching_benchmark shop_scale (EDLines): real segments, shipped H (image 1 -> 6) and
+    # manually checked correspondences. Our GT is one-to-one and the manual one many-to-many, so
+    # compare the precision of ours w.r.t. the manual pairs: it is 55/57 (96 %) here; a wrong
+    # warp direction or convention would fall far below.
+    d = data_dir / "line_matching_benchmark" / "shop_scale"
+    if not d.exists():
+        pytest.skip(f"{d} not found")
+    import cv2
+
+    l0 = np.loadtxt(d / "ed1.txt").reshape(-1, 2, 2)
+    l1 = np.loadtxt(d / "ed6.txt").reshape(-1, 2, 2)
+    H = np.loadtxt(d / "H1to6p")
+    s0 = cv2.imread(str(d / "img1.png"), cv2.IMREAD_GRAYSCALE).shape[::-1]
+    s1 = cv2.imread(str(d / "img6.png"), cv2.IMREAD_GRAYSCALE).shape[::-1]
+    manual = _read_lmb_groups(d / "ed_GroundTruthMatches.txt")
+    out = gt_line_matches_homography(T(l0)[None], T(l1)[None], T(H)[None], s0, s1)
+    pos = [(i, j) for i, j in enumerate(out["line_matches0"][0].tolist()) if j >= 0]
+    agree = sum(p in manual for p in pos)
+    assert len(pos) >= 45 and agree / len(pos) >= 0.9
+    # the inverse problem (image 6 -> 1 with H^-1) gives the transposed labels
+    inv = gt_line_matches_homography(T(l1)[None], T(l0)[None], torch.linalg.inv(T(H))[None], s1, s0)
+    assert torch.equal(inv["line_matches0"], out["line_matches1"])
