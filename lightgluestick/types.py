@@ -17,7 +17,7 @@ Shapes use ``N`` keypoints, ``L`` line segments, ``J`` junctions, ``D`` descript
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from typing import Dict, Tuple
+from typing import Dict, Optional, Tuple
 
 import torch
 
@@ -59,12 +59,12 @@ class Lines:
     Attributes:
         segments: ``[L, 2, 2]`` float, ``segments[l, e]`` = (x, y) of endpoint ``e`` of segment ``l``.
         scores: ``[L]`` float ranking scores (higher = better), sorted descending by the detectors.
-        image_size: ``(W, H)``.
+        image_size: ``(W, H)``, or None when unknown (user-given segments).
     """
 
     segments: torch.Tensor
     scores: torch.Tensor
-    image_size: ImageSize
+    image_size: Optional[ImageSize] = None
 
     def __len__(self) -> int:
         return int(self.segments.shape[0])
