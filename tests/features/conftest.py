@@ -29,8 +29,8 @@ def graf(data_dir) -> torch.Tensor:
 
 @pytest.fixture(scope="session")
 def demo_odd(data_dir) -> torch.Tensor:
-    """The demo image DSC_0410 at 330 x 219 (sides not multiples of 8, 16 or 32)."""
-    return read_rgb(data_dir / "demo_pair" / "DSC_0410.JPG", (330, 219))
+    """The demo image DSC_0410 at 250 x 171 (sides not multiples of 8, 16 or 32)."""
+    return read_rgb(data_dir / "demo_pair" / "DSC_0410.JPG", (250, 171))
 
 
 @pytest.fixture(scope="session")
