@@ -18,6 +18,9 @@ from typing import Dict, Iterable, List, Optional, Sequence, Tuple, Union
 import numpy as np
 import torch
 
+from lightgluestick.geometry.homography import corner_error
+from lightgluestick.geometry.pose import relative_pose_error
+
 __all__ = [
     "match_precision_recall",
     "APAccumulator",
@@ -274,8 +277,6 @@ def homography_auc(
     Returns:
         :func:`error_auc`'s dict plus ``errors`` (numpy ``[P]``) and ``median_error``.
     """
-    from lightgluestick.geometry.homography import corner_error  # layer 1
-
     est = list(H_est) if not isinstance(H_est, (np.ndarray, torch.Tensor)) else list(_np(H_est, "H_est"))
     gts = list(H_gt) if not isinstance(H_gt, (np.ndarray, torch.Tensor)) else list(_np(H_gt, "H_gt"))
     if len(est) != len(gts):
@@ -305,8 +306,6 @@ def pose_error(R, t, R_gt, t_gt) -> Union[float, np.ndarray]:
     """Relative pose error in degrees: ``max(t_err, R_err)`` (§3.3), with the errors of
     :func:`lightgluestick.geometry.pose.relative_pose_error` (translation angle folded to
     ``min(e, 180 - e)``). ``R`` may be ``None`` (failure) → ``inf``."""
-    from lightgluestick.geometry.pose import relative_pose_error  # layer 1
-
     if R is None or t is None:
         return float("inf")
     t_err, r_err = relative_pose_error(R, t, R_gt, t_gt)

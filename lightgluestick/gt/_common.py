@@ -12,6 +12,8 @@ import numpy as np
 import torch
 from scipy.optimize import linear_sum_assignment
 
+from lightgluestick.geometry.homography import warp_points
+
 UNMATCHED: int = -1
 IGNORE: int = -2
 
@@ -127,17 +129,14 @@ def image_sizes(size: SizeLike, name: str, batch: int, like: torch.Tensor) -> to
 # geometry
 # --------------------------------------------------------------------------------------------
 def warp(points: torch.Tensor, H: torch.Tensor) -> torch.Tensor:
-    """Apply ``H`` ``[B, 3, 3]`` to ``points`` ``[B, ..., 2]``.
+    """Apply ``H`` ``[B, 3, 3]`` to ``points`` ``[B, ..., 2]`` (:func:`geometry.homography.warp_points`).
 
     Divides by the exact homogeneous coordinate ``w`` (GF divides by ``w + 1e-5``, §2.1: a
     < 0.01 px difference at 1000 px that we drop). Points sent to infinity (``w == 0``) or
     otherwise non-finite come out as ``+inf`` so that every distance to them is ``inf``.
     """
     shp = points.shape
-    p = points.reshape(shp[0], -1, 2)
-    q = p @ H[:, :2, :2].transpose(1, 2) + H[:, None, :2, 2]
-    w = p @ H[:, 2:, :2].transpose(1, 2) + H[:, None, 2:, 2]
-    out = q / w
+    out = warp_points(H, points.reshape(shp[0], -1, 2))
     out = torch.where(torch.isfinite(out), out, torch.full_like(out, float("inf")))
     return out.reshape(shp)
 

@@ -134,7 +134,6 @@ def test_error_auc_hand_computed():
 
 
 def test_homography_auc_corner_error():
-    pytest.importorskip("lightgluestick.geometry.homography")  # until geometry lands (H4)
     Hgt = np.eye(3)
     shift2 = np.array([[1.0, 0, 2.0], [0, 1, 0], [0, 0, 1]])  # every corner moves 2 px
     shift_y6 = np.array([[1.0, 0, 0], [0, 1, 6.0], [0, 0, 1]])  # 6 px
@@ -154,7 +153,6 @@ def test_homography_auc_corner_error():
 
 
 def test_pose_error():
-    pytest.importorskip("lightgluestick.geometry.pose")  # until geometry lands (H4)
     a = math.radians(10.0)
     Rz = np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]])
     t = np.array([1.0, 0, 0])
