@@ -46,7 +46,7 @@ from ._common import (
     sample_lines,
     sq_dist,
 )
-from .homography import _check_line_params, _check_lines
+from .homography import _check_line_params, _check_lines, _work_dtype
 
 __all__ = [
     "UNMATCHED",
@@ -132,9 +132,7 @@ def _setup(name0, x0, name1, x1, depth0, depth1, K0, K1, T_0to1, image_size0, im
     K0 = check_matrix_batch(K0, "K0", 3, B).to(dev)
     K1 = check_matrix_batch(K1, "K1", 3, B).to(dev)
     T = check_matrix_batch(T_0to1, "T_0to1", 4, B).to(dev)
-    dtype = x0.dtype
-    for t in (x1, depth0, depth1, K0, K1, T):
-        dtype = torch.promote_types(dtype, t.dtype)
+    dtype = _work_dtype(x0, x1, depth0, depth1, K0, K1, T)
     K0, K1, T = K0.to(dtype), K1.to(dtype), T.to(dtype)
     invert(K0, "K0")
     invert(K1, "K1")

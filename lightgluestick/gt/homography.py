@@ -44,6 +44,15 @@ from ._common import (
 __all__ = ["UNMATCHED", "IGNORE", "gt_point_matches_homography", "gt_line_matches_homography"]
 
 
+def _work_dtype(*tensors: torch.Tensor) -> torch.dtype:
+    """The promoted dtype of the inputs, at least float32 (squared pixel distances overflow
+    float16 / bfloat16 is too coarse), so AMP-cast inputs still get exact labels."""
+    dtype = torch.float32
+    for t in tensors:
+        dtype = torch.promote_types(dtype, t.dtype)
+    return dtype
+
+
 @torch.no_grad()
 def gt_point_matches_homography(
     kp0: torch.Tensor,
@@ -83,7 +92,7 @@ def gt_point_matches_homography(
     if pos_th > neg_th:
         raise ValueError(f"pos_th ({pos_th}) must not exceed neg_th ({neg_th})")
     H = check_matrix_batch(H_0to1, "H_0to1", 3, B).to(kp0.device)
-    dtype = torch.promote_types(torch.promote_types(kp0.dtype, kp1.dtype), H.dtype)
+    dtype = _work_dtype(kp0, kp1, H)
     N, M = kp0.shape[1], kp1.shape[1]
     mask0 = check_mask(mask0, "mask0", (B, N), kp0.device)
     mask1 = check_mask(mask1, "mask1", (B, M), kp0.device)
@@ -176,7 +185,7 @@ def gt_line_matches_homography(
     B = check_batch([("lines0", lines0), ("lines1", lines1)])
     _check_line_params(n_samples, perp_th, overlap_th, min_visibility)
     H = check_matrix_batch(H_0to1, "H_0to1", 3, B).to(lines0.device)
-    dtype = torch.promote_types(torch.promote_types(lines0.dtype, lines1.dtype), H.dtype)
+    dtype = _work_dtype(lines0, lines1, H)
     L0, L1 = lines0.shape[1], lines1.shape[1]
     valid0 = check_mask(valid0, "valid0", (B, L0), lines0.device)
     valid1 = check_mask(valid1, "valid1", (B, L1), lines0.device)

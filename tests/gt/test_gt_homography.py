@@ -487,3 +487,17 @@ def test_lines_real_pair_agrees_with_manual_gt(data_dir):
     # the inverse problem (image 6 -> 1 with H^-1) gives the transposed labels
     inv = gt_line_matches_homography(T(l1)[None], T(l0)[None], torch.linalg.inv(T(H))[None], s1, s0)
     assert torch.equal(inv["line_matches0"], out["line_matches1"])
+
+
+def test_half_precision_inputs_are_computed_in_float32():
+    # squared distances of 640 px overflow float16: the GT must still be right for AMP inputs
+    H = translation(2.0, 1.0)
+    p0 = torch.tensor([[[600.0, 400.0], [10.0, 10.0], [300.0, 30.0]]])
+    p1 = p0 + torch.tensor([2.0, 1.0]) + torch.tensor([[[0.5, 0.0], [0.0, 0.0], [9.0, 0.0]]])
+    ref = gt_point_matches_homography(p0, p1, H[None].float())
+    half = gt_point_matches_homography(p0.half(), p1.half(), H[None].half())
+    assert ref["matches0"].tolist() == [[0, 1, UNMATCHED]]
+    assert torch.equal(half["matches0"], ref["matches0"]) and half["proj_0to1"].dtype == torch.float32
+    l0 = T([[seg(100, 100, 600, 100)]])[None][0]
+    lh = gt_line_matches_homography(l0.half(), (l0 + 2.0).half(), H[None].half(), SIZE, SIZE)
+    assert lh["line_matches0"].tolist() == [[0]]
