@@ -1,0 +1,615 @@
+"""The LightGlueStick matcher: points and line junctions in one LightGlue-style transformer.
+
+Re-implementation of the official inference model (``aubingazhib/LightGlueStick@98630b9``, cited as
+``LGS #Lx``; facts in ``../shared/docs/reference_facts.md`` §5.2-§5.6): the official checkpoints load
+with their parameter names and give the official outputs (float64 parity with the fixtures in
+``../shared/fixtures/lightgluestick_parity``). Where the official code breaks, this one works:
+
+* any number of junctions (the official code crashes above 1200), zero lines in one or both images,
+  zero keypoints, any device (no device fixed at import, no global backend switches);
+* ALMP over a padded neighbour table (``almp="sparse"``, linear in the number of lines) or the
+  dense masked form (``almp="dense"``, the reference);
+* batches of pairs of different sizes, padded with masks (:func:`pad_batch`), equal to single runs.
+
+Input (see :mod:`lightgluestick.matching.validate` for all keys): ``keypoints{i}`` ``[B, N, 2]``
+(the junctions first), ``descriptors{i}`` ``[B, N, D]``, ``lines_junc_idx{i}`` ``[B, L, 2]``,
+optional ``view{i}["image_size"]`` ``(W, H)``, optional ``keypoint_mask{i}`` ``[B, N]`` and
+``line_mask{i}`` ``[B, L]``. Junction rows of pair ``b`` are rows ``[0, J_b)`` with
+``J_b = max(lines_junc_idx[b]) + 1`` over its real lines.
+
+Keypoint normalisation uses ``view{i}["image_size"]``. Without it, the defined behaviour is the
+official one (and that of the official demo, which passes no image size):
+``size = 1 + max(kpts) - min(kpts)`` over the real nodes, shift ``size / 2``.
+
+Outputs (``B`` pairs; padded entries hold -1 for indices and 0 for scores and log-probabilities):
+
+==========================  =====================================  =============================
+key                         shape / dtype                          notes
+==========================  =====================================  =============================
+``matches0`` / ``1``        ``[B, N0]`` / ``[B, N1]`` int64        -1 = unmatched; all nodes
+``matching_scores0`` / 1    ``[B, N0]`` / ``[B, N1]`` float
+``log_assignment``          ``[B, N0 + 1, N1 + 1]``                dustbins last; pruned size with pruning
+``prune0`` / ``1``          ``[B, N]``                             float ``n_layers`` without pruning,
+                                                                   int64 survived steps + 1 with it
+``early_exit_layer_idx``    python int                             number of layers run (max over pairs)
+``early_exit_layers``       ``[B]`` int64                          per pair (extension)
+``line_log_assignment``     ``[B, L0 + 1, L1 + 1]``
+``line_matches0`` / ``1``   ``[B, L0]`` / ``[B, L1]`` int64
+``line_matching_scores0/1`` ``[B, L0]`` / ``[B, L1]`` float
+``raw_line_scores``         ``[B, L0, L1]``                        line similarity before the softmaxes
+==========================  =====================================  =============================
+
+When an image has no node at all (``N0 == 0`` or ``N1 == 0`` after padding), the official early
+return is reproduced: only ``matches*``, ``matching_scores*``, ``log_assignment`` ``[B, N0, N1]``
+zeros (no dustbins), ``line_log_assignment`` ``[B, L0, L1]`` zeros, ``line_matches*`` and
+``line_matching_scores*`` (LGS #L570-602).
+
+Early exit (``depth_confidence > 0``, eval mode) is decided **per pair**: a pair whose confident
+ratio passes the threshold after layer ``i`` keeps the assignment of head ``i`` and leaves the
+batch; the others continue. Point pruning (``width_confidence > 0``, eval mode) needs ``B == 1``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from os import PathLike
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Union
+
+import torch
+from torch import nn
+from torch.utils.checkpoint import checkpoint
+
+from .layers import (
+    LearnableFourierPositionalEncoding,
+    LineGraph,
+    MatchAssignment,
+    TokenConfidence,
+    TransformerLayer,
+    build_line_graph,
+    confidence_threshold,
+    filter_matches,
+    normalize_keypoints,
+)
+from .validate import validate_inputs
+
+__all__ = ["LightGlueStick", "LightGlueStickConfig", "pad_batch", "split_batch"]
+
+
+@dataclass
+class LightGlueStickConfig:
+    """Configuration of :class:`LightGlueStick` (stored in our own checkpoints)."""
+
+    input_dim: int = 256
+    descriptor_dim: int = 256
+    n_layers: int = 9
+    num_heads: int = 4
+    filter_threshold: float = 0.1
+    depth_confidence: float = -1
+    width_confidence: float = -1
+    checkpointed: bool = False
+    almp: str = "sparse"
+
+    def to_dict(self) -> Dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+class LightGlueStick(nn.Module):
+    """LightGlueStick matcher (points + line junctions), official parameter names.
+
+    Args:
+        weights: ``None`` (random init), a checkpoint path or a loaded state dict; loaded by
+            :func:`lightgluestick.matching.checkpoints.load_weights_into` (official glue-factory,
+            LightGlue or our own format).
+        input_dim: descriptor size of the extractor (128 for ALIKED, 256 for SuperPoint);
+            a Linear ``input_proj`` maps it to ``descriptor_dim`` when they differ.
+        descriptor_dim, n_layers, num_heads: transformer size (official: 256, 9, 4).
+        filter_threshold: match when ``exp(log P) > filter_threshold`` and mutual.
+        depth_confidence: early exit when more than this fraction of tokens is confident (-1: off).
+        width_confidence: prune points with matchability below ``1 - width_confidence`` (-1: off).
+        checkpointed: gradient checkpointing of each layer in training mode.
+        almp: ``"sparse"`` (neighbour table, default) or ``"dense"`` (masked SDPA, reference).
+    """
+
+    def __init__(
+        self,
+        weights: Union[None, str, PathLike, Mapping[str, Any]] = None,
+        input_dim: int = 256,
+        descriptor_dim: int = 256,
+        n_layers: int = 9,
+        num_heads: int = 4,
+        filter_threshold: float = 0.1,
+        depth_confidence: float = -1,
+        width_confidence: float = -1,
+        checkpointed: bool = False,
+        almp: str = "sparse",
+    ) -> None:
+        super().__init__()
+        if almp not in ("sparse", "dense"):
+            raise ValueError(f"almp must be 'sparse' or 'dense', got {almp!r}")
+        for name, v in (("input_dim", input_dim), ("descriptor_dim", descriptor_dim),
+                        ("n_layers", n_layers), ("num_heads", num_heads)):
+            if not isinstance(v, int) or v <= 0:
+                raise ValueError(f"{name} must be a positive int, got {v!r}")
+        if descriptor_dim % num_heads != 0 or (descriptor_dim // num_heads) % 2 != 0:
+            raise ValueError(
+                f"descriptor_dim {descriptor_dim} must split into {num_heads} heads of even size"
+            )
+        self.conf = LightGlueStickConfig(
+            input_dim=input_dim,
+            descriptor_dim=descriptor_dim,
+            n_layers=n_layers,
+            num_heads=num_heads,
+            filter_threshold=float(filter_threshold),
+            depth_confidence=float(depth_confidence),
+            width_confidence=float(width_confidence),
+            checkpointed=bool(checkpointed),
+            almp=almp,
+        )
+        if input_dim != descriptor_dim:
+            self.input_proj: nn.Module = nn.Linear(input_dim, descriptor_dim, bias=True)
+        else:
+            self.input_proj = nn.Identity()
+        head_dim = descriptor_dim // num_heads
+        self.posenc = LearnableFourierPositionalEncoding(2, head_dim, head_dim)
+        d, h = descriptor_dim, num_heads
+        self.transformers = nn.ModuleList([TransformerLayer(d, h) for _ in range(n_layers)])
+        self.log_assignment = nn.ModuleList([MatchAssignment(d) for _ in range(n_layers)])
+        # LGS builds one confidence head per layer, the last included (reference_facts §5.5)
+        self.token_confidence = nn.ModuleList([TokenConfidence(d) for _ in range(n_layers)])
+        self.register_buffer(
+            "confidence_thresholds",
+            torch.tensor([confidence_threshold(i, n_layers) for i in range(n_layers)], dtype=torch.float32),
+        )
+        if weights is not None:
+            from .checkpoints import load_weights_into
+
+            load_weights_into(self, weights)
+
+    # -----------------------------------------------------------------------------------------
+    # forward
+    # -----------------------------------------------------------------------------------------
+
+    def forward(self, data: Mapping[str, Any], return_all_layers: bool = False) -> Dict[str, Any]:
+        """Match two sets of nodes (keypoints + junctions) and their lines.
+
+        Args:
+            data: the input dictionary (module docstring; :mod:`.validate` for the checks).
+            return_all_layers: training outputs; disables early exit and pruning and adds
+                ``all_log_assignment`` (``n_layers`` x ``[B, N0 + 1, N1 + 1]``, the point head of
+                each layer on that layer's descriptors), ``all_line_log_assignment``
+                (``n_layers`` x ``[B, L0 + 1, L1 + 1]``), ``all_confidence_logits0/1``
+                (``n_layers`` x ``[B, N]``, token-confidence logits of the detached descriptors).
+
+        Returns:
+            the output dictionary described in the module docstring.
+        """
+        conf = self.conf
+        validate_inputs(data, conf.input_dim)
+        kpts0, kpts1 = data["keypoints0"], data["keypoints1"]
+        B, m, _ = kpts0.shape
+        n = kpts1.shape[1]
+        device = kpts0.device
+        idx0, lmask0, L0 = _lines(data, 0, B, device)
+        idx1, lmask1, L1 = _lines(data, 1, B, device)
+        kmask0 = _mask(data.get("keypoint_mask0"))
+        kmask1 = _mask(data.get("keypoint_mask1"))
+        desc0 = data["descriptors0"]
+        desc1 = data["descriptors1"]
+        if m == 0 or n == 0:
+            return _empty_output(B, m, n, L0, L1, desc0.dtype, device)
+
+        do_early_stop = conf.depth_confidence > 0 and not self.training and not return_all_layers
+        do_point_pruning = conf.width_confidence > 0 and not self.training and not return_all_layers
+        if do_point_pruning and (B != 1 or kmask0 is not None or kmask1 is not None):
+            raise ValueError(
+                "point pruning (width_confidence > 0) supports a single unpadded pair only (B == 1); "
+                "set width_confidence=-1 for batched inputs"
+            )
+
+        # positional encoding from normalised node positions (LGS #L608-613, #L647-649)
+        size0 = _image_size(data, 0)
+        size1 = _image_size(data, 1)
+        enc0 = self.posenc(normalize_keypoints(kpts0, size0, kmask0))
+        enc1 = self.posenc(normalize_keypoints(kpts1, size1, kmask1))
+        desc0 = self.input_proj(desc0.contiguous())
+        desc1 = self.input_proj(desc1.contiguous())
+        if kmask0 is not None:
+            desc0 = desc0.masked_fill(~kmask0[..., None], 0.0)
+        if kmask1 is not None:
+            desc1 = desc1.masked_fill(~kmask1[..., None], 0.0)
+
+        dense = conf.almp == "dense"
+        graph0 = build_line_graph(idx0, lmask0, dense)
+        graph1 = build_line_graph(idx1, lmask1, dense)
+        amask0, amask1 = _key_mask(kmask0), _key_mask(kmask1)
+        # padded line slots may hold any index: point them at node 0 (masked in the heads)
+        sidx0 = idx0 if lmask0 is None else idx0.masked_fill(~lmask0[..., None], 0)
+        sidx1 = idx1 if lmask1 is None else idx1.masked_fill(~lmask1[..., None], 0)
+
+        # per-pair state that shrinks as pairs exit
+        st = _State(
+            pairs=torch.arange(B, device=device), enc0=enc0, enc1=enc1, graph0=graph0, graph1=graph1,
+            amask0=amask0, amask1=amask1, kmask0=kmask0, kmask1=kmask1, idx0=sidx0, idx1=sidx1,
+            lmask0=lmask0, lmask1=lmask1,
+        )
+        if do_early_stop:
+            total = _count(kmask0, B, m, device) + _count(kmask1, B, n, device)  # original m + n per pair
+        exit_layer = torch.full((B,), conf.n_layers, dtype=torch.long, device=device)
+        finished: List[tuple] = []  # (pair indices, head outputs)
+
+        if do_point_pruning:
+            ind0 = torch.arange(0, m, device=device)[None]
+            ind1 = torch.arange(0, n, device=device)[None]
+            prune0 = torch.ones_like(ind0)
+            prune1 = torch.ones_like(ind1)
+
+        all_la, all_lla, all_c0, all_c1 = [], [], [], []
+        use_ckpt = conf.checkpointed and self.training and torch.is_grad_enabled()
+        i = 0
+        for i in range(conf.n_layers):
+            layer = self.transformers[i]
+            args = (desc0, desc1, st.enc0, st.enc1, st.graph0, st.graph1, st.amask0, st.amask1)
+            if use_ckpt:
+                desc0, desc1 = checkpoint(layer, *args, use_reentrant=False)
+            else:
+                desc0, desc1 = layer(*args)
+            if return_all_layers:
+                last_heads = self._heads(i, desc0, desc1, st)
+                all_la.append(last_heads[0])
+                all_lla.append(last_heads[1])
+                all_c0.append(self.token_confidence[i].logits(desc0))
+                all_c1.append(self.token_confidence[i].logits(desc1))
+            token0 = token1 = None
+            if do_early_stop:
+                # LGS #L674-679, #L774-785: ratio over the original m + n, checked at every layer
+                token0, token1 = self.token_confidence[i](desc0, desc1)
+                thr = self.confidence_thresholds[i]
+                low = _count_true(token0 < thr, st.kmask0) + _count_true(token1 < thr, st.kmask1)
+                ratio = 1.0 - low.float() / total.index_select(0, st.pairs).float()
+                stop = ratio > conf.depth_confidence
+                if bool(stop.all()):
+                    break
+                if bool(stop.any()):
+                    sel = torch.nonzero(stop).squeeze(1)
+                    finished.append((st.pairs.index_select(0, sel), self._heads(i, desc0.index_select(0, sel), desc1.index_select(0, sel), st.index(sel))))
+                    exit_layer[st.pairs.index_select(0, sel)] = i + 1
+                    keep = torch.nonzero(~stop).squeeze(1)
+                    desc0, desc1 = desc0.index_select(0, keep), desc1.index_select(0, keep)
+                    token0, token1 = token0.index_select(0, keep), token1.index_select(0, keep)
+                    st = st.index(keep)
+            if do_point_pruning:
+                # LGS #L680-699: junction rows are never pruned; the rotary encoding is pruned too
+                keep0 = self._prune_mask(i, desc0, token0, graph0.num_rows)
+                keep1 = self._prune_mask(i, desc1, token1, graph1.num_rows)
+                ind0, ind1 = ind0.index_select(1, keep0), ind1.index_select(1, keep1)
+                desc0, desc1 = desc0.index_select(1, keep0), desc1.index_select(1, keep1)
+                st.enc0, st.enc1 = st.enc0.index_select(-2, keep0), st.enc1.index_select(-2, keep1)
+                prune0[:, ind0] += 1
+                prune1[:, ind1] += 1
+        if do_early_stop:
+            exit_layer[st.pairs] = i + 1
+        heads = last_heads if return_all_layers else self._heads(i, desc0, desc1, st)
+        finished.append((st.pairs, heads))
+        la, lla, raw = _assemble(finished, B)
+
+        m0, m1, ms0, ms1 = filter_matches(la, conf.filter_threshold, kmask0 if not do_point_pruning else None,
+                                          kmask1 if not do_point_pruning else None)
+        if do_point_pruning:
+            # map back to the original node indices (LGS #L705-714)
+            m0_ = torch.full((B, m), -1, device=device, dtype=m0.dtype)
+            m1_ = torch.full((B, n), -1, device=device, dtype=m1.dtype)
+            m0_[:, ind0] = torch.where(m0 == -1, -1, ind1.gather(1, m0.clamp(min=0)))
+            m1_[:, ind1] = torch.where(m1 == -1, -1, ind0.gather(1, m1.clamp(min=0)))
+            ms0_ = ms0.new_zeros((B, m))
+            ms1_ = ms1.new_zeros((B, n))
+            ms0_[:, ind0] = ms0
+            ms1_[:, ind1] = ms1
+            m0, m1, ms0, ms1 = m0_, m1_, ms0_, ms1_
+        else:
+            prune0 = torch.ones_like(ms0) * conf.n_layers
+            prune1 = torch.ones_like(ms1) * conf.n_layers
+            if kmask0 is not None:
+                prune0 = prune0 * kmask0
+            if kmask1 is not None:
+                prune1 = prune1 * kmask1
+        lm0, lm1, lms0, lms1 = filter_matches(lla, conf.filter_threshold, lmask0, lmask1)
+        pred: Dict[str, Any] = {
+            "matches0": m0,
+            "matches1": m1,
+            "matching_scores0": ms0,
+            "matching_scores1": ms1,
+            "log_assignment": la,
+            "prune0": prune0,
+            "prune1": prune1,
+            "early_exit_layer_idx": i + 1,
+            "early_exit_layers": exit_layer,
+            "line_log_assignment": lla,
+            "line_matches0": lm0,
+            "line_matches1": lm1,
+            "line_matching_scores0": lms0,
+            "line_matching_scores1": lms1,
+            "raw_line_scores": raw,
+        }
+        if return_all_layers:
+            pred["all_log_assignment"] = all_la
+            pred["all_line_log_assignment"] = all_lla
+            pred["all_confidence_logits0"] = all_c0
+            pred["all_confidence_logits1"] = all_c1
+        return pred
+
+    # -----------------------------------------------------------------------------------------
+
+    def _heads(self, i: int, desc0: torch.Tensor, desc1: torch.Tensor, st: "_State"):
+        """Point and line assignment of head ``i``: (log_assignment, line_log_assignment, raw)."""
+        head = self.log_assignment[i]
+        la = head(desc0, desc1, st.kmask0, st.kmask1)
+        lla, raw = head.line_assignment(desc0, desc1, st.idx0, st.idx1, st.lmask0, st.lmask1)
+        return la, lla, raw
+
+    def _prune_mask(self, i: int, desc: torch.Tensor, token: Optional[torch.Tensor], num_junctions: int) -> torch.Tensor:
+        """Indices of the nodes kept after layer ``i`` (B == 1; LGS #L680-699, #L765-772)."""
+        scores = self.log_assignment[i].get_matchability(desc)
+        rows = torch.arange(scores.shape[1], device=scores.device)[None]
+        scores = torch.where(rows < num_junctions, torch.ones_like(scores), scores)
+        keep = scores > (1 - self.conf.width_confidence)
+        if token is not None:  # low-confidence points are never pruned
+            keep = keep | (token <= self.confidence_thresholds[i])
+        return torch.nonzero(keep[0]).squeeze(1)
+
+
+# ---------------------------------------------------------------------------------------------
+# helpers
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class _State:
+    """Batch-indexed tensors of the pairs still running (early exit removes pairs)."""
+
+    pairs: torch.Tensor
+    enc0: torch.Tensor
+    enc1: torch.Tensor
+    graph0: LineGraph
+    graph1: LineGraph
+    amask0: Optional[torch.Tensor]
+    amask1: Optional[torch.Tensor]
+    kmask0: Optional[torch.Tensor]
+    kmask1: Optional[torch.Tensor]
+    idx0: torch.Tensor
+    idx1: torch.Tensor
+    lmask0: Optional[torch.Tensor]
+    lmask1: Optional[torch.Tensor]
+
+    def index(self, sel: torch.Tensor) -> "_State":
+        def b(t):
+            return None if t is None else t.index_select(0, sel)
+
+        return _State(
+            pairs=self.pairs.index_select(0, sel),
+            enc0=self.enc0.index_select(1, sel),
+            enc1=self.enc1.index_select(1, sel),
+            graph0=self.graph0.index_batch(sel),
+            graph1=self.graph1.index_batch(sel),
+            amask0=b(self.amask0), amask1=b(self.amask1), kmask0=b(self.kmask0), kmask1=b(self.kmask1),
+            idx0=b(self.idx0), idx1=b(self.idx1), lmask0=b(self.lmask0), lmask1=b(self.lmask1),
+        )
+
+
+def _mask(mask: Optional[torch.Tensor]) -> Optional[torch.Tensor]:
+    """``None`` when nothing is masked (the unpadded fast path)."""
+    if mask is None or bool(mask.all()):
+        return None
+    return mask
+
+
+def _key_mask(mask: Optional[torch.Tensor]) -> Optional[torch.Tensor]:
+    """``[B, N]`` node mask -> ``[B, 1, 1, N]`` SDPA key mask. A pair without any real node attends
+    to all (padded) rows, so that no NaN appears; its outputs are discarded."""
+    if mask is None:
+        return None
+    empty = ~mask.any(1, keepdim=True)
+    return (mask | empty)[:, None, None, :]
+
+
+def _count(mask: Optional[torch.Tensor], B: int, n: int, device) -> torch.Tensor:
+    if mask is None:
+        return torch.full((B,), n, dtype=torch.long, device=device)
+    return mask.sum(1)
+
+
+def _count_true(flags: torch.Tensor, mask: Optional[torch.Tensor]) -> torch.Tensor:
+    if mask is not None:
+        flags = flags & mask
+    return flags.sum(1)
+
+
+def _lines(data: Mapping[str, Any], i: int, B: int, device):
+    idx = data.get(f"lines_junc_idx{i}")
+    if idx is None:
+        idx = torch.zeros((B, 0, 2), dtype=torch.long, device=device)
+    idx = idx.long()
+    lmask = _mask(data.get(f"line_mask{i}"))
+    return idx, lmask, idx.shape[1]
+
+
+def _image_size(data: Mapping[str, Any], i: int) -> Optional[torch.Tensor]:
+    view = data.get(f"view{i}")
+    if view is None:
+        return None
+    return view.get("image_size")
+
+
+def _assemble(finished: Sequence[tuple], B: int):
+    """Put the head outputs of the pairs that exited at different layers back in batch order."""
+    if len(finished) == 1:
+        return finished[0][1]
+    out = []
+    for k in range(3):
+        ref = finished[-1][1][k] if finished[-1][1][k].shape[0] else finished[0][1][k]
+        full = ref.new_zeros((B,) + tuple(ref.shape[1:]))
+        for pairs, heads in finished:
+            full.index_copy_(0, pairs, heads[k])
+        out.append(full)
+    return tuple(out)
+
+
+def _empty_output(B: int, m: int, n: int, L0: int, L1: int, dtype, device) -> Dict[str, Any]:
+    """The official early return when an image has no node (LGS #L570-602)."""
+    dtype = dtype if dtype.is_floating_point else torch.float32
+    return {
+        "log_assignment": torch.zeros((B, m, n), dtype=dtype, device=device),
+        "matches0": torch.full((B, m), -1, dtype=torch.long, device=device),
+        "matches1": torch.full((B, n), -1, dtype=torch.long, device=device),
+        "matching_scores0": torch.zeros((B, m), dtype=dtype, device=device),
+        "matching_scores1": torch.zeros((B, n), dtype=dtype, device=device),
+        "line_log_assignment": torch.zeros((B, L0, L1), dtype=dtype, device=device),
+        "line_matches0": torch.full((B, L0), -1, dtype=torch.long, device=device),
+        "line_matches1": torch.full((B, L1), -1, dtype=torch.long, device=device),
+        "line_matching_scores0": torch.zeros((B, L0), dtype=dtype, device=device),
+        "line_matching_scores1": torch.zeros((B, L1), dtype=dtype, device=device),
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+# batching
+# ---------------------------------------------------------------------------------------------
+
+_NODE_KEYS = ("keypoints", "descriptors", "keypoint_scores")
+_LINE_KEYS = ("lines", "lines_junc_idx", "line_scores")
+
+
+def pad_batch(items: Sequence[Mapping[str, Any]]) -> Dict[str, Any]:
+    """Stack single-pair matcher inputs (batch size 1 each, the official layout) into one padded batch.
+
+    Node tensors (``keypoints{i}``, ``descriptors{i}``, ``keypoint_scores{i}``) are padded with
+    zeros to the largest ``N`` of the batch, line tensors (``lines{i}``, ``lines_junc_idx{i}``,
+    ``line_scores{i}``) to the largest ``L`` (padded junction indices are 0). Adds
+    ``keypoint_mask{i}`` ``[B, N]`` and ``line_mask{i}`` ``[B, L]`` (bool, ``True`` = real). Each
+    pair's junctions stay its first rows. ``view{i}["image_size"]`` becomes ``[B, 2]`` when every
+    pair has one; it is left out when none has one (keypoint-extent normalisation per pair).
+    Other keys are dropped.
+
+    Returns:
+        the batched input dictionary for :class:`LightGlueStick`.
+    """
+    if len(items) == 0:
+        raise ValueError("pad_batch needs at least one pair")
+    out: Dict[str, Any] = {}
+    for i in (0, 1):
+        for item in items:
+            for key in (f"keypoints{i}", f"descriptors{i}"):
+                if key not in item:
+                    raise ValueError(f"missing key {key!r} in a pad_batch item")
+                if not isinstance(item[key], torch.Tensor) or item[key].dim() != 3 or item[key].shape[0] != 1:
+                    raise ValueError(f"pad_batch expects single pairs: {key!r} must be [1, N, ...]")
+        ns = [int(it[f"keypoints{i}"].shape[1]) for it in items]
+        N = max(ns)
+        for base in _NODE_KEYS:
+            key = f"{base}{i}"
+            have = [key in it and it[key] is not None for it in items]
+            if not all(have):
+                if any(have):
+                    raise ValueError(f"{key!r} is present in some pad_batch items but not in others")
+                continue
+            out[key] = _pad_stack([it[key] for it in items], N)
+        out[f"keypoint_mask{i}"] = _lengths_mask(ns, N, out[f"keypoints{i}"].device)
+        ls = []
+        for it in items:
+            t = it.get(f"lines_junc_idx{i}")
+            if t is None:
+                t = it.get(f"lines{i}")
+            ls.append(0 if t is None else int(t.shape[1]))
+        Lmax = max(ls)
+        for base in _LINE_KEYS:
+            key = f"{base}{i}"
+            have = [key in it and it[key] is not None for it in items]
+            if not any(have):
+                continue
+            ref = next(it[key] for it, h in zip(items, have) if h)
+            tensors = []
+            for it, h, l in zip(items, have, ls):
+                if h:
+                    tensors.append(it[key])
+                else:
+                    if l > 0:
+                        raise ValueError(f"{key!r} is missing in a pad_batch item with {l} lines")
+                    tensors.append(ref.new_zeros((1, 0) + tuple(ref.shape[2:])))
+            out[key] = _pad_stack(tensors, Lmax)
+        out[f"line_mask{i}"] = _lengths_mask(ls, Lmax, out[f"keypoints{i}"].device)
+        sizes = [(it.get(f"view{i}") or {}).get("image_size") for it in items]
+        if all(s is not None for s in sizes):
+            out[f"view{i}"] = {
+                "image_size": torch.cat([torch.as_tensor(s).reshape(1, 2) for s in sizes], 0)
+            }
+        elif any(s is not None for s in sizes):
+            raise ValueError(f"'view{i}[\"image_size\"]' is given for some pad_batch items but not for all")
+        else:
+            out[f"view{i}"] = {}
+    return out
+
+
+def _pad_stack(tensors: Sequence[torch.Tensor], size: int) -> torch.Tensor:
+    ref = tensors[0]
+    out = ref.new_zeros((len(tensors), size) + tuple(ref.shape[2:]))
+    for b, t in enumerate(tensors):  # loop over pairs only
+        out[b, : t.shape[1]] = t[0]
+    return out
+
+
+def _lengths_mask(lengths: Sequence[int], size: int, device) -> torch.Tensor:
+    lengths_t = torch.as_tensor(list(lengths), device=device)
+    return torch.arange(size, device=device)[None] < lengths_t[:, None]
+
+
+def split_batch(pred: Mapping[str, Any], data: Mapping[str, Any]) -> List[Dict[str, Any]]:
+    """Cut batched outputs back into single-pair outputs (batch size 1, dustbins last), using the
+    masks of the batched input ``data`` (as built by :func:`pad_batch`).
+
+    Returns:
+        one output dictionary per pair with the same keys as a single run (``early_exit_layer_idx``
+        is that pair's exit layer).
+    """
+    B = data["keypoints0"].shape[0]
+    kmask = [data.get(f"keypoint_mask{i}") for i in (0, 1)]
+    lmask = [data.get(f"line_mask{i}") for i in (0, 1)]
+    out = []
+    for b in range(B):
+        n0 = int(kmask[0][b].sum()) if kmask[0] is not None else data["keypoints0"].shape[1]
+        n1 = int(kmask[1][b].sum()) if kmask[1] is not None else data["keypoints1"].shape[1]
+        l0 = int(lmask[0][b].sum()) if lmask[0] is not None else pred["line_matches0"].shape[1]
+        l1 = int(lmask[1][b].sum()) if lmask[1] is not None else pred["line_matches1"].shape[1]
+        p: Dict[str, Any] = {}
+        for key, v in pred.items():
+            if not isinstance(v, torch.Tensor):
+                p[key] = v
+                continue
+            v = v[b : b + 1]
+            if key in ("matches0", "matching_scores0", "prune0"):
+                p[key] = v[:, :n0]
+            elif key in ("matches1", "matching_scores1", "prune1"):
+                p[key] = v[:, :n1]
+            elif key in ("line_matches0", "line_matching_scores0"):
+                p[key] = v[:, :l0]
+            elif key in ("line_matches1", "line_matching_scores1"):
+                p[key] = v[:, :l1]
+            elif key == "log_assignment":
+                p[key] = _cut_assignment(v, n0, n1)
+            elif key == "line_log_assignment":
+                p[key] = _cut_assignment(v, l0, l1)
+            elif key == "raw_line_scores":
+                p[key] = v[:, :l0, :l1]
+            elif key == "early_exit_layers":
+                p[key] = v
+                p["early_exit_layer_idx"] = int(v[0])
+            else:
+                p[key] = v
+        out.append(p)
+    return out
+
+
+def _cut_assignment(la: torch.Tensor, m: int, n: int) -> torch.Tensor:
+    if la.shape[1] == 0 or la.shape[2] == 0:
+        return la[:, :m, :n]
+    rows = torch.cat([la[:, :m], la[:, -1:]], 1)
+    return torch.cat([rows[:, :, :n], rows[:, :, -1:]], 2)
