@@ -19,8 +19,8 @@ IGNORE: int = -2
 
 SizeLike = Union[Sequence[float], torch.Tensor]
 
-# Upper bound on the elements of one [b, L0, L1, n] block in the line overlap counts; the batch
-# is processed in chunks of items so that memory stays bounded for large batches.
+# Upper bound on the elements of one [k, n] block of (candidate line pair, sample) in the line
+# overlap counts: the candidate pairs are processed in chunks so that memory stays bounded.
 _MAX_BLOCK = 1 << 23
 
 
@@ -34,8 +34,9 @@ def check_tensor(x, name: str, shape_tail: Tuple[int, ...], ndim: int) -> torch.
     if not x.is_floating_point():
         raise TypeError(f"{name} must be a floating-point tensor, got {x.dtype}")
     if x.dim() != ndim or tuple(x.shape[ndim - len(shape_tail):]) != shape_tail:
-        tail = ", ".join(str(s) for s in shape_tail)
-        raise ValueError(f"{name} must have shape [B, ..., {tail}] with {ndim} dims, got {list(x.shape)}")
+        dims = ["B", "N", "M", "K"][: ndim - len(shape_tail)] if ndim - len(shape_tail) != 3 else ["B", "H", "W"]
+        want = ", ".join(dims + [str(s) for s in shape_tail])
+        raise ValueError(f"{name} must have shape [{want}], got {list(x.shape)}")
     return x
 
 
