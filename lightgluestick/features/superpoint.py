@@ -153,13 +153,16 @@ class SuperPoint(Extractor):
 
     Coordinates: ``official_coordinates=False`` (default) returns keypoints in the package convention
     (official − 0.5, i.e. the integer pixel index); ``True`` returns exactly the official ``+0.5``
-    output. The official matcher does not care which: its keypoint normalisation
-    ``(k − size/2) / (max(w, h)/2)`` is followed by a rotary positional encoding that enters attention
-    only through differences of positions, so a common shift of all nodes changes nothing (apart
-    from the fallback ``size`` when no ``image_size`` is given, which uses ``max − min`` and is also
-    shift-invariant). The wireframe's keypoint removal, however, compares keypoints with LSD endpoints
-    at an absolute radius (< 3 px, official: the +0.5 keypoints against the raw endpoints), so its
-    result depends on the convention; use ``official_coordinates=True`` to reproduce it.
+    output. The matcher hardly cares which: the node positions are normalised by
+    ``(k − size/2) / (max(w, h)/2)`` and enter the network only through a rotary encoding of
+    self-attention and ALMP, where ``q_i·k_j`` depends on ``Wr(k̂_j − k̂_i)``, i.e. on differences of
+    positions (reference_facts §5.2; the fallback ``size = 1 + max − min`` without ``image_size`` is
+    shift-invariant too). A shift common to all nodes therefore changes nothing; the only change is
+    that the keypoints move by 0.5 px relative to the junctions (which come from the unshifted LSD
+    endpoints), about ``0.5 / (max(w, h)/2)`` in normalised units. The wireframe's keypoint removal,
+    however, compares keypoints with LSD endpoints at an absolute radius (< 3 px; official: the +0.5
+    keypoints against the raw endpoints, §5.1 addenda), so which keypoints it removes depends on the
+    convention: use ``official_coordinates=True`` to reproduce the official wireframe.
 
     Extra points (junctions) are given in the same convention as the returned keypoints and are
     described by ``junction_sampling``: ``"legacy"`` (default) uses the keypoints' own sampler, so a

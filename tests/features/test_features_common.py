@@ -63,6 +63,12 @@ def test_zero_extra_points(any_extractor, graf):
     f, empty = any_extractor.extract(small, torch.zeros(0, 2))
     assert empty.shape == (0, any_extractor.descriptor_dim)
     assert any_extractor.extract(small)[1] is None
+    # a featureless image: consistent (possibly empty) outputs
+    flat, e = any_extractor.extract(torch.full((1, 48, 64), 0.5), torch.tensor([[3.0, 4.0]]))
+    n = len(flat)
+    assert flat.keypoints.shape == (n, 2) and flat.scores.shape == (n,)
+    assert flat.descriptors.shape == (n, any_extractor.descriptor_dim) and e.shape == (1, any_extractor.descriptor_dim)
+    assert torch.isfinite(e).all()
 
 
 def test_gray_batched_and_inputs_untouched(extracted, graf):
