@@ -20,8 +20,11 @@ improvements §4 asks for (Hartley normalisation, mixed solvers, LO on both type
 * sampling: points uniform, lines with probability proportional to ``sqrt(length)`` of the image-1
   segment, without repetition inside a sample; zero-length segments are never sampled (§4 "Sampling");
 * solver choice (Camposeco et al., CVPR 2018): each batch draws its solvers with probability
-  proportional to ``P_s = eps_p^{k_p(s)} eps_l^{k_l(s)}``, the chance that solver ``s`` draws an
-  all-inlier sample given the inlier ratios of the best model so far (uniform until a model exists).
+  proportional to ``P_s``, the chance that solver ``s`` draws an all-inlier sample given the inlier
+  counts of the best model so far (uniform until a model exists). ``P_s`` is hypergeometric
+  (``prod_j (I_t - j) / (n_t - j)`` over the ``k_t(s)`` members of each type, exact for sampling without
+  replacement, unlike ``eps^k``), and the inlier counts ``I_t`` discount the members of the minimal
+  sample the best model came from (they fit it whether or not it is right).
   HE's extra ``(1 - P_s)^(n_s - 1)`` factor, which only kicks in after 10 000 runs of a solver, is not
   used; instead 10 % of every batch is spread uniformly over the feasible solvers (exploration, so that
   a first model supported by one type alone does not starve the solvers of the other type). Stop once ``prod_s (1 - P_s)^{n_s} <= 1 - confidence`` (every solver's draws count towards the
@@ -105,40 +108,71 @@ class _Problem:
         # pixel lines (a^2 + b^2 = 1) for the point-on-line sample test
         self.lpx0 = line_through_segments(l0)
         self.lpx1 = line_through_segments(l1)
+        self._smat = {}
 
     # -------------------------------------------------------------------------------- residuals
-    def residuals2(self, Hn: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
-        """Squared residuals (normalised units) of a batch ``Hn [B, 3, 3]``: ``([B, N], [B, M])``; undefined
-        values (points sent to infinity, zero-length lines) are ``inf``."""
+    def _scoring_matrix(self, dtype) -> np.ndarray:
+        """``[9, 4K]`` (K = N + M): for constraint row ``r = kron(l, x0)`` of every correspondence (two per
+        correspondence, the columns ``[:2K]``) and its ``kron((0, 0, 1), x0)`` (the columns ``[2K:]``), so that
+        ``h @ S`` gives at once the numerators ``l^T H x0`` and the denominators ``(H x0)_3``. Their ratio
+        is the signed distance (normalised units) of ``H x0`` to ``l``: for a point the x / y transfer
+        error components, for a line the two endpoint-to-line distances (l has ``a^2 + b^2 = 1``)."""
+        if dtype not in self._smat:
+            num = self.rows.reshape(-1, 9)  # [2K, 9]
+            # the image-0 point of every constraint row: a point twice, then the two endpoints of a segment
+            x_pts = np.repeat(self.X0.T, 2, 0)  # [2N, 3]
+            x_seg = np.stack([self.E0[:, : self.M].T, self.E0[:, self.M:].T], 1).reshape(-1, 3)  # [2M, 3]
+            den = np.zeros_like(num)
+            den[:, 6:9] = np.concatenate([x_pts, x_seg], 0)
+            self._smat[dtype] = np.ascontiguousarray(np.concatenate([num, den], 0).T, dtype=dtype)
+        return self._smat[dtype]
+
+    def residuals2(self, Hn: np.ndarray, dtype=np.float64, cols: Optional[np.ndarray] = None
+                   ) -> Tuple[np.ndarray, np.ndarray]:
+        """Squared residuals (normalised units) of a batch ``Hn [B, 3, 3]``: ``([B, N], [B, M])``, point =
+        squared transfer error, line = ``(d1 + d2)^2``; undefined values (points sent to infinity,
+        zero-length lines) are ``nan`` (never inliers; ``np.fmin`` counts them as outliers)."""
+        S = self._scoring_matrix(dtype) if cols is None else cols
         B = Hn.shape[0]
+        K2 = S.shape[1] // 2
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            if self.N:
-                P = Hn @ self.X0  # [B, 3, N]
-                iw = 1.0 / P[:, 2]
-                dx = P[:, 0] * iw - self.p1n[:, 0]
-                dy = P[:, 1] * iw - self.p1n[:, 1]
-                rp = dx * dx + dy * dy
-            else:
-                rp = np.zeros((B, 0))
-            if self.M:
-                Q = Hn @ self.E0  # [B, 3, 2M]
-                a, b, c = self.L1[:, 0], self.L1[:, 1], self.L1[:, 2]
-                a2, b2, c2 = (np.concatenate([v, v]) for v in (a, b, c))
-                num = Q[:, 0] * a2 + Q[:, 1] * b2 + Q[:, 2] * c2
-                d = np.abs(num / Q[:, 2]).reshape(B, 2, self.M)
-                s = d[:, 0] + d[:, 1]
-                rl = s * s
-            else:
-                rl = np.zeros((B, 0))
-        rp[~np.isfinite(rp)] = np.inf
-        rl[~np.isfinite(rl)] = np.inf
+            # [B, 4K]. Stacked [B, 1, 9] @ [9, 4K]: numpy issues one small BLAS call per hypothesis, which
+            # BLAS never multi-threads; a single [B, 9] @ [9, 4K] GEMM is threaded by OpenBLAS and was
+            # up to 50x slower on an oversubscribed machine.
+            C = (Hn.reshape(B, 1, 9).astype(dtype, copy=False) @ S)[:, 0]
+            R = (C[:, :K2] / C[:, K2:]).reshape(B, K2 // 2, 2)
+            n = self.N if cols is None else self._sub_np
+            rp = (R[:, :n] ** 2).sum(-1)
+            rl = np.abs(R[:, n:]).sum(-1) ** 2
         return rp, rl
 
-    def cost(self, Hn: np.ndarray) -> np.ndarray:
+    def cost(self, Hn: np.ndarray, dtype=np.float64) -> np.ndarray:
         """MSAC cost ``[B]`` (normalised units) of a batch of hypotheses."""
-        rp, rl = self.residuals2(Hn)
+        rp, rl = self.residuals2(Hn, dtype)
         t = self.thr2
-        return np.minimum(rp, t).sum(1) + np.minimum(rl, t).sum(1)
+        return np.fmin(rp, t).sum(1) + np.fmin(rl, t).sum(1)
+
+    def subset_cost(self, Hn: np.ndarray) -> np.ndarray:
+        """float32 MSAC cost on the fixed random subset of correspondences (preemptive ranking)."""
+        rp, rl = self.residuals2(Hn, np.float32, cols=self._sub_smat)
+        t = np.float32(self.thr2)
+        return np.fmin(rp, t).sum(1) + np.fmin(rl, t).sum(1)
+
+    def set_subset(self, rng: np.random.Generator, size: int) -> bool:
+        """Choose the preemptive scoring subset (points and lines in proportion); False if not worth it."""
+        K = self.N + self.M
+        if K <= 2 * size:
+            return False
+        n_p = int(round(size * self.N / K))
+        ip = np.sort(rng.choice(self.N, n_p, replace=False)) if n_p else np.zeros(0, np.int64)
+        il = np.sort(rng.choice(self.M, size - n_p, replace=False)) if size - n_p else np.zeros(0, np.int64)
+        corr = np.concatenate([ip, self.N + il])
+        S = self._scoring_matrix(np.float32)
+        K2 = S.shape[1] // 2
+        c = np.stack([2 * corr, 2 * corr + 1], 1).reshape(-1)
+        self._sub_smat = np.ascontiguousarray(np.concatenate([S[:, c], S[:, K2 + c]], 1))
+        self._sub_np = n_p
+        return True
 
     def inliers(self, Hn: np.ndarray, thr2: Optional[float] = None) -> Tuple[np.ndarray, np.ndarray]:
         rp, rl = self.residuals2(Hn[None])
@@ -359,6 +393,7 @@ def estimate_homography(
     lo_iters: int = 10,
     solvers: Optional[Tuple[str, ...]] = None,
     degeneracy_px: Optional[float] = None,
+    preemptive: int = 256,
 ) -> Tuple[Optional[Union[np.ndarray, torch.Tensor]], Dict]:
     """Robust homography from point and/or line-segment matches (hybrid LO-MSAC, see the module doc).
 
@@ -380,6 +415,9 @@ def estimate_homography(
         degeneracy_px: a sample whose points include one within this distance (pixels) of the line
             through two others is degenerate; also the minimal RMS spread of the final inliers around
             a line. Default ``threshold / 2``.
+        preemptive: with more than twice this many correspondences, every batch is first ranked on a
+            fixed random subset of this many (points and lines in proportion) and only its best
+            ``max(16, batch_size / 8)`` hypotheses are scored on all data; 0 scores everything.
 
     Returns:
         ``(H, info)``. ``H`` ``[3, 3]`` maps image 0 to image 1, ``H[2, 2] = 1`` (numpy float64; a tensor
@@ -400,7 +438,7 @@ def estimate_homography(
     if not (0.0 < confidence < 1.0):
         raise ValueError(f"confidence must be in (0, 1), got {confidence!r}")
     for name, v, lo in (("max_iters", max_iters, 1), ("min_iters", min_iters, 0), ("batch_size", batch_size, 1),
-                        ("lo_iters", lo_iters, 0)):
+                        ("lo_iters", lo_iters, 0), ("preemptive", preemptive, 0)):
         if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < lo:
             raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
     if solvers is None:
@@ -452,22 +490,40 @@ def estimate_homography(
     iters = n_degen = lo_runs = 0
     log_stop = math.log(1.0 - confidence)
 
+    n_type = (N, prob.Mv)
+
     def success_probs():
+        # probability that a sample of each solver is all-inlier: hypergeometric (sampling without
+        # replacement; matters when a type has only a few matches), with the inlier counts eps * n
         if eps is None:
             return np.full(len(SOLVERS), 0.5 ** 4)
-        return (eps[0] ** kp) * (eps[1] ** kl)
+        P = np.ones(len(SOLVERS))
+        for e, n, k in zip(eps, n_type, (kp, kl)):
+            for j in range(int(k.max())):  # <= 4 factors
+                f = max(e * n - j, 0.0) / (n - j) if n > j else 0.0
+                P = np.where(k > j, P * f, P)
+        return P
 
-    def update_eps(Hn):
+    def update_eps(Hn, solver):
+        # inlier ratios of the best model, discounting the members of the minimal sample it came from
+        # (they fit exactly whether or not the model is right: with 3 lines, any 1P3L model would
+        # otherwise claim eps_lines = 1 and attract all the sampling)
         ip, il = prob.inliers(Hn)
-        return (ip.sum() / max(N, 1), (il & prob.line_ok).sum() / max(prob.Mv, 1))
+        out = []
+        for cnt, n, k in ((int(ip.sum()), N, int(kp[solver])), (int((il & prob.line_ok).sum()), prob.Mv, int(kl[solver]))):
+            out.append(max(cnt - k, 0) / (n - k) if n > k else 0.0)
+        return tuple(out)
 
+    use_subset = preemptive > 0 and prob.set_subset(rng, int(preemptive))
+    B = int(min(batch_size, max_iters))
     while iters < max_iters:
-        B = int(min(batch_size, max_iters - iters))
         ps = np.where(feasible, success_probs(), 0.0)
         uni = feasible / feasible.sum()
         ps = uni if ps.sum() <= 0 else (1.0 - _EXPLORE) * ps / ps.sum() + _EXPLORE * uni
+        ps = np.clip(ps, 0.0, None)
+        ps = np.minimum(ps / ps.sum(), 1.0)
         counts = rng.multinomial(B, ps)
-        A_list, ok_list = [], []
+        A_list, ok_list, sid_list = [], [], []
         for si in np.flatnonzero(counts):  # loop over the (<= 4) solvers of the batch
             c, (np_, nl) = int(counts[si]), SOLVERS[si]
             ip = _sample(rng, N, np_, c)
@@ -482,15 +538,23 @@ def estimate_homography(
                 ok &= _points_off_lines(p0[ip], p1[ip], prob.lpx0[il], prob.lpx1[il], tol_px)
             A_list.append(A)
             ok_list.append(ok)
+            sid_list.append(np.full(c, si))
         n_s += counts
         iters += B
         A = np.concatenate(A_list, 0)
         ok = np.concatenate(ok_list, 0)
+        sid = np.concatenate(sid_list, 0)[ok]
         Hs, ok_svd = solve_minimal_batched(A[ok])
         good = ok_svd & ~homography_is_degenerate(Hs)
-        Hs = Hs[good]
+        Hs, sid = Hs[good], sid[good]
         n_degen += B - len(Hs)
         if len(Hs):
+            topk = max(16, B // 8)
+            if use_subset and len(Hs) > topk:
+                # preemptive scoring: rank the batch on a fixed random subset of ~`preemptive`
+                # correspondences (float32), score only the best `topk` on all of them (float64)
+                keep = np.argpartition(prob.subset_cost(Hs), topk - 1)[:topk]
+                Hs, sid = Hs[keep], sid[keep]
             costs = prob.cost(Hs)
             j = int(np.argmin(costs))
             if costs[j] < best_cost:
@@ -499,14 +563,22 @@ def estimate_homography(
                     lo_runs += 1
                     cand, cand_cost = _local_optimisation(prob, cand, cand_cost, lo_iters)
                 best_H, best_cost = cand, cand_cost
-                eps = update_eps(best_H)
-        if best_H is not None and iters >= min_iters:
+                eps = update_eps(best_H, int(sid[j]))
+        B = int(min(batch_size, max_iters - iters))
+        if best_H is not None:
             P = np.clip(success_probs(), 0.0, 1.0)
             with np.errstate(divide="ignore"):
                 used = n_s > 0
                 log_fail = float((n_s[used] * np.log1p(-P[used])).sum())
-            if log_fail <= log_stop:
-                break
+                if log_fail <= log_stop and iters >= min_iters:
+                    break
+                # size the next batch to what the confidence bound still needs (in expectation under the
+                # current solver mix), so that the last batch does not overshoot
+                act = ps > 0
+                rate = float((ps[act] * np.log1p(-P[act])).sum())  # expected log-failure per hypothesis
+            if rate < 0 and math.isfinite(rate) and math.isfinite(log_fail):
+                need = math.ceil((log_stop - log_fail) / rate)
+                B = int(min(B, max(need, min_iters - iters, 16)))
 
     info["iterations"] = int(iters)
     info["solver_counts"] = {n: int(c) for n, c in zip(SOLVER_NAMES, n_s)}
