@@ -23,45 +23,56 @@ def case(request, fixtures_dir):
     return d, image
 
 
-def _assert_same_up_to_ties(kp, sc, desc, kp_ref, sc_ref, desc_ref):
-    """Equal rows in equal order, except that rows with exactly tied scores may be permuted."""
-    assert torch.equal(sc, sc_ref), "scores (in order) must be bitwise equal"
-    if torch.equal(kp, kp_ref):
-        assert torch.equal(desc, desc_ref)
+def _assert_matches_official(kp, sc, desc, kp_ref, sc_ref, desc_ref, radius=4, tol=1e-6):
+    """Our sparse SuperPoint output against the official one.
+
+    Bitwise on the machine that made the fixture (CPU, 2 threads). Elsewhere convolutions may round
+    differently (about 1e-7): then scores must agree to ``tol`` in order, the keypoint sets must agree,
+    except where a near-tie (within ``tol``) at the top-k cut or inside an NMS window swaps a
+    keypoint, and the order may differ only among near-tied scores."""
+    if torch.equal(kp, kp_ref) and torch.equal(sc, sc_ref) and torch.equal(desc, desc_ref):
         return
-    # within each group of tied scores, compare the rows as sets (sorted by x, then y)
-    for v in torch.unique(sc_ref):
-        idx = (sc_ref == v).nonzero()[:, 0]
-        assert torch.equal(idx, (sc == v).nonzero()[:, 0])
+    assert kp.shape == kp_ref.shape
+    torch.testing.assert_close(sc, sc_ref, atol=tol, rtol=0)
+    key = lambda k: (k[:, 1].double() * 1e5 + k[:, 0].double())  # noqa: E731  (positions are exact)
+    ka, kb = key(kp), key(kp_ref)
+    order = torch.argsort(ka)
+    pos = torch.searchsorted(ka[order], kb).clamp(max=len(ka) - 1)
+    j = order[pos]
+    found = ka[j] == kb
+    torch.testing.assert_close(sc[j[found]], sc_ref[found], atol=tol, rtol=0)
+    torch.testing.assert_close(desc[j[found]], desc_ref[found], atol=1e-5, rtol=0)
+    missing = (~found).nonzero()[:, 0]
+    assert len(missing) <= max(2, len(kb) // 100)
+    ours_extra = ~torch.isin(ka, kb)
+    for m in missing.tolist():
+        at_cut = sc_ref[m] <= sc_ref.min() + tol
+        near = (kp[ours_extra] - kp_ref[m]).abs().max(1).values <= 2 * radius
+        near_tie = ((sc[ours_extra] - sc_ref[m]).abs() <= tol) & near
+        assert at_cut or bool(near_tie.any()), f"official keypoint {kp_ref[m].tolist()} missing"
 
-        def rows(k, d):
-            order = torch.argsort(k[idx, 0] * 1e5 + k[idx, 1])
-            return k[idx][order], d[idx][order]
 
-        a, da = rows(kp, desc)
-        b, db = rows(kp_ref, desc_ref)
-        assert torch.equal(a, b) and torch.equal(da, db)
-
-
-def test_dense_outputs_bitwise(sp_official, case):
+def test_dense_outputs(sp_official, case):
+    """Bitwise on the fixture's machine (CPU, 2 threads); about 1e-7 apart with other thread counts."""
     d, image = case
     with torch.no_grad():
         scores, dense = sp_official.dense_outputs(image[None])
     assert scores.shape == d["sp_dense_scores"].shape  # 8 floor(H/8) rows: 424 for H = 426
-    assert torch.equal(scores, d["sp_dense_scores"])
-    assert torch.equal(dense, d["sp_dense_descriptors"])
+    assert dense.shape == d["sp_dense_descriptors"].shape
+    torch.testing.assert_close(scores, d["sp_dense_scores"], atol=1e-6, rtol=0)
+    torch.testing.assert_close(dense, d["sp_dense_descriptors"], atol=1e-6, rtol=0)
 
 
 def test_sparse_outputs_match_official(sp_official, case):
     d, image = case
     f, extra = sp_official.extract(image, d["sp_keypoints"][0])  # extra points in official coordinates (+0.5)
     assert f.image_size == (image.shape[-1], image.shape[-2])
-    _assert_same_up_to_ties(
+    _assert_matches_official(
         f.keypoints, f.scores, f.descriptors,
         d["sp_keypoints"][0], d["sp_keypoint_scores"][0], d["sp_descriptors"][0],
     )
     # the official keypoints as extra points reproduce their descriptors
-    assert torch.equal(extra, d["sp_descriptors"][0])
+    torch.testing.assert_close(extra, d["sp_descriptors"][0], atol=1e-6, rtol=0)
 
 
 def test_package_convention_is_official_minus_half(sp_weights, case):
@@ -70,14 +81,15 @@ def test_package_convention_is_official_minus_half(sp_weights, case):
     f, extra = ex.extract(image, d["sp_keypoints"][0] - 0.5)
     ref_kp, ref_sc, ref_desc = d["sp_keypoints"][0] - 0.5, d["sp_keypoint_scores"][0], d["sp_descriptors"][0]
     order = torch.argsort(ref_sc, descending=True, stable=True)
-    _assert_same_up_to_ties(f.keypoints, f.scores, f.descriptors, ref_kp[order], ref_sc[order], ref_desc[order])
+    _assert_matches_official(f.keypoints, f.scores, f.descriptors, ref_kp[order], ref_sc[order], ref_desc[order])
     # integer pixel indices, and the score is the dense map at that pixel
     assert torch.equal(f.keypoints, f.keypoints.round())
-    dense_scores = d["sp_dense_scores"]  # = ours, bitwise (test_dense_outputs_bitwise)
+    with torch.no_grad():
+        dense_scores, _ = ex.dense_outputs(image[None])
     yx = f.keypoints.long()
     assert torch.equal(dense_scores[0, yx[:, 1], yx[:, 0]], f.scores)
     # junction descriptors at the keypoints (package convention, legacy sampler) = their descriptors
-    assert torch.equal(extra, ref_desc)
+    torch.testing.assert_close(extra, ref_desc, atol=1e-6, rtol=0)
 
 
 def test_junction_descriptors_corner_convention(sp_official, case):
@@ -94,8 +106,8 @@ def test_junction_descriptors_corner_convention(sp_official, case):
     ex = SuperPoint(weights=sp_official.weights_path, max_keypoints=1024, official_coordinates=True,
                     junction_sampling="corner")
     f, extra = ex.extract(image, junctions)
-    assert torch.equal(extra, ref)
-    assert torch.equal(f.scores, d["sp_keypoint_scores"][0])
+    torch.testing.assert_close(extra, ref, atol=1e-6, rtol=0)
+    torch.testing.assert_close(f.scores, d["sp_keypoint_scores"][0], atol=1e-6, rtol=0)
     # the legacy sampler is a different formula
     legacy = sample_descriptors_legacy(dense, junctions - 0.5)
     assert (legacy - ref).abs().max() > 1e-4
