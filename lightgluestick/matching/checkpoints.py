@@ -271,9 +271,9 @@ def _validate(
 
 def _load_exact(model: nn.Module, full: Mapping[str, torch.Tensor]) -> None:
     """Copy every entry into the model (casting to each entry's dtype); ``full`` is complete and checked."""
-    expected = model.state_dict()
-    cast = {k: v.detach().to(dtype=expected[k].dtype) for k, v in full.items()}
-    result = model.load_state_dict(cast, strict=True)
+    # load_state_dict copies each value into the existing tensor (Tensor.copy_ casts float16 / float32
+    # storage to the model's dtype and moves it to the model's device)
+    result = model.load_state_dict({k: v.detach() for k, v in full.items()}, strict=True)
     if result.missing_keys or result.unexpected_keys:  # cannot happen with strict=True; belt and braces
         raise ValueError(f"internal error while loading: {result}")
 
@@ -485,9 +485,9 @@ def save_checkpoint(
         if t.is_floating_point():
             t = t.half() if (half and k in params) else t.float()
         t = t.contiguous()
-        digest = hashlib.sha256(t.view(torch.uint8).numpy().tobytes() if t.numel() else b"").hexdigest()
+        digest = hashlib.sha256(t.reshape(-1).view(torch.uint8).numpy() if t.numel() else b"").hexdigest()
         key = (str(t.dtype), tuple(t.shape), digest)
-        state[k] = unique.setdefault(key, t.clone())
+        state[k] = unique.setdefault(key, t)  # saved right below: no copy of the live values needed
     record = {
         "format": FORMAT_NAME,
         "version": FORMAT_VERSION,
