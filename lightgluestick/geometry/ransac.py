@@ -276,10 +276,11 @@ class _Problem:
         return False
 
 
-def _null_vector_normal(A: np.ndarray, rank_tol: float = 1e-9) -> Optional[np.ndarray]:
+def _null_vector_normal(A: np.ndarray, rank_tol: float = 1e-6) -> Optional[np.ndarray]:
     """Least-squares null vector of a tall ``A [R, 9]`` through the 9 x 9 normal matrix (well conditioned
     in Hartley-normalised coordinates; ~10x faster than a thin SVD of a few thousand rows). ``None`` when
-    the system is rank-deficient (second-smallest singular value < ``rank_tol`` x largest)."""
+    the system is rank-deficient: second-smallest singular value < ``rank_tol`` x largest (squared, this
+    stays above the ~1e-16 relative round-off of the eigenvalues)."""
     if A.shape[0] < 8 or not np.isfinite(A).all():
         return None
     w, V = np.linalg.eigh(A.T @ A)  # ascending eigenvalues = squared singular values

@@ -125,6 +125,26 @@ def test_collinear_points_fail_or_are_correct():
     assert info["success"] and corner_error(Hest, H, SIZE) < 1.0
 
 
+@pytest.mark.parametrize("layout", ["one_line", "star"])
+def test_degenerate_line_layouts_fail(layout):
+    """All segments on one infinite line, or all through one point (dual of collinear points): no
+    homography is determined, so the estimator must fail rather than return an arbitrary H."""
+    rng = np.random.default_rng(0)
+    H = random_homography(rng)
+    if layout == "one_line":
+        t = np.sort(rng.uniform(0, 600, (40, 2)), 1)
+        l0 = np.stack([np.stack([t[:, 0], 0.3 * t[:, 0] + 50], 1), np.stack([t[:, 1], 0.3 * t[:, 1] + 50], 1)], 1)
+    else:
+        ang = rng.uniform(0, np.pi, 40)
+        d = np.stack([np.cos(ang), np.sin(ang)], 1)
+        r = rng.uniform(20, 200, (40, 2))
+        l0 = np.stack([[300, 200] + d * r[:, :1], [300, 200] - d * r[:, 1:]], 1)
+    for noise in (0.0, 0.5):
+        l1 = apply(H, l0) + rng.normal(0, noise, l0.shape)
+        Hest, info = estimate_homography(None, None, l0, l1, seed=0, max_iters=1000)
+        assert Hest is None and not info["success"] and not info["line_inliers"].any()
+
+
 def test_too_few_or_infeasible_is_a_defined_failure():
     rng = np.random.default_rng(1)
     H = random_homography(rng)
