@@ -19,6 +19,8 @@ Protocol of :func:`evaluate_homography`
   pairs that ship a homography.
 * Metrics, pooled over the dataset (§3.2): precision = TP / predicted (predictions on IGNORE
   (-2) entries dropped), recall = TP / #positives, AP (VOC all-points, ranking by match score).
+  Point positives are counted on all nodes, junctions included, so the points-only
+  ``"lightglue"`` baseline (which never matches junctions) loses their share of recall.
   Homography from point matches, line matches and both (:func:`lightgluestick.geometry.estimate_homography`,
   seeded) → mean corner error in image 0's frame (§3.1), AUC at 1/3/5 px (failures = inf).
   Matcher time: median ms per pair of the matching call alone (CUDA synchronised).
@@ -298,7 +300,8 @@ def evaluate_homography(
         out: folder for ``results.json``, ``table.md`` and the precision–recall plots (None: no files).
         pipeline_kwargs: :class:`~lightgluestick.pipeline.Pipeline` options (``max_keypoints``,
             ``max_lines``, ``weights``, ``device``, ...). Ignored when ``pipeline`` is given.
-        seed: RANSAC seed (pair k uses ``seed + k``).
+        seed: RANSAC seed (pair k uses ``seed + k``); also the seed of ``synthetic_homography``
+            unless ``dataset_kwargs`` sets one.
         ransac_threshold: inlier threshold in px.
         max_pairs: evaluate the first ``max_pairs`` pairs only.
         dataset_kwargs: passed to the loader (e.g. ``{"detector": "ed"}``, ``{"n_pairs": 50}``).
@@ -314,6 +317,8 @@ def evaluate_homography(
     methods = check_methods(methods)
     if not (isinstance(ransac_threshold, (int, float)) and ransac_threshold > 0):
         raise EvalUsageError(f"ransac_threshold must be positive, got {ransac_threshold!r}")
+    if dataset == "synthetic_homography":
+        dataset_kwargs = {"seed": seed, **(dataset_kwargs or {})}  # the same seed draws the same pairs
     name, pairs = _pairs(dataset, root, dataset_kwargs, max_pairs)
     if not any(p.H_0to1 is not None or p.gt_line_matches is not None for p in pairs):
         raise EvalUsageError(f"dataset {name!r} has neither homographies nor line ground truth")

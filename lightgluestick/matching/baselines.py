@@ -42,8 +42,11 @@ Baselines (names of :data:`BASELINES`):
     the second endpoint), ``numOfPixels`` (the support length, set to the rounded segment length),
     ``octave`` (0) and ``class_id`` (the row); this was checked bitwise against the descriptors of
     ``BinaryDescriptor.detect`` keylines. The LBD of a segment depends on its endpoint order (the
-    direction fixes which side is which): LSD orients segments by their gradient, so two LSD
-    detections of one edge agree. No point matches.
+    direction fixes which side is which): LSD orients its segments by the gradient, EDLines does
+    not, so the endpoints are first put in gradient order (:func:`orient_by_gradient`, a no-op for
+    the package's LSD segments). Single octave (no scale pyramid): a multi-octave variant (minimum
+    Hamming distance over octave pairs) was tried and was worse on line_matching_benchmark.
+    No point matches.
 """
 
 from __future__ import annotations
@@ -427,6 +430,39 @@ def keylines_from_segments(segments: np.ndarray):
     return out
 
 
+def orient_by_gradient(gray: np.ndarray, segments: np.ndarray, samples: int = 16) -> np.ndarray:
+    """Reorder endpoints so that the mean image gradient along each segment points to its left.
+
+    Left of the direction ``d = p1 - p0`` means along ``n = (-d_y, d_x)`` (x right, y down). This is
+    the convention of the package's OpenCV LSD segments (a no-op for them); LBD depends on the
+    endpoint order, so segments from a detector without a consistent orientation (EDLines) are
+    made comparable. Sobel gradients, sampled at ``samples`` points inside the segment.
+
+    Args:
+        gray: ``uint8 [H, W]``.
+        segments: ``[L, 2, 2]`` (x, y).
+
+    Returns:
+        ``float64 [L, 2, 2]``, a copy with some segments' endpoints swapped.
+    """
+    import cv2
+
+    seg = np.asarray(segments, dtype=np.float64).reshape(-1, 2, 2).copy()
+    if len(seg) == 0:
+        return seg
+    g = gray.astype(np.float32)
+    gx, gy = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)
+    t = np.linspace(0.1, 0.9, samples)[None, :, None]
+    pts = seg[:, None, 0] * (1 - t) + seg[:, None, 1] * t  # [L, S, 2]
+    x = np.clip(np.round(pts[..., 0]).astype(np.int64), 0, g.shape[1] - 1)
+    y = np.clip(np.round(pts[..., 1]).astype(np.int64), 0, g.shape[0] - 1)
+    grad = np.stack([gx[y, x], gy[y, x]], -1).mean(1)  # [L, 2]
+    d = seg[:, 1] - seg[:, 0]
+    flip = (grad[:, 0] * -d[:, 1] + grad[:, 1] * d[:, 0]) < 0
+    seg[flip] = seg[flip][:, ::-1]
+    return seg
+
+
 class LBD:
     """OpenCV LBD binary descriptors on the given segments + Hamming cross-check matching (lines only).
 
@@ -438,14 +474,18 @@ class LBD:
         cross_check: keep only mutual best matches (OpenCV ``BFMatcher(crossCheck=True)``).
         max_distance: drop matches whose Hamming distance (0..256) exceeds this (None: keep all).
         width_of_band: LBD band width (OpenCV default 7).
+        orient: describe each segment in the endpoint order of :func:`orient_by_gradient` (the
+            returned indices are unchanged); False: in the given order.
     """
 
-    def __init__(self, cross_check: bool = True, max_distance: Optional[int] = None, width_of_band: int = 7):
+    def __init__(self, cross_check: bool = True, max_distance: Optional[int] = None, width_of_band: int = 7,
+                 orient: bool = True):
         if max_distance is not None and not (0 <= max_distance <= 256):
             raise ValueError(f"max_distance must be in [0, 256], got {max_distance!r}")
         if not (isinstance(width_of_band, int) and width_of_band >= 1):
             raise ValueError(f"width_of_band must be a positive integer, got {width_of_band!r}")
         self.cross_check, self.max_distance, self.width_of_band = cross_check, max_distance, width_of_band
+        self.orient = bool(orient)
 
     def describe(self, image: Any, segments: np.ndarray) -> np.ndarray:
         """``uint8 [L, 32]`` LBD descriptors of ``segments`` (``[L, 2, 2]``) in ``image``."""
@@ -455,6 +495,8 @@ class LBD:
         seg = np.asarray(segments, dtype=np.float64).reshape(-1, 2, 2)
         if len(seg) == 0:
             return np.zeros((0, 32), np.uint8)
+        if self.orient:
+            seg = orient_by_gradient(gray, seg)
         bd = cv2.line_descriptor.BinaryDescriptor.createBinaryDescriptor()
         bd.setWidthOfBand(self.width_of_band)
         _, desc = bd.compute(gray, keylines_from_segments(seg))
@@ -529,4 +571,4 @@ def build_baseline(name: str, **kwargs: Any) -> Any:
 
 
 __all__ = ["LightGlueEndpoints", "NearestNeighbour", "LBD", "BASELINES", "NEEDS_IMAGES", "build_baseline",
-           "mutual_nn", "endpoint_line_scores", "keylines_from_segments", "check_inputs"]
+           "mutual_nn", "endpoint_line_scores", "keylines_from_segments", "orient_by_gradient", "check_inputs"]

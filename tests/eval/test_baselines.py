@@ -225,7 +225,7 @@ def test_lbd_descriptor_matches_opencv_detection(data_dir):
         k.numOfPixels = max(int(round(np.hypot(dx, dy))), 1)
         k.angle = float(np.arctan2(dy, dx))
     _, ref = bd.compute(gray, kls)
-    ours = bl.LBD().describe(gray, seg)
+    ours = bl.LBD(orient=False).describe(gray, seg)
     np.testing.assert_array_equal(ours, ref)
 
 
@@ -236,3 +236,33 @@ def test_lbd_needs_images():
     out = bl.LBD()(_lbd_data(np.zeros((0, 2, 2)), seg), image0=np.zeros((40, 40), np.uint8),
                    image1=np.zeros((40, 40), np.uint8))
     assert out["line_matches0"].shape == (1, 0) and (out["line_matches1"] == -1).all()
+
+
+def test_lbd_orientation_invariant(data_dir):
+    """Endpoint order does not matter with orient=True (EDLines segments have no consistent order)."""
+    from lightgluestick.eval.datasets import read_segments
+    from lightgluestick.io import load_image
+
+    folder = data_dir / "line_matching_benchmark" / "building_rotation"
+    if not folder.is_dir():
+        pytest.skip(f"shared data not found: {folder}")
+    seg0, seg1 = read_segments(folder / "ed1.txt")[:150], read_segments(folder / "ed2.txt")[:150]
+    img0, _ = load_image(folder / "1.jpg")
+    img1, _ = load_image(folder / "2.jpg")
+    flipped = seg1.copy()
+    flipped[::2] = flipped[::2, ::-1]
+    a = bl.LBD()(_lbd_data(seg0, seg1), image0=img0, image1=img1)
+    b = bl.LBD()(_lbd_data(seg0, flipped), image0=img0, image1=img1)
+    assert torch.equal(a["line_matches0"], b["line_matches0"])
+    # gradient orientation: every segment ends up with the gradient on its left
+    import cv2
+
+    gray = bl._to_gray_uint8(img0, "img0")
+    o = bl.orient_by_gradient(gray, seg0)
+    assert np.array_equal(bl.orient_by_gradient(gray, o[:, ::-1]), o)
+    gx = cv2.Sobel(gray.astype(np.float32), cv2.CV_32F, 1, 0)
+    gy = cv2.Sobel(gray.astype(np.float32), cv2.CV_32F, 0, 1)
+    mid = np.round(o.mean(1)).astype(int)
+    d = o[:, 1] - o[:, 0]
+    side = gx[mid[:, 1], mid[:, 0]] * -d[:, 1] + gy[mid[:, 1], mid[:, 0]] * d[:, 0]
+    assert (side > 0).mean() > 0.9  # midpoint gradient agrees with the 16-sample mean almost always
