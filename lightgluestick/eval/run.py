@@ -258,7 +258,10 @@ def _ransac(kind: str, out, im0: _Image, im1: _Image, threshold: float, seed: in
             l0, l1 = _np(im0.wf.orig_lines)[i], _np(im1.wf.orig_lines)[j]
     if p0 is None and l0 is None:
         return None, {}
-    return estimate_homography(p0, p1, l0, l1, threshold=threshold, seed=seed)
+    try:
+        return estimate_homography(p0, p1, l0, l1, threshold=threshold, seed=seed)
+    except (ValueError, np.linalg.LinAlgError) as e:  # counted as a failure, reported in "warnings"
+        return None, {"error": f"{type(e).__name__}: {e}"}
 
 
 def _gt_homography(im0: _Image, im1: _Image, H: np.ndarray):
@@ -327,7 +330,8 @@ def evaluate_homography(
     pools = {m: {"points": APAccumulator(), "lines": APAccumulator()} for m in methods}
     errors = {m: {k: [] for k in RANSAC_KINDS} for m in methods}
     times = {m: [] for m in methods}
-    per_pair = []
+    per_pair: List[Dict[str, Any]] = []
+    warnings: List[str] = []
 
     from tqdm.auto import tqdm
 
@@ -364,7 +368,9 @@ def evaluate_homography(
                         continue
                     from ..geometry.homography import corner_error
 
-                    Hest, _ = _ransac(kind, res, im0, im1, ransac_threshold, seed + k)
+                    Hest, info = _ransac(kind, res, im0, im1, ransac_threshold, seed + k)
+                    if "error" in info:
+                        warnings.append(f"{pair.name} {m} {kind}: RANSAC raised {info['error']}")
                     err = corner_error(None if Hest is None else np.asarray(Hest, np.float64), H, im0.wf.image_size)
                     errors[m][kind].append(err)
                     entry[f"err_{kind}"] = err
@@ -372,6 +378,7 @@ def evaluate_homography(
         per_pair.append(row)
 
     results: Dict[str, Any] = {"dataset": name, "num_pairs": len(pairs), "methods": {}, "per_pair": per_pair,
+                               "warnings": warnings,
                                "config": {"methods": list(methods), "seed": seed, "ransac_threshold": ransac_threshold,
                                           "max_given_lines": max_given_lines,
                                           "pipeline": _pipeline_config(pipe, pipeline_kwargs)}}
@@ -536,7 +543,8 @@ def evaluate_pose(
     fns = build_methods(methods, pipe, baseline_kwargs)
     errors = {m: {k: [] for k in RANSAC_KINDS} for m in methods}
     times = {m: [] for m in methods}
-    per_pair = []
+    per_pair: List[Dict[str, Any]] = []
+    warnings: List[str] = []
     from tqdm.auto import tqdm
 
     from ..types import pair_inputs
@@ -557,6 +565,8 @@ def evaluate_pose(
                 if (kind != "lines" and m not in POINT_METHODS) or (kind != "points" and m not in LINE_METHODS):
                     continue
                 Hest, info = _ransac(kind, res, im0, im1, ransac_threshold, seed + k)
+                if "error" in info:
+                    warnings.append(f"{pair.name} {m} {kind}: RANSAC raised {info['error']}")
                 err = 180.0
                 if Hest is not None:
                     Hn = np.asarray(Hest, np.float64)
@@ -573,7 +583,7 @@ def evaluate_pose(
             row[m] = entry
         per_pair.append(row)
     results: Dict[str, Any] = {"task": "pose", "dataset": name, "num_pairs": len(pairs), "thresholds": list(thresholds),
-                               "methods": {}, "per_pair": per_pair,
+                               "methods": {}, "per_pair": per_pair, "warnings": warnings,
                                "config": {"methods": list(methods), "seed": seed, "ransac_threshold": ransac_threshold,
                                           "pipeline": _pipeline_config(pipe, pipeline_kwargs)}}
     for m in methods:
