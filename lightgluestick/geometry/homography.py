@@ -265,12 +265,13 @@ def solve_minimal_batched(A: np.ndarray, rank_tol: float = 1e-9) -> Tuple[np.nda
 
     Args:
         A: ``[S, R, 9]`` with ``R >= 8`` (``R = 8`` for minimal samples), normalised coordinates.
-        rank_tol: a system is rank-deficient (degenerate sample) when its 8th singular value is below
-            ``rank_tol`` times its largest.
+        rank_tol: a system is rank-deficient (degenerate sample) when its 8th singular value (minimal
+            systems: the smallest diagonal entry of the QR factor of ``A^T``) is below ``rank_tol`` times
+            the largest.
 
     Returns:
-        ``(H [S, 3, 3], ok [S] bool)``: ``H`` is the right singular vector of the smallest singular value
-        (unit Frobenius norm), ``ok`` is False for non-finite or rank-deficient systems.
+        ``(H [S, 3, 3], ok [S] bool)``: ``H`` is the unit-norm (least-squares) null vector, ``ok`` is False
+        for non-finite or rank-deficient systems.
     """
     A = np.asarray(A, dtype=np.float64)
     if A.ndim != 3 or A.shape[2] != 9 or A.shape[1] < 8:
@@ -280,8 +281,17 @@ def solve_minimal_batched(A: np.ndarray, rank_tol: float = 1e-9) -> Tuple[np.nda
     A = np.where(finite[:, None, None], A, 0.0)
     if S == 0:
         return np.zeros((0, 3, 3)), np.zeros(0, bool)
-    # thin SVD for tall systems (Vt is 9 x 9 already); the 8 x 9 minimal case needs the full Vt
-    _, sv, vt = np.linalg.svd(A, full_matrices=A.shape[1] < 9)
+    if A.shape[1] == 8:
+        # minimal systems: complete QR of A^T [9, 8]; the 9th column of Q spans the orthogonal complement of
+        # the row space of A, i.e. its null space (3x faster than a batched full SVD). A rank-deficient A
+        # has a (near-)zero diagonal entry of the triangular factor.
+        Q, Rt = np.linalg.qr(np.swapaxes(A, 1, 2), mode="complete")
+        h = Q[:, :, 8]
+        d = np.abs(np.diagonal(Rt, axis1=1, axis2=2))  # [S, 8]
+        ok = finite & (d.min(1) > rank_tol * d.max(1)) & np.isfinite(h).all(1)
+        return h.reshape(S, 3, 3), ok
+    # tall systems: thin SVD (Vt is already 9 x 9)
+    _, sv, vt = np.linalg.svd(A, full_matrices=False)
     h = vt[:, -1, :]
     ok = finite & (sv[:, 7] > rank_tol * sv[:, 0]) & np.isfinite(h).all(1)
     return h.reshape(S, 3, 3), ok
