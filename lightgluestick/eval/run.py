@@ -356,8 +356,11 @@ def evaluate_homography(
             entry: Dict[str, Any] = {"ms": ms}
             if m in POINT_METHODS and gt_pts is not None:
                 pools[m]["points"].add(_np(res["matches0"][0]), _np(res["matching_scores0"][0]), gt_pts)
-            if m in LINE_METHODS and "line_matches0" in res:
-                lm, ls = _np(res["line_matches0"][0]), _np(res["line_matching_scores0"][0])
+            if m in LINE_METHODS and (given is not None or gt_lines is not None):
+                if "line_matches0" in res:
+                    lm, ls = _np(res["line_matches0"][0]), _np(res["line_matching_scores0"][0])
+                else:  # no line output (e.g. no lines in one image): no predictions, positives still count
+                    lm, ls = -np.ones(im0.wf.num_lines, np.int64), np.zeros(im0.wf.num_lines)
                 if given is not None:
                     _add_benchmark_lines(pools[m]["lines"], lm, ls, im0, im1, given)
                 elif gt_lines is not None:
