@@ -527,6 +527,10 @@ def estimate_homography(
             out.append(max(cnt - k, 0) / (n - k) if n > k else 0.0)
         return tuple(out)
 
+    # tiny problems: once every distinct minimal sample has very likely been drawn (5x their number:
+    # each is missed with probability < 1 %), more iterations cannot find anything new
+    n_distinct = sum(math.comb(N, int(a)) * math.comb(prob.Mv, int(b))
+                     for a, b, f in zip(kp, kl, feasible) if f)
     use_subset = preemptive > 0 and prob.set_subset(rng, int(preemptive))
     B = int(min(batch_size, max_iters))
     while iters < max_iters:
@@ -578,6 +582,8 @@ def estimate_homography(
                 best_H, best_cost = cand, cand_cost
                 eps = update_eps(best_H, int(sid[j]))
         B = int(min(batch_size, max_iters - iters))
+        if iters >= 5 * n_distinct and iters >= min_iters:
+            break
         if best_H is not None:
             P = np.clip(success_probs(), 0.0, 1.0)
             with np.errstate(divide="ignore"):

@@ -201,3 +201,31 @@ def test_solver_subset_and_iteration_bounds(scene):
     Hest, info = estimate_homography(p0, p1, seed=0, refine=False, lo_iters=0)
     assert info["success"] and not info["refined"] and info["lo_runs"] == 0
     assert corner_error(Hest, H, SIZE) < 2.0
+
+
+@pytest.mark.parametrize("n", [40, 2000])  # key-based (small) and rejection (large) samplers
+def test_sampler_distinct_and_proportional(n):
+    from lightgluestick.geometry.ransac import _sample
+
+    rng = np.random.default_rng(0)
+    idx = _sample(rng, n, 4, 3000)
+    srt = np.sort(idx, 1)
+    assert idx.shape == (3000, 4) and (srt[:, 1:] != srt[:, :-1]).all() and idx.min() >= 0 and idx.max() < n
+    # single draws follow the weights exactly in expectation: check the heavy half gets its share
+    w = np.where(np.arange(n) < n // 2, 3.0, 1.0)
+    w /= w.sum()
+    one = _sample(rng, n, 1, 20000, w)[:, 0]
+    assert abs((one < n // 2).mean() - 0.75) < 0.02
+    four = _sample(rng, n, 4, 2000, w)
+    srt = np.sort(four, 1)
+    assert (srt[:, 1:] != srt[:, :-1]).all()
+    assert (four < n // 2).mean() > 0.65
+
+
+def test_many_lines_only():
+    rng = np.random.default_rng(11)
+    H = random_homography(rng)
+    _, _, l0, l1, _, lin = make_matches(rng, H, 0, 1200, outlier_ratio=0.6, noise=0.5)
+    Hest, info = estimate_homography(None, None, l0, l1, seed=0)
+    assert info["success"] and corner_error(Hest, H, SIZE) < 0.5
+    _check_masks(info, None, lin)
