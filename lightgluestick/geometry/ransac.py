@@ -27,17 +27,26 @@ improvements §4 asks for (Hartley normalisation, mixed solvers, LO on both type
   sample the best model came from (they fit it whether or not it is right).
   HE's extra ``(1 - P_s)^(n_s - 1)`` factor, which only kicks in after 10 000 runs of a solver, is not
   used; instead 10 % of every batch is spread uniformly over the feasible solvers (exploration, so that
-  a first model supported by one type alone does not starve the solvers of the other type). Stop once ``prod_s (1 - P_s)^{n_s} <= 1 - confidence`` (every solver's draws count towards the
-  confidence that an all-inlier sample has been seen) and at least ``min_iters`` hypotheses were drawn;
+  a first model supported by one type alone does not starve the solvers of the other type). Stop once
+  ``prod_s (1 - P_s)^{n_s} <= 1 - confidence`` (every solver's draws count towards the confidence that
+  an all-inlier sample has been seen) and at least ``min_iters`` hypotheses were drawn; the last batch
+  is sized to what the bound still needs;
+* sample checks before solving: no point within ``degeneracy_px`` of the line through two others (either
+  image), the oriented constraint for 4 points, no three (nearly) concurrent lines, no sample point on a
+  sample line; after solving: rank of the 8 x 9 system, conditioning of H, finiteness;
 * LO-MSAC à la Lebeda (§4 "Options"): whenever a batch yields a new best model, iterated least squares
   on the inliers of *both* types, with the squared threshold starting at ``sqrt(2) tau^2`` and shrinking
   linearly to ``tau^2`` at the 4th step;
 * final non-linear refinement (``scipy.optimize.least_squares``, Levenberg-Marquardt) of the 2-D point
   reprojection errors and the signed endpoint-to-line distances of all inliers, kept only if the MSAC
-  cost improves (§4 "Refinement").
+  cost improves (§4 "Refinement"); by default on the inliers at ``1.5 tau`` and judged by the MSAC cost
+  at that threshold (``refine_scale``; 1 gives HE's rule exactly), see :func:`estimate_homography`;
+* the result must pass a last check: at least 4 inliers, a full-rank incidence system, and inlier
+  points / endpoints not all (nearly) on one line. Otherwise: ``H = None``, ``info["success"] = False``.
 
-Hypotheses are generated, checked and scored in batches (``[B, 8, 9]`` SVD, ``[B, N]`` residuals); no
-Python loop runs over correspondences or hypotheses.
+Hypotheses are generated, checked and scored in batches (``[B, 8, 9]`` QR null vectors; residuals of a
+batch from one ``[B, 9] x [9, 4K]`` product, ranked first on a random subset of the matches,
+"preemptive" scoring); no Python loop runs over correspondences or hypotheses.
 """
 
 from __future__ import annotations
