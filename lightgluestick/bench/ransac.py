@@ -4,9 +4,9 @@ Synthetic problems (seeded): a random homography of a 640 x 480 image, ``--point
 ``--lines`` segment matches, ``--outliers`` of each replaced by random matches, Gaussian noise of
 ``--noise`` px on image-1 coordinates, inlier segments of image 1 shortened/extended along the line by up
 to 20 % at each end. Per problem, in the same loop (interleaved): our :func:`estimate_homography` on
-points + lines, ours on points only, and ``cv2.findHomography(..., cv2.USAC_MAGSAC)`` on the points.
+points + lines, ours on points only, ours on lines only, and ``cv2.findHomography(..., cv2.USAC_MAGSAC)`` on the points.
 Prints a markdown table: median / 90th-percentile wall time, median corner error (reference_facts §3.1)
-and the time ratio to OpenCV.
+and the time ratio to OpenCV. (Ours on lines only is listed too; OpenCV has no line input.)
 """
 
 from __future__ import annotations
@@ -80,6 +80,8 @@ def main(argv=None) -> int:
                                                                    threshold=args.threshold, seed=i)[0],
         "ours (points only)": lambda pr, i: estimate_homography(pr[1], pr[2], threshold=args.threshold,
                                                                 seed=i)[0],
+        "ours (lines only)": lambda pr, i: estimate_homography(None, None, pr[3], pr[4], threshold=args.threshold,
+                                                               seed=i)[0],
         "cv2 USAC_MAGSAC (points only)": lambda pr, i: cv2.findHomography(
             pr[1], pr[2], cv2.USAC_MAGSAC, args.threshold)[0],
     }
