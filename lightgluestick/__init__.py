@@ -2,9 +2,13 @@
 
 One public entry point per stage, imported lazily so that ``import lightgluestick`` stays cheap:
 
-* :class:`LightGlueStick` (matching), :class:`Pipeline` / :class:`MatchResult` (two images in),
-* :func:`extractor` (point features), :func:`detect_lines` (LSD), :func:`build_wireframe`,
-* :func:`estimate_homography` (hybrid point+line RANSAC).
+* matching: :class:`LightGlueStick` (official input dict in, official outputs out), :func:`pad_batch`;
+* two images in: :class:`Pipeline` / :class:`MatchResult`, :func:`load_image`;
+* front-end: :func:`extractor` (ALIKED, DISK, SuperPoint), :func:`detect_lines` (OpenCV LSD or
+  pytlsd), :func:`build_wireframe`;
+* geometry: :func:`estimate_homography` (hybrid point+line RANSAC), :func:`pose_from_homography`;
+* ground truth and metrics: :func:`gt_point_matches_homography`, :func:`gt_line_matches_homography`,
+  :class:`APAccumulator`.
 """
 
 from __future__ import annotations
@@ -15,13 +19,33 @@ from typing import Any
 __version__ = "0.1.0"
 
 _EXPORTS = {
+    # matching (tensors in, tensors out)
     "LightGlueStick": "lightgluestick.matching",
+    "pad_batch": "lightgluestick.matching",
+    "build_from_checkpoint": "lightgluestick.matching.checkpoints",
+    "save_checkpoint": "lightgluestick.matching.checkpoints",
+    # two images in
     "Pipeline": "lightgluestick.pipeline",
     "MatchResult": "lightgluestick.pipeline",
+    "load_image": "lightgluestick.io",
+    # front-end stages
     "extractor": "lightgluestick.features",
     "detect_lines": "lightgluestick.lines",
+    "LineDetector": "lightgluestick.lines",
+    "lines_from_segments": "lightgluestick.lines",
+    "merge_endpoints": "lightgluestick.lines",
+    "assemble_wireframe": "lightgluestick.lines",
     "build_wireframe": "lightgluestick.lines",
+    # geometry
     "estimate_homography": "lightgluestick.geometry",
+    "pose_from_homography": "lightgluestick.geometry",
+    "corner_error": "lightgluestick.geometry",
+    "warp_points": "lightgluestick.geometry",
+    # ground truth and metrics
+    "gt_point_matches_homography": "lightgluestick.gt",
+    "gt_line_matches_homography": "lightgluestick.gt",
+    "APAccumulator": "lightgluestick.eval.metrics",
+    # types
     "Features": "lightgluestick.types",
     "Lines": "lightgluestick.types",
     "Wireframe": "lightgluestick.types",

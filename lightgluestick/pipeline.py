@@ -179,17 +179,23 @@ class Pipeline:
 
     def _build_matcher(self, weights, depth_confidence, width_confidence, filter_threshold):
         from .matching import LightGlueStick
-        from .matching import checkpoints
+        from .matching.checkpoints import FORMAT_NAME, build_from_checkpoint
+        from .weights import resolve
 
         opts = dict(depth_confidence=depth_confidence, width_confidence=width_confidence,
                     filter_threshold=filter_threshold)
-        if checkpoints.is_own_checkpoint(weights):
-            model = checkpoints.build_from_checkpoint(weights, **opts)
+        path = resolve(weights)
+        try:  # read once; our own format carries its config, the others take the extractor's size
+            obj = torch.load(str(path), map_location="cpu", weights_only=True)
+        except Exception:  # not a plain tensor file: let the matcher's loader explain
+            obj = path
+        if isinstance(obj, dict) and obj.get("format") == FORMAT_NAME:
+            model = build_from_checkpoint(obj, **opts)
         else:
-            model = LightGlueStick(weights=weights, input_dim=self.extractor.descriptor_dim, **opts)
+            model = LightGlueStick(weights=obj, input_dim=self.extractor.descriptor_dim, **opts)
         if model.conf.input_dim != self.extractor.descriptor_dim:
-            raise ValueError(f"matcher weights expect {model.conf.input_dim}-d descriptors but "
-                             f"{self.features_name} gives {self.extractor.descriptor_dim}-d")
+            raise ValueError(f"matcher weights {str(weights)!r} expect {model.conf.input_dim}-d descriptors but "
+                             f"features={self.features_name!r} gives {self.extractor.descriptor_dim}-d")
         return model.to(self.device).eval()
 
     # ------------------------------------------------------------------ stages

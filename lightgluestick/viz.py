@@ -102,7 +102,7 @@ def plot_line_matches(image0: ArrayLike, image1: ArrayLike, lines0: ArrayLike, l
 
 def plot_point_matches(image0: ArrayLike, image1: ArrayLike, kpts0: ArrayLike, kpts1: ArrayLike,
                        matches: ArrayLike, path, scores: Optional[ArrayLike] = None,
-                       title: Optional[str] = None, max_lines: int = 2000) -> None:
+                       title: Optional[str] = None, max_lines: int = 500) -> None:
     """Point matches as connecting lines coloured by score (red = 0 → green = 1)."""
     from matplotlib.patches import ConnectionPatch
 
