@@ -280,22 +280,25 @@ def neighbour_attention(
     """Sparse attention over a padded neighbour table, equal to the masked dense SDPA.
 
     Args:
-        q, k, v: ``[B, H, J, d]`` (q and k rotated).
+        q, k, v: ``[B, J, H, d]`` rows of the junctions (q and k rotated).
         nbr: ``[B, J, K]`` int64 neighbour rows; ``nbr_mask``: ``[B, J, K]`` valid slots (each
             row must have at least one valid slot; self is always there).
 
     Returns:
-        ``[B, H, J, d]`` context. Cost and memory ``O(B H J K d)``.
+        ``[B, J, H, d]`` context. Cost and memory ``O(B J K H d)``: linear in the number of lines.
     """
-    B, H, J, d = q.shape
+    B, J, H, d = k.shape
     K = nbr.shape[-1]
-    index = nbr.reshape(B, 1, J * K, 1).expand(B, H, J * K, d)
-    kn = torch.gather(k, 2, index).view(B, H, J, K, d)
-    vn = torch.gather(v, 2, index).view(B, H, J, K, d)
-    sim = torch.matmul(kn, q.unsqueeze(-1)).squeeze(-1) * (d**-0.5)  # [B, H, J, K]
-    sim = sim.masked_fill(~nbr_mask[:, None], float("-inf"))
+    if B == 1:
+        flat = nbr.reshape(-1)
+    else:
+        flat = (nbr + torch.arange(B, device=nbr.device)[:, None, None] * J).reshape(-1)
+    kn = k.reshape(B * J, H, d).index_select(0, flat).view(B, J, K, H, d)
+    vn = v.reshape(B * J, H, d).index_select(0, flat).view(B, J, K, H, d)
+    sim = torch.einsum("bjhd,bjkhd->bjhk", q, kn) * (d**-0.5)
+    sim = sim.masked_fill(~nbr_mask[:, :, None, :], float("-inf"))
     attn = sim.softmax(-1)
-    return torch.matmul(attn.unsqueeze(-2), vn).squeeze(-2)
+    return torch.einsum("bjhk,bjkhd->bjhd", attn, vn)
 
 
 class LineLayer(SelfBlock):
@@ -310,12 +313,20 @@ class LineLayer(SelfBlock):
         if J == 0:
             return x
         xj = x[:, :J]
-        q, k, v = self.qkv(xj, encoding[..., :J, :])
+        enc = encoding[..., :J, :]
         if graph.dense_mask is not None:
+            q, k, v = self.qkv(xj, enc)
             context = F.scaled_dot_product_attention(q, k, v, attn_mask=graph.dense_mask)
+            yj = self.update(xj, context)
         else:
-            context = neighbour_attention(q, k, v, graph.nbr, graph.nbr_mask)
-        yj = self.update(xj, context)
+            # rows-first layout [B, J, H, d]: neighbour rows are gathered with one index_select
+            qkv = self.Wqkv(xj).unflatten(-1, (self.num_heads, -1, 3))
+            enc = enc.transpose(2, 3)  # [2, B, J, 1, d]
+            q = apply_rotary(enc, qkv[..., 0])
+            k = apply_rotary(enc, qkv[..., 1])
+            context = neighbour_attention(q, k, qkv[..., 2], graph.nbr, graph.nbr_mask)
+            message = self.out_proj(context.flatten(start_dim=-2))
+            yj = xj + self.ffn(torch.cat([xj, message], -1))
         if graph.row_mask is not None:  # rows >= J_b of a pair are not junctions there
             yj = torch.where(graph.row_mask, yj, xj)
         if J == x.shape[1]:

@@ -31,6 +31,15 @@ FLOAT_KEYS = ("log_assignment", "line_log_assignment", "raw_line_scores",
 INDEX_KEYS = ("matches0", "matches1", "line_matches0", "line_matches1", "prune0", "prune1")
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    """Small tensors: one intra-op thread avoids OpenMP barrier stalls on a shared machine."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 @pytest.fixture(scope="module")
 def parity_dir(fixtures_dir):
     d = fixtures_dir / "lightgluestick_parity"
