@@ -16,7 +16,6 @@ from pathlib import Path
 from typing import Dict, Optional, Tuple, Union
 
 import torch
-import torch.nn.functional as F
 
 from ..types import Features
 
@@ -251,10 +250,6 @@ def sort_by_score(*tensors: torch.Tensor, scores: torch.Tensor) -> Tuple[torch.T
     """Reorder ``scores`` and each of ``tensors`` (first dim) by descending score (stable)."""
     order = torch.argsort(scores, descending=True, stable=True)
     return (scores[order],) + tuple(t[order] for t in tensors)
-
-
-def l2_normalize(x: torch.Tensor, dim: int = -1) -> torch.Tensor:
-    return F.normalize(x, p=2, dim=dim)
 
 
 __all__ = [

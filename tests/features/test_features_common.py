@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from lightgluestick.features import ALIKED, DISK, EXTRACTORS, Extractor, SuperPoint, extractor
+from lightgluestick.features import ALIKED, DISK, Extractor, SuperPoint, extractor
 from lightgluestick.types import Features
 
 
