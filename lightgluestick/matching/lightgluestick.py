@@ -338,6 +338,15 @@ class LightGlueStick(nn.Module):
             pred["all_confidence_logits1"] = all_c1
         return pred
 
+    def compile_layers(self, **compile_kwargs: Any) -> "LightGlueStick":
+        """Compile each transformer layer in place with ``torch.compile`` (``fullgraph=True`` by
+        default; the per-layer compute has no data-dependent control flow). Parameter names and
+        checkpoints are unchanged. Input checks, early exit and pruning stay eager."""
+        compile_kwargs.setdefault("fullgraph", True)
+        for layer in self.transformers:
+            layer.compile(**compile_kwargs)
+        return self
+
     # -----------------------------------------------------------------------------------------
 
     def _heads(self, i: int, desc0: torch.Tensor, desc1: torch.Tensor, st: "_State"):
