@@ -145,8 +145,43 @@ def _assignment_from_labels(m0: torch.Tensor, n1: int) -> torch.Tensor:
     return A
 
 
-def collate(items: Sequence[Dict[str, Any]]) -> Dict[str, Any]:
-    """Stack examples into a batch (all tensors share their sizes) and add the matcher's ``view{i}``."""
+_NODE_AXIS = {"keypoints": 0, "keypoint_scores": 0, "descriptors": 0, "keypoint_mask": 0, "gt_matches": 0}
+_LINE_AXIS = {"lines": 0, "lines_junc_idx": 0, "line_scores": 0, "line_mask": 0, "gt_line_matches": 0}
+
+
+def trim_batch(batch: Dict[str, Any]) -> Dict[str, Any]:
+    """Cut the padded tail that no pair of the batch uses (real slots are a prefix, see :func:`pad_wireframe`).
+
+    The fixed slot counts keep every batch stackable; most slots are padding (junction slots are reserved
+    for two per line but merged endpoints share them), and the matcher's cost grows with the slot count.
+    Masked slots do not change the result, so trimming changes only the cost. Returns a new dict.
+    """
+    out = dict(batch)
+    for i in (0, 1):
+        if f"keypoint_mask{i}" in batch:
+            n = int(batch[f"keypoint_mask{i}"].sum(1).max()) if batch[f"keypoint_mask{i}"].numel() else 0
+            n = max(n, 1)
+            for base in _NODE_AXIS:
+                if f"{base}{i}" in out:
+                    out[f"{base}{i}"] = out[f"{base}{i}"][:, :n]
+            if "gt_assignment" in out:
+                out["gt_assignment"] = out["gt_assignment"][:, :n] if i == 0 else out["gt_assignment"][:, :, :n]
+        if f"line_mask{i}" in batch:
+            nl = int(batch[f"line_mask{i}"].sum(1).max()) if batch[f"line_mask{i}"].numel() else 0
+            for base in _LINE_AXIS:
+                if f"{base}{i}" in out:
+                    out[f"{base}{i}"] = out[f"{base}{i}"][:, :nl]
+            if "gt_line_assignment" in out:
+                a = out["gt_line_assignment"]
+                out["gt_line_assignment"] = a[:, :nl] if i == 0 else a[:, :, :nl]
+    return out
+
+
+def collate(items: Sequence[Dict[str, Any]], trim: bool = True) -> Dict[str, Any]:
+    """Stack examples into a batch and add the matcher's ``view{i}``.
+
+    With ``trim`` (default) the slots that no pair of the batch uses are cut (:func:`trim_batch`).
+    """
     if not items:
         raise ValueError("cannot collate an empty list of examples")
     batch: Dict[str, Any] = {}
@@ -159,7 +194,7 @@ def collate(items: Sequence[Dict[str, Any]]) -> Dict[str, Any]:
     for i in (0, 1):
         if f"image_size{i}" in batch:
             batch[f"view{i}"] = {"image_size": batch[f"image_size{i}"]}
-    return batch
+    return trim_batch(batch) if trim else batch
 
 
 def to_device(batch: Dict[str, Any], device: Union[str, torch.device], non_blocking: bool = False) -> Dict[str, Any]:

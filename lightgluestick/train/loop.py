@@ -221,7 +221,7 @@ class Trainer:
         self.online = None
         if train_set is None:
             train_set = self._dataset("train")
-        if val_set is None and (cfg.val_cache or cfg.val_images):
+        if val_set is None and (cfg.val_images if cfg.online else cfg.val_cache):
             val_set = self._dataset("val")
         self.train_set, self.val_set = train_set, val_set
         if cfg.online:
