@@ -44,6 +44,9 @@ return is reproduced: only ``matches*``, ``matching_scores*``, ``log_assignment`
 zeros (no dustbins), ``line_log_assignment`` ``[B, L0, L1]`` zeros, ``line_matches*`` and
 ``line_matching_scores*`` (LGS #L570-602).
 
+Floating inputs are cast to the model's dtype (``model.double()`` takes float32 inputs); they must be
+on the model's device (else ``ValueError``). Inputs are never modified.
+
 Early exit (``depth_confidence > 0``, eval mode) is decided **per pair**: a pair whose confident
 ratio passes the threshold after layer ``i`` keeps the assignment of head ``i`` and leaves the
 batch; the others continue. Point pruning (``width_confidence > 0``, eval mode) needs ``B == 1``.
@@ -196,6 +199,13 @@ class LightGlueStick(nn.Module):
         kmask1 = _mask(data.get("keypoint_mask1"))
         desc0 = data["descriptors0"]
         desc1 = data["descriptors1"]
+        ref = self.posenc.Wr.weight
+        for key in ("keypoints0", "keypoints1", "descriptors0", "descriptors1"):
+            if data[key].device != ref.device:
+                raise ValueError(f"{key!r} is on {data[key].device} but the model is on {ref.device}")
+        # the model's dtype rules (under autocast, autocast picks the compute dtype)
+        kpts0, kpts1 = kpts0.to(ref.dtype), kpts1.to(ref.dtype)
+        desc0, desc1 = desc0.to(ref.dtype), desc1.to(ref.dtype)
         if m == 0 or n == 0:
             return _empty_output(B, m, n, L0, L1, desc0.dtype, device)
 

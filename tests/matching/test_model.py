@@ -420,3 +420,32 @@ def test_no_global_state_and_device_follows_input():
     assert not any(hasattr(model, a) for a in ("eye_mask", "DEVICE"))
     sd = model.state_dict()
     assert "confidence_thresholds" in sd and sd["confidence_thresholds"].shape == (1,)
+
+
+def test_inputs_cast_to_model_dtype(model64, parity_dir):
+    d64 = _case_input(parity_dir, "one_line")
+    d32 = _case_input(parity_dir, "one_line", torch.float32)
+    with torch.no_grad():
+        a, b = model64(d64), model64(d32)
+    assert b["log_assignment"].dtype == torch.float64
+    assert torch.equal(a["matches0"], b["matches0"])
+    assert (a["log_assignment"] - b["log_assignment"]).abs().max() < 1e-3  # only the input rounding differs
+
+
+@pytest.mark.parametrize("batched", [False, True])
+def test_layers_compile_without_graph_breaks(batched):
+    """``compile_layers`` uses ``fullgraph=True``: any graph break in a layer raises. The eager
+    backend checks the tracing only (no C++ compilation in the test suite)."""
+    gen = torch.Generator().manual_seed(8)
+    torch.manual_seed(0)
+    model = LightGlueStick(input_dim=32, descriptor_dim=32, n_layers=1, num_heads=2).eval()
+    items = [_random_pair(gen, 30, 25, 6, 5, dim=32), _random_pair(gen, 20, 28, 3, 7, dim=32)]
+    data = pad_batch(items) if batched else items[0]
+    with torch.no_grad():
+        ref = model(data)
+        torch._dynamo.reset()
+        model.compile_layers(backend="eager")
+        out = model(data)
+    assert (out["log_assignment"] - ref["log_assignment"]).abs().max() < 1e-5
+    assert list(model.state_dict()) == list(LightGlueStick(input_dim=32, descriptor_dim=32, n_layers=1,
+                                                           num_heads=2).state_dict())
