@@ -166,19 +166,28 @@ def ours(almp: str = "sparse", weights: str = "lightgluestick-aliked") -> torch.
 # timing
 
 
+CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
+
+
 def time_interleaved(
-    fns: Sequence[Callable[[], object]], repeats: int, warmup: int = 1
+    fns: Sequence[Callable[[], object]], repeats: int, warmup: int = 1, clock: str = "wall"
 ) -> List[List[float]]:
-    """Run ``fns`` round-robin ``warmup`` times untimed, then ``repeats`` times timed; ms per call for each."""
+    """Run ``fns`` round-robin ``warmup`` times untimed, then ``repeats`` times timed; ms per call for each.
+
+    ``clock="wall"``: elapsed time (``time.perf_counter``). ``clock="cpu"``: CPU time of this process
+    (``time.process_time``, all its threads), which other processes' load hardly changes; with one thread it
+    measures the work done, the fairest comparison on a shared machine.
+    """
+    tick = CLOCKS[clock]
     for _ in range(warmup):
         for f in fns:
             f()
     times: List[List[float]] = [[] for _ in fns]
     for _ in range(repeats):
         for j, f in enumerate(fns):
-            t0 = time.perf_counter()
+            t0 = tick()
             f()
-            times[j].append((time.perf_counter() - t0) * 1e3)
+            times[j].append((tick() - t0) * 1e3)
     return times
 
 
@@ -193,7 +202,9 @@ def parse_sizes(text: str) -> List[Tuple[int, int]]:
     return sizes
 
 
-def run(sizes: Sequence[Tuple[int, int]], repeats: int, threads: int, warmup: int = 1) -> List[Dict[str, float]]:
+def run(
+    sizes: Sequence[Tuple[int, int]], repeats: int, threads: int, warmup: int = 1, clock: str = "wall"
+) -> List[Dict[str, float]]:
     torch.set_num_threads(threads)
     models = {"ours": ours("sparse"), "ours_dense": ours("dense"), "lightglue": kornia_lightglue()}
     rows = []
@@ -209,7 +220,7 @@ def run(sizes: Sequence[Tuple[int, int]], repeats: int, threads: int, warmup: in
             return f
 
         fns = [call(models["ours"], data), call(models["ours_dense"], data), call(models["lightglue"], kdata)]
-        t = time_interleaved(fns, repeats, warmup)
+        t = time_interleaved(fns, repeats, warmup, clock)
         med = [statistics.median(x) for x in t]
         rows.append({
             "keypoints": k, "lines": l, "nodes0": nodes[0], "nodes1": nodes[1],
@@ -220,9 +231,10 @@ def run(sizes: Sequence[Tuple[int, int]], repeats: int, threads: int, warmup: in
     return rows
 
 
-def format_table(rows: Sequence[Dict[str, float]], threads: int, repeats: int) -> str:
+def format_table(rows: Sequence[Dict[str, float]], threads: int, repeats: int, clock: str = "wall") -> str:
+    what = "wall-clock" if clock == "wall" else "process CPU time"
     lines = [
-        f"CPU, {threads} thread(s), median of {repeats} interleaved runs per method, ms per pair "
+        f"CPU, {threads} thread(s), {what}, median of {repeats} interleaved runs per method, ms per pair "
         "(torch " + torch.__version__ + ")",
         "",
         "| kp + lines | nodes (J) | ours (sparse ALMP) | ours (dense ALMP) | kornia LightGlue | ours / LightGlue "
@@ -244,9 +256,18 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--repeats", type=int, default=7)
     p.add_argument("--warmup", type=int, default=1)
     p.add_argument("--sizes", default=DEFAULT_SIZES, help="KEYPOINTS:LINES,... (default %(default)s)")
+    p.add_argument("--clock", choices=sorted(CLOCKS), default="wall",
+                   help="wall: elapsed time (default); cpu: process CPU time, robust on a shared machine "
+                        "(use it with --threads 1)")
     args = p.parse_args(list(argv) if argv is not None else None)
-    rows = run(parse_sizes(args.sizes), args.repeats, args.threads, args.warmup)
-    print(format_table(rows, args.threads, args.repeats))
+    if args.threads < 1 or args.repeats < 1 or args.warmup < 0:
+        p.error("--threads and --repeats must be >= 1, --warmup >= 0")
+    try:
+        sizes = parse_sizes(args.sizes)
+    except ValueError as exc:
+        p.error(str(exc))
+    rows = run(sizes, args.repeats, args.threads, args.warmup, args.clock)
+    print(format_table(rows, args.threads, args.repeats, args.clock))
     return 0
 
 
