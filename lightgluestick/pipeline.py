@@ -140,13 +140,19 @@ class Pipeline:
             are reported in the original images' pixels.
         device: ``"cpu"``, ``"cuda"``, ... (default: CUDA when available).
         superpoint_weights: path of SuperPoint weights (only with ``features="superpoint"``).
+        official_frontend: reproduce the official LightGlueStick front-end exactly (default: True
+            for ``features="superpoint"``, which is what the official weights were trained with):
+            SuperPoint's +0.5 keypoints, the line detector's raw pytlsd frame, the official
+            corner-convention junction descriptors, and no ``image_size`` for the matcher (as the
+            official demo). Results are converted back to the package convention.
     """
 
     def __init__(self, features: str = "aliked", weights: Optional[Union[str, os.PathLike]] = None,
                  lines: str = "opencv", max_keypoints: int = 2048, max_lines: int = 250,
                  depth_confidence: float = -1, width_confidence: float = -1, filter_threshold: float = 0.1,
                  merge_radius: float = 3.0, resize: Optional[int] = None, device: Optional[str] = None,
-                 superpoint_weights: Optional[Union[str, os.PathLike]] = None):
+                 superpoint_weights: Optional[Union[str, os.PathLike]] = None,
+                 official_frontend: Optional[bool] = None):
         from .features import extractor
         from .lines import LineDetector
 
@@ -164,13 +170,18 @@ class Pipeline:
         self.max_lines = max_lines
         self.merge_radius = float(merge_radius)
         self.resize = resize
+        self.official = (features == "superpoint") if official_frontend is None else bool(official_frontend)
+        if self.official and features != "superpoint":
+            raise ValueError("official_frontend=True needs features='superpoint' (the official front-end)")
         kw = {}
         if features == "superpoint":
             if superpoint_weights is None:
                 raise ValueError("features='superpoint' needs superpoint_weights=PATH (non-commercial weights are never shipped)")
             kw["weights"] = superpoint_weights
+            if self.official:
+                kw.update(official_coordinates=True, junction_sampling="corner")
         self.extractor = extractor(features, max_keypoints=max_keypoints, device=self.device, **kw).eval()
-        self.line_detector = LineDetector(method=lines, max_lines=max_lines)
+        self.line_detector = LineDetector(method=lines, max_lines=max_lines, official_coordinates=self.official)
         if weights is None:
             weights = DEFAULT_WEIGHTS[features]
             if weights is None:
@@ -227,7 +238,19 @@ class Pipeline:
     @torch.inference_mode()
     def match_wireframes(self, wf0: Wireframe, wf1: Wireframe) -> Dict[str, Any]:
         """Raw matcher outputs (official keys, batch size 1) for two wireframes."""
-        return self.matcher(pair_inputs(wf0, wf1))
+        return self.matcher(pair_inputs(wf0, wf1, with_image_size=not self.official))
+
+    def _to_package(self, wf: Wireframe) -> Tuple[torch.Tensor, torch.Tensor]:
+        """Nodes ``[N, 2]`` and detected segments ``[L, 2, 2]`` in the package pixel convention."""
+        if not self.official:
+            return wf.nodes.float(), wf.orig_lines.float()
+        # official frame: SuperPoint keypoints carry +0.5, LSD output (and so the junctions, means of
+        # endpoints) carries +0.5/scale (lines/lsd.py)
+        lsd_shift = 0.5 / self.line_detector.params["scale"]
+        nodes = wf.nodes.float().clone()
+        nodes[: wf.num_junctions] -= lsd_shift
+        nodes[wf.num_junctions:] -= 0.5
+        return nodes, wf.orig_lines.float() - lsd_shift
 
     def match(self, image0: ImageLike, image1: ImageLike) -> MatchResult:
         """Match two images (paths, ``HxW``/``HxWx3`` numpy arrays, or tensors)."""
@@ -257,8 +280,9 @@ class Pipeline:
         else:
             lm, ls = np.zeros((0, 2), np.int64), np.zeros(0, np.float32)
         timings["total"] = (time.perf_counter() - t_all) * 1e3
-        kps = [unscale_points(wf.nodes.float(), s).cpu().numpy() for wf, s in zip(wfs, scales)]
-        lns = [unscale_points(wf.orig_lines.float(), s).cpu().numpy().reshape(-1, 2, 2) for wf, s in zip(wfs, scales)]
+        pkg = [self._to_package(wf) for wf in wfs]
+        kps = [unscale_points(n, s).cpu().numpy() for (n, _), s in zip(pkg, scales)]
+        lns = [unscale_points(l, s).cpu().numpy().reshape(-1, 2, 2) for (_, l), s in zip(pkg, scales)]
         return MatchResult(
             keypoints0=kps[0], keypoints1=kps[1],
             num_junctions0=int(wfs[0].num_junctions), num_junctions1=int(wfs[1].num_junctions),
