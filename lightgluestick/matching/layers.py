@@ -293,12 +293,14 @@ def neighbour_attention(
         flat = nbr.reshape(-1)
     else:
         flat = (nbr + torch.arange(B, device=nbr.device)[:, None, None] * J).reshape(-1)
-    kn = k.reshape(B * J, H, d).index_select(0, flat).view(B, J, K, H, d)
-    vn = v.reshape(B * J, H, d).index_select(0, flat).view(B, J, K, H, d)
-    sim = torch.einsum("bjhd,bjkhd->bjhk", q, kn) * (d**-0.5)
-    sim = sim.masked_fill(~nbr_mask[:, :, None, :], float("-inf"))
-    attn = sim.softmax(-1)
-    return torch.einsum("bjhk,bjkhd->bjhd", attn, vn)
+    # row gathers on contiguous 2-D [B*J, H*d] tables (a strided 3-D source is several times slower)
+    kn = k.contiguous().view(B * J, H * d).index_select(0, flat).view(B, J, K, H, d)
+    vn = v.contiguous().view(B * J, H * d).index_select(0, flat).view(B, J, K, H, d)
+    # broadcast-multiply and reduce: K is small, so this beats B*J*H tiny matrix products
+    sim = (q[:, :, None] * kn).sum(-1) * (d**-0.5)  # [B, J, K, H]
+    sim = sim.masked_fill(~nbr_mask[..., None], float("-inf"))
+    attn = sim.softmax(2)
+    return (attn[..., None] * vn).sum(2)
 
 
 class LineLayer(SelfBlock):
