@@ -83,7 +83,9 @@ class TrainConfig:
     save_every: int = 200  # steps; the last checkpoint is also written at the end
     tensorboard: bool = True  # used when the tensorboard package is installed
     progress: bool = True  # tqdm bar
-    ddp_static_graph: bool = True
+    #: DDP: the set of used parameters can change between batches (e.g. a batch without lines skips
+    #: ALMP work, the last confidence head is never supervised), so unused parameters are searched for
+    ddp_find_unused_parameters: bool = True
 
     def validate(self) -> "TrainConfig":
         def need(cond: bool, msg: str) -> None:

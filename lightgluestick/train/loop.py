@@ -232,7 +232,8 @@ class Trainer:
         self.net = self.model
         if self.dist.enabled:
             kw = {"device_ids": [self.device.index]} if self.device.type == "cuda" else {}
-            self.net = torch.nn.parallel.DistributedDataParallel(self.model, static_graph=cfg.ddp_static_graph, **kw)
+            self.net = torch.nn.parallel.DistributedDataParallel(
+                self.model, find_unused_parameters=cfg.ddp_find_unused_parameters, **kw)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.lr)  # torch defaults (§1.2)
 
         n_per_rank = len(self.train_set) // self.dist.world

@@ -1,12 +1,16 @@
-# CPU recipe: a 2-core, ~2-hour run from cached features (sized from measured step/export times,
-# see the numbers in the comments). Export first:  lightgluestick train export --recipe cpu
-# then train:                                      lightgluestick train fit --recipe cpu
+# CPU recipe: a 2-core, ~2-hour run from cached features. Measured on the 2-core dev machine
+# (loaded by other jobs, so upper bounds): export ~1.5 CPU-s per pair (640x480, ALIKED + LSD);
+# a training step at batch 4, 512 keypoints + 250 lines (9 layers, all-layer supervision)
+# ~19 CPU-s on one thread, i.e. ~10-15 s wall on two dedicated cores.
+# Budget: export 1000 + 77 pairs (~20-30 min), 250 steps (~50-60 min), 3 validations (~5 min).
+#   lightgluestick train export --recipe cpu      # writes train_cache and val_cache
+#   lightgluestick train fit --recipe cpu         # add --resume auto to continue an interrupted run
 train_images: ../shared/data/line_images/train.txt
 val_images: ../shared/data/line_images/val.txt
 train_cache: runs/cache/line_images_train.h5
 val_cache: runs/cache/line_images_val.h5
-n_train_pairs: 1000
-n_val_pairs: 154            # two pairs per validation image
+n_train_pairs: 1000         # ~1.4 pairs per training image
+n_val_pairs: 77             # one pair per validation image (scene-disjoint split)
 data_seed: 0
 patch_shape: [640, 480]     # reference §1.1
 augment: true
@@ -16,18 +20,18 @@ max_keypoints: 512          # reference §1.3, homography stage
 max_lines: 250
 merge_radius: 4.0
 init: lightgluestick-aliked # LightGlue-ALIKED converted: "LightGlue on endpoints"
-checkpointed: false
+checkpointed: false         # recomputation only costs time on a CPU
 batch_size: 4
-epochs: 4
+epochs: 1                   # every pair seen once: 250 steps
 lr: 1.0e-4
 lr_schedule: exp
-lr_unit: epoch              # decay from epoch 2, 100x lower at the last epoch (§1.2 rule, scaled)
+lr_unit: step               # §1.2 rule scaled to the run: flat for 125 steps, then down to 1e-6 at step 250
 clip_grad: null
 amp: false
 num_threads: 2
 num_workers: 0
-log_every: 10
-val_every: 250
-save_every: 50
+log_every: 5
+val_every: 100
+save_every: 25
 output_dir: runs/cpu
 device: cpu
