@@ -281,9 +281,12 @@ class LightGlueStick(nn.Module):
                 if bool(stop.all()):
                     break
                 if bool(stop.any()):
+                    # these pairs keep the assignment of head i; the others run on
                     sel = torch.nonzero(stop).squeeze(1)
-                    finished.append((st.pairs.index_select(0, sel), self._heads(i, desc0.index_select(0, sel), desc1.index_select(0, sel), st.index(sel))))
-                    exit_layer[st.pairs.index_select(0, sel)] = i + 1
+                    done = st.index(sel)
+                    heads_i = self._heads(i, desc0.index_select(0, sel), desc1.index_select(0, sel), done)
+                    finished.append((done.pairs, heads_i))
+                    exit_layer[done.pairs] = i + 1
                     keep = torch.nonzero(~stop).squeeze(1)
                     desc0, desc1 = desc0.index_select(0, keep), desc1.index_select(0, keep)
                     token0, token1 = token0.index_select(0, keep), token1.index_select(0, keep)
