@@ -1,0 +1,231 @@
+"""Export -> cache -> training step -> exact resume -> validation, on tiny synthetic pairs."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import cv2
+import h5py
+import numpy as np
+import pytest
+import torch
+
+from lightgluestick.train.cache import CachedPairs, collate, export_split, main_export
+from lightgluestick.train.config import load_config
+from lightgluestick.train.loop import Trainer, build_model, main_train
+
+SMALL = dict(patch_shape=[160, 120], max_keypoints=64, max_lines=16, device="cpu", progress=False)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _one_thread():
+    """Tiny tensors: one thread is faster, and far faster on a loaded machine (no spinning workers)."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def _synthetic(seed: int, w: int = 320, h: int = 240) -> np.ndarray:
+    """Smooth texture plus filled and outlined rectangles: corners for keypoints, edges for LSD."""
+    rng = np.random.default_rng(seed)
+    img = (rng.uniform(0.3, 0.7, (h // 8, w // 8, 3)) * 255).astype(np.uint8)
+    img = cv2.resize(img, (w, h), interpolation=cv2.INTER_CUBIC)
+    for _ in range(12):
+        x0, y0 = int(rng.integers(0, w)), int(rng.integers(0, h))
+        x1, y1 = x0 + int(rng.integers(20, 120)), y0 + int(rng.integers(20, 90))
+        colour = tuple(int(v) for v in rng.integers(0, 255, 3))
+        cv2.rectangle(img, (x0, y0), (x1, y1), colour, -1 if rng.uniform() < 0.5 else 2)
+    return img
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    root = tmp_path_factory.mktemp("train")
+    imgs = root / "imgs"
+    imgs.mkdir()
+    for i in range(4):
+        cv2.imwrite(str(imgs / f"{i}.png"), cv2.cvtColor(_synthetic(i), cv2.COLOR_RGB2BGR))
+    cfg = load_config(None, dict(train_images=str(imgs), val_images=str(imgs), train_cache=str(root / "train.h5"),
+                                 val_cache=str(root / "val.h5"), n_train_pairs=4, n_val_pairs=2, **SMALL))
+    export_split(cfg, "train", progress=False)
+    export_split(cfg, "val", progress=False)
+    return {"root": root, "imgs": imgs, "cfg": cfg}
+
+
+def _cfg(tiny, tmp_path, **kw):
+    base = dict(train_cache=tiny["cfg"].train_cache, val_cache=tiny["cfg"].val_cache, init="none", n_layers=2,
+                batch_size=2, epochs=2, output_dir=str(tmp_path / "run"), **SMALL)
+    base.update(kw)
+    return load_config(None, base)
+
+
+def test_cache_contents(tiny):
+    ds = CachedPairs(tiny["cfg"].train_cache)
+    assert len(ds) == 4 and ds.n_nodes == 2 * 16 + 64 and ds.n_lines == 16
+    ex = ds[1]
+    N, L = ds.n_nodes, ds.n_lines
+    assert ex["keypoints0"].shape == (N, 2) and ex["descriptors0"].shape == (N, 128)
+    assert ex["descriptors0"].dtype == torch.float32 and ex["lines_junc_idx0"].dtype == torch.int64
+    m = ex["keypoint_mask0"]
+    assert m.any() and not m.all() or m.sum() <= N
+    # padded slots: no descriptor, GT ignore
+    assert torch.all(ex["descriptors0"][~m] == 0) and torch.all(ex["gt_matches0"][~m] == -2)
+    assert torch.all(ex["gt_line_matches0"][~ex["line_mask0"]] == -2)
+    # lines reference junction rows only, and the junctions are the snapped endpoints
+    lm = ex["line_mask0"]
+    J = int(ex["num_junctions0"])
+    assert lm.sum() > 0 and int(ex["lines_junc_idx0"][lm].max()) < J
+    ends = ex["keypoints0"][ex["lines_junc_idx0"][lm]]
+    assert torch.allclose(ends, ex["lines0"][lm], atol=1e-2)
+    # GT: positives are mutual, and agree with H_0to1 within 3 px
+    m0, m1 = ex["gt_matches0"], ex["gt_matches1"]
+    pos = torch.nonzero(m0 >= 0).squeeze(1)
+    assert len(pos) > 5
+    assert torch.equal(m1[m0[pos]], pos)
+    assert torch.equal(ex["gt_assignment"].nonzero()[:, 0], pos)
+    H = ex["H_0to1"].double()
+    p = torch.cat([ex["keypoints0"][pos].double(), torch.ones(len(pos), 1, dtype=torch.float64)], 1) @ H.T
+    d = (p[:, :2] / p[:, 2:] - ex["keypoints1"][m0[pos]].double()).norm(dim=1)
+    assert d.max() < 3.0
+    with h5py.File(tiny["cfg"].train_cache, "r") as f:
+        assert f["descriptors0"].dtype == np.float16
+        assert json.loads(f.attrs["config"])["max_keypoints"] == 64
+
+
+def test_export_resumes_and_refuses_other_settings(tiny, tmp_path):
+    cfg = tiny["cfg"]
+    path = export_split(cfg, "val", progress=False)  # same settings: nothing to do, same file
+    assert path.exists()
+    with pytest.raises(ValueError, match="other settings"):
+        export_split(cfg, "val", n_pairs=3, progress=False)
+    # a half-written file is completed
+    half = tmp_path / "half.h5"
+    import shutil
+
+    shutil.copy(cfg.val_cache, half)
+    with h5py.File(half, "a") as f:
+        f["done"][1] = False
+        f["keypoints0"][1] = 0
+    with pytest.raises(ValueError, match="incomplete"):
+        CachedPairs(half)
+    export_split(cfg, "val", out=str(half), progress=False)
+    a, b = CachedPairs(half)[1], CachedPairs(cfg.val_cache)[1]
+    assert torch.equal(a["keypoints0"], b["keypoints0"])
+
+
+def test_one_step_reduces_batch_loss(tiny, tmp_path):
+    torch.manual_seed(0)
+    tr = Trainer(_cfg(tiny, tmp_path))
+    ds = CachedPairs(tiny["cfg"].train_cache)
+    batch = collate([ds[0], ds[1]])
+    before = tr.batch_loss(batch)
+    info = tr.train_step(batch)
+    after = tr.batch_loss(batch)
+    assert info["total"] == pytest.approx(before, rel=1e-5)
+    assert np.isfinite(before) and after < before - 0.05
+
+
+def test_default_init_one_step(tiny, tmp_path):
+    """The real default init ('LightGlue on endpoints', 9 layers): training starts low and improves."""
+    tr = Trainer(_cfg(tiny, tmp_path, init="lightgluestick-aliked", n_layers=None))
+    assert tr.model.conf.n_layers == 9 and tr.model.conf.input_dim == 128
+    ds = CachedPairs(tiny["cfg"].train_cache)
+    batch = collate([ds[0], ds[1]])
+    before = tr.batch_loss(batch)
+    tr.train_step(batch)
+    assert tr.batch_loss(batch) < before
+    # the ALMP output layers start at zero: lines do not change the point descriptors
+    fresh = build_model(_cfg(tiny, tmp_path, init="lightgluestick-aliked", n_layers=None))
+    w = fresh.transformers[0].line_layer.ffn[3].weight
+    assert torch.count_nonzero(w) == 0
+
+
+def test_resume_reproduces_next_step_exactly(tiny, tmp_path):
+    cfg = _cfg(tiny, tmp_path, batch_size=1, epochs=2, lr=1e-3)  # 4 steps per epoch
+    torch.manual_seed(0)
+    a = Trainer(cfg)
+    seen = []
+    ckpt = tmp_path / "mid.pt"
+    for batch in a.batches():
+        seen.append(batch["index"].tolist())
+        info_a = a.train_step(batch)
+        if a.step == 3:  # mid-epoch
+            a.save(ckpt)
+        if a.step == 5:  # one step after the epoch boundary
+            break
+    torch.manual_seed(123)  # a different global state must not matter
+    b = Trainer(cfg)
+    b.load(ckpt)
+    assert b.step == 3
+    for batch in b.batches():
+        assert batch["index"].tolist() == seen[b.step]
+        info_b = b.train_step(batch)
+        if b.step == 5:
+            break
+    assert info_b["total"] == info_a["total"] and info_b["lr"] == info_a["lr"]
+    for (k, pa), pb in zip(a.model.state_dict().items(), b.model.state_dict().values()):
+        assert torch.equal(pa, pb), k
+    sa, sb = a.optimizer.state_dict()["state"], b.optimizer.state_dict()["state"]
+    assert all(torch.equal(sa[k]["exp_avg_sq"], sb[k]["exp_avg_sq"]) for k in sa)
+
+
+def test_export_train_validate_end_to_end(tiny, tmp_path, capsys):
+    out = tmp_path / "e2e"
+    caches = tmp_path / "c"
+    recipe = tmp_path / "tiny.yaml"
+    recipe.write_text(
+        f"train_images: {tiny['imgs']}\nval_images: {tiny['imgs']}\n"
+        f"train_cache: {caches / 'train.h5'}\nval_cache: {caches / 'val.h5'}\n"
+        "n_train_pairs: 4\nn_val_pairs: 2\npatch_shape: [160, 120]\nmax_keypoints: 64\nmax_lines: 16\n"
+        f"init: none\nn_layers: 2\nbatch_size: 2\nepochs: 2\nval_every: 2\nlog_every: 1\nsave_every: 2\n"
+        f"device: cpu\nprogress: false\noutput_dir: {out}\n")
+    assert main_export(["--recipe", str(recipe), "--no-progress"]) == 0
+    assert main_train(["--recipe", str(recipe)]) == 0
+    rows = list(csv.DictReader(open(out / "val_log.csv")))
+    assert [int(r["step"]) for r in rows] == [2, 4]
+    for key in ("point_ap", "line_ap", "point_precision", "point_recall", "line_precision", "line_recall", "val_loss"):
+        assert key in rows[0]
+    assert np.isfinite(float(rows[-1]["val_loss"]))
+    train_rows = list(csv.DictReader(open(out / "train_log.csv")))
+    assert [int(r["step"]) for r in train_rows] == [1, 2, 3, 4]
+    from lightgluestick.matching.checkpoints import build_from_checkpoint
+
+    m = build_from_checkpoint(str(out / "best_weights.pth"))
+    assert m.conf.n_layers == 2
+    # resume from the last checkpoint with a longer run: continues at step 4
+    assert main_train(["--resume", str(out / "last.pt"), "epochs=3"]) == 0
+    train_rows = list(csv.DictReader(open(out / "train_log.csv")))
+    assert [int(r["step"]) for r in train_rows][-2:] == [5, 6]
+
+
+def test_cli_bad_input_exit_2(tmp_path, capsys):
+    assert main_train(["--recipe", "nope"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "unknown recipe" in err[0]
+    assert main_train(["--recipe", "cpu", "batch_size=-1"]) == 2
+    assert main_train(["--recipe", "cpu", f"train_cache={tmp_path / 'missing.h5'}"]) == 2
+    assert "not found" in capsys.readouterr().err
+    assert main_export(["--recipe", "cpu", "--n-pairs", "0"]) == 2
+    assert main_export(["--recipe", "cpu", "--images", str(tmp_path / "none"), "--split", "train",
+                        "--out", str(tmp_path / "x.h5")]) == 2
+    assert main_train(["--resume", str(tmp_path / "nothing.pt")]) == 2
+    assert main_train(["--bogus-flag"]) == 2
+
+
+def test_trimmed_batch_gives_the_same_loss(tiny, tmp_path):
+    """Cutting the unused padded tail changes only the cost, not the loss or the matches."""
+    torch.manual_seed(0)
+    tr = Trainer(_cfg(tiny, tmp_path))
+    ds = CachedPairs(tiny["cfg"].train_cache)
+    full = collate([ds[0], ds[1]], trim=False)
+    cut = collate([ds[0], ds[1]])
+    n = int(full["keypoint_mask0"].sum(1).max())
+    assert cut["keypoints0"].shape[1] == n < full["keypoints0"].shape[1]
+    assert cut["gt_assignment"].shape[1] == n
+    assert tr.batch_loss(cut) == pytest.approx(tr.batch_loss(full), rel=1e-5, abs=1e-6)
+    tr.model.eval()
+    with torch.no_grad():
+        a, b = tr.model(full), tr.model(cut)
+    assert torch.equal(a["matches0"][:, :n], b["matches0"])
