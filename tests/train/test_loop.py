@@ -229,3 +229,19 @@ def test_trimmed_batch_gives_the_same_loss(tiny, tmp_path):
     with torch.no_grad():
         a, b = tr.model(full), tr.model(cut)
     assert torch.equal(a["matches0"][:, :n], b["matches0"])
+
+
+def test_online_extraction_step(tiny, tmp_path):
+    """The GPU recipe's path: pairs sampled and extracted on the fly give the same batch as the cache."""
+    cfg = load_config(None, dict(train_images=str(tiny["imgs"]), online=True, n_train_pairs=4, init="none",
+                                 n_layers=2, batch_size=2, epochs=1, output_dir=str(tmp_path / "online"), **SMALL))
+    torch.manual_seed(0)
+    tr = Trainer(cfg)
+    batch = next(iter(tr.batches()))
+    assert "image0" in batch and "keypoints0" not in batch
+    prepared = tr._prepare(batch)
+    cached = collate([CachedPairs(tiny["cfg"].train_cache)[int(i)] for i in batch["index"]])
+    for key in ("keypoints0", "descriptors1", "gt_matches0", "gt_line_matches1", "lines_junc_idx0"):
+        assert torch.allclose(prepared[key].float(), cached[key].float(), atol=2e-3), key
+    info = tr.train_step(batch)
+    assert np.isfinite(info["total"]) and tr.step == 1
