@@ -396,10 +396,35 @@ def test_own_format_architecture_mismatch(tmp_path):
         ck.load_weights_into(LightGlueStick(**SMALL), {**torch.load(path, weights_only=True), "version": 99})
     with pytest.raises(ValueError, match="not a lightgluestick checkpoint"):
         ck.build_from_checkpoint({"model": {}})
+    with pytest.raises(ValueError, match=r"input_proj\.weight: checkpoint \[64, 32\] vs model \[64, 16\]"):
+        ck.build_from_checkpoint(path, input_dim=16)  # an architecture override: the shapes are compared
+    with pytest.raises(ValueError, match=r"input_dim: checkpoint 32 vs model 256.*build_from_checkpoint"):
+        LightGlueStick(weights=path)  # the constructor loads too, and says how to build a fitting model
     record = torch.load(path, weights_only=True)
     record["state_dict"] = {**record["state_dict"], "posenc.Wr.weight": torch.zeros(16, 3)}
     with pytest.raises(ValueError, match=r"posenc\.Wr\.weight: checkpoint \[16, 3\] vs model \[16, 2\]"):
         ck.build_from_checkpoint(record)
+
+
+def test_download_flag_reaches_the_registry(tmp_path, monkeypatch):
+    """weights="lightgluestick-official" with download=True asks the registry to fetch (no network here)."""
+    import lightgluestick.weights as registry
+
+    path = ck.save_checkpoint(_small_model(), tmp_path / "m.pth")
+    calls = []
+
+    def fake_resolve(name, download=False):
+        calls.append((name, download))
+        if not download:
+            raise WeightsNotFoundError("offline")
+        return path
+
+    monkeypatch.setattr(registry, "resolve", fake_resolve)
+    model = LightGlueStick(**SMALL)
+    with pytest.raises(WeightsNotFoundError):
+        ck.load_weights_into(model, "lightgluestick-official")
+    assert ck.load_weights_into(model, "lightgluestick-official", download=True).format == "lightgluestick"
+    assert calls == [("lightgluestick-official", False), ("lightgluestick-official", True)]
 
 
 def test_identical_tensors_are_stored_once(tmp_path, lightglue_sd):
