@@ -52,6 +52,25 @@ def nll_weights(gt_matches0: torch.Tensor, gt_matches1: torch.Tensor, gt_assignm
     return W
 
 
+def _normalised_weights(W: torch.Tensor, balance: float) -> torch.Tensor:
+    """``W`` scaled so that ``-(P * Wn).sum()`` is the balanced NLL: positives by ``b / num_pos``, the
+    pooled dustbin negatives by ``(1 - b) / (num_neg0 + num_neg1)`` (each count clamped to >= 1, §1.4)."""
+    m, n = W.shape[1] - 1, W.shape[2] - 1
+    num_pos = W[:, :m, :n].sum((1, 2)).clamp(min=1.0)
+    num_neg = W[:, :m, n].sum(1).clamp(min=1.0) + W[:, m, :n].sum(1).clamp(min=1.0)
+    Wn = W.clone()
+    Wn[:, :m, :n] *= (balance / num_pos)[:, None, None]
+    Wn[:, :m, n] *= ((1.0 - balance) / num_neg)[:, None]
+    Wn[:, m, :n] *= ((1.0 - balance) / num_neg)[:, None]
+    return Wn
+
+
+def _weighted_nll(log_assignment: torch.Tensor, W: torch.Tensor, Wn: torch.Tensor) -> torch.Tensor:
+    # one masked product over the whole matrix: the cheapest backward (no slices of the assignment)
+    la = torch.where(W > 0, log_assignment, torch.zeros_like(log_assignment))  # no -inf * 0
+    return -(la * Wn).sum((1, 2))
+
+
 def nll_loss(
     log_assignment: torch.Tensor,
     gt_matches0: torch.Tensor,
@@ -62,30 +81,34 @@ def nll_loss(
 ) -> Dict[str, torch.Tensor]:
     """Balanced NLL of one assignment (§1.4).
 
+    ``nll = b * nll_pos + (1 - b) * nll_neg`` with ``nll_pos = -sum(P * W)[:m, :n] / max(num_pos, 1)`` and
+    ``nll_neg = -(sum P[:m, n] W[:m, n] + sum P[m, :n] W[m, :n]) / (max(num_neg0, 1) + max(num_neg1, 1))``.
+
     Args:
         log_assignment: ``[B, m+1, n+1]`` log-probabilities, last row/column = dustbins. Entries of
             padded (masked) nodes may be ``-inf``: they carry weight 0 and are skipped, never ``0 * inf``.
         gt_matches0: ``[B, m]`` int labels (index >= 0, -1 unmatched, -2 ignore).
         gt_matches1: ``[B, n]`` int labels.
         gt_assignment: ``[B, m, n]`` bool positives.
-        balance: ``b`` in ``b * nll_pos + (1 - b) * nll_neg``.
+        balance: ``b``.
         weights: precomputed :func:`nll_weights` (reused over layers).
 
     Returns:
-        dict of ``[B]`` tensors: ``nll``, ``nll_pos``, ``nll_neg``, ``num_pos``, ``num_neg``.
+        dict of ``[B]`` tensors: ``nll`` (differentiable), and detached ``nll_pos``, ``nll_neg``,
+        ``num_pos``, ``num_neg``.
     """
     _check_labels(log_assignment, gt_matches0, gt_matches1, gt_assignment)
     m, n = gt_matches0.shape[1], gt_matches1.shape[1]
     W = nll_weights(gt_matches0, gt_matches1, gt_assignment, log_assignment.dtype) if weights is None else weights
     W = W.to(log_assignment.dtype)
-    la = torch.where(W > 0, log_assignment, torch.zeros_like(log_assignment))  # no -inf * 0
-    sc = la * W
-    num_pos = W[:, :m, :n].sum((1, 2)).clamp(min=1.0)
-    num_neg0 = W[:, :m, n].sum(1).clamp(min=1.0)
-    num_neg1 = W[:, m, :n].sum(1).clamp(min=1.0)
-    nll_pos = -sc[:, :m, :n].sum((1, 2)) / num_pos
-    nll_neg = -(sc[:, :m, n].sum(1) + sc[:, m, :n].sum(1)) / (num_neg0 + num_neg1)  # pooled (§1.4)
-    nll = balance * nll_pos + (1.0 - balance) * nll_neg
+    nll = _weighted_nll(log_assignment, W, _normalised_weights(W, balance))
+    with torch.no_grad():
+        sc = torch.where(W > 0, log_assignment, torch.zeros_like(log_assignment)) * W
+        num_pos = W[:, :m, :n].sum((1, 2)).clamp(min=1.0)
+        num_neg0 = W[:, :m, n].sum(1).clamp(min=1.0)
+        num_neg1 = W[:, m, :n].sum(1).clamp(min=1.0)
+        nll_pos = -sc[:, :m, :n].sum((1, 2)) / num_pos
+        nll_neg = -(sc[:, :m, n].sum(1) + sc[:, m, :n].sum(1)) / (num_neg0 + num_neg1)  # pooled (§1.4)
     return {"nll": nll, "nll_pos": nll_pos, "nll_neg": nll_neg, "num_pos": num_pos,
             "num_neg": (num_neg0 + num_neg1) / 2.0}
 
@@ -149,11 +172,14 @@ def confidence_loss(
 
 
 def _layers_nll(layers: Sequence[torch.Tensor], m0, m1, assignment, balance) -> Dict[str, torch.Tensor]:
+    for la in layers:
+        _check_labels(la, m0, m1, assignment)
     W = nll_weights(m0, m1, assignment, layers[-1].dtype)  # computed once, reused for every layer (§1.4)
-    per_layer = [nll_loss(la, m0, m1, assignment, balance, weights=W) for la in layers]
-    mean = torch.stack([p["nll"] for p in per_layer], 0).mean(0)
-    return {"mean": mean, "last": per_layer[-1]["nll"], "last_pos": per_layer[-1]["nll_pos"],
-            "last_neg": per_layer[-1]["nll_neg"]}
+    Wn = _normalised_weights(W, balance)
+    per_layer = [_weighted_nll(la, W.to(la.dtype), Wn.to(la.dtype)) for la in layers]
+    mean = torch.stack(per_layer, 0).mean(0)
+    last = nll_loss(layers[-1].detach(), m0, m1, assignment, balance, weights=W)  # components, for the logs
+    return {"mean": mean, "last": per_layer[-1], "last_pos": last["nll_pos"], "last_neg": last["nll_neg"]}
 
 
 def matcher_loss(pred: Dict, batch: Dict, balance: float = 0.5, with_confidence: bool = True) -> Dict[str, torch.Tensor]:
