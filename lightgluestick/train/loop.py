@@ -153,15 +153,20 @@ def _set_seed(seed: int) -> None:
 
 
 def _rng_state() -> Dict[str, Any]:
-    st = {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state()}
+    # numpy's state array travels as a tensor, so the checkpoint loads with torch.load(weights_only=True)
+    name, keys, pos, has_gauss, gauss = np.random.get_state()
+    st = {"python": random.getstate(), "numpy": [name, torch.from_numpy(keys.astype(np.int64)), int(pos),
+                                                 int(has_gauss), float(gauss)], "torch": torch.get_rng_state()}
     if torch.cuda.is_available():
         st["cuda"] = torch.cuda.get_rng_state_all()
     return st
 
 
 def _set_rng_state(st: Dict[str, Any]) -> None:
-    random.setstate(st["python"])
-    np.random.set_state(st["numpy"])
+    py = st["python"]
+    random.setstate((py[0], tuple(py[1]), py[2]))
+    name, keys, pos, has_gauss, gauss = st["numpy"]
+    np.random.set_state((name, keys.numpy().astype(np.uint32), pos, has_gauss, gauss))
     torch.set_rng_state(st["torch"])
     if "cuda" in st and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(st["cuda"])
@@ -408,7 +413,10 @@ class Trainer:
         path = Path(path)
         if not path.is_file():
             raise ValueError(f"checkpoint not found: '{path}'")
-        st = torch.load(str(path), map_location="cpu", weights_only=False)
+        try:
+            st = torch.load(str(path), map_location="cpu", weights_only=True)
+        except Exception as exc:
+            raise ValueError(f"cannot read training checkpoint '{path}': {type(exc).__name__}") from None
         if not isinstance(st, dict) or st.get("format") != TRAIN_FORMAT:
             raise ValueError(f"'{path}' is not a training checkpoint of this loop")
         self.model.load_state_dict(st["model"], strict=True)
@@ -550,7 +558,10 @@ def main_train(argv: Optional[Sequence[str]] = None) -> int:
                 resume = str(Path(base.output_dir) / "last.pt")
             if not Path(resume).is_file():
                 raise ValueError(f"checkpoint to resume not found: '{resume}'")
-            stored = torch.load(resume, map_location="cpu", weights_only=False)
+            try:
+                stored = torch.load(resume, map_location="cpu", weights_only=True)
+            except Exception as exc:
+                raise ValueError(f"cannot read training checkpoint '{resume}': {type(exc).__name__}") from None
             if not isinstance(stored, dict) or stored.get("format") != TRAIN_FORMAT:
                 raise ValueError(f"'{resume}' is not a training checkpoint of this loop")
             if args.recipe:

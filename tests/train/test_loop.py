@@ -153,12 +153,16 @@ def test_resume_reproduces_next_step_exactly(tiny, tmp_path):
         info_a = a.train_step(batch)
         if a.step == 3:  # mid-epoch
             a.save(ckpt)
+            rng_at_save = (torch.get_rng_state(), np.random.get_state()[1].copy(), __import__("random").getstate())
         if a.step == 5:  # one step after the epoch boundary
             break
     torch.manual_seed(123)  # a different global state must not matter
     b = Trainer(cfg)
     b.load(ckpt)
     assert b.step == 3
+    assert torch.equal(torch.get_rng_state(), rng_at_save[0])
+    assert np.array_equal(np.random.get_state()[1], rng_at_save[1])
+    assert __import__("random").getstate() == rng_at_save[2]
     for batch in b.batches():
         assert batch["index"].tolist() == seen[b.step]
         info_b = b.train_step(batch)
@@ -245,3 +249,56 @@ def test_online_extraction_step(tiny, tmp_path):
         assert torch.allclose(prepared[key].float(), cached[key].float(), atol=2e-3), key
     info = tr.train_step(batch)
     assert np.isfinite(info["total"]) and tr.step == 1
+
+
+def test_gradient_checkpointing_same_gradients(tiny, tmp_path):
+    ds = CachedPairs(tiny["cfg"].train_cache)
+    batch = collate([ds[0], ds[1]])
+    grads = []
+    for ckpt in (False, True):
+        torch.manual_seed(0)
+        tr = Trainer(_cfg(tiny, tmp_path, checkpointed=ckpt))
+        assert tr.model.conf.checkpointed is ckpt
+        tr.train_step(batch)
+        grads.append({k: p.grad.clone() for k, p in tr.model.named_parameters() if p.grad is not None})
+    assert grads[0].keys() == grads[1].keys() and len(grads[0]) > 10
+    for k in grads[0]:
+        assert torch.allclose(grads[0][k], grads[1][k], rtol=1e-4, atol=1e-6), k
+
+
+def test_init_from_training_checkpoint_and_weights(tiny, tmp_path):
+    torch.manual_seed(0)
+    tr = Trainer(_cfg(tiny, tmp_path))
+    ds = CachedPairs(tiny["cfg"].train_cache)
+    tr.train_step(collate([ds[0], ds[1]]))
+    ck = tr.save(tmp_path / "t.pt")
+    w = tr.save_weights(tmp_path / "w.pth")
+    m1 = build_model(_cfg(tiny, tmp_path, init=str(ck), n_layers=None))
+    m2 = build_model(_cfg(tiny, tmp_path, init=str(w), n_layers=None))
+    for (k, a), b, c in zip(tr.model.state_dict().items(), m1.state_dict().values(), m2.state_dict().values()):
+        assert torch.equal(a, b), k
+        assert torch.allclose(a.float(), c.float(), rtol=1e-3, atol=1e-3), k  # fp16 storage
+    assert m1.conf.n_layers == 2 and m1.conf.depth_confidence == -1
+
+
+@pytest.mark.slow
+def test_ddp_two_processes(tiny, tmp_path):
+    """torchrun with 2 CPU processes (gloo): trains, validates on rank 0 only, writes one set of outputs."""
+    import os
+    import subprocess
+    import sys
+
+    out = tmp_path / "ddp"
+    recipe = tmp_path / "ddp.yaml"
+    recipe.write_text(
+        f"train_cache: {tiny['cfg'].train_cache}\nval_cache: {tiny['cfg'].val_cache}\ninit: none\nn_layers: 2\n"
+        f"batch_size: 2\nepochs: 2\nval_every: 2\nlog_every: 1\ndevice: cpu\nnum_threads: 1\nprogress: false\n"
+        f"output_dir: {out}\n")
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--master_port=29561",
+           "-m", "lightgluestick.cli", "train", "fit", "--recipe", str(recipe)]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
+    assert r.returncode == 0, r.stderr[-2000:]
+    rows = list(csv.DictReader(open(out / "train_log.csv")))
+    assert [int(x["step"]) for x in rows] == [1, 2, 3, 4]  # 4 pairs / (2 ranks x 1) = 2 steps per epoch
+    assert [int(x["step"]) for x in csv.DictReader(open(out / "val_log.csv"))] == [2, 4]
