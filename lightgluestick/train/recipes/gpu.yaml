@@ -1,6 +1,9 @@
-# GPU recipe: online extraction on the GPU (or a cache exported with `train export --recipe gpu`),
-# AMP and gradient checkpointing. One GPU:  lightgluestick train fit --recipe gpu
-# Several:  torchrun --nproc_per_node=G -m lightgluestick.cli train fit --recipe gpu   (batch is global)
+# GPU recipe: online extraction on the GPU, AMP and gradient checkpointing.
+#   One GPU:  lightgluestick train fit --recipe gpu
+#   Several:  torchrun --nproc_per_node=G -m lightgluestick.cli train fit --recipe gpu   (batch is global)
+# Online extraction runs the front-end image by image in the main process (OpenCV LSD is CPU-only), so
+# it bounds the step time; for short GPU sessions export a cache first and train from it:
+#   lightgluestick train export --recipe gpu   then   lightgluestick train fit --recipe gpu online=false
 train_images: ../shared/data/line_images/train.txt
 val_images: ../shared/data/line_images/val.txt
 online: true
