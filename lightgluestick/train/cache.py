@@ -242,6 +242,8 @@ def export_cache(
     progress: bool = True,
     settings: Optional[Dict[str, Any]] = None,
     overwrite: bool = False,
+    rows: Optional[Sequence[int]] = None,
+    progress_position: int = 0,
 ) -> Path:
     """Extract, pad, label and store every pair of ``pairs`` in an HDF5 file (see the module docstring).
 
@@ -257,6 +259,8 @@ def export_cache(
         half_descriptors: store descriptors in float16.
         progress: tqdm progress bar.
         settings: JSON-able description of how ``pairs`` and ``pipeline`` were made (stored, compared on resume).
+        rows: compute only these pairs (a shard; default all). The file still has room for every pair.
+        progress_position: tqdm line of this bar (one per worker process).
     """
     import h5py
     from tqdm import tqdm
@@ -293,8 +297,12 @@ def export_cache(
         if "done" not in f:
             f.attrs["config"] = config_json
             f.attrs["format"] = "lightgluestick-train-cache-v1"
-        todo = [k for k in range(P)] if "done" not in f else [k for k in range(P) if not f["done"][k]]
-        bar = tqdm(todo, desc=f"export {path.name}", unit="pair", disable=not progress, dynamic_ncols=True)
+        wanted = range(P) if rows is None else sorted(set(int(r) for r in rows))
+        if any(not 0 <= k < P for k in wanted):
+            raise ValueError(f"rows must be in [0, {P})")
+        todo = list(wanted) if "done" not in f else [k for k in wanted if not f["done"][k]]
+        bar = tqdm(todo, desc=f"export {path.name}", unit="pair", disable=not progress, dynamic_ncols=True,
+                   position=progress_position)
         for k in bar:
             item = pairs[k]
             wf0 = pipeline.extract(item["image0"])
@@ -427,10 +435,16 @@ def _export_settings(images: str, n_pairs: int, seed: int, cfg, augment: bool) -
 
 def export_split(cfg, split: str, images: Optional[str] = None, out: Optional[str] = None,
                  n_pairs: Optional[int] = None, seed: Optional[int] = None, pipeline=None,
-                 progress: bool = True, overwrite: bool = False, half_descriptors: bool = True) -> Path:
+                 progress: bool = True, overwrite: bool = False, half_descriptors: bool = True,
+                 workers: int = 1) -> Path:
     """Export the ``train`` or ``val`` cache described by a :class:`~lightgluestick.train.config.TrainConfig`
     (``{split}_images``, ``n_{split}_pairs``, ``data_seed`` (+1 for val), ``{split}_cache``), each argument
-    overriding the config."""
+    overriding the config.
+
+    ``workers > 1`` runs that many processes (one torch thread each unless ``num_threads`` says otherwise),
+    each on a shard of the missing pairs, writing ``<out>.part<k>.h5``; the parts are merged into ``out``
+    at the end (and after an interruption, by the next call). The result equals a one-process export.
+    """
     from .data import HomographyPairs
     from .loop import make_pipeline
 
@@ -446,13 +460,114 @@ def export_split(cfg, split: str, images: Optional[str] = None, out: Optional[st
     seed = seed if seed is not None else cfg.data_seed + (0 if split == "train" else 1)
     pairs = HomographyPairs(images, n_pairs=n_pairs, seed=seed, patch_shape=tuple(cfg.patch_shape),
                             augment=cfg.augment)
+    settings = _export_settings(images, len(pairs), seed, cfg, cfg.augment)
+    kw = dict(n_nodes=default_n_nodes(cfg.max_keypoints, cfg.max_lines), n_lines=cfg.max_lines,
+              half_descriptors=half_descriptors, settings=settings)
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    if workers > 1:
+        return _export_sharded(cfg, split, images, Path(out), n_pairs, seed, pairs, kw, workers, progress, overwrite)
     if pipeline is None:
         dev = None if cfg.device == "auto" else cfg.device
         pipeline = make_pipeline(cfg, dev)
-    settings = _export_settings(images, len(pairs), seed, cfg, cfg.augment)
-    return export_cache(pairs, out, pipeline, n_nodes=default_n_nodes(cfg.max_keypoints, cfg.max_lines),
-                        n_lines=cfg.max_lines, half_descriptors=half_descriptors, progress=progress,
-                        settings=settings, overwrite=overwrite)
+    return export_cache(pairs, out, pipeline, progress=progress, overwrite=overwrite, **kw)
+
+
+def _part_paths(out: Path) -> List[Path]:
+    return sorted(out.parent.glob(out.name + ".part*.h5"))
+
+
+def _merge_parts(out: Path, parts: Sequence[Path]) -> None:
+    """Copy the finished rows of every part file into ``out`` (created from the first part when missing)."""
+    import shutil
+
+    import h5py
+
+    parts = [p for p in parts if p.exists()]
+    if not parts:
+        return
+    if not out.exists():
+        shutil.copy(parts[0], out)
+    with h5py.File(out, "a") as f:
+        for part in parts:
+            with h5py.File(part, "r") as g:
+                if g.attrs.get("config") != f.attrs.get("config") or "done" not in g:
+                    raise ValueError(f"'{part}' was made with other settings than '{out}'")
+                if "done" not in f:  # out exists but never got a row: take the layout of the part
+                    for name in g:
+                        g.copy(name, f)
+                    continue
+                rows = np.nonzero(g["done"][:] & ~f["done"][:])[0]
+                for name in g:
+                    if name != "done":
+                        for k in rows:
+                            f[name][k] = g[name][k]
+                for k in rows:
+                    f["done"][k] = True
+    for part in parts:
+        part.unlink()
+
+
+def _export_worker(cfg_dict: Dict[str, Any], split: str, images: str, out: str, n_pairs: int, seed: int,
+                   rows: List[int], kw: Dict[str, Any], threads: int, position: int, progress: bool) -> None:
+    from .config import TrainConfig
+    from .data import HomographyPairs
+    from .loop import make_pipeline
+
+    torch.set_num_threads(threads)
+    cfg = TrainConfig(**cfg_dict)
+    pairs = HomographyPairs(images, n_pairs=n_pairs, seed=seed, patch_shape=tuple(cfg.patch_shape),
+                            augment=cfg.augment)
+    pipeline = make_pipeline(cfg, None if cfg.device == "auto" else cfg.device)
+    export_cache(pairs, out, pipeline, progress=progress, rows=rows, progress_position=position, **kw)
+
+
+def _export_sharded(cfg, split, images, out: Path, n_pairs, seed, pairs, kw, workers, progress, overwrite) -> Path:
+    import multiprocessing as mp
+
+    import h5py
+
+    P = len(pairs)
+    config_json = json.dumps({"n_pairs": P, "n_nodes": int(kw["n_nodes"]), "n_lines": int(kw["n_lines"]),
+                              "half_descriptors": bool(kw["half_descriptors"]), **kw["settings"]}, sort_keys=True)
+    for path in [out] + _part_paths(out):
+        if path.exists():
+            try:
+                with h5py.File(path, "r") as f:
+                    same = f.attrs.get("config") == config_json
+            except OSError:
+                same = False
+            if not same:
+                if not overwrite:
+                    raise ValueError(f"'{path}' exists and was made with other settings (or is not a cache); "
+                                     f"remove it or pass overwrite")
+                path.unlink()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    _merge_parts(out, _part_paths(out))  # finish an interrupted sharded export
+    done = np.zeros(P, dtype=bool)
+    if out.exists():
+        with h5py.File(out, "r") as f:
+            if "done" in f:
+                done = f["done"][:]
+    todo = [int(k) for k in np.nonzero(~done)[0]]
+    if todo:
+        threads = max(1, (cfg.num_threads or workers) // workers)
+        ctx = mp.get_context("spawn")  # no forked torch/OpenMP state
+        procs = []
+        for k in range(min(workers, len(todo))):
+            args = (cfg.to_dict(), split, str(images), str(out) + f".part{k}.h5", n_pairs, seed, todo[k::workers],
+                    kw, threads, k, progress)
+            procs.append(ctx.Process(target=_export_worker, args=args))
+        for p in procs:
+            p.start()
+        for p in procs:
+            p.join()
+        failed = [p.exitcode for p in procs if p.exitcode != 0]
+        _merge_parts(out, _part_paths(out))
+        if failed:
+            raise RuntimeError(f"{len(failed)} export worker(s) failed (exit codes {failed}); "
+                               f"run the export again to finish '{out}'")
+    return out
 
 
 def main_export(argv: Optional[Sequence[str]] = None) -> int:
@@ -480,6 +595,8 @@ def main_export(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--overwrite", action="store_true", help="replace a cache made with other settings")
     p.add_argument("--fp32-descriptors", action="store_true", help="store descriptors in float32 (default float16)")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--workers", type=int, default=1,
+                   help="processes sharing the pairs (one torch thread each by default); 2 on a 2-core CPU")
     p.add_argument("overrides", nargs="*", help="config overrides key=value (e.g. max_keypoints=256)")
     try:
         args = p.parse_args(list(argv) if argv is not None else None)
@@ -496,13 +613,13 @@ def main_export(argv: Optional[Sequence[str]] = None) -> int:
             if split == "val" and not (args.images or cfg.val_images):
                 continue
             t0 = time.perf_counter()
-            if pipeline is None:
+            if pipeline is None and args.workers == 1:
                 from .loop import make_pipeline
 
                 pipeline = make_pipeline(cfg, None if cfg.device == "auto" else cfg.device)
             path = export_split(cfg, split, args.images, args.out, args.n_pairs, args.seed, pipeline,
                                 progress=not args.no_progress, overwrite=args.overwrite,
-                                half_descriptors=not args.fp32_descriptors)
+                                half_descriptors=not args.fp32_descriptors, workers=args.workers)
             with __import__("h5py").File(path, "r") as f:
                 n = int(f["done"][:].sum())
             dt = time.perf_counter() - t0

@@ -302,3 +302,16 @@ def test_ddp_two_processes(tiny, tmp_path):
     rows = list(csv.DictReader(open(out / "train_log.csv")))
     assert [int(x["step"]) for x in rows] == [1, 2, 3, 4]  # 4 pairs / (2 ranks x 1) = 2 steps per epoch
     assert [int(x["step"]) for x in csv.DictReader(open(out / "val_log.csv"))] == [2, 4]
+
+
+@pytest.mark.slow
+def test_sharded_export_equals_single_process(tiny, tmp_path):
+    cfg = tiny["cfg"]
+    out = tmp_path / "sharded.h5"
+    export_split(cfg, "train", out=str(out), progress=False, workers=2)
+    assert not list(tmp_path.glob("sharded.h5.part*"))
+    a, b = CachedPairs(out), CachedPairs(cfg.train_cache)
+    assert len(a) == len(b) == 4
+    for k in range(4):
+        for key, v in b[k].items():
+            assert torch.equal(a[k][key], v), (k, key)

@@ -2,8 +2,9 @@
 # (loaded by other jobs, so upper bounds): export ~1.5 CPU-s per pair (640x480, ALIKED + LSD);
 # a training step at batch 4, 512 keypoints + 250 lines (9 layers, all-layer supervision)
 # ~19 CPU-s on one thread, i.e. ~10-15 s wall on two dedicated cores.
-# Budget: export 1000 + 77 pairs (~20-30 min), 250 steps (~50-60 min), 3 validations (~5 min).
-#   lightgluestick train export --recipe cpu      # writes train_cache and val_cache
+# Budget: export 1000 + 77 pairs (~15-30 min with 2 worker processes), 250 steps (~50-60 min),
+# 3 validations (~5 min). On a shared machine num_threads=1 is faster than 2 (no spinning threads).
+#   lightgluestick train export --recipe cpu --workers 2   # writes train_cache and val_cache
 #   lightgluestick train fit --recipe cpu         # add --resume auto to continue an interrupted run
 train_images: ../shared/data/line_images/train.txt
 val_images: ../shared/data/line_images/val.txt
