@@ -17,11 +17,17 @@ junction, plain keypoints are added after the junctions, descriptors are L2-norm
 is an affine warp of image 0 with noisy descriptors. The methods are timed **interleaved** (A B C A B C ...)
 after a warm-up, so that load from other processes hits all of them alike; the ratios are the numbers to
 read, the absolute times depend on the machine.
+
+On a machine shared with other processes, use ``--threads 1 --clock cpu`` (the CPU time of this process, which
+other processes' load hardly changes), or run with ``OMP_WAIT_POLICY=PASSIVE`` in the environment: with the
+default (spinning) OpenMP wait policy, two threads on two busy cores were measured 4-20x slower than one and
+gave ratios that changed by 2x between runs. The table header prints the load average at the start.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
@@ -231,11 +237,19 @@ def run(
     return rows
 
 
+def _load() -> str:
+    try:
+        return "%.1f" % os.getloadavg()[0]
+    except (AttributeError, OSError):  # not on every platform
+        return "n/a"
+
+
 def format_table(rows: Sequence[Dict[str, float]], threads: int, repeats: int, clock: str = "wall") -> str:
     what = "wall-clock" if clock == "wall" else "process CPU time"
     lines = [
         f"CPU, {threads} thread(s), {what}, median of {repeats} interleaved runs per method, ms per pair "
-        "(torch " + torch.__version__ + ")",
+        f"(torch {torch.__version__}, OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', 'unset')}, "
+        f"load average {_load()})",
         "",
         "| kp + lines | nodes (J) | ours (sparse ALMP) | ours (dense ALMP) | kornia LightGlue | ours / LightGlue "
         "| sparse / dense |",

@@ -452,3 +452,25 @@ def test_shipped_default_weights_load():
         for k, v in ref.state_dict().items():
             expect = v if k == "confidence_thresholds" else v.half().float()
             assert torch.equal(sd[k], expect), k
+
+
+def test_synthetic_bench_inputs_are_valid_wireframes():
+    """The bench / kornia-equality inputs: junctions first, numbered by first appearance, lines on their nodes."""
+    from lightgluestick.bench.matcher import kornia_inputs, synthetic_wireframe_pair
+
+    d = synthetic_wireframe_pair(50, 20, seed=5, image_size=(320, 240))
+    for i in (0, 1):
+        kp, idx, lines = d[f"keypoints{i}"][0], d[f"lines_junc_idx{i}"][0], d[f"lines{i}"][0]
+        J = int(idx.max()) + 1
+        assert kp.shape[0] == J + 50 and idx.shape == (20, 2)
+        assert torch.equal(lines, kp[idx])
+        assert torch.equal(torch.unique(idx), torch.arange(J))  # every junction is on a line
+        first = [int(v) for v in idx.flatten()]
+        order = sorted(set(first), key=first.index)
+        assert order == list(range(J))
+        assert (idx[:, 0] != idx[:, 1]).all()
+        assert bool((kp >= 0).all()) and bool((kp[:, 0] <= 319).all()) and bool((kp[:, 1] <= 239).all())
+        assert torch.allclose(d[f"descriptors{i}"].norm(dim=-1), torch.ones(J + 50))
+    assert torch.bincount(d["lines_junc_idx0"].flatten()).max() >= 2  # some junctions are shared
+    k = kornia_inputs(d)
+    assert k["image1"]["keypoints"] is d["keypoints1"] and k["image0"]["image_size"].tolist() == [[320.0, 240.0]]
