@@ -108,3 +108,19 @@ def test_cli_match_writes_plots_and_json_on_16bit_and_rgba(tmp_path, graf_pair, 
         assert (out / name).stat().st_size > 1000
     d = json.loads((tmp_path / "m.json").read_text())
     assert d["image_size0"] == [400, 320] and len(d["point_matches"]) > 10
+
+
+def test_default_pipeline_runs_without_pytlsd(monkeypatch):
+    """#7: the default install is permissive end to end: nothing imports pytlsd (AGPL core)."""
+    import sys
+
+    monkeypatch.setitem(sys.modules, "pytlsd", None)  # any `import pytlsd` now raises ImportError
+    p = Pipeline(max_keypoints=128, max_lines=30, device="cpu")
+    rng = np.random.default_rng(1)
+    img = np.zeros((96, 128), np.uint8)
+    img[20:70, 30:100] = 200  # a bright rectangle: four strong segments
+    img = np.clip(img + rng.integers(0, 20, img.shape), 0, 255).astype(np.uint8)
+    r = p.match(img, img)
+    assert len(r.lines0) >= 4 and len(r.line_matches) >= 1
+    with pytest.raises((ImportError, ValueError), match="pytlsd"):
+        Pipeline(lines="pytlsd", max_keypoints=128, device="cpu").match(img, img)
