@@ -8,7 +8,7 @@ Median milliseconds per image pair on CPU (``torch.set_num_threads``, 2 by defau
   points only, on the same nodes (junctions + keypoints),
 
 at ``(keypoints, lines)`` sizes such as ``512:100``. Both LightGlueStick variants use our default weights
-(``lightgluestick-aliked``: LightGlue-ALIKED converted, input_dim 128), so the three networks have the same
+(``lightgluestick-aliked``, input_dim 128; the cost does not depend on the values), so the three networks have the same
 descriptor size and the same point layers; early exit and pruning are off in all three
 (``depth_confidence = width_confidence = -1``) so that every pair runs all 9 layers.
 

@@ -53,7 +53,7 @@ class TrainConfig:
     # ---- model --------------------------------------------------------------------------------
     #: a registry name (default: the converted LightGlue-ALIKED = "LightGlue on endpoints"), a
     #: checkpoint in our format, or a training checkpoint of this loop (model weights only).
-    init: str = "lightgluestick-aliked"
+    init: str = "aliked-lightglue"
     n_layers: Optional[int] = None  # only for a fresh model (init: none), e.g. tiny tests
     input_dim: int = 128  # descriptor size of the features (ALIKED: 128)
     checkpointed: bool = False  # gradient checkpointing of every transformer layer

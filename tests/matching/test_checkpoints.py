@@ -443,6 +443,12 @@ def test_shipped_default_weights_load():
     assert record["config"]["input_dim"] == 128 and record["meta"]["licence"] == "Apache-2.0"
     model = ck.build_from_checkpoint("lightgluestick-aliked")
     assert model.conf.input_dim == 128 and not model.training
+    if record["meta"].get("init") != "lightglue-on-endpoints":
+        # trained weights: they must say what they were trained from and on
+        for key in ("trained_from", "data", "recipe", "steps", "validation"):
+            assert key in record["meta"], key
+        assert all(torch.isfinite(v.float()).all() for v in record["state_dict"].values())
+        return
     if _have("aliked-lightglue"):
         # the shipped file is the LightGlue conversion, rounded to fp16
         sd_lg = torch.load(resolve("aliked-lightglue"), map_location="cpu", weights_only=True)

@@ -20,7 +20,7 @@ lines: opencv
 max_keypoints: 512
 max_lines: 250
 merge_radius: 4.0
-init: lightgluestick-aliked
+init: aliked-lightglue
 checkpointed: true          # reference: gradient checkpointing of every layer
 batch_size: 32              # paper: 32 on one A100
 epochs: 40                  # reference homography stage: 40 epochs, decay from epoch 20
