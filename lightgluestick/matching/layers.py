@@ -214,7 +214,8 @@ class LineGraph(NamedTuple):
 
 
 def build_line_graph(
-    lines_junc_idx: torch.Tensor, line_mask: Optional[torch.Tensor] = None, dense: bool = False
+    lines_junc_idx: torch.Tensor, line_mask: Optional[torch.Tensor] = None, dense: bool = False,
+    dense_below: int = 0,
 ) -> LineGraph:
     """Neighbourhoods of the ALMP line layer (reference_facts §5.4, LGS #L57-69).
 
@@ -227,6 +228,8 @@ def build_line_graph(
         line_mask: ``[B, L]`` bool, real lines (padded lines are ignored, whatever their indices).
         dense: build the dense ``[B, 1, J, J]`` mask (the reference form) instead of the
             ``[B, J, K]`` neighbour table (``K`` = max degree + 1, linear in the number of lines).
+        dense_below: also build the dense mask when ``J <= dense_below`` (small graphs, where the
+            fused dense kernel is faster; 0 = never).
 
     Returns:
         :class:`LineGraph`.
@@ -255,7 +258,7 @@ def build_line_graph(
     ev = torch.cat([valid, valid, torch.ones((B, J), dtype=torch.bool, device=device)], 1)
     bid = torch.arange(B, device=device)[:, None].expand_as(src)
     bid, src, dst = bid[ev], src[ev], dst[ev]
-    if dense:
+    if dense or J <= dense_below:
         mask = torch.zeros((B, J, J), dtype=torch.bool, device=device)
         mask[bid, src, dst] = True
         return LineGraph(J, None, None, mask[:, None], row_mask)

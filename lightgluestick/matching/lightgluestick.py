@@ -92,6 +92,7 @@ class LightGlueStickConfig:
     width_confidence: float = -1
     checkpointed: bool = False
     almp: str = "sparse"
+    almp_dense_below: int = 512
 
     def to_dict(self) -> Dict[str, Any]:
         return dataclasses.asdict(self)
@@ -112,6 +113,9 @@ class LightGlueStick(nn.Module):
         width_confidence: prune points with matchability below ``1 - width_confidence`` (-1: off).
         checkpointed: gradient checkpointing of each layer in training mode.
         almp: ``"sparse"`` (neighbour table, default) or ``"dense"`` (masked SDPA, reference).
+        almp_dense_below: with ``"sparse"``, images with at most this many junctions use the dense
+            masked kernel (faster on CPU for small graphs; identical values, J x J mask); 0 forces
+            the neighbour table everywhere.
     """
 
     def __init__(
@@ -126,10 +130,13 @@ class LightGlueStick(nn.Module):
         width_confidence: float = -1,
         checkpointed: bool = False,
         almp: str = "sparse",
+        almp_dense_below: int = 512,
     ) -> None:
         super().__init__()
         if almp not in ("sparse", "dense"):
             raise ValueError(f"almp must be 'sparse' or 'dense', got {almp!r}")
+        if isinstance(almp_dense_below, bool) or not isinstance(almp_dense_below, int) or almp_dense_below < 0:
+            raise ValueError(f"almp_dense_below must be a non-negative int, got {almp_dense_below!r}")
         for name, v in (("input_dim", input_dim), ("descriptor_dim", descriptor_dim),
                         ("n_layers", n_layers), ("num_heads", num_heads)):
             if not isinstance(v, int) or v <= 0:
@@ -148,6 +155,7 @@ class LightGlueStick(nn.Module):
             width_confidence=float(width_confidence),
             checkpointed=bool(checkpointed),
             almp=almp,
+            almp_dense_below=int(almp_dense_below),
         )
         if input_dim != descriptor_dim:
             self.input_proj: nn.Module = nn.Linear(input_dim, descriptor_dim, bias=True)
@@ -230,8 +238,11 @@ class LightGlueStick(nn.Module):
             desc1 = desc1.masked_fill(~kmask1[..., None], 0.0)
 
         dense = conf.almp == "dense"
-        graph0 = build_line_graph(idx0, lmask0, dense)
-        graph1 = build_line_graph(idx1, lmask1, dense)
+        # "sparse": the neighbour table, except for small graphs (J <= almp_dense_below), where the
+        # dense masked kernel is faster on CPU and its J x J mask is negligible (same values)
+        below = 0 if dense else conf.almp_dense_below
+        graph0 = build_line_graph(idx0, lmask0, dense, dense_below=below)
+        graph1 = build_line_graph(idx1, lmask1, dense, dense_below=below)
         amask0, amask1 = _key_mask(kmask0), _key_mask(kmask1)
         # padded line slots may hold any index: point them at node 0 (masked in the heads)
         sidx0 = idx0 if lmask0 is None else idx0.masked_fill(~lmask0[..., None], 0)

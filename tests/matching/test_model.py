@@ -137,6 +137,7 @@ def test_sparse_equals_dense_full_model(model64, parity_dir):
         m = copy.copy(model64)
         m.conf = copy.copy(model64.conf)
         m.conf.almp = almp
+        m.conf.almp_dense_below = 0
         with torch.no_grad():
             outs[almp] = m(data)
     for key in ("log_assignment", "line_log_assignment", "raw_line_scores"):
@@ -449,3 +450,22 @@ def test_layers_compile_without_graph_breaks(batched):
     assert (out["log_assignment"] - ref["log_assignment"]).abs().max() < 1e-5
     assert list(model.state_dict()) == list(LightGlueStick(input_dim=32, descriptor_dim=32, n_layers=1,
                                                            num_heads=2).state_dict())
+
+
+def test_sparse_mode_dispatches_small_graphs_to_the_dense_kernel():
+    """almp="sparse" keeps the neighbour table for large graphs (linear memory) and uses the dense
+    masked kernel at or below ``almp_dense_below`` junctions; both give the same neighbourhoods."""
+    from lightgluestick.matching.layers import build_line_graph
+
+    idx = torch.tensor([[[0, 1], [1, 2], [2, 3], [3, 0], [1, 3]]])
+    small = build_line_graph(idx, dense=False, dense_below=4)
+    table = build_line_graph(idx, dense=False, dense_below=3)
+    assert small.dense_mask is not None and small.nbr is None
+    assert table.nbr is not None and table.dense_mask is None
+    # the same neighbourhoods: densify the table and compare
+    dense_from_table = torch.zeros(1, 4, 4, dtype=torch.bool)
+    rows = torch.arange(4)[:, None].expand_as(table.nbr[0])
+    dense_from_table[0, rows[table.nbr_mask[0]], table.nbr[0][table.nbr_mask[0]]] = True
+    assert torch.equal(small.dense_mask[:, 0], dense_from_table)
+    with pytest.raises(ValueError, match="almp_dense_below"):
+        LightGlueStick(almp_dense_below=-1)

@@ -86,6 +86,7 @@ def _run(parity_dir, model, name, almp, dtype):
     model.conf.width_confidence = float(cfg["width_confidence"])
     model.conf.filter_threshold = float(cfg["filter_threshold"])
     model.conf.almp = almp
+    model.conf.almp_dense_below = 0  # exercise the neighbour table itself on every case
     model = model.to(dtype)
     inputs = _cast(case["input"], dtype)
     before = {k: v.clone() for k, v in inputs.items() if torch.is_tensor(v)}
