@@ -232,6 +232,31 @@ def _specs(P: int, N: int, L: int, D: int, desc_dtype) -> Dict[str, tuple]:
     return s
 
 
+
+def _config_json(n_pairs: int, n_nodes: int, n_lines: int, half_descriptors: bool,
+                 settings: Optional[Dict[str, Any]]) -> str:
+    """The JSON stored in ``attrs["config"]``: what a resumed export must match."""
+    config = {"n_pairs": int(n_pairs), "n_nodes": int(n_nodes), "n_lines": int(n_lines),
+              "half_descriptors": bool(half_descriptors), **(settings or {})}
+    return json.dumps(config, sort_keys=True)
+
+
+def _drop_if_different(path: Path, config_json: str, overwrite: bool) -> None:
+    """Keep an existing cache made with the same settings (to resume it); otherwise remove it when
+    ``overwrite``, else raise."""
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            same = f.attrs.get("config") == config_json
+    except OSError:
+        same = False
+    if not same:
+        if not overwrite:
+            raise ValueError(f"'{path}' exists and was made with other settings (or is not a cache); "
+                             f"remove it or pass overwrite")
+        path.unlink()
+
 def export_cache(
     pairs,
     path: Union[str, os.PathLike],
@@ -276,22 +301,11 @@ def export_cache(
     P = len(pairs)
     if P < 1:
         raise ValueError("no pairs to export")
-    config = {"n_pairs": P, "n_nodes": int(n_nodes), "n_lines": int(n_lines),
-              "half_descriptors": bool(half_descriptors), **(settings or {})}
-    config_json = json.dumps(config, sort_keys=True)
+    config_json = _config_json(P, n_nodes, n_lines, half_descriptors, settings)
     mode = "a"
     if path.exists():
-        try:
-            with h5py.File(path, "r") as f:
-                same = f.attrs.get("config") == config_json
-        except OSError:
-            same = False
-        if not same:
-            if not overwrite:
-                raise ValueError(f"'{path}' exists and was made with other settings (or is not a cache); "
-                                 f"remove it or pass overwrite")
-            path.unlink()
-    else:
+        _drop_if_different(path, config_json, overwrite)
+    if not path.exists():
         path.parent.mkdir(parents=True, exist_ok=True)
     with h5py.File(path, mode) as f:
         if "done" not in f:
@@ -528,20 +542,10 @@ def _export_sharded(cfg, split, images, out: Path, n_pairs, seed, pairs, kw, wor
     import h5py
 
     P = len(pairs)
-    config_json = json.dumps({"n_pairs": P, "n_nodes": int(kw["n_nodes"]), "n_lines": int(kw["n_lines"]),
-                              "half_descriptors": bool(kw["half_descriptors"]), **kw["settings"]}, sort_keys=True)
+    config_json = _config_json(P, kw["n_nodes"], kw["n_lines"], kw["half_descriptors"], kw["settings"])
     for path in [out] + _part_paths(out):
         if path.exists():
-            try:
-                with h5py.File(path, "r") as f:
-                    same = f.attrs.get("config") == config_json
-            except OSError:
-                same = False
-            if not same:
-                if not overwrite:
-                    raise ValueError(f"'{path}' exists and was made with other settings (or is not a cache); "
-                                     f"remove it or pass overwrite")
-                path.unlink()
+            _drop_if_different(path, config_json, overwrite)
     out.parent.mkdir(parents=True, exist_ok=True)
     _merge_parts(out, _part_paths(out))  # finish an interrupted sharded export
     done = np.zeros(P, dtype=bool)
