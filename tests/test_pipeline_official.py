@@ -42,3 +42,14 @@ def test_official_frontend_needs_superpoint():
 def test_superpoint_needs_weights():
     with pytest.raises(ValueError, match="superpoint_weights"):
         Pipeline(features="superpoint")
+
+
+def test_official_checkpoint_as_loaded_dict(fixtures_dir):
+    """A checkpoint the user loaded (the official .tar needs pickle) is accepted as a dict."""
+    sp = fixtures_dir / "frontend_parity"
+    ckpt = torch.load(fixtures_dir / "lightgluestick_parity" / "weights.pt", map_location="cpu", weights_only=True)
+    pipe = Pipeline(features="superpoint", superpoint_weights=sp / "superpoint_weights.pt", weights=ckpt,
+                    lines="pytlsd", max_keypoints=64, device="cpu")
+    sd = pipe.matcher.state_dict()
+    key = "transformers.0.self_attn.Wqkv.weight"
+    assert torch.equal(sd[key], ckpt["model"]["matcher." + key].float())
