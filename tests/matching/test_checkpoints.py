@@ -28,14 +28,6 @@ needs_scm = pytest.mark.skipif(not _have("aliked-lightglue"), reason="scm-lightg
 
 
 @pytest.fixture(scope="module")
-def parity_dir(fixtures_dir):
-    d = fixtures_dir / "lightgluestick_parity"
-    if not (d / "weights.pt").is_file():
-        pytest.skip(f"parity fixtures not found in {d}")
-    return d
-
-
-@pytest.fixture(scope="module")
 def official(parity_dir):
     """The fixture checkpoint as loaded from disk (official inference layout, fp16)."""
     return torch.load(parity_dir / "weights.pt", map_location="cpu", weights_only=True)

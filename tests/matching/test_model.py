@@ -19,20 +19,8 @@ from lightgluestick.matching.layers import (
 
 
 @pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """Small tensors: one intra-op thread avoids OpenMP barrier stalls on a shared machine."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
-@pytest.fixture(scope="module")
-def parity_dir(fixtures_dir):
-    d = fixtures_dir / "lightgluestick_parity"
-    if not (d / "weights.pt").exists():
-        pytest.skip(f"parity fixtures not found in {d}")
-    return d
+def _one_thread(one_thread):
+    """One intra-op thread for every test of this module (conftest.one_thread)."""
 
 
 @pytest.fixture(scope="module")
