@@ -15,13 +15,14 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import re
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Union
 
 import yaml
 
-__all__ = ["TrainConfig", "load_config", "recipe_path", "RECIPES_DIR"]
+__all__ = ["TrainConfig", "load_config", "recipe_path", "parse_lr_scaling", "RECIPES_DIR"]
 
 RECIPES_DIR = Path(__file__).resolve().parent / "recipes"
 
@@ -68,6 +69,11 @@ class TrainConfig:
     lr_unit: str = "epoch"  # "epoch" or "step"
     lr_decay_start: Optional[float] = None
     lr_exp_div_10: Optional[float] = None
+    #: per-parameter lr factors, ``[[factor, [regex, ...]], ...]``: a parameter whose name matches one of
+    #: the regexes (``re.search``) of the first such rule trains at ``lr * factor``; ``factor: 0`` freezes
+    #: it (no gradient, not in the optimiser). As glue-factory's ``train.lr_scaling``. Names are those of
+    #: the model's ``state_dict`` (``transformers.3.self_attn.Wqkv.weight``, ``log_assignment.0.final_proj_line.bias``).
+    lr_scaling: List[Any] = field(default_factory=list)
     clip_grad: Optional[float] = None  # max gradient norm; the reference uses none
     amp: bool = False  # mixed precision (CUDA only)
     amp_dtype: str = "float16"  # "float16" (with GradScaler) or "bfloat16"
@@ -108,6 +114,7 @@ class TrainConfig:
         need(self.lr_unit in ("epoch", "step"), f"lr_unit must be 'epoch' or 'step', got {self.lr_unit!r}")
         need(self.lr_exp_div_10 is None or self.lr_exp_div_10 > 0, "lr_exp_div_10 must be positive")
         need(self.clip_grad is None or self.clip_grad > 0, "clip_grad must be empty or positive")
+        self.lr_scaling = parse_lr_scaling(self.lr_scaling)
         need(self.amp_dtype in ("float16", "bfloat16"), f"amp_dtype must be float16 or bfloat16, got {self.amp_dtype!r}")
         need(0.0 <= self.nll_balancing <= 1.0, "nll_balancing must be in [0, 1]")
         need(isinstance(self.patch_shape, (list, tuple)) and len(self.patch_shape) == 2
@@ -133,6 +140,33 @@ class TrainConfig:
         div = self.lr_exp_div_10 if self.lr_exp_div_10 is not None else max((total_units - start) / 2.0, 1e-9)
         return {"start": float(start), "exp_div_10": float(div),
                 "steps_per_unit": float(steps_per_epoch if self.lr_unit == "epoch" else 1)}
+
+
+def parse_lr_scaling(rules: Any) -> List[List[Any]]:
+    """Check ``lr_scaling`` (``[[factor, [regex, ...]], ...]``; a single regex string is accepted) and
+    return it normalised to ``[[float, [str, ...]], ...]``; a clear ``ValueError`` otherwise."""
+    if rules is None:
+        return []
+    if not isinstance(rules, (list, tuple)):
+        raise ValueError(f"lr_scaling must be a list of [factor, [regex, ...]] rules, got {rules!r}")
+    out: List[List[Any]] = []
+    for i, rule in enumerate(rules):
+        if not (isinstance(rule, (list, tuple)) and len(rule) == 2):
+            raise ValueError(f"lr_scaling[{i}] must be [factor, [regex, ...]], got {rule!r}")
+        factor, pats = rule
+        if isinstance(factor, bool) or not isinstance(factor, (int, float)) or not math.isfinite(factor) or factor < 0:
+            raise ValueError(f"lr_scaling[{i}]: the factor must be a finite number >= 0, got {factor!r}")
+        if isinstance(pats, str):
+            pats = [pats]
+        if not (isinstance(pats, (list, tuple)) and pats and all(isinstance(q, str) and q for q in pats)):
+            raise ValueError(f"lr_scaling[{i}]: the patterns must be a non-empty list of regex strings, got {pats!r}")
+        for q in pats:
+            try:
+                re.compile(q)
+            except re.error as exc:
+                raise ValueError(f"lr_scaling[{i}]: {q!r} is not a valid regex ({exc})") from None
+        out.append([float(factor), [str(q) for q in pats]])
+    return out
 
 
 def recipe_path(recipe: Union[str, os.PathLike]) -> Path:

@@ -22,6 +22,7 @@ import csv
 import math
 import os
 import random
+import re
 import sys
 import time
 from pathlib import Path
@@ -36,11 +37,41 @@ from .cache import CachedPairs, OnlineExamples, collate, to_device
 from .config import TrainConfig, load_config
 from .loss import matcher_loss, matcher_val_loss
 
-__all__ = ["ExpLR", "Trainer", "build_model", "make_pipeline", "TRAIN_FORMAT", "main_train"]
+__all__ = ["ExpLR", "Trainer", "lr_factors", "param_groups", "build_model", "make_pipeline", "TRAIN_FORMAT", "main_train"]
 
 TRAIN_FORMAT = "lightgluestick-train"
 DEFAULT_INIT = "aliked-lightglue"  # LightGlue-ALIKED, converted on load to "LightGlue on endpoints"
 _ALL_KEYS = ("all_log_assignment", "all_line_log_assignment", "all_confidence_logits0", "all_confidence_logits1")
+
+
+def lr_factors(model: torch.nn.Module, rules: Sequence[Any]) -> Dict[str, float]:
+    """The lr factor of every named parameter under ``lr_scaling`` rules (first matching rule; 1 if none).
+
+    Raises ``ValueError`` for a rule that matches no parameter (a typo must not silently train all)."""
+    names = [n for n, _ in model.named_parameters()]
+    out = {n: 1.0 for n in names}
+    claimed = set()
+    for i, (factor, pats) in enumerate(rules):
+        hit = [n for n in names if n not in claimed and any(re.search(q, n) for q in pats)]
+        if not hit:
+            raise ValueError(f"lr_scaling[{i}] {pats!r} matches no parameter of the model "
+                             f"(names look like {names[0]!r})")
+        for n in hit:
+            out[n] = float(factor)
+        claimed.update(hit)
+    return out
+
+
+def param_groups(model: torch.nn.Module, factors: Dict[str, float], lr: float) -> List[Dict[str, Any]]:
+    """Optimiser groups, one per non-zero factor in a fixed order (factor 1 first), frozen parameters left
+    out; each group keeps its ``lr_factor`` so the schedule and checkpoints stay per group."""
+    order = sorted({f for f in factors.values() if f > 0}, key=lambda f: (f != 1.0, -f))
+    named = dict(model.named_parameters())
+    groups = [{"params": [named[n] for n in named if factors[n] == f], "lr": lr * f, "lr_factor": f}
+              for f in order]
+    if not groups:
+        raise ValueError("lr_scaling freezes every parameter: nothing to train")
+    return groups
 
 
 class ExpLR:
@@ -225,12 +256,17 @@ class Trainer:
 
         self.model = (model if model is not None else build_model(cfg)).to(self.device)
         self.model.train()
+        self.param_factors = lr_factors(self.model, cfg.lr_scaling)
+        for name, prm in self.model.named_parameters():
+            if self.param_factors[name] == 0.0:
+                prm.requires_grad_(False)  # frozen: before DDP wraps the model, so it skips them
         self.net = self.model
         if self.dist.enabled:
             kw = {"device_ids": [self.device.index]} if self.device.type == "cuda" else {}
             self.net = torch.nn.parallel.DistributedDataParallel(
                 self.model, find_unused_parameters=cfg.ddp_find_unused_parameters, **kw)
-        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.lr)  # torch defaults (§1.2)
+        self.optimizer = torch.optim.Adam(param_groups(self.model, self.param_factors, cfg.lr),
+                                          lr=cfg.lr)  # torch defaults (§1.2)
 
         n_per_rank = len(self.train_set) // self.dist.world
         self.steps_per_epoch = n_per_rank // self.local_batch
@@ -306,7 +342,7 @@ class Trainer:
         cfg = self.cfg
         self.model.train()
         batch = self._prepare(batch)
-        lr = self.optimizer.param_groups[0]["lr"]
+        lr = self.optimizer.param_groups[0]["lr"] / self.optimizer.param_groups[0]["lr_factor"]  # the base lr
         self.optimizer.zero_grad(set_to_none=True)
         with torch.autocast(device_type=self.device.type, dtype=self.amp_dtype, enabled=self.use_amp):
             pred = self.net(batch, return_all_layers=True)
@@ -319,7 +355,7 @@ class Trainer:
         else:
             loss.backward()
         max_norm = cfg.clip_grad if cfg.clip_grad else float("inf")
-        gnorm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), max_norm)
+        gnorm = torch.nn.utils.clip_grad_norm_([q for q in self.model.parameters() if q.requires_grad], max_norm)
         finite = bool(torch.isfinite(gnorm))  # grads are all-reduced: every rank agrees
         if self.scaler.is_enabled():
             self.scaler.step(self.optimizer)  # skips non-finite steps itself
@@ -411,9 +447,13 @@ class Trainer:
         if not isinstance(st, dict) or st.get("format") != TRAIN_FORMAT:
             raise ValueError(f"'{path}' is not a training checkpoint of this loop")
         self.model.load_state_dict(st["model"], strict=True)
-        self.optimizer.load_state_dict(st["optimizer"])
+        try:
+            self.optimizer.load_state_dict(st["optimizer"])
+        except ValueError as exc:  # another parameter grouping (lr_scaling) than the checkpoint's
+            raise ValueError(f"'{path}': the optimiser state does not fit this run's parameter groups "
+                             f"(was lr_scaling changed?): {exc}") from None
         self.scheduler.load_state_dict(st["scheduler"])
-        self.scheduler.lr_lambdas = [self.lr_rule]  # the rule of this run's config (same by default)
+        self.scheduler.lr_lambdas = [self.lr_rule] * len(self.optimizer.param_groups)  # the rule of this run's config (same by default)
         self.scaler.load_state_dict(st["scaler"])
         self.step = int(st["step"])
         self.best = dict(st["best"])
@@ -441,6 +481,10 @@ class Trainer:
             try:
                 from torch.utils.tensorboard import SummaryWriter
             except Exception:  # tensorboard not installed: CSV only
+                import warnings
+
+                warnings.warn("tensorboard is not installed: logging to CSV only "
+                              "(pip install 'lightgluestick[train]', or set tensorboard: false)", stacklevel=2)
                 self._writer = False
             else:
                 self._writer = SummaryWriter(str(self.out / "tb"))

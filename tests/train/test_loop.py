@@ -319,3 +319,96 @@ def test_sharded_export_equals_single_process(tiny, tmp_path):
     for k in range(4):
         for key, v in b[k].items():
             assert torch.equal(a[k][key], v), (k, key)
+
+
+# ------------------------------------------------------------------------------ lr_scaling
+SCALING = [[0, ["self_attn"]], [0.1, [r"cross_attn\."]]]
+
+
+def _group_of(name: str) -> float:
+    return 0.0 if "self_attn" in name else 0.1 if "cross_attn." in name else 1.0
+
+
+def test_lr_scaling_freezes_and_scales_the_first_adam_step(tiny, tmp_path):
+    """Adam's first step moves every weight by lr * g / (|g| + eps), i.e. by lr (times the group factor)
+    wherever |g| >> eps: the largest move of each group is its lr to within 1 %; frozen weights stay."""
+    lr = 1e-3
+    torch.manual_seed(0)
+    tr = Trainer(_cfg(tiny, tmp_path, lr=lr, lr_scaling=SCALING))
+    before = {n: p.detach().clone() for n, p in tr.model.named_parameters()}
+    in_opt = {id(p) for g in tr.optimizer.param_groups for p in g["params"]}
+    assert sorted(g["lr_factor"] for g in tr.optimizer.param_groups) == [0.1, 1.0]
+    ds = CachedPairs(tiny["cfg"].train_cache)
+    info = tr.train_step(collate([ds[0], ds[1]]))
+    assert info["lr"] == pytest.approx(lr)  # the logged lr is the base lr, not a group's
+    moved = {0.0: 0.0, 0.1: 0.0, 1.0: 0.0}
+    for n, p in tr.model.named_parameters():
+        f = _group_of(n)
+        assert (id(p) in in_opt) == (f > 0) and p.requires_grad == (f > 0), n
+        moved[f] = max(moved[f], float((p.detach() - before[n]).abs().max()))
+    assert moved[0.0] == 0.0
+    assert moved[0.1] == pytest.approx(0.1 * lr, rel=1e-2)
+    assert moved[1.0] == pytest.approx(lr, rel=1e-2)
+
+
+def test_lr_scaling_resume_and_mismatch(tiny, tmp_path):
+    cfg = _cfg(tiny, tmp_path, batch_size=1, lr=1e-3, lr_scaling=SCALING)
+    torch.manual_seed(0)
+    a = Trainer(cfg)
+    it = a.batches()
+    a.train_step(next(it))
+    a.save(tmp_path / "s1.pt")
+    info_a = a.train_step(next(it))
+    b = Trainer(cfg)
+    b.load(tmp_path / "s1.pt")
+    info_b = b.train_step(next(b.batches()))
+    assert info_a["total"] == info_b["total"]
+    for (k, pa), pb in zip(a.model.state_dict().items(), b.model.state_dict().values()):
+        assert torch.equal(pa, pb), k
+    c = Trainer(_cfg(tiny, tmp_path, batch_size=1, lr=1e-3))  # one group, the checkpoint has two
+    with pytest.raises(ValueError, match="lr_scaling"):
+        c.load(tmp_path / "s1.pt")
+
+
+@pytest.mark.parametrize("rules, msg", [
+    (5, "must be a list"),
+    ([[1.0]], r"must be \[factor"),
+    ([[-1, ["self_attn"]]], "finite number >= 0"),
+    ([[True, ["self_attn"]]], "finite number >= 0"),
+    ([[0.5, []]], "non-empty list"),
+    ([[0.5, ["(unclosed"]]], "not a valid regex"),
+])
+def test_lr_scaling_bad_config(tiny, tmp_path, rules, msg):
+    with pytest.raises(ValueError, match=msg):
+        _cfg(tiny, tmp_path, lr_scaling=rules)
+
+
+def test_lr_scaling_rule_matching_nothing_or_everything(tiny, tmp_path, capsys):
+    with pytest.raises(ValueError, match="matches no parameter"):
+        Trainer(_cfg(tiny, tmp_path, lr_scaling=[[0.1, ["no_such_layer"]]]))
+    with pytest.raises(ValueError, match="nothing to train"):
+        Trainer(_cfg(tiny, tmp_path, lr_scaling=[[0, ["."]]]))
+    assert main_train(["--recipe", "cpu", "lr_scaling=[[-2, [x]]]"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "lr_scaling[0]" in err[0]
+
+
+def test_tensorboard_scalars_equal_the_csv(tiny, tmp_path):
+    pytest.importorskip("tensorboard")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    cfg = _cfg(tiny, tmp_path, epochs=2, log_every=1, val_every=2, save_every=0, tensorboard=True)
+    torch.manual_seed(0)
+    Trainer(cfg).fit()
+    ev = EventAccumulator(str(tmp_path / "run" / "tb"))
+    ev.Reload()
+    rows = list(csv.DictReader(open(tmp_path / "run" / "train_log.csv")))
+    tb = {e.step: e.value for e in ev.Scalars("train/total")}
+    assert sorted(tb) == [int(r["step"]) for r in rows] == [1, 2, 3, 4]
+    for r in rows:
+        assert tb[int(r["step"])] == pytest.approx(float(r["total"]), rel=1e-6)
+    val = list(csv.DictReader(open(tmp_path / "run" / "val_log.csv")))
+    tb_val = {e.step: e.value for e in ev.Scalars("val/line_ap")}
+    assert sorted(tb_val) == [int(r["step"]) for r in val] == [2, 4]
+    for r in val:
+        assert tb_val[int(r["step"])] == pytest.approx(float(r["line_ap"]), rel=1e-6)
