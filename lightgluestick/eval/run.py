@@ -20,7 +20,9 @@ Protocol of :func:`evaluate_homography`
 * Metrics, pooled over the dataset (§3.2): precision = TP / predicted (predictions on IGNORE
   (-2) entries dropped), recall = TP / #positives, AP (VOC all-points, ranking by match score).
   Point positives are counted on all nodes, junctions included, so the points-only
-  ``"lightglue"`` baseline (which never matches junctions) loses their share of recall.
+  ``"lightglue"`` baseline (which never matches junctions) loses their share of recall; the
+  keypoint metrics (``"keypoints"``, table column ``kp AP``) compare every point matcher on the
+  keypoints alone (GT among keypoints; a keypoint matched to a junction is a wrong match).
   Homography from point matches, line matches and both (:func:`lightgluestick.geometry.estimate_homography`,
   seeded) → mean corner error in image 0's frame (§3.1), AUC at 1/3/5 px (failures = inf).
   Matcher time: median ms per pair of the matching call alone (CUDA synchronised).
@@ -264,18 +266,35 @@ def _ransac(kind: str, out, im0: _Image, im1: _Image, threshold: float, seed: in
         return None, {"error": f"{type(e).__name__}: {e}"}
 
 
+def keypoint_only(pred_matches0: np.ndarray, gt_kp: np.ndarray, j0: int, j1: int) -> Tuple[np.ndarray, np.ndarray]:
+    """Node-level predictions ``[J0 + K0]`` restricted to keypoint rows, in keypoint indices of image 1.
+
+    A keypoint predicted to match a junction of image 1 stays a prediction, and a wrong one (index
+    ``K1``, never a GT label): the keypoint-only metric never rewards a match outside the keypoints.
+    Returns ``(pred [K0], gt [K0])`` with ``gt_kp`` the GT computed on the keypoints alone.
+    """
+    p = np.asarray(pred_matches0, np.int64)[j0:]
+    gt = np.asarray(gt_kp, np.int64)
+    if gt.shape != p.shape:
+        raise ValueError(f"keypoint GT has {gt.shape[0]} rows, the predictions {p.shape[0]} keypoint rows")
+    wrong = np.iinfo(np.int64).max  # a predicted match that no GT label equals
+    return np.where(p >= j1, p - j1, np.where(p >= 0, wrong, -1)), gt
+
+
 def _gt_homography(im0: _Image, im1: _Image, H: np.ndarray):
     from ..gt import gt_line_matches_homography, gt_point_matches_homography
 
     Ht = torch.as_tensor(H, dtype=torch.float64)[None]
     n0, n1 = im0.wf.nodes.detach().cpu().double()[None], im1.wf.nodes.detach().cpu().double()[None]
     pts = gt_point_matches_homography(n0, n1, Ht)["matches0"][0].numpy()
+    j0, j1 = im0.wf.num_junctions, im1.wf.num_junctions
+    kps = gt_point_matches_homography(n0[:, j0:], n1[:, j1:], Ht)["matches0"][0].numpy()
     lines = None
     if im0.wf.num_lines and im1.wf.num_lines:
         l0 = im0.wf.orig_lines.detach().cpu().double()[None]
         l1 = im1.wf.orig_lines.detach().cpu().double()[None]
         lines = gt_line_matches_homography(l0, l1, Ht, im0.wf.image_size, im1.wf.image_size)["line_matches0"][0].numpy()
-    return pts, lines
+    return pts, kps, lines
 
 
 # ----------------------------------------------------------------------------- homography evaluation
@@ -327,7 +346,7 @@ def evaluate_homography(
         raise EvalUsageError(f"dataset {name!r} has neither homographies nor line ground truth")
     pipe = pipeline if pipeline is not None else _build_pipeline(pipeline_kwargs)
     fns = build_methods(methods, pipe, baseline_kwargs)
-    pools = {m: {"points": APAccumulator(), "lines": APAccumulator()} for m in methods}
+    pools = {m: {"points": APAccumulator(), "keypoints": APAccumulator(), "lines": APAccumulator()} for m in methods}
     errors = {m: {k: [] for k in RANSAC_KINDS} for m in methods}
     times = {m: [] for m in methods}
     per_pair: List[Dict[str, Any]] = []
@@ -341,9 +360,9 @@ def evaluate_homography(
         im0 = _extract(pipe, src0, given.segments0 if given is not None else None, max_given_lines)
         im1 = _extract(pipe, src1, given.segments1 if given is not None else None, max_given_lines)
         H = None if pair.H_0to1 is None else _scaled_h(pair.H_0to1, im0.scale, im1.scale)
-        gt_pts = gt_lines = None
+        gt_pts = gt_kps = gt_lines = None
         if H is not None:
-            gt_pts, gt_lines = _gt_homography(im0, im1, H)
+            gt_pts, gt_kps, gt_lines = _gt_homography(im0, im1, H)
         from ..types import pair_inputs
 
         data = pair_inputs(im0.wf, im1.wf)
@@ -355,7 +374,10 @@ def evaluate_homography(
             times[m].append(ms)
             entry: Dict[str, Any] = {"ms": ms}
             if m in POINT_METHODS and gt_pts is not None:
-                pools[m]["points"].add(_np(res["matches0"][0]), _np(res["matching_scores0"][0]), gt_pts)
+                m0, s0 = _np(res["matches0"][0]), _np(res["matching_scores0"][0])
+                pools[m]["points"].add(m0, s0, gt_pts)
+                pk, gk = keypoint_only(m0, gt_kps, im0.wf.num_junctions, im1.wf.num_junctions)
+                pools[m]["keypoints"].add(pk, s0[im0.wf.num_junctions:], gk)
             if m in LINE_METHODS and (given is not None or gt_lines is not None):
                 if "line_matches0" in res:
                     lm, ls = _np(res["line_matches0"][0]), _np(res["line_matching_scores0"][0])
@@ -389,6 +411,8 @@ def evaluate_homography(
         r: Dict[str, Any] = {"ms": float(np.median(times[m])) if times[m] else float("nan")}
         if m in POINT_METHODS and pools[m]["points"].num_pos:
             r["points"] = _summary(pools[m]["points"])
+        if m in POINT_METHODS and pools[m]["keypoints"].num_pos:
+            r["keypoints"] = _summary(pools[m]["keypoints"])
         if m in LINE_METHODS and pools[m]["lines"].num_pos:
             r["lines"] = _summary(pools[m]["lines"])
         r["auc"] = {kind: _auc_percent(errors[m][kind], AUC_THRESHOLDS) for kind in RANSAC_KINDS if errors[m][kind]}
@@ -444,7 +468,7 @@ def format_markdown(results: Dict[str, Any]) -> str:
         return "\n".join(lines) + "\n"
     th = AUC_THRESHOLDS
     ths = "/".join(f"{t:g}" for t in th)
-    head = ["method", "pt P", "pt R", "pt AP", "line P", "line R", "line AP"]
+    head = ["method", "pt P", "pt R", "pt AP", "kp AP", "line P", "line R", "line AP"]
     head += [f"H AUC@{ths} {k}" for k in RANSAC_KINDS] + ["matcher ms"]
     lines = [f"**{results['dataset']}** ({results['num_pairs']} pairs)", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -453,12 +477,15 @@ def format_markdown(results: Dict[str, Any]) -> str:
         for kind in ("points", "lines"):
             s = r.get(kind)
             cells += [_fmt(s["precision"]), _fmt(s["recall"]), _fmt(s["ap"])] if s else ["–"] * 3
+            if kind == "points":
+                cells.append(_fmt(r["keypoints"]["ap"]) if r.get("keypoints") else "–")
         for k in RANSAC_KINDS:
             auc = r.get("auc", {}).get(k)
             cells.append("/".join(_fmt(v) for v in auc) if auc else "–")
         cells.append(_fmt(r.get("ms")))
         lines.append("| " + " | ".join(cells) + " |")
-    lines += ["", "P/R/AP: pooled over pairs, % (points = all wireframe nodes; lines = detected segments); "
+    lines += ["", "P/R/AP: pooled over pairs, % (points = all wireframe nodes; kp = the keypoints alone, GT among "
+              "keypoints, a keypoint matched to a junction counts as wrong; lines = detected segments); "
               f"H AUC: corner-error AUC (%) of the homography from point, line or both matches "
               f"(RANSAC threshold {results.get('config', {}).get('ransac_threshold', '?')} px); "
               "matcher ms: median per pair."]

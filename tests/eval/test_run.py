@@ -61,16 +61,32 @@ def test_scale_matrix_inverts_unscale_points():
 
 def test_format_markdown_hand_results():
     res = {"dataset": "toy", "num_pairs": 2, "config": {"ransac_threshold": 2.0}, "methods": {
-        "nn": {"points": {"precision": 80.0, "recall": 50.0, "ap": 45.25}, "ms": 1.5,
+        "nn": {"points": {"precision": 80.0, "recall": 50.0, "ap": 45.25}, "keypoints": {"ap": 61.04}, "ms": 1.5,
                "auc": {"points": [10.0, 20.0, 30.0]}},
         "lbd": {"lines": {"precision": 70.0, "recall": float("nan"), "ap": 12.0}, "ms": 3.0,
                 "auc": {"lines": [1.0, 2.0, 3.0]}},
     }}
     md = run.format_markdown(res)
     rows = [r for r in md.splitlines() if r.startswith("| ")]
-    assert rows[0].startswith("| method | pt P | pt R | pt AP | line P | line R | line AP")
-    assert rows[1] == "| nn | 80.0 | 50.0 | 45.2 | – | – | – | 10.0/20.0/30.0 | – | – | 1.5 |"
-    assert rows[2] == "| lbd | – | – | – | 70.0 | – | 12.0 | – | 1.0/2.0/3.0 | – | 3.0 |"
+    assert rows[0].startswith("| method | pt P | pt R | pt AP | kp AP | line P | line R | line AP")
+    assert rows[1] == "| nn | 80.0 | 50.0 | 45.2 | 61.0 | – | – | – | 10.0/20.0/30.0 | – | – | 1.5 |"
+    assert rows[2] == "| lbd | – | – | – | – | 70.0 | – | 12.0 | – | 1.0/2.0/3.0 | – | 3.0 |"
+
+
+def test_keypoint_only_hand_case():
+    """Image 0: 2 junctions + 3 keypoints, image 1: 1 junction + 3 keypoints (node index = 1 + keypoint)."""
+    pred = np.array([0, -1, 3, 0, -1])  # junction rows dropped; kp0 -> node 3 = kp 2; kp1 -> junction 0
+    gt_kp = np.array([2, 1, -1])
+    p, g = run.keypoint_only(pred, gt_kp, j0=2, j1=1)
+    assert p[0] == 2 and p[2] == -1 and g.tolist() == [2, 1, -1]
+    assert p[1] >= 0 and p[1] not in (0, 1, 2)  # kept as a prediction, equal to no keypoint label
+    acc = APAccumulator()
+    acc.add(p, np.array([0.9, 0.8, 0.0]), g)
+    r = acc.compute()
+    assert (r["num_pred"], r["num_tp"], r["num_pos"]) == (2, 1, 2)
+    assert r["ap"] == pytest.approx(50.0)  # P = 1 at R = 0.5, then the wrong match adds no recall
+    with pytest.raises(ValueError, match="keypoint rows"):
+        run.keypoint_only(pred, gt_kp[:2], j0=2, j1=1)
 
 
 def test_check_methods():
@@ -140,6 +156,13 @@ def test_homography_end_to_end_oxford(data_dir, small_pipeline, tmp_path):
         assert m[name]["points"]["precision"] > 80, name
         assert m[name]["auc"]["points"][2] > 50, name
     assert m["ours"]["lines"]["precision"] > 50
+    # keypoint-only metrics: every point method on the same keypoint GT; ours and LG+Endpoints run one
+    # model here (the converted init or the trained one) so only their counts of positives must agree
+    kp = {n: m[n]["keypoints"] for n in ("ours", "lg-endpoints", "lightglue", "nn")}
+    assert len({r["num_positives"] for r in kp.values()}) == 1
+    assert 0 < kp["ours"]["num_positives"] < m["ours"]["points"]["num_positives"]
+    # the points-only LightGlue cannot find the junction positives: on keypoints alone its recall rises
+    assert kp["lightglue"]["recall"] > m["lightglue"]["points"]["recall"]
     assert (tmp_path / "pr_points.png").is_file() and (tmp_path / "pr_lines.png").is_file()
     saved = json.loads((tmp_path / "results.json").read_text())
     assert saved["methods"]["nn"]["points"]["ap"] == pytest.approx(m["nn"]["points"]["ap"])
