@@ -412,3 +412,22 @@ def test_tensorboard_scalars_equal_the_csv(tiny, tmp_path):
     assert sorted(tb_val) == [int(r["step"]) for r in val] == [2, 4]
     for r in val:
         assert tb_val[int(r["step"])] == pytest.approx(float(r["line_ap"]), rel=1e-6)
+
+
+def test_cpu_recipe_slows_exactly_the_lightglue_layers():
+    """The CPU recipe's lr_scaling picks LightGlue's own layers (those a LightGlue checkpoint has) and
+    leaves ALMP, the line head and the confidence heads at the full lr."""
+    from lightgluestick.matching import LightGlueStick
+    from lightgluestick.train.loop import lr_factors
+
+    cfg = load_config("cpu")
+    model = LightGlueStick(input_dim=128, weights=None)
+    factors = lr_factors(model, cfg.lr_scaling)
+    slow = {n for n, f in factors.items() if f == 0.1}
+    full = {n for n, f in factors.items() if f == 1.0}
+    assert slow | full == set(factors)
+    line_only = ("line_layer", "final_proj_line", "endp_matchability", "token_confidence")
+    assert full == {n for n in factors if any(k in n for k in line_only)}
+    assert all(n.startswith(("input_proj", "posenc")) or ".self_attn." in n or ".cross_attn." in n
+               or ".final_proj." in n or ".matchability." in n for n in slow)
+    assert len([n for n in slow if n.startswith("log_assignment.")]) == 4 * model.conf.n_layers
