@@ -22,7 +22,7 @@ from typing import Any, Dict, List, Optional, Sequence, Union
 
 import yaml
 
-__all__ = ["TrainConfig", "load_config", "recipe_path", "parse_lr_scaling", "RECIPES_DIR"]
+__all__ = ["TrainConfig", "load_config", "recipe_path", "parse_lr_scaling", "LIGHTGLUE_LAYERS", "RECIPES_DIR"]
 
 RECIPES_DIR = Path(__file__).resolve().parent / "recipes"
 
@@ -72,7 +72,8 @@ class TrainConfig:
     #: per-parameter lr factors, ``[[factor, [regex, ...]], ...]``: a parameter whose name matches one of
     #: the regexes (``re.search``) of the first such rule trains at ``lr * factor``; ``factor: 0`` freezes
     #: it (no gradient, not in the optimiser). As glue-factory's ``train.lr_scaling``. Names are those of
-    #: the model's ``state_dict`` (``transformers.3.self_attn.Wqkv.weight``, ``log_assignment.0.final_proj_line.bias``).
+    #: the model's ``state_dict`` (``transformers.3.self_attn.Wqkv.weight``, ``log_assignment.0.final_proj_line.bias``);
+    #: ``"@lightglue"`` stands for :data:`LIGHTGLUE_LAYERS`, e.g. ``[[0.1, ["@lightglue"]]]``.
     lr_scaling: List[Any] = field(default_factory=list)
     clip_grad: Optional[float] = None  # max gradient norm; the reference uses none
     amp: bool = False  # mixed precision (CUDA only)
@@ -142,6 +143,13 @@ class TrainConfig:
                 "steps_per_unit": float(steps_per_epoch if self.lr_unit == "epoch" else 1)}
 
 
+#: regexes of the parameters a LightGlue checkpoint provides (attention, input projection, positional
+#: encoding, point head); ``"@lightglue"`` in an ``lr_scaling`` rule stands for them. The rest (ALMP
+#: ``line_layer``, ``final_proj_line``, ``endp_matchability``, ``token_confidence``) is LightGlueStick's own.
+LIGHTGLUE_LAYERS = ("^input_proj", "^posenc", r"\.self_attn\.", r"\.cross_attn\.",
+                    r"^log_assignment\.\d+\.(final_proj|matchability)\.")
+
+
 def parse_lr_scaling(rules: Any) -> List[List[Any]]:
     """Check ``lr_scaling`` (``[[factor, [regex, ...]], ...]``; a single regex string is accepted) and
     return it normalised to ``[[float, [str, ...]], ...]``; a clear ``ValueError`` otherwise."""
@@ -161,11 +169,16 @@ def parse_lr_scaling(rules: Any) -> List[List[Any]]:
         if not (isinstance(pats, (list, tuple)) and pats and all(isinstance(q, str) and q for q in pats)):
             raise ValueError(f"lr_scaling[{i}]: the patterns must be a non-empty list of regex strings, got {pats!r}")
         for q in pats:
+            if q.startswith("@") and q != "@lightglue":
+                raise ValueError(f"lr_scaling[{i}]: unknown group {q!r} (known: '@lightglue')")
             try:
                 re.compile(q)
             except re.error as exc:
                 raise ValueError(f"lr_scaling[{i}]: {q!r} is not a valid regex ({exc})") from None
-        out.append([float(factor), [str(q) for q in pats]])
+        expanded: List[str] = []
+        for q in pats:
+            expanded.extend(LIGHTGLUE_LAYERS if q == "@lightglue" else [q])
+        out.append([float(factor), expanded])
     return out
 
 

@@ -322,7 +322,7 @@ def test_sharded_export_equals_single_process(tiny, tmp_path):
 
 
 # ------------------------------------------------------------------------------ lr_scaling
-SCALING = [[0, ["self_attn"]], [0.1, [r"cross_attn\."]]]
+SCALING = [[0, ["self_attn"]], [0.1, [r"cross_attn\."]]]  # not the "@lightglue" group: two factors
 
 
 def _group_of(name: str) -> float:
@@ -377,6 +377,7 @@ def test_lr_scaling_resume_and_mismatch(tiny, tmp_path):
     ([[True, ["self_attn"]]], "finite number >= 0"),
     ([[0.5, []]], "non-empty list"),
     ([[0.5, ["(unclosed"]]], "not a valid regex"),
+    ([[0.5, ["@lightgloo"]]], "unknown group"),
 ])
 def test_lr_scaling_bad_config(tiny, tmp_path, rules, msg):
     with pytest.raises(ValueError, match=msg):
@@ -414,13 +415,14 @@ def test_tensorboard_scalars_equal_the_csv(tiny, tmp_path):
         assert tb_val[int(r["step"])] == pytest.approx(float(r["line_ap"]), rel=1e-6)
 
 
-def test_cpu_recipe_slows_exactly_the_lightglue_layers():
-    """The CPU recipe's lr_scaling picks LightGlue's own layers (those a LightGlue checkpoint has) and
-    leaves ALMP, the line head and the confidence heads at the full lr."""
+def test_lightglue_group_selects_exactly_the_lightglue_layers():
+    """``"@lightglue"`` picks LightGlue's own layers (the tensors a converted LightGlue checkpoint fills)
+    and leaves ALMP, the line head and the confidence heads at the full lr."""
     from lightgluestick.matching import LightGlueStick
     from lightgluestick.train.loop import lr_factors
 
-    cfg = load_config("cpu")
+    cfg = load_config("cpu", ["lr_scaling=[[0.1, ['@lightglue']]]"])
+    assert load_config("cpu").lr_scaling == []
     model = LightGlueStick(input_dim=128, weights=None)
     factors = lr_factors(model, cfg.lr_scaling)
     slow = {n for n, f in factors.items() if f == 0.1}

@@ -25,12 +25,11 @@ checkpointed: false         # recomputation only costs time on a CPU
 batch_size: 4
 epochs: 1                   # every pair seen once: 250 steps
 lr: 1.0e-4
-# The layers LightGlue already trained (attention, point head) learn 10x slower than ALMP, the line
-# head and the confidence heads: on the real held-out sets this keeps more of LightGlue's point
-# matching (oxford_affine all-node point AP 94.2 vs 93.9 with every layer at 1e-4; see
-# lightgluestick/weights/README.md). [factor, [regex, ...]]; factor 0 would freeze them.
-lr_scaling:
-  - [0.1, ["^input_proj", "^posenc", "self_attn", "cross_attn", 'log_assignment\.\d+\.(final_proj|matchability)\.']]
+lr_scaling: []              # every layer at lr (how the shipped weights were trained)
+# lr_scaling: [[0.1, ["@lightglue"]]] trains the layers LightGlue already trained (attention, point
+# head) 10x slower than ALMP and the line/confidence heads. Measured (400 pairs, 200 steps, weights
+# README "Other runs"): all-node point AP oxford_affine 94.2 vs 93.9, line_matching_benchmark 84.8 vs
+# 83.4, but validation line AP 86.3 vs 86.7.
 lr_schedule: exp
 lr_unit: step               # §1.2 rule scaled to the run: flat for 125 steps, then down to 1e-6 at step 250
 clip_grad: null
