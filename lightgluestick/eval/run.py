@@ -269,8 +269,8 @@ def _ransac(kind: str, out, im0: _Image, im1: _Image, threshold: float, seed: in
 def keypoint_only(pred_matches0: np.ndarray, gt_kp: np.ndarray, j0: int, j1: int) -> Tuple[np.ndarray, np.ndarray]:
     """Node-level predictions ``[J0 + K0]`` restricted to keypoint rows, in keypoint indices of image 1.
 
-    A keypoint predicted to match a junction of image 1 stays a prediction, and a wrong one (index
-    ``K1``, never a GT label): the keypoint-only metric never rewards a match outside the keypoints.
+    A keypoint predicted to match a junction of image 1 stays a prediction, and a wrong one (an index
+    no GT label equals): the keypoint-only metric never rewards a match outside the keypoints.
     Returns ``(pred [K0], gt [K0])`` with ``gt_kp`` the GT computed on the keypoints alone.
     """
     p = np.asarray(pred_matches0, np.int64)[j0:]

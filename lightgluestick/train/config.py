@@ -168,16 +168,18 @@ def parse_lr_scaling(rules: Any) -> List[List[Any]]:
             pats = [pats]
         if not (isinstance(pats, (list, tuple)) and pats and all(isinstance(q, str) and q for q in pats)):
             raise ValueError(f"lr_scaling[{i}]: the patterns must be a non-empty list of regex strings, got {pats!r}")
+        expanded: List[str] = []
         for q in pats:
-            if q.startswith("@") and q != "@lightglue":
+            if q == "@lightglue":
+                expanded.extend(LIGHTGLUE_LAYERS)
+                continue
+            if q.startswith("@"):
                 raise ValueError(f"lr_scaling[{i}]: unknown group {q!r} (known: '@lightglue')")
             try:
                 re.compile(q)
             except re.error as exc:
                 raise ValueError(f"lr_scaling[{i}]: {q!r} is not a valid regex ({exc})") from None
-        expanded: List[str] = []
-        for q in pats:
-            expanded.extend(LIGHTGLUE_LAYERS if q == "@lightglue" else [q])
+            expanded.append(q)
         out.append([float(factor), expanded])
     return out
 

@@ -342,7 +342,8 @@ class Trainer:
         cfg = self.cfg
         self.model.train()
         batch = self._prepare(batch)
-        lr = self.optimizer.param_groups[0]["lr"] / self.optimizer.param_groups[0]["lr_factor"]  # the base lr
+        group = self.optimizer.param_groups[0]
+        lr = group["lr"] / group.get("lr_factor", 1.0)  # the base lr (checkpoints before lr_scaling: one group)
         self.optimizer.zero_grad(set_to_none=True)
         with torch.autocast(device_type=self.device.type, dtype=self.amp_dtype, enabled=self.use_amp):
             pred = self.net(batch, return_all_layers=True)
