@@ -5,12 +5,14 @@
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 
 import pytest
 import torch
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # tests/_parity.py, shared by the sub-folders
 SHARED = Path(os.environ.get("LIGHTGLUESTICK_SHARED", REPO.parent / "shared"))
 FIXTURES = SHARED / "fixtures"
 DATA = SHARED / "data"

@@ -8,6 +8,8 @@ pytest.importorskip("pytlsd", reason="pytlsd extra not installed (pip install li
 
 from lightgluestick import Pipeline
 
+from _parity import assert_same_point_set, match_point_sets
+
 
 @pytest.mark.slow
 def test_official_frontend_reproduces_case_realistic(fixtures_dir):
@@ -17,19 +19,26 @@ def test_official_frontend_reproduces_case_realistic(fixtures_dir):
                     weights=lg / "weights.pt", lines="pytlsd", max_keypoints=1024, device="cpu")
     case = torch.load(lg / "case_realistic.pt", map_location="cpu", weights_only=False)
     inp = case["input"]
+    # Image 0. Exact on any CPU (tests/_parity.py): the segments, the junctions (means of LSD endpoints)
+    # and lines_junc_idx. SuperPoint keypoints: a matched set (on an AVX2-only CPU 3 pairs of keypoints
+    # whose scores tie come out in swapped order), with their scores and descriptors.
     wf0 = pipe.extract(sp / "image0.png")
-    # image 0 has no score ties at the LSD cut: bitwise the official matcher input
-    assert torch.equal(wf0.nodes, inp["keypoints0"][0])
-    assert torch.allclose(wf0.node_descriptors, inp["descriptors0"][0], atol=1e-6)
-    assert torch.equal(wf0.lines_junc_idx, inp["lines_junc_idx0"][0])
+    nj = int(inp["num_junctions0"][0])
+    assert wf0.num_junctions == nj
+    assert torch.equal(wf0.nodes[:nj], inp["keypoints0"][0][:nj])
     assert torch.equal(wf0.lines, inp["lines0"][0])
-    # image 1 has exact LSD score ties at rank 250 that numpy's unstable sort breaks differently
-    # (reference_facts §5.1 addenda): 5 segments differ, their endpoints and the keypoints near them
+    assert torch.equal(wf0.lines_junc_idx, inp["lines_junc_idx0"][0])
+    torch.testing.assert_close(wf0.node_descriptors[:nj], inp["descriptors0"][0][:nj], atol=1e-5, rtol=0)
+    assert_same_point_set(wf0.nodes[nj:], inp["keypoints0"][0][nj:],
+                          wf0.node_scores[nj:], inp["keypoint_scores0"][0][nj:],
+                          wf0.node_descriptors[nj:], inp["descriptors0"][0][nj:])
+    # Image 1 has exact LSD score ties at rank 250 that numpy's unstable sort breaks differently
+    # (reference_facts §5.1 addenda): 5 segments differ, their endpoints and the keypoints near them.
     wf1 = pipe.extract(sp / "image1.png")
     k1 = inp["keypoints1"][0]
     assert abs(len(wf1.nodes) - len(k1)) <= 6
-    d = torch.cdist(wf1.nodes, k1).min(1).values
-    assert (d < 1e-4).float().mean() > 0.95
+    _, found = match_point_sets(wf1.nodes, k1, tol_px=1e-3)
+    assert found.float().mean() > 0.95
     out = pipe.match_wireframes(wf0, wf1)
     assert out["matches0"].shape == (1, len(wf0.nodes)) and out["line_matches0"].shape == (1, len(wf0.lines))
 

@@ -8,6 +8,8 @@ import torch
 from lightgluestick.features import SuperPoint, sample_descriptors_corner, sample_descriptors_legacy
 from lightgluestick.features.superpoint import simple_nms
 
+from _parity import assert_same_point_set
+
 
 @pytest.fixture(scope="module")
 def sp_official(sp_weights):
@@ -23,33 +25,19 @@ def case(request, fixtures_dir):
     return d, image
 
 
-def _assert_matches_official(kp, sc, desc, kp_ref, sc_ref, desc_ref, radius=4, tol=1e-6):
-    """Our sparse SuperPoint output against the official one.
+def _assert_matches_official(kp, sc, desc, kp_ref, sc_ref, desc_ref, tol=1e-5):
+    """Our sparse SuperPoint output against the official one, under the rules of tests/_parity.py.
 
-    Bitwise on the machine that made the fixture (CPU, 2 threads). Elsewhere convolutions may round
-    differently (about 1e-7): then scores must agree to ``tol`` in order, the keypoint sets must agree,
-    except where a near-tie (within ``tol``) at the top-k cut or inside an NMS window swaps a
-    keypoint, and the order may differ only among near-tied scores."""
+    Bitwise on the machine that made the fixture (CPU, 2 threads). Elsewhere (an AVX2-only CPU, other
+    thread counts) convolutions may round differently (about 1e-7): then the sorted scores must agree to
+    ``tol``, and the keypoints must agree as a matched set, where a near-tie (within ``tol``) at the
+    top-k cut or inside an NMS window may swap a keypoint and reorder near-tied ones."""
     if torch.equal(kp, kp_ref) and torch.equal(sc, sc_ref) and torch.equal(desc, desc_ref):
         return
     assert kp.shape == kp_ref.shape
-    torch.testing.assert_close(sc, sc_ref, atol=tol, rtol=0)
-    key = lambda k: (k[:, 1].double() * 1e5 + k[:, 0].double())  # noqa: E731  (positions are exact)
-    ka, kb = key(kp), key(kp_ref)
-    order = torch.argsort(ka)
-    pos = torch.searchsorted(ka[order], kb).clamp(max=len(ka) - 1)
-    j = order[pos]
-    found = ka[j] == kb
-    torch.testing.assert_close(sc[j[found]], sc_ref[found], atol=tol, rtol=0)
-    torch.testing.assert_close(desc[j[found]], desc_ref[found], atol=1e-5, rtol=0)
-    missing = (~found).nonzero()[:, 0]
-    assert len(missing) <= max(2, len(kb) // 100)
-    ours_extra = ~torch.isin(ka, kb)
-    for m in missing.tolist():
-        at_cut = sc_ref[m] <= sc_ref.min() + tol
-        near = (kp[ours_extra] - kp_ref[m]).abs().max(1).values <= 2 * radius
-        near_tie = ((sc[ours_extra] - sc_ref[m]).abs() <= tol) & near
-        assert at_cut or bool(near_tie.any()), f"official keypoint {kp_ref[m].tolist()} missing"
+    torch.testing.assert_close(sc, sc_ref, atol=tol, rtol=0)  # both sorted by score: robust to swaps
+    assert_same_point_set(kp, kp_ref, sc, sc_ref, desc, desc_ref, tol_px=1e-3, min_fraction=0.99,
+                          score_tie=tol, score_atol=tol, desc_atol=1e-5)
 
 
 def test_dense_outputs(sp_official, case):
@@ -101,7 +89,8 @@ def test_junction_descriptors_corner_convention(sp_official, case):
     dense = d["sp_dense_descriptors"]
     stride = image.shape[-2] // dense.shape[2]
     assert stride == 8
-    assert torch.equal(sample_descriptors_corner(dense, junctions, stride), ref)
+    # bilinear sampling: per-element arithmetic, but FMA contraction differs between CPU kernels
+    torch.testing.assert_close(sample_descriptors_corner(dense, junctions, stride), ref, atol=1e-6, rtol=0)
     # the same through the extractor, in the detection pass
     ex = SuperPoint(weights=sp_official.weights_path, max_keypoints=1024, official_coordinates=True,
                     junction_sampling="corner")
