@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Tuple, Union
+from typing import Optional, Tuple, Union
 
 import numpy as np
 import torch
@@ -24,28 +24,62 @@ def _describe(src) -> str:
     return f"{type(src).__name__} of shape {tuple(getattr(src, 'shape', ()))}"
 
 
+#: Float images may overshoot [0, 1] by this much (bicubic resampling, rounding) and are clipped;
+#: further out is an error, never a silent rescale.
+FLOAT_TOLERANCE = 0.02
+
+#: Images larger than this (width x height, read from the file header before decoding) are refused:
+#: decoding alone takes 4 bytes a pixel per channel (a 389 KB PNG can decode to 20000x20000).
+MAX_DECODE_PIXELS = 120_000_000
+
+_INT_TENSOR_DTYPES = tuple(getattr(torch, n) for n in ("uint8", "int8", "int16", "int32", "int64", "uint16")
+                           if hasattr(torch, n))  # torch.uint16 from torch 2.3
+
+
+def _float_to_unit(x, name: str, lo, hi):
+    """The one rule for float images: values in [0, 1]; within FLOAT_TOLERANCE outside it they are
+    clipped; further out is a ValueError (an 8-bit image stored as float must be divided by 255)."""
+    if lo < -FLOAT_TOLERANCE or hi > 1.0 + FLOAT_TOLERANCE:
+        raise ValueError(
+            f"float image {name} has values in [{float(lo):.4g}, {float(hi):.4g}]; float images must be in "
+            f"[0, 1] (up to {FLOAT_TOLERANCE} outside is clipped): divide 8-bit data by 255, 16-bit by 65535"
+        )
+    return x.clip(0.0, 1.0) if (lo < 0 or hi > 1) else x
+
+
+def _integer_scale(dtype, name: str, lo: int, hi: int) -> float:
+    """The one rule for integer images: scaled by the dtype's range (uint8 / 255, uint16 / 65535,
+    int16 / 32767, ...); negative values are an error; a warning when the values use under 1/16 of
+    the range (e.g. 8-bit data in a uint16 array), since the image then comes out nearly black."""
+    import warnings
+
+    info = np.iinfo(dtype)
+    if lo < 0:
+        raise ValueError(f"integer image {name} has negative values (min {lo}); intensities must be >= 0")
+    if hi < (int(info.max) + 1) / 16 and hi > 0:
+        warnings.warn(
+            f"image {name}: {np.dtype(dtype).name} values use under 1/16 of the dtype's range (max {hi} of "
+            f"{info.max}); it is scaled by {info.max} and comes out dark. If it holds 8-bit data, pass it as uint8",
+            stacklevel=4,
+        )
+    return float(info.max)
+
+
 def _array_to_float(arr: np.ndarray, name: str) -> np.ndarray:
-    """uint8 / uint16 / float / bool array [H, W] or [H, W, C] -> float32 [H, W, C] in [0, 1]."""
-    if arr.dtype == np.uint8:
-        out = arr.astype(np.float32) / 255.0
-    elif arr.dtype == np.uint16:
-        out = arr.astype(np.float32) / 65535.0
-    elif arr.dtype == bool:
+    """bool / integer / float array [H, W] or [H, W, C] -> float32 [H, W, C] in [0, 1] (rules above)."""
+    if arr.dtype == bool:
         out = arr.astype(np.float32)
     elif np.issubdtype(arr.dtype, np.floating):
         out = arr.astype(np.float32)
         if not np.isfinite(out).all():
             raise ValueError(f"image {name} contains NaN or infinite values")
-        if out.size and (out.min() < 0.0 or out.max() > 1.0):
-            if out.min() >= 0.0 and out.max() <= 255.0:
-                out = out / 255.0  # float image in [0, 255]
-            else:
-                raise ValueError(f"float image {name} has values outside [0, 1] and [0, 255]")
+        if out.size:
+            out = _float_to_unit(out, name, out.min(), out.max())
     elif np.issubdtype(arr.dtype, np.integer):
-        if arr.size and (arr.min() < 0 or arr.max() > 65535):
-            raise ValueError(f"integer image {name} has values outside [0, 65535]")
-        scale = 255.0 if (arr.size == 0 or arr.max() <= 255) else 65535.0
-        out = arr.astype(np.float32) / scale
+        if arr.size == 0:
+            out = arr.astype(np.float32)
+        else:
+            out = arr.astype(np.float32) / _integer_scale(arr.dtype, name, int(arr.min()), int(arr.max()))
     else:
         raise TypeError(f"image {name} has unsupported dtype {arr.dtype}")
     if out.ndim == 2:
@@ -53,20 +87,45 @@ def _array_to_float(arr: np.ndarray, name: str) -> np.ndarray:
     return out
 
 
-def _check_shape(hwc: Tuple[int, ...], name: str) -> None:
+def _check_shape(hwc: Tuple[int, ...], name: str, layout: str = "HxWxC") -> None:
+    """``hwc`` = (H, W, C) as read under ``layout`` (the layout the input type implies)."""
     if len(hwc) != 3:
-        raise ValueError(f"image {name} must be HxW or HxWxC, got shape {hwc}")
+        raise ValueError(f"image {name} must be HxW or {layout}, got shape {hwc}")
     h, w, c = hwc
+    given = (h, w, c) if layout == "HxWxC" else (c, h, w)
+    if c not in (1, 3, 4) and layout == "HxWxC" and given[0] in (1, 3, 4):
+        raise ValueError(f"image {name}: numpy arrays are read as HxWxC (channels last); shape {given} looks "
+                         "like CxHxW: pass array.transpose(1, 2, 0)")
+    if c not in (1, 3, 4) and layout == "CxHxW" and given[-1] in (1, 3, 4):
+        raise ValueError(f"image {name}: tensors are read as CxHxW (channels first); shape {given} looks "
+                         "like HxWxC: pass tensor.permute(2, 0, 1)")
     if h == 0 or w == 0:
-        raise ValueError(f"image {name} is empty (size {w}x{h})")
+        raise ValueError(f"image {name} is empty (size {w}x{h}, read as {layout})")
     if h < MIN_SIDE or w < MIN_SIDE:
-        raise ValueError(f"image {name} is too small ({w}x{h}); both sides must be at least {MIN_SIDE} px")
+        raise ValueError(f"image {name} is too small ({w}x{h} as width x height, read as {layout}); "
+                         f"both sides must be at least {MIN_SIDE} px")
     if c not in (1, 3, 4):
-        raise ValueError(f"image {name} must have 1, 3 or 4 channels, got {c}")
+        raise ValueError(f"image {name} must have 1, 3 or 4 channels, got {c} (read as {layout})")
 
 
-def read_image_array(path: Union[str, os.PathLike]) -> np.ndarray:
-    """Decode an image file to a numpy array ``[H, W]`` or ``[H, W, 3|4]`` in RGB(A) order, any bit depth."""
+def image_size_from_header(path: Union[str, os.PathLike]) -> Optional[Tuple[int, int]]:
+    """``(W, H)`` read from the file header without decoding the pixels (Pillow, lazily); None when
+    the format is not one Pillow knows (OpenCV then decodes it and the size is checked after)."""
+    try:
+        from PIL import Image
+    except ImportError:  # pragma: no cover - matplotlib depends on Pillow
+        return None
+    try:
+        with Image.open(str(path)) as im:
+            return int(im.size[0]), int(im.size[1])
+    except Exception:  # not a format Pillow reads (or not an image): cv2 decides
+        return None
+
+
+def read_image_array(path: Union[str, os.PathLike], max_pixels: Optional[int] = MAX_DECODE_PIXELS) -> np.ndarray:
+    """Decode an image file to a numpy array ``[H, W]`` or ``[H, W, 3|4]`` in RGB(A) order, any bit depth.
+
+    Files whose header says more than ``max_pixels`` pixels are refused before decoding."""
     import cv2
 
     p = Path(path)
@@ -76,6 +135,14 @@ def read_image_array(path: Union[str, os.PathLike]) -> np.ndarray:
         raise ValueError(f"image path is a directory, not a file: '{p}'")
     if p.stat().st_size == 0:
         raise ValueError(f"image file is empty (0 bytes): '{p}'")
+    if max_pixels is not None:
+        size = image_size_from_header(p)
+        if size is not None and size[0] * size[1] > max_pixels:
+            raise ValueError(
+                f"image file '{p}' is {size[0]}x{size[1]} ({size[0] * size[1] / 1e6:.0f} MP), over the decoding "
+                f"limit of {max_pixels / 1e6:.0f} MP (max_pixels; decoding needs the full image in memory "
+                "before any resize). Downscale the file, or pass max_pixels=None if you have the memory"
+            )
     try:
         data = np.fromfile(str(p), dtype=np.uint8)
     except OSError as exc:
@@ -91,14 +158,22 @@ def read_image_array(path: Union[str, os.PathLike]) -> np.ndarray:
     return arr
 
 
-def load_image(image: ImageLike, grayscale: bool = False) -> Tuple[torch.Tensor, Tuple[int, int]]:
+def load_image(image: ImageLike, grayscale: bool = False,
+               max_pixels: Optional[int] = MAX_DECODE_PIXELS) -> Tuple[torch.Tensor, Tuple[int, int]]:
     """Load an image into a float32 tensor ``[C, H, W]`` in ``[0, 1]``.
 
     Args:
         image: a path; a numpy array ``[H, W]`` / ``[H, W, C]`` (uint8, uint16 or float in [0, 1] or
-            [0, 255]; RGB order); or a tensor ``[H, W]``, ``[C, H, W]`` or ``[1, C, H, W]``
-            (float in [0, 1] or uint8). Alpha channels are dropped; 16-bit images are scaled by 65535.
+            RGB order); or a tensor ``[H, W]``, ``[C, H, W]`` or ``[1, C, H, W]``. Alpha channels are
+            dropped. One rule for values, arrays and tensors alike: **floats** must be in [0, 1]
+            (values up to ``FLOAT_TOLERANCE`` = 0.02 outside are clipped, e.g. bicubic overshoot;
+            further out is a ValueError: divide 8-bit data by 255); **integers** are scaled by
+            their dtype's range (uint8 / 255, uint16 / 65535, int16 / 32767, ...), with a warning
+            when the values use under 1/16 of it (8-bit data in a uint16 array); negative integers
+            are an error; bool is 0 / 1.
         grayscale: convert to one channel (0.299 R + 0.587 G + 0.114 B).
+        max_pixels: refuse files whose header says more pixels than this, before decoding
+            (default ``MAX_DECODE_PIXELS`` = 120 MP; None: no limit).
 
     Returns:
         ``(tensor [C, H, W], (W, H))`` with ``C`` = 1 or 3 (1 when ``grayscale``). A tensor input
@@ -110,7 +185,7 @@ def load_image(image: ImageLike, grayscale: bool = False) -> Tuple[torch.Tensor,
     """
     name = _describe(image)
     if isinstance(image, (str, os.PathLike)):
-        hwc = _array_to_float(read_image_array(image), name)
+        hwc = _array_to_float(read_image_array(image, max_pixels=max_pixels), name)
         _check_shape(hwc.shape, name)
         t = torch.from_numpy(np.ascontiguousarray(hwc.transpose(2, 0, 1)))
     elif isinstance(image, np.ndarray):
@@ -127,17 +202,23 @@ def load_image(image: ImageLike, grayscale: bool = False) -> Tuple[torch.Tensor,
             t = t[None]
         if t.ndim != 3:
             raise ValueError(f"image tensor must be [H, W], [C, H, W] or [1, C, H, W], got {tuple(image.shape)}")
-        if t.dtype == torch.uint8:
-            t = t.float() / 255.0
+        if t.dtype == torch.bool:
+            t = t.float()
         elif t.is_floating_point():
             t = t.float()
             if not torch.isfinite(t).all():
                 raise ValueError(f"image {name} contains NaN or infinite values")
-            if t.numel() and (t.min() < 0 or t.max() > 1):
-                raise ValueError(f"float image tensor {name} must have values in [0, 1]")
+            if t.numel():
+                t = _float_to_unit(t, name, float(t.min()), float(t.max()))
+        elif t.dtype in _INT_TENSOR_DTYPES:
+            if t.numel():
+                npdt = np.dtype(str(t.dtype).replace("torch.", ""))
+                t = t.float() / _integer_scale(npdt, name, int(t.min()), int(t.max()))
+            else:
+                t = t.float()
         else:
             raise TypeError(f"image tensor {name} has unsupported dtype {t.dtype}")
-        _check_shape((t.shape[1], t.shape[2], t.shape[0]), name)
+        _check_shape((t.shape[1], t.shape[2], t.shape[0]), name, layout="CxHxW")
         t = t.clone()
     else:
         raise TypeError(f"image must be a path, numpy array or torch tensor, got {type(image).__name__}")
@@ -175,4 +256,4 @@ def unscale_points(points: torch.Tensor, scale: Tuple[float, float]) -> torch.Te
     return (points + 0.5) / s - 0.5
 
 
-__all__ = ["load_image", "read_image_array", "resize_image", "unscale_points", "ImageLike", "MIN_SIDE"]
+__all__ = ["load_image", "read_image_array", "image_size_from_header", "FLOAT_TOLERANCE", "MAX_DECODE_PIXELS", "resize_image", "unscale_points", "ImageLike", "MIN_SIDE"]

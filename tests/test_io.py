@@ -47,7 +47,7 @@ def test_grayscale_weights():
 
 
 @pytest.mark.parametrize("arr", [np.zeros((20, 20), np.uint8), np.zeros((20, 20), np.float64) + 0.5,
-                                 np.zeros((20, 20, 3), np.float32) + 200.0])
+                                 np.zeros((20, 20, 3), np.float32) + 0.25])
 def test_numpy_inputs(arr):
     before = arr.copy()
     t, size = load_image(arr)
@@ -105,3 +105,79 @@ def test_resize_and_unscale_roundtrip():
     assert torch.allclose(unscale_points(torch.tensor([[0.0, 0.0]]), scale), torch.tensor([[1.5, 1.5]]))
     same, s = resize_image(img, 400)
     assert same is img and s == (1.0, 1.0)
+
+
+# ---- one documented rule for values (issue #15 item 7) ----------------------------------------------
+
+def _ramp(dtype=np.float32):
+    return (np.arange(32 * 32, dtype=np.float64).reshape(32, 32) / (32 * 32 - 1)).astype(dtype)
+
+
+@pytest.mark.parametrize("over", [1.0000001, 1.005, 1.02])
+def test_float_slightly_over_one_is_clipped_not_divided(over):
+    """A float image in [0, 1] with a bicubic overshoot stays at its scale (was divided by 255: 0 matches)."""
+    a = _ramp()
+    a[0, 0] = over
+    t, _ = load_image(a)
+    assert float(t.max()) == 1.0
+    np.testing.assert_allclose(t[0, 1:, :].numpy(), a[1:, :], atol=1e-7)
+    tt, _ = load_image(torch.from_numpy(a)[None])
+    assert torch.equal(tt, t)
+
+
+@pytest.mark.parametrize("vals", [(0.0, 1.5), (0.0, 200.0), (-0.5, 0.5)])
+def test_float_out_of_range_is_an_error_naming_the_rule(vals):
+    a = _ramp() * (vals[1] - vals[0]) + vals[0]
+    with pytest.raises(ValueError, match=r"float images must be in \[0, 1\].*divide 8-bit data by 255"):
+        load_image(a)
+    with pytest.raises(ValueError, match="float images must be in"):
+        load_image(torch.from_numpy(a))
+
+
+@pytest.mark.parametrize("dtype,scale", [(np.uint8, 255), (np.uint16, 65535), (np.int16, 32767), (np.int32, 2**31 - 1)])
+def test_integers_scale_by_their_dtype_range(dtype, scale):
+    info = np.iinfo(dtype)
+    a = (_ramp(np.float64) * info.max).astype(dtype)
+    t, _ = load_image(a)
+    np.testing.assert_allclose(t[0].numpy(), a.astype(np.float64) / scale, rtol=1e-6)
+    if dtype != np.uint16:  # the same rule for tensors
+        tt, _ = load_image(torch.from_numpy(a))
+        assert torch.allclose(tt, t)
+
+
+@pytest.mark.parametrize("dtype", [np.uint16, np.int16, np.int32])
+def test_8bit_values_in_a_wide_dtype_warn(dtype):
+    """uint16 holding 8-bit values and int16/int32 with the same values follow the same rule: dtype
+    range, and a warning that says why the image is dark (before: uint16 / 65535 but int16 / 255)."""
+    a = (_ramp(np.float64) * 255).astype(dtype)
+    with pytest.warns(UserWarning, match="under 1/16 of the dtype's range"):
+        t, _ = load_image(a)
+    assert abs(float(t.max()) - 255 / np.iinfo(dtype).max) < 1e-6
+
+
+def test_negative_integers_are_an_error():
+    with pytest.raises(ValueError, match="negative"):
+        load_image(np.full((20, 20), -3, np.int16))
+
+
+def test_chw_array_and_hwc_tensor_say_which_layout_was_assumed():
+    with pytest.raises(ValueError, match=r"read as HxWxC.*looks like CxHxW.*transpose\(1, 2, 0\)"):
+        load_image(np.zeros((3, 256, 320), np.uint8))
+    with pytest.raises(ValueError, match=r"read as CxHxW.*looks like HxWxC.*permute\(2, 0, 1\)"):
+        load_image(torch.zeros(256, 320, 3))
+
+
+def test_pixel_limit_checked_from_the_header_before_decoding(tmp_path, monkeypatch):
+    """A small PNG that decodes to a huge image is refused from its header: cv2 never decodes it."""
+    import cv2
+    import lightgluestick.io as lio
+
+    p = tmp_path / "big.png"
+    cv2.imwrite(str(p), np.zeros((3000, 4000), np.uint8))  # compresses to a few KB
+    assert p.stat().st_size < 100_000
+    calls = []
+    monkeypatch.setattr(cv2, "imdecode", lambda *a, **k: calls.append(1))
+    with pytest.raises(ValueError, match=r"4000x3000 \(12 MP\), over the decoding limit of 10 MP"):
+        load_image(p, max_pixels=10_000_000)
+    assert calls == []
+    assert lio.image_size_from_header(p) == (4000, 3000)
