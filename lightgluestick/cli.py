@@ -39,6 +39,19 @@ def _positive_int(name):
     return parse
 
 
+def _limit(name):
+    """``--max-keypoints`` / ``--max-lines``: one rule for both, -1 = no limit, 0 = none, N = at most N."""
+    def parse(s):
+        try:
+            v = int(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {s!r}") from None
+        if v < -1:
+            raise argparse.ArgumentTypeError(f"{name} must be -1 (no limit), 0 (none) or a positive count, got {v}")
+        return None if v == -1 else v
+    return parse
+
+
 def _confidence(s):
     try:
         v = float(s)
@@ -56,10 +69,13 @@ def _add_match_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--weights", default=None, help="matcher checkpoint: name or path (default: shipped weights)")
     p.add_argument("--superpoint-weights", default=None, help="SuperPoint weights path (features=superpoint only)")
     p.add_argument("--lines", default="opencv", choices=["opencv", "pytlsd"], help="line detector")
-    p.add_argument("--max-keypoints", type=_positive_int("--max-keypoints"), default=2048)
-    p.add_argument("--max-lines", type=_positive_int("--max-lines"), default=250)
+    p.add_argument("--max-keypoints", type=_limit("--max-keypoints"), default=2048,
+                   help="keypoints per image: -1 no limit, 0 none (junctions only)")
+    p.add_argument("--max-lines", type=_limit("--max-lines"), default=250,
+                   help="segments per image: -1 no limit, 0 none (points only)")
     p.add_argument("--depth-confidence", type=_confidence, default=-1.0, help="early exit: -1 off, e.g. 0.95")
-    p.add_argument("--resize", type=_positive_int("--resize"), default=None, help="longer image side in px")
+    p.add_argument("--resize", type=_positive_int("--resize"), default=None,
+                   help="downscale so that the longer side is at most N px (0: full size)")
     p.add_argument("--device", default=None, help="cpu, cuda, cuda:1, ... (default: cuda if available)")
     p.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
 
@@ -85,27 +101,83 @@ def build_parser() -> argparse.ArgumentParser:
 def _check_device(device: Optional[str]) -> None:
     if device is None:
         return
-    import torch
+    from .pipeline import resolve_device
 
     try:
-        dev = torch.device(device)
-    except (RuntimeError, ValueError):
-        raise UsageError(f"invalid --device {device!r}") from None
-    if dev.type == "cuda" and not torch.cuda.is_available():
-        raise UsageError(f"--device {device}: CUDA is not available on this machine")
+        resolve_device(device)
+    except ValueError as exc:
+        raise UsageError(f"--device: {exc}") from None
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        if a.exists() and b.exists():
+            return os.path.samefile(a, b)
+    except OSError:
+        pass
+    return os.path.realpath(a) == os.path.realpath(b)
+
+
+def _writable_target(path: Path, what: str) -> None:
+    """``path`` (a file to write) can be written: not a folder, its folder exists and is writable."""
+    if path.is_dir():
+        raise UsageError(f"{what}: '{path}' is a folder, not a file")
+    if path.exists() and not os.access(path, os.W_OK):
+        raise UsageError(f"{what}: '{path}' is not writable")
+    parent = path.resolve().parent
+    if not parent.is_dir():
+        raise UsageError(f"{what}: folder does not exist: '{parent}'")
+    if not os.access(parent, os.W_OK):
+        raise UsageError(f"{what}: folder is not writable: '{parent}'")
+
+
+def _check_outputs(args, images) -> None:
+    """Every output is checked before any work: never an input image, always writable."""
+    inputs = [Path(i) for i in images]
+    if args.json is not None and args.json != "-":
+        target = Path(args.json)
+        for i in inputs:
+            if _same_file(target, i):
+                raise UsageError(f"--json '{target}' is the input image '{i}': refusing to overwrite an input")
+        _writable_target(target, "--json")
+    if not args.no_plots:
+        out = Path(args.out)
+        if out.exists() and not out.is_dir():
+            raise UsageError(f"--out '{out}' is a file, not a folder")
+        from .pipeline import MatchResult
+
+        for name in MatchResult.PLOT_NAMES:
+            target = out / f"{name}.png"
+            for i in inputs:
+                if _same_file(target, i):
+                    raise UsageError(f"--out '{out}' would overwrite the input image '{i}' ({name}.png): "
+                                     "choose another folder")
+            if target.exists() and not os.access(target, os.W_OK):
+                raise UsageError(f"--out: '{target}' is not writable")
+        probe = out
+        while not probe.exists():
+            probe = probe.parent
+        if not os.access(probe, os.W_OK):
+            raise UsageError(f"--out: folder '{probe}' is not writable")
 
 
 def _run_match(args, image0, image1) -> int:
     from .io import load_image
     from .pipeline import Pipeline
 
+    if args.out is None:
+        args.out = "lightgluestick_out"
     for path in (image0, image1):
         load_image(path)  # fail fast, with the file's name, before any model is built
     _check_device(args.device)
-    if args.json is not None and args.json != "-":
-        parent = Path(args.json).resolve().parent
-        if not parent.is_dir():
-            raise UsageError(f"--json: folder does not exist: '{parent}'")
+    _check_outputs(args, (image0, image1))
+    if args.lines == "pytlsd":
+        from .lines.lsd import require_pytlsd  # the install hint, before any work
+
+        try:
+            require_pytlsd()
+        except ImportError as exc:
+            raise UsageError(f"--lines pytlsd: {exc}") from None
     pipe = Pipeline(features=args.features, weights=args.weights, lines=args.lines,
                     max_keypoints=args.max_keypoints, max_lines=args.max_lines,
                     depth_confidence=args.depth_confidence, resize=args.resize or None,
@@ -121,8 +193,7 @@ def _run_match(args, image0, image1) -> int:
         result.to_json(args.json)
         print(f"wrote {args.json}", file=log)
     if not args.no_plots:
-        out = Path(args.out or "lightgluestick_out")
-        paths = result.plot(out)
+        paths = result.plot(Path(args.out))
         print("wrote " + ", ".join(paths.values()), file=log)
     return 0
 

@@ -24,15 +24,54 @@ import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Dict, Optional, Tuple, Union
+from typing import Any, ClassVar, Dict, Optional, Tuple, Union
 
 import numpy as np
 import torch
 
 from .io import ImageLike, load_image, resize_image, unscale_points
-from .types import Wireframe, pair_inputs
+from .types import Features, Wireframe, pair_inputs
 
 DEFAULT_WEIGHTS = {"aliked": "lightgluestick-aliked", "disk": "disk-lightglue", "superpoint": None}
+
+#: Largest image (width x height, after ``resize``) the Pipeline processes by default: ALIKED needs
+#: about 2 KB a pixel on the CPU (a 3000x2000 photo at full size passed 12 GB), so larger images are
+#: refused with an error that names ``resize`` instead of exhausting memory.
+DEFAULT_MAX_PIXELS = 2048 * 2048
+
+
+def resolve_device(device: Optional[Union[str, torch.device]]) -> torch.device:
+    """``device`` as a :class:`torch.device` (None: CUDA when available, else CPU); a ValueError
+    naming the device when it is malformed or not available on this machine."""
+    if device is None:
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, ValueError, TypeError):
+        raise ValueError(f"invalid device {device!r} (examples: 'cpu', 'cuda', 'cuda:1')") from None
+    if dev.type == "cpu":
+        return dev
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ValueError(f"device {str(dev)!r}: CUDA is not available on this machine "
+                             f"(torch {torch.__version__}); use device='cpu'")
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise ValueError(f"device {str(dev)!r}: this machine has {torch.cuda.device_count()} CUDA device(s)")
+        return dev
+    backend = getattr(torch.backends, dev.type, None) if dev.type == "mps" else getattr(torch, dev.type, None)
+    available = getattr(backend, "is_available", None)
+    if available is None or not available():
+        raise ValueError(f"device {str(dev)!r} is not available on this machine; use 'cpu' or 'cuda'")
+    return dev
+
+
+def _limit(name: str, v: Optional[int]) -> Optional[int]:
+    """``max_keypoints`` / ``max_lines``: None = no limit, 0 = none, N = at most N."""
+    if v is None:
+        return None
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+        raise ValueError(f"{name} must be None (no limit) or an integer >= 0 (0: none), got {v!r}")
+    return int(v)
 
 
 @dataclass
@@ -67,6 +106,9 @@ class MatchResult:
     image_sizes: Tuple[Tuple[int, int], Tuple[int, int]]
     images: Tuple[Any, Any] = field(default=(None, None), repr=False)
     sources: Tuple[Optional[str], Optional[str]] = (None, None)
+
+    #: the files :meth:`plot` writes, ``{name}.png`` each
+    PLOT_NAMES: ClassVar[Tuple[str, ...]] = ("lines", "line_matches", "point_matches")
 
     def junctions(self, i: int) -> np.ndarray:
         """Junction coordinates ``[J, 2]`` of image ``i`` (the first rows of ``keypoints{i}``)."""
@@ -106,7 +148,7 @@ class MatchResult:
             raise ValueError("this result holds no images to draw on (it was built without them)")
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
-        paths = {k: str(out / f"{prefix}{k}.png") for k in ("lines", "line_matches", "point_matches")}
+        paths = {k: str(out / f"{prefix}{k}.png") for k in self.PLOT_NAMES}
         im0, im1 = self.images
         viz.plot_lines([im0, im1], [self.lines0, self.lines1], paths["lines"],
                        title=f"{len(self.lines0)} / {len(self.lines1)} segments")
@@ -135,12 +177,18 @@ class Pipeline:
             official ``lightgluestick.tar`` holds non-tensor objects: load it yourself with
             ``torch.load(path, weights_only=False)`` if you trust it), or None for the default.
         lines: line detector, ``"opencv"`` (default, Apache-2.0) or ``"pytlsd"`` (optional extra).
-        max_keypoints, max_lines: per image.
+        max_keypoints, max_lines: per image; the same rule for both: ``None`` = no limit, ``0`` =
+            none (``max_lines=0``: points only; ``max_keypoints=0``: the graph holds only the line
+            junctions), ``N`` = the ``N`` strongest.
         depth_confidence, width_confidence, filter_threshold: matcher options (-1 disables).
         merge_radius: wireframe endpoint-merge and keypoint-removal radius in px (official: 3).
         resize: resize images so that the longer side is at most this (None: full size). Results
             are reported in the original images' pixels.
-        device: ``"cpu"``, ``"cuda"``, ... (default: CUDA when available).
+        max_pixels: refuse an image larger than this (width x height, after ``resize``) with a
+            ValueError naming ``resize``, instead of running out of memory (default
+            ``DEFAULT_MAX_PIXELS`` = 2048 x 2048; None: no limit).
+        device: ``"cpu"``, ``"cuda"``, ... (default: CUDA when available); a device this machine
+            lacks is a ValueError.
         superpoint_weights: path of SuperPoint weights (only with ``features="superpoint"``).
         official_frontend: reproduce the official LightGlueStick front-end exactly (default: True
             for ``features="superpoint"``, which is what the official weights were trained with):
@@ -154,22 +202,25 @@ class Pipeline:
                  depth_confidence: float = -1, width_confidence: float = -1, filter_threshold: float = 0.1,
                  merge_radius: float = 3.0, resize: Optional[int] = None, device: Optional[str] = None,
                  superpoint_weights: Optional[Union[str, os.PathLike]] = None,
-                 official_frontend: Optional[bool] = None):
+                 official_frontend: Optional[bool] = None, max_pixels: Optional[int] = DEFAULT_MAX_PIXELS):
         from .features import extractor
         from .lines import LineDetector
 
         if not isinstance(features, str) or features not in DEFAULT_WEIGHTS:
             raise ValueError(f"unknown features {features!r}; choose one of {sorted(DEFAULT_WEIGHTS)}")
-        for name, v in (("max_keypoints", max_keypoints), ("max_lines", max_lines)):
-            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-                raise ValueError(f"{name} must be a non-negative integer, got {v!r}")
+        max_keypoints = _limit("max_keypoints", max_keypoints)
+        max_lines = _limit("max_lines", max_lines)
+        if max_pixels is not None and (isinstance(max_pixels, bool) or not isinstance(max_pixels, int) or max_pixels < 1):
+            raise ValueError(f"max_pixels must be None or a positive integer, got {max_pixels!r}")
+        self.max_pixels = max_pixels
         if not (isinstance(merge_radius, (int, float)) and merge_radius > 0):
             raise ValueError(f"merge_radius must be positive, got {merge_radius!r}")
         if resize is not None and (not isinstance(resize, int) or resize < 32):
             raise ValueError(f"resize must be None or an integer >= 32, got {resize!r}")
-        self.device = torch.device(device if device is not None else ("cuda" if torch.cuda.is_available() else "cpu"))
+        self.device = resolve_device(device)
         self.features_name = features
         self.max_lines = max_lines
+        self.max_keypoints = max_keypoints
         self.merge_radius = float(merge_radius)
         self.resize = resize
         self.official = (features == "superpoint") if official_frontend is None else bool(official_frontend)
@@ -182,7 +233,9 @@ class Pipeline:
             kw["weights"] = superpoint_weights
             if self.official:
                 kw.update(official_coordinates=True, junction_sampling="corner")
-        self.extractor = extractor(features, max_keypoints=max_keypoints, device=self.device, **kw).eval()
+        # the extractors read None / <= 0 as "no limit"; max_keypoints=0 (none) runs one and drops it
+        ex_max = 1 if max_keypoints == 0 else max_keypoints
+        self.extractor = extractor(features, max_keypoints=ex_max, device=self.device, **kw).eval()
         self.line_detector = LineDetector(method=lines, max_lines=max_lines, official_coordinates=self.official)
         if weights is None:
             weights = DEFAULT_WEIGHTS[features]
@@ -205,6 +258,8 @@ class Pipeline:
                 obj = torch.load(str(path), map_location="cpu", weights_only=True)
             except Exception:  # not a plain tensor file: let the matcher's loader explain
                 obj = path
+            if not (isinstance(obj, dict) and obj.get("format") == FORMAT_NAME):
+                obj = path  # the loader reads it again, so that its messages name the file
         if isinstance(obj, dict) and obj.get("format") == FORMAT_NAME:
             model = build_from_checkpoint(obj, **opts)
         else:
@@ -228,6 +283,7 @@ class Pipeline:
         t = time.perf_counter()
         img, _ = load_image(image)
         img, _ = resize_image(img, self.resize)
+        self._check_pixels(img, image)
         img = img.to(self.device)
         t = _lap(timings, "load", t)
         lines = self.line_detector(img)
@@ -235,10 +291,24 @@ class Pipeline:
         junc = merge_endpoints(lines, radius=self.merge_radius)
         t = _lap(timings, "wireframe", t)
         feats, jdesc = self.extractor.extract(img, extra_points=junc.junctions.to(self.device))
+        if self.max_keypoints == 0:
+            feats = Features(feats.keypoints[:0], feats.scores[:0], feats.descriptors[:0], feats.image_size)
         t = _lap(timings, "features", t)
         wf = assemble_wireframe(feats, lines, junc, jdesc, radius=self.merge_radius)
         _lap(timings, "wireframe", t)
         return wf
+
+    def _check_pixels(self, img: torch.Tensor, source: Any) -> None:
+        h, w = int(img.shape[-2]), int(img.shape[-1])
+        if self.max_pixels is not None and w * h > self.max_pixels:
+            name = f"'{source}'" if isinstance(source, (str, os.PathLike)) else "image"
+            side = int((self.max_pixels ** 0.5) // 16 * 16)
+            raise ValueError(
+                f"{name} is {w}x{h} ({w * h / 1e6:.1f} MP) at the processing size, over max_pixels = "
+                f"{self.max_pixels / 1e6:.1f} MP (about {w * h * 2e3 / 2**30:.0f} GB for the features at 2 KB a "
+                f"pixel): pass resize=N (CLI --resize N, e.g. {side}; results stay in the original pixels) "
+                "or max_pixels=None"
+            )
 
     @torch.inference_mode()
     def match_wireframes(self, wf0: Wireframe, wf1: Wireframe) -> Dict[str, Any]:
@@ -270,6 +340,7 @@ class Pipeline:
             full, size = load_image(im)
             _lap(timings, "load", t)
             small, scale = resize_image(full, self.resize)
+            self._check_pixels(small, im)
             wfs.append(self.extract(small, timings))
             raw.append(full)
             sizes.append(size)
@@ -305,4 +376,4 @@ def _lap(timings: Dict[str, float], key: str, t0: float) -> float:
     return t1
 
 
-__all__ = ["Pipeline", "MatchResult", "DEFAULT_WEIGHTS"]
+__all__ = ["Pipeline", "MatchResult", "DEFAULT_WEIGHTS", "DEFAULT_MAX_PIXELS", "resolve_device"]

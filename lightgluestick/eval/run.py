@@ -230,6 +230,8 @@ def _pairs(dataset: Union[str, Sequence[EvalPair]], root, dataset_kwargs, max_pa
     else:
         pairs, name = list(dataset), "custom"
     if max_pairs is not None:
+        if isinstance(max_pairs, bool) or not isinstance(max_pairs, int) or max_pairs < 1:
+            raise EvalUsageError(f"max_pairs must be a positive integer (or None: all pairs), got {max_pairs!r}")
         pairs = pairs[:max_pairs]
     if not pairs:
         raise EvalUsageError(f"dataset {name!r} has no pairs")

@@ -44,6 +44,10 @@ class ALIKED(Extractor):
             an image with no maximum above it keeps the maxima above its mean score). ``<= 0``: the
             ``max_keypoints`` strongest maxima (top-k mode).
         nms_radius: non-maximum suppression radius (window ``2 r + 1``), also the border margin.
+        min_score: keypoints scoring below this are dropped (default 0.05). kornia's fallback for an
+            image without any maximum above ``detection_threshold`` keeps the maxima of a flat score
+            map: a blank 1024x768 image gave 81 keypoints scoring under 0.006, and two blank images
+            a "match". Real images score far above it (the lowest seen on the eval sets: 0.17).
         model_name: kornia configuration; only ``"aliked-n16"`` has packaged weights.
         device: torch device (default CPU).
 
@@ -60,6 +64,7 @@ class ALIKED(Extractor):
         max_keypoints: Optional[int] = 2048,
         detection_threshold: float = 0.2,
         nms_radius: int = 2,
+        min_score: float = 0.05,
         model_name: str = "aliked-n16",
         device: Optional[torch.device] = None,
     ) -> None:
@@ -75,6 +80,9 @@ class ALIKED(Extractor):
         self.max_keypoints = max_keypoints if (max_keypoints is not None and max_keypoints > 0) else -1
         self.detection_threshold = float(detection_threshold)
         self.nms_radius = int(nms_radius)
+        if isinstance(min_score, bool) or not isinstance(min_score, (int, float)) or not 0 <= min_score < 1:
+            raise ValueError(f"min_score must be a number in [0, 1), got {min_score!r}")
+        self.min_score = float(min_score)
         if self.detection_threshold <= 0 and self.max_keypoints <= 0:
             raise ValueError("top-k mode (detection_threshold <= 0) needs max_keypoints > 0")
         self.net = KorniaALIKED(
@@ -108,6 +116,8 @@ class ALIKED(Extractor):
         desc = self.net.desc_head(fmap, [allp])[0][0]
         kpts = wh * (kn + 1) / 2.0  # kornia ALIKED.forward; = package pixels (identity, see module doc)
         scores, kpts, kdesc = sort_by_score(kpts, desc[:n], scores=sc)
+        keep = int((scores >= self.min_score).sum())  # sorted: the weak ones are the tail
+        scores, kpts, kdesc = scores[:keep], kpts[:keep], kdesc[:keep]
         extra = desc[n:] if points is not None else None
         return kpts, scores, kdesc, extra
 

@@ -48,6 +48,7 @@ when ``max_num_lines`` is None), ``max_lines=None`` keeps every segment, still s
 from __future__ import annotations
 
 import math
+import threading
 from typing import Any, Dict, Optional, Sequence, Tuple, Union
 
 import numpy as np
@@ -218,6 +219,11 @@ def _import_pytlsd():
     return pytlsd
 
 
+def require_pytlsd():
+    """The ``pytlsd`` module, or an ImportError whose message gives the install command."""
+    return _import_pytlsd()
+
+
 def _check_number(name: str, value: Any, lo: float, hi: float, lo_open: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
         raise TypeError(f"{name} must be a number, got {type(value).__name__}")
@@ -312,7 +318,18 @@ class LineDetector:
                 raise ValueError(f"n_bins must be a positive int, got {nb!r}")
             params["n_bins"] = int(nb)
         self.params = params
-        self._cv_detector = None
+        # one cv2.LineSegmentDetector per thread: the OpenCV object keeps per-call state and is not
+        # safe to share (two threads on one detector corrupted the heap or returned wrong segments)
+        self._local = threading.local()
+
+    def __getstate__(self) -> Dict[str, Any]:  # picklable (worker processes): the OpenCV objects stay behind
+        state = dict(self.__dict__)
+        state.pop("_local", None)
+        return state
+
+    def __setstate__(self, state: Dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._local = threading.local()
 
     def __repr__(self) -> str:
         return (f"LineDetector(method={self.method!r}, max_lines={self.max_lines}, min_length={self.min_length}, "
@@ -331,14 +348,15 @@ class LineDetector:
         if self.method == "pytlsd":
             out = _import_pytlsd().lsd(img, scale=p["scale"], sigma_scale=p["sigma_scale"], density_th=p["density_th"])
             return np.asarray(out, dtype=np.float32).reshape(-1, 5)
-        if self._cv_detector is None:
+        detector = getattr(self._local, "cv_detector", None)
+        if detector is None:
             import cv2  # noqa: PLC0415  (lazy: keeps `import lightgluestick` cheap)
 
-            self._cv_detector = cv2.createLineSegmentDetector(
+            detector = self._local.cv_detector = cv2.createLineSegmentDetector(
                 p["refine"], p["scale"], p["sigma_scale"], p["quant"], p["ang_th"], p["log_eps"],
                 p["density_th"], p["n_bins"],
             )
-        lines, _width, prec, _nfa = self._cv_detector.detect(img)
+        lines, _width, prec, _nfa = detector.detect(img)
         if lines is None:
             return np.zeros((0, 5), np.float32)
         lines = np.asarray(lines, dtype=np.float32).reshape(-1, 4)

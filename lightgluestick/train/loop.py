@@ -33,6 +33,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 from torch.utils.data.distributed import DistributedSampler
 
+from ..pipeline import resolve_device
 from .cache import CachedPairs, OnlineExamples, collate, to_device
 from .config import TrainConfig, load_config
 from .loss import matcher_loss, matcher_val_loss
@@ -233,7 +234,10 @@ class Trainer:
             dev = f"cuda:{self.dist.local_rank}" if torch.cuda.is_available() else "cpu"
         else:
             dev = cfg.device
-        self.device = torch.device(dev)
+        try:
+            self.device = resolve_device(dev)
+        except ValueError as exc:  # one line naming the config key, not torch's raw message
+            raise ValueError(f"device={cfg.device}: {exc}") from None
         if self.device.type == "cuda":
             torch.cuda.set_device(self.device)
             torch.backends.cudnn.benchmark = True  # as the reference (§1.2)
