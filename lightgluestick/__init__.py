@@ -4,7 +4,8 @@ One public entry point per stage, imported lazily so that ``import lightgluestic
 
 * matching: :class:`LightGlueStick` (official input dict in, official outputs out), :func:`pad_batch`;
 * two images in: :class:`Pipeline` / :class:`MatchResult`, :func:`load_image`;
-* front-end: :func:`extractor` (ALIKED, DISK, SuperPoint), :func:`detect_lines` (OpenCV LSD or
+* one image in: :class:`Frontend` / :class:`FrontendConfig` (every front-end default);
+* front-end stages: :func:`extractor` (ALIKED, DISK, SuperPoint), :func:`detect_lines` (OpenCV LSD or
   pytlsd), :func:`build_wireframe`;
 * geometry: :func:`estimate_homography` (hybrid point+line RANSAC), :func:`pose_from_homography`;
 * ground truth and metrics: :func:`gt_point_matches_homography`, :func:`gt_line_matches_homography`,
@@ -23,12 +24,15 @@ _EXPORTS = {
     "LightGlueStick": "lightgluestick.matching",
     "pad_batch": "lightgluestick.matching",
     "build_from_checkpoint": "lightgluestick.matching.checkpoints",
+    "load_matcher": "lightgluestick.matching.checkpoints",
     "save_checkpoint": "lightgluestick.matching.checkpoints",
     # two images in
     "Pipeline": "lightgluestick.pipeline",
     "MatchResult": "lightgluestick.pipeline",
     "load_image": "lightgluestick.io",
-    # front-end stages
+    # front-end (one image in, the wireframe out) and its stages
+    "Frontend": "lightgluestick.frontend",
+    "FrontendConfig": "lightgluestick.frontend",
     "extractor": "lightgluestick.features",
     "detect_lines": "lightgluestick.lines",
     "LineDetector": "lightgluestick.lines",

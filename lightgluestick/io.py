@@ -122,10 +122,14 @@ def image_size_from_header(path: Union[str, os.PathLike]) -> Optional[Tuple[int,
         return None
 
 
-def read_image_array(path: Union[str, os.PathLike], max_pixels: Optional[int] = MAX_DECODE_PIXELS) -> np.ndarray:
-    """Decode an image file to a numpy array ``[H, W]`` or ``[H, W, 3|4]`` in RGB(A) order, any bit depth.
+def read_image_array(path: Union[str, os.PathLike], max_pixels: Optional[int] = MAX_DECODE_PIXELS,
+                     exif: bool = True) -> np.ndarray:
+    """Decode an image file to a numpy array ``[H, W]`` or ``[H, W, 3]`` in RGB order, any bit depth
+    (an alpha channel is dropped).
 
-    Files whose header says more than ``max_pixels`` pixels are refused before decoding."""
+    Files whose header says more than ``max_pixels`` pixels are refused before decoding. ``exif``:
+    apply the file's EXIF orientation (OpenCV's ``IMREAD_ANYCOLOR | IMREAD_ANYDEPTH`` does), so a
+    photo taken upright comes out upright; ``False`` keeps the sensor orientation."""
     import cv2
 
     p = Path(path)
@@ -147,7 +151,10 @@ def read_image_array(path: Union[str, os.PathLike], max_pixels: Optional[int] = 
         data = np.fromfile(str(p), dtype=np.uint8)
     except OSError as exc:
         raise ValueError(f"cannot read image file '{p}': {exc.strerror or exc}") from None
-    arr = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    flags = cv2.IMREAD_ANYCOLOR | cv2.IMREAD_ANYDEPTH
+    if not exif:
+        flags |= cv2.IMREAD_IGNORE_ORIENTATION
+    arr = cv2.imdecode(data, flags)
     if arr is None:
         raise ValueError(f"cannot decode image file '{p}' (not an image, or an unsupported format)")
     if arr.ndim == 3:
@@ -158,8 +165,8 @@ def read_image_array(path: Union[str, os.PathLike], max_pixels: Optional[int] = 
     return arr
 
 
-def load_image(image: ImageLike, grayscale: bool = False,
-               max_pixels: Optional[int] = MAX_DECODE_PIXELS) -> Tuple[torch.Tensor, Tuple[int, int]]:
+def load_image(image: ImageLike, grayscale: bool = False, max_pixels: Optional[int] = MAX_DECODE_PIXELS,
+               exif: bool = True) -> Tuple[torch.Tensor, Tuple[int, int]]:
     """Load an image into a float32 tensor ``[C, H, W]`` in ``[0, 1]``.
 
     Args:
@@ -174,6 +181,7 @@ def load_image(image: ImageLike, grayscale: bool = False,
         grayscale: convert to one channel (0.299 R + 0.587 G + 0.114 B).
         max_pixels: refuse files whose header says more pixels than this, before decoding
             (default ``MAX_DECODE_PIXELS`` = 120 MP; None: no limit).
+        exif: files only: apply the EXIF orientation (default); False keeps the sensor orientation.
 
     Returns:
         ``(tensor [C, H, W], (W, H))`` with ``C`` = 1 or 3 (1 when ``grayscale``). A tensor input
@@ -185,7 +193,7 @@ def load_image(image: ImageLike, grayscale: bool = False,
     """
     name = _describe(image)
     if isinstance(image, (str, os.PathLike)):
-        hwc = _array_to_float(read_image_array(image, max_pixels=max_pixels), name)
+        hwc = _array_to_float(read_image_array(image, max_pixels=max_pixels, exif=exif), name)
         _check_shape(hwc.shape, name)
         t = torch.from_numpy(np.ascontiguousarray(hwc.transpose(2, 0, 1)))
     elif isinstance(image, np.ndarray):

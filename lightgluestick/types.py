@@ -101,6 +101,8 @@ class Wireframe:
     keypoint_index: torch.Tensor
     image_size: ImageSize
     extras: Dict[str, torch.Tensor] = field(default_factory=dict)
+    #: processed px per original px (x, y): ``(1, 1)`` unless the front-end resized the image
+    scale: Tuple[float, float] = (1.0, 1.0)
 
     @property
     def num_nodes(self) -> int:

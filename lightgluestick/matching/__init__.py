@@ -18,6 +18,7 @@ try:  # written alongside the model; keep the model importable if it is absent
     from .checkpoints import (  # noqa: F401
         build_from_checkpoint,
         convert_lightglue,
+        load_matcher,
         load_weights_into,
         read_checkpoint,
         save_checkpoint,
@@ -25,4 +26,4 @@ try:  # written alongside the model; keep the model importable if it is absent
 except ImportError:  # pragma: no cover
     pass
 else:
-    __all__ += ["build_from_checkpoint", "convert_lightglue", "load_weights_into", "read_checkpoint", "save_checkpoint"]
+    __all__ += ["build_from_checkpoint", "convert_lightglue", "load_matcher", "load_weights_into", "read_checkpoint", "save_checkpoint"]

@@ -586,6 +586,50 @@ def build_from_checkpoint(
     return model.eval()
 
 
+def load_matcher(
+    weights: Union[str, os.PathLike, Mapping[str, Any]] = "lightgluestick-aliked",
+    *,
+    input_dim: Optional[int] = None,
+    download: bool = False,
+    **overrides: Any,
+) -> nn.Module:
+    """A LightGlueStick from any checkpoint format; the one place that tells the formats apart.
+
+    Args:
+        weights: a registry name, a path, or an already loaded checkpoint dict (never modified).
+        input_dim: descriptor size the caller will feed. Our format stores it (a different value is
+            a ValueError naming both); for LightGlue / official files it is read from the file when None.
+        download: allow fetching a registry URL.
+        **overrides: matcher options (``filter_threshold``, ``depth_confidence``, ``width_confidence``,
+            ``almp``, ...). **Defaults come from the checkpoint**: the config stored in our format
+            (e.g. the threshold a model was calibrated with); other formats use the model's defaults.
+
+    Returns:
+        The model in eval mode, on CPU, float32.
+    """
+    from lightgluestick.matching.lightgluestick import LightGlueStick
+
+    if isinstance(weights, Mapping):
+        obj, source = weights, "<dict>"
+    elif isinstance(weights, (str, os.PathLike)):
+        obj, source = _read(weights, download, allow_pickle=False)
+    else:
+        raise TypeError(f"weights must be a name, a path or a dict, got {type(weights).__name__}")
+    if isinstance(obj, Mapping) and obj.get("format") == FORMAT_NAME:
+        stored = (obj.get("config") or {}).get("input_dim")
+        if input_dim is not None and stored is not None and int(stored) != int(input_dim):
+            raise ValueError(f"matcher weights {source} expect {stored}-d descriptors, the features give {input_dim}-d")
+        return build_from_checkpoint(obj, **overrides)
+    if input_dim is None and isinstance(obj, Mapping):
+        _, sd, _, _ = _unwrap(obj)
+        input_dim = lightglue_input_dim(_rename_lightglue(sd)) if _is_lightglue(sd) else None
+    kw = dict(overrides)
+    if input_dim is not None:
+        kw["input_dim"] = int(input_dim)
+    # a path is passed on (not the loaded dict) so that the loader's messages name the file
+    return LightGlueStick(weights=weights if not isinstance(weights, Mapping) else obj, **kw).eval()
+
+
 # --------------------------------------------------------------------------------------------------
 # conversion of a LightGlue checkpoint into our default weights
 

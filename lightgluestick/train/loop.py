@@ -144,17 +144,12 @@ def build_model(cfg: TrainConfig) -> torch.nn.Module:
 
 
 def make_pipeline(cfg: TrainConfig, device: Optional[str] = None):
-    """The frozen front-end (``Pipeline.extract``) with the config's feature / line settings."""
-    from ..pipeline import Pipeline
-    from ..weights import WeightsNotFoundError
+    """The frozen front-end (a :class:`~lightgluestick.frontend.Frontend`: no matcher is built) with
+    the config's feature / line settings."""
+    from ..frontend import Frontend
 
-    kw = dict(features=cfg.features, lines=cfg.lines, max_keypoints=cfg.max_keypoints,
-              max_lines=cfg.max_lines, merge_radius=cfg.merge_radius, device=device)
-    try:
-        return Pipeline(**kw)
-    except WeightsNotFoundError:
-        # only the matcher part of the pipeline needs weights, and extract() never uses it
-        return Pipeline(weights="aliked-lightglue" if cfg.features == "aliked" else None, **kw)
+    return Frontend(features=cfg.features, lines=cfg.lines, max_keypoints=cfg.max_keypoints,
+                    max_lines=cfg.max_lines, merge_radius=cfg.merge_radius, device=device)
 
 
 # ------------------------------------------------------------------------------------------ data order
