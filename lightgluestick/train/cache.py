@@ -210,6 +210,123 @@ def to_device(batch: Dict[str, Any], device: Union[str, torch.device], non_block
     return out
 
 
+# ------------------------------------------------------------------------------------------------- checks
+def _prefix_mask(mask: np.ndarray) -> np.ndarray:
+    """``[B]`` True where the True entries of ``mask [B, N]`` are exactly its first ``sum`` slots."""
+    n = mask.sum(1)
+    return (mask == (np.arange(mask.shape[1])[None] < n[:, None])).all(1)
+
+
+def _not_mutual(m0: np.ndarray, m1: np.ndarray, valid1: np.ndarray) -> np.ndarray:
+    """``[B]`` True where a label ``m0[b, j] >= 0`` points at a padded slot of view 1 or is not returned by
+    ``m1`` (``m1[b, m0[b, j]] != j``). ``m0 [B, N0]``, ``m1``/``valid1 [B, N1]``."""
+    pos = m0 >= 0
+    idx = np.where(pos, m0, 0).astype(np.int64)
+    if m1.shape[1] == 0:
+        return pos.any(1)
+    idx = np.minimum(idx, m1.shape[1] - 1)
+    back = np.take_along_axis(m1.astype(np.int64), idx, 1)
+    ok = np.take_along_axis(valid1, idx, 1) & (back == np.arange(m0.shape[1])[None])
+    return (pos & ~ok).any(1)
+
+
+def invalid_rows(block: Dict[str, np.ndarray]) -> Dict[int, str]:
+    """Rows of a block of cache rows whose content cannot come from an export (e.g. never written: zeros).
+
+    ``block`` maps dataset names (any subset of the module docstring's table) to arrays with a leading
+    row axis ``[B, ...]``; only the keys given are checked. Returns ``{row in block: first reason}``.
+
+    Checks: ``image_size{i}`` finite and > 0; ``H_0to1`` finite with a non-zero determinant; masks are a
+    prefix of the slots; ``0 <= num_junctions{i} <= #keypoint slots``; real lines end at junction rows
+    (``lines_junc_idx``) whose keypoints are their endpoints; real slots are finite and not all zero
+    (keypoints, scores, descriptors, lines); GT labels are -2 (IGNORE) on padded slots, in range and
+    mutual between the views. ``source`` cannot be checked (0 is a valid image).
+    """
+    if not block:
+        return {}
+    B = len(next(iter(block.values())))
+    bad: Dict[int, str] = {}
+
+    def flag(rows: np.ndarray, why: str) -> None:
+        for b in np.nonzero(rows)[0]:
+            bad.setdefault(int(b), why)
+
+    H = block.get("H_0to1")
+    if H is not None:
+        H = H.astype(np.float64).reshape(B, 3, 3)
+        finite = np.isfinite(H).all((1, 2))
+        det = np.linalg.det(np.where(finite[:, None, None], H, 0.0))
+        flag(~finite | ~(np.abs(det) > 0), "H_0to1 is not a finite invertible 3x3 matrix")
+    for i in (0, 1):
+        size = block.get(f"image_size{i}")
+        if size is not None:
+            flag(~(np.isfinite(size) & (size > 0)).reshape(B, -1).all(1),
+                 f"image_size{i} is not finite and positive")
+        m = block.get(f"keypoint_mask{i}")
+        lm = block.get(f"line_mask{i}")
+        nj = block.get(f"num_junctions{i}")
+        if m is not None:
+            n = m.sum(1)
+            flag(~_prefix_mask(m), f"keypoint_mask{i} is not a prefix of the node slots")
+            if nj is not None:
+                flag((nj < 0) | (nj > n), f"num_junctions{i} is not in [0, number of real node slots]")
+            for key in ("keypoints", "descriptors"):
+                a = block.get(f"{key}{i}")
+                if a is not None:
+                    a = a.reshape(B, m.shape[1], -1)
+                    flag(~np.isfinite(a).all((1, 2)), f"{key}{i} is not finite")
+                    # a real slot of zeros is possible, all of them zero is a row never written
+                    some = ((a != 0).any(2) & m).any(1)
+                    flag((n > (1 if key == "keypoints" else 0)) & ~some, f"{key}{i} are zero on every real slot")
+            s = block.get(f"keypoint_scores{i}")
+            if s is not None:
+                flag(~np.isfinite(s).all(1), f"keypoint_scores{i} is not finite")
+                flag((n > 0) & ~((s != 0) & m).any(1), f"keypoint_scores{i} are zero on every real slot")
+            g = block.get(f"gt_matches{i}")
+            if g is not None:
+                flag(((g != -2) & ~m).any(1), f"gt_matches{i} is not IGNORE (-2) on padded slots")
+                flag(((g < -2) | (g >= g.shape[1])).any(1), f"gt_matches{i} is out of range")
+        if lm is not None:
+            nl = lm.sum(1)
+            flag(~_prefix_mask(lm), f"line_mask{i} is not a prefix of the line slots")
+            ji = block.get(f"lines_junc_idx{i}")
+            if ji is not None and nj is not None:
+                out = ((ji < 0) | (ji >= nj.reshape(B, 1, 1))).any(2) & lm
+                flag(out.any(1), f"lines_junc_idx{i} points outside the junctions")
+            ln = block.get(f"lines{i}")
+            if ln is not None:
+                ln = ln.reshape(B, lm.shape[1], -1)
+                flag(~np.isfinite(ln).all((1, 2)), f"lines{i} is not finite")
+                flag((nl > 0) & ~((ln != 0).any(2) & lm).any(1), f"lines{i} are zero on every real slot")
+                kp = block.get(f"keypoints{i}")
+                if ji is not None and kp is not None and kp.shape[1] > 0:  # lines are snapped to their junctions
+                    idx = np.clip(ji.reshape(B, -1, 1).astype(np.int64), 0, kp.shape[1] - 1)
+                    ends = np.take_along_axis(kp.reshape(B, -1, 2), idx, 1).reshape(ln.shape)
+                    off = (np.abs(ends - ln) > 1e-3).any(2) & lm
+                    flag(off.any(1), f"lines{i} do not end at their junctions (lines_junc_idx{i}, keypoints{i})")
+            s = block.get(f"line_scores{i}")
+            if s is not None:
+                flag(~np.isfinite(s).all(1), f"line_scores{i} is not finite")
+                flag((nl > 0) & ~((s != 0) & lm).any(1), f"line_scores{i} are zero on every real slot")
+            g = block.get(f"gt_line_matches{i}")
+            if g is not None:
+                flag(((g != -2) & ~lm).any(1), f"gt_line_matches{i} is not IGNORE (-2) on padded slots")
+                flag(((g < -2) | (g >= g.shape[1])).any(1), f"gt_line_matches{i} is out of range")
+    for base, mask in (("gt_matches", "keypoint_mask"), ("gt_line_matches", "line_mask")):
+        keys = [f"{base}0", f"{base}1", f"{mask}0", f"{mask}1"]
+        if all(k in block for k in keys):
+            m0, m1, v0, v1 = (block[k] for k in keys)
+            flag(_not_mutual(m0, m1, v1) | _not_mutual(m1, m0, v0), f"{base}0 and {base}1 are not mutual")
+    return dict(sorted(bad.items()))
+
+
+def _describe(bad: Dict[int, str], limit: int = 8) -> str:
+    """``rows 3, 7 (image_size0 is not finite and positive)``: the rows and the reason of the first."""
+    rows = list(bad)
+    shown = ", ".join(str(r) for r in rows[:limit]) + (f", ... ({len(rows)} rows)" if len(rows) > limit else "")
+    return f"row{'s' if len(rows) > 1 else ''} {shown} ({bad[rows[0]]})"
+
+
 # ------------------------------------------------------------------------------------------------- export
 def _specs(P: int, N: int, L: int, D: int, desc_dtype) -> Dict[str, tuple]:
     s = {}
@@ -340,6 +457,16 @@ def export_cache(
 
 
 # ------------------------------------------------------------------------------------------------- reading
+# the small datasets, checked for every row when a cache is opened (the big ones when a row is read)
+_QUICK_CHECK = ("H_0to1",) + tuple(f"{n}{i}" for i in (0, 1) for n in (
+    "image_size", "keypoint_mask", "num_junctions", "line_mask", "lines_junc_idx", "gt_matches", "gt_line_matches"))
+
+
+def _invalid_message(path: Path, bad: Dict[int, str]) -> str:
+    return (f"feature cache '{path}': invalid data in {_describe(bad)} (an interrupted export?): run "
+            f"'lightgluestick train export' with the same settings again, it exports such rows again")
+
+
 class CachedPairs(Dataset):
     """Training examples read from an export (:func:`export_cache`).
 
@@ -369,11 +496,20 @@ class CachedPairs(Dataset):
                 done = f["done"][:]
                 self.names = [n for n in f if n not in ("done",)]
                 self._mem = {n: f[n][:] for n in self.names} if in_memory else None
+                if not done.all():
+                    raise ValueError(f"'{self.path}' is incomplete ({int(done.sum())}/{len(done)} pairs): "
+                                     f"run the export again to finish it")
+                # every row, on the small datasets (all of them when in memory); items check their whole row
+                keys = self.names if in_memory else [n for n in _QUICK_CHECK if n in f]
+                bad: Dict[int, str] = {}
+                for a in range(0, len(done), 512):
+                    src = self._mem if in_memory else f
+                    block = {n: src[n][a:a + 512] for n in keys}
+                    bad.update({a + r: why for r, why in invalid_rows(block).items()})
+                if bad:
+                    raise ValueError(_invalid_message(self.path, bad))
         except OSError as exc:
             raise ValueError(f"cannot read feature cache '{self.path}': {exc}") from None
-        if not done.all():
-            raise ValueError(f"'{self.path}' is incomplete ({int(done.sum())}/{len(done)} pairs): "
-                             f"run the export again to finish it")
         P = len(done)
         self.indices = list(range(P)) if indices is None else [int(i) for i in indices]
         if any(not 0 <= i < P for i in self.indices):
@@ -400,10 +536,13 @@ class CachedPairs(Dataset):
     def __getitem__(self, i: int) -> Dict[str, torch.Tensor]:
         k = self.indices[i]
         src = self._mem if self._mem is not None else self._h5()
+        row = {n: np.array(src[n][k]) for n in self.names}
+        bad = invalid_rows({n: a[None] for n, a in row.items()})
+        if bad:
+            raise ValueError(_invalid_message(self.path, {k: bad[0]}))
         ex: Dict[str, torch.Tensor] = {}
         for n in self.names:
-            a = src[n][k]
-            t = torch.from_numpy(np.array(a))
+            t = torch.from_numpy(row[n])
             if t.dtype in (torch.float16,):
                 t = t.float()
             elif t.dtype in (torch.int16, torch.int32):
