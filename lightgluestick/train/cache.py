@@ -29,16 +29,37 @@ dataset                        shape           dtype
 ``source``, ``done``           [P]             int32 image index, bool row written
 =============================  ==============  ====================================================
 
-``attrs["config"]`` holds the JSON of everything that produced the file; an interrupted export
-resumes when called again with the same settings (rows with ``done`` are kept).
+``attrs["config"]`` holds the JSON of everything that produced the file.
+
+Crash safety (HDF5 files being written are not: a killed writer can leave rows marked ``done`` whose
+data never left HDF5's caches, or a file HDF5 cannot open). An export stores each finished pair on its
+own, in ``<out>.rows/row_<k>.npz`` (the row's arrays in the stored dtypes plus the settings JSON),
+written to a temporary name, fsynced and renamed, so that a row file exists only once it is complete.
+``out`` itself is written only when every pair is done: into a temporary file, fsynced, renamed onto
+``out``, after which the row folder is removed (for a moment the disk holds the rows twice). Sharded
+exports (``--workers``) write row files from every worker. A rerun with the same settings after a kill
+at any moment keeps the finished rows and does the rest; the result equals an uninterrupted export.
+On a rerun:
+
+* an existing ``out`` with the same settings is checked row by row (:func:`invalid_rows`); rows marked
+  done but invalid (left by older versions) are exported again, with a :class:`CacheWarning`;
+* temporary files of a killed writer are removed; a damaged row file is removed and redone (warning);
+* ``<out>.part<k>.h5`` of older sharded exports give their valid finished rows; one that HDF5 cannot
+  read (its writer was killed) is removed with a warning and its pairs are redone;
+* a cache, row folder or part file made with other settings, and an ``out`` that cannot be read, are
+  errors naming the file (or folder) to remove (removed instead with ``overwrite``).
+
+:class:`CachedPairs` checks the rows it reads and names the file and the row of invalid data.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import re
+import warnings
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence, Union
+from typing import Any, Callable, Dict, List, Optional, Sequence, Union
 
 import numpy as np
 import torch
@@ -47,7 +68,7 @@ from torch.utils.data import Dataset
 from ..types import Wireframe
 
 __all__ = ["pad_wireframe", "make_example", "add_ground_truth", "collate", "export_cache", "CachedPairs",
-           "default_n_nodes", "OnlineExamples"]
+           "default_n_nodes", "OnlineExamples", "invalid_rows", "rows_dir", "CacheWarning"]
 
 VIEW_KEYS = ("keypoints", "keypoint_scores", "descriptors", "keypoint_mask", "lines", "lines_junc_idx",
              "line_scores", "line_mask")
@@ -211,6 +232,10 @@ def to_device(batch: Dict[str, Any], device: Union[str, torch.device], non_block
 
 
 # ------------------------------------------------------------------------------------------------- checks
+class CacheWarning(UserWarning):
+    """Work of an interrupted export that could not be used (it is done again); the CLI prints it on one line."""
+
+
 def _prefix_mask(mask: np.ndarray) -> np.ndarray:
     """``[B]`` True where the True entries of ``mask [B, N]`` are exactly its first ``sum`` slots."""
     n = mask.sum(1)
@@ -349,7 +374,6 @@ def _specs(P: int, N: int, L: int, D: int, desc_dtype) -> Dict[str, tuple]:
     return s
 
 
-
 def _config_json(n_pairs: int, n_nodes: int, n_lines: int, half_descriptors: bool,
                  settings: Optional[Dict[str, Any]]) -> str:
     """The JSON stored in ``attrs["config"]``: what a resumed export must match."""
@@ -358,21 +382,318 @@ def _config_json(n_pairs: int, n_nodes: int, n_lines: int, half_descriptors: boo
     return json.dumps(config, sort_keys=True)
 
 
-def _drop_if_different(path: Path, config_json: str, overwrite: bool) -> None:
-    """Keep an existing cache made with the same settings (to resume it); otherwise remove it when
-    ``overwrite``, else raise."""
+FORMAT = "lightgluestick-train-cache-v1"
+_ROW_RE = re.compile(r"row_(\d+)\.npz")
+
+
+def rows_dir(path: Union[str, os.PathLike]) -> Path:
+    """The folder ``<path>.rows`` where an export keeps its finished rows until the cache is complete."""
+    path = Path(path)
+    return path.with_name(path.name + ".rows")
+
+
+def _row_name(k: int) -> str:
+    return f"row_{k:07d}.npz"
+
+
+def _row_file(path: Path, k: int) -> Path:
+    """The row file of pair ``k`` of the cache ``path``."""
+    return rows_dir(path) / _row_name(k)
+
+
+def _fsync_dir(folder: Path) -> None:
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:  # not possible everywhere (Windows); the rename is still atomic
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _row_arrays(ex: Dict[str, torch.Tensor], source: int, specs: Dict[str, tuple]) -> Dict[str, np.ndarray]:
+    """One row (the shapes of ``specs`` without the row axis) in the stored dtypes."""
+    row = {name: ex[name].detach().cpu().numpy().astype(dt) for name, (_, dt) in specs.items()
+           if name not in ("source", "done")}
+    row["source"] = np.asarray(source, dtype=np.int32)
+    return row
+
+
+def _write_row(folder: Path, k: int, row: Dict[str, np.ndarray], config_json: str) -> Path:
+    """Store row ``k`` durably as ``row_<k>.npz``: written to a temporary name, fsynced, then renamed, so
+    the file either does not exist or holds the whole row (a kill at any moment cannot leave half a row)."""
+    final = folder / _row_name(k)
+    tmp = folder / f".{final.name}.tmp{os.getpid()}"
+    with open(tmp, "wb") as fh:
+        np.savez(fh, __config__=np.array(config_json), **row)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, final)
+    _fsync_dir(folder)
+    return final
+
+
+class _BadRow(Exception):
+    pass
+
+
+class _OtherSettings(Exception):
+    pass
+
+
+def _read_row(file: Path, config_json: str, specs: Dict[str, tuple]) -> Dict[str, np.ndarray]:
+    """A row file, checked: same settings (else ``_OtherSettings``), every dataset with its shape and dtype
+    and a valid content (else ``_BadRow``)."""
+    import zipfile
+
+    try:
+        with np.load(file, allow_pickle=False) as z:
+            if "__config__" not in z.files:
+                raise _BadRow("no settings in the file")
+            if str(z["__config__"]) != config_json:
+                raise _OtherSettings()
+            row = {n: z[n] for n in z.files if n != "__config__"}
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as exc:
+        raise _BadRow(f"unreadable: {exc}") from None
+    want = {n for n in specs if n != "done"}
+    if set(row) != want:
+        raise _BadRow(f"datasets {sorted(set(row) ^ want)} missing or unexpected")
+    for name, a in row.items():
+        shape, dt = specs[name]
+        if name.startswith("descriptors"):
+            ok = a.ndim == 2 and a.shape[0] == shape[1] and a.dtype == dt
+        else:
+            ok = a.shape == tuple(shape[1:]) and a.dtype == dt
+        if not ok:
+            raise _BadRow(f"'{name}' has shape {a.shape} {a.dtype}, expected {tuple(shape[1:])} {np.dtype(dt)}")
+    bad = invalid_rows({n: a[None] for n, a in row.items()})
+    if bad:
+        raise _BadRow(bad[0])
+    return row
+
+
+class _Plan:
+    """What an export finds on disk: ``have [P]`` the valid rows of the cache file, ``rows`` the finished row
+    files ``{row: file}``."""
+
+    def __init__(self, P: int):
+        self.have = np.zeros(P, dtype=bool)
+        self.rows: Dict[int, Path] = {}
+
+    def covered(self) -> np.ndarray:
+        c = self.have.copy()
+        c[list(self.rows)] = True
+        return c
+
+
+def _check_cache(path: Path, config_json: str, overwrite: bool, plan: _Plan) -> None:
+    """Fill ``plan.have`` from an existing cache with the same settings; remove one with other settings when
+    ``overwrite``, else raise naming it. Rows marked done whose content is invalid (an export killed before
+    their data reached the file) are warned about and left to be exported again."""
     import h5py
 
+    if not path.exists():
+        return
     try:
         with h5py.File(path, "r") as f:
             same = f.attrs.get("config") == config_json
-    except OSError:
-        same = False
+            if same and "done" in f:
+                done = f["done"][:].astype(bool)
+                if len(done) != len(plan.have):
+                    same = False
+                else:  # check every row marked done (older exports marked rows before writing them)
+                    names = [n for n in f if n not in ("done", "source")]
+                    have = done.copy()
+                    bad: Dict[int, str] = {}
+                    for a in range(0, len(done), 256):
+                        b = min(a + 256, len(done))
+                        if not done[a:b].any():
+                            continue
+                        block = {n: f[n][a:b] for n in names}
+                        for r, why in invalid_rows(block).items():
+                            if done[a + r]:
+                                bad[a + r] = why
+                    if bad:
+                        have[list(bad)] = False
+                        warnings.warn(f"'{path}': invalid data in {_describe(bad)}, marked done by an "
+                                      f"interrupted export: exporting them again", CacheWarning, stacklevel=3)
+                    plan.have = have
+    except OSError as exc:
+        if not overwrite:
+            raise ValueError(f"'{path}' cannot be read ({str(exc).splitlines()[0]}; a killed export can leave such "
+                             f"a file): remove it or pass overwrite") from None
+        path.unlink()
+        return
     if not same:
         if not overwrite:
             raise ValueError(f"'{path}' exists and was made with other settings (or is not a cache); "
                              f"remove it or pass overwrite")
         path.unlink()
+
+
+def _scan_rows(path: Path, config_json: str, specs: Dict[str, tuple], overwrite: bool, plan: _Plan) -> None:
+    """Fill ``plan.rows`` with the finished row files of ``<path>.rows``. Temporary files of a killed writer
+    are removed; a damaged row file is warned about, removed and exported again; rows made with other
+    settings are an error naming the folder (removed when ``overwrite``)."""
+    import shutil
+
+    folder = rows_dir(path)
+    if not folder.is_dir():
+        return
+    damaged: List[str] = []
+    for file in sorted(folder.iterdir()):
+        if file.name.startswith("."):  # .row_*.tmp<pid>, .merge.h5.tmp<pid>: a writer killed before its rename
+            file.unlink()
+            continue
+        m = _ROW_RE.fullmatch(file.name)
+        if m is None or int(m.group(1)) >= len(plan.have):
+            continue  # not a row of this export: ignored (the folder goes with the finished cache)
+        try:
+            _read_row(file, config_json, specs)
+        except _OtherSettings:
+            if not overwrite:
+                raise ValueError(f"'{folder}' holds rows of an export with other settings (e.g. '{file.name}'): "
+                                 f"remove that folder or pass overwrite") from None
+            shutil.rmtree(folder)
+            plan.rows.clear()
+            return
+        except _BadRow as exc:
+            damaged.append(f"{file.name} ({exc})")
+            file.unlink()
+            continue
+        plan.rows[int(m.group(1))] = file
+    if damaged:
+        warnings.warn(f"'{folder}': removed {len(damaged)} damaged row file(s), exported again: {damaged[0]}"
+                      + (" ..." if len(damaged) > 1 else ""), CacheWarning, stacklevel=3)
+
+
+def _recover_parts(path: Path, config_json: str, specs: Dict[str, tuple], overwrite: bool, plan: _Plan) -> None:
+    """Take the valid finished rows of ``<path>.part<k>.h5`` (left by sharded exports of earlier versions)
+    into row files, then remove the part. An unreadable part (its writer was killed) is warned about and
+    removed: its pairs are exported again. A readable part with other settings is an error naming it."""
+    import h5py
+
+    folder = rows_dir(path)
+    for part in sorted(path.parent.glob(path.name + ".part*.h5")):
+        try:
+            with h5py.File(part, "r") as g:
+                if g.attrs.get("config") != config_json:
+                    if not overwrite:
+                        raise ValueError(f"'{part}' was made with other settings (or is not a cache): remove that "
+                                         f"file or pass overwrite")
+                elif "done" in g:
+                    names = [n for n in g if n != "done"]
+                    done = g["done"][:].astype(bool)
+                    bad: Dict[int, str] = {}
+                    for k in np.nonzero(done & ~plan.covered())[0]:
+                        row = {n: g[n][k] for n in names}
+                        why = invalid_rows({n: np.asarray(a)[None] for n, a in row.items()})
+                        if why or set(row) != {n for n in specs if n != "done"}:
+                            bad[int(k)] = why.get(0, "datasets missing")
+                            continue
+                        folder.mkdir(parents=True, exist_ok=True)
+                        plan.rows[int(k)] = _write_row(folder, int(k), {n: np.asarray(a) for n, a in row.items()},
+                                                       config_json)
+                    if bad:
+                        warnings.warn(f"'{part}': invalid data in {_describe(bad)}, marked done by a killed "
+                                      f"writer: exporting them again", CacheWarning, stacklevel=3)
+        except OSError as exc:
+            warnings.warn(f"'{part}' cannot be read ({str(exc).splitlines()[0]}; a killed writer leaves such "
+                          f"files): removed, its pairs are exported again", CacheWarning, stacklevel=3)
+        part.unlink()
+
+
+def _plan(path: Path, config_json: str, specs: Dict[str, tuple], overwrite: bool, P: int) -> _Plan:
+    """Everything an (interrupted) export left for ``path``, checked (see the module docstring)."""
+    plan = _Plan(P)
+    _check_cache(path, config_json, overwrite, plan)
+    _scan_rows(path, config_json, specs, overwrite, plan)
+    _recover_parts(path, config_json, specs, overwrite, plan)
+    return plan
+
+
+def _finish(path: Path, config_json: str, specs: Dict[str, tuple], plan: _Plan) -> bool:
+    """Write the cache once every row is covered: the rows of the existing file and the row files go into a
+    temporary file, which is fsynced and renamed onto ``path``; then ``<path>.rows`` is removed. Returns
+    whether the cache is complete. A kill at any moment leaves either the old state or the finished file."""
+    import shutil
+
+    import h5py
+
+    if not plan.covered().all():
+        return False
+    folder = rows_dir(path)
+    rows = plan.rows  # a row file wins over the same row of the cache file
+    if rows:
+        folder.mkdir(parents=True, exist_ok=True)
+        tmp = folder / f".merge.h5.tmp{os.getpid()}"
+        try:
+            if plan.have.any():
+                shutil.copyfile(path, tmp)
+            with h5py.File(tmp, "a") as f:
+                for k in sorted(rows):
+                    try:
+                        row = _read_row(rows[k], config_json, specs)
+                    except (_BadRow, _OtherSettings) as exc:
+                        raise ValueError(f"'{rows[k]}' is damaged ({exc}): remove it and run the export "
+                                         f"again") from None
+                    if "done" not in f:  # a new file: the datasets, once the descriptor size is known
+                        P, N = specs["keypoints0"][0][:2]
+                        L, D = specs["lines0"][0][1], int(row["descriptors0"].shape[-1])
+                        for name, (shape, dt) in _specs(P, N, L, D, specs["descriptors0"][1]).items():
+                            f.create_dataset(name, shape=shape, dtype=dt,
+                                             chunks=(1,) + shape[1:] if len(shape) > 1 else None)
+                    for name, a in row.items():
+                        f[name][k] = a
+                    f["done"][k] = True
+                if not f["done"][:].all():  # cannot happen: every row is covered
+                    raise RuntimeError(f"internal error: '{tmp}' is incomplete")
+                f.attrs["config"] = config_json
+                f.attrs["format"] = FORMAT
+            with open(tmp, "rb+") as fh:
+                os.fsync(fh.fileno())
+            os.replace(tmp, path)
+            _fsync_dir(path.parent)
+        finally:
+            if tmp.exists():
+                tmp.unlink()
+    if folder.is_dir():
+        shutil.rmtree(folder)
+    return True
+
+
+def _export_rows(pairs, pipeline, path: Path, todo: Sequence[int], config_json: str, specs: Dict[str, tuple],
+                 n_nodes: int, n_lines: int, progress: bool = True, progress_position: int = 0,
+                 stop: Optional[Callable[[], bool]] = None) -> List[int]:
+    """Extract, pad and label the pairs ``todo``, each stored durably as a row file of ``<path>.rows`` as soon
+    as it is done. ``stop()`` (optional) is asked between pairs; True ends the loop (a worker whose parent
+    died). Returns the rows stored."""
+    from tqdm import tqdm
+
+    folder = rows_dir(path)
+    folder.mkdir(parents=True, exist_ok=True)
+    bar = tqdm(todo, desc=f"export {path.name}", unit="pair", disable=not progress, dynamic_ncols=True,
+               position=progress_position)
+    stored: List[int] = []
+    for k in bar:
+        if stop is not None and stop():
+            break
+        item = pairs[k]
+        wf0 = pipeline.extract(item["image0"])
+        wf1 = pipeline.extract(item["image1"])
+        ex = make_example(wf0, wf1, item["H_0to1"], n_nodes, n_lines)
+        row = _row_arrays(ex, int(item.get("source", -1)), specs)
+        bad = invalid_rows({n: a[None] for n, a in row.items()})
+        if bad:
+            raise ValueError(f"pair {k}: the front-end gave an invalid row ({bad[0]})")
+        _write_row(folder, int(k), row, config_json)
+        stored.append(int(k))
+    bar.close()
+    return stored
+
 
 def export_cache(
     pairs,
@@ -389,11 +710,15 @@ def export_cache(
 ) -> Path:
     """Extract, pad, label and store every pair of ``pairs`` in an HDF5 file (see the module docstring).
 
+    Crash-safe: each finished pair is first stored on its own in ``<path>.rows/`` (atomic rename), and
+    ``path`` is written (to a temporary file, renamed) only once every pair is done. After a kill, calling
+    again with the same settings keeps every finished pair and does the rest.
+
     Args:
         pairs: a :class:`~lightgluestick.train.data.HomographyPairs` (or any dataset of dicts with
             ``image0``, ``image1`` ``[3, H, W]``, ``H_0to1`` ``[3, 3]`` and ``source``).
-        path: the ``.h5`` file. An existing file made with the same settings is completed (resumed);
-            with other settings it is an error unless ``overwrite``.
+        path: the ``.h5`` file. An existing file made with the same settings is completed (resumed; rows
+            marked done but invalid are done again); with other settings it is an error unless ``overwrite``.
         pipeline: an object with ``extract(image [C, H, W]) -> Wireframe``
             (:class:`lightgluestick.pipeline.Pipeline`).
         n_nodes, n_lines: slots per view (default ``2 * max_lines + max_keypoints`` and ``max_lines`` of
@@ -401,12 +726,15 @@ def export_cache(
         half_descriptors: store descriptors in float16.
         progress: tqdm progress bar.
         settings: JSON-able description of how ``pairs`` and ``pipeline`` were made (stored, compared on resume).
-        rows: compute only these pairs (a shard; default all). The file still has room for every pair.
+        overwrite: remove a cache, row folder or part file made with other settings (or unreadable) instead
+            of raising.
+        rows: compute only these pairs (a shard; default all). ``path`` is written when this completes the
+            set; until then the finished pairs wait in ``<path>.rows/``.
         progress_position: tqdm line of this bar (one per worker process).
-    """
-    import h5py
-    from tqdm import tqdm
 
+    Returns:
+        ``path`` (which exists once every pair is done).
+    """
     path = Path(path)
     if n_lines is None:
         n_lines = int(getattr(pipeline, "max_lines"))
@@ -418,41 +746,20 @@ def export_cache(
     P = len(pairs)
     if P < 1:
         raise ValueError("no pairs to export")
+    wanted = range(P) if rows is None else sorted(set(int(r) for r in rows))
+    if any(not 0 <= k < P for k in wanted):
+        raise ValueError(f"rows must be in [0, {P})")
     config_json = _config_json(P, n_nodes, n_lines, half_descriptors, settings)
-    mode = "a"
-    if path.exists():
-        _drop_if_different(path, config_json, overwrite)
-    if not path.exists():
-        path.parent.mkdir(parents=True, exist_ok=True)
-    with h5py.File(path, mode) as f:
-        if "done" not in f:
-            f.attrs["config"] = config_json
-            f.attrs["format"] = "lightgluestick-train-cache-v1"
-        wanted = range(P) if rows is None else sorted(set(int(r) for r in rows))
-        if any(not 0 <= k < P for k in wanted):
-            raise ValueError(f"rows must be in [0, {P})")
-        todo = list(wanted) if "done" not in f else [k for k in wanted if not f["done"][k]]
-        bar = tqdm(todo, desc=f"export {path.name}", unit="pair", disable=not progress, dynamic_ncols=True,
-                   position=progress_position)
-        for k in bar:
-            item = pairs[k]
-            wf0 = pipeline.extract(item["image0"])
-            wf1 = pipeline.extract(item["image1"])
-            ex = make_example(wf0, wf1, item["H_0to1"], n_nodes, n_lines)
-            if "done" not in f:  # create the datasets once the descriptor size is known
-                D = int(ex["descriptors0"].shape[-1])
-                for name, (shape, dt) in _specs(P, n_nodes, n_lines, D,
-                                                np.float16 if half_descriptors else np.float32).items():
-                    f.create_dataset(name, shape=shape, dtype=dt, chunks=(1,) + shape[1:] if len(shape) > 1 else None)
-            for name in f:
-                if name in ("source", "done"):
-                    continue
-                f[name][k] = ex[name].detach().cpu().numpy().astype(f[name].dtype)
-            f["source"][k] = int(item.get("source", -1))
-            f["done"][k] = True
-            if k % 16 == 0:
-                f.flush()
-        bar.close()
+    specs = _specs(P, n_nodes, n_lines, -1, np.float16 if half_descriptors else np.float32)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    plan = _plan(path, config_json, specs, overwrite, P)
+    covered = plan.covered()
+    todo = [k for k in wanted if not covered[k]]
+    if todo:
+        stored = _export_rows(pairs, pipeline, path, todo, config_json, specs, n_nodes, n_lines, progress,
+                              progress_position)
+        plan.rows.update({k: _row_file(path, k) for k in stored})
+    _finish(path, config_json, specs, plan)
     return path
 
 
@@ -490,7 +797,7 @@ class CachedPairs(Dataset):
             raise ValueError(f"feature cache not found: '{self.path}' (make it with 'lightgluestick train export')")
         try:
             with h5py.File(self.path, "r") as f:
-                if f.attrs.get("format") != "lightgluestick-train-cache-v1" or "done" not in f:
+                if f.attrs.get("format") != FORMAT or "done" not in f:
                     raise ValueError(f"'{self.path}' is not a lightgluestick training cache")
                 self.config = json.loads(f.attrs["config"])
                 done = f["done"][:]
@@ -595,8 +902,10 @@ def export_split(cfg, split: str, images: Optional[str] = None, out: Optional[st
     overriding the config.
 
     ``workers > 1`` runs that many processes (one torch thread each unless ``num_threads`` says otherwise),
-    each on a shard of the missing pairs, writing ``<out>.part<k>.h5``; the parts are merged into ``out``
-    at the end (and after an interruption, by the next call). The result equals a one-process export.
+    each on a shard of the missing pairs, storing row files in ``<out>.rows/`` that this process merges
+    into ``out`` at the end (after an interruption, the next call keeps them). The result equals a
+    one-process export run with the workers' thread count (a different thread count can change float
+    rounding in the front-end).
     """
     from .data import HomographyPairs
     from .loop import make_pipeline
@@ -626,43 +935,10 @@ def export_split(cfg, split: str, images: Optional[str] = None, out: Optional[st
     return export_cache(pairs, out, pipeline, progress=progress, overwrite=overwrite, **kw)
 
 
-def _part_paths(out: Path) -> List[Path]:
-    return sorted(out.parent.glob(out.name + ".part*.h5"))
-
-
-def _merge_parts(out: Path, parts: Sequence[Path]) -> None:
-    """Copy the finished rows of every part file into ``out`` (created from the first part when missing)."""
-    import shutil
-
-    import h5py
-
-    parts = [p for p in parts if p.exists()]
-    if not parts:
-        return
-    if not out.exists():
-        shutil.copy(parts[0], out)
-    with h5py.File(out, "a") as f:
-        for part in parts:
-            with h5py.File(part, "r") as g:
-                if g.attrs.get("config") != f.attrs.get("config") or "done" not in g:
-                    raise ValueError(f"'{part}' was made with other settings than '{out}'")
-                if "done" not in f:  # out exists but never got a row: take the layout of the part
-                    for name in g:
-                        g.copy(name, f)
-                    continue
-                rows = np.nonzero(g["done"][:] & ~f["done"][:])[0]
-                for name in g:
-                    if name != "done":
-                        for k in rows:
-                            f[name][k] = g[name][k]
-                for k in rows:
-                    f["done"][k] = True
-    for part in parts:
-        part.unlink()
-
-
 def _export_worker(cfg_dict: Dict[str, Any], split: str, images: str, out: str, n_pairs: int, seed: int,
                    rows: List[int], kw: Dict[str, Any], threads: int, position: int, progress: bool) -> None:
+    import multiprocessing as mp
+
     from .config import TrainConfig
     from .data import HomographyPairs
     from .loop import make_pipeline
@@ -672,44 +948,46 @@ def _export_worker(cfg_dict: Dict[str, Any], split: str, images: str, out: str, 
     pairs = HomographyPairs(images, n_pairs=n_pairs, seed=seed, patch_shape=tuple(cfg.patch_shape),
                             augment=cfg.augment)
     pipeline = make_pipeline(cfg, None if cfg.device == "auto" else cfg.device)
-    export_cache(pairs, out, pipeline, progress=progress, rows=rows, progress_position=position, **kw)
+    P = len(pairs)
+    config_json = _config_json(P, kw["n_nodes"], kw["n_lines"], kw["half_descriptors"], kw["settings"])
+    specs = _specs(P, kw["n_nodes"], kw["n_lines"], -1, np.float16 if kw["half_descriptors"] else np.float32)
+    parent = mp.parent_process()
+    _export_rows(pairs, pipeline, Path(out), rows, config_json, specs, kw["n_nodes"], kw["n_lines"], progress,
+                 position, stop=lambda: parent is not None and not parent.is_alive())
 
 
 def _export_sharded(cfg, split, images, out: Path, n_pairs, seed, pairs, kw, workers, progress, overwrite) -> Path:
+    """:func:`export_split` with ``workers`` processes, each storing row files of a shard of the missing pairs
+    in ``<out>.rows/``; this process then writes ``out`` (:func:`_finish`). A worker stops when this process
+    dies (checked between pairs)."""
     import multiprocessing as mp
-
-    import h5py
 
     P = len(pairs)
     config_json = _config_json(P, kw["n_nodes"], kw["n_lines"], kw["half_descriptors"], kw["settings"])
-    for path in [out] + _part_paths(out):
-        if path.exists():
-            _drop_if_different(path, config_json, overwrite)
+    specs = _specs(P, kw["n_nodes"], kw["n_lines"], -1, np.float16 if kw["half_descriptors"] else np.float32)
     out.parent.mkdir(parents=True, exist_ok=True)
-    _merge_parts(out, _part_paths(out))  # finish an interrupted sharded export
-    done = np.zeros(P, dtype=bool)
-    if out.exists():
-        with h5py.File(out, "r") as f:
-            if "done" in f:
-                done = f["done"][:]
-    todo = [int(k) for k in np.nonzero(~done)[0]]
+    plan = _plan(out, config_json, specs, overwrite, P)
+    todo = [int(k) for k in np.nonzero(~plan.covered())[0]]
+    failed: List[Optional[int]] = []
     if todo:
         threads = max(1, (cfg.num_threads or workers) // workers)
         ctx = mp.get_context("spawn")  # no forked torch/OpenMP state
         procs = []
         for k in range(min(workers, len(todo))):
-            args = (cfg.to_dict(), split, str(images), str(out) + f".part{k}.h5", n_pairs, seed, todo[k::workers],
-                    kw, threads, k, progress)
+            args = (cfg.to_dict(), split, str(images), str(out), n_pairs, seed, todo[k::workers], kw, threads, k,
+                    progress)
             procs.append(ctx.Process(target=_export_worker, args=args))
         for p in procs:
             p.start()
         for p in procs:
             p.join()
         failed = [p.exitcode for p in procs if p.exitcode != 0]
-        _merge_parts(out, _part_paths(out))
-        if failed:
-            raise RuntimeError(f"{len(failed)} export worker(s) failed (exit codes {failed}); "
-                               f"run the export again to finish '{out}'")
+        plan.rows.clear()
+        _scan_rows(out, config_json, specs, overwrite, plan)  # the rows the workers stored
+    complete = _finish(out, config_json, specs, plan)
+    if failed or not complete:
+        raise RuntimeError(f"{len(failed)} export worker(s) failed (exit codes {failed}); "
+                           f"run the export again to finish '{out}' (finished pairs are kept)")
     return out
 
 
@@ -735,12 +1013,21 @@ def main_export(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--out", default=None, help="output .h5 (default: the recipe's train_cache / val_cache)")
     p.add_argument("--n-pairs", type=int, default=None)
     p.add_argument("--seed", type=int, default=None)
-    p.add_argument("--overwrite", action="store_true", help="replace a cache made with other settings")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace a cache (or its row folder or part files) made with other settings, or unreadable")
     p.add_argument("--fp32-descriptors", action="store_true", help="store descriptors in float32 (default float16)")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--workers", type=int, default=1,
                    help="processes sharing the pairs (one torch thread each by default); 2 on a 2-core CPU")
     p.add_argument("overrides", nargs="*", help="config overrides key=value (e.g. max_keypoints=256)")
+
+    def _show(message, category, filename, lineno, file=None, line=None):  # one line per CacheWarning
+        if issubclass(category, CacheWarning):
+            print(f"{prog}: warning: {message}", file=sys.stderr)
+        else:
+            shown(message, category, filename, lineno, file, line)
+
+    shown = warnings.showwarning
     try:
         args = p.parse_args(list(argv) if argv is not None else None)
         cfg = load_config(args.recipe, args.overrides)
@@ -752,6 +1039,7 @@ def main_export(argv: Optional[Sequence[str]] = None) -> int:
         if args.n_pairs is not None and args.n_pairs < 1:
             raise ValueError(f"--n-pairs must be positive, got {args.n_pairs}")
         pipeline = None
+        warnings.showwarning = _show
         for split in splits:
             if split == "val" and not (args.images or cfg.val_images):
                 continue
@@ -771,4 +1059,6 @@ def main_export(argv: Optional[Sequence[str]] = None) -> int:
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         print(f"{prog}: error: {msg}", file=sys.stderr)
         return 2
+    finally:
+        warnings.showwarning = shown
     return 0
