@@ -42,6 +42,8 @@ __all__ = [
     "homography_is_degenerate",
     "point_transfer_error",
     "line_transfer_error",
+    "line_endpoint_error",
+    "line_cofactor",
     "sym_transfer_error",
     "corner_error",
 ]
@@ -417,8 +419,11 @@ def point_transfer_error(H: np.ndarray, points0: np.ndarray, points1: np.ndarray
 
 
 def line_transfer_error(H: np.ndarray, lines0: np.ndarray, lines1: np.ndarray) -> np.ndarray:
-    """Line residual of reference_facts §4: ``d1 + d2``, the distances of the two ``H``-mapped endpoints of
-    each segment of image 0 to the infinite line through its match in image 1, in pixels.
+    """``d1 + d2``, the distances of the two ``H``-mapped endpoints of each segment of image 0 to the
+    infinite line through its match in image 1, in pixels (the direction of the reference's final
+    least squares, reference_facts §4 "Refinement"). It measures against a line fitted to two noisy
+    image-1 endpoints, extrapolated where the segments overlap only partly; :func:`line_endpoint_error`
+    does not.
 
     Args:
         H: ``[3, 3]`` or ``[B, 3, 3]`` (numpy).
@@ -434,6 +439,48 @@ def line_transfer_error(H: np.ndarray, lines0: np.ndarray, lines1: np.ndarray) -
     d = np.abs((e * l1[..., None, :2]).sum(-1) + l1[..., None, 2])  # [..., M, 2]
     r = d.sum(-1)
     return np.where(np.isfinite(r), r, np.inf)
+
+
+def line_cofactor(H: np.ndarray) -> np.ndarray:
+    """Cofactor matrix ``cof(H) = det(H) H^-T`` of ``[..., 3, 3]`` homographies: it maps the lines of image
+    0 to the lines of image 1 (``l1 ~ cof(H) l0``) without an inverse, so it stays defined (and
+    polynomial in ``H``) for singular ``H``. Columns: ``(c1 x c2, c2 x c0, c0 x c1)`` for the columns
+    ``c_k`` of ``H``."""
+    H = np.asarray(H, dtype=np.float64)
+    c0, c1, c2 = H[..., :, 0], H[..., :, 1], H[..., :, 2]
+    return np.stack([np.cross(c1, c2), np.cross(c2, c0), np.cross(c0, c1)], -1)
+
+
+def line_endpoint_error(H: np.ndarray, lines0: np.ndarray, lines1: np.ndarray) -> np.ndarray:
+    """Maximum-likelihood line residual: the signed distances (pixels of image 1) of the two endpoints of
+    each image-1 segment to the infinite line through its image-0 segment mapped by ``H``.
+
+    For Gaussian endpoint noise in image 1 this is the exact likelihood (the image-0 line is a
+    parameter), and it does not change when the image-1 endpoints slide along the line (partial
+    detections), unlike an endpoint-to-endpoint error. It is the reference's scoring direction
+    (reference_facts §4, "Residuals used for scoring"); :func:`line_transfer_error` is the other one.
+
+    Args:
+        H: ``[3, 3]`` or ``[B, 3, 3]`` (numpy), image 0 -> image 1.
+        lines0, lines1: ``[M, 2, 2]`` matched segments.
+
+    Returns:
+        ``[M, 2]`` (or ``[B, M, 2]``) float64 signed distances; ``nan`` where the image-0 segment has
+        zero length or its line is mapped to the line at infinity.
+    """
+    H = _as_float64(H, "H")
+    _check_h(H)
+    l0 = _as_float64(lines0, "lines0")
+    l1 = _as_float64(lines1, "lines1")
+    if l0.ndim != 3 or l0.shape[1:] != (2, 2) or l0.shape != l1.shape:
+        raise ValueError(f"lines0/lines1 must both be [M, 2, 2], got {l0.shape} and {l1.shape}")
+    L0 = line_through_segments(l0)  # [M, 3]
+    m = np.einsum("...ij,mj->...mi", line_cofactor(H), L0)  # mapped lines [..., M, 3]
+    e1 = np.concatenate([l1, np.ones(l1.shape[:2] + (1,))], -1)  # [M, 2, 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        n = np.sqrt(m[..., 0] ** 2 + m[..., 1] ** 2)
+        d = np.einsum("mek,...mk->...me", e1, m) / n[..., None]
+    return np.where(np.isfinite(d), d, np.nan)
 
 
 def sym_transfer_error(H: Array, points0: Array, points1: Array) -> Array:

@@ -13,6 +13,9 @@ from lightgluestick.geometry.homography import (
     hartley_normalization,
     homography_is_degenerate,
     incidence_rows,
+    line_cofactor,
+    line_endpoint_error,
+    line_through_segments,
     line_transfer_error,
     normalize_points,
     point_transfer_error,
@@ -203,3 +206,58 @@ def test_corner_error_known_value_and_failure():
     assert corner_error(S, Hgt, (640, 480)) == pytest.approx((0 + 6.4 + 8.0 + 4.8) / 4)
     assert corner_error(None, Hgt, (640, 480)) == math.inf
     assert corner_error(torch.eye(3, dtype=torch.float64), torch.eye(3, dtype=torch.float64), (10, 10)) == 0.0
+
+
+def test_line_cofactor_maps_lines_and_survives_singular_h():
+    rng = np.random.default_rng(5)
+    H = random_homography(rng)
+    C = line_cofactor(H)
+    np.testing.assert_allclose(C, np.linalg.det(H) * np.linalg.inv(H).T, rtol=1e-10, atol=1e-12)
+    # points on a line of image 0 map onto cof(H) l0
+    seg0 = random_segments(rng, 5)
+    l1 = line_through_segments(seg0) @ C.T
+    x = np.concatenate([apply(H, seg0[:, 0] * 0.3 + seg0[:, 1] * 0.7), np.ones((5, 1))], 1)
+    np.testing.assert_allclose((x * l1).sum(1) / np.hypot(l1[:, 0], l1[:, 1]), 0.0, atol=1e-9)
+    # batched, and finite for a rank-2 H (no inverse involved)
+    assert line_cofactor(np.stack([H, H])).shape == (2, 3, 3)
+    S = np.diag([1.0, 2.0, 0.0])
+    assert np.isfinite(line_cofactor(S)).all() and np.abs(line_cofactor(S)).max() > 0
+
+
+def test_line_endpoint_error_known_offsets_and_sliding_invariance():
+    rng = np.random.default_rng(6)
+    H = random_homography(rng)
+    seg0 = random_segments(rng, 20)
+    # image-1 endpoints: mapped points of the image-0 line at arbitrary positions (inside or beyond the
+    # segment: sliding), moved by known signed offsets along the unit normal of the mapped line
+    t = rng.uniform(-0.8, 1.8, (20, 2))
+    on = apply(H, seg0[:, :1] + t[..., None] * (seg0[:, 1:] - seg0[:, :1]))  # [20, 2, 2]
+    L = line_through_segments(seg0) @ line_cofactor(H).T
+    nrm = L[:, :2] / np.hypot(L[:, 0], L[:, 1])[:, None]
+    off = rng.uniform(-3, 3, (20, 2))
+    seg1 = on + off[..., None] * nrm[:, None, :]
+    d = line_endpoint_error(H, seg0, seg1)
+    assert d.shape == (20, 2)
+    np.testing.assert_allclose(np.abs(d), np.abs(off), atol=1e-8)
+    np.testing.assert_array_equal(np.sign(d[:, 0] * d[:, 1]), np.sign(off[:, 0] * off[:, 1]))
+    # sliding the image-1 endpoints along the mapped line does not change the residual
+    seg1b = seg1 + rng.uniform(-40, 40, (20, 2, 1)) * np.stack([-nrm[:, 1], nrm[:, 0]], 1)[:, None, :]
+    np.testing.assert_allclose(line_endpoint_error(H, seg0, seg1b), d, atol=1e-8)
+    # the other direction (mapped image-0 endpoints to the line through two image-1 endpoints) does
+    # change: it measures against a line fitted to two perturbed endpoints
+    assert np.abs(line_transfer_error(H, seg0, seg1b) - line_transfer_error(H, seg0, seg1)).max() > 0.1
+    # hand-computed: shift x by 3; image-0 line y = 0 maps to y = 0; endpoints (50, 1) and (-7, -2)
+    Hs = np.eye(3)
+    Hs[0, 2] = 3.0
+    d = line_endpoint_error(Hs, np.array([[[0.0, 0.0], [10.0, 0.0]]]), np.array([[[50.0, 1.0], [-7.0, -2.0]]]))
+    np.testing.assert_allclose(np.abs(d), [[1.0, 2.0]])
+    assert d[0, 0] * d[0, 1] < 0
+    # batched H, zero-length image-0 segment -> nan, bad shapes
+    assert line_endpoint_error(np.stack([H, Hs]), seg0, seg1).shape == (2, 20, 2)
+    z = seg0.copy()
+    z[0, 1] = z[0, 0]
+    assert np.isnan(line_endpoint_error(H, z, seg1)[0]).all() and np.isfinite(line_endpoint_error(H, z, seg1)[1:]).all()
+    with pytest.raises(ValueError, match=r"\[M, 2, 2\]"):
+        line_endpoint_error(H, seg0, seg1[:3])
+    with pytest.raises(ValueError, match="3, 3"):
+        line_endpoint_error(np.eye(2), seg0, seg1)
