@@ -422,8 +422,8 @@ def line_transfer_error(H: np.ndarray, lines0: np.ndarray, lines1: np.ndarray) -
     """``d1 + d2``, the distances of the two ``H``-mapped endpoints of each segment of image 0 to the
     infinite line through its match in image 1, in pixels (the direction of the reference's final
     least squares, reference_facts §4 "Refinement"). It measures against a line fitted to two noisy
-    image-1 endpoints, extrapolated where the segments overlap only partly; :func:`line_endpoint_error`
-    does not.
+    image-1 endpoints, extrapolated where the segments overlap only partly; :func:`estimate_homography`
+    scores and refines with :func:`line_endpoint_error` instead.
 
     Args:
         H: ``[3, 3]`` or ``[B, 3, 3]`` (numpy).

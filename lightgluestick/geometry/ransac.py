@@ -13,10 +13,14 @@ constraint and ``gamma`` stays free (the 8 x 9 system has a 2-D null space for e
 are those of the reference hybrid estimator (reference_facts §4, HE = rpautrat/homography_est) with the
 improvements §4 asks for (Hartley normalisation, mixed solvers, LO on both types, a defined failure):
 
-* residuals (pixels, image 1): point = forward transfer error ``||x1 - H x0||``; line = ``d1 + d2``, the
-  distances of the two ``H``-mapped endpoints of the image-0 segment to the infinite line through the
-  image-1 segment. Both are compared with the same threshold ``tau``; MSAC cost
-  ``sum_i min(r_i^2, tau^2)`` over points and lines with weights (1, 1) (§4 "MSAC score");
+* residuals (pixels, image 1), both maximum-likelihood for Gaussian noise on the image-1 coordinates:
+  point = forward transfer error ``||x1 - H x0||``; line = ``sqrt(d1^2 + d2^2)``, the distances of the two
+  *image-1 endpoints* to the infinite image-0 line mapped by ``H`` (``cof(H) l0``; the reference's scoring
+  direction, reference_facts §4 "Residuals used for scoring"). It does not change when the image-1
+  endpoints slide along the line (partial detections) and never extrapolates a line fitted to two
+  noisy endpoints. Both squared residuals are ``sigma^2 chi^2_2``, so one threshold ``tau`` is the same
+  test for points and lines (the reference uses ``(d1 + d2)^2``, stricter for lines by up to 2x). MSAC
+  cost ``sum_i min(r_i^2, tau^2)`` over points and lines with weights (1, 1) (§4 "MSAC score");
 * sampling: points uniform, lines with probability proportional to ``sqrt(length)`` of the image-1
   segment, without repetition inside a sample; zero-length segments are never sampled (§4 "Sampling");
 * solver choice (Camposeco et al., CVPR 2018): each batch draws its solvers with probability
@@ -37,15 +41,17 @@ improvements §4 asks for (Hartley normalisation, mixed solvers, LO on both type
 * LO-MSAC à la Lebeda (§4 "Options"): whenever a batch yields a new best model, iterated least squares
   on the inliers of *both* types, with the squared threshold starting at ``sqrt(2) tau^2`` and shrinking
   linearly to ``tau^2`` at the 4th step;
-* final non-linear refinement (``scipy.optimize.least_squares``, Levenberg-Marquardt) of the 2-D point
-  reprojection errors and the signed endpoint-to-line distances of all inliers, kept only if the MSAC
-  cost improves (§4 "Refinement"); by default on the inliers at ``1.5 tau`` and judged by the MSAC cost
+* final non-linear refinement (``scipy.optimize.least_squares``, Levenberg-Marquardt, analytic
+  Jacobian) of the same maximum-likelihood residuals of all inliers (point transfer errors, signed
+  endpoint-to-mapped-line distances), kept only if the MSAC cost improves (§4 "Refinement", which
+  uses the other line direction); by default on the inliers at ``1.5 tau`` and judged by the MSAC cost
   at that threshold (``refine_scale``; 1 gives HE's rule exactly), see :func:`estimate_homography`;
 * the result must pass a last check: at least 4 inliers, a full-rank incidence system, and inlier
   points / endpoints not all (nearly) on one line. Otherwise: ``H = None``, ``info["success"] = False``.
 
 Hypotheses are generated, checked and scored in batches (``[B, 8, 9]`` QR null vectors; residuals of a
-batch from one ``[B, 9] x [9, 4K]`` product, ranked first on a random subset of the matches,
+batch from two products, ``vec(H) [B, 9] x [9, 3N]`` for the points and ``vec(cof H) [B, 9] x [9, 4M]``
+for the lines, ranked first on a random subset of the matches,
 "preemptive" scoring); no Python loop runs over correspondences or hypotheses.
 """
 
@@ -65,6 +71,7 @@ from .homography import (
     _validate_pairs,
     homography_is_degenerate,
     incidence_rows,
+    line_cofactor,
     line_through_segments,
     normalize_h,
     solve_minimal_batched,
@@ -84,7 +91,13 @@ _EXPLORE = 0.1
 
 
 class _Problem:
-    """Normalised data and batched residuals of one estimation problem (all numpy float64)."""
+    """Normalised data and batched residuals of one estimation problem (all numpy float64).
+
+    Coordinates are Hartley-normalised per image (``T0``, ``T1``; both similarities, so distances in
+    image 1 are pixels times ``s1``). Residuals are measured in image 1: points by the forward transfer
+    error, lines by the distances of the two image-1 endpoints to the image-0 line mapped by ``H``
+    (:func:`~lightgluestick.geometry.homography.line_endpoint_error`).
+    """
 
     def __init__(self, p0, p1, l0, l1, threshold):
         self.N, self.M = len(p0), len(l0)
@@ -95,68 +108,87 @@ class _Problem:
         self.s1 = s1
         self.p0n, self.p1n = p0 * s0 + c0, p1 * s1 + c1
         self.l0n, self.l1n = l0 * s0 + c0, l1 * s1 + c1
+        # incidence rows kron(l1, x0) (minimal solvers and the linear LO steps: algebraic, both types)
         self.rows = incidence_rows(self.p0n, self.p1n, self.l0n, self.l1n)  # [N + M, 2, 9]
         # threshold in normalised units of image 1 (T1 is a similarity of scale s1)
         self.thr2 = float((threshold * s1) ** 2)
-        # scoring layout
-        self.X0 = np.concatenate([self.p0n, np.ones((self.N, 1))], 1).T.copy()  # [3, N]
-        self.E0 = np.concatenate([self.l0n.transpose(1, 0, 2), np.ones((2, self.M, 1))], 2)  # [2, M, 3]
-        self.E0 = self.E0.reshape(2 * self.M, 3).T.copy()  # [3, 2M]: endpoint 0 of all lines, then endpoint 1
+        self.X0 = np.concatenate([self.p0n, np.ones((self.N, 1))], 1)  # [N, 3] homogeneous image-0 points
+        self.L0 = line_through_segments(self.l0n)  # [M, 3] image-0 lines (nan for zero length)
+        self.E1 = np.concatenate([self.l1n, np.ones((self.M, 2, 1))], 2)  # [M, 2, 3] image-1 endpoints
         self.L1 = line_through_segments(self.l1n)  # [M, 3], nan for zero-length
         len0 = np.linalg.norm(l0[:, 0] - l0[:, 1], axis=-1) if self.M else np.zeros(0)
         len1 = np.linalg.norm(l1[:, 0] - l1[:, 1], axis=-1) if self.M else np.zeros(0)
-        self.line_ok = (len0 > 1e-6) & (len1 > 1e-6) & np.isfinite(self.L1).all(1)
+        self.len1 = len1
+        self.line_ok = (len0 > 1e-6) & (len1 > 1e-6) & np.isfinite(self.L1).all(1) & np.isfinite(self.L0).all(1)
         self.valid_lines = np.flatnonzero(self.line_ok)
         w = np.sqrt(len1[self.valid_lines])  # reference_facts §4: lines sampled ∝ sqrt(length of segment 1)
         self.line_w = w / w.sum() if len(w) else w
         self.Mv = len(self.valid_lines)
         # unit 3-vectors of lines in normalised coords (both images) for the concurrency test
-        l0h = line_through_segments(self.l0n)
-        self.lu0 = l0h / np.linalg.norm(l0h, axis=-1, keepdims=True)
+        self.lu0 = self.L0 / np.linalg.norm(self.L0, axis=-1, keepdims=True)
         self.lu1 = self.L1 / np.linalg.norm(self.L1, axis=-1, keepdims=True)
         # pixel lines (a^2 + b^2 = 1) for the point-on-line sample test
         self.lpx0 = line_through_segments(l0)
         self.lpx1 = line_through_segments(l1)
         self._smat = {}
+        self._sub = None
 
     # -------------------------------------------------------------------------------- residuals
-    def _scoring_matrix(self, dtype) -> np.ndarray:
-        """``[9, 4K]`` (K = N + M): for constraint row ``r = kron(l, x0)`` of every correspondence (two per
-        correspondence, the columns ``[:2K]``) and its ``kron((0, 0, 1), x0)`` (the columns ``[2K:]``), so that
-        ``h @ S`` gives at once the numerators ``l^T H x0`` and the denominators ``(H x0)_3``. Their ratio
-        is the signed distance (normalised units) of ``H x0`` to ``l``: for a point the x / y transfer
-        error components, for a line the two endpoint-to-line distances (l has ``a^2 + b^2 = 1``)."""
+    def _scoring_matrices(self, dtype) -> Tuple[np.ndarray, np.ndarray]:
+        """``(Sp [9, 3N], Sl [9, 4M])`` so that the residuals of a hypothesis are bilinear products.
+
+        Points, against ``vec(H)`` (row-major): the columns ``kron((1, 0, -u), x0)``, ``kron((0, 1, -v), x0)``
+        and ``kron((0, 0, 1), x0)`` (blocks of N) give ``(H x0)_1 - u (H x0)_3``, ``(H x0)_2 - v (H x0)_3``
+        and ``(H x0)_3``, the transfer error components times ``(H x0)_3`` and that denominator.
+
+        Lines, against ``vec(G)`` with ``G = cof(H)`` (maps image-0 lines to image-1 lines): the columns
+        ``kron(e_k, l0)`` for the two image-1 endpoints ``e_k`` give ``e_k^T G l0`` and ``kron((1, 0, 0), l0)``,
+        ``kron((0, 1, 0), l0)`` the first two coordinates ``(a, b)`` of the mapped line ``G l0``; the
+        endpoint distances are ``e_k^T G l0 / sqrt(a^2 + b^2)``. Unusable lines get ``nan`` columns.
+        """
         if dtype not in self._smat:
-            num = self.rows.reshape(-1, 9)  # [2K, 9]
-            # the image-0 point of every constraint row: a point twice, then the two endpoints of a segment
-            x_pts = np.repeat(self.X0.T, 2, 0)  # [2N, 3]
-            x_seg = np.stack([self.E0[:, : self.M].T, self.E0[:, self.M:].T], 1).reshape(-1, 3)  # [2M, 3]
-            den = np.zeros_like(num)
-            den[:, 6:9] = np.concatenate([x_pts, x_seg], 0)
-            self._smat[dtype] = np.ascontiguousarray(np.concatenate([num, den], 0).T, dtype=dtype)
+            x0 = self.X0  # [N, 3]
+            num = self.rows[: self.N].reshape(self.N, 2, 9)
+            den = np.zeros((self.N, 9))
+            den[:, 6:9] = x0
+            Sp = np.concatenate([num[:, 0], num[:, 1], den], 0).T  # [9, 3N]
+            L0 = np.where(self.line_ok[:, None], self.L0, np.nan)
+            e = np.eye(3)
+            cols = [np.einsum("mi,mj->mij", self.E1[:, k], L0).reshape(self.M, 9) for k in (0, 1)]
+            cols += [np.einsum("i,mj->mij", e[k], L0).reshape(self.M, 9) for k in (0, 1)]
+            Sl = np.concatenate(cols, 0).T  # [9, 4M]
+            self._smat[dtype] = (np.ascontiguousarray(Sp, dtype=dtype), np.ascontiguousarray(Sl, dtype=dtype))
         return self._smat[dtype]
 
-    def residuals2(self, Hn: np.ndarray, dtype=np.float64, cols: Optional[np.ndarray] = None
-                   ) -> Tuple[np.ndarray, np.ndarray]:
-        """Squared residuals (normalised units) of a batch ``Hn [B, 3, 3]``: ``([B, N], [B, M])``, point =
-        squared transfer error, line = ``(d1 + d2)^2``; undefined values (points sent to infinity,
-        zero-length lines) are ``nan`` (never inliers; ``np.fmin`` counts them as outliers)."""
-        S = self._scoring_matrix(dtype) if cols is None else cols
+    @staticmethod
+    def _residuals2_from(Hn: np.ndarray, Sp: np.ndarray, Sl: np.ndarray, dtype) -> Tuple[np.ndarray, np.ndarray]:
         B = Hn.shape[0]
-        K2 = S.shape[1] // 2
+        n, m = Sp.shape[1] // 3, Sl.shape[1] // 4
+        rp, rl = np.zeros((B, 0), dtype), np.zeros((B, 0), dtype)
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            # [B, 4K]. Stacked [B, 1, 9] @ [9, 4K]: numpy issues one small BLAS call per hypothesis, which
-            # BLAS never multi-threads; a single [B, 9] @ [9, 4K] GEMM is threaded by OpenBLAS and was
-            # up to 50x slower on an oversubscribed machine.
-            C = (Hn.reshape(B, 1, 9).astype(dtype, copy=False) @ S)[:, 0]
-            R = (C[:, :K2] / C[:, K2:]).reshape(B, K2 // 2, 2)
-            n = self.N if cols is None else self._sub_np
-            # elementwise over the (x, y) / (endpoint 0, endpoint 1) pair: much faster than a reduction
-            # along a length-2 axis
-            rp = R[:, :n, 0] * R[:, :n, 0] + R[:, :n, 1] * R[:, :n, 1]
-            rl = np.abs(R[:, n:, 0]) + np.abs(R[:, n:, 1])
-            rl *= rl
+            # Stacked [B, 1, 9] @ [9, K]: numpy issues one small BLAS call per hypothesis, which BLAS never
+            # multi-threads; a single [B, 9] @ [9, K] GEMM is threaded by OpenBLAS and was up to 50x
+            # slower on an oversubscribed machine.
+            if n:
+                C = (Hn.reshape(B, 1, 9).astype(dtype, copy=False) @ Sp)[:, 0]  # [B, 3n]
+                iw = 1.0 / C[:, 2 * n:]
+                dx, dy = C[:, :n] * iw, C[:, n:2 * n] * iw
+                rp = dx * dx + dy * dy
+            if m:
+                G = line_cofactor(Hn).reshape(B, 1, 9).astype(dtype, copy=False)
+                C = (G @ Sl)[:, 0]  # [B, 4m]
+                a, b = C[:, 2 * m:3 * m], C[:, 3 * m:]
+                rl = (C[:, :m] * C[:, :m] + C[:, m:2 * m] * C[:, m:2 * m]) / (a * a + b * b)
         return rp, rl
+
+    def residuals2(self, Hn: np.ndarray, dtype=np.float64) -> Tuple[np.ndarray, np.ndarray]:
+        """Squared residuals (normalised units) of a batch ``Hn [B, 3, 3]``: ``([B, N], [B, M])``, point =
+        squared transfer error ``||x1 - H x0||^2``, line = ``d1^2 + d2^2`` (image-1 endpoints to the mapped
+        image-0 line). Both are ``sigma^2 chi^2_2`` for Gaussian noise of ``sigma`` per coordinate in
+        image 1, so one threshold means the same for both. Undefined values (points sent to infinity,
+        unusable lines) are ``nan`` (never inliers; ``np.fmin`` counts them as outliers)."""
+        Sp, Sl = self._scoring_matrices(dtype)
+        return self._residuals2_from(Hn, Sp, Sl, dtype)
 
     def cost(self, Hn: np.ndarray, dtype=np.float64, thr2: Optional[float] = None) -> np.ndarray:
         """MSAC cost ``[B]`` (normalised units) of a batch of hypotheses (threshold ``thr2``, default tau^2)."""
@@ -166,7 +198,7 @@ class _Problem:
 
     def subset_cost(self, Hn: np.ndarray) -> np.ndarray:
         """float32 MSAC cost on the fixed random subset of correspondences (preemptive ranking)."""
-        rp, rl = self.residuals2(Hn, np.float32, cols=self._sub_smat)
+        rp, rl = self._residuals2_from(Hn, *self._sub, np.float32)
         t = np.float32(self.thr2)
         return np.fmin(rp, t).sum(1) + np.fmin(rl, t).sum(1)
 
@@ -178,12 +210,10 @@ class _Problem:
         n_p = int(round(size * self.N / K))
         ip = np.sort(rng.choice(self.N, n_p, replace=False)) if n_p else np.zeros(0, np.int64)
         il = np.sort(rng.choice(self.M, size - n_p, replace=False)) if size - n_p else np.zeros(0, np.int64)
-        corr = np.concatenate([ip, self.N + il])
-        S = self._scoring_matrix(np.float32)
-        K2 = S.shape[1] // 2
-        c = np.stack([2 * corr, 2 * corr + 1], 1).reshape(-1)
-        self._sub_smat = np.ascontiguousarray(np.concatenate([S[:, c], S[:, K2 + c]], 1))
-        self._sub_np = n_p
+        Sp, Sl = self._scoring_matrices(np.float32)
+        cp = (np.arange(3)[:, None] * self.N + ip[None]).reshape(-1)
+        cl = (np.arange(4)[:, None] * self.M + il[None]).reshape(-1)
+        self._sub = (np.ascontiguousarray(Sp[:, cp]), np.ascontiguousarray(Sl[:, cl]))
         return True
 
     def inliers(self, Hn: np.ndarray, thr2: Optional[float] = None) -> Tuple[np.ndarray, np.ndarray]:
@@ -203,18 +233,18 @@ class _Problem:
         return H
 
     def refine(self, Hn: np.ndarray, inl_p: np.ndarray, inl_l: np.ndarray) -> Optional[np.ndarray]:
-        """Levenberg-Marquardt on the inliers' point reprojection and signed endpoint-line distances."""
-        inl_l = inl_l & self.line_ok
-        x0p, x1p = self.X0[:, inl_p].T, self.p1n[inl_p]  # [n, 3], [n, 2]
-        idx = np.flatnonzero(inl_l)
-        e0 = np.concatenate([self.E0[:, idx].T, self.E0[:, idx + self.M].T], 0)  # [2m, 3]
-        ll = np.concatenate([self.L1[idx], self.L1[idx]], 0)  # [2m, 3]
-        nres = 2 * len(x0p) + len(e0)
-        if nres < 8:
+        """Levenberg-Marquardt on the inliers' maximum-likelihood residuals (image 1, normalised units):
+        the 2-D transfer error of every inlier point and the signed distances of both image-1 endpoints
+        of every inlier line to its mapped image-0 line. ``H`` has 8 free entries (the largest one of the
+        start is fixed); analytic Jacobian, vectorised over the correspondences."""
+        idx = np.flatnonzero(inl_l & self.line_ok)
+        x0p, x1p = self.X0[inl_p], self.p1n[inl_p]  # [n, 3], [n, 2]
+        L0, E1 = self.L0[idx], self.E1[idx]  # [m, 3], [m, 2, 3]
+        if 2 * len(x0p) + 2 * len(idx) < 8:
             return None
         h0 = Hn.reshape(9) / np.linalg.norm(Hn)
         fix = int(np.argmax(np.abs(h0)))
-        free = np.array([i for i in range(9) if i != fix])
+        free = np.delete(np.arange(9), fix)
 
         def full(x):
             h = h0.copy()
@@ -222,38 +252,10 @@ class _Problem:
             return h.reshape(3, 3)
 
         def fun(x):
-            H = full(x)
-            out = []
-            if len(x0p):
-                P = x0p @ H.T
-                out.append((P[:, :2] / P[:, 2:3] - x1p).reshape(-1))
-            if len(e0):
-                Q = e0 @ H.T
-                out.append((Q[:, 0] * ll[:, 0] + Q[:, 1] * ll[:, 1]) / Q[:, 2] + ll[:, 2])
-            return np.concatenate(out)
+            return _ml_residuals(full(x), x0p, x1p, L0, E1)
 
         def jac(x):
-            H = full(x)
-            blocks = []
-            if len(x0p):
-                P = x0p @ H.T
-                iw = 1.0 / P[:, 2]
-                u, v = P[:, 0] * iw, P[:, 1] * iw
-                xs = x0p * iw[:, None]  # x_k / p2
-                J = np.zeros((len(x0p), 2, 9))
-                J[:, 0, 0:3] = xs
-                J[:, 0, 6:9] = -u[:, None] * xs
-                J[:, 1, 3:6] = xs
-                J[:, 1, 6:9] = -v[:, None] * xs
-                blocks.append(J.reshape(-1, 9))
-            if len(e0):
-                Q = e0 @ H.T
-                iw = 1.0 / Q[:, 2]
-                s = (Q[:, 0] * ll[:, 0] + Q[:, 1] * ll[:, 1]) * iw
-                xs = e0 * iw[:, None]
-                J = np.concatenate([ll[:, 0:1] * xs, ll[:, 1:2] * xs, -s[:, None] * xs], 1)
-                blocks.append(J)
-            return np.concatenate(blocks, 0)[:, free]
+            return _ml_jacobian(full(x), x0p, L0, E1)[:, free]
 
         x_init = h0[free]
         with np.errstate(all="ignore"):
@@ -286,6 +288,56 @@ class _Problem:
             if spread < tol_px:
                 return True
         return False
+
+
+def _ml_residuals(H: np.ndarray, x0: np.ndarray, x1: np.ndarray, L0: np.ndarray, E1: np.ndarray) -> np.ndarray:
+    """Maximum-likelihood residual vector of ``H [3, 3]``: for ``n`` points (``x0 [n, 3]`` homogeneous
+    image 0, ``x1 [n, 2]`` image 1) the transfer error components ``(x, y)``, then for ``m`` lines
+    (``L0 [m, 3]`` image-0 lines, ``E1 [m, 2, 3]`` homogeneous image-1 endpoints) the signed distances of
+    both endpoints to the mapped line ``cof(H) l0``. ``[2n + 2m]``, point-major / line-major."""
+    out = []
+    if len(x0):
+        P = x0 @ H.T
+        out.append((P[:, :2] / P[:, 2:3] - x1).reshape(-1))
+    if len(L0):
+        mline = L0 @ line_cofactor(H).T  # [m, 3] mapped lines
+        n = np.sqrt(mline[:, 0] ** 2 + mline[:, 1] ** 2)
+        out.append((np.einsum("mek,mk->me", E1, mline) / n[:, None]).reshape(-1))
+    return np.concatenate(out) if out else np.zeros(0)
+
+
+def _ml_jacobian(H: np.ndarray, x0: np.ndarray, L0: np.ndarray, E1: np.ndarray) -> np.ndarray:
+    """``[2n + 2m, 9]`` Jacobian of :func:`_ml_residuals` with respect to row-major ``vec(H)``."""
+    blocks = []
+    if len(x0):
+        P = x0 @ H.T
+        iw = 1.0 / P[:, 2]
+        u, v = P[:, 0] * iw, P[:, 1] * iw
+        xs = x0 * iw[:, None]  # x_k / p2
+        J = np.zeros((len(x0), 2, 9))
+        J[:, 0, 0:3] = xs
+        J[:, 0, 6:9] = -u[:, None] * xs
+        J[:, 1, 3:6] = xs
+        J[:, 1, 6:9] = -v[:, None] * xs
+        blocks.append(J.reshape(-1, 9))
+    if len(L0):
+        # d = e^T m / |m_ab| with m = cof(H) l0, so dd/dm = (e - d (m_a, m_b, 0) / n) / n; m is bilinear in
+        # the columns c_j of H: dm/dc_j . delta = v_j x delta with
+        # v = (l_1 c_2 - l_2 c_1, l_2 c_0 - l_0 c_2, l_0 c_1 - l_1 c_0). Hence dd/dH[r, j] = (g x v_j)_r.
+        mline = L0 @ line_cofactor(H).T
+        n = np.sqrt(mline[:, 0] ** 2 + mline[:, 1] ** 2)
+        d = np.einsum("mek,mk->me", E1, mline) / n[:, None]  # [m, 2]
+        mab = mline / n[:, None]
+        mab[:, 2] = 0.0
+        g = (E1 - d[..., None] * mab[:, None, :]) / n[:, None, None]  # [m, 2, 3]
+        c = H.T  # rows = columns of H
+        l_ = L0[:, :, None]  # [m, 3, 1]
+        V = np.stack([l_[:, 1] * c[2] - l_[:, 2] * c[1],
+                      l_[:, 2] * c[0] - l_[:, 0] * c[2],
+                      l_[:, 0] * c[1] - l_[:, 1] * c[0]], 1)  # [m, 3 (j), 3]
+        Jl = np.cross(g[:, :, None, :], V[:, None, :, :])  # [m, 2, 3 (j), 3 (r)]
+        blocks.append(Jl.transpose(0, 1, 3, 2).reshape(-1, 9))
+    return np.concatenate(blocks, 0) if blocks else np.zeros((0, 9))
 
 
 def _null_vector_normal(A: np.ndarray, rank_tol: float = 1e-6) -> Optional[np.ndarray]:
@@ -414,8 +466,11 @@ def estimate_homography(
     Args:
         points0, points1: ``[N, 2]`` matched points (x, y) pixels in image 0 / image 1, or ``None``.
         lines0, lines1: ``[M, 2, 2]`` matched segments (endpoints) in image 0 / image 1, or ``None``.
-            Endpoint order does not matter (the line residual is measured against infinite lines).
-        threshold: inlier threshold ``tau`` in pixels of image 1, for both residuals.
+            Endpoint order does not matter (the line residual is measured against infinite lines), and
+            the image-1 endpoints may slide along the line (partial detections).
+        threshold: inlier threshold ``tau`` in pixels of image 1: a point is an inlier when its transfer
+            error is below ``tau``, a line when ``d1^2 + d2^2 < tau^2`` (``d_k``: distance of its image-1
+            endpoint ``k`` to the mapped image-0 line).
         seed: int / ``numpy.random.Generator`` / ``None``; the same seed gives the same result.
         max_iters: maximal number of hypotheses.
         min_iters: minimal number of hypotheses before the confidence test may stop the loop (hypotheses

@@ -34,12 +34,16 @@ def random_segments(rng, m, min_len=30.0, max_len=150.0):
     return np.stack([c - d, c + d], 1)
 
 
-def make_matches(rng, H, n_points, n_lines, outlier_ratio=0.5, noise=0.5, slide=0.2):
+def make_matches(rng, H, n_points, n_lines, outlier_ratio=0.5, noise=0.5, slide=0.2, noise0=0.0, partial=None):
     """Points and segments of image 0 with their matches in image 1.
 
     Inlier segments of image 1 are the mapped segments with both endpoints slid along the line by up to
     ``slide`` of its length (partial overlap, as LSD gives) plus Gaussian endpoint noise. The first
-    ``outlier_ratio`` of each type are replaced by random matches. Returns (p0, p1, l0, l1, pin, lin)."""
+    ``outlier_ratio`` of each type are replaced by random matches. ``noise0`` adds Gaussian noise to the
+    image-0 points and endpoints too. ``partial = (lo, hi)`` replaces every inlier segment of image 1 by
+    a random piece of the mapped segment covering a share in ``[lo, hi]`` of it (partial detection; the
+    same endpoint noise). Both are drawn last: their defaults give the same draws as before they
+    existed. Returns (p0, p1, l0, l1, pin, lin)."""
     p0 = rng.uniform([0, 0], [W, HH], (n_points, 2))
     p1 = apply(H, p0) + rng.normal(0, noise, (n_points, 2))
     po = int(round(n_points * outlier_ratio))
@@ -54,4 +58,15 @@ def make_matches(rng, H, n_points, n_lines, outlier_ratio=0.5, noise=0.5, slide=
     lo = int(round(n_lines * outlier_ratio))
     l1[:lo] = random_segments(rng, lo)
     lin = np.arange(n_lines) >= lo
+    if partial is not None:
+        m = apply(H, l0)
+        f = rng.uniform(partial[0], partial[1], n_lines)
+        a = rng.uniform(0, 1 - f)
+        d = m[:, 1] - m[:, 0]
+        piece = np.stack([m[:, 0] + a[:, None] * d, m[:, 0] + (a + f)[:, None] * d], 1)
+        piece = piece + rng.normal(0, noise, piece.shape)
+        l1 = np.where(lin[:, None, None], piece, l1)
+    if noise0 > 0:
+        p0 = p0 + rng.normal(0, noise0, p0.shape)
+        l0 = l0 + rng.normal(0, noise0, l0.shape)
     return p0, p1, l0, l1, pin, lin

@@ -229,3 +229,55 @@ def test_many_lines_only():
     Hest, info = estimate_homography(None, None, l0, l1, seed=0)
     assert info["success"] and corner_error(Hest, H, SIZE) < 0.5
     _check_masks(info, None, lin)
+
+
+def test_ml_jacobian_matches_finite_differences():
+    from lightgluestick.geometry.ransac import _ml_jacobian, _ml_residuals
+
+    rng = np.random.default_rng(3)
+    H = random_homography(rng)
+    H = H / np.linalg.norm(H)
+    p0, p1, l0, l1, _, _ = make_matches(rng, H, 7, 5, outlier_ratio=0.3, noise=2.0)
+    p0, p1, l0, l1 = p0 / 300, p1 / 300, l0 / 300, l1 / 300  # O(1) coordinates like the normalised ones
+    x0 = np.concatenate([p0, np.ones((7, 1))], 1)
+    a = np.concatenate([l0[:, 0], np.ones((5, 1))], 1)
+    b = np.concatenate([l0[:, 1], np.ones((5, 1))], 1)
+    L0 = np.cross(a, b)
+    E1 = np.concatenate([l1, np.ones((5, 2, 1))], 2)
+    J = _ml_jacobian(H, x0, L0, E1)
+    assert J.shape == (2 * 7 + 2 * 5, 9)
+    num = np.zeros_like(J)
+    for k in range(9):
+        dH = np.zeros(9)
+        dH[k] = 1e-7
+        num[:, k] = (_ml_residuals(H + dH.reshape(3, 3), x0, p1, L0, E1)
+                     - _ml_residuals(H - dH.reshape(3, 3), x0, p1, L0, E1)) / 2e-7
+    np.testing.assert_allclose(J, num, rtol=1e-5, atol=1e-6 * np.abs(num).max())
+
+
+@pytest.mark.parametrize("n_points, case", [(0, "slide"), (12, "slide"), (0, "partial"), (12, "partial"),
+                                           (0, "noisy image 0")])
+def test_lines_reach_the_least_squares_bound(n_points, case):
+    """The report's case: 60 segments (and 12 points), 50 % outliers, 0.5 px endpoint noise, image-1
+    endpoints sliding along the line by up to 20 % ("slide"); "partial": image 1 sees only 25-50 % of
+    each segment; "noisy image 0": the same noise on image 0 too. The median corner error must be
+    within 1.3x of a least-squares fit of the maximum-likelihood residuals on the *true* inliers
+    (independent implementation in the bench), and no success may be far off. With the previous line
+    residual (mapped image-0 endpoints against the line through two noisy image-1 endpoints, which
+    extrapolates it) "partial" was 1.9x (lines) / 1.4x (mixed) the bound, with 6.9 / 10.5 px
+    successes."""
+    from lightgluestick.bench.ransac import least_squares_oracle
+
+    kw = {"partial": {"partial": (0.25, 0.5)}, "noisy image 0": {"noise0": 0.5}}.get(case, {})
+    ours, bound = [], []
+    for s in range(8):
+        rng = np.random.default_rng(200 + s)
+        H = random_homography(rng)
+        p0, p1, l0, l1, pin, lin = make_matches(rng, H, n_points, 60, outlier_ratio=0.5, noise=0.5, **kw)
+        args = (p0, p1, l0, l1) if n_points else (None, None, l0, l1)
+        Hest, info = estimate_homography(*args, seed=s)
+        err = corner_error(Hest, H, SIZE)
+        assert info["success"] and err < 3.0, (s, err, info["reason"])
+        ours.append(err)
+        bound.append(corner_error(least_squares_oracle(H, p0[pin], p1[pin], l0[lin], l1[lin]), H, SIZE))
+    assert np.median(ours) <= 1.3 * np.median(bound), (np.median(ours), np.median(bound))
