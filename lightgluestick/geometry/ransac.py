@@ -46,8 +46,10 @@ improvements §4 asks for (Hartley normalisation, mixed solvers, LO on both type
   endpoint-to-mapped-line distances), kept only if the MSAC cost improves (§4 "Refinement", which
   uses the other line direction); by default on the inliers at ``1.5 tau`` and judged by the MSAC cost
   at that threshold (``refine_scale``; 1 gives HE's rule exactly), see :func:`estimate_homography`;
-* the result must pass a last check: at least 4 inliers, a full-rank incidence system, and inlier
-  points / endpoints not all (nearly) on one line. Otherwise: ``H = None``, ``info["success"] = False``.
+* the result must pass the success rule of :func:`estimate_homography` (enough inliers beyond the
+  minimal sample and beyond what chance explains, a non-degenerate inlier set, an H that is
+  well-conditioned, keeps its horizon off the inliers and preserves orientation). Otherwise:
+  ``H = None``, ``info["success"] = False`` and ``info["reason"]`` says why.
 
 Hypotheses are generated, checked and scored in batches (``[B, 8, 9]`` QR null vectors; residuals of a
 batch from two products, ``vec(H) [B, 9] x [9, 3N]`` for the points and ``vec(cof H) [B, 9] x [9, 4M]``
@@ -63,12 +65,13 @@ from typing import Dict, Optional, Tuple, Union
 import numpy as np
 import torch
 from scipy.optimize import least_squares
+from scipy.special import gammainc
 
 from .homography import (
-    _as_float64,
     _denormalize,
     _pair_normalizations,
     _validate_pairs,
+    hartley_normalization,
     homography_is_degenerate,
     incidence_rows,
     line_cofactor,
@@ -79,6 +82,7 @@ from .homography import (
 
 __all__ = ["estimate_homography", "SOLVERS"]
 
+
 #: minimal solvers as (number of points, number of lines)
 SOLVERS: Tuple[Tuple[int, int], ...] = ((4, 0), (3, 1), (1, 3), (0, 4))
 SOLVER_NAMES: Tuple[str, ...] = ("4P", "3P1L", "1P3L", "4L")
@@ -88,6 +92,20 @@ _SQRT2 = math.sqrt(2.0)
 #: one type only (say points clustered in a corner, eps_lines = 0) gives every line solver probability 0
 #: and the search never samples lines again.
 _EXPLORE = 0.1
+#: default floor of the success rule: 4 correspondences beyond the minimal sample (which any H fits)
+_DEFAULT_MIN_INLIERS = 8
+#: success rule: at most this probability that chance alone explains the inliers beyond the minimal
+#: sample, over all hypotheses drawn (a Bonferroni / a-contrario bound)
+_CHANCE_ALPHA = 0.01
+#: success rule after max_iters ran out: the hypotheses drawn must have contained an all-inlier sample of
+#: the returned model's inliers with at least this probability (else the model was a lucky find of LO
+#: in a search too short for its support: e.g. 9 of 100 true inliers + 2 outliers among 2000 matches)
+_MIN_FOUND_CONFIDENCE = 0.01
+#: success rule: smallest accepted sigma_min / sigma_max of H in inlier-normalised coordinates. The
+#: ground-truth H of Oxford-affine (graf 1-6: 0.27) and of the Extreme View Dataset (down to 0.022 over
+#: the overlap of the two images; test_real_extreme_homographies_pass_the_rule) stay well above it;
+#: models fitted to pure noise went down to 7e-4.
+_MIN_SV_RATIO = 1e-3
 
 
 class _Problem:
@@ -460,8 +478,42 @@ def estimate_homography(
     degeneracy_px: Optional[float] = None,
     preemptive: int = 256,
     refine_scale: float = 1.5,
+    min_inliers: Optional[int] = None,
+    allow_reflection: bool = False,
 ) -> Tuple[Optional[Union[np.ndarray, torch.Tensor]], Dict]:
     """Robust homography from point and/or line-segment matches (hybrid LO-MSAC, see the module doc).
+
+    **Success rule.** ``info["success"]`` is True (and ``H`` returned) only when all of these hold;
+    otherwise ``H = None`` and ``info["reason"]`` names the first that failed:
+
+    1. a model was found (not every minimal sample was degenerate);
+    2. *enough inliers*: ``n = num_point_inliers + num_line_inliers`` (a line counts 1: like a point it
+       gives two independent constraints on H) is at least ``required = max(min_inliers, 4 + k)``.
+       ``min_inliers`` defaults to 8, i.e. 4 correspondences beyond the minimal sample that every
+       hypothesis fits exactly; ``k`` is the *support* criterion, the smallest count of extra inliers
+       that chance explains with probability ``<= 1 %`` over all ``T`` hypotheses drawn:
+       ``T * P(Poisson(lam) >= k) <= 0.01``, with ``lam`` the expected number of the other matches
+       that fit an arbitrary H within ``threshold`` when the outliers are spread uniformly over the
+       bounding box (area ``A``, diagonal ``D``) of the image-1 data: ``pi tau^2 / A`` per point,
+       ``D tau^2 / (A len1)`` per line (``len1`` its image-1 length). For 2000 points over
+       640 x 480 at 2 px and 10 000 hypotheses ``k`` is 4 or 5 (``required`` 8 or 9); it grows for
+       dense data or large thresholds;
+    3. the inliers are not a degenerate configuration (all on one line, rank-deficient system);
+    4. *the search was long enough for that support*, checked only when it stopped at ``max_iters``
+       (``info["converged"]`` False): the hypotheses drawn contained an all-inlier sample of the
+       returned inliers with probability ``>= 0.01`` (``1 - prod_s (1 - P_s)^{n_s}``, ``P_s`` as in the
+       stopping rule). Otherwise the model is a lucky find of the local optimisation, e.g. 9 of 100 true
+       inliers and 2 outliers among 2000 matches (a 170 px corner error); with 10 000 hypotheses this
+       asks for an inlier ratio of about 3 % among points;
+    5. *H is well-conditioned over its inliers*: ``sigma_min / sigma_max >= 1e-3`` in coordinates
+       Hartley-normalised on the inliers of each image; the horizon of H (the line it sends to
+       infinity) does not cross the inliers (``(H x)_3`` has one sign over all inlier points and
+       endpoints of image 0); and H preserves orientation (``det H / (H x)_3^3 > 0``: no mirror image),
+       unless ``allow_reflection``.
+
+    A failure after ``max_iters`` gives a reason starting with ``"max iterations (...) reached without a
+    model reaching the confidence ..."``; a model found before the confidence bound was reached but that
+    passes 2-5 is a success with ``converged`` False (it is supported; a better one may exist).
 
     Args:
         points0, points1: ``[N, 2]`` matched points (x, y) pixels in image 0 / image 1, or ``None``.
@@ -481,8 +533,8 @@ def estimate_homography(
             3 times) and is kept only if the MSAC cost at that threshold improves. 1.0 reproduces the
             reference rule (inliers and MSAC at ``threshold``); the default 1.5 stops a tight threshold
             (about 2 sigma of the noise) from truncating the inlier noise distribution, which biases the
-            fit: on ``bench ransac`` (1 px noise, threshold 2 px) the median corner error drops from
-            0.18 px to about 0.14 px, the accuracy of a least-squares fit on the true inliers.
+            fit (see ``bench ransac``: with it the median corner error is that of a least-squares fit on
+            the true inliers).
         batch_size: hypotheses generated and scored at once.
         lo_iters: least-squares steps of each local optimisation (0 disables LO).
         solvers: subset of ``("4P", "3P1L", "1P3L", "4L")`` to use (default: all feasible; "2P2L" is
@@ -493,29 +545,42 @@ def estimate_homography(
         preemptive: with more than twice this many correspondences, every batch is first ranked on a
             fixed random subset of this many (points and lines in proportion) and only its best
             ``max(16, batch_size / 8)`` hypotheses are scored on all data; 0 scores everything.
+        min_inliers: the floor of rule 2 (default 8; at least 4). 4 accepts an exactly determined H
+            (4 correspondences, nothing to verify it with).
+        allow_reflection: accept orientation-reversing H (mirrored images); rule 5.
 
     Returns:
         ``(H, info)``. ``H`` ``[3, 3]`` maps image 0 to image 1, ``H[2, 2] = 1`` (numpy float64; a tensor
         with the dtype/device of ``points0`` or ``lines0`` when they are tensors), or ``None`` on failure.
-        ``info``: ``success`` (bool), ``point_inliers`` ``[N]`` bool, ``line_inliers`` ``[M]`` bool,
-        ``iterations`` (hypotheses drawn), ``score`` (MSAC cost ``sum min(r^2, tau^2)`` in pixels^2, lower
-        is better; ``inf`` on failure), ``solver_counts`` (hypotheses per solver), ``num_point_inliers``,
-        ``num_line_inliers``, ``lo_runs``, ``refined`` (the refinement was kept), ``degenerate_samples``
-        and ``reason`` (why it failed, else ``""``).
+        ``info``: ``success`` (bool), ``reason`` (why it failed, else ``""``), ``point_inliers`` ``[N]``
+        bool, ``line_inliers`` ``[M]`` bool (empty masks on failure), ``num_point_inliers``,
+        ``num_line_inliers``, ``required_inliers`` (rule 2's count; 0 before it is evaluated),
+        ``iterations`` (hypotheses drawn), ``converged`` (the confidence bound was met before
+        ``max_iters``), ``score`` (MSAC cost ``sum min(r^2, tau^2)`` in pixels^2, lower is better;
+        ``inf`` on failure), ``solver_counts`` (hypotheses per minimal solver), ``lo_runs``, ``refined``
+        (the refinement was kept), ``degenerate_samples``.
 
     Raises:
         ValueError / TypeError: bad shapes, mismatched lengths, NaN/inf, bad parameters.
     """
     like = next((x for x in (points0, lines0, points1, lines1) if isinstance(x, torch.Tensor)), None)
     p0, p1, l0, l1 = _validate_pairs(points0, points1, lines0, lines1)
-    if not (isinstance(threshold, (int, float, np.floating)) and math.isfinite(threshold) and threshold > 0):
+    if not (isinstance(threshold, (int, float, np.floating)) and not isinstance(threshold, bool)
+            and math.isfinite(threshold) and threshold > 0):
         raise ValueError(f"threshold must be a positive finite number of pixels, got {threshold!r}")
-    if not (0.0 < confidence < 1.0):
+    if not (isinstance(confidence, (int, float, np.floating)) and 0.0 < confidence < 1.0):
         raise ValueError(f"confidence must be in (0, 1), got {confidence!r}")
     for name, v, lo in (("max_iters", max_iters, 1), ("min_iters", min_iters, 0), ("batch_size", batch_size, 1),
                         ("lo_iters", lo_iters, 0), ("preemptive", preemptive, 0)):
         if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < lo:
             raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
+    if min_inliers is None:
+        min_inliers = _DEFAULT_MIN_INLIERS
+    elif not isinstance(min_inliers, (int, np.integer)) or isinstance(min_inliers, bool) or min_inliers < 4:
+        raise ValueError(f"min_inliers must be an integer >= 4 (a homography has 8 degrees of freedom), "
+                         f"got {min_inliers!r}")
+    if not isinstance(allow_reflection, (bool, np.bool_)):
+        raise TypeError(f"allow_reflection must be a bool, got {type(allow_reflection).__name__}")
     if solvers is None:
         enabled = np.ones(len(SOLVERS), bool)
     else:
@@ -530,41 +595,86 @@ def estimate_homography(
         enabled = np.array([n in solvers for n in SOLVER_NAMES])
     if not (isinstance(refine_scale, (int, float, np.floating)) and 1.0 <= refine_scale < math.inf):
         raise ValueError(f"refine_scale must be a finite number >= 1, got {refine_scale!r}")
+    if degeneracy_px is not None and not (isinstance(degeneracy_px, (int, float, np.floating))
+                                          and math.isfinite(degeneracy_px) and degeneracy_px >= 0):
+        raise ValueError(f"degeneracy_px must be a finite number >= 0 or None, got {degeneracy_px!r}")
     tol_px = 0.5 * threshold if degeneracy_px is None else float(degeneracy_px)
-    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
 
     N, M = len(p0), len(l0)
     info = {
         "success": False,
+        "reason": "",
         "point_inliers": np.zeros(N, bool),
         "line_inliers": np.zeros(M, bool),
-        "iterations": 0,
-        "score": float("inf"),
-        "solver_counts": {n: 0 for n in SOLVER_NAMES},
         "num_point_inliers": 0,
         "num_line_inliers": 0,
+        "required_inliers": 0,
+        "iterations": 0,
+        "converged": False,
+        "score": float("inf"),
+        "solver_counts": {n: 0 for n in SOLVER_NAMES},
         "lo_runs": 0,
         "refined": False,
         "degenerate_samples": 0,
-        "reason": "",
     }
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
     if N + M < 4:
         info["reason"] = f"fewer than 4 correspondences ({N} points + {M} lines)"
         return _to_output(None, info, like)
-
     prob = _Problem(p0, p1, l0, l1, float(threshold))
+    Hn = _hybrid_search(prob, rng, info, enabled, tol_px, max_iters=max_iters, min_iters=min_iters,
+                        confidence=confidence, batch_size=batch_size, lo_iters=lo_iters,
+                        preemptive=preemptive, refine=refine, refine_scale=float(refine_scale))
+    if Hn is None:
+        return _to_output(None, info, like)
+    n_per_solver = np.array([info["solver_counts"][n] for n in SOLVER_NAMES])
+
+    inl_p, inl_l = prob.inliers(Hn)
+    inl_l = inl_l & prob.line_ok
+    reason, required = _verify(prob, Hn, inl_p, inl_l, n_per_solver, int(min_inliers), tol_px,
+                               bool(allow_reflection), searched_out=not info["converged"])
+    info["required_inliers"] = required
+    if reason and not info["converged"]:
+        reason = (f"max iterations ({max_iters}) reached without a model reaching the confidence "
+                  f"{confidence}: {reason}")
+    if reason:
+        info["reason"] = reason
+        return _to_output(None, info, like)
+    H = normalize_h(_denormalize(Hn, prob.T0, prob.T1))
+    if not np.isfinite(H).all():
+        info["reason"] = "non-finite homography"
+        return _to_output(None, info, like)
+    info.update(
+        success=True,
+        point_inliers=inl_p,
+        line_inliers=inl_l,
+        score=float(prob.cost(Hn[None])[0] / prob.s1 ** 2),
+        num_point_inliers=int(inl_p.sum()),
+        num_line_inliers=int(inl_l.sum()),
+    )
+    return _to_output(H, info, like)
+
+
+def _hybrid_search(prob: _Problem, rng: np.random.Generator, info: dict, enabled: np.ndarray, tol_px: float, *,
+                   max_iters: int, min_iters: int, confidence: float, batch_size: int, lo_iters: int,
+                   preemptive: int, refine: bool, refine_scale: float) -> Optional[np.ndarray]:
+    """The hybrid LO-MSAC loop and the final refinement. Returns the best normalised ``Hn`` (or ``None``
+    with ``info["reason"]`` set) and fills the search statistics of ``info``."""
+    N = prob.N
+    p0, p1 = prob.p0, prob.p1
     kp = np.array([s[0] for s in SOLVERS])
     kl = np.array([s[1] for s in SOLVERS])
     feasible = enabled & (kp <= N) & (kl <= prob.Mv)
     if not feasible.any():
         info["reason"] = (f"no feasible minimal solver ({N} points, {prob.Mv} usable lines, "
                           f"solvers {[n for n, e in zip(SOLVER_NAMES, enabled) if e]})")
-        return _to_output(None, info, like)
+        return None
 
     best_H, best_cost = None, np.inf
     eps = None  # inlier ratios (points, lines) of the best model
     n_s = np.zeros(len(SOLVERS), np.int64)
     iters = n_degen = lo_runs = 0
+    converged = False
     log_stop = math.log(1.0 - confidence)
 
     n_type = (N, prob.Mv)
@@ -647,6 +757,7 @@ def estimate_homography(
                 eps = update_eps(best_H, int(sid[j]))
         B = int(min(batch_size, max_iters - iters))
         if iters >= 5 * n_distinct and iters >= min_iters:
+            converged = True  # every distinct minimal sample has (very likely) been tried
             break
         if best_H is not None:
             P = np.clip(success_probs(), 0.0, 1.0)
@@ -654,6 +765,7 @@ def estimate_homography(
                 used = n_s > 0
                 log_fail = float((n_s[used] * np.log1p(-P[used])).sum())
                 if log_fail <= log_stop and iters >= min_iters:
+                    converged = True
                     break
                 # size the next batch to what the confidence bound still needs (in expectation under the
                 # current solver mix), so that the last batch does not overshoot
@@ -664,12 +776,13 @@ def estimate_homography(
                 B = int(min(B, max(need, min_iters - iters, 16)))
 
     info["iterations"] = int(iters)
+    info["converged"] = bool(converged)
     info["solver_counts"] = {n: int(c) for n, c in zip(SOLVER_NAMES, n_s)}
     info["degenerate_samples"] = int(n_degen)
     info["lo_runs"] = int(lo_runs)
     if best_H is None:
-        info["reason"] = "every sample was degenerate"
-        return _to_output(None, info, like)
+        info["reason"] = f"every sample was degenerate ({iters} drawn)"
+        return None
 
     if refine:
         # LM on the inliers at refine_scale * tau, re-selecting them up to 3 times; kept only if the MSAC
@@ -687,27 +800,101 @@ def estimate_homography(
                 break
             H_cur, c_cur = Hr, c
         if c_cur < c_start:
-            best_H, best_cost = H_cur, float(prob.cost(H_cur[None])[0])
+            best_H = H_cur
             info["refined"] = True
-    inl_p, inl_l = prob.inliers(best_H)
-    inl_l = inl_l & prob.line_ok
-    if prob.inlier_set_degenerate(inl_p, inl_l, tol_px):
-        info["reason"] = "the best model's inliers are a degenerate configuration"
-        return _to_output(None, info, like)
+    return best_H
 
-    H = normalize_h(_denormalize(best_H, prob.T0, prob.T1))
-    if not np.isfinite(H).all():
-        info["reason"] = "non-finite homography"
-        return _to_output(None, info, like)
-    info.update(
-        success=True,
-        point_inliers=inl_p,
-        line_inliers=inl_l,
-        score=float(best_cost / prob.s1 ** 2),
-        num_point_inliers=int(inl_p.sum()),
-        num_line_inliers=int(inl_l.sum()),
-    )
-    return _to_output(H, info, like)
+
+def _chance_inliers(prob: _Problem, tau_px: float) -> float:
+    """Expected number of correspondences outside a minimal sample that fit an arbitrary homography
+    within ``tau_px`` by chance, for outliers spread uniformly over the bounding box of the image-1 data
+    (area ``A``, diagonal ``D``): ``pi tau^2 / A`` per point; per line (``d1^2 + d2^2 < tau^2``, its
+    midpoint within ``d`` of the mapped line and its angle within ``theta`` of it, an ellipse of area
+    ``pi tau^2 / len1`` in ``(d, theta)``, times the density ``D / (pi A)``) ``D tau^2 / (A len1)``."""
+    x = np.concatenate([prob.p1, prob.l1.reshape(-1, 2)], 0)
+    ext = np.maximum(x.max(0) - x.min(0), tau_px)
+    A, D = float(ext[0] * ext[1]), float(np.hypot(*ext))
+    p_pt = min(1.0, math.pi * tau_px ** 2 / A)
+    len1 = prob.len1[prob.line_ok]
+    p_l = np.minimum(1.0, D * tau_px ** 2 / (A * np.maximum(len1, tau_px)))
+    K = prob.N + len(len1)
+    if K <= 4:
+        return 0.0
+    return (prob.N * p_pt + float(p_l.sum())) * (K - 4) / K
+
+
+def _required_extra(lam: float, n_hyp: int, kmax: int) -> int:
+    """Smallest ``k`` with ``n_hyp * P(Poisson(lam) >= k) <= _CHANCE_ALPHA`` (``kmax + 1`` if none)."""
+    if lam <= 0:
+        return 0
+    k = np.arange(1, kmax + 2)
+    tail = gammainc(k, lam)  # P(X >= k) = regularised lower incomplete gamma P(k, lam)
+    ok = np.flatnonzero(max(n_hyp, 1) * tail <= _CHANCE_ALPHA)
+    return int(k[ok[0]]) if len(ok) else kmax + 1
+
+
+def _found_confidence(prob: _Problem, inl_p: np.ndarray, inl_l: np.ndarray, n_per_solver: np.ndarray) -> float:
+    """Probability that ``n_per_solver [4]`` hypotheses of each minimal solver contained at least one
+    all-inlier sample of the given inliers: ``1 - prod_s (1 - P_s)^{n_s}``, ``P_s`` hypergeometric as in
+    the search loop (``prod_j (I_t - j) / (n_t - j)`` over the ``k_t(s)`` members of each type)."""
+    counts = (int(inl_p.sum()), int(inl_l.sum()))
+    sizes = (prob.N, prob.Mv)
+    log_fail = 0.0
+    for (kp, kl), n_s in zip(SOLVERS, n_per_solver):
+        if n_s <= 0:
+            continue
+        P = 1.0
+        for I, n, k in zip(counts, sizes, (kp, kl)):
+            for j in range(k):
+                P *= max(I - j, 0) / (n - j) if n > j else 0.0
+        log_fail += float(n_s) * (math.log1p(-P) if P < 1.0 else -math.inf)
+    return 1.0 - math.exp(log_fail)
+
+
+def _verify(prob: _Problem, Hn: np.ndarray, inl_p: np.ndarray, inl_l: np.ndarray, n_per_solver: np.ndarray,
+            min_inliers: int, tol_px: float, allow_reflection: bool, searched_out: bool) -> Tuple[str, int]:
+    """Rules 2-5 of :func:`estimate_homography`'s success rule. Returns ``(reason, required)``,
+    ``reason == ""`` when ``Hn`` (normalised coordinates) passes. ``searched_out``: the search stopped at
+    ``max_iters``, which enables rule 4."""
+    n = int(inl_p.sum()) + int(inl_l.sum())
+    n_hyp = int(np.sum(n_per_solver))
+    tau_px = math.sqrt(prob.thr2) / prob.s1
+    lam = _chance_inliers(prob, tau_px)
+    extra = _required_extra(lam, n_hyp, prob.N + prob.Mv)
+    required = max(min_inliers, 4 + extra)
+    if n < required:
+        why = f"too few inliers ({n} < {required})"
+        if 4 + extra > min_inliers:
+            why += (f": {extra} beyond the minimal sample are needed to rule out chance support "
+                    f"({lam:.3g} matches fit an arbitrary H by chance, {n_hyp} hypotheses)")
+        return why, required
+    if prob.inlier_set_degenerate(inl_p, inl_l, tol_px):
+        return "the inliers are a degenerate configuration (collinear, or too few independent constraints)", required
+    if searched_out:
+        conf = _found_confidence(prob, inl_p, inl_l, n_per_solver)
+        if conf < _MIN_FOUND_CONFIDENCE:
+            return (f"the best model's support ({n} inliers of {prob.N + prob.Mv}) is too small for the "
+                    f"{n_hyp} hypotheses drawn to have sampled it (probability {conf:.2g} < "
+                    f"{_MIN_FOUND_CONFIDENCE:g}); raise max_iters"), required
+    # conditioning, horizon and orientation over the inliers (pixel H, inlier-normalised coordinates)
+    H = _denormalize(Hn, prob.T0, prob.T1)
+    x0 = np.concatenate([prob.p0[inl_p], prob.l0[inl_l].reshape(-1, 2)], 0)
+    x1 = np.concatenate([prob.p1[inl_p], prob.l1[inl_l].reshape(-1, 2)], 0)
+    S0, S1 = hartley_normalization(x0), hartley_normalization(x1)
+    Hin = _denormalize(H, np.linalg.inv(S0), np.linalg.inv(S1))  # S1 H S0^-1
+    sv = np.linalg.svd(Hin, compute_uv=False)
+    if not sv[2] >= _MIN_SV_RATIO * sv[0]:
+        return (f"near-singular homography over its inliers (sigma_min / sigma_max = {sv[2] / sv[0]:.2g} "
+                f"< {_MIN_SV_RATIO:g})"), required
+    w = np.concatenate([x0 * S0[0, 0] + S0[:2, 2], np.ones((len(x0), 1))], 1) @ Hin[2]  # (H x)_3, normalised
+    if not ((w > 0).all() or (w < 0).all()):
+        return "the horizon of H (the line it maps to infinity) crosses the inliers", required
+    if not allow_reflection and np.linalg.det(Hin) * w[0] <= 0:  # sign of det J = det H / w^3
+        return ("H reverses orientation (a mirror image); pass allow_reflection=True if the images may "
+                "be mirrored"), required
+    return "", required
+
+
 
 
 def _local_optimisation(prob: _Problem, Hn: np.ndarray, cost: float, steps: int) -> Tuple[np.ndarray, float]:

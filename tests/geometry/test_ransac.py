@@ -161,10 +161,13 @@ def test_too_few_or_infeasible_is_a_defined_failure():
     z = np.repeat(p0[:1, None], 2, 1).repeat(4, 0)
     Hest, info = estimate_homography(None, None, z, z, seed=0)
     assert Hest is None and not info["success"]
-    # exactly 4 points or 3 points + 1 line: exact recovery
+    # exactly 4 points or 3 points + 1 line: any 4 correspondences fit some H exactly, so by default
+    # nothing verifies it (a failure); min_inliers=4 accepts the exact solution
     q0, q1, m0, m1, _, _ = make_matches(rng, H, 4, 1, outlier_ratio=0.0, noise=0.0, slide=0.0)
     for args in ((q0, q1), (q0[:3], q1[:3], m0, m1)):
         Hest, info = estimate_homography(*args, seed=0)
+        assert Hest is None and not info["success"] and "too few inliers (4 < 8)" in info["reason"]
+        Hest, info = estimate_homography(*args, seed=0, min_inliers=4)
         assert info["success"] and corner_error(Hest, H, SIZE) < 1e-6
 
 
