@@ -14,8 +14,9 @@ lines, points only, lines only):
   image-0 line mapped by H), solved by ``scipy.optimize.least_squares`` with a finite-difference
   Jacobian (independent of :mod:`lightgluestick.geometry.ransac`). It is what the data allow, the bound
   a robust estimator can at best reach;
-* ``estimate_homography``;
-* ``cv2.findHomography(..., cv2.USAC_MAGSAC)`` called directly on the points (the time reference).
+* ``estimate_homography`` (``solver="hybrid"``, the default), and on points also ``solver="opencv"``;
+* ``cv2.findHomography(..., cv2.USAC_MAGSAC)`` called directly on the points, with the iteration
+  budget and confidence of ``estimate_homography`` (10 000, 0.9999; the time reference).
 
 Prints a markdown table: median / 90th-percentile wall time, median and max corner error
 (reference_facts §3.1) over the successful calls, failures (H None; every method here *should*
@@ -176,7 +177,8 @@ def main(argv=None) -> int:
 
     def cv2_direct(pr, i, kind):
         p0, p1 = inputs(pr, kind)[0][:2]
-        return cv2.findHomography(p0, p1, cv2.USAC_MAGSAC, thr)[0]
+        # the iteration budget and confidence of estimate_homography's defaults (like for like)
+        return cv2.findHomography(p0, p1, cv2.USAC_MAGSAC, thr, maxIters=10000, confidence=0.9999)[0]
 
     def oracle(pr, i, kind):
         return least_squares_oracle(pr[0], *inputs(pr, kind)[1])
@@ -187,8 +189,9 @@ def main(argv=None) -> int:
                              ("lines only", args.lines >= 4)) if ok]
     for kind in kinds:
         methods.append(("oracle: least squares on the true inliers", kind, oracle))
-        methods.append(("ours", kind, ours()))
+        methods.append(("ours (hybrid)", kind, ours()))
         if kind == "points only":
+            methods.append(('ours, solver="opencv"', kind, ours(solver="opencv")))
             methods.append(("cv2.findHomography USAC_MAGSAC", kind, cv2_direct))
 
     warm = make_problem(np.random.default_rng(12345), args.points, args.lines, args.outliers, args.noise,

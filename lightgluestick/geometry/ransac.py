@@ -80,8 +80,14 @@ from .homography import (
     solve_minimal_batched,
 )
 
-__all__ = ["estimate_homography", "SOLVERS"]
+__all__ = ["estimate_homography", "SOLVERS", "ESTIMATORS"]
 
+#: values of ``estimate_homography(solver=...)``. "hybrid" (the default) is this module's estimator;
+#: "opencv" (points only) is cv2.findHomography with USAC_MAGSAC: on bench ransac as accurate on points
+#: and ~3x faster through estimate_homography. The default stays "hybrid" so that points, lines and
+#: both are estimated by one method with one residual and inlier rule, independent of the OpenCV build;
+#: the time saved is ~1 % of a matcher forward pass (see estimate_homography).
+ESTIMATORS: Tuple[str, ...] = ("hybrid", "opencv")
 
 #: minimal solvers as (number of points, number of lines)
 SOLVERS: Tuple[Tuple[int, int], ...] = ((4, 0), (3, 1), (1, 3), (0, 4))
@@ -480,6 +486,7 @@ def estimate_homography(
     refine_scale: float = 1.5,
     min_inliers: Optional[int] = None,
     allow_reflection: bool = False,
+    solver: str = "hybrid",
 ) -> Tuple[Optional[Union[np.ndarray, torch.Tensor]], Dict]:
     """Robust homography from point and/or line-segment matches (hybrid LO-MSAC, see the module doc).
 
@@ -500,11 +507,12 @@ def estimate_homography(
        dense data or large thresholds;
     3. the inliers are not a degenerate configuration (all on one line, rank-deficient system);
     4. *the search was long enough for that support*, checked only when it stopped at ``max_iters``
-       (``info["converged"]`` False): the hypotheses drawn contained an all-inlier sample of the
-       returned inliers with probability ``>= 0.01`` (``1 - prod_s (1 - P_s)^{n_s}``, ``P_s`` as in the
-       stopping rule). Otherwise the model is a lucky find of the local optimisation, e.g. 9 of 100 true
-       inliers and 2 outliers among 2000 matches (a 170 px corner error); with 10 000 hypotheses this
-       asks for an inlier ratio of about 3 % among points;
+       (``info["converged"]`` False) or its convergence is unknown (``solver="opencv"``): the
+       hypotheses drawn contained an all-inlier sample of the returned inliers with probability
+       ``>= 0.01`` (``1 - prod_s (1 - P_s)^{n_s}``, ``P_s`` as in the stopping rule). Otherwise the
+       model is a lucky find of the local optimisation, e.g. 9 of 100 true inliers and 2 outliers among
+       2000 matches (a 170 px corner error); with 10 000 hypotheses this asks for an inlier ratio of
+       about 3 % among points;
     5. *H is well-conditioned over its inliers*: ``sigma_min / sigma_max >= 1e-3`` in coordinates
        Hartley-normalised on the inliers of each image; the horizon of H (the line it sends to
        infinity) does not cross the inliers (``(H x)_3`` has one sign over all inlier points and
@@ -514,6 +522,24 @@ def estimate_homography(
     A failure after ``max_iters`` gives a reason starting with ``"max iterations (...) reached without a
     model reaching the confidence ..."``; a model found before the confidence bound was reached but that
     passes 2-5 is a success with ``converged`` False (it is supported; a better one may exist).
+
+    **solver.** ``"hybrid"`` (default): this module's estimator, any mix of points and lines.
+    ``"opencv"``: ``cv2.findHomography`` with USAC_MAGSAC (points only; asking for it with lines is a
+    ValueError), then the same inlier definition, success rule and result layout (``iterations`` 0 and
+    ``converged`` None: OpenCV reports neither; ``refine``, ``lo_iters``, ``solvers``, ``batch_size``,
+    ``preemptive``, ``refine_scale`` do not apply; ``seed`` must be an int or None (OpenCV's generator
+    state, None = 0); USAC rejects orientation-reversing samples, so it never finds a mirrored H,
+    whatever ``allow_reflection`` says). Measured by ``bench ransac`` (2000 points,
+    50 % outliers, 1 px noise, 25 problems, 2 threads of a shared 2-core CPU): on points, opencv is about
+    3x faster through this function (11 vs 32 ms; the bare cv2 call 2 ms) and as accurate (median
+    per-problem corner error 1.01x vs 1.06x the least-squares fit on the true inliers; 1.017x vs 1.021x
+    over 60 problems), and at 95 % outliers it found the model in 2 of 8 scenes where ``"hybrid"``
+    found none (all other cases: failures, never a wrong success). **The default stays "hybrid"**:
+    one estimator, residual and inlier rule for points, lines and both, so that the evaluation's
+    points / lines / points + lines columns differ by the matches only; results that depend on this
+    code alone, not on the OpenCV build; and the ~20 ms saved are about 1 % of a matcher forward pass
+    (1.9 s at 2048 keypoints on the same machine, docs/results.md). Use ``"opencv"`` for points-only
+    calls where that time matters.
 
     Args:
         points0, points1: ``[N, 2]`` matched points (x, y) pixels in image 0 / image 1, or ``None``.
@@ -548,6 +574,7 @@ def estimate_homography(
         min_inliers: the floor of rule 2 (default 8; at least 4). 4 accepts an exactly determined H
             (4 correspondences, nothing to verify it with).
         allow_reflection: accept orientation-reversing H (mirrored images); rule 5.
+        solver: ``"hybrid"`` or ``"opencv"`` (see above).
 
     Returns:
         ``(H, info)``. ``H`` ``[3, 3]`` maps image 0 to image 1, ``H[2, 2] = 1`` (numpy float64; a tensor
@@ -558,10 +585,11 @@ def estimate_homography(
         ``iterations`` (hypotheses drawn), ``converged`` (the confidence bound was met before
         ``max_iters``), ``score`` (MSAC cost ``sum min(r^2, tau^2)`` in pixels^2, lower is better;
         ``inf`` on failure), ``solver_counts`` (hypotheses per minimal solver), ``lo_runs``, ``refined``
-        (the refinement was kept), ``degenerate_samples``.
+        (the refinement was kept), ``degenerate_samples``, ``solver``.
 
     Raises:
-        ValueError / TypeError: bad shapes, mismatched lengths, NaN/inf, bad parameters.
+        ValueError / TypeError: bad shapes, mismatched lengths, NaN/inf, bad parameters, ``solver`` not
+        one of the two, ``solver="opencv"`` with lines.
     """
     like = next((x for x in (points0, lines0, points1, lines1) if isinstance(x, torch.Tensor)), None)
     p0, p1, l0, l1 = _validate_pairs(points0, points1, lines0, lines1)
@@ -581,6 +609,8 @@ def estimate_homography(
                          f"got {min_inliers!r}")
     if not isinstance(allow_reflection, (bool, np.bool_)):
         raise TypeError(f"allow_reflection must be a bool, got {type(allow_reflection).__name__}")
+    if not isinstance(solver, str) or solver not in ESTIMATORS:
+        raise ValueError(f"solver must be one of {ESTIMATORS}, got {solver!r}")
     if solvers is None:
         enabled = np.ones(len(SOLVERS), bool)
     else:
@@ -616,25 +646,46 @@ def estimate_homography(
         "lo_runs": 0,
         "refined": False,
         "degenerate_samples": 0,
+        "solver": solver,
     }
-    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
-    if N + M < 4:
-        info["reason"] = f"fewer than 4 correspondences ({N} points + {M} lines)"
-        return _to_output(None, info, like)
-    prob = _Problem(p0, p1, l0, l1, float(threshold))
-    Hn = _hybrid_search(prob, rng, info, enabled, tol_px, max_iters=max_iters, min_iters=min_iters,
-                        confidence=confidence, batch_size=batch_size, lo_iters=lo_iters,
-                        preemptive=preemptive, refine=refine, refine_scale=float(refine_scale))
-    if Hn is None:
-        return _to_output(None, info, like)
-    n_per_solver = np.array([info["solver_counts"][n] for n in SOLVER_NAMES])
+    if solver == "opencv":
+        if M:
+            raise ValueError(f"solver='opencv' takes points only, got {M} line matches; lines need "
+                             f"solver='hybrid'")
+        if seed is not None and not isinstance(seed, (int, np.integer)):
+            raise TypeError(f"solver='opencv' needs an int seed (OpenCV's generator state) or None, got "
+                            f"{type(seed).__name__}")
+        info["converged"] = None
+        if N < 4:
+            info["reason"] = f"fewer than 4 point matches ({N})"
+            return _to_output(None, info, like)
+        prob = _Problem(p0, p1, l0, l1, float(threshold))
+        Hn = _opencv_magsac(p0, p1, prob, float(threshold), int(max_iters), float(confidence),
+                            0 if seed is None else int(seed))
+        if Hn is None:
+            info["reason"] = "OpenCV USAC_MAGSAC found no homography"
+            return _to_output(None, info, like)
+        # OpenCV reports neither its count nor whether it converged: bound the tests by the most it may draw
+        n_per_solver = np.array([int(max_iters), 0, 0, 0])
+    else:
+        rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+        if N + M < 4:
+            info["reason"] = f"fewer than 4 correspondences ({N} points + {M} lines)"
+            return _to_output(None, info, like)
+        prob = _Problem(p0, p1, l0, l1, float(threshold))
+        Hn = _hybrid_search(prob, rng, info, enabled, tol_px, max_iters=max_iters, min_iters=min_iters,
+                            confidence=confidence, batch_size=batch_size, lo_iters=lo_iters,
+                            preemptive=preemptive, refine=refine, refine_scale=float(refine_scale))
+        if Hn is None:
+            return _to_output(None, info, like)
+        n_per_solver = np.array([info["solver_counts"][n] for n in SOLVER_NAMES])
 
     inl_p, inl_l = prob.inliers(Hn)
     inl_l = inl_l & prob.line_ok
     reason, required = _verify(prob, Hn, inl_p, inl_l, n_per_solver, int(min_inliers), tol_px,
-                               bool(allow_reflection), searched_out=not info["converged"])
+                               bool(allow_reflection), searched_out=info["converged"] is not True)
     info["required_inliers"] = required
-    if reason and not info["converged"]:
+    if reason and info["converged"] is not True:
         reason = (f"max iterations ({max_iters}) reached without a model reaching the confidence "
                   f"{confidence}: {reason}")
     if reason:
@@ -827,6 +878,8 @@ def _required_extra(lam: float, n_hyp: int, kmax: int) -> int:
     """Smallest ``k`` with ``n_hyp * P(Poisson(lam) >= k) <= _CHANCE_ALPHA`` (``kmax + 1`` if none)."""
     if lam <= 0:
         return 0
+    # beyond lam + 10 sqrt(lam) + 60 the Poisson tail is < 1e-20: no need to evaluate further
+    kmax = min(kmax, int(math.ceil(lam + 10.0 * math.sqrt(lam) + 60.0)))
     k = np.arange(1, kmax + 2)
     tail = gammainc(k, lam)  # P(X >= k) = regularised lower incomplete gamma P(k, lam)
     ok = np.flatnonzero(max(n_hyp, 1) * tail <= _CHANCE_ALPHA)
@@ -855,7 +908,7 @@ def _verify(prob: _Problem, Hn: np.ndarray, inl_p: np.ndarray, inl_l: np.ndarray
             min_inliers: int, tol_px: float, allow_reflection: bool, searched_out: bool) -> Tuple[str, int]:
     """Rules 2-5 of :func:`estimate_homography`'s success rule. Returns ``(reason, required)``,
     ``reason == ""`` when ``Hn`` (normalised coordinates) passes. ``searched_out``: the search stopped at
-    ``max_iters``, which enables rule 4."""
+    ``max_iters`` (or its convergence is unknown), which enables rule 4."""
     n = int(inl_p.sum()) + int(inl_l.sum())
     n_hyp = int(np.sum(n_per_solver))
     tau_px = math.sqrt(prob.thr2) / prob.s1
@@ -895,6 +948,33 @@ def _verify(prob: _Problem, Hn: np.ndarray, inl_p: np.ndarray, inl_l: np.ndarray
     return "", required
 
 
+def _opencv_magsac(p0: np.ndarray, p1: np.ndarray, prob: _Problem, threshold: float, max_iters: int,
+                   confidence: float, seed: int) -> Optional[np.ndarray]:
+    """``cv2.findHomography`` with the USAC_MAGSAC preset (OpenCV's ``setParameters``: uniform sampling,
+    MAGSAC++ score, sigma-consensus LO with 75-point samples and 15 iterations), through ``UsacParams``
+    so that ``seed`` sets the generator state. Returns ``Hn`` in ``prob``'s normalised coordinates."""
+    import cv2
+
+    params = cv2.UsacParams()
+    params.threshold = float(threshold)
+    params.confidence = float(confidence)
+    params.maxIterations = int(max_iters)
+    params.sampler = cv2.SAMPLING_UNIFORM
+    params.score = cv2.SCORE_METHOD_MAGSAC
+    params.loMethod = cv2.LOCAL_OPTIM_SIGMA
+    params.loSampleSize = 75
+    params.loIterations = 15
+    params.isParallel = False
+    params.randomGeneratorState = int(seed) % (2 ** 31)
+    try:
+        H, _ = cv2.findHomography(np.ascontiguousarray(p0), np.ascontiguousarray(p1), params)
+    except cv2.error:
+        return None
+    if H is None or H.shape != (3, 3) or not np.isfinite(H).all():
+        return None
+    Hn = prob.T1 @ H @ np.linalg.inv(prob.T0)
+    Hn = Hn / np.linalg.norm(Hn)
+    return None if homography_is_degenerate(Hn) else Hn
 
 
 def _local_optimisation(prob: _Problem, Hn: np.ndarray, cost: float, steps: int) -> Tuple[np.ndarray, float]:

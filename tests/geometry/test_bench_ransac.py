@@ -16,11 +16,12 @@ def test_bench_ransac_prints_a_table(capsys):
     out = capsys.readouterr().out
     rows = [l for l in out.splitlines() if l.startswith("| ") and "method" not in l]
     cells = [[c.strip() for c in r.strip("|").split("|")] for r in rows]
-    # per input: the oracle first, then ours; on points also the direct cv2 call
+    # per input: the oracle first, then ours; on points also solver="opencv" and the direct cv2 call
     assert [(c[0].split(":")[0], c[1]) for c in cells] == [
-        ("oracle", "points + lines"), ("ours", "points + lines"),
-        ("oracle", "points only"), ("ours", "points only"), ("cv2.findHomography USAC_MAGSAC", "points only"),
-        ("oracle", "lines only"), ("ours", "lines only")]
+        ("oracle", "points + lines"), ("ours (hybrid)", "points + lines"),
+        ("oracle", "points only"), ("ours (hybrid)", "points only"), ('ours, solver="opencv"', "points only"),
+        ("cv2.findHomography USAC_MAGSAC", "points only"),
+        ("oracle", "lines only"), ("ours (hybrid)", "lines only")]
     for c in cells:
         # method, input, median ms, p90 ms, median/max corner error, fails, 2 error ratios, time ratio
         assert len(c) == 10
@@ -29,7 +30,7 @@ def test_bench_ransac_prints_a_table(capsys):
             assert c[2] == c[3] == c[9] == "–" and c[7] == c[8] == "1.00"
         else:
             assert re.fullmatch(r"[0-9.]+x", c[9]) and 0.3 < float(c[7]) < 3.0 and 0.3 < float(c[8]) < 3.0
-    assert cells[4][9] == "1.0x"  # the time reference
+    assert cells[5][9] == "1.0x"  # the time reference
 
 
 def test_problem_generator_is_seeded_and_keeps_its_draws():

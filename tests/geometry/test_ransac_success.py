@@ -1,6 +1,6 @@
 """What ``info["success"]`` means: the success rule of :func:`estimate_homography` (inlier floor, chance
-support, search length, conditioning, horizon, orientation) and its ``reason`` strings. Synthetic cases
-with known H and fixed seeds."""
+support, search length, conditioning, horizon, orientation), its ``reason`` strings, and the
+``solver="opencv"`` path that shares it. Synthetic cases with known H and fixed seeds."""
 
 from __future__ import annotations
 
@@ -9,6 +9,8 @@ import re
 
 import numpy as np
 import pytest
+import torch
+
 from lightgluestick.geometry import corner_error, estimate_homography
 from lightgluestick.geometry.ransac import _Problem, _found_confidence, _verify
 
@@ -28,16 +30,18 @@ def _assert_failure(H, info):
     assert info["score"] == math.inf
 
 
+@pytest.mark.parametrize("solver", ["hybrid", "opencv"])
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_pure_noise_is_a_failure(seed):
+def test_pure_noise_is_a_failure(seed, solver):
     """200 random pairs: the best model fits its minimal sample and about one more by chance."""
     p0, p1 = _noise_pairs(seed)
-    H, info = estimate_homography(p0, p1, seed=seed)
+    H, info = estimate_homography(p0, p1, seed=seed, solver=solver)
     _assert_failure(H, info)
     m = re.search(r"too few inliers \((\d+) < (\d+)\)", info["reason"])
     assert m and int(m.group(1)) < 8 <= int(m.group(2)) == info["required_inliers"], info["reason"]
-    assert info["converged"] is False and info["iterations"] == 10000
-    assert info["reason"].startswith("max iterations (10000) reached without a model reaching the confidence")
+    if solver == "hybrid":
+        assert info["converged"] is False and info["iterations"] == 10000
+        assert info["reason"].startswith("max iterations (10000) reached without a model reaching the confidence")
 
 
 def test_pure_noise_lines_and_mixed_fail():
@@ -48,16 +52,18 @@ def test_pure_noise_lines_and_mixed_fail():
         _assert_failure(*estimate_homography(*args, seed=0, max_iters=3000))
 
 
+@pytest.mark.parametrize("solver", ["hybrid", "opencv"])
 @pytest.mark.parametrize("seed", [0, 1, 4, 7])
-def test_95_percent_outliers_found_or_reported(seed):
+def test_95_percent_outliers_found_or_reported(seed, solver):
     """100 true inliers among 2000 (an all-inlier sample has probability 6e-6): either the model is
     right or it is a failure with a reason, never a wrong H as success. Scene 1 with seed 0 used to
-    return 11 inliers (9 true + 2 outliers) with a 174 px corner error as success."""
+    return 11 inliers (9 true + 2 outliers) with a 174 px corner error as success; scenes 4 and 7 are
+    found by OpenCV."""
     rng = np.random.default_rng(seed)
     Hgt = random_homography(rng)
     p0, p1, _, _, pin, _ = make_matches(rng, Hgt, 2000, 0, outlier_ratio=0.95, noise=0.5)
     for s in {0, seed}:
-        H, info = estimate_homography(p0, p1, seed=s)
+        H, info = estimate_homography(p0, p1, seed=s, solver=solver)
         if info["success"]:
             assert corner_error(H, Hgt, SIZE) < 1.0
             assert (info["point_inliers"] & pin).sum() >= 90 and (info["point_inliers"] & ~pin).sum() <= 5
@@ -134,6 +140,20 @@ def test_reflection_is_refused_unless_allowed():
         assert info["success"] and corner_error(H, Hgt, SIZE) < 0.5
 
 
+def test_opencv_cannot_find_a_mirror_and_says_so():
+    """USAC's sample check rejects orientation-reversing samples: on a mirrored scene cv2 returns a
+    model of 5 chance inliers (corner error ~350 px); through estimate_homography that is a failure."""
+    import cv2
+
+    Hgt, p0, p1, _, _ = _mirror_scene()
+    Hcv, mask = cv2.findHomography(p0, p1, cv2.USAC_MAGSAC, 2.0)
+    assert Hcv is None or corner_error(Hcv, Hgt, SIZE) > 50  # what the wrapper protects from
+    for allow in (False, True):
+        H, info = estimate_homography(p0, p1, seed=0, solver="opencv", allow_reflection=allow)
+        _assert_failure(H, info)
+        assert "too few inliers" in info["reason"]
+
+
 def test_horizon_through_the_inliers_is_refused():
     """Exact matches of an H whose horizon (w = 0) is the vertical line x = 320 of image 0: the points
     right of it are mapped 'through infinity'. No pair of cameras sees a plane like that."""
@@ -182,10 +202,43 @@ def test_min_inliers_floor():
     assert "too few inliers (10 < 12)" in info["reason"] and info["required_inliers"] == 12
 
 
-def test_rule_parameters_are_validated():
+def test_opencv_solver_result_layout_and_determinism():
+    rng = np.random.default_rng(2024)
+    Hgt = random_homography(rng)
+    p0, p1, _, _, pin, _ = make_matches(rng, Hgt, 300, 0, outlier_ratio=0.5, noise=0.5)
+    copies = (p0.copy(), p1.copy())
+    H, info = estimate_homography(p0, p1, seed=3, solver="opencv")
+    assert info["success"] and info["reason"] == "" and info["solver"] == "opencv"
+    assert info["converged"] is None and info["iterations"] == 0 and info["lo_runs"] == 0
+    assert H.shape == (3, 3) and H[2, 2] == pytest.approx(1.0) and corner_error(H, Hgt, SIZE) < 0.5
+    m = info["point_inliers"]
+    assert m.dtype == bool and m.shape == (300,) and info["num_point_inliers"] == int(m.sum())
+    assert (m & pin).sum() >= 0.95 * pin.sum() and (m & ~pin).sum() <= 3
+    assert info["line_inliers"].shape == (0,) and math.isfinite(info["score"])
+    H2, info2 = estimate_homography(p0, p1, seed=3, solver="opencv")
+    np.testing.assert_array_equal(H, H2)
+    np.testing.assert_array_equal(m, info2["point_inliers"])
+    for a, c in zip((p0, p1), copies):
+        np.testing.assert_array_equal(a, c)
+    # torch in, torch out
+    Ht, infot = estimate_homography(torch.from_numpy(p0).float(), torch.from_numpy(p1).float(), seed=3,
+                                    solver="opencv")
+    assert isinstance(Ht, torch.Tensor) and Ht.dtype == torch.float32 and infot["point_inliers"].dtype == torch.bool
+    # fewer than 4 points: a defined failure
+    H, info = estimate_homography(p0[:3], p1[:3], solver="opencv")
+    _assert_failure(H, info)
+
+
+def test_solver_and_rule_parameters_are_validated():
     rng = np.random.default_rng(0)
     Hgt = random_homography(rng)
     p0, p1, l0, l1, _, _ = make_matches(rng, Hgt, 20, 20)
+    with pytest.raises(ValueError, match="solver='opencv' takes points only"):
+        estimate_homography(p0, p1, l0, l1, solver="opencv")
+    with pytest.raises(ValueError, match="solver must be one of"):
+        estimate_homography(p0, p1, solver="poselib")
+    with pytest.raises(TypeError, match="int seed"):
+        estimate_homography(p0, p1, solver="opencv", seed=np.random.default_rng(0))
     for bad in (3, 2.5, True):
         with pytest.raises(ValueError, match="min_inliers"):
             estimate_homography(p0, p1, min_inliers=bad)
