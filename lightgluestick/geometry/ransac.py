@@ -531,7 +531,7 @@ def estimate_homography(
     state, None = 0); USAC rejects orientation-reversing samples, so it never finds a mirrored H,
     whatever ``allow_reflection`` says). Measured by ``bench ransac`` (2000 points,
     50 % outliers, 1 px noise, 25 problems, 2 threads of a shared 2-core CPU): on points, opencv is about
-    3x faster through this function (11 vs 32 ms; the bare cv2 call 2 ms) and as accurate (median
+    3x faster through this function (8.5 vs 23.9 ms; the bare cv2 call 2.3 ms) and as accurate (median
     per-problem corner error 1.01x vs 1.06x the least-squares fit on the true inliers; 1.017x vs 1.021x
     over 60 problems), and at 95 % outliers it found the model in 2 of 8 scenes where ``"hybrid"``
     found none (all other cases: failures, never a wrong success). **The default stays "hybrid"**:
