@@ -240,7 +240,16 @@ class Pipeline:
     official = property(lambda self: self.frontend.official)
     features_name = property(lambda self: self.frontend.features_name)
     merge_radius = property(lambda self: self.frontend.merge_radius)
-    resize = property(lambda self: self.frontend.resize)
+
+    @property
+    def resize(self) -> Optional[int]:
+        return self.frontend.resize
+
+    @resize.setter
+    def resize(self, value: Optional[int]) -> None:  # validated like the constructor argument
+        import dataclasses
+
+        self.frontend.config = dataclasses.replace(self.frontend.config, resize=value).validate()
     max_lines = property(lambda self: self.frontend.config.max_lines)
     max_keypoints = property(lambda self: self.frontend.config.max_keypoints)
     max_pixels = property(lambda self: self.frontend.config.max_pixels)
