@@ -52,42 +52,55 @@ def _limit(name):
     return parse
 
 
-def _confidence(s):
-    try:
-        v = float(s)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"depth confidence must be a number, got {s!r}") from None
-    if not (v == -1 or 0 < v <= 1):
-        raise argparse.ArgumentTypeError(f"depth confidence must be -1 (off) or in (0, 1], got {v}")
-    return v
+def _confidence_arg(what):
+    def parse(s):
+        try:
+            v = float(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{what} must be a number, got {s!r}") from None
+        if not (v == -1 or 0 < v <= 1):
+            raise argparse.ArgumentTypeError(f"{what} must be -1 (off) or in (0, 1], got {v}")
+        return v
+    return parse
 
 
 def _add_match_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", default=None, help="folder for the PNG plots (default: ./lightgluestick_out)")
+    """Options of ``match`` / ``demo``; defaults are read from :class:`FrontendConfig` (one place)."""
+    from .frontend import FEATURES, FrontendConfig
+
+    d = FrontendConfig()
+    p.add_argument("--out", default=None, help="folder for the PNG plots (None: ./lightgluestick_out)")
     p.add_argument("--json", default=None, metavar="FILE|-", help="write the matches as JSON to FILE, or '-' for stdout")
-    p.add_argument("--features", default="aliked", choices=["aliked", "disk", "superpoint"])
-    p.add_argument("--weights", default=None, help="matcher checkpoint: name or path (default: shipped weights)")
+    p.add_argument("--features", default=d.features, choices=list(FEATURES), help="point features")
+    p.add_argument("--weights", default=None, help="matcher checkpoint: name or path (None: the shipped default)")
     p.add_argument("--superpoint-weights", default=None, help="SuperPoint weights path (features=superpoint only)")
-    p.add_argument("--lines", default="opencv", choices=["opencv", "pytlsd"], help="line detector")
-    p.add_argument("--max-keypoints", type=_limit("--max-keypoints"), default=2048,
+    p.add_argument("--lines", default=d.lines, choices=["opencv", "pytlsd"], help="line detector")
+    p.add_argument("--max-keypoints", type=_limit("--max-keypoints"), default=d.max_keypoints,
                    help="keypoints per image: -1 no limit, 0 none (junctions only)")
-    p.add_argument("--max-lines", type=_limit("--max-lines"), default=250,
+    p.add_argument("--max-lines", type=_limit("--max-lines"), default=d.max_lines,
                    help="segments per image: -1 no limit, 0 none (points only)")
-    p.add_argument("--depth-confidence", type=_confidence, default=-1.0, help="early exit: -1 off, e.g. 0.95")
-    p.add_argument("--resize", type=_positive_int("--resize"), default=None,
-                   help="downscale so that the longer side is at most N px (0: full size)")
-    p.add_argument("--device", default=None, help="cpu, cuda, cuda:1, ... (default: cuda if available)")
+    p.add_argument("--depth-confidence", type=_confidence_arg("--depth-confidence"), default=None,
+                   help="early exit: -1 off, e.g. 0.95 (None: the checkpoint's stored value)")
+    p.add_argument("--width-confidence", type=_confidence_arg("--width-confidence"), default=None,
+                   help="point pruning: -1 off, e.g. 0.99 (None: the checkpoint's stored value)")
+    p.add_argument("--resize", type=_positive_int("--resize"), default=d.resize,
+                   help="downscale so that the longer side is at most N px (0 or None: full size)")
+    p.add_argument("--device", default=d.device, help="cpu, cuda, cuda:1, ... (None: cuda if available)")
     p.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
     parser = _Parser(prog=PROG, description="Joint point and line-segment matching (LightGlueStick).")
+    parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
     sub = parser.add_subparsers(dest="command", parser_class=_Parser)
-    m = sub.add_parser("match", help="match two images, write plots and JSON")
+    fmt = argparse.ArgumentDefaultsHelpFormatter
+    m = sub.add_parser("match", help="match two images, write plots and JSON", formatter_class=fmt)
     m.add_argument("image0")
     m.add_argument("image1")
     _add_match_options(m)
-    d = sub.add_parser("demo", help="match the shipped example pair and write the plots")
+    d = sub.add_parser("demo", help="match the shipped example pair and write the plots", formatter_class=fmt)
     _add_match_options(d)
     e = sub.add_parser("eval", help="evaluations: 'eval homography ...', 'eval pose ...'", add_help=False)
     e.add_argument("rest", nargs=argparse.REMAINDER)
@@ -180,7 +193,8 @@ def _run_match(args, image0, image1) -> int:
             raise UsageError(f"--lines pytlsd: {exc}") from None
     pipe = Pipeline(features=args.features, weights=args.weights, lines=args.lines,
                     max_keypoints=args.max_keypoints, max_lines=args.max_lines,
-                    depth_confidence=args.depth_confidence, resize=args.resize or None,
+                    depth_confidence=args.depth_confidence, width_confidence=args.width_confidence,
+                    resize=args.resize or None,
                     device=args.device, superpoint_weights=args.superpoint_weights)
     result = pipe.match(str(image0), str(image1))
     log = sys.stderr if args.json == "-" else sys.stdout

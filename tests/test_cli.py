@@ -81,3 +81,18 @@ def test_licences_command(capsys):
 def test_module_entry_point():
     r = subprocess.run([sys.executable, "-m", "lightgluestick", "match"], capture_output=True, text=True)
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "Traceback" not in r.stderr
+
+
+def test_version_and_help_show_the_config_defaults(capsys):
+    from lightgluestick import __version__
+    from lightgluestick.frontend import FrontendConfig
+
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0 and __version__ in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        main(["match", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    d = FrontendConfig()
+    assert f"(default: {d.max_keypoints})" in text and f"(default: {d.max_lines})" in text
+    assert f"(default: {d.features})" in text and "-1 no limit, 0 none" in text
