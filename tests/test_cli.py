@@ -48,7 +48,7 @@ def test_bad_images_exit_2_one_line(tmp_path, good, kind, capsys):
     (["match", "a.png", "b.png", "--max-keypoints", "-3"], "--max-keypoints"),
     (["match", "a.png", "b.png", "--max-lines", "many"], "--max-lines"),
     (["match", "a.png", "b.png", "--features", "sift"], "invalid choice"),
-    (["match", "a.png", "b.png", "--depth-confidence", "2"], "depth confidence"),
+    (["match", "a.png", "b.png", "--depth-confidence", "2"], "--depth-confidence"),
     (["frobnicate"], "invalid choice"),
     (["eval"], "eval needs a task"),
     (["train", "nonsense"], "train needs a step"),
