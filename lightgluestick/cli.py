@@ -14,8 +14,7 @@ from pathlib import Path
 from typing import List, Optional
 
 PROG = "lightgluestick"
-ASSETS = Path(__file__).resolve().parent / "assets"
-DEMO_PAIR = (ASSETS / "DSC_0410.JPG", ASSETS / "DSC_0411.JPG")
+from .paths import ASSETS, DEMO_PAIR  # noqa: E402,F401  (DEMO_PAIR: part of the CLI module's API)
 
 
 class UsageError(Exception):

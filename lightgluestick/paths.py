@@ -15,3 +15,10 @@ def data_root() -> Path:
 def shared_root() -> Path:
     """Root of the shared folder (``$LIGHTGLUESTICK_SHARED``, default ``../shared``)."""
     return Path(os.environ.get("LIGHTGLUESTICK_SHARED", os.path.join("..", "shared")))
+
+
+#: Folder of the files shipped inside the package (the demo pair and its licence).
+ASSETS = Path(__file__).resolve().parent / "assets"
+
+#: The example pair of ``lightgluestick demo`` (Apache-2.0, see ``assets/README.md``).
+DEMO_PAIR = (ASSETS / "DSC_0410.JPG", ASSETS / "DSC_0411.JPG")

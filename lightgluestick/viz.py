@@ -14,7 +14,7 @@ from typing import Optional, Sequence, Union
 import numpy as np
 
 from . import viz2d
-from .viz2d import ArrayLike, _np
+from .viz2d import ArrayLike, as_numpy as _np
 
 DPI = 150
 

@@ -27,7 +27,8 @@ ArrayLike = Union[np.ndarray, torch.Tensor]
 FIGURE_HEIGHT = 4.5
 
 
-def _np(x: ArrayLike) -> np.ndarray:
+def as_numpy(x: ArrayLike) -> np.ndarray:
+    """A numpy view/copy of a tensor (float32 on the CPU) or an array-like."""
     if isinstance(x, torch.Tensor):
         return x.detach().cpu().float().numpy()
     return np.asarray(x)
@@ -35,7 +36,7 @@ def _np(x: ArrayLike) -> np.ndarray:
 
 def to_display(image: ArrayLike) -> np.ndarray:
     """``[H, W]`` or ``[H, W, 3]`` float in [0, 1] from a tensor ``[C, H, W]`` or an array."""
-    a = _np(image)
+    a = as_numpy(image)
     if a.ndim == 3 and a.shape[0] in (1, 3) and a.shape[2] not in (1, 3):
         a = a.transpose(1, 2, 0)
     if a.ndim == 3 and a.shape[2] == 1:
@@ -98,7 +99,7 @@ def plot_keypoints(kpts: Sequence[ArrayLike], colors: Union[str, Sequence] = "li
     if isinstance(colors, str) or (len(kpts) and not isinstance(colors, (list, tuple))):
         colors = [colors] * len(kpts)
     for ax, k, c in zip(axes, kpts, colors):
-        k = _np(k).reshape(-1, 2)
+        k = as_numpy(k).reshape(-1, 2)
         ax.scatter(k[:, 0], k[:, 1], c=c, s=ps, linewidths=0, alpha=a)
 
 
@@ -106,7 +107,7 @@ def score_colors(scores: ArrayLike, cmap: str = "RdYlGn") -> np.ndarray:
     """RGBA ``[K, 4]`` for scores in [0, 1] (red = 0, green = 1)."""
     import matplotlib
 
-    s = np.clip(_np(scores).reshape(-1), 0, 1)
+    s = np.clip(as_numpy(scores).reshape(-1), 0, 1)
     return matplotlib.colormaps[cmap](s)
 
 
@@ -120,7 +121,7 @@ def plot_matches(kpts0: ArrayLike, kpts1: ArrayLike, color=None, scores: Optiona
 
     ax0, ax1 = _axes(axes, fig, 2)
     figure = ax0.figure
-    k0, k1 = _np(kpts0).reshape(-1, 2), _np(kpts1).reshape(-1, 2)
+    k0, k1 = as_numpy(kpts0).reshape(-1, 2), as_numpy(kpts1).reshape(-1, 2)
     if len(k0) != len(k1):
         raise ValueError(f"kpts0 and kpts1 must have the same length, got {len(k0)} and {len(k1)}")
     if color is not None:
@@ -166,7 +167,7 @@ def plot_lines(lines: Sequence[ArrayLike], line_colors: Union[str, Sequence] = "
     """Segments ``[L, 2, 2]`` per image (one array per axis), endpoints marked."""
     axes = _axes(axes, fig, len(lines))
     for k, (ax, ls) in enumerate(zip(axes, lines)):
-        ls = _np(ls).reshape(-1, 2, 2)
+        ls = as_numpy(ls).reshape(-1, 2, 2)
         lc = line_colors if isinstance(line_colors, str) else line_colors[k]
         pc = point_colors if isinstance(point_colors, str) else point_colors[k]
         for seg in ls:
@@ -179,7 +180,7 @@ def plot_line_matches(lines0: ArrayLike, lines1: ArrayLike, color=None, lw: floa
                       axes=None, fig=None) -> None:
     """Matched segments ``lines0[k] <-> lines1[k]`` (both ``[M, 2, 2]``), one distinct colour per match."""
     ax0, ax1 = _axes(axes, fig, 2)
-    l0, l1 = _np(lines0).reshape(-1, 2, 2), _np(lines1).reshape(-1, 2, 2)
+    l0, l1 = as_numpy(lines0).reshape(-1, 2, 2), as_numpy(lines1).reshape(-1, 2, 2)
     if len(l0) != len(l1):
         raise ValueError(f"lines0 and lines1 must have the same length, got {len(l0)} and {len(l1)}")
     cols = distinct_colors(len(l0)) if color is None else [color] * len(l0)
@@ -207,4 +208,4 @@ def save_plot(path: Union[str, os.PathLike], fig=None, dpi: Optional[int] = None
 
 
 __all__ = ["plot_images", "plot_keypoints", "plot_matches", "plot_lines", "plot_line_matches", "add_text",
-           "add_score_colorbar", "score_colors", "distinct_colors", "save_plot", "to_display", "FIGURE_HEIGHT"]
+           "add_score_colorbar", "score_colors", "distinct_colors", "save_plot", "to_display", "as_numpy", "FIGURE_HEIGHT"]

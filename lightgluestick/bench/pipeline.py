@@ -18,7 +18,7 @@ import torch
 
 
 def _pair(path0: Optional[str], path1: Optional[str]):
-    from ..cli import DEMO_PAIR
+    from ..paths import DEMO_PAIR
     from ..io import load_image
 
     ims = []

@@ -54,7 +54,7 @@ def _is_torch(x) -> bool:
     return isinstance(x, torch.Tensor)
 
 
-def _as_float64(x, name: str) -> np.ndarray:
+def as_float64(x, name: str) -> np.ndarray:
     """numpy float64 copy-free view of ``x`` (numpy / torch / nested lists)."""
     if _is_torch(x):
         x = x.detach().cpu().numpy()
@@ -151,7 +151,7 @@ def hartley_normalization(points: np.ndarray) -> np.ndarray:
         ``T`` ``[3, 3]`` float64 similarity (``x_n = s (x - c)``) that moves the centroid to the origin and
         makes the mean distance to it ``sqrt(2)``. A set with zero spread (or no points) gets ``s = 1``.
     """
-    pts = _as_float64(points, "points")
+    pts = as_float64(points, "points")
     if pts.ndim != 2 or pts.shape[1] != 2:
         raise ValueError(f"points must have shape [N, 2], got {pts.shape}")
     T = np.eye(3)
@@ -175,7 +175,7 @@ def normalize_points(points: Array) -> Tuple[Array, Array]:
         ``(points_n [N, 2], T [3, 3])`` with ``points_n = T * points`` (same type as ``points``).
     """
     _check_last(points, 2, "points")
-    T = hartley_normalization(_as_float64(points, "points"))
+    T = hartley_normalization(as_float64(points, "points"))
     if _is_torch(points):
         Tt = torch.as_tensor(T, dtype=points.dtype if points.dtype.is_floating_point else None,
                              device=points.device)
@@ -194,7 +194,7 @@ def line_through_segments(segments: np.ndarray) -> np.ndarray:
         ``[..., 3]`` float64 ``(a, b, c)`` with ``a x + b y + c = 0``; rows of zero-length segments are
         ``nan`` (the line is undefined).
     """
-    seg = _as_float64(segments, "segments")
+    seg = as_float64(segments, "segments")
     p = seg[..., 0, :]
     q = seg[..., 1, :]
     a = p[..., 1] - q[..., 1]
@@ -221,8 +221,8 @@ def incidence_rows(points0: Optional[np.ndarray], points1: Optional[np.ndarray],
     """
     blocks = []
     if points0 is not None and len(points0):
-        p0 = _as_float64(points0, "points0")
-        p1 = _as_float64(points1, "points1")
+        p0 = as_float64(points0, "points0")
+        p1 = as_float64(points1, "points1")
         n = p0.shape[0]
         x0 = np.concatenate([p0, np.ones((n, 1))], 1)  # [N, 3]
         l = np.zeros((n, 2, 3))
@@ -232,7 +232,7 @@ def incidence_rows(points0: Optional[np.ndarray], points1: Optional[np.ndarray],
         l[:, 1, 2] = -p1[:, 1]
         blocks.append((l[:, :, :, None] * x0[:, None, None, :]).reshape(n, 2, 9))
     if lines0 is not None and len(lines0):
-        s0 = _as_float64(lines0, "lines0")
+        s0 = as_float64(lines0, "lines0")
         m = s0.shape[0]
         e0 = np.concatenate([s0, np.ones((m, 2, 1))], 2)  # [M, 2, 3]
         l1 = line_through_segments(lines1)  # [M, 3]
@@ -243,7 +243,7 @@ def incidence_rows(points0: Optional[np.ndarray], points1: Optional[np.ndarray],
 
 
 # ------------------------------------------------------------------------------------------ solvers
-def _denormalize(Hn: np.ndarray, T0: np.ndarray, T1: np.ndarray) -> np.ndarray:
+def denormalize(Hn: np.ndarray, T0: np.ndarray, T1: np.ndarray) -> np.ndarray:
     """``H = T1^-1 Hn T0`` for a batch ``[..., 3, 3]``; T1 is a similarity so its inverse is closed-form."""
     s = T1[0, 0]
     T1inv = np.array([[1.0 / s, 0.0, -T1[0, 2] / s], [0.0, 1.0 / s, -T1[1, 2] / s], [0.0, 0.0, 1.0]])
@@ -336,15 +336,15 @@ def solve_homography_dlt(points0: Optional[Array] = None, points1: Optional[Arra
         tensors), or ``None`` when the configuration is degenerate (rank-deficient system, singular H).
     """
     is_t = any(_is_torch(x) for x in (points0, points1, lines0, lines1))
-    p0, p1, l0, l1 = _validate_pairs(points0, points1, lines0, lines1)
+    p0, p1, l0, l1 = validate_pairs(points0, points1, lines0, lines1)
     n, m = len(p0), len(l0)
     if n + m < 4:
         raise ValueError(f"a homography needs >= 4 correspondences, got {n} points + {m} lines")
-    T0, T1 = _pair_normalizations(p0, p1, l0, l1) if normalize else (np.eye(3), np.eye(3))
+    T0, T1 = pair_normalizations(p0, p1, l0, l1) if normalize else (np.eye(3), np.eye(3))
     rows = incidence_rows(p0 * T0[0, 0] + T0[:2, 2], p1 * T1[0, 0] + T1[:2, 2],
                           l0 * T0[0, 0] + T0[:2, 2], l1 * T1[0, 0] + T1[:2, 2])
     if weights is not None:
-        w = _as_float64(weights, "weights").reshape(-1)
+        w = as_float64(weights, "weights").reshape(-1)
         if w.shape[0] != n + m or not np.isfinite(w).all() or (w < 0).any():
             raise ValueError(f"weights must be {n + m} finite non-negative values")
         rows = rows * w[:, None, None]
@@ -355,11 +355,11 @@ def solve_homography_dlt(points0: Optional[Array] = None, points1: Optional[Arra
     Hn, ok = solve_minimal_batched(A[None])
     if not ok[0] or homography_is_degenerate(Hn[0]):
         return None
-    H = normalize_h(_denormalize(Hn[0], T0, T1))
+    H = normalize_h(denormalize(Hn[0], T0, T1))
     return torch.from_numpy(H) if is_t else H
 
 
-def _validate_pairs(points0, points1, lines0, lines1):
+def validate_pairs(points0, points1, lines0, lines1):
     """Validate and convert to numpy float64: ``p [N, 2]``, ``l [M, 2, 2]`` (empty when None)."""
     if (points0 is None) != (points1 is None):
         raise ValueError("points0 and points1 must be given together")
@@ -368,8 +368,8 @@ def _validate_pairs(points0, points1, lines0, lines1):
     if points0 is None:
         p0 = p1 = np.zeros((0, 2))
     else:
-        p0 = _as_float64(points0, "points0")
-        p1 = _as_float64(points1, "points1")
+        p0 = as_float64(points0, "points0")
+        p1 = as_float64(points1, "points1")
         for name, p in (("points0", p0), ("points1", p1)):
             if p.ndim != 2 or p.shape[1] != 2:
                 raise ValueError(f"{name} must have shape [N, 2], got {p.shape}")
@@ -380,8 +380,8 @@ def _validate_pairs(points0, points1, lines0, lines1):
     if lines0 is None:
         l0 = l1 = np.zeros((0, 2, 2))
     else:
-        l0 = _as_float64(lines0, "lines0")
-        l1 = _as_float64(lines1, "lines1")
+        l0 = as_float64(lines0, "lines0")
+        l1 = as_float64(lines1, "lines1")
         for name, l in (("lines0", l0), ("lines1", l1)):
             if l.ndim != 3 or l.shape[1:] != (2, 2):
                 raise ValueError(f"{name} must have shape [M, 2, 2], got {l.shape}")
@@ -392,7 +392,7 @@ def _validate_pairs(points0, points1, lines0, lines1):
     return p0, p1, l0, l1
 
 
-def _pair_normalizations(p0, p1, l0, l1) -> Tuple[np.ndarray, np.ndarray]:
+def pair_normalizations(p0, p1, l0, l1) -> Tuple[np.ndarray, np.ndarray]:
     """Hartley transforms of image 0 and image 1 computed on points and segment endpoints together."""
     T0 = hartley_normalization(np.concatenate([p0, l0.reshape(-1, 2)], 0))
     T1 = hartley_normalization(np.concatenate([p1, l1.reshape(-1, 2)], 0))
@@ -410,9 +410,9 @@ def point_transfer_error(H: np.ndarray, points0: np.ndarray, points1: np.ndarray
     Returns:
         ``[N]`` (or ``[B, N]``) float64; points mapped to infinity give ``inf``.
     """
-    H = _as_float64(H, "H")
-    p0 = _as_float64(points0, "points0")
-    p1 = _as_float64(points1, "points1")
+    H = as_float64(H, "H")
+    p0 = as_float64(points0, "points0")
+    p1 = as_float64(points1, "points1")
     d = warp_points(H, p0) - p1
     e = np.sqrt((d * d).sum(-1))
     return np.where(np.isfinite(e), e, np.inf)
@@ -432,8 +432,8 @@ def line_transfer_error(H: np.ndarray, lines0: np.ndarray, lines1: np.ndarray) -
     Returns:
         ``[M]`` (or ``[B, M]``) float64; undefined lines (zero-length segment in image 1) give ``inf``.
     """
-    H = _as_float64(H, "H")
-    l0 = _as_float64(lines0, "lines0")
+    H = as_float64(H, "H")
+    l0 = as_float64(lines0, "lines0")
     l1 = line_through_segments(lines1)  # [M, 3]
     e = warp_lines(H, l0) if H.ndim == 2 else warp_lines(H, np.broadcast_to(l0, H.shape[:-2] + l0.shape))
     d = np.abs((e * l1[..., None, :2]).sum(-1) + l1[..., None, 2])  # [..., M, 2]
@@ -468,10 +468,10 @@ def line_endpoint_error(H: np.ndarray, lines0: np.ndarray, lines1: np.ndarray) -
         ``[M, 2]`` (or ``[B, M, 2]``) float64 signed distances; ``nan`` where the image-0 segment has
         zero length or its line is mapped to the line at infinity.
     """
-    H = _as_float64(H, "H")
+    H = as_float64(H, "H")
     _check_h(H)
-    l0 = _as_float64(lines0, "lines0")
-    l1 = _as_float64(lines1, "lines1")
+    l0 = as_float64(lines0, "lines0")
+    l1 = as_float64(lines1, "lines1")
     if l0.ndim != 3 or l0.shape[1:] != (2, 2) or l0.shape != l1.shape:
         raise ValueError(f"lines0/lines1 must both be [M, 2, 2], got {l0.shape} and {l1.shape}")
     L0 = line_through_segments(l0)  # [M, 3]
@@ -496,9 +496,9 @@ def sym_transfer_error(H: Array, points0: Array, points1: Array) -> Array:
     """
     _check_h(H)
     is_t = _is_torch(points0)
-    Hn = _as_float64(H, "H")
-    p0 = _as_float64(points0, "points0")
-    p1 = _as_float64(points1, "points1")
+    Hn = as_float64(H, "H")
+    p0 = as_float64(points0, "points0")
+    p1 = as_float64(points1, "points1")
     if p0.shape != p1.shape or p0.ndim != 2 or p0.shape[1] != 2:
         raise ValueError(f"points0/points1 must both be [N, 2], got {p0.shape} and {p1.shape}")
     fwd = point_transfer_error(Hn, p0, p1)
@@ -529,7 +529,7 @@ def corner_error(H_est: Optional[Array], H_gt: Array, image_size: Sequence[float
     _check_h(H_est, "H_est")
     W, Hh = (float(v) for v in image_size)
     corners = np.array([[0.0, 0.0], [W, 0.0], [W, Hh], [0.0, Hh]])
-    a = warp_points(_as_float64(H_est, "H_est"), corners)
-    b = warp_points(_as_float64(H_gt, "H_gt"), corners)
+    a = warp_points(as_float64(H_est, "H_est"), corners)
+    b = warp_points(as_float64(H_gt, "H_gt"), corners)
     err = float(np.sqrt(((a - b) ** 2).sum(-1)).mean())
     return err if np.isfinite(err) else float("inf")

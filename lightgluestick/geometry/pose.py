@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 import torch
 
-from .homography import _as_float64
+from .homography import as_float64
 
 __all__ = ["pose_from_homography", "relative_pose_error", "rotation_error", "translation_angle_error"]
 
@@ -22,7 +22,7 @@ Array = Union[np.ndarray, torch.Tensor]
 
 
 def _mat3(x, name: str) -> np.ndarray:
-    a = _as_float64(x, name)
+    a = as_float64(x, name)
     if a.shape != (3, 3):
         raise ValueError(f"{name} must have shape [3, 3], got {a.shape}")
     if not np.isfinite(a).all():
@@ -73,7 +73,7 @@ def pose_from_homography(H: Array, K0: Array, K1: Array, points0: Array, points1
         ValueError: bad shapes, non-finite or singular inputs.
     """
     Hm, K0m, K1m = _mat3(H, "H"), _mat3(K0, "K0"), _mat3(K1, "K1")
-    p0, p1 = _as_float64(points0, "points0"), _as_float64(points1, "points1")
+    p0, p1 = as_float64(points0, "points0"), as_float64(points1, "points1")
     if p0.ndim != 2 or p0.shape[1] != 2 or p0.shape != p1.shape or len(p0) == 0:
         raise ValueError(f"points0/points1 must both be [N >= 1, 2], got {p0.shape} and {p1.shape}")
     if not (np.isfinite(p0).all() and np.isfinite(p1).all()):
@@ -115,7 +115,7 @@ def pose_from_homography(H: Array, K0: Array, K1: Array, points0: Array, points1
 def translation_angle_error(t: Array, t_gt: Array) -> Union[float, np.ndarray]:
     """Angle between translation directions in degrees, folded to ``min(e, 180 - e)`` (sign-free, as in
     reference_facts §3.3). ``[..., 3]`` inputs; zero-length vectors give ``inf``."""
-    a, b = _as_float64(t, "t"), _as_float64(t_gt, "t_gt")
+    a, b = as_float64(t, "t"), as_float64(t_gt, "t_gt")
     if a.shape[-1:] != (3,) or b.shape[-1:] != (3,):
         raise ValueError(f"t and t_gt must be [..., 3], got {a.shape} and {b.shape}")
     na, nb = np.linalg.norm(a, axis=-1), np.linalg.norm(b, axis=-1)
@@ -129,7 +129,7 @@ def translation_angle_error(t: Array, t_gt: Array) -> Union[float, np.ndarray]:
 
 def rotation_error(R: Array, R_gt: Array) -> Union[float, np.ndarray]:
     """Rotation angle of ``R^T R_gt`` in degrees: ``arccos(clip((tr - 1) / 2, -1, 1))`` (§3.3)."""
-    a, b = _as_float64(R, "R"), _as_float64(R_gt, "R_gt")
+    a, b = as_float64(R, "R"), as_float64(R_gt, "R_gt")
     if a.shape[-2:] != (3, 3) or b.shape[-2:] != (3, 3):
         raise ValueError(f"R and R_gt must be [..., 3, 3], got {a.shape} and {b.shape}")
     tr = np.einsum("...ji,...ji->...", a, b)  # trace(R^T R_gt)

@@ -68,9 +68,9 @@ from scipy.optimize import least_squares
 from scipy.special import gammainc
 
 from .homography import (
-    _denormalize,
-    _pair_normalizations,
-    _validate_pairs,
+    denormalize,
+    pair_normalizations,
+    validate_pairs,
     hartley_normalization,
     homography_is_degenerate,
     incidence_rows,
@@ -126,7 +126,7 @@ class _Problem:
     def __init__(self, p0, p1, l0, l1, threshold):
         self.N, self.M = len(p0), len(l0)
         self.p0, self.p1, self.l0, self.l1 = p0, p1, l0, l1
-        self.T0, self.T1 = _pair_normalizations(p0, p1, l0, l1)
+        self.T0, self.T1 = pair_normalizations(p0, p1, l0, l1)
         s0, c0 = self.T0[0, 0], self.T0[:2, 2]
         s1, c1 = self.T1[0, 0], self.T1[:2, 2]
         self.s1 = s1
@@ -592,7 +592,7 @@ def estimate_homography(
         one of the two, ``solver="opencv"`` with lines.
     """
     like = next((x for x in (points0, lines0, points1, lines1) if isinstance(x, torch.Tensor)), None)
-    p0, p1, l0, l1 = _validate_pairs(points0, points1, lines0, lines1)
+    p0, p1, l0, l1 = validate_pairs(points0, points1, lines0, lines1)
     if not (isinstance(threshold, (int, float, np.floating)) and not isinstance(threshold, bool)
             and math.isfinite(threshold) and threshold > 0):
         raise ValueError(f"threshold must be a positive finite number of pixels, got {threshold!r}")
@@ -691,7 +691,7 @@ def estimate_homography(
     if reason:
         info["reason"] = reason
         return _to_output(None, info, like)
-    H = normalize_h(_denormalize(Hn, prob.T0, prob.T1))
+    H = normalize_h(denormalize(Hn, prob.T0, prob.T1))
     if not np.isfinite(H).all():
         info["reason"] = "non-finite homography"
         return _to_output(None, info, like)
@@ -930,11 +930,11 @@ def _verify(prob: _Problem, Hn: np.ndarray, inl_p: np.ndarray, inl_l: np.ndarray
                     f"{n_hyp} hypotheses drawn to have sampled it (probability {conf:.2g} < "
                     f"{_MIN_FOUND_CONFIDENCE:g}); raise max_iters"), required
     # conditioning, horizon and orientation over the inliers (pixel H, inlier-normalised coordinates)
-    H = _denormalize(Hn, prob.T0, prob.T1)
+    H = denormalize(Hn, prob.T0, prob.T1)
     x0 = np.concatenate([prob.p0[inl_p], prob.l0[inl_l].reshape(-1, 2)], 0)
     x1 = np.concatenate([prob.p1[inl_p], prob.l1[inl_l].reshape(-1, 2)], 0)
     S0, S1 = hartley_normalization(x0), hartley_normalization(x1)
-    Hin = _denormalize(H, np.linalg.inv(S0), np.linalg.inv(S1))  # S1 H S0^-1
+    Hin = denormalize(H, np.linalg.inv(S0), np.linalg.inv(S1))  # S1 H S0^-1
     sv = np.linalg.svd(Hin, compute_uv=False)
     if not sv[2] >= _MIN_SV_RATIO * sv[0]:
         return (f"near-singular homography over its inliers (sigma_min / sigma_max = {sv[2] / sv[0]:.2g} "

@@ -46,7 +46,7 @@ from ._common import (
     sample_lines,
     sq_dist,
 )
-from .homography import _check_line_params, _check_lines, _work_dtype
+from .homography import check_line_params, check_lines, work_dtype
 
 __all__ = [
     "UNMATCHED",
@@ -132,7 +132,7 @@ def _setup(name0, x0, name1, x1, depth0, depth1, K0, K1, T_0to1, image_size0, im
     K0 = check_matrix_batch(K0, "K0", 3, B).to(dev)
     K1 = check_matrix_batch(K1, "K1", 3, B).to(dev)
     T = check_matrix_batch(T_0to1, "T_0to1", 4, B).to(dev)
-    dtype = _work_dtype(x0, x1, depth0, depth1, K0, K1, T)
+    dtype = work_dtype(x0, x1, depth0, depth1, K0, K1, T)
     K0, K1, T = K0.to(dtype), K1.to(dtype), T.to(dtype)
     invert(K0, "K0")
     invert(K1, "K1")
@@ -274,9 +274,9 @@ def gt_line_matches_depth(
         ``line_matches0`` ``[B, L0]``, ``line_matches1`` ``[B, L1]`` (int64),
         ``line_assignment`` ``[B, L0, L1]`` bool.
     """
-    _check_lines(lines0, "lines0")
-    _check_lines(lines1, "lines1")
-    _check_line_params(n_samples, perp_th, overlap_th, min_visibility)
+    check_lines(lines0, "lines0")
+    check_lines(lines1, "lines1")
+    check_line_params(n_samples, perp_th, overlap_th, min_visibility)
     B, dtype, depth0, depth1, K0, K1, T, T_inv, size0, size1 = _setup(
         "lines0", lines0, "lines1", lines1, depth0, depth1, K0, K1, T_0to1, image_size0, image_size1
     )

@@ -44,7 +44,7 @@ from ._common import (
 __all__ = ["UNMATCHED", "IGNORE", "gt_point_matches_homography", "gt_line_matches_homography"]
 
 
-def _work_dtype(*tensors: torch.Tensor) -> torch.dtype:
+def work_dtype(*tensors: torch.Tensor) -> torch.dtype:
     """The promoted dtype of the inputs, at least float32 (squared pixel distances overflow
     float16 / bfloat16 is too coarse), so AMP-cast inputs still get exact labels."""
     dtype = torch.float32
@@ -92,7 +92,7 @@ def gt_point_matches_homography(
     if pos_th > neg_th:
         raise ValueError(f"pos_th ({pos_th}) must not exceed neg_th ({neg_th})")
     H = check_matrix_batch(H_0to1, "H_0to1", 3, B).to(kp0.device)
-    dtype = _work_dtype(kp0, kp1, H)
+    dtype = work_dtype(kp0, kp1, H)
     N, M = kp0.shape[1], kp1.shape[1]
     mask0 = check_mask(mask0, "mask0", (B, N), kp0.device)
     mask1 = check_mask(mask1, "mask1", (B, M), kp0.device)
@@ -118,7 +118,7 @@ def gt_point_matches_homography(
     }
 
 
-def _check_lines(lines, name: str) -> torch.Tensor:
+def check_lines(lines, name: str) -> torch.Tensor:
     if not isinstance(lines, torch.Tensor):
         raise TypeError(f"{name} must be a torch.Tensor, got {type(lines).__name__}")
     if lines.dim() != 4 or tuple(lines.shape[2:]) != (2, 2):
@@ -128,7 +128,7 @@ def _check_lines(lines, name: str) -> torch.Tensor:
     return lines
 
 
-def _check_line_params(n_samples: int, perp_th: float, overlap_th: float, min_visibility: float) -> None:
+def check_line_params(n_samples: int, perp_th: float, overlap_th: float, min_visibility: float) -> None:
     if not isinstance(n_samples, int) or isinstance(n_samples, bool) or n_samples < 2:
         raise ValueError(f"n_samples must be an int >= 2, got {n_samples!r}")
     check_thresholds(perp_th=perp_th)
@@ -180,12 +180,12 @@ def gt_line_matches_homography(
         ``line_matches0`` ``[B, L0]`` int64, ``line_matches1`` ``[B, L1]`` int64,
         ``line_assignment`` ``[B, L0, L1]`` bool.
     """
-    _check_lines(lines0, "lines0")
-    _check_lines(lines1, "lines1")
+    check_lines(lines0, "lines0")
+    check_lines(lines1, "lines1")
     B = check_batch([("lines0", lines0), ("lines1", lines1)])
-    _check_line_params(n_samples, perp_th, overlap_th, min_visibility)
+    check_line_params(n_samples, perp_th, overlap_th, min_visibility)
     H = check_matrix_batch(H_0to1, "H_0to1", 3, B).to(lines0.device)
-    dtype = _work_dtype(lines0, lines1, H)
+    dtype = work_dtype(lines0, lines1, H)
     L0, L1 = lines0.shape[1], lines1.shape[1]
     valid0 = check_mask(valid0, "valid0", (B, L0), lines0.device)
     valid1 = check_mask(valid1, "valid1", (B, L1), lines0.device)

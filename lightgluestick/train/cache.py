@@ -67,7 +67,8 @@ from torch.utils.data import Dataset
 
 from ..types import Wireframe
 
-__all__ = ["pad_wireframe", "make_example", "add_ground_truth", "collate", "export_cache", "CachedPairs",
+
+__all__ = ["make_pipeline", "pad_wireframe", "make_example", "add_ground_truth", "collate", "export_cache", "CachedPairs",
            "default_n_nodes", "OnlineExamples", "invalid_rows", "rows_dir", "CacheWarning"]
 
 VIEW_KEYS = ("keypoints", "keypoint_scores", "descriptors", "keypoint_mask", "lines", "lines_junc_idx",
@@ -908,7 +909,6 @@ def export_split(cfg, split: str, images: Optional[str] = None, out: Optional[st
     rounding in the front-end).
     """
     from .data import HomographyPairs
-    from .loop import make_pipeline
 
     if split not in ("train", "val"):
         raise ValueError(f"split must be 'train' or 'val', got {split!r}")
@@ -941,7 +941,6 @@ def _export_worker(cfg_dict: Dict[str, Any], split: str, images: str, out: str, 
 
     from .config import TrainConfig
     from .data import HomographyPairs
-    from .loop import make_pipeline
 
     torch.set_num_threads(threads)
     cfg = TrainConfig(**cfg_dict)
@@ -1045,8 +1044,7 @@ def main_export(argv: Optional[Sequence[str]] = None) -> int:
                 continue
             t0 = time.perf_counter()
             if pipeline is None and args.workers == 1:
-                from .loop import make_pipeline
-
+            
                 pipeline = make_pipeline(cfg, None if cfg.device == "auto" else cfg.device)
             path = export_split(cfg, split, args.images, args.out, args.n_pairs, args.seed, pipeline,
                                 progress=not args.no_progress, overwrite=args.overwrite,
@@ -1062,3 +1060,13 @@ def main_export(argv: Optional[Sequence[str]] = None) -> int:
     finally:
         warnings.showwarning = shown
     return 0
+
+
+# ------------------------------------------------------------------------------------------ front-end
+def make_pipeline(cfg: Any, device: Optional[str] = None):
+    """The frozen front-end (a :class:`~lightgluestick.frontend.Frontend`: no matcher is built) with
+    the config's feature / line settings."""
+    from ..frontend import Frontend
+
+    return Frontend(features=cfg.features, lines=cfg.lines, max_keypoints=cfg.max_keypoints,
+                    max_lines=cfg.max_lines, merge_radius=cfg.merge_radius, device=device)

@@ -198,7 +198,7 @@ def recipe_path(recipe: Union[str, os.PathLike]) -> Path:
     return q
 
 
-def _parse_overrides(overrides: Sequence[str]) -> Dict[str, Any]:
+def parse_overrides(overrides: Sequence[str]) -> Dict[str, Any]:
     out = {}
     for item in overrides:
         if "=" not in item:
@@ -226,7 +226,7 @@ def load_config(recipe: Union[str, os.PathLike, None] = None,
             raise ValueError(f"recipe '{path}' must be a mapping of config keys")
         values.update(loaded)
     if overrides:
-        values.update(overrides if isinstance(overrides, dict) else _parse_overrides(overrides))
+        values.update(overrides if isinstance(overrides, dict) else parse_overrides(overrides))
     known = {f.name for f in fields(TrainConfig)}
     unknown = sorted(set(values) - known)
     if unknown:

@@ -105,11 +105,11 @@ def test_two_points_two_lines_is_not_minimal():
     system has a 2-D null space for consistent data, the solver reports it, and every member of the
     null space fits the data exactly. One more correspondence of either type fixes H."""
     rng = np.random.default_rng(7)
-    from lightgluestick.geometry.homography import _pair_normalizations
+    from lightgluestick.geometry.homography import pair_normalizations
     for _ in range(5):
         H = random_homography(rng)
         p0, p1, l0, l1 = _exact_pairs(rng, H, 2, 2)
-        T0, T1 = _pair_normalizations(p0, p1, l0, l1)
+        T0, T1 = pair_normalizations(p0, p1, l0, l1)
         rows = incidence_rows(apply(T0, p0), apply(T1, p1), apply(T0, l0), apply(T1, l1)).reshape(1, 8, 9)
         sv = np.linalg.svd(rows[0], compute_uv=False)
         assert sv[7] < 1e-12 * sv[0] and sv[6] > 1e-4 * sv[0]
@@ -124,8 +124,8 @@ def test_batched_minimal_solver_all_mixes_at_once():
     rng = np.random.default_rng(3)
     H = random_homography(rng)
     p0, p1, l0, l1 = _exact_pairs(rng, H, 40, 40)
-    from lightgluestick.geometry.homography import _denormalize, _pair_normalizations
-    T0, T1 = _pair_normalizations(p0, p1, l0, l1)
+    from lightgluestick.geometry.homography import denormalize, pair_normalizations
+    T0, T1 = pair_normalizations(p0, p1, l0, l1)
     rows = incidence_rows(apply(T0, p0), apply(T1, p1), apply(T0, l0), apply(T1, l1))  # [80, 2, 9]
     samples = []
     for p, l in MIXES:
@@ -134,7 +134,7 @@ def test_batched_minimal_solver_all_mixes_at_once():
     A = rows[np.array(samples)].reshape(-1, 8, 9)
     Hn, ok = solve_minimal_batched(A)
     assert ok.all()
-    Hs = _denormalize(Hn, T0, T1)
+    Hs = denormalize(Hn, T0, T1)
     assert max(_rel(h, H) for h in Hs) < 1e-8
 
 

@@ -1,0 +1,124 @@
+"""The package's layering (docs/architecture.md), read from the source with ``ast``: no import goes up a
+layer, none takes a private name from another module, and no two modules import each other.
+
+Every import counts, also the lazy ones inside functions."""
+
+from __future__ import annotations
+
+import ast
+from collections import defaultdict
+from pathlib import Path
+
+import pytest
+
+PKG = Path(__file__).resolve().parents[1] / "lightgluestick"
+
+#: top-level module or sub-package -> layer (a module may import its own layer and the ones below)
+LAYERS = {
+    "types": 1, "geometry": 1, "weights": 1, "paths": 1, "licences": 1,
+    "features": 2, "matching": 2, "gt": 2, "io": 2, "viz2d": 2, "viz": 2,
+    "lines": 3, "frontend": 3,
+    "pipeline": 4,
+    "eval": 5,
+    "train": 6, "bench": 6,  # bench measures training too
+    "cli": 7, "__main__": 8,
+}
+
+#: the two modules that still import each other lazily (the model loads weights, the loaders build the model)
+KNOWN_CYCLES = {frozenset({"lightgluestick.matching.lightgluestick", "lightgluestick.matching.checkpoints"})}
+
+
+def _modules():
+    for f in sorted(PKG.rglob("*.py")):
+        rel = f.relative_to(PKG.parent).with_suffix("")
+        parts = rel.parts
+        is_pkg = parts[-1] == "__init__"
+        name = ".".join(parts[:-1] if is_pkg else parts)
+        yield name, f, is_pkg
+
+
+MODULES = {name: (f, is_pkg) for name, f, is_pkg in _modules()}
+
+
+def _imports(name: str):
+    """``(target module, imported names, line)`` of every lightgluestick import in module ``name``."""
+    f, is_pkg = MODULES[name]
+    package = name if is_pkg else name.rsplit(".", 1)[0]
+    for node in ast.walk(ast.parse(f.read_text())):
+        if isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")
+                base = base[: len(base) - (node.level - 1)]
+                target = ".".join(base + ([node.module] if node.module else []))
+            else:
+                target = node.module or ""
+            if not target.startswith("lightgluestick"):
+                continue
+            for alias in node.names:  # `from . import viz` imports the module lightgluestick.viz
+                sub = f"{target}.{alias.name}"
+                if sub in MODULES:
+                    yield sub, [], node.lineno
+                else:
+                    yield target, [alias.name], node.lineno
+        elif isinstance(node, ast.Import):
+            for alias in node.names:
+                if alias.name.startswith("lightgluestick"):
+                    yield alias.name, [], node.lineno
+
+
+def _stage(module: str) -> str:
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 else ""
+
+
+def test_every_stage_has_a_layer():
+    stages = {_stage(m) for m in MODULES} - {""}
+    assert stages <= set(LAYERS), sorted(stages - set(LAYERS))
+
+
+@pytest.mark.parametrize("name", sorted(m for m in MODULES if _stage(m)))
+def test_imports_go_down_and_take_no_private_names(name):
+    src = _stage(name)
+    problems = []
+    for target, names, line in _imports(name):
+        dst = _stage(target)
+        if dst == "" and names == ["__version__"]:  # the version lives in the package root
+            continue
+        if dst == "":
+            problems.append(f"line {line}: imports the package root ({names})")
+        elif dst != src and LAYERS[dst] > LAYERS[src]:
+            problems.append(f"line {line}: {target} is layer {LAYERS[dst]}, above {src} (layer {LAYERS[src]})")
+        for n in names:
+            if n.startswith("_") and not n.startswith("__") and target != name:
+                problems.append(f"line {line}: private name {n} from {target}")
+    assert not problems, "\n".join(problems)
+
+
+def test_no_import_circles():
+    graph = defaultdict(set)
+    for name, (_, is_pkg) in MODULES.items():
+        if is_pkg:  # package __init__ files only re-export their submodules
+            continue
+        for target, _, _ in _imports(name):
+            if target in MODULES and not MODULES[target][1] and target != name:
+                graph[name].add(target)
+    cycles = {frozenset({a, b}) for a in graph for b in graph[a] if a in graph.get(b, ())}
+    assert cycles <= KNOWN_CYCLES, sorted(map(sorted, cycles - KNOWN_CYCLES))
+    # longer circles: a depth-first search for a back edge outside the known pair
+    known = {tuple(sorted(c)) for c in KNOWN_CYCLES}
+    state = {}
+
+    def visit(n, stack):
+        state[n] = 1
+        for m in graph.get(n, ()):
+            if tuple(sorted((n, m))) in known:
+                continue
+            if state.get(m) == 1:
+                raise AssertionError("import circle: " + " -> ".join(stack[stack.index(m):] + [m]))
+            if m not in state:
+                visit(m, stack + [m])
+        state[n] = 2
+
+    for n in list(graph):
+        if n not in state:
+            visit(n, [n])
