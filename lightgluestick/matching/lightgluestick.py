@@ -234,11 +234,14 @@ class LightGlueStick(nn.Module):
 
         do_early_stop = conf.depth_confidence > 0 and not self.training and not return_all_layers
         do_point_pruning = conf.width_confidence > 0 and not self.training and not return_all_layers
-        if do_point_pruning and (B != 1 or kmask0 is not None or kmask1 is not None):
-            raise ValueError(
-                "point pruning (width_confidence > 0) supports a single unpadded pair only (B == 1); "
-                "set width_confidence=-1 for batched inputs"
-            )
+        # B == 1 unpadded: the official path (pruned nodes removed; log_assignment over the kept nodes).
+        # Batches / padding: each pair prunes its own nodes; kept nodes are packed to the front of their
+        # row (stable, so junction rows stay first), the batch shrinks to the largest count, and the
+        # outputs come back in the original node indices (log_assignment -inf at pruned entries).
+        batched_pruning = do_point_pruning and (B != 1 or kmask0 is not None or kmask1 is not None)
+        if batched_pruning:
+            kmask0 = kmask0 if kmask0 is not None else torch.ones((B, m), dtype=torch.bool, device=device)
+            kmask1 = kmask1 if kmask1 is not None else torch.ones((B, n), dtype=torch.bool, device=device)
 
         # positional encoding from normalised node positions (LGS #L608-613, #L647-649)
         size0 = _image_size(data, 0)
@@ -274,11 +277,16 @@ class LightGlueStick(nn.Module):
         exit_layer = torch.full((B,), conf.n_layers, dtype=torch.long, device=device)
         finished: List[tuple] = []  # (pair indices, head outputs)
 
-        if do_point_pruning:
+        if do_point_pruning and not batched_pruning:
             ind0 = torch.arange(0, m, device=device)[None]
             ind1 = torch.arange(0, n, device=device)[None]
             prune0 = torch.ones_like(ind0)
             prune1 = torch.ones_like(ind1)
+        if batched_pruning:
+            st.ind0 = torch.arange(m, device=device)[None].expand(B, m)
+            st.ind1 = torch.arange(n, device=device)[None].expand(B, n)
+            prune0 = torch.ones((B, m), dtype=torch.long, device=device)
+            prune1 = torch.ones((B, n), dtype=torch.long, device=device)
 
         all_la, all_lla, all_c0, all_c1 = [], [], [], []
         use_ckpt = conf.checkpointed and self.training and torch.is_grad_enabled()
@@ -311,13 +319,17 @@ class LightGlueStick(nn.Module):
                     sel = torch.nonzero(stop).squeeze(1)
                     done = st.index(sel)
                     heads_i = self._heads(i, desc0.index_select(0, sel), desc1.index_select(0, sel), done)
+                    if batched_pruning:
+                        heads_i = _unprune_heads(heads_i, done, m, n)
                     finished.append((done.pairs, heads_i))
                     exit_layer[done.pairs] = i + 1
                     keep = torch.nonzero(~stop).squeeze(1)
                     desc0, desc1 = desc0.index_select(0, keep), desc1.index_select(0, keep)
                     token0, token1 = token0.index_select(0, keep), token1.index_select(0, keep)
                     st = st.index(keep)
-            if do_point_pruning:
+            if batched_pruning:
+                desc0, desc1 = self._prune_batched(i, desc0, desc1, token0, token1, st, prune0, prune1)
+            elif do_point_pruning:
                 # LGS #L680-699: junction rows are never pruned; the rotary encoding is pruned too
                 keep0 = self._prune_mask(i, desc0, token0, graph0.num_rows)
                 keep1 = self._prune_mask(i, desc1, token1, graph1.num_rows)
@@ -329,12 +341,17 @@ class LightGlueStick(nn.Module):
         if do_early_stop:
             exit_layer[st.pairs] = i + 1
         heads = last_heads if return_all_layers else self._heads(i, desc0, desc1, st)
+        if batched_pruning:
+            heads = _unprune_heads(heads, st, m, n)
         finished.append((st.pairs, heads))
         la, lla, raw = _assemble(finished, B)
 
-        m0, m1, ms0, ms1 = filter_matches(la, conf.filter_threshold, kmask0 if not do_point_pruning else None,
-                                          kmask1 if not do_point_pruning else None)
-        if do_point_pruning:
+        single_pruning = do_point_pruning and not batched_pruning
+        m0, m1, ms0, ms1 = filter_matches(la, conf.filter_threshold, kmask0 if not single_pruning else None,
+                                          kmask1 if not single_pruning else None)
+        if batched_pruning:
+            prune0, prune1 = prune0 * kmask0, prune1 * kmask1
+        elif do_point_pruning:
             # map back to the original node indices (LGS #L705-714)
             m0_ = torch.full((B, m), -1, device=device, dtype=m0.dtype)
             m1_ = torch.full((B, n), -1, device=device, dtype=m1.dtype)
@@ -395,6 +412,42 @@ class LightGlueStick(nn.Module):
         lla, raw = head.line_assignment(desc0, desc1, st.idx0, st.idx1, st.lmask0, st.lmask1)
         return la, lla, raw
 
+    def _prune_batched(self, i: int, desc0: torch.Tensor, desc1: torch.Tensor, token0: Optional[torch.Tensor],
+                       token1: Optional[torch.Tensor], st: "_State", prune0: torch.Tensor, prune1: torch.Tensor):
+        """Point pruning after layer ``i`` for a padded batch: the same rule as :meth:`_prune_mask`
+        per pair (its own junction rows are never pruned), kept nodes packed to the front; updates
+        ``st`` (encodings, masks, original indices) and the prune counters in place."""
+        out = []
+        for k, desc, token in ((0, desc0, token0), (1, desc1, token1)):
+            kmask, graph, ind = getattr(st, f"kmask{k}"), getattr(st, f"graph{k}"), getattr(st, f"ind{k}")
+            scores = self.log_assignment[i].get_matchability(desc)
+            rows = torch.arange(scores.shape[1], device=scores.device)[None]
+            junction = rows < graph.num_rows
+            if graph.row_mask is not None:
+                rm = graph.row_mask[..., 0]
+                junction = junction & torch.cat([rm, rm.new_zeros((rm.shape[0], scores.shape[1] - rm.shape[1]))], 1)
+            keep = (scores > (1 - self.conf.width_confidence)) | junction
+            if token is not None:  # low-confidence points are never pruned
+                keep = keep | (token <= self.confidence_thresholds[i])
+            keep = keep & kmask
+            count = keep.sum(1)
+            size = int(count.max()) if count.numel() else 0
+            order = torch.argsort((~keep).to(torch.int8), dim=1, stable=True)[:, :size]
+            desc = desc.gather(1, order[..., None].expand(-1, -1, desc.shape[-1]))
+            enc = getattr(st, f"enc{k}")
+            enc = enc.gather(-2, order[None, :, None, :, None].expand(enc.shape[0], -1, enc.shape[2], -1, enc.shape[-1]))
+            ind = ind.gather(1, order)
+            kmask = torch.arange(size, device=desc.device)[None] < count[:, None]
+            counter = prune0 if k == 0 else prune1  # official: +1 for every layer a node survives
+            pairs = st.pairs[:, None].expand_as(ind)
+            counter.index_put_((pairs[kmask], ind[kmask]), torch.ones_like(ind[kmask]), accumulate=True)
+            setattr(st, f"enc{k}", enc)
+            setattr(st, f"ind{k}", ind)
+            setattr(st, f"kmask{k}", kmask)
+            setattr(st, f"amask{k}", _key_mask(kmask))
+            out.append(desc)
+        return out[0], out[1]
+
     def _prune_mask(self, i: int, desc: torch.Tensor, token: Optional[torch.Tensor], num_junctions: int) -> torch.Tensor:
         """Indices of the nodes kept after layer ``i`` (B == 1; LGS #L680-699, #L765-772)."""
         scores = self.log_assignment[i].get_matchability(desc)
@@ -428,6 +481,8 @@ class _State:
     idx1: torch.Tensor
     lmask0: Optional[torch.Tensor]
     lmask1: Optional[torch.Tensor]
+    ind0: Optional[torch.Tensor] = None  # [B, N'] original node index of each slot (batched pruning)
+    ind1: Optional[torch.Tensor] = None
 
     def index(self, sel: torch.Tensor) -> "_State":
         def b(t):
@@ -441,7 +496,23 @@ class _State:
             graph1=self.graph1.index_batch(sel),
             amask0=b(self.amask0), amask1=b(self.amask1), kmask0=b(self.kmask0), kmask1=b(self.kmask1),
             idx0=b(self.idx0), idx1=b(self.idx1), lmask0=b(self.lmask0), lmask1=b(self.lmask1),
+            ind0=b(self.ind0), ind1=b(self.ind1),
         )
+
+
+def _unprune_heads(heads: tuple, st: "_State", m: int, n: int) -> tuple:
+    """Head outputs of packed (pruned) nodes back in the original node indices: the point log
+    assignment ``[b, m + 1, n + 1]`` holds -inf at pruned or padded entries (dustbins last)."""
+    la, lla, raw = heads
+    b, m_, n_ = la.shape[0], la.shape[1] - 1, la.shape[2] - 1
+    rows = torch.where(st.kmask0, st.ind0, m + 1)  # m + 1: a trash row, dropped below
+    cols = torch.where(st.kmask1, st.ind1, n + 1)
+    rows = torch.cat([rows, rows.new_full((b, 1), m)], 1)
+    cols = torch.cat([cols, cols.new_full((b, 1), n)], 1)
+    full = la.new_full((b, m + 2, n + 2), float("-inf"))
+    bi = torch.arange(b, device=la.device)[:, None, None]
+    full[bi, rows[:, :, None], cols[:, None, :]] = la
+    return full[:, : m + 1, : n + 1], lla, raw
 
 
 def _mask(mask: Optional[torch.Tensor]) -> Optional[torch.Tensor]:

@@ -255,13 +255,34 @@ def test_batch_with_an_empty_image(model64, parity_dir):
     assert (cut[1]["line_matches1"] == -1).all() and cut[1]["matches0"].shape == (1, 0)
 
 
-def test_pruning_needs_batch_size_one(model64, parity_dir):
+@pytest.mark.parametrize("depth", [-1.0, 0.03])
+def test_batched_pruning_equals_single_runs(model64, parity_dir, depth):
+    """#12 item 2: pruning in a padded batch; a pruned node leaves its own pair only. Matches, scores,
+    prune counters and line outputs equal the B = 1 runs; the log assignment equals theirs on the nodes
+    each pair kept (-inf at its pruned entries), with and without per-pair early exit."""
+    items = _batch_items(parity_dir)
     m = copy.copy(model64)
     m.conf = copy.copy(model64.conf)
     m.conf.width_confidence = 0.65
-    batch = pad_batch(_batch_items(parity_dir)[:2])
-    with pytest.raises(ValueError, match="pruning"):
-        m(batch)
+    m.conf.depth_confidence = depth
+    with torch.no_grad():
+        singles = [m(it) for it in items]
+        batch = pad_batch(items)
+        out = m(batch)
+    pruned = sum(int((s["prune0"] < m.conf.n_layers).sum()) for s in singles)
+    assert pruned > 10  # the setting really prunes
+    for single, cut in zip(singles, split_batch(out, batch)):
+        for key in ("matches0", "matches1", "prune0", "prune1", "line_matches0", "line_matches1"):
+            assert torch.equal(cut[key], single[key].to(cut[key].dtype)), key
+        for key in ("matching_scores0", "matching_scores1", "line_matching_scores0", "line_log_assignment"):
+            assert (cut[key] - single[key]).abs().max().item() < 1e-5, key
+        la, ref = cut["log_assignment"][0], single["log_assignment"][0]
+        mm, nn_ = la.shape[0] - 1, la.shape[1] - 1
+        rows = torch.cat([torch.isfinite(la[:mm, nn_]), torch.tensor([True])])
+        cols = torch.cat([torch.isfinite(la[mm, :nn_]), torch.tensor([True])])
+        kept = la[rows][:, cols]
+        assert kept.shape == ref.shape
+        assert (kept - ref).abs().max().item() < 1e-5
 
 
 # ---------------------------------------------------------------------------------------------
