@@ -85,6 +85,8 @@ def _add_match_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--resize", type=_positive_int("--resize"), default=d.resize,
                    help="downscale so that the longer side is at most N px (0 or None: full size)")
     p.add_argument("--device", default=d.device, help="cpu, cuda, cuda:1, ... (None: cuda if available)")
+    p.add_argument("--precision", default="fp32", choices=["fp32", "fp16", "bf16", "auto"],
+                   help="matcher precision; auto: fp16 on CUDA, bf16 on a CPU only where it is faster, else fp32")
     p.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
 
 
@@ -193,7 +195,7 @@ def _run_match(args, image0, image1) -> int:
     pipe = Pipeline(features=args.features, weights=args.weights, lines=args.lines,
                     max_keypoints=args.max_keypoints, max_lines=args.max_lines,
                     depth_confidence=args.depth_confidence, width_confidence=args.width_confidence,
-                    resize=args.resize or None,
+                    resize=args.resize or None, precision=args.precision,
                     device=args.device, superpoint_weights=args.superpoint_weights)
     result = pipe.match(str(image0), str(image1))
     log = sys.stderr if args.json == "-" else sys.stdout

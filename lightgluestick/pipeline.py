@@ -186,6 +186,9 @@ class Pipeline:
             for ``features="superpoint"``): SuperPoint's +0.5 keypoints, the raw pytlsd frame, the
             official corner-convention junction descriptors, and no ``image_size`` for the matcher (as
             the official demo). Results are converted back to the package convention.
+        precision: the matcher's compute precision, ``"fp32"`` (default), ``"fp16"``, ``"bf16"`` or
+            ``"auto"`` (fp16 on CUDA, bf16 on a CPU only where it is measured faster, else fp32);
+            see :meth:`LightGlueStick.set_precision`. The extractor runs in fp32.
         **frontend_options: ``lines``, ``max_keypoints``, ``max_lines`` (None = no limit, 0 = none),
             ``merge_radius``, ``resize``, ``max_pixels``, ``max_decode_pixels``, ``exif``, ``device``,
             ``superpoint_weights``: see :class:`FrontendConfig`.
@@ -197,7 +200,7 @@ class Pipeline:
                  *, features: Optional[str] = None, weights: Any = None,
                  depth_confidence: Optional[float] = None, width_confidence: Optional[float] = None,
                  filter_threshold: Optional[float] = None, official_frontend: Optional[bool] = None,
-                 **frontend_options: Any):
+                 precision: str = "fp32", **frontend_options: Any):
         if isinstance(frontend, str):  # Pipeline("aliked", ...): the former first positional argument
             frontend, features = None, frontend
         if frontend is not None and (features is not None or official_frontend is not None or frontend_options):
@@ -228,6 +231,8 @@ class Pipeline:
             from .matching import load_matcher
 
             self.matcher = load_matcher(weights, input_dim=self.frontend.descriptor_dim, **opts).to(self.device).eval()
+        if hasattr(self.matcher, "set_precision"):
+            self.matcher.set_precision(precision)
         dim = getattr(getattr(self.matcher, "conf", None), "input_dim", None)
         if dim is not None and dim != self.frontend.descriptor_dim:
             raise ValueError(f"matcher weights {str(weights)!r} expect {dim}-d descriptors but "

@@ -99,6 +99,44 @@ class LightGlueStickConfig:
         return dataclasses.asdict(self)
 
 
+PRECISIONS = ("fp32", "fp16", "bf16", "auto")
+_BF16_FASTER: Dict[str, bool] = {}  # one micro-benchmark per process and CPU capability
+
+
+def bf16_faster_on_cpu() -> bool:
+    """Whether bf16 matrix products beat fp32 on this CPU (AMX / AVX512-BF16 machines: about 10x;
+    an AVX2-only CPU: far slower). Measured once per process on a 512 x 256 x 768 product, the
+    shape of the attention projections; True only at a clear (1.3x) margin."""
+    import time
+
+    cap = torch.backends.cpu.get_cpu_capability()
+    if cap not in _BF16_FASTER:
+        a, w = torch.randn(512, 256), torch.randn(256, 768)
+        timings = {}
+        for dt in (torch.float32, torch.bfloat16):
+            x, y = a.to(dt), w.to(dt)
+            x @ y  # warm-up
+            t = time.perf_counter()
+            for _ in range(10):
+                x @ y
+            timings[dt] = time.perf_counter() - t
+        _BF16_FASTER[cap] = timings[torch.bfloat16] * 1.3 < timings[torch.float32]
+    return _BF16_FASTER[cap]
+
+
+def resolve_precision(precision: str, device: Union[str, torch.device]) -> torch.dtype:
+    """The dtype of ``precision`` on ``device``: ``"auto"`` is fp16 on CUDA, bf16 on a CPU where
+    :func:`bf16_faster_on_cpu`, fp32 otherwise (never a slower mode)."""
+    if not isinstance(precision, str) or precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+    device = torch.device(device)
+    if precision == "auto":
+        if device.type == "cuda":
+            return torch.float16
+        return torch.bfloat16 if device.type == "cpu" and bf16_faster_on_cpu() else torch.float32
+    return {"fp32": torch.float32, "fp16": torch.float16, "bf16": torch.bfloat16}[precision]
+
+
 class LightGlueStick(nn.Module):
     """LightGlueStick matcher (points + line junctions), official parameter names.
 
@@ -173,6 +211,9 @@ class LightGlueStick(nn.Module):
             "confidence_thresholds",
             torch.tensor([confidence_threshold(i, n_layers) for i in range(n_layers)], dtype=torch.float32),
         )
+        self._compute_dtype: Optional[torch.dtype] = None
+        self._master: Optional[Dict[str, torch.Tensor]] = None
+        self.precision = "fp32"
         if weights is not None:
             from .checkpoints import load_weights_into
 
@@ -181,6 +222,32 @@ class LightGlueStick(nn.Module):
     # -----------------------------------------------------------------------------------------
     # forward
     # -----------------------------------------------------------------------------------------
+
+    def set_precision(self, precision: str = "fp32") -> "LightGlueStick":
+        """Compute precision of the transformer layers: ``"fp32"``, ``"fp16"``, ``"bf16"`` or ``"auto"``
+        (:func:`resolve_precision`: fp16 on CUDA; bf16 on a CPU only where it is measured faster; else
+        fp32). The layer weights are cast once, here; keypoint normalisation, the positional
+        encoding, the confidence heads, the log-softmax assignment and the filtering stay in the
+        model's base dtype (fp32). Returns ``self``."""
+        device = self.posenc.Wr.weight.device
+        dtype = resolve_precision(precision, device)
+        base = self.posenc.Wr.weight.dtype
+        layers = nn.ModuleDict({"input_proj": self.input_proj, "transformers": self.transformers})
+        master = getattr(self, "_master", None)
+        if master is not None:  # switching again: start from the full-precision weights, not a rounded copy
+            with torch.no_grad():
+                for k, v in layers.state_dict(keep_vars=True).items():
+                    v.data = master[k].to(device=v.device)
+        elif dtype != base:  # keep the full-precision layer weights (so the cast can be undone exactly)
+            self._master = {k: v.detach().clone() for k, v in layers.state_dict().items()}
+        layers.to(dtype)
+        self._compute_dtype = None if dtype == base else dtype
+        self.precision = {torch.float32: "fp32", torch.float16: "fp16", torch.bfloat16: "bf16"}.get(dtype, str(dtype))
+        return self
+
+    def _head_in(self, x: torch.Tensor) -> torch.Tensor:
+        """Layer outputs into the heads' dtype (a no-op at full precision)."""
+        return x if self._compute_dtype is None else x.to(self.posenc.Wr.weight.dtype)
 
     #: ``from_pretrained`` short names (LightGlue's ``LightGlue(features=...)`` naming) -> registry names
     PRETRAINED = {"aliked": "lightgluestick-aliked", "disk": "disk-lightglue"}
@@ -248,6 +315,9 @@ class LightGlueStick(nn.Module):
         size1 = _image_size(data, 1)
         enc0 = self.posenc(normalize_keypoints(kpts0, size0, kmask0))
         enc1 = self.posenc(normalize_keypoints(kpts1, size1, kmask1))
+        if self._compute_dtype is not None:  # reduced precision: the layers' dtype from here on
+            enc0, enc1 = enc0.to(self._compute_dtype), enc1.to(self._compute_dtype)
+            desc0, desc1 = desc0.to(self._compute_dtype), desc1.to(self._compute_dtype)
         desc0 = self.input_proj(desc0.contiguous())
         desc1 = self.input_proj(desc1.contiguous())
         if kmask0 is not None:
@@ -302,12 +372,12 @@ class LightGlueStick(nn.Module):
                 last_heads = self._heads(i, desc0, desc1, st)
                 all_la.append(last_heads[0])
                 all_lla.append(last_heads[1])
-                all_c0.append(self.token_confidence[i].logits(desc0))
-                all_c1.append(self.token_confidence[i].logits(desc1))
+                all_c0.append(self.token_confidence[i].logits(self._head_in(desc0)))
+                all_c1.append(self.token_confidence[i].logits(self._head_in(desc1)))
             token0 = token1 = None
             if do_early_stop:
                 # LGS #L674-679, #L774-785: ratio over the original m + n, checked at every layer
-                token0, token1 = self.token_confidence[i](desc0, desc1)
+                token0, token1 = self.token_confidence[i](self._head_in(desc0), self._head_in(desc1))
                 thr = self.confidence_thresholds[i]
                 low = _count_true(token0 < thr, st.kmask0) + _count_true(token1 < thr, st.kmask1)
                 ratio = 1.0 - low.float() / total.index_select(0, st.pairs).float()
@@ -408,6 +478,7 @@ class LightGlueStick(nn.Module):
     def _heads(self, i: int, desc0: torch.Tensor, desc1: torch.Tensor, st: "_State"):
         """Point and line assignment of head ``i``: (log_assignment, line_log_assignment, raw)."""
         head = self.log_assignment[i]
+        desc0, desc1 = self._head_in(desc0), self._head_in(desc1)
         la = head(desc0, desc1, st.kmask0, st.kmask1)
         lla, raw = head.line_assignment(desc0, desc1, st.idx0, st.idx1, st.lmask0, st.lmask1)
         return la, lla, raw
@@ -420,7 +491,7 @@ class LightGlueStick(nn.Module):
         out = []
         for k, desc, token in ((0, desc0, token0), (1, desc1, token1)):
             kmask, graph, ind = getattr(st, f"kmask{k}"), getattr(st, f"graph{k}"), getattr(st, f"ind{k}")
-            scores = self.log_assignment[i].get_matchability(desc)
+            scores = self.log_assignment[i].get_matchability(self._head_in(desc))
             rows = torch.arange(scores.shape[1], device=scores.device)[None]
             junction = rows < graph.num_rows
             if graph.row_mask is not None:
@@ -450,7 +521,7 @@ class LightGlueStick(nn.Module):
 
     def _prune_mask(self, i: int, desc: torch.Tensor, token: Optional[torch.Tensor], num_junctions: int) -> torch.Tensor:
         """Indices of the nodes kept after layer ``i`` (B == 1; LGS #L680-699, #L765-772)."""
-        scores = self.log_assignment[i].get_matchability(desc)
+        scores = self.log_assignment[i].get_matchability(self._head_in(desc))
         rows = torch.arange(scores.shape[1], device=scores.device)[None]
         scores = torch.where(rows < num_junctions, torch.ones_like(scores), scores)
         keep = scores > (1 - self.conf.width_confidence)

@@ -478,3 +478,43 @@ def test_sparse_mode_dispatches_small_graphs_to_the_dense_kernel():
     assert torch.equal(small.dense_mask[:, 0], dense_from_table)
     with pytest.raises(ValueError, match="almp_dense_below"):
         LightGlueStick(almp_dense_below=-1)
+
+
+# ---------------------------------------------------------------------------------------------
+# precision modes (#12 item 3)
+# ---------------------------------------------------------------------------------------------
+
+def test_precision_modes_keep_the_fp32_matches_on_real_pairs(data_dir):
+    """Accuracy guard: on two real pairs, fp16 and bf16 layers return at least 97 % of the fp32 point
+    and line matches unchanged; the heads stay fp32; "auto" never picks a mode this CPU runs slower."""
+    from lightgluestick import Pipeline
+    from lightgluestick.matching.lightgluestick import bf16_faster_on_cpu, resolve_precision
+    from lightgluestick.paths import DEMO_PAIR
+
+    graf = data_dir / "oxford_affine" / "graf"
+    pairs = [tuple(map(str, DEMO_PAIR))]
+    files = sorted(graf.glob("img1.*")) + sorted(graf.glob("img2.*"))
+    if len(files) >= 2:
+        pairs.append((str(files[0]), str(files[1])))
+    pipe = Pipeline(device="cpu", max_keypoints=512, max_lines=120, resize=512)
+    for a, b in pairs:
+        wf0, wf1 = pipe.extract(a), pipe.extract(b)
+        pipe.matcher.set_precision("fp32")
+        ref = pipe.match_wireframes(wf0, wf1)
+        for mode in ("fp16", "bf16"):
+            pipe.matcher.set_precision(mode)
+            assert pipe.matcher.transformers[0].self_attn.Wqkv.weight.dtype == resolve_precision(mode, "cpu")
+            assert pipe.matcher.log_assignment[0].final_proj.weight.dtype == torch.float32
+            out = pipe.match_wireframes(wf0, wf1)
+            assert out["log_assignment"].dtype == torch.float32
+            for key in ("matches0", "line_matches0"):
+                valid = ref[key][0] > -1
+                assert int(valid.sum()) > 20
+                same = (out[key][0][valid] == ref[key][0][valid]).float().mean().item()
+                assert same >= 0.97, (mode, key, same)
+    pipe.matcher.set_precision("fp32")
+    assert torch.equal(pipe.match_wireframes(wf0, wf1)["log_assignment"], ref["log_assignment"])  # fp32 exactly again
+    auto = resolve_precision("auto", "cpu")
+    assert auto == (torch.bfloat16 if bf16_faster_on_cpu() else torch.float32)
+    with pytest.raises(ValueError, match="precision"):
+        pipe.matcher.set_precision("int8")
