@@ -1,0 +1,137 @@
+"""Image names and pairs of an image collection, in hloc's conventions.
+
+* An image's **name** is its path relative to the images folder, with ``'/'`` separators
+  (``"sub/dir/0001.jpg"``); in ``features.h5`` it is the group path (nested groups for each ``'/'``).
+* An **image list** (``--image-list``) has one name per line; empty lines and lines starting with ``#`` are
+  skipped, and only the first whitespace-separated field is read (hloc's lists may carry intrinsics after it).
+* A **pairs file** has ``name0 name1`` per line, with the same comment rules (hloc's ``pairs-*.txt``).
+* A pair's group in ``matches.h5`` is :func:`names_to_pair`: hloc's ``names_to_pair``, i.e. each name with
+  its ``'/'`` replaced by ``'-'``, joined by ``'/'``: the nested groups ``name0`` then ``name1``
+  (``"sub/a.jpg", "b.jpg"`` -> ``"sub-a.jpg/b.jpg"``). Readers look a pair up in both orders, as hloc's
+  ``find_pair`` does; the real names are also stored as the group's attributes ``name0`` and ``name1``.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path, PurePosixPath
+from typing import Dict, Iterable, List, Sequence, Tuple, Union
+
+PathLike = Union[str, os.PathLike]
+
+#: File name endings ``extract`` takes from a folder when no image list is given (any letter case).
+IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm", ".pbm", ".jp2")
+
+_SEQUENTIAL = re.compile(r"sequential:(\d+)")
+
+
+def names_to_pair(name0: str, name1: str) -> str:
+    """hloc's pair key: ``name0`` and ``name1`` with ``'/'`` -> ``'-'``, joined by ``'/'``."""
+    return f"{name0.replace('/', '-')}/{name1.replace('/', '-')}"
+
+
+def describe_names(names: Sequence[str], limit: int = 5) -> str:
+    """``'a', 'b', 'c' (and 7 more)``: the first few names and the count of the rest."""
+    shown = ", ".join(f"'{n}'" for n in names[:limit])
+    return shown + (f" (and {len(names) - limit} more)" if len(names) > limit else "")
+
+
+def _read_lines(path: Path, what: str) -> List[Tuple[int, List[str]]]:
+    if not path.is_file():
+        raise ValueError(f"{what} not found: '{path}'" if not path.exists() else f"{what} '{path}' is not a file")
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"cannot read {what} '{path}': {exc}") from None
+    rows = []
+    for k, line in enumerate(text.splitlines(), 1):
+        s = line.strip()
+        if s and not s.startswith("#"):
+            rows.append((k, s.split()))
+    return rows
+
+
+def _check_name(name: str, where: str) -> str:
+    if name.startswith("/") or re.match(r"^[A-Za-z]:[\\/]", name):
+        raise ValueError(f"{where}: image names are relative to the images folder, got the absolute path '{name}'")
+    parts = PurePosixPath(name).parts
+    if ".." in parts:
+        raise ValueError(f"{where}: image name '{name}' leaves the images folder ('..')")
+    return str(PurePosixPath(*parts)) if parts else name
+
+
+def list_images(root: PathLike) -> List[str]:
+    """Names of the image files under ``root`` (recursively; endings :data:`IMAGE_EXTENSIONS`), sorted."""
+    root = Path(root)
+    names = [p.relative_to(root).as_posix() for p in root.rglob("*")
+             if p.suffix.lower() in IMAGE_EXTENSIONS and p.is_file()]
+    return sorted(names)
+
+
+def read_image_list(path: PathLike) -> List[str]:
+    """Names of an image list file (first field of each non-comment line), duplicates dropped, order kept."""
+    path = Path(path)
+    seen: Dict[str, None] = {}
+    for k, fields in _read_lines(path, "image list"):
+        seen.setdefault(_check_name(fields[0], f"'{path}' line {k}"), None)
+    if not seen:
+        raise ValueError(f"image list '{path}' names no image")
+    return list(seen)
+
+
+def read_pairs(path: PathLike) -> List[Tuple[str, str]]:
+    """The ``name0 name1`` rows of a pairs file, in file order (a ValueError names a malformed line)."""
+    path = Path(path)
+    pairs = []
+    for k, fields in _read_lines(path, "pairs file"):
+        if len(fields) != 2:
+            raise ValueError(f"pairs file '{path}' line {k}: expected 'name0 name1', got {len(fields)} field(s)")
+        where = f"'{path}' line {k}"
+        pairs.append((_check_name(fields[0], where), _check_name(fields[1], where)))
+    return pairs
+
+
+def exhaustive_pairs(names: Iterable[str]) -> List[Tuple[str, str]]:
+    """Every pair ``(a, b)`` with ``a < b`` in sorted name order."""
+    s = sorted(set(names))
+    return [(s[i], s[j]) for i in range(len(s)) for j in range(i + 1, len(s))]
+
+
+def sequential_pairs(names: Iterable[str], n: int) -> List[Tuple[str, str]]:
+    """Each image with its next ``n`` images in sorted name order (video frames, ordered captures)."""
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"sequential:N needs N >= 1, got {n!r}")
+    s = sorted(set(names))
+    return [(s[i], s[j]) for i in range(len(s)) for j in range(i + 1, min(i + 1 + n, len(s)))]
+
+
+def pairs_from_spec(spec: PathLike, names: Iterable[str]) -> List[Tuple[str, str]]:
+    """``exhaustive``, ``sequential:N`` (over ``names``) or the path of a pairs file.
+
+    The keywords win over a file of the same name (write ``./exhaustive`` for such a file)."""
+    text = os.fspath(spec)
+    if text == "exhaustive":
+        return exhaustive_pairs(names)
+    if text.startswith("sequential:"):
+        m = _SEQUENTIAL.fullmatch(text)
+        if m is None or int(m.group(1)) < 1:
+            raise ValueError(f"--pairs {text!r}: expected sequential:N with an integer N >= 1")
+        return sequential_pairs(names, int(m.group(1)))
+    return read_pairs(text)
+
+
+def unique_pairs(pairs: Iterable[Tuple[str, str]]) -> List[Tuple[str, str]]:
+    """Pairs without repeats: the first of ``(a, b)``, ``(a, b)`` again or ``(b, a)`` is kept (hloc's rule)."""
+    seen = set()
+    out = []
+    for a, b in pairs:
+        if (a, b) in seen or (b, a) in seen:
+            continue
+        seen.add((a, b))
+        out.append((a, b))
+    return out
+
+
+__all__ = ["IMAGE_EXTENSIONS", "names_to_pair", "describe_names", "list_images", "read_image_list", "read_pairs",
+           "exhaustive_pairs", "sequential_pairs", "pairs_from_spec", "unique_pairs"]

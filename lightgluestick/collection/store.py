@@ -1,0 +1,303 @@
+"""Crash-safe, resumable HDF5 outputs (``features.h5`` of ``extract``, ``matches.h5`` of ``match-pairs``).
+
+An HDF5 file that is open for writing is not crash-safe: a writer killed with ``kill -9`` (or a power cut)
+can leave entries whose data never left HDF5's caches, or a file HDF5 cannot open at all. So the output
+file ``out`` is never open for writing while work is being done:
+
+* each finished batch goes into its own small HDF5 file ``<out>.parts/part_<k>.h5``, written under a
+  temporary name (``.part_<k>.h5.tmp<pid>``), fsynced and then renamed: a part file exists only complete;
+* :meth:`H5Store.finish` merges ``out`` and the parts into a temporary copy
+  (``<out>.parts/.merge.h5.tmp<pid>``), fsyncs it, renames it onto ``out`` and removes ``<out>.parts``.
+
+After a kill at any moment, ``out`` is the file of the last finished run (it always opens) and
+``<out>.parts`` holds every batch finished since; temporary files are the only casualties. A rerun with the
+same configuration removes the temporary files, takes the entries of ``out`` and of the parts as done
+(only the batch in flight is computed again) and merges everything at its end. A later part wins over an
+earlier one and over ``out`` for the same entry. While merging, the disk holds the output twice.
+
+An *entry* is a group named by a path (``'/'`` separators make nested groups, as in hloc's files): a group
+that holds the dataset ``marker`` (e.g. ``keypoints``), or an attribute ``error`` (an input that failed,
+recorded so that later steps can name it). Every file (``out`` and each part) carries the attributes
+``format`` and ``config`` (JSON): a file or part written with another configuration is refused unless
+``overwrite``. Concurrent runs on the same output are not supported (the output never corrupts, but one
+run's parts may be merged by the other).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Dict, Iterator, List, Mapping, Optional, Tuple, Union
+
+import numpy as np
+
+PathLike = Union[str, os.PathLike]
+
+_PART_RE = re.compile(r"part_(\d+)\.h5")
+
+
+@dataclass
+class Entry:
+    """One output group: ``datasets`` (name -> array) and ``attrs`` (name -> scalar, string or array)."""
+
+    datasets: Dict[str, np.ndarray] = field(default_factory=dict)
+    attrs: Dict[str, Any] = field(default_factory=dict)
+
+
+def parts_dir(path: PathLike) -> Path:
+    """The folder ``<path>.parts`` where a run keeps its finished batches until it merges them."""
+    path = Path(path)
+    return path.with_name(path.name + ".parts")
+
+
+def _fsync_file(path: Path) -> None:
+    with open(path, "rb+") as fh:
+        os.fsync(fh.fileno())
+
+
+def _fsync_dir(folder: Path) -> None:
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:  # not possible everywhere (Windows); the rename is still atomic
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
+def _split(name: str) -> Tuple[str, str]:
+    parent, _, leaf = name.rpartition("/")
+    return parent, leaf
+
+
+def iter_entries(f, marker: str) -> Iterator[Tuple[str, Optional[str]]]:
+    """``(name, error)`` of every entry of an open HDF5 file or group (``error`` None for a good one)."""
+    import h5py
+
+    found: List[Tuple[str, Optional[str]]] = []
+
+    def visit(name: str, obj) -> None:
+        if isinstance(obj, h5py.Group):
+            if marker in obj and isinstance(obj[marker], h5py.Dataset):
+                found.append((name, None))
+            elif "error" in obj.attrs:
+                found.append((name, str(obj.attrs["error"])))
+
+    f.visititems(visit)
+    return iter(found)
+
+
+def _config_diff(stored: Optional[str], ours: str) -> str:
+    """A short description of what differs between two configuration JSONs (for the refusal message)."""
+    try:
+        a, b = json.loads(stored) if stored else {}, json.loads(ours)
+    except (TypeError, ValueError):
+        return "no readable configuration in the file"
+
+    def flat(d: Any, prefix: str = "") -> Dict[str, Any]:
+        out: Dict[str, Any] = {}
+        if isinstance(d, dict):
+            for k, v in d.items():
+                out.update(flat(v, f"{prefix}{k}."))
+        else:
+            out[prefix[:-1]] = d
+        return out
+
+    fa, fb = flat(a), flat(b)
+    keys = sorted(k for k in set(fa) | set(fb) if fa.get(k, "<absent>") != fb.get(k, "<absent>"))
+    if not keys:
+        return "same configuration, other format"
+    shown = ", ".join(f"{k}: {json.dumps(fa.get(k, '<absent>'))} in the file, {json.dumps(fb.get(k, '<absent>'))} now"
+                      for k in keys[:3])
+    return shown + (f" (and {len(keys) - 3} more)" if len(keys) > 3 else "")
+
+
+def _warn(message: str) -> None:
+    print(f"lightgluestick: warning: {message}", file=sys.stderr)
+
+
+class H5Store:
+    """A crash-safe, resumable HDF5 output (see the module docstring).
+
+    Args:
+        path: the output file.
+        fmt: the ``format`` attribute (e.g. ``"lightgluestick-features-v1"``).
+        config: everything that determines the entries' content (JSON-serialisable); an existing output
+            with another ``fmt`` or ``config`` is refused (``ValueError``) unless ``overwrite``.
+        marker: the dataset whose presence makes a group an entry.
+        attrs: further file attributes written on :meth:`finish` (not compared, e.g. the package version).
+        overwrite: remove an existing output and its parts first.
+        warn: called with a one-line message for recoverable damage (a part HDF5 cannot read).
+
+    Attributes:
+        entries: ``{name: error}`` of the entries already stored (in ``path`` or in finished parts); ``error``
+            is None for a good entry, the recorded message for a failed input.
+    """
+
+    def __init__(self, path: PathLike, fmt: str, config: Mapping[str, Any], marker: str,
+                 attrs: Optional[Mapping[str, Any]] = None, overwrite: bool = False,
+                 warn: Callable[[str], None] = _warn) -> None:
+        self.path = Path(path)
+        self.parts = parts_dir(self.path)
+        self.fmt = str(fmt)
+        self.config_json = json.dumps(config, sort_keys=True)
+        self.marker = str(marker)
+        self.attrs = dict(attrs or {})
+        self.warn = warn
+        self.entries: Dict[str, Optional[str]] = {}
+        self._next = 0
+        if overwrite:
+            if self.path.is_file():
+                self.path.unlink()
+            if self.parts.is_dir():
+                shutil.rmtree(self.parts)
+        self._read_output()
+        self._scan_parts()
+
+    # ------------------------------------------------------------------ reading what is there
+    def _same(self, f) -> bool:
+        return f.attrs.get("format") == self.fmt and f.attrs.get("config") == self.config_json
+
+    def _refuse(self, where: Path, f) -> None:
+        stored = f.attrs.get("config")
+        raise ValueError(f"'{where}' was written with another configuration or by another program "
+                         f"({_config_diff(stored if isinstance(stored, str) else None, self.config_json)}): "
+                         f"pass --overwrite (overwrite=True) to replace it, or choose another output")
+
+    def _read_output(self) -> None:
+        import h5py
+
+        if not self.path.exists():
+            return
+        if not self.path.is_file():
+            raise ValueError(f"output '{self.path}' is not a file")
+        try:
+            with h5py.File(self.path, "r") as f:
+                if not self._same(f):
+                    self._refuse(self.path, f)
+                self.entries.update(iter_entries(f, self.marker))
+        except OSError as exc:
+            raise ValueError(f"'{self.path}' exists but HDF5 cannot read it ({_first_line(exc)}): remove it or "
+                             f"pass --overwrite (overwrite=True)") from None
+
+    def _part_files(self) -> List[Tuple[int, Path]]:
+        if not self.parts.is_dir():
+            return []
+        found = []
+        for p in self.parts.iterdir():
+            m = _PART_RE.fullmatch(p.name)
+            if m:
+                found.append((int(m.group(1)), p))
+        return sorted(found)
+
+    def _scan_parts(self) -> None:
+        import h5py
+
+        if not self.parts.is_dir():
+            return
+        for p in sorted(self.parts.iterdir()):
+            if p.name.startswith("."):  # .part_*.tmp<pid>, .merge.h5.tmp<pid>: a writer killed before its rename
+                p.unlink()
+        for k, p in self._part_files():
+            self._next = max(self._next, k + 1)
+            try:
+                with h5py.File(p, "r") as g:
+                    if not self._same(g):
+                        self._refuse(self.parts, g)
+                    self.entries.update(iter_entries(g, self.marker))
+            except OSError as exc:  # cannot happen with atomic renames, but disks fail: redo its entries
+                self.warn(f"removed '{p}', which HDF5 cannot read ({_first_line(exc)}); its entries are computed again")
+                p.unlink()
+
+    # ------------------------------------------------------------------ writing
+    def _write_attrs(self, f) -> None:
+        f.attrs["format"] = self.fmt
+        f.attrs["config"] = self.config_json
+        for k, v in self.attrs.items():
+            f.attrs[k] = v
+
+    @staticmethod
+    def _write_entry(f, name: str, entry: Entry) -> None:
+        if name in f:
+            del f[name]
+        g = f.create_group(name)
+        for k, v in entry.datasets.items():
+            g.create_dataset(k, data=np.asarray(v))
+        for k, v in entry.attrs.items():
+            g.attrs[k] = v
+
+    def write(self, entries: Mapping[str, Entry]) -> Optional[Path]:
+        """Store ``entries`` durably as the next part file (temporary name, fsync, rename); returns its path
+        (None when ``entries`` is empty). After this returns, a kill cannot lose them."""
+        import h5py
+
+        if not entries:
+            return None
+        self.parts.mkdir(parents=True, exist_ok=True)
+        final = self.parts / f"part_{self._next:07d}.h5"
+        tmp = self.parts / f".{final.name}.tmp{os.getpid()}"
+        try:
+            with h5py.File(tmp, "w") as g:
+                self._write_attrs(g)
+                for name, entry in entries.items():
+                    self._write_entry(g, name, entry)
+            _fsync_file(tmp)
+            os.replace(tmp, final)
+            _fsync_dir(self.parts)
+        finally:
+            if tmp.exists():
+                tmp.unlink()
+        self._next += 1
+        for name, entry in entries.items():
+            self.entries[name] = None if entry.datasets or "error" not in entry.attrs else str(entry.attrs["error"])
+        return final
+
+    def finish(self) -> Path:
+        """Merge ``path`` and the parts into a temporary file, fsync it, rename it onto ``path`` and remove the
+        parts folder; also creates an empty output when there is none. Returns ``path``."""
+        import h5py
+
+        parts = self._part_files()
+        if not parts and self.path.exists():
+            if self.parts.is_dir():
+                shutil.rmtree(self.parts)
+            return self.path
+        self.parts.mkdir(parents=True, exist_ok=True)
+        tmp = self.parts / f".merge.h5.tmp{os.getpid()}"
+        try:
+            if self.path.exists():
+                shutil.copyfile(self.path, tmp)
+            with h5py.File(tmp, "a") as f:
+                for _, p in parts:
+                    with h5py.File(p, "r") as g:
+                        for name, _ in iter_entries(g, self.marker):
+                            if name in f:
+                                del f[name]
+                            parent, leaf = _split(name)
+                            dst = f.require_group(parent) if parent else f
+                            g.copy(g[name], dst, name=leaf)
+                self._write_attrs(f)
+            _fsync_file(tmp)
+            os.replace(tmp, self.path)
+            _fsync_dir(self.path.resolve().parent)
+        finally:
+            if tmp.exists():
+                tmp.unlink()
+        shutil.rmtree(self.parts)
+        return self.path
+
+
+__all__ = ["Entry", "H5Store", "iter_entries", "parts_dir"]
