@@ -1,0 +1,349 @@
+"""``lightgluestick match-pairs``: match the pairs of an image collection from ``features.h5``, in batches.
+
+>>> from lightgluestick.collection import match_pairs
+>>> report = match_pairs("features.h5", "pairs.txt", "matches.h5", batch_size=8)   # or "exhaustive", "sequential:5"
+
+Layout of ``matches.h5``: one group per pair, ``names_to_pair(name0, name1)`` (hloc's: each name with its
+``'/'`` replaced by ``'-'``, joined by ``'/'``, i.e. the nested groups ``name0`` then ``name1``; the real
+names are the group's attributes ``name0``, ``name1``). A pair already present in either order is not
+matched again (hloc's ``find_pair`` reads both orders; swap the roles when you find ``name1/name0``).
+
+==========================  ======  ========  ===========================================================
+dataset                     shape   dtype     meaning
+==========================  ======  ========  ===========================================================
+``matches0``                [N0]    int32     node of image 1 matched to node ``i`` of image 0, -1 = none
+``matching_scores0``        [N0]    float32   its score in [0, 1] (0 when unmatched)
+``line_matches0``           [L0]    int32     line of image 1 matched to line ``l`` of image 0, -1 = none
+``line_matching_scores0``   [L0]    float32
+==========================  ======  ========  ===========================================================
+
+Nodes and lines index the ``keypoints`` and ``lines`` of ``features.h5`` (junctions first). File attributes:
+``format`` (``lightgluestick-matches-v1``), ``config`` (JSON: the features file's configuration, the matcher's
+options and the SHA-256 of its weights), ``lightgluestick_version``.
+
+The matcher reads each image's ``matcher_keypoints`` (the processed image's pixels) and
+``matcher_image_size`` from ``features.h5``: exactly what :meth:`Pipeline.match` feeds it, so the matches
+equal those of ``Pipeline.match`` on the same two images with the same options. Pairs are matched ``B`` at
+a time (:func:`~lightgluestick.matching.lightgluestick.pad_batch` / ``split_batch``: padding with masks);
+batched results equal single ones (same matches, scores within 1e-5). Point pruning is off
+(``width_confidence = -1``) so that batches are possible.
+
+Resumable and crash-safe (:mod:`lightgluestick.collection.store`): every batch is stored durably when it
+is done, a kill loses at most the batch in flight, and a rerun forms the same batches for the rest (the
+result equals that of an uninterrupted run).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
+
+import numpy as np
+import torch
+
+from .extract import FEATURES_FORMAT
+from .names import describe_names, names_to_pair, pairs_from_spec, unique_pairs
+from .store import Entry, H5Store, _first_line, iter_entries, parts_dir
+
+PathLike = Union[str, os.PathLike]
+
+MATCHES_FORMAT = "lightgluestick-matches-v1"
+
+
+@dataclass
+class MatchReport:
+    """What :func:`match_pairs` did: ``matched`` pairs (in this run), ``already`` (in the file before),
+    ``skipped`` ``[(name0, name1, failed image, reason)]`` (an image extract could not read), ``path``,
+    ``seconds`` (matching only)."""
+
+    path: Path
+    matched: List[Tuple[str, str]] = field(default_factory=list)
+    already: List[Tuple[str, str]] = field(default_factory=list)
+    skipped: List[Tuple[str, str, str, str]] = field(default_factory=list)
+    seconds: float = 0.0
+
+
+class FeaturesFile:
+    """A ``features.h5`` written by ``extract``, opened read-only.
+
+    Attributes:
+        path; ``config`` (the parsed ``config`` attribute); ``entries`` ``{name: error or None}``.
+    """
+
+    def __init__(self, path: PathLike) -> None:
+        import h5py
+
+        self.path = Path(path)
+        if not self.path.is_file():
+            hint = ""
+            if parts_dir(self.path).is_dir():
+                hint = f" ('{parts_dir(self.path)}' exists: an interrupted extract; run it again to finish the file)"
+            raise ValueError(f"features file not found: '{self.path}'{hint}" if not self.path.exists()
+                             else f"features '{self.path}' is not a file")
+        try:
+            self._f = h5py.File(self.path, "r")
+        except OSError as exc:
+            raise ValueError(f"features file '{self.path}' cannot be read by HDF5 ({_first_line(exc)})") from None
+        fmt = self._f.attrs.get("format")
+        if fmt != FEATURES_FORMAT or "config" not in self._f.attrs:
+            self._f.close()
+            raise ValueError(f"'{self.path}' is not a features file of 'lightgluestick extract' "
+                             f"(format {fmt!r}, expected {FEATURES_FORMAT!r})")
+        self.config: Dict[str, Any] = json.loads(self._f.attrs["config"])
+        self.entries: Dict[str, Optional[str]] = dict(iter_entries(self._f, "keypoints"))
+        self.interrupted = parts_dir(self.path).is_dir()
+
+    @property
+    def descriptor_dim(self) -> int:
+        return int(self.config["descriptor_dim"])
+
+    @property
+    def official(self) -> bool:
+        return bool(self.config["frontend"]["official"])
+
+    def view(self, name: str, device: torch.device, with_image_size: bool = True) -> Dict[str, Any]:
+        """Matcher inputs of one image (batch size 1, keys without the view index): ``keypoints`` [1, N, 2]
+        (``matcher_keypoints``), ``keypoint_scores`` [1, N], ``descriptors`` [1, N, D], ``lines`` [1, L, 2, 2]
+        (the nodes at ``lines_junc_idx``), ``lines_junc_idx`` [1, L, 2] int64, ``line_scores`` [1, L],
+        ``view`` = ``{"image_size": [1, 2]}`` (W, H of the processed image; empty when not ``with_image_size``)."""
+        g = self._f[name]
+        kp = torch.from_numpy(g["matcher_keypoints"][()]).to(device)
+        desc = torch.from_numpy(np.ascontiguousarray(g["descriptors"][()].T)).to(device)
+        jidx = torch.from_numpy(g["lines_junc_idx"][()].astype(np.int64)).reshape(-1, 2).to(device)
+        out: Dict[str, Any] = {
+            "keypoints": kp[None],
+            "keypoint_scores": torch.from_numpy(g["scores"][()]).to(device)[None],
+            "descriptors": desc[None],
+            "lines": kp[jidx].reshape(-1, 2, 2)[None],
+            "lines_junc_idx": jidx[None],
+            "line_scores": torch.from_numpy(g["line_scores"][()]).to(device)[None],
+            "view": {},
+        }
+        if with_image_size:
+            w, h = (float(v) for v in g.attrs["matcher_image_size"])
+            out["view"] = {"image_size": torch.tensor([[w, h]], device=device)}
+        return out
+
+    def close(self) -> None:
+        self._f.close()
+
+    def __enter__(self) -> "FeaturesFile":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def pair_item(v0: Mapping[str, Any], v1: Mapping[str, Any]) -> Dict[str, Any]:
+    """The matcher input of one pair from two :meth:`FeaturesFile.view` dictionaries."""
+    item = {f"{k}0": v for k, v in v0.items()}
+    item.update({f"{k}1": v for k, v in v1.items()})
+    return item
+
+
+@torch.inference_mode()
+def match_items(matcher: torch.nn.Module, items: Sequence[Mapping[str, Any]]) -> List[Dict[str, np.ndarray]]:
+    """Match pairs (matcher inputs of batch size 1 each) in one call: one pair directly, more through
+    ``pad_batch`` / ``split_batch``. Returns per pair ``matches0`` [N0] int32, ``matching_scores0`` [N0]
+    float32, ``line_matches0`` [L0] int32, ``line_matching_scores0`` [L0] float32."""
+    from ..matching.lightgluestick import pad_batch, split_batch
+
+    if len(items) == 1:
+        outs = [matcher(items[0])]
+    else:
+        data = pad_batch(items)
+        outs = split_batch(matcher(data), data)
+    res = []
+    for item, o in zip(items, outs):
+        n_lines = int(item["lines_junc_idx0"].shape[1])
+        lm = o.get("line_matches0")
+        ls = o.get("line_matching_scores0")
+        res.append({
+            "matches0": o["matches0"][0].cpu().numpy().astype(np.int32),
+            "matching_scores0": o["matching_scores0"][0].float().cpu().numpy(),
+            "line_matches0": (lm[0].cpu().numpy().astype(np.int32) if lm is not None
+                              else np.full(n_lines, -1, np.int32)),
+            "line_matching_scores0": (ls[0].float().cpu().numpy() if ls is not None
+                                      else np.zeros(n_lines, np.float32)),
+        })
+    return res
+
+
+def weights_digest(matcher: torch.nn.Module) -> str:
+    """SHA-256 (16 hex digits) of a model's state dict: names, dtypes, shapes and values."""
+    h = hashlib.sha256()
+    for k, v in sorted(matcher.state_dict().items()):
+        t = v.detach().cpu().contiguous()
+        h.update(f"{k}:{t.dtype}:{tuple(t.shape)};".encode())
+        h.update(t.numpy().tobytes() if t.dtype != torch.bfloat16 else t.float().numpy().tobytes())
+    return h.hexdigest()[:16]
+
+
+def _collisions(names: Sequence[str]) -> List[str]:
+    by_key: Dict[str, List[str]] = {}
+    for n in names:
+        by_key.setdefault(n.replace("/", "-"), []).append(n)
+    return [" = ".join(f"'{n}'" for n in v) for v in by_key.values() if len(v) > 1]
+
+
+class _ViewCache:
+    """The last ``size`` images' matcher inputs (pairs files reuse images: exhaustive, sequential)."""
+
+    def __init__(self, feats: FeaturesFile, device: torch.device, with_image_size: bool, size: int = 64) -> None:
+        self.feats, self.device, self.with_size, self.size = feats, device, with_image_size, size
+        self._d: "OrderedDict[str, Dict[str, Any]]" = OrderedDict()
+
+    def __getitem__(self, name: str) -> Dict[str, Any]:
+        if name in self._d:
+            self._d.move_to_end(name)
+            return self._d[name]
+        v = self.feats.view(name, self.device, self.with_size)
+        self._d[name] = v
+        if len(self._d) > self.size:
+            self._d.popitem(last=False)
+        return v
+
+
+def match_pairs(
+    features: PathLike,
+    pairs: Union[PathLike, Sequence[Tuple[str, str]]],
+    out: PathLike,
+    *,
+    batch_size: int = 8,
+    weights: Any = None,
+    matcher: Optional[torch.nn.Module] = None,
+    depth_confidence: float = -1.0,
+    device: Optional[Union[str, torch.device]] = None,
+    overwrite: bool = False,
+    progress: bool = True,
+) -> MatchReport:
+    """Match image pairs from ``features`` (written by :func:`~lightgluestick.collection.extract_features`)
+    into ``out`` (layout in the module docstring).
+
+    Args:
+        features: the features file.
+        pairs: a pairs file (``name0 name1`` per line, ``#`` comments), ``"exhaustive"`` (all ``a < b``),
+            ``"sequential:N"`` (each image with its next N in sorted name order), or a list of name pairs.
+            Repeats and reversed repeats are dropped (the first is kept). Names not in ``features`` are
+            refused (``ValueError`` listing them) before any work.
+        out: the HDF5 file to write (created, or completed when it exists with the same configuration).
+        batch_size: pairs per matcher call (and per durable write).
+        weights: matcher checkpoint (name or path; default: the default weights of the features' extractor).
+        matcher: an already built LightGlueStick instead of ``weights`` (put on ``device``, eval mode).
+        depth_confidence: early exit (-1 off, as ``lightgluestick match``), decided per pair.
+        device: None = CUDA when available.
+        overwrite: replace an output written with another configuration (else ``ValueError``).
+        progress: show a tqdm bar (pairs/s).
+
+    Returns:
+        a :class:`MatchReport`; pairs with an image that extract could not read are in ``report.skipped``.
+    """
+    from tqdm import tqdm
+
+    from .. import __version__
+    from ..frontend import resolve_device
+    from ..pipeline import DEFAULT_WEIGHTS
+
+    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
+        raise ValueError(f"batch_size must be an integer >= 1, got {batch_size!r}")
+    dev = resolve_device(device)
+    out = Path(out)
+    feats = FeaturesFile(features)
+    try:
+        if out.exists() and os.path.samefile(out, feats.path):
+            raise ValueError(f"output '{out}' is the features file: refusing to overwrite an input")
+        names = [n for n, _ in feats.entries.items()]
+        if isinstance(pairs, (str, os.PathLike)):
+            listed = pairs_from_spec(pairs, names)
+        else:
+            listed = [(str(a), str(b)) for a, b in pairs]
+        listed = unique_pairs(listed)
+        used = sorted({n for p in listed for n in p})
+        missing = [n for n in used if n not in feats.entries]
+        if missing:
+            hint = (f"; '{parts_dir(feats.path)}' exists: an interrupted extract, run it again to finish the file"
+                    if feats.interrupted else "")
+            raise ValueError(f"the pairs name {len(missing)} image(s) not in the features file '{feats.path}': "
+                             f"{describe_names(missing)}{hint}")
+        clash = _collisions(used)
+        if clash:
+            raise ValueError(f"image names that give the same pair group once '/' becomes '-' (hloc's pair names): "
+                             f"{'; '.join(clash[:3])}" + (f" (and {len(clash) - 3} more)" if len(clash) > 3 else ""))
+
+        if matcher is None:
+            from ..matching import load_matcher
+
+            if weights is None:
+                weights = DEFAULT_WEIGHTS.get(feats.config["frontend"]["features"])
+                if weights is None:
+                    raise ValueError("these features need the matcher weights to be named: pass weights=PATH "
+                                     "(CLI: --weights PATH)")
+            matcher = load_matcher(weights, input_dim=feats.descriptor_dim, depth_confidence=depth_confidence,
+                                   width_confidence=-1)
+        elif weights is not None:
+            raise TypeError("pass either a matcher or weights, not both")
+        matcher = matcher.to(dev).eval()
+        dim = getattr(getattr(matcher, "conf", None), "input_dim", None)
+        if dim is not None and int(dim) != feats.descriptor_dim:
+            raise ValueError(f"the matcher expects {dim}-d descriptors, the features file holds "
+                             f"{feats.descriptor_dim}-d")
+        with_size = not feats.official
+        conf = getattr(matcher, "conf", None)
+        conf_d = conf.to_dict() if hasattr(conf, "to_dict") else {}
+        conf_d.pop("checkpointed", None)
+        config = {"features": feats.config, "matcher": conf_d, "weights_sha256": weights_digest(matcher),
+                  "with_image_size": with_size}
+        store = H5Store(out, MATCHES_FORMAT, config, marker="matches0",
+                        attrs={"lightgluestick_version": __version__}, overwrite=overwrite)
+
+        report = MatchReport(path=out)
+        todo: List[Tuple[str, str]] = []
+        for a, b in listed:
+            if names_to_pair(a, b) in store.entries or names_to_pair(b, a) in store.entries:
+                report.already.append((a, b))
+                continue
+            bad = a if feats.entries[a] is not None else b if feats.entries[b] is not None else None
+            if bad is not None:
+                report.skipped.append((a, b, bad, feats.entries[bad] or ""))
+                continue
+            todo.append((a, b))
+
+        cache = _ViewCache(feats, dev, with_size, size=max(64, 4 * batch_size))
+        t0 = time.perf_counter()
+        with tqdm(total=len(todo), desc=f"match {out.name}", unit="pair", disable=not progress,
+                  dynamic_ncols=True) as bar:
+            for s in range(0, len(todo), batch_size):
+                batch = todo[s:s + batch_size]
+                items = [pair_item(cache[a], cache[b]) for a, b in batch]
+                results = match_items(matcher, items)
+                entries = {names_to_pair(a, b): Entry(datasets=r, attrs={"name0": a, "name1": b})
+                           for (a, b), r in zip(batch, results)}
+                store.write(entries)
+                report.matched.extend(batch)
+                bar.update(len(batch))
+        report.seconds = time.perf_counter() - t0
+        store.finish()
+    finally:
+        feats.close()
+    return report
+
+
+def skipped_summary(skipped: Sequence[Tuple[str, str, str, str]], limit: int = 3) -> str:
+    """One line naming the images whose pairs were skipped (with their reasons) and the pair counts."""
+    per: "OrderedDict[str, List[Any]]" = OrderedDict()
+    for _, _, bad, why in skipped:
+        per.setdefault(bad, [0, why])[0] += 1
+    items = list(per.items())
+    shown = "; ".join(f"'{n}' ({k} pair(s): {why})" for n, (k, why) in items[:limit])
+    more = f"; and {len(items) - limit} more image(s)" if len(items) > limit else ""
+    return (f"skipped {len(skipped)} pair(s) with an image that extract could not use: {shown}{more}")
+
+
+__all__ = ["match_pairs", "MatchReport", "MATCHES_FORMAT", "FeaturesFile", "pair_item", "match_items",
+           "weights_digest", "skipped_summary"]
