@@ -1,4 +1,4 @@
-"""Command line (layer 7): ``lightgluestick {match,demo,eval,train,licences}``.
+"""Command line (layer 7): ``lightgluestick {match,demo,extract,match-pairs,eval,train,licences}``.
 
 Bad input (unreadable or missing files, directories, empty or tiny images, unknown options) gives a
 one-line message on stderr and exit code 2; an unexpected failure gives a one-line message and exit
@@ -80,6 +80,53 @@ def _add_match_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
 
 
+def _at_least_one(name):
+    def parse(s):
+        try:
+            v = int(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {s!r}") from None
+        if v < 1:
+            raise argparse.ArgumentTypeError(f"{name} must be >= 1, got {v}")
+        return v
+    return parse
+
+
+def _add_extract_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--images", required=True, metavar="DIR", help="images folder (names are paths relative to it)")
+    p.add_argument("--image-list", default=None, metavar="FILE",
+                   help="file naming the images to use, one per line (default: every image file under DIR)")
+    p.add_argument("--out", required=True, metavar="FILE", help="features HDF5 file to write or complete")
+    p.add_argument("--features", default="aliked", choices=["aliked", "disk", "superpoint"])
+    p.add_argument("--superpoint-weights", default=None, help="SuperPoint weights path (features=superpoint only)")
+    p.add_argument("--lines", default="opencv", choices=["opencv", "pytlsd"], help="line detector")
+    p.add_argument("--max-keypoints", type=_limit("--max-keypoints"), default=2048,
+                   help="keypoints per image: -1 no limit, 0 none (junctions only)")
+    p.add_argument("--max-lines", type=_limit("--max-lines"), default=250,
+                   help="segments per image: -1 no limit, 0 none (points only)")
+    p.add_argument("--resize", type=_positive_int("--resize"), default=None,
+                   help="downscale so that the longer side is at most N px (0: full size)")
+    p.add_argument("--device", default=None, help="cpu, cuda, cuda:1, ... (default: cuda if available)")
+    p.add_argument("--num-workers", type=_positive_int("--num-workers"), default=2,
+                   help="DataLoader processes that decode the images (0: none)")
+    p.add_argument("--flush-every", type=_at_least_one("--flush-every"), default=8,
+                   help="images per durable write: a killed run loses at most these")
+    p.add_argument("--overwrite", action="store_true", help="replace an output written with another configuration")
+
+
+def _add_match_pairs_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--features", required=True, metavar="FILE", help="features file written by 'extract'")
+    p.add_argument("--pairs", required=True, metavar="FILE|exhaustive|sequential:N",
+                   help="pairs file ('name0 name1' per line), 'exhaustive' or 'sequential:N'")
+    p.add_argument("--out", required=True, metavar="FILE", help="matches HDF5 file to write or complete")
+    p.add_argument("--batch-size", type=_at_least_one("--batch-size"), default=None,
+                   help="pairs per matcher call (default: 8 on CUDA, 1 on the CPU, where batches do not pay)")
+    p.add_argument("--weights", default=None, help="matcher checkpoint: name or path (default: shipped weights)")
+    p.add_argument("--depth-confidence", type=_confidence, default=-1.0, help="early exit: -1 off, e.g. 0.95")
+    p.add_argument("--device", default=None, help="cpu, cuda, cuda:1, ... (default: cuda if available)")
+    p.add_argument("--overwrite", action="store_true", help="replace an output written with another configuration")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog=PROG, description="Joint point and line-segment matching (LightGlueStick).")
     sub = parser.add_subparsers(dest="command", parser_class=_Parser)
@@ -89,6 +136,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_match_options(m)
     d = sub.add_parser("demo", help="match the shipped example pair and write the plots")
     _add_match_options(d)
+    x = sub.add_parser("extract", help="features + wireframes of every image of a folder into one HDF5 file")
+    _add_extract_options(x)
+    mp = sub.add_parser("match-pairs", help="match image pairs from a features file into one HDF5 file")
+    _add_match_pairs_options(mp)
     e = sub.add_parser("eval", help="evaluations: 'eval homography ...', 'eval pose ...'", add_help=False)
     e.add_argument("rest", nargs=argparse.REMAINDER)
     t = sub.add_parser("train", help="training: 'train export ...', 'train fit ...'", add_help=False)
@@ -198,6 +249,50 @@ def _run_match(args, image0, image1) -> int:
     return 0
 
 
+def _run_extract(args) -> int:
+    from .collection import extract_features, failure_summary
+
+    _check_device(args.device)
+    out = Path(args.out)
+    _writable_target(out, "--out")
+    if args.lines == "pytlsd":
+        from .lines.lsd import require_pytlsd
+
+        try:
+            require_pytlsd()
+        except ImportError as exc:
+            raise UsageError(f"--lines pytlsd: {exc}") from None
+    opts = dict(features=args.features, lines=args.lines, max_keypoints=args.max_keypoints,
+                max_lines=args.max_lines, resize=args.resize or None, device=args.device)
+    if args.superpoint_weights is not None:
+        opts["superpoint_weights"] = args.superpoint_weights
+    report = extract_features(args.images, out, image_list=args.image_list, num_workers=args.num_workers,
+                              flush_every=args.flush_every, overwrite=args.overwrite, **opts)
+    print(f"extracted {len(report.extracted)} image(s) in {report.seconds:.1f} s "
+          f"({len(report.skipped)} already in the file); wrote {out}")
+    if report.failed:
+        print(f"{PROG}: warning: {failure_summary(report.failed)}", file=sys.stderr)
+    return 0
+
+
+def _run_match_pairs(args) -> int:
+    from .collection import match_pairs, skipped_summary
+
+    _check_device(args.device)
+    out = Path(args.out)
+    _writable_target(out, "--out")
+    if _same_file(out, Path(args.features)):
+        raise UsageError(f"--out '{out}' is the features file: refusing to overwrite an input")
+    report = match_pairs(args.features, args.pairs, out, batch_size=args.batch_size, weights=args.weights,
+                         depth_confidence=args.depth_confidence, device=args.device, overwrite=args.overwrite)
+    rate = len(report.matched) / report.seconds if report.seconds > 0 else 0.0
+    print(f"matched {len(report.matched)} pair(s) in {report.seconds:.1f} s ({rate:.2f} pairs/s, "
+          f"{len(report.already)} already in the file); wrote {out}")
+    if report.skipped:
+        print(f"{PROG}: warning: {skipped_summary(report.skipped)}", file=sys.stderr)
+    return 0
+
+
 def _dispatch(args, parser) -> int:
     if args.command == "match":
         return _run_match(args, args.image0, args.image1)
@@ -205,6 +300,10 @@ def _dispatch(args, parser) -> int:
         if args.out is None:
             args.out = "lightgluestick_demo"
         return _run_match(args, *DEMO_PAIR)
+    if args.command == "extract":
+        return _run_extract(args)
+    if args.command == "match-pairs":
+        return _run_match_pairs(args)
     if args.command == "licences":
         from . import licences
 

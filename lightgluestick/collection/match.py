@@ -1,7 +1,7 @@
 """``lightgluestick match-pairs``: match the pairs of an image collection from ``features.h5``, in batches.
 
 >>> from lightgluestick.collection import match_pairs
->>> report = match_pairs("features.h5", "pairs.txt", "matches.h5", batch_size=8)   # or "exhaustive", "sequential:5"
+>>> report = match_pairs("features.h5", "pairs.txt", "matches.h5")   # or "exhaustive", "sequential:5"
 
 Layout of ``matches.h5``: one group per pair, ``names_to_pair(name0, name1)`` (hloc's: each name with its
 ``'/'`` replaced by ``'-'``, joined by ``'/'``, i.e. the nested groups ``name0`` then ``name1``; the real
@@ -215,7 +215,7 @@ def match_pairs(
     pairs: Union[PathLike, Sequence[Tuple[str, str]]],
     out: PathLike,
     *,
-    batch_size: int = 8,
+    batch_size: Optional[int] = None,
     weights: Any = None,
     matcher: Optional[torch.nn.Module] = None,
     depth_confidence: float = -1.0,
@@ -233,7 +233,8 @@ def match_pairs(
             Repeats and reversed repeats are dropped (the first is kept). Names not in ``features`` are
             refused (``ValueError`` listing them) before any work.
         out: the HDF5 file to write (created, or completed when it exists with the same configuration).
-        batch_size: pairs per matcher call (and per durable write).
+        batch_size: pairs per matcher call (and per durable write); None: 8 on CUDA, 1 on the CPU, where
+            batches do not pay (``python -m lightgluestick.bench pairs``: B=8 ran at 0.89x the pairs/s of B=1).
         weights: matcher checkpoint (name or path; default: the default weights of the features' extractor).
         matcher: an already built LightGlueStick instead of ``weights`` (put on ``device``, eval mode).
         depth_confidence: early exit (-1 off, as ``lightgluestick match``), decided per pair.
@@ -250,9 +251,11 @@ def match_pairs(
     from ..frontend import resolve_device
     from ..pipeline import DEFAULT_WEIGHTS
 
-    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
-        raise ValueError(f"batch_size must be an integer >= 1, got {batch_size!r}")
+    if batch_size is not None and (isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1):
+        raise ValueError(f"batch_size must be None or an integer >= 1, got {batch_size!r}")
     dev = resolve_device(device)
+    if batch_size is None:
+        batch_size = 8 if dev.type == "cuda" else 1
     out = Path(out)
     feats = FeaturesFile(features)
     try:

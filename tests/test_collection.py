@@ -1,0 +1,412 @@
+"""Image collections (issue #14 items 1, 2, 3, 7): ``extract`` -> features.h5, ``match-pairs`` -> matches.h5.
+
+Small front-end settings throughout (128 keypoints, 40 lines, images resized to 320 px) and one torch thread
+(subprocesses too), so that the machine's other work changes no result between runs."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+h5py = pytest.importorskip("h5py")
+
+from lightgluestick import Frontend, Pipeline
+from lightgluestick.cli import main
+from lightgluestick.collection import (Entry, H5Store, extract_features, match_pairs, names_to_pair,
+                                       pairs_from_spec, read_pairs, unique_pairs)
+from lightgluestick.collection.store import parts_dir
+
+REPO = Path(__file__).resolve().parents[1]
+OPTS = dict(max_keypoints=128, max_lines=40, resize=320, device="cpu")
+CLI_OPTS = ["--max-keypoints", "128", "--max-lines", "40", "--resize", "320", "--device", "cpu"]
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="session")
+def images(data_dir):
+    """The shared line_images folder and the names of its entry-P10 scene (10 views, 640x427)."""
+    root = data_dir / "line_images" / "images"
+    names = sorted(p.name for p in root.glob("*_entry-P10_*.jpg"))
+    if len(names) < 5:
+        pytest.skip("entry-P10 images not found")
+    return root, names
+
+
+@pytest.fixture(scope="session")
+def features(images, tmp_path_factory):
+    """features.h5 of five entry-P10 views (extracted once per session, two decoding workers)."""
+    root, names = images
+    d = tmp_path_factory.mktemp("features")
+    (d / "list.txt").write_text("# five views\n" + "\n".join(names[:5]) + "\n")
+    torch.set_num_threads(1)
+    extract_features(root, d / "features.h5", image_list=d / "list.txt", num_workers=2, progress=False, **OPTS)
+    return d / "features.h5", names[:5]
+
+
+def _read_all(path):
+    """{group path: {dataset: array}} and the file attributes of an HDF5 file."""
+    out = {}
+    with h5py.File(path, "r") as f:
+        def visit(name, obj):
+            if isinstance(obj, h5py.Dataset):
+                out.setdefault(obj.parent.name.strip("/"), {})[obj.name.rsplit("/", 1)[1]] = obj[()]
+        f.visititems(visit)
+        attrs = {k: f.attrs[k] for k in f.attrs}
+    return out, attrs
+
+
+def _env():
+    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+# ---- names and pairs ----------------------------------------------------------------------------
+
+def test_pair_names_and_pair_specs(tmp_path):
+    assert names_to_pair("sub/a.jpg", "b/c/d.png") == "sub-a.jpg/b-c-d.png"  # hloc's names_to_pair
+    names = ["c", "a", "d", "b"]
+    assert pairs_from_spec("exhaustive", names) == [("a", "b"), ("a", "c"), ("a", "d"), ("b", "c"), ("b", "d"), ("c", "d")]
+    assert pairs_from_spec("sequential:2", names) == [("a", "b"), ("a", "c"), ("b", "c"), ("b", "d"), ("c", "d")]
+    assert pairs_from_spec("sequential:9", names) == pairs_from_spec("exhaustive", names)
+    f = tmp_path / "pairs.txt"
+    f.write_text("# comment\n\nx.jpg y.jpg\n  y.jpg x.jpg\nx.jpg ./z.jpg\nx.jpg y.jpg\n")
+    assert read_pairs(f) == [("x.jpg", "y.jpg"), ("y.jpg", "x.jpg"), ("x.jpg", "z.jpg"), ("x.jpg", "y.jpg")]
+    assert unique_pairs(read_pairs(f)) == [("x.jpg", "y.jpg"), ("x.jpg", "z.jpg")]
+    f.write_text("x.jpg y.jpg\nx.jpg\n")
+    with pytest.raises(ValueError, match="line 2"):
+        read_pairs(f)
+    for bad in ("sequential:0", "sequential:x"):
+        with pytest.raises(ValueError, match="sequential:N"):
+            pairs_from_spec(bad, names)
+
+
+# ---- extract ------------------------------------------------------------------------------------
+
+def test_extract_layout_is_hloc_plus_lines(images, features):
+    root, _ = images
+    path, names = features
+    data, attrs = _read_all(path)
+    assert sorted(data) == sorted(names)
+    cfg = json.loads(attrs["config"])
+    assert cfg["frontend"]["max_keypoints"] == 128 and cfg["frontend"]["resize"] == 320 and cfg["descriptor_dim"] == 128
+    assert attrs["format"] == "lightgluestick-features-v1" and attrs["lightgluestick_version"]
+    fe = Frontend(**OPTS)
+    wf = fe.extract(str(root / names[0]))
+    nodes, segs = fe.to_original(wf)
+    g = data[names[0]]
+    with h5py.File(path, "r") as f:
+        ga = dict(f[names[0]].attrs)
+    N, L, J = wf.num_nodes, wf.num_lines, wf.num_junctions
+    assert g["keypoints"].dtype == np.float32 and g["keypoints"].shape == (N, 2)
+    np.testing.assert_array_equal(g["keypoints"], nodes.numpy())  # original pixels, junctions first
+    np.testing.assert_array_equal(g["descriptors"], wf.node_descriptors.T.numpy())  # hloc's D x N
+    assert g["descriptors"].shape == (128, N) and g["scores"].shape == (N,)
+    np.testing.assert_array_equal(g["image_size"], [640, 427])  # (W, H) of the original file
+    np.testing.assert_array_equal(g["lines"], segs.numpy())
+    assert g["lines"].shape == (L, 2, 2) and g["line_scores"].shape == (L,)
+    assert g["lines_junc_idx"].dtype == np.int32 and int(g["lines_junc_idx"].max()) < J == int(ga["num_junctions"])
+    np.testing.assert_array_equal(g["matcher_keypoints"], wf.nodes.numpy())
+    np.testing.assert_array_equal(ga["matcher_image_size"], [320, 214])
+    # processed -> original pixels: x = (x' + 0.5) / s - 0.5 (pixel centres at integers)
+    back = (g["matcher_keypoints"].astype(np.float64) + 0.5) / ga["scale"] - 0.5
+    np.testing.assert_allclose(back, g["keypoints"], atol=1e-3)
+    assert g["keypoints"][:, 0].max() <= 639.5 and g["keypoints"][:, 1].max() <= 426.5
+
+
+def test_extract_skips_what_is_done_and_refuses_another_configuration(images, tmp_path, capsys):
+    root, names = images
+    lst = tmp_path / "list.txt"
+    lst.write_text(names[0] + "\n")
+    out = tmp_path / "f.h5"
+    r1 = extract_features(root, out, image_list=lst, num_workers=0, progress=False, **OPTS)
+    assert r1.extracted == [names[0]]
+    before = out.read_bytes()
+    r2 = extract_features(root, out, image_list=lst, num_workers=0, progress=False, **OPTS)
+    assert r2.extracted == [] and r2.skipped == [names[0]] and out.read_bytes() == before
+    other = dict(OPTS, max_keypoints=64)
+    with pytest.raises(ValueError, match="another configuration.*max_keypoints: 128 in the file, 64 now"):
+        extract_features(root, out, image_list=lst, num_workers=0, progress=False, **other)
+    assert out.read_bytes() == before
+    code = main(["extract", "--images", str(root), "--image-list", str(lst), "--out", str(out), "--num-workers", "0",
+                 "--max-keypoints", "64", "--max-lines", "40", "--resize", "320", "--device", "cpu"])
+    err = capsys.readouterr().err
+    assert code == 2 and "another configuration" in err and "--overwrite" in err
+    assert len([l for l in err.splitlines() if "error" in l]) == 1
+    r3 = extract_features(root, out, image_list=lst, num_workers=0, progress=False, overwrite=True, **other)
+    assert r3.extracted == [names[0]]
+    with h5py.File(out, "r") as f:
+        assert json.loads(f.attrs["config"])["frontend"]["max_keypoints"] == 64
+        assert f[names[0]]["keypoints"].shape[0] - f[names[0]].attrs["num_junctions"] <= 64
+
+
+def test_extract_image_list_naming_missing_files_is_refused(images, tmp_path, capsys):
+    root, names = images
+    lst = tmp_path / "list.txt"
+    lst.write_text("\n".join([names[0]] + [f"missing_{k}.jpg" for k in range(7)]) + "\n")
+    out = tmp_path / "f.h5"
+    code = main(["extract", "--images", str(root), "--image-list", str(lst), "--out", str(out)] + CLI_OPTS)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1
+    assert "7 file(s) not in" in err[0] and "'missing_0.jpg'" in err[0] and "(and 2 more)" in err[0]
+    assert "missing_6.jpg" not in err[0] and not out.exists() and not parts_dir(out).exists()
+
+
+# ---- match-pairs --------------------------------------------------------------------------------
+
+def test_match_pairs_equals_pipeline_match(images, features, tmp_path):
+    """Rebuilt from features.h5, the matcher sees what Pipeline.match feeds it: the same matches."""
+    root, _ = images
+    path, names = features
+    before = path.read_bytes()
+    a, b = names[0], names[2]
+    out = tmp_path / "m.h5"
+    rep = match_pairs(path, [(a, b)], out, batch_size=1, device="cpu", progress=False)
+    assert rep.matched == [(a, b)] and path.read_bytes() == before  # the input is not modified
+    res = Pipeline(**OPTS).match(str(root / a), str(root / b))
+    with h5py.File(out, "r") as f:
+        g = f[names_to_pair(a, b)]
+        assert (g.attrs["name0"], g.attrs["name1"]) == (a, b)
+        m0, s0 = g["matches0"][()], g["matching_scores0"][()]
+        lm0, ls0 = g["line_matches0"][()], g["line_matching_scores0"][()]
+    assert m0.dtype == np.int32 and m0.shape == (len(res.keypoints0),) and lm0.shape == (len(res.lines0),)
+    i = np.nonzero(m0 > -1)[0]
+    np.testing.assert_array_equal(np.stack([i, m0[i]], 1), res.point_matches)
+    np.testing.assert_allclose(s0[i], res.point_scores, atol=1e-6)
+    j = np.nonzero(lm0 > -1)[0]
+    np.testing.assert_array_equal(np.stack([j, lm0[j]], 1), res.line_matches)
+    np.testing.assert_allclose(ls0[j], res.line_scores, atol=1e-6)
+    assert len(res.point_matches) > 20 and len(res.line_matches) > 5  # a real overlap, not an empty answer
+    assert np.all(s0[m0 == -1] <= 0.1)  # hloc's convention: -1 = unmatched
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_batched_equals_single(features, tmp_path, dtype):
+    """B = 4 (padding + masks) against B = 1. The matches are identical. In float32 the scores differ by
+    rounding only: the model turns a 1-ulp change of its input descriptors into score changes of about
+    1.3e-5 (measured), and a batch changes the kernels' rounding as much (the same pair four times, with no
+    padding at all, differs from one run by 1.1e-5), so 5e-5 is the float32 bound; in float64 the batched
+    and single scores agree to 4e-14 before they are stored as float32."""
+    from lightgluestick.matching import load_matcher
+
+    path, names = features
+    pairs = [(names[0], names[1]), (names[2], names[0]), (names[1], names[3]), (names[3], names[2]), (names[0], names[3])]
+    if dtype == "float64":  # slower: three pairs, in one batch of 3
+        pairs = pairs[:3]
+
+    def matcher():
+        m = load_matcher("lightgluestick-aliked", input_dim=128, depth_confidence=-1, width_confidence=-1)
+        return m.double() if dtype == "float64" else m
+
+    one = tmp_path / "b1.h5"
+    four = tmp_path / "b4.h5"
+    match_pairs(path, pairs, one, batch_size=1, matcher=matcher(), device="cpu", progress=False)
+    match_pairs(path, pairs, four, batch_size=4, matcher=matcher(), device="cpu", progress=False)
+    d1, a1 = _read_all(one)
+    d4, a4 = _read_all(four)
+    assert sorted(d1) == sorted(d4) == sorted(names_to_pair(a, b) for a, b in pairs)
+    assert a1["config"] == a4["config"]  # the batch size is not part of the configuration
+    tol = 5e-5 if dtype == "float32" else 1e-6
+    sizes = set()
+    for key in d1:
+        for k in ("matches0", "line_matches0"):
+            np.testing.assert_array_equal(d1[key][k], d4[key][k], err_msg=f"{key} {k}")
+        for k in ("matching_scores0", "line_matching_scores0"):
+            np.testing.assert_allclose(d1[key][k], d4[key][k], atol=tol, rtol=0, err_msg=f"{key} {k}")
+        sizes.add(len(d1[key]["matches0"]))
+    assert len(sizes) == 3 or dtype == "float32" and len(sizes) >= 3  # pairs of different sizes: padding used
+
+
+def test_match_pairs_refuses_another_configuration(features, tmp_path, capsys):
+    path, names = features
+    out = tmp_path / "m.h5"
+    match_pairs(path, [(names[0], names[1])], out, batch_size=1, device="cpu", progress=False)
+    before = out.read_bytes()
+    pairs = tmp_path / "pairs.txt"
+    pairs.write_text(f"{names[0]} {names[1]}\n{names[1]} {names[2]}\n")
+    code = main(["match-pairs", "--features", str(path), "--pairs", str(pairs), "--out", str(out),
+                 "--depth-confidence", "0.9", "--device", "cpu"])
+    err = capsys.readouterr().err
+    assert code == 2 and "another configuration" in err and "depth_confidence: -1.0 in the file, 0.9 now" in err
+    assert out.read_bytes() == before
+    # same configuration: the pair already there (in either order) is not matched again
+    rep = match_pairs(path, [(names[1], names[0]), (names[1], names[2])], out, device="cpu", progress=False)
+    assert rep.already == [(names[1], names[0])] and rep.matched == [(names[1], names[2])]
+
+
+def test_pairs_naming_unknown_images_are_refused_before_any_work(features, tmp_path, capsys, monkeypatch):
+    import lightgluestick.matching as lm
+
+    def refuse(*a, **k):
+        raise AssertionError("a matcher was built before the pairs were checked")
+
+    monkeypatch.setattr(lm, "load_matcher", refuse)
+    path, names = features
+    pairs = tmp_path / "pairs.txt"
+    pairs.write_text("".join(f"{names[0]} nope_{k}.jpg\n" for k in range(8)))
+    out = tmp_path / "m.h5"
+    code = main(["match-pairs", "--features", str(path), "--pairs", str(pairs), "--out", str(out), "--device", "cpu"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1
+    assert "8 image(s) not in the features file" in err[0] and "'nope_0.jpg'" in err[0] and "(and 3 more)" in err[0]
+    assert not out.exists() and not parts_dir(out).exists()
+
+
+def test_unreadable_image_is_reported_and_its_pairs_skipped(images, tmp_path, capsys):
+    root, names = images
+    d = tmp_path / "imgs"
+    (d / "sub").mkdir(parents=True)
+    os.symlink(root / names[0], d / "a.jpg")
+    os.symlink(root / names[1], d / "sub" / "b.jpg")
+    (d / "broken.jpg").write_bytes(b"\xff\xd8 this is not a jpeg")
+    feats, out = tmp_path / "f.h5", tmp_path / "m.h5"
+    code = main(["extract", "--images", str(d), "--out", str(feats), "--num-workers", "1"] + CLI_OPTS)
+    cap = capsys.readouterr()
+    warn = [l for l in cap.err.splitlines() if "warning" in l]
+    assert code == 0 and len(warn) == 1 and "1 image(s) could not be used" in warn[0] and "'broken.jpg'" in warn[0]
+    assert "extracted 2 image(s)" in cap.out
+    with h5py.File(feats, "r") as f:
+        assert "cannot decode" in f["broken.jpg"].attrs["error"] and len(f["broken.jpg"]) == 0
+        assert "keypoints" in f["sub/b.jpg"]  # nested groups, hloc's naming
+    code = main(["match-pairs", "--features", str(feats), "--pairs", "exhaustive", "--out", str(out),
+                 "--device", "cpu", "--batch-size", "2"])
+    cap = capsys.readouterr()
+    warn = [l for l in cap.err.splitlines() if "warning" in l]
+    assert code == 0 and len(warn) == 1 and "skipped 2 pair(s)" in warn[0] and "'broken.jpg' (2 pair(s)" in warn[0]
+    data, _ = _read_all(out)
+    assert list(data) == ["a.jpg/sub-b.jpg"]  # the one good pair, hloc's pair name
+
+
+# ---- crash safety -------------------------------------------------------------------------------
+
+def _entry(v):
+    return Entry(datasets={"matches0": np.full(3, v, np.int32)}, attrs={"name0": "x"})
+
+
+def test_store_recovers_from_a_killed_writer(tmp_path):
+    out = tmp_path / "m.h5"
+    cfg = {"a": 1}
+    s = H5Store(out, "fmt", cfg, marker="matches0")
+    s.write({"p/q": _entry(1), "p/r": _entry(2)})
+    s.write({"s/t": _entry(3)})
+    parts = parts_dir(out)
+    # what a kill leaves: a half-written part under its temporary name, a half-merged file, and (disk
+    # damage; renames make it impossible otherwise) a part HDF5 cannot read
+    (parts / ".part_0000002.h5.tmp999").write_bytes(b"\x89HDF half")
+    (parts / ".merge.h5.tmp999").write_bytes(b"half")
+    (parts / "part_0000009.h5").write_bytes(b"not hdf5")
+    warned = []
+    s2 = H5Store(out, "fmt", cfg, marker="matches0", warn=warned.append)
+    assert s2.entries == {"p/q": None, "p/r": None, "s/t": None}
+    assert len(warned) == 1 and "part_0000009.h5" in warned[0]
+    assert sorted(p.name for p in parts.iterdir()) == ["part_0000000.h5", "part_0000001.h5"]
+    s2.write({"p/q": _entry(7)})  # a later part wins
+    s2.finish()
+    assert not parts.exists()
+    data, attrs = _read_all(out)
+    assert {k: int(v["matches0"][0]) for k, v in data.items()} == {"p/q": 7, "p/r": 2, "s/t": 3}
+    assert json.loads(attrs["config"]) == cfg and attrs["format"] == "fmt"
+    with pytest.raises(ValueError, match="another configuration.*a: 1 in the file, 2 now"):
+        H5Store(out, "fmt", {"a": 2}, marker="matches0")
+    out.write_bytes(b"garbage")
+    with pytest.raises(ValueError, match="HDF5 cannot read it"):
+        H5Store(out, "fmt", cfg, marker="matches0")
+    assert H5Store(out, "fmt", cfg, marker="matches0", overwrite=True).entries == {}
+
+
+@pytest.mark.slow
+def test_kill_9_mid_run_loses_only_the_batch_in_flight(features, tmp_path):
+    """A real match-pairs process killed with SIGKILL mid-run: the output still opens (the previous run's
+    pairs), the rerun computes only what was not stored, and the result equals an uninterrupted run."""
+    path, names = features
+    first = tmp_path / "first.txt"
+    first.write_text(f"{names[0]} {names[1]}\n{names[3]} {names[4]}\n")
+    ref = tmp_path / "ref.h5"
+    match_pairs(path, first, ref, batch_size=1, device="cpu", progress=False)
+    match_pairs(path, "exhaustive", ref, batch_size=1, device="cpu", progress=False)
+
+    out = tmp_path / "m.h5"
+    cmd = [sys.executable, "-m", "lightgluestick", "match-pairs", "--features", str(path), "--out", str(out),
+           "--device", "cpu", "--batch-size", "1"]
+    r = subprocess.run(cmd + ["--pairs", str(first)], env=_env(), capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    proc = subprocess.Popen(cmd + ["--pairs", "exhaustive"], env=_env(), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    parts = parts_dir(out)
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and proc.poll() is None:
+        if parts.is_dir() and any(p.name.startswith("part_") for p in parts.iterdir()):
+            break
+        time.sleep(0.01)
+    assert proc.poll() is None, "the run ended before it could be killed"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.communicate()
+    assert proc.returncode == -signal.SIGKILL
+
+    with h5py.File(out, "r") as f:  # the output opens: it is the file of the finished first run
+        assert sorted(f.attrs) == ["config", "format", "lightgluestick_version"]
+    data, _ = _read_all(out)
+    assert sorted(data) == sorted([names_to_pair(names[0], names[1]), names_to_pair(names[3], names[4])])
+    stored = sum(1 for p in parts.iterdir() if p.name.startswith("part_"))
+    assert stored >= 1
+
+    r = subprocess.run(cmd + ["--pairs", "exhaustive"], env=_env(), capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert f"matched {8 - stored} pair(s)" in r.stdout and f"{2 + stored} already in the file" in r.stdout, r.stdout
+    assert not parts.exists()
+    d_out, a_out = _read_all(out)
+    d_ref, a_ref = _read_all(ref)
+    assert sorted(d_out) == sorted(d_ref) and len(d_ref) == 10
+    for key in d_ref:
+        assert sorted(d_out[key]) == sorted(d_ref[key])
+        for k in d_ref[key]:
+            np.testing.assert_array_equal(d_out[key][k], d_ref[key][k], err_msg=f"{key} {k}")
+    assert a_out["config"] == a_ref["config"]
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["match-pairs", "--features", "f.h5", "--pairs", "exhaustive", "--out", "m.h5", "--batch-size", "0"], "--batch-size"),
+    (["match-pairs", "--features", "f.h5", "--pairs", "exhaustive"], "required"),
+    (["match-pairs", "--features", "no_such.h5", "--pairs", "exhaustive", "--out", "m.h5"], "features file not found"),
+    (["extract", "--images", "no_such_dir", "--out", "f.h5"], "images folder not found"),
+    (["extract", "--images", ".", "--out", "f.h5", "--num-workers", "-1"], "--num-workers"),
+])
+def test_collection_usage_errors(args, needle, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code = main(args)
+    err = capsys.readouterr().err
+    assert code == 2 and needle in err and len(err.strip().splitlines()) == 1
+
+
+def test_sequential_pairs_file_refused_when_malformed(features, tmp_path, capsys):
+    path, _ = features
+    code = main(["match-pairs", "--features", str(path), "--pairs", "sequential:0", "--out", str(tmp_path / "m.h5")])
+    err = capsys.readouterr().err
+    assert code == 2 and "sequential:N" in err and len(err.strip().splitlines()) == 1
+
+
+def test_bench_pairs_table():
+    from lightgluestick.bench.pairs import format_table, run
+
+    res = run(batch_sizes=(1, 3), keypoints=40, lines=6, pairs=3, repeats=1, threads=1)
+    table = format_table(res)
+    assert "CPU capability" in table and torch.backends.cpu.get_cpu_capability() in table
+    rows = [l for l in table.splitlines() if l.startswith("| 1 |") or l.startswith("| 3 |")]
+    assert len(rows) == 2 and rows[0].endswith("| 1.00 |")
+    assert "B=3 against B=1: matches identical" in table
