@@ -5,7 +5,7 @@ from __future__ import annotations
 import importlib
 import sys
 
-BENCHES = ("matcher", "pipeline", "ransac", "lines", "train")
+BENCHES = ("matcher", "pipeline", "ransac", "lines", "train", "pairs")
 
 
 def main(argv=None) -> int:

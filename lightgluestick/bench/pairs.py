@@ -1,0 +1,111 @@
+"""``python -m lightgluestick.bench pairs``: matcher throughput of ``match-pairs`` on CPU, batch size 1 vs B.
+
+Pairs per second of :func:`lightgluestick.collection.match.match_items` (the code ``match-pairs`` runs on each
+batch: ``pad_batch``, the matcher, ``split_batch``, the outputs to numpy) over a fixed set of synthetic pairs
+shaped like real wireframes (:func:`lightgluestick.bench.matcher.synthetic_wireframe_pair`: 1024 keypoints +
+150 lines by default, a different seed and so a different number of junctions per pair, which makes the
+batches padded), with the shipped ALIKED weights, early exit and pruning off. The batch sizes are timed
+interleaved (B=1, B=8, B=1, ...) after a warm-up; the ratio is the number to read. The table header names the
+thread count, torch's CPU capability (``torch.backends.cpu.get_cpu_capability()``) and the load average.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+from typing import Dict, List, Optional, Sequence
+
+import numpy as np
+import torch
+
+
+def _load() -> str:
+    try:
+        return "%.1f" % os.getloadavg()[0]
+    except (AttributeError, OSError):
+        return "n/a"
+
+
+def run(batch_sizes: Sequence[int] = (1, 8), keypoints: int = 1024, lines: int = 150, pairs: int = 16,
+        repeats: int = 3, threads: int = 2) -> Dict[str, object]:
+    from ..collection.match import match_items
+    from ..matching import load_matcher
+    from .matcher import synthetic_wireframe_pair
+
+    torch.set_num_threads(threads)
+    load = _load()
+    matcher = load_matcher("lightgluestick-aliked", input_dim=128, depth_confidence=-1, width_confidence=-1).eval()
+    items = [synthetic_wireframe_pair(keypoints, lines, seed=s) for s in range(pairs)]
+    nodes = [int(it["keypoints0"].shape[1]) for it in items]
+
+    def run_all(b: int) -> List[Dict[str, np.ndarray]]:
+        out: List[Dict[str, np.ndarray]] = []
+        for s in range(0, len(items), b):
+            out.extend(match_items(matcher, items[s:s + b]))
+        return out
+
+    results = {b: run_all(b) for b in batch_sizes}  # warm-up, and the agreement check
+    ref = results[batch_sizes[0]]
+    agree = {}
+    for b in batch_sizes[1:]:
+        same = all(np.array_equal(r["matches0"], o["matches0"]) and np.array_equal(r["line_matches0"], o["line_matches0"])
+                   for r, o in zip(ref, results[b]))
+        dmax = max(float(np.abs(r["matching_scores0"] - o["matching_scores0"]).max()) for r, o in zip(ref, results[b]))
+        agree[b] = (same, dmax)
+    times: Dict[int, List[float]] = {b: [] for b in batch_sizes}
+    for _ in range(repeats):
+        for b in batch_sizes:
+            t0 = time.perf_counter()
+            run_all(b)
+            times[b].append(time.perf_counter() - t0)
+    med = {b: statistics.median(v) for b, v in times.items()}
+    return {"median_s": med, "agree": agree, "load": load, "nodes": (min(nodes), max(nodes)), "pairs": pairs,
+            "keypoints": keypoints, "lines": lines, "threads": threads, "repeats": repeats}
+
+
+def format_table(res: Dict[str, object]) -> str:
+    med: Dict[int, float] = res["median_s"]  # type: ignore[assignment]
+    bs = list(med)
+    base = res["pairs"] / med[bs[0]]  # type: ignore[operator]
+    cap = torch.backends.cpu.get_cpu_capability() if hasattr(torch.backends, "cpu") else "n/a"
+    lo, hi = res["nodes"]  # type: ignore[misc]
+    rows = [
+        f"CPU, {res['threads']} thread(s), torch {torch.__version__}, CPU capability {cap}, load average {res['load']} at the start; "
+        f"{res['pairs']} synthetic pairs of {res['keypoints']} keypoints + {res['lines']} lines ({lo}-{hi} nodes), "
+        f"median of {res['repeats']} interleaved runs",
+        "",
+        "| batch size | pairs/s | ms per pair | vs B=1 |",
+        "| ---: | ---: | ---: | ---: |",
+    ]
+    for b in bs:
+        pps = res["pairs"] / med[b]  # type: ignore[operator]
+        rows.append(f"| {b} | {pps:.2f} | {1e3 / pps:.0f} | {pps / base:.2f} |")
+    for b, (same, dmax) in res["agree"].items():  # type: ignore[union-attr]
+        rows.append(f"\nB={b} against B={bs[0]}: matches {'identical' if same else 'DIFFERENT'}, "
+                    f"max |score difference| {dmax:.1e}")
+    return "\n".join(rows)
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m lightgluestick.bench pairs", description=__doc__.split("\n")[0])
+    p.add_argument("--batch-sizes", default="1,8", help="comma-separated, the first is the reference (default 1,8)")
+    p.add_argument("--keypoints", type=int, default=1024)
+    p.add_argument("--lines", type=int, default=150)
+    p.add_argument("--pairs", type=int, default=16)
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--threads", type=int, default=2)
+    a = p.parse_args(list(argv) if argv is not None else None)
+    try:
+        bs = [int(x) for x in a.batch_sizes.split(",") if x]
+    except ValueError:
+        p.error(f"--batch-sizes must be integers, got {a.batch_sizes!r}")
+    if not bs or min(bs) < 1 or a.pairs < 1 or a.repeats < 1 or a.threads < 1 or a.keypoints < 0 or a.lines < 1:
+        p.error("batch sizes, --pairs, --repeats, --threads and --lines must be >= 1, --keypoints >= 0")
+    print(format_table(run(bs, a.keypoints, a.lines, a.pairs, a.repeats, a.threads)))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
