@@ -19,7 +19,7 @@ LAYERS = {
     "features": 2, "matching": 2, "gt": 2, "io": 2, "viz2d": 2, "viz": 2,
     "lines": 3, "frontend": 3,
     "pipeline": 4,
-    "eval": 5,
+    "eval": 5, "collection": 5,  # collections compose the front-end and the matcher like eval
     "train": 6, "bench": 6,  # bench measures training too
     "cli": 7, "__main__": 8,
 }

@@ -51,7 +51,7 @@ from torch.utils.data import DataLoader, Dataset
 
 from ..frontend import Frontend, FrontendConfig
 from .names import IMAGE_EXTENSIONS, describe_names, list_images, read_image_list
-from .store import Entry, H5Store, _first_line
+from .store import Entry, H5Store, first_line
 
 PathLike = Union[str, os.PathLike]
 
@@ -101,7 +101,7 @@ class _ImageFiles(Dataset):
             full, size = self.stages.load(path)
             small, scale = self.stages.prepare(full, path)
         except Exception as exc:  # one bad file must not end the run: reported at the end
-            msg = _first_line(exc)
+            msg = first_line(exc)
             return {"name": name, "error": msg if isinstance(exc, (ValueError, OSError)) else f"{type(exc).__name__}: {msg}"}
         return {"name": name, "image": small.contiguous(), "scale": tuple(scale), "size": tuple(size)}
 
@@ -253,7 +253,7 @@ def extract_features(
                         wf.scale = item["scale"]
                         pending[name] = wireframe_entry(frontend, wf, item["size"])
                     except ValueError as exc:  # e.g. an image the front-end cannot use
-                        error = _first_line(exc)
+                        error = first_line(exc)
                 if error is not None:
                     pending[name] = Entry(attrs={"error": error})
                     report.failed[name] = error

@@ -49,7 +49,7 @@ import torch
 
 from .extract import FEATURES_FORMAT
 from .names import describe_names, names_to_pair, pairs_from_spec, unique_pairs
-from .store import Entry, H5Store, _first_line, iter_entries, parts_dir
+from .store import Entry, H5Store, first_line, iter_entries, parts_dir
 
 PathLike = Union[str, os.PathLike]
 
@@ -89,7 +89,7 @@ class FeaturesFile:
         try:
             self._f = h5py.File(self.path, "r")
         except OSError as exc:
-            raise ValueError(f"features file '{self.path}' cannot be read by HDF5 ({_first_line(exc)})") from None
+            raise ValueError(f"features file '{self.path}' cannot be read by HDF5 ({first_line(exc)})") from None
         fmt = self._f.attrs.get("format")
         if fmt != FEATURES_FORMAT or "config" not in self._f.attrs:
             self._f.close()

@@ -73,7 +73,7 @@ def _fsync_dir(folder: Path) -> None:
         os.close(fd)
 
 
-def _first_line(exc: BaseException) -> str:
+def first_line(exc: BaseException) -> str:
     text = str(exc).strip()
     return text.splitlines()[0] if text else type(exc).__name__
 
@@ -190,7 +190,7 @@ class H5Store:
                     self._refuse(self.path, f)
                 self.entries.update(iter_entries(f, self.marker))
         except OSError as exc:
-            raise ValueError(f"'{self.path}' exists but HDF5 cannot read it ({_first_line(exc)}): remove it or "
+            raise ValueError(f"'{self.path}' exists but HDF5 cannot read it ({first_line(exc)}): remove it or "
                              f"pass --overwrite (overwrite=True)") from None
 
     def _part_files(self) -> List[Tuple[int, Path]]:
@@ -219,7 +219,7 @@ class H5Store:
                         self._refuse(self.parts, g)
                     self.entries.update(iter_entries(g, self.marker))
             except OSError as exc:  # cannot happen with atomic renames, but disks fail: redo its entries
-                self.warn(f"removed '{p}', which HDF5 cannot read ({_first_line(exc)}); its entries are computed again")
+                self.warn(f"removed '{p}', which HDF5 cannot read ({first_line(exc)}); its entries are computed again")
                 p.unlink()
 
     # ------------------------------------------------------------------ writing
