@@ -36,7 +36,7 @@ from .types import Wireframe, pair_inputs
 #: Version of the JSON written by :meth:`MatchResult.to_json` (README "JSON output").
 JSON_SCHEMA_VERSION = 2
 
-DEFAULT_WEIGHTS = {"aliked": "lightgluestick-aliked", "disk": "disk-lightglue", "superpoint": None}
+from .weights import DEFAULT_MATCHER as DEFAULT_WEIGHTS  # noqa: E402  (one place: weights/__init__.py)
 
 @dataclass
 class MatchResult:

@@ -587,7 +587,7 @@ def build_from_checkpoint(
 
 
 def load_matcher(
-    weights: Union[str, os.PathLike, Mapping[str, Any]] = "lightgluestick-aliked",
+    weights: Union[str, os.PathLike, Mapping[str, Any]] = "aliked-lightglue-endpoints",
     *,
     input_dim: Optional[int] = None,
     download: bool = False,
