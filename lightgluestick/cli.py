@@ -132,7 +132,7 @@ def _add_match_pairs_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--batch-size", type=_at_least_one("--batch-size"), default=None,
                    help="pairs per matcher call (default: 8 on CUDA, 1 on the CPU, where batches do not pay)")
     p.add_argument("--weights", default=None, help="matcher checkpoint: name or path (default: shipped weights)")
-    p.add_argument("--depth-confidence", type=_confidence, default=-1.0, help="early exit: -1 off, e.g. 0.95")
+    p.add_argument("--depth-confidence", type=_confidence_arg("--depth-confidence"), default=-1.0, help="early exit: -1 off, e.g. 0.95")
     p.add_argument("--device", default=None, help="cpu, cuda, cuda:1, ... (default: cuda if available)")
     p.add_argument("--overwrite", action="store_true", help="replace an output written with another configuration")
 
