@@ -357,33 +357,69 @@ def line_matching_benchmark(root: Optional[PathLike] = None, detector: str = "au
 
 
 # ----------------------------------------------------------------------------- synthetic homographies
-def _list_images(folder: Path, split: Optional[str]) -> List[Path]:
+def _list_images(folder: Path, split: Optional[str], name: str = "synthetic_homography") -> List[Path]:
     if split is not None:
         listing = folder / f"{split}.txt"
         if not listing.is_file():
-            raise DatasetNotFoundError(f"dataset 'synthetic_homography': split file not found: {listing}")
+            raise DatasetNotFoundError(f"dataset {name!r}: split file not found: {listing}")
         files = [folder / r.strip() for r in listing.read_text().splitlines() if r.strip()]
         missing = [f for f in files if not f.is_file()]
         if missing:
-            raise DatasetNotFoundError(f"dataset 'synthetic_homography': {len(missing)} listed images missing, e.g. {missing[0]}")
+            raise DatasetNotFoundError(f"dataset {name!r}: {len(missing)} listed images missing, e.g. {missing[0]}")
         return files
     return sorted(p for p in folder.rglob("*") if p.is_file() and p.suffix.lower() in IMAGE_EXTS)
 
 
 class _SyntheticImages:
-    """Regenerates one synthetic pair on demand (same seed → same patches), so a dataset holds no pixels."""
+    """Regenerates one synthetic pair on demand (same seed → same patches), so a dataset holds no pixels.
 
-    def __init__(self, path: Path, seed: Sequence[int], patch_shape: Tuple[int, int], cfg: Dict[str, Any]):
-        self.path, self.seed, self.patch_shape, self.cfg = path, tuple(seed), patch_shape, cfg
+    ``kind``: ``"homography"`` (:func:`~lightgluestick.geometry.sampling.sample_homography_pair`),
+    ``"zoom"`` or ``"rotation"`` (:func:`~lightgluestick.geometry.sampling.sample_zoom_homographies` /
+    :func:`~lightgluestick.geometry.sampling.sample_rotation_homographies`).
+    """
+
+    def __init__(self, path: Path, seed: Sequence[int], patch_shape: Tuple[int, int], cfg: Dict[str, Any],
+                 kind: str = "homography"):
+        if kind not in ("homography", "zoom", "rotation"):
+            raise ValueError(f"unknown synthetic kind {kind!r}")
+        self.path, self.seed, self.patch_shape, self.cfg, self.kind = path, tuple(seed), patch_shape, cfg, kind
+
+    def params(self, shape: Tuple[int, int]) -> Tuple[np.ndarray, np.ndarray, float]:
+        """``(H0, H1, value)`` of a zoom/rotation pair for a source of ``shape`` ``(W, H)``; value = scale or angle."""
+        from ..geometry import sampling
+
+        rng = np.random.default_rng(list(self.seed))
+        fn = sampling.sample_zoom_homographies if self.kind == "zoom" else sampling.sample_rotation_homographies
+        return fn(shape, self.patch_shape, rng, **self.cfg)
 
     def __call__(self) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-        from ..geometry.sampling import sample_homography_pair
+        from ..geometry.sampling import sample_homography_pair, warp_pair
         from ..io import load_image
 
         img, _ = load_image(self.path)
         hwc = img.permute(1, 2, 0).numpy()
-        rng = np.random.default_rng(list(self.seed))
-        return sample_homography_pair(hwc, rng, patch_shape=self.patch_shape, **self.cfg)
+        if self.kind == "homography":
+            rng = np.random.default_rng(list(self.seed))
+            return sample_homography_pair(hwc, rng, patch_shape=self.patch_shape, **self.cfg)
+        H0, H1, _ = self.params((hwc.shape[1], hwc.shape[0]))
+        return warp_pair(hwc, H0, H1, self.patch_shape)
+
+
+def _check_count_seed(n_pairs: Any, seed: Any) -> None:
+    if isinstance(n_pairs, bool) or not isinstance(n_pairs, int) or n_pairs < 1:
+        raise ValueError(f"n_pairs must be a positive integer, got {n_pairs!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+
+
+def _synthetic_files(folder: Optional[PathLike], split: Optional[str], name: str) -> Tuple[Path, List[Path]]:
+    root_p = _root(folder, "line_images")
+    if split == "auto":
+        split = "val" if (root_p / "val.txt").is_file() else None
+    files = _list_images(root_p, split, name)
+    if not files:
+        raise DatasetNotFoundError(f"dataset {name!r}: no images in {root_p}")
+    return root_p, files
 
 
 def synthetic_homography(folder: Optional[PathLike] = None, n_pairs: int = 100, seed: int = 0,
@@ -407,16 +443,8 @@ def synthetic_homography(folder: Optional[PathLike] = None, n_pairs: int = 100, 
             (the images listed in ``<folder>/S.txt``).
         **homography_cfg: ``difficulty``, ``translation``, ``max_angle``, ``n_angles``, ``min_convexity``.
     """
-    if isinstance(n_pairs, bool) or not isinstance(n_pairs, int) or n_pairs < 1:
-        raise ValueError(f"n_pairs must be a positive integer, got {n_pairs!r}")
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
-    root_p = _root(folder, "line_images")
-    if split == "auto":
-        split = "val" if (root_p / "val.txt").is_file() else None
-    files = _list_images(root_p, split)
-    if not files:
-        raise DatasetNotFoundError(f"dataset 'synthetic_homography': no images in {root_p}")
+    _check_count_seed(n_pairs, seed)
+    _, files = _synthetic_files(folder, split, "synthetic_homography")
     pw, ph = (int(v) for v in patch_shape)
     order = np.random.default_rng(seed).permutation(len(files))
     pairs: List[EvalPair] = []
@@ -430,6 +458,56 @@ def synthetic_homography(folder: Optional[PathLike] = None, n_pairs: int = 100, 
     return pairs
 
 
+def _similarity_pairs(kind: str, name: str, folder, n_pairs, seed, patch_shape, split, cfg) -> List[EvalPair]:
+    from ..io import read_image_array
+
+    _check_count_seed(n_pairs, seed)
+    _, files = _synthetic_files(folder, split, name)
+    pw, ph = (int(v) for v in patch_shape)
+    order = np.random.default_rng(seed).permutation(len(files))
+    key = "scale" if kind == "zoom" else "angle"
+    pairs: List[EvalPair] = []
+    for k in range(n_pairs):
+        path = files[int(order[k % len(files)])]
+        make = _SyntheticImages(path, (seed, k), (pw, ph), dict(cfg), kind=kind)
+        h, w = read_image_array(path).shape[:2]  # the pixels of the pair are made again on demand
+        H0, H1, value = make.params((w, h))
+        Hm = H1 @ np.linalg.inv(H0)
+        pairs.append(EvalPair(name=f"{k:04d}_{path.stem}", image0_path=None, image1_path=None,
+                              H_0to1=Hm / Hm[2, 2],
+                              meta={"source": path, "seed": (seed, k), "make": make, key: float(value)}))
+    return pairs
+
+
+def synthetic_large_scale(folder: Optional[PathLike] = None, n_pairs: int = 20, seed: int = 0,
+                          patch_shape: Tuple[int, int] = (640, 480), split: Optional[str] = "auto",
+                          min_scale: float = 2.0, max_scale: float = 8.0) -> List[EvalPair]:
+    """Large scale changes: view 1 is a region of view 0 that is ``s`` times smaller, scaled up (zoom in).
+
+    ``s`` log-uniform in ``[min_scale, max_scale]`` (default 2x to 8x, linear), stored in
+    ``meta["scale"]``; ``H_0to1 = diag(s, s, 1)`` plus a translation, the zoomed region inside view 0
+    (:func:`lightgluestick.geometry.sampling.sample_zoom_homographies`). Images, order, seeding and
+    ``split`` as :func:`synthetic_homography` (default: the held-out ``val.txt`` scenes).
+    """
+    return _similarity_pairs("zoom", "synthetic_large_scale", folder, n_pairs, seed, patch_shape, split,
+                             {"min_scale": min_scale, "max_scale": max_scale})
+
+
+def synthetic_large_rotation(folder: Optional[PathLike] = None, n_pairs: int = 20, seed: int = 0,
+                             patch_shape: Tuple[int, int] = (640, 480), split: Optional[str] = "auto",
+                             max_angle: float = 180.0) -> List[EvalPair]:
+    """Large in-plane rotations: view 1 is view 0 rotated about the patch centre by ``angle``.
+
+    ``angle`` uniform in ``[-max_angle, max_angle]`` degrees (default ±180, both directions), stored in
+    ``meta["angle"]`` (``== degrees(atan2(H[1, 0], H[0, 0]))``); both views show the same source disc at
+    the same magnification, without black borders
+    (:func:`lightgluestick.geometry.sampling.sample_rotation_homographies`). Images, order, seeding and
+    ``split`` as :func:`synthetic_homography`.
+    """
+    return _similarity_pairs("rotation", "synthetic_large_rotation", folder, n_pairs, seed, patch_shape, split,
+                             {"max_angle": max_angle})
+
+
 DATASETS: Dict[str, Callable[..., List[EvalPair]]] = {
     "hpatches": hpatches,
     "hpatches_illum_240x320": hpatches_illum_240x320,
@@ -438,7 +516,11 @@ DATASETS: Dict[str, Callable[..., List[EvalPair]]] = {
     "line_matching_benchmark": line_matching_benchmark,
     "scannet_sample": scannet_sample,
     "synthetic_homography": synthetic_homography,
+    "synthetic_large_scale": synthetic_large_scale,
+    "synthetic_large_rotation": synthetic_large_rotation,
 }
+#: Loaders that draw pairs from images (``n_pairs`` and ``seed`` arguments).
+SYNTHETIC_DATASETS = ("synthetic_homography", "synthetic_large_scale", "synthetic_large_rotation")
 
 
 def load_dataset(name: str, root: Optional[PathLike] = None, **kwargs: Any) -> List[EvalPair]:
@@ -451,6 +533,7 @@ def load_dataset(name: str, root: Optional[PathLike] = None, **kwargs: Any) -> L
 __all__ = [
     "EvalPair", "LineGT", "DATASETS", "DatasetNotFoundError", "load_dataset",
     "hpatches", "hpatches_illum_240x320", "oxford_affine", "evd", "scannet_sample",
-    "line_matching_benchmark", "synthetic_homography", "read_matrix", "read_segments", "read_line_groups",
+    "line_matching_benchmark", "synthetic_homography", "synthetic_large_scale", "synthetic_large_rotation",
+    "SYNTHETIC_DATASETS", "read_matrix", "read_segments", "read_line_groups",
     "HPATCHES_LARGE", "LMB_BROKEN_LSD",
 ]

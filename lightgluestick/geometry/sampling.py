@@ -24,6 +24,10 @@ __all__ = [
     "homography_from_corners",
     "sample_homography_corners",
     "sample_homography_pair",
+    "sample_zoom_homographies",
+    "sample_rotation_homographies",
+    "similarity",
+    "warp_pair",
     "warp_points_np",
 ]
 
@@ -226,3 +230,112 @@ def sample_homography_pair(
     # H_0to1 from the landed image corners, as the reference does (GF datasets/homographies.py#L252).
     H_0to1 = homography_from_corners(c0, c1)
     return img0, img1, H_0to1
+
+
+# ----------------------------------------------------------------------------- evaluation-only pairs
+def similarity(scale: float, angle_deg: float, src_centre, dst_centre) -> np.ndarray:
+    """``[3, 3]`` map ``x -> scale * R(angle) (x - src_centre) + dst_centre``.
+
+    ``R(a) = [[cos a, -sin a], [sin a, cos a]]`` acts on (x, y) pixel columns (y pointing down), so
+    ``angle_deg == math.degrees(math.atan2(M[1, 0], M[0, 0]))``.
+    """
+    a = math.radians(float(angle_deg))
+    c, s = math.cos(a) * scale, math.sin(a) * scale
+    sx, sy = (float(v) for v in src_centre)
+    dx, dy = (float(v) for v in dst_centre)
+    return np.array([[c, -s, dx - c * sx + s * sy], [s, c, dy - s * sx - c * sy], [0.0, 0.0, 1.0]])
+
+
+def _patch_extent(patch_shape) -> Tuple[int, int]:
+    pw, ph = (int(v) for v in patch_shape)
+    if pw < 2 or ph < 2:
+        raise ValueError(f"patch_shape must be at least (2, 2), got {patch_shape!r}")
+    return pw, ph
+
+
+def sample_zoom_homographies(
+    shape: Tuple[float, float],
+    patch_shape: Tuple[int, int],
+    rng: np.random.Generator,
+    min_scale: float = 2.0,
+    max_scale: float = 8.0,
+) -> Tuple[np.ndarray, np.ndarray, float]:
+    """Two views of a source image where view 1 is a region of view 0 ``s`` times smaller, scaled up.
+
+    View 0 is the largest centred rectangle of the patch's aspect ratio in the source, scaled to the
+    patch (pixel centres: source ``[0, W-1]`` onto patch ``[0, pw-1]``). View 1 shows the view-0
+    region ``[u, u + (pw-1)/s] x [v, v + (ph-1)/s]`` (``u``, ``v`` uniform, the region inside view 0)
+    scaled by ``s`` to the whole patch, so ``H_0to1 = [[s, 0, -s u], [0, s, -s v], [0, 0, 1]]``.
+    ``s`` is log-uniform in ``[min_scale, max_scale]`` (linear zoom: areas differ by ``s**2``).
+
+    Returns:
+        ``H0``, ``H1`` (``[3, 3]``, source pixels -> patch pixels of view 0 / view 1) and ``s``.
+    """
+    W, H = _check_size("shape", shape)
+    pw, ph = _patch_extent(patch_shape)
+    if not isinstance(rng, np.random.Generator):
+        raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+    if not (math.isfinite(min_scale) and math.isfinite(max_scale) and 1.0 <= min_scale <= max_scale):
+        raise ValueError(f"need 1 <= min_scale <= max_scale, got {min_scale!r}, {max_scale!r}")
+    k0 = max((pw - 1) / max(W - 1, 1e-9), (ph - 1) / max(H - 1, 1e-9))  # the crop fits in both axes
+    pc = ((pw - 1) / 2.0, (ph - 1) / 2.0)
+    H0 = similarity(k0, 0.0, ((W - 1) / 2.0, (H - 1) / 2.0), pc)
+    s = float(math.exp(rng.uniform(math.log(min_scale), math.log(max_scale))))
+    u = rng.uniform(0.0, (pw - 1) * (1.0 - 1.0 / s))
+    v = rng.uniform(0.0, (ph - 1) * (1.0 - 1.0 / s))
+    Z = np.array([[s, 0.0, -s * u], [0.0, s, -s * v], [0.0, 0.0, 1.0]])
+    return H0, Z @ H0, s
+
+
+def sample_rotation_homographies(
+    shape: Tuple[float, float],
+    patch_shape: Tuple[int, int],
+    rng: np.random.Generator,
+    max_angle: float = 180.0,
+) -> Tuple[np.ndarray, np.ndarray, float]:
+    """Two views of a source image related by an in-plane rotation about the patch centre.
+
+    Both views show the source disc of radius ``(min(W, H) - 1) / 2 - 1`` px (centre uniform where the
+    disc fits) at the same magnification: view 0 upright, view 1 rotated by ``angle`` uniform in
+    ``[-max_angle, max_angle]`` degrees. The patch's corners lie on that disc, so no view reaches outside
+    the source (no black border) and ``H_0to1`` is exactly the rotation ``similarity(1, angle, pc, pc)``
+    about the patch centre ``pc = ((pw-1)/2, (ph-1)/2)``.
+
+    Returns:
+        ``H0``, ``H1`` (source pixels -> patch pixels) and the angle in degrees.
+    """
+    W, H = _check_size("shape", shape)
+    pw, ph = _patch_extent(patch_shape)
+    if not isinstance(rng, np.random.Generator):
+        raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+    if not (math.isfinite(max_angle) and 0.0 <= max_angle <= 180.0):
+        raise ValueError(f"max_angle must be in [0, 180] degrees, got {max_angle!r}")
+    R = (min(W, H) - 1) / 2.0  # largest disc of pixel centres
+    if R <= 2.0:
+        raise ValueError(f"source image {shape!r} is too small for a rotation pair")
+    pc = ((pw - 1) / 2.0, (ph - 1) / 2.0)
+    k = math.hypot(*pc) / (R - 1.0)  # patch corners onto the disc, 1 px inside (bilinear support)
+    centre = (rng.uniform(R, W - 1 - R) if W - 1 > 2 * R else R, rng.uniform(R, H - 1 - R) if H - 1 > 2 * R else R)
+    angle = float(rng.uniform(-max_angle, max_angle))
+    H0 = similarity(k, 0.0, centre, pc)
+    return H0, similarity(1.0, angle, pc, pc) @ H0, angle
+
+
+def warp_pair(image: np.ndarray, H0: np.ndarray, H1: np.ndarray, patch_shape: Tuple[int, int]
+              ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``cv2.warpPerspective`` of ``image`` (``[H, W(, C)]`` float) by ``H0`` and ``H1`` (bilinear, black border).
+
+    Returns ``img0``, ``img1`` (``[ph, pw(, C)]`` float32) and ``H_0to1 = H1 H0^-1`` (``h33 = 1``).
+    """
+    if not isinstance(image, np.ndarray) or not np.issubdtype(image.dtype, np.floating):
+        raise TypeError("image must be a float numpy array [H, W] or [H, W, C]")
+    if image.ndim not in (2, 3) or image.shape[0] < 2 or image.shape[1] < 2:
+        raise ValueError(f"image must be [H, W] or [H, W, C] with H, W >= 2, got shape {image.shape}")
+    pw, ph = _patch_extent(patch_shape)
+    src = np.ascontiguousarray(image, dtype=np.float32)
+    img0 = cv2.warpPerspective(src, np.asarray(H0, np.float64), (pw, ph))
+    img1 = cv2.warpPerspective(src, np.asarray(H1, np.float64), (pw, ph))
+    if image.ndim == 3 and img0.ndim == 2:
+        img0, img1 = img0[..., None], img1[..., None]
+    Hm = np.asarray(H1, np.float64) @ np.linalg.inv(np.asarray(H0, np.float64))
+    return img0, img1, Hm / Hm[2, 2]

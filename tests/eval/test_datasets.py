@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -197,3 +199,115 @@ def test_synthetic_homography_reproducible(tmp_path):
     assert corr > 0.9
     with pytest.raises(ValueError, match="n_pairs"):
         ds.synthetic_homography(tmp_path, n_pairs=0)
+
+
+# ----------------------------------------------------------------------------- large scale / large rotation
+def _corners(pw, ph):
+    return np.array([[0, 0], [pw - 1, 0], [pw - 1, ph - 1], [0, ph - 1]], np.float64)
+
+
+def test_zoom_sampler_range_and_geometry():
+    """View 1 = a region of view 0 that is s = 2..8 times smaller (linear), scaled up; checked numerically."""
+    from lightgluestick.geometry.sampling import sample_zoom_homographies, warp_points_np
+
+    W, H, pw, ph = 480, 360, 640, 480
+    scales = []
+    for k in range(400):
+        H0, H1, s = sample_zoom_homographies((W, H), (pw, ph), np.random.default_rng([7, k]))
+        Hm = H1 @ np.linalg.inv(H0)
+        Hm /= Hm[2, 2]
+        np.testing.assert_allclose(Hm[:2, :2], s * np.eye(2), atol=1e-9)  # pure zoom, no rotation / shear
+        np.testing.assert_allclose(Hm[2], [0, 0, 1], atol=1e-12)
+        # the patch of view 1 seen in view 0: a region (pw-1)/s x (ph-1)/s inside view 0
+        back = warp_points_np(_corners(pw, ph), np.linalg.inv(Hm))
+        size = back.max(0) - back.min(0)
+        np.testing.assert_allclose(size, [(pw - 1) / s, (ph - 1) / s], rtol=1e-9)
+        assert back.min() >= -1e-9 and (back.max(0) <= [pw - 1 + 1e-9, ph - 1 + 1e-9]).all()
+        # both views sample inside the source image
+        for Hv in (H0, H1):
+            src = warp_points_np(_corners(pw, ph), np.linalg.inv(Hv))
+            assert src.min() >= -1e-9 and (src.max(0) <= [W - 1 + 1e-9, H - 1 + 1e-9]).all()
+        scales.append(s)
+    scales = np.array(scales)
+    assert scales.min() >= 2.0 and scales.max() <= 8.0
+    assert scales.min() < 2.1 and scales.max() > 7.6  # the whole range is drawn
+    assert 0.4 < np.mean(scales < 4.0) < 0.6  # log-uniform: half the draws below sqrt(2 * 8) = 4
+    with pytest.raises(ValueError, match="min_scale"):
+        sample_zoom_homographies((W, H), (pw, ph), np.random.default_rng(0), min_scale=0.5)
+
+
+def test_rotation_sampler_range_and_geometry():
+    """In-plane rotation about the patch centre, up to 180 degrees both ways, no view outside the source."""
+    from lightgluestick.geometry.sampling import sample_rotation_homographies, warp_points_np
+
+    W, H, pw, ph = 480, 360, 640, 480
+    angles = []
+    for k in range(400):
+        H0, H1, a = sample_rotation_homographies((W, H), (pw, ph), np.random.default_rng([7, k]))
+        Hm = H1 @ np.linalg.inv(H0)
+        Hm /= Hm[2, 2]
+        A = Hm[:2, :2]
+        np.testing.assert_allclose(A @ A.T, np.eye(2), atol=1e-9)  # a rotation: same scale, no shear
+        assert np.linalg.det(A) == pytest.approx(1.0)
+        assert math.degrees(math.atan2(A[1, 0], A[0, 0])) == pytest.approx(a, abs=1e-9)
+        pc = np.array([(pw - 1) / 2, (ph - 1) / 2])
+        np.testing.assert_allclose(warp_points_np(pc, Hm), pc, atol=1e-9)  # about the patch centre
+        for Hv in (H0, H1):
+            src = warp_points_np(_corners(pw, ph), np.linalg.inv(Hv))
+            assert src.min() >= 0 and (src.max(0) <= [W - 1, H - 1]).all()
+        angles.append(a)
+    angles = np.array(angles)
+    assert angles.min() >= -180 and angles.max() <= 180
+    assert angles.min() < -170 and angles.max() > 170  # both directions, up to 180
+    assert (np.abs(angles) > 90).mean() > 0.4  # uniform in [-180, 180]: about half beyond 90
+    with pytest.raises(ValueError, match="max_angle"):
+        sample_rotation_homographies((W, H), (pw, ph), np.random.default_rng(0), max_angle=200)
+
+
+def _smooth_images(folder, n=3):
+    import cv2
+
+    rng = np.random.default_rng(1)
+    for i in range(n):
+        small = (rng.random((12, 16, 3)) * 255).astype(np.uint8)
+        img = cv2.resize(small, (160, 120), interpolation=cv2.INTER_CUBIC)
+        assert cv2.imwrite(str(folder / f"im{i}.png"), img)
+
+
+@pytest.mark.parametrize("loader,key", [(ds.synthetic_large_scale, "scale"), (ds.synthetic_large_rotation, "angle")])
+def test_large_scale_rotation_loaders(tmp_path, loader, key):
+    import cv2
+
+    _smooth_images(tmp_path)
+    a = loader(tmp_path, n_pairs=12, seed=3, patch_shape=(64, 48))
+    b = loader(tmp_path, n_pairs=12, seed=3, patch_shape=(64, 48))
+    assert len(a) == 12 and [p.name for p in a] == [p.name for p in b]
+    for p, q in zip(a, b):
+        np.testing.assert_array_equal(p.H_0to1, q.H_0to1)
+    values = np.array([p.meta[key] for p in a])
+    for p in a:  # the recorded value is the one in H
+        A = p.H_0to1[:2, :2]
+        got = A[0, 0] if key == "scale" else math.degrees(math.atan2(A[1, 0], A[0, 0]))
+        assert got == pytest.approx(p.meta[key], abs=1e-9)
+    if key == "scale":
+        assert (values >= 2).all() and (values <= 8).all()
+    else:
+        assert (np.abs(values) <= 180).all() and (values < 0).any() and (values > 0).any()
+    im0, im1 = a[0].images()
+    assert im0.shape == (48, 64, 3) and im1.shape == (48, 64, 3)
+    warped = cv2.warpPerspective(im0, a[0].H_0to1, (64, 48))  # patch 0 warped by H reproduces patch 1
+    mask = cv2.warpPerspective(np.ones((48, 64), np.float32), a[0].H_0to1, (64, 48)) > 0.999
+    mask &= cv2.erode(mask.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    assert mask.sum() > 100 and np.corrcoef(warped[mask].ravel(), im1[mask].ravel())[0, 1] > 0.9
+    with pytest.raises(ValueError, match="n_pairs"):
+        loader(tmp_path, n_pairs=0)
+    assert {"synthetic_large_scale", "synthetic_large_rotation"} <= set(ds.DATASETS)
+
+
+def test_large_scale_rotation_use_val_scenes(data_dir):
+    root = data_dir / "line_images"
+    val = {r.strip() for r in (root / "val.txt").read_text().splitlines() if r.strip()}
+    for loader in (ds.synthetic_large_scale, ds.synthetic_large_rotation):
+        pairs = loader(root)  # the suite's default: 20 pairs of the held-out val.txt scenes
+        assert len(pairs) == 20 and len({p.name for p in pairs}) == 20
+        assert all(str(p.meta["source"].relative_to(root)) in val for p in pairs)
