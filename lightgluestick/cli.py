@@ -73,7 +73,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_match_options(m)
     d = sub.add_parser("demo", help="match the shipped example pair and write the plots")
     _add_match_options(d)
-    e = sub.add_parser("eval", help="evaluations: 'eval homography ...', 'eval pose ...'", add_help=False)
+    e = sub.add_parser("eval", help="evaluations: 'eval homography ...', 'eval pose ...', 'eval suite ...'",
+                       add_help=False)
     e.add_argument("rest", nargs=argparse.REMAINDER)
     t = sub.add_parser("train", help="training: 'train export ...', 'train fit ...'", add_help=False)
     t.add_argument("rest", nargs=argparse.REMAINDER)
@@ -145,8 +146,12 @@ def _dispatch(args, parser) -> int:
         return 1 if (args.check and problems) else 0
     if args.command == "eval":
         rest = list(args.rest)
-        if not rest or rest[0] not in ("homography", "pose"):
-            raise UsageError("eval needs a task: 'lightgluestick eval homography ...' or 'eval pose ...'")
+        if not rest or rest[0] not in ("homography", "pose", "suite"):
+            raise UsageError("eval needs a task: 'lightgluestick eval homography ...', 'eval pose ...' or 'eval suite ...'")
+        if rest[0] == "suite":
+            from .eval import suite
+
+            return int(suite.main_suite(rest[1:]) or 0)
         from .eval import run
 
         fn = run.main_homography if rest[0] == "homography" else run.main_pose

@@ -4,6 +4,7 @@
 * :mod:`lightgluestick.eval.metrics`: precision / recall, pooled AP, error AUC.
 * :mod:`lightgluestick.eval.run`: :func:`evaluate_homography`, :func:`evaluate_pose`,
   :func:`format_markdown`, and the command-line entry points ``main_homography`` / ``main_pose``.
+* :mod:`lightgluestick.eval.suite`: :func:`run_suite`, the no-regression suite (``eval suite``).
 
 Names are imported lazily, so ``import lightgluestick.eval`` loads nothing heavy.
 """
@@ -18,6 +19,7 @@ _EXPORTS = {
     "DatasetNotFoundError": "datasets",
     "evaluate_homography": "run", "evaluate_pose": "run", "format_markdown": "run",
     "main_homography": "run", "main_pose": "run", "METHODS": "run",
+    "run_suite": "suite", "main_suite": "suite",
 }
 
 __all__ = sorted(_EXPORTS)

@@ -1,0 +1,577 @@
+"""The no-regression suite (layer 5): ``lightgluestick eval suite``.
+
+One run evaluates several matchers on several datasets at the :class:`~lightgluestick.pipeline.Pipeline`'s
+default settings (full resolution, its default ``max_keypoints`` / ``max_lines`` / ``merge_radius``
+and the ``filter_threshold`` its matcher really uses) and writes one table.
+
+Protocol (the GT, AP and correctness rules of :func:`lightgluestick.eval.run.evaluate_homography`):
+
+* Every image is extracted **once** by one pipeline (ALIKED keypoints, OpenCV LSD, wireframe); every
+  method matches the same wireframes. ``line_matching_benchmark`` runs on the benchmark's own
+  segments and GT groups (``detector="auto"``: LSD, EDLines for leuven and ubc), its point metrics on
+  the 6 pairs with a homography.
+* Points: GT from the homography (reference_facts §2.1: mutual nearest neighbour under ``pos_th``
+  = 3 px, unmatched beyond ``neg_th`` = 5 px, ``-2`` = ignore in between). A returned match is
+  *judged* unless its row's GT is ``-2``; it is *correct* when it equals the GT label; precision =
+  correct / judged (the existing pooled precision, §3.2). Two counts: **kp** (the primary
+  comparison with LightGlue-ALIKED: GT among the keypoints alone, a keypoint matched to a junction is
+  wrong, junction rows are not counted; :func:`lightgluestick.eval.run.keypoint_only`) and **all
+  nodes** (junctions + keypoints, GT on all nodes).
+* Lines (methods that match lines): homography GT on the detected segments (§2.2) or the
+  benchmark's groups (a match is correct when both segments lie in one group; no ignore label).
+* **Collapsed pairs**: pairs where ``lightglue`` (LightGlue-ALIKED on the keypoints) has at least
+  :data:`COLLAPSE_MIN_CORRECT` correct kp matches and the method fewer than
+  :data:`COLLAPSE_RATIO` times as many.
+* AP: pooled VOC AP (§3.2) of the points (all nodes), the kp points and the lines.
+* Matcher ms: mean (and median, in the JSON) of the matching call alone per pair.
+
+Methods: ``ours`` (the pipeline's default weights), ``ours@NAME_OR_PATH`` (the same network with
+other weights: a registry name or a checkpoint file, built like the pipeline's matcher, same
+thresholds), and the baselines of :mod:`lightgluestick.matching.baselines` (``lg-endpoints``,
+``lightglue``, ``nn``, ``lbd``), with the pipeline's ``filter_threshold`` as their point and line
+threshold where they have one. ``lg-endpoints`` is that module's baseline (kornia LightGlue with the
+LightGlue-ALIKED file on all nodes, lines by pairing endpoint probabilities), as in ``eval homography``;
+``ours@aliked-lightglue`` is the same file converted "on endpoints" into our network (the init of the
+shipped weights): its point matches and scores equal ``lg-endpoints``' exactly, its line matches come
+from the network's line head and differ.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import inspect
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
+
+import numpy as np
+import torch
+
+from .datasets import DATASETS, SYNTHETIC_DATASETS, DatasetNotFoundError, EvalPair, LineGT, load_dataset
+from .metrics import APAccumulator
+from .run import (EvalUsageError, _extract, _gt_homography, _json_default, _Method, _np, _scaled_h,
+                  add_scored_matches, keypoint_only)
+
+SUITE_DATASETS = ("evd", "oxford_affine", "line_matching_benchmark", "synthetic_large_scale",
+                  "synthetic_large_rotation")
+SUITE_METHODS = ("ours", "lg-endpoints", "lightglue", "nn")
+BASE_METHODS = ("ours", "lg-endpoints", "lightglue", "nn", "lbd")
+#: datasets the suite can run (homography or line GT; scannet_sample has neither)
+ALLOWED_DATASETS = tuple(sorted(set(DATASETS) - {"scannet_sample"}))
+REFERENCE = "lightglue"
+COLLAPSE_MIN_CORRECT = 20
+COLLAPSE_RATIO = 0.5
+DEFAULT_N_PAIRS = 20
+MAX_GIVEN_LINES = 1000  # line_matching_benchmark: the longest benchmark segments kept (as eval homography)
+
+
+# ----------------------------------------------------------------------------- counting (pure functions)
+def match_counts(pred: np.ndarray, gt: np.ndarray) -> Dict[str, int]:
+    """Counts of one pair's predictions ``pred`` (``[N]``, index or -1) against GT labels ``gt``.
+
+    ``returned`` = ``#(pred >= 0)``; ``judged`` = those whose GT is not ``-2`` (ignore);
+    ``correct`` = ``#(pred >= 0 and pred == gt)``; ``positives`` = ``#(gt >= 0)``.
+    """
+    p, g = np.asarray(pred, np.int64).reshape(-1), np.asarray(gt, np.int64).reshape(-1)
+    if p.shape != g.shape:
+        raise ValueError(f"pred {p.shape} and gt {g.shape} differ in shape")
+    pos = p >= 0
+    return {"returned": int(pos.sum()), "judged": int((pos & (g != -2)).sum()),
+            "correct": int((pos & (p == g)).sum()), "positives": int((g >= 0).sum())}
+
+
+def precision(correct: int, judged: int) -> float:
+    """``100 * correct / judged`` (NaN when nothing was judged)."""
+    return 100.0 * correct / judged if judged > 0 else float("nan")
+
+
+def collapsed(reference_correct: Sequence[int], method_correct: Sequence[int],
+              min_correct: int = COLLAPSE_MIN_CORRECT, ratio: float = COLLAPSE_RATIO) -> List[int]:
+    """Indices of the pairs where the reference has ``>= min_correct`` correct matches and the
+    method fewer than ``ratio`` times as many (``method < ratio * reference``)."""
+    r, m = np.asarray(reference_correct, np.float64), np.asarray(method_correct, np.float64)
+    if r.shape != m.shape:
+        raise ValueError(f"reference ({r.shape}) and method ({m.shape}) counts differ in length")
+    return [int(i) for i in np.flatnonzero((r >= min_correct) & (m < ratio * r))]
+
+
+def _sum_counts(rows: Sequence[Dict[str, int]]) -> Dict[str, Any]:
+    out = {k: int(sum(r[k] for r in rows)) for k in ("returned", "judged", "correct", "positives")}
+    out["precision"] = precision(out["correct"], out["judged"])
+    out["pairs"] = len(rows)
+    return out
+
+
+# ----------------------------------------------------------------------------- methods
+@dataclass(frozen=True)
+class MethodSpec:
+    """One column of the suite: ``label`` in the table, ``kind`` (a :data:`BASE_METHODS` name), and
+    for ``ours`` the weights (None: the pipeline's default)."""
+
+    label: str
+    kind: str
+    weights: Optional[str] = None
+
+    @property
+    def points(self) -> bool:
+        return self.kind != "lbd"
+
+    @property
+    def lines(self) -> bool:
+        return self.kind != "lightglue"
+
+
+def parse_methods(methods: Union[str, Sequence[str]]) -> List[MethodSpec]:
+    """``"ours,lg-endpoints,ours@PATH"`` -> :class:`MethodSpec` list; ``ours@X`` is labelled
+    ``ours@<registry name>`` or ``ours@<file name>``. Unknown names, missing weights and duplicate
+    labels raise :class:`~lightgluestick.eval.run.EvalUsageError`."""
+    from ..weights import REGISTRY, resolve
+
+    if isinstance(methods, str):
+        methods = [m.strip() for m in methods.split(",") if m.strip()]
+    if not methods:
+        raise EvalUsageError("no methods given")
+    specs: List[MethodSpec] = []
+    for m in methods:
+        if not isinstance(m, str):
+            raise TypeError(f"method names must be strings, got {type(m).__name__}")
+        if m.startswith("ours@"):
+            w = m[len("ours@"):]
+            if not w:
+                raise EvalUsageError("'ours@' needs weights: ours@REGISTRY_NAME or ours@PATH")
+            try:
+                resolve(w)
+            except FileNotFoundError as e:
+                raise EvalUsageError(f"method {m!r}: {e}") from None
+            label = f"ours@{w}" if w in REGISTRY else f"ours@{Path(w).name}"
+            specs.append(MethodSpec(label, "ours", w))
+        elif m in BASE_METHODS:
+            specs.append(MethodSpec(m, m))
+        else:
+            raise EvalUsageError(f"unknown method {m!r}; choose among {', '.join(BASE_METHODS)} or ours@WEIGHTS")
+    labels = [s.label for s in specs]
+    dup = sorted({x for x in labels if labels.count(x) > 1})
+    if dup:
+        raise EvalUsageError(f"duplicate methods: {', '.join(dup)}")
+    return specs
+
+
+def check_datasets(datasets: Union[str, Sequence[str]]) -> Tuple[str, ...]:
+    """Comma-separated or sequence of dataset names, each among :data:`ALLOWED_DATASETS`."""
+    if isinstance(datasets, str):
+        datasets = [d.strip() for d in datasets.split(",") if d.strip()]
+    datasets = tuple(datasets)
+    if not datasets:
+        raise EvalUsageError("no datasets given")
+    unknown = [d for d in datasets if d not in ALLOWED_DATASETS]
+    if unknown:
+        raise EvalUsageError(f"unknown dataset(s) {', '.join(unknown)}; choose among {', '.join(ALLOWED_DATASETS)}")
+    if len(set(datasets)) != len(datasets):
+        raise EvalUsageError(f"duplicate datasets in {','.join(datasets)}")
+    return datasets
+
+
+def _check_positive(name: str, v: Optional[int]) -> None:
+    if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
+        raise EvalUsageError(f"{name} must be a positive integer, got {v!r}")
+
+
+def _file_info(weights: Union[str, Path]) -> Dict[str, Any]:
+    from ..weights import REGISTRY, resolve
+
+    path = resolve(weights)
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return {"name": str(weights) if str(weights) in REGISTRY else None, "file": path.name,
+            "sha256": h.hexdigest()[:16]}
+
+
+def build_suite_methods(specs: Sequence[MethodSpec], pipe) -> Tuple[Dict[str, _Method], Dict[str, Dict[str, Any]]]:
+    """Callables of ``specs`` on ``pipe``'s device, and what each one runs (weights, thresholds).
+
+    ``ours@X`` is built exactly as the pipeline builds its own matcher, with the pipeline matcher's
+    ``filter_threshold`` / ``depth_confidence`` / ``width_confidence``; the LightGlue baselines get
+    that ``filter_threshold`` as their point and line threshold.
+    """
+    from ..matching.baselines import NEEDS_IMAGES, build_baseline
+
+    conf = pipe.matcher.conf
+    th = float(conf.filter_threshold)
+    fns: Dict[str, _Method] = {}
+    info: Dict[str, Dict[str, Any]] = {}
+    for s in specs:
+        if s.kind == "ours":
+            if s.weights is None:
+                model = pipe.matcher
+                info[s.label] = {"kind": "ours", **pipe_weights(pipe)}
+            else:
+                model = pipe._build_matcher(s.weights, conf.depth_confidence, conf.width_confidence, conf.filter_threshold)
+                info[s.label] = {"kind": "ours", **_file_info(s.weights)}
+            info[s.label]["filter_threshold"] = float(model.conf.filter_threshold)
+            fns[s.label] = _Method(s.label, model, False, pipe.device)
+            continue
+        kw: Dict[str, Any] = {}
+        if s.kind in ("lg-endpoints", "lightglue"):
+            kw = {"filter_threshold": th} if s.kind == "lightglue" else {"filter_threshold": th, "line_threshold": th}
+        b = build_baseline(s.kind, **kw)
+        if isinstance(b, torch.nn.Module):
+            b = b.to(pipe.device).eval()
+        info[s.label] = {"kind": s.kind, **kw}
+        if s.kind in ("lg-endpoints", "lightglue"):
+            info[s.label].update(_file_info(inspect.signature(type(b)).parameters["weights"].default))
+        fns[s.label] = _Method(s.label, b, s.kind in NEEDS_IMAGES, pipe.device)
+    return fns, info
+
+
+def pipe_weights(pipe) -> Dict[str, Any]:
+    """Registry name, file and hash of the pipeline's default matcher weights."""
+    from ..pipeline import DEFAULT_WEIGHTS
+
+    return _file_info(DEFAULT_WEIGHTS[pipe.features_name])
+
+
+# ----------------------------------------------------------------------------- the run
+def _line_counts(lm: np.ndarray, ls: np.ndarray, im0, im1, given: Optional[LineGT], gt_lines: Optional[np.ndarray],
+                 pool: APAccumulator) -> Optional[Dict[str, int]]:
+    if given is not None:
+        i = np.flatnonzero(lm >= 0)
+        rows = np.stack([im0.bench_index[i], im1.bench_index[lm[i]]], 1) if len(i) else np.zeros((0, 2), np.int64)
+        ok = given.is_correct(rows)
+        add_scored_matches(pool, ls[i], ok, given.num_gt)
+        return {"returned": len(i), "judged": len(i), "correct": int(ok.sum()), "positives": int(given.num_gt)}
+    if gt_lines is None:
+        return None
+    pool.add(lm, ls, gt_lines)
+    return match_counts(lm, gt_lines)
+
+
+def _load_pairs(name: str, root: Optional[Path], n_pairs: int, seed: int, max_pairs: Optional[int]) -> List[EvalPair]:
+    kw: Dict[str, Any] = {"n_pairs": n_pairs, "seed": seed} if name in SYNTHETIC_DATASETS else {}
+    if name == "line_matching_benchmark":
+        kw["detector"] = "auto"
+    folder = None
+    if root is not None:
+        folder = root / ("line_images" if name in SYNTHETIC_DATASETS else name)
+    try:
+        pairs = load_dataset(name, folder, **kw)
+    except DatasetNotFoundError as e:
+        raise EvalUsageError(str(e)) from None
+    if max_pairs is not None:
+        pairs = pairs[:max_pairs]
+    if not pairs:
+        raise EvalUsageError(f"dataset {name!r} has no pairs")
+    return pairs
+
+
+def run_suite(
+    methods: Union[str, Sequence[str]] = SUITE_METHODS,
+    datasets: Union[str, Sequence[str]] = SUITE_DATASETS,
+    out: Optional[Union[str, Path]] = None,
+    root: Optional[Union[str, Path]] = None,
+    n_pairs: int = DEFAULT_N_PAIRS,
+    max_pairs: Optional[int] = None,
+    seed: int = 0,
+    pipeline_kwargs: Optional[Dict[str, Any]] = None,
+    pipeline: Any = None,
+    progress: bool = True,
+) -> Dict[str, Any]:
+    """Run the no-regression suite; return (and with ``out`` write) the results.
+
+    Args:
+        methods: method names (:data:`BASE_METHODS` or ``ours@WEIGHTS``), comma-separated or a list.
+            ``lightglue`` is added (as the collapse reference) when missing.
+        datasets: among :data:`ALLOWED_DATASETS` (default :data:`SUITE_DATASETS`).
+        out: folder for ``suite.md`` and ``suite.json``.
+        root: data root holding the dataset folders (default :func:`lightgluestick.paths.data_root`).
+        n_pairs: pairs of each synthetic set; seed: their seed.
+        max_pairs: the first ``max_pairs`` pairs of every dataset.
+        pipeline_kwargs: overrides of the :class:`~lightgluestick.pipeline.Pipeline` defaults (tests).
+        pipeline: an existing pipeline to use instead.
+
+    Returns:
+        ``{"task": "suite", "settings": {...}, "datasets": {name: {"num_pairs", "methods": {label: ...},
+        "per_pair": [...]}}, "markdown": str}``.
+    """
+    specs = parse_methods(methods)
+    if REFERENCE not in [s.label for s in specs]:
+        specs.append(MethodSpec(REFERENCE, REFERENCE))
+        print(f"eval suite: adding {REFERENCE!r} (the reference of the collapsed-pairs count)", file=sys.stderr)
+    names = check_datasets(datasets)
+    _check_positive("n_pairs", n_pairs)
+    _check_positive("max_pairs", max_pairs)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise EvalUsageError(f"seed must be a non-negative integer, got {seed!r}")
+    root_p = Path(root) if root is not None else None
+    if root_p is not None and not root_p.is_dir():
+        raise EvalUsageError(f"data root not found: {root_p}")
+    loaded = {name: _load_pairs(name, root_p, n_pairs, seed, max_pairs) for name in names}
+
+    if pipeline is None:
+        from ..pipeline import Pipeline
+
+        pipeline = Pipeline(**(pipeline_kwargs or {}))
+    pipe = pipeline
+    fns, method_info = build_suite_methods(specs, pipe)
+    from ..gt import gt_point_matches_homography
+
+    gt_sig = inspect.signature(gt_point_matches_homography).parameters
+    settings = {
+        "methods": {s.label: method_info[s.label] for s in specs},
+        "datasets": list(names),
+        "features": pipe.features_name,
+        "max_keypoints": int(pipe.extractor.max_keypoints),
+        "max_lines": int(pipe.max_lines),
+        "merge_radius": float(pipe.merge_radius),
+        "resize": pipe.resize,
+        "line_detector": getattr(pipe.line_detector, "method", None),
+        "filter_threshold": float(pipe.matcher.conf.filter_threshold),
+        "depth_confidence": float(pipe.matcher.conf.depth_confidence),
+        "width_confidence": float(pipe.matcher.conf.width_confidence),
+        "point_gt_px": {"positive": float(gt_sig["pos_th"].default), "negative": float(gt_sig["neg_th"].default)},
+        "collapse": {"reference": REFERENCE, "counts": "kp correct", "min_reference_correct": COLLAPSE_MIN_CORRECT,
+                     "ratio": COLLAPSE_RATIO},
+        "line_matching_benchmark": {"detector": "auto", "max_given_lines": MAX_GIVEN_LINES},
+        "synthetic": {"n_pairs": n_pairs, "seed": seed, "split": "auto (val.txt)"},
+        "max_pairs": max_pairs,
+        "device": str(pipe.device),
+        "torch_threads": torch.get_num_threads(),
+        "torch": torch.__version__,
+    }
+    from tqdm.auto import tqdm
+
+    from ..types import pair_inputs
+
+    t_start, cpu_start = time.perf_counter(), time.process_time()
+    results: Dict[str, Any] = {"task": "suite", "settings": settings, "datasets": {}}
+    bar = tqdm(total=sum(len(p) for p in loaded.values()), desc="suite", disable=not progress)
+    for name, pairs in loaded.items():
+        bar.set_description(f"suite {name}")
+        pools = {s.label: {k: APAccumulator() for k in ("points", "keypoints", "lines")} for s in specs}
+        per_pair: List[Dict[str, Any]] = []
+        for pair in pairs:
+            given = pair.gt_line_matches
+            t0 = time.perf_counter()
+            src0, src1 = pair.images()
+            im0 = _extract(pipe, src0, given.segments0 if given is not None else None, MAX_GIVEN_LINES)
+            im1 = _extract(pipe, src1, given.segments1 if given is not None else None, MAX_GIVEN_LINES)
+            t1 = time.perf_counter()
+            H = None if pair.H_0to1 is None else _scaled_h(pair.H_0to1, im0.scale, im1.scale)
+            gt_pts = gt_kps = gt_lines = None
+            if H is not None:
+                gt_pts, gt_kps, gt_lines = _gt_homography(im0, im1, H)
+            stage_ms = {"extract": (t1 - t0) * 1e3, "gt": (time.perf_counter() - t1) * 1e3}
+            data = pair_inputs(im0.wf, im1.wf)
+            data["orig_lines0"], data["orig_lines1"] = im0.wf.orig_lines[None], im1.wf.orig_lines[None]
+            row: Dict[str, Any] = {"name": pair.name, "nodes": [im0.wf.num_nodes, im1.wf.num_nodes],
+                                   "junctions": [im0.wf.num_junctions, im1.wf.num_junctions],
+                                   "lines": [im0.wf.num_lines, im1.wf.num_lines], "stage_ms": stage_ms,
+                                   "methods": {}}
+            for key in ("scale", "angle"):
+                if key in pair.meta:
+                    row[key] = pair.meta[key]
+            j0, j1 = im0.wf.num_junctions, im1.wf.num_junctions
+            for s in specs:
+                res, ms = fns[s.label](data, im0, im1)
+                entry: Dict[str, Any] = {"ms": ms}
+                if s.points and gt_pts is not None:
+                    m0, s0 = _np(res["matches0"][0]), _np(res["matching_scores0"][0])
+                    pools[s.label]["points"].add(m0, s0, gt_pts)
+                    entry["points"] = match_counts(m0, gt_pts)
+                    pk, gk = keypoint_only(m0, gt_kps, j0, j1)
+                    pools[s.label]["keypoints"].add(pk, s0[j0:], gk)
+                    entry["keypoints"] = match_counts(pk, gk)
+                if s.lines and (given is not None or gt_lines is not None):
+                    if "line_matches0" in res:
+                        lm, ls = _np(res["line_matches0"][0]), _np(res["line_matching_scores0"][0])
+                    else:
+                        lm, ls = -np.ones(im0.wf.num_lines, np.int64), np.zeros(im0.wf.num_lines)
+                    c = _line_counts(lm, ls, im0, im1, given, gt_lines, pools[s.label]["lines"])
+                    if c is not None:
+                        entry["lines"] = c
+                row["methods"][s.label] = entry
+            per_pair.append(row)
+            bar.update(1)
+        results["datasets"][name] = _dataset_summary(pairs, per_pair, pools, specs)
+    bar.close()
+    settings["elapsed_s"] = round(time.perf_counter() - t_start, 1)
+    settings["process_cpu_s"] = round(time.process_time() - cpu_start, 1)
+    results["markdown"] = format_suite(results)
+    if out is not None:
+        out_p = Path(out)
+        out_p.mkdir(parents=True, exist_ok=True)
+        (out_p / "suite.json").write_text(json.dumps(results, indent=1, default=_json_default))
+        (out_p / "suite.md").write_text(results["markdown"])
+    return results
+
+
+def _ap(pool: APAccumulator) -> Optional[float]:
+    return float(pool.compute()["ap"]) if pool.num_pos else None
+
+
+def _dataset_summary(pairs: Sequence[EvalPair], per_pair: List[Dict[str, Any]],
+                     pools: Dict[str, Dict[str, APAccumulator]], specs: Sequence[MethodSpec]) -> Dict[str, Any]:
+    with_points = [r for r in per_pair if "points" in r["methods"].get(REFERENCE, {})]
+    ref = [r["methods"][REFERENCE]["keypoints"]["correct"] for r in with_points]
+    out: Dict[str, Any] = {"num_pairs": len(pairs), "num_pairs_with_homography": len(with_points),
+                           "extract_ms_mean": float(np.mean([r.get("stage_ms", {}).get("extract", np.nan) for r in per_pair])),
+                           "methods": {}, "per_pair": per_pair}
+    for s in specs:
+        times = [r["methods"][s.label]["ms"] for r in per_pair]
+        m: Dict[str, Any] = {"ms_mean": float(np.mean(times)), "ms_median": float(np.median(times))}
+        for kind in ("points", "keypoints", "lines"):
+            rows = [r["methods"][s.label][kind] for r in per_pair if kind in r["methods"][s.label]]
+            if rows:
+                m[kind] = {**_sum_counts(rows), "ap": _ap(pools[s.label][kind])}
+        if s.points and with_points:
+            mine = [r["methods"][s.label]["keypoints"]["correct"] for r in with_points]
+            idx = collapsed(ref, mine)
+            m["collapsed"] = len(idx)
+            m["collapsed_pairs"] = [with_points[i]["name"] for i in idx]
+        out["methods"][s.label] = m
+    return out
+
+
+# ----------------------------------------------------------------------------- table
+def _f(v: Optional[float], digits: int = 1) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "–"
+    return f"{v:.{digits}f}"
+
+
+def _counts_cell(c: Optional[Dict[str, Any]]) -> str:
+    return f"{c['returned']} / {c['correct']} / {_f(c['precision'])}" if c else "–"
+
+
+TABLE_HEAD = ("dataset", "method", "pairs", "point AP / kp AP", "kp returned / correct / P",
+              "all-node returned / correct / P", "collapsed", "line AP", "line returned / correct / P",
+              "matcher ms")
+
+
+def format_suite(results: Dict[str, Any]) -> str:
+    """The suite's markdown table (rows dataset x method) and its legend."""
+    st = results["settings"]
+    lines = ["| " + " | ".join(TABLE_HEAD) + " |", "|" + "---|" * len(TABLE_HEAD)]
+    for name, d in results["datasets"].items():
+        first = True
+        for label, m in d["methods"].items():
+            pairs = f"{d['num_pairs']}" + (f" ({d['num_pairs_with_homography']} H)"
+                                           if d["num_pairs_with_homography"] != d["num_pairs"] else "")
+            pts, kps, lns = m.get("points"), m.get("keypoints"), m.get("lines")
+            ap = f"{_f(pts['ap'])} / {_f(kps['ap'])}" if pts and kps else "–"
+            col = "ref" if label == REFERENCE else (str(m["collapsed"]) if "collapsed" in m else "–")
+            cells = [name if first else "", label, pairs if first else "", ap, _counts_cell(kps), _counts_cell(pts), col,
+                     _f(lns["ap"]) if lns else "–", _counts_cell(lns), _f(m["ms_mean"])]
+            lines.append("| " + " | ".join(cells) + " |")
+            first = False
+    gt = st["point_gt_px"]
+    col = st["collapse"]
+    legend = (
+        f"Pipeline defaults: {st['features']} {st['max_keypoints']} keypoints, {st['line_detector']} LSD "
+        f"{st['max_lines']} lines, merge radius {st['merge_radius']:g} px, resize {st['resize']}, filter threshold "
+        f"{st['filter_threshold']:g} (read from the pipeline's matcher; the LightGlue baselines use it too), "
+        f"{st['torch_threads']} torch threads on {st['device']}. "
+        "Counts are sums over the pairs; P = correct / judged (%), judged = returned minus the matches of "
+        f"GT-ignored rows (points between {gt['positive']:g} and {gt['negative']:g} px, reference_facts §2.1, §3.2). "
+        "kp: keypoints only (GT among keypoints, a keypoint matched to a junction is wrong; the comparison with "
+        "LightGlue-ALIKED), all-node: junctions + keypoints. "
+        f"collapsed: pairs where {col['reference']} has >= {col['min_reference_correct']} correct kp matches and "
+        f"the method fewer than {col['ratio']:g}x as many. line_matching_benchmark: the benchmark's segments and GT "
+        "groups (LSD; EDLines for leuven, ubc), points on its pairs with a homography (H). "
+        "AP: pooled VOC AP (%). matcher ms: mean per pair of the matching call alone."
+    )
+    return "\n".join(lines) + "\n\n" + legend + "\n"
+
+
+# ----------------------------------------------------------------------------- command line
+class _ArgError(Exception):
+    pass
+
+
+def _positive_int(name: str):
+    def parse(s: str) -> int:
+        try:
+            v = int(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a positive integer, got {s!r}") from None
+        if v < 1:
+            raise argparse.ArgumentTypeError(f"{name} must be a positive integer, got {v}")
+        return v
+    return parse
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="lightgluestick eval suite", description=(
+        "No-regression suite: several matchers on evd, oxford_affine, line_matching_benchmark and the "
+        "large-scale / large-rotation synthetic sets, at the pipeline's default settings."))
+    p.add_argument("--methods", default=",".join(SUITE_METHODS),
+                   help=f"comma-separated, among {','.join(BASE_METHODS)} and ours@WEIGHTS (registry name or path)")
+    p.add_argument("--datasets", default=",".join(SUITE_DATASETS), help=f"comma-separated, among {','.join(ALLOWED_DATASETS)}")
+    p.add_argument("--out", default=None, help="folder for suite.md and suite.json")
+    p.add_argument("--root", default=None, help="data root holding the dataset folders (default: ../shared/data)")
+    p.add_argument("--max-pairs", type=_positive_int("--max-pairs"), default=None, help="first N pairs of every dataset")
+    p.add_argument("--n-pairs", type=_positive_int("--n-pairs"), default=DEFAULT_N_PAIRS,
+                   help="pairs of each synthetic set")
+    p.add_argument("--seed", type=int, default=0, help="seed of the synthetic sets")
+    p.add_argument("--threads", type=_positive_int("--threads"), default=2, help="torch CPU threads")
+    p.add_argument("--device", default=None)
+    p.add_argument("--max-keypoints", type=_positive_int("--max-keypoints"), default=None,
+                   help="override the pipeline's default (for quick checks only)")
+    p.add_argument("--max-lines", type=_positive_int("--max-lines"), default=None,
+                   help="override the pipeline's default (for quick checks only)")
+    p.add_argument("--no-progress", action="store_true")
+    return p
+
+
+def _check_device(device: Optional[str]) -> None:
+    if device is None:
+        return
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, ValueError):
+        raise EvalUsageError(f"invalid --device {device!r}") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise EvalUsageError(f"--device {device}: CUDA is not available on this machine")
+
+
+def main_suite(argv: Optional[Sequence[str]] = None) -> int:
+    """``lightgluestick eval suite [--methods ...] [--datasets ...] [--out DIR] [--max-pairs N] [--n-pairs N]``."""
+    prog = "lightgluestick eval suite"
+    p = _parser()
+
+    def error(message):  # one line, exit code 2, no usage dump
+        raise _ArgError(message)
+
+    p.error = error  # type: ignore[method-assign]
+    try:
+        args = p.parse_args(list(argv) if argv is not None else None)
+    except _ArgError as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 2
+    pkw = {k: v for k, v in dict(max_keypoints=args.max_keypoints, max_lines=args.max_lines,
+                                  device=args.device).items() if v is not None}
+    try:
+        _check_device(args.device)
+        torch.set_num_threads(args.threads)
+        res = run_suite(methods=args.methods, datasets=args.datasets, out=args.out, root=args.root,
+                        n_pairs=args.n_pairs, max_pairs=args.max_pairs, seed=args.seed, pipeline_kwargs=pkw,
+                        progress=not args.no_progress)
+    except (EvalUsageError, ValueError, TypeError, FileNotFoundError) as e:
+        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+        print(f"{prog}: error: {msg}", file=sys.stderr)
+        return 2
+    print(res["markdown"])
+    if args.out is not None:
+        print(f"wrote {Path(args.out) / 'suite.md'} and suite.json ({res['settings']['elapsed_s']:.0f} s)", file=sys.stderr)
+    return 0
+
+
+__all__ = ["run_suite", "main_suite", "format_suite", "match_counts", "precision", "collapsed", "parse_methods",
+           "check_datasets", "build_suite_methods", "MethodSpec", "SUITE_DATASETS", "SUITE_METHODS", "BASE_METHODS",
+           "ALLOWED_DATASETS", "COLLAPSE_MIN_CORRECT", "COLLAPSE_RATIO"]

@@ -1,0 +1,194 @@
+"""eval.suite: counts, precision, collapsed pairs, the table, method parsing, CLI errors, one tiny run."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from lightgluestick.eval import run, suite
+
+
+# ----------------------------------------------------------------------------- counting
+def test_match_counts_hand_case():
+    pred = np.array([2, -1, 0, 3, 1])
+    gt = np.array([2, 1, -2, 0, -1])
+    # returned: rows 0, 2, 3, 4; row 2 has GT -2 (ignored) -> 3 judged; only row 0 is right;
+    # positives: rows 0, 1, 3 (row 1 is a positive nobody predicted)
+    assert suite.match_counts(pred, gt) == {"returned": 4, "judged": 3, "correct": 1, "positives": 3}
+    assert suite.precision(1, 3) == pytest.approx(100 / 3)
+    assert math.isnan(suite.precision(0, 0))
+    with pytest.raises(ValueError, match="shape"):
+        suite.match_counts(pred, gt[:3])
+
+
+def test_keypoint_counts_count_a_junction_match_as_wrong():
+    # image 0: 2 junctions + 3 keypoints, image 1: 1 junction + 3 keypoints (node 1 + k = keypoint k)
+    pred_nodes = np.array([0, -1, 3, 0, -1])  # junction rows are not counted; kp0 -> kp2, kp1 -> junction 0
+    gt_kp = np.array([2, 1, -1])
+    p, g = run.keypoint_only(pred_nodes, gt_kp, j0=2, j1=1)
+    assert suite.match_counts(p, g) == {"returned": 2, "judged": 2, "correct": 1, "positives": 2}
+    # the same predictions at node level against all-node GT count the junction row too
+    gt_nodes = np.array([0, -1, 3, 2, -1])
+    assert suite.match_counts(pred_nodes, gt_nodes) == {"returned": 3, "judged": 3, "correct": 2, "positives": 3}
+
+
+def test_collapsed_rule():
+    ref = [25, 19, 40, 20, 100, 0]
+    mine = [12, 0, 20, 9, 49, 0]
+    # 0: 12 < 12.5 yes; 1: reference below 20; 2: exactly half is not fewer; 3: 9 < 10; 4: 49 < 50; 5: no reference
+    assert suite.collapsed(ref, mine) == [0, 3, 4]
+    assert suite.collapsed(ref, ref) == []
+    assert suite.collapsed(ref, mine, min_correct=30) == [4]
+    with pytest.raises(ValueError, match="length"):
+        suite.collapsed(ref, mine[:2])
+
+
+def _entry(ms, kp, pts=None, lines=None):
+    e = {"ms": ms, "keypoints": dict(zip(("returned", "judged", "correct", "positives"), kp))}
+    e["points"] = dict(zip(("returned", "judged", "correct", "positives"), pts or kp))
+    if lines is not None:
+        e["lines"] = dict(zip(("returned", "judged", "correct", "positives"), lines))
+    return e
+
+
+def test_dataset_summary_and_table_hand_case():
+    from lightgluestick.eval.metrics import APAccumulator
+
+    specs = suite.parse_methods("ours,lightglue")
+    per_pair = [
+        {"name": "a", "methods": {"ours": _entry(10.0, (30, 28, 10, 50), (40, 37, 20, 60), (5, 4, 3, 9)),
+                                  "lightglue": _entry(6.0, (30, 30, 25, 50))}},
+        {"name": "b", "methods": {"ours": _entry(20.0, (30, 30, 30, 40), (35, 35, 33, 45), (7, 7, 7, 8)),
+                                  "lightglue": _entry(8.0, (25, 25, 22, 40))}},
+    ]
+    pools = {s.label: {k: APAccumulator() for k in ("points", "keypoints", "lines")} for s in specs}
+    pools["ours"]["keypoints"].add(np.array([0, 1]), np.array([0.9, 0.8]), np.array([0, 5]))  # 1 of 2 positives first
+    d = suite._dataset_summary([None, None], per_pair, pools, specs)
+    ours, lg = d["methods"]["ours"], d["methods"]["lightglue"]
+    assert ours["keypoints"]["returned"] == 60 and ours["keypoints"]["correct"] == 40
+    assert ours["keypoints"]["precision"] == pytest.approx(100 * 40 / 58)
+    assert ours["points"]["correct"] == 53 and ours["lines"]["judged"] == 11
+    assert ours["keypoints"]["ap"] == pytest.approx(50.0) and ours["points"]["ap"] is None
+    # pair a: lightglue 25 correct, ours 10 < 12.5 -> collapsed; pair b: 30 >= 11
+    assert ours["collapsed"] == 1 and ours["collapsed_pairs"] == ["a"]
+    assert lg["collapsed"] == 0 and "lines" not in lg
+    assert ours["ms_mean"] == pytest.approx(15.0) and lg["ms_median"] == pytest.approx(7.0)
+    res = {"settings": {"point_gt_px": {"positive": 3.0, "negative": 5.0}, "features": "aliked",
+                        "max_keypoints": 2048, "max_lines": 250, "merge_radius": 3.0, "resize": None,
+                        "line_detector": "opencv", "filter_threshold": 0.1, "torch_threads": 2, "device": "cpu",
+                        "collapse": {"reference": "lightglue", "min_reference_correct": 20, "ratio": 0.5}},
+           "datasets": {"toy": d}}
+    rows = [r for r in suite.format_suite(res).splitlines() if r.startswith("| ")]
+    assert rows[0] == "| " + " | ".join(suite.TABLE_HEAD) + " |"
+    assert rows[1] == "| toy | ours | 2 | – / 50.0 | 60 / 40 / 69.0 | 75 / 53 / 73.6 | 1 | – | 12 / 10 / 90.9 | 15.0 |"
+    assert rows[2] == "|  | lightglue |  | – / – | 55 / 47 / 85.5 | 55 / 47 / 85.5 | ref | – | – | 7.0 |"
+
+
+# ----------------------------------------------------------------------------- arguments
+def test_parse_methods_labels_and_errors(tmp_path):
+    from lightgluestick.weights import resolve
+
+    try:
+        resolve("lightgluestick-aliked")
+    except FileNotFoundError as e:
+        pytest.skip(str(e))
+    f = tmp_path / "cand_step100.pth"
+    f.write_bytes(b"x")
+    specs = suite.parse_methods(f"ours,ours@lightgluestick-aliked,ours@{f},nn")
+    assert [s.label for s in specs] == ["ours", "ours@lightgluestick-aliked", "ours@cand_step100.pth", "nn"]
+    assert specs[2].weights == str(f) and specs[0].weights is None
+    assert [s.points for s in suite.parse_methods("lightglue,lbd")] == [True, False]
+    assert [s.lines for s in suite.parse_methods("lightglue,lbd")] == [False, True]
+    for bad, needle in (("ours,sift", "unknown method"), ("nn,nn", "duplicate"), ("ours@", "needs weights"),
+                        (f"ours@{tmp_path / 'missing.pth'}", "missing.pth"), ("", "no methods")):
+        with pytest.raises(run.EvalUsageError, match=needle):
+            suite.parse_methods(bad)
+    with pytest.raises(run.EvalUsageError, match="unknown dataset"):
+        suite.check_datasets("evd,scannet_sample")
+    assert suite.check_datasets("evd, oxford_affine") == ("evd", "oxford_affine")
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["--datasets", "evd,nope"], "unknown dataset(s) nope"),
+    (["--methods", "ours,sift"], "unknown method 'sift'"),
+    (["--max-pairs", "-3"], "--max-pairs must be a positive integer, got -3"),
+    (["--max-pairs", "0"], "--max-pairs must be a positive integer, got 0"),
+    (["--n-pairs", "many"], "--n-pairs must be a positive integer, got 'many'"),
+    (["--methods", "ours@no/such/weights.pth"], "weights not found"),
+    (["--root", "no/such/root"], "data root not found"),
+    (["--frobnicate"], "unrecognized arguments"),
+])
+def test_cli_bad_input_exit_2_one_line(args, needle, capsys):
+    from lightgluestick import cli
+
+    assert cli.main(["eval", "suite", *args]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("lightgluestick eval suite: error:") and needle in err[0], err
+
+
+# ----------------------------------------------------------------------------- one tiny run
+@pytest.fixture(scope="module")
+def tiny_pipeline():
+    from lightgluestick.pipeline import Pipeline
+    from lightgluestick.weights import WeightsNotFoundError, resolve
+
+    try:
+        resolve("aliked-lightglue")
+        return Pipeline(max_keypoints=128, max_lines=30, device="cpu")
+    except WeightsNotFoundError as e:
+        pytest.skip(str(e))
+
+
+def test_ours_at_weights_is_built_like_the_pipeline_matcher(tiny_pipeline):
+    """ours@<default registry name> == ours bitwise; ours@aliked-lightglue (LightGlue converted on
+    endpoints) == the lg-endpoints baseline on every point output (the line rules differ)."""
+    from lightgluestick.bench.matcher import synthetic_wireframe_pair
+
+    specs = suite.parse_methods("ours,ours@lightgluestick-aliked,ours@aliked-lightglue,lg-endpoints")
+    fns, info = suite.build_suite_methods(specs, tiny_pipeline)
+    assert info["ours"]["sha256"] == info["ours@lightgluestick-aliked"]["sha256"]
+    assert info["ours@aliked-lightglue"]["sha256"] == info["lg-endpoints"]["sha256"]
+    th = tiny_pipeline.matcher.conf.filter_threshold
+    assert {info[k]["filter_threshold"] for k in info} == {th} and info["lg-endpoints"]["line_threshold"] == th
+    data = synthetic_wireframe_pair(96, 20, seed=1)
+    out = {k: f(data, None, None)[0] for k, f in fns.items()}
+    for key in ("matches0", "matches1", "matching_scores0", "line_matches0", "line_matching_scores0"):
+        assert torch.equal(out["ours"][key], out["ours@lightgluestick-aliked"][key]), key
+    for key in ("matches0", "matches1", "matching_scores0", "matching_scores1"):
+        assert torch.equal(out["ours@aliked-lightglue"][key], out["lg-endpoints"][key]), key
+    assert (out["lg-endpoints"]["matches0"] >= 0).sum() > 10
+
+
+@pytest.mark.slow
+def test_suite_end_to_end_tiny(data_dir, tiny_pipeline, tmp_path):
+    res = suite.run_suite(methods="ours,lg-endpoints,ours@aliked-lightglue,nn",
+                          datasets="oxford_affine,synthetic_large_rotation", root=data_dir, n_pairs=1, max_pairs=1,
+                          out=tmp_path, pipeline=tiny_pipeline, progress=False)
+    assert list(res["datasets"]) == ["oxford_affine", "synthetic_large_rotation"]
+    methods = ["ours", "lg-endpoints", "ours@aliked-lightglue", "nn", "lightglue"]  # lightglue added as reference
+    saved = json.loads((tmp_path / "suite.json").read_text())
+    assert (tmp_path / "suite.md").read_text() == res["markdown"] == saved["markdown"]
+    st = saved["settings"]
+    assert st["max_keypoints"] == 128 and st["max_lines"] == 30 and st["resize"] is None
+    assert st["filter_threshold"] == tiny_pipeline.matcher.conf.filter_threshold
+    assert list(st["methods"]) == methods and st["methods"]["ours"]["file"] == "lightgluestick_aliked.pth"
+    for name, d in saved["datasets"].items():
+        assert d["num_pairs"] == 1 and list(d["methods"]) == methods
+        m = d["methods"]
+        for label in methods:
+            assert {"ms_mean", "ms_median", "points", "keypoints", "collapsed"} <= set(m[label]), (name, label)
+            assert ("lines" in m[label]) == (label != "lightglue")
+        for kind in ("points", "keypoints"):  # the converted LightGlue and the baseline: the same point matches
+            assert m["ours@aliked-lightglue"][kind] == m["lg-endpoints"][kind], (name, kind)
+        assert m["lightglue"]["keypoints"]["returned"] == m["lightglue"]["points"]["returned"]  # no junctions
+    rows = [r for r in res["markdown"].splitlines() if r.startswith("| ")]
+    assert len(rows) == 1 + 2 * len(methods) and rows[1].startswith("| oxford_affine | ours | 1 |")
+    from lightgluestick.eval.datasets import synthetic_large_rotation
+
+    drawn = synthetic_large_rotation(data_dir / "line_images", n_pairs=1)[0]
+    row = saved["datasets"]["synthetic_large_rotation"]["per_pair"][0]
+    assert row["name"] == drawn.name and row["angle"] == pytest.approx(drawn.meta["angle"])
