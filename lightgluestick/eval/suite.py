@@ -193,8 +193,11 @@ def _file_info(weights: Union[str, Path]) -> Dict[str, Any]:
             "sha256": h.hexdigest()[:16]}
 
 
-def build_suite_methods(specs: Sequence[MethodSpec], pipe) -> Tuple[Dict[str, _Method], Dict[str, Dict[str, Any]]]:
+def build_suite_methods(specs: Sequence[MethodSpec], pipe, ours_weights: Any = None
+                        ) -> Tuple[Dict[str, _Method], Dict[str, Dict[str, Any]]]:
     """Callables of ``specs`` on ``pipe``'s device, and what each one runs (weights, thresholds).
+
+    ``ours_weights``: what ``pipe`` was built with, for the record (None: the pipeline's default).
 
     ``ours@X`` is built exactly as the pipeline builds its own matcher, with the pipeline matcher's
     ``filter_threshold`` / ``depth_confidence`` / ``width_confidence``; the LightGlue baselines get
@@ -210,7 +213,7 @@ def build_suite_methods(specs: Sequence[MethodSpec], pipe) -> Tuple[Dict[str, _M
         if s.kind == "ours":
             if s.weights is None:
                 model = pipe.matcher
-                info[s.label] = {"kind": "ours", **pipe_weights(pipe)}
+                info[s.label] = {"kind": "ours", **pipe_weights(pipe, ours_weights)}
             else:
                 model = pipe._build_matcher(s.weights, conf.depth_confidence, conf.width_confidence, conf.filter_threshold)
                 info[s.label] = {"kind": "ours", **_file_info(s.weights)}
@@ -230,11 +233,13 @@ def build_suite_methods(specs: Sequence[MethodSpec], pipe) -> Tuple[Dict[str, _M
     return fns, info
 
 
-def pipe_weights(pipe) -> Dict[str, Any]:
-    """Registry name, file and hash of the pipeline's default matcher weights."""
+def pipe_weights(pipe, weights: Any = None) -> Dict[str, Any]:
+    """Registry name, file and hash of ``weights`` (None: the pipeline's default matcher weights)."""
     from ..pipeline import DEFAULT_WEIGHTS
 
-    return _file_info(DEFAULT_WEIGHTS[pipe.features_name])
+    if isinstance(weights, dict):
+        return {"name": None, "file": "<checkpoint dict>", "sha256": None}
+    return _file_info(DEFAULT_WEIGHTS[pipe.features_name] if weights is None else weights)
 
 
 # ----------------------------------------------------------------------------- the run
@@ -293,7 +298,8 @@ def run_suite(
         n_pairs: pairs of each synthetic set; seed: their seed.
         max_pairs: the first ``max_pairs`` pairs of every dataset.
         pipeline_kwargs: overrides of the :class:`~lightgluestick.pipeline.Pipeline` defaults (tests).
-        pipeline: an existing pipeline to use instead.
+        pipeline: an existing pipeline to use instead (built with the default weights, or with
+            ``pipeline_kwargs["weights"]``: that is what the settings record for ``ours``).
 
     Returns:
         ``{"task": "suite", "settings": {...}, "datasets": {name: {"num_pairs", "methods": {label: ...},
@@ -318,7 +324,7 @@ def run_suite(
 
         pipeline = Pipeline(**(pipeline_kwargs or {}))
     pipe = pipeline
-    fns, method_info = build_suite_methods(specs, pipe)
+    fns, method_info = build_suite_methods(specs, pipe, (pipeline_kwargs or {}).get("weights"))
     from ..gt import gt_point_matches_homography
 
     gt_sig = inspect.signature(gt_point_matches_homography).parameters
