@@ -154,7 +154,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_extract_options(x)
     mp = sub.add_parser("match-pairs", help="match image pairs from a features file into one HDF5 file")
     _add_match_pairs_options(mp)
-    e = sub.add_parser("eval", help="evaluations: 'eval homography ...', 'eval pose ...'", add_help=False)
+    e = sub.add_parser("eval", help="evaluations: 'eval homography ...', 'eval pose ...', 'eval suite ...'",
+                       add_help=False)
     e.add_argument("rest", nargs=argparse.REMAINDER)
     t = sub.add_parser("train", help="training: 'train export ...', 'train fit ...'", add_help=False)
     t.add_argument("rest", nargs=argparse.REMAINDER)
@@ -330,8 +331,12 @@ def _dispatch(args, parser) -> int:
         return 1 if (args.check and problems) else 0
     if args.command == "eval":
         rest = list(args.rest)
-        if not rest or rest[0] not in ("homography", "pose"):
-            raise UsageError("eval needs a task: 'lightgluestick eval homography ...' or 'eval pose ...'")
+        if not rest or rest[0] not in ("homography", "pose", "suite"):
+            raise UsageError("eval needs a task: 'lightgluestick eval homography ...', 'eval pose ...' or 'eval suite ...'")
+        if rest[0] == "suite":
+            from .eval import suite
+
+            return int(suite.main_suite(rest[1:]) or 0)
         from .eval import run
 
         fn = run.main_homography if rest[0] == "homography" else run.main_pose
