@@ -37,7 +37,7 @@ _IGNORE = -2  # lightgluestick.gt.IGNORE (eval may import gt, but keep the metri
 _UNMATCHED = -1
 
 
-def _np(x, name: str) -> np.ndarray:
+def to_numpy(x, name: str) -> np.ndarray:
     if isinstance(x, torch.Tensor):
         return x.detach().cpu().numpy()
     if isinstance(x, np.ndarray):
@@ -49,7 +49,7 @@ def _np(x, name: str) -> np.ndarray:
 
 
 def _labels(x, name: str, min_value: int) -> np.ndarray:
-    a = _np(x, name)
+    a = to_numpy(x, name)
     if a.dtype == bool or not np.issubdtype(a.dtype, np.integer):
         raise TypeError(f"{name} must hold integer match indices, got dtype {a.dtype}")
     if a.size and a.min() < min_value:
@@ -140,7 +140,7 @@ class APAccumulator:
             gt_matches0: int GT labels (index, -1, -2).
         """
         p, g = _pair(pred_matches0, gt_matches0)
-        s = _np(scores0, "scores0")
+        s = to_numpy(scores0, "scores0")
         if s.shape != p.shape:
             raise ValueError(f"scores0 {list(s.shape)} and pred_matches0 {list(p.shape)} differ in shape")
         if not (np.issubdtype(s.dtype, np.floating) or np.issubdtype(s.dtype, np.integer)):
@@ -207,7 +207,7 @@ def average_precision(scores, pred_matches, gt_matches) -> float:
 
 
 def _errors(errors, name: str = "errors") -> np.ndarray:
-    e = _np(errors, name)
+    e = to_numpy(errors, name)
     if e.dtype == object:
         e = np.array([np.inf if v is None else float(v) for v in e.reshape(-1)])
     if not (np.issubdtype(e.dtype, np.floating) or np.issubdtype(e.dtype, np.integer)):
@@ -222,7 +222,7 @@ def _errors(errors, name: str = "errors") -> np.ndarray:
 
 
 def _thresholds(thresholds) -> List[float]:
-    ts = [float(t) for t in np.atleast_1d(_np(thresholds, "thresholds")).reshape(-1)]
+    ts = [float(t) for t in np.atleast_1d(to_numpy(thresholds, "thresholds")).reshape(-1)]
     if not ts or any(not np.isfinite(t) or t <= 0 for t in ts):
         raise ValueError(f"thresholds must be positive finite numbers, got {thresholds!r}")
     return ts
@@ -277,13 +277,13 @@ def homography_auc(
     Returns:
         :func:`error_auc`'s dict plus ``errors`` (numpy ``[P]``) and ``median_error``.
     """
-    est = list(H_est) if not isinstance(H_est, (np.ndarray, torch.Tensor)) else list(_np(H_est, "H_est"))
-    gts = list(H_gt) if not isinstance(H_gt, (np.ndarray, torch.Tensor)) else list(_np(H_gt, "H_gt"))
+    est = list(H_est) if not isinstance(H_est, (np.ndarray, torch.Tensor)) else list(to_numpy(H_est, "H_est"))
+    gts = list(H_gt) if not isinstance(H_gt, (np.ndarray, torch.Tensor)) else list(to_numpy(H_gt, "H_gt"))
     if len(est) != len(gts):
         raise ValueError(f"H_est has {len(est)} pairs, H_gt {len(gts)}")
     if len(est) == 0:
         raise ValueError("no pairs")
-    sizes = _np(image_size, "image_size")
+    sizes = to_numpy(image_size, "image_size")
     if sizes.ndim == 1:
         sizes = np.broadcast_to(sizes, (len(est), 2))
     if sizes.shape != (len(est), 2):
@@ -291,10 +291,10 @@ def homography_auc(
     errs = []
     for h, g, s in zip(est, gts, sizes):
         if h is not None:
-            h = _np(h, "H_est").astype(np.float64)
+            h = to_numpy(h, "H_est").astype(np.float64)
             if not np.isfinite(h).all():
                 h = None
-        errs.append(corner_error(h, _np(g, "H_gt").astype(np.float64), tuple(float(v) for v in s)))
+        errs.append(corner_error(h, to_numpy(g, "H_gt").astype(np.float64), tuple(float(v) for v in s)))
     errors = np.asarray(errs, dtype=np.float64)
     out: Dict[str, object] = dict(error_auc(errors, thresholds))
     out["errors"] = errors

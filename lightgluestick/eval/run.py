@@ -107,7 +107,7 @@ def _scale_of(wf, size: Tuple[int, int]) -> Tuple[float, float]:
     return float(w) / size[0], float(h) / size[1]
 
 
-def _extract(pipe, image: Any, segments: Optional[np.ndarray] = None, max_given_lines: Optional[int] = 1000) -> _Image:
+def extract_image(pipe, image: Any, segments: Optional[np.ndarray] = None, max_given_lines: Optional[int] = 1000) -> _Image:
     """Wireframe of one image with the pipeline; with ``segments`` (``[L, 2, 2]``) use those lines."""
     from ..io import load_image
 
@@ -150,7 +150,7 @@ def scale_matrix(s: Tuple[float, float]) -> np.ndarray:
     return np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]])
 
 
-def _scaled_h(H: np.ndarray, s0: Tuple[float, float], s1: Tuple[float, float]) -> np.ndarray:
+def scaled_h(H: np.ndarray, s0: Tuple[float, float], s1: Tuple[float, float]) -> np.ndarray:
     """H in loaded pixels -> H between the two wireframe frames."""
     if tuple(s0) == (1.0, 1.0) and tuple(s1) == (1.0, 1.0):
         return H
@@ -159,7 +159,7 @@ def _scaled_h(H: np.ndarray, s0: Tuple[float, float], s1: Tuple[float, float]) -
 
 
 # ----------------------------------------------------------------------------- methods
-class _Method:
+class Method:
     def __init__(self, name: str, fn: Callable, needs_images: bool, device: torch.device):
         self.name, self.fn, self.needs_images, self.device = name, fn, needs_images, device
 
@@ -193,7 +193,7 @@ def check_methods(methods: Union[str, Sequence[str]]) -> Tuple[str, ...]:
 
 
 def build_methods(methods: Sequence[str], pipe, baseline_kwargs: Optional[Dict[str, Dict[str, Any]]] = None
-                  ) -> Dict[str, _Method]:
+                  ) -> Dict[str, Method]:
     """The callables of ``methods`` (``"ours"`` = ``pipe.matcher``), on the pipeline's device."""
     from ..matching.baselines import NEEDS_IMAGES, build_baseline
 
@@ -201,12 +201,12 @@ def build_methods(methods: Sequence[str], pipe, baseline_kwargs: Optional[Dict[s
     out = {}
     for name in check_methods(methods):
         if name == "ours":
-            out[name] = _Method(name, pipe.matcher, False, pipe.device)
+            out[name] = Method(name, pipe.matcher, False, pipe.device)
             continue
         b = build_baseline(name, **baseline_kwargs.get(name, {}))
         if isinstance(b, torch.nn.Module):
             b = b.to(pipe.device).eval()
-        out[name] = _Method(name, b, name in NEEDS_IMAGES, pipe.device)
+        out[name] = Method(name, b, name in NEEDS_IMAGES, pipe.device)
     return out
 
 
@@ -238,7 +238,7 @@ def _pairs(dataset: Union[str, Sequence[EvalPair]], root, dataset_kwargs, max_pa
     return name, pairs
 
 
-def _np(t: torch.Tensor) -> np.ndarray:
+def to_numpy(t: torch.Tensor) -> np.ndarray:
     return t.detach().float().cpu().numpy() if t.is_floating_point() else t.detach().cpu().numpy()
 
 
@@ -255,11 +255,11 @@ def _ransac(kind: str, out, im0: _Image, im1: _Image, threshold: float, seed: in
     if kind in ("points", "points+lines") and "matches0" in out:
         i, j = _matched(out["matches0"])
         if len(i):
-            p0, p1 = _np(im0.wf.nodes)[i], _np(im1.wf.nodes)[j]
+            p0, p1 = to_numpy(im0.wf.nodes)[i], to_numpy(im1.wf.nodes)[j]
     if kind in ("lines", "points+lines") and "line_matches0" in out:
         i, j = _matched(out["line_matches0"])
         if len(i):
-            l0, l1 = _np(im0.wf.orig_lines)[i], _np(im1.wf.orig_lines)[j]
+            l0, l1 = to_numpy(im0.wf.orig_lines)[i], to_numpy(im1.wf.orig_lines)[j]
     if p0 is None and l0 is None:
         return None, {}
     try:
@@ -283,7 +283,7 @@ def keypoint_only(pred_matches0: np.ndarray, gt_kp: np.ndarray, j0: int, j1: int
     return np.where(p >= j1, p - j1, np.where(p >= 0, wrong, -1)), gt
 
 
-def _gt_homography(im0: _Image, im1: _Image, H: np.ndarray):
+def gt_homography(im0: _Image, im1: _Image, H: np.ndarray):
     from ..gt import gt_line_matches_homography, gt_point_matches_homography
 
     Ht = torch.as_tensor(H, dtype=torch.float64)[None]
@@ -359,12 +359,12 @@ def evaluate_homography(
     for k, pair in enumerate(tqdm(pairs, desc=f"eval {name}", disable=not progress)):
         given = pair.gt_line_matches
         src0, src1 = pair.images()
-        im0 = _extract(pipe, src0, given.segments0 if given is not None else None, max_given_lines)
-        im1 = _extract(pipe, src1, given.segments1 if given is not None else None, max_given_lines)
-        H = None if pair.H_0to1 is None else _scaled_h(pair.H_0to1, im0.scale, im1.scale)
+        im0 = extract_image(pipe, src0, given.segments0 if given is not None else None, max_given_lines)
+        im1 = extract_image(pipe, src1, given.segments1 if given is not None else None, max_given_lines)
+        H = None if pair.H_0to1 is None else scaled_h(pair.H_0to1, im0.scale, im1.scale)
         gt_pts = gt_kps = gt_lines = None
         if H is not None:
-            gt_pts, gt_kps, gt_lines = _gt_homography(im0, im1, H)
+            gt_pts, gt_kps, gt_lines = gt_homography(im0, im1, H)
         from ..types import pair_inputs
 
         data = pair_inputs(im0.wf, im1.wf)
@@ -376,13 +376,13 @@ def evaluate_homography(
             times[m].append(ms)
             entry: Dict[str, Any] = {"ms": ms}
             if m in POINT_METHODS and gt_pts is not None:
-                m0, s0 = _np(res["matches0"][0]), _np(res["matching_scores0"][0])
+                m0, s0 = to_numpy(res["matches0"][0]), to_numpy(res["matching_scores0"][0])
                 pools[m]["points"].add(m0, s0, gt_pts)
                 pk, gk = keypoint_only(m0, gt_kps, im0.wf.num_junctions, im1.wf.num_junctions)
                 pools[m]["keypoints"].add(pk, s0[im0.wf.num_junctions:], gk)
             if m in LINE_METHODS and (given is not None or gt_lines is not None):
                 if "line_matches0" in res:
-                    lm, ls = _np(res["line_matches0"][0]), _np(res["line_matching_scores0"][0])
+                    lm, ls = to_numpy(res["line_matches0"][0]), to_numpy(res["line_matching_scores0"][0])
                 else:  # no line output (e.g. no lines in one image): no predictions, positives still count
                     lm, ls = -np.ones(im0.wf.num_lines, np.int64), np.zeros(im0.wf.num_lines)
                 if given is not None:
@@ -494,7 +494,7 @@ def format_markdown(results: Dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _json_default(o):
+def json_default(o):
     if isinstance(o, (np.integer,)):
         return int(o)
     if isinstance(o, (np.floating,)):
@@ -508,7 +508,7 @@ def _json_default(o):
 
 def _save(results: Dict[str, Any], pools: Optional[Dict[str, Dict[str, APAccumulator]]], out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
-    (out / "results.json").write_text(json.dumps(results, indent=1, default=_json_default))
+    (out / "results.json").write_text(json.dumps(results, indent=1, default=json_default))
     (out / "table.md").write_text(results["markdown"])
     if not pools:
         return
@@ -583,7 +583,7 @@ def evaluate_pose(
 
     for k, pair in enumerate(tqdm(pairs, desc=f"pose {name}", disable=not progress)):
         src0, src1 = pair.images()
-        im0, im1 = _extract(pipe, src0), _extract(pipe, src1)
+        im0, im1 = extract_image(pipe, src0), extract_image(pipe, src1)
         K0, K1 = scale_matrix(im0.scale) @ pair.K0, scale_matrix(im1.scale) @ pair.K1
         R_gt, t_gt = pair.T_0to1[:3, :3], pair.T_0to1[:3, 3]
         data = pair_inputs(im0.wf, im1.wf)
@@ -636,12 +636,12 @@ def _pose_points(kind, res, info, im0: _Image, im1: _Image, H: np.ndarray) -> Tu
         i, j = _matched(res["matches0"])
         inl = np.asarray(info.get("point_inliers", np.ones(len(i), bool)), bool)
         if len(i) and inl.shape == (len(i),) and inl.any():
-            return _np(im0.wf.nodes)[i][inl], _np(im1.wf.nodes)[j][inl]
+            return to_numpy(im0.wf.nodes)[i][inl], to_numpy(im1.wf.nodes)[j][inl]
     i, _ = _matched(res["line_matches0"]) if "line_matches0" in res else (np.zeros(0, np.int64), None)
     inl = np.asarray(info.get("line_inliers", np.ones(len(i), bool)), bool)
     if not len(i) or inl.shape != (len(i),) or not inl.any():
         return np.zeros((0, 2)), np.zeros((0, 2))
-    p0 = _np(im0.wf.orig_lines)[i][inl].reshape(-1, 2).astype(np.float64)
+    p0 = to_numpy(im0.wf.orig_lines)[i][inl].reshape(-1, 2).astype(np.float64)
     x = np.concatenate([p0, np.ones((len(p0), 1))], 1) @ H.T
     ok = np.abs(x[:, 2]) > 1e-12
     return p0[ok], x[ok, :2] / x[ok, 2:]

@@ -54,7 +54,7 @@ import torch
 
 from .datasets import DATASETS, SYNTHETIC_DATASETS, DatasetNotFoundError, EvalPair, LineGT, load_dataset
 from .metrics import APAccumulator
-from .run import (EvalUsageError, _extract, _gt_homography, _json_default, _Method, _np, _scaled_h,
+from .run import (EvalUsageError, extract_image, gt_homography, json_default, Method, to_numpy, scaled_h,
                   add_scored_matches, keypoint_only)
 
 SUITE_DATASETS = ("evd", "oxford_affine", "line_matching_benchmark", "synthetic_large_scale",
@@ -194,7 +194,7 @@ def _file_info(weights: Union[str, Path]) -> Dict[str, Any]:
 
 
 def build_suite_methods(specs: Sequence[MethodSpec], pipe, ours_weights: Any = None
-                        ) -> Tuple[Dict[str, _Method], Dict[str, Dict[str, Any]]]:
+                        ) -> Tuple[Dict[str, Method], Dict[str, Dict[str, Any]]]:
     """Callables of ``specs`` on ``pipe``'s device, and what each one runs (weights, thresholds).
 
     ``ours_weights``: what ``pipe`` was built with, for the record (None: the pipeline's default).
@@ -207,7 +207,7 @@ def build_suite_methods(specs: Sequence[MethodSpec], pipe, ours_weights: Any = N
 
     conf = pipe.matcher.conf
     th = float(conf.filter_threshold)
-    fns: Dict[str, _Method] = {}
+    fns: Dict[str, Method] = {}
     info: Dict[str, Dict[str, Any]] = {}
     for s in specs:
         if s.kind == "ours":
@@ -215,10 +215,15 @@ def build_suite_methods(specs: Sequence[MethodSpec], pipe, ours_weights: Any = N
                 model = pipe.matcher
                 info[s.label] = {"kind": "ours", **pipe_weights(pipe, ours_weights)}
             else:
-                model = pipe._build_matcher(s.weights, conf.depth_confidence, conf.width_confidence, conf.filter_threshold)
+                from ..matching import load_matcher
+
+                # the Pipeline's matcher options, so that every "ours" runs at the threshold the Pipeline uses
+                model = load_matcher(s.weights, input_dim=pipe.frontend.descriptor_dim,
+                                     depth_confidence=conf.depth_confidence, width_confidence=conf.width_confidence,
+                                     filter_threshold=conf.filter_threshold).to(pipe.device).eval()
                 info[s.label] = {"kind": "ours", **_file_info(s.weights)}
             info[s.label]["filter_threshold"] = float(model.conf.filter_threshold)
-            fns[s.label] = _Method(s.label, model, False, pipe.device)
+            fns[s.label] = Method(s.label, model, False, pipe.device)
             continue
         kw: Dict[str, Any] = {}
         if s.kind in ("lg-endpoints", "lightglue"):
@@ -229,7 +234,7 @@ def build_suite_methods(specs: Sequence[MethodSpec], pipe, ours_weights: Any = N
         info[s.label] = {"kind": s.kind, **kw}
         if s.kind in ("lg-endpoints", "lightglue"):
             info[s.label].update(_file_info(inspect.signature(type(b)).parameters["weights"].default))
-        fns[s.label] = _Method(s.label, b, s.kind in NEEDS_IMAGES, pipe.device)
+        fns[s.label] = Method(s.label, b, s.kind in NEEDS_IMAGES, pipe.device)
     return fns, info
 
 
@@ -365,13 +370,13 @@ def run_suite(
             given = pair.gt_line_matches
             t0 = time.perf_counter()
             src0, src1 = pair.images()
-            im0 = _extract(pipe, src0, given.segments0 if given is not None else None, MAX_GIVEN_LINES)
-            im1 = _extract(pipe, src1, given.segments1 if given is not None else None, MAX_GIVEN_LINES)
+            im0 = extract_image(pipe, src0, given.segments0 if given is not None else None, MAX_GIVEN_LINES)
+            im1 = extract_image(pipe, src1, given.segments1 if given is not None else None, MAX_GIVEN_LINES)
             t1 = time.perf_counter()
-            H = None if pair.H_0to1 is None else _scaled_h(pair.H_0to1, im0.scale, im1.scale)
+            H = None if pair.H_0to1 is None else scaled_h(pair.H_0to1, im0.scale, im1.scale)
             gt_pts = gt_kps = gt_lines = None
             if H is not None:
-                gt_pts, gt_kps, gt_lines = _gt_homography(im0, im1, H)
+                gt_pts, gt_kps, gt_lines = gt_homography(im0, im1, H)
             stage_ms = {"extract": (t1 - t0) * 1e3, "gt": (time.perf_counter() - t1) * 1e3}
             data = pair_inputs(im0.wf, im1.wf)
             data["orig_lines0"], data["orig_lines1"] = im0.wf.orig_lines[None], im1.wf.orig_lines[None]
@@ -387,7 +392,7 @@ def run_suite(
                 res, ms = fns[s.label](data, im0, im1)
                 entry: Dict[str, Any] = {"ms": ms}
                 if s.points and gt_pts is not None:
-                    m0, s0 = _np(res["matches0"][0]), _np(res["matching_scores0"][0])
+                    m0, s0 = to_numpy(res["matches0"][0]), to_numpy(res["matching_scores0"][0])
                     pools[s.label]["points"].add(m0, s0, gt_pts)
                     entry["points"] = match_counts(m0, gt_pts)
                     pk, gk = keypoint_only(m0, gt_kps, j0, j1)
@@ -395,7 +400,7 @@ def run_suite(
                     entry["keypoints"] = match_counts(pk, gk)
                 if s.lines and (given is not None or gt_lines is not None):
                     if "line_matches0" in res:
-                        lm, ls = _np(res["line_matches0"][0]), _np(res["line_matching_scores0"][0])
+                        lm, ls = to_numpy(res["line_matches0"][0]), to_numpy(res["line_matching_scores0"][0])
                     else:
                         lm, ls = -np.ones(im0.wf.num_lines, np.int64), np.zeros(im0.wf.num_lines)
                     c = _line_counts(lm, ls, im0, im1, given, gt_lines, pools[s.label]["lines"])
@@ -412,7 +417,7 @@ def run_suite(
     if out is not None:
         out_p = Path(out)
         out_p.mkdir(parents=True, exist_ok=True)
-        (out_p / "suite.json").write_text(json.dumps(results, indent=1, default=_json_default))
+        (out_p / "suite.json").write_text(json.dumps(results, indent=1, default=json_default))
         (out_p / "suite.md").write_text(results["markdown"])
     return results
 

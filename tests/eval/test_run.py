@@ -51,7 +51,7 @@ def test_scale_matrix_inverts_unscale_points():
     back = unscale_points(torch.from_numpy(q[:, :2]), s)
     np.testing.assert_allclose(back.numpy(), p.numpy(), atol=1e-12)
     H = np.array([[1.1, 0.02, 5.0], [0.01, 0.9, -3.0], [1e-4, 2e-5, 1.0]])
-    Hs = run._scaled_h(H, s, (0.5, 0.5))
+    Hs = run.scaled_h(H, s, (0.5, 0.5))
     x0 = np.array([100.0, 50.0, 1.0])
     x1 = H @ x0
     y0, y1 = run.scale_matrix(s) @ x0, run.scale_matrix((0.5, 0.5)) @ (x1 / x1[2])

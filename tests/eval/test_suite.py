@@ -148,16 +148,16 @@ def test_ours_at_weights_is_built_like_the_pipeline_matcher(tiny_pipeline):
     endpoints) == the lg-endpoints baseline on every point output (the line rules differ)."""
     from lightgluestick.bench.matcher import synthetic_wireframe_pair
 
-    specs = suite.parse_methods("ours,ours@lightgluestick-aliked,ours@aliked-lightglue,lg-endpoints")
+    specs = suite.parse_methods("ours,ours@aliked-lightglue-endpoints,ours@aliked-lightglue,lg-endpoints")
     fns, info = suite.build_suite_methods(specs, tiny_pipeline)
-    assert info["ours"]["sha256"] == info["ours@lightgluestick-aliked"]["sha256"]
+    assert info["ours"]["sha256"] == info["ours@aliked-lightglue-endpoints"]["sha256"]
     assert info["ours@aliked-lightglue"]["sha256"] == info["lg-endpoints"]["sha256"]
     th = tiny_pipeline.matcher.conf.filter_threshold
     assert {info[k]["filter_threshold"] for k in info} == {th} and info["lg-endpoints"]["line_threshold"] == th
     data = synthetic_wireframe_pair(96, 20, seed=1)
     out = {k: f(data, None, None)[0] for k, f in fns.items()}
     for key in ("matches0", "matches1", "matching_scores0", "line_matches0", "line_matching_scores0"):
-        assert torch.equal(out["ours"][key], out["ours@lightgluestick-aliked"][key]), key
+        assert torch.equal(out["ours"][key], out["ours@aliked-lightglue-endpoints"][key]), key
     for key in ("matches0", "matches1", "matching_scores0", "matching_scores1"):
         assert torch.equal(out["ours@aliked-lightglue"][key], out["lg-endpoints"][key]), key
     assert (out["lg-endpoints"]["matches0"] >= 0).sum() > 10
@@ -175,7 +175,7 @@ def test_suite_end_to_end_tiny(data_dir, tiny_pipeline, tmp_path):
     st = saved["settings"]
     assert st["max_keypoints"] == 128 and st["max_lines"] == 30 and st["resize"] is None
     assert st["filter_threshold"] == tiny_pipeline.matcher.conf.filter_threshold
-    assert list(st["methods"]) == methods and st["methods"]["ours"]["file"] == "lightgluestick_aliked.pth"
+    assert list(st["methods"]) == methods and st["methods"]["ours"]["file"] == "aliked_lightglue_endpoints.pth"
     for name, d in saved["datasets"].items():
         assert d["num_pairs"] == 1 and list(d["methods"]) == methods
         m = d["methods"]
