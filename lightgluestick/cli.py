@@ -155,9 +155,10 @@ def build_parser() -> argparse.ArgumentParser:
     mp = sub.add_parser("match-pairs", help="match image pairs from a features file into one HDF5 file")
     _add_match_pairs_options(mp)
     e = sub.add_parser("eval", help="evaluations: 'eval homography ...', 'eval pose ...', 'eval suite ...'",
-                       add_help=False)
+                       description="tasks: homography, pose, suite ('lightgluestick eval TASK --help' for each)")
     e.add_argument("rest", nargs=argparse.REMAINDER)
-    t = sub.add_parser("train", help="training: 'train export ...', 'train fit ...'", add_help=False)
+    t = sub.add_parser("train", help="training: 'train export ...', 'train fit ...'",
+                       description="steps: export, fit ('lightgluestick train STEP --help' for each)")
     t.add_argument("rest", nargs=argparse.REMAINDER)
     lic = sub.add_parser("licences", help="licences of every runtime dependency and weight file")
     lic.add_argument("--check", action="store_true", help="exit 1 if a GPL/AGPL or unknown licence is found")

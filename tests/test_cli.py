@@ -96,3 +96,11 @@ def test_version_and_help_show_the_config_defaults(capsys):
     d = FrontendConfig()
     assert f"(default: {d.max_keypoints})" in text and f"(default: {d.max_lines})" in text
     assert f"(default: {d.features})" in text and "-1 no limit, 0 none" in text
+
+
+def test_eval_and_train_help_list_their_tasks(capsys):
+    for cmd, words in (("eval", ("homography", "pose", "suite")), ("train", ("export", "fit"))):
+        with pytest.raises(SystemExit) as e:
+            main([cmd, "--help"])
+        out = capsys.readouterr().out
+        assert e.value.code == 0 and all(w in out for w in words) and "unrecognized" not in out
