@@ -6,8 +6,9 @@ and the ``filter_threshold`` its matcher really uses) and writes one table.
 
 Protocol (the GT, AP and correctness rules of :func:`lightgluestick.eval.run.evaluate_homography`):
 
-* Every image is extracted **once** by one pipeline (ALIKED keypoints, OpenCV LSD, wireframe); every
-  method matches the same wireframes. ``line_matching_benchmark`` runs on the benchmark's own
+* Every image is extracted **once** by one pipeline (ALIKED keypoints, OpenCV LSD, wireframe), also
+  when several pairs share it (oxford_affine's ``img1``, :class:`ImageCache`); every method matches
+  the same wireframes. ``line_matching_benchmark`` runs on the benchmark's own
   segments and GT groups (``detector="auto"``: LSD, EDLines for leuven and ubc), its point metrics on
   the 6 pairs with a homography.
 * Points: GT from the homography (reference_facts §2.1: mutual nearest neighbour under ``pos_th``
@@ -257,6 +258,43 @@ def _line_counts(lm: np.ndarray, ls: np.ndarray, im0, im1, given: Optional[LineG
     return match_counts(lm, gt_lines)
 
 
+class ImageCache:
+    """Extract each image file once per dataset: ``get(source, segments)`` calls ``extract`` only the
+    first time a file is asked for, and keeps the result only while later pairs still need it.
+
+    ``sources``: every ``(image, segments)`` the dataset will ask for, in order (in-memory images are
+    never cached: they are regenerated per pair). A file given with other segments is another entry.
+    """
+
+    def __init__(self, extract, sources: Sequence[Tuple[Any, Any]]):
+        self.extract, self.calls = extract, 0
+        self._left: Dict[Any, int] = {}
+        for src, seg in sources:
+            key = self._key(src, seg)
+            if key is not None:
+                self._left[key] = self._left.get(key, 0) + 1
+        self._kept: Dict[Any, Any] = {}
+
+    @staticmethod
+    def _key(src: Any, seg: Any) -> Optional[Tuple[str, int]]:
+        return (str(Path(src).resolve()), id(seg)) if isinstance(src, (str, Path)) else None
+
+    def get(self, src: Any, seg: Any = None) -> Any:
+        key = self._key(src, seg)
+        if key is not None and key in self._kept:
+            im = self._kept[key]
+        else:
+            self.calls += 1
+            im = self.extract(src, seg)
+        if key is not None:
+            self._left[key] = self._left.get(key, 1) - 1
+            if self._left[key] > 0:
+                self._kept[key] = im
+            else:
+                self._kept.pop(key, None)
+        return im
+
+
 def _load_pairs(name: str, root: Optional[Path], n_pairs: int, seed: int, max_pairs: Optional[int]) -> List[EvalPair]:
     kw: Dict[str, Any] = {"n_pairs": n_pairs, "seed": seed} if name in SYNTHETIC_DATASETS else {}
     if name == "line_matching_benchmark":
@@ -361,12 +399,19 @@ def run_suite(
         bar.set_description(f"suite {name}")
         pools = {s.label: {k: APAccumulator() for k in ("points", "keypoints", "lines")} for s in specs}
         per_pair: List[Dict[str, Any]] = []
+
+        def segments(p: EvalPair, i: int) -> Optional[np.ndarray]:
+            g = p.gt_line_matches
+            return None if g is None else (g.segments0 if i == 0 else g.segments1)
+
+        cache = ImageCache(lambda src, seg: _extract(pipe, src, seg, MAX_GIVEN_LINES),
+                           [(path, segments(p, i)) for p in pairs
+                            for i, path in enumerate((p.image0_path, p.image1_path)) if path is not None])
         for pair in pairs:
             given = pair.gt_line_matches
             t0 = time.perf_counter()
             src0, src1 = pair.images()
-            im0 = _extract(pipe, src0, given.segments0 if given is not None else None, MAX_GIVEN_LINES)
-            im1 = _extract(pipe, src1, given.segments1 if given is not None else None, MAX_GIVEN_LINES)
+            im0, im1 = cache.get(src0, segments(pair, 0)), cache.get(src1, segments(pair, 1))
             t1 = time.perf_counter()
             H = None if pair.H_0to1 is None else _scaled_h(pair.H_0to1, im0.scale, im1.scale)
             gt_pts = gt_kps = gt_lines = None
@@ -405,6 +450,7 @@ def run_suite(
             per_pair.append(row)
             bar.update(1)
         results["datasets"][name] = _dataset_summary(pairs, per_pair, pools, specs)
+        results["datasets"][name]["images_extracted"] = cache.calls
     bar.close()
     settings["elapsed_s"] = round(time.perf_counter() - t_start, 1)
     settings["process_cpu_s"] = round(time.process_time() - cpu_start, 1)
@@ -578,6 +624,6 @@ def main_suite(argv: Optional[Sequence[str]] = None) -> int:
     return 0
 
 
-__all__ = ["run_suite", "main_suite", "format_suite", "match_counts", "precision", "collapsed", "parse_methods",
+__all__ = ["ImageCache", "run_suite", "main_suite", "format_suite", "match_counts", "precision", "collapsed", "parse_methods",
            "check_datasets", "build_suite_methods", "MethodSpec", "SUITE_DATASETS", "SUITE_METHODS", "BASE_METHODS",
            "ALLOWED_DATASETS", "COLLAPSE_MIN_CORRECT", "COLLAPSE_RATIO"]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -88,6 +89,26 @@ def test_dataset_summary_and_table_hand_case():
     assert rows[2] == "|  | lightglue |  | – / – | 55 / 47 / 85.5 | 55 / 47 / 85.5 | ref | – | – | 7.0 |"
 
 
+def test_image_cache_extracts_a_shared_file_once(tmp_path):
+    """oxford_affine's pairs (1, k) share img1: one extraction per file, kept only while still needed."""
+    a, b, c = (tmp_path / n for n in ("img1.png", "img2.png", "img3.png"))
+    seen = []
+    arr = np.zeros((4, 4))
+
+    def extract(src, seg):
+        seen.append(src)
+        return f"wf:{Path(src).name}" if isinstance(src, (str, Path)) else "wf:array"
+
+    cache = suite.ImageCache(extract, [(a, None), (b, None), (a, None), (c, None), (a, None)])
+    assert [cache.get(a), cache.get(b), cache.get(a), cache.get(c)] == ["wf:img1.png", "wf:img2.png", "wf:img1.png",
+                                                                         "wf:img3.png"]
+    assert cache.get(str(a)) == "wf:img1.png" and seen == [a, b, c] and cache.calls == 3
+    assert cache._kept == {}  # nothing is held after the last use
+    cache.get(arr)
+    cache.get(arr)  # in-memory images (synthetic pairs) are never cached
+    assert cache.calls == 5 and seen[3:] == [arr, arr]
+
+
 # ----------------------------------------------------------------------------- arguments
 def test_parse_methods_labels_and_errors(tmp_path):
     from lightgluestick.weights import resolve
@@ -169,6 +190,7 @@ def test_suite_end_to_end_tiny(data_dir, tiny_pipeline, tmp_path):
                           datasets="oxford_affine,synthetic_large_rotation", root=data_dir, n_pairs=1, max_pairs=1,
                           out=tmp_path, pipeline=tiny_pipeline, progress=False)
     assert list(res["datasets"]) == ["oxford_affine", "synthetic_large_rotation"]
+    assert res["datasets"]["oxford_affine"]["images_extracted"] == 2
     methods = ["ours", "lg-endpoints", "ours@aliked-lightglue", "nn", "lightglue"]  # lightglue added as reference
     saved = json.loads((tmp_path / "suite.json").read_text())
     assert (tmp_path / "suite.md").read_text() == res["markdown"] == saved["markdown"]
