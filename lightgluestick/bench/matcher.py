@@ -209,10 +209,16 @@ def parse_sizes(text: str) -> List[Tuple[int, int]]:
 
 
 def run(
-    sizes: Sequence[Tuple[int, int]], repeats: int, threads: int, warmup: int = 1, clock: str = "wall"
+    sizes: Sequence[Tuple[int, int]], repeats: int, threads: int, warmup: int = 1, clock: str = "wall",
+    precisions: Sequence[str] = (),
 ) -> List[Dict[str, float]]:
+    """Median ms per pair of ours (sparse, dense ALMP), kornia LightGlue and, for each of ``precisions``
+    (besides fp32), ours with :meth:`LightGlueStick.set_precision`; all interleaved in one run."""
     torch.set_num_threads(threads)
     models = {"ours": ours("sparse"), "ours_dense": ours("dense"), "lightglue": kornia_lightglue()}
+    extra = [p for p in precisions if p != "fp32"]
+    for prec in extra:
+        models[f"ours_{prec}"] = ours("sparse").set_precision(prec)
     rows = []
     for k, l in sizes:
         data = synthetic_wireframe_pair(k, l, seed=k + l)
@@ -226,14 +232,19 @@ def run(
             return f
 
         fns = [call(models["ours"], data), call(models["ours_dense"], data), call(models["lightglue"], kdata)]
+        fns += [call(models[f"ours_{prec}"], data) for prec in extra]
         t = time_interleaved(fns, repeats, warmup, clock)
         med = [statistics.median(x) for x in t]
-        rows.append({
+        row = {
             "keypoints": k, "lines": l, "nodes0": nodes[0], "nodes1": nodes[1],
             "junctions": int(data["lines_junc_idx0"].max()) + 1,
             "ours": med[0], "ours_dense": med[1], "lightglue": med[2],
             "ours/lightglue": med[0] / med[2], "sparse/dense": med[0] / med[1],
-        })
+        }
+        for prec, v in zip(extra, med[3:]):
+            row[f"ours_{prec}"] = v
+            row[f"{prec}/fp32"] = v / med[0]
+        rows.append(row)
     return rows
 
 
@@ -248,18 +259,20 @@ def format_table(rows: Sequence[Dict[str, float]], threads: int, repeats: int, c
     what = "wall-clock" if clock == "wall" else "process CPU time"
     lines = [
         f"CPU, {threads} thread(s), {what}, median of {repeats} interleaved runs per method, ms per pair "
-        f"(torch {torch.__version__}, OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', 'unset')}, "
-        f"load average {_load()})",
+        f"(torch {torch.__version__}, CPU capability {torch.backends.cpu.get_cpu_capability()}, "
+        f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', 'unset')}, load average {_load()})",
         "",
-        "| kp + lines | nodes (J) | ours (sparse ALMP) | ours (dense ALMP) | kornia LightGlue | ours / LightGlue "
-        "| sparse / dense |",
-        "| --- | --- | ---: | ---: | ---: | ---: | ---: |",
     ]
+    extra = [k[len("ours_"):] for k in (rows[0] if rows else {}) if k.startswith("ours_") and k != "ours_dense"]
+    head = "| kp + lines | nodes (J) | ours (sparse ALMP) | ours (dense ALMP) | kornia LightGlue | ours / LightGlue | sparse / dense |"
+    head += "".join(f" ours {p} | {p} / fp32 |" for p in extra)
+    lines += [head, "| --- | --- |" + " ---: |" * (5 + 2 * len(extra))]
     for r in rows:
         lines.append(
             f"| {r['keypoints']} + {r['lines']} | {r['nodes0']}/{r['nodes1']} ({r['junctions']}) | "
             f"{r['ours']:.1f} | {r['ours_dense']:.1f} | {r['lightglue']:.1f} | "
             f"{r['ours/lightglue']:.3f} | {r['sparse/dense']:.3f} |"
+            + "".join(f" {r[f'ours_{p}']:.1f} | {r[f'{p}/fp32']:.3f} |" for p in extra)
         )
     return "\n".join(lines)
 
@@ -273,14 +286,21 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--clock", choices=sorted(CLOCKS), default="wall",
                    help="wall: elapsed time (default); cpu: process CPU time, robust on a shared machine "
                         "(use it with --threads 1)")
+    p.add_argument("--precision", default="fp32",
+                   help="comma-separated precisions of ours to time besides fp32: fp16, bf16, auto (e.g. bf16,fp16)")
     args = p.parse_args(list(argv) if argv is not None else None)
+    precisions = [x.strip() for x in args.precision.split(",") if x.strip()]
+    from lightgluestick.matching.lightgluestick import PRECISIONS
+
+    if any(x not in PRECISIONS for x in precisions):
+        p.error(f"--precision: each must be one of {PRECISIONS}, got {args.precision!r}")
     if args.threads < 1 or args.repeats < 1 or args.warmup < 0:
         p.error("--threads and --repeats must be >= 1, --warmup >= 0")
     try:
         sizes = parse_sizes(args.sizes)
     except ValueError as exc:
         p.error(str(exc))
-    rows = run(sizes, args.repeats, args.threads, args.warmup, args.clock)
+    rows = run(sizes, args.repeats, args.threads, args.warmup, args.clock, precisions)
     print(format_table(rows, args.threads, args.repeats, args.clock))
     return 0
 
