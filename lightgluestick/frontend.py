@@ -244,15 +244,15 @@ class Frontend:
         img = image.to(self.device)
         if lines is None:
             lines = self.line_detector(img)
-            t = _lap(timings, "lines", t)
+            t = lap(timings, "lines", t)
         junc = merge_endpoints(lines, radius=self.merge_radius)
-        t = _lap(timings, "wireframe", t)
+        t = lap(timings, "wireframe", t)
         feats, jdesc = self.extractor.extract(img, extra_points=junc.junctions.to(self.device))
         if self.config.max_keypoints == 0:
             feats = Features(feats.keypoints[:0], feats.scores[:0], feats.descriptors[:0], feats.image_size)
-        t = _lap(timings, "features", t)
+        t = lap(timings, "features", t)
         wf = assemble_wireframe(feats, lines, junc, jdesc, radius=self.merge_radius)
-        _lap(timings, "wireframe", t)
+        lap(timings, "wireframe", t)
         return wf
 
     def extract(self, image: ImageLike, segments: Any = None, segment_scores: Any = None,
@@ -274,8 +274,17 @@ class Frontend:
         timings = {} if timings is None else timings
         t = time.perf_counter()
         full, size = self.load(image)
-        small, scale = self.prepare(full, image)
-        _lap(timings, "load", t)
+        lap(timings, "load", t)
+        return self.extract_loaded(full, size, image, segments, segment_scores, timings)
+
+    def extract_loaded(self, image: torch.Tensor, size: Tuple[int, int], source: Any = None, segments: Any = None,
+                       segment_scores: Any = None, timings: Optional[Dict[str, float]] = None) -> Wireframe:
+        """:meth:`extract` of an image already decoded by :meth:`load` (``image [C, H, W]``, its
+        original ``size (W, H)``; ``source`` only names it in messages)."""
+        timings = {} if timings is None else timings
+        t = time.perf_counter()
+        small, scale = self.prepare(image, source)
+        lap(timings, "load", t)
         lines = None
         if segments is not None:
             lines = self._given_lines(segments, segment_scores, size, scale, (small.shape[-1], small.shape[-2]))
@@ -301,10 +310,11 @@ class Frontend:
         return unscale_points(nodes, scale), unscale_points(segs, scale)
 
 
-def _lap(timings: Dict[str, float], key: str, t0: float) -> float:
+def lap(timings: Dict[str, float], key: str, t0: float) -> float:
+    """Add the milliseconds since ``t0`` to ``timings[key]``; returns the current time."""
     t1 = time.perf_counter()
     timings[key] = timings.get(key, 0.0) + (t1 - t0) * 1e3
     return t1
 
 
-__all__ = ["Frontend", "FrontendConfig", "DEFAULT_MAX_PIXELS", "resolve_device"]
+__all__ = ["Frontend", "FrontendConfig", "DEFAULT_MAX_PIXELS", "resolve_device", "lap"]

@@ -29,7 +29,7 @@ from typing import Any, ClassVar, Dict, Optional, Tuple, Union
 import numpy as np
 import torch
 
-from .frontend import DEFAULT_MAX_PIXELS, FEATURES, Frontend, FrontendConfig, resolve_device
+from .frontend import DEFAULT_MAX_PIXELS, Frontend, FrontendConfig, lap, resolve_device
 from .io import ImageLike
 from .types import Wireframe, pair_inputs
 
@@ -282,20 +282,16 @@ class Pipeline:
         wfs, raw, sizes = [], [], []
         for im, given in ((image0, lines0), (image1, lines1)):
             t = time.perf_counter()
-            full, size = fe.load(im)
-            small, scale = fe.prepare(full, im)
-            _lap(timings, "load", t)
-            lines = None if given is None else fe._given_lines(given, None, size, scale, (small.shape[-1], small.shape[-2]))
-            wf = fe.extract_prepared(small, lines, timings)
-            wf.scale = scale
-            wfs.append(wf)
+            full, size = fe.load(im)  # decoded once: the wireframe and the pictures use it
+            lap(timings, "load", t)
+            wfs.append(fe.extract_loaded(full, size, im, segments=given, timings=timings))
             raw.append(full)
             sizes.append(size)
         t = time.perf_counter()
         out = self.match_wireframes(*wfs)
         if self.device.type == "cuda":
             torch.cuda.synchronize(self.device)
-        _lap(timings, "matcher", t)
+        lap(timings, "matcher", t)
         pm, ps = _matches_from_output(out["matches0"][0], out["matching_scores0"][0])
         if "line_matches0" in out:
             lm, ls = _matches_from_output(out["line_matches0"][0], out["line_matching_scores0"][0])
@@ -324,12 +320,6 @@ class Pipeline:
             timings_ms=timings, image_sizes=(sizes[0], sizes[1]), images=(raw[0], raw[1]),
             sources=tuple(str(i) if isinstance(i, (str, os.PathLike)) else None for i in (image0, image1)),
         )
-
-
-def _lap(timings: Dict[str, float], key: str, t0: float) -> float:
-    t1 = time.perf_counter()
-    timings[key] = timings.get(key, 0.0) + (t1 - t0) * 1e3
-    return t1
 
 
 __all__ = ["Pipeline", "MatchResult", "DEFAULT_WEIGHTS", "DEFAULT_MAX_PIXELS", "JSON_SCHEMA_VERSION", "resolve_device"]

@@ -36,6 +36,8 @@ from typing import Any, Callable, Dict, Iterator, List, Mapping, Optional, Tuple
 
 import numpy as np
 
+from ..paths import replace_durably
+
 PathLike = Union[str, os.PathLike]
 
 _PART_RE = re.compile(r"part_(\d+)\.h5")
@@ -53,24 +55,6 @@ def parts_dir(path: PathLike) -> Path:
     """The folder ``<path>.parts`` where a run keeps its finished batches until it merges them."""
     path = Path(path)
     return path.with_name(path.name + ".parts")
-
-
-def _fsync_file(path: Path) -> None:
-    with open(path, "rb+") as fh:
-        os.fsync(fh.fileno())
-
-
-def _fsync_dir(folder: Path) -> None:
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:  # not possible everywhere (Windows); the rename is still atomic
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 def first_line(exc: BaseException) -> str:
@@ -254,9 +238,7 @@ class H5Store:
                 self._write_attrs(g)
                 for name, entry in entries.items():
                     self._write_entry(g, name, entry)
-            _fsync_file(tmp)
-            os.replace(tmp, final)
-            _fsync_dir(self.parts)
+            replace_durably(tmp, final)
         finally:
             if tmp.exists():
                 tmp.unlink()
@@ -290,9 +272,7 @@ class H5Store:
                             dst = f.require_group(parent) if parent else f
                             g.copy(g[name], dst, name=leaf)
                 self._write_attrs(f)
-            _fsync_file(tmp)
-            os.replace(tmp, self.path)
-            _fsync_dir(self.path.resolve().parent)
+            replace_durably(tmp, self.path)
         finally:
             if tmp.exists():
                 tmp.unlink()

@@ -178,18 +178,24 @@ class Method:
         return out, (time.perf_counter() - t) * 1e3
 
 
-def check_methods(methods: Union[str, Sequence[str]]) -> Tuple[str, ...]:
-    if isinstance(methods, str):
-        methods = [m.strip() for m in methods.split(",") if m.strip()]
-    methods = tuple(methods)
-    if not methods:
-        raise EvalUsageError("no methods given")
-    unknown = [m for m in methods if m not in METHODS]
+def check_names(value: Union[str, Sequence[str]], allowed: Sequence[str], what: str) -> Tuple[str, ...]:
+    """A comma-separated string or a sequence of names, each in ``allowed``, none twice; ``what`` is the
+    singular noun for the messages ("method", "dataset"). Raises :class:`EvalUsageError`."""
+    if isinstance(value, str):
+        value = [v.strip() for v in value.split(",") if v.strip()]
+    names = tuple(value)
+    if not names:
+        raise EvalUsageError(f"no {what}s given")
+    unknown = [v for v in names if v not in allowed]
     if unknown:
-        raise EvalUsageError(f"unknown method(s) {', '.join(unknown)}; choose among {', '.join(METHODS)}")
-    if len(set(methods)) != len(methods):
-        raise EvalUsageError(f"duplicate methods in {','.join(methods)}")
-    return methods
+        raise EvalUsageError(f"unknown {what}(s) {', '.join(unknown)}; choose among {', '.join(allowed)}")
+    if len(set(names)) != len(names):
+        raise EvalUsageError(f"duplicate {what}s in {','.join(names)}")
+    return names
+
+
+def check_methods(methods: Union[str, Sequence[str]]) -> Tuple[str, ...]:
+    return check_names(methods, METHODS, "method")
 
 
 def build_methods(methods: Sequence[str], pipe, baseline_kwargs: Optional[Dict[str, Dict[str, Any]]] = None

@@ -55,7 +55,7 @@ import torch
 
 from .datasets import DATASETS, SYNTHETIC_DATASETS, DatasetNotFoundError, EvalPair, LineGT, load_dataset
 from .metrics import APAccumulator
-from .run import (EvalUsageError, extract_image, gt_homography, json_default, Method, to_numpy, scaled_h,
+from .run import (EvalUsageError, check_names, extract_image, gt_homography, json_default, Method, to_numpy, scaled_h,
                   add_scored_matches, keypoint_only)
 
 SUITE_DATASETS = ("evd", "oxford_affine", "line_matching_benchmark", "synthetic_large_scale",
@@ -164,17 +164,7 @@ def parse_methods(methods: Union[str, Sequence[str]]) -> List[MethodSpec]:
 
 def check_datasets(datasets: Union[str, Sequence[str]]) -> Tuple[str, ...]:
     """Comma-separated or sequence of dataset names, each among :data:`ALLOWED_DATASETS`."""
-    if isinstance(datasets, str):
-        datasets = [d.strip() for d in datasets.split(",") if d.strip()]
-    datasets = tuple(datasets)
-    if not datasets:
-        raise EvalUsageError("no datasets given")
-    unknown = [d for d in datasets if d not in ALLOWED_DATASETS]
-    if unknown:
-        raise EvalUsageError(f"unknown dataset(s) {', '.join(unknown)}; choose among {', '.join(ALLOWED_DATASETS)}")
-    if len(set(datasets)) != len(datasets):
-        raise EvalUsageError(f"duplicate datasets in {','.join(datasets)}")
-    return datasets
+    return check_names(datasets, ALLOWED_DATASETS, "dataset")
 
 
 def _check_positive(name: str, v: Optional[int]) -> None:

@@ -65,6 +65,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from ..paths import fsync_dir, replace_durably
 from ..types import Wireframe
 
 
@@ -402,19 +403,6 @@ def _row_file(path: Path, k: int) -> Path:
     return rows_dir(path) / _row_name(k)
 
 
-def _fsync_dir(folder: Path) -> None:
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:  # not possible everywhere (Windows); the rename is still atomic
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
 def _row_arrays(ex: Dict[str, torch.Tensor], source: int, specs: Dict[str, tuple]) -> Dict[str, np.ndarray]:
     """One row (the shapes of ``specs`` without the row axis) in the stored dtypes."""
     row = {name: ex[name].detach().cpu().numpy().astype(dt) for name, (_, dt) in specs.items()
@@ -433,7 +421,7 @@ def _write_row(folder: Path, k: int, row: Dict[str, np.ndarray], config_json: st
         fh.flush()
         os.fsync(fh.fileno())
     os.replace(tmp, final)
-    _fsync_dir(folder)
+    fsync_dir(folder)
     return final
 
 
@@ -654,10 +642,7 @@ def _finish(path: Path, config_json: str, specs: Dict[str, tuple], plan: _Plan) 
                     raise RuntimeError(f"internal error: '{tmp}' is incomplete")
                 f.attrs["config"] = config_json
                 f.attrs["format"] = FORMAT
-            with open(tmp, "rb+") as fh:
-                os.fsync(fh.fileno())
-            os.replace(tmp, path)
-            _fsync_dir(path.parent)
+            replace_durably(tmp, path)
         finally:
             if tmp.exists():
                 tmp.unlink()
