@@ -40,6 +40,7 @@ from the network's line head and differ.
 from __future__ import annotations
 
 import argparse
+import copy
 import hashlib
 import inspect
 import json
@@ -117,6 +118,8 @@ class MethodSpec:
     label: str
     kind: str
     weights: Optional[str] = None
+    #: matcher options of an ``ours`` column (``(("depth_confidence", 0.95), ...)``), over the pipeline's
+    options: Tuple[Tuple[str, float], ...] = ()
 
     @property
     def points(self) -> bool:
@@ -127,20 +130,84 @@ class MethodSpec:
         return self.kind != "lightglue"
 
 
+#: matcher options an ``ours(...)`` column may set (float values; -1 switches depth / width off)
+METHOD_OPTIONS = ("depth_confidence", "width_confidence", "filter_threshold")
+_OPTION_ALIASES = {"depth": "depth_confidence", "width": "width_confidence", "threshold": "filter_threshold"}
+
+
+def _split_methods(text: str) -> List[str]:
+    """Split at commas outside parentheses: ``"ours(depth=0.9;width=-1),nn"`` -> 2 names."""
+    out, depth, cur = [], 0, ""
+    for ch in text:
+        depth += (ch == "(") - (ch == ")")
+        if ch == "," and depth == 0:
+            out.append(cur)
+            cur = ""
+        else:
+            cur += ch
+    out.append(cur)
+    return [m.strip() for m in out if m.strip()]
+
+
+def _parse_options(m: str) -> Tuple[str, Tuple[Tuple[str, float], ...]]:
+    """``"ours@W(depth=0.95;width=0.99)"`` -> ``("ours@W", (("depth_confidence", 0.95), ...))``."""
+    if "(" not in m:
+        if ")" in m:
+            raise EvalUsageError(f"method {m!r}: unbalanced parentheses")
+        return m, ()
+    if not m.endswith(")") or m.count("(") != 1 or m.count(")") != 1:
+        raise EvalUsageError(f"method {m!r}: options go in one trailing '(key=value;...)'")
+    base, body = m[:-1].split("(", 1)
+    opts: Dict[str, float] = {}
+    for item in [x.strip() for x in body.split(";") if x.strip()]:
+        if "=" not in item:
+            raise EvalUsageError(f"method {m!r}: option {item!r} is not key=value")
+        k, v = (x.strip() for x in item.split("=", 1))
+        k = _OPTION_ALIASES.get(k, k)
+        if k not in METHOD_OPTIONS:
+            raise EvalUsageError(f"method {m!r}: unknown option {k!r}; choose among {', '.join(METHOD_OPTIONS)} "
+                                 f"(or {', '.join(_OPTION_ALIASES)})")
+        try:
+            opts[k] = float(v)
+        except ValueError:
+            raise EvalUsageError(f"method {m!r}: option {k} must be a number, got {v!r}") from None
+        if not (opts[k] == -1 or 0 < opts[k] <= 1):
+            raise EvalUsageError(f"method {m!r}: option {k} must be -1 (off) or in (0, 1], got {v}")
+    if not opts:
+        raise EvalUsageError(f"method {m!r}: empty options")
+    return base.strip(), tuple(sorted(opts.items()))
+
+
 def parse_methods(methods: Union[str, Sequence[str]]) -> List[MethodSpec]:
     """``"ours,lg-endpoints,ours@PATH"`` -> :class:`MethodSpec` list; ``ours@X`` is labelled
-    ``ours@<registry name>`` or ``ours@<file name>``. Unknown names, missing weights and duplicate
-    labels raise :class:`~lightgluestick.eval.run.EvalUsageError`."""
+    ``ours@<registry name>`` or ``ours@<file name>``. ``ours`` and ``ours@X`` take matcher options
+    in a trailing ``(key=value;...)`` (keys :data:`METHOD_OPTIONS`, or ``depth`` / ``width`` /
+    ``threshold``), e.g. ``ours(depth=0.95;width=0.99)``; the label keeps them as written.
+    Unknown names, options, missing weights and duplicate labels raise
+    :class:`~lightgluestick.eval.run.EvalUsageError`."""
     from ..weights import REGISTRY, resolve
 
     if isinstance(methods, str):
-        methods = [m.strip() for m in methods.split(",") if m.strip()]
+        methods = _split_methods(methods)
     if not methods:
         raise EvalUsageError("no methods given")
     specs: List[MethodSpec] = []
     for m in methods:
         if not isinstance(m, str):
             raise TypeError(f"method names must be strings, got {type(m).__name__}")
+        m_full = m.strip()
+        m, options = _parse_options(m_full)
+        if options and not (m == "ours" or m.startswith("ours@")):
+            raise EvalUsageError(f"method {m_full!r}: only ours and ours@WEIGHTS take options")
+        if options:
+            w = m[len("ours@"):] if m.startswith("ours@") else None
+            if w is not None:
+                try:
+                    resolve(w)
+                except FileNotFoundError as e:
+                    raise EvalUsageError(f"method {m_full!r}: {e}") from None
+            specs.append(MethodSpec(m_full.replace(" ", ""), "ours", w, options))
+            continue
         if m.startswith("ours@"):
             w = m[len("ours@"):]
             if not w:
@@ -202,18 +269,27 @@ def build_suite_methods(specs: Sequence[MethodSpec], pipe, ours_weights: Any = N
     info: Dict[str, Dict[str, Any]] = {}
     for s in specs:
         if s.kind == "ours":
-            if s.weights is None:
+            if s.weights is None and not s.options:
                 model = pipe.matcher
+                info[s.label] = {"kind": "ours", **pipe_weights(pipe, ours_weights)}
+            elif s.weights is None:
+                # the pipeline's own network, other options: a copy, so the pipeline's matcher is untouched
+                model = copy.deepcopy(pipe.matcher)
+                for k, v in s.options:
+                    setattr(model.conf, k, float(v))
+                model = model.to(pipe.device).eval()
                 info[s.label] = {"kind": "ours", **pipe_weights(pipe, ours_weights)}
             else:
                 from ..matching import load_matcher
 
                 # the Pipeline's matcher options, so that every "ours" runs at the threshold the Pipeline uses
-                model = load_matcher(s.weights, input_dim=pipe.frontend.descriptor_dim,
-                                     depth_confidence=conf.depth_confidence, width_confidence=conf.width_confidence,
-                                     filter_threshold=conf.filter_threshold).to(pipe.device).eval()
+                kw = {"depth_confidence": conf.depth_confidence, "width_confidence": conf.width_confidence,
+                      "filter_threshold": conf.filter_threshold, **dict(s.options)}
+                model = load_matcher(s.weights, input_dim=pipe.frontend.descriptor_dim, **kw).to(pipe.device).eval()
                 info[s.label] = {"kind": "ours", **_file_info(s.weights)}
             info[s.label]["filter_threshold"] = float(model.conf.filter_threshold)
+            info[s.label]["depth_confidence"] = float(model.conf.depth_confidence)
+            info[s.label]["width_confidence"] = float(model.conf.width_confidence)
             fns[s.label] = Method(s.label, model, False, pipe.device)
             continue
         kw: Dict[str, Any] = {}
@@ -426,6 +502,15 @@ def run_suite(
             for s in specs:
                 res, ms = fns[s.label](data, im0, im1)
                 entry: Dict[str, Any] = {"ms": ms}
+                if "early_exit_layers" in res:  # adaptive depth / width: layers run, node-layers kept
+                    entry["layers"] = int(res["early_exit_layers"][0])
+                    p0, p1 = res.get("prune0"), res.get("prune1")
+                    if p0 is not None and p1 is not None and p0.numel() + p1.numel() > 0 and entry["layers"] > 0:
+                        # share of node x layer updates run: a node pruned after k layers counts k (prune = k + 1
+                        # with pruning, n_layers without), over layers x nodes
+                        lay = float(entry["layers"])
+                        done = p0.float().clamp(max=lay).sum() + p1.float().clamp(max=lay).sum()
+                        entry["node_layers"] = float(done / (lay * (p0.numel() + p1.numel())))
                 if s.points and gt_pts is not None:
                     m0, s0 = to_numpy(res["matches0"][0]), to_numpy(res["matching_scores0"][0])
                     pools[s.label]["points"].add(m0, s0, gt_pts)
@@ -472,6 +557,11 @@ def _dataset_summary(pairs: Sequence[EvalPair], per_pair: List[Dict[str, Any]],
     for s in specs:
         times = [r["methods"][s.label]["ms"] for r in per_pair]
         m: Dict[str, Any] = {"ms_mean": float(np.mean(times)), "ms_median": float(np.median(times))}
+        layers = [r["methods"][s.label]["layers"] for r in per_pair if "layers" in r["methods"][s.label]]
+        if layers:
+            m["layers_mean"] = float(np.mean(layers))
+            kept = [r["methods"][s.label]["node_layers"] for r in per_pair if "node_layers" in r["methods"][s.label]]
+            m["node_layers_mean"] = float(np.mean(kept)) if kept else None
         for kind in ("points", "keypoints", "lines"):
             rows = [r["methods"][s.label][kind] for r in per_pair if kind in r["methods"][s.label]]
             if rows:
@@ -620,5 +710,5 @@ def main_suite(argv: Optional[Sequence[str]] = None) -> int:
 
 
 __all__ = ["ImageCache", "run_suite", "main_suite", "format_suite", "match_counts", "precision", "collapsed", "parse_methods",
-           "check_datasets", "build_suite_methods", "MethodSpec", "SUITE_DATASETS", "SUITE_METHODS", "BASE_METHODS",
+           "check_datasets", "build_suite_methods", "MethodSpec", "METHOD_OPTIONS", "SUITE_DATASETS", "SUITE_METHODS", "BASE_METHODS",
            "ALLOWED_DATASETS", "COLLAPSE_MIN_CORRECT", "COLLAPSE_RATIO"]
