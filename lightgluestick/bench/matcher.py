@@ -248,6 +248,99 @@ def run(
     return rows
 
 
+# --------------------------------------------------------------------------------------------------
+# real pairs, default settings on both sides
+
+#: real pairs of ``--pairs``: the shipped demo pair, the first oxford_affine pair, the first evd pair
+REAL_PAIRS = ("demo", "oxford", "evd")
+
+
+def real_pair_sources(which: str, root: Optional[str] = None) -> Tuple[str, object, object]:
+    """``(name, image0, image1)`` of one of :data:`REAL_PAIRS` (paths; data from ``../shared/data`` or ``root``)."""
+    if which == "demo":
+        from lightgluestick.paths import DEMO_PAIR
+
+        return "demo", DEMO_PAIR[0], DEMO_PAIR[1]
+    if which not in REAL_PAIRS:
+        raise ValueError(f"unknown real pair {which!r}; choose among {', '.join(REAL_PAIRS)}")
+    from pathlib import Path
+
+    from lightgluestick.eval.datasets import load_dataset
+
+    name = {"oxford": "oxford_affine", "evd": "evd"}[which]
+    pairs = load_dataset(name, None if root is None else Path(root) / name)
+    pr = pairs[0]
+    return f"{name} {pr.name}", pr.image0_path, pr.image1_path
+
+
+def run_real(pairs: Sequence[str], repeats: int, threads: int, warmup: int = 1, clock: str = "wall",
+             root: Optional[str] = None) -> List[Dict[str, float]]:
+    """Ours at the :class:`~lightgluestick.pipeline.Pipeline`'s defaults (weights, early exit, pruning,
+    threshold: whatever ``Pipeline()`` builds) against ``kornia.feature.LightGlue`` with **its own**
+    defaults (``depth_confidence=0.95, width_confidence=0.99``) and the LightGlue-ALIKED file, on the same
+    nodes (junctions + keypoints) of real pairs extracted by the Pipeline's front-end; interleaved."""
+    import kornia.feature as KF
+
+    from lightgluestick.pipeline import Pipeline
+    from lightgluestick.types import pair_inputs
+
+    torch.set_num_threads(threads)
+    pipe = Pipeline()
+    kdef = KF.LightGlue.default_conf
+    lg = kornia_lightglue(depth_confidence=kdef["depth_confidence"], width_confidence=kdef["width_confidence"])
+    rows = []
+    for which in pairs:
+        name, a, b = real_pair_sources(which, root)
+        wf0, wf1 = pipe.frontend.extract(a), pipe.frontend.extract(b)
+        data = pair_inputs(wf0, wf1)
+        kdata = kornia_inputs(data)
+
+        def call(m, d):
+            def f():
+                with torch.inference_mode():
+                    return m(d)
+            return f
+
+        t = time_interleaved([call(pipe.matcher, data), call(lg, kdata)], repeats, warmup, clock)
+        with torch.inference_mode():
+            o, k = pipe.matcher(data), lg(kdata)
+        med = [statistics.median(x) for x in t]
+        nodes = wf0.num_nodes + wf1.num_nodes
+        rows.append({
+            "pair": name, "nodes0": wf0.num_nodes, "nodes1": wf1.num_nodes, "junctions": wf0.num_junctions,
+            "lines": wf0.num_lines + wf1.num_lines,
+            "ours": med[0], "lightglue": med[1], "ours_layers": int(o["early_exit_layers"][0]),
+            "lightglue_layers": int(k["stop"]), "ours_per_knode": 1e3 * med[0] / nodes,
+            "lightglue_per_knode": 1e3 * med[1] / nodes, "ours/lightglue": med[0] / med[1],
+            "ours_matches": int((o["matches0"][0] >= 0).sum()), "lightglue_matches": int((k["matches0"][0] >= 0).sum()),
+            "depth_confidence": float(pipe.matcher.conf.depth_confidence),
+            "width_confidence": float(pipe.matcher.conf.width_confidence),
+        })
+    return rows
+
+
+def format_real_table(rows: Sequence[Dict[str, float]], threads: int, repeats: int, clock: str = "wall") -> str:
+    what = "wall-clock" if clock == "wall" else "process CPU time"
+    r0 = rows[0] if rows else {}
+    lines = [
+        f"CPU, {threads} thread(s), {what}, median of {repeats} interleaved runs, ms per pair (torch {torch.__version__}, "
+        f"CPU capability {torch.backends.cpu.get_cpu_capability()}, OMP_WAIT_POLICY="
+        f"{os.environ.get('OMP_WAIT_POLICY', 'unset')}, load average {_load()}); ours at the Pipeline defaults "
+        f"(depth {r0.get('depth_confidence', float('nan')):g}, width {r0.get('width_confidence', float('nan')):g}), "
+        "kornia LightGlue at its defaults (depth 0.95, width 0.99), same nodes",
+        "",
+        "| pair | nodes (J) | lines | ours ms (layers) | LightGlue ms (layers) | ours / LightGlue | ours ms per 1k nodes "
+        "| LightGlue ms per 1k nodes | matches ours / LightGlue |",
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['pair']} | {r['nodes0']}/{r['nodes1']} ({r['junctions']}) | {r['lines']} | {r['ours']:.1f} "
+            f"({r['ours_layers']}) | {r['lightglue']:.1f} ({r['lightglue_layers']}) | {r['ours/lightglue']:.3f} | "
+            f"{r['ours_per_knode']:.1f} | {r['lightglue_per_knode']:.1f} | {r['ours_matches']} / {r['lightglue_matches']} |")
+    return "\n".join(lines)
+
+
 def _load() -> str:
     try:
         return "%.1f" % os.getloadavg()[0]
@@ -288,7 +381,21 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                         "(use it with --threads 1)")
     p.add_argument("--precision", default="fp32",
                    help="comma-separated precisions of ours to time besides fp32: fp16, bf16, auto (e.g. bf16,fp16)")
+    p.add_argument("--pairs", default=None,
+                   help=f"real pairs instead of synthetic sizes, comma-separated among {','.join(REAL_PAIRS)}: ours at the "
+                        "Pipeline defaults against kornia LightGlue at its own defaults (0.95 / 0.99)")
+    p.add_argument("--root", default=None, help="data root for --pairs oxford/evd (default ../shared/data)")
     args = p.parse_args(list(argv) if argv is not None else None)
+    if args.pairs is not None:
+        chosen = [x.strip() for x in args.pairs.split(",") if x.strip()]
+        bad = [x for x in chosen if x not in REAL_PAIRS]
+        if bad or not chosen:
+            p.error(f"--pairs: choose among {','.join(REAL_PAIRS)}, got {args.pairs!r}")
+        if args.threads < 1 or args.repeats < 1 or args.warmup < 0:
+            p.error("--threads and --repeats must be >= 1, --warmup >= 0")
+        rows = run_real(chosen, args.repeats, args.threads, args.warmup, args.clock, args.root)
+        print(format_real_table(rows, args.threads, args.repeats, args.clock))
+        return 0
     precisions = [x.strip() for x in args.precision.split(",") if x.strip()]
     from lightgluestick.matching.lightgluestick import PRECISIONS
 
