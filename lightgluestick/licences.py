@@ -17,7 +17,7 @@ from typing import Dict, Iterable, List, Optional, Tuple
 # Distributions whose metadata states no usable licence: name -> (licence, where it was checked).
 KNOWN_LICENCES: Dict[str, Tuple[str, str]] = {
     "pytlsd": ("MIT wrapper around AGPL-3.0-or-later LSD code (src/lsd.cpp)",
-               "iago-suarez/pytlsd LICENSE and src/lsd.cpp header (reference_facts §7)"),
+               "iago-suarez/pytlsd LICENSE and src/lsd.cpp header (docs/reference.md §7)"),
 }
 
 # Optional extras, listed by `lightgluestick licences` but not part of the default install.

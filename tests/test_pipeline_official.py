@@ -33,7 +33,7 @@ def test_official_frontend_reproduces_case_realistic(fixtures_dir):
                           wf0.node_scores[nj:], inp["keypoint_scores0"][0][nj:],
                           wf0.node_descriptors[nj:], inp["descriptors0"][0][nj:])
     # Image 1 has exact LSD score ties at rank 250 that numpy's unstable sort breaks differently
-    # (reference_facts §5.1 addenda): 5 segments differ, their endpoints and the keypoints near them.
+    # (docs/reference.md §5.1 addenda): 5 segments differ, their endpoints and the keypoints near them.
     wf1 = pipe.extract(sp / "image1.png")
     k1 = inp["keypoints1"][0]
     assert abs(len(wf1.nodes) - len(k1)) <= 6

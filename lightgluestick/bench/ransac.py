@@ -19,7 +19,7 @@ lines, points only, lines only):
   budget and confidence of ``estimate_homography`` (10 000, 0.9999; the time reference).
 
 Prints a markdown table: median / 90th-percentile wall time, median and max corner error
-(reference_facts §3.1) over the successful calls, failures (H None; every method here *should*
+(docs/reference.md §3.1) over the successful calls, failures (H None; every method here *should*
 succeed), the median corner error as a ratio to the oracle's median on the same input and the median
 over problems of the per-problem ratio (less noisy; a failure counts as an infinite ratio), and the
 time ratio to the direct OpenCV call.

@@ -24,7 +24,7 @@ from ..paths import data_root
 
 PathLike = Union[str, Path]
 
-#: HPatches sequences left out of the standard protocol because of their size (reference_facts §3.1).
+#: HPatches sequences left out of the standard protocol because of their size (docs/reference.md §3.1).
 HPATCHES_LARGE = (
     "i_contruction", "i_crownnight", "i_dc", "i_pencils", "i_whitebuilding",
     "v_artisans", "v_astronautis", "v_talent",
@@ -173,8 +173,8 @@ def _hpatches_layout(root: Path, name: str, skip: Sequence[str]) -> List[EvalPai
 def hpatches(root: Optional[PathLike] = None, skip_large: bool = True) -> List[EvalPair]:
     """HPatches sequences: ``<seq>/1.ppm .. 6.ppm`` and ``<seq>/H_1_k``, pairs (1, k) for k = 2..6.
 
-    The 8 large sequences of the standard protocol are skipped when ``skip_large`` (reference_facts
-    §3.1: 108 sequences, 540 pairs on the full release).
+    The 8 large sequences of the standard protocol are skipped when ``skip_large``
+    (docs/reference.md §3.1: 108 sequences, 540 pairs on the full release).
     """
     root_p = _root(root, "hpatches")
     return _hpatches_layout(root_p, "hpatches", HPATCHES_LARGE if skip_large else ())
@@ -425,7 +425,7 @@ def _synthetic_files(folder: Optional[PathLike], split: Optional[str], name: str
 def synthetic_homography(folder: Optional[PathLike] = None, n_pairs: int = 100, seed: int = 0,
                          patch_shape: Tuple[int, int] = (640, 480), split: Optional[str] = "auto",
                          **homography_cfg: Any) -> List[EvalPair]:
-    """Synthetic homography pairs from a folder of images (sampler of reference_facts §1.1).
+    """Synthetic homography pairs from a folder of images (sampler of docs/reference.md §1.1).
 
     Pair ``k`` takes image ``order[k % n_images]`` (``order`` = a permutation drawn with ``seed``)
     and draws two patches with :func:`lightgluestick.geometry.sampling.sample_homography_pair`

@@ -1,4 +1,4 @@
-"""Matching and geometry metrics (``../shared/docs/reference_facts.md`` §3).
+"""Matching and geometry metrics (``docs/reference.md`` §3).
 
 * :func:`match_precision_recall`: precision / recall of predicted matches against GT labels.
 * :class:`APAccumulator` / :func:`average_precision`: pooled VOC "all-points" AP over a dataset,

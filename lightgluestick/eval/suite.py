@@ -11,7 +11,7 @@ Protocol (the GT, AP and correctness rules of :func:`lightgluestick.eval.run.eva
   the same wireframes. ``line_matching_benchmark`` runs on the benchmark's own
   segments and GT groups (``detector="auto"``: LSD, EDLines for leuven and ubc), its point metrics on
   the 6 pairs with a homography.
-* Points: GT from the homography (reference_facts §2.1: mutual nearest neighbour under ``pos_th``
+* Points: GT from the homography (docs/reference.md §2.1: mutual nearest neighbour under ``pos_th``
   = 3 px, unmatched beyond ``neg_th`` = 5 px, ``-2`` = ignore in between). A returned match is
   *judged* unless its row's GT is ``-2``; it is *correct* when it equals the GT label; precision =
   correct / judged (the existing pooled precision, §3.2). Two counts: **kp** (the primary
@@ -525,7 +525,7 @@ def format_suite(results: Dict[str, Any]) -> str:
         f"{st['filter_threshold']:g} (read from the pipeline's matcher; the LightGlue baselines use it too), "
         f"{st['torch_threads']} torch threads on {st['device']}. "
         "Counts are sums over the pairs; P = correct / judged (%), judged = returned minus the matches of "
-        f"GT-ignored rows (points between {gt['positive']:g} and {gt['negative']:g} px, reference_facts §2.1, §3.2). "
+        f"GT-ignored rows (points between {gt['positive']:g} and {gt['negative']:g} px, docs/reference.md §2.1, §3.2). "
         "kp: keypoints only (GT among keypoints, a keypoint matched to a junction is wrong; the comparison with "
         "LightGlue-ALIKED), all-node: junctions + keypoints. "
         f"collapsed: pairs where {col['reference']} has >= {col['min_reference_correct']} correct kp matches and "

@@ -178,7 +178,7 @@ def to_rgb(image: torch.Tensor) -> torch.Tensor:
 
 
 def to_gray(image: torch.Tensor) -> torch.Tensor:
-    """``[B, 1|3, H, W]`` -> ``[B, 1, H, W]``; RGB weighted 0.299, 0.587, 0.114 (reference_facts §5.1)."""
+    """``[B, 1|3, H, W]`` -> ``[B, 1, H, W]``; RGB weighted 0.299, 0.587, 0.114 (docs/reference.md §5.1)."""
     if image.shape[1] == 1:
         return image
     scale = image.new_tensor([0.299, 0.587, 0.114]).view(1, 3, 1, 1)

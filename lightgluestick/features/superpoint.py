@@ -1,7 +1,7 @@
 """SuperPoint (DeTone et al., CVPRW 2018) as the official LightGlueStick front-end runs it.
 
 Our own implementation of the Magic Leap architecture and of the post-processing of the official
-``lightgluestick/superpoint.py`` (LGS, reference_facts §5.1 and its addenda), so that the official
+``lightgluestick/superpoint.py`` (LGS, docs/reference.md §5.1 and its addenda), so that the official
 matcher weights get the features they were trained on. The weights (``superpoint_v1.pth``) are under
 Magic Leap's **non-commercial** licence: they are never shipped; pass a path or a URL.
 
@@ -29,7 +29,7 @@ class SuperPointNet(nn.Module):
 
     Encoder: conv1a, conv1b, pool, conv2a, conv2b, pool, conv3a, conv3b, pool, conv4a, conv4b
     (3x3, stride 1, padding 1, each + ReLU; pool = max 2x2 stride 2). Detector head ReLU(convPa 3x3)
-    -> convPb 1x1 (65 channels). Descriptor head ReLU(convDa 3x3) -> convDb 1x1 (reference_facts §5.1
+    -> convPb 1x1 (65 channels). Descriptor head ReLU(convDa 3x3) -> convDb 1x1 (docs/reference.md §5.1
     addenda, LGS ``superpoint.py#L173-235``).
     """
 
@@ -88,7 +88,7 @@ def sample_descriptors_legacy(dense: torch.Tensor, points: torch.Tensor, stride:
     """The official "legacy" keypoint descriptor sampler (LGS ``superpoint.py`` ``sample_descriptors``).
 
     Per axis ``g = (k - s/2 + 0.5) / (s w - s/2 - 0.5) * 2 - 1``, bilinear ``grid_sample`` with
-    ``align_corners=True``, then L2 normalisation (reference_facts §5.1).
+    ``align_corners=True``, then L2 normalisation (docs/reference.md §5.1).
 
     Args:
         dense: ``[1, D, h, w]`` dense descriptors.
@@ -112,7 +112,7 @@ def sample_descriptors_corner(dense: torch.Tensor, points: torch.Tensor, stride:
     """The official wireframe junction sampler, "corner convention" (LGS ``wireframe.py#L8-19``).
 
     Per axis ``g = x / (s w) * 2 - 1``, bilinear ``grid_sample`` with ``align_corners=False``, then
-    L2 normalisation (reference_facts §5.1, wireframe item 6). This is a different formula from
+    L2 normalisation (docs/reference.md §5.1, wireframe item 6). This is a different formula from
     :func:`sample_descriptors_legacy` (used for the keypoints).
 
     Args:
@@ -156,7 +156,7 @@ class SuperPoint(Extractor):
     output. The matcher hardly cares which: the node positions are normalised by
     ``(k − size/2) / (max(w, h)/2)`` and enter the network only through a rotary encoding of
     self-attention and ALMP, where ``q_i·k_j`` depends on ``Wr(k̂_j − k̂_i)``, i.e. on differences of
-    positions (reference_facts §5.2; the fallback ``size = 1 + max − min`` without ``image_size`` is
+    positions (docs/reference.md §5.2; the fallback ``size = 1 + max − min`` without ``image_size`` is
     shift-invariant too). A shift common to all nodes therefore changes nothing; the only change is
     that the keypoints move by 0.5 px relative to the junctions (which come from the unshifted LSD
     endpoints), about ``0.5 / (max(w, h)/2)`` in normalised units. The wireframe's keypoint removal,
@@ -298,7 +298,7 @@ class SuperPoint(Extractor):
         extra = None
         if points is not None:
             if self.junction_sampling == "corner":
-                extra = sample_descriptors_corner(dense, points, h // dense.shape[2])  # wireframe.py#L183
+                extra = sample_descriptors_corner(dense, points, h // dense.shape[2])  # LGS wireframe.py#L183
             else:
                 p = points - 0.5 if self.official_coordinates else points
                 extra = sample_descriptors_legacy(dense, p, 8)

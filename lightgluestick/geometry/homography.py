@@ -421,7 +421,7 @@ def point_transfer_error(H: np.ndarray, points0: np.ndarray, points1: np.ndarray
 def line_transfer_error(H: np.ndarray, lines0: np.ndarray, lines1: np.ndarray) -> np.ndarray:
     """``d1 + d2``, the distances of the two ``H``-mapped endpoints of each segment of image 0 to the
     infinite line through its match in image 1, in pixels (the direction of the reference's final
-    least squares, reference_facts §4 "Refinement"). It measures against a line fitted to two noisy
+    least squares, docs/reference.md §4 "Refinement"). It measures against a line fitted to two noisy
     image-1 endpoints, extrapolated where the segments overlap only partly; :func:`estimate_homography`
     scores and refines with :func:`line_endpoint_error` instead.
 
@@ -458,7 +458,7 @@ def line_endpoint_error(H: np.ndarray, lines0: np.ndarray, lines1: np.ndarray) -
     For Gaussian endpoint noise in image 1 this is the exact likelihood (the image-0 line is a
     parameter), and it does not change when the image-1 endpoints slide along the line (partial
     detections), unlike an endpoint-to-endpoint error. It is the reference's scoring direction
-    (reference_facts §4, "Residuals used for scoring"); :func:`line_transfer_error` is the other one.
+    (docs/reference.md §4, "Residuals used for scoring"); :func:`line_transfer_error` is the other one.
 
     Args:
         H: ``[3, 3]`` or ``[B, 3, 3]`` (numpy), image 0 -> image 1.
@@ -485,7 +485,7 @@ def line_endpoint_error(H: np.ndarray, lines0: np.ndarray, lines1: np.ndarray) -
 
 def sym_transfer_error(H: Array, points0: Array, points1: Array) -> Array:
     """Symmetric transfer error: mean of the forward (in image 1) and backward (in image 0) errors
-    (reference_facts §3.2, GF ``eval/utils.py``).
+    (docs/reference.md §3.2, GF ``eval/utils.py``).
 
     Args:
         H: ``[3, 3]`` image 0 -> image 1.
@@ -511,7 +511,7 @@ def sym_transfer_error(H: Array, points0: Array, points1: Array) -> Array:
 
 
 def corner_error(H_est: Optional[Array], H_gt: Array, image_size: Sequence[float]) -> float:
-    """Mean distance between the image-0 corners mapped by ``H_est`` and by ``H_gt`` (reference_facts §3.1).
+    """Mean distance between the image-0 corners mapped by ``H_est`` and by ``H_gt`` (docs/reference.md §3.1).
 
     Args:
         H_est: ``[3, 3]`` estimate (image 0 -> image 1), or ``None`` for a failed estimation.

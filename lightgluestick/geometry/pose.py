@@ -114,7 +114,7 @@ def pose_from_homography(H: Array, K0: Array, K1: Array, points0: Array, points1
 
 def translation_angle_error(t: Array, t_gt: Array) -> Union[float, np.ndarray]:
     """Angle between translation directions in degrees, folded to ``min(e, 180 - e)`` (sign-free, as in
-    reference_facts §3.3). ``[..., 3]`` inputs; zero-length vectors give ``inf``."""
+    docs/reference.md §3.3). ``[..., 3]`` inputs; zero-length vectors give ``inf``."""
     a, b = as_float64(t, "t"), as_float64(t_gt, "t_gt")
     if a.shape[-1:] != (3,) or b.shape[-1:] != (3,):
         raise ValueError(f"t and t_gt must be [..., 3], got {a.shape} and {b.shape}")
@@ -140,7 +140,7 @@ def rotation_error(R: Array, R_gt: Array) -> Union[float, np.ndarray]:
 
 def relative_pose_error(R: Array, t: Array, R_gt: Array, t_gt: Array
                         ) -> Tuple[Union[float, np.ndarray], Union[float, np.ndarray]]:
-    """Relative pose error of reference_facts §3.3 (GF ``geometry/epipolar.py``, ``eval/utils.py``).
+    """Relative pose error of docs/reference.md §3.3 (GF ``geometry/epipolar.py``, ``eval/utils.py``).
 
     Args:
         R, R_gt: ``[..., 3, 3]`` rotations; t, t_gt: ``[..., 3]`` translations (any scale).

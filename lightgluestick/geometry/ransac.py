@@ -3,20 +3,20 @@
 :func:`estimate_homography` is an LO-MSAC over four minimal solvers (4 points, 3 points + 1 line,
 1 point + 3 lines, 4 lines), all solved by the same 8 x 9 incidence DLT (:mod:`.homography`).
 
-**There is no 2-point + 2-line solver**, although the paper lists one (reference_facts §4): 2 point and
+**There is no 2-point + 2-line solver**, although the paper lists one (docs/reference.md §4): 2 point and
 2 line matches give only 7 independent constraints. With ``p`` the intersection of the two lines, the
 points and ``p`` fix H up to ``diag(alpha, beta, gamma)`` in the basis ``(x_a, x_b, p)``; a line through
 ``p`` is then mapped according to ``alpha / beta`` alone, so the second line repeats the first line's
 constraint and ``gamma`` stays free (the 8 x 9 system has a 2-D null space for every consistent sample;
 ``tests/geometry/test_homography.py`` checks it). 3 + 1 and 1 + 3 are minimal (three points fix H up to
 ``diag``, a general line fixes the two ratios; dually for three lines and a point). The facts it follows
-are those of the reference hybrid estimator (reference_facts §4, HE = rpautrat/homography_est) with the
+are those of the reference hybrid estimator (docs/reference.md §4, HE = rpautrat/homography_est) with the
 improvements §4 asks for (Hartley normalisation, mixed solvers, LO on both types, a defined failure):
 
 * residuals (pixels, image 1), both maximum-likelihood for Gaussian noise on the image-1 coordinates:
   point = forward transfer error ``||x1 - H x0||``; line = ``sqrt(d1^2 + d2^2)``, the distances of the two
   *image-1 endpoints* to the infinite image-0 line mapped by ``H`` (``cof(H) l0``; the reference's scoring
-  direction, reference_facts §4 "Residuals used for scoring"). It does not change when the image-1
+  direction, docs/reference.md §4 "Residuals used for scoring"). It does not change when the image-1
   endpoints slide along the line (partial detections) and never extrapolates a line fitted to two
   noisy endpoints. Both squared residuals are ``sigma^2 chi^2_2``, so one threshold ``tau`` is the same
   test for points and lines (the reference uses ``(d1 + d2)^2``, stricter for lines by up to 2x). MSAC
@@ -145,7 +145,7 @@ class _Problem:
         self.len1 = len1
         self.line_ok = (len0 > 1e-6) & (len1 > 1e-6) & np.isfinite(self.L1).all(1) & np.isfinite(self.L0).all(1)
         self.valid_lines = np.flatnonzero(self.line_ok)
-        w = np.sqrt(len1[self.valid_lines])  # reference_facts §4: lines sampled ∝ sqrt(length of segment 1)
+        w = np.sqrt(len1[self.valid_lines])  # docs/reference.md §4: lines sampled ∝ sqrt(length of segment 1)
         self.line_w = w / w.sum() if len(w) else w
         self.Mv = len(self.valid_lines)
         # unit 3-vectors of lines in normalised coords (both images) for the concurrency test
@@ -837,7 +837,7 @@ def _hybrid_search(prob: _Problem, rng: np.random.Generator, info: dict, enabled
 
     if refine:
         # LM on the inliers at refine_scale * tau, re-selecting them up to 3 times; kept only if the MSAC
-        # cost at that threshold improves (refine_scale = 1: exactly HE's rule, reference_facts §4)
+        # cost at that threshold improves (refine_scale = 1: exactly HE's rule, docs/reference.md §4)
         t2r = prob.thr2 * float(refine_scale) ** 2
         c_start = c_cur = float(prob.cost(best_H[None], thr2=t2r)[0])
         H_cur = best_H
@@ -978,7 +978,7 @@ def _opencv_magsac(p0: np.ndarray, p1: np.ndarray, prob: _Problem, threshold: fl
 
 
 def _local_optimisation(prob: _Problem, Hn: np.ndarray, cost: float, steps: int) -> Tuple[np.ndarray, float]:
-    """LO-MSAC (Lebeda et al. 2012; reference_facts §4 "Options"): iterated least squares on the inliers
+    """LO-MSAC (Lebeda et al. 2012; docs/reference.md §4 "Options"): iterated least squares on the inliers
     of both types, squared threshold ``sqrt(2) tau^2`` shrinking linearly to ``tau^2`` at the 4th step."""
     best_H, best_c = Hn, cost
     H = Hn

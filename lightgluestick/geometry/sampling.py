@@ -1,4 +1,4 @@
-"""Random homographies for synthetic training pairs (reference_facts §1.1).
+"""Random homographies for synthetic training pairs (docs/reference.md §1.1).
 
 The sampler follows glue-factory's ``sample_homography_corners`` (GF ``geometry/homography.py#L17-128``):
 a perspective/scale distortion from random corner offsets towards an inner rectangle (``difficulty``),
@@ -115,7 +115,7 @@ def sample_homography_corners(
     min_convexity: float = 0.05,
     max_tries: int = 10000,
 ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Sample the source quadrilateral of a random patch (reference_facts §1.1, steps 1-6).
+    """Sample the source quadrilateral of a random patch (docs/reference.md §1.1, steps 1-6).
 
     Defaults are the LightGlueStick homography config (d = 0.7, max angle 45 deg, 10 angles).
 

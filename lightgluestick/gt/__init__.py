@@ -1,6 +1,6 @@
 """Ground-truth matches for points and line segments (layer 2).
 
-Labels (``../shared/docs/reference_facts.md`` §2): a match index ``>= 0``, :data:`UNMATCHED`
+Labels (``docs/reference.md`` §2): a match index ``>= 0``, :data:`UNMATCHED`
 (``-1``) or :data:`IGNORE` (``-2``); all outputs are int64 ``[B, N]`` plus a bool
 ``[B, N, M]`` assignment, ready for the training loss (§1.4).
 

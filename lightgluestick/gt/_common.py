@@ -1,6 +1,6 @@
 """Shared pieces of the ground-truth generators (private).
 
-Label convention (``../shared/docs/reference_facts.md`` §2): a match index ``>= 0``,
+Label convention (``docs/reference.md`` §2): a match index ``>= 0``,
 :data:`UNMATCHED` (``-1``, trained towards the dustbin) or :data:`IGNORE` (``-2``, weight 0).
 """
 

@@ -1,7 +1,7 @@
 """Ground-truth point and line matches from depth maps, intrinsics and a relative pose.
 
 Reference: GF ``geometry/gt_generation.py`` and ``geometry/depth.py``
-(``../shared/docs/reference_facts.md`` §2.3). Conventions (:mod:`lightgluestick.types`): pixel
+(``docs/reference.md`` §2.3). Conventions (:mod:`lightgluestick.types`): pixel
 coordinates (x, y) with the centre of the top-left pixel at (0, 0); ``depth[b, r, c]`` is the
 z-depth at pixel centre ``(x, y) = (c, r)``; ``K`` maps camera coordinates to those pixels;
 ``T_0to1`` maps camera-0 coordinates to camera-1 coordinates (``X1 = R X0 + t``).

@@ -1,6 +1,6 @@
 """Ground-truth point and line matches between two views related by a homography.
 
-Reference: GF ``geometry/gt_generation.py`` (``../shared/docs/reference_facts.md`` §2.1, §2.2).
+Reference: GF ``geometry/gt_generation.py`` (``docs/reference.md`` §2.1, §2.2).
 Coordinates follow :mod:`lightgluestick.types` (x, y pixels, centre of the top-left pixel at
 (0, 0)); ``H_0to1`` maps image-0 pixels to image-1 pixels in the same convention.
 

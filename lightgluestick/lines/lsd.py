@@ -7,7 +7,7 @@ Two back-ends, selected with ``method``:
   ``src/lsd.cpp`` is AGPL-3.0, so it is imported only when asked for).
 
 Both return :class:`lightgluestick.types.Lines` in the package convention (x, y pixels, centre of
-the top-left pixel = (0, 0)), ranked by the official rule (reference_facts §5.1 "LSD"):
+the top-left pixel = (0, 0)), ranked by the official rule (docs/reference.md §5.1 "LSD"):
 keep segments with length >= ``min_length``, score = precision x sqrt(length), the ``max_lines``
 best first.
 
@@ -16,7 +16,7 @@ Coordinate conversions (measured, see ``tests/lines/test_lines_lsd.py::test_step
 With ``scale`` the LSD sub-sampling factor (0.8 by default) and a step edge whose true position
 in the package convention is ``x0``:
 
-* pytlsd returns ``x0 + 0.5 / scale`` (it omits LSD's output shift, reference_facts §5.1, and its
+* pytlsd returns ``x0 + 0.5 / scale`` (it omits LSD's output shift, docs/reference.md §5.1, and its
   gradient sits half a pixel after the edge), on both axes. We subtract ``0.5 / scale``
   (0.625 px at scale 0.8). ``official_coordinates=True`` skips this and returns pytlsd's raw
   numbers, which is what the official pipeline feeds its matcher.
@@ -30,7 +30,7 @@ in the package convention is ``x0``:
 Measured on the two fixture images and the four Oxford ``img1.png`` (scale 0.8, pytlsd-like
 OpenCV preset, segments matched within 3 px): raw pytlsd minus raw OpenCV (reversed) is
 0.73-0.76 px across the segments (0.5/scale + 0.5/scale - 0.5 = 0.75 predicted) and 0.62-0.65 px
-along them (at the endpoints), so the single shift 0.5/scale quoted in reference_facts is the
+along them (at the endpoints), so the single shift 0.5/scale of docs/reference.md §5.1 is the
 along-line part; after the conversions above the two detectors agree across the line to ~0.01 px
 on synthetic step edges.
 
@@ -63,7 +63,7 @@ METHODS = ("opencv", "pytlsd")
 # OpenCV's LineSegmentDetectorModes (cv2.LSD_REFINE_NONE/STD/ADV), so that cv2 is imported lazily.
 _REFINE = {"none": 0, "std": 1, "adv": 2}
 
-#: OpenCV presets. ``"pytlsd_like"`` (the default) = pytlsd's parameters (reference_facts §5.1,
+#: OpenCV presets. ``"pytlsd_like"`` (the default) = pytlsd's parameters (docs/reference.md §5.1,
 #: TLSD PYAPI.cpp): advanced refinement, density_th 0, log_eps 0; ``"opencv_default"`` =
 #: ``cv2.createLineSegmentDetector()``'s defaults (REFINE_STD, density_th 0.7).
 OPENCV_PRESETS: Dict[str, Dict[str, Any]] = {
@@ -87,7 +87,7 @@ def to_gray_float(image: ImageLike) -> Tuple[torch.Tensor, ImageSize, torch.devi
     Accepted: float tensor ``[H, W]``, ``[C, H, W]`` or ``[1, C, H, W]`` (C = 1 or 3, values in
     [0, 1]); numpy ``[H, W]`` or ``[H, W, 3]`` (``[H, W, 1]`` too), uint8 (0..255) or float ([0, 1]).
     uint8 is divided by 255 in float64 and cast to float32 (as the official ``numpy_image_to_torch``).
-    RGB → gray = 0.299 R + 0.587 G + 0.114 B in float32 (reference_facts §5.1 "Image input").
+    RGB → gray = 0.299 R + 0.587 G + 0.114 B in float32 (docs/reference.md §5.1 "Image input").
 
     Returns:
         gray ``[H, W]`` float32 on CPU, ``(W, H)``, and the device the result should go back to.
@@ -143,7 +143,7 @@ def to_gray_float(image: ImageLike) -> Tuple[torch.Tensor, ImageSize, torch.devi
 
 
 def lsd_input_uint8(gray: torch.Tensor) -> np.ndarray:
-    """The official LSD input: ``np.uint8(gray_float * 255)`` (truncation, reference_facts §5.1).
+    """The official LSD input: ``np.uint8(gray_float * 255)`` (truncation, docs/reference.md §5.1).
 
     ``gray``: float32 ``[H, W]`` in [0, 1]. Returns uint8 ``[H, W]`` (C-contiguous)."""
     g = gray.clamp(0.0, 1.0).numpy()
@@ -154,7 +154,7 @@ def lsd_input_uint8(gray: torch.Tensor) -> np.ndarray:
 # ranking rule
 # ----------------------------------------------------------------------------------------------
 def rank_segments(raw: np.ndarray, min_length: float, max_lines: Optional[int]) -> Tuple[np.ndarray, np.ndarray]:
-    """Official LSD filter on raw detections (reference_facts §5.1; LGS ``lsd.py#L53-68``).
+    """Official LSD filter on raw detections (docs/reference.md §5.1; LGS ``lsd.py#L53-68``).
 
     Args:
         raw: ``[n, 5]`` float32 ``x1, y1, x2, y2, precision`` in the detector's own coordinates.

@@ -1,6 +1,6 @@
 """Wireframe: merge line endpoints into junctions and join them with the keypoints (layer: lines).
 
-Reproduces the official front-end (reference_facts §5.1 "Wireframe" items 1-8 and addenda;
+Reproduces the official front-end (docs/reference.md §5.1 "Wireframe" items 1-8 and addenda;
 LGS ``lightgluestick/wireframe.py``) without scikit-learn:
 
 1. line scores / (max + 1e-8) (only when there are lines);
@@ -111,7 +111,7 @@ def single_linkage_labels(points: torch.Tensor, radius: float) -> torch.Tensor:
 
 
 def merge_endpoints(lines: Lines, radius: float = 3.0) -> Junctions:
-    """Merge the endpoints of ``lines`` into junctions (reference_facts §5.1 wireframe items 1, 3-5).
+    """Merge the endpoints of ``lines`` into junctions (docs/reference.md §5.1 wireframe items 1, 3-5).
 
     Args:
         lines: :class:`Lines` with ``L`` segments (not modified).
@@ -190,7 +190,7 @@ def assemble_wireframe(
     radius: float = 3.0,
     keypoint_removal_points: Optional[torch.Tensor] = None,
 ) -> Wireframe:
-    """Join junctions and keypoints into a :class:`Wireframe` (reference_facts §5.1 items 2, 7).
+    """Join junctions and keypoints into a :class:`Wireframe` (docs/reference.md §5.1 items 2, 7).
 
     Args:
         features: keypoints ``[N, 2]``, scores ``[N]``, descriptors ``[N, D]`` (not modified).

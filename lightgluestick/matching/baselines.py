@@ -19,8 +19,8 @@ Baselines (names of :data:`BASELINES`):
 ``"lg-endpoints"`` — :class:`LightGlueEndpoints`
     kornia's :class:`~kornia.feature.LightGlue` with the LightGlue weights of the same features,
     run on all nodes (junctions + keypoints) → point matches. Lines, "best association of
-    endpoint pairs as in GlueStick" (paper; the exact recipe is not released, reference_facts
-    §5.5): from the point assignment probabilities ``P = exp(log_assignment[:N, :M])`` gather the
+    endpoint pairs as in GlueStick" (paper; the exact recipe is not released, docs/reference.md §5.5):
+    from the point assignment probabilities ``P = exp(log_assignment[:N, :M])`` gather the
     four endpoint-pair probabilities ``[L0, 2, L1, 2]`` through ``lines_junc_idx``, take
     ``0.5 * max(P00 + P11, P01 + P10)`` (endpoint-order agnostic, the same pairing as the GlueStick
     and LightGlueStick line heads, LGS ``#L349-393``), then mutual nearest neighbour on that
@@ -144,7 +144,7 @@ def endpoint_line_scores(node_scores: Tensor, idx0: Tensor, idx1: Tensor) -> Ten
 
     Returns:
         ``[B, L0, L1]`` = ``0.5 * max(s00 + s11, s01 + s10)`` where ``s_ef`` is the score of
-        endpoint e of line l0 against endpoint f of line l1 (GlueStick pairing, reference_facts §5.5).
+        endpoint e of line l0 against endpoint f of line l1 (GlueStick pairing, docs/reference.md §5.5).
     """
     b, n, m = node_scores.shape
     l0, l1 = idx0.shape[1], idx1.shape[1]
@@ -189,7 +189,7 @@ def _load_lightglue_state(weights: Union[str, Path]) -> Dict[str, Tensor]:
     if not isinstance(sd, dict) or not all(torch.is_tensor(v) for v in sd.values()):
         raise ValueError(f"{path}: not a LightGlue state dict")
     sd = {k[len("matcher."):] if k.startswith("matcher.") else k: v for k, v in sd.items()}
-    # older LightGlue checkpoints name the layers `self_attn.{i}` / `cross_attn.{i}` (LG `#L480-490`)
+    # older LightGlue checkpoints name the layers `self_attn.{i}` / `cross_attn.{i}` (LG `#L427-434`)
     out = {}
     for k, v in sd.items():
         for kind in ("self_attn", "cross_attn"):

@@ -4,7 +4,7 @@
 from any of three formats, recognised by their content (never by the file name):
 
 1. **Official** glue-factory checkpoints ``{"model": {"matcher.<key>": tensor, "extractor.<key>": ...}}``
-   (the release ``lightgluestick.tar``; reference_facts §5.5). The ``matcher.`` entries are kept with the
+   (the release ``lightgluestick.tar``; docs/reference.md §5.5). The ``matcher.`` entries are kept with the
    prefix stripped, everything else (``extractor.*``, ``optimizer``, ``conf``, ...) is ignored. A flat
    state dict with the official names (``model.state_dict()``) is read the same way. Two layouts:
 
@@ -16,7 +16,7 @@ from any of three formats, recognised by their content (never by the file name):
      i.e. it has no effective exit check (exiting at the last layer would change nothing anyway, and
      glue-factory / LightGlue skip the check there), and with point pruning its confidence gate keeps
      every token. The buffer is computed with the official formula ``clip(0.8 + 0.1 exp(-4 i / n), 0, 1)``
-     (reference_facts §5.5), the values the inference class stores.
+     (docs/reference.md §5.5), the values the inference class stores.
 
 2. **LightGlue** checkpoints (cvg/LightGlue releases such as ``aliked_lightglue.pth`` /
    ``disk_lightglue.pth``; registry names ``"aliked-lightglue"``, ``"disk-lightglue"``). Their keys
@@ -116,7 +116,7 @@ class LoadInfo:
 def confidence_thresholds(n_layers: int) -> torch.Tensor:
     """The early-exit thresholds ``clip(0.8 + 0.1 exp(-4 i / n_layers), 0, 1)``, ``[n_layers]`` float32.
 
-    Computed in float64 and rounded once to float32, as the official buffer (reference_facts §5.5;
+    Computed in float64 and rounded once to float32, as the official buffer (docs/reference.md §5.5;
     for n_layers = 9: 0.9, 0.864118, ..., 0.802857).
     """
     vals = [min(max(0.8 + 0.1 * math.exp(-4.0 * i / n_layers), 0.0), 1.0) for i in range(n_layers)]

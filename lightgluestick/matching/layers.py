@@ -2,7 +2,7 @@
 
 Every block reproduces the numerics of the official implementation
 (``aubingazhib/LightGlueStick@98630b9:lightgluestick/lightgluestick.py``, cited below as ``LGS #Lx``;
-facts in ``../shared/docs/reference_facts.md`` §5.2-§5.5) and extends it where the official code
+facts in ``docs/reference.md`` §5.2-§5.5) and extends it where the official code
 breaks: padded batches with masks, any number of junctions, zero lines, any device.
 
 Shapes: ``B`` pairs, ``N`` nodes per image (the ``J`` line junctions first, then plain keypoints),
@@ -49,7 +49,7 @@ __all__ = [
 def normalize_keypoints(
     kpts: torch.Tensor, size: Optional[torch.Tensor] = None, mask: Optional[torch.Tensor] = None
 ) -> torch.Tensor:
-    """Map pixel coordinates to roughly ``[-1, 1]`` (reference_facts §5.2, LGS #L33-44).
+    """Map pixel coordinates to roughly ``[-1, 1]`` (docs/reference.md §5.2, LGS #L33-44).
 
     ``k' = (k - size / 2) / (max(size) / 2)``.
 
@@ -96,7 +96,7 @@ def apply_rotary(freqs: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
 
 
 class LearnableFourierPositionalEncoding(nn.Module):
-    """Learnable Fourier features used as rotary frequencies (reference_facts §5.2, LGS #L72-85).
+    """Learnable Fourier features used as rotary frequencies (docs/reference.md §5.2, LGS #L72-85).
 
     ``Wr``: Linear(M -> F/2, no bias). The cosines and sines are repeated pairwise
     (``c0, c0, c1, c1, ...``) to the head dimension, shared by all heads.
@@ -138,7 +138,7 @@ class TokenConfidence(nn.Module):
 
 
 def _ffn(dim: int) -> nn.Sequential:
-    # keys ffn.0 / ffn.1 (LayerNorm, affine) / ffn.3; GELU is the exact (erf) one (reference_facts §5.3)
+    # keys ffn.0 / ffn.1 (LayerNorm, affine) / ffn.3; GELU is the exact (erf) one (docs/reference.md §5.3)
     return nn.Sequential(
         nn.Linear(2 * dim, 2 * dim),
         nn.LayerNorm(2 * dim, elementwise_affine=True),
@@ -148,7 +148,7 @@ def _ffn(dim: int) -> nn.Sequential:
 
 
 class SelfBlock(nn.Module):
-    """Self-attention with rotary encoding (reference_facts §5.3, LGS #L151-183).
+    """Self-attention with rotary encoding (docs/reference.md §5.3, LGS #L151-183).
 
     ``Wqkv`` is interleaved: output channel ``h * 3d + c * 3 + {q, k, v}``.
     Update: ``x + ffn([x, out_proj(attn)])``.
@@ -217,7 +217,7 @@ def build_line_graph(
     lines_junc_idx: torch.Tensor, line_mask: Optional[torch.Tensor] = None, dense: bool = False,
     dense_below: int = 0,
 ) -> LineGraph:
-    """Neighbourhoods of the ALMP line layer (reference_facts §5.4, LGS #L57-69).
+    """Neighbourhoods of the ALMP line layer (docs/reference.md §5.4, LGS #L57-69).
 
     A junction attends to itself and to the other endpoint of every line through it. Several
     lines joining the same two junctions count once (the official mask is boolean). The number of
@@ -309,7 +309,7 @@ def neighbour_attention(
 class LineLayer(SelfBlock):
     """Attentional Line Message Passing (ALMP): a second, independently weighted self-attention
     block run on the junction rows only, each junction attending to itself and its line
-    neighbours (reference_facts §5.4, LGS #L186-220, #L300-306). Same rotary encoding as the
+    neighbours (docs/reference.md §5.4, LGS #L186-220, #L300-306). Same rotary encoding as the
     self block, restricted to the junction rows."""
 
     def forward(self, x: torch.Tensor, encoding: torch.Tensor, graph: LineGraph) -> torch.Tensor:  # type: ignore[override]
@@ -340,7 +340,7 @@ class LineLayer(SelfBlock):
 
 
 class CrossBlock(nn.Module):
-    """Bidirectional cross-attention with a shared query/key projection (reference_facts §5.3,
+    """Bidirectional cross-attention with a shared query/key projection (docs/reference.md §5.3,
     LGS #L223-278): ``m0 = softmax_j(s_ij) v1``, ``m1 = softmax_i(s_ij) v0``, ``s = qk0 qk1^T / sqrt(d)``.
 
     ``impl="sdpa"`` (default) runs two fused SDPA calls; ``impl="einsum"`` computes the similarity
@@ -395,7 +395,7 @@ class CrossBlock(nn.Module):
 
 class TransformerLayer(nn.Module):
     """One layer: self-attention (both images) -> ALMP on the junctions -> cross-attention
-    (reference_facts §5.3 "Layer order", LGS #L281-308)."""
+    (docs/reference.md §5.3 "Layer order", LGS #L281-308)."""
 
     def __init__(self, embed_dim: int, num_heads: int, bias: bool = True) -> None:
         super().__init__()
@@ -471,7 +471,7 @@ def sigmoid_log_double_softmax(
 
 
 class MatchAssignment(nn.Module):
-    """Point and line assignment heads of one layer (reference_facts §5.5, LGS #L340-415)."""
+    """Point and line assignment heads of one layer (docs/reference.md §5.5, LGS #L340-415)."""
 
     def __init__(self, dim: int) -> None:
         super().__init__()
@@ -555,7 +555,7 @@ def filter_matches(
     mask0: Optional[torch.Tensor] = None,
     mask1: Optional[torch.Tensor] = None,
 ):
-    """Mutual-nearest-neighbour matches from a log assignment (reference_facts §5.5, LGS #L426-444).
+    """Mutual-nearest-neighbour matches from a log assignment (docs/reference.md §5.5, LGS #L426-444).
 
     Args:
         scores: ``[B, M + 1, N + 1]`` log assignment (dustbins last).
@@ -602,5 +602,5 @@ def filter_matches(
 
 
 def confidence_threshold(layer_index: int, n_layers: int) -> float:
-    """``clip(0.8 + 0.1 exp(-4 l / n_layers), 0, 1)`` (reference_facts §5.5, LGS #L760-763)."""
+    """``clip(0.8 + 0.1 exp(-4 l / n_layers), 0, 1)`` (docs/reference.md §5.5, LGS #L760-763)."""
     return min(max(0.8 + 0.1 * math.exp(-4.0 * layer_index / n_layers), 0.0), 1.0)

@@ -1,7 +1,7 @@
 """The LightGlueStick matcher: points and line junctions in one LightGlue-style transformer.
 
 Re-implementation of the official inference model (``aubingazhib/LightGlueStick@98630b9``, cited as
-``LGS #Lx``; facts in ``../shared/docs/reference_facts.md`` §5.2-§5.6): the official checkpoints load
+``LGS #Lx``; facts in ``docs/reference.md`` §5.2-§5.6): the official checkpoints load
 with their parameter names and give the official outputs (float64 parity with the fixtures in
 ``../shared/fixtures/lightgluestick_parity``). Where the official code breaks, this one works:
 
@@ -206,7 +206,7 @@ class LightGlueStick(nn.Module):
         d, h = descriptor_dim, num_heads
         self.transformers = nn.ModuleList([TransformerLayer(d, h) for _ in range(n_layers)])
         self.log_assignment = nn.ModuleList([MatchAssignment(d) for _ in range(n_layers)])
-        # LGS builds one confidence head per layer, the last included (reference_facts §5.5)
+        # LGS builds one confidence head per layer, the last included (docs/reference.md §5.5)
         self.token_confidence = nn.ModuleList([TokenConfidence(d) for _ in range(n_layers)])
         self.register_buffer(
             "confidence_thresholds",

@@ -10,6 +10,8 @@
 * CLI entry points :func:`main_export` (``lightgluestick train export``) and :func:`main_train`
   (``lightgluestick train fit``).
 
+Section numbers (§1.1, §1.4) are those of ``docs/reference.md``.
+
 Imports are lazy: ``import lightgluestick.train`` costs nothing until a name is used.
 """
 

@@ -1,4 +1,4 @@
-"""Photometric augmentation of the homography stage, the "lg" recipe (reference_facts §1.1), on kornia.
+"""Photometric augmentation of the homography stage, the "lg" recipe (docs/reference.md §1.1), on kornia.
 
 The reference runs an albumentations ``Compose`` with probability **p = 0.75**, independently on each
 view (GF ``datasets/augmentations.py#L99-163``, ``#L221-243``). albumentations is not a dependency here

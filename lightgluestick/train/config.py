@@ -4,7 +4,7 @@ A recipe (``lightgluestick/train/recipes/{cpu,gpu}.yaml``, or any YAML file) set
 fields of :class:`TrainConfig`; command-line overrides ``key=value`` (YAML-parsed values) come last.
 Unknown keys are errors, never silently ignored.
 
-Learning-rate rule (reference_facts §1.2): ``lr(u) = lr * gamma ** max(0, u - start + 1)`` with
+Learning-rate rule (docs/reference.md §1.2): ``lr(u) = lr * gamma ** max(0, u - start + 1)`` with
 ``gamma = 10 ** (-1 / exp_div_10)`` and ``u`` the epoch (``lr_unit: epoch``, the reference) or the step.
 Left empty, ``start`` = half of the run and ``exp_div_10`` = a quarter of it, i.e. the reference's
 "40 epochs, decay from 20, /10 every 10" scaled to the recipe: the lr ends 100x lower.

@@ -1,4 +1,4 @@
-"""Synthetic homography pairs for training (reference_facts §1.1).
+"""Synthetic homography pairs for training (docs/reference.md §1.1).
 
 :class:`HomographyPairs` turns a folder (or list) of images into a torch ``Dataset`` of pairs: two
 independent random warps of one image (:func:`lightgluestick.geometry.sampling.sample_homography_pair`),

@@ -1,4 +1,4 @@
-"""Training losses of LightGlueStick (reference_facts §1.4).
+"""Training losses of LightGlueStick (docs/reference.md §1.4).
 
 * :func:`nll_loss`: the balanced negative log-likelihood of one log-assignment matrix (GF
   ``models/utils/losses.py#L6-74``): positives averaged over their count, the dustbin negatives of
@@ -218,7 +218,7 @@ def matcher_loss(pred: Dict, batch: Dict, balance: float = 0.5, with_confidence:
 
 def matcher_val_loss(pred: Dict, batch: Dict, balance: float = 0.5) -> torch.Tensor:
     """Validation loss ``[B]``: ``(point + line) / 2`` of the final layer only, no confidence term, as the
-    reference's eval-mode loss (reference_facts §1 addenda; its best-checkpoint key)."""
+    reference's eval-mode loss (docs/reference.md §1 addenda; its best-checkpoint key)."""
     la = pred["all_log_assignment"][-1] if "all_log_assignment" in pred else pred["log_assignment"]
     lla = pred["all_line_log_assignment"][-1] if "all_line_log_assignment" in pred else pred["line_log_assignment"]
     p = nll_loss(la, batch["gt_matches0"], batch["gt_matches1"], batch["gt_assignment"], balance)["nll"]

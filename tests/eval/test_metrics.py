@@ -1,4 +1,4 @@
-"""Metrics (reference_facts §3) on tiny hand-computed cases."""
+"""Metrics (docs/reference.md §3) on tiny hand-computed cases."""
 
 import math
 

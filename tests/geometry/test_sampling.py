@@ -1,4 +1,4 @@
-"""The §1.1 homography sampler: corners, convexity, determinism, and H_0to1 against the warps."""
+"""The homography sampler of docs/reference.md §1.1: corners, convexity, determinism, H_0to1 vs the warps."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Ground truth from depth + intrinsics + pose (reference_facts §2.3).
+"""Ground truth from depth + intrinsics + pose (docs/reference.md §2.3).
 
 The main check is a synthetic plane seen by two cameras: the plane induces a homography, and the
 depth GT must give the same labels as the homography GT."""

@@ -1,4 +1,4 @@
-"""Ground truth from a homography (reference_facts §2.1, §2.2) on hand-made cases."""
+"""Ground truth from a homography (docs/reference.md §2.1, §2.2) on hand-made cases."""
 
 import math
 

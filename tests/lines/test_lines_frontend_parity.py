@@ -23,7 +23,7 @@ def frontend(request, fixtures_dir):
 
 
 def corner_sampler(dense: torch.Tensor, stride: int):
-    """Junction descriptors, the official corner convention (reference_facts §5.1 item 6)."""
+    """Junction descriptors, the official corner convention (docs/reference.md §5.1 item 6)."""
     try:
         from lightgluestick.features.superpoint import sample_descriptors_corner  # noqa: PLC0415
     except ImportError:

@@ -1,4 +1,4 @@
-"""Endpoint merging and wireframe assembly on hand-made cases (reference_facts §5.1 items 1-8)."""
+"""Endpoint merging and wireframe assembly on hand-made cases (docs/reference.md §5.1 items 1-8)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""§1.4 losses against hand-computed values."""
+"""The losses of docs/reference.md §1.4 against hand-computed values."""
 
 from __future__ import annotations
 
