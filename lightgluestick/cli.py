@@ -86,7 +86,7 @@ def _add_match_options(p: argparse.ArgumentParser) -> None:
                    help="downscale so that the longer side is at most N px (0 or None: full size)")
     p.add_argument("--device", default=d.device, help="cpu, cuda, cuda:1, ... (None: cuda if available)")
     p.add_argument("--precision", default="fp32", choices=["fp32", "fp16", "bf16", "auto"],
-                   help="matcher precision; auto: fp16 on CUDA, bf16 on a CPU only where it is faster, else fp32")
+                   help="matcher and extractor precision; auto: fp16 on CUDA, bf16 on a CPU only where it is faster, else fp32")
     p.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
 
 

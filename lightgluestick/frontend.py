@@ -95,6 +95,10 @@ class FrontendConfig:
         device: ``"cpu"``, ``"cuda"``, ... (None: CUDA when available).
         official: reproduce the official front-end exactly (None: True for SuperPoint).
         superpoint_weights: path of SuperPoint weights (``features="superpoint"`` only).
+        precision: the extractor's compute precision, ``"fp32"``, ``"fp16"``, ``"bf16"`` or ``"auto"``
+            (fp16 on CUDA; bf16 on a CPU only where it is measured faster, else fp32: never a slower
+            mode; :func:`~lightgluestick.matching.lightgluestick.resolve_precision`). Reduced modes run
+            the network under ``torch.autocast``; keypoints, scores and descriptors come back float32.
     """
 
     features: str = "aliked"
@@ -109,8 +113,13 @@ class FrontendConfig:
     device: Optional[str] = None
     official: Optional[bool] = None
     superpoint_weights: Optional[PathLike] = None
+    precision: str = "fp32"
 
     def validate(self) -> "FrontendConfig":
+        from .matching.lightgluestick import PRECISIONS
+
+        if not isinstance(self.precision, str) or self.precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {PRECISIONS}, got {self.precision!r}")
         if not isinstance(self.features, str) or self.features not in FEATURES:
             raise ValueError(f"unknown features {self.features!r}; choose one of {sorted(FEATURES)}")
         self.max_keypoints = _limit("max_keypoints", self.max_keypoints)
@@ -158,6 +167,10 @@ class Frontend:
         self.config = cfg
         self.device = resolve_device(cfg.device)
         self.official = (cfg.features == "superpoint") if cfg.official is None else bool(cfg.official)
+        from .matching.lightgluestick import resolve_precision
+
+        #: dtype the extractor network computes in (float32 unless ``precision`` picks a reduced mode)
+        self.compute_dtype = resolve_precision(cfg.precision, self.device)
         kw: Dict[str, Any] = {}
         if cfg.features == "superpoint":
             kw["weights"] = cfg.superpoint_weights
@@ -247,13 +260,23 @@ class Frontend:
             t = lap(timings, "lines", t)
         junc = merge_endpoints(lines, radius=self.merge_radius)
         t = lap(timings, "wireframe", t)
-        feats, jdesc = self.extractor.extract(img, extra_points=junc.junctions.to(self.device))
+        feats, jdesc = self._run_extractor(img, junc.junctions.to(self.device))
         if self.config.max_keypoints == 0:
             feats = Features(feats.keypoints[:0], feats.scores[:0], feats.descriptors[:0], feats.image_size)
         t = lap(timings, "features", t)
         wf = assemble_wireframe(feats, lines, junc, jdesc, radius=self.merge_radius)
         lap(timings, "wireframe", t)
         return wf
+
+    def _run_extractor(self, img: torch.Tensor, extra: torch.Tensor):
+        """The extractor at ``compute_dtype`` (autocast for reduced modes), outputs in float32."""
+        if self.compute_dtype == torch.float32:
+            return self.extractor.extract(img, extra_points=extra)
+        with torch.autocast(self.device.type, dtype=self.compute_dtype):
+            feats, jdesc = self.extractor.extract(img, extra_points=extra)
+        f32 = torch.float32
+        feats = Features(feats.keypoints.to(f32), feats.scores.to(f32), feats.descriptors.to(f32), feats.image_size)
+        return feats, (jdesc.to(f32) if isinstance(jdesc, torch.Tensor) else jdesc)
 
     def extract(self, image: ImageLike, segments: Any = None, segment_scores: Any = None,
                 timings: Optional[Dict[str, float]] = None) -> Wireframe:

@@ -186,9 +186,10 @@ class Pipeline:
             for ``features="superpoint"``): SuperPoint's +0.5 keypoints, the raw pytlsd frame, the
             official corner-convention junction descriptors, and no ``image_size`` for the matcher (as
             the official demo). Results are converted back to the package convention.
-        precision: the matcher's compute precision, ``"fp32"`` (default), ``"fp16"``, ``"bf16"`` or
-            ``"auto"`` (fp16 on CUDA, bf16 on a CPU only where it is measured faster, else fp32);
-            see :meth:`LightGlueStick.set_precision`. The extractor runs in fp32.
+        precision: compute precision of the matcher and of the extractor, ``"fp32"`` (default),
+            ``"fp16"``, ``"bf16"`` or ``"auto"`` (fp16 on CUDA, bf16 on a CPU only where it is measured
+            faster, else fp32); see :meth:`LightGlueStick.set_precision` and
+            :attr:`FrontendConfig.precision`. A ``frontend`` passed in keeps its own precision.
         **frontend_options: ``lines``, ``max_keypoints``, ``max_lines`` (None = no limit, 0 = none),
             ``merge_radius``, ``resize``, ``max_pixels``, ``max_decode_pixels``, ``exif``, ``device``,
             ``superpoint_weights``: see :class:`FrontendConfig`.
@@ -213,6 +214,7 @@ class Pipeline:
                 opts["features"] = features
             if official_frontend is not None:
                 opts["official"] = official_frontend
+            opts.setdefault("precision", precision)
             frontend = Frontend(**opts)
         elif not isinstance(frontend, Frontend):
             raise TypeError(f"frontend must be a Frontend or FrontendConfig, got {type(frontend).__name__}")

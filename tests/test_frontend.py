@@ -181,3 +181,31 @@ def test_cli_pictures_include_inliers(tmp_path, boat, capsys):
     for name in ("lines", "line_matches", "point_matches", "inliers"):
         png = cv2.imread(str(out / f"{name}.png"))
         assert png is not None and png.shape[0] < 1000  # capped figure size
+
+
+def test_extractor_precision_modes_keep_the_fp32_features():
+    """FrontendConfig.precision: reduced modes run the extractor under autocast and return float32
+    features close to fp32's (on a 256 px demo image: >= 95 % of the nodes (junctions + keypoints) within 0.5 px, matched
+    descriptors at cosine > 0.98); "auto" never picks a mode this CPU runs slower; bad values fail."""
+    from lightgluestick.matching.lightgluestick import bf16_faster_on_cpu
+    from lightgluestick.paths import DEMO_PAIR
+
+    ref = Frontend(device="cpu", max_keypoints=256, max_lines=40, resize=256).extract(str(DEMO_PAIR[0]))
+    assert ref.nodes.shape[0] > 100
+    for mode in ("bf16", "fp16"):
+        fe = Frontend(device="cpu", max_keypoints=256, max_lines=40, resize=256, precision=mode)
+        assert fe.compute_dtype == (torch.bfloat16 if mode == "bf16" else torch.float16)
+        wf = fe.extract(str(DEMO_PAIR[0]))
+        assert wf.nodes.dtype == torch.float32 and wf.node_descriptors.dtype == torch.float32
+        assert torch.equal(wf.orig_lines, ref.orig_lines)  # segments do not depend on the network
+        d = torch.cdist(ref.nodes, wf.nodes)
+        nearest, j = d.min(1)
+        close = nearest < 0.5
+        assert close.float().mean() >= 0.95, (mode, close.float().mean())
+        cos = (ref.node_descriptors[close] * wf.node_descriptors[j[close]]).sum(-1)
+        assert cos.min() > 0.98, (mode, cos.min())
+    auto = Frontend(device="cpu", max_keypoints=16, max_lines=4, precision="auto")
+    assert auto.compute_dtype == (torch.bfloat16 if bf16_faster_on_cpu() else torch.float32)
+    with pytest.raises(ValueError, match="precision"):
+        FrontendConfig(precision="int8").validate()
+    assert Pipeline(device="cpu", max_keypoints=16, max_lines=4, precision="fp16").frontend.compute_dtype == torch.float16
