@@ -133,8 +133,25 @@ def _add_match_pairs_options(p: argparse.ArgumentParser) -> None:
                    help="pairs per matcher call (default: 8 on CUDA, 1 on the CPU, where batches do not pay)")
     p.add_argument("--weights", default=None, help="matcher checkpoint: name or path (default: shipped weights)")
     p.add_argument("--depth-confidence", type=_confidence_arg("--depth-confidence"), default=-1.0, help="early exit: -1 off, e.g. 0.95")
-    p.add_argument("--device", default=None, help="cpu, cuda, cuda:1, ... (default: cuda if available)")
+    p.add_argument("--device", default=None, help="cpu, cuda, cuda:1, ... (default: cuda if available; "
+                   "cuda:LOCAL_RANK under torchrun)")
     p.add_argument("--overwrite", action="store_true", help="replace an output written with another configuration")
+    p.add_argument("--threads", type=_at_least_one("--threads"), default=None,
+                   help="torch threads (default: unchanged; under torchrun the CPU cores / number of ranks)")
+    p.add_argument("--timeout", type=_seconds("--timeout"), default=None, metavar="SECONDS",
+                   help="under torchrun: how long a rank waits for the others before it gives up (default 1800)")
+
+
+def _seconds(name):
+    def parse(s):
+        try:
+            v = float(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number of seconds, got {s!r}") from None
+        if not v > 0:
+            raise argparse.ArgumentTypeError(f"{name} must be > 0, got {s}")
+        return v
+    return parse
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -300,8 +317,18 @@ def _run_match_pairs(args) -> int:
     _writable_target(out, "--out")
     if _same_file(out, Path(args.features)):
         raise UsageError(f"--out '{out}' is the features file: refusing to overwrite an input")
-    report = match_pairs(args.features, args.pairs, out, batch_size=args.batch_size, weights=args.weights,
-                         depth_confidence=args.depth_confidence, device=args.device, overwrite=args.overwrite)
+    from .collection.distributed import RankFailure
+
+    extra = {} if args.timeout is None else {"timeout_s": args.timeout}
+    try:
+        report = match_pairs(args.features, args.pairs, out, batch_size=args.batch_size, weights=args.weights,
+                             depth_confidence=args.depth_confidence, device=args.device, overwrite=args.overwrite,
+                             threads=args.threads, **extra)
+    except RankFailure as exc:  # torchrun: another rank failed or cannot be reached (not an internal error)
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 1
+    if report.rank != 0:  # torchrun: rank 0 reports for all
+        return 0
     rate = len(report.matched) / report.seconds if report.seconds > 0 else 0.0
     print(f"matched {len(report.matched)} pair(s) in {report.seconds:.1f} s ({rate:.2f} pairs/s, "
           f"{len(report.already)} already in the file); wrote {out}")

@@ -47,6 +47,7 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 import numpy as np
 import torch
 
+from .distributed import DEFAULT_TIMEOUT_S, RankGroup, RankInfo, rank_device, rank_from_env, shard, threads_per_rank
 from .extract import FEATURES_FORMAT
 from .names import describe_names, names_to_pair, pairs_from_spec, unique_pairs
 from .store import Entry, H5Store, first_line, iter_entries, parts_dir
@@ -60,13 +61,16 @@ MATCHES_FORMAT = "lightgluestick-matches-v1"
 class MatchReport:
     """What :func:`match_pairs` did: ``matched`` pairs (in this run), ``already`` (in the file before),
     ``skipped`` ``[(name0, name1, failed image, reason)]`` (an image extract could not read), ``path``,
-    ``seconds`` (matching only)."""
+    ``seconds`` (matching only; the slowest rank's in a sharded run), ``rank`` / ``world_size`` (0 / 1
+    unless sharded)."""
 
     path: Path
     matched: List[Tuple[str, str]] = field(default_factory=list)
     already: List[Tuple[str, str]] = field(default_factory=list)
     skipped: List[Tuple[str, str, str, str]] = field(default_factory=list)
     seconds: float = 0.0
+    rank: int = 0
+    world_size: int = 1
 
 
 class FeaturesFile:
@@ -222,6 +226,9 @@ def match_pairs(
     device: Optional[Union[str, torch.device]] = None,
     overwrite: bool = False,
     progress: bool = True,
+    threads: Optional[int] = None,
+    timeout_s: float = DEFAULT_TIMEOUT_S,
+    rank: Optional[RankInfo] = None,
 ) -> MatchReport:
     """Match image pairs from ``features`` (written by :func:`~lightgluestick.collection.extract_features`)
     into ``out`` (layout in the module docstring).
@@ -238,25 +245,58 @@ def match_pairs(
         weights: matcher checkpoint (name or path; default: the default weights of the features' extractor).
         matcher: an already built LightGlueStick instead of ``weights`` (put on ``device``, eval mode).
         depth_confidence: early exit (-1 off, as ``lightgluestick match``), decided per pair.
-        device: None = CUDA when available.
+        device: None = CUDA when available (``cuda:LOCAL_RANK`` in a sharded run).
         overwrite: replace an output written with another configuration (else ``ValueError``).
-        progress: show a tqdm bar (pairs/s).
+        progress: show a tqdm bar (pairs/s; rank 0's share in a sharded run).
+        threads: ``torch.set_num_threads`` for the run (restored after); None: unchanged in a single
+            process, the available cores divided by the number of ranks in a sharded run.
+        timeout_s: sharded runs: seconds a rank waits for the others before it gives up.
+        rank: this process's place in a sharded run; None: from torchrun's environment variables
+            (:func:`~lightgluestick.collection.distributed.rank_from_env`).
+
+    Sharded (``torchrun --nproc_per_node=K``, :mod:`lightgluestick.collection.distributed`): the batches of
+    the pairs left to match are dealt to the ranks in turn (batch ``b`` to rank ``b % K``), each rank stores
+    its own parts, and rank 0 merges them in the pairs' order: the output is the same for every ``K``
+    (bitwise for the same ``threads``: the CPU kernels' rounding may depend on the thread count).
 
     Returns:
         a :class:`MatchReport`; pairs with an image that extract could not read are in ``report.skipped``.
+        In a sharded run, rank 0's report lists every rank's pairs; the others' list their own.
     """
-    from tqdm import tqdm
+    info = rank_from_env() if rank is None else rank
+    if batch_size is not None and (isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1):
+        raise ValueError(f"batch_size must be None or an integer >= 1, got {batch_size!r}")
+    n_threads = threads_per_rank(info.world_size, threads) if (info.distributed or threads is not None) else None
+    wanted = rank_device(device, info)
+    if wanted is None:
+        cuda = torch.cuda.is_available()
+    else:
+        try:
+            cuda = torch.device(wanted).type == "cuda"
+        except (RuntimeError, ValueError, TypeError):
+            cuda = False  # resolve_device names the problem in _prepare, reported through the group
+    before = torch.get_num_threads()
+    if n_threads is not None:
+        torch.set_num_threads(n_threads)
+    try:
+        with RankGroup(info, cuda=cuda, timeout_s=timeout_s) as group:
+            return _match_pairs(group, features, pairs, Path(out), wanted, batch_size=batch_size, weights=weights,
+                                matcher=matcher, depth_confidence=depth_confidence, overwrite=overwrite,
+                                progress=progress)
+    finally:
+        torch.set_num_threads(before)
 
-    from .. import __version__
+
+def _prepare(features, pairs, out: Path, device, batch_size, weights, matcher, depth_confidence):
+    """Every rank's checks (before any work) and its matcher: ``(feats, listed pairs, matcher, config, dev, B)``."""
     from ..frontend import resolve_device
     from ..pipeline import DEFAULT_WEIGHTS
 
-    if batch_size is not None and (isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1):
-        raise ValueError(f"batch_size must be None or an integer >= 1, got {batch_size!r}")
     dev = resolve_device(device)
+    if dev.type == "cuda":
+        torch.cuda.set_device(dev)
     if batch_size is None:
         batch_size = 8 if dev.type == "cuda" else 1
-    out = Path(out)
     feats = FeaturesFile(features)
     try:
         if out.exists() and os.path.samefile(out, feats.path):
@@ -296,44 +336,95 @@ def match_pairs(
         if dim is not None and int(dim) != feats.descriptor_dim:
             raise ValueError(f"the matcher expects {dim}-d descriptors, the features file holds "
                              f"{feats.descriptor_dim}-d")
-        with_size = not feats.official
         conf = getattr(matcher, "conf", None)
         conf_d = conf.to_dict() if hasattr(conf, "to_dict") else {}
         conf_d.pop("checkpointed", None)
         config = {"features": feats.config, "matcher": conf_d, "weights_sha256": weights_digest(matcher),
-                  "with_image_size": with_size}
-        store = H5Store(out, MATCHES_FORMAT, config, marker="matches0",
-                        attrs={"lightgluestick_version": __version__}, overwrite=overwrite)
-
-        report = MatchReport(path=out)
-        todo: List[Tuple[str, str]] = []
-        for a, b in listed:
-            if names_to_pair(a, b) in store.entries or names_to_pair(b, a) in store.entries:
-                report.already.append((a, b))
-                continue
-            bad = a if feats.entries[a] is not None else b if feats.entries[b] is not None else None
-            if bad is not None:
-                report.skipped.append((a, b, bad, feats.entries[bad] or ""))
-                continue
-            todo.append((a, b))
-
-        cache = _ViewCache(feats, dev, with_size, size=max(64, 4 * batch_size))
-        t0 = time.perf_counter()
-        with tqdm(total=len(todo), desc=f"match {out.name}", unit="pair", disable=not progress,
-                  dynamic_ncols=True) as bar:
-            for s in range(0, len(todo), batch_size):
-                batch = todo[s:s + batch_size]
-                items = [pair_item(cache[a], cache[b]) for a, b in batch]
-                results = match_items(matcher, items)
-                entries = {names_to_pair(a, b): Entry(datasets=r, attrs={"name0": a, "name1": b})
-                           for (a, b), r in zip(batch, results)}
-                store.write(entries)
-                report.matched.extend(batch)
-                bar.update(len(batch))
-        report.seconds = time.perf_counter() - t0
-        store.finish()
-    finally:
+                  "with_image_size": not feats.official}
+    except BaseException:
         feats.close()
+        raise
+    return feats, listed, matcher, config, dev, batch_size
+
+
+def _match_pairs(group: RankGroup, features, pairs, out: Path, device, *, batch_size, weights, matcher,
+                 depth_confidence, overwrite, progress) -> MatchReport:
+    from tqdm import tqdm
+
+    from .. import __version__
+
+    info = group.info
+    feats = None
+    err: Optional[BaseException] = None
+    try:
+        feats, listed, matcher, config, dev, batch_size = _prepare(features, pairs, out, device, batch_size,
+                                                                   weights, matcher, depth_confidence)
+    except Exception as exc:  # noqa: BLE001 - every rank learns of it in check()
+        err = exc
+    try:
+        group.check(err, "checking the inputs")
+        store_args = dict(fmt=MATCHES_FORMAT, config=config, marker="matches0",
+                          attrs={"lightgluestick_version": __version__})
+        # rank 0 alone reads what is done (and removes a killed run's temporary files); the others wait
+        plan = None
+        err = None
+        if info.rank == 0:
+            try:
+                store = H5Store(out, overwrite=overwrite, **store_args)
+                done = store.entries
+                todo, already, skipped = [], [], []
+                for a, b in listed:
+                    if names_to_pair(a, b) in done or names_to_pair(b, a) in done:
+                        already.append((a, b))
+                        continue
+                    bad = a if feats.entries[a] is not None else b if feats.entries[b] is not None else None
+                    if bad is not None:
+                        skipped.append((a, b, bad, feats.entries[bad] or ""))
+                        continue
+                    todo.append((a, b))
+                plan = (todo, already, skipped, store.next_index)
+            except Exception as exc:  # noqa: BLE001
+                err = exc
+        group.check(err, "reading the output")
+        todo, already, skipped, base = group.broadcast(plan)
+        if info.rank != 0:
+            store = H5Store(out, scan=False, **store_args)
+        report = MatchReport(path=out, already=list(already), skipped=list(skipped), rank=info.rank,
+                             world_size=info.world_size)
+
+        mine = shard(todo, batch_size, info)
+        cache = _ViewCache(feats, dev, not feats.official, size=max(64, 4 * batch_size))
+        desc = f"match {out.name}" + (f" ({info})" if info.distributed else "")
+        err = None
+        t0 = time.perf_counter()
+        try:
+            with tqdm(total=sum(len(b) for _, b in mine), desc=desc, unit="pair",
+                      disable=not progress or info.rank != 0, dynamic_ncols=True) as bar:
+                for b, batch in mine:
+                    items = [pair_item(cache[a], cache[c]) for a, c in batch]
+                    results = match_items(matcher, items)
+                    entries = {names_to_pair(a, c): Entry(datasets=r, attrs={"name0": a, "name1": c})
+                               for (a, c), r in zip(batch, results)}
+                    store.write(entries, index=base + b)
+                    report.matched.extend(batch)
+                    bar.update(len(batch))
+        except Exception as exc:  # noqa: BLE001
+            err = exc
+        report.seconds = time.perf_counter() - t0
+        if info.distributed:  # also the barrier before the merge
+            group.check(err, "matching (the finished batches are kept: run again to resume)")
+            done_by = group.gather((report.matched, report.seconds), "collecting the ranks' results")
+            if info.rank == 0:
+                rank_of = {p: i for i, p in enumerate(todo)}
+                report.matched = sorted((p for m, _ in done_by for p in m), key=rank_of.__getitem__)
+                report.seconds = max(s for _, s in done_by)
+        elif err is not None:
+            raise err
+        if info.rank == 0:
+            store.finish()
+    finally:
+        if feats is not None:
+            feats.close()
     return report
 
 

@@ -125,6 +125,10 @@ class H5Store:
         attrs: further file attributes written on :meth:`finish` (not compared, e.g. the package version).
         overwrite: remove an existing output and its parts first.
         warn: called with a one-line message for recoverable damage (a part HDF5 cannot read).
+        scan: read ``path`` and the parts (and remove the temporary files of killed writers). False: a
+            writer only (``entries`` empty, nothing on disk touched), for the further processes of a
+            sharded run (:mod:`.distributed`), which write parts at indices they are given while one
+            process has scanned and will merge.
 
     Attributes:
         entries: ``{name: error}`` of the entries already stored (in ``path`` or in finished parts); ``error``
@@ -133,7 +137,7 @@ class H5Store:
 
     def __init__(self, path: PathLike, fmt: str, config: Mapping[str, Any], marker: str,
                  attrs: Optional[Mapping[str, Any]] = None, overwrite: bool = False,
-                 warn: Callable[[str], None] = _warn) -> None:
+                 warn: Callable[[str], None] = _warn, scan: bool = True) -> None:
         self.path = Path(path)
         self.parts = parts_dir(self.path)
         self.fmt = str(fmt)
@@ -143,6 +147,8 @@ class H5Store:
         self.warn = warn
         self.entries: Dict[str, Optional[str]] = {}
         self._next = 0
+        if not scan:
+            return
         if overwrite:
             if self.path.is_file():
                 self.path.unlink()
@@ -150,6 +156,11 @@ class H5Store:
                 shutil.rmtree(self.parts)
         self._read_output()
         self._scan_parts()
+
+    @property
+    def next_index(self) -> int:
+        """The index the next part gets (one more than the largest part on disk when scanned)."""
+        return self._next
 
     # ------------------------------------------------------------------ reading what is there
     def _same(self, f) -> bool:
@@ -223,15 +234,22 @@ class H5Store:
         for k, v in entry.attrs.items():
             g.attrs[k] = v
 
-    def write(self, entries: Mapping[str, Entry]) -> Optional[Path]:
+    def write(self, entries: Mapping[str, Entry], index: Optional[int] = None) -> Optional[Path]:
         """Store ``entries`` durably as the next part file (temporary name, fsync, rename); returns its path
-        (None when ``entries`` is empty). After this returns, a kill cannot lose them."""
+        (None when ``entries`` is empty). After this returns, a kill cannot lose them.
+
+        ``index``: the part's number instead of the next one (the processes of a sharded run number their
+        parts from one base, so that the merge, in part order, follows the work's order whatever the
+        number of processes); the temporary name carries the process id, so processes never collide."""
         import h5py
 
         if not entries:
             return None
+        if index is not None and (isinstance(index, bool) or not isinstance(index, int) or index < 0):
+            raise ValueError(f"part index must be an integer >= 0, got {index!r}")
+        k = self._next if index is None else index
         self.parts.mkdir(parents=True, exist_ok=True)
-        final = self.parts / f"part_{self._next:07d}.h5"
+        final = self.parts / f"part_{k:07d}.h5"
         tmp = self.parts / f".{final.name}.tmp{os.getpid()}"
         try:
             with h5py.File(tmp, "w") as g:
@@ -242,7 +260,7 @@ class H5Store:
         finally:
             if tmp.exists():
                 tmp.unlink()
-        self._next += 1
+        self._next = max(self._next, k + 1)
         for name, entry in entries.items():
             self.entries[name] = None if entry.datasets or "error" not in entry.attrs else str(entry.attrs["error"])
         return final
