@@ -20,6 +20,7 @@ LAYERS = {
     "lines": 3, "frontend": 3,
     "pipeline": 4,
     "eval": 5, "collection": 5,  # collections compose the front-end and the matcher like eval
+    "integrations": 5,  # LIMAP / hloc adapters: the front-end and the matcher in other projects' shapes
     "train": 6, "bench": 6,  # bench measures training too
     "cli": 7, "__main__": 8,
 }

@@ -21,8 +21,11 @@ dataset / attribute         shape       dtype     meaning
 ``lines_junc_idx``          [L, 2]      int32     node index of each endpoint (``< num_junctions``)
 ``matcher_keypoints``       [N, 2]      float32   the nodes as the matcher sees them: pixels of the processed
                                                   (resized) image, the official frame's offsets kept
+``matcher_image_size``      [2]         int32     (W, H) of the processed image (the matcher's normalisation;
+                                                  also a dataset so that hloc's loader, which reads datasets
+                                                  only, passes it to :mod:`lightgluestick.integrations.hloc`)
 attr ``num_junctions``      scalar      int       ``J``
-attr ``matcher_image_size`` [2]         int32     (W, H) of the processed image (the matcher's normalisation)
+attr ``matcher_image_size`` [2]         int32     the same (W, H), as read by ``match-pairs``
 attr ``scale``              [2]         float64   processed px per original px (x, y)
 ==========================  ==========  ========  ==========================================================
 
@@ -147,6 +150,7 @@ def wireframe_entry(frontend: Frontend, wf, original_size: Tuple[int, int]) -> E
             "line_scores": f32(wf.line_scores),
             "lines_junc_idx": wf.lines_junc_idx.detach().cpu().numpy().astype(np.int32),
             "matcher_keypoints": f32(wf.nodes),
+            "matcher_image_size": np.asarray(wf.image_size, np.int32),
         },
         attrs={
             "num_junctions": int(wf.num_junctions),

@@ -1,0 +1,216 @@
+"""LightGlueStick as a matcher of hloc (cvg/Hierarchical-Localization), in the shape of its ``matchers/``.
+
+hloc's ``match_features`` builds a matcher with ``dynamic_load(hloc.matchers, conf["model"]["name"])`` (the
+one subclass of ``hloc.utils.base_model.BaseModel`` defined in module ``hloc/matchers/<name>.py``), calls it
+with ``conf["model"]``, and feeds it one pair at a time: every dataset of the two images' groups in the
+features file, as float tensors with a batch dimension and the suffix ``0`` / ``1``, plus ``image0`` /
+``image1``, empty tensors ``[1, 1, H, W]`` that carry the image size (``FeaturePairsDataset`` in
+``hloc/match_features.py``). It stores ``matches0`` (as int16) and ``matching_scores0`` (as float16) of the
+output under hloc's pair name (``writer_fn``).
+
+:class:`LightGlueStickHloc` follows that contract without importing hloc (hloc's ``BaseModel``: class
+attributes ``default_conf`` and ``required_inputs``, ``__init__(conf)`` merging ``conf`` over
+``default_conf`` then calling ``_init(conf)``, ``forward(data)`` checking ``required_inputs`` then calling
+``_forward(data)``). To make hloc find it, put the shim :data:`HLOC_SHIM` into ``hloc/matchers/`` (e.g.
+:func:`install_hloc_shim`), and pass :data:`confs` ``["lightgluestick"]`` (or add :data:`confs` to
+``hloc.match_features.confs``); see the README.
+
+How lines enter
+---------------
+hloc has no lines, but its loader passes every dataset of a group, so a ``features.h5`` written by
+``lightgluestick extract`` brings its lines along: ``lines_junc_idx{i}`` ``[1, L, 2]`` (as float: hloc's
+loader casts everything; turned back into integers here) and ``line_scores{i}`` ``[1, L]``; with them the
+model matches points and lines jointly and returns ``line_matches0`` / ``line_matching_scores0`` too
+(hloc does not store them: use ``lightgluestick match-pairs`` for a file with both). Without them (features
+of hloc's own extractors, e.g. SuperPoint with the SuperPoint LightGlueStick weights), points only.
+
+Coordinates: ``matcher_keypoints{i}`` and ``matcher_image_size{i}`` (the processed image's pixels and size,
+datasets of our ``features.h5``) when both are present, so that the matches equal those of
+``lightgluestick match-pairs``; otherwise ``keypoints{i}`` (original pixels, hloc's convention = ours: the
+centre of the top-left pixel is (0, 0)) with the size of ``image{i}`` (or ``image_size{i}``).
+
+Inputs (``[B, ...]``; hloc uses B = 1): ``keypoints0/1`` [B, N, 2], ``descriptors0/1`` [B, D, N] (hloc's
+layout), ``image0/1`` [B, C, H, W] or ``image_size0/1`` [B, 2] (W, H) unless ``official_frontend``;
+optional ``scores0/1`` [B, N], ``lines_junc_idx0/1``, ``line_scores0/1``, ``matcher_keypoints0/1``,
+``matcher_image_size0/1``.
+Outputs: ``matches0`` [B, N0] int64 (-1 = unmatched), ``matching_scores0`` [B, N0], ``matches1``,
+``matching_scores1``, ``line_matches0/1`` [B, L], ``line_matching_scores0/1``.
+"""
+
+from __future__ import annotations
+
+import os
+from copy import copy
+from pathlib import Path
+from typing import Any, Dict, List, Mapping, Optional, Union
+
+import torch
+from torch import nn
+
+from .common import build_matcher
+
+#: entries for ``hloc.match_features.confs`` (``output``: the matches file's stem, ``model``: the conf)
+confs: Dict[str, Dict[str, Any]] = {
+    "lightgluestick": {
+        "output": "matches-lightgluestick",
+        "model": {"name": "lightgluestick", "features": "aliked"},
+    },
+    "lightgluestick-disk": {
+        "output": "matches-lightgluestick-disk",
+        "model": {"name": "lightgluestick", "features": "disk"},
+    },
+}
+
+#: the file to put at ``hloc/matchers/lightgluestick.py``: hloc's dynamic_load takes the one BaseModel
+#: subclass *defined in* that module, so the shim defines it, mixing hloc's BaseModel into ours
+HLOC_SHIM = '''"""hloc matcher 'lightgluestick': LightGlueStick from the lightgluestick package (this file was
+written by lightgluestick.integrations.hloc.install_hloc_shim; see that module for the inputs)."""
+from lightgluestick.integrations.hloc import LightGlueStickHloc
+
+from ..utils.base_model import BaseModel
+
+
+class LightGlueStick(LightGlueStickHloc, BaseModel):
+    pass
+'''
+
+_OUTPUT_KEYS = ("matches0", "matching_scores0", "matches1", "matching_scores1", "line_matches0",
+                "line_matching_scores0", "line_matches1", "line_matching_scores1")
+
+
+class HlocModel(nn.Module):
+    """The call contract of hloc's ``BaseModel`` (``hloc/utils/base_model.py``) without hloc; a missing input
+    key is a ``KeyError`` naming it (hloc asserts)."""
+
+    default_conf: Dict[str, Any] = {}
+    required_inputs: List[str] = []
+
+    def __init__(self, conf: Optional[Mapping[str, Any]] = None) -> None:
+        nn.Module.__init__(self)  # not super(): with hloc's BaseModel mixed in, its __init__ would run twice
+        if conf is not None and not isinstance(conf, Mapping):
+            raise TypeError(f"conf must be a dict, got {type(conf).__name__}")
+        self.conf = conf = {**self.default_conf, **(conf or {})}
+        self.required_inputs = copy(self.required_inputs)
+        self._init(conf)
+
+    def forward(self, data: Mapping[str, Any]) -> Dict[str, Any]:
+        missing = [k for k in self.required_inputs if k not in data]
+        if missing:
+            raise KeyError(f"missing input key(s) {missing} (hloc's features file must hold them)")
+        return self._forward(data)
+
+    def _init(self, conf: Dict[str, Any]) -> None:
+        raise NotImplementedError
+
+    def _forward(self, data: Mapping[str, Any]) -> Dict[str, Any]:
+        raise NotImplementedError
+
+
+class LightGlueStickHloc(HlocModel):
+    """LightGlueStick in hloc's matcher shape (inputs and outputs in the module docstring).
+
+    ``conf`` keys: ``features`` (``"aliked"``, ``"disk"``, ``"superpoint"``: the default weights and the
+    descriptor size), ``weights`` (name or path; None: the default for ``features``), ``input_dim`` (None:
+    from ``features``), ``depth_confidence`` / ``width_confidence`` (-1 = off, the defaults, as
+    ``match-pairs``), ``filter_threshold`` (None: the checkpoint's), ``lines`` (use the lines when the
+    features carry them), ``official_frontend`` (give the matcher no image size, as the official
+    SuperPoint front-end does), ``device`` (None: where hloc moves the model).
+    """
+
+    default_conf: Dict[str, Any] = {
+        "name": "lightgluestick",
+        "features": "aliked",
+        "weights": None,
+        "input_dim": None,
+        "depth_confidence": -1.0,
+        "width_confidence": -1.0,
+        "filter_threshold": None,
+        "lines": True,
+        "official_frontend": False,
+        "device": "cpu",
+    }
+    required_inputs: List[str] = ["keypoints0", "descriptors0", "keypoints1", "descriptors1"]
+
+    def _init(self, conf: Dict[str, Any]) -> None:
+        unknown = sorted(set(conf) - set(self.default_conf))
+        if unknown:
+            raise ValueError(f"unknown conf key(s) {unknown}; known: {sorted(self.default_conf)}")
+        # built on the CPU (hloc calls .to(device) on the model afterwards)
+        self.net = build_matcher(conf["weights"], conf["features"], conf["input_dim"], conf["device"],
+                                 depth_confidence=conf["depth_confidence"],
+                                 width_confidence=conf["width_confidence"],
+                                 filter_threshold=conf["filter_threshold"])
+
+    def _view(self, data: Mapping[str, Any], i: int) -> Dict[str, Any]:
+        desc = data[f"descriptors{i}"]
+        kp = data[f"keypoints{i}"]
+        if kp.ndim != 3 or kp.shape[-1] != 2:
+            raise ValueError(f"keypoints{i} must be [B, N, 2], got {tuple(kp.shape)}")
+        B, N = kp.shape[0], kp.shape[1]
+        if desc.ndim != 3 or desc.shape[0] != B or desc.shape[2] != N:
+            raise ValueError(f"descriptors{i} must be [B, D, N] (hloc's layout) with N = {N}, got {tuple(desc.shape)}")
+        dev = next(self.net.parameters()).device
+        size = None
+        mk, ms = data.get(f"matcher_keypoints{i}"), data.get(f"matcher_image_size{i}")
+        if mk is not None and ms is not None:
+            kp, size = mk, ms.reshape(B, 2)
+        elif f"image_size{i}" in data:
+            size = data[f"image_size{i}"].reshape(B, 2)
+        elif f"image{i}" in data:
+            h, w = data[f"image{i}"].shape[-2:]
+            size = torch.tensor([[float(w), float(h)]] * B)
+        elif not self.conf["official_frontend"]:
+            raise KeyError(f"image{i} or image_size{i} is needed for the matcher's normalisation")
+        out: Dict[str, Any] = {
+            f"keypoints{i}": kp.to(dev, torch.float32),
+            f"descriptors{i}": desc.to(dev, torch.float32).transpose(1, 2).contiguous(),
+        }
+        if f"scores{i}" in data:
+            out[f"keypoint_scores{i}"] = data[f"scores{i}"].to(dev, torch.float32).reshape(B, N)
+        jidx = data.get(f"lines_junc_idx{i}")
+        if self.conf["lines"] and jidx is not None:
+            jidx = jidx.to(dev).round().long().reshape(B, -1, 2)
+            if jidx.numel() and (int(jidx.min()) < 0 or int(jidx.max()) >= N):
+                raise ValueError(f"lines_junc_idx{i} must index the {N} keypoints{i}")
+            ls = data.get(f"line_scores{i}")
+            out[f"lines_junc_idx{i}"] = jidx
+            out[f"line_scores{i}"] = (ls.to(dev, torch.float32).reshape(B, -1) if ls is not None
+                                      else torch.ones(jidx.shape[:2], device=dev))
+            k = out[f"keypoints{i}"]
+            out[f"lines{i}"] = torch.gather(k, 1, jidx.reshape(B, -1, 1).expand(-1, -1, 2)).reshape(B, -1, 2, 2)
+        else:
+            out[f"lines_junc_idx{i}"] = torch.zeros((B, 0, 2), dtype=torch.long, device=dev)
+            out[f"line_scores{i}"] = torch.zeros((B, 0), device=dev)
+            out[f"lines{i}"] = torch.zeros((B, 0, 2, 2), device=dev)
+        view: Dict[str, Any] = {}
+        if size is not None and not self.conf["official_frontend"]:
+            view["image_size"] = size.to(dev, torch.float32)
+        out[f"view{i}"] = view
+        return out
+
+    @torch.inference_mode()
+    def _forward(self, data: Mapping[str, Any]) -> Dict[str, Any]:
+        inputs = self._view(data, 0)
+        inputs.update(self._view(data, 1))
+        pred = self.net(inputs)
+        return {k: pred[k] for k in _OUTPUT_KEYS if k in pred}
+
+
+def install_hloc_shim(matchers_dir: Union[str, os.PathLike], name: str = "lightgluestick",
+                      overwrite: bool = False) -> Path:
+    """Write :data:`HLOC_SHIM` as ``<matchers_dir>/<name>.py`` (``matchers_dir``: hloc's ``hloc/matchers``
+    folder; ``name``: what ``conf["model"]["name"]`` says). A different file already there is refused
+    (``ValueError``) unless ``overwrite``. Returns the path."""
+    folder = Path(matchers_dir)
+    if not folder.is_dir():
+        raise ValueError(f"hloc matchers folder not found: '{folder}'")
+    if not name.isidentifier():
+        raise ValueError(f"name must be a Python module name, got {name!r}")
+    path = folder / f"{name}.py"
+    if path.exists() and path.read_text() != HLOC_SHIM and not overwrite:
+        raise ValueError(f"'{path}' exists and is not our shim: pass overwrite=True to replace it")
+    path.write_text(HLOC_SHIM)
+    return path
+
+
+__all__ = ["LightGlueStickHloc", "HlocModel", "confs", "HLOC_SHIM", "install_hloc_shim"]
