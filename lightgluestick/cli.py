@@ -122,6 +122,14 @@ def _add_extract_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--flush-every", type=_at_least_one("--flush-every"), default=8,
                    help="images per durable write: a killed run loses at most these")
     p.add_argument("--overwrite", action="store_true", help="replace an output written with another configuration")
+    _add_rank_options(p)
+
+
+def _add_rank_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--threads", type=_at_least_one("--threads"), default=None,
+                   help="torch threads (default: unchanged; under torchrun the CPU cores / number of ranks)")
+    p.add_argument("--timeout", type=_seconds("--timeout"), default=None, metavar="SECONDS",
+                   help="under torchrun: how long a rank waits for the others before it gives up (default 1800)")
 
 
 def _add_match_pairs_options(p: argparse.ArgumentParser) -> None:
@@ -136,10 +144,7 @@ def _add_match_pairs_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", default=None, help="cpu, cuda, cuda:1, ... (default: cuda if available; "
                    "cuda:LOCAL_RANK under torchrun)")
     p.add_argument("--overwrite", action="store_true", help="replace an output written with another configuration")
-    p.add_argument("--threads", type=_at_least_one("--threads"), default=None,
-                   help="torch threads (default: unchanged; under torchrun the CPU cores / number of ranks)")
-    p.add_argument("--timeout", type=_seconds("--timeout"), default=None, metavar="SECONDS",
-                   help="under torchrun: how long a rank waits for the others before it gives up (default 1800)")
+    _add_rank_options(p)
 
 
 def _seconds(name):
@@ -300,8 +305,18 @@ def _run_extract(args) -> int:
                 max_lines=args.max_lines, resize=args.resize or None, device=args.device)
     if args.superpoint_weights is not None:
         opts["superpoint_weights"] = args.superpoint_weights
-    report = extract_features(args.images, out, image_list=args.image_list, num_workers=args.num_workers,
-                              flush_every=args.flush_every, overwrite=args.overwrite, **opts)
+    from .collection.distributed import RankFailure
+
+    extra = {} if args.timeout is None else {"timeout_s": args.timeout}
+    try:
+        report = extract_features(args.images, out, image_list=args.image_list, num_workers=args.num_workers,
+                                  flush_every=args.flush_every, overwrite=args.overwrite, threads=args.threads,
+                                  **extra, **opts)
+    except RankFailure as exc:  # torchrun: another rank failed or cannot be reached (not an internal error)
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 1
+    if report.rank != 0:  # torchrun: rank 0 reports for all
+        return 0
     print(f"extracted {len(report.extracted)} image(s) in {report.seconds:.1f} s "
           f"({len(report.skipped)} already in the file); wrote {out}")
     if report.failed:

@@ -275,3 +275,34 @@ def test_a_rank_alone_gives_up_after_the_timeout(features, tmp_path):
     assert r.returncode == 1 and len(ours) == 1, r.stderr[-2000:]
     assert "rank 0 of 2: could not join the other ranks (gloo) within 3 s" in ours[0] and "internal" not in ours[0]
     assert not out.exists() and not parts_dir(out).exists()
+
+
+@pytest.mark.slow
+def test_torchrun_extract_two_ranks_equals_one(data_dir, tmp_path):
+    """``extract`` sharded the same way: groups of ``--flush-every`` images dealt to the ranks; the merged
+    file equals the single-process one, and rank 0 reports the image rank 1 could not read."""
+    root = data_dir / "line_images" / "images"
+    names = sorted(p.name for p in root.glob("*_entry-P10_*.jpg"))[:3]
+    if len(names) < 3:
+        pytest.skip("entry-P10 images not found")
+    d = tmp_path / "imgs"
+    d.mkdir()
+    for new, old in zip(("a.jpg", "c.jpg", "d.jpg"), names):
+        os.symlink(root / old, d / new)
+    (d / "b_broken.jpg").write_bytes(b"\xff\xd8 not a jpeg")  # item 1 of 4: rank 1's at flush-every 1
+    opts = ["--max-keypoints", "64", "--max-lines", "30", "--resize", "240", "--device", "cpu",
+            "--num-workers", "0", "--flush-every", "1", "--threads", "1"]
+    one, two = tmp_path / "one.h5", tmp_path / "two.h5"
+    rep = extract_features(d, one, num_workers=0, flush_every=1, threads=1, progress=False, **OPTS)
+    assert rep.extracted == ["a.jpg", "c.jpg", "d.jpg"] and list(rep.failed) == ["b_broken.jpg"]
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--standalone", "-m",
+           "lightgluestick", "extract", "--images", str(d), "--out", str(two), "--timeout", "120"] + opts
+    r = subprocess.run(cmd, env=_env(), capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    said = [l for l in r.stdout.splitlines() if l.startswith("extracted")]
+    assert len(said) == 1 and "extracted 3 image(s)" in said[0], r.stdout
+    warn = [l for l in r.stderr.splitlines() if "warning" in l and "could not be used" in l]
+    assert len(warn) == 1 and "'b_broken.jpg'" in warn[0], r.stderr[-3000:]
+    assert not parts_dir(two).exists()
+    data = _assert_identical(one, two)
+    assert sorted(k.split("/")[0] for k in data if k.endswith("/keypoints")) == ["a.jpg", "c.jpg", "d.jpg"]

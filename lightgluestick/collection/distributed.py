@@ -9,7 +9,8 @@ an ordinary single-process run. The processes form one group: backend ``gloo`` o
 barriers, go over gloo, so no CUDA memory or stream is involved in them). Each CUDA rank uses
 ``cuda:LOCAL_RANK`` unless the device names an index.
 
-How a step uses the group (:func:`~lightgluestick.collection.match_pairs`):
+How a step uses the group (:func:`~lightgluestick.collection.match_pairs`; ``extract_features`` deals
+groups of ``flush_every`` images the same way):
 
 1. every rank checks the inputs; :meth:`RankGroup.check` gathers the outcome, so that a rank that fails
    makes every rank raise (naming the rank and its message) instead of leaving the others waiting;

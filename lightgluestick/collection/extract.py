@@ -53,6 +53,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 
 from ..frontend import Frontend, FrontendConfig
+from .distributed import DEFAULT_TIMEOUT_S, RankGroup, RankInfo, rank_device, rank_from_env, shard, threads_per_rank
 from .names import IMAGE_EXTENSIONS, describe_names, list_images, read_image_list
 from .store import Entry, H5Store, first_line
 
@@ -64,13 +65,16 @@ FEATURES_FORMAT = "lightgluestick-features-v1"
 @dataclass
 class ExtractReport:
     """What :func:`extract_features` did: ``extracted`` and ``skipped`` (already in the file) names,
-    ``failed`` ``{name: reason}``, ``path`` of the output, ``seconds``."""
+    ``failed`` ``{name: reason}``, ``path`` of the output, ``seconds``, ``rank`` / ``world_size`` (0 / 1
+    unless sharded)."""
 
     path: Path
     extracted: List[str] = field(default_factory=list)
     skipped: List[str] = field(default_factory=list)
     failed: Dict[str, str] = field(default_factory=dict)
     seconds: float = 0.0
+    rank: int = 0
+    world_size: int = 1
 
 
 class _ImageStages:
@@ -185,6 +189,9 @@ def extract_features(
     flush_every: int = 8,
     overwrite: bool = False,
     progress: bool = True,
+    threads: Optional[int] = None,
+    timeout_s: float = DEFAULT_TIMEOUT_S,
+    rank: Optional[RankInfo] = None,
     **frontend_options: Any,
 ) -> ExtractReport:
     """Extract the wireframe of every image of ``images`` into ``out`` (layout in the module docstring).
@@ -195,28 +202,58 @@ def extract_features(
         image_list: optional file naming the images to use (default: every image file under ``images``);
             names not found in ``images`` are refused before any work, listed.
         frontend: a :class:`Frontend` or :class:`FrontendConfig`; None: built from ``frontend_options``
-            (:class:`FrontendConfig`'s fields).
+            (:class:`FrontendConfig`'s fields; ``device`` None = ``cuda:LOCAL_RANK`` in a sharded run).
         num_workers: DataLoader worker processes that decode and resize the images (0: in this process);
             the extraction itself runs in this process, on the front-end's device.
         flush_every: images per durable write (a kill loses at most these).
         overwrite: replace an output written with another configuration (else ``ValueError``).
-        progress: show a tqdm bar.
+        progress: show a tqdm bar (rank 0's share in a sharded run).
+        threads: ``torch.set_num_threads`` for the run (restored after); None: unchanged in a single
+            process, the available cores divided by the number of ranks in a sharded run.
+        timeout_s: sharded runs: seconds a rank waits for the others before it gives up.
+        rank: this process's place in a sharded run; None: from torchrun's environment variables.
+
+    Sharded (``torchrun --nproc_per_node=K``, :mod:`lightgluestick.collection.distributed`): the groups of
+    ``flush_every`` images left to extract are dealt to the ranks in turn and rank 0 merges the parts in
+    the images' order, so the output does not depend on ``K`` (as :func:`match_pairs`).
 
     Returns:
         an :class:`ExtractReport`; unreadable images are in ``report.failed`` (and recorded in the file).
+        In a sharded run, rank 0's report covers every rank; the others' their own images.
     """
-    from tqdm import tqdm
-
-    from .. import __version__
-
-    t0 = time.perf_counter()
+    info = rank_from_env() if rank is None else rank
     for name, v, lo in (("num_workers", num_workers, 0), ("flush_every", flush_every, 1)):
         if isinstance(v, bool) or not isinstance(v, int) or v < lo:
             raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
+    n_threads = threads_per_rank(info.world_size, threads) if (info.distributed or threads is not None) else None
+    if info.distributed and frontend is None:
+        frontend_options["device"] = rank_device(frontend_options.get("device"), info)
+    elif info.distributed and isinstance(frontend, FrontendConfig):
+        frontend = dataclasses.replace(frontend, device=rank_device(frontend.device, info))
+    wanted = frontend.device if isinstance(frontend, Frontend) else (
+        frontend.device if isinstance(frontend, FrontendConfig) else frontend_options.get("device"))
+    if wanted is None:
+        cuda = torch.cuda.is_available()
+    else:
+        try:
+            cuda = torch.device(wanted).type == "cuda"
+        except (RuntimeError, ValueError, TypeError):
+            cuda = False  # the front-end names the problem, reported through the group
+    before = torch.get_num_threads()
+    if n_threads is not None:
+        torch.set_num_threads(n_threads)
+    try:
+        with RankGroup(info, cuda=cuda, timeout_s=timeout_s) as group:
+            return _extract(group, images, Path(out), image_list, frontend, num_workers, flush_every, overwrite,
+                            progress, frontend_options)
+    finally:
+        torch.set_num_threads(before)
+
+
+def _prepare(images, out: Path, image_list, frontend, frontend_options) -> Tuple[Path, List[str], Frontend]:
     root = Path(images)
     if not root.is_dir():
         raise ValueError(f"images folder not found: '{root}'" if not root.exists() else f"'{root}' is not a folder")
-    out = Path(out)
     names = _names(root, image_list)
     try:
         inside = out.resolve().relative_to(root.resolve()).as_posix()
@@ -232,43 +269,89 @@ def extract_features(
         frontend = Frontend(frontend)
     elif not isinstance(frontend, Frontend):
         raise TypeError(f"frontend must be a Frontend or FrontendConfig, got {type(frontend).__name__}")
+    return root, names, frontend
 
-    store = H5Store(out, FEATURES_FORMAT, features_config(frontend), marker="keypoints",
-                    attrs={"lightgluestick_version": __version__}, overwrite=overwrite)
-    report = ExtractReport(path=out)
-    todo = []
-    for n in names:
-        if n in store.entries and store.entries[n] is None:
-            report.skipped.append(n)
-        else:
-            todo.append(n)
-    if todo:
-        loader = DataLoader(_ImageFiles(root, todo, frontend.config), batch_size=None, shuffle=False,
-                            num_workers=num_workers, collate_fn=_as_item)
-        pending: Dict[str, Entry] = {}
-        with tqdm(total=len(todo), desc=f"extract {out.name}", unit="img", disable=not progress,
-                  dynamic_ncols=True) as bar:
-            for item in loader:
-                name = item["name"]
-                error = item.get("error")
-                if error is None:
-                    try:
-                        wf = frontend.extract_prepared(item["image"])
-                        wf.scale = item["scale"]
-                        pending[name] = wireframe_entry(frontend, wf, item["size"])
-                    except ValueError as exc:  # e.g. an image the front-end cannot use
-                        error = first_line(exc)
-                if error is not None:
-                    pending[name] = Entry(attrs={"error": error})
-                    report.failed[name] = error
-                else:
-                    report.extracted.append(name)
-                if len(pending) >= flush_every:
-                    store.write(pending)
-                    pending = {}
-                bar.update(1)
-        store.write(pending)
-    store.finish()
+
+def _extract(group: RankGroup, images, out: Path, image_list, frontend, num_workers: int, flush_every: int,
+             overwrite: bool, progress: bool, frontend_options: Dict[str, Any]) -> ExtractReport:
+    from tqdm import tqdm
+
+    from .. import __version__
+
+    t0 = time.perf_counter()
+    info = group.info
+    err: Optional[BaseException] = None
+    try:
+        root, names, frontend = _prepare(images, out, image_list, frontend, frontend_options)
+    except Exception as exc:  # noqa: BLE001 - every rank learns of it in check()
+        err = exc
+    group.check(err, "checking the inputs")
+    store_args = dict(fmt=FEATURES_FORMAT, config=features_config(frontend), marker="keypoints",
+                      attrs={"lightgluestick_version": __version__})
+    plan, err = None, None
+    if info.rank == 0:  # rank 0 alone reads what is done (and removes a killed run's temporary files)
+        try:
+            store = H5Store(out, overwrite=overwrite, **store_args)
+            done = [n for n in names if n in store.entries and store.entries[n] is None]
+            skip = set(done)
+            plan = ([n for n in names if n not in skip], done, store.next_index)
+        except Exception as exc:  # noqa: BLE001
+            err = exc
+    group.check(err, "reading the output")
+    todo, done, base = group.broadcast(plan)
+    if info.rank != 0:
+        store = H5Store(out, scan=False, **store_args)
+    report = ExtractReport(path=out, skipped=list(done), rank=info.rank, world_size=info.world_size)
+
+    mine = shard(todo, flush_every, info)
+    err = None
+    try:
+        if mine:
+            order = [n for _, chunk in mine for n in chunk]
+            loader = DataLoader(_ImageFiles(root, order, frontend.config), batch_size=None, shuffle=False,
+                                num_workers=num_workers, collate_fn=_as_item)
+            chunks = iter(mine)
+            b, chunk = next(chunks)
+            pending: Dict[str, Entry] = {}
+            seen = 0
+            desc = f"extract {out.name}" + (f" ({info})" if info.distributed else "")
+            with tqdm(total=len(order), desc=desc, unit="img", disable=not progress or info.rank != 0,
+                      dynamic_ncols=True) as bar:
+                for item in loader:
+                    name = item["name"]
+                    error = item.get("error")
+                    if error is None:
+                        try:
+                            wf = frontend.extract_prepared(item["image"])
+                            wf.scale = item["scale"]
+                            pending[name] = wireframe_entry(frontend, wf, item["size"])
+                        except ValueError as exc:  # e.g. an image the front-end cannot use
+                            error = first_line(exc)
+                    if error is not None:
+                        pending[name] = Entry(attrs={"error": error})
+                        report.failed[name] = error
+                    else:
+                        report.extracted.append(name)
+                    seen += 1
+                    if seen == len(chunk):  # one part per dealt group: the same parts for any K
+                        store.write(pending, index=base + b)
+                        pending, seen = {}, 0
+                        b, chunk = next(chunks, (None, None))
+                    bar.update(1)
+    except Exception as exc:  # noqa: BLE001
+        err = exc
+    if info.distributed:  # also the barrier before the merge
+        group.check(err, "extracting (the finished images are kept: run again to resume)")
+        results = group.gather((report.extracted, report.failed), "collecting the ranks' results")
+        if info.rank == 0:
+            position = {n: i for i, n in enumerate(todo)}
+            report.extracted = sorted((n for e, _ in results for n in e), key=position.__getitem__)
+            failed = {n: why for _, f in results for n, why in f.items()}
+            report.failed = {n: failed[n] for n in sorted(failed, key=position.__getitem__)}
+    elif err is not None:
+        raise err
+    if info.rank == 0:
+        store.finish()
     report.seconds = time.perf_counter() - t0
     return report
 
