@@ -4,7 +4,9 @@
 * :func:`extract_features` (:mod:`.extract`): the layout of ``features.h5``;
 * :func:`match_pairs` (:mod:`.match`): the layout of ``matches.h5``, batched matching;
 * :mod:`.names`: image names, image lists, pairs files, hloc's pair names;
-* :mod:`.store`: how the outputs survive ``kill -9``.
+* :mod:`.store`: how the outputs survive ``kill -9``;
+* :mod:`.distributed`: both steps sharded over the processes of ``torchrun`` (the output does not depend
+  on their number).
 """
 
 from .extract import FEATURES_FORMAT, ExtractReport, extract_features, failure_summary
