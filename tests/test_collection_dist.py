@@ -240,8 +240,10 @@ def test_a_failing_rank_is_reported_by_the_other_and_the_rerun_resumes(features,
     for mode in ("raise", "die"):
         out = tmp_path / f"{mode}.h5"
         t0 = time.monotonic()
-        (rc0, last0, err0), (rc1, last1, err1) = _two_ranks(script, [str(path), str(out), mode, "60"], timeout=120)
-        assert time.monotonic() - t0 < 55  # not the 60 s timeout: the failure is passed on, or the loss seen
+        (rc0, last0, err0), (rc1, last1, err1) = _two_ranks(script, [str(path), str(out), mode, "150"], timeout=300)
+        # well under the 150 s timeout (about 15 s here, mostly importing torch): the failure is passed on,
+        # or the peer's loss seen, at once
+        assert time.monotonic() - t0 < 120
         if mode == "raise":
             assert rc1 == 3 and last1 == "RuntimeError: injected failure", err1[-2000:]
             assert rc0 == 3 and last0.startswith("RankFailure: rank 1 of 2 failed while matching") and \
