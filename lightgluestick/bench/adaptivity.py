@@ -169,6 +169,25 @@ def plot(summary: Dict[str, Any], path: str) -> None:
     fig.savefig(path, dpi=110)
 
 
+def merge_runs(folders: Sequence[str]) -> Dict[str, Any]:
+    """The datasets of several runs' ``suite.json`` in one result (runs split over processes); a
+    dataset present twice is a ValueError. ``settings`` are the first run's, ``elapsed_s`` summed."""
+    merged: Dict[str, Any] = {}
+    for f in folders:
+        r = json.loads((Path(f.strip()) / "suite.json").read_text())
+        if not merged:
+            merged = {"task": r["task"], "settings": dict(r["settings"]), "datasets": {}}
+            merged["settings"]["elapsed_s"] = 0.0
+        for name, d in r["datasets"].items():
+            if name in merged["datasets"]:
+                raise ValueError(f"dataset {name!r} is in more than one run")
+            merged["datasets"][name] = d
+        merged["settings"]["elapsed_s"] += float(r["settings"].get("elapsed_s") or 0.0)
+    if not merged:
+        raise ValueError("no runs given")
+    return merged
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     p = argparse.ArgumentParser(prog="python -m lightgluestick.bench adaptivity",
                                 description=__doc__.split("\n")[0],
@@ -183,6 +202,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--out", default=None, help="folder for adaptivity.md / adaptivity.json (+ the suite's files)")
     p.add_argument("--plot", default=None, help="PNG of AP against relative time")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--from-runs", default=None,
+                   help="comma-separated --out folders of earlier runs (their suite.json, same grid): summarise "
+                        "their datasets together instead of running")
     args = p.parse_args(argv)
     import torch
 
@@ -200,8 +222,16 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     torch.set_num_threads(args.threads)
     grid = [(d, w) for d in depths for w in widths]
     methods = [config_label(d, w) for d, w in grid] + ["lightglue"]
-    res = run_suite(methods=methods, datasets=args.datasets or SUITE_DATASETS, out=args.out,
-                    n_pairs=args.n_pairs or DEFAULT_N_PAIRS, max_pairs=args.max_pairs, progress=not args.no_progress)
+    if args.from_runs:
+        try:
+            res = merge_runs([x for x in args.from_runs.split(",") if x.strip()])
+        except (OSError, ValueError, KeyError) as e:
+            print(f"bench adaptivity: error: {e}", file=sys.stderr)
+            return 2
+    else:
+        res = run_suite(methods=methods, datasets=args.datasets or SUITE_DATASETS, out=args.out,
+                        n_pairs=args.n_pairs or DEFAULT_N_PAIRS, max_pairs=args.max_pairs,
+                        progress=not args.no_progress)
     summary = summarise(res, grid, args.ap_tolerance)
     text = format_table(summary)
     cap = torch.backends.cpu.get_cpu_capability()
