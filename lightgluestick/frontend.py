@@ -32,6 +32,8 @@ from .types import Features, Wireframe
 
 PathLike = Union[str, os.PathLike]
 
+#: Default longer-side limit in px (downscale only; see :attr:`FrontendConfig.resize`).
+DEFAULT_RESIZE = 1280
 #: Largest image (width x height, after ``resize``) processed by default: ALIKED needs about 2 KB a
 #: pixel on the CPU (a 3000x2000 photo at full size passed 12 GB), so larger images are refused with
 #: an error that names ``resize`` instead of exhausting memory.
@@ -86,7 +88,10 @@ class FrontendConfig:
         merge_radius: endpoint-merge and keypoint-removal radius in px of the processed image
             (official: 3).
         resize: downscale so that the longer side is at most this many px (``None``: full size);
-            never upscales. Results are reported in the original image's pixels.
+            never upscales. Results are reported in the original image's pixels. Default
+            :data:`DEFAULT_RESIZE` (1280): a 4000x3000 photo pair matches under 4 GB peak memory (3.4 GB
+            measured; 1600 took 4.8 GB), and on the eval suite's sets it loses nothing measurable
+            against full size (docs/results.md, "Default resize"); LightGlue's own examples use 1024.
         max_pixels: refuse a processed image larger than this (width x height) with an error naming
             ``resize`` (None: no limit).
         max_decode_pixels: refuse files whose header says more pixels than this, before decoding.
@@ -106,7 +111,7 @@ class FrontendConfig:
     max_keypoints: Optional[int] = 2048
     max_lines: Optional[int] = 250
     merge_radius: float = 3.0
-    resize: Optional[int] = None
+    resize: Optional[int] = DEFAULT_RESIZE
     max_pixels: Optional[int] = DEFAULT_MAX_PIXELS
     max_decode_pixels: Optional[int] = MAX_DECODE_PIXELS
     exif: bool = True

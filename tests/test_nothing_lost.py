@@ -133,11 +133,11 @@ def test_large_image_refused_with_a_message_naming_resize(tmp_path):
     assert r.image_sizes == ((400, 300), (400, 300))
 
 
-def test_default_pixel_limit_refuses_a_12_mp_photo_before_features(tmp_path):
+def test_default_pixel_limit_refuses_a_12_mp_photo_at_full_size_before_features(tmp_path):
     p = tmp_path / "photo.jpg"
     cv2.imwrite(str(p), np.zeros((3000, 4000), np.uint8))
     with pytest.raises(ValueError, match="resize"):
-        Pipeline(max_keypoints=64, device="cpu").match(p, p)
+        Pipeline(max_keypoints=64, device="cpu", resize=None).match(p, p)
 
 
 # ---- item 6: DISK end to end -------------------------------------------------------------------

@@ -195,7 +195,7 @@ def test_suite_end_to_end_tiny(data_dir, tiny_pipeline, tmp_path):
     saved = json.loads((tmp_path / "suite.json").read_text())
     assert (tmp_path / "suite.md").read_text() == res["markdown"] == saved["markdown"]
     st = saved["settings"]
-    assert st["max_keypoints"] == 128 and st["max_lines"] == 30 and st["resize"] is None
+    assert st["max_keypoints"] == 128 and st["max_lines"] == 30 and st["resize"] == tiny_pipeline.resize == 1280
     assert st["filter_threshold"] == tiny_pipeline.matcher.conf.filter_threshold
     assert list(st["methods"]) == methods and st["methods"]["ours"]["file"] == "aliked_lightglue_endpoints.pth"
     for name, d in saved["datasets"].items():
