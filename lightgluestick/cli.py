@@ -1,4 +1,4 @@
-"""Command line (layer 7): ``lightgluestick {match,demo,extract,match-pairs,eval,train,licences}``.
+"""Command line (layer 7): ``lightgluestick {match,demo,extract,match-pairs,to-colmap,reconstruct,eval,train,licences}``.
 
 Bad input (unreadable or missing files, directories, empty or tiny images, unknown options) gives a
 one-line message on stderr and exit code 2; an unexpected failure gives a one-line message and exit
@@ -137,6 +137,14 @@ def _add_match_pairs_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--overwrite", action="store_true", help="replace an output written with another configuration")
 
 
+def _colmap_commands() -> list:
+    """``(name, module, help)`` of the COLMAP commands (each module has ``add_arguments`` and ``run``)."""
+    from .collection import reconstruct_cli, to_colmap_cli
+
+    return [("to-colmap", to_colmap_cli, "keypoints and matches of extract / match-pairs into a COLMAP database"),
+            ("reconstruct", reconstruct_cli, "extract, match, to-colmap and COLMAP's incremental mapping of a folder")]
+
+
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
@@ -154,6 +162,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_extract_options(x)
     mp = sub.add_parser("match-pairs", help="match image pairs from a features file into one HDF5 file")
     _add_match_pairs_options(mp)
+    for name, module, text in _colmap_commands():
+        c = sub.add_parser(name, help=text, description=text, formatter_class=fmt)
+        module.add_arguments(c)
+        c.set_defaults(_run=module.run)
     e = sub.add_parser("eval", help="evaluations: 'eval homography ...', 'eval pose ...', 'eval suite ...'",
                        description="tasks: homography, pose, suite ('lightgluestick eval TASK --help' for each)")
     e.add_argument("rest", nargs=argparse.REMAINDER)
@@ -321,6 +333,8 @@ def _dispatch(args, parser) -> int:
         return _run_extract(args)
     if args.command == "match-pairs":
         return _run_match_pairs(args)
+    if getattr(args, "_run", None) is not None:
+        return int(args._run(args) or 0)
     if args.command == "licences":
         from . import licences
 

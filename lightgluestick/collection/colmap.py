@@ -1,0 +1,589 @@
+"""Image collections to COLMAP (optional extra ``[sfm]``: ``pip install ".[sfm]"``, which installs pycolmap).
+
+>>> from lightgluestick.collection.colmap import to_colmap, reconstruct
+>>> report = to_colmap("features.h5", "matches.h5", "database.db", image_dir="images/")
+>>> summary = reconstruct("images/", "rec/", pairs="sequential:5")   # extract, match, to_colmap, mapping
+>>> print(summary.table())
+
+:func:`to_colmap` writes what ``extract`` and ``match-pairs`` stored into a COLMAP database, through pycolmap:
+
+* **cameras**: one per group of images that share a size and an EXIF focal length (``camera_mode="auto"``;
+  images without EXIF focal length of the same size share one camera, as frames of one device usually do),
+  or one for all images (``"single"``, same size needed), or one per image (``"per_image"``). The model is
+  ``camera_model`` (COLMAP's default ``SIMPLE_RADIAL``), the principal point the image centre, the focal
+  length from EXIF when ``image_dir`` is given and the file has it (COLMAP's own EXIF reader,
+  ``pycolmap.infer_camera_from_image``; marked as a prior, which the mapper trusts more), else
+  ``focal_factor * max(W, H)`` (COLMAP's ``default_focal_length_factor``, 1.2).
+* **images**: every image of the features file that extract could read, named as there (paths relative to
+  the images folder), in sorted name order (image ids 1, 2, ...).
+* **keypoints**: all ``N`` nodes of each image (``keypoints [N, 2]``, the ``J`` junctions first), **plus
+  0.5**: ours put the centre of the top-left pixel at (0, 0), COLMAP at (0.5, 0.5) (COLMAP's documentation,
+  "Output format": the upper-left image corner has the coordinate (0, 0), so the centre of the first
+  pixel is at (0.5, 0.5)).
+* **matches**: the point matches of ``matches0`` (node ``i`` of image 0 with node ``matches0[i]`` of image
+  1). Junctions are nodes, so a matched junction is a point match like any other and reaches COLMAP as
+  one (the two endpoints of a matched line are junctions, and their matches are in ``matches0`` when the
+  matcher matched them as points); ``line_matches0`` has no COLMAP counterpart and is not written. Pairs
+  with fewer than ``min_matches`` point matches are left out (COLMAP could not verify them: its
+  ``min_num_inliers`` is 15). COLMAP stores a pair once, under ``pair_id = 2147483647 * min(id1, id2) +
+  max(id1, id2)`` with the columns in that order (pycolmap swaps them when needed).
+* **two-view geometries** (``verify=True``): COLMAP's geometric verification (``pycolmap.verify_matches``:
+  F, E or H by RANSAC with ``max_error`` px); the mapper only uses verified inlier matches.
+
+The database is written under a temporary name and renamed at the end: a failed run leaves no half database.
+:func:`reconstruct` chains :func:`~lightgluestick.collection.extract_features`, the pairs,
+:func:`~lightgluestick.collection.match_pairs`, :func:`to_colmap` and ``pycolmap.incremental_mapping``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import tempfile
+import time
+from contextlib import ExitStack, contextmanager
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any, Dict, Iterator, List, Optional, Sequence, Tuple, Union
+
+import numpy as np
+
+from ..paths import replace_durably
+from .match import MATCHES_FORMAT, FeaturesFile
+from .names import describe_names
+from .store import first_line, iter_entries, parts_dir
+
+PathLike = Union[str, os.PathLike]
+
+#: COLMAP's largest image id + 1 (``kMaxNumImages``), the factor of its pair ids
+#: (``colmap/scene/database.h``: ``pair_id = kMaxNumImages * image_id1 + image_id2`` with ``id1 < id2``).
+COLMAP_MAX_NUM_IMAGES = 2147483647
+
+CAMERA_MODES = ("auto", "single", "per_image")
+
+SFM_HINT = 'pip install ".[sfm]"'
+
+
+def import_pycolmap():
+    """pycolmap, or an ImportError that says how to install it (the optional extra ``[sfm]``)."""
+    try:
+        import pycolmap
+    except ImportError as exc:
+        raise ImportError(f"the COLMAP export needs pycolmap, which is not installed ({first_line(exc)}): "
+                          f"install the extra with {SFM_HINT} (or 'pip install pycolmap')") from None
+    return pycolmap
+
+
+def colmap_pair_id(image_id0: int, image_id1: int) -> int:
+    """COLMAP's id of the pair of two image ids (order-free): ``2147483647 * min + max``."""
+    a, b = (image_id0, image_id1) if image_id0 < image_id1 else (image_id1, image_id0)
+    return COLMAP_MAX_NUM_IMAGES * int(a) + int(b)
+
+
+@dataclass
+class ColmapConfig:
+    """Every default of the COLMAP export, in one place.
+
+    Attributes:
+        camera_model: a COLMAP camera model name (``SIMPLE_RADIAL``, ``PINHOLE``, ``OPENCV``, ...).
+        camera_mode: ``"auto"`` (one camera per image size and EXIF focal length), ``"single"`` (one for
+            all, which needs one image size) or ``"per_image"``.
+        focal_factor: the focal length prior without EXIF, in units of the longer image side.
+        min_matches: pairs with fewer point matches are not written.
+        verify: run COLMAP's two-view geometric verification.
+        max_error: RANSAC threshold of the verification, px.
+        min_inlier_ratio: RANSAC's lowest expected inlier ratio (sets the number of trials; hloc uses 0.1).
+        max_num_trials: RANSAC's most trials (hloc uses 20000).
+    """
+
+    camera_model: str = "SIMPLE_RADIAL"
+    camera_mode: str = "auto"
+    focal_factor: float = 1.2
+    min_matches: int = 15
+    verify: bool = True
+    max_error: float = 4.0
+    min_inlier_ratio: float = 0.1
+    max_num_trials: int = 20000
+
+    def validate(self) -> "ColmapConfig":
+        pycolmap = import_pycolmap()
+        models = [m for m in pycolmap.CameraModelId.__members__ if m != "INVALID"]
+        if not isinstance(self.camera_model, str) or self.camera_model.upper() not in models:
+            raise ValueError(f"unknown COLMAP camera model {self.camera_model!r}; choose one of {', '.join(models)}")
+        self.camera_model = self.camera_model.upper()
+        if self.camera_mode not in CAMERA_MODES:
+            raise ValueError(f"camera_mode must be one of {', '.join(CAMERA_MODES)}, got {self.camera_mode!r}")
+        for name, lo in (("focal_factor", 0.0), ("max_error", 0.0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not v > lo:
+                raise ValueError(f"{name} must be a number > {lo:g}, got {v!r}")
+        if isinstance(self.min_inlier_ratio, bool) or not isinstance(self.min_inlier_ratio, (int, float)) \
+                or not 0 < self.min_inlier_ratio <= 1:
+            raise ValueError(f"min_inlier_ratio must be in (0, 1], got {self.min_inlier_ratio!r}")
+        for name, lo in (("min_matches", 1), ("max_num_trials", 1)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+                raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
+        if not isinstance(self.verify, bool):
+            raise TypeError(f"verify must be True or False, got {self.verify!r}")
+        return self
+
+
+@dataclass
+class ColmapReport:
+    """What :func:`to_colmap` wrote: ``images``, ``cameras``, ``keypoints`` (all images), ``pairs`` written
+    and their point ``matches``, ``verified`` pairs (None without verification), ``few_matches`` (pairs
+    left out, under ``min_matches``), ``failed`` ``{image: reason}`` (images extract could not read, left
+    out with their pairs), ``exif_focal`` (images whose focal length came from EXIF), ``names`` (the images
+    written, in image id order: id = index + 1), ``path``, ``seconds``."""
+
+    path: Path
+    images: int = 0
+    cameras: int = 0
+    keypoints: int = 0
+    pairs: int = 0
+    matches: int = 0
+    verified: Optional[int] = None
+    few_matches: int = 0
+    failed: Dict[str, str] = field(default_factory=dict)
+    exif_focal: int = 0
+    names: List[str] = field(default_factory=list)
+    seconds: float = 0.0
+
+
+@contextmanager
+def colmap_log(verbose: bool) -> Iterator[None]:
+    """COLMAP's own log (glog, on stderr) at INFO when ``verbose``, else warnings and errors only."""
+    pycolmap = import_pycolmap()
+    old = pycolmap.logging.minloglevel
+    pycolmap.logging.minloglevel = 0 if verbose else 1
+    try:
+        yield
+    finally:
+        pycolmap.logging.minloglevel = old
+
+
+def _matches_file(path: Path, feats: FeaturesFile):
+    """The open ``matches.h5`` (h5py.File), checked: written by match-pairs from these features."""
+    import h5py
+
+    if not path.is_file():
+        hint = (f" ('{parts_dir(path)}' exists: an interrupted match-pairs; run it again to finish the file)"
+                if parts_dir(path).is_dir() else "")
+        raise ValueError(f"matches file not found: '{path}'{hint}" if not path.exists()
+                         else f"matches '{path}' is not a file")
+    try:
+        f = h5py.File(path, "r")
+    except OSError as exc:
+        raise ValueError(f"matches file '{path}' cannot be read by HDF5 ({first_line(exc)})") from None
+    fmt = f.attrs.get("format")
+    try:
+        config = json.loads(f.attrs["config"]) if "config" in f.attrs else None
+    except (TypeError, ValueError):
+        config = None
+    if fmt != MATCHES_FORMAT or not isinstance(config, dict):
+        f.close()
+        raise ValueError(f"'{path}' is not a matches file of 'lightgluestick match-pairs' "
+                         f"(format {fmt!r}, expected {MATCHES_FORMAT!r})")
+    if config.get("features") != feats.config:
+        f.close()
+        ours, theirs = feats.config.get("frontend", {}), (config.get("features") or {}).get("frontend", {})
+        keys = sorted(k for k in set(ours) | set(theirs) if ours.get(k) != theirs.get(k))
+        what = f" (front-end options that differ: {', '.join(keys[:4])})" if keys else ""
+        f.close()
+        raise ValueError(f"'{path}' was matched from features of another configuration than '{feats.path}'{what}: "
+                         f"match these features again (match-pairs --features {feats.path})")
+    return f
+
+
+def _read_pairs(mf, feats: FeaturesFile) -> List[Tuple[str, str, str]]:
+    """``(name0, name1, group)`` of every pair of an open matches file, checked against the features."""
+    rows = []
+    for group, err in iter_entries(mf, "matches0"):
+        if err is not None:
+            continue
+        g = mf[group]
+        n0, n1 = g.attrs.get("name0"), g.attrs.get("name1")
+        if not isinstance(n0, str) or not isinstance(n1, str):
+            raise ValueError(f"matches file: pair group '{group}' has no name0/name1 attributes (not written by "
+                             f"'lightgluestick match-pairs')")
+        rows.append((n0, n1, group))
+    missing = sorted({n for n0, n1, _ in rows for n in (n0, n1) if n not in feats.entries})
+    if missing:
+        raise ValueError(f"the matches name {len(missing)} image(s) not in the features file '{feats.path}': "
+                         f"{describe_names(missing)}")
+    return rows
+
+
+def _exif_focal(pycolmap, path: Path, size: Tuple[int, int]) -> Optional[float]:
+    """The focal length in px from the EXIF of ``path`` (COLMAP's reader), scaled to ``size``; None if absent."""
+    try:
+        cam = pycolmap.infer_camera_from_image(str(path))
+    except Exception:  # a file COLMAP's reader cannot decode: no EXIF prior, the default focal is used
+        return None
+    if not cam.has_prior_focal_length:
+        return None
+    # EXIF orientation may swap the sides; the focal length in px of the longer side is unchanged
+    return float(cam.focal_length) * max(size) / max(int(cam.width), int(cam.height))
+
+
+def _cameras(pycolmap, names: Sequence[str], sizes: Dict[str, Tuple[int, int]], cfg: ColmapConfig,
+             image_dir: Optional[Path]) -> Tuple[List[Any], Dict[str, int], int]:
+    """The cameras (pycolmap.Camera, ids 1..C), the camera index of each image, the count of EXIF focals."""
+    focal: Dict[str, Optional[float]] = {}
+    for n in names:
+        focal[n] = _exif_focal(pycolmap, image_dir / n, sizes[n]) if image_dir is not None else None
+    if cfg.camera_mode == "single":
+        found = sorted({sizes[n] for n in names})
+        if len(found) > 1:
+            raise ValueError(f"camera_mode 'single' needs one image size, the images have {len(found)}: "
+                             f"{', '.join(f'{w}x{h}' for w, h in found[:4])}; use 'auto' or 'per_image'")
+    keys: Dict[Any, int] = {}
+    of_image: Dict[str, int] = {}
+    cameras: List[Any] = []
+    for n in names:
+        w, h = sizes[n]
+        f = focal[n]
+        key = n if cfg.camera_mode == "per_image" else ((w, h) if cfg.camera_mode == "single"
+                                                        else (w, h, None if f is None else round(f, 3)))
+        if key not in keys:
+            cam = pycolmap.Camera.create_from_model_name(len(cameras) + 1, cfg.camera_model,
+                                                         f if f is not None else cfg.focal_factor * max(w, h), w, h)
+            cam.has_prior_focal_length = f is not None
+            keys[key] = len(cameras)
+            cameras.append(cam)
+        of_image[n] = keys[key]
+    return cameras, of_image, sum(f is not None for f in focal.values())
+
+
+def point_matches(matches0: np.ndarray) -> np.ndarray:
+    """``[M, 2]`` uint32 node index pairs (``i``, ``matches0[i]``) of the matched nodes of image 0, from
+    ``matches0 [N0]`` (-1 = unmatched)."""
+    m = np.asarray(matches0).reshape(-1).astype(np.int64)
+    i = np.flatnonzero(m >= 0)
+    return np.stack([i, m[i]], axis=1).astype(np.uint32)
+
+
+def to_colmap(
+    features: PathLike,
+    matches: PathLike,
+    database: PathLike,
+    image_dir: Optional[PathLike] = None,
+    config: Optional[ColmapConfig] = None,
+    *,
+    overwrite: bool = False,
+    verbose: bool = False,
+    progress: bool = True,
+    **options: Any,
+) -> ColmapReport:
+    """Write the keypoints and point matches of ``features`` / ``matches`` into the COLMAP database
+    ``database`` (cameras, images, keypoints, matches, two-view geometries; see the module docstring).
+
+    Args:
+        features: ``features.h5`` of ``extract``.
+        matches: ``matches.h5`` of ``match-pairs`` on these features (another configuration is refused).
+        database: the SQLite file to write; an existing file is refused unless ``overwrite``.
+        image_dir: the images folder, for EXIF focal lengths (None: the ``focal_factor`` prior for all).
+        config: a :class:`ColmapConfig`; None: built from ``options`` (its fields).
+        overwrite: replace an existing ``database``.
+        verbose: show COLMAP's log (else warnings only).
+        progress: tqdm bars.
+
+    Returns:
+        a :class:`ColmapReport`.
+    """
+    from tqdm import tqdm
+
+    if config is None:
+        config = ColmapConfig(**options)
+    elif options:
+        raise TypeError("pass either a config or COLMAP options, not both")
+    elif not isinstance(config, ColmapConfig):
+        raise TypeError(f"config must be a ColmapConfig, got {type(config).__name__}")
+    cfg = replace(config).validate()
+    pycolmap = import_pycolmap()
+    t0 = time.perf_counter()
+    database = Path(database)
+    if database.is_dir():
+        raise ValueError(f"database '{database}' is a folder, not a file")
+    if database.exists() and not overwrite:
+        raise ValueError(f"database '{database}' exists: pass --overwrite (overwrite=True) to replace it, "
+                         f"or choose another file")
+    if not database.resolve().parent.is_dir():
+        raise ValueError(f"database folder does not exist: '{database.resolve().parent}'")
+    root = None
+    if image_dir is not None:
+        root = Path(image_dir)
+        if not root.is_dir():
+            raise ValueError(f"images folder not found: '{root}'" if not root.exists() else f"'{root}' is not a folder")
+
+    import h5py
+
+    for p in (Path(matches), Path(features)):
+        if p.exists() and database.exists() and os.path.samefile(p, database):
+            raise ValueError(f"database '{database}' is the input '{p}': refusing to overwrite an input")
+    with ExitStack() as stack:
+        feats = stack.enter_context(FeaturesFile(features))
+        mf = _matches_file(Path(matches), feats)
+        stack.callback(mf.close)
+        rows = _read_pairs(mf, feats)
+        report = ColmapReport(path=database)
+        report.failed = {n: e for n, e in feats.entries.items() if e is not None}
+        names = sorted(n for n, e in feats.entries.items() if e is None)
+        if not names:
+            raise ValueError(f"the features file '{feats.path}' holds no usable image")
+        if root is not None:
+            absent = [n for n in names if not (root / n).is_file()]
+            if absent:
+                raise ValueError(f"{len(absent)} image(s) of the features file are not in '{root}': "
+                                 f"{describe_names(absent)} (is --images the folder extract read?)")
+        if cfg.verify:
+            spaced = [n for n in names if any(c.isspace() for c in n)]
+            if spaced:
+                raise ValueError(f"COLMAP's pairs list cannot name images with spaces, needed for the "
+                                 f"verification: {describe_names(spaced)} (rename them, or --no-verify)")
+        image_id = {n: k + 1 for k, n in enumerate(names)}  # sorted names -> ids 1..I
+        ff = h5py.File(feats.path, "r")
+        stack.callback(ff.close)
+        sizes = {n: tuple(int(v) for v in ff[n]["image_size"][()]) for n in names}
+
+        # the pairs to write: usable images, one order per pair, at least min_matches point matches
+        todo: List[Tuple[str, str, np.ndarray]] = []
+        seen = set()
+        for n0, n1, group in rows:
+            if n0 not in image_id or n1 not in image_id or n0 == n1:
+                continue
+            pid = colmap_pair_id(image_id[n0], image_id[n1])
+            if pid in seen:
+                continue
+            seen.add(pid)
+            m = point_matches(mf[group]["matches0"][()])
+            if len(m) < cfg.min_matches:
+                report.few_matches += 1
+                continue
+            todo.append((n0, n1, m))
+        if not todo:
+            raise ValueError(f"no pair of '{mf.filename}' has {cfg.min_matches} or more point matches "
+                             f"({len(rows)} pair(s) in the file): nothing for COLMAP to reconstruct")
+
+        cameras, of_image, report.exif_focal = _cameras(pycolmap, names, sizes, cfg, root)
+        tmp_dir = Path(tempfile.mkdtemp(prefix=f".{database.name}.tmp", dir=database.resolve().parent))
+        tmp = tmp_dir / database.name
+        try:
+            db = pycolmap.Database.open(str(tmp))
+            try:
+                for cam in cameras:
+                    db.write_camera(cam, use_camera_id=True)
+                for n in tqdm(names, desc="to-colmap images", unit="img", disable=not progress,
+                              dynamic_ncols=True):
+                    cam = cameras[of_image[n]]
+                    db.write_image(pycolmap.Image(name=n, camera_id=cam.camera_id, image_id=image_id[n]),
+                                   use_image_id=True)
+                    kp = ff[n]["keypoints"][()].astype(np.float32).reshape(-1, 2) + 0.5
+                    db.write_keypoints(image_id[n], np.ascontiguousarray(kp))
+                    report.keypoints += len(kp)
+                for n0, n1, m in tqdm(todo, desc="to-colmap pairs", unit="pair", disable=not progress,
+                                      dynamic_ncols=True):
+                    db.write_matches(image_id[n0], image_id[n1], m)
+                    report.matches += len(m)
+            finally:
+                db.close()
+            report.images, report.cameras, report.pairs = len(names), len(cameras), len(todo)
+            if cfg.verify:
+                pairs_txt = tmp_dir / "pairs.txt"
+                pairs_txt.write_text("".join(f"{a} {b}\n" for a, b, _ in todo))
+                opts = pycolmap.TwoViewGeometryOptions()
+                opts.min_num_inliers = cfg.min_matches
+                opts.ransac.max_error = float(cfg.max_error)
+                opts.ransac.min_inlier_ratio = float(cfg.min_inlier_ratio)
+                opts.ransac.max_num_trials = int(cfg.max_num_trials)
+                with colmap_log(verbose):
+                    pycolmap.verify_matches(str(tmp), str(pairs_txt), opts)
+                db = pycolmap.Database.open(str(tmp))
+                try:
+                    report.verified = int(db.num_verified_image_pairs())
+                finally:
+                    db.close()
+            replace_durably(tmp, database)
+        finally:
+            shutil.rmtree(tmp_dir, ignore_errors=True)
+        report.names = names
+    report.seconds = time.perf_counter() - t0
+    return report
+
+
+# ---------------------------------------------------------------------------------------------- reconstruct
+@dataclass
+class ReconstructionSummary:
+    """What :func:`reconstruct` produced: ``registered`` of ``images`` images in the largest model
+    (``sparse/0``), its ``points`` (3D points), ``reprojection_error`` (mean, px), ``track_length`` (mean
+    observations per point), ``models`` (count), ``unregistered`` images, ``failed`` ``{image: reason}``
+    (images extract could not read), the :class:`ColmapReport` of the database, ``seconds``
+    per step and the ``out`` folder."""
+
+    out: Path
+    images: int = 0
+    registered: int = 0
+    points: int = 0
+    reprojection_error: float = float("nan")
+    track_length: float = float("nan")
+    observations_per_image: float = float("nan")
+    models: int = 0
+    unregistered: List[str] = field(default_factory=list)
+    failed: Dict[str, str] = field(default_factory=dict)
+    colmap: Optional[ColmapReport] = None
+    seconds: Dict[str, float] = field(default_factory=dict)
+
+    def table(self) -> str:
+        """A Markdown table of the figures."""
+        c = self.colmap
+        rows = [
+            ("images registered / total", f"{self.registered} / {self.images}"),
+            ("3D points", f"{self.points}"),
+            ("mean reprojection error (px)", f"{self.reprojection_error:.3f}"),
+            ("mean track length", f"{self.track_length:.2f}"),
+            ("mean observations per image", f"{self.observations_per_image:.1f}"),
+            ("models", f"{self.models}"),
+        ]
+        if c is not None:
+            rows[1:1] = [("pairs written / verified", f"{c.pairs} / {c.verified if c.verified is not None else '-'}"),
+                         ("cameras", f"{c.cameras}")]
+        rows.append(("seconds (" + ", ".join(self.seconds) + ")",
+                     " + ".join(f"{v:.1f}" for v in self.seconds.values())))
+        w = max(len(k) for k, _ in rows)
+        lines = [f"| {'figure'.ljust(w)} | value |", f"|{'-' * (w + 2)}|-------|"]
+        lines += [f"| {k.ljust(w)} | {v} |" for k, v in rows]
+        return "\n".join(lines)
+
+    def to_dict(self) -> Dict[str, Any]:
+        d = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("colmap", "out")}
+        d["out"] = str(self.out)
+        if self.colmap is not None:
+            d["colmap"] = {f.name: getattr(self.colmap, f.name) for f in fields(self.colmap) if f.name != "path"}
+        return d
+
+
+def summarise(rec, images: int, names: Sequence[str]) -> Dict[str, Any]:
+    """The summary figures of a ``pycolmap.Reconstruction`` (``images``: the total; ``names``: all images)."""
+    reg = {rec.images[i].name for i in rec.reg_image_ids()}
+    return dict(
+        images=images, registered=len(reg), points=int(rec.num_points3D()),
+        reprojection_error=float(rec.compute_mean_reprojection_error()),
+        track_length=float(rec.compute_mean_track_length()),
+        observations_per_image=float(rec.compute_mean_observations_per_reg_image()),
+        unregistered=sorted(n for n in names if n not in reg),
+    )
+
+
+def reconstruct(
+    images: PathLike,
+    out: PathLike,
+    pairs: Union[str, PathLike] = "exhaustive",
+    *,
+    image_list: Optional[PathLike] = None,
+    colmap: Optional[ColmapConfig] = None,
+    min_model_size: Optional[int] = None,
+    overwrite: bool = False,
+    verbose: bool = False,
+    progress: bool = True,
+    num_workers: int = 2,
+    batch_size: Optional[int] = None,
+    weights: Any = None,
+    **frontend_options: Any,
+) -> ReconstructionSummary:
+    """Reconstruct a small image collection: ``extract`` -> pairs -> ``match-pairs`` -> :func:`to_colmap` ->
+    ``pycolmap.incremental_mapping``.
+
+    Writes ``OUT/features.h5``, ``OUT/matches.h5`` (resumed when they exist with the same configuration),
+    ``OUT/database.db`` and the models in COLMAP's binary layout, the largest as ``OUT/sparse/0/``
+    (``cameras.bin``, ``images.bin``, ``points3D.bin``, ``rigs.bin``, ``frames.bin``), the others as
+    ``OUT/sparse/1/``, ... by size. An existing ``database.db`` or ``sparse/`` is refused unless
+    ``overwrite``, which also recomputes the HDF5 files.
+
+    Args:
+        images: the images folder.
+        out: the output folder (created).
+        pairs: ``"exhaustive"``, ``"sequential:N"`` or a pairs file (``name0 name1`` per line).
+        image_list: optional file naming the images to use (default: every image file under ``images``).
+        colmap: a :class:`ColmapConfig` (None: its defaults).
+        min_model_size: the fewest registered images of a second, third, ... model that COLMAP keeps (None:
+            COLMAP's 10; COLMAP lowers it to 80 % of the images of a small collection and always keeps the
+            first model).
+        overwrite, verbose, progress: as in :func:`to_colmap`.
+        num_workers: decoding processes of ``extract``; batch_size, weights: as in ``match_pairs``.
+        **frontend_options: :class:`~lightgluestick.frontend.FrontendConfig` fields (``resize``, ...).
+
+    Returns:
+        a :class:`ReconstructionSummary` (``registered == 0`` when COLMAP found no initial pair).
+    """
+    from .extract import extract_features
+    from .match import match_pairs
+
+    pycolmap = import_pycolmap()
+    colmap = replace(colmap or ColmapConfig()).validate()
+    if min_model_size is not None and (isinstance(min_model_size, bool) or not isinstance(min_model_size, int)
+                                       or min_model_size < 1):
+        raise ValueError(f"min_model_size must be None or an integer >= 1, got {min_model_size!r}")
+    root = Path(images)
+    if not root.is_dir():
+        raise ValueError(f"images folder not found: '{root}'" if not root.exists() else f"'{root}' is not a folder")
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out '{out}' is a file, not a folder")
+    db_path, sparse = out / "database.db", out / "sparse"
+    if not overwrite:
+        there = [p for p in (db_path, sparse) if p.exists()]
+        if there:
+            raise ValueError(f"'{there[0]}' exists: pass --overwrite (overwrite=True) to rebuild the outputs in "
+                             f"'{out}', or choose another folder")
+    out.mkdir(parents=True, exist_ok=True)
+    summary = ReconstructionSummary(out=out)
+
+    t = time.perf_counter()
+    ext = extract_features(root, out / "features.h5", image_list=image_list, num_workers=num_workers,
+                           overwrite=overwrite, progress=progress, **frontend_options)
+    summary.seconds["extract"] = time.perf_counter() - t
+    summary.failed = dict(ext.failed)
+    t = time.perf_counter()
+    match_pairs(out / "features.h5", pairs, out / "matches.h5", batch_size=batch_size, weights=weights,
+                overwrite=overwrite, progress=progress)
+    summary.seconds["match"] = time.perf_counter() - t
+    t = time.perf_counter()
+    report = to_colmap(out / "features.h5", out / "matches.h5", db_path, image_dir=root, config=colmap,
+                       overwrite=True, verbose=verbose, progress=progress)
+    summary.colmap = report
+    summary.images = report.images
+    summary.seconds["to-colmap"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    names = report.names
+    opts = pycolmap.IncrementalPipelineOptions()
+    if min_model_size is not None:
+        opts.min_model_size = min_model_size
+    if sparse.exists():
+        shutil.rmtree(sparse)
+    work = Path(tempfile.mkdtemp(prefix=".sparse.tmp", dir=out))
+    try:
+        with colmap_log(verbose):
+            models = pycolmap.incremental_mapping(str(db_path), str(root), str(work), opts)
+        ranked = sorted(models.values(), key=lambda r: (r.num_reg_images(), r.num_points3D()), reverse=True)
+        sparse.mkdir()
+        for k, rec in enumerate(ranked):
+            (sparse / str(k)).mkdir()
+            rec.write_binary(str(sparse / str(k)))
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    summary.seconds["mapping"] = time.perf_counter() - t
+    summary.models = len(ranked)
+    if ranked:
+        for k, v in summarise(ranked[0], report.images, names).items():
+            setattr(summary, k, v)
+    else:
+        summary.unregistered = names
+    return summary
+
+
+__all__ = ["to_colmap", "ColmapConfig", "ColmapReport", "reconstruct", "ReconstructionSummary", "colmap_pair_id",
+           "point_matches", "import_pycolmap", "COLMAP_MAX_NUM_IMAGES", "CAMERA_MODES", "SFM_HINT"]

@@ -1,0 +1,283 @@
+"""Image collections to COLMAP (issue #14 item 5, acceptance 1): ``to-colmap`` and ``reconstruct``.
+
+Most tests use hand-made ``features.h5`` / ``matches.h5`` of a synthetic scene (known 3D points seen by
+known cameras), so that they are fast and every figure has a known answer; one test runs the real chain on
+four entry-P10 views."""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+h5py = pytest.importorskip("h5py")
+pycolmap = pytest.importorskip("pycolmap")
+
+from lightgluestick.cli import main
+from lightgluestick.collection import MATCHES_FORMAT, FEATURES_FORMAT, names_to_pair
+from lightgluestick.collection.colmap import (COLMAP_MAX_NUM_IMAGES, ColmapConfig, colmap_pair_id,
+                                              import_pycolmap, point_matches, reconstruct, to_colmap)
+
+W, H, F = 640, 480, 500.0
+CONFIG = {"frontend": {"features": "aliked", "max_keypoints": 64}, "descriptor_dim": 128}
+
+
+def _scene(n_views: int = 4, n_points: int = 300, seed: int = 0):
+    """Keypoints (ours: pixel centre (0, 0)) of ``n_points`` 3D points seen by ``n_views`` pinhole cameras
+    (focal F, principal point at COLMAP's image centre), each image's rows shuffled and 20 unmatched
+    points added; returns ``(keypoints per view, point index of each row per view (-1 = clutter))``."""
+    rng = np.random.default_rng(seed)
+    X = rng.uniform(-1.5, 1.5, (n_points, 3))  # a cube of points about the origin
+    kps, ids = [], []
+    for v in range(n_views):
+        a = np.deg2rad(12.0 * v)  # cameras on a circle of radius 7 about the cube, looking at its centre
+        R = np.array([[np.cos(a), 0, -np.sin(a)], [0, 1, 0], [np.sin(a), 0, np.cos(a)]])
+        t = np.array([0.0, 0.0, 7.0])
+        Xc = X @ R.T + t
+        colmap_xy = F * Xc[:, :2] / Xc[:, 2:] + np.array([W / 2, H / 2])  # COLMAP: first pixel centre 0.5
+        ours = colmap_xy - 0.5
+        clutter = rng.uniform([0, 0], [W - 1, H - 1], (20, 2))
+        pts = np.concatenate([ours, clutter])
+        pid = np.concatenate([np.arange(n_points), -np.ones(20, int)])
+        order = rng.permutation(len(pts))
+        kps.append(pts[order].astype(np.float32))
+        ids.append(pid[order])
+    return kps, ids
+
+
+def _write_features(path: Path, names, kps, config=CONFIG, failed=()):
+    with h5py.File(path, "w") as f:
+        f.attrs["format"] = FEATURES_FORMAT
+        f.attrs["config"] = json.dumps(config, sort_keys=True)
+        for n, kp in zip(names, kps):
+            g = f.create_group(n)
+            g.create_dataset("keypoints", data=kp)
+            g.create_dataset("image_size", data=np.array([W, H], np.int32))
+        for n in failed:
+            f.create_group(n).attrs["error"] = "cannot decode"
+
+
+def _matches0(ids0, ids1):
+    where = {int(p): k for k, p in enumerate(ids1) if p >= 0}
+    return np.array([where.get(int(p), -1) if p >= 0 else -1 for p in ids0], np.int32)
+
+
+def _write_matches(path: Path, pairs, config=CONFIG):
+    """``pairs``: ``[(name0, name1, matches0)]``."""
+    with h5py.File(path, "w") as f:
+        f.attrs["format"] = MATCHES_FORMAT
+        f.attrs["config"] = json.dumps({"features": config, "matcher": {}}, sort_keys=True)
+        for a, b, m in pairs:
+            g = f.create_group(names_to_pair(a, b))
+            g.create_dataset("matches0", data=m)
+            g.create_dataset("matching_scores0", data=(m >= 0).astype(np.float32))
+            g.attrs["name0"], g.attrs["name1"] = a, b
+
+
+@pytest.fixture()
+def scene(tmp_path):
+    """features.h5 / matches.h5 of four synthetic views (names 'v0.jpg'...; 'sub/v3.jpg' in a subfolder);
+    the pair of v2 and v1 is stored as 'v2.jpg/v1.jpg' (name0 has the larger COLMAP image id)."""
+    names = ["v0.jpg", "v1.jpg", "v2.jpg", "sub/v3.jpg"]
+    kps, ids = _scene(len(names))
+    pairs = []
+    for i in range(len(names)):
+        for j in range(i + 1, len(names)):
+            a, b = (j, i) if (i, j) == (1, 2) else (i, j)
+            pairs.append((names[a], names[b], _matches0(ids[a], ids[b])))
+    _write_features(tmp_path / "features.h5", names, kps)
+    _write_matches(tmp_path / "matches.h5", pairs)
+    return tmp_path, names, kps, pairs
+
+
+def _blob_rows(con, table, key, value):
+    row = con.execute(f"SELECT rows, cols, data FROM {table} WHERE {key} = ?", (value,)).fetchone()
+    return row
+
+
+# ---- pure helpers -------------------------------------------------------------------------------------
+def test_pair_id_and_point_matches():
+    assert COLMAP_MAX_NUM_IMAGES == 2**31 - 1
+    assert colmap_pair_id(3, 7) == colmap_pair_id(7, 3) == 3 * 2147483647 + 7
+    assert pycolmap.image_pair_to_pair_id(7, 3) == colmap_pair_id(7, 3)  # COLMAP's own function agrees
+    m = point_matches(np.array([-1, 4, -1, 0, 2], np.int32))
+    assert m.dtype == np.uint32 and m.tolist() == [[1, 4], [3, 0], [4, 2]]
+    assert point_matches(np.full(3, -1, np.int32)).shape == (0, 2)
+
+
+# ---- the database read back ---------------------------------------------------------------------------
+def test_database_keypoints_shifted_and_pair_ids(scene):
+    d, names, kps, pairs = scene
+    rep = to_colmap(d / "features.h5", d / "matches.h5", d / "db.db", progress=False, verify=False)
+    assert (rep.images, rep.cameras, rep.pairs, rep.verified) == (4, 1, 6, None)
+    assert rep.keypoints == sum(len(k) for k in kps)
+    con = sqlite3.connect(str(d / "db.db"))
+    ids = dict(con.execute("SELECT name, image_id FROM images").fetchall())
+    assert ids == {n: k + 1 for k, n in enumerate(sorted(names))}  # sorted names -> ids 1..4
+    for n, kp in zip(names, kps):
+        rows, cols, data = _blob_rows(con, "keypoints", "image_id", ids[n])
+        got = np.frombuffer(data, np.float32).reshape(rows, cols)
+        assert got.shape == (len(kp), 2)
+        np.testing.assert_array_equal(got, kp + np.float32(0.5))  # COLMAP: first pixel centre at (0.5, 0.5)
+    stored = {pid: (r, c, blob) for pid, r, c, blob in con.execute("SELECT pair_id, rows, cols, data FROM matches")}
+    assert len(stored) == len(pairs)
+    for a, b, m0 in pairs:
+        ia, ib = ids[a], ids[b]
+        pid = min(ia, ib) * 2147483647 + max(ia, ib)
+        r, c, blob = stored[pid]
+        got = np.frombuffer(blob, np.uint32).reshape(r, c)
+        expect = point_matches(m0)
+        if ia > ib:  # COLMAP keeps the smaller image id's keypoints in the first column
+            expect = expect[:, ::-1]
+        got = got[np.lexsort(got.T[::-1])]
+        expect = expect[np.lexsort(expect.T[::-1])]
+        np.testing.assert_array_equal(got, expect)
+    # one camera (same size, no EXIF): SIMPLE_RADIAL, focal 1.2 * max(W, H), principal point the centre
+    model, w, h, params, prior = con.execute(
+        "SELECT model, width, height, params, prior_focal_length FROM cameras").fetchone()
+    assert (w, h, prior) == (W, H, 0)
+    np.testing.assert_allclose(np.frombuffer(params, np.float64), [1.2 * W, W / 2, H / 2, 0.0])
+    con.close()
+
+
+def test_verified_and_mapped_synthetic_scene(scene):
+    d, names, kps, _ = scene
+    rep = to_colmap(d / "features.h5", d / "matches.h5", d / "db.db", progress=False)
+    assert rep.verified == 6
+    with pycolmap.Database.open(str(d / "db.db")) as db:
+        _, geoms = db.read_two_view_geometries()
+        assert len(geoms) == 6 and all(len(g.inlier_matches) >= 250 for g in geoms)  # 300 true matches each
+    models = pycolmap.incremental_mapping(str(d / "db.db"), str(d), str(d / "sparse"))
+    rec = max(models.values(), key=lambda r: r.num_reg_images())
+    assert rec.num_reg_images() == 4
+    assert rec.compute_mean_reprojection_error() < 0.05  # exact projections: only the solver's residual
+
+
+def test_camera_modes_and_exif_focal(tmp_path):
+    from PIL import Image
+    from PIL.ExifTags import IFD
+
+    kps, ids = _scene(3)
+    names = ["a.jpg", "b.jpg", "c.jpg"]
+    img = tmp_path / "img"
+    img.mkdir()
+    for n in names:
+        Image.fromarray(np.zeros((H, W, 3), np.uint8)).save(img / n)
+    ex = Image.Exif()
+    ex.get_ifd(IFD.Exif)[0xA405] = 35  # FocalLengthIn35mmFilm = 35 mm (and no sensor size)
+    Image.fromarray(np.zeros((H, W, 3), np.uint8)).save(img / "c.jpg", exif=ex)
+    _write_features(tmp_path / "f.h5", names, kps)
+    _write_matches(tmp_path / "m.h5", [(names[0], names[1], _matches0(ids[0], ids[1])),
+                                       (names[1], names[2], _matches0(ids[1], ids[2]))])
+    rep = to_colmap(tmp_path / "f.h5", tmp_path / "m.h5", tmp_path / "auto.db", image_dir=img, progress=False,
+                    verify=False)
+    assert (rep.cameras, rep.exif_focal) == (2, 1)  # a, b share one camera; c has its own EXIF focal
+    with pycolmap.Database.open(str(tmp_path / "auto.db")) as db:
+        cams = {im.name: db.read_camera(im.camera_id) for im in db.read_all_images()}
+    assert cams["a.jpg"].camera_id == cams["b.jpg"].camera_id != cams["c.jpg"].camera_id
+    diag = np.hypot(W, H)
+    assert cams["c.jpg"].has_prior_focal_length and not cams["a.jpg"].has_prior_focal_length
+    # COLMAP's reader: f = f35 / 43.27 mm (the 35 mm film diagonal, rounded) * the image diagonal in px
+    np.testing.assert_allclose(cams["c.jpg"].focal_length, 35 / 43.27 * diag, rtol=1e-6)
+    for mode, n_cams in (("per_image", 3), ("single", 1)):
+        rep = to_colmap(tmp_path / "f.h5", tmp_path / "m.h5", tmp_path / f"{mode}.db", progress=False,
+                        verify=False, camera_mode=mode, camera_model="pinhole")
+        assert rep.cameras == n_cams
+        with pycolmap.Database.open(str(tmp_path / f"{mode}.db")) as db:
+            assert {c.model_name for c in db.read_all_cameras()} == {"PINHOLE"}
+
+
+# ---- bad input ---------------------------------------------------------------------------------------
+def test_bad_inputs_are_named(scene, capsys):
+    d, names, kps, pairs = scene
+    f, m = d / "features.h5", d / "matches.h5"
+    to_colmap(f, m, d / "db.db", progress=False, verify=False)
+    before = (d / "db.db").read_bytes()
+    with pytest.raises(ValueError, match="exists: pass --overwrite"):
+        to_colmap(f, m, d / "db.db", progress=False)
+    assert (d / "db.db").read_bytes() == before  # untouched
+    assert main(["to-colmap", "--features", str(f), "--matches", str(m), "--database", str(d / "db.db")]) == 2
+    assert "exists: pass --overwrite" in capsys.readouterr().err
+    # matches of features from another configuration
+    other = dict(CONFIG, frontend={"features": "aliked", "max_keypoints": 32})
+    _write_matches(d / "other.h5", pairs, config=other)
+    with pytest.raises(ValueError, match="another configuration.*max_keypoints"):
+        to_colmap(f, d / "other.h5", d / "x.db", progress=False)
+    # a pair naming an image the features file lacks
+    _write_matches(d / "ghost.h5", pairs + [("v0.jpg", "ghost.jpg", pairs[0][2])])
+    with pytest.raises(ValueError, match="not in the features file.*ghost.jpg"):
+        to_colmap(f, d / "ghost.h5", d / "x.db", progress=False)
+    # no pair with enough matches
+    _write_matches(d / "empty.h5", [(a, b, np.full_like(m0, -1)) for a, b, m0 in pairs])
+    with pytest.raises(ValueError, match="nothing for COLMAP to reconstruct"):
+        to_colmap(f, d / "empty.h5", d / "x.db", progress=False)
+    # images folder without the features' images
+    with pytest.raises(ValueError, match="not in .*v0.jpg"):
+        to_colmap(f, m, d / "x.db", image_dir=d, progress=False)
+    # not a matches file
+    with pytest.raises(ValueError, match="not a matches file"):
+        to_colmap(f, f, d / "x.db", progress=False)
+    assert not (d / "x.db").exists()
+    assert not [p for p in d.iterdir() if p.name.startswith(".")]  # no temporary left behind
+    with pytest.raises(ValueError, match="unknown COLMAP camera model"):
+        to_colmap(f, m, d / "x.db", progress=False, camera_model="NOPE")
+
+
+def test_failed_images_left_out(tmp_path):
+    kps, ids = _scene(3)
+    names = ["a.jpg", "b.jpg", "c.jpg"]
+    _write_features(tmp_path / "f.h5", names, kps, failed=["broken.jpg"])
+    _write_matches(tmp_path / "m.h5", [(names[0], names[1], _matches0(ids[0], ids[1])),
+                                       (names[1], names[2], _matches0(ids[1], ids[2]))])
+    rep = to_colmap(tmp_path / "f.h5", tmp_path / "m.h5", tmp_path / "db.db", progress=False, verify=False)
+    assert rep.images == 3 and list(rep.failed) == ["broken.jpg"] and rep.names == names
+
+
+def test_missing_pycolmap_is_explained(monkeypatch):
+    monkeypatch.setitem(sys.modules, "pycolmap", None)
+    with pytest.raises(ImportError, match=r'pip install "\.\[sfm\]"'):
+        import_pycolmap()
+    with pytest.raises(ImportError, match="sfm"):
+        ColmapConfig().validate()
+
+
+# ---- the real chain ------------------------------------------------------------------------------------
+@pytest.fixture(autouse=True)
+def one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.mark.slow
+def test_reconstruct_four_views(data_dir, tmp_path, capsys):
+    """extract -> exhaustive pairs -> match-pairs -> to-colmap -> mapping on four entry-P10 views (640x427)."""
+    root = data_dir / "line_images" / "images"
+    names = sorted(p.name for p in root.glob("*_entry-P10_*.jpg"))[:4]
+    if len(names) < 4:
+        pytest.skip("entry-P10 images not found")
+    (tmp_path / "list.txt").write_text("\n".join(names) + "\n")
+    out = tmp_path / "rec"
+    args = ["reconstruct", "--images", str(root), "--image-list", str(tmp_path / "list.txt"), "--out", str(out),
+            "--max-keypoints", "1024", "--max-lines", "100", "--device", "cpu", "--num-workers", "0",
+            "--summary-json", str(tmp_path / "summary.json")]
+    assert main(args) == 0
+    printed = capsys.readouterr().out
+    assert "images registered / total | 4 / 4" in printed
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["registered"] == s["images"] == 4 and s["points"] > 500
+    assert 0 < s["reprojection_error"] < 2.0 and s["track_length"] > 2.0
+    for p in ("features.h5", "matches.h5", "database.db", "sparse/0/cameras.bin", "sparse/0/images.bin",
+              "sparse/0/points3D.bin"):
+        assert (out / p).is_file(), p
+    rec = pycolmap.Reconstruction(str(out / "sparse" / "0"))
+    assert sorted(rec.images[i].name for i in rec.reg_image_ids()) == names
+    # a second run without --overwrite is refused (the database exists), the model is kept
+    assert main(args) == 2
+    assert "exists: pass --overwrite" in capsys.readouterr().err
