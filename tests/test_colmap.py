@@ -7,6 +7,7 @@ four entry-P10 views."""
 from __future__ import annotations
 
 import json
+import re
 import sqlite3
 import sys
 from pathlib import Path
@@ -228,6 +229,27 @@ def test_bad_inputs_are_named(scene, capsys):
         to_colmap(f, m, d / "x.db", progress=False, camera_model="NOPE")
 
 
+def test_cli_to_colmap_and_reconstruct_refusals(scene, capsys):
+    d, names, _, _ = scene
+    args = ["to-colmap", "--features", str(d / "features.h5"), "--matches", str(d / "matches.h5"),
+            "--database", str(d / "cli.db")]
+    assert main(args + ["--no-verify", "--camera-mode", "per_image"]) == 0
+    assert "wrote 4 image(s), 4 camera(s)" in capsys.readouterr().out
+    assert main(args + ["--overwrite"]) == 0
+    printed = capsys.readouterr().out
+    assert "wrote 4 image(s), 1 camera(s)" in printed and "6 pair(s) with" in printed and "6 verified" in printed
+    with pycolmap.Database.open(str(d / "cli.db")) as db:
+        assert db.num_verified_image_pairs() == 6 and db.num_cameras() == 1
+    # reconstruct refuses an existing database (before any work) and an output that is a file
+    (d / "rec").mkdir()
+    (d / "rec" / "database.db").write_bytes(b"")
+    with pytest.raises(ValueError, match="database.db' exists: pass --overwrite"):
+        reconstruct(d, d / "rec")
+    assert not (d / "rec" / "features.h5").exists()
+    assert main(["reconstruct", "--images", str(d), "--out", str(d / "features.h5")]) == 2
+    assert "is a file, not a folder" in capsys.readouterr().err
+
+
 def test_failed_images_left_out(tmp_path):
     kps, ids = _scene(3)
     names = ["a.jpg", "b.jpg", "c.jpg"]
@@ -269,7 +291,7 @@ def test_reconstruct_four_views(data_dir, tmp_path, capsys):
             "--summary-json", str(tmp_path / "summary.json")]
     assert main(args) == 0
     printed = capsys.readouterr().out
-    assert "images registered / total | 4 / 4" in printed
+    assert re.search(r"\| images registered / total +\| 4 / 4 \|", printed), printed
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["registered"] == s["images"] == 4 and s["points"] > 500
     assert 0 < s["reprojection_error"] < 2.0 and s["track_length"] > 2.0
