@@ -188,7 +188,6 @@ def _matches_file(path: Path, feats: FeaturesFile):
         raise ValueError(f"'{path}' is not a matches file of 'lightgluestick match-pairs' "
                          f"(format {fmt!r}, expected {MATCHES_FORMAT!r})")
     if config.get("features") != feats.config:
-        f.close()
         ours, theirs = feats.config.get("frontend", {}), (config.get("features") or {}).get("frontend", {})
         keys = sorted(k for k in set(ours) | set(theirs) if ours.get(k) != theirs.get(k))
         what = f" (front-end options that differ: {', '.join(keys[:4])})" if keys else ""
@@ -372,8 +371,8 @@ def to_colmap(
         tmp_dir = Path(tempfile.mkdtemp(prefix=f".{database.name}.tmp", dir=database.resolve().parent))
         tmp = tmp_dir / database.name
         try:
-            db = pycolmap.Database.open(str(tmp))
-            try:
+            # one transaction: one commit for the whole database, not one per row
+            with pycolmap.Database.open(str(tmp)) as db, pycolmap.DatabaseTransaction(db):
                 for cam in cameras:
                     db.write_camera(cam, use_camera_id=True)
                 for n in tqdm(names, desc="to-colmap images", unit="img", disable=not progress,
@@ -388,8 +387,6 @@ def to_colmap(
                                       dynamic_ncols=True):
                     db.write_matches(image_id[n0], image_id[n1], m)
                     report.matches += len(m)
-            finally:
-                db.close()
             report.images, report.cameras, report.pairs = len(names), len(cameras), len(todo)
             if cfg.verify:
                 pairs_txt = tmp_dir / "pairs.txt"
@@ -401,11 +398,8 @@ def to_colmap(
                 opts.ransac.max_num_trials = int(cfg.max_num_trials)
                 with colmap_log(verbose):
                     pycolmap.verify_matches(str(tmp), str(pairs_txt), opts)
-                db = pycolmap.Database.open(str(tmp))
-                try:
+                with pycolmap.Database.open(str(tmp)) as db:
                     report.verified = int(db.num_verified_image_pairs())
-                finally:
-                    db.close()
             replace_durably(tmp, database)
         finally:
             shutil.rmtree(tmp_dir, ignore_errors=True)
