@@ -452,7 +452,9 @@ class ReconstructionSummary:
         return "\n".join(lines)
 
     def to_dict(self) -> Dict[str, Any]:
+        """The figures as JSON-ready values (NaN, for no model, becomes None)."""
         d = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("colmap", "out")}
+        d = {k: None if isinstance(v, float) and math.isnan(v) else v for k, v in d.items()}
         d["out"] = str(self.out)
         if self.colmap is not None:
             d["colmap"] = {f.name: getattr(self.colmap, f.name) for f in fields(self.colmap) if f.name != "path"}
@@ -542,7 +544,7 @@ def reconstruct(
     summary.failed = dict(ext.failed)
     t = time.perf_counter()
     match_pairs(out / "features.h5", pairs, out / "matches.h5", batch_size=batch_size, weights=weights,
-                overwrite=overwrite, progress=progress)
+                device=frontend_options.get("device"), overwrite=overwrite, progress=progress)
     summary.seconds["match"] = time.perf_counter() - t
     t = time.perf_counter()
     report = to_colmap(out / "features.h5", out / "matches.h5", db_path, image_dir=root, config=colmap,
