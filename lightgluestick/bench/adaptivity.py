@@ -141,7 +141,8 @@ def format_table(summary: Dict[str, Any]) -> str:
 
 
 def plot(summary: Dict[str, Any], path: str) -> None:
-    """AP against relative matcher time, one panel per AP kind, a line per dataset (the paper's Fig. 1)."""
+    """AP change against relative matcher time, one panel per AP kind, a colour per dataset (the
+    paper's Fig. 1 trade-off); the dashed line is the tolerance of the choice rule."""
     import matplotlib
     from matplotlib.figure import Figure
 
@@ -150,22 +151,30 @@ def plot(summary: Dict[str, Any], path: str) -> None:
     names = list(summary["rows"][0]["datasets"])
     colours = matplotlib.colormaps["tab10"]
     chosen = summary["chosen"]["label"]
+    ref = config_label(OFF, OFF)
     for ax, (kind, title) in zip(axes, AP_KINDS):
         for j, name in enumerate(names):
-            pts = sorted((r["datasets"][name]["ms_ratio"], r["datasets"][name][kind], r["label"])
-                         for r in summary["rows"] if r["datasets"][name][kind] is not None)
-            if not pts:
+            base = next(r["datasets"][name][kind] for r in summary["rows"] if r["label"] == ref)
+            if base is None:
                 continue
+            pts = sorted((r["datasets"][name]["ms_ratio"], r["datasets"][name][kind] - base, r["label"])
+                         for r in summary["rows"] if r["datasets"][name][kind] is not None)
             ax.plot([p[0] for p in pts], [p[1] for p in pts], "o", color=colours(j), label=name, ms=4)
             for x, y, lab in pts:
                 if lab == chosen:
                     ax.plot([x], [y], "*", color=colours(j), ms=13, markeredgecolor="k")
+                elif lab.endswith("width=-1)") and "depth=-1" not in lab:  # early exit alone: annotate depth
+                    ax.annotate(lab[len("ours(depth="):].split(";")[0], (x, y), fontsize=6, xytext=(2, 2),
+                                textcoords="offset points")
+        ax.axhline(-summary["ap_tolerance"], color="k", ls="--", lw=0.8)
+        ax.axhline(0.0, color="k", lw=0.5)
         ax.set_xlabel("matcher time / time without adaptivity")
-        ax.set_ylabel(title + " (%)")
+        ax.set_ylabel(f"{title} change vs off (points of %)")
         ax.set_title(title)
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7, loc="lower left")
-    fig.suptitle("Early exit x point pruning (star: chosen default)", fontsize=10)
+    fig.suptitle("Early exit x point pruning against both off (star: chosen default; dashed: the AP tolerance; "
+                 "labels: early exit alone)", fontsize=9)
     fig.savefig(path, dpi=110)
 
 
