@@ -1,4 +1,11 @@
-"""Command line (layer 7): ``lightgluestick {match,demo,extract,match-pairs,eval,train,licences}``.
+"""Command line (layer 7): one tree of subcommands, ``lightgluestick {match,demo,extract,match-pairs,licences}``,
+``lightgluestick eval {homography,pose,suite}``, ``lightgluestick train {export,fit}``.
+
+Every command is a row of :func:`commands`: ``(group, name, module, help)``, where ``module`` has
+``add_arguments(parser)`` (defaults read from the config dataclasses, shown by ``--help``) and
+``run(args) -> int`` (bad input raises ValueError); a command of a group that has no command yet (e.g.
+``export``) makes the group appear. All parsers are :class:`_Parser`, whose errors, like the ValueErrors
+of ``run``, end in :func:`main`'s one error path.
 
 Bad input (unreadable or missing files, directories, empty or tiny images, unknown options) gives a
 one-line message on stderr and exit code 2; an unexpected failure gives a one-line message and exit
@@ -22,6 +29,12 @@ class UsageError(Exception):
 
 
 class _Parser(argparse.ArgumentParser):
+    """The parser class of every (sub)command: help shows the defaults; an error is one line, exit code 2."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", argparse.ArgumentDefaultsHelpFormatter)
+        super().__init__(*args, **kwargs)
+
     def error(self, message: str):  # one line instead of usage + message
         raise UsageError(f"{message} (see '{self.prog} --help')")
 
@@ -103,20 +116,24 @@ def _at_least_one(name):
 
 
 def _add_extract_options(p: argparse.ArgumentParser) -> None:
+    """Options of ``extract``; front-end defaults are read from :class:`FrontendConfig` (one place)."""
+    from .frontend import FEATURES, FrontendConfig
+
+    d = FrontendConfig()
     p.add_argument("--images", required=True, metavar="DIR", help="images folder (names are paths relative to it)")
     p.add_argument("--image-list", default=None, metavar="FILE",
-                   help="file naming the images to use, one per line (default: every image file under DIR)")
+                   help="file naming the images to use, one per line (None: every image file under DIR)")
     p.add_argument("--out", required=True, metavar="FILE", help="features HDF5 file to write or complete")
-    p.add_argument("--features", default="aliked", choices=["aliked", "disk", "superpoint"])
+    p.add_argument("--features", default=d.features, choices=list(FEATURES), help="point features")
     p.add_argument("--superpoint-weights", default=None, help="SuperPoint weights path (features=superpoint only)")
-    p.add_argument("--lines", default="opencv", choices=["opencv", "pytlsd"], help="line detector")
-    p.add_argument("--max-keypoints", type=_limit("--max-keypoints"), default=2048,
+    p.add_argument("--lines", default=d.lines, choices=["opencv", "pytlsd"], help="line detector")
+    p.add_argument("--max-keypoints", type=_limit("--max-keypoints"), default=d.max_keypoints,
                    help="keypoints per image: -1 no limit, 0 none (junctions only)")
-    p.add_argument("--max-lines", type=_limit("--max-lines"), default=250,
+    p.add_argument("--max-lines", type=_limit("--max-lines"), default=d.max_lines,
                    help="segments per image: -1 no limit, 0 none (points only)")
-    p.add_argument("--resize", type=_positive_int("--resize"), default=None,
-                   help="downscale so that the longer side is at most N px (0: full size)")
-    p.add_argument("--device", default=None, help="cpu, cuda, cuda:1, ... (default: cuda if available)")
+    p.add_argument("--resize", type=_positive_int("--resize"), default=d.resize,
+                   help="downscale so that the longer side is at most N px (0 or None: full size)")
+    p.add_argument("--device", default=d.device, help="cpu, cuda, cuda:1, ... (None: cuda if available)")
     p.add_argument("--num-workers", type=_positive_int("--num-workers"), default=2,
                    help="DataLoader processes that decode the images (0: none)")
     p.add_argument("--flush-every", type=_at_least_one("--flush-every"), default=8,
@@ -130,38 +147,83 @@ def _add_match_pairs_options(p: argparse.ArgumentParser) -> None:
                    help="pairs file ('name0 name1' per line), 'exhaustive' or 'sequential:N'")
     p.add_argument("--out", required=True, metavar="FILE", help="matches HDF5 file to write or complete")
     p.add_argument("--batch-size", type=_at_least_one("--batch-size"), default=None,
-                   help="pairs per matcher call (default: 8 on CUDA, 1 on the CPU, where batches do not pay)")
-    p.add_argument("--weights", default=None, help="matcher checkpoint: name or path (default: shipped weights)")
+                   help="pairs per matcher call (None: 8 on CUDA, 1 on the CPU, where batches do not pay)")
+    p.add_argument("--weights", default=None, help="matcher checkpoint: name or path (None: shipped weights)")
     p.add_argument("--depth-confidence", type=_confidence_arg("--depth-confidence"), default=-1.0, help="early exit: -1 off, e.g. 0.95")
-    p.add_argument("--device", default=None, help="cpu, cuda, cuda:1, ... (default: cuda if available)")
+    p.add_argument("--device", default=None, help="cpu, cuda, cuda:1, ... (None: cuda if available)")
     p.add_argument("--overwrite", action="store_true", help="replace an output written with another configuration")
 
 
+def _add_match_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("image0", help="first image (path)")
+    p.add_argument("image1", help="second image (path)")
+    _add_match_options(p)
+
+
+def _add_licences_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--check", action="store_true", help="exit 1 if a GPL/AGPL or unknown licence is found")
+
+
+class _Here:
+    """A command whose code lives in this module (same interface as a command module)."""
+
+    def __init__(self, add_arguments, run):
+        self.add_arguments, self.run = add_arguments, run
+
+
+#: group -> (help, the noun of its subcommands); a group appears once a row of :func:`commands` names it
+GROUPS = {
+    "eval": ("evaluations", "task"),
+    "train": ("training", "step"),
+    "export": ("the matcher in other formats", "format"),
+}
+
+
+def commands() -> list:
+    """Every subcommand: ``(group or None, name, module, help)``; ``module.add_arguments(parser)`` defines its
+    options, ``module.run(args) -> int`` runs it. A new command is one import and one row here."""
+    from .eval import homography, pose, suite
+    from .train import export, fit
+
+    return [
+        (None, "match", _Here(_add_match_arguments, _run_match_command), "match two images, write plots and JSON"),
+        (None, "demo", _Here(_add_match_options, _run_demo), "match the shipped example pair and write the plots"),
+        (None, "extract", _Here(_add_extract_options, _run_extract),
+         "features + wireframes of every image of a folder into one HDF5 file"),
+        (None, "match-pairs", _Here(_add_match_pairs_options, _run_match_pairs),
+         "match image pairs from a features file into one HDF5 file"),
+        ("eval", "homography", homography, "point and line matching on a homography dataset"),
+        ("eval", "pose", pose, "relative pose through a homography (dominant plane) on scannet_sample"),
+        ("eval", "suite", suite, "no-regression suite: several matchers on several datasets"),
+        ("train", "export", export, "extract and label a fixed, seeded set of homography pairs into an HDF5 cache"),
+        ("train", "fit", fit, "train LightGlueStick on homography pairs (cached or online features)"),
+        (None, "licences", _Here(_add_licences_arguments, _run_licences),
+         "licences of every runtime dependency and weight file"),
+    ]
+
+
 def build_parser() -> argparse.ArgumentParser:
+    """The whole tree: top-level commands and groups (``eval``, ``train``, ...) of subcommands."""
     from . import __version__
 
     parser = _Parser(prog=PROG, description="Joint point and line-segment matching (LightGlueStick).")
     parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
-    sub = parser.add_subparsers(dest="command", parser_class=_Parser)
-    fmt = argparse.ArgumentDefaultsHelpFormatter
-    m = sub.add_parser("match", help="match two images, write plots and JSON", formatter_class=fmt)
-    m.add_argument("image0")
-    m.add_argument("image1")
-    _add_match_options(m)
-    d = sub.add_parser("demo", help="match the shipped example pair and write the plots", formatter_class=fmt)
-    _add_match_options(d)
-    x = sub.add_parser("extract", help="features + wireframes of every image of a folder into one HDF5 file")
-    _add_extract_options(x)
-    mp = sub.add_parser("match-pairs", help="match image pairs from a features file into one HDF5 file")
-    _add_match_pairs_options(mp)
-    e = sub.add_parser("eval", help="evaluations: 'eval homography ...', 'eval pose ...', 'eval suite ...'",
-                       description="tasks: homography, pose, suite ('lightgluestick eval TASK --help' for each)")
-    e.add_argument("rest", nargs=argparse.REMAINDER)
-    t = sub.add_parser("train", help="training: 'train export ...', 'train fit ...'",
-                       description="steps: export, fit ('lightgluestick train STEP --help' for each)")
-    t.add_argument("rest", nargs=argparse.REMAINDER)
-    lic = sub.add_parser("licences", help="licences of every runtime dependency and weight file")
-    lic.add_argument("--check", action="store_true", help="exit 1 if a GPL/AGPL or unknown licence is found")
+    sub = parser.add_subparsers(dest="command", parser_class=_Parser, metavar="COMMAND")
+    rows = commands()
+    groups = {}
+    for group, name, module, help_text in rows:
+        if group is not None and group not in groups:
+            if group not in GROUPS:
+                raise RuntimeError(f"command {group} {name}: add {group!r} to cli.GROUPS")
+            what, noun = GROUPS[group]
+            names = [n for g, n, _, _ in rows if g == group]
+            g = sub.add_parser(group, help=f"{what}: {', '.join(names)}",
+                               description=f"{what}; {noun}s: {', '.join(names)} ('{PROG} {group} {noun.upper()} --help' for each)")
+            g.set_defaults(_group=(group, noun, names))
+            groups[group] = g.add_subparsers(dest=f"{group}_{noun}", parser_class=_Parser, metavar=noun.upper())
+        p = (sub if group is None else groups[group]).add_parser(name, help=help_text, description=help_text)
+        module.add_arguments(p)
+        p.set_defaults(_run=module.run, _prog=p.prog)
     return parser
 
 
@@ -310,46 +372,35 @@ def _run_match_pairs(args) -> int:
     return 0
 
 
+def _run_match_command(args) -> int:
+    return _run_match(args, args.image0, args.image1)
+
+
+def _run_demo(args) -> int:
+    if args.out is None:
+        args.out = "lightgluestick_demo"
+    return _run_match(args, *DEMO_PAIR)
+
+
+def _run_licences(args) -> int:
+    from . import licences
+
+    infos = licences.runtime_distributions()
+    print(licences.markdown_table(infos))
+    problems = licences.audit(infos)
+    for p in problems:
+        print(f"problem: {p}", file=sys.stderr)
+    return 1 if (args.check and problems) else 0
+
+
 def _dispatch(args, parser) -> int:
-    if args.command == "match":
-        return _run_match(args, args.image0, args.image1)
-    if args.command == "demo":
-        if args.out is None:
-            args.out = "lightgluestick_demo"
-        return _run_match(args, *DEMO_PAIR)
-    if args.command == "extract":
-        return _run_extract(args)
-    if args.command == "match-pairs":
-        return _run_match_pairs(args)
-    if args.command == "licences":
-        from . import licences
-
-        infos = licences.runtime_distributions()
-        print(licences.markdown_table(infos))
-        problems = licences.audit(infos)
-        for p in problems:
-            print(f"problem: {p}", file=sys.stderr)
-        return 1 if (args.check and problems) else 0
-    if args.command == "eval":
-        rest = list(args.rest)
-        if not rest or rest[0] not in ("homography", "pose", "suite"):
-            raise UsageError("eval needs a task: 'lightgluestick eval homography ...', 'eval pose ...' or 'eval suite ...'")
-        if rest[0] == "suite":
-            from .eval import suite
-
-            return int(suite.main_suite(rest[1:]) or 0)
-        from .eval import run
-
-        fn = run.main_homography if rest[0] == "homography" else run.main_pose
-        return int(fn(rest[1:]) or 0)
-    if args.command == "train":
-        rest = list(args.rest)
-        if not rest or rest[0] not in ("export", "fit"):
-            raise UsageError("train needs a step: 'lightgluestick train export ...' or 'train fit ...'")
-        from . import train
-
-        fn = train.main_export if rest[0] == "export" else train.main_train
-        return int(fn(rest[1:]) or 0)
+    run = getattr(args, "_run", None)
+    if run is not None:
+        return int(run(args) or 0)
+    group = getattr(args, "_group", None)
+    if group is not None:  # a group without its subcommand
+        name, noun, names = group
+        raise UsageError(f"{name} needs a {noun}: {', '.join(names)} (see '{PROG} {name} --help')")
     parser.print_help(sys.stderr)
     return 2
 
@@ -358,7 +409,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser = build_parser()
     debug = os.environ.get("LIGHTGLUESTICK_DEBUG") == "1"
     try:
-        args = parser.parse_args(argv)
+        args, extra = parser.parse_known_args(argv)
+        if extra:  # named by the deepest command given, not the top level
+            raise UsageError(f"unrecognized arguments: {' '.join(extra)} (see '{getattr(args, '_prog', PROG)} --help')")
         return _dispatch(args, parser)
     except UsageError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)

@@ -50,8 +50,10 @@ def test_bad_images_exit_2_one_line(tmp_path, good, kind, capsys):
     (["match", "a.png", "b.png", "--features", "sift"], "invalid choice"),
     (["match", "a.png", "b.png", "--depth-confidence", "2"], "--depth-confidence"),
     (["frobnicate"], "invalid choice"),
-    (["eval"], "eval needs a task"),
-    (["train", "nonsense"], "train needs a step"),
+    (["eval"], "eval needs a task: homography, pose, suite"),
+    (["train"], "train needs a step: export, fit"),
+    (["train", "nonsense"], "invalid choice: 'nonsense' (choose from 'export', 'fit')"),
+    (["eval", "nonsense"], "invalid choice: 'nonsense' (choose from 'homography', 'pose', 'suite')"),
 ])
 def test_usage_errors(args, needle, capsys):
     code, err = _run(args, capsys)
@@ -104,3 +106,59 @@ def test_eval_and_train_help_list_their_tasks(capsys):
             main([cmd, "--help"])
         out = capsys.readouterr().out
         assert e.value.code == 0 and all(w in out for w in words) and "unrecognized" not in out
+
+
+def _leaf_commands():
+    from lightgluestick.cli import commands
+
+    return [([name] if group is None else [group, name]) for group, name, _, _ in commands()]
+
+
+def test_one_tree_every_subcommand_help_shows_defaults(capsys):
+    """Every command of the table is a parser of the tree; its --help exits 0 and shows at least one default."""
+    leaves = _leaf_commands()
+    assert ["eval", "suite"] in leaves and ["train", "fit"] in leaves and ["match"] in leaves
+    for words in leaves:
+        with pytest.raises(SystemExit) as e:
+            main([*words, "--help"])
+        out = " ".join(capsys.readouterr().out.split())
+        assert e.value.code == 0, words
+        assert out.startswith(f"usage: lightgluestick {' '.join(words)} "), (words, out[:80])
+        assert "(default: " in out, words
+
+
+def test_eval_suite_help_shows_its_defaults(capsys):
+    from lightgluestick.eval import suite
+
+    with pytest.raises(SystemExit):
+        main(["eval", "suite", "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert f"(default: {suite.DEFAULT_N_PAIRS})" in out and "(default: 2)" in out  # --n-pairs, --threads
+
+
+def test_eval_help_takes_frontend_defaults_from_the_config(capsys):
+    from lightgluestick.frontend import FrontendConfig
+
+    d = FrontendConfig()
+    for task in ("homography", "pose"):
+        with pytest.raises(SystemExit):
+            main(["eval", task, "--help"])
+        out = " ".join(capsys.readouterr().out.split())
+        assert f"keypoints per image (default: {d.max_keypoints})" in out
+        assert f"segments per image (default: {d.max_lines})" in out
+
+
+@pytest.mark.parametrize("depth", [0, 1, 2])
+def test_unknown_option_at_any_depth_exit_2_one_line(depth, capsys):
+    leaves = _leaf_commands()
+    groups = sorted({w[0] for w in leaves if len(w) == 2})
+    cases = {0: [[]], 1: [[g] for g in groups] + [w for w in leaves if len(w) == 1],
+             2: [w for w in leaves if len(w) == 2]}[depth]
+    for words in cases:
+        code, err = _run([*words, "--no-such-option"], capsys)
+        lines = err.strip().splitlines()
+        assert code == 2 and len(lines) == 1 and lines[0].startswith("lightgluestick: error:"), (words, err)
+        # the unknown option is named, unless a missing required argument is reported first (match, extract)
+        assert "unrecognized arguments: --no-such-option" in lines[0] or "are required" in lines[0], (words, err)
+        if len(words) == 2:  # the message points at the command given, not the top level
+            assert f"see 'lightgluestick {' '.join(words)} --help'" in lines[0], (words, err)

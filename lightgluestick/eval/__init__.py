@@ -2,9 +2,14 @@
 
 * :mod:`lightgluestick.eval.datasets`: loaders returning :class:`EvalPair` lists (:data:`DATASETS`).
 * :mod:`lightgluestick.eval.metrics`: precision / recall, pooled AP, error AUC.
-* :mod:`lightgluestick.eval.run`: :func:`evaluate_homography`, :func:`evaluate_pose`,
-  :func:`format_markdown`, and the command-line entry points ``main_homography`` / ``main_pose``.
+* :mod:`lightgluestick.eval.protocol`: what the evaluations share (methods, extraction, RANSAC, options).
+* :mod:`lightgluestick.eval.homography`: :func:`evaluate_homography` (``eval homography``).
+* :mod:`lightgluestick.eval.pose`: :func:`evaluate_pose` (``eval pose``).
+* :mod:`lightgluestick.eval.report`: :func:`format_markdown`, ``results.json`` and the plots.
 * :mod:`lightgluestick.eval.suite`: :func:`run_suite`, the no-regression suite (``eval suite``).
+
+Each command module has ``add_arguments(parser)`` and ``run(args) -> int``, wired by
+:mod:`lightgluestick.cli`.
 
 Names are imported lazily, so ``import lightgluestick.eval`` loads nothing heavy.
 """
@@ -17,9 +22,9 @@ from typing import Any
 _EXPORTS = {
     "EvalPair": "datasets", "LineGT": "datasets", "DATASETS": "datasets", "load_dataset": "datasets",
     "DatasetNotFoundError": "datasets",
-    "evaluate_homography": "run", "evaluate_pose": "run", "format_markdown": "run",
-    "main_homography": "run", "main_pose": "run", "METHODS": "run",
-    "run_suite": "suite", "main_suite": "suite",
+    "evaluate_homography": "homography", "evaluate_pose": "pose", "format_markdown": "report",
+    "METHODS": "protocol", "EvalUsageError": "protocol",
+    "run_suite": "suite",
 }
 
 __all__ = sorted(_EXPORTS)

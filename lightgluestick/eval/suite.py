@@ -4,7 +4,7 @@ One run evaluates several matchers on several datasets at the :class:`~lightglue
 default settings (full resolution, its default ``max_keypoints`` / ``max_lines`` / ``merge_radius``
 and the ``filter_threshold`` its matcher really uses) and writes one table.
 
-Protocol (the GT, AP and correctness rules of :func:`lightgluestick.eval.run.evaluate_homography`):
+Protocol (the GT, AP and correctness rules of :func:`lightgluestick.eval.homography.evaluate_homography`):
 
 * Every image is extracted **once** by one pipeline (ALIKED keypoints, OpenCV LSD, wireframe), also
   when several pairs share it (oxford_affine's ``img1``, :class:`ImageCache`); every method matches
@@ -16,7 +16,7 @@ Protocol (the GT, AP and correctness rules of :func:`lightgluestick.eval.run.eva
   *judged* unless its row's GT is ``-2``; it is *correct* when it equals the GT label; precision =
   correct / judged (the existing pooled precision, §3.2). Two counts: **kp** (the primary
   comparison with LightGlue-ALIKED: GT among the keypoints alone, a keypoint matched to a junction is
-  wrong, junction rows are not counted; :func:`lightgluestick.eval.run.keypoint_only`) and **all
+  wrong, junction rows are not counted; :func:`lightgluestick.eval.homography.keypoint_only`) and **all
   nodes** (junctions + keypoints, GT on all nodes).
 * Lines (methods that match lines): homography GT on the detected segments (§2.2) or the
   benchmark's groups (a match is correct when both segments lie in one group; no ignore label).
@@ -55,8 +55,9 @@ import torch
 
 from .datasets import DATASETS, SYNTHETIC_DATASETS, DatasetNotFoundError, EvalPair, LineGT, load_dataset
 from .metrics import APAccumulator
-from .run import (EvalUsageError, check_names, extract_image, gt_homography, json_default, Method, to_numpy, scaled_h,
-                  add_scored_matches, keypoint_only)
+from .homography import gt_homography, keypoint_only
+from .protocol import EvalUsageError, Method, add_scored_matches, check_names, extract_image, scaled_h, to_numpy
+from .report import json_default
 
 SUITE_DATASETS = ("evd", "oxford_affine", "line_matching_benchmark", "synthetic_large_scale",
                   "synthetic_large_rotation")
@@ -130,7 +131,7 @@ class MethodSpec:
 def parse_methods(methods: Union[str, Sequence[str]]) -> List[MethodSpec]:
     """``"ours,lg-endpoints,ours@PATH"`` -> :class:`MethodSpec` list; ``ours@X`` is labelled
     ``ours@<registry name>`` or ``ours@<file name>``. Unknown names, missing weights and duplicate
-    labels raise :class:`~lightgluestick.eval.run.EvalUsageError`."""
+    labels raise :class:`~lightgluestick.eval.protocol.EvalUsageError`."""
     from ..weights import REGISTRY, resolve
 
     if isinstance(methods, str):
@@ -537,10 +538,6 @@ def format_suite(results: Dict[str, Any]) -> str:
 
 
 # ----------------------------------------------------------------------------- command line
-class _ArgError(Exception):
-    pass
-
-
 def _positive_int(name: str):
     def parse(s: str) -> int:
         try:
@@ -553,27 +550,27 @@ def _positive_int(name: str):
     return parse
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="lightgluestick eval suite", description=(
-        "No-regression suite: several matchers on evd, oxford_affine, line_matching_benchmark and the "
-        "large-scale / large-rotation synthetic sets, at the pipeline's default settings."))
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Options of ``lightgluestick eval suite``: several matchers on evd, oxford_affine,
+    line_matching_benchmark and the large-scale / large-rotation synthetic sets, at the pipeline's
+    default settings."""
     p.add_argument("--methods", default=",".join(SUITE_METHODS),
                    help=f"comma-separated, among {','.join(BASE_METHODS)} and ours@WEIGHTS (registry name or path)")
     p.add_argument("--datasets", default=",".join(SUITE_DATASETS), help=f"comma-separated, among {','.join(ALLOWED_DATASETS)}")
-    p.add_argument("--out", default=None, help="folder for suite.md and suite.json")
-    p.add_argument("--root", default=None, help="data root holding the dataset folders (default: ../shared/data)")
-    p.add_argument("--max-pairs", type=_positive_int("--max-pairs"), default=None, help="first N pairs of every dataset")
+    p.add_argument("--out", default=None, help="folder for suite.md and suite.json (None: no files)")
+    p.add_argument("--root", default=None, help="data root holding the dataset folders (None: ../shared/data)")
+    p.add_argument("--max-pairs", type=_positive_int("--max-pairs"), default=None,
+                   help="first N pairs of every dataset (None: all)")
     p.add_argument("--n-pairs", type=_positive_int("--n-pairs"), default=DEFAULT_N_PAIRS,
                    help="pairs of each synthetic set")
     p.add_argument("--seed", type=int, default=0, help="seed of the synthetic sets")
     p.add_argument("--threads", type=_positive_int("--threads"), default=2, help="torch CPU threads")
-    p.add_argument("--device", default=None)
+    p.add_argument("--device", default=None, help="cpu, cuda, ... (None: cuda if available)")
     p.add_argument("--max-keypoints", type=_positive_int("--max-keypoints"), default=None,
-                   help="override the pipeline's default (for quick checks only)")
+                   help="override the pipeline's default (for quick checks only; None: FrontendConfig's)")
     p.add_argument("--max-lines", type=_positive_int("--max-lines"), default=None,
-                   help="override the pipeline's default (for quick checks only)")
-    p.add_argument("--no-progress", action="store_true")
-    return p
+                   help="override the pipeline's default (for quick checks only; None: FrontendConfig's)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
 def _check_device(device: Optional[str]) -> None:
@@ -587,38 +584,21 @@ def _check_device(device: Optional[str]) -> None:
         raise EvalUsageError(f"--device {device}: CUDA is not available on this machine")
 
 
-def main_suite(argv: Optional[Sequence[str]] = None) -> int:
-    """``lightgluestick eval suite [--methods ...] [--datasets ...] [--out DIR] [--max-pairs N] [--n-pairs N]``."""
-    prog = "lightgluestick eval suite"
-    p = _parser()
-
-    def error(message):  # one line, exit code 2, no usage dump
-        raise _ArgError(message)
-
-    p.error = error  # type: ignore[method-assign]
-    try:
-        args = p.parse_args(list(argv) if argv is not None else None)
-    except _ArgError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 2
+def run(args: argparse.Namespace) -> int:
+    """``lightgluestick eval suite``: the table on stdout, files in ``--out``; bad input raises ValueError."""
     pkw = {k: v for k, v in dict(max_keypoints=args.max_keypoints, max_lines=args.max_lines,
                                   device=args.device).items() if v is not None}
-    try:
-        _check_device(args.device)
-        torch.set_num_threads(args.threads)
-        res = run_suite(methods=args.methods, datasets=args.datasets, out=args.out, root=args.root,
-                        n_pairs=args.n_pairs, max_pairs=args.max_pairs, seed=args.seed, pipeline_kwargs=pkw,
-                        progress=not args.no_progress)
-    except (EvalUsageError, ValueError, TypeError, FileNotFoundError) as e:
-        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
-        print(f"{prog}: error: {msg}", file=sys.stderr)
-        return 2
+    _check_device(args.device)
+    torch.set_num_threads(args.threads)
+    res = run_suite(methods=args.methods, datasets=args.datasets, out=args.out, root=args.root,
+                    n_pairs=args.n_pairs, max_pairs=args.max_pairs, seed=args.seed, pipeline_kwargs=pkw,
+                    progress=not args.no_progress)
     print(res["markdown"])
     if args.out is not None:
         print(f"wrote {Path(args.out) / 'suite.md'} and suite.json ({res['settings']['elapsed_s']:.0f} s)", file=sys.stderr)
     return 0
 
 
-__all__ = ["ImageCache", "run_suite", "main_suite", "format_suite", "match_counts", "precision", "collapsed", "parse_methods",
+__all__ = ["ImageCache", "run_suite", "add_arguments", "run", "format_suite", "match_counts", "precision", "collapsed", "parse_methods",
            "check_datasets", "build_suite_methods", "MethodSpec", "SUITE_DATASETS", "SUITE_METHODS", "BASE_METHODS",
            "ALLOWED_DATASETS", "COLLAPSE_MIN_CORRECT", "COLLAPSE_RATIO"]

@@ -2,12 +2,16 @@
 
 * :class:`~lightgluestick.train.data.HomographyPairs`: seeded pairs of random warps of one image (§1.1),
   with the "lg" photometric augmentation on kornia (:mod:`lightgluestick.train.augment`).
-* :func:`~lightgluestick.train.cache.export_cache` / :class:`~lightgluestick.train.cache.CachedPairs`:
-  the frozen front-end's wireframes + GT of a fixed pair set in an HDF5 file.
+* :func:`~lightgluestick.train.export.export_cache` / :class:`~lightgluestick.train.dataset.CachedPairs`:
+  the frozen front-end's wireframes + GT of a fixed pair set in an HDF5 file (padded examples and
+  :func:`collate`: :mod:`~lightgluestick.train.examples`; the file layout, row files and recovery:
+  :mod:`~lightgluestick.train.rows`).
 * :func:`~lightgluestick.train.loss.matcher_loss`: balanced NLL over all layers + confidence (§1.4).
-* :class:`~lightgluestick.train.loop.Trainer`, :class:`~lightgluestick.train.config.TrainConfig`,
-  recipes ``recipes/cpu.yaml`` and ``recipes/gpu.yaml``.
-* CLI entry points :func:`main_export` (``lightgluestick train export``) and :func:`main_train`
+* :class:`~lightgluestick.train.loop.Trainer` (optimiser and lr rule: :mod:`~lightgluestick.train.optim`;
+  checkpoints, RNG states and the initial model: :mod:`~lightgluestick.train.checkpoint`),
+  :class:`~lightgluestick.train.config.TrainConfig`, recipes ``recipes/cpu.yaml`` and ``recipes/gpu.yaml``.
+* Commands (``add_arguments(parser)`` / ``run(args)``, wired by :mod:`lightgluestick.cli`):
+  :mod:`~lightgluestick.train.export` (``lightgluestick train export``) and :mod:`~lightgluestick.train.fit`
   (``lightgluestick train fit``).
 
 Imports are lazy: ``import lightgluestick.train`` costs nothing until a name is used.
@@ -23,19 +27,24 @@ _EXPORTS = {
     "image_list": "lightgluestick.train.data",
     "line_images_split": "lightgluestick.train.data",
     "LGAugmentation": "lightgluestick.train.augment",
-    "export_cache": "lightgluestick.train.cache",
-    "export_split": "lightgluestick.train.cache",
-    "CachedPairs": "lightgluestick.train.cache",
-    "collate": "lightgluestick.train.cache",
-    "main_export": "lightgluestick.train.cache",
+    "export_cache": "lightgluestick.train.export",
+    "export_split": "lightgluestick.train.export",
+    "CachedPairs": "lightgluestick.train.dataset",
+    "OnlineExamples": "lightgluestick.train.dataset",
+    "make_pipeline": "lightgluestick.train.dataset",
+    "collate": "lightgluestick.train.examples",
+    "make_example": "lightgluestick.train.examples",
+    "CacheWarning": "lightgluestick.train.rows",
+    "invalid_rows": "lightgluestick.train.rows",
     "nll_loss": "lightgluestick.train.loss",
     "matcher_loss": "lightgluestick.train.loss",
     "confidence_loss": "lightgluestick.train.loss",
     "TrainConfig": "lightgluestick.train.config",
     "load_config": "lightgluestick.train.config",
     "Trainer": "lightgluestick.train.loop",
-    "build_model": "lightgluestick.train.loop",
-    "main_train": "lightgluestick.train.loop",
+    "build_model": "lightgluestick.train.checkpoint",
+    "ExpLR": "lightgluestick.train.optim",
+    "lr_factors": "lightgluestick.train.optim",
 }
 
 __all__ = sorted(_EXPORTS)

@@ -33,9 +33,11 @@ def _timed(fn, repeats: int):
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    from .cache import CachedPairs, collate, export_split
+    from .dataset import CachedPairs, make_pipeline
+    from .examples import collate
+    from .export import export_split
     from .config import load_config
-    from .loop import Trainer, make_pipeline
+    from .loop import Trainer
 
     p = argparse.ArgumentParser(prog="python -m lightgluestick.train.timing", description=__doc__.splitlines()[0])
     p.add_argument("--threads", type=int, default=2)

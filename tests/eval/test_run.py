@@ -1,4 +1,4 @@
-"""eval.run: pooled statistics, tables, command-line errors, and small end-to-end runs."""
+"""eval.protocol / homography / pose / report: pooled statistics, tables, command-line errors, and small end-to-end runs."""
 
 from __future__ import annotations
 
@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from lightgluestick.eval import run
+from lightgluestick.cli import main
+from lightgluestick.eval import homography, pose, protocol, report
 from lightgluestick.eval.datasets import LineGT
 from lightgluestick.eval.metrics import APAccumulator
 
@@ -17,7 +18,7 @@ from lightgluestick.eval.metrics import APAccumulator
 def test_add_scored_matches_hand_case():
     # 4 predictions ranked 0.9 (TP), 0.8 (FP), 0.7 (TP), 0.1 (FP); 4 positives in all
     acc = APAccumulator()
-    run.add_scored_matches(acc, np.array([0.8, 0.9, 0.1, 0.7]), np.array([False, True, False, True]), 4)
+    protocol.add_scored_matches(acc, np.array([0.8, 0.9, 0.1, 0.7]), np.array([False, True, False, True]), 4)
     r = acc.compute()
     assert r["num_pos"] == 4 and r["num_pred"] == 4 and r["num_tp"] == 2
     assert r["precision"] == pytest.approx(50.0) and r["recall"] == pytest.approx(50.0)
@@ -37,7 +38,7 @@ def test_benchmark_lines_mapped_to_benchmark_rows():
     acc = APAccumulator()
     lm = np.array([1, 0, -1])  # wf line 0 (row 3) -> wf line 1 of image 1 (row 1): correct
     ls = np.array([0.9, 0.5, 0.0])  # wf line 1 (row 4) -> wf line 0 (row 4): wrong
-    run._add_benchmark_lines(acc, lm, ls, _Im([3, 4, 0]), _Im([4, 1]), gt)
+    homography._add_benchmark_lines(acc, lm, ls, _Im([3, 4, 0]), _Im([4, 1]), gt)
     r = acc.compute()
     assert (r["num_tp"], r["num_pred"], r["num_pos"]) == (1, 2, 2)
 
@@ -47,14 +48,14 @@ def test_scale_matrix_inverts_unscale_points():
 
     s = (0.5, 0.25)
     p = torch.tensor([[10.0, 20.0], [0.0, 0.0], [-0.5, 3.25]], dtype=torch.float64)
-    q = np.concatenate([p.numpy(), np.ones((3, 1))], 1) @ run.scale_matrix(s).T
+    q = np.concatenate([p.numpy(), np.ones((3, 1))], 1) @ protocol.scale_matrix(s).T
     back = unscale_points(torch.from_numpy(q[:, :2]), s)
     np.testing.assert_allclose(back.numpy(), p.numpy(), atol=1e-12)
     H = np.array([[1.1, 0.02, 5.0], [0.01, 0.9, -3.0], [1e-4, 2e-5, 1.0]])
-    Hs = run.scaled_h(H, s, (0.5, 0.5))
+    Hs = protocol.scaled_h(H, s, (0.5, 0.5))
     x0 = np.array([100.0, 50.0, 1.0])
     x1 = H @ x0
-    y0, y1 = run.scale_matrix(s) @ x0, run.scale_matrix((0.5, 0.5)) @ (x1 / x1[2])
+    y0, y1 = protocol.scale_matrix(s) @ x0, protocol.scale_matrix((0.5, 0.5)) @ (x1 / x1[2])
     y = Hs @ y0
     np.testing.assert_allclose(y[:2] / y[2], y1[:2], atol=1e-9)
 
@@ -66,7 +67,7 @@ def test_format_markdown_hand_results():
         "lbd": {"lines": {"precision": 70.0, "recall": float("nan"), "ap": 12.0}, "ms": 3.0,
                 "auc": {"lines": [1.0, 2.0, 3.0]}},
     }}
-    md = run.format_markdown(res)
+    md = report.format_markdown(res)
     rows = [r for r in md.splitlines() if r.startswith("| ")]
     assert rows[0].startswith("| method | pt P | pt R | pt AP | kp AP | line P | line R | line AP")
     assert rows[1] == "| nn | 80.0 | 50.0 | 45.2 | 61.0 | – | – | – | 10.0/20.0/30.0 | – | – | 1.5 |"
@@ -77,7 +78,7 @@ def test_keypoint_only_hand_case():
     """Image 0: 2 junctions + 3 keypoints, image 1: 1 junction + 3 keypoints (node index = 1 + keypoint)."""
     pred = np.array([0, -1, 3, 0, -1])  # junction rows dropped; kp0 -> node 3 = kp 2; kp1 -> junction 0
     gt_kp = np.array([2, 1, -1])
-    p, g = run.keypoint_only(pred, gt_kp, j0=2, j1=1)
+    p, g = homography.keypoint_only(pred, gt_kp, j0=2, j1=1)
     assert p[0] == 2 and p[2] == -1 and g.tolist() == [2, 1, -1]
     assert p[1] >= 0 and p[1] not in (0, 1, 2)  # kept as a prediction, equal to no keypoint label
     acc = APAccumulator()
@@ -86,29 +87,29 @@ def test_keypoint_only_hand_case():
     assert (r["num_pred"], r["num_tp"], r["num_pos"]) == (2, 1, 2)
     assert r["ap"] == pytest.approx(50.0)  # P = 1 at R = 0.5, then the wrong match adds no recall
     with pytest.raises(ValueError, match="keypoint rows"):
-        run.keypoint_only(pred, gt_kp[:2], j0=2, j1=1)
+        homography.keypoint_only(pred, gt_kp[:2], j0=2, j1=1)
 
 
 def test_check_methods():
-    assert run.check_methods("ours, nn") == ("ours", "nn")
-    with pytest.raises(run.EvalUsageError, match="unknown method"):
-        run.check_methods("ours,sift")
-    with pytest.raises(run.EvalUsageError, match="duplicate"):
-        run.check_methods(["nn", "nn"])
+    assert protocol.check_methods("ours, nn") == ("ours", "nn")
+    with pytest.raises(protocol.EvalUsageError, match="unknown method"):
+        protocol.check_methods("ours,sift")
+    with pytest.raises(protocol.EvalUsageError, match="duplicate"):
+        protocol.check_methods(["nn", "nn"])
 
 
 def test_cli_errors_exit_2(tmp_path, capsys):
-    assert run.main_homography(["--dataset", "nope"]) == 2
+    assert main(["eval", "homography", "--dataset", "nope"]) == 2
     assert "unknown dataset 'nope'" in capsys.readouterr().err
-    assert run.main_homography(["--dataset", "oxford_affine", "--methods", "ours,sift"]) == 2
+    assert main(["eval", "homography", "--dataset", "oxford_affine", "--methods", "ours,sift"]) == 2
     assert "unknown method" in capsys.readouterr().err
     missing = tmp_path / "no_such_folder"
-    assert run.main_homography(["--dataset", "oxford_affine", "--root", str(missing)]) == 2
+    assert main(["eval", "homography", "--dataset", "oxford_affine", "--root", str(missing)]) == 2
     err = capsys.readouterr().err
     assert str(missing) in err and len(err.strip().splitlines()) == 1
-    assert run.main_pose(["--root", str(missing)]) == 2
+    assert main(["eval", "pose", "--root", str(missing)]) == 2
     assert str(missing) in capsys.readouterr().err
-    assert run.main_homography(["--max-keypoints", "many"]) == 2
+    assert main(["eval", "homography", "--max-keypoints", "many"]) == 2
     assert "invalid int value" in capsys.readouterr().err
 
 
@@ -116,8 +117,8 @@ def test_pose_needs_calibration(tmp_path):
     from lightgluestick.eval.datasets import EvalPair
 
     pairs = [EvalPair("a", tmp_path / "a.png", tmp_path / "b.png", H_0to1=np.eye(3))]
-    with pytest.raises(run.EvalUsageError, match="intrinsics"):
-        run.evaluate_pose(pairs, pipeline=object())
+    with pytest.raises(protocol.EvalUsageError, match="intrinsics"):
+        pose.evaluate_pose(pairs, pipeline=object())
 
 
 # ----------------------------------------------------------------------------- end to end
@@ -136,11 +137,11 @@ def small_pipeline():
 @pytest.mark.slow
 def test_homography_end_to_end_oxford(data_dir, small_pipeline, tmp_path):
     root = data_dir / "oxford_affine"
-    res = run.evaluate_homography("oxford_affine", root=root, methods=run.METHODS, out=tmp_path,
+    res = homography.evaluate_homography("oxford_affine", root=root, methods=protocol.METHODS, out=tmp_path,
                                   pipeline=small_pipeline, max_pairs=2, progress=False)
     assert res["num_pairs"] == 2 and [r["name"] for r in res["per_pair"]] == ["bikes/1-2", "bikes/1-3"]
     m = res["methods"]
-    assert set(m) == set(run.METHODS)
+    assert set(m) == set(protocol.METHODS)
     for name, r in m.items():
         assert r["ms"] > 0
         if name != "lbd":
@@ -167,7 +168,7 @@ def test_homography_end_to_end_oxford(data_dir, small_pipeline, tmp_path):
     saved = json.loads((tmp_path / "results.json").read_text())
     assert saved["methods"]["nn"]["points"]["ap"] == pytest.approx(m["nn"]["points"]["ap"])
     assert (tmp_path / "table.md").read_text() == res["markdown"]
-    assert res["markdown"].count("\n| ") == len(run.METHODS) + 1  # header + one row per method
+    assert res["markdown"].count("\n| ") == len(protocol.METHODS) + 1  # header + one row per method
 
 
 @pytest.mark.slow
@@ -176,7 +177,7 @@ def test_line_benchmark_and_pose_end_to_end(data_dir, small_pipeline):
     from lightgluestick.eval.datasets import line_matching_benchmark
 
     pairs = [p for p in line_matching_benchmark(root) if p.name == "shop_scale"]
-    res = run.evaluate_homography(pairs, methods=("nn", "lbd"), pipeline=small_pipeline, progress=False,
+    res = homography.evaluate_homography(pairs, methods=("nn", "lbd"), pipeline=small_pipeline, progress=False,
                                   max_given_lines=200)
     for name in ("nn", "lbd"):
         lines = res["methods"][name]["lines"]
@@ -186,11 +187,11 @@ def test_line_benchmark_and_pose_end_to_end(data_dir, small_pipeline):
     old = small_pipeline.resize
     small_pipeline.resize = 640
     try:
-        res = run.evaluate_pose("scannet_sample", root=data_dir / "scannet_sample", methods=("nn",),
+        res = pose.evaluate_pose("scannet_sample", root=data_dir / "scannet_sample", methods=("nn",),
                                 pipeline=small_pipeline, max_pairs=1, progress=False)
     finally:
         small_pipeline.resize = old
     err = res["per_pair"][0]["nn"]
-    for k in run.RANSAC_KINDS:
+    for k in protocol.RANSAC_KINDS:
         assert 0 <= err[f"err_{k}"] <= 180 and math.isfinite(err[f"err_{k}"])
     assert "pose AUC@5/10/20°" in res["markdown"]

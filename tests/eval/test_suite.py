@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from lightgluestick.eval import run, suite
+from lightgluestick.eval import homography, protocol, suite
 
 
 # ----------------------------------------------------------------------------- counting
@@ -30,7 +30,7 @@ def test_keypoint_counts_count_a_junction_match_as_wrong():
     # image 0: 2 junctions + 3 keypoints, image 1: 1 junction + 3 keypoints (node 1 + k = keypoint k)
     pred_nodes = np.array([0, -1, 3, 0, -1])  # junction rows are not counted; kp0 -> kp2, kp1 -> junction 0
     gt_kp = np.array([2, 1, -1])
-    p, g = run.keypoint_only(pred_nodes, gt_kp, j0=2, j1=1)
+    p, g = homography.keypoint_only(pred_nodes, gt_kp, j0=2, j1=1)
     assert suite.match_counts(p, g) == {"returned": 2, "judged": 2, "correct": 1, "positives": 2}
     # the same predictions at node level against all-node GT count the junction row too
     gt_nodes = np.array([0, -1, 3, 2, -1])
@@ -126,9 +126,9 @@ def test_parse_methods_labels_and_errors(tmp_path):
     assert [s.lines for s in suite.parse_methods("lightglue,lbd")] == [False, True]
     for bad, needle in (("ours,sift", "unknown method"), ("nn,nn", "duplicate"), ("ours@", "needs weights"),
                         (f"ours@{tmp_path / 'missing.pth'}", "missing.pth"), ("", "no methods")):
-        with pytest.raises(run.EvalUsageError, match=needle):
+        with pytest.raises(protocol.EvalUsageError, match=needle):
             suite.parse_methods(bad)
-    with pytest.raises(run.EvalUsageError, match="unknown dataset"):
+    with pytest.raises(protocol.EvalUsageError, match="unknown dataset"):
         suite.check_datasets("evd,scannet_sample")
     assert suite.check_datasets("evd, oxford_affine") == ("evd", "oxford_affine")
 
@@ -148,7 +148,7 @@ def test_cli_bad_input_exit_2_one_line(args, needle, capsys):
 
     assert cli.main(["eval", "suite", *args]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("lightgluestick eval suite: error:") and needle in err[0], err
+    assert len(err) == 1 and err[0].startswith("lightgluestick: error:") and needle in err[0], err
 
 
 # ----------------------------------------------------------------------------- one tiny run

@@ -13,7 +13,7 @@ from lightgluestick.geometry.sampling import warp_points_np
 from lightgluestick.train.augment import LGAugmentation
 from lightgluestick.train.config import TrainConfig, load_config
 from lightgluestick.train.data import HomographyPairs, image_list
-from lightgluestick.train.loop import ExpLR
+from lightgluestick.train import ExpLR
 
 
 def _folder(tmp_path, n=3, w=200, h=150):

@@ -19,10 +19,10 @@ import numpy as np
 import pytest
 import torch
 
-from lightgluestick.train.cache import (CacheWarning, CachedPairs, export_split, invalid_rows, main_export,
-                                        rows_dir)
+from lightgluestick.cli import main
+from lightgluestick.train import CacheWarning, CachedPairs, export_split, invalid_rows, make_pipeline
 from lightgluestick.train.config import load_config
-from lightgluestick.train.loop import main_train, make_pipeline
+from lightgluestick.train.rows import rows_dir
 
 N_PAIRS = 8
 TINY = dict(patch_shape=[160, 120], max_keypoints=64, max_lines=16, device="cpu", progress=False, num_threads=1)
@@ -136,7 +136,7 @@ def test_cached_pairs_and_fit_name_the_file_and_row_of_invalid_data(setup, tmp_p
     # fit: one line naming the file and the row
     with h5py.File(bad, "a") as f:
         f["H_0to1"][2] = 0
-    assert main_train(["--recipe", "cpu", f"train_cache={bad}", f"val_cache={bad}", "init=none", "n_layers=2",
+    assert main(["train", "fit", "--recipe", "cpu", f"train_cache={bad}", f"val_cache={bad}", "init=none", "n_layers=2",
                        "device=cpu", "num_threads=1", f"output_dir={tmp_path / 'run'}"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and str(bad) in err[0] and "row 2 (H_0to1" in err[0]
@@ -252,18 +252,18 @@ def test_damaged_leftovers_are_redone_and_other_settings_refused(setup, tmp_path
     torn.write_bytes(Path(setup["ref"]).read_bytes()[:4096])
     with pytest.raises(ValueError, match=f"'{torn}' cannot be read"):
         _export(setup, torn)
-    assert main_export(["--recipe", str(setup["recipe"]), "--split", "train", "--out", str(torn),
+    assert main(["train", "export", "--recipe", str(setup["recipe"]), "--split", "train", "--out", str(torn),
                         "--no-progress"]) == 2
     assert torn.exists()
 
-    from lightgluestick.train.cache import _write_row
+    from lightgluestick.train.rows import write_row
 
     with h5py.File(setup["ref"], "r") as f:
         row = {n: f[n][0] for n in f if n != "done"}
         config = json.loads(f.attrs["config"])
     folder = rows_dir(tmp_path / "o.h5")
     folder.mkdir()
-    _write_row(folder, 0, row, json.dumps({**config, "seed": config["seed"] + 1}, sort_keys=True))
+    write_row(folder, 0, row, json.dumps({**config, "seed": config["seed"] + 1}, sort_keys=True))
     with pytest.raises(ValueError, match=f"'{folder}' holds rows of an export with other settings"):
         _export(setup, tmp_path / "o.h5")
 

@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 import torch
 
-from lightgluestick.train.cache import CachedPairs, collate, export_split, main_export
+from lightgluestick.cli import main
+from lightgluestick.train import CachedPairs, collate, export_split
 from lightgluestick.train.config import load_config
-from lightgluestick.train.loop import Trainer, build_model, main_train
+from lightgluestick.train import Trainer, build_model
 
 SMALL = dict(patch_shape=[160, 120], max_keypoints=64, max_lines=16, device="cpu", progress=False)
 
@@ -189,8 +190,8 @@ def test_export_train_validate_end_to_end(tiny, tmp_path, capsys):
         "n_train_pairs: 4\nn_val_pairs: 2\npatch_shape: [160, 120]\nmax_keypoints: 64\nmax_lines: 16\n"
         f"init: none\nn_layers: 2\nbatch_size: 2\nepochs: 2\nval_every: 2\nlog_every: 1\nsave_every: 2\n"
         f"device: cpu\nprogress: false\noutput_dir: {out}\n")
-    assert main_export(["--recipe", str(recipe), "--no-progress"]) == 0
-    assert main_train(["--recipe", str(recipe)]) == 0
+    assert main(["train", "export", "--recipe", str(recipe), "--no-progress"]) == 0
+    assert main(["train", "fit", "--recipe", str(recipe)]) == 0
     rows = list(csv.DictReader(open(out / "val_log.csv")))
     assert [int(r["step"]) for r in rows] == [2, 4]
     for key in ("point_ap", "line_ap", "point_precision", "point_recall", "line_precision", "line_recall", "val_loss"):
@@ -203,23 +204,23 @@ def test_export_train_validate_end_to_end(tiny, tmp_path, capsys):
     m = build_from_checkpoint(str(out / "best_weights.pth"))
     assert m.conf.n_layers == 2
     # resume from the last checkpoint with a longer run: continues at step 4
-    assert main_train(["--resume", str(out / "last.pt"), "epochs=3"]) == 0
+    assert main(["train", "fit", "--resume", str(out / "last.pt"), "epochs=3"]) == 0
     train_rows = list(csv.DictReader(open(out / "train_log.csv")))
     assert [int(r["step"]) for r in train_rows][-2:] == [5, 6]
 
 
 def test_cli_bad_input_exit_2(tmp_path, capsys):
-    assert main_train(["--recipe", "nope"]) == 2
+    assert main(["train", "fit", "--recipe", "nope"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "unknown recipe" in err[0]
-    assert main_train(["--recipe", "cpu", "batch_size=-1"]) == 2
-    assert main_train(["--recipe", "cpu", f"train_cache={tmp_path / 'missing.h5'}"]) == 2
+    assert main(["train", "fit", "--recipe", "cpu", "batch_size=-1"]) == 2
+    assert main(["train", "fit", "--recipe", "cpu", f"train_cache={tmp_path / 'missing.h5'}"]) == 2
     assert "not found" in capsys.readouterr().err
-    assert main_export(["--recipe", "cpu", "--n-pairs", "0"]) == 2
-    assert main_export(["--recipe", "cpu", "--images", str(tmp_path / "none"), "--split", "train",
+    assert main(["train", "export", "--recipe", "cpu", "--n-pairs", "0"]) == 2
+    assert main(["train", "export", "--recipe", "cpu", "--images", str(tmp_path / "none"), "--split", "train",
                         "--out", str(tmp_path / "x.h5")]) == 2
-    assert main_train(["--resume", str(tmp_path / "nothing.pt")]) == 2
-    assert main_train(["--bogus-flag"]) == 2
+    assert main(["train", "fit", "--resume", str(tmp_path / "nothing.pt")]) == 2
+    assert main(["train", "fit", "--bogus-flag"]) == 2
 
 
 def test_trimmed_batch_gives_the_same_loss(tiny, tmp_path):
@@ -389,7 +390,7 @@ def test_lr_scaling_rule_matching_nothing_or_everything(tiny, tmp_path, capsys):
         Trainer(_cfg(tiny, tmp_path, lr_scaling=[[0.1, ["no_such_layer"]]]))
     with pytest.raises(ValueError, match="nothing to train"):
         Trainer(_cfg(tiny, tmp_path, lr_scaling=[[0, ["."]]]))
-    assert main_train(["--recipe", "cpu", "lr_scaling=[[-2, [x]]]"]) == 2
+    assert main(["train", "fit", "--recipe", "cpu", "lr_scaling=[[-2, [x]]]"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "lr_scaling[0]" in err[0]
 
@@ -419,7 +420,7 @@ def test_lightglue_group_selects_exactly_the_lightglue_layers():
     """``"@lightglue"`` picks LightGlue's own layers (the tensors a converted LightGlue checkpoint fills)
     and leaves ALMP, the line head and the confidence heads at the full lr."""
     from lightgluestick.matching import LightGlueStick
-    from lightgluestick.train.loop import lr_factors
+    from lightgluestick.train import lr_factors
 
     cfg = load_config("cpu", ["lr_scaling=[[0.1, ['@lightglue']]]"])
     assert load_config("cpu").lr_scaling == []

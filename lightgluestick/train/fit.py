@@ -1,0 +1,62 @@
+"""``lightgluestick train fit`` (layer 6): a recipe (and overrides) or a checkpoint to resume, then
+:meth:`~lightgluestick.train.loop.Trainer.fit`. One process or many (``torchrun --nproc_per_node=G -m
+lightgluestick.cli train fit ...``)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import torch
+
+from .checkpoint import read_train_checkpoint
+from .config import load_config, parse_overrides
+from .loop import Trainer
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Options of ``lightgluestick train fit [--recipe cpu|gpu|FILE] [--resume PATH|auto] [key=value ...]``;
+    every training setting is a :class:`~lightgluestick.train.config.TrainConfig` field, given by the
+    recipe or a ``key=value`` override."""
+    p.add_argument("--recipe", default=None, help="shipped recipe name (cpu, gpu) or a YAML file (None: cpu, "
+                                                  "or the resumed run's config)")
+    p.add_argument("--resume", default=None, help="training checkpoint to continue, or 'auto' (OUTPUT_DIR/last.pt)")
+    p.add_argument("--output-dir", default=None, help="overrides output_dir (None: the recipe's)")
+    p.add_argument("overrides", nargs="*", help="config overrides key=value (YAML values)")
+
+
+def run(args: argparse.Namespace) -> int:
+    """``lightgluestick train fit``: trains, prints one summary line; bad input raises ValueError."""
+    overrides = list(args.overrides)
+    if args.output_dir:
+        overrides.append(f"output_dir={args.output_dir}")
+    resume = args.resume
+    if resume is not None:
+        if resume == "auto":
+            base = load_config(args.recipe or "cpu", overrides)
+            resume = str(Path(base.output_dir) / "last.pt")
+        if not Path(resume).is_file():
+            raise ValueError(f"checkpoint to resume not found: '{resume}'")
+        stored = read_train_checkpoint(resume)
+        if args.recipe:
+            cfg = load_config(args.recipe, overrides)
+        else:
+            values = dict(stored["config"])
+            values.update(parse_overrides(overrides))
+            cfg = load_config(None, values)
+    else:
+        cfg = load_config(args.recipe or "cpu", overrides)
+    trainer = Trainer(cfg)
+    if resume is not None:
+        trainer.load(resume)
+    result = trainer.fit()
+    if trainer.dist.is_main:
+        best = result["best"]
+        print(f"done: {result['step']} steps; best line AP {best.get('line_ap', float('nan')):.4f} "
+              f"at step {best.get('step')}; outputs in {cfg.output_dir}")
+    if trainer.dist.enabled and torch.distributed.is_initialized():
+        torch.distributed.destroy_process_group()
+    return 0
+
+
+__all__ = ["add_arguments", "run"]
