@@ -23,8 +23,8 @@ _EXPORTS = {
     # matching (tensors in, tensors out)
     "LightGlueStick": "lightgluestick.matching",
     "pad_batch": "lightgluestick.matching",
-    "build_from_checkpoint": "lightgluestick.matching.checkpoints",
-    "load_matcher": "lightgluestick.matching.checkpoints",
+    "build_from_checkpoint": "lightgluestick.matching.lightgluestick",
+    "load_matcher": "lightgluestick.matching.lightgluestick",
     "save_checkpoint": "lightgluestick.matching.checkpoints",
     # two images in
     "Pipeline": "lightgluestick.pipeline",

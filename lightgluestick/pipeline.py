@@ -190,7 +190,8 @@ class Pipeline:
             ``"auto"`` (fp16 on CUDA, bf16 on a CPU only where it is measured faster, else fp32);
             see :meth:`LightGlueStick.set_precision`. The extractor runs in fp32.
         **frontend_options: ``lines``, ``max_keypoints``, ``max_lines`` (None = no limit, 0 = none),
-            ``merge_radius``, ``resize``, ``max_pixels``, ``max_decode_pixels``, ``exif``, ``device``,
+            ``merge_radius`` (not given or None: the radius the checkpoint says its weights were trained
+            with, e.g. 4.0 for ``lightgluestick-aliked``, else :class:`FrontendConfig`'s), ``resize``, ``max_pixels``, ``max_decode_pixels``, ``exif``, ``device``,
             ``superpoint_weights``: see :class:`FrontendConfig`.
 
     A Pipeline may be shared by threads: concurrent calls give the sequential results.
@@ -203,6 +204,9 @@ class Pipeline:
                  precision: str = "fp32", **frontend_options: Any):
         if isinstance(frontend, str):  # Pipeline("aliked", ...): the former first positional argument
             frontend, features = None, frontend
+        if frontend_options.get("merge_radius", 0) is None:  # None: the checkpoint's (below)
+            frontend_options = {k: v for k, v in frontend_options.items() if k != "merge_radius"}
+        radius_given = frontend is not None or "merge_radius" in frontend_options
         if frontend is not None and (features is not None or official_frontend is not None or frontend_options):
             raise TypeError("pass either a frontend or front-end options, not both")
         if isinstance(frontend, FrontendConfig):
@@ -231,6 +235,13 @@ class Pipeline:
             from .matching import load_matcher
 
             self.matcher = load_matcher(weights, input_dim=self.frontend.descriptor_dim, **opts).to(self.device).eval()
+        trained = getattr(self.matcher, "trained_frontend", None) or {}
+        if not radius_given and trained.get("merge_radius") is not None:
+            # the radius the weights were trained with (stored in the checkpoint's meta) is the default
+            import dataclasses
+
+            self.frontend.config = dataclasses.replace(self.frontend.config,
+                                                       merge_radius=float(trained["merge_radius"])).validate()
         if hasattr(self.matcher, "set_precision"):
             self.matcher.set_precision(precision)
         dim = getattr(getattr(self.matcher, "conf", None), "input_dim", None)

@@ -181,3 +181,42 @@ def test_cli_pictures_include_inliers(tmp_path, boat, capsys):
     for name in ("lines", "line_matches", "point_matches", "inliers"):
         png = cv2.imread(str(out / f"{name}.png"))
         assert png is not None and png.shape[0] < 1000  # capped figure size
+
+
+def test_pipeline_merge_radius_defaults_to_the_checkpoints(tmp_path):
+    """The radius stored in a checkpoint's meta (training recipe or 'frontend') is the Pipeline's default;
+    an explicit merge_radius overrides it; a checkpoint that says nothing keeps FrontendConfig's."""
+    from lightgluestick.frontend import FrontendConfig
+    from lightgluestick.matching import load_matcher, save_checkpoint
+
+    default = FrontendConfig().merge_radius
+    m = LightGlueStick(input_dim=128, n_layers=1)
+    trained = save_checkpoint(m, tmp_path / "r4.pth", meta={"recipe": {"merge_radius": 4.0, "max_keypoints": 512}})
+    explicit = save_checkpoint(m, tmp_path / "r2.pth", meta={"recipe": {"merge_radius": 4.0},
+                                                             "frontend": {"merge_radius": 2.0}})
+    silent = save_checkpoint(m, tmp_path / "none.pth", meta={"recipe": {"max_lines": 100}})
+    m4 = load_matcher(trained)
+    assert m4.trained_frontend == {"merge_radius": 4.0}
+    assert load_matcher(explicit).trained_frontend == {"merge_radius": 2.0}  # "frontend" wins over the recipe
+    assert load_matcher(silent).trained_frontend == {}
+    kw = dict(max_keypoints=64, max_lines=20, device="cpu")
+    assert Pipeline(weights=str(trained), **kw).merge_radius == 4.0
+    assert Pipeline(weights=str(trained), merge_radius=2.5, **kw).merge_radius == 2.5  # explicit wins
+    assert Pipeline(weights=str(silent), merge_radius=None, **kw).merge_radius == default
+    fe = Frontend(merge_radius=3.5, **kw)  # a given front-end keeps its own radius
+    assert Pipeline(fe, m4).merge_radius == 3.5
+    bad = save_checkpoint(m, tmp_path / "bad.pth", meta={"recipe": {"merge_radius": -1}})
+    with pytest.raises(ValueError, match="merge_radius must be a positive number"):
+        load_matcher(bad)
+
+
+def test_shipped_weights_and_their_merge_radius():
+    """lightgluestick-aliked was trained at radius 4 (its meta's recipe says so); the default weights
+    (a conversion, never trained here) say nothing and keep FrontendConfig's 3."""
+    from lightgluestick.frontend import FrontendConfig
+    from lightgluestick.matching import read_checkpoint
+    from lightgluestick.matching.checkpoints import trained_frontend
+
+    assert trained_frontend(read_checkpoint("lightgluestick-aliked")["meta"]) == {"merge_radius": 4.0}
+    assert trained_frontend(read_checkpoint("aliked-lightglue-endpoints")["meta"]) == {}
+    assert FrontendConfig().merge_radius == 3.0

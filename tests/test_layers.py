@@ -24,10 +24,6 @@ LAYERS = {
     "cli": 7, "__main__": 8,
 }
 
-#: the two modules that still import each other lazily (the model loads weights, the loaders build the model)
-KNOWN_CYCLES = {frozenset({"lightgluestick.matching.lightgluestick", "lightgluestick.matching.checkpoints"})}
-
-
 def _modules():
     for f in sorted(PKG.rglob("*.py")):
         rel = f.relative_to(PKG.parent).with_suffix("")
@@ -103,16 +99,13 @@ def test_no_import_circles():
             if target in MODULES and not MODULES[target][1] and target != name:
                 graph[name].add(target)
     cycles = {frozenset({a, b}) for a in graph for b in graph[a] if a in graph.get(b, ())}
-    assert cycles <= KNOWN_CYCLES, sorted(map(sorted, cycles - KNOWN_CYCLES))
-    # longer circles: a depth-first search for a back edge outside the known pair
-    known = {tuple(sorted(c)) for c in KNOWN_CYCLES}
+    assert not cycles, sorted(map(sorted, cycles))  # no pair, not even lazily
+    # longer circles: a depth-first search for a back edge
     state = {}
 
     def visit(n, stack):
         state[n] = 1
         for m in graph.get(n, ()):
-            if tuple(sorted((n, m))) in known:
-                continue
             if state.get(m) == 1:
                 raise AssertionError("import circle: " + " -> ".join(stack[stack.index(m):] + [m]))
             if m not in state:

@@ -18,7 +18,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a check
 
 
 def main(argv=None) -> int:
-    from lightgluestick.matching.checkpoints import build_from_checkpoint, convert_lightglue
+    from lightgluestick.matching import build_from_checkpoint, convert_lightglue
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--src", default="aliked-lightglue", help="registry name or path (default %(default)s)")

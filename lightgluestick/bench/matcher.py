@@ -163,7 +163,7 @@ def kornia_lightglue(weights: str = "aliked-lightglue", **conf) -> torch.nn.Modu
 
 def ours(almp: str = "sparse", weights: str = "lightgluestick-aliked") -> torch.nn.Module:
     """Our matcher from our default weights, early exit and pruning off."""
-    from lightgluestick.matching.checkpoints import build_from_checkpoint
+    from lightgluestick.matching import build_from_checkpoint
 
     return build_from_checkpoint(weights, almp=almp, depth_confidence=-1, width_confidence=-1).eval()
 

@@ -4,26 +4,17 @@
 * :func:`pad_batch` / :func:`split_batch`: single pairs <-> one padded batch with
   ``keypoint_mask{i}`` ``[B, N]`` and ``line_mask{i}`` ``[B, L]`` (bool, ``True`` = real),
 * :func:`validate_inputs` (:mod:`.validate`),
-* checkpoint loading and conversion (:mod:`.checkpoints`).
+* checkpoint formats, reading, checks and saving (:mod:`.checkpoints`); building a model from a
+  checkpoint (:func:`load_matcher`, :func:`build_from_checkpoint`, :func:`convert_lightglue`: beside the model).
 """
 
 from __future__ import annotations
 
-from .lightgluestick import LightGlueStick, LightGlueStickConfig, pad_batch, split_batch
+from .checkpoints import load_weights_into, read_checkpoint, save_checkpoint
+from .lightgluestick import (LightGlueStick, LightGlueStickConfig, build_from_checkpoint, convert_lightglue,
+                             load_matcher, pad_batch, split_batch)
 from .validate import validate_inputs
 
-__all__ = ["LightGlueStick", "LightGlueStickConfig", "pad_batch", "split_batch", "validate_inputs"]
-
-try:  # written alongside the model; keep the model importable if it is absent
-    from .checkpoints import (  # noqa: F401
-        build_from_checkpoint,
-        convert_lightglue,
-        load_matcher,
-        load_weights_into,
-        read_checkpoint,
-        save_checkpoint,
-    )
-except ImportError:  # pragma: no cover
-    pass
-else:
-    __all__ += ["build_from_checkpoint", "convert_lightglue", "load_matcher", "load_weights_into", "read_checkpoint", "save_checkpoint"]
+__all__ = ["LightGlueStick", "LightGlueStickConfig", "pad_batch", "split_batch", "validate_inputs",
+           "build_from_checkpoint", "convert_lightglue", "load_matcher", "load_weights_into", "read_checkpoint",
+           "save_checkpoint"]
