@@ -190,8 +190,9 @@ class Pipeline:
             ``"auto"`` (fp16 on CUDA, bf16 on a CPU only where it is measured faster, else fp32);
             see :meth:`LightGlueStick.set_precision`. The extractor runs in fp32.
         **frontend_options: ``lines``, ``max_keypoints``, ``max_lines`` (None = no limit, 0 = none),
-            ``merge_radius`` (not given or None: the radius the checkpoint says its weights were trained
-            with, e.g. 4.0 for ``lightgluestick-aliked``, else :class:`FrontendConfig`'s), ``resize``, ``max_pixels``, ``max_decode_pixels``, ``exif``, ``device``,
+            ``merge_radius`` (not given or None: the radius the checkpoint's meta says its weights were
+            trained with, e.g. 4.0 for ``lightgluestick-aliked``, else :class:`FrontendConfig`'s),
+            ``resize``, ``max_pixels``, ``max_decode_pixels``, ``exif``, ``device``,
             ``superpoint_weights``: see :class:`FrontendConfig`.
 
     A Pipeline may be shared by threads: concurrent calls give the sequential results.

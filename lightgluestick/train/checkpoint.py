@@ -15,7 +15,6 @@ import torch
 from .config import TrainConfig
 
 TRAIN_FORMAT = "lightgluestick-train"
-DEFAULT_INIT = "aliked-lightglue"  # LightGlue-ALIKED, converted on load to "LightGlue on endpoints"
 
 
 def is_train_checkpoint(path: str) -> bool:
@@ -101,5 +100,5 @@ def set_rng_state(st: Dict[str, Any]) -> None:
         torch.cuda.set_rng_state_all(st["cuda"])
 
 
-__all__ = ["TRAIN_FORMAT", "DEFAULT_INIT", "is_train_checkpoint", "read_train_checkpoint", "build_model",
+__all__ = ["TRAIN_FORMAT", "is_train_checkpoint", "read_train_checkpoint", "build_model",
            "rng_state", "set_rng_state"]

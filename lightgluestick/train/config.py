@@ -25,6 +25,8 @@ import yaml
 __all__ = ["TrainConfig", "load_config", "recipe_path", "parse_lr_scaling", "LIGHTGLUE_LAYERS", "RECIPES_DIR"]
 
 RECIPES_DIR = Path(__file__).resolve().parent / "recipes"
+#: the recipe of ``train export`` / ``train fit`` when none is given
+DEFAULT_RECIPE = "cpu"
 
 
 @dataclass
@@ -210,6 +212,22 @@ def parse_overrides(overrides: Sequence[str]) -> Dict[str, Any]:
             first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
             raise ValueError(f"override {item!r}: the value is not valid YAML ({first})") from None
     return out
+
+
+def config_help() -> str:
+    """``key=default`` of every :class:`TrainConfig` field (the ``--help`` epilog of the train commands)."""
+    import dataclasses
+
+    items = []
+    for f in fields(TrainConfig):
+        if f.default is not dataclasses.MISSING:
+            v = f.default
+        elif f.default_factory is not dataclasses.MISSING:  # type: ignore[misc]
+            v = f.default_factory()  # type: ignore[misc]
+        else:
+            continue
+        items.append(f"{f.name}={v!r}" if isinstance(v, str) else f"{f.name}={v}")
+    return ("key=value overrides: every TrainConfig field; defaults before the recipe: " + ", ".join(items))
 
 
 def load_config(recipe: Union[str, os.PathLike, None] = None,

@@ -238,7 +238,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of ``lightgluestick train export [--recipe cpu] [--split train|val|both] [--images SRC]
     [--out FILE.h5] [--n-pairs N] [--seed S] [--overwrite] [key=value ...]``; the data and front-end
     settings come from the recipe (:class:`~lightgluestick.train.config.TrainConfig`)."""
-    p.add_argument("--recipe", default="cpu", help="recipe giving the data and front-end settings (name or YAML file)")
+    from .config import DEFAULT_RECIPE, config_help
+
+    p.epilog = config_help()
+    p.add_argument("--recipe", default=DEFAULT_RECIPE,
+                   help="recipe giving the data and front-end settings (name or YAML file)")
     p.add_argument("--split", default="both", choices=["train", "val", "both"], help="which cache to export")
     p.add_argument("--images", default=None, help="folder or .txt list of images (None: the recipe's)")
     p.add_argument("--out", default=None, help="output .h5 (None: the recipe's train_cache / val_cache)")

@@ -10,7 +10,7 @@ from pathlib import Path
 import torch
 
 from .checkpoint import read_train_checkpoint
-from .config import load_config, parse_overrides
+from .config import DEFAULT_RECIPE, config_help, load_config, parse_overrides
 from .loop import Trainer
 
 
@@ -18,7 +18,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of ``lightgluestick train fit [--recipe cpu|gpu|FILE] [--resume PATH|auto] [key=value ...]``;
     every training setting is a :class:`~lightgluestick.train.config.TrainConfig` field, given by the
     recipe or a ``key=value`` override."""
-    p.add_argument("--recipe", default=None, help="shipped recipe name (cpu, gpu) or a YAML file (None: cpu, "
+    p.epilog = config_help()
+    p.add_argument("--recipe", default=None, help=f"shipped recipe name (cpu, gpu) or a YAML file (None: {DEFAULT_RECIPE}, "
                                                   "or the resumed run's config)")
     p.add_argument("--resume", default=None, help="training checkpoint to continue, or 'auto' (OUTPUT_DIR/last.pt)")
     p.add_argument("--output-dir", default=None, help="overrides output_dir (None: the recipe's)")
@@ -33,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
     resume = args.resume
     if resume is not None:
         if resume == "auto":
-            base = load_config(args.recipe or "cpu", overrides)
+            base = load_config(args.recipe or DEFAULT_RECIPE, overrides)
             resume = str(Path(base.output_dir) / "last.pt")
         if not Path(resume).is_file():
             raise ValueError(f"checkpoint to resume not found: '{resume}'")
@@ -45,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
             values.update(parse_overrides(overrides))
             cfg = load_config(None, values)
     else:
-        cfg = load_config(args.recipe or "cpu", overrides)
+        cfg = load_config(args.recipe or DEFAULT_RECIPE, overrides)
     trainer = Trainer(cfg)
     if resume is not None:
         trainer.load(resume)
