@@ -216,16 +216,18 @@ def _add_benchmark_lines(pool: APAccumulator, lm: np.ndarray, ls: np.ndarray, im
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of ``lightgluestick eval homography`` (defaults: :func:`evaluate_homography`'s and
     :class:`~lightgluestick.frontend.FrontendConfig`'s)."""
-    from .protocol import METHODS
+    from .protocol import METHODS, default_of
 
-    p.add_argument("--dataset", default="oxford_affine", help=f"one of {', '.join(sorted(DATASETS))}")
+    d = {k: default_of(evaluate_homography, k) for k in ("dataset", "seed", "ransac_threshold", "max_pairs")}
+    p.add_argument("--dataset", default=d["dataset"], help=f"one of {', '.join(sorted(DATASETS))}")
     p.add_argument("--root", default=None, help="dataset folder (None: <data root>/<dataset>)")
-    p.add_argument("--methods", default=",".join(DEFAULT_METHODS), help=f"comma-separated, among {','.join(METHODS)}")
+    p.add_argument("--methods", default=",".join(default_of(evaluate_homography, "methods")),
+                   help=f"comma-separated, among {','.join(METHODS)}")
     p.add_argument("--out", default=None, help="folder for results.json, table.md and plots (None: no files)")
     add_pipeline_arguments(p)
-    p.add_argument("--seed", type=int, default=0, help="RANSAC seed (pair k uses seed + k)")
-    p.add_argument("--ransac-threshold", type=float, default=2.0, help="RANSAC inlier threshold, px")
-    p.add_argument("--max-pairs", type=int, default=None, help="the first N pairs only (None: all)")
+    p.add_argument("--seed", type=int, default=d["seed"], help="RANSAC seed (pair k uses seed + k)")
+    p.add_argument("--ransac-threshold", type=float, default=d["ransac_threshold"], help="RANSAC inlier threshold, px")
+    p.add_argument("--max-pairs", type=int, default=d["max_pairs"], help="the first N pairs only (None: all)")
     p.add_argument("--n-pairs", type=int, default=None, help="synthetic_homography: number of pairs (None: the loader's)")
     p.add_argument("--detector", default=None, help="line_matching_benchmark: auto, lsd or ed (None: the loader's)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -132,16 +132,18 @@ def _pose_points(kind, res, info, im0: EvalImage, im1: EvalImage, H: np.ndarray)
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of ``lightgluestick eval pose`` (defaults: :func:`evaluate_pose`'s and
     :class:`~lightgluestick.frontend.FrontendConfig`'s)."""
-    from .protocol import METHODS
+    from .protocol import METHODS, default_of
 
-    p.add_argument("--dataset", default="scannet_sample", help="a dataset with intrinsics and poses")
+    d = {k: default_of(evaluate_pose, k) for k in ("dataset", "seed", "ransac_threshold", "max_pairs")}
+    p.add_argument("--dataset", default=d["dataset"], help="a dataset with intrinsics and poses")
     p.add_argument("--root", default=None, help="dataset folder (None: <data root>/<dataset>)")
-    p.add_argument("--methods", default=",".join(DEFAULT_METHODS), help=f"comma-separated, among {','.join(METHODS)}")
+    p.add_argument("--methods", default=",".join(default_of(evaluate_pose, "methods")),
+                   help=f"comma-separated, among {','.join(METHODS)}")
     p.add_argument("--out", default=None, help="folder for results.json and table.md (None: no files)")
     add_pipeline_arguments(p)
-    p.add_argument("--seed", type=int, default=0, help="RANSAC seed (pair k uses seed + k)")
-    p.add_argument("--ransac-threshold", type=float, default=2.0, help="RANSAC inlier threshold, px")
-    p.add_argument("--max-pairs", type=int, default=None, help="the first N pairs only (None: all)")
+    p.add_argument("--seed", type=int, default=d["seed"], help="RANSAC seed (pair k uses seed + k)")
+    p.add_argument("--ransac-threshold", type=float, default=d["ransac_threshold"], help="RANSAC inlier threshold, px")
+    p.add_argument("--max-pairs", type=int, default=d["max_pairs"], help="the first N pairs only (None: all)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 

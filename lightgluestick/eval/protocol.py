@@ -270,6 +270,14 @@ def add_pipeline_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", default=d.device, help="cpu, cuda, ... (None: cuda if available)")
 
 
+def default_of(fn: Callable, name: str) -> Any:
+    """The default of parameter ``name`` of ``fn``: the command-line defaults of the evaluations are read
+    from their functions' signatures (one place)."""
+    import inspect
+
+    return inspect.signature(fn).parameters[name].default
+
+
 def pipeline_kwargs(args: argparse.Namespace) -> Dict[str, Any]:
     """The :class:`~lightgluestick.pipeline.Pipeline` options of :func:`add_pipeline_arguments`' values
     (None entries left out, so the pipeline's defaults apply)."""
@@ -282,4 +290,4 @@ __all__ = ["METHODS", "DEFAULT_METHODS", "POINT_METHODS", "LINE_METHODS", "RANSA
            "AUC_THRESHOLDS", "POSE_THRESHOLDS", "EvalUsageError", "EvalImage", "extract_image", "scale_matrix",
            "scaled_h", "Method", "check_names", "check_methods", "build_methods", "build_pipeline", "load_pairs",
            "to_numpy", "matched_indices", "ransac_homography", "add_scored_matches", "summarise", "auc_percent",
-           "pipeline_config", "add_pipeline_arguments", "pipeline_kwargs"]
+           "pipeline_config", "add_pipeline_arguments", "pipeline_kwargs", "default_of"]

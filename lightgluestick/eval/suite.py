@@ -554,16 +554,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of ``lightgluestick eval suite``: several matchers on evd, oxford_affine,
     line_matching_benchmark and the large-scale / large-rotation synthetic sets, at the pipeline's
     default settings."""
-    p.add_argument("--methods", default=",".join(SUITE_METHODS),
+    import inspect
+
+    d = {k: v.default for k, v in inspect.signature(run_suite).parameters.items()}
+    p.add_argument("--methods", default=",".join(d["methods"]),
                    help=f"comma-separated, among {','.join(BASE_METHODS)} and ours@WEIGHTS (registry name or path)")
-    p.add_argument("--datasets", default=",".join(SUITE_DATASETS), help=f"comma-separated, among {','.join(ALLOWED_DATASETS)}")
+    p.add_argument("--datasets", default=",".join(d["datasets"]), help=f"comma-separated, among {','.join(ALLOWED_DATASETS)}")
     p.add_argument("--out", default=None, help="folder for suite.md and suite.json (None: no files)")
     p.add_argument("--root", default=None, help="data root holding the dataset folders (None: ../shared/data)")
     p.add_argument("--max-pairs", type=_positive_int("--max-pairs"), default=None,
                    help="first N pairs of every dataset (None: all)")
-    p.add_argument("--n-pairs", type=_positive_int("--n-pairs"), default=DEFAULT_N_PAIRS,
+    p.add_argument("--n-pairs", type=_positive_int("--n-pairs"), default=d["n_pairs"],
                    help="pairs of each synthetic set")
-    p.add_argument("--seed", type=int, default=0, help="seed of the synthetic sets")
+    p.add_argument("--seed", type=int, default=d["seed"], help="seed of the synthetic sets")
     p.add_argument("--threads", type=_positive_int("--threads"), default=2, help="torch CPU threads")
     p.add_argument("--device", default=None, help="cpu, cuda, ... (None: cuda if available)")
     p.add_argument("--max-keypoints", type=_positive_int("--max-keypoints"), default=None,
