@@ -1,10 +1,10 @@
 """Command line (layer 7): one tree of subcommands, ``lightgluestick {match,demo,extract,match-pairs,licences}``,
 ``lightgluestick eval {homography,pose,suite}``, ``lightgluestick train {export,fit}``.
 
-Every command is a row of :func:`commands`: ``(group, name, module, help)``, where ``module`` has
-``add_arguments(parser)`` (defaults read from the config dataclasses, shown by ``--help``) and
-``run(args) -> int`` (bad input raises ValueError); a command of a group that has no command yet (e.g.
-``export``) makes the group appear. All parsers are :class:`_Parser`, whose errors, like the ValueErrors
+Every command is a row of :func:`commands`: ``(group, name, module, help)``, where ``module`` (a dotted
+module name, imported only when its command is used) has ``add_arguments(parser)`` (defaults read from
+the config dataclasses, shown by ``--help``) and ``run(args) -> int`` (bad input raises ValueError); the
+first row of a group of :data:`GROUPS` that has no command yet (e.g. ``export``) makes the group appear. All parsers are :class:`_Parser`, whose errors, like the ValueErrors
 of ``run``, end in :func:`main`'s one error path.
 
 Bad input (unreadable or missing files, directories, empty or tiny images, unknown options) gives a
@@ -180,11 +180,10 @@ GROUPS = {
 
 
 def commands() -> list:
-    """Every subcommand: ``(group or None, name, module, help)``; ``module.add_arguments(parser)`` defines its
-    options, ``module.run(args) -> int`` runs it. A new command is one import and one row here."""
-    from .eval import homography, pose, suite
-    from .train import export, fit
-
+    """Every subcommand: ``(group or None, name, module, help)``. ``module`` is the dotted name of a module
+    with ``add_arguments(parser)`` (its options) and ``run(args) -> int`` (its body; bad input raises
+    ValueError), imported only when its command is parsed (so ``--help`` and every command start without
+    the others' imports), or an object with the two (the commands of this file). A new command is one row."""
     return [
         (None, "match", _Here(_add_match_arguments, _run_match_command), "match two images, write plots and JSON"),
         (None, "demo", _Here(_add_match_options, _run_demo), "match the shipped example pair and write the plots"),
@@ -192,26 +191,52 @@ def commands() -> list:
          "features + wireframes of every image of a folder into one HDF5 file"),
         (None, "match-pairs", _Here(_add_match_pairs_options, _run_match_pairs),
          "match image pairs from a features file into one HDF5 file"),
-        ("eval", "homography", homography, "point and line matching on a homography dataset"),
-        ("eval", "pose", pose, "relative pose through a homography (dominant plane) on scannet_sample"),
-        ("eval", "suite", suite, "no-regression suite: several matchers on several datasets"),
-        ("train", "export", export, "extract and label a fixed, seeded set of homography pairs into an HDF5 cache"),
-        ("train", "fit", fit, "train LightGlueStick on homography pairs (cached or online features)"),
+        ("eval", "homography", "lightgluestick.eval.homography", "point and line matching on a homography dataset"),
+        ("eval", "pose", "lightgluestick.eval.pose",
+         "relative pose through a homography (dominant plane) on scannet_sample"),
+        ("eval", "suite", "lightgluestick.eval.suite", "no-regression suite: several matchers on several datasets"),
+        ("train", "export", "lightgluestick.train.export",
+         "extract and label a fixed, seeded set of homography pairs into an HDF5 cache"),
+        ("train", "fit", "lightgluestick.train.fit", "train LightGlueStick on homography pairs (cached or online features)"),
         (None, "licences", _Here(_add_licences_arguments, _run_licences),
          "licences of every runtime dependency and weight file"),
     ]
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The whole tree: top-level commands and groups (``eval``, ``train``, ...) of subcommands."""
+def _module(target):
+    if isinstance(target, str):
+        import importlib
+
+        return importlib.import_module(target)
+    return target
+
+
+def _selected(argv: List[str], rows) -> set:
+    """The ``(group, name)`` of the command that ``argv`` names (empty when none is named yet)."""
+    words = []
+    for a in argv:
+        if a.startswith("-") or len(words) == 2:
+            break
+        words.append(a)
+    if not words:
+        return set()
+    if any(g is None and n == words[0] for g, n, _, _ in rows):
+        return {(None, words[0])}
+    return {(words[0], words[1])} if len(words) == 2 else set()
+
+
+def build_parser(argv: Optional[List[str]] = None) -> argparse.ArgumentParser:
+    """The whole tree: top-level commands and groups (``eval``, ``train``, ...) of subcommands. With
+    ``argv``, only the command it names gets its options (the others' modules are not imported)."""
     from . import __version__
 
     parser = _Parser(prog=PROG, description="Joint point and line-segment matching (LightGlueStick).")
     parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
     sub = parser.add_subparsers(dest="command", parser_class=_Parser, metavar="COMMAND")
     rows = commands()
+    chosen = None if argv is None else _selected(list(argv), rows)
     groups = {}
-    for group, name, module, help_text in rows:
+    for group, name, target, help_text in rows:
         if group is not None and group not in groups:
             if group not in GROUPS:
                 raise RuntimeError(f"command {group} {name}: add {group!r} to cli.GROUPS")
@@ -222,8 +247,10 @@ def build_parser() -> argparse.ArgumentParser:
             g.set_defaults(_group=(group, noun, names))
             groups[group] = g.add_subparsers(dest=f"{group}_{noun}", parser_class=_Parser, metavar=noun.upper())
         p = (sub if group is None else groups[group]).add_parser(name, help=help_text, description=help_text)
-        module.add_arguments(p)
-        p.set_defaults(_run=module.run, _prog=p.prog)
+        if chosen is None or (group, name) in chosen:
+            module = _module(target)
+            module.add_arguments(p)
+            p.set_defaults(_run=module.run, _prog=p.prog)
     return parser
 
 
@@ -406,7 +433,8 @@ def _dispatch(args, parser) -> int:
 
 
 def main(argv: Optional[List[str]] = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(argv)
     debug = os.environ.get("LIGHTGLUESTICK_DEBUG") == "1"
     try:
         args, extra = parser.parse_known_args(argv)
