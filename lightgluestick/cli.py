@@ -79,6 +79,7 @@ def _confidence_arg(what):
 def _add_match_options(p: argparse.ArgumentParser) -> None:
     """Options of ``match`` / ``demo``; defaults are read from :class:`FrontendConfig` (one place)."""
     from .frontend import FEATURES, FrontendConfig
+    from .pipeline import Pipeline
 
     d = FrontendConfig()
     p.add_argument("--out", default=None, help="folder for the PNG plots (None: ./lightgluestick_out)")
@@ -98,7 +99,7 @@ def _add_match_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--resize", type=_positive_int("--resize"), default=d.resize,
                    help="downscale so that the longer side is at most N px (0 or None: full size)")
     p.add_argument("--device", default=d.device, help="cpu, cuda, cuda:1, ... (None: cuda if available)")
-    p.add_argument("--precision", default="fp32", choices=["fp32", "fp16", "bf16", "auto"],
+    p.add_argument("--precision", default=_default_of(Pipeline.__init__, "precision"), choices=["fp32", "fp16", "bf16", "auto"],
                    help="matcher precision; auto: fp16 on CUDA, bf16 on a CPU only where it is faster, else fp32")
     p.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
 
@@ -141,7 +142,15 @@ def _add_extract_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--overwrite", action="store_true", help="replace an output written with another configuration")
 
 
+def _default_of(fn, name: str):
+    """The default of parameter ``name`` of ``fn`` (option defaults read from the API, one place)."""
+    import inspect
+
+    return inspect.signature(fn).parameters[name].default
+
+
 def _add_match_pairs_options(p: argparse.ArgumentParser) -> None:
+    from .collection.match import match_pairs
     p.add_argument("--features", required=True, metavar="FILE", help="features file written by 'extract'")
     p.add_argument("--pairs", required=True, metavar="FILE|exhaustive|sequential:N",
                    help="pairs file ('name0 name1' per line), 'exhaustive' or 'sequential:N'")
@@ -149,7 +158,7 @@ def _add_match_pairs_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--batch-size", type=_at_least_one("--batch-size"), default=None,
                    help="pairs per matcher call (None: 8 on CUDA, 1 on the CPU, where batches do not pay)")
     p.add_argument("--weights", default=None, help="matcher checkpoint: name or path (None: shipped weights)")
-    p.add_argument("--depth-confidence", type=_confidence_arg("--depth-confidence"), default=-1.0, help="early exit: -1 off, e.g. 0.95")
+    p.add_argument("--depth-confidence", type=_confidence_arg("--depth-confidence"), default=_default_of(match_pairs, "depth_confidence"), help="early exit: -1 off, e.g. 0.95")
     p.add_argument("--device", default=None, help="cpu, cuda, cuda:1, ... (None: cuda if available)")
     p.add_argument("--overwrite", action="store_true", help="replace an output written with another configuration")
 
