@@ -17,12 +17,7 @@ SUFFIXES = {".py", ".md", ".yaml", ".yml", ".txt", ".toml", ".cfg"}
 
 # Files another branch is splitting; they still cite the project's internal notes outside the
 # repository. The lead empties this tuple after merging that branch, and then they are checked too.
-NOT_YET_REWRITTEN: Tuple[str, ...] = (
-    "lightgluestick/eval/run.py",
-    "lightgluestick/train/cache.py",
-    "lightgluestick/train/loop.py",
-    "lightgluestick/cli.py",
-)
+NOT_YET_REWRITTEN: Tuple[str, ...] = ()  # files still citing ../shared/docs (none left)
 
 _SECTION = re.compile(r"§(\d+(?:\.\d+)?)")
 _EXPLICIT = re.compile(r"docs/reference\.md`*\s*§(\d+(?:\.\d+)?)")

@@ -8,7 +8,7 @@ import pytest
 
 from lightgluestick.bench import adaptivity as A
 from lightgluestick.eval import suite
-from lightgluestick.eval.run import EvalUsageError
+from lightgluestick.eval.protocol import EvalUsageError
 
 
 def _method(ap_pts, ap_lines, ms, layers=9.0, kept=1.0):
