@@ -6,7 +6,7 @@ an HDF5 file with the ground truth. Every view is padded to fixed sizes so that 
 ``n_nodes`` node slots (junctions first, then keypoints; default ``2 * max_lines + max_keypoints``, the
 reference's 500 + 512, §1.3) and ``n_lines`` line slots, with masks ``keypoint_mask*`` / ``line_mask*``
 (True = real). The reference fills its slots with random points instead; here padded slots are
-masked out of the matcher and labelled IGNORE (-2) by the GT (§2.1, §2.2 with masks).
+masked out of the matcher and labelled IGNORE (-2) by the GT (§2.1, §2.2 with masks; sections of docs/reference.md).
 
 The file layout and what a rerun after a kill keeps: :mod:`.rows`. Sharded exports (``--workers``) write
 row files from every worker; this process merges them.
