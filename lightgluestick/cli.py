@@ -79,7 +79,6 @@ def _confidence_arg(what):
 def _add_match_options(p: argparse.ArgumentParser) -> None:
     """Options of ``match`` / ``demo``; defaults are read from :class:`FrontendConfig` (one place)."""
     from .frontend import FEATURES, FrontendConfig
-    from .pipeline import Pipeline
 
     d = FrontendConfig()
     p.add_argument("--out", default=None, help="folder for the PNG plots (None: ./lightgluestick_out)")
@@ -99,7 +98,7 @@ def _add_match_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--resize", type=_positive_int("--resize"), default=d.resize,
                    help="downscale so that the longer side is at most N px (0 or None: full size)")
     p.add_argument("--device", default=d.device, help="cpu, cuda, cuda:1, ... (None: cuda if available)")
-    p.add_argument("--precision", default=_default_of(Pipeline.__init__, "precision"), choices=["fp32", "fp16", "bf16", "auto"],
+    p.add_argument("--precision", default=d.precision, choices=["fp32", "fp16", "bf16", "auto"],
                    help="matcher and extractor precision; auto: fp16 on CUDA, bf16 on a CPU only where it is faster, else fp32")
     p.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
 

@@ -186,7 +186,8 @@ class Pipeline:
             for ``features="superpoint"``): SuperPoint's +0.5 keypoints, the raw pytlsd frame, the
             official corner-convention junction descriptors, and no ``image_size`` for the matcher (as
             the official demo). Results are converted back to the package convention.
-        precision: compute precision of the matcher and of the extractor, ``"fp32"`` (default),
+        precision: compute precision of the matcher and of the extractor (None: the default of
+            :attr:`FrontendConfig.precision`, ``"fp32"``), ``"fp32"``,
             ``"fp16"``, ``"bf16"`` or ``"auto"`` (fp16 on CUDA, bf16 on a CPU only where it is measured
             faster, else fp32); see :meth:`LightGlueStick.set_precision` and
             :attr:`FrontendConfig.precision`. A ``frontend`` passed in keeps its own precision.
@@ -203,7 +204,7 @@ class Pipeline:
                  *, features: Optional[str] = None, weights: Any = None,
                  depth_confidence: Optional[float] = None, width_confidence: Optional[float] = None,
                  filter_threshold: Optional[float] = None, official_frontend: Optional[bool] = None,
-                 precision: str = "fp32", **frontend_options: Any):
+                 precision: Optional[str] = None, **frontend_options: Any):
         if isinstance(frontend, str):  # Pipeline("aliked", ...): the former first positional argument
             frontend, features = None, frontend
         if frontend_options.get("merge_radius", 0) is None:  # None: the checkpoint's (below)
@@ -219,7 +220,8 @@ class Pipeline:
                 opts["features"] = features
             if official_frontend is not None:
                 opts["official"] = official_frontend
-            opts.setdefault("precision", precision)
+            if precision is not None:
+                opts.setdefault("precision", precision)
             frontend = Frontend(**opts)
         elif not isinstance(frontend, Frontend):
             raise TypeError(f"frontend must be a Frontend or FrontendConfig, got {type(frontend).__name__}")
@@ -246,7 +248,7 @@ class Pipeline:
             self.frontend.config = dataclasses.replace(self.frontend.config,
                                                        merge_radius=float(trained["merge_radius"])).validate()
         if hasattr(self.matcher, "set_precision"):
-            self.matcher.set_precision(precision)
+            self.matcher.set_precision(self.frontend.config.precision if precision is None else precision)
         dim = getattr(getattr(self.matcher, "conf", None), "input_dim", None)
         if dim is not None and dim != self.frontend.descriptor_dim:
             raise ValueError(f"matcher weights {str(weights)!r} expect {dim}-d descriptors but "
