@@ -871,12 +871,13 @@ class OnlineExamples:
 
 # ------------------------------------------------------------------------------------------------- CLI
 def _export_settings(images: str, n_pairs: int, seed: int, cfg, augment: bool) -> Dict[str, Any]:
-    from .data import DEFAULT_HOMOGRAPHY
+    from .data import DEFAULT_HOMOGRAPHY, sampler_settings
 
     return {"images": str(images), "seed": int(seed), "patch_shape": list(cfg.patch_shape),
             "augment": bool(augment), "homography": DEFAULT_HOMOGRAPHY, "features": cfg.features,
             "lines": cfg.lines, "max_keypoints": cfg.max_keypoints, "max_lines": cfg.max_lines,
-            "merge_radius": cfg.merge_radius, "requested_pairs": n_pairs}
+            "merge_radius": cfg.merge_radius, "requested_pairs": n_pairs,
+            **sampler_settings(cfg)}  # empty for the reference's sampler: older caches stay valid
 
 
 def export_split(cfg, split: str, images: Optional[str] = None, out: Optional[str] = None,
@@ -893,7 +894,7 @@ def export_split(cfg, split: str, images: Optional[str] = None, out: Optional[st
     one-process export run with the workers' thread count (a different thread count can change float
     rounding in the front-end).
     """
-    from .data import HomographyPairs
+    from .data import HomographyPairs, pairs_options
 
     if split not in ("train", "val"):
         raise ValueError(f"split must be 'train' or 'val', got {split!r}")
@@ -905,8 +906,7 @@ def export_split(cfg, split: str, images: Optional[str] = None, out: Optional[st
         raise ValueError(f"no output file for the {split} split: give --out or set {split}_cache in the recipe")
     n_pairs = n_pairs if n_pairs is not None else getattr(cfg, f"n_{split}_pairs")
     seed = seed if seed is not None else cfg.data_seed + (0 if split == "train" else 1)
-    pairs = HomographyPairs(images, n_pairs=n_pairs, seed=seed, patch_shape=tuple(cfg.patch_shape),
-                            augment=cfg.augment)
+    pairs = HomographyPairs(images, n_pairs=n_pairs, seed=seed, **pairs_options(cfg))
     settings = _export_settings(images, len(pairs), seed, cfg, cfg.augment)
     kw = dict(n_nodes=default_n_nodes(cfg.max_keypoints, cfg.max_lines), n_lines=cfg.max_lines,
               half_descriptors=half_descriptors, settings=settings)
@@ -925,12 +925,11 @@ def _export_worker(cfg_dict: Dict[str, Any], split: str, images: str, out: str, 
     import multiprocessing as mp
 
     from .config import TrainConfig
-    from .data import HomographyPairs
+    from .data import HomographyPairs, pairs_options
 
     torch.set_num_threads(threads)
     cfg = TrainConfig(**cfg_dict)
-    pairs = HomographyPairs(images, n_pairs=n_pairs, seed=seed, patch_shape=tuple(cfg.patch_shape),
-                            augment=cfg.augment)
+    pairs = HomographyPairs(images, n_pairs=n_pairs, seed=seed, **pairs_options(cfg))
     pipeline = make_pipeline(cfg, None if cfg.device == "auto" else cfg.device)
     P = len(pairs)
     config_json = _config_json(P, kw["n_nodes"], kw["n_lines"], kw["half_descriptors"], kw["settings"])

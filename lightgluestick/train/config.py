@@ -2,7 +2,8 @@
 
 A recipe (``lightgluestick/train/recipes/{cpu,gpu}.yaml``, or any YAML file) sets a subset of the
 fields of :class:`TrainConfig`; command-line overrides ``key=value`` (YAML-parsed values) come last.
-Unknown keys are errors, never silently ignored.
+Unknown keys are errors, never silently ignored. A recipe may start with ``base: cpu`` (a shipped name or
+a .yaml path): that recipe's keys are loaded first and this recipe's keys override them.
 
 Learning-rate rule (reference_facts §1.2): ``lr(u) = lr * gamma ** max(0, u - start + 1)`` with
 ``gamma = 10 ** (-1 / exp_div_10)`` and ``u`` the epoch (``lr_unit: epoch``, the reference) or the step.
@@ -22,9 +23,12 @@ from typing import Any, Dict, List, Optional, Sequence, Union
 
 import yaml
 
-__all__ = ["TrainConfig", "load_config", "recipe_path", "parse_lr_scaling", "LIGHTGLUE_LAYERS", "RECIPES_DIR"]
+__all__ = ["TrainConfig", "load_config", "recipe_path", "parse_lr_scaling", "LIGHTGLUE_LAYERS", "RECIPES_DIR",
+           "HOMOGRAPHY_KINDS"]
 
 RECIPES_DIR = Path(__file__).resolve().parent / "recipes"
+#: the kinds of :attr:`TrainConfig.homography_mix`
+HOMOGRAPHY_KINDS = ("perspective", "zoom", "rotation")
 
 
 @dataclass
@@ -46,7 +50,18 @@ class TrainConfig:
     # front-end (online, and what the cache must have been made with)
     features: str = "aliked"
     lines: str = "opencv"
-    max_keypoints: int = 512  # §1.3 homography stage
+    max_keypoints: int = 512  # §1.3 homography stage; the front-end's (and the cache's) keypoint budget
+    #: inference conditions (#11 item 2): ``[lo, hi]`` draws one keypoint budget per training batch,
+    #: uniform in ``lo..hi`` (seeded by ``seed`` and the step, so a resumed run draws the same); each pair
+    #: keeps its junctions and its ``budget`` highest-scoring keypoints. ``hi <= max_keypoints`` (the cache
+    #: must hold the largest budget). Empty: every batch uses all cached keypoints.
+    max_keypoints_range: Optional[List[int]] = None
+    #: homography sampler mixture (:func:`lightgluestick.train.data.sample_training_homographies`):
+    #: weights of ``perspective`` (§1.1, the reference's), ``zoom`` (a region ``s`` times smaller,
+    #: ``s`` log-uniform in ``zoom_range``) and ``rotation`` (in-plane, uniform in +-``max_rotation`` deg).
+    homography_mix: Dict[str, float] = field(default_factory=lambda: {"perspective": 1.0})
+    zoom_range: List[float] = field(default_factory=lambda: [2.0, 8.0])
+    max_rotation: float = 180.0
     max_lines: int = 250
     merge_radius: float = 4.0  # wireframe endpoint merge / keypoint removal radius (§1.3: 4 in training)
     num_workers: int = 0
@@ -79,6 +94,10 @@ class TrainConfig:
     amp: bool = False  # mixed precision (CUDA only)
     amp_dtype: str = "float16"  # "float16" (with GradScaler) or "bfloat16"
     nll_balancing: float = 0.5
+    #: #11 item 3(b): weight of the distillation term (:func:`lightgluestick.train.loss.distillation_loss`):
+    #: KL(teacher || student) of the keypoint rows' (and columns') assignment distributions, the teacher
+    #: being ``init`` run without lines and without gradient on the same batch. 0 = off (no teacher built).
+    distill_weight: float = 0.0
 
     # ---- loop ---------------------------------------------------------------------------------
     output_dir: str = "runs/train"
@@ -118,6 +137,29 @@ class TrainConfig:
         self.lr_scaling = parse_lr_scaling(self.lr_scaling)
         need(self.amp_dtype in ("float16", "bfloat16"), f"amp_dtype must be float16 or bfloat16, got {self.amp_dtype!r}")
         need(0.0 <= self.nll_balancing <= 1.0, "nll_balancing must be in [0, 1]")
+        need(isinstance(self.distill_weight, (int, float)) and not isinstance(self.distill_weight, bool)
+             and math.isfinite(self.distill_weight) and self.distill_weight >= 0,
+             f"distill_weight must be a finite number >= 0, got {self.distill_weight!r}")
+        if self.max_keypoints_range is not None:
+            r = self.max_keypoints_range
+            need(isinstance(r, (list, tuple)) and len(r) == 2
+                 and all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in r) and r[0] <= r[1],
+                 f"max_keypoints_range must be [lo, hi] with positive integers lo <= hi, got {r!r}")
+            need(r[1] <= self.max_keypoints,
+                 f"max_keypoints_range {list(r)} reaches beyond max_keypoints={self.max_keypoints}: the front-end "
+                 f"(and the cache) must keep the largest budget, set max_keypoints: {r[1]}")
+            self.max_keypoints_range = [int(r[0]), int(r[1])]
+        mix = self.homography_mix
+        need(isinstance(mix, dict) and mix and set(mix) <= set(HOMOGRAPHY_KINDS)
+             and all(isinstance(v, (int, float)) and not isinstance(v, bool) and v >= 0 for v in mix.values())
+             and sum(mix.values()) > 0,
+             f"homography_mix must map some of {list(HOMOGRAPHY_KINDS)} to weights >= 0 (not all 0), got {mix!r}")
+        zr = self.zoom_range
+        need(isinstance(zr, (list, tuple)) and len(zr) == 2
+             and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in zr) and 1.0 <= zr[0] <= zr[1],
+             f"zoom_range must be [min, max] with 1 <= min <= max, got {zr!r}")
+        need(isinstance(self.max_rotation, (int, float)) and 0.0 <= self.max_rotation <= 180.0,
+             f"max_rotation must be in [0, 180] degrees, got {self.max_rotation!r}")
         need(isinstance(self.patch_shape, (list, tuple)) and len(self.patch_shape) == 2
              and all(isinstance(v, int) and v >= 16 for v in self.patch_shape),
              f"patch_shape must be [W, H] with integers >= 16, got {self.patch_shape!r}")
@@ -212,19 +254,36 @@ def parse_overrides(overrides: Sequence[str]) -> Dict[str, Any]:
     return out
 
 
+def _recipe_values(recipe: Union[str, os.PathLike], seen: List[Path]) -> Dict[str, Any]:
+    """A recipe's keys; ``base: NAME|FILE`` first loads that recipe (a relative file is relative to this
+    one), whose keys this recipe then overrides."""
+    path = recipe_path(recipe)
+    if path.resolve() in seen:
+        raise ValueError(f"recipe '{path}': 'base' recipes form a cycle")
+    try:
+        loaded = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise ValueError(f"recipe '{path}' is not valid YAML: {exc}") from None
+    if not isinstance(loaded, dict):
+        raise ValueError(f"recipe '{path}' must be a mapping of config keys")
+    base = loaded.pop("base", None)
+    if base is None:
+        return loaded
+    if not isinstance(base, str) or not base:
+        raise ValueError(f"recipe '{path}': base must be a recipe name or a .yaml path, got {base!r}")
+    if Path(base).suffix in (".yaml", ".yml") and not Path(base).is_absolute():
+        base = str(path.parent / base)
+    values = _recipe_values(base, seen + [path.resolve()])
+    values.update(loaded)
+    return values
+
+
 def load_config(recipe: Union[str, os.PathLike, None] = None,
                 overrides: Union[Sequence[str], Dict[str, Any], None] = None) -> TrainConfig:
     """Defaults, then the recipe, then the overrides (``["key=value", ...]`` or a dict); validated."""
     values: Dict[str, Any] = {}
     if recipe is not None:
-        path = recipe_path(recipe)
-        try:
-            loaded = yaml.safe_load(path.read_text()) or {}
-        except yaml.YAMLError as exc:
-            raise ValueError(f"recipe '{path}' is not valid YAML: {exc}") from None
-        if not isinstance(loaded, dict):
-            raise ValueError(f"recipe '{path}' must be a mapping of config keys")
-        values.update(loaded)
+        values.update(_recipe_values(recipe, []))
     if overrides:
         values.update(overrides if isinstance(overrides, dict) else parse_overrides(overrides))
     known = {f.name for f in fields(TrainConfig)}

@@ -18,6 +18,7 @@ scheduler, scaler, step, RNG states), ``best_weights.pth`` (the best model in th
 from __future__ import annotations
 
 import argparse
+import copy
 import csv
 import math
 import os
@@ -36,7 +37,9 @@ from torch.utils.data.distributed import DistributedSampler
 from ..pipeline import resolve_device
 from .cache import CachedPairs, OnlineExamples, collate, make_pipeline, to_device
 from .config import TrainConfig, load_config
-from .loss import matcher_loss, matcher_val_loss
+from .budget import apply_keypoint_budget, batch_budget, check_cache_budget
+from .distill import Teacher
+from .loss import add_distillation, matcher_loss, matcher_val_loss
 
 __all__ = ["ExpLR", "Trainer", "lr_factors", "param_groups", "build_model", "make_pipeline", "TRAIN_FORMAT", "main_train"]
 
@@ -241,11 +244,15 @@ class Trainer:
         if val_set is None and (cfg.val_images if cfg.online else cfg.val_cache):
             val_set = self._dataset("val")
         self.train_set, self.val_set = train_set, val_set
+        if cfg.max_keypoints_range:  # the cache must hold the largest per-batch budget
+            check_cache_budget(train_set, cfg.max_keypoints_range[1])
         if cfg.online:
             self.online = OnlineExamples(pipeline if pipeline is not None else make_pipeline(cfg, str(self.device)))
 
         self.model = (model if model is not None else build_model(cfg)).to(self.device)
         self.model.train()
+        # #11 item 3(b): a frozen copy of the initialisation (before any step or resume), run without lines
+        self.teacher = Teacher(copy.deepcopy(self.model)) if cfg.distill_weight > 0 else None
         self.param_factors = lr_factors(self.model, cfg.lr_scaling)
         for name, prm in self.model.named_parameters():
             if self.param_factors[name] == 0.0:
@@ -281,15 +288,15 @@ class Trainer:
     def _dataset(self, split: str) -> Dataset:
         cfg = self.cfg
         if cfg.online:
-            from .data import HomographyPairs
+            from .data import HomographyPairs, pairs_options
 
             src = cfg.train_images if split == "train" else cfg.val_images
             n = cfg.n_train_pairs if split == "train" else cfg.n_val_pairs
             if src is None:
                 raise ValueError(f"online {split} data needs {split}_images")
             return HomographyPairs(src, n_pairs=n, seed=cfg.data_seed + (0 if split == "train" else 1),
-                                   patch_shape=tuple(cfg.patch_shape), augment=cfg.augment,
-                                   resample_each_epoch=cfg.resample_each_epoch and split == "train")
+                                   resample_each_epoch=cfg.resample_each_epoch and split == "train",
+                                   **pairs_options(cfg))
         path = cfg.train_cache if split == "train" else cfg.val_cache
         if path is None:
             raise ValueError(f"no {split} cache configured")
@@ -332,13 +339,18 @@ class Trainer:
         cfg = self.cfg
         self.model.train()
         batch = self._prepare(batch)
+        if cfg.max_keypoints_range:  # #11 item 2: one keypoint budget per batch, a function of (seed, step)
+            batch = apply_keypoint_budget(batch, batch_budget(cfg.seed, self.step, *cfg.max_keypoints_range))
         group = self.optimizer.param_groups[0]
         lr = group["lr"] / group.get("lr_factor", 1.0)  # the base lr (checkpoints before lr_scaling: one group)
         self.optimizer.zero_grad(set_to_none=True)
         with torch.autocast(device_type=self.device.type, dtype=self.amp_dtype, enabled=self.use_amp):
             pred = self.net(batch, return_all_layers=True)
+            teacher_pred = self.teacher(batch) if self.teacher is not None else None
         pred = {k: ([t.float() for t in v] if k in _ALL_KEYS else v) for k, v in pred.items()}
         losses = matcher_loss(pred, batch, balance=cfg.nll_balancing)
+        if teacher_pred is not None:
+            losses = add_distillation(losses, pred, teacher_pred, batch, cfg.distill_weight)
         loss = losses["total"].mean()
         if self.scaler.is_enabled():
             self.scaler.scale(loss).backward()

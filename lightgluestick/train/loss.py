@@ -7,6 +7,9 @@
   the final layer's argmax" (GF matcher ``#L81-107``, ``#L877-883``).
 * :func:`matcher_loss`: deep supervision, the plain mean over layers for points and for lines
   (``loss.gamma`` = 1), ``total = (point + line) / 2 + confidence`` (GF matcher ``#L848-899``).
+* :func:`assignment_kl` / :func:`distillation_loss` (#11 item 3(b), ours, not the reference's):
+  KL(teacher || student) of the keypoints' assignment distributions, ``total += weight * distill``
+  (:func:`add_distillation`).
 
 Every function returns per-batch-element values ``[B]``; the loop takes the mean over the batch.
 """
@@ -18,7 +21,8 @@ from typing import Dict, Optional, Sequence
 import torch
 import torch.nn.functional as F
 
-__all__ = ["nll_weights", "nll_loss", "confidence_loss", "matcher_loss", "matcher_val_loss"]
+__all__ = ["nll_weights", "nll_loss", "confidence_loss", "matcher_loss", "matcher_val_loss", "assignment_kl",
+           "keypoint_rows", "distillation_loss", "add_distillation"]
 
 
 def _check_labels(log_assignment: torch.Tensor, gt_matches0: torch.Tensor, gt_matches1: torch.Tensor,
@@ -225,3 +229,102 @@ def matcher_val_loss(pred: Dict, batch: Dict, balance: float = 0.5) -> torch.Ten
     ln = nll_loss(lla, batch["gt_line_matches0"], batch["gt_line_matches1"], batch["gt_line_assignment"],
                   balance)["nll"]
     return (p + ln) / 2.0
+
+
+# ------------------------------------------------------------------------------------------ distillation
+def assignment_kl(student: torch.Tensor, teacher: torch.Tensor, row_mask: Optional[torch.Tensor] = None,
+                  col_mask: Optional[torch.Tensor] = None) -> torch.Tensor:
+    """Mean over rows of KL(teacher row || student row), ``[B]``.
+
+    A row ``i < m`` of a LightGlue log-assignment is not a distribution (double softmax times the two
+    matchabilities), so each row is normalised over its entries: ``p(j | i) = softmax_j la[i, j]`` over
+    the real columns ``j < n`` (``col_mask``) and the dustbin column ``n``. Then
+    ``KL_i = sum_j p_t(j | i) (log p_t(j | i) - log p_s(j | i))`` and the result is the mean of ``KL_i``
+    over the rows where ``row_mask`` (0 for a pair without such rows). The dustbin row ``m`` is not used.
+
+    Args:
+        student, teacher: ``[B, m+1, n+1]`` log-assignments (dustbins last); the student's carries the
+            gradient, the teacher's is treated as a constant (detached). Padded entries may hold any
+            value (0, -inf): they are masked.
+        row_mask: ``[B, m]`` bool rows to average over (default all).
+        col_mask: ``[B, n]`` bool real columns (default all); the dustbin column is always in.
+    """
+    for name, t in (("student", student), ("teacher", teacher)):
+        if not isinstance(t, torch.Tensor):
+            raise TypeError(f"{name} must be a torch.Tensor, got {type(t).__name__}")
+    if student.ndim != 3 or student.shape != teacher.shape:
+        raise ValueError(f"student and teacher must be equal [B, m+1, n+1] shapes, got "
+                         f"{tuple(student.shape)} and {tuple(teacher.shape)}")
+    B, m, n = student.shape[0], student.shape[1] - 1, student.shape[2] - 1
+    for name, mk, size in (("row_mask", row_mask, m), ("col_mask", col_mask, n)):
+        if mk is not None and tuple(mk.shape) != (B, size):
+            raise ValueError(f"{name} must be [B, {size}] = {(B, size)}, got {tuple(mk.shape)}")
+    dev = student.device
+    cols = torch.ones(B, n + 1, dtype=torch.bool, device=dev)
+    if col_mask is not None:
+        cols[:, :n] = col_mask.bool()
+    s = student[:, :m].float().masked_fill(~cols[:, None, :], float("-inf"))
+    t = teacher[:, :m].detach().float().masked_fill(~cols[:, None, :], float("-inf"))
+    logp_s = torch.log_softmax(s, -1)
+    logp_t = torch.log_softmax(t, -1)
+    keep = cols[:, None, :] & (logp_t > float("-inf"))  # p_t = 0 entries contribute 0 (0 log 0 = 0)
+    term = torch.where(keep, logp_t.exp() * (logp_t - logp_s), torch.zeros_like(logp_s))
+    kl_rows = term.sum(-1)  # [B, m]
+    return _masked_mean(kl_rows, row_mask)
+
+
+def keypoint_rows(batch: Dict, i: int, n: int) -> Optional[torch.Tensor]:
+    """``[B, n]`` bool: real node slots of image ``i`` that are keypoints, not junctions (rows
+    ``>= num_junctions{i}``); None when the batch has neither a mask nor junction counts."""
+    mask = batch.get(f"keypoint_mask{i}")
+    nj = batch.get(f"num_junctions{i}")
+    if mask is None and nj is None:
+        return None
+    dev = batch[f"keypoints{i}"].device
+    out = torch.ones(batch[f"keypoints{i}"].shape[0], n, dtype=torch.bool, device=dev) if mask is None \
+        else mask.bool()[:, :n].clone()
+    if nj is not None:
+        out &= torch.arange(n, device=dev)[None] >= nj.to(dev).reshape(-1, 1)
+    return out
+
+
+def distillation_loss(student_layers: Sequence[torch.Tensor], teacher_layers: Sequence[torch.Tensor],
+                      batch: Dict, symmetric: bool = True) -> torch.Tensor:
+    """The distillation term ``[B]``: the mean over layers of :func:`assignment_kl` of the student's and
+    the teacher's point log-assignment of that layer.
+
+    Rows: image 0's keypoints (:func:`keypoint_rows`: junction rows, which the line layers are meant to
+    change, and padding are left out), over image 1's real nodes + the dustbin. With ``symmetric`` the
+    same for image 1's keypoints over image 0's nodes + dustbin (the transposed matrices), and the two
+    directions are averaged.
+
+    Args:
+        student_layers, teacher_layers: ``n_layers`` x ``[B, N0+1, N1+1]`` (``all_log_assignment``);
+            the teacher's is paired with the student's layer by layer (equal depth required).
+        batch: ``keypoint_mask{i}`` ``[B, N]`` and ``num_junctions{i}`` ``[B]`` (optional, see above).
+    """
+    if len(student_layers) != len(teacher_layers) or not student_layers:
+        raise ValueError(f"need as many teacher layers as student layers, got {len(teacher_layers)} "
+                         f"and {len(student_layers)}")
+    m, n = student_layers[0].shape[1] - 1, student_layers[0].shape[2] - 1
+    rows0, rows1 = keypoint_rows(batch, 0, m), keypoint_rows(batch, 1, n)
+    mask0, mask1 = batch.get("keypoint_mask0"), batch.get("keypoint_mask1")
+    per_layer = []
+    for s, t in zip(student_layers, teacher_layers):
+        kl = assignment_kl(s, t, rows0, mask1)
+        if symmetric:
+            kl = (kl + assignment_kl(s.transpose(1, 2), t.transpose(1, 2), rows1, mask0)) / 2.0
+        per_layer.append(kl)
+    return torch.stack(per_layer, 0).mean(0)
+
+
+def add_distillation(losses: Dict[str, torch.Tensor], pred: Dict, teacher_pred: Dict, batch: Dict,
+                     weight: float) -> Dict[str, torch.Tensor]:
+    """``losses`` (from :func:`matcher_loss`) with ``distill`` ``[B]`` added and ``total += weight * distill``;
+    a new dict."""
+    d = distillation_loss(pred["all_log_assignment"], [t.float() for t in teacher_pred["all_log_assignment"]],
+                          batch)
+    out = dict(losses)
+    out["distill"] = d
+    out["total"] = losses["total"] + float(weight) * d
+    return out
