@@ -157,8 +157,8 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("eval", help="evaluations: 'eval homography ...', 'eval pose ...', 'eval suite ...'",
                        description="tasks: homography, pose, suite ('lightgluestick eval TASK --help' for each)")
     e.add_argument("rest", nargs=argparse.REMAINDER)
-    t = sub.add_parser("train", help="training: 'train export ...', 'train fit ...'",
-                       description="steps: export, fit ('lightgluestick train STEP --help' for each)")
+    t = sub.add_parser("train", help="training: 'train export ...', 'train fit ...', 'train calibrate ...'",
+                       description="steps: export, fit, calibrate ('lightgluestick train STEP --help' for each)")
     t.add_argument("rest", nargs=argparse.REMAINDER)
     lic = sub.add_parser("licences", help="licences of every runtime dependency and weight file")
     lic.add_argument("--check", action="store_true", help="exit 1 if a GPL/AGPL or unknown licence is found")
@@ -344,11 +344,11 @@ def _dispatch(args, parser) -> int:
         return int(fn(rest[1:]) or 0)
     if args.command == "train":
         rest = list(args.rest)
-        if not rest or rest[0] not in ("export", "fit"):
-            raise UsageError("train needs a step: 'lightgluestick train export ...' or 'train fit ...'")
+        if not rest or rest[0] not in ("export", "fit", "calibrate"):
+            raise UsageError("train needs a step: 'lightgluestick train export ...', 'train fit ...' or 'train calibrate ...'")
         from . import train
 
-        fn = train.main_export if rest[0] == "export" else train.main_train
+        fn = {"export": train.main_export, "fit": train.main_train, "calibrate": train.main_calibrate}[rest[0]]
         return int(fn(rest[1:]) or 0)
     parser.print_help(sys.stderr)
     return 2

@@ -180,8 +180,9 @@ class Pipeline:
             LightGlue checkpoint, or our own format), an already loaded checkpoint dict (the
             official ``lightgluestick.tar`` holds non-tensor objects: load it yourself with
             ``torch.load(path, weights_only=False)`` if you trust it), or None for the default.
-        depth_confidence, width_confidence, filter_threshold: matcher options (-1 disables); None:
-            the value stored in the checkpoint's config (our format), else the model's default.
+        depth_confidence, width_confidence, filter_threshold, line_filter_threshold: matcher options
+            (-1 disables); None: the value stored in the checkpoint's config (our format), else the
+            model's default (for ``line_filter_threshold``: the point threshold).
         official_frontend: reproduce the official LightGlueStick front-end exactly (default: True
             for ``features="superpoint"``): SuperPoint's +0.5 keypoints, the raw pytlsd frame, the
             official corner-convention junction descriptors, and no ``image_size`` for the matcher (as
@@ -200,7 +201,7 @@ class Pipeline:
                  *, features: Optional[str] = None, weights: Any = None,
                  depth_confidence: Optional[float] = None, width_confidence: Optional[float] = None,
                  filter_threshold: Optional[float] = None, official_frontend: Optional[bool] = None,
-                 precision: str = "fp32", **frontend_options: Any):
+                 precision: str = "fp32", line_filter_threshold: Optional[float] = None, **frontend_options: Any):
         if isinstance(frontend, str):  # Pipeline("aliked", ...): the former first positional argument
             frontend, features = None, frontend
         if frontend is not None and (features is not None or official_frontend is not None or frontend_options):
@@ -218,7 +219,8 @@ class Pipeline:
             raise TypeError(f"frontend must be a Frontend or FrontendConfig, got {type(frontend).__name__}")
         self.frontend = frontend
         opts = {k: v for k, v in dict(depth_confidence=depth_confidence, width_confidence=width_confidence,
-                                      filter_threshold=filter_threshold).items() if v is not None}
+                                      filter_threshold=filter_threshold,
+                                      line_filter_threshold=line_filter_threshold).items() if v is not None}
         if matcher is not None:
             if weights is not None or opts:
                 raise TypeError("pass either a matcher or weights / matcher options, not both")

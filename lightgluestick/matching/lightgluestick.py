@@ -90,6 +90,8 @@ class LightGlueStickConfig:
     n_layers: int = 9
     num_heads: int = 4
     filter_threshold: float = 0.1
+    #: the line matches' threshold; None: ``filter_threshold`` (calibrated files store their own, #11 item 4)
+    line_filter_threshold: Optional[float] = None
     depth_confidence: float = -1
     width_confidence: float = -1
     checkpointed: bool = False
@@ -149,6 +151,7 @@ class LightGlueStick(nn.Module):
             a Linear ``input_proj`` maps it to ``descriptor_dim`` when they differ.
         descriptor_dim, n_layers, num_heads: transformer size (official: 256, 9, 4).
         filter_threshold: match when ``exp(log P) > filter_threshold`` and mutual.
+        line_filter_threshold: the same for line matches; None (default): ``filter_threshold``.
         depth_confidence: early exit when more than this fraction of tokens is confident (-1: off).
         width_confidence: prune points with matchability below ``1 - width_confidence`` (-1: off).
         checkpointed: gradient checkpointing of each layer in training mode.
@@ -171,6 +174,7 @@ class LightGlueStick(nn.Module):
         checkpointed: bool = False,
         almp: str = "sparse",
         almp_dense_below: int = 512,
+        line_filter_threshold: Optional[float] = None,
     ) -> None:
         super().__init__()
         if almp not in ("sparse", "dense"):
@@ -191,6 +195,7 @@ class LightGlueStick(nn.Module):
             n_layers=n_layers,
             num_heads=num_heads,
             filter_threshold=float(filter_threshold),
+            line_filter_threshold=None if line_filter_threshold is None else float(line_filter_threshold),
             depth_confidence=float(depth_confidence),
             width_confidence=float(width_confidence),
             checkpointed=bool(checkpointed),
@@ -440,7 +445,8 @@ class LightGlueStick(nn.Module):
                 prune0 = prune0 * kmask0
             if kmask1 is not None:
                 prune1 = prune1 * kmask1
-        lm0, lm1, lms0, lms1 = filter_matches(lla, conf.filter_threshold, lmask0, lmask1)
+        line_th = conf.filter_threshold if conf.line_filter_threshold is None else conf.line_filter_threshold
+        lm0, lm1, lms0, lms1 = filter_matches(lla, line_th, lmask0, lmask1)
         pred: Dict[str, Any] = {
             "matches0": m0,
             "matches1": m1,

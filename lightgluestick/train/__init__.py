@@ -7,8 +7,11 @@
 * :func:`~lightgluestick.train.loss.matcher_loss`: balanced NLL over all layers + confidence (§1.4).
 * :class:`~lightgluestick.train.loop.Trainer`, :class:`~lightgluestick.train.config.TrainConfig`,
   recipes ``recipes/cpu.yaml`` and ``recipes/gpu.yaml``.
-* CLI entry points :func:`main_export` (``lightgluestick train export``) and :func:`main_train`
-  (``lightgluestick train fit``).
+* :func:`~lightgluestick.train.loss.distillation_loss` (teacher: :mod:`lightgluestick.train.distill`),
+  per-batch keypoint budgets (:mod:`lightgluestick.train.budget`), calibrated thresholds
+  (:mod:`lightgluestick.train.calibrate`).
+* CLI entry points :func:`main_export` (``lightgluestick train export``), :func:`main_train`
+  (``lightgluestick train fit``) and :func:`main_calibrate` (``lightgluestick train calibrate``).
 
 Imports are lazy: ``import lightgluestick.train`` costs nothing until a name is used.
 """
@@ -36,6 +39,11 @@ _EXPORTS = {
     "Trainer": "lightgluestick.train.loop",
     "build_model": "lightgluestick.train.loop",
     "main_train": "lightgluestick.train.loop",
+    "calibrate_thresholds": "lightgluestick.train.calibrate",
+    "select_threshold": "lightgluestick.train.calibrate",
+    "main_calibrate": "lightgluestick.train.calibrate",
+    "distillation_loss": "lightgluestick.train.loss",
+    "apply_keypoint_budget": "lightgluestick.train.budget",
 }
 
 __all__ = sorted(_EXPORTS)
