@@ -21,7 +21,7 @@ from typing import Dict, Optional, Sequence
 import torch
 import torch.nn.functional as F
 
-__all__ = ["nll_weights", "nll_loss", "confidence_loss", "matcher_loss", "matcher_val_loss", "assignment_kl",
+__all__ = ["nll_weights", "sparse_weights", "nll_loss", "confidence_loss", "matcher_loss", "matcher_val_loss", "assignment_kl",
            "keypoint_rows", "distillation_loss", "add_distillation"]
 
 
@@ -69,10 +69,21 @@ def _normalised_weights(W: torch.Tensor, balance: float) -> torch.Tensor:
     return Wn
 
 
-def _weighted_nll(log_assignment: torch.Tensor, W: torch.Tensor, Wn: torch.Tensor) -> torch.Tensor:
-    # one masked product over the whole matrix: the cheapest backward (no slices of the assignment)
-    la = torch.where(W > 0, log_assignment, torch.zeros_like(log_assignment))  # no -inf * 0
-    return -(la * Wn).sum((1, 2))
+def sparse_weights(Wn: torch.Tensor):
+    """The non-zero entries of normalised weights ``Wn [B, m+1, n+1]`` as ``(b, i, j, w)`` (row-major order),
+    computed once per batch and reused by every layer (:func:`_weighted_nll`)."""
+    b, i, j = torch.nonzero(Wn > 0, as_tuple=True)
+    return b, i, j, Wn[b, i, j]
+
+
+def _weighted_nll(log_assignment: torch.Tensor, sw) -> torch.Tensor:
+    # -sum_ij Wn_ij * la_ij over the non-zero weights only (at most m + n + min(m, n) per pair): a gather
+    # forward and a scatter backward, instead of full-matrix masked products (#11 item 5: the dense form cost
+    # 2 temporaries of the assignment's size forward and 3 backward, per layer and per kind, points and lines)
+    b, i, j, w = sw
+    vals = log_assignment[b, i, j] * w.to(log_assignment.dtype)
+    out = log_assignment.new_zeros(log_assignment.shape[0])
+    return -out.index_add(0, b, vals)
 
 
 def nll_loss(
@@ -105,7 +116,7 @@ def nll_loss(
     m, n = gt_matches0.shape[1], gt_matches1.shape[1]
     W = nll_weights(gt_matches0, gt_matches1, gt_assignment, log_assignment.dtype) if weights is None else weights
     W = W.to(log_assignment.dtype)
-    nll = _weighted_nll(log_assignment, W, _normalised_weights(W, balance))
+    nll = _weighted_nll(log_assignment, sparse_weights(_normalised_weights(W, balance)))
     with torch.no_grad():
         sc = torch.where(W > 0, log_assignment, torch.zeros_like(log_assignment)) * W
         num_pos = W[:, :m, :n].sum((1, 2)).clamp(min=1.0)
@@ -153,15 +164,18 @@ def confidence_loss(
     ones = torch.ones(B, 1, dtype=torch.bool, device=final.device)
     cols = torch.cat([mask1.bool(), ones], 1) if mask1 is not None else None  # [B, n+1]
     rows = torch.cat([mask0.bool(), ones], 1) if mask0 is not None else None  # [B, m+1]
+    # one mask for both argmaxes (#11 item 5: one masked copy per layer instead of two): masking the padded
+    # rows too changes only the argmaxes of padded rows / columns, which the masked means leave out
+    pad = None
+    if cols is not None or rows is not None:
+        c = cols if cols is not None else torch.ones(B, n + 1, dtype=torch.bool, device=final.device)
+        r = rows if rows is not None else torch.ones(B, m + 1, dtype=torch.bool, device=final.device)
+        pad = ~(r[:, :, None] & c[:, None, :])
 
     def argmaxes(la: torch.Tensor):
-        a0 = la[:, :m, :]
-        a1 = la[:, :, :n]
-        if cols is not None:
-            a0 = a0.masked_fill(~cols[:, None, :], float("-inf"))
-        if rows is not None:
-            a1 = a1.masked_fill(~rows[:, :, None], float("-inf"))
-        return a0.argmax(-1), a1.argmax(-2)  # dustbin column / row included
+        if pad is not None:
+            la = la.masked_fill(pad, float("-inf"))
+        return la[:, :m, :].argmax(-1), la[:, :, :n].argmax(-2)  # dustbin column / row included
 
     am0_final, am1_final = argmaxes(final)
     total = final.new_zeros(B)
@@ -179,8 +193,8 @@ def _layers_nll(layers: Sequence[torch.Tensor], m0, m1, assignment, balance) -> 
     for la in layers:
         _check_labels(la, m0, m1, assignment)
     W = nll_weights(m0, m1, assignment, layers[-1].dtype)  # computed once, reused for every layer (§1.4)
-    Wn = _normalised_weights(W, balance)
-    per_layer = [_weighted_nll(la, W.to(la.dtype), Wn.to(la.dtype)) for la in layers]
+    sw = sparse_weights(_normalised_weights(W, balance))
+    per_layer = [_weighted_nll(la, sw) for la in layers]
     mean = torch.stack(per_layer, 0).mean(0)
     last = nll_loss(layers[-1].detach(), m0, m1, assignment, balance, weights=W)  # components, for the logs
     return {"mean": mean, "last": per_layer[-1], "last_pos": last["nll_pos"], "last_neg": last["nll_neg"]}

@@ -139,3 +139,34 @@ def test_confidence_targets_ignore_padded_zeros():
     # without the masks the padded column 1 (value 0) would be every row's argmax -> target 1
     loss_nomask = confidence_loss(logits0, logits1, [layer0, final])
     assert loss_nomask.item() != pytest.approx(loss.item())
+
+
+def test_sparse_nll_equals_the_dense_weighted_sum_and_its_gradient():
+    """#11 item 5: the NLL sums only the non-zero weights; the value and the gradient are the dense
+    ``-sum(Wn * la)`` (padded entries -inf, weight 0)."""
+    from lightgluestick.train.loss import _normalised_weights, sparse_weights
+
+    torch.manual_seed(3)
+    B, m, n = 3, 7, 6
+    m0 = torch.randint(-2, n, (B, m))
+    m0[:, :3] = torch.tensor([0, 1, 2])  # three positives per pair
+    m0[:, 3:] = torch.where(m0[:, 3:] >= 0, torch.full_like(m0[:, 3:], -1), m0[:, 3:])
+    A = torch.zeros(B, m, n, dtype=torch.bool)
+    A[:, 0, 0] = A[:, 1, 1] = A[:, 2, 2] = True
+    m1 = torch.full((B, n), -1)
+    m1[:, :3] = torch.tensor([0, 1, 2])
+    m1[1, 5] = -2
+    la = torch.log_softmax(torch.randn(B, m + 1, n + 1), -1)
+    la[2, 6, :] = float("-inf")  # a padded row (label -2 ignores it)
+    m0[2, 6] = -2
+    la = la.requires_grad_(True)
+    W = nll_weights(m0, m1, A)
+    Wn = _normalised_weights(W, 0.5)
+    dense = -(torch.where(W > 0, la, torch.zeros_like(la)) * Wn).sum((1, 2))
+    got = nll_loss(la, m0, m1, A)["nll"]
+    assert torch.allclose(got, dense, rtol=1e-6, atol=1e-7)
+    g_dense, = torch.autograd.grad(dense.sum(), la, retain_graph=True)
+    g, = torch.autograd.grad(got.sum(), la)
+    assert torch.allclose(g, g_dense) and torch.isfinite(g).all()
+    b, i, j, w = sparse_weights(Wn)
+    assert len(b) == int((Wn > 0).sum()) and torch.all(w > 0)
