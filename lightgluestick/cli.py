@@ -232,6 +232,8 @@ def commands() -> list:
         ("train", "export", "lightgluestick.train.export",
          "extract and label a fixed, seeded set of homography pairs into an HDF5 cache"),
         ("train", "fit", "lightgluestick.train.fit", "train LightGlueStick on homography pairs (cached or online features)"),
+        ("train", "calibrate", "lightgluestick.train.calibrate",
+         "choose the point and line match thresholds on validation pairs and store them in the checkpoint"),
         (None, "licences", _Here(_add_licences_arguments, _run_licences),
          "licences of every runtime dependency and weight file"),
     ]

@@ -13,6 +13,9 @@
 * Commands (``add_arguments(parser)`` / ``run(args)``, wired by :mod:`lightgluestick.cli`):
   :mod:`~lightgluestick.train.export` (``lightgluestick train export``) and :mod:`~lightgluestick.train.fit`
   (``lightgluestick train fit``).
+* :func:`~lightgluestick.train.loss.distillation_loss` (teacher: :mod:`lightgluestick.train.distill`),
+  per-batch keypoint budgets (:mod:`lightgluestick.train.budget`), calibrated thresholds
+  (:mod:`lightgluestick.train.calibrate`, ``lightgluestick train calibrate``).
 
 Section numbers (§1.1, §1.4) are those of ``docs/reference.md``.
 
@@ -47,6 +50,10 @@ _EXPORTS = {
     "build_model": "lightgluestick.train.checkpoint",
     "ExpLR": "lightgluestick.train.optim",
     "lr_factors": "lightgluestick.train.optim",
+    "calibrate_thresholds": "lightgluestick.train.calibrate",
+    "select_threshold": "lightgluestick.train.calibrate",
+    "distillation_loss": "lightgluestick.train.loss",
+    "apply_keypoint_budget": "lightgluestick.train.budget",
 }
 
 __all__ = sorted(_EXPORTS)

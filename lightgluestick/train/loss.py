@@ -7,6 +7,9 @@
   the final layer's argmax" (GF matcher ``#L81-107``, ``#L877-883``).
 * :func:`matcher_loss`: deep supervision, the plain mean over layers for points and for lines
   (``loss.gamma`` = 1), ``total = (point + line) / 2 + confidence`` (GF matcher ``#L848-899``).
+* :func:`assignment_kl` / :func:`distillation_loss` (#11 item 3(b), ours, not the reference's):
+  KL(teacher || student) of the keypoints' assignment distributions, ``total += weight * distill``
+  (:func:`add_distillation`).
 
 Every function returns per-batch-element values ``[B]``; the loop takes the mean over the batch.
 """
@@ -18,7 +21,8 @@ from typing import Dict, Optional, Sequence
 import torch
 import torch.nn.functional as F
 
-__all__ = ["nll_weights", "nll_loss", "confidence_loss", "matcher_loss", "matcher_val_loss"]
+__all__ = ["nll_weights", "sparse_weights", "nll_loss", "confidence_loss", "matcher_loss", "matcher_val_loss", "assignment_kl",
+           "keypoint_rows", "distillation_loss", "add_distillation"]
 
 
 def _check_labels(log_assignment: torch.Tensor, gt_matches0: torch.Tensor, gt_matches1: torch.Tensor,
@@ -65,10 +69,21 @@ def _normalised_weights(W: torch.Tensor, balance: float) -> torch.Tensor:
     return Wn
 
 
-def _weighted_nll(log_assignment: torch.Tensor, W: torch.Tensor, Wn: torch.Tensor) -> torch.Tensor:
-    # one masked product over the whole matrix: the cheapest backward (no slices of the assignment)
-    la = torch.where(W > 0, log_assignment, torch.zeros_like(log_assignment))  # no -inf * 0
-    return -(la * Wn).sum((1, 2))
+def sparse_weights(Wn: torch.Tensor):
+    """The non-zero entries of normalised weights ``Wn [B, m+1, n+1]`` as ``(b, i, j, w)`` (row-major order),
+    computed once per batch and reused by every layer (:func:`_weighted_nll`)."""
+    b, i, j = torch.nonzero(Wn > 0, as_tuple=True)
+    return b, i, j, Wn[b, i, j]
+
+
+def _weighted_nll(log_assignment: torch.Tensor, sw) -> torch.Tensor:
+    # -sum_ij Wn_ij * la_ij over the non-zero weights only (at most m + n + min(m, n) per pair): a gather
+    # forward and a scatter backward, instead of full-matrix masked products (#11 item 5: the dense form cost
+    # 2 temporaries of the assignment's size forward and 3 backward, per layer and per kind, points and lines)
+    b, i, j, w = sw
+    vals = log_assignment[b, i, j] * w.to(log_assignment.dtype)
+    out = log_assignment.new_zeros(log_assignment.shape[0])
+    return -out.index_add(0, b, vals)
 
 
 def nll_loss(
@@ -101,7 +116,7 @@ def nll_loss(
     m, n = gt_matches0.shape[1], gt_matches1.shape[1]
     W = nll_weights(gt_matches0, gt_matches1, gt_assignment, log_assignment.dtype) if weights is None else weights
     W = W.to(log_assignment.dtype)
-    nll = _weighted_nll(log_assignment, W, _normalised_weights(W, balance))
+    nll = _weighted_nll(log_assignment, sparse_weights(_normalised_weights(W, balance)))
     with torch.no_grad():
         sc = torch.where(W > 0, log_assignment, torch.zeros_like(log_assignment)) * W
         num_pos = W[:, :m, :n].sum((1, 2)).clamp(min=1.0)
@@ -149,15 +164,18 @@ def confidence_loss(
     ones = torch.ones(B, 1, dtype=torch.bool, device=final.device)
     cols = torch.cat([mask1.bool(), ones], 1) if mask1 is not None else None  # [B, n+1]
     rows = torch.cat([mask0.bool(), ones], 1) if mask0 is not None else None  # [B, m+1]
+    # one mask for both argmaxes (#11 item 5: one masked copy per layer instead of two): masking the padded
+    # rows too changes only the argmaxes of padded rows / columns, which the masked means leave out
+    pad = None
+    if cols is not None or rows is not None:
+        c = cols if cols is not None else torch.ones(B, n + 1, dtype=torch.bool, device=final.device)
+        r = rows if rows is not None else torch.ones(B, m + 1, dtype=torch.bool, device=final.device)
+        pad = ~(r[:, :, None] & c[:, None, :])
 
     def argmaxes(la: torch.Tensor):
-        a0 = la[:, :m, :]
-        a1 = la[:, :, :n]
-        if cols is not None:
-            a0 = a0.masked_fill(~cols[:, None, :], float("-inf"))
-        if rows is not None:
-            a1 = a1.masked_fill(~rows[:, :, None], float("-inf"))
-        return a0.argmax(-1), a1.argmax(-2)  # dustbin column / row included
+        if pad is not None:
+            la = la.masked_fill(pad, float("-inf"))
+        return la[:, :m, :].argmax(-1), la[:, :, :n].argmax(-2)  # dustbin column / row included
 
     am0_final, am1_final = argmaxes(final)
     total = final.new_zeros(B)
@@ -175,8 +193,8 @@ def _layers_nll(layers: Sequence[torch.Tensor], m0, m1, assignment, balance) -> 
     for la in layers:
         _check_labels(la, m0, m1, assignment)
     W = nll_weights(m0, m1, assignment, layers[-1].dtype)  # computed once, reused for every layer (§1.4)
-    Wn = _normalised_weights(W, balance)
-    per_layer = [_weighted_nll(la, W.to(la.dtype), Wn.to(la.dtype)) for la in layers]
+    sw = sparse_weights(_normalised_weights(W, balance))
+    per_layer = [_weighted_nll(la, sw) for la in layers]
     mean = torch.stack(per_layer, 0).mean(0)
     last = nll_loss(layers[-1].detach(), m0, m1, assignment, balance, weights=W)  # components, for the logs
     return {"mean": mean, "last": per_layer[-1], "last_pos": last["nll_pos"], "last_neg": last["nll_neg"]}
@@ -225,3 +243,102 @@ def matcher_val_loss(pred: Dict, batch: Dict, balance: float = 0.5) -> torch.Ten
     ln = nll_loss(lla, batch["gt_line_matches0"], batch["gt_line_matches1"], batch["gt_line_assignment"],
                   balance)["nll"]
     return (p + ln) / 2.0
+
+
+# ------------------------------------------------------------------------------------------ distillation
+def assignment_kl(student: torch.Tensor, teacher: torch.Tensor, row_mask: Optional[torch.Tensor] = None,
+                  col_mask: Optional[torch.Tensor] = None) -> torch.Tensor:
+    """Mean over rows of KL(teacher row || student row), ``[B]``.
+
+    A row ``i < m`` of a LightGlue log-assignment is not a distribution (double softmax times the two
+    matchabilities), so each row is normalised over its entries: ``p(j | i) = softmax_j la[i, j]`` over
+    the real columns ``j < n`` (``col_mask``) and the dustbin column ``n``. Then
+    ``KL_i = sum_j p_t(j | i) (log p_t(j | i) - log p_s(j | i))`` and the result is the mean of ``KL_i``
+    over the rows where ``row_mask`` (0 for a pair without such rows). The dustbin row ``m`` is not used.
+
+    Args:
+        student, teacher: ``[B, m+1, n+1]`` log-assignments (dustbins last); the student's carries the
+            gradient, the teacher's is treated as a constant (detached). Padded entries may hold any
+            value (0, -inf): they are masked.
+        row_mask: ``[B, m]`` bool rows to average over (default all).
+        col_mask: ``[B, n]`` bool real columns (default all); the dustbin column is always in.
+    """
+    for name, t in (("student", student), ("teacher", teacher)):
+        if not isinstance(t, torch.Tensor):
+            raise TypeError(f"{name} must be a torch.Tensor, got {type(t).__name__}")
+    if student.ndim != 3 or student.shape != teacher.shape:
+        raise ValueError(f"student and teacher must be equal [B, m+1, n+1] shapes, got "
+                         f"{tuple(student.shape)} and {tuple(teacher.shape)}")
+    B, m, n = student.shape[0], student.shape[1] - 1, student.shape[2] - 1
+    for name, mk, size in (("row_mask", row_mask, m), ("col_mask", col_mask, n)):
+        if mk is not None and tuple(mk.shape) != (B, size):
+            raise ValueError(f"{name} must be [B, {size}] = {(B, size)}, got {tuple(mk.shape)}")
+    dev = student.device
+    cols = torch.ones(B, n + 1, dtype=torch.bool, device=dev)
+    if col_mask is not None:
+        cols[:, :n] = col_mask.bool()
+    s = student[:, :m].float().masked_fill(~cols[:, None, :], float("-inf"))
+    t = teacher[:, :m].detach().float().masked_fill(~cols[:, None, :], float("-inf"))
+    logp_s = torch.log_softmax(s, -1)
+    logp_t = torch.log_softmax(t, -1)
+    keep = cols[:, None, :] & (logp_t > float("-inf"))  # p_t = 0 entries contribute 0 (0 log 0 = 0)
+    term = torch.where(keep, logp_t.exp() * (logp_t - logp_s), torch.zeros_like(logp_s))
+    kl_rows = term.sum(-1)  # [B, m]
+    return _masked_mean(kl_rows, row_mask)
+
+
+def keypoint_rows(batch: Dict, i: int, n: int) -> Optional[torch.Tensor]:
+    """``[B, n]`` bool: real node slots of image ``i`` that are keypoints, not junctions (rows
+    ``>= num_junctions{i}``); None when the batch has neither a mask nor junction counts."""
+    mask = batch.get(f"keypoint_mask{i}")
+    nj = batch.get(f"num_junctions{i}")
+    if mask is None and nj is None:
+        return None
+    dev = batch[f"keypoints{i}"].device
+    out = torch.ones(batch[f"keypoints{i}"].shape[0], n, dtype=torch.bool, device=dev) if mask is None \
+        else mask.bool()[:, :n].clone()
+    if nj is not None:
+        out &= torch.arange(n, device=dev)[None] >= nj.to(dev).reshape(-1, 1)
+    return out
+
+
+def distillation_loss(student_layers: Sequence[torch.Tensor], teacher_layers: Sequence[torch.Tensor],
+                      batch: Dict, symmetric: bool = True) -> torch.Tensor:
+    """The distillation term ``[B]``: the mean over layers of :func:`assignment_kl` of the student's and
+    the teacher's point log-assignment of that layer.
+
+    Rows: image 0's keypoints (:func:`keypoint_rows`: junction rows, which the line layers are meant to
+    change, and padding are left out), over image 1's real nodes + the dustbin. With ``symmetric`` the
+    same for image 1's keypoints over image 0's nodes + dustbin (the transposed matrices), and the two
+    directions are averaged.
+
+    Args:
+        student_layers, teacher_layers: ``n_layers`` x ``[B, N0+1, N1+1]`` (``all_log_assignment``);
+            the teacher's is paired with the student's layer by layer (equal depth required).
+        batch: ``keypoint_mask{i}`` ``[B, N]`` and ``num_junctions{i}`` ``[B]`` (optional, see above).
+    """
+    if len(student_layers) != len(teacher_layers) or not student_layers:
+        raise ValueError(f"need as many teacher layers as student layers, got {len(teacher_layers)} "
+                         f"and {len(student_layers)}")
+    m, n = student_layers[0].shape[1] - 1, student_layers[0].shape[2] - 1
+    rows0, rows1 = keypoint_rows(batch, 0, m), keypoint_rows(batch, 1, n)
+    mask0, mask1 = batch.get("keypoint_mask0"), batch.get("keypoint_mask1")
+    per_layer = []
+    for s, t in zip(student_layers, teacher_layers):
+        kl = assignment_kl(s, t, rows0, mask1)
+        if symmetric:
+            kl = (kl + assignment_kl(s.transpose(1, 2), t.transpose(1, 2), rows1, mask0)) / 2.0
+        per_layer.append(kl)
+    return torch.stack(per_layer, 0).mean(0)
+
+
+def add_distillation(losses: Dict[str, torch.Tensor], pred: Dict, teacher_pred: Dict, batch: Dict,
+                     weight: float) -> Dict[str, torch.Tensor]:
+    """``losses`` (from :func:`matcher_loss`) with ``distill`` ``[B]`` added and ``total += weight * distill``;
+    a new dict."""
+    d = distillation_loss(pred["all_log_assignment"], [t.float() for t in teacher_pred["all_log_assignment"]],
+                          batch)
+    out = dict(losses)
+    out["distill"] = d
+    out["total"] = losses["total"] + float(weight) * d
+    return out
