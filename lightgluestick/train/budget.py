@@ -5,7 +5,7 @@ training batch draws one budget ``k`` uniform in ``max_keypoints_range = [lo, hi
 a pure function of the run's seed and the step, so a resumed run draws the same budgets) and every pair
 keeps its junctions and its ``k`` highest-scoring keypoints (:func:`apply_keypoint_budget`). One budget
 per batch keeps the batch rectangular; the point labels are recomputed on the kept nodes (a keypoint
-whose match was dropped may now be unmatched, §2.1).
+whose match was dropped may now be unmatched, docs/reference.md §2.1).
 """
 
 from __future__ import annotations
