@@ -113,7 +113,9 @@ class LearnableFourierPositionalEncoding(nn.Module):
         """``[B, N, M]`` normalised positions -> ``[2, B, 1, N, F]`` (cos, sin)."""
         projected = self.Wr(x)
         emb = torch.stack([torch.cos(projected), torch.sin(projected)], 0).unsqueeze(-3)
-        return emb.repeat_interleave(2, dim=-1)
+        # a non-negative dim: the TorchScript ONNX exporter's repeat_interleave rewrites a negative dim in
+        # place, which corrupts the -1 constant that the traced graph shares with every later op
+        return emb.repeat_interleave(2, dim=emb.dim() - 1)
 
 
 class TokenConfidence(nn.Module):

@@ -1,0 +1,549 @@
+"""ONNX export of the LightGlueStick matcher and an onnxruntime matcher with the PyTorch matcher's interface.
+
+The exported graph runs a **fixed depth** (``n_layers``, or fewer with ``layers``): early exit and point
+pruning are off, because both change tensor shapes and the control flow with the data. Everything else
+is the PyTorch model's computation, node for node:
+
+* keypoint normalisation with the image size, the rotary positional encoding,
+* per layer: self-attention, ALMP on the junction rows, cross-attention; ALMP uses the dense masked
+  form (a ``[J, J]`` neighbour mask built in the graph from ``lines_junc_idx`` with two one-hot
+  matrix products, no data-dependent shapes), which gives the values of the sparse neighbour table
+  (:func:`lightgluestick.matching.layers.build_line_graph`),
+* the point and line assignment heads of the last layer run and the mutual-nearest-neighbour filter
+  (:func:`export_filter_matches`, the values of
+  :func:`lightgluestick.matching.layers.filter_matches`, written so that no reduction ever runs
+  over an empty axis: a graph with zero lines in one or both images runs as well).
+
+Graph signature (batch size 1; ``N`` nodes = the ``J`` junctions first, then the keypoints;
+``L`` lines; every ``N`` and ``L`` is a dynamic axis, opset 17):
+
+===========================  ======================  ==============================================
+input                        shape / dtype           meaning
+===========================  ======================  ==============================================
+``keypoints0`` / ``1``       ``[1, N, 2]`` float32   node (x, y) pixels (centre of the top-left
+                                                     pixel = (0, 0)), as the PyTorch matcher takes
+``descriptors0`` / ``1``     ``[1, N, D]`` float32   one row per node (``D`` = the features' size)
+``lines_junc_idx0`` / ``1``  ``[1, L, 2]`` int64     node index of each line's endpoints (< J)
+``image_size0`` / ``1``      ``[1, 2]`` float32      ``(W, H)`` used to normalise the keypoints
+===========================  ======================  ==============================================
+
+Outputs: ``log_assignment`` ``[1, N0 + 1, N1 + 1]`` and ``line_log_assignment`` ``[1, L0 + 1, L1 + 1]``
+(float32, dustbins last), ``matches0`` ``[1, N0]`` / ``matches1`` ``[1, N1]`` (int64, -1 = none),
+``matching_scores0`` / ``1``, ``line_matches0`` ``[1, L0]`` / ``line_matches1`` ``[1, L1]``,
+``line_matching_scores0`` / ``1``. The match filter's threshold is fixed at export (metadata
+``filter_threshold``). An image with **no node at all** cannot go through attention; the runtime
+matcher (:class:`OnnxMatcher`) answers that case itself with the PyTorch model's empty output.
+
+Metadata (``metadata_props``): ``lightgluestick_format`` (= ``"matcher"``), ``features``,
+``input_dim``, ``descriptor_dim``, ``n_layers``, ``precision``, ``filter_threshold``, ``weights``,
+``opset``, ``version`` (the package's).
+
+Exporter: the TorchScript exporter (``torch.onnx.export(..., dynamo=False)``), which needs nothing
+beyond torch and onnx. The dynamo exporter needs the ``onnxscript`` package, which is not a dependency;
+the traced graph here has no Python control flow left that tracing could freeze (the junction count is
+a tensor, the slices use ``torch.arange`` of tensors), and the parity tests check the exported graph at
+other sizes than the tracing inputs (zero lines included).
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import os
+import tempfile
+import warnings
+from pathlib import Path
+from typing import Any, Dict, Mapping, Optional, Sequence, Tuple, Union
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .layers import normalize_keypoints
+
+__all__ = [
+    "ONNX_OPSET",
+    "INPUT_NAMES",
+    "OUTPUT_NAMES",
+    "FEATURE_DESCRIPTOR_DIMS",
+    "ExportableMatcher",
+    "export_filter_matches",
+    "export_onnx",
+    "read_metadata",
+    "require_onnxruntime",
+    "OnnxMatcher",
+    "default_cache_path",
+    "cached_export",
+    "add_arguments",
+    "run",
+]
+
+#: ONNX opset of the export (``scaled_dot_product_attention`` and LayerNorm as single ops need >= 17).
+ONNX_OPSET = 17
+INPUT_NAMES = ("keypoints0", "keypoints1", "descriptors0", "descriptors1",
+               "lines_junc_idx0", "lines_junc_idx1", "image_size0", "image_size1")
+OUTPUT_NAMES = ("log_assignment", "line_log_assignment", "matches0", "matches1", "matching_scores0",
+                "matching_scores1", "line_matches0", "line_matches1", "line_matching_scores0",
+                "line_matching_scores1")
+#: descriptor size of each feature type (ALIKED-n16: 128, DISK: 128, SuperPoint: 256)
+FEATURE_DESCRIPTOR_DIMS = {"aliked": 128, "disk": 128, "superpoint": 256}
+#: the value of metadata ``lightgluestick_format`` in our files
+FORMAT = "matcher"
+INSTALL_HINT = 'pip install ".[onnx]"  (or: pip install onnx onnxruntime)'
+_DTYPES = {"fp32": torch.float32, "fp16": torch.float16, "bf16": torch.bfloat16}
+
+
+# ---------------------------------------------------------------------------------------------
+# the exported computation
+# ---------------------------------------------------------------------------------------------
+
+
+def export_filter_matches(scores: torch.Tensor, th: float) -> Tuple[torch.Tensor, ...]:
+    """:func:`~lightgluestick.matching.layers.filter_matches` (batch of pairs, no masks) without a
+    reduction over an empty axis, for graphs where ``M`` or ``N`` may be 0.
+
+    The dustbin row and column of ``scores`` are set to ``-inf`` and kept, so that both argmaxes run
+    over ``N + 1`` / ``M + 1`` entries; a row whose best entry is the (``-inf``) dustbin has no match.
+
+    Args:
+        scores: ``[B, M + 1, N + 1]`` log assignment, dustbins last.
+        th: a mutual match is kept when ``exp(score) > th``.
+
+    Returns:
+        ``matches0`` ``[B, M]`` int64 (-1 = none), ``matches1`` ``[B, N]``, ``mscores0`` ``[B, M]``,
+        ``mscores1`` ``[B, N]`` (the values of ``filter_matches``).
+    """
+    m1p, n1p = scores.shape[1], scores.shape[2]  # M + 1, N + 1
+    rows = torch.arange(m1p, device=scores.device)
+    cols = torch.arange(n1p, device=scores.device)
+    inner = (rows[:, None] < m1p - 1) & (cols[None, :] < n1p - 1)
+    s = torch.where(inner[None], scores, torch.full_like(scores, float("-inf")))
+    max0, max1 = s.max(2), s.max(1)  # [B, M + 1] over columns, [B, N + 1] over rows
+    a0, a1 = max0.indices, max1.indices
+    ok0 = (a0 < n1p - 1) & (rows[None] < m1p - 1)
+    ok1 = (a1 < m1p - 1) & (cols[None] < n1p - 1)
+    mutual0 = ok0 & (rows[None] == a1.gather(1, a0))
+    mutual1 = ok1 & (cols[None] == a0.gather(1, a1))
+    zero = torch.zeros_like(max0.values)
+    ms0 = torch.where(mutual0, max0.values.exp(), zero)
+    ms1 = torch.where(mutual1, ms0.gather(1, a1), torch.zeros_like(max1.values))
+    valid0 = mutual0 & (ms0 > th)
+    valid1 = mutual1 & valid0.gather(1, a1)
+    m0 = torch.where(valid0, a0, torch.full_like(a0, -1))
+    m1 = torch.where(valid1, a1, torch.full_like(a1, -1))
+    return m0[:, :-1], m1[:, :-1], ms0[:, :-1], ms1[:, :-1]
+
+
+class ExportableMatcher(nn.Module):
+    """A LightGlueStick at a fixed depth with the flat tensor signature of the ONNX graph (module docstring).
+
+    Shares the parameters of ``matcher`` (nothing is copied; the matcher's precision, from
+    :meth:`LightGlueStick.set_precision`, is used: layers in it, normalisation and heads in fp32).
+
+    Args:
+        matcher: a :class:`~lightgluestick.matching.lightgluestick.LightGlueStick`.
+        layers: number of layers to run (1..n_layers; None: all); the head of the last one gives the
+            output, as an early exit after that layer would.
+    """
+
+    def __init__(self, matcher: nn.Module, layers: Optional[int] = None) -> None:
+        super().__init__()
+        n = int(matcher.conf.n_layers)
+        if layers is None:
+            layers = n
+        if isinstance(layers, bool) or not isinstance(layers, int) or not 1 <= layers <= n:
+            raise ValueError(f"layers must be an int in [1, {n}], got {layers!r}")
+        self.matcher = matcher
+        self.layers = layers
+        self.filter_threshold = float(matcher.conf.filter_threshold)
+
+    def _almp(self, block: nn.Module, x: torch.Tensor, enc: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+        """ALMP on the junction rows ``[0, J)``, ``J = max(idx) + 1`` (0 without lines), dense mask."""
+        J = torch.cat([idx.reshape(-1), idx.new_full((1,), -1)]).max() + 1
+        rows = torch.arange(J, device=x.device)
+        a, b = idx[0, :, 0], idx[0, :, 1]
+        oa = (rows[:, None] == a[None, :]).to(torch.float32)  # [J, L] one-hot endpoints
+        ob = (rows[:, None] == b[None, :]).to(torch.float32)
+        adj = (oa @ ob.transpose(0, 1) + ob @ oa.transpose(0, 1)) > 0
+        mask = (adj | (rows[:, None] == rows[None, :]))[None, None]  # self included, [1, 1, J, J]
+        xj = x.index_select(1, rows)
+        q, k, v = block.qkv(xj, enc.index_select(-2, rows))
+        yj = block.update(xj, F.scaled_dot_product_attention(q, k, v, attn_mask=mask))
+        rest = x.index_select(1, torch.arange(J, x.shape[1], device=x.device))
+        return torch.cat([yj, rest], 1)
+
+    def forward(self, keypoints0, keypoints1, descriptors0, descriptors1, lines_junc_idx0, lines_junc_idx1,
+                image_size0, image_size1):
+        """Shapes in the module docstring; returns the outputs in the order of :data:`OUTPUT_NAMES`."""
+        mt = self.matcher
+        base = mt.posenc.Wr.weight.dtype
+        compute = _DTYPES.get(getattr(mt, "precision", "fp32"), base)
+        enc0 = mt.posenc(normalize_keypoints(keypoints0.to(base), image_size0.to(base)))
+        enc1 = mt.posenc(normalize_keypoints(keypoints1.to(base), image_size1.to(base)))
+        enc0, enc1 = enc0.to(compute), enc1.to(compute)
+        desc0 = mt.input_proj(descriptors0.to(compute))
+        desc1 = mt.input_proj(descriptors1.to(compute))
+        for i in range(self.layers):  # a fixed depth: unrolled in the graph
+            layer = mt.transformers[i]
+            desc0 = layer.self_attn(desc0, enc0)
+            desc1 = layer.self_attn(desc1, enc1)
+            desc0 = self._almp(layer.line_layer, desc0, enc0, lines_junc_idx0)
+            desc1 = self._almp(layer.line_layer, desc1, enc1, lines_junc_idx1)
+            desc0, desc1 = layer.cross_attn(desc0, desc1)
+        head = mt.log_assignment[self.layers - 1]
+        desc0, desc1 = desc0.to(base), desc1.to(base)
+        la = head(desc0, desc1)
+        lla, _ = head.line_assignment(desc0, desc1, lines_junc_idx0, lines_junc_idx1)
+        m0, m1, ms0, ms1 = export_filter_matches(la, self.filter_threshold)
+        lm0, lm1, lms0, lms1 = export_filter_matches(lla, self.filter_threshold)
+        return la, lla, m0, m1, ms0, ms1, lm0, lm1, lms0, lms1
+
+
+def _example_inputs(input_dim: int, n: int = 48, lines: int = 12) -> Tuple[torch.Tensor, ...]:
+    """Tracing inputs: ``n`` nodes, ``lines`` lines over the first junctions (values do not matter)."""
+    g = torch.Generator().manual_seed(0)
+    kp = torch.rand(1, n, 2, generator=g) * 500
+    desc = torch.nn.functional.normalize(torch.randn(1, n, input_dim, generator=g), dim=-1)
+    idx = torch.stack([torch.arange(lines), (torch.arange(lines) + 1) % (lines + 3)], -1)[None]
+    size = torch.tensor([[640.0, 480.0]])
+    return kp, kp.flip(1).contiguous(), desc, desc.flip(1).contiguous(), idx, idx.clone(), size, size.clone()
+
+
+def export_onnx(
+    matcher: nn.Module,
+    path: Union[str, os.PathLike],
+    *,
+    features: str = "aliked",
+    layers: Optional[int] = None,
+    precision: str = "fp32",
+    weights: str = "",
+    opset: int = ONNX_OPSET,
+) -> Path:
+    """Export ``matcher`` (a LightGlueStick) to an ONNX file (module docstring: signature, metadata).
+
+    Args:
+        matcher: the model (its early-exit and pruning settings are ignored: the graph runs a fixed depth).
+            Not modified: a reduced ``precision`` is applied to a copy.
+        path: the ``.onnx`` file to write (replaced atomically).
+        features: the feature type the matcher is for (recorded; checked against the descriptor size).
+        layers: layers to run (None: all ``n_layers``).
+        precision: ``"fp32"`` (default) or ``"fp16"`` / ``"bf16"`` (transformer layers in that precision,
+            heads in fp32; for GPU execution providers: onnxruntime's CPU provider lacks most fp16 kernels).
+        weights: a description of the weights (recorded in the metadata).
+        opset: ONNX opset (>= 17).
+
+    Returns:
+        the path written.
+    """
+    import copy
+
+    try:
+        import onnx
+    except ImportError as exc:
+        raise ImportError(f"ONNX export needs the 'onnx' package: {INSTALL_HINT}") from exc
+    if not hasattr(matcher, "transformers") or not hasattr(matcher, "conf"):
+        raise TypeError(f"export_onnx takes a LightGlueStick, got {type(matcher).__name__}")
+    if features not in FEATURE_DESCRIPTOR_DIMS:
+        raise ValueError(f"unknown features {features!r}; choose one of {sorted(FEATURE_DESCRIPTOR_DIMS)}")
+    input_dim = int(matcher.conf.input_dim)
+    if FEATURE_DESCRIPTOR_DIMS[features] != input_dim:
+        raise ValueError(f"the matcher expects {input_dim}-d descriptors but features={features!r} gives "
+                         f"{FEATURE_DESCRIPTOR_DIMS[features]}-d")
+    if precision not in ("fp32", "fp16", "bf16"):
+        raise ValueError(f"precision must be 'fp32', 'fp16' or 'bf16', got {precision!r}")
+    if isinstance(opset, bool) or not isinstance(opset, int) or opset < ONNX_OPSET:
+        raise ValueError(f"opset must be an int >= {ONNX_OPSET}, got {opset!r}")
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"ONNX output '{path}' is a folder, not a file")
+    if not path.resolve().parent.is_dir():
+        raise FileNotFoundError(f"folder of the ONNX output does not exist: '{path.resolve().parent}'")
+    model = copy.deepcopy(matcher).cpu().float().eval()
+    if precision != "fp32":
+        model.set_precision(precision)
+    wrapper = ExportableMatcher(model, layers).eval()
+    dyn = {}
+    for i in (0, 1):
+        dyn[f"keypoints{i}"] = {1: f"N{i}"}
+        dyn[f"descriptors{i}"] = {1: f"N{i}"}
+        dyn[f"lines_junc_idx{i}"] = {1: f"L{i}"}
+    dyn.update({"log_assignment": {1: "N0p1", 2: "N1p1"}, "line_log_assignment": {1: "L0p1", 2: "L1p1"},
+                "matches0": {1: "N0"}, "matches1": {1: "N1"}, "matching_scores0": {1: "N0"},
+                "matching_scores1": {1: "N1"}, "line_matches0": {1: "L0"}, "line_matches1": {1: "L1"},
+                "line_matching_scores0": {1: "L0"}, "line_matching_scores1": {1: "L1"}})
+    fd, tmp = tempfile.mkstemp(suffix=".onnx.tmp", dir=str(path.resolve().parent))
+    os.close(fd)
+    try:
+        with torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation and tracer notes
+            torch.onnx.export(wrapper, _example_inputs(input_dim), tmp, dynamo=False, opset_version=opset,
+                              input_names=list(INPUT_NAMES), output_names=list(OUTPUT_NAMES),
+                              dynamic_axes=dyn, do_constant_folding=True)
+        proto = onnx.load(tmp)
+        from .. import __version__
+
+        meta = {"lightgluestick_format": FORMAT, "features": features, "input_dim": str(input_dim),
+                "descriptor_dim": str(int(model.conf.descriptor_dim)), "n_layers": str(wrapper.layers),
+                "precision": precision, "filter_threshold": repr(wrapper.filter_threshold),
+                "weights": str(weights), "opset": str(opset), "version": str(__version__)}
+        del proto.metadata_props[:]
+        for k, v in meta.items():
+            entry = proto.metadata_props.add()
+            entry.key, entry.value = k, v
+        onnx.checker.check_model(proto)
+        onnx.save(proto, tmp)
+        from ..paths import replace_durably
+
+        replace_durably(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+    return path
+
+
+# ---------------------------------------------------------------------------------------------
+# running it
+# ---------------------------------------------------------------------------------------------
+
+
+def require_onnxruntime():
+    """The ``onnxruntime`` module, or an ImportError that names the extra to install."""
+    try:
+        import onnxruntime
+    except ImportError as exc:
+        raise ImportError(f"the onnxruntime backend needs the 'onnxruntime' package: {INSTALL_HINT}") from exc
+    return onnxruntime
+
+
+def read_metadata(path: Union[str, os.PathLike]) -> Dict[str, str]:
+    """The ``metadata_props`` of an ONNX file written by :func:`export_onnx` (ValueError otherwise)."""
+    ort = require_onnxruntime()
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"ONNX file not found: '{path}'")
+    try:
+        sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    except Exception as exc:  # onnxruntime raises its own exception types for unreadable files
+        raise ValueError(f"'{path}' is not a readable ONNX model: {str(exc).splitlines()[0]}") from None
+    return _checked_metadata(sess, path)
+
+
+def _checked_metadata(sess, path: Path) -> Dict[str, str]:
+    meta = dict(sess.get_modelmeta().custom_metadata_map)
+    if meta.get("lightgluestick_format") != FORMAT:
+        raise ValueError(f"'{path}' is not a LightGlueStick matcher exported by 'lightgluestick export onnx' "
+                         "(no lightgluestick_format metadata)")
+    names = [i.name for i in sess.get_inputs()]
+    if tuple(names) != INPUT_NAMES:
+        raise ValueError(f"'{path}' has inputs {names}, expected {list(INPUT_NAMES)}")
+    return meta
+
+
+class OnnxMatcher:
+    """The matcher through onnxruntime, called like the PyTorch :class:`LightGlueStick`.
+
+    ``OnnxMatcher(path)(data)`` takes the official input dictionary of one pair (batch size 1:
+    ``keypoints{i}`` ``[1, N, 2]``, ``descriptors{i}`` ``[1, N, D]``, ``lines_junc_idx{i}`` ``[1, L, 2]``,
+    optional ``view{i}["image_size"]``; no padding masks) and returns the PyTorch matcher's keys
+    (``matches0/1``, ``matching_scores0/1``, ``log_assignment``, ``line_*``, ``prune0/1``,
+    ``early_exit_layer_idx`` = the fixed depth), as CPU tensors. Without ``image_size`` the keypoint
+    extent is used (``1 + max - min``), as in the PyTorch model.
+
+    Args:
+        path: a file from :func:`export_onnx`.
+        features: when given, the file must have been exported for these features (else ValueError).
+        input_dim: when given, the descriptor size the caller feeds (else ValueError).
+        threads: ``intra_op_num_threads`` (None: ``torch.get_num_threads()``, so both backends use the same).
+        providers: onnxruntime execution providers (None: CUDA first when ``device`` is CUDA and
+            available, then the CPU).
+        device: where the outputs go (the inputs are copied to the host for onnxruntime).
+    """
+
+    def __init__(self, path: Union[str, os.PathLike], *, features: Optional[str] = None,
+                 input_dim: Optional[int] = None, threads: Optional[int] = None,
+                 providers: Optional[Sequence[str]] = None, device: Union[str, torch.device] = "cpu") -> None:
+        ort = require_onnxruntime()
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise FileNotFoundError(f"ONNX file not found: '{self.path}'")
+        opts = ort.SessionOptions()
+        n = torch.get_num_threads() if threads is None else threads
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise ValueError(f"threads must be a positive int, got {threads!r}")
+        opts.intra_op_num_threads = n
+        opts.inter_op_num_threads = 1
+        self.device = torch.device(device)
+        if providers is None:
+            providers = ["CPUExecutionProvider"]
+            if self.device.type == "cuda" and "CUDAExecutionProvider" in ort.get_available_providers():
+                providers = ["CUDAExecutionProvider"] + providers
+        try:
+            self.session = ort.InferenceSession(str(self.path), sess_options=opts, providers=list(providers))
+        except Exception as exc:
+            raise ValueError(f"'{self.path}' is not a loadable ONNX model: {str(exc).splitlines()[0]}") from None
+        self.metadata = _checked_metadata(self.session, self.path)
+        self.features = self.metadata.get("features")
+        self.input_dim = int(self.metadata["input_dim"])
+        self.n_layers = int(self.metadata["n_layers"])
+        self.precision = self.metadata.get("precision", "fp32")
+        self.filter_threshold = float(self.metadata["filter_threshold"])
+        if features is not None and features != self.features:
+            raise ValueError(f"ONNX file '{self.path}' was exported for features={self.features!r}, "
+                             f"not {features!r}: export one with 'lightgluestick export onnx OUT --features {features}'")
+        if input_dim is not None and int(input_dim) != self.input_dim:
+            raise ValueError(f"ONNX file '{self.path}' expects {self.input_dim}-d descriptors, the features give "
+                             f"{int(input_dim)}-d")
+
+    def __repr__(self) -> str:
+        return (f"OnnxMatcher('{self.path}', features={self.features!r}, input_dim={self.input_dim}, "
+                f"n_layers={self.n_layers}, precision={self.precision!r})")
+
+    def feeds(self, data: Mapping[str, Any]) -> Dict[str, Any]:
+        """The onnxruntime feed (numpy arrays) for an input dictionary of one pair (validated)."""
+        import numpy as np
+
+        from .validate import validate_inputs
+
+        validate_inputs(data, self.input_dim)
+        if data["keypoints0"].shape[0] != 1:
+            raise ValueError(f"the onnxruntime matcher takes one pair (batch size 1), got {data['keypoints0'].shape[0]}")
+        for i in (0, 1):
+            for key in (f"keypoint_mask{i}", f"line_mask{i}"):
+                mask = data.get(key)
+                if mask is not None and not bool(torch.as_tensor(mask).all()):
+                    raise ValueError(f"the onnxruntime matcher takes unpadded pairs: {key!r} masks entries")
+        feed: Dict[str, Any] = {}
+        for i in (0, 1):
+            kp = data[f"keypoints{i}"].detach().float().cpu()
+            feed[f"keypoints{i}"] = np.ascontiguousarray(kp.numpy())
+            feed[f"descriptors{i}"] = np.ascontiguousarray(data[f"descriptors{i}"].detach().float().cpu().numpy())
+            idx = data.get(f"lines_junc_idx{i}")
+            idx = torch.zeros((1, 0, 2), dtype=torch.long) if idx is None else idx.detach().long().cpu()
+            feed[f"lines_junc_idx{i}"] = np.ascontiguousarray(idx.numpy())
+            view = data.get(f"view{i}") or {}
+            size = view.get("image_size")
+            if size is None:  # the PyTorch model's fallback: the keypoint extent
+                size = 1 + kp[0].amax(0) - kp[0].amin(0)
+            feed[f"image_size{i}"] = np.ascontiguousarray(
+                torch.as_tensor(size).detach().float().cpu().reshape(1, 2).numpy())
+        return feed
+
+    def __call__(self, data: Mapping[str, Any]) -> Dict[str, Any]:
+        feed = self.feeds(data)
+        m, n = feed["keypoints0"].shape[1], feed["keypoints1"].shape[1]
+        L0, L1 = feed["lines_junc_idx0"].shape[1], feed["lines_junc_idx1"].shape[1]
+        dev = self.device
+        if m == 0 or n == 0:  # no node: the PyTorch model's early return (nothing to attend to)
+            la = torch.zeros((1, m, n))
+            lla = torch.zeros((1, L0, L1))
+            out = {"log_assignment": la, "line_log_assignment": lla,
+                   "matches0": torch.full((1, m), -1, dtype=torch.long), "matches1": torch.full((1, n), -1, dtype=torch.long),
+                   "matching_scores0": torch.zeros((1, m)), "matching_scores1": torch.zeros((1, n)),
+                   "line_matches0": torch.full((1, L0), -1, dtype=torch.long),
+                   "line_matches1": torch.full((1, L1), -1, dtype=torch.long),
+                   "line_matching_scores0": torch.zeros((1, L0)), "line_matching_scores1": torch.zeros((1, L1))}
+            return {k: v.to(dev) for k, v in out.items()}
+        values = self.session.run(list(OUTPUT_NAMES), feed)
+        out: Dict[str, Any] = {k: torch.from_numpy(v).to(dev) for k, v in zip(OUTPUT_NAMES, values)}
+        out["prune0"] = torch.full((1, m), float(self.n_layers), device=dev)
+        out["prune1"] = torch.full((1, n), float(self.n_layers), device=dev)
+        out["early_exit_layer_idx"] = self.n_layers
+        out["early_exit_layers"] = torch.full((1,), self.n_layers, dtype=torch.long, device=dev)
+        return out
+
+
+# ---------------------------------------------------------------------------------------------
+# a cached export (Pipeline(backend="onnxruntime") without a path)
+# ---------------------------------------------------------------------------------------------
+
+
+def _cache_dir() -> Path:
+    """``$LIGHTGLUESTICK_CACHE/onnx``, else ``$XDG_CACHE_HOME/lightgluestick/onnx`` (``~/.cache``)."""
+    root = os.environ.get("LIGHTGLUESTICK_CACHE")
+    if root:
+        return Path(root) / "onnx"
+    xdg = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(xdg) / "lightgluestick" / "onnx"
+
+
+def default_cache_path(matcher: nn.Module, features: str, layers: Optional[int] = None,
+                       precision: str = "fp32") -> Path:
+    """Where :func:`cached_export` keeps the export of ``matcher``: named by a SHA-256 of its weights,
+    its config, the export options and the package and torch versions (a change of any makes a new file)."""
+    from .. import __version__
+
+    h = hashlib.sha256()
+    for k, v in sorted(matcher.state_dict().items()):
+        h.update(k.encode())
+        h.update(v.detach().float().cpu().contiguous().numpy().tobytes())
+    h.update(repr((sorted(matcher.conf.to_dict().items()), features, layers, precision, ONNX_OPSET,
+                   __version__, torch.__version__)).encode())
+    return _cache_dir() / f"matcher-{features}-{h.hexdigest()[:16]}.onnx"
+
+
+def cached_export(matcher: nn.Module, features: str, layers: Optional[int] = None, precision: str = "fp32",
+                  weights: str = "") -> Path:
+    """The ONNX file of ``matcher`` in the cache (:func:`default_cache_path`), exported on first use."""
+    path = default_cache_path(matcher, features, layers, precision)
+    if not path.is_file():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        export_onnx(matcher, path, features=features, layers=layers, precision=precision, weights=weights)
+    return path
+
+
+# ---------------------------------------------------------------------------------------------
+# command line: lightgluestick export onnx OUT.onnx
+# ---------------------------------------------------------------------------------------------
+
+
+def _layers_arg(s: str) -> int:
+    try:
+        v = int(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--layers must be an integer, got {s!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"--layers must be >= 1, got {v}")
+    return v
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Arguments of ``lightgluestick export onnx``."""
+    p.add_argument("output", metavar="OUT.onnx", help="the ONNX file to write")
+    p.add_argument("--features", default="aliked", choices=sorted(FEATURE_DESCRIPTOR_DIMS),
+                   help="feature type the matcher is for (picks the default weights and the descriptor size)")
+    p.add_argument("--weights", default=None, help="matcher checkpoint: registry name or path "
+                                                   "(default: the shipped default for --features)")
+    p.add_argument("--layers", type=_layers_arg, default=None,
+                   help="layers to run (default: all). The graph runs this fixed depth: early exit and "
+                        "point pruning are off in the ONNX model")
+    p.add_argument("--precision", default="fp32", choices=["fp32", "fp16", "bf16"],
+                   help="precision of the transformer layers (heads stay fp32); fp16/bf16 are meant for GPU "
+                        "execution providers")
+    p.add_argument("--filter-threshold", type=float, default=None,
+                   help="match threshold fixed in the graph (default: the checkpoint's)")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Body of ``lightgluestick export onnx``: load the matcher, export, print one line."""
+    from ..weights import DEFAULT_MATCHER
+    from .checkpoints import load_matcher
+
+    weights = args.weights if args.weights is not None else DEFAULT_MATCHER.get(args.features)
+    if weights is None:
+        raise ValueError(f"features={args.features!r} has no default matcher weights: pass --weights PATH")
+    opts = {} if args.filter_threshold is None else {"filter_threshold": args.filter_threshold}
+    if args.filter_threshold is not None and not 0 <= args.filter_threshold < 1:
+        raise ValueError(f"--filter-threshold must be in [0, 1), got {args.filter_threshold}")
+    matcher = load_matcher(weights, input_dim=FEATURE_DESCRIPTOR_DIMS[args.features], **opts)
+    n = int(matcher.conf.n_layers)
+    if args.layers is not None and args.layers > n:
+        raise ValueError(f"--layers {args.layers}: the matcher has {n} layers")
+    out = Path(args.output)
+    if out.suffix.lower() != ".onnx":
+        raise ValueError(f"the output file should end in .onnx, got '{out}'")
+    export_onnx(matcher, out, features=args.features, layers=args.layers, precision=args.precision,
+                weights=str(weights))
+    size = out.stat().st_size / 2**20
+    print(f"wrote {out} ({size:.1f} MiB; features={args.features}, {args.layers or n} layers, {args.precision}, "
+          "fixed depth: no early exit, no pruning)")
+    return 0
