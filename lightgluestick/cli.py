@@ -1,4 +1,4 @@
-"""Command line (layer 7): ``lightgluestick {match,demo,extract,match-pairs,eval,train,licences}``.
+"""Command line (layer 7): ``lightgluestick {match,demo,extract,match-pairs,eval,train,export,licences}``.
 
 Bad input (unreadable or missing files, directories, empty or tiny images, unknown options) gives a
 one-line message on stderr and exit code 2; an unexpected failure gives a one-line message and exit
@@ -88,6 +88,12 @@ def _add_match_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--precision", default="fp32", choices=["fp32", "fp16", "bf16", "auto"],
                    help="matcher precision; auto: fp16 on CUDA, bf16 on a CPU only where it is faster, else fp32")
     p.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
+    p.add_argument("--backend", default=None, choices=["torch", "onnxruntime"],
+                   help="matcher backend (default: torch; --onnx implies onnxruntime). onnxruntime runs a fixed "
+                        "depth (no early exit or pruning) and needs pip install \".[onnx]\"")
+    p.add_argument("--onnx", default=None, metavar="FILE",
+                   help="ONNX matcher from 'lightgluestick export onnx' (default with --backend onnxruntime: "
+                        "export the matcher once into the cache)")
 
 
 def _at_least_one(name):
@@ -160,6 +166,15 @@ def build_parser() -> argparse.ArgumentParser:
     t = sub.add_parser("train", help="training: 'train export ...', 'train fit ...'",
                        description="steps: export, fit ('lightgluestick train STEP --help' for each)")
     t.add_argument("rest", nargs=argparse.REMAINDER)
+    ex = sub.add_parser("export", help="export the matcher: 'export onnx OUT.onnx ...'",
+                        description="formats: onnx ('lightgluestick export onnx --help')")
+    exf = ex.add_subparsers(dest="export_format", parser_class=_Parser)
+    from .matching import onnx as matcher_onnx
+
+    matcher_onnx.add_arguments(exf.add_parser(
+        "onnx", formatter_class=fmt, help="the matcher as an ONNX graph (fixed depth: no early exit, no pruning)",
+        description="Export the LightGlueStick matcher to ONNX (opset 17) with dynamic numbers of keypoints, lines "
+                    "and junctions, batch size 1. The graph runs a fixed depth: early exit and point pruning are off."))
     lic = sub.add_parser("licences", help="licences of every runtime dependency and weight file")
     lic.add_argument("--check", action="store_true", help="exit 1 if a GPL/AGPL or unknown licence is found")
     return parser
@@ -245,11 +260,24 @@ def _run_match(args, image0, image1) -> int:
             require_pytlsd()
         except ImportError as exc:
             raise UsageError(f"--lines pytlsd: {exc}") from None
+    backend = args.backend or ("onnxruntime" if args.onnx is not None else "torch")
+    if args.onnx is not None and backend != "onnxruntime":
+        raise UsageError("--onnx FILE runs the matcher with --backend onnxruntime, not torch")
+    if backend == "onnxruntime":
+        from .matching.onnx import require_onnxruntime
+
+        try:
+            require_onnxruntime()
+        except ImportError as exc:
+            raise UsageError(f"--backend onnxruntime: {exc}") from None
+        if args.onnx is not None and not Path(args.onnx).is_file():
+            raise UsageError(f"--onnx: file not found: '{args.onnx}'")
     pipe = Pipeline(features=args.features, weights=args.weights, lines=args.lines,
                     max_keypoints=args.max_keypoints, max_lines=args.max_lines,
                     depth_confidence=args.depth_confidence, width_confidence=args.width_confidence,
                     resize=args.resize or None, precision=args.precision,
-                    device=args.device, superpoint_weights=args.superpoint_weights)
+                    device=args.device, superpoint_weights=args.superpoint_weights,
+                    backend=backend, onnx_path=args.onnx)
     result = pipe.match(str(image0), str(image1))
     log = sys.stderr if args.json == "-" else sys.stdout
     print(f"{len(result.point_matches)} point matches, {len(result.line_matches)} line matches "
@@ -321,6 +349,15 @@ def _dispatch(args, parser) -> int:
         return _run_extract(args)
     if args.command == "match-pairs":
         return _run_match_pairs(args)
+    if args.command == "export":
+        if args.export_format != "onnx":
+            raise UsageError("export needs a format: 'lightgluestick export onnx OUT.onnx ...'")
+        from .matching import onnx as matcher_onnx
+
+        try:
+            return matcher_onnx.run(args)
+        except ImportError as exc:
+            raise UsageError(f"export onnx: {exc}") from None
     if args.command == "licences":
         from . import licences
 

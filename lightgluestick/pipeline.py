@@ -38,6 +38,9 @@ JSON_SCHEMA_VERSION = 2
 
 from .weights import DEFAULT_MATCHER as DEFAULT_WEIGHTS  # noqa: E402  (one place: weights/__init__.py)
 
+#: matcher backends of :class:`Pipeline` (``backend=``)
+BACKENDS = ("torch", "onnxruntime")
+
 @dataclass
 class MatchResult:
     """Matches between two images (numpy arrays; coordinates in the original images' pixels).
@@ -189,6 +192,15 @@ class Pipeline:
         precision: the matcher's compute precision, ``"fp32"`` (default), ``"fp16"``, ``"bf16"`` or
             ``"auto"`` (fp16 on CUDA, bf16 on a CPU only where it is measured faster, else fp32);
             see :meth:`LightGlueStick.set_precision`. The extractor runs in fp32.
+        backend: ``"torch"`` (default) runs the matcher in PyTorch; ``"onnxruntime"`` runs an ONNX export
+            of it (:mod:`lightgluestick.matching.onnx`; needs ``pip install ".[onnx]"``) at a **fixed depth**:
+            early exit and point pruning are off (explicit ``depth_confidence`` / ``width_confidence``
+            other than -1 are a ValueError). Same :class:`MatchResult`.
+        onnx_path: with ``backend="onnxruntime"``: the file from ``lightgluestick export onnx`` (it fixes the
+            weights, the depth, the precision and the match threshold: ``weights`` must then be None).
+            None: the matcher built from ``weights`` is exported once into the cache
+            (``$LIGHTGLUESTICK_CACHE/onnx``, default ``~/.cache/lightgluestick/onnx``, named by a hash of the
+            weights and options; the first call takes some seconds) and run from there.
         **frontend_options: ``lines``, ``max_keypoints``, ``max_lines`` (None = no limit, 0 = none),
             ``merge_radius``, ``resize``, ``max_pixels``, ``max_decode_pixels``, ``exif``, ``device``,
             ``superpoint_weights``: see :class:`FrontendConfig`.
@@ -200,7 +212,8 @@ class Pipeline:
                  *, features: Optional[str] = None, weights: Any = None,
                  depth_confidence: Optional[float] = None, width_confidence: Optional[float] = None,
                  filter_threshold: Optional[float] = None, official_frontend: Optional[bool] = None,
-                 precision: str = "fp32", **frontend_options: Any):
+                 precision: str = "fp32", backend: str = "torch",
+                 onnx_path: Optional[Union[str, os.PathLike]] = None, **frontend_options: Any):
         if isinstance(frontend, str):  # Pipeline("aliked", ...): the former first positional argument
             frontend, features = None, frontend
         if frontend is not None and (features is not None or official_frontend is not None or frontend_options):
@@ -217,6 +230,14 @@ class Pipeline:
         elif not isinstance(frontend, Frontend):
             raise TypeError(f"frontend must be a Frontend or FrontendConfig, got {type(frontend).__name__}")
         self.frontend = frontend
+        if backend not in BACKENDS:
+            raise ValueError(f"unknown backend {backend!r}; choose one of {BACKENDS}")
+        if onnx_path is not None and backend != "onnxruntime":
+            raise ValueError("onnx_path is for backend='onnxruntime'")
+        self.backend = backend
+        if backend == "onnxruntime":
+            self._init_onnx(matcher, weights, depth_confidence, width_confidence, filter_threshold, precision, onnx_path)
+            return
         opts = {k: v for k, v in dict(depth_confidence=depth_confidence, width_confidence=width_confidence,
                                       filter_threshold=filter_threshold).items() if v is not None}
         if matcher is not None:
@@ -237,6 +258,47 @@ class Pipeline:
         if dim is not None and dim != self.frontend.descriptor_dim:
             raise ValueError(f"matcher weights {str(weights)!r} expect {dim}-d descriptors but "
                              f"features={self.features_name!r} gives {self.frontend.descriptor_dim}-d")
+
+    def _init_onnx(self, matcher, weights, depth_confidence, width_confidence, filter_threshold, precision,
+                   onnx_path) -> None:
+        """``backend="onnxruntime"``: an :class:`~lightgluestick.matching.onnx.OnnxMatcher` as the matcher."""
+        from .matching.onnx import OnnxMatcher, cached_export, require_onnxruntime
+
+        require_onnxruntime()  # the install hint before any export
+        for name, v in (("depth_confidence", depth_confidence), ("width_confidence", width_confidence)):
+            if v is not None and v != -1:
+                raise ValueError(f"backend='onnxruntime' runs a fixed depth (no early exit, no pruning): "
+                                 f"{name}={v} is not available; use backend='torch' or leave it unset")
+        if precision not in ("fp32", "fp16", "bf16"):
+            raise ValueError(f"backend='onnxruntime' takes precision 'fp32', 'fp16' or 'bf16' (fixed at export), "
+                             f"got {precision!r}")
+        dim = self.frontend.descriptor_dim
+        if onnx_path is None:
+            if matcher is None:
+                if weights is None:
+                    weights = DEFAULT_WEIGHTS[self.features_name]
+                    if weights is None:
+                        raise ValueError("features='superpoint' needs the official LightGlueStick weights: pass weights=PATH")
+                from .matching import load_matcher
+
+                opts = {} if filter_threshold is None else {"filter_threshold": filter_threshold}
+                matcher = load_matcher(weights, input_dim=dim, **opts)
+            elif weights is not None or filter_threshold is not None:
+                raise TypeError("pass either a matcher or weights / matcher options, not both")
+            mdim = getattr(getattr(matcher, "conf", None), "input_dim", None)
+            if mdim is not None and mdim != dim:
+                raise ValueError(f"matcher weights {str(weights)!r} expect {mdim}-d descriptors but "
+                                 f"features={self.features_name!r} gives {dim}-d")
+            onnx_path = cached_export(matcher, self.features_name, precision=precision,
+                                      weights=str(weights) if not isinstance(weights, dict) else "<dict>")
+        elif matcher is not None or weights is not None:
+            raise TypeError("with onnx_path the ONNX file fixes the matcher: pass no matcher and no weights")
+        self.matcher = OnnxMatcher(onnx_path, features=self.features_name, input_dim=dim, device=self.device)
+        if filter_threshold is not None and abs(filter_threshold - self.matcher.filter_threshold) > 1e-12:
+            raise ValueError(f"the ONNX file '{onnx_path}' has filter_threshold {self.matcher.filter_threshold} "
+                             f"fixed in its graph, not {filter_threshold}: export it with --filter-threshold")
+        if precision != "fp32" and precision != self.matcher.precision:
+            raise ValueError(f"the ONNX file '{onnx_path}' was exported in {self.matcher.precision}, not {precision}")
 
     # views of the front-end (kept for the 0.1 attribute names)
     extractor = property(lambda self: self.frontend.extractor)
@@ -322,4 +384,4 @@ class Pipeline:
         )
 
 
-__all__ = ["Pipeline", "MatchResult", "DEFAULT_WEIGHTS", "DEFAULT_MAX_PIXELS", "JSON_SCHEMA_VERSION", "resolve_device"]
+__all__ = ["Pipeline", "MatchResult", "BACKENDS", "DEFAULT_WEIGHTS", "DEFAULT_MAX_PIXELS", "JSON_SCHEMA_VERSION", "resolve_device"]

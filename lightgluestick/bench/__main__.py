@@ -5,7 +5,7 @@ from __future__ import annotations
 import importlib
 import sys
 
-BENCHES = ("matcher", "pipeline", "ransac", "lines", "train", "pairs")
+BENCHES = ("matcher", "pipeline", "ransac", "lines", "train", "pairs", "onnx", "gpu")
 
 
 def main(argv=None) -> int:

@@ -59,7 +59,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .layers import normalize_keypoints
+from .layers import normalize_keypoints, sigmoid_log_double_softmax
 
 __all__ = [
     "ONNX_OPSET",
@@ -158,9 +158,14 @@ class ExportableMatcher(nn.Module):
         self.filter_threshold = float(matcher.conf.filter_threshold)
 
     def _almp(self, block: nn.Module, x: torch.Tensor, enc: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
-        """ALMP on the junction rows ``[0, J)``, ``J = max(idx) + 1`` (0 without lines), dense mask."""
+        """ALMP on the junction rows ``[0, J)``, ``J = max(idx) + 1`` (0 without lines), dense mask.
+
+        Runs on ``max(J, 1)`` rows: without lines, row 0 attends to itself alone and its update is
+        dropped, so no tensor of the graph is empty (onnxruntime cannot reshape an empty tensor
+        with an inferred dimension)."""
         J = torch.cat([idx.reshape(-1), idx.new_full((1,), -1)]).max() + 1
-        rows = torch.arange(J, device=x.device)
+        Jp = torch.clamp(J, min=1)  # N >= 1 here (OnnxMatcher answers images without nodes itself)
+        rows = torch.arange(Jp, device=x.device)
         a, b = idx[0, :, 0], idx[0, :, 1]
         oa = (rows[:, None] == a[None, :]).to(torch.float32)  # [J, L] one-hot endpoints
         ob = (rows[:, None] == b[None, :]).to(torch.float32)
@@ -169,8 +174,31 @@ class ExportableMatcher(nn.Module):
         xj = x.index_select(1, rows)
         q, k, v = block.qkv(xj, enc.index_select(-2, rows))
         yj = block.update(xj, F.scaled_dot_product_attention(q, k, v, attn_mask=mask))
-        rest = x.index_select(1, torch.arange(J, x.shape[1], device=x.device))
+        yj = torch.where((rows < J)[None, :, None], yj, xj)
+        rest = x.index_select(1, torch.arange(Jp, x.shape[1], device=x.device))
         return torch.cat([yj, rest], 1)
+
+    @staticmethod
+    def _line_head(head: nn.Module, desc0: torch.Tensor, desc1: torch.Tensor, idx0: torch.Tensor,
+                   idx1: torch.Tensor) -> torch.Tensor:
+        """:meth:`MatchAssignment.line_assignment` (the same products, one per endpoint pairing) without
+        its ``[B, L0, 2, L1, 2]`` reshape: ONNX Reshape reads a 0 in the target shape as "keep this
+        dimension", which breaks for an image without lines."""
+        D = desc0.shape[-1]
+
+        def ends(desc, idx):  # [1, L, D] rows of the first and the second endpoints
+            return desc.index_select(1, idx[0, :, 0]), desc.index_select(1, idx[0, :, 1])
+
+        (a0, b0), (a1, b1) = ends(desc0, idx0), ends(desc1, idx1)
+        pa0, pb0, pa1, pb1 = (head.final_proj_line(t) for t in (a0, b0, a1, b1))
+
+        def sim(x, y):
+            return torch.einsum("bnd,bmd->bnm", x, y) / D**0.5
+
+        raw = 0.5 * torch.maximum(sim(pa0, pa1) + sim(pb0, pb1), sim(pa0, pb1) + sim(pb0, pa1))
+        z0 = (head.endp_matchability(a0) + head.endp_matchability(b0)) / 2
+        z1 = (head.endp_matchability(a1) + head.endp_matchability(b1)) / 2
+        return sigmoid_log_double_softmax(raw, z0, z1)
 
     def forward(self, keypoints0, keypoints1, descriptors0, descriptors1, lines_junc_idx0, lines_junc_idx1,
                 image_size0, image_size1):
@@ -193,10 +221,22 @@ class ExportableMatcher(nn.Module):
         head = mt.log_assignment[self.layers - 1]
         desc0, desc1 = desc0.to(base), desc1.to(base)
         la = head(desc0, desc1)
-        lla, _ = head.line_assignment(desc0, desc1, lines_junc_idx0, lines_junc_idx1)
+        lla = self._line_head(head, desc0, desc1, lines_junc_idx0, lines_junc_idx1)
         m0, m1, ms0, ms1 = export_filter_matches(la, self.filter_threshold)
         lm0, lm1, lms0, lms1 = export_filter_matches(lla, self.filter_threshold)
         return la, lla, m0, m1, ms0, ms1, lm0, lm1, lms0, lms1
+
+
+def _log_sigmoid_symbolic(g, x):
+    """``aten::log_sigmoid`` as ``min(x, 0) - log(1 + exp(-|x|))``.
+
+    The TorchScript exporter's own symbolic is ``Log(Sigmoid(x))``, which loses the value where
+    ``sigmoid(x)`` is subnormal and gives ``-inf`` below about -104 (fp32): on the demo pair that moved
+    log-assignment entries near -140 by up to 1.7. This form is exact to fp32 rounding everywhere."""
+    zero = g.op("Constant", value_t=torch.tensor(0.0, dtype=torch.float32))
+    one = g.op("Constant", value_t=torch.tensor(1.0, dtype=torch.float32))
+    tail = g.op("Log", g.op("Add", one, g.op("Exp", g.op("Neg", g.op("Abs", x)))))
+    return g.op("Sub", g.op("Min", x, zero), tail)
 
 
 def _example_inputs(input_dim: int, n: int = 48, lines: int = 12) -> Tuple[torch.Tensor, ...]:
@@ -276,9 +316,13 @@ def export_onnx(
     try:
         with torch.no_grad(), warnings.catch_warnings():
             warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation and tracer notes
-            torch.onnx.export(wrapper, _example_inputs(input_dim), tmp, dynamo=False, opset_version=opset,
-                              input_names=list(INPUT_NAMES), output_names=list(OUTPUT_NAMES),
-                              dynamic_axes=dyn, do_constant_folding=True)
+            torch.onnx.register_custom_op_symbolic("aten::log_sigmoid", _log_sigmoid_symbolic, opset)
+            try:
+                torch.onnx.export(wrapper, _example_inputs(input_dim), tmp, dynamo=False, opset_version=opset,
+                                  input_names=list(INPUT_NAMES), output_names=list(OUTPUT_NAMES),
+                                  dynamic_axes=dyn, do_constant_folding=True)
+            finally:
+                torch.onnx.unregister_custom_op_symbolic("aten::log_sigmoid", opset)
         proto = onnx.load(tmp)
         from .. import __version__
 

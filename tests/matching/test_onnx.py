@@ -1,0 +1,246 @@
+"""ONNX export and the onnxruntime backend: parity with PyTorch on the demo pair, zero lines, errors.
+
+One export per session (module fixture, into the cache folder of a temporary ``$LIGHTGLUESTICK_CACHE``),
+shared by every test here, the CLI tests included (they find it in the cache).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import sys
+
+import pytest
+import torch
+
+pytest.importorskip("onnx")
+ort = pytest.importorskip("onnxruntime")
+
+from lightgluestick import cli  # noqa: E402
+from lightgluestick.bench.matcher import synthetic_wireframe_pair  # noqa: E402
+from lightgluestick.matching import load_matcher  # noqa: E402
+from lightgluestick.matching.layers import filter_matches  # noqa: E402
+from lightgluestick.matching.onnx import (  # noqa: E402
+    OnnxMatcher,
+    cached_export,
+    default_cache_path,
+    export_filter_matches,
+    read_metadata,
+)
+from lightgluestick.paths import DEMO_PAIR  # noqa: E402
+from lightgluestick.weights import DEFAULT_MATCHER  # noqa: E402
+
+RESIZE = 640  # the demo pair downscaled: ~1700 / 1900 nodes and 250 lines per image
+
+
+@pytest.fixture(scope="module")
+def cache_dir(tmp_path_factory):
+    old = os.environ.get("LIGHTGLUESTICK_CACHE")
+    d = tmp_path_factory.mktemp("lgs_cache")
+    os.environ["LIGHTGLUESTICK_CACHE"] = str(d)
+    yield d
+    if old is None:
+        os.environ.pop("LIGHTGLUESTICK_CACHE", None)
+    else:
+        os.environ["LIGHTGLUESTICK_CACHE"] = old
+
+
+@pytest.fixture(scope="module")
+def matcher():
+    return load_matcher(DEFAULT_MATCHER["aliked"], input_dim=128).eval()
+
+
+@pytest.fixture(scope="module")
+def onnx_file(cache_dir, matcher):
+    """The default matcher exported once, where Pipeline(backend="onnxruntime") looks for it."""
+    return cached_export(matcher, "aliked", weights=DEFAULT_MATCHER["aliked"])
+
+
+@pytest.fixture(scope="module")
+def onnx_matcher(onnx_file):
+    return OnnxMatcher(onnx_file, features="aliked", input_dim=128)
+
+
+@pytest.fixture(scope="module")
+def demo_inputs():
+    from lightgluestick import Pipeline
+    from lightgluestick.types import pair_inputs
+
+    pipe = Pipeline(device="cpu", resize=RESIZE)
+    return pair_inputs(*[pipe.extract(str(p)) for p in DEMO_PAIR])
+
+
+def _double(data):
+    out = {}
+    for k, v in data.items():
+        if isinstance(v, torch.Tensor):
+            out[k] = v.double() if v.is_floating_point() else v
+        elif isinstance(v, dict):
+            out[k] = {kk: vv.double() for kk, vv in v.items()}
+        else:
+            out[k] = v
+    return out
+
+
+def test_metadata_and_cache(onnx_file, matcher):
+    meta = read_metadata(onnx_file)
+    assert meta["features"] == "aliked" and meta["input_dim"] == "128" and meta["n_layers"] == "9"
+    assert float(meta["filter_threshold"]) == matcher.conf.filter_threshold and meta["precision"] == "fp32"
+    assert default_cache_path(matcher, "aliked") == onnx_file
+    mtime = onnx_file.stat().st_mtime_ns
+    assert cached_export(matcher, "aliked") == onnx_file and onnx_file.stat().st_mtime_ns == mtime  # a hit
+    other = copy.deepcopy(matcher)
+    with torch.no_grad():
+        other.log_assignment[0].matchability.bias += 1
+    assert default_cache_path(other, "aliked") != onnx_file  # other weights: another file
+
+
+def test_parity_demo_pair(matcher, onnx_matcher, demo_inputs):
+    """fp32 onnxruntime against PyTorch fp32 and the float64 model on the demo pair."""
+    assert demo_inputs["keypoints0"].shape[1] > 1000 and demo_inputs["lines_junc_idx0"].shape[1] > 100
+    with torch.inference_mode():
+        ref = matcher(demo_inputs)
+        exact = copy.deepcopy(matcher).double()(_double(demo_inputs))
+    out = onnx_matcher(demo_inputs)
+    for key in ("log_assignment", "line_log_assignment"):
+        a, b, c = ref[key], out[key], exact[key].float()
+        assert a.shape == b.shape
+        # probabilities within 1e-4 of PyTorch
+        assert (a.exp() - b.exp()).abs().max() < 1e-4, key
+        # log-probabilities: onnxruntime is as close to the float64 model as PyTorch fp32 is
+        # (measured: 1.4e-3 and 1.7e-3 on this pair; entries reach -140); a Log(Sigmoid) export was 1.7 off
+        assert (b - c).abs().max() <= 2 * (a - c).abs().max() + 1e-5, key
+        near = c > -5  # the entries that decide matches
+        assert (a - b).abs()[near].max() < 1e-3, key
+    for key in ("matches0", "matches1", "line_matches0", "line_matches1"):
+        assert torch.equal(ref[key], out[key]), key
+    assert int((out["matches0"] > -1).sum()) > 300 and int((out["line_matches0"] > -1).sum()) > 30
+    for key in ("matching_scores0", "line_matching_scores0"):
+        assert (ref[key] - out[key]).abs().max() < 1e-4
+    assert out["early_exit_layer_idx"] == 9
+
+
+@pytest.mark.parametrize("lines", [(0, 0), (0, 40), (40, 0), (1, 1)])
+def test_zero_lines_and_other_sizes(matcher, onnx_matcher, lines):
+    """Numbers of nodes and lines the graph was not traced with, none in one or both images."""
+    d = synthetic_wireframe_pair(150, 40, seed=3)
+    for i, L in enumerate(lines):
+        d[f"lines_junc_idx{i}"] = d[f"lines_junc_idx{i}"][:, :L]
+        d[f"lines{i}"] = d[f"lines{i}"][:, :L]
+    with torch.inference_mode():
+        ref = matcher(d)
+    out = onnx_matcher(d)
+    assert out["line_log_assignment"].shape == (1, lines[0] + 1, lines[1] + 1)
+    assert out["line_matches0"].shape == (1, lines[0]) and out["line_matches1"].shape == (1, lines[1])
+    for key in ("log_assignment", "line_log_assignment"):
+        assert (ref[key].exp() - out[key].exp()).abs().max() < 1e-4, key
+    for key in ("matches0", "matches1", "line_matches0", "line_matches1"):
+        assert torch.equal(ref[key], out[key]), key
+
+
+def test_no_nodes_is_the_pytorch_empty_output(matcher, onnx_matcher):
+    d = synthetic_wireframe_pair(20, 5, seed=1)
+    d["keypoints1"] = d["keypoints1"][:, :0]
+    d["descriptors1"] = d["descriptors1"][:, :0]
+    d["lines_junc_idx1"] = d["lines_junc_idx1"][:, :0]
+    with torch.inference_mode():
+        ref = matcher(d)
+    out = onnx_matcher(d)
+    for key in ("log_assignment", "line_log_assignment", "matches0", "matches1", "line_matches0", "line_matches1"):
+        assert torch.equal(ref[key], out[key]), key
+
+
+@pytest.mark.parametrize("m,n", [(5, 7), (1, 1), (0, 4), (3, 0), (0, 0)])
+def test_export_filter_matches_equals_filter_matches(m, n):
+    g = torch.Generator().manual_seed(m * 10 + n)
+    la = torch.randn(2, m + 1, n + 1, generator=g) * 3
+    if m and n:  # a sure mutual match and a tie-free matrix
+        la[:, 0, 0] = 5.0
+    got = export_filter_matches(la, 0.1)
+    want = filter_matches(la, 0.1)
+    for a, b in zip(got, want):
+        assert a.shape == b.shape and torch.equal(a, b)
+    if m and n:
+        assert (got[0][:, 0] == 0).all()
+
+
+def test_pipeline_onnx_backend_same_result(onnx_file):
+    """backend='onnxruntime' without a path finds the cached export; same matches as the default backend."""
+    from lightgluestick import Pipeline
+
+    a = Pipeline(device="cpu", resize=480).match(*map(str, DEMO_PAIR))
+    b = Pipeline(device="cpu", resize=480, backend="onnxruntime").match(*map(str, DEMO_PAIR))
+    assert b.early_exit_layer == 9
+    assert (a.point_matches == b.point_matches).all() and (a.line_matches == b.line_matches).all()
+    assert len(a.point_matches) > 200 and len(a.line_matches) > 20
+    assert abs(a.point_scores - b.point_scores).max() < 1e-4
+
+
+def test_cli_match_onnxruntime_json(onnx_file, capsys):
+    """'lightgluestick match IMG0 IMG1 --backend onnxruntime --json -' = the default backend's matches."""
+    common = [str(DEMO_PAIR[0]), str(DEMO_PAIR[1]), "--json", "-", "--no-plots", "--resize", str(RESIZE),
+              "--device", "cpu"]
+    assert cli.main(["match", *common]) == 0
+    ref = json.loads(capsys.readouterr().out)
+    assert cli.main(["match", *common, "--backend", "onnxruntime", "--onnx", str(onnx_file)]) == 0
+    got = json.loads(capsys.readouterr().out)
+    assert [m[:2] for m in got["point_matches"]] == [m[:2] for m in ref["point_matches"]]
+    assert [m[:2] for m in got["line_matches"]] == [m[:2] for m in ref["line_matches"]]
+    assert len(ref["point_matches"]) > 300 and len(ref["line_matches"]) > 30
+    assert got["keypoints0"] == ref["keypoints0"] and got["early_exit_layer"] == 9
+
+
+def test_cli_export_layers(tmp_path, matcher, capsys):
+    """'export onnx --layers 2': the head of layer 2 on layer-2 descriptors, as the training outputs give it."""
+    out = tmp_path / "m2.onnx"
+    assert cli.main(["export", "onnx", str(out), "--layers", "2"]) == 0
+    assert "fixed depth" in capsys.readouterr().out
+    om = OnnxMatcher(out)
+    assert om.n_layers == 2 and read_metadata(out)["n_layers"] == "2"
+    d = synthetic_wireframe_pair(100, 30, seed=5)
+    with torch.inference_mode():
+        ref = matcher(d, return_all_layers=True)
+    got = om(d)
+    assert (ref["all_log_assignment"][1].exp() - got["log_assignment"].exp()).abs().max() < 1e-4
+    assert (ref["all_line_log_assignment"][1].exp() - got["line_log_assignment"].exp()).abs().max() < 1e-4
+
+
+def test_errors(onnx_file, tmp_path, monkeypatch, capsys):
+    from lightgluestick import Pipeline
+
+    with pytest.raises(ValueError, match="features='aliked'"):
+        OnnxMatcher(onnx_file, features="superpoint")
+    with pytest.raises(ValueError, match="128-d"):
+        OnnxMatcher(onnx_file, input_dim=256)
+    bad = tmp_path / "bad.onnx"
+    bad.write_bytes(b"not a model")
+    with pytest.raises(ValueError, match="not a loadable ONNX model"):
+        OnnxMatcher(bad)
+    with pytest.raises(FileNotFoundError):
+        OnnxMatcher(tmp_path / "missing.onnx")
+    with pytest.raises(ValueError, match="unknown backend"):
+        Pipeline(device="cpu", backend="tensorrt")
+    with pytest.raises(ValueError, match="fixed depth"):
+        Pipeline(device="cpu", backend="onnxruntime", onnx_path=onnx_file, depth_confidence=0.95)
+    with pytest.raises(ValueError, match="filter_threshold"):
+        Pipeline(device="cpu", backend="onnxruntime", onnx_path=onnx_file, filter_threshold=0.5)
+    with pytest.raises(TypeError, match="fixes the matcher"):
+        Pipeline(device="cpu", backend="onnxruntime", onnx_path=onnx_file, weights="aliked-lightglue")
+    om = OnnxMatcher(onnx_file)
+    d = synthetic_wireframe_pair(20, 5)
+    with pytest.raises(ValueError, match="descriptor"):
+        om({**d, "descriptors0": d["descriptors0"][..., :64]})
+    # the CLI: one line, exit 2
+    assert cli.main(["match", str(DEMO_PAIR[0]), str(DEMO_PAIR[1]), "--onnx", str(tmp_path / "missing.onnx"),
+                     "--no-plots"]) == 2
+    assert "--onnx" in capsys.readouterr().err
+    assert cli.main(["export", "onnx", str(tmp_path / "x.onnx"), "--layers", "12"]) == 2
+    err = capsys.readouterr().err
+    assert "has 9 layers" in err and len(err.strip().splitlines()) == 1
+    # onnxruntime missing: the extra is named
+    monkeypatch.setitem(sys.modules, "onnxruntime", None)
+    with pytest.raises(ImportError, match=r"\.\[onnx\]"):
+        OnnxMatcher(onnx_file)
+    assert cli.main(["match", str(DEMO_PAIR[0]), str(DEMO_PAIR[1]), "--backend", "onnxruntime", "--no-plots"]) == 2
+    assert '.[onnx]' in capsys.readouterr().err
