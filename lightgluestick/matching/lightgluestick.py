@@ -383,9 +383,10 @@ class LightGlueStick(nn.Module):
                 low = _count_true(token0 < thr, st.kmask0) + _count_true(token1 < thr, st.kmask1)
                 ratio = 1.0 - low.float() / total.index_select(0, st.pairs).float()
                 stop = ratio > conf.depth_confidence
-                if bool(stop.all()):
+                n_stop = int(stop.sum())  # the loop's one host sync: the early-exit decision
+                if n_stop == stop.numel():
                     break
-                if bool(stop.any()):
+                if n_stop:
                     # these pairs keep the assignment of head i; the others run on
                     sel = torch.nonzero(stop).squeeze(1)
                     done = st.index(sel)

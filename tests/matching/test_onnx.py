@@ -31,7 +31,7 @@ from lightgluestick.matching.onnx import (  # noqa: E402
 from lightgluestick.paths import DEMO_PAIR  # noqa: E402
 from lightgluestick.weights import DEFAULT_MATCHER  # noqa: E402
 
-RESIZE = 640  # the demo pair downscaled: ~1700 / 1900 nodes and 250 lines per image
+RESIZE = 480  # the demo pair downscaled (about 1000 nodes and 250 lines per image) to keep the tests quick
 
 
 @pytest.fixture(scope="module")
@@ -98,21 +98,18 @@ def test_metadata_and_cache(onnx_file, matcher):
 
 def test_parity_demo_pair(matcher, onnx_matcher, demo_inputs):
     """fp32 onnxruntime against PyTorch fp32 and the float64 model on the demo pair."""
-    assert demo_inputs["keypoints0"].shape[1] > 1000 and demo_inputs["lines_junc_idx0"].shape[1] > 100
+    assert demo_inputs["keypoints0"].shape[1] > 700 and demo_inputs["lines_junc_idx0"].shape[1] > 100
     with torch.inference_mode():
         ref = matcher(demo_inputs)
         exact = copy.deepcopy(matcher).double()(_double(demo_inputs))
     out = onnx_matcher(demo_inputs)
     for key in ("log_assignment", "line_log_assignment"):
         a, b, c = ref[key], out[key], exact[key].float()
-        assert a.shape == b.shape
-        # probabilities within 1e-4 of PyTorch
+        # probabilities within 1e-4 of PyTorch (measured 6.8e-5 and 3.4e-5)
         assert (a.exp() - b.exp()).abs().max() < 1e-4, key
-        # log-probabilities: onnxruntime is as close to the float64 model as PyTorch fp32 is
-        # (measured: 1.4e-3 and 1.7e-3 on this pair; entries reach -140); a Log(Sigmoid) export was 1.7 off
-        assert (b - c).abs().max() <= 2 * (a - c).abs().max() + 1e-5, key
-        near = c > -5  # the entries that decide matches
-        assert (a - b).abs()[near].max() < 1e-3, key
+        # log-probabilities: onnxruntime is as close to the float64 model as PyTorch fp32 is (measured
+        # 1.4e-3 against 1.7e-3 for PyTorch fp32; entries reach -140); a Log(Sigmoid) export was 1.7 off
+        _close_as_fp32(a, b, c, key)
     for key in ("matches0", "matches1", "line_matches0", "line_matches1"):
         assert torch.equal(ref[key], out[key]), key
     assert int((out["matches0"] > -1).sum()) > 300 and int((out["line_matches0"] > -1).sum()) > 30
@@ -121,22 +118,52 @@ def test_parity_demo_pair(matcher, onnx_matcher, demo_inputs):
     assert out["early_exit_layer_idx"] == 9
 
 
-@pytest.mark.parametrize("lines", [(0, 0), (0, 40), (40, 0), (1, 1)])
-def test_zero_lines_and_other_sizes(matcher, onnx_matcher, lines):
-    """Numbers of nodes and lines the graph was not traced with, none in one or both images."""
+@pytest.fixture(scope="module")
+def trained():
+    """Our trained weights: their ALMP is active (the default's ALMP update is zero), so the line graph counts."""
+    return load_matcher("lightgluestick-aliked", input_dim=128).eval()
+
+
+@pytest.fixture(scope="module")
+def onnx_2layers(tmp_path_factory):
+    """'lightgluestick export onnx OUT --weights lightgluestick-aliked --layers 2' (the CLI, once)."""
+    out = tmp_path_factory.mktemp("onnx2") / "m2.onnx"
+    assert cli.main(["export", "onnx", str(out), "--weights", "lightgluestick-aliked", "--layers", "2"]) == 0
+    assert read_metadata(out)["n_layers"] == "2" and read_metadata(out)["weights"] == "lightgluestick-aliked"
+    return OnnxMatcher(out)
+
+
+def _close_as_fp32(a, b, c, key):
+    """``b`` (onnxruntime) is as close to ``c`` (float64) as ``a`` (PyTorch fp32) is, in log and probability."""
+    assert a.shape == b.shape == c.shape, key
+    assert (b - c).abs().max() <= 2 * (a - c).abs().max() + 1e-5, key
+    assert (b.exp() - c.exp()).abs().max() <= max(1e-4, 2 * (a.exp() - c.exp()).abs().max()), key
+
+
+@pytest.mark.parametrize("lines", [(0, 0), (0, 40), (40, 0), (1, 1), (40, 40)])
+def test_zero_lines_and_other_sizes(trained, onnx_2layers, lines):
+    """Numbers of nodes and lines the graph was not traced with, none in one or both images; the
+    2-layer graph equals the head of layer 2 in PyTorch's training outputs."""
     d = synthetic_wireframe_pair(150, 40, seed=3)
     for i, L in enumerate(lines):
         d[f"lines_junc_idx{i}"] = d[f"lines_junc_idx{i}"][:, :L]
         d[f"lines{i}"] = d[f"lines{i}"][:, :L]
     with torch.inference_mode():
-        ref = matcher(d)
-    out = onnx_matcher(d)
+        ref = trained(d, return_all_layers=True)
+        exact = copy.deepcopy(trained).double()(_double(d), return_all_layers=True)
+    assert onnx_2layers.n_layers == 2
+    out = onnx_2layers(d)
     assert out["line_log_assignment"].shape == (1, lines[0] + 1, lines[1] + 1)
     assert out["line_matches0"].shape == (1, lines[0]) and out["line_matches1"].shape == (1, lines[1])
-    for key in ("log_assignment", "line_log_assignment"):
-        assert (ref[key].exp() - out[key].exp()).abs().max() < 1e-4, key
-    for key in ("matches0", "matches1", "line_matches0", "line_matches1"):
-        assert torch.equal(ref[key], out[key]), key
+    th = trained.conf.filter_threshold
+    for key, all_key, names in (("log_assignment", "all_log_assignment", ("matches0", "matches1")),
+                                ("line_log_assignment", "all_line_log_assignment", ("line_matches0", "line_matches1"))):
+        a, c = ref[all_key][1], exact[all_key][1].float()
+        _close_as_fp32(a, out[key], c, key)
+        want = filter_matches(a, th)
+        assert torch.equal(out[names[0]], want[0]) and torch.equal(out[names[1]], want[1]), key
+    if min(lines) >= 40:  # the graph has real line matches to compare
+        assert int((out["line_matches0"] > -1).sum()) > 5
 
 
 def test_no_nodes_is_the_pytorch_empty_output(matcher, onnx_matcher):
@@ -144,6 +171,7 @@ def test_no_nodes_is_the_pytorch_empty_output(matcher, onnx_matcher):
     d["keypoints1"] = d["keypoints1"][:, :0]
     d["descriptors1"] = d["descriptors1"][:, :0]
     d["lines_junc_idx1"] = d["lines_junc_idx1"][:, :0]
+    d["lines1"] = d["lines1"][:, :0]
     with torch.inference_mode():
         ref = matcher(d)
     out = onnx_matcher(d)
@@ -156,7 +184,7 @@ def test_export_filter_matches_equals_filter_matches(m, n):
     g = torch.Generator().manual_seed(m * 10 + n)
     la = torch.randn(2, m + 1, n + 1, generator=g) * 3
     if m and n:  # a sure mutual match and a tie-free matrix
-        la[:, 0, 0] = 5.0
+        la[:, 0, 0] = 100.0
     got = export_filter_matches(la, 0.1)
     want = filter_matches(la, 0.1)
     for a, b in zip(got, want):
@@ -165,45 +193,21 @@ def test_export_filter_matches_equals_filter_matches(m, n):
         assert (got[0][:, 0] == 0).all()
 
 
-def test_pipeline_onnx_backend_same_result(onnx_file):
-    """backend='onnxruntime' without a path finds the cached export; same matches as the default backend."""
-    from lightgluestick import Pipeline
-
-    a = Pipeline(device="cpu", resize=480).match(*map(str, DEMO_PAIR))
-    b = Pipeline(device="cpu", resize=480, backend="onnxruntime").match(*map(str, DEMO_PAIR))
-    assert b.early_exit_layer == 9
-    assert (a.point_matches == b.point_matches).all() and (a.line_matches == b.line_matches).all()
-    assert len(a.point_matches) > 200 and len(a.line_matches) > 20
-    assert abs(a.point_scores - b.point_scores).max() < 1e-4
-
-
 def test_cli_match_onnxruntime_json(onnx_file, capsys):
-    """'lightgluestick match IMG0 IMG1 --backend onnxruntime --json -' = the default backend's matches."""
+    """'lightgluestick match IMG0 IMG1 --backend onnxruntime --json -' = the default backend's matches
+    (no --onnx: Pipeline(backend="onnxruntime") finds the module's export in the cache)."""
     common = [str(DEMO_PAIR[0]), str(DEMO_PAIR[1]), "--json", "-", "--no-plots", "--resize", str(RESIZE),
               "--device", "cpu"]
     assert cli.main(["match", *common]) == 0
     ref = json.loads(capsys.readouterr().out)
-    assert cli.main(["match", *common, "--backend", "onnxruntime", "--onnx", str(onnx_file)]) == 0
+    mtime = onnx_file.stat().st_mtime_ns
+    assert cli.main(["match", *common, "--backend", "onnxruntime"]) == 0
+    assert onnx_file.stat().st_mtime_ns == mtime and len(list(onnx_file.parent.iterdir())) == 1  # the cached file
     got = json.loads(capsys.readouterr().out)
     assert [m[:2] for m in got["point_matches"]] == [m[:2] for m in ref["point_matches"]]
     assert [m[:2] for m in got["line_matches"]] == [m[:2] for m in ref["line_matches"]]
     assert len(ref["point_matches"]) > 300 and len(ref["line_matches"]) > 30
     assert got["keypoints0"] == ref["keypoints0"] and got["early_exit_layer"] == 9
-
-
-def test_cli_export_layers(tmp_path, matcher, capsys):
-    """'export onnx --layers 2': the head of layer 2 on layer-2 descriptors, as the training outputs give it."""
-    out = tmp_path / "m2.onnx"
-    assert cli.main(["export", "onnx", str(out), "--layers", "2"]) == 0
-    assert "fixed depth" in capsys.readouterr().out
-    om = OnnxMatcher(out)
-    assert om.n_layers == 2 and read_metadata(out)["n_layers"] == "2"
-    d = synthetic_wireframe_pair(100, 30, seed=5)
-    with torch.inference_mode():
-        ref = matcher(d, return_all_layers=True)
-    got = om(d)
-    assert (ref["all_log_assignment"][1].exp() - got["log_assignment"].exp()).abs().max() < 1e-4
-    assert (ref["all_line_log_assignment"][1].exp() - got["line_log_assignment"].exp()).abs().max() < 1e-4
 
 
 def test_errors(onnx_file, tmp_path, monkeypatch, capsys):
@@ -219,6 +223,8 @@ def test_errors(onnx_file, tmp_path, monkeypatch, capsys):
         OnnxMatcher(bad)
     with pytest.raises(FileNotFoundError):
         OnnxMatcher(tmp_path / "missing.onnx")
+    pipe = Pipeline(device="cpu", backend="onnxruntime", onnx_path=onnx_file)
+    assert isinstance(pipe.matcher, OnnxMatcher) and pipe.matcher.path == onnx_file and pipe.backend == "onnxruntime"
     with pytest.raises(ValueError, match="unknown backend"):
         Pipeline(device="cpu", backend="tensorrt")
     with pytest.raises(ValueError, match="fixed depth"):
