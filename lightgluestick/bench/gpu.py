@@ -131,7 +131,8 @@ def run(device: torch.device, sizes, precisions: Sequence[str], repeats: int, wa
             if not budget.ok():
                 prow.append({"precision": p, "timings": None})
                 continue
-            pipe = Pipeline(device=str(device), precision=p, resize=320 if smoke else None)
+            small = dict(resize=320, max_keypoints=256, max_lines=50) if smoke else {}
+            pipe = Pipeline(device=str(device), precision=p, **small)
             pipe.match(*map(str, DEMO_PAIR))  # warm-up
             stats: Dict[str, List[float]] = {}
             for _ in range(repeats):
@@ -192,7 +193,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--compile", action="store_true", help="with --smoke: compile too (slow on a CPU)")
     p.add_argument("--no-pipeline", action="store_true", help="skip the full pipeline on the demo pair")
     p.add_argument("--smoke", action="store_true",
-                   help="tiny sizes, one repeat, the pipeline at 320 px in the first precision: proves the code runs (tests)")
+                   help="tiny sizes, one repeat, the pipeline at 320 px (256 keypoints, 50 lines) in the first precision: proves the code runs (tests)")
     args = p.parse_args(list(argv) if argv is not None else None)
     try:
         device = torch.device(args.device)
