@@ -105,11 +105,12 @@ def test_parity_demo_pair(matcher, onnx_matcher, demo_inputs):
     out = onnx_matcher(demo_inputs)
     for key in ("log_assignment", "line_log_assignment"):
         a, b, c = ref[key], out[key], exact[key].float()
-        # probabilities within 1e-4 of PyTorch (measured 6.8e-5 and 3.4e-5)
-        assert (a.exp() - b.exp()).abs().max() < 1e-4, key
-        # log-probabilities: onnxruntime is as close to the float64 model as PyTorch fp32 is (measured
-        # 1.4e-3 against 1.7e-3 for PyTorch fp32; entries reach -140); a Log(Sigmoid) export was 1.7 off
+        # onnxruntime is as close to the float64 model as PyTorch fp32 is, in log values and in
+        # probabilities (at 640 px: 1.4e-3 against PyTorch fp32's 1.7e-3 in log values, entries down to
+        # -140; probabilities within 6.8e-5 of PyTorch, about 1.0e-4 at 480 px, fp32's own error);
+        # the exporter's own Log(Sigmoid) was 1.7 off
         _close_as_fp32(a, b, c, key)
+        assert (a.exp() - b.exp()).abs().max() < 3e-4, key
     for key in ("matches0", "matches1", "line_matches0", "line_matches1"):
         assert torch.equal(ref[key], out[key]), key
     assert int((out["matches0"] > -1).sum()) > 300 and int((out["line_matches0"] > -1).sum()) > 30
