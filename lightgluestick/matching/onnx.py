@@ -90,6 +90,10 @@ FEATURE_DESCRIPTOR_DIMS = {"aliked": 128, "disk": 128, "superpoint": 256}
 #: the value of metadata ``lightgluestick_format`` in our files
 FORMAT = "matcher"
 INSTALL_HINT = 'pip install ".[onnx]"  (or: pip install onnx onnxruntime)'
+#: why ``precision="fp16"`` / ``"bf16"`` exports are refused for now (tried with torch 2.13, onnxruntime 1.32)
+REDUCED_PRECISION_MESSAGE = (
+    "ONNX export in fp16/bf16 is not available yet: the TorchScript exporter writes LayerNormalization nodes "
+    "with mixed fp16/fp32 types, which onnxruntime refuses to load; export in fp32")
 _DTYPES = {"fp32": torch.float32, "fp16": torch.float16, "bf16": torch.bfloat16}
 
 
@@ -267,8 +271,8 @@ def export_onnx(
         path: the ``.onnx`` file to write (replaced atomically).
         features: the feature type the matcher is for (recorded; checked against the descriptor size).
         layers: layers to run (None: all ``n_layers``).
-        precision: ``"fp32"`` (default) or ``"fp16"`` / ``"bf16"`` (transformer layers in that precision,
-            heads in fp32; for GPU execution providers: onnxruntime's CPU provider lacks most fp16 kernels).
+        precision: ``"fp32"`` (default). ``"fp16"`` / ``"bf16"`` (layers in that precision, heads in fp32)
+            are refused for now (:data:`REDUCED_PRECISION_MESSAGE`).
         weights: a description of the weights (recorded in the metadata).
         opset: ONNX opset (>= 17).
 
@@ -291,6 +295,8 @@ def export_onnx(
                          f"{FEATURE_DESCRIPTOR_DIMS[features]}-d")
     if precision not in ("fp32", "fp16", "bf16"):
         raise ValueError(f"precision must be 'fp32', 'fp16' or 'bf16', got {precision!r}")
+    if precision != "fp32":
+        raise ValueError(REDUCED_PRECISION_MESSAGE)
     if isinstance(opset, bool) or not isinstance(opset, int) or opset < ONNX_OPSET:
         raise ValueError(f"opset must be an int >= {ONNX_OPSET}, got {opset!r}")
     path = Path(path)
@@ -561,8 +567,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="layers to run (default: all). The graph runs this fixed depth: early exit and "
                         "point pruning are off in the ONNX model")
     p.add_argument("--precision", default="fp32", choices=["fp32", "fp16", "bf16"],
-                   help="precision of the transformer layers (heads stay fp32); fp16/bf16 are meant for GPU "
-                        "execution providers")
+                   help="precision of the transformer layers (heads stay fp32); fp16/bf16 are refused for "
+                        "now (the exporter writes mixed-type LayerNormalization nodes that onnxruntime rejects)")
     p.add_argument("--filter-threshold", type=float, default=None,
                    help="match threshold fixed in the graph (default: the checkpoint's)")
 
@@ -572,6 +578,8 @@ def run(args: argparse.Namespace) -> int:
     from ..weights import DEFAULT_MATCHER
     from .checkpoints import load_matcher
 
+    if args.precision != "fp32":  # before loading anything
+        raise ValueError(REDUCED_PRECISION_MESSAGE)
     weights = args.weights if args.weights is not None else DEFAULT_MATCHER.get(args.features)
     if weights is None:
         raise ValueError(f"features={args.features!r} has no default matcher weights: pass --weights PATH")

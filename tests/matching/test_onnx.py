@@ -245,6 +245,8 @@ def test_errors(onnx_file, tmp_path, monkeypatch, capsys):
     assert cli.main(["export", "onnx", str(tmp_path / "x.onnx"), "--layers", "12"]) == 2
     err = capsys.readouterr().err
     assert "has 9 layers" in err and len(err.strip().splitlines()) == 1
+    assert cli.main(["export", "onnx", str(tmp_path / "x.onnx"), "--precision", "fp16"]) == 2
+    assert "fp16/bf16" in capsys.readouterr().err
     # onnxruntime missing: the extra is named
     monkeypatch.setitem(sys.modules, "onnxruntime", None)
     with pytest.raises(ImportError, match=r"\.\[onnx\]"):
