@@ -1,5 +1,5 @@
 """Command line (layer 7): one tree of subcommands, ``lightgluestick {match,demo,extract,match-pairs,to-colmap,reconstruct,licences}``,
-``lightgluestick eval {homography,pose,suite}``, ``lightgluestick train {export,fit}``.
+``lightgluestick eval {homography,pose,suite}``, ``lightgluestick train {export,fit,calibrate}``, ``lightgluestick export {onnx}``.
 
 Every command is a row of :func:`commands`: ``(group, name, module, help)``, where ``module`` (a dotted
 module name, imported only when its command is used) has ``add_arguments(parser)`` (defaults read from
@@ -101,6 +101,12 @@ def _add_match_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--precision", default=d.precision, choices=["fp32", "fp16", "bf16", "auto"],
                    help="matcher and extractor precision; auto: fp16 on CUDA, bf16 on a CPU only where it is faster, else fp32")
     p.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
+    p.add_argument("--backend", default=None, choices=["torch", "onnxruntime"],
+                   help="matcher backend (default: torch; --onnx implies onnxruntime). onnxruntime runs a fixed "
+                        "depth (no early exit or pruning) and needs pip install \".[onnx]\"")
+    p.add_argument("--onnx", default=None, metavar="FILE",
+                   help="ONNX matcher from 'lightgluestick export onnx' (default with --backend onnxruntime: "
+                        "export the matcher once into the cache)")
 
 
 def _at_least_one(name):
@@ -232,6 +238,8 @@ def commands() -> list:
         ("train", "export", "lightgluestick.train.export",
          "extract and label a fixed, seeded set of homography pairs into an HDF5 cache"),
         ("train", "fit", "lightgluestick.train.fit", "train LightGlueStick on homography pairs (cached or online features)"),
+        ("export", "onnx", "lightgluestick.matching.onnx",
+         "the matcher as an ONNX graph (fixed depth: no early exit, no pruning)"),
         ("train", "calibrate", "lightgluestick.train.calibrate",
          "choose the point and line match thresholds on validation pairs and store them in the checkpoint"),
         (None, "licences", _Here(_add_licences_arguments, _run_licences),
@@ -370,11 +378,24 @@ def _run_match(args, image0, image1) -> int:
             require_pytlsd()
         except ImportError as exc:
             raise UsageError(f"--lines pytlsd: {exc}") from None
+    backend = args.backend or ("onnxruntime" if args.onnx is not None else "torch")
+    if args.onnx is not None and backend != "onnxruntime":
+        raise UsageError("--onnx FILE runs the matcher with --backend onnxruntime, not torch")
+    if backend == "onnxruntime":
+        from .matching.onnx import require_onnxruntime
+
+        try:
+            require_onnxruntime()
+        except ImportError as exc:
+            raise UsageError(f"--backend onnxruntime: {exc}") from None
+        if args.onnx is not None and not Path(args.onnx).is_file():
+            raise UsageError(f"--onnx: file not found: '{args.onnx}'")
     pipe = Pipeline(features=args.features, weights=args.weights, lines=args.lines,
                     max_keypoints=args.max_keypoints, max_lines=args.max_lines,
                     depth_confidence=args.depth_confidence, width_confidence=args.width_confidence,
                     resize=args.resize or None, precision=args.precision,
-                    device=args.device, superpoint_weights=args.superpoint_weights)
+                    device=args.device, superpoint_weights=args.superpoint_weights,
+                    backend=backend, onnx_path=args.onnx)
     result = pipe.match(str(image0), str(image1))
     log = sys.stderr if args.json == "-" else sys.stdout
     print(f"{len(result.point_matches)} point matches, {len(result.line_matches)} line matches "
@@ -500,7 +521,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     except UsageError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
-    except (ValueError, TypeError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
+    except (ValueError, TypeError, FileNotFoundError, IsADirectoryError, PermissionError, ImportError) as exc:
         if debug:
             raise
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
