@@ -524,6 +524,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     except (ValueError, TypeError, FileNotFoundError, IsADirectoryError, PermissionError, ImportError) as exc:
         if debug:
             raise
+        if isinstance(exc, ImportError) and "pip install" not in str(exc):
+            return _internal_error(exc)  # an import bug inside the package, not a missing optional extra
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         print(f"{PROG}: error: {msg}", file=sys.stderr)
         return 2
@@ -533,10 +535,14 @@ def main(argv: Optional[List[str]] = None) -> int:
     except Exception as exc:  # never a traceback for users; LIGHTGLUESTICK_DEBUG=1 shows it
         if debug:
             raise
-        msg = str(exc).splitlines()[0] if str(exc) else ""
-        print(f"{PROG}: internal error: {type(exc).__name__}: {msg} (set LIGHTGLUESTICK_DEBUG=1 for details)",
-              file=sys.stderr)
-        return 1
+        return _internal_error(exc)
+
+
+def _internal_error(exc: BaseException) -> int:
+    msg = str(exc).splitlines()[0] if str(exc) else ""
+    print(f"{PROG}: internal error: {type(exc).__name__}: {msg} (set LIGHTGLUESTICK_DEBUG=1 for details)",
+          file=sys.stderr)
+    return 1
 
 
 if __name__ == "__main__":

@@ -284,6 +284,8 @@ class Pipeline:
         from .matching.onnx import OnnxMatcher, cached_export, require_onnxruntime
 
         require_onnxruntime()  # the install hint before any export
+        if precision is None:
+            precision = self.frontend.config.precision
         for name, v in (("depth_confidence", depth_confidence), ("width_confidence", width_confidence)):
             if v is not None and v != -1:
                 raise ValueError(f"backend='onnxruntime' runs a fixed depth (no early exit, no pruning): "

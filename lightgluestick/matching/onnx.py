@@ -576,7 +576,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Body of ``lightgluestick export onnx``: load the matcher, export, print one line."""
     from ..weights import DEFAULT_MATCHER
-    from .checkpoints import load_matcher
+    from .lightgluestick import load_matcher
 
     if args.precision != "fp32":  # before loading anything
         raise ValueError(REDUCED_PRECISION_MESSAGE)
