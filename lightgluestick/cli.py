@@ -40,28 +40,18 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _positive_int(name):
-    def parse(s):
-        try:
-            v = int(s)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {s!r}") from None
-        if v < 0:
-            raise argparse.ArgumentTypeError(f"{name} must be >= 0, got {v}")
-        return v
-    return parse
+    """argparse type: an integer >= 0 (:func:`lightgluestick.frontend.nonneg_int_arg`)."""
+    from .frontend import nonneg_int_arg
+
+    return nonneg_int_arg(name)
 
 
 def _limit(name):
-    """``--max-keypoints`` / ``--max-lines``: one rule for both, -1 = no limit, 0 = none, N = at most N."""
-    def parse(s):
-        try:
-            v = int(s)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {s!r}") from None
-        if v < -1:
-            raise argparse.ArgumentTypeError(f"{name} must be -1 (no limit), 0 (none) or a positive count, got {v}")
-        return None if v == -1 else v
-    return parse
+    """``--max-keypoints`` / ``--max-lines``: -1 = no limit, 0 = none, N = at most N
+    (:func:`lightgluestick.frontend.limit_arg`)."""
+    from .frontend import limit_arg
+
+    return limit_arg(name)
 
 
 def _confidence_arg(what):
@@ -123,25 +113,13 @@ def _at_least_one(name):
 
 def _add_extract_options(p: argparse.ArgumentParser) -> None:
     """Options of ``extract``; front-end defaults are read from :class:`FrontendConfig` (one place)."""
-    from .frontend import FEATURES, FrontendConfig
+    from .frontend import add_frontend_arguments
 
-    d = FrontendConfig()
     p.add_argument("--images", required=True, metavar="DIR", help="images folder (names are paths relative to it)")
     p.add_argument("--image-list", default=None, metavar="FILE",
                    help="file naming the images to use, one per line (None: every image file under DIR)")
     p.add_argument("--out", required=True, metavar="FILE", help="features HDF5 file to write or complete")
-    p.add_argument("--features", default=d.features, choices=list(FEATURES), help="point features")
-    p.add_argument("--superpoint-weights", default=None, help="SuperPoint weights path (features=superpoint only)")
-    p.add_argument("--lines", default=d.lines, choices=["opencv", "pytlsd"], help="line detector")
-    p.add_argument("--max-keypoints", type=_limit("--max-keypoints"), default=d.max_keypoints,
-                   help="keypoints per image: -1 no limit, 0 none (junctions only)")
-    p.add_argument("--max-lines", type=_limit("--max-lines"), default=d.max_lines,
-                   help="segments per image: -1 no limit, 0 none (points only)")
-    p.add_argument("--resize", type=_positive_int("--resize"), default=d.resize,
-                   help="downscale so that the longer side is at most N px (0 or None: full size)")
-    p.add_argument("--device", default=d.device, help="cpu, cuda, cuda:1, ... (None: cuda if available)")
-    p.add_argument("--num-workers", type=_positive_int("--num-workers"), default=2,
-                   help="DataLoader processes that decode the images (0: none)")
+    add_frontend_arguments(p, num_workers=True)
     p.add_argument("--flush-every", type=_at_least_one("--flush-every"), default=8,
                    help="images per durable write: a killed run loses at most these")
     p.add_argument("--overwrite", action="store_true", help="replace an output written with another configuration")

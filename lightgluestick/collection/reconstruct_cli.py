@@ -28,9 +28,8 @@ def _count(name: str, low: int, none_below: bool = False):
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from ..frontend import FEATURES, FrontendConfig
+    from ..frontend import add_frontend_arguments
 
-    d = FrontendConfig()
     p.add_argument("--images", required=True, metavar="DIR", help="images folder (names are paths relative to it)")
     p.add_argument("--out", required=True, metavar="DIR",
                    help="output folder: features.h5, matches.h5, database.db, sparse/0/ (the largest model)")
@@ -39,18 +38,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pairs", default="exhaustive", metavar="exhaustive|sequential:N|FILE",
                    help="which pairs to match: all, each image with its next N (sorted names), or a pairs file")
     g = p.add_argument_group("front-end (as in 'extract')")
-    g.add_argument("--features", default=d.features, choices=list(FEATURES), help="point features")
-    g.add_argument("--superpoint-weights", default=None, help="SuperPoint weights path (features=superpoint only)")
-    g.add_argument("--lines", default=d.lines, choices=["opencv", "pytlsd"], help="line detector")
-    g.add_argument("--max-keypoints", type=_count("--max-keypoints", 0, none_below=True), default=d.max_keypoints,
-                   help="keypoints per image: -1 no limit, 0 none (junctions only)")
-    g.add_argument("--max-lines", type=_count("--max-lines", 0, none_below=True), default=d.max_lines,
-                   help="segments per image: -1 no limit, 0 none (points only)")
-    g.add_argument("--resize", type=_count("--resize", 0), default=d.resize,
-                   help="downscale so that the longer side is at most N px (0 or None: full size)")
-    g.add_argument("--device", default=d.device, help="cpu, cuda, cuda:1, ... (None: cuda if available)")
-    g.add_argument("--num-workers", type=_count("--num-workers", 0), default=2,
-                   help="DataLoader processes that decode the images (0: none)")
+    add_frontend_arguments(g, num_workers=True)
     m = p.add_argument_group("matching (as in 'match-pairs')")
     m.add_argument("--weights", default=None, help="matcher checkpoint: name or path (None: the shipped default)")
     m.add_argument("--batch-size", type=_count("--batch-size", 1), default=None,
