@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import List, Optional
 
 PROG = "lightgluestick"
+from .argtypes import count_arg, limit_arg as _limit  # noqa: E402  (light: argparse only)
 from .paths import ASSETS, DEMO_PAIR  # noqa: E402,F401  (DEMO_PAIR: part of the CLI module's API)
 
 
@@ -40,18 +41,8 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _positive_int(name):
-    """argparse type: an integer >= 0 (:func:`lightgluestick.frontend.nonneg_int_arg`)."""
-    from .frontend import nonneg_int_arg
-
-    return nonneg_int_arg(name)
-
-
-def _limit(name):
-    """``--max-keypoints`` / ``--max-lines``: -1 = no limit, 0 = none, N = at most N
-    (:func:`lightgluestick.frontend.limit_arg`)."""
-    from .frontend import limit_arg
-
-    return limit_arg(name)
+    """argparse type: an integer >= 0 (:func:`lightgluestick.argtypes.count_arg`)."""
+    return count_arg(name, 0)
 
 
 def _confidence_arg(what):
@@ -100,15 +91,7 @@ def _add_match_options(p: argparse.ArgumentParser) -> None:
 
 
 def _at_least_one(name):
-    def parse(s):
-        try:
-            v = int(s)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {s!r}") from None
-        if v < 1:
-            raise argparse.ArgumentTypeError(f"{name} must be >= 1, got {v}")
-        return v
-    return parse
+    return count_arg(name, 1)
 
 
 def _add_extract_options(p: argparse.ArgumentParser) -> None:

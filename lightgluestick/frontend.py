@@ -347,39 +347,11 @@ def lap(timings: Dict[str, float], key: str, t0: float) -> float:
 
 
 # ------------------------------------------------------------------ command-line options
-def nonneg_int_arg(name: str):
-    """argparse type: an integer >= 0 (``--resize 0``: full size, ``--num-workers 0``: none)."""
-    import argparse
-
-    def parse(s: str) -> int:
-        try:
-            v = int(s)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {s!r}") from None
-        if v < 0:
-            raise argparse.ArgumentTypeError(f"{name} must be >= 0, got {v}")
-        return v
-    return parse
-
-
-def limit_arg(name: str):
-    """argparse type of ``--max-keypoints`` / ``--max-lines``: -1 = no limit (None), 0 = none, N = at most N."""
-    import argparse
-
-    def parse(s: str) -> Optional[int]:
-        try:
-            v = int(s)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {s!r}") from None
-        if v < -1:
-            raise argparse.ArgumentTypeError(f"{name} must be -1 (no limit), 0 (none) or a positive count, got {v}")
-        return None if v == -1 else v
-    return parse
-
-
 def add_frontend_arguments(p: Any, num_workers: bool = False) -> None:
     """The front-end options of the commands that extract image folders (``extract``, ``reconstruct``),
     defaults and help from :class:`FrontendConfig` (one place); ``p``: a parser or an argument group."""
+    from .argtypes import count_arg, limit_arg
+
     d = FrontendConfig()
     p.add_argument("--features", default=d.features, choices=list(FEATURES), help="point features")
     p.add_argument("--superpoint-weights", default=None, help="SuperPoint weights path (features=superpoint only)")
@@ -388,12 +360,12 @@ def add_frontend_arguments(p: Any, num_workers: bool = False) -> None:
                    help="keypoints per image: -1 no limit, 0 none (junctions only)")
     p.add_argument("--max-lines", type=limit_arg("--max-lines"), default=d.max_lines,
                    help="segments per image: -1 no limit, 0 none (points only)")
-    p.add_argument("--resize", type=nonneg_int_arg("--resize"), default=d.resize,
+    p.add_argument("--resize", type=count_arg("--resize", 0), default=d.resize,
                    help="downscale so that the longer side is at most N px (0 or None: full size)")
     p.add_argument("--device", default=d.device, help="cpu, cuda, cuda:1, ... (None: cuda if available)")
     if num_workers:
-        p.add_argument("--num-workers", type=nonneg_int_arg("--num-workers"), default=2,
+        p.add_argument("--num-workers", type=count_arg("--num-workers", 0), default=2,
                        help="DataLoader processes that decode the images (0: none)")
 
 __all__ = ["Frontend", "FrontendConfig", "DEFAULT_MAX_PIXELS", "DEFAULT_RESIZE", "resolve_device", "lap",
-           "add_frontend_arguments", "limit_arg", "nonneg_int_arg"]
+           "add_frontend_arguments"]

@@ -8,23 +8,9 @@ import argparse
 import json
 import sys
 
+from ..argtypes import count_arg
 from .colmap import reconstruct
 from .to_colmap_cli import add_colmap_arguments, colmap_config
-
-
-def _count(name: str, low: int, none_below: bool = False):
-    def parse(s: str):
-        try:
-            v = int(s)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {s!r}") from None
-        if none_below and v == low - 1:
-            return None
-        if v < low:
-            raise argparse.ArgumentTypeError(f"{name} must be >= {low}" + (f" (or {low - 1})" if none_below else "")
-                                             + f", got {v}")
-        return v
-    return parse
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -41,11 +27,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_frontend_arguments(g, num_workers=True)
     m = p.add_argument_group("matching (as in 'match-pairs')")
     m.add_argument("--weights", default=None, help="matcher checkpoint: name or path (None: the shipped default)")
-    m.add_argument("--batch-size", type=_count("--batch-size", 1), default=None,
+    m.add_argument("--batch-size", type=count_arg("--batch-size", 1), default=None,
                    help="pairs per matcher call (None: 8 on CUDA, 1 on the CPU)")
     c = p.add_argument_group("COLMAP")
     add_colmap_arguments(c)
-    c.add_argument("--min-model-size", type=_count("--min-model-size", 1), default=None,
+    c.add_argument("--min-model-size", type=count_arg("--min-model-size", 1), default=None,
                    help="fewest registered images of a further model to keep (None: COLMAP's 10, at most 80%% of the images)")
     p.add_argument("--summary-json", default=None, metavar="FILE", help="also write the summary as JSON")
     p.add_argument("--overwrite", action="store_true",

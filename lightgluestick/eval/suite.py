@@ -54,6 +54,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 import numpy as np
 import torch
 
+from ..argtypes import count_arg
 from .datasets import DATASETS, SYNTHETIC_DATASETS, DatasetNotFoundError, EvalPair, LineGT, load_dataset
 from .metrics import APAccumulator
 from .homography import gt_homography, keypoint_only
@@ -629,15 +630,7 @@ def format_suite(results: Dict[str, Any]) -> str:
 
 # ----------------------------------------------------------------------------- command line
 def _positive_int(name: str):
-    def parse(s: str) -> int:
-        try:
-            v = int(s)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a positive integer, got {s!r}") from None
-        if v < 1:
-            raise argparse.ArgumentTypeError(f"{name} must be a positive integer, got {v}")
-        return v
-    return parse
+    return count_arg(name, 1)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

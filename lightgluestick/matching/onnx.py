@@ -546,24 +546,16 @@ def cached_export(matcher: nn.Module, features: str, layers: Optional[int] = Non
 # ---------------------------------------------------------------------------------------------
 
 
-def _layers_arg(s: str) -> int:
-    try:
-        v = int(s)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--layers must be an integer, got {s!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"--layers must be >= 1, got {v}")
-    return v
-
-
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of ``lightgluestick export onnx``."""
+    from ..argtypes import count_arg
+
     p.add_argument("output", metavar="OUT.onnx", help="the ONNX file to write")
     p.add_argument("--features", default="aliked", choices=sorted(FEATURE_DESCRIPTOR_DIMS),
                    help="feature type the matcher is for (picks the default weights and the descriptor size)")
     p.add_argument("--weights", default=None, help="matcher checkpoint: registry name or path "
                                                    "(default: the shipped default for --features)")
-    p.add_argument("--layers", type=_layers_arg, default=None,
+    p.add_argument("--layers", type=count_arg("--layers", 1), default=None,
                    help="layers to run (default: all). The graph runs this fixed depth: early exit and "
                         "point pruning are off in the ONNX model")
     p.add_argument("--precision", default="fp32", choices=["fp32", "fp16", "bf16"],

@@ -1,0 +1,37 @@
+"""argparse value types shared by every command (layer 1): one rule and one message per kind of count."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Callable, Optional
+
+
+def count_arg(name: str, low: int = 0) -> Callable[[str], int]:
+    """An integer ``>= low`` (``low`` 0 or 1): ``--resize 0`` / ``--num-workers 0``, ``--layers 1`` ..."""
+    what = "a positive integer" if low == 1 else ("a non-negative integer" if low == 0 else f"an integer >= {low}")
+
+    def parse(s: str) -> int:
+        try:
+            v = int(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be {what}, got {s!r}") from None
+        if v < low:
+            raise argparse.ArgumentTypeError(f"{name} must be {what}, got {v}")
+        return v
+    return parse
+
+
+def limit_arg(name: str) -> Callable[[str], Optional[int]]:
+    """``--max-keypoints`` / ``--max-lines``: -1 = no limit (None), 0 = none, N = at most N."""
+    def parse(s: str) -> Optional[int]:
+        try:
+            v = int(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {s!r}") from None
+        if v < -1:
+            raise argparse.ArgumentTypeError(f"{name} must be -1 (no limit), 0 (none) or a positive count, got {v}")
+        return None if v == -1 else v
+    return parse
+
+
+__all__ = ["count_arg", "limit_arg"]
