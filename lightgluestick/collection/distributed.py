@@ -109,6 +109,17 @@ def rank_device(device: Optional[Union[str, torch.device]], info: RankInfo) -> O
     return device
 
 
+def wants_cuda(device: Optional[Union[str, torch.device]]) -> bool:
+    """Whether ``device`` (None: CUDA when available) is a CUDA device; a malformed name counts as not
+    CUDA here, the front-end / matcher then names the problem, reported through the rank group."""
+    if device is None:
+        return torch.cuda.is_available()
+    try:
+        return torch.device(device).type == "cuda"
+    except (RuntimeError, ValueError, TypeError):
+        return False
+
+
 def threads_per_rank(world_size: int, threads: Optional[int] = None) -> int:
     """``threads`` when given (>= 1), else the CPU cores this process may use divided by ``world_size``
     (at least 1)."""

@@ -53,7 +53,8 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 
 from ..frontend import Frontend, FrontendConfig
-from .distributed import DEFAULT_TIMEOUT_S, RankGroup, RankInfo, rank_device, rank_from_env, shard, threads_per_rank
+from .distributed import (DEFAULT_TIMEOUT_S, RankGroup, RankInfo, rank_device, rank_from_env, shard, threads_per_rank,
+                          wants_cuda)
 from .names import IMAGE_EXTENSIONS, describe_names, list_images, read_image_list
 from .store import Entry, H5Store, first_line
 
@@ -232,13 +233,7 @@ def extract_features(
         frontend = dataclasses.replace(frontend, device=rank_device(frontend.device, info))
     wanted = frontend.device if isinstance(frontend, Frontend) else (
         frontend.device if isinstance(frontend, FrontendConfig) else frontend_options.get("device"))
-    if wanted is None:
-        cuda = torch.cuda.is_available()
-    else:
-        try:
-            cuda = torch.device(wanted).type == "cuda"
-        except (RuntimeError, ValueError, TypeError):
-            cuda = False  # the front-end names the problem, reported through the group
+    cuda = wants_cuda(wanted)
     before = torch.get_num_threads()
     if n_threads is not None:
         torch.set_num_threads(n_threads)

@@ -47,7 +47,8 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 import numpy as np
 import torch
 
-from .distributed import DEFAULT_TIMEOUT_S, RankGroup, RankInfo, rank_device, rank_from_env, shard, threads_per_rank
+from .distributed import (DEFAULT_TIMEOUT_S, RankGroup, RankInfo, rank_device, rank_from_env, shard, threads_per_rank,
+                          wants_cuda)
 from .extract import FEATURES_FORMAT
 from .names import describe_names, names_to_pair, pairs_from_spec, unique_pairs
 from .store import Entry, H5Store, first_line, iter_entries, parts_dir
@@ -268,13 +269,7 @@ def match_pairs(
         raise ValueError(f"batch_size must be None or an integer >= 1, got {batch_size!r}")
     n_threads = threads_per_rank(info.world_size, threads) if (info.distributed or threads is not None) else None
     wanted = rank_device(device, info)
-    if wanted is None:
-        cuda = torch.cuda.is_available()
-    else:
-        try:
-            cuda = torch.device(wanted).type == "cuda"
-        except (RuntimeError, ValueError, TypeError):
-            cuda = False  # resolve_device names the problem in _prepare, reported through the group
+    cuda = wants_cuda(wanted)
     before = torch.get_num_threads()
     if n_threads is not None:
         torch.set_num_threads(n_threads)
