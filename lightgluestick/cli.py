@@ -130,7 +130,10 @@ def _add_match_pairs_options(p: argparse.ArgumentParser) -> None:
                    help="pairs file ('name0 name1' per line), 'exhaustive' or 'sequential:N'")
     p.add_argument("--out", required=True, metavar="FILE", help="matches HDF5 file to write or complete")
     p.add_argument("--batch-size", type=_at_least_one("--batch-size"), default=None,
-                   help="pairs per matcher call (None: 8 on CUDA, 1 on the CPU, where batches do not pay)")
+                   help="pairs per durable write and, up to --batch-nodes, per matcher call (None: 8)")
+    p.add_argument("--batch-nodes", type=count_arg("--batch-nodes", 0), default=None,
+                   help="cap on the padded nodes of one matcher call (pairs x largest node count); larger "
+                        "batches are matched in parts (None: 2048 on the CPU, no cap on CUDA; 0: no cap)")
     p.add_argument("--weights", default=None, help="matcher checkpoint: name or path (None: shipped weights)")
     p.add_argument("--depth-confidence", type=_confidence_arg("--depth-confidence"), default=_default_of(match_pairs, "depth_confidence"), help="early exit: -1 off, e.g. 0.95")
     p.add_argument("--device", default=None, help="cpu, cuda, cuda:1, ... (None: cuda if available; "
@@ -421,7 +424,8 @@ def _run_match_pairs(args) -> int:
 
     extra = {} if args.timeout is None else {"timeout_s": args.timeout}
     try:
-        report = match_pairs(args.features, args.pairs, out, batch_size=args.batch_size, weights=args.weights,
+        report = match_pairs(args.features, args.pairs, out, batch_size=args.batch_size,
+                             batch_nodes=args.batch_nodes, weights=args.weights,
                              depth_confidence=args.depth_confidence, device=args.device, overwrite=args.overwrite,
                              threads=args.threads, **extra)
     except RankFailure as exc:  # torchrun: another rank failed or cannot be reached (not an internal error)

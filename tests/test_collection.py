@@ -217,7 +217,8 @@ def test_batched_equals_single(features, tmp_path, dtype):
     one = tmp_path / "b1.h5"
     four = tmp_path / "b4.h5"
     match_pairs(path, pairs, one, batch_size=1, matcher=matcher(), device="cpu", progress=False)
-    match_pairs(path, pairs, four, batch_size=4, matcher=matcher(), device="cpu", progress=False)
+    # batch_nodes=0: one padded call per batch of 4, whatever the node counts (no CPU cap)
+    match_pairs(path, pairs, four, batch_size=4, batch_nodes=0, matcher=matcher(), device="cpu", progress=False)
     d1, a1 = _read_all(one)
     d4, a4 = _read_all(four)
     assert sorted(d1) == sorted(d4) == sorted(names_to_pair(a, b) for a, b in pairs)
@@ -404,9 +405,75 @@ def test_sequential_pairs_file_refused_when_malformed(features, tmp_path, capsys
 def test_bench_pairs_table():
     from lightgluestick.bench.pairs import format_table, run
 
-    res = run(batch_sizes=(1, 3), keypoints=40, lines=6, pairs=3, repeats=1, threads=1)
+    res = run(batch_sizes=(1, 3), keypoints=40, lines=6, pairs=3, repeats=1, threads=2, batch_nodes=60)
     table = format_table(res)
     assert "CPU capability" in table and torch.backends.cpu.get_cpu_capability() in table
     rows = [l for l in table.splitlines() if l.startswith("| 1 |") or l.startswith("| 3 |")]
-    assert len(rows) == 2 and rows[0].endswith("| 1.00 |")
-    assert "B=3 against B=1: matches identical" in table
+    assert len(rows) == 4 and rows[0].startswith("| 1 | no cap | 3 | 1 (2) |") and rows[0].endswith("| 1.00 |")
+    lo, hi = res["nodes"]
+    assert hi <= 60 < 2 * lo  # so the capped rows run one pair per call
+    assert rows[1].startswith("| 3 | no cap | 1 | 1 (2) |") and rows[2].startswith("| 3 | <= 60 | 3 | 1 (2) |")
+    assert rows[3].startswith("| 3 | <= 60 | 3 | 2 (1) |")
+    for what in ("no cap, 1 at once", "<= 60 nodes, 1 at once", "<= 60 nodes, 2 at once"):
+        assert f"B=3 ({what}) against B=1: matches identical" in table
+
+
+def _fake_item(n0: int, n1: int) -> dict:
+    return {"keypoints0": torch.zeros(1, n0, 2), "keypoints1": torch.zeros(1, n1, 2)}
+
+
+def test_batch_groups_cap_padded_nodes():
+    from lightgluestick.collection.match import batch_groups
+
+    items = [_fake_item(500, 400), _fake_item(300, 600), _fake_item(700, 100), _fake_item(2500, 10), _fake_item(10, 10)]
+    # widest so far x (pairs + 1) > cap starts a new group; a pair over the cap alone forms its own group
+    assert batch_groups(items, 2100) == [[0, 1, 2], [3], [4]]  # 3 x 700 = 2100
+    assert batch_groups(items, 2048) == [[0, 1], [2], [3], [4]]
+    assert batch_groups(items, 1200) == [[0, 1], [2], [3], [4]]
+    assert batch_groups(items, 1) == [[0], [1], [2], [3], [4]]
+    assert batch_groups(items, 0) == batch_groups(items, None) == [[0, 1, 2, 3, 4]]
+    assert batch_groups([], 2048) == []
+
+
+def test_match_items_cap_gives_the_same_matches_and_refuses_bad_caps():
+    from lightgluestick.bench.matcher import synthetic_wireframe_pair
+    from lightgluestick.collection.match import match_items
+    from lightgluestick.matching import load_matcher
+
+    m = load_matcher("lightgluestick-aliked", input_dim=128, depth_confidence=-1, width_confidence=-1).eval()
+    items = [synthetic_wireframe_pair(60, 8, seed=s) for s in range(3)]
+    whole = match_items(m, items)
+    parts = match_items(m, items, max_nodes=1)  # one pair per call
+    assert len(whole) == len(parts) == 3
+    for w, p in zip(whole, parts):
+        np.testing.assert_array_equal(w["matches0"], p["matches0"])
+        np.testing.assert_array_equal(w["line_matches0"], p["line_matches0"])
+        np.testing.assert_allclose(w["matching_scores0"], p["matching_scores0"], atol=1e-4, rtol=0)
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        threaded = match_items(m, items, max_nodes=1, workers=2)  # two calls at once, one thread each
+        assert torch.get_num_threads() == 2  # restored
+    finally:
+        torch.set_num_threads(before)
+    for w, p in zip(whole, threaded):
+        np.testing.assert_array_equal(w["matches0"], p["matches0"])
+        np.testing.assert_array_equal(w["line_matches0"], p["line_matches0"])
+        np.testing.assert_allclose(w["line_matching_scores0"], p["line_matching_scores0"], atol=1e-4, rtol=0)
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="max_nodes"):
+            match_items(m, items, max_nodes=bad)
+    for bad in (0, 2.0, True):
+        with pytest.raises(ValueError, match="workers"):
+            match_items(m, items, workers=bad)
+
+
+def test_match_pairs_refuses_bad_batch_nodes(features, tmp_path, capsys):
+    path, names = features
+    with pytest.raises(ValueError, match="batch_nodes"):
+        match_pairs(path, [(names[0], names[1])], tmp_path / "m.h5", batch_nodes=-3, device="cpu", progress=False)
+    code = main(["match-pairs", "--features", str(path), "--pairs", "exhaustive", "--out", str(tmp_path / "m.h5"),
+                 "--batch-nodes", "-3"])
+    err = capsys.readouterr().err
+    assert code == 2 and "--batch-nodes" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "m.h5").exists()

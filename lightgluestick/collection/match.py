@@ -23,9 +23,10 @@ options and the SHA-256 of its weights), ``lightgluestick_version``.
 
 The matcher reads each image's ``matcher_keypoints`` (the processed image's pixels) and
 ``matcher_image_size`` from ``features.h5``: exactly what :meth:`Pipeline.match` feeds it, so the matches
-equal those of ``Pipeline.match`` on the same two images with the same options. Pairs are matched ``B`` at
-a time (:func:`~lightgluestick.matching.lightgluestick.pad_batch` / ``split_batch``: padding with masks);
-batched results equal single ones (same matches, scores within 1e-5). Point pruning is off
+equal those of ``Pipeline.match`` on the same two images with the same options. Pairs are stored ``B`` at a
+time and matched in calls of up to ``B`` pairs (:func:`~lightgluestick.matching.lightgluestick.pad_batch` /
+``split_batch``: padding with masks), capped on the CPU at ``CPU_BATCH_NODES`` padded nodes per call;
+batched results equal single ones (same matches, scores within float32 rounding, 1e-4). Point pruning is off
 (``width_confidence = -1``) so that batches are possible.
 
 Resumable and crash-safe (:mod:`lightgluestick.collection.store`): every batch is stored durably when it
@@ -152,18 +153,77 @@ def pair_item(v0: Mapping[str, Any], v1: Mapping[str, Any]) -> Dict[str, Any]:
     return item
 
 
-@torch.inference_mode()
-def match_items(matcher: torch.nn.Module, items: Sequence[Mapping[str, Any]]) -> List[Dict[str, np.ndarray]]:
-    """Match pairs (matcher inputs of batch size 1 each) in one call: one pair directly, more through
-    ``pad_batch`` / ``split_batch``. Returns per pair ``matches0`` [N0] int32, ``matching_scores0`` [N0]
-    float32, ``line_matches0`` [L0] int32, ``line_matching_scores0`` [L0] float32."""
+#: ``match_pairs``' default cap on the padded nodes of one matcher call on the CPU (``batch_nodes``): a call of
+#: ``b`` pairs padded to ``n`` nodes per image holds at most ``b * n <= CPU_BATCH_NODES``. Larger calls run
+#: slower per pair on the CPU, not faster: the matcher is compute-bound there (SDPA and the linear layers at
+#: 1k+ nodes are near the cores' peak already), and a batch's intermediate tensors outgrow the caches that a
+#: single pair's fit in (``python -m lightgluestick.bench pairs``: one tensor batch of 8 pairs of 1225 nodes
+#: ran at 0.79-0.93x the pairs/s of B=1; batches of small graphs, e.g. 4 x 324 nodes, at up to 1.1x).
+CPU_BATCH_NODES = 2048
+
+
+def batch_groups(items: Sequence[Mapping[str, Any]], max_nodes: Optional[int]) -> List[List[int]]:
+    """Split ``items`` (in order) into consecutive groups of at least one pair whose padded size, the group's
+    length times its largest node count in either image, stays within ``max_nodes`` (None or 0: one group)."""
+    if not items:
+        return []
+    if not max_nodes:
+        return [list(range(len(items)))]
+    groups: List[List[int]] = [[]]
+    widest = 0
+    for i, it in enumerate(items):
+        n = max(int(it["keypoints0"].shape[-2]), int(it["keypoints1"].shape[-2]))
+        g = groups[-1]
+        if g and (len(g) + 1) * max(widest, n) > max_nodes:
+            groups.append([])
+            g, widest = groups[-1], 0
+        g.append(i)
+        widest = max(widest, n)
+    return groups
+
+
+def match_items(matcher: torch.nn.Module, items: Sequence[Mapping[str, Any]],
+                max_nodes: Optional[int] = None, workers: int = 1) -> List[Dict[str, np.ndarray]]:
+    """Match pairs (matcher inputs of batch size 1 each): one pair directly, more through ``pad_batch`` /
+    ``split_batch``, in matcher calls of at most ``max_nodes`` padded nodes (:func:`batch_groups`; None or 0:
+    one call).
+
+    ``workers > 1`` (CPU): the calls run concurrently on that many threads, sharing the current torch thread
+    count between them (``torch.get_num_threads() // workers`` each, at least one; restored after). One
+    call per core with one thread each does more work per core than one call on every core
+    (``python -m lightgluestick.bench pairs``); results are the same matches, scores within float32 rounding.
+
+    Returns per pair ``matches0`` [N0] int32, ``matching_scores0`` [N0] float32, ``line_matches0`` [L0]
+    int32, ``line_matching_scores0`` [L0] float32."""
     from ..matching.lightgluestick import pad_batch, split_batch
 
-    if len(items) == 1:
-        outs = [matcher(items[0])]
+    if max_nodes is not None and (isinstance(max_nodes, bool) or not isinstance(max_nodes, int) or max_nodes < 0):
+        raise ValueError(f"max_nodes must be None or an integer >= 0, got {max_nodes!r}")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
+
+    @torch.inference_mode()  # thread-local: entered in the thread that runs the call
+    def call(group: List[int]) -> List[Dict[str, torch.Tensor]]:
+        if len(group) == 1:
+            return [matcher(items[group[0]])]
+        data = pad_batch([items[i] for i in group])
+        return split_batch(matcher(data), data)
+
+    groups = batch_groups(items, max_nodes)
+    workers = min(workers, len(groups))
+    if workers <= 1:
+        per_group = [call(g) for g in groups]
     else:
-        data = pad_batch(items)
-        outs = split_batch(matcher(data), data)
+        from concurrent.futures import ThreadPoolExecutor
+
+        before = torch.get_num_threads()
+        torch.set_num_threads(max(1, before // workers))
+        try:
+            with ThreadPoolExecutor(workers, thread_name_prefix="lgs-match") as pool:
+                per_group = list(pool.map(call, groups))
+        finally:
+            torch.set_num_threads(before)
+    outs = [o for g in per_group for o in g]
     res = []
     for item, o in zip(items, outs):
         n_lines = int(item["lines_junc_idx0"].shape[1])
@@ -221,6 +281,8 @@ def match_pairs(
     out: PathLike,
     *,
     batch_size: Optional[int] = None,
+    batch_nodes: Optional[int] = None,
+    workers: Optional[int] = None,
     weights: Any = None,
     matcher: Optional[torch.nn.Module] = None,
     depth_confidence: float = -1.0,
@@ -241,8 +303,13 @@ def match_pairs(
             Repeats and reversed repeats are dropped (the first is kept). Names not in ``features`` are
             refused (``ValueError`` listing them) before any work.
         out: the HDF5 file to write (created, or completed when it exists with the same configuration).
-        batch_size: pairs per matcher call (and per durable write); None: 8 on CUDA, 1 on the CPU, where
-            batches do not pay (``python -m lightgluestick.bench pairs``: B=8 ran at 0.89x the pairs/s of B=1).
+        batch_size: pairs per durable write and, up to ``batch_nodes``, per matcher call; None: 8.
+        batch_nodes: cap on the padded nodes of one matcher call (pairs x the largest node count; a batch
+            over it is matched in consecutive parts, see :func:`batch_groups`); None: ``CPU_BATCH_NODES``
+            (2048) on the CPU, where larger calls run slower per pair, no cap on CUDA; 0: no cap.
+        workers: matcher calls of a batch run at once on the CPU, sharing the torch threads (see
+            :func:`match_items`); None: the torch thread count on the CPU (one call per core, one thread
+            each), 1 on CUDA.
         weights: matcher checkpoint (name or path; default: the default weights of the features' extractor).
         matcher: an already built LightGlueStick instead of ``weights`` (put on ``device``, eval mode).
         depth_confidence: early exit (-1 off, as ``lightgluestick match``), decided per pair.
@@ -267,6 +334,10 @@ def match_pairs(
     info = rank_from_env() if rank is None else rank
     if batch_size is not None and (isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1):
         raise ValueError(f"batch_size must be None or an integer >= 1, got {batch_size!r}")
+    if batch_nodes is not None and (isinstance(batch_nodes, bool) or not isinstance(batch_nodes, int) or batch_nodes < 0):
+        raise ValueError(f"batch_nodes must be None or an integer >= 0, got {batch_nodes!r}")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise ValueError(f"workers must be None or an integer >= 1, got {workers!r}")
     n_threads = threads_per_rank(info.world_size, threads) if (info.distributed or threads is not None) else None
     wanted = rank_device(device, info)
     cuda = wants_cuda(wanted)
@@ -275,7 +346,8 @@ def match_pairs(
         torch.set_num_threads(n_threads)
     try:
         with RankGroup(info, cuda=cuda, timeout_s=timeout_s) as group:
-            return _match_pairs(group, features, pairs, Path(out), wanted, batch_size=batch_size, weights=weights,
+            return _match_pairs(group, features, pairs, Path(out), wanted, batch_size=batch_size,
+                                batch_nodes=batch_nodes, workers=workers, weights=weights,
                                 matcher=matcher, depth_confidence=depth_confidence, overwrite=overwrite,
                                 progress=progress)
     finally:
@@ -291,7 +363,7 @@ def _prepare(features, pairs, out: Path, device, batch_size, weights, matcher, d
     if dev.type == "cuda":
         torch.cuda.set_device(dev)
     if batch_size is None:
-        batch_size = 8 if dev.type == "cuda" else 1
+        batch_size = 8
     feats = FeaturesFile(features)
     try:
         if out.exists() and os.path.samefile(out, feats.path):
@@ -342,8 +414,8 @@ def _prepare(features, pairs, out: Path, device, batch_size, weights, matcher, d
     return feats, listed, matcher, config, dev, batch_size
 
 
-def _match_pairs(group: RankGroup, features, pairs, out: Path, device, *, batch_size, weights, matcher,
-                 depth_confidence, overwrite, progress) -> MatchReport:
+def _match_pairs(group: RankGroup, features, pairs, out: Path, device, *, batch_size, batch_nodes, workers,
+                 weights, matcher, depth_confidence, overwrite, progress) -> MatchReport:
     from tqdm import tqdm
 
     from .. import __version__
@@ -387,6 +459,10 @@ def _match_pairs(group: RankGroup, features, pairs, out: Path, device, *, batch_
         report = MatchReport(path=out, already=list(already), skipped=list(skipped), rank=info.rank,
                              world_size=info.world_size)
 
+        if batch_nodes is None:
+            batch_nodes = 0 if dev.type == "cuda" else CPU_BATCH_NODES
+        if workers is None:
+            workers = 1 if dev.type == "cuda" else max(1, torch.get_num_threads())
         mine = shard(todo, batch_size, info)
         cache = _ViewCache(feats, dev, not feats.official, size=max(64, 4 * batch_size))
         desc = f"match {out.name}" + (f" ({info})" if info.distributed else "")
@@ -397,7 +473,7 @@ def _match_pairs(group: RankGroup, features, pairs, out: Path, device, *, batch_
                       disable=not progress or info.rank != 0, dynamic_ncols=True) as bar:
                 for b, batch in mine:
                     items = [pair_item(cache[a], cache[c]) for a, c in batch]
-                    results = match_items(matcher, items)
+                    results = match_items(matcher, items, batch_nodes, workers if dev.type != "cuda" else 1)
                     entries = {names_to_pair(a, c): Entry(datasets=r, attrs={"name0": a, "name1": c})
                                for (a, c), r in zip(batch, results)}
                     store.write(entries, index=base + b)
@@ -434,5 +510,6 @@ def skipped_summary(skipped: Sequence[Tuple[str, str, str, str]], limit: int = 3
     return (f"skipped {len(skipped)} pair(s) with an image that extract could not use: {shown}{more}")
 
 
-__all__ = ["match_pairs", "MatchReport", "MATCHES_FORMAT", "FeaturesFile", "pair_item", "match_items",
+__all__ = ["match_pairs", "MatchReport", "MATCHES_FORMAT", "FeaturesFile", "pair_item", "match_items", "batch_groups",
+           "CPU_BATCH_NODES",
            "weights_digest", "skipped_summary"]

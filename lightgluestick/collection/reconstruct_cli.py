@@ -28,7 +28,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     m = p.add_argument_group("matching (as in 'match-pairs')")
     m.add_argument("--weights", default=None, help="matcher checkpoint: name or path (None: the shipped default)")
     m.add_argument("--batch-size", type=count_arg("--batch-size", 1), default=None,
-                   help="pairs per matcher call (None: 8 on CUDA, 1 on the CPU)")
+                   help="pairs per durable write and, up to 2048 padded nodes on the CPU, per matcher call (None: 8)")
     c = p.add_argument_group("COLMAP")
     add_colmap_arguments(c)
     c.add_argument("--min-model-size", type=count_arg("--min-model-size", 1), default=None,

@@ -120,7 +120,7 @@ class MethodSpec:
     label: str
     kind: str
     weights: Optional[str] = None
-    #: matcher options of an ``ours`` column (``(("depth_confidence", 0.95), ...)``), over the pipeline's
+    #: matcher options of an ``ours`` (or LightGlue baseline) column (``(("depth_confidence", 0.95), ...)``)
     options: Tuple[Tuple[str, float], ...] = ()
 
     @property
@@ -135,6 +135,9 @@ class MethodSpec:
 #: matcher options an ``ours(...)`` column may set (float values; -1 switches depth / width off)
 METHOD_OPTIONS = ("depth_confidence", "width_confidence", "filter_threshold")
 _OPTION_ALIASES = {"depth": "depth_confidence", "width": "width_confidence", "threshold": "filter_threshold"}
+#: the LightGlue baselines' options (e.g. ``lightglue(depth=0.95;width=0.99)``: kornia LightGlue at its own
+#: adaptive defaults); lg-endpoints cannot prune (its line pairing needs the full assignment)
+_BASELINE_OPTIONS = {"lightglue": ("depth_confidence", "width_confidence"), "lg-endpoints": ("depth_confidence",)}
 
 
 def _split_methods(text: str) -> List[str]:
@@ -199,8 +202,15 @@ def parse_methods(methods: Union[str, Sequence[str]]) -> List[MethodSpec]:
             raise TypeError(f"method names must be strings, got {type(m).__name__}")
         m_full = m.strip()
         m, options = _parse_options(m_full)
+        if options and m in _BASELINE_OPTIONS:
+            bad = [k for k, _ in options if k not in _BASELINE_OPTIONS[m]]
+            if bad:
+                raise EvalUsageError(f"method {m_full!r}: {m} takes only {', '.join(_BASELINE_OPTIONS[m])}, "
+                                     f"not {', '.join(bad)}")
+            specs.append(MethodSpec(m_full.replace(" ", ""), m, None, options))
+            continue
         if options and not (m == "ours" or m.startswith("ours@")):
-            raise EvalUsageError(f"method {m_full!r}: only ours and ours@WEIGHTS take options")
+            raise EvalUsageError(f"method {m_full!r}: only ours, ours@WEIGHTS, lightglue and lg-endpoints take options")
         if options:
             w = m[len("ours@"):] if m.startswith("ours@") else None
             if w is not None:
@@ -297,6 +307,7 @@ def build_suite_methods(specs: Sequence[MethodSpec], pipe, ours_weights: Any = N
         kw: Dict[str, Any] = {}
         if s.kind in ("lg-endpoints", "lightglue"):
             kw = {"filter_threshold": th} if s.kind == "lightglue" else {"filter_threshold": th, "line_threshold": th}
+            kw.update(dict(s.options))
         b = build_baseline(s.kind, **kw)
         if isinstance(b, torch.nn.Module):
             b = b.to(pipe.device).eval()

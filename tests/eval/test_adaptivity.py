@@ -69,6 +69,25 @@ def test_suite_method_options():
             suite.parse_methods(bad)
 
 
+def test_suite_lightglue_baselines_take_their_adaptive_options():
+    specs = suite.parse_methods("lightglue,lightglue(depth=0.95;width=0.99),lg-endpoints(depth=0.95)")
+    assert [s.kind for s in specs] == ["lightglue", "lightglue", "lg-endpoints"]
+    assert specs[1].options == (("depth_confidence", 0.95), ("width_confidence", 0.99))
+    assert specs[1].label == "lightglue(depth=0.95;width=0.99)" and specs[1].weights is None
+    for bad, msg in (("lg-endpoints(width=0.99)", "takes only depth_confidence"),
+                     ("lightglue(threshold=0.2)", "takes only depth_confidence, width_confidence")):
+        with pytest.raises(EvalUsageError, match=msg):
+            suite.parse_methods(bad)
+    from lightgluestick.pipeline import Pipeline
+
+    pipe = Pipeline(max_keypoints=16, max_lines=4, device="cpu")
+    fns, info = suite.build_suite_methods(specs[:2], pipe)
+    net = fns["lightglue(depth=0.95;width=0.99)"].fn.net
+    assert (net.conf.depth_confidence, net.conf.width_confidence) == (0.95, 0.99)
+    assert fns["lightglue"].fn.net.conf.depth_confidence == -1
+    assert info["lightglue(depth=0.95;width=0.99)"]["depth_confidence"] == 0.95
+
+
 def test_suite_options_build_a_copy_with_those_options():
     from lightgluestick.pipeline import Pipeline
 
