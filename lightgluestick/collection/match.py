@@ -27,7 +27,7 @@ equal those of ``Pipeline.match`` on the same two images with the same options. 
 time and matched in calls of up to ``B`` pairs (:func:`~lightgluestick.matching.lightgluestick.pad_batch` /
 ``split_batch``: padding with masks), capped on the CPU at ``CPU_BATCH_NODES`` padded nodes per call;
 batched results equal single ones (same matches, scores within float32 rounding, 1e-4). Point pruning is off
-(``width_confidence = -1``) so that batches are possible.
+(``width_confidence = -1``, the Pipeline's default).
 
 Resumable and crash-safe (:mod:`lightgluestick.collection.store`): every batch is stored durably when it
 is done, a kill loses at most the batch in flight, and a rerun forms the same batches for the rest (the

@@ -49,7 +49,9 @@ on the model's device (else ``ValueError``). Inputs are never modified.
 
 Early exit (``depth_confidence > 0``, eval mode) is decided **per pair**: a pair whose confident
 ratio passes the threshold after layer ``i`` keeps the assignment of head ``i`` and leaves the
-batch; the others continue. Point pruning (``width_confidence > 0``, eval mode) needs ``B == 1``.
+batch; the others continue. Point pruning (``width_confidence > 0``, eval mode) is decided per pair
+too: in a padded batch each pair's kept nodes are packed to the front of its rows and the key masks shrink
+with them, so a pair's result does not depend on the others in its batch.
 """
 
 from __future__ import annotations
