@@ -274,9 +274,11 @@ def real_pair_sources(which: str, root: Optional[str] = None) -> Tuple[str, obje
 
 
 def run_real(pairs: Sequence[str], repeats: int, threads: int, warmup: int = 1, clock: str = "wall",
-             root: Optional[str] = None) -> List[Dict[str, float]]:
+             root: Optional[str] = None, depth_confidence: Optional[float] = None,
+             width_confidence: Optional[float] = None) -> List[Dict[str, float]]:
     """Ours at the :class:`~lightgluestick.pipeline.Pipeline`'s defaults (weights, early exit, pruning,
-    threshold: whatever ``Pipeline()`` builds) against ``kornia.feature.LightGlue`` with **its own**
+    threshold: whatever ``Pipeline()`` builds; ``depth_confidence`` / ``width_confidence`` override its
+    early exit and pruning, -1 = off) against ``kornia.feature.LightGlue`` with **its own**
     defaults (``depth_confidence=0.95, width_confidence=0.99``) and the LightGlue-ALIKED file, on the same
     nodes (junctions + keypoints) of real pairs extracted by the Pipeline's front-end; interleaved."""
     import kornia.feature as KF
@@ -285,7 +287,7 @@ def run_real(pairs: Sequence[str], repeats: int, threads: int, warmup: int = 1, 
     from lightgluestick.types import pair_inputs
 
     torch.set_num_threads(threads)
-    pipe = Pipeline()
+    pipe = Pipeline(depth_confidence=depth_confidence, width_confidence=width_confidence)
     kdef = KF.LightGlue.default_conf
     lg = kornia_lightglue(depth_confidence=kdef["depth_confidence"], width_confidence=kdef["width_confidence"])
     rows = []
@@ -325,7 +327,7 @@ def format_real_table(rows: Sequence[Dict[str, float]], threads: int, repeats: i
     lines = [
         f"CPU, {threads} thread(s), {what}, median of {repeats} interleaved runs, ms per pair (torch {torch.__version__}, "
         f"CPU capability {torch.backends.cpu.get_cpu_capability()}, OMP_WAIT_POLICY="
-        f"{os.environ.get('OMP_WAIT_POLICY', 'unset')}, load average {_load()}); ours at the Pipeline defaults "
+        f"{os.environ.get('OMP_WAIT_POLICY', 'unset')}, load average {_load()}); ours with the Pipeline's weights "
         f"(depth {r0.get('depth_confidence', float('nan')):g}, width {r0.get('width_confidence', float('nan')):g}), "
         "kornia LightGlue at its defaults (depth 0.95, width 0.99), same nodes",
         "",
@@ -385,6 +387,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                    help=f"real pairs instead of synthetic sizes, comma-separated among {','.join(REAL_PAIRS)}: ours at the "
                         "Pipeline defaults against kornia LightGlue at its own defaults (0.95 / 0.99)")
     p.add_argument("--root", default=None, help="data root for --pairs oxford/evd (default ../shared/data)")
+    p.add_argument("--depth-confidence", type=float, default=None,
+                   help="--pairs: ours' early exit (-1 off; default: the Pipeline's)")
+    p.add_argument("--width-confidence", type=float, default=None,
+                   help="--pairs: ours' point pruning (-1 off; default: the Pipeline's)")
     args = p.parse_args(list(argv) if argv is not None else None)
     if args.pairs is not None:
         chosen = [x.strip() for x in args.pairs.split(",") if x.strip()]
@@ -393,7 +399,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             p.error(f"--pairs: choose among {','.join(REAL_PAIRS)}, got {args.pairs!r}")
         if args.threads < 1 or args.repeats < 1 or args.warmup < 0:
             p.error("--threads and --repeats must be >= 1, --warmup >= 0")
-        rows = run_real(chosen, args.repeats, args.threads, args.warmup, args.clock, args.root)
+        for name, v in (("--depth-confidence", args.depth_confidence), ("--width-confidence", args.width_confidence)):
+            if v is not None and not (v == -1 or 0 < v <= 1):
+                p.error(f"{name} must be -1 (off) or in (0, 1], got {v:g}")
+        rows = run_real(chosen, args.repeats, args.threads, args.warmup, args.clock, args.root,
+                        args.depth_confidence, args.width_confidence)
         print(format_real_table(rows, args.threads, args.repeats, args.clock))
         return 0
     precisions = [x.strip() for x in args.precision.split(",") if x.strip()]

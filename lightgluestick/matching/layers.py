@@ -314,6 +314,25 @@ class LineLayer(SelfBlock):
     neighbours (docs/reference.md §5.4, LGS #L186-220, #L300-306). Same rotary encoding as the
     self block, restricted to the junction rows."""
 
+    def is_identity(self) -> bool:
+        """True when the layer cannot change its input: the last linear layer of the update MLP is all
+        zero (weight and bias), so ``x + ffn([x, message]) == x`` for finite ``x``, and no gradient can
+        reach it (grad mode off, or that linear layer frozen). LightGlue weights converted to
+        LightGlueStick ("LightGlue on endpoints", the default weights) start that way. The zero test
+        runs once per change of the weights (keyed on their storage, dtype and version counters; every
+        time for weights made under ``inference_mode``, which have no version counter)."""
+        lin = self.ffn[-1]
+        params = [lin.weight] + ([lin.bias] if lin.bias is not None else [])
+        if torch.is_grad_enabled() and any(p.requires_grad for p in params):
+            return False
+        if any(p.is_inference() for p in params):  # made under inference_mode: no version counter to key on
+            return all(not bool(p.any()) for p in params)
+        key = tuple((p.data_ptr(), p.dtype, p._version) for p in params)
+        if getattr(self, "_zero_key", None) != key:
+            self._zero = all(not bool(p.any()) for p in params)
+            self._zero_key = key
+        return self._zero
+
     def forward(self, x: torch.Tensor, encoding: torch.Tensor, graph: LineGraph) -> torch.Tensor:  # type: ignore[override]
         """``x`` ``[B, N, D]`` all nodes; returns ``x`` with the junction rows updated."""
         J = graph.num_rows

@@ -372,10 +372,15 @@ class LightGlueStick(nn.Module):
 
         all_la, all_lla, all_c0, all_c1 = [], [], [], []
         use_ckpt = conf.checkpointed and self.training and torch.is_grad_enabled()
+        # an ALMP layer that is exactly the identity (e.g. the default "LightGlue on endpoints" weights,
+        # whose ALMP update MLP ends in zeros) is skipped: same values, no line work. Decided before the
+        # loop (its zero test syncs with the device once per change of the weights, never in the loop)
+        almp_identity = [t.line_layer.is_identity() for t in self.transformers]
         i = 0
         for i in range(conf.n_layers):
             layer = self.transformers[i]
-            args = (desc0, desc1, st.enc0, st.enc1, st.graph0, st.graph1, st.amask0, st.amask1)
+            g0, g1 = (_NO_LINES, _NO_LINES) if almp_identity[i] else (st.graph0, st.graph1)
+            args = (desc0, desc1, st.enc0, st.enc1, g0, g1, st.amask0, st.amask1)
             if use_ckpt:
                 desc0, desc1 = checkpoint(layer, *args, use_reentrant=False)
             else:
@@ -547,6 +552,10 @@ class LightGlueStick(nn.Module):
 # ---------------------------------------------------------------------------------------------
 # helpers
 # ---------------------------------------------------------------------------------------------
+
+
+#: the line graph of a layer whose ALMP is skipped (:meth:`LineLayer.is_identity`): no junction rows
+_NO_LINES = LineGraph(0, None, None, None, None)
 
 
 @dataclass

@@ -274,14 +274,18 @@ def converted_and_kornia(lightglue_sd):
 
 
 @needs_scm
-def test_converted_lightglue_equals_kornia_lightglue(converted_and_kornia):
+def test_converted_lightglue_equals_kornia_lightglue(converted_and_kornia, monkeypatch):
     """Our network with the converted weights (ALMP update 0) == kornia's LightGlue on the same nodes,
     and its line head == the LightGlue endpoint similarity paired as 0.5 * max(s00 + s11, s01 + s10)."""
     from kornia.feature.lightglue import sigmoid_log_double_softmax
 
     from lightgluestick.bench.matcher import kornia_inputs, synthetic_wireframe_pair
+    from lightgluestick.matching.layers import LineLayer
 
     ours, lg = converted_and_kornia
+    with torch.no_grad():  # inference skips such an ALMP (tests/matching/test_model.py); here it runs
+        assert all(layer.line_layer.is_identity() for layer in ours.transformers)
+    monkeypatch.setattr(LineLayer, "is_identity", lambda self: False)
     data = synthetic_wireframe_pair(160, 40, seed=3)
     before = _snapshot(data)
 

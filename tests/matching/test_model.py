@@ -533,3 +533,64 @@ def test_bench_matcher_times_precisions_in_the_same_run():
     assert rows[0]["ours_bf16"] > 0 and rows[0]["bf16/fp32"] == pytest.approx(rows[0]["ours_bf16"] / rows[0]["ours"])
     table = format_table(rows, 1, 1)
     assert "bf16 / fp32" in table and "CPU capability" in table
+
+
+@pytest.mark.parametrize("flag", ["--depth-confidence", "--width-confidence"])
+def test_bench_matcher_real_pairs_refuses_bad_adaptive_options(flag, capsys):
+    from lightgluestick.bench.matcher import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["--pairs", "demo", flag, "1.5"])
+    assert e.value.code == 2 and f"{flag} must be -1 (off) or in (0, 1]" in capsys.readouterr().err
+
+
+def test_identity_almp_is_skipped_with_the_same_outputs(monkeypatch):
+    """The default weights ("LightGlue on endpoints") have an ALMP whose update MLP ends in zeros: in
+    inference the layer is skipped (no line work at all) and every output is bitwise what running it gives."""
+    from lightgluestick.bench.matcher import synthetic_wireframe_pair
+    from lightgluestick.matching import load_matcher
+    from lightgluestick.matching.layers import LineLayer
+
+    m = load_matcher("aliked-lightglue-endpoints", input_dim=128).eval()
+    data = synthetic_wireframe_pair(200, 40, seed=3)
+    assert not m.transformers[0].line_layer.is_identity()  # grad mode on, trainable: never skipped
+    calls = []
+    real_forward = LineLayer.forward
+
+    def counting(self, x, encoding, graph):
+        calls.append(graph.num_rows)
+        return real_forward(self, x, encoding, graph)
+
+    monkeypatch.setattr(LineLayer, "forward", counting)
+    with torch.inference_mode():
+        assert all(t.line_layer.is_identity() for t in m.transformers)
+        fast = m(data)
+        assert calls and set(calls) == {0}  # every layer ran without junction rows
+        calls.clear()
+        monkeypatch.setattr(LineLayer, "is_identity", lambda self: False)
+        full = m(data)
+        assert min(calls) > 0  # ALMP really ran
+    for k in ("log_assignment", "line_log_assignment", "matches0", "matching_scores0", "line_matches0",
+              "line_matching_scores0"):
+        assert torch.equal(fast[k], full[k]), k
+
+
+def test_identity_almp_check_follows_weight_changes():
+    from lightgluestick.matching import load_matcher
+
+    m = load_matcher("aliked-lightglue-endpoints", input_dim=128).eval()
+    layer = m.transformers[2].line_layer
+    with torch.no_grad():
+        assert layer.is_identity()
+        layer.ffn[-1].weight[0, 0] = 1e-4  # in place: the version counter changes
+        assert not layer.is_identity()
+        layer.ffn[-1].weight.zero_()
+        assert layer.is_identity()
+    for p in layer.parameters():
+        p.requires_grad_(False)
+    assert layer.is_identity()  # frozen at zero: no gradient can reach it, so skipping is exact
+    trained = load_matcher("lightgluestick-aliked", input_dim=128).eval()
+    with torch.inference_mode():
+        assert not any(t.line_layer.is_identity() for t in trained.transformers)
+        made_here = load_matcher("aliked-lightglue-endpoints", input_dim=128).eval()  # inference tensors
+        assert made_here.transformers[0].line_layer.is_identity()
