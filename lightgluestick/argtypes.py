@@ -34,4 +34,19 @@ def limit_arg(name: str) -> Callable[[str], Optional[int]]:
     return parse
 
 
-__all__ = ["count_arg", "limit_arg"]
+def confidence_arg(name: str) -> Callable[[str], float]:
+    """argparse type: an early-exit / pruning confidence, ``-1`` (off) or a number in ``(0, 1]``."""
+
+    def parse(s: str) -> float:
+        try:
+            v = float(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {s!r}") from None
+        if not (v == -1 or 0 < v <= 1):
+            raise argparse.ArgumentTypeError(f"{name} must be -1 (off) or in (0, 1], got {v}")
+        return v
+
+    return parse
+
+
+__all__ = ["count_arg", "limit_arg", "confidence_arg"]

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import List, Optional
 
 PROG = "lightgluestick"
-from .argtypes import count_arg, limit_arg as _limit  # noqa: E402  (light: argparse only)
+from .argtypes import confidence_arg as _confidence_arg, count_arg, limit_arg as _limit  # noqa: E402  (light: argparse only)
 from .paths import ASSETS, DEMO_PAIR  # noqa: E402,F401  (DEMO_PAIR: part of the CLI module's API)
 
 
@@ -43,18 +43,6 @@ class _Parser(argparse.ArgumentParser):
 def _positive_int(name):
     """argparse type: an integer >= 0 (:func:`lightgluestick.argtypes.count_arg`)."""
     return count_arg(name, 0)
-
-
-def _confidence_arg(what):
-    def parse(s):
-        try:
-            v = float(s)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{what} must be a number, got {s!r}") from None
-        if not (v == -1 or 0 < v <= 1):
-            raise argparse.ArgumentTypeError(f"{what} must be -1 (off) or in (0, 1], got {v}")
-        return v
-    return parse
 
 
 def _add_match_options(p: argparse.ArgumentParser) -> None:

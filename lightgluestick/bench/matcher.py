@@ -373,6 +373,8 @@ def format_table(rows: Sequence[Dict[str, float]], threads: int, repeats: int, c
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
+    from lightgluestick.argtypes import confidence_arg
+
     p = argparse.ArgumentParser(prog="python -m lightgluestick.bench matcher", description=__doc__.split("\n")[0])
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--repeats", type=int, default=7)
@@ -387,9 +389,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                    help=f"real pairs instead of synthetic sizes, comma-separated among {','.join(REAL_PAIRS)}: ours at the "
                         "Pipeline defaults against kornia LightGlue at its own defaults (0.95 / 0.99)")
     p.add_argument("--root", default=None, help="data root for --pairs oxford/evd (default ../shared/data)")
-    p.add_argument("--depth-confidence", type=float, default=None,
+    p.add_argument("--depth-confidence", type=confidence_arg("--depth-confidence"), default=None,
                    help="--pairs: ours' early exit (-1 off; default: the Pipeline's)")
-    p.add_argument("--width-confidence", type=float, default=None,
+    p.add_argument("--width-confidence", type=confidence_arg("--width-confidence"), default=None,
                    help="--pairs: ours' point pruning (-1 off; default: the Pipeline's)")
     args = p.parse_args(list(argv) if argv is not None else None)
     if args.pairs is not None:
@@ -399,9 +401,6 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             p.error(f"--pairs: choose among {','.join(REAL_PAIRS)}, got {args.pairs!r}")
         if args.threads < 1 or args.repeats < 1 or args.warmup < 0:
             p.error("--threads and --repeats must be >= 1, --warmup >= 0")
-        for name, v in (("--depth-confidence", args.depth_confidence), ("--width-confidence", args.width_confidence)):
-            if v is not None and not (v == -1 or 0 < v <= 1):
-                p.error(f"{name} must be -1 (off) or in (0, 1], got {v:g}")
         rows = run_real(chosen, args.repeats, args.threads, args.warmup, args.clock, args.root,
                         args.depth_confidence, args.width_confidence)
         print(format_real_table(rows, args.threads, args.repeats, args.clock))
