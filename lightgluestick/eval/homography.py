@@ -59,6 +59,38 @@ def keypoint_only(pred_matches0: np.ndarray, gt_kp: np.ndarray, j0: int, j1: int
     return np.where(p >= j1, p - j1, np.where(p >= 0, wrong, -1)), gt
 
 
+def keypoint_rows_junction_gt(pred_matches0: np.ndarray, gt_kp: np.ndarray, gt_all: np.ndarray, j0: int,
+                              j1: int) -> Tuple[np.ndarray, np.ndarray]:
+    """Keypoint rows judged with junction targets allowed (the suite's **kp+j** count).
+
+    The wireframe drops every keypoint closer than the merge radius to a line endpoint (GlueStick's
+    rule, :mod:`lightgluestick.lines.wireframe`), so the true partner of a keypoint of image 0 is often
+    a junction of image 1. Here a keypoint row's match to a **keypoint** is judged by the GT among the
+    keypoints (as :func:`keypoint_only`), and a match to a **junction** by the GT on all nodes: it is
+    correct when that junction is the row's mutual-nearest partner within 3 px, ignored when the row is
+    ignored there (§2.1). A matcher that never returns junctions (LightGlue on the keypoints) gets
+    exactly the :func:`keypoint_only` counts.
+
+    Args:
+        pred_matches0: ``[J0 + K0]`` node index of image 1 per node of image 0, -1 unmatched.
+        gt_kp: ``[K0]`` GT among the keypoints (keypoint indices of image 1), -1 / -2.
+        gt_all: ``[J0 + K0]`` GT on all nodes (node indices of image 1), -1 / -2.
+        j0, j1: junction counts (junctions come first among the nodes).
+
+    Returns:
+        ``(pred [K0], label [K0])`` in node indices of image 1, for :func:`~lightgluestick.eval.suite.match_counts`.
+    """
+    p = np.asarray(pred_matches0, np.int64)[j0:]
+    gk = np.asarray(gt_kp, np.int64)
+    ga = np.asarray(gt_all, np.int64)[j0:]
+    if gk.shape != p.shape or ga.shape != p.shape:
+        raise ValueError(f"GT rows ({gk.shape[0]} keypoint, {ga.shape[0]} all-node) differ from the "
+                         f"{p.shape[0]} keypoint prediction rows")
+    kp_label = np.where(gk >= 0, gk + j1, gk)
+    to_junction = (p >= 0) & (p < j1)
+    return p, np.where(to_junction, ga, kp_label)
+
+
 def gt_homography(im0: EvalImage, im1: EvalImage, H: np.ndarray):
     """GT labels under ``H`` (between the two wireframe frames): ``(points [J0 + K0], keypoints [K0],
     lines [L0] or None)``, -1 unmatched, -2 ignore (docs/reference.md §2.1, §2.2)."""
@@ -252,4 +284,4 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["evaluate_homography", "gt_homography", "keypoint_only", "add_arguments", "run"]
+__all__ = ["evaluate_homography", "gt_homography", "keypoint_only", "keypoint_rows_junction_gt", "add_arguments", "run"]

@@ -57,7 +57,7 @@ import torch
 from ..argtypes import count_arg
 from .datasets import DATASETS, SYNTHETIC_DATASETS, DatasetNotFoundError, EvalPair, LineGT, load_dataset
 from .metrics import APAccumulator
-from .homography import gt_homography, keypoint_only
+from .homography import gt_homography, keypoint_only, keypoint_rows_junction_gt
 from .protocol import EvalUsageError, Method, add_scored_matches, check_names, extract_image, scaled_h, to_numpy
 from .report import json_default
 
@@ -263,15 +263,20 @@ def _file_info(weights: Union[str, Path]) -> Dict[str, Any]:
             "sha256": h.hexdigest()[:16]}
 
 
-def build_suite_methods(specs: Sequence[MethodSpec], pipe, ours_weights: Any = None
+def build_suite_methods(specs: Sequence[MethodSpec], pipe, ours_weights: Any = None,
+                        matcher_options: Optional[Dict[str, Any]] = None
                         ) -> Tuple[Dict[str, Method], Dict[str, Dict[str, Any]]]:
     """Callables of ``specs`` on ``pipe``'s device, and what each one runs (weights, thresholds).
 
     ``ours_weights``: what ``pipe`` was built with, for the record (None: the pipeline's default).
+    ``matcher_options``: the matcher options the pipeline was given explicitly (``filter_threshold``,
+    ``line_filter_threshold``); they apply to every ``ours@X`` too.
 
-    ``ours@X`` is built exactly as the pipeline builds its own matcher, with the pipeline matcher's
-    ``filter_threshold`` / ``depth_confidence`` / ``width_confidence``; the LightGlue baselines get
-    that ``filter_threshold`` as their point and line threshold.
+    ``ours@X`` is built as ``Pipeline(weights=X)`` builds its matcher, with the pipeline matcher's
+    ``depth_confidence`` / ``width_confidence``: its filter thresholds are the checkpoint's own (the
+    calibrated ones of ``train calibrate``, #11 item 4), unless ``matcher_options`` or the column's
+    ``threshold=`` option set them. The LightGlue baselines get the pipeline matcher's
+    ``filter_threshold`` as their point and line threshold.
     """
     from ..matching.baselines import NEEDS_IMAGES, build_baseline
 
@@ -294,12 +299,17 @@ def build_suite_methods(specs: Sequence[MethodSpec], pipe, ours_weights: Any = N
             else:
                 from ..matching import load_matcher
 
-                # the Pipeline's matcher options, so that every "ours" runs at the threshold the Pipeline uses
+                # as Pipeline(weights=X) would: the session's depth / width, the checkpoint's thresholds
+                # unless set explicitly
+                explicit = {k: v for k, v in (matcher_options or {}).items()
+                            if k in ("filter_threshold", "line_filter_threshold") and v is not None}
                 kw = {"depth_confidence": conf.depth_confidence, "width_confidence": conf.width_confidence,
-                      "filter_threshold": conf.filter_threshold, **dict(s.options)}
+                      **explicit, **dict(s.options)}
                 model = load_matcher(s.weights, input_dim=pipe.frontend.descriptor_dim, **kw).to(pipe.device).eval()
                 info[s.label] = {"kind": "ours", **_file_info(s.weights)}
             info[s.label]["filter_threshold"] = float(model.conf.filter_threshold)
+            lth = model.conf.line_filter_threshold
+            info[s.label]["line_filter_threshold"] = float(model.conf.filter_threshold if lth is None else lth)
             info[s.label]["depth_confidence"] = float(model.conf.depth_confidence)
             info[s.label]["width_confidence"] = float(model.conf.width_confidence)
             fns[s.label] = Method(s.label, model, False, pipe.device)
@@ -446,7 +456,7 @@ def run_suite(
 
         pipeline = Pipeline(**(pipeline_kwargs or {}))
     pipe = pipeline
-    fns, method_info = build_suite_methods(specs, pipe, (pipeline_kwargs or {}).get("weights"))
+    fns, method_info = build_suite_methods(specs, pipe, (pipeline_kwargs or {}).get("weights"), pipeline_kwargs)
     from ..gt import gt_point_matches_homography
 
     gt_sig = inspect.signature(gt_point_matches_homography).parameters
@@ -531,6 +541,7 @@ def run_suite(
                     pk, gk = keypoint_only(m0, gt_kps, j0, j1)
                     pools[s.label]["keypoints"].add(pk, s0[j0:], gk)
                     entry["keypoints"] = match_counts(pk, gk)
+                    entry["keypoints_j"] = match_counts(*keypoint_rows_junction_gt(m0, gt_kps, gt_pts, j0, j1))
                 if s.lines and (given is not None or gt_lines is not None):
                     if "line_matches0" in res:
                         lm, ls = to_numpy(res["line_matches0"][0]), to_numpy(res["line_matching_scores0"][0])
@@ -579,6 +590,9 @@ def _dataset_summary(pairs: Sequence[EvalPair], per_pair: List[Dict[str, Any]],
             rows = [r["methods"][s.label][kind] for r in per_pair if kind in r["methods"][s.label]]
             if rows:
                 m[kind] = {**_sum_counts(rows), "ap": _ap(pools[s.label][kind])}
+        rows = [r["methods"][s.label]["keypoints_j"] for r in per_pair if "keypoints_j" in r["methods"][s.label]]
+        if rows:  # counts only: the row labels depend on the prediction, so no AP
+            m["keypoints_j"] = _sum_counts(rows)
         if s.points and with_points:
             mine = [r["methods"][s.label]["keypoints"]["correct"] for r in with_points]
             idx = collapsed(ref, mine)
@@ -636,7 +650,115 @@ def format_suite(results: Dict[str, Any]) -> str:
         "groups (LSD; EDLines for leuven, ubc), points on its pairs with a homography (H). "
         "AP: pooled VOC AP (%). matcher ms: mean per pair of the matching call alone."
     )
-    return "\n".join(lines) + "\n\n" + legend + "\n"
+    table = "\n".join(lines) + "\n\n" + legend + "\n"
+    gate_md = format_gate(results)
+    return table + ("\n" + gate_md if gate_md else "")
+
+
+# ----------------------------------------------------------------------------- the shipping gate
+#: #11 item 6: a default matcher must, on every suite dataset, return >= 0.97x LightGlue-ALIKED's correct
+#: point matches at a point precision at most 1 point lower, >= 1.2x LG+Endpoints' correct line matches at a
+#: line precision at most 2 points lower, and no collapsed pair
+GATE = {"point_ratio": 0.97, "point_precision_drop": 1.0, "line_ratio": 1.2, "line_precision_drop": 2.0}
+GATE_LINE_REFERENCE = "lg-endpoints"
+#: the two ways junction targets are counted: "keypoints" (kp, a keypoint matched to a junction is
+#: wrong) and "keypoints_j" (kp+j, :func:`lightgluestick.eval.homography.keypoint_rows_junction_gt`)
+GATE_POINT_COUNTS = ("keypoints", "keypoints_j")
+
+
+def _ratio_delta(mine: Optional[Dict[str, Any]], ref: Optional[Dict[str, Any]]) -> Tuple[Optional[float], Optional[float]]:
+    if not mine or not ref or not ref.get("correct"):
+        return None, None
+    dp = mine["precision"] - ref["precision"]
+    return mine["correct"] / ref["correct"], (float(dp) if math.isfinite(dp) else None)
+
+
+def gate(results: Dict[str, Any], method: str, points: str = "keypoints",
+         line_reference: str = GATE_LINE_REFERENCE) -> Dict[str, Dict[str, Any]]:
+    """The #11 shipping gate (:data:`GATE`) of ``method`` on every dataset of a suite result.
+
+    Args:
+        results: :func:`run_suite`'s result (or its ``suite.json``).
+        method: the label of the column to judge.
+        points: the point counts compared with LightGlue-ALIKED's keypoint counts, one of
+            :data:`GATE_POINT_COUNTS` (LightGlue returns no junction, so its two counts are equal).
+        line_reference: the line reference column (LG+Endpoints).
+
+    Returns:
+        ``{dataset: {"point_ratio", "point_precision_delta", "line_ratio", "line_precision_delta",
+        "collapsed", "checks": {name: bool}, "passed": bool}}``; a check whose reference or counts are
+        missing on a dataset (no homography, no line GT) is left out, a missing reference column
+        raises ``ValueError``.
+    """
+    if points not in GATE_POINT_COUNTS:
+        raise ValueError(f"points must be one of {GATE_POINT_COUNTS}, got {points!r}")
+    out: Dict[str, Dict[str, Any]] = {}
+    for name, d in results["datasets"].items():
+        ms = d["methods"]
+        for label in (method, REFERENCE, line_reference):
+            if label not in ms:
+                raise ValueError(f"gate: dataset {name!r} has no column {label!r} (columns: {', '.join(ms)})")
+        m = ms[method]
+        if "keypoints" in m and points not in m:
+            raise ValueError(f"gate: dataset {name!r}, column {method!r} has no {points!r} counts (a suite result "
+                             "from an older version): rerun the suite")
+        pr, pd = _ratio_delta(m.get(points), ms[REFERENCE].get("keypoints"))
+        lr, ld = _ratio_delta(m.get("lines"), ms[line_reference].get("lines"))
+        checks: Dict[str, bool] = {}
+        if pr is not None:
+            checks["points"] = pr >= GATE["point_ratio"]
+            checks["point_precision"] = pd is not None and pd >= -GATE["point_precision_drop"]
+        if lr is not None:
+            checks["lines"] = lr >= GATE["line_ratio"]
+            checks["line_precision"] = ld is not None and ld >= -GATE["line_precision_drop"]
+        if "collapsed" in m:
+            checks["collapsed"] = m["collapsed"] == 0
+        out[name] = {"point_ratio": pr, "point_precision_delta": pd, "line_ratio": lr, "line_precision_delta": ld,
+                     "collapsed": m.get("collapsed"), "checks": checks, "passed": bool(checks) and all(checks.values())}
+    return out
+
+
+def _mark(v: Optional[float], ok: Optional[bool], fmt: str) -> str:
+    if v is None:
+        return "–"
+    return format(v, fmt) + ("" if ok is None else (" ✔" if ok else " ✘"))
+
+
+def format_gate(results: Dict[str, Any]) -> str:
+    """Markdown gate tables of every ``ours`` column (empty when the reference columns are missing)."""
+    cols = [lbl for lbl, info in results.get("settings", {}).get("methods", {}).items() if info.get("kind") == "ours"]
+    first = next(iter(results["datasets"].values()), {"methods": {}})["methods"]
+    if not cols or REFERENCE not in first or GATE_LINE_REFERENCE not in first:
+        return ""
+    g = GATE
+    head = ("method", "dataset", "kp correct vs LG", "kp P − LG", "kp+j correct vs LG", "kp+j P − LG",
+            "lines correct vs LG+E", "line P − LG+E", "collapsed", "passes (kp / kp+j)")
+    out = [f"Gate (#11): points >= {g['point_ratio']:g}x LightGlue's correct keypoint matches at precision >= "
+           f"−{g['point_precision_drop']:g}; lines >= {g['line_ratio']:g}x LG+Endpoints' correct matches at "
+           f"precision >= −{g['line_precision_drop']:g}; no collapsed pair. kp: a keypoint matched to a junction is "
+           "wrong; kp+j: a keypoint matched to a junction is judged by the all-node GT.", "",
+           "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for label in cols:
+        strict = gate(results, label, "keypoints")
+        try:
+            loose = gate(results, label, "keypoints_j")
+        except ValueError:  # an older result without kp+j counts
+            loose = {k: {**v, "point_ratio": None, "point_precision_delta": None, "checks": {}, "passed": False}
+                     for k, v in strict.items()}
+        for name in strict:
+            a, b = strict[name], loose[name]
+            ca, cb = a["checks"], b["checks"]
+            cells = [label, name,
+                     _mark(a["point_ratio"], ca.get("points"), ".2f"), _mark(a["point_precision_delta"], ca.get("point_precision"), "+.1f"),
+                     _mark(b["point_ratio"], cb.get("points"), ".2f"), _mark(b["point_precision_delta"], cb.get("point_precision"), "+.1f"),
+                     _mark(a["line_ratio"], ca.get("lines"), ".2f"), _mark(a["line_precision_delta"], ca.get("line_precision"), "+.1f"),
+                     "–" if a["collapsed"] is None else str(a["collapsed"]),
+                     f"{'yes' if a['passed'] else 'no'} / {'yes' if b['passed'] else 'no'}"]
+            out.append("| " + " | ".join(cells) + " |")
+        verdict = [all(r["passed"] for r in x.values()) for x in (strict, loose)]
+        out.append(f"| **{label}** | **every dataset** | | | | | | | | **{'yes' if verdict[0] else 'no'} / "
+                   f"{'yes' if verdict[1] else 'no'}** |")
+    return "\n".join(out) + "\n"
 
 
 # ----------------------------------------------------------------------------- command line
@@ -696,6 +818,6 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["ImageCache", "run_suite", "add_arguments", "run", "format_suite", "match_counts", "precision", "collapsed", "parse_methods",
+__all__ = ["ImageCache", "run_suite", "add_arguments", "run", "format_suite", "gate", "format_gate", "GATE", "match_counts", "precision", "collapsed", "parse_methods",
            "check_datasets", "build_suite_methods", "MethodSpec", "METHOD_OPTIONS", "SUITE_DATASETS", "SUITE_METHODS", "BASE_METHODS",
            "ALLOWED_DATASETS", "COLLAPSE_MIN_CORRECT", "COLLAPSE_RATIO"]

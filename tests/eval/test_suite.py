@@ -37,6 +37,77 @@ def test_keypoint_counts_count_a_junction_match_as_wrong():
     assert suite.match_counts(pred_nodes, gt_nodes) == {"returned": 3, "judged": 3, "correct": 2, "positives": 3}
 
 
+def test_kp_j_counts_judge_a_junction_target_by_the_all_node_gt():
+    # image 0: 1 junction + 4 keypoints; image 1: 2 junctions + 2 keypoints (node 2 + k = keypoint k)
+    pred = np.array([-1, 0, 3, 1, -1])       # kp0 -> junction 0, kp1 -> kp1, kp2 -> junction 1, kp3 unmatched
+    gt_kp = np.array([-1, 1, -2, 0])         # among keypoints: kp0 has no partner, kp2 is ignored
+    gt_all = np.array([1, 0, 3, 1, 2])       # on all nodes: kp0's partner is junction 0, kp2's junction 1
+    strict = suite.match_counts(*homography.keypoint_only(pred, gt_kp, j0=1, j1=2))
+    assert strict == {"returned": 3, "judged": 2, "correct": 1, "positives": 2}
+    p, lab = homography.keypoint_rows_junction_gt(pred, gt_kp, gt_all, j0=1, j1=2)
+    assert p.tolist() == [0, 3, 1, -1] and lab.tolist() == [0, 3, 1, 2]
+    assert suite.match_counts(p, lab) == {"returned": 3, "judged": 3, "correct": 3, "positives": 4}
+    # a junction target that is not the all-node partner stays wrong; an ignored all-node row is not judged
+    p, lab = homography.keypoint_rows_junction_gt(np.array([-1, 1, 3, 0, -1]), gt_kp, np.array([1, 0, 3, -2, 2]), 1, 2)
+    assert suite.match_counts(p, lab) == {"returned": 3, "judged": 2, "correct": 1, "positives": 3}
+    with pytest.raises(ValueError, match="rows"):
+        homography.keypoint_rows_junction_gt(pred, gt_kp[:3], gt_all, 1, 2)
+
+
+def test_kp_j_equals_kp_without_junction_targets():
+    rng = np.random.default_rng(0)
+    j0, j1, k0, k1 = 5, 4, 40, 30
+    for _ in range(20):
+        pred = np.where(rng.random(j0 + k0) < 0.6, rng.integers(j1, j1 + k1, j0 + k0), -1)  # keypoint targets only
+        gt_kp = rng.integers(-2, k1, k0)
+        gt_all = rng.integers(-2, j1 + k1, j0 + k0)
+        a = suite.match_counts(*homography.keypoint_only(pred, gt_kp, j0, j1))
+        b = suite.match_counts(*homography.keypoint_rows_junction_gt(pred, gt_kp, gt_all, j0, j1))
+        assert a == b
+
+
+def _gate_results(kp_ours, kp_j_ours, kp_lg, lines_ours, lines_lge, collapsed=0):
+    """One dataset's columns; every count is given as (correct matches, precision %)."""
+    def c(correct, prec):
+        judged = round(100 * correct / prec)
+        return {"returned": judged, "judged": judged, "correct": correct, "positives": correct,
+                "precision": float(prec), "pairs": 1}
+    return {"ours@x": {"keypoints": c(*kp_ours), "keypoints_j": c(*kp_j_ours), "lines": c(*lines_ours),
+                       "collapsed": collapsed},
+            "lightglue": {"keypoints": c(*kp_lg), "keypoints_j": c(*kp_lg)},
+            "lg-endpoints": {"keypoints": c(*kp_lg), "lines": c(*lines_lge), "collapsed": 0}}
+
+
+def test_gate_hand_cases():
+    # d1 passes at the bounds: 97 vs 100 correct keypoint matches (0.97x) at 96.0 vs 97.0 % (-1.0); lines
+    # 120 vs 100 (1.2x) at 78 vs 80 % (-2.0). d2: the strict count is short (0.90x at -7), kp+j passes,
+    # line precision -2.5, one collapsed pair.
+    res = {"settings": {"methods": {"ours@x": {"kind": "ours"}, "lightglue": {"kind": "lightglue"},
+                                    "lg-endpoints": {"kind": "lg-endpoints"}}},
+           "datasets": {"d1": {"methods": _gate_results((97, 96.0), (97, 96.0), (100, 97.0), (120, 78.0), (100, 80.0))},
+                        "d2": {"methods": _gate_results((90, 90.0), (99, 97.0), (100, 97.0), (130, 77.5), (100, 80.0),
+                                                        collapsed=1)}}}
+    g = suite.gate(res, "ours@x")
+    assert g["d1"]["passed"] and g["d1"]["point_ratio"] == pytest.approx(0.97)
+    assert g["d1"]["line_ratio"] == pytest.approx(1.2) and g["d1"]["line_precision_delta"] == pytest.approx(-2.0)
+    assert not g["d2"]["passed"] and g["d2"]["checks"] == {"points": False, "point_precision": False, "lines": True,
+                                                          "line_precision": False, "collapsed": False}
+    gj = suite.gate(res, "ours@x", points="keypoints_j")
+    assert gj["d2"]["checks"]["points"] and gj["d2"]["checks"]["point_precision"] and not gj["d2"]["passed"]
+    md = suite.format_gate(res)
+    assert "| ours@x | d2 | 0.90 ✘ | -7.0 ✘ | 0.99 ✔ | +0.0 ✔ |" in md and "**no / no**" in md
+    res["datasets"]["d1"]["methods"]["lightglue"]["keypoints"]["precision"] = 97.01  # just over 1 point lower
+    assert not suite.gate(res, "ours@x")["d1"]["checks"]["point_precision"]
+    with pytest.raises(ValueError, match="no column"):
+        suite.gate(res, "ours@y")
+    with pytest.raises(ValueError, match="points must be"):
+        suite.gate(res, "ours@x", points="all")
+    del res["datasets"]["d1"]["methods"]["ours@x"]["keypoints_j"]
+    with pytest.raises(ValueError, match="older version"):
+        suite.gate(res, "ours@x", points="keypoints_j")
+    assert "| – | – |" in suite.format_gate(res)  # the older result: kp+j cells left empty
+
+
 def test_collapsed_rule():
     ref = [25, 19, 40, 20, 100, 0]
     mine = [12, 0, 20, 9, 49, 0]
@@ -184,6 +255,22 @@ def test_ours_at_weights_is_built_like_the_pipeline_matcher(tiny_pipeline):
     assert (out["lg-endpoints"]["matches0"] >= 0).sum() > 10
 
 
+def test_ours_at_weights_uses_the_checkpoints_calibrated_thresholds(tiny_pipeline, tmp_path):
+    """ours@W runs as Pipeline(weights=W) would: W's stored (calibrated) thresholds, unless the suite's
+    pipeline was given thresholds explicitly or the column sets threshold=."""
+    from lightgluestick.train.calibrate import write_calibrated
+
+    w = write_calibrated("aliked-lightglue-endpoints", tmp_path / "cal.pth", 0.35, 0.55)
+    specs = suite.parse_methods(f"ours@{w},ours@{w}(threshold=0.2),lg-endpoints")
+    _, info = suite.build_suite_methods(specs, tiny_pipeline)
+    assert info["ours@cal.pth"]["filter_threshold"] == pytest.approx(0.35)
+    assert info["ours@cal.pth"]["line_filter_threshold"] == pytest.approx(0.55)
+    assert info[f"ours@{w}(threshold=0.2)".replace(" ", "")]["filter_threshold"] == pytest.approx(0.2)
+    assert info["lg-endpoints"]["filter_threshold"] == tiny_pipeline.matcher.conf.filter_threshold
+    _, info = suite.build_suite_methods(specs[:1], tiny_pipeline, matcher_options={"filter_threshold": 0.25})
+    assert info["ours@cal.pth"]["filter_threshold"] == pytest.approx(0.25)
+
+
 @pytest.mark.slow
 def test_suite_end_to_end_tiny(data_dir, tiny_pipeline, tmp_path):
     res = suite.run_suite(methods="ours,lg-endpoints,ours@aliked-lightglue,nn",
@@ -207,8 +294,15 @@ def test_suite_end_to_end_tiny(data_dir, tiny_pipeline, tmp_path):
         for kind in ("points", "keypoints"):  # the converted LightGlue and the baseline: the same point matches
             assert m["ours@aliked-lightglue"][kind] == m["lg-endpoints"][kind], (name, kind)
         assert m["lightglue"]["keypoints"]["returned"] == m["lightglue"]["points"]["returned"]  # no junctions
-    rows = [r for r in res["markdown"].splitlines() if r.startswith("| ")]
+    table, gate_md = res["markdown"].split("\nGate (#11)")
+    rows = [r for r in table.splitlines() if r.startswith("| ")]
     assert len(rows) == 1 + 2 * len(methods) and rows[1].startswith("| oxford_affine | ours | 1 |")
+    # the gate tables of the two "ours" columns: 2 datasets + the verdict each
+    gate_rows = [r for r in gate_md.splitlines() if r.startswith(("| ours", "| **ours"))]
+    assert len(gate_rows) == 2 * 3 and gate_rows[2].startswith("| **ours** | **every dataset** |")
+    lg = m["lightglue"]  # LightGlue returns no junction: its two keypoint counts agree
+    assert {k: lg["keypoints"][k] for k in lg["keypoints_j"]} == lg["keypoints_j"]
+    assert m["ours"]["keypoints_j"]["correct"] >= m["ours"]["keypoints"]["correct"]
     from lightgluestick.eval.datasets import synthetic_large_rotation
 
     drawn = synthetic_large_rotation(data_dir / "line_images", n_pairs=1)[0]
