@@ -5,6 +5,7 @@ lightgluestick.cli train fit ...``)."""
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import torch
@@ -21,7 +22,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.epilog = config_help()
     p.add_argument("--recipe", default=None, help=f"shipped recipe name (cpu, gpu) or a YAML file (None: {DEFAULT_RECIPE}, "
                                                   "or the resumed run's config)")
-    p.add_argument("--resume", default=None, help="training checkpoint to continue, or 'auto' (OUTPUT_DIR/last.pt)")
+    p.add_argument("--resume", default=None, help="training checkpoint to continue, or 'auto' (OUTPUT_DIR/last.pt when it exists, else a new run)")
     p.add_argument("--output-dir", default=None, help="overrides output_dir (None: the recipe's)")
     p.add_argument("overrides", nargs="*", help="config overrides key=value (YAML values)")
 
@@ -36,8 +37,12 @@ def run(args: argparse.Namespace) -> int:
         if resume == "auto":
             base = load_config(args.recipe or DEFAULT_RECIPE, overrides)
             resume = str(Path(base.output_dir) / "last.pt")
-        if not Path(resume).is_file():
+            if not Path(resume).is_file():  # nothing to continue yet: the same command starts the run
+                print(f"train fit: no '{resume}' yet, starting a new run", file=sys.stderr)
+                resume = None
+        if resume is not None and not Path(resume).is_file():
             raise ValueError(f"checkpoint to resume not found: '{resume}'")
+    if resume is not None:
         stored = read_train_checkpoint(resume)
         if args.recipe:
             cfg = load_config(args.recipe, overrides)

@@ -191,7 +191,10 @@ def test_export_train_validate_end_to_end(tiny, tmp_path, capsys):
         f"init: none\nn_layers: 2\nbatch_size: 2\nepochs: 2\nval_every: 2\nlog_every: 1\nsave_every: 2\n"
         f"device: cpu\nprogress: false\noutput_dir: {out}\n")
     assert main(["train", "export", "--recipe", str(recipe), "--no-progress"]) == 0
-    assert main(["train", "fit", "--recipe", str(recipe)]) == 0
+    capsys.readouterr()
+    # --resume auto without OUTPUT_DIR/last.pt starts the run (one command to start and to continue)
+    assert main(["train", "fit", "--recipe", str(recipe), "--resume", "auto"]) == 0
+    assert "starting a new run" in capsys.readouterr().err
     rows = list(csv.DictReader(open(out / "val_log.csv")))
     assert [int(r["step"]) for r in rows] == [2, 4]
     for key in ("point_ap", "line_ap", "point_precision", "point_recall", "line_precision", "line_recall", "val_loss"):
