@@ -5,7 +5,7 @@
 # Budget: export 1000 + 77 pairs (~15-30 min with 2 worker processes), 250 steps (~50-60 min),
 # 3 validations (~5 min). On a shared machine num_threads=1 is faster than 2 (no spinning threads).
 #   lightgluestick train export --recipe cpu --workers 2   # writes train_cache and val_cache
-#   lightgluestick train fit --recipe cpu         # add --resume auto to continue an interrupted run
+#   lightgluestick train fit --recipe cpu         # --resume auto: starts, or continues after an interruption
 train_images: ../shared/data/line_images/train.txt
 val_images: ../shared/data/line_images/val.txt
 train_cache: runs/cache/line_images_train.h5

@@ -4,7 +4,7 @@
 # line_images are stored at <= 640 px (longest side), so 1024x768 patches upsample the source ~1.6x.
 # A new cache is needed (other keypoint count, patch size and sampler):
 #   lightgluestick train export --recipe cpu_inference --workers 2
-#   lightgluestick train fit --recipe cpu_inference     # after an interruption: add --resume auto
+#   lightgluestick train fit --recipe cpu_inference     # --resume auto: starts, or continues after an interruption
 base: cpu
 train_cache: runs/cache/line_images_train_inference.h5
 val_cache: runs/cache/line_images_val_inference.h5

@@ -1,6 +1,6 @@
 # #11 item 3(b): every layer trains at lr, plus KL(teacher || student) of the keypoints' assignment
 # rows and columns, every layer, against the frozen initialisation run without lines.
-#   lightgluestick train fit --recipe variant_distill        # after an interruption: add --resume auto
+#   lightgluestick train fit --recipe variant_distill        # --resume auto: starts, or continues after an interruption
 base: cpu_inference
 distill_weight: 1.0
 output_dir: runs/variant_distill

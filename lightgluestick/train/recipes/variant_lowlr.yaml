@@ -1,6 +1,6 @@
 # #11 item 3(c): LightGlue's own layers at a tenth of the lr, the rest (ALMP, line and confidence heads)
 # at lr.
-#   lightgluestick train fit --recipe variant_lowlr        # after an interruption: add --resume auto
+#   lightgluestick train fit --recipe variant_lowlr        # --resume auto: starts, or continues after an interruption
 base: cpu_inference
 lr_scaling: [[0.1, ["@lightglue"]]]
 output_dir: runs/variant_lowlr
