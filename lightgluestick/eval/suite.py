@@ -17,7 +17,14 @@ Protocol (the GT, AP and correctness rules of :func:`lightgluestick.eval.homogra
   correct / judged (the existing pooled precision, §3.2). Two counts: **kp** (the primary
   comparison with LightGlue-ALIKED: GT among the keypoints alone, a keypoint matched to a junction is
   wrong, junction rows are not counted; :func:`lightgluestick.eval.homography.keypoint_only`) and **all
-  nodes** (junctions + keypoints, GT on all nodes).
+  nodes** (junctions + keypoints, GT on all nodes). The JSON also holds **kp+j** counts (keypoint rows,
+  a keypoint matched to a junction judged by the all-node GT:
+  :func:`lightgluestick.eval.homography.keypoint_rows_junction_gt`), because the wireframe drops the
+  keypoints near line endpoints and a keypoint's true partner is then often a junction.
+* **Gate** (#11 item 6, :func:`gate`, :data:`GATE`): for every ``ours`` column, when ``lightglue`` and
+  ``lg-endpoints`` ran too, a second table says per dataset whether it returns >= 0.97x LightGlue's
+  correct keypoint matches at a precision at most 1 point lower (under kp and under kp+j), >= 1.2x
+  LG+Endpoints' correct line matches at a line precision at most 2 points lower, and no collapsed pair.
 * Lines (methods that match lines): homography GT on the detected segments (§2.2) or the
   benchmark's groups (a match is correct when both segments lie in one group; no ignore label).
 * **Collapsed pairs**: pairs where ``lightglue`` (LightGlue-ALIKED on the keypoints) has at least
