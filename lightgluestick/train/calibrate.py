@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import tempfile
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
@@ -253,7 +254,7 @@ def _grid_arg(text: str) -> Tuple[float, ...]:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--weights", required=True, help="the matcher to calibrate (a .pth file or a registry name)")
+    p.add_argument("--weights", required=True, help="the matcher to calibrate: a weights file, a registry name, or a training checkpoint (last.pt / best.pt of train fit)")
     p.add_argument("--cache", default=None, help="validation feature cache (.h5 of 'train export'); default: the "
                                                  "recipe's val_cache")
     p.add_argument("--recipe", default="cpu", help="recipe naming the validation cache")
@@ -269,8 +270,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Calibrate, print one table, and write ``--out`` when given. Raises ``ValueError`` for bad input."""
-    from .dataset import CachedPairs
+    from ..matching.checkpoints import read_checkpoint
+    from .checkpoint import is_train_checkpoint, weights_from_train_checkpoint
     from .config import load_config
+    from .dataset import CachedPairs
 
     if args.max_pairs is not None and args.max_pairs < 1:
         raise ValueError(f"--max-pairs must be positive, got {args.max_pairs}")
@@ -287,7 +290,17 @@ def run(args: argparse.Namespace) -> int:
     if args.out is not None and Path(args.out).is_dir():
         raise ValueError(f"--out '{args.out}' is a folder: give a file name (.pth)")
     ds = CachedPairs(cache)
-    res = calibrate_thresholds(args.weights, ds, args.init, grid, args.batch_size, args.device, args.max_pairs,
+    with tempfile.TemporaryDirectory() as tmp:
+        weights = args.weights
+        if is_train_checkpoint(str(weights)):  # last.pt / best.pt of a run: its model, as best_weights.pth
+            weights = str(weights_from_train_checkpoint(weights, Path(tmp) / "weights.pth"))
+            print(f"'{args.weights}' is a training checkpoint (step {read_checkpoint(weights)['meta']['step']}): "
+                  "calibrating its model")
+        return _calibrate_and_report(args, weights, ds, cache, grid)
+
+
+def _calibrate_and_report(args: argparse.Namespace, weights: str, ds: Any, cache: Any, grid: Tuple[float, ...]) -> int:
+    res = calibrate_thresholds(weights, ds, args.init, grid, args.batch_size, args.device, args.max_pairs,
                                progress=not args.no_progress)
     print(f"calibrated on {res['pairs']} validation pairs of '{cache}' (grid {grid[0]:g}..{grid[-1]:g}, "
           f"{len(grid)} thresholds)")
@@ -300,7 +313,7 @@ def run(args: argparse.Namespace) -> int:
     if args.out is not None:
         meta = {"calibration": {"cache": str(cache), "init": str(args.init), "pairs": res["pairs"], "grid": list(grid),
                                 "point": res["point"], "line": res["line"], "init_precision": res["init"]}}
-        path = write_calibrated(args.weights, args.out, res["point"]["threshold"], res["line"]["threshold"], meta)
+        path = write_calibrated(weights, args.out, res["point"]["threshold"], res["line"]["threshold"], meta)
         print(f"wrote '{path}' (filter_threshold {res['point']['threshold']:g}, "
               f"line_filter_threshold {res['line']['threshold']:g})")
     return 0

@@ -79,6 +79,26 @@ def build_model(cfg: TrainConfig) -> torch.nn.Module:
     return LightGlueStick(weights=init, input_dim=cfg.input_dim, **kw, **opts)
 
 
+def weights_from_train_checkpoint(path: os.PathLike, out: os.PathLike) -> Path:
+    """Write the model of a training checkpoint (``last.pt`` / ``best.pt``) as a weights file in the
+    package's format (fp16, like the loop's ``best_weights.pth``), for ``Pipeline(weights=...)``, the
+    suite or ``train calibrate``. Its meta holds the step and the run's config (``recipe``), as
+    ``best_weights.pth``'s does; the validation numbers are there only when the step was validated."""
+    from ..matching.checkpoints import save_checkpoint
+    from .config import load_config
+
+    st = read_train_checkpoint(path)
+    values = dict(st["config"])
+    values["init"] = str(path)  # build_model then loads this checkpoint's model weights (strict)
+    model = build_model(load_config(None, values))
+    meta: Dict[str, Any] = {"step": int(st["step"]), "recipe": dict(st["config"]),
+                            "train_checkpoint": Path(path).name}
+    best = dict(st.get("best") or {})
+    if best.get("step") == int(st["step"]):
+        meta["val"] = {k: v for k, v in best.items() if k != "step"}
+    return save_checkpoint(model, out, meta=meta, half=True)
+
+
 # ------------------------------------------------------------------------------------------ RNG states
 def rng_state() -> Dict[str, Any]:
     # numpy's state array travels as a tensor, so the checkpoint loads with torch.load(weights_only=True)
@@ -100,5 +120,5 @@ def set_rng_state(st: Dict[str, Any]) -> None:
         torch.cuda.set_rng_state_all(st["cuda"])
 
 
-__all__ = ["TRAIN_FORMAT", "is_train_checkpoint", "read_train_checkpoint", "build_model",
+__all__ = ["TRAIN_FORMAT", "is_train_checkpoint", "read_train_checkpoint", "build_model", "weights_from_train_checkpoint",
            "rng_state", "set_rng_state"]

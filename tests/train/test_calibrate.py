@@ -156,3 +156,31 @@ def test_calibrate_cli_bad_input_exit_2(tmp_path, capsys):
     assert "--grid" in capsys.readouterr().err
     assert cli_main(["train", "calibrate", "--cache", "x.h5"]) == 2
     assert "--weights" in capsys.readouterr().err
+
+
+def test_a_training_checkpoint_is_calibrated_as_its_model(tiny, tmp_path, capsys):
+    """train calibrate --weights last.pt: the run's model (as best_weights.pth would hold it, fp16),
+    calibrated and written with the step in its meta; the training checkpoint is left unchanged."""
+    from test_loop import _cfg
+
+    from lightgluestick.train.checkpoint import weights_from_train_checkpoint
+    from lightgluestick.train.loop import Trainer
+
+    tr = Trainer(_cfg(tiny, tmp_path, max_steps=2, val_every=0, save_every=2, tensorboard=False, progress=False))
+    tr.fit()
+    last = tmp_path / "run" / "last.pt"
+    before = last.read_bytes()
+    w = weights_from_train_checkpoint(last, tmp_path / "w.pth")
+    rec = torch.load(w, weights_only=True)
+    assert rec["meta"]["step"] == 2 and rec["meta"]["train_checkpoint"] == "last.pt"
+    assert ("val" in rec["meta"]) == (tr.best["step"] == 2)  # the validation numbers of that very step, if any
+    want = {k: v.detach().half().float() for k, v in tr.model.named_parameters()}  # (buffers follow the config)
+    got = dict(load_matcher(w).named_parameters())
+    assert set(got) == set(want) and all(torch.equal(got[k].float(), want[k]) for k in want)
+    out = tmp_path / "cal.pth"
+    rc = cli_main(["train", "calibrate", "--weights", str(last), "--cache", tiny["cfg"].val_cache, "--out", str(out),
+                   "--grid", "0.1,0.5", "--no-progress"])
+    assert rc == 0 and "training checkpoint (step 2)" in capsys.readouterr().out
+    cal = dict(load_matcher(out).named_parameters())
+    assert all(torch.equal(cal[k].float(), want[k]) for k in want)
+    assert torch.load(out, weights_only=True)["meta"]["step"] == 2 and last.read_bytes() == before
