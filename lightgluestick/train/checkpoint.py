@@ -43,6 +43,12 @@ def read_train_checkpoint(path: os.PathLike) -> Dict[str, Any]:
     return st
 
 
+def _run_options(cfg: TrainConfig) -> Dict[str, Any]:
+    """Matcher options of a run's model: early exit and pruning off, the run's threshold."""
+    return dict(depth_confidence=-1, width_confidence=-1, filter_threshold=cfg.filter_threshold,
+                checkpointed=cfg.checkpointed)
+
+
 def build_model(cfg: TrainConfig) -> torch.nn.Module:
     """The matcher to train, initialised from ``cfg.init``.
 
@@ -54,17 +60,12 @@ def build_model(cfg: TrainConfig) -> torch.nn.Module:
     from ..matching import LightGlueStick, build_from_checkpoint
     from ..matching import checkpoints
 
-    opts = dict(depth_confidence=-1, width_confidence=-1, filter_threshold=cfg.filter_threshold,
-                checkpointed=cfg.checkpointed)
+    opts = _run_options(cfg)
     init = cfg.init
     if init is None or str(init).lower() in ("none", "random", ""):
         return LightGlueStick(weights=None, input_dim=cfg.input_dim, n_layers=cfg.n_layers or 9, **opts)
     if is_train_checkpoint(str(init)):
-        rec = torch.load(str(init), map_location="cpu", weights_only=True)
-        mconf = {k: v for k, v in dict(rec["model_config"]).items() if k not in opts}
-        model = LightGlueStick(weights=None, **mconf, **opts)
-        model.load_state_dict(rec["model"], strict=True)
-        return model
+        return _model_of(torch.load(str(init), map_location="cpu", weights_only=True), opts)
     try:
         record = checkpoints.read_checkpoint(init)
     except (ValueError, OSError):
@@ -79,6 +80,16 @@ def build_model(cfg: TrainConfig) -> torch.nn.Module:
     return LightGlueStick(weights=init, input_dim=cfg.input_dim, **kw, **opts)
 
 
+def _model_of(rec: Dict[str, Any], opts: Dict[str, Any]) -> torch.nn.Module:
+    """The matcher stored in a loaded training checkpoint (its model config, ``opts`` on top; strict)."""
+    from ..matching import LightGlueStick
+
+    mconf = {k: v for k, v in dict(rec["model_config"]).items() if k not in opts}
+    model = LightGlueStick(weights=None, **mconf, **opts)
+    model.load_state_dict(rec["model"], strict=True)
+    return model
+
+
 def weights_from_train_checkpoint(path: os.PathLike, out: os.PathLike) -> Path:
     """Write the model of a training checkpoint (``last.pt`` / ``best.pt``) as a weights file in the
     package's format (fp16, like the loop's ``best_weights.pth``), for ``Pipeline(weights=...)``, the
@@ -87,10 +98,8 @@ def weights_from_train_checkpoint(path: os.PathLike, out: os.PathLike) -> Path:
     from ..matching.checkpoints import save_checkpoint
     from .config import load_config
 
-    st = read_train_checkpoint(path)
-    values = dict(st["config"])
-    values["init"] = str(path)  # build_model then loads this checkpoint's model weights (strict)
-    model = build_model(load_config(None, values))
+    st = read_train_checkpoint(path)  # read once; the model is built from this record
+    model = _model_of(st, _run_options(load_config(None, dict(st["config"]))))
     meta: Dict[str, Any] = {"step": int(st["step"]), "recipe": dict(st["config"]),
                             "train_checkpoint": Path(path).name}
     best = dict(st.get("best") or {})
