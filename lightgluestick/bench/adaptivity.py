@@ -4,7 +4,8 @@ Runs the no-regression suite (:func:`lightgluestick.eval.suite.run_suite`: every
 every configuration matching the same wireframes, interleaved pair by pair so that load from other
 processes hits all of them alike) for the grid ``depth_confidence`` x ``width_confidence`` (default
 ``{off, 0.9, 0.95, 0.98} x {off, 0.95, 0.99}``, ``-1`` = off) with the default weights, and prints per
-dataset and configuration: point AP (all nodes), keypoint AP, line AP, keypoint and line precision,
+dataset and configuration (``--weights``: another matcher file or registry name, e.g. one whose
+exit classifiers were retrained with ``train fit --recipe variant_exit``): point AP (all nodes), keypoint AP, line AP, keypoint and line precision,
 the layers run, the share of node x layer updates kept by pruning, the matcher's mean ms and its ratio
 to "off / off".
 
@@ -210,6 +211,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--ap-tolerance", type=float, default=0.5)
     p.add_argument("--out", default=None, help="folder for adaptivity.md / adaptivity.json (+ the suite's files)")
     p.add_argument("--plot", default=None, help="PNG of AP against relative time")
+    p.add_argument("--weights", default=None,
+                   help="matcher weights of every grid cell (registry name or file; default: the package default)")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--from-runs", default=None,
                    help="comma-separated --out folders of earlier runs (their suite.json, same grid): summarise "
@@ -225,6 +228,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             raise ValueError("--depths and --widths must contain off (the reference)")
         if args.threads < 1 or (args.max_pairs is not None and args.max_pairs < 1) or args.ap_tolerance < 0:
             raise ValueError("--threads and --max-pairs must be >= 1, --ap-tolerance >= 0")
+        if args.weights is not None:
+            from ..weights import resolve
+
+            try:
+                resolve(args.weights)
+            except FileNotFoundError as e:
+                raise ValueError(f"--weights: {e}") from None
     except ValueError as e:
         print(f"bench adaptivity: error: {e}", file=sys.stderr)
         return 2
@@ -240,11 +250,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     else:
         res = run_suite(methods=methods, datasets=args.datasets or SUITE_DATASETS, out=args.out,
                         n_pairs=args.n_pairs or DEFAULT_N_PAIRS, max_pairs=args.max_pairs,
+                        pipeline_kwargs=None if args.weights is None else {"weights": args.weights},
                         progress=not args.no_progress)
     summary = summarise(res, grid, args.ap_tolerance)
     text = format_table(summary)
     cap = torch.backends.cpu.get_cpu_capability()
-    print(f"# adaptivity: {args.threads} torch thread(s), CPU capability {cap}, load average "
+    ours = (res["settings"].get("methods") or {}).get(config_label(OFF, OFF)) or {}
+    print(f"# adaptivity: weights {ours.get('name') or ours.get('file') or args.weights or 'default'}, "
+          f"{args.threads} torch thread(s), CPU capability {cap}, load average "
           f"{os.getloadavg()[0]:.1f}, suite elapsed {res['settings']['elapsed_s']} s\n")
     print(text)
     if args.out:

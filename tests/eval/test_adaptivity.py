@@ -98,3 +98,28 @@ def test_suite_options_build_a_copy_with_those_options():
     assert (fast.conf.depth_confidence, fast.conf.width_confidence) == (0.95, 0.99)
     assert pipe.matcher.conf.depth_confidence == -1 and pipe.matcher.conf.width_confidence == -1  # untouched
     assert info["ours(depth=0.95;width=0.99)"]["depth_confidence"] == 0.95
+
+
+def test_bench_adaptivity_weights_option_is_checked_before_any_work(tmp_path, capsys):
+    assert A.main(["--weights", str(tmp_path / "missing.pth"), "--datasets", "evd"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("bench adaptivity: error: --weights") and "missing.pth" in err[0]
+
+
+def test_bench_adaptivity_runs_the_grid_with_the_given_weights(monkeypatch, tmp_path, capsys):
+    """``--weights`` reaches the suite's pipeline (the grid cells are that matcher's), and the header names it."""
+    seen = {}
+
+    def fake_run_suite(**kw):
+        seen.update(kw)
+        r = _results({"a": {(A.OFF, A.OFF): (80.0, 50.0, 100.0), (0.95, A.OFF): (80.0, 50.0, 60.0)}})
+        r["settings"]["methods"] = {A.config_label(A.OFF, A.OFF): {"name": None, "file": "mine.pth"}}
+        return r
+
+    monkeypatch.setattr(suite, "run_suite", fake_run_suite)
+    w = tmp_path / "mine.pth"
+    w.write_bytes(b"x")
+    assert A.main(["--weights", str(w), "--depths", "off,0.95", "--widths", "off", "--no-progress"]) == 0
+    assert seen["pipeline_kwargs"] == {"weights": str(w)}
+    out = capsys.readouterr().out
+    assert "weights mine.pth" in out and "chosen: depth_confidence = 0.95" in out
