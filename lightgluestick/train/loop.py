@@ -166,6 +166,7 @@ class Trainer:
         self.out = Path(cfg.output_dir)
         self._writer = None
         self._csv_ready = set()
+        self._start_step = 0
 
     # ---- data ----------------------------------------------------------------------------------
     def _dataset(self, split: str) -> Dataset:
@@ -346,6 +347,8 @@ class Trainer:
     # ---- logging ---------------------------------------------------------------------------------
     def _log_csv(self, name: str, row: Dict[str, Any]) -> None:
         path = self.out / name
+        if name not in self._csv_ready and path.exists():
+            self._trim_csv(path)
         new = name not in self._csv_ready and not path.exists()
         with open(path, "a", newline="") as fh:
             w = csv.DictWriter(fh, fieldnames=list(row))
@@ -353,6 +356,27 @@ class Trainer:
                 w.writeheader()
             w.writerow(row)
         self._csv_ready.add(name)
+
+    def _trim_csv(self, path: Path) -> None:
+        """Drop the rows of steps after the one this run started from: they belong to work lost with an
+        interruption (steps past the last checkpoint, or a whole run that never saved one), which this
+        run does again; without this a resumed run's log would hold two rows per redone step."""
+        with open(path, newline="") as fh:
+            rows = list(csv.DictReader(fh))
+        if not rows or "step" not in rows[0]:
+            return
+        keep = [r for r in rows if r["step"] and int(float(r["step"])) <= self._start_step]
+        if len(keep) == len(rows):
+            return
+        if not keep:
+            path.unlink()
+            return
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        with open(tmp, "w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+            w.writeheader()
+            w.writerows(keep)
+        os.replace(tmp, path)
 
     def _tb(self):
         if self._writer is None and self.cfg.tensorboard:
@@ -390,6 +414,7 @@ class Trainer:
             from tqdm import tqdm
 
             bar = tqdm(total=self.total_steps, initial=self.step, desc="train", unit="step", dynamic_ncols=True)
+        self._start_step = self.step  # 0, or the step of the checkpoint this run resumed from
         last_val: Dict[str, float] = {}
         t_last = time.perf_counter()
         acc: Dict[str, List[float]] = {}

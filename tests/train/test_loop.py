@@ -509,3 +509,36 @@ def test_exit_recipe_trains_only_the_confidence_heads_and_keeps_every_full_depth
     assert int((a["line_matches0"] > -1).sum()) > 5
     x = torch.randn(7, tr.model.conf.descriptor_dim)
     assert not torch.equal(tr.model.token_confidence[0].logits(x), init.matcher.token_confidence[0].logits(x))
+
+
+def test_resumed_run_logs_every_step_once(tiny, tmp_path):
+    """Rows logged after the checkpoint a run resumes from (lost with the interruption) are dropped when
+    the run redoes those steps, so ``train_log.csv`` holds each step once, with the resumed run's values;
+    a fresh start over an old run that saved no checkpoint starts a fresh log."""
+    cfg = _cfg(tiny, tmp_path, batch_size=1, epochs=1, lr=1e-3, log_every=1, val_every=0, save_every=2)
+    torch.manual_seed(0)
+    Trainer(cfg).fit()  # 4 steps, checkpoints at 2 and 4: last.pt is step 4
+    log = tmp_path / "run" / "train_log.csv"
+    full = list(csv.DictReader(open(log)))
+    assert [int(r["step"]) for r in full] == [1, 2, 3, 4]
+    a = Trainer(cfg)
+    for batch in a.batches():  # the step-2 state, as if the run had died after logging step 3
+        a.train_step(batch)
+        if a.step == 2:
+            break
+    a.save(tmp_path / "run" / "last.pt")
+    with open(log, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(full[0]))
+        w.writeheader()
+        w.writerows(full[:3])
+    b = Trainer(cfg)
+    b.load(tmp_path / "run" / "last.pt")
+    b.fit()
+    rows = list(csv.DictReader(open(log)))
+    assert [int(r["step"]) for r in rows] == [1, 2, 3, 4]
+    assert rows[:2] == full[:2]  # the steps before the checkpoint are kept as logged
+    assert float(rows[2]["total"]) == pytest.approx(float(full[2]["total"]), rel=1e-6)  # redone exactly
+    (tmp_path / "run" / "last.pt").unlink()
+    torch.manual_seed(0)
+    Trainer(cfg).fit()  # a fresh start: the old rows go
+    assert [int(r["step"]) for r in csv.DictReader(open(log))] == [1, 2, 3, 4]
