@@ -4,8 +4,8 @@ Runs the no-regression suite (:func:`lightgluestick.eval.suite.run_suite`: every
 every configuration matching the same wireframes, interleaved pair by pair so that load from other
 processes hits all of them alike) for the grid ``depth_confidence`` x ``width_confidence`` (default
 ``{off, 0.9, 0.95, 0.98} x {off, 0.95, 0.99}``, ``-1`` = off) with the default weights, and prints per
-dataset and configuration (``--weights``: another matcher file or registry name, e.g. one whose
-exit classifiers were retrained with ``train fit --recipe variant_exit``): point AP (all nodes), keypoint AP, line AP, keypoint and line precision,
+dataset and configuration (``--weights``: another matcher file or registry name, e.g. a trained
+variant, whose exit and pruning classifiers were refitted on junction graphs): point AP (all nodes), keypoint AP, line AP, keypoint and line precision,
 the layers run, the share of node x layer updates kept by pruning, the matcher's mean ms and its ratio
 to "off / off".
 
