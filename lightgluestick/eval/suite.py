@@ -335,6 +335,39 @@ def build_suite_methods(specs: Sequence[MethodSpec], pipe, ours_weights: Any = N
     return fns, info
 
 
+def method_radii(specs: Sequence[MethodSpec], fns: Dict[str, Method], pipe, radius_given: bool = False
+                 ) -> Dict[str, float]:
+    """The junction merge radius each method's wireframes are built with, as a user would get them:
+    ``ours@W`` at the radius W was trained with (``trained_frontend``, as ``Pipeline(weights=W)`` does),
+    every other method at the pipeline's; with ``radius_given`` (the suite's pipeline was given a radius)
+    every method at the pipeline's."""
+    out: Dict[str, float] = {}
+    for s in specs:
+        r = float(pipe.merge_radius)
+        if s.kind == "ours" and s.weights is not None and not radius_given:
+            trained = getattr(fns[s.label].fn, "trained_frontend", None) or {}
+            if trained.get("merge_radius") is not None:
+                r = float(trained["merge_radius"])
+        out[s.label] = r
+    return out
+
+
+def frontend_variants(pipe, radii) -> Dict[float, Any]:
+    """``{radius: pipeline}``: ``pipe`` for its own radius (first), and for every other radius a pipeline
+    with ``pipe``'s front-end settings but that merge radius (same matcher object; only its
+    ``extract`` is used)."""
+    import dataclasses
+
+    from ..frontend import Frontend
+    from ..pipeline import Pipeline
+
+    out: Dict[float, Any] = {float(pipe.merge_radius): pipe}
+    for r in sorted({float(x) for x in radii} - set(out)):
+        fe = Frontend(dataclasses.replace(pipe.frontend.config, merge_radius=r))
+        out[r] = Pipeline(fe, pipe.matcher)
+    return out
+
+
 def pipe_weights(pipe, weights: Any = None) -> Dict[str, Any]:
     """Registry name, file and hash of ``weights`` (None: the pipeline's default matcher weights)."""
     from ..pipeline import DEFAULT_WEIGHTS
@@ -464,6 +497,10 @@ def run_suite(
         pipeline = Pipeline(**(pipeline_kwargs or {}))
     pipe = pipeline
     fns, method_info = build_suite_methods(specs, pipe, (pipeline_kwargs or {}).get("weights"), pipeline_kwargs)
+    radius = method_radii(specs, fns, pipe, radius_given="merge_radius" in (pipeline_kwargs or {}))
+    pipes = frontend_variants(pipe, radius.values())
+    for s in specs:
+        method_info[s.label]["merge_radius"] = radius[s.label]
     from ..gt import gt_point_matches_homography
 
     gt_sig = inspect.signature(gt_point_matches_homography).parameters
@@ -505,31 +542,45 @@ def run_suite(
             g = p.gt_line_matches
             return None if g is None else (g.segments0 if i == 0 else g.segments1)
 
-        cache = ImageCache(lambda src, seg: extract_image(pipe, src, seg, MAX_GIVEN_LINES),
-                           [(path, segments(p, i)) for p in pairs
-                            for i, path in enumerate((p.image0_path, p.image1_path)) if path is not None])
+        sources = [(path, segments(p, i)) for p in pairs
+                   for i, path in enumerate((p.image0_path, p.image1_path)) if path is not None]
+        caches = {r: ImageCache(lambda src, seg, fp=fp: extract_image(fp, src, seg, MAX_GIVEN_LINES), sources)
+                  for r, fp in pipes.items()}
         for pair in pairs:
             given = pair.gt_line_matches
-            t0 = time.perf_counter()
             src0, src1 = pair.images()
-            im0, im1 = cache.get(src0, segments(pair, 0)), cache.get(src1, segments(pair, 1))
-            t1 = time.perf_counter()
-            H = None if pair.H_0to1 is None else scaled_h(pair.H_0to1, im0.scale, im1.scale)
-            gt_pts = gt_kps = gt_lines = None
-            if H is not None:
-                gt_pts, gt_kps, gt_lines = gt_homography(im0, im1, H)
-            stage_ms = {"extract": (t1 - t0) * 1e3, "gt": (time.perf_counter() - t1) * 1e3}
-            data = pair_inputs(im0.wf, im1.wf)
-            data["orig_lines0"], data["orig_lines1"] = im0.wf.orig_lines[None], im1.wf.orig_lines[None]
+            views: Dict[float, Dict[str, Any]] = {}
+            stage_ms = {"extract": 0.0, "gt": 0.0}
+            for r, cache in caches.items():  # the pipeline's front-end first, then the others (method_radii)
+                t0 = time.perf_counter()
+                v: Dict[str, Any] = {"im": (cache.get(src0, segments(pair, 0)), cache.get(src1, segments(pair, 1)))}
+                t1 = time.perf_counter()
+                im0, im1 = v["im"]
+                H = None if pair.H_0to1 is None else scaled_h(pair.H_0to1, im0.scale, im1.scale)
+                v["gt"] = (None, None, None) if H is None else gt_homography(im0, im1, H)
+                stage_ms["extract"] += (t1 - t0) * 1e3
+                stage_ms["gt"] += (time.perf_counter() - t1) * 1e3
+                v["data"] = pair_inputs(im0.wf, im1.wf)
+                v["data"]["orig_lines0"], v["data"]["orig_lines1"] = im0.wf.orig_lines[None], im1.wf.orig_lines[None]
+                views[r] = v
+            im0, im1 = views[pipe.merge_radius]["im"]
             row: Dict[str, Any] = {"name": pair.name, "nodes": [im0.wf.num_nodes, im1.wf.num_nodes],
                                    "junctions": [im0.wf.num_junctions, im1.wf.num_junctions],
                                    "lines": [im0.wf.num_lines, im1.wf.num_lines], "stage_ms": stage_ms,
                                    "methods": {}}
+            if len(views) > 1:  # the wireframes of the other merge radii
+                row["frontends"] = {f"merge_radius={r:g}": {
+                    "nodes": [v["im"][0].wf.num_nodes, v["im"][1].wf.num_nodes],
+                    "junctions": [v["im"][0].wf.num_junctions, v["im"][1].wf.num_junctions],
+                    "lines": [v["im"][0].wf.num_lines, v["im"][1].wf.num_lines]}
+                    for r, v in views.items() if r != pipe.merge_radius}
             for key in ("scale", "angle"):
                 if key in pair.meta:
                     row[key] = pair.meta[key]
-            j0, j1 = im0.wf.num_junctions, im1.wf.num_junctions
             for s in specs:
+                v = views[radius[s.label]]
+                (im0, im1), (gt_pts, gt_kps, gt_lines), data = v["im"], v["gt"], v["data"]
+                j0, j1 = im0.wf.num_junctions, im1.wf.num_junctions
                 res, ms = fns[s.label](data, im0, im1)
                 entry: Dict[str, Any] = {"ms": ms}
                 if "early_exit_layers" in res:  # adaptive depth / width: layers run, node-layers kept
@@ -561,7 +612,7 @@ def run_suite(
             per_pair.append(row)
             bar.update(1)
         results["datasets"][name] = _dataset_summary(pairs, per_pair, pools, specs)
-        results["datasets"][name]["images_extracted"] = cache.calls
+        results["datasets"][name]["images_extracted"] = sum(c.calls for c in caches.values())
     bar.close()
     settings["elapsed_s"] = round(time.perf_counter() - t_start, 1)
     settings["process_cpu_s"] = round(time.process_time() - cpu_start, 1)
@@ -657,6 +708,11 @@ def format_suite(results: Dict[str, Any]) -> str:
         "groups (LSD; EDLines for leuven, ubc), points on its pairs with a homography (H). "
         "AP: pooled VOC AP (%). matcher ms: mean per pair of the matching call alone."
     )
+    own = [f"{lab} at {info['merge_radius']:g} px" for lab, info in (st.get("methods") or {}).items()
+           if info.get("merge_radius") is not None and info["merge_radius"] != st["merge_radius"]]
+    if own:
+        legend += (" Wireframes at the merge radius the weights were trained with (as Pipeline(weights=W) builds "
+                   "them; its own keypoints, junctions and GT): " + ", ".join(own) + ".")
     table = "\n".join(lines) + "\n\n" + legend + "\n"
     gate_md = format_gate(results)
     return table + ("\n" + gate_md if gate_md else "")

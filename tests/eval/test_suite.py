@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -269,6 +270,46 @@ def test_ours_at_weights_uses_the_checkpoints_calibrated_thresholds(tiny_pipelin
     assert info["lg-endpoints"]["filter_threshold"] == tiny_pipeline.matcher.conf.filter_threshold
     _, info = suite.build_suite_methods(specs[:1], tiny_pipeline, matcher_options={"filter_threshold": 0.25})
     assert info["ours@cal.pth"]["filter_threshold"] == pytest.approx(0.25)
+
+
+def test_ours_at_weights_gets_wireframes_at_its_trained_merge_radius(tiny_pipeline):
+    """ours@W is judged on the wireframes Pipeline(weights=W) builds: at the merge radius W was trained
+    with (lightgluestick-aliked: 4 px), the other columns at the pipeline's; a radius given to the suite's
+    pipeline holds for every column."""
+    specs = suite.parse_methods("ours,ours@lightgluestick-aliked,ours@aliked-lightglue-endpoints,lg-endpoints")
+    fns, _ = suite.build_suite_methods(specs, tiny_pipeline)
+    r = suite.method_radii(specs, fns, tiny_pipeline)
+    base = tiny_pipeline.merge_radius
+    assert base == 3.0 and r == {"ours": base, "ours@lightgluestick-aliked": 4.0,
+                                 "ours@aliked-lightglue-endpoints": base, "lg-endpoints": base}
+    assert set(suite.method_radii(specs, fns, tiny_pipeline, radius_given=True).values()) == {base}
+    variants = suite.frontend_variants(tiny_pipeline, r.values())
+    assert list(variants) == [base, 4.0] and variants[base] is tiny_pipeline
+    other = variants[4.0]
+    assert other.matcher is tiny_pipeline.matcher and other.merge_radius == 4.0
+    assert other.frontend.config == dataclasses.replace(tiny_pipeline.frontend.config, merge_radius=4.0)
+    assert tiny_pipeline.merge_radius == base  # untouched
+
+
+def test_suite_runs_each_column_on_its_own_wireframes(data_dir, tiny_pipeline, tmp_path):
+    from lightgluestick.pipeline import Pipeline
+
+    res = suite.run_suite(methods="ours,ours@lightgluestick-aliked", datasets="oxford_affine", root=data_dir,
+                          max_pairs=1, pipeline=tiny_pipeline, progress=False)
+    d = res["datasets"]["oxford_affine"]
+    assert d["images_extracted"] == 4  # two images at 3 px, two at 4 px
+    info = res["settings"]["methods"]
+    assert info["ours"]["merge_radius"] == 3.0 and info["ours@lightgluestick-aliked"]["merge_radius"] == 4.0
+    assert info["lightglue"]["merge_radius"] == 3.0
+    row = d["per_pair"][0]
+    pair = suite._load_pairs("oxford_affine", data_dir, 1, 0, 1)[0]
+    user = Pipeline(weights="lightgluestick-aliked", max_keypoints=128, max_lines=30, device="cpu")
+    assert user.merge_radius == 4.0
+    wf0, wf1 = user.extract(str(pair.image0_path)), user.extract(str(pair.image1_path))
+    assert row["frontends"]["merge_radius=4"]["junctions"] == [wf0.num_junctions, wf1.num_junctions]
+    assert row["frontends"]["merge_radius=4"]["nodes"] == [wf0.num_nodes, wf1.num_nodes]
+    assert row["junctions"] != row["frontends"]["merge_radius=4"]["junctions"]  # the radius changes the graph
+    assert "ours@lightgluestick-aliked at 4 px" in res["markdown"]
 
 
 @pytest.mark.slow
