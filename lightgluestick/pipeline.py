@@ -159,6 +159,14 @@ class MatchResult:
         return paths
 
 
+def trained_merge_radius(matcher: Any) -> Optional[float]:
+    """The junction merge radius ``matcher``'s weights were trained with (``trained_frontend``, from the
+    checkpoint's meta), or None when the checkpoint records none. ``Pipeline(weights=W)`` builds its
+    wireframes at this radius unless one is given; the eval suite judges ``ours@W`` the same way."""
+    r = (getattr(matcher, "trained_frontend", None) or {}).get("merge_radius")
+    return None if r is None else float(r)
+
+
 def _matches_from_output(m0: torch.Tensor, s0: torch.Tensor) -> Tuple[np.ndarray, np.ndarray]:
     valid = m0 > -1
     i = torch.nonzero(valid, as_tuple=False).reshape(-1)
@@ -264,13 +272,13 @@ class Pipeline:
             from .matching import load_matcher
 
             self.matcher = load_matcher(weights, input_dim=self.frontend.descriptor_dim, **opts).to(self.device).eval()
-        trained = getattr(self.matcher, "trained_frontend", None) or {}
-        if not radius_given and trained.get("merge_radius") is not None:
+        trained_radius = trained_merge_radius(self.matcher)
+        if not radius_given and trained_radius is not None:
             # the radius the weights were trained with (stored in the checkpoint's meta) is the default
             import dataclasses
 
             self.frontend.config = dataclasses.replace(self.frontend.config,
-                                                       merge_radius=float(trained["merge_radius"])).validate()
+                                                       merge_radius=trained_radius).validate()
         if hasattr(self.matcher, "set_precision"):
             self.matcher.set_precision(self.frontend.config.precision if precision is None else precision)
         dim = getattr(getattr(self.matcher, "conf", None), "input_dim", None)

@@ -341,14 +341,12 @@ def method_radii(specs: Sequence[MethodSpec], fns: Dict[str, Method], pipe, radi
     ``ours@W`` at the radius W was trained with (``trained_frontend``, as ``Pipeline(weights=W)`` does),
     every other method at the pipeline's; with ``radius_given`` (the suite's pipeline was given a radius)
     every method at the pipeline's."""
+    from ..pipeline import trained_merge_radius
+
     out: Dict[str, float] = {}
     for s in specs:
-        r = float(pipe.merge_radius)
-        if s.kind == "ours" and s.weights is not None and not radius_given:
-            trained = getattr(fns[s.label].fn, "trained_frontend", None) or {}
-            if trained.get("merge_radius") is not None:
-                r = float(trained["merge_radius"])
-        out[s.label] = r
+        trained = trained_merge_radius(fns[s.label].fn) if s.kind == "ours" and s.weights is not None else None
+        out[s.label] = float(pipe.merge_radius) if radius_given or trained is None else trained
     return out
 
 
