@@ -160,9 +160,10 @@ class MatchResult:
 
 
 def trained_merge_radius(matcher: Any) -> Optional[float]:
-    """The junction merge radius ``matcher``'s weights were trained with (``trained_frontend``, from the
-    checkpoint's meta), or None when the checkpoint records none. ``Pipeline(weights=W)`` builds its
-    wireframes at this radius unless one is given; the eval suite judges ``ours@W`` the same way."""
+    """The junction merge radius ``matcher``'s checkpoint says to run it at (``trained_frontend``, from its
+    meta: ``frontend.merge_radius`` as ``train calibrate`` writes it, else the training recipe's radius), or
+    None when the checkpoint records none. ``Pipeline(weights=W)`` builds its wireframes at this radius
+    unless one is given; the eval suite judges ``ours@W`` the same way."""
     r = (getattr(matcher, "trained_frontend", None) or {}).get("merge_radius")
     return None if r is None else float(r)
 

@@ -8,6 +8,15 @@ initialisation network (default ``aliked-lightglue-endpoints``) at the initialis
 checkpoint's config (``filter_threshold``, ``line_filter_threshold``), which
 :func:`lightgluestick.matching.load_matcher` and ``Pipeline`` use by default.
 
+The calibrated file also says at which wireframe merge radius it is to be run (``meta.frontend.merge_radius``,
+which ``Pipeline(weights=...)`` uses by default, :func:`lightgluestick.pipeline.trained_merge_radius`):
+by default the front-end's own (``FrontendConfig.merge_radius``, 3 px). That is the reference's rule,
+train at 4 and run at 3 (docs/reference.md §1.3 training, §5.1 the demo), and what the suite measured on
+the #11 variants trained at 4 px (docs/results.md): at 3 px the wireframes keep 2-8 % more keypoints (the
+corners near segment endpoints), and ``variant_frozen`` at step 50 returned 1.03-1.26x LightGlue's correct
+kp+j point matches with no collapsed pair, against 0.88-1.12x and one collapsed evd pair at 4 px.
+``--merge-radius trained`` writes no entry, so the file runs at its training recipe's radius.
+
 A match is what :func:`lightgluestick.matching.layers.filter_matches` returns: mutual nearest
 neighbours with ``exp(score) > threshold``. Raising the threshold only removes matches, so one forward
 pass per network at threshold 0 gives the matches of every threshold. Precision is counted as in
@@ -209,18 +218,24 @@ def calibrate_thresholds(weights: Any, dataset, init: Any = DEFAULT_INIT, grid: 
 
 
 def write_calibrated(weights: Union[str, Path], out: Union[str, Path], point_threshold: float,
-                     line_threshold: float, meta: Optional[Dict[str, Any]] = None) -> Path:
+                     line_threshold: float, meta: Optional[Dict[str, Any]] = None,
+                     merge_radius: Optional[float] = None) -> Path:
     """Write ``weights`` to ``out`` (our checkpoint format) with the thresholds in its config.
 
     The parameters are stored as they were read: float16 when the source is one of our float16 files
     (a lossless round trip), float32 otherwise. The source's meta entries are kept and ``meta`` added
-    (e.g. ``{"calibration": ...}``). ``out`` must differ from ``weights``."""
+    (e.g. ``{"calibration": ...}``). ``merge_radius`` (px, > 0), when given, is stored as
+    ``meta["frontend"]["merge_radius"]``: the radius ``Pipeline(weights=out)`` builds wireframes at,
+    whatever the training recipe's was; None keeps the source's entry. ``out`` must differ from ``weights``."""
     from ..matching import load_matcher
     from ..matching.checkpoints import read_checkpoint, save_checkpoint
 
     for name, v in (("point_threshold", point_threshold), ("line_threshold", line_threshold)):
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= float(v) < 1.0:
             raise ValueError(f"{name} must be in [0, 1), got {v!r}")
+    if merge_radius is not None and (isinstance(merge_radius, bool) or not isinstance(merge_radius, (int, float))
+                                     or not math.isfinite(merge_radius) or merge_radius <= 0):
+        raise ValueError(f"merge_radius must be a positive number of pixels, got {merge_radius!r}")
     src, dst = Path(str(weights)), Path(str(out))
     if src.exists() and dst.exists() and src.resolve() == dst.resolve():
         raise ValueError(f"--out '{dst}' is the input weights file: write the calibrated file elsewhere")
@@ -235,7 +250,10 @@ def write_calibrated(weights: Union[str, Path], out: Union[str, Path], point_thr
     dst.parent.mkdir(parents=True, exist_ok=True)
     old_meta.pop("storage", None)
     old_meta.pop("lightgluestick_version", None)
-    return save_checkpoint(model, dst, meta={**old_meta, **dict(meta or {})}, half=half)
+    new_meta = {**old_meta, **dict(meta or {})}
+    if merge_radius is not None:
+        new_meta["frontend"] = {**dict(new_meta.get("frontend") or {}), "merge_radius": float(merge_radius)}
+    return save_checkpoint(model, dst, meta=new_meta, half=half)
 
 
 # ------------------------------------------------------------------------------------------ CLI
@@ -253,13 +271,33 @@ def _grid_arg(text: str) -> Tuple[float, ...]:
         raise ValueError(f"--grid must be LO:HI:STEP or a comma list of thresholds, got {text!r}") from None
 
 
+def _radius_arg(text: str) -> Optional[float]:
+    """``trained`` (None: no entry) or a positive number of pixels."""
+    if text.strip().lower() == "trained":
+        return None
+    try:
+        r = float(text)
+    except ValueError:
+        r = float("nan")
+    if not (math.isfinite(r) and r > 0):
+        raise ValueError(f"--merge-radius must be a positive number of pixels or 'trained', got {text!r}")
+    return r
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from ..frontend import FrontendConfig
+
+    default_radius = FrontendConfig.__dataclass_fields__["merge_radius"].default
     p.add_argument("--weights", required=True, help="the matcher to calibrate: a weights file, a registry name, or a training checkpoint (last.pt / best.pt of train fit)")
     p.add_argument("--cache", default=None, help="validation feature cache (.h5 of 'train export'); default: the "
                                                  "recipe's val_cache")
     p.add_argument("--recipe", default="cpu", help="recipe naming the validation cache")
     p.add_argument("--init", default=DEFAULT_INIT, help="the reference network whose precision is the bar")
     p.add_argument("--out", default=None, help="write the calibrated checkpoint here (default: only print)")
+    p.add_argument("--merge-radius", default=f"{default_radius:g}",
+                   help="wireframe merge radius (px) the written file is run at (its meta.frontend; the "
+                        "Pipeline's default, the reference's inference radius), or 'trained' for the radius "
+                        "of its training recipe")
     p.add_argument("--grid", default="0.05:0.95:0.05", help="thresholds searched: LO:HI:STEP or a comma list")
     p.add_argument("--max-pairs", type=int, default=None, help="use only the first N validation pairs")
     p.add_argument("--batch-size", type=int, default=4, help="validation pairs per matcher call")
@@ -282,6 +320,7 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"--threads must be positive, got {args.threads}")
         torch.set_num_threads(args.threads)
     grid = _grid_arg(args.grid)
+    _radius_arg(str(args.merge_radius))  # checked before any work
     cache = args.cache
     if cache is None:
         cache = load_config(args.recipe).val_cache
@@ -313,7 +352,10 @@ def _calibrate_and_report(args: argparse.Namespace, weights: str, ds: Any, cache
     if args.out is not None:
         meta = {"calibration": {"cache": str(cache), "init": str(args.init), "pairs": res["pairs"], "grid": list(grid),
                                 "point": res["point"], "line": res["line"], "init_precision": res["init"]}}
-        path = write_calibrated(weights, args.out, res["point"]["threshold"], res["line"]["threshold"], meta)
+        radius = _radius_arg(str(args.merge_radius))
+        path = write_calibrated(weights, args.out, res["point"]["threshold"], res["line"]["threshold"], meta,
+                                merge_radius=radius)
+        at = "its training recipe's merge radius" if radius is None else f"merge radius {radius:g} px"
         print(f"wrote '{path}' (filter_threshold {res['point']['threshold']:g}, "
-              f"line_filter_threshold {res['line']['threshold']:g})")
+              f"line_filter_threshold {res['line']['threshold']:g}, run at {at})")
     return 0

@@ -122,6 +122,30 @@ def test_write_calibrated_keeps_the_weights_and_the_meta(tmp_path):
         write_calibrated(src, tmp_path / "x.pth", 0.3, 1.0)
 
 
+def test_write_calibrated_stores_the_radius_to_run_at(tmp_path):
+    """Weights trained at 4 px (their recipe says so) calibrated with merge_radius=3: the file's front-end
+    entry says 3, and Pipeline(weights=...) builds its wireframes at 3; without the argument the recipe's
+    4 stays the default; an explicit Pipeline merge_radius still wins; a bad radius names itself."""
+    from lightgluestick import Pipeline
+
+    src = save_checkpoint(LightGlueStick.from_pretrained("aliked"), tmp_path / "w.pth",
+                          meta={"recipe": {"merge_radius": 4.0, "max_keypoints": 512}})
+    at3 = write_calibrated(src, tmp_path / "at3.pth", 0.2, 0.2, merge_radius=3.0)
+    kept = write_calibrated(src, tmp_path / "kept.pth", 0.2, 0.2)
+    assert torch.load(at3, weights_only=True)["meta"]["frontend"] == {"merge_radius": 3.0}
+    assert torch.load(at3, weights_only=True)["meta"]["recipe"]["merge_radius"] == 4.0  # the training record stays
+    assert load_matcher(at3).trained_frontend == {"merge_radius": 3.0}
+    assert load_matcher(kept).trained_frontend == {"merge_radius": 4.0}
+    kw = dict(max_keypoints=64, device="cpu")
+    assert Pipeline(weights=str(at3), **kw).merge_radius == 3.0
+    assert Pipeline(weights=str(kept), **kw).merge_radius == 4.0
+    assert Pipeline(weights=str(at3), merge_radius=2.5, **kw).merge_radius == 2.5
+    for bad in (0, -1.0, float("nan"), True, "3"):
+        with pytest.raises(ValueError, match="merge_radius"):
+            write_calibrated(src, tmp_path / "bad.pth", 0.2, 0.2, merge_radius=bad)
+    assert not (tmp_path / "bad.pth").exists()
+
+
 from test_loop import _one_thread, tiny  # noqa: E402,F401  (a tiny exported cache)
 
 
@@ -147,6 +171,16 @@ def test_calibrating_the_initialisation_against_itself(tiny, tmp_path, capsys):
     stored = torch.load(out, weights_only=True)["meta"]["calibration"]
     assert m.conf.filter_threshold == stored["point"]["threshold"] and m.conf.line_filter_threshold == stored["line"]["threshold"]
     assert torch.load(out, weights_only=True)["meta"]["calibration"]["pairs"] == 2
+    # by default the file runs at the front-end's radius (the reference's inference 3 px), said in the output
+    from lightgluestick.frontend import FrontendConfig
+
+    assert m.trained_frontend == {"merge_radius": FrontendConfig().merge_radius}
+    assert f"merge radius {FrontendConfig().merge_radius:g} px" in text
+    out2 = tmp_path / "cal_trained.pth"
+    assert cli_main(["train", "calibrate", "--weights", "aliked-lightglue-endpoints", "--cache", tiny["cfg"].train_cache,
+                     "--out", str(out2), "--grid", "0.1", "--no-progress", "--max-pairs", "1",
+                     "--merge-radius", "trained"]) == 0
+    assert "frontend" not in torch.load(out2, weights_only=True)["meta"]  # the init records no radius: none written
 
 
 def test_calibrate_cli_bad_input_exit_2(tmp_path, capsys):
@@ -156,6 +190,11 @@ def test_calibrate_cli_bad_input_exit_2(tmp_path, capsys):
     assert "--grid" in capsys.readouterr().err
     assert cli_main(["train", "calibrate", "--cache", "x.h5"]) == 2
     assert "--weights" in capsys.readouterr().err
+    for bad in ("0", "-2", "wide", "nan"):
+        assert cli_main(["train", "calibrate", "--weights", "aliked-lightglue-endpoints", "--cache", "x.h5",
+                         "--merge-radius", bad]) == 2
+        err = capsys.readouterr().err
+        assert "--merge-radius" in err and len(err.strip().splitlines()) == 1
 
 
 def test_a_training_checkpoint_is_calibrated_as_its_model(tiny, tmp_path, capsys):

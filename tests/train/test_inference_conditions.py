@@ -201,6 +201,15 @@ def test_variant_recipes_inherit_the_cpu_recipe(tmp_path):
     assert len({frozen.output_dir, distill.output_dir, low.output_dir, inf.output_dir}) == 4
     for c in (frozen, distill, low):
         assert (c.max_keypoints_range, c.homography_mix, c.train_cache) == (inf.max_keypoints_range, inf.homography_mix, inf.train_cache)
+    # the 640 px recipes: the same sampler, smaller patches and budgets, their own cache and run folders
+    i640 = load_config("cpu_inference_640")
+    assert i640.patch_shape == [640, 480] and i640.max_keypoints_range == [512, 1024] and i640.max_keypoints == 1024
+    assert (i640.homography_mix, i640.zoom_range, i640.max_rotation) == (inf.homography_mix, inf.zoom_range, inf.max_rotation)
+    assert i640.train_cache != inf.train_cache and i640.val_cache != inf.val_cache
+    f640, d640 = load_config("variant_frozen_640"), load_config("variant_distill_640")
+    assert f640.lr_scaling == frozen.lr_scaling and d640.distill_weight == distill.distill_weight
+    assert (f640.train_cache, d640.train_cache) == (i640.train_cache, i640.train_cache)
+    assert len({f640.output_dir, d640.output_dir, i640.output_dir, frozen.output_dir, distill.output_dir}) == 5
     # base chains and cycles; a recipe's own keys win over its base's
     a, b = tmp_path / "a.yaml", tmp_path / "b.yaml"
     a.write_text("base: b.yaml\nepochs: 7\n")
