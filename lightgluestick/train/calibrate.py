@@ -287,7 +287,7 @@ def _radius_arg(text: str) -> Optional[float]:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from ..frontend import FrontendConfig
 
-    default_radius = FrontendConfig.__dataclass_fields__["merge_radius"].default
+    default_radius = FrontendConfig().merge_radius
     p.add_argument("--weights", required=True, help="the matcher to calibrate: a weights file, a registry name, or a training checkpoint (last.pt / best.pt of train fit)")
     p.add_argument("--cache", default=None, help="validation feature cache (.h5 of 'train export'); default: the "
                                                  "recipe's val_cache")
@@ -320,7 +320,7 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"--threads must be positive, got {args.threads}")
         torch.set_num_threads(args.threads)
     grid = _grid_arg(args.grid)
-    _radius_arg(str(args.merge_radius))  # checked before any work
+    radius = _radius_arg(str(args.merge_radius))  # checked before any work
     cache = args.cache
     if cache is None:
         cache = load_config(args.recipe).val_cache
@@ -335,10 +335,11 @@ def run(args: argparse.Namespace) -> int:
             weights = str(weights_from_train_checkpoint(weights, Path(tmp) / "weights.pth"))
             print(f"'{args.weights}' is a training checkpoint (step {read_checkpoint(weights)['meta']['step']}): "
                   "calibrating its model")
-        return _calibrate_and_report(args, weights, ds, cache, grid)
+        return _calibrate_and_report(args, weights, ds, cache, grid, radius)
 
 
-def _calibrate_and_report(args: argparse.Namespace, weights: str, ds: Any, cache: Any, grid: Tuple[float, ...]) -> int:
+def _calibrate_and_report(args: argparse.Namespace, weights: str, ds: Any, cache: Any, grid: Tuple[float, ...],
+                          radius: Optional[float]) -> int:
     res = calibrate_thresholds(weights, ds, args.init, grid, args.batch_size, args.device, args.max_pairs,
                                progress=not args.no_progress)
     print(f"calibrated on {res['pairs']} validation pairs of '{cache}' (grid {grid[0]:g}..{grid[-1]:g}, "
@@ -352,7 +353,6 @@ def _calibrate_and_report(args: argparse.Namespace, weights: str, ds: Any, cache
     if args.out is not None:
         meta = {"calibration": {"cache": str(cache), "init": str(args.init), "pairs": res["pairs"], "grid": list(grid),
                                 "point": res["point"], "line": res["line"], "init_precision": res["init"]}}
-        radius = _radius_arg(str(args.merge_radius))
         path = write_calibrated(weights, args.out, res["point"]["threshold"], res["line"]["threshold"], meta,
                                 merge_radius=radius)
         at = "its training recipe's merge radius" if radius is None else f"merge radius {radius:g} px"
