@@ -129,8 +129,9 @@ class FrontendConfig:
             raise ValueError(f"unknown features {self.features!r}; choose one of {sorted(FEATURES)}")
         self.max_keypoints = _limit("max_keypoints", self.max_keypoints)
         self.max_lines = _limit("max_lines", self.max_lines)
-        if isinstance(self.merge_radius, bool) or not isinstance(self.merge_radius, (int, float)) or not self.merge_radius > 0:
-            raise ValueError(f"merge_radius must be positive, got {self.merge_radius!r}")
+        r = self.merge_radius
+        if isinstance(r, bool) or not isinstance(r, (int, float)) or not 0 < r < float("inf"):
+            raise ValueError(f"merge_radius must be a positive, finite number of pixels, got {r!r}")
         if self.resize is not None and (isinstance(self.resize, bool) or not isinstance(self.resize, int) or self.resize < 32):
             raise ValueError(f"resize must be None or an integer >= 32, got {self.resize!r}")
         for name in ("max_pixels", "max_decode_pixels"):

@@ -236,6 +236,9 @@ def test_pipeline_merge_radius_defaults_to_the_checkpoints(tmp_path):
     bad = save_checkpoint(m, tmp_path / "bad.pth", meta={"recipe": {"merge_radius": -1}})
     with pytest.raises(ValueError, match="merge_radius must be a positive number"):
         load_matcher(bad)
+    for r in (0, -1.0, float("nan"), float("inf"), True, "3"):  # an infinite radius would merge every endpoint
+        with pytest.raises(ValueError, match="merge_radius must be a positive, finite number"):
+            FrontendConfig(merge_radius=r).validate()
 
 
 def test_shipped_weights_and_their_merge_radius():

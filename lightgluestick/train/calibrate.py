@@ -227,15 +227,15 @@ def write_calibrated(weights: Union[str, Path], out: Union[str, Path], point_thr
     (e.g. ``{"calibration": ...}``). ``merge_radius`` (px, > 0), when given, is stored as
     ``meta["frontend"]["merge_radius"]``: the radius ``Pipeline(weights=out)`` builds wireframes at,
     whatever the training recipe's was; None keeps the source's entry. ``out`` must differ from ``weights``."""
+    from ..frontend import FrontendConfig
     from ..matching import load_matcher
     from ..matching.checkpoints import read_checkpoint, save_checkpoint
 
     for name, v in (("point_threshold", point_threshold), ("line_threshold", line_threshold)):
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= float(v) < 1.0:
             raise ValueError(f"{name} must be in [0, 1), got {v!r}")
-    if merge_radius is not None and (isinstance(merge_radius, bool) or not isinstance(merge_radius, (int, float))
-                                     or not math.isfinite(merge_radius) or merge_radius <= 0):
-        raise ValueError(f"merge_radius must be a positive number of pixels, got {merge_radius!r}")
+    if merge_radius is not None:
+        FrontendConfig(merge_radius=merge_radius).validate()  # the front-end's own rule and message
     src, dst = Path(str(weights)), Path(str(out))
     if src.exists() and dst.exists() and src.resolve() == dst.resolve():
         raise ValueError(f"--out '{dst}' is the input weights file: write the calibrated file elsewhere")
