@@ -61,7 +61,7 @@ import os
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
-from typing import Any, Dict, List, Mapping, Optional, Sequence, Union
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 
 import torch
 from torch import nn
@@ -275,22 +275,49 @@ class LightGlueStick(nn.Module):
             raise TypeError(f"from_pretrained takes a name or a path, got {type(name).__name__}")
         return load_matcher(cls.PRETRAINED.get(str(name), name), **overrides)
 
-    def forward(self, data: Mapping[str, Any], return_all_layers: bool = False) -> Dict[str, Any]:
+    def forward(self, data: Mapping[str, Any], return_all_layers: bool = False, *, start_layer: int = 0,
+                states: Optional[Tuple[torch.Tensor, torch.Tensor]] = None) -> Dict[str, Any]:
         """Match two sets of nodes (keypoints + junctions) and their lines.
 
         Args:
             data: the input dictionary (module docstring; :mod:`.validate` for the checks).
             return_all_layers: training outputs; disables early exit and pruning and adds
-                ``all_log_assignment`` (``n_layers`` x ``[B, N0 + 1, N1 + 1]``, the point head of
+                ``all_log_assignment`` (one ``[B, N0 + 1, N1 + 1]`` per layer run, the point head of
                 each layer on that layer's descriptors), ``all_line_log_assignment``
-                (``n_layers`` x ``[B, L0 + 1, L1 + 1]``), ``all_confidence_logits0/1``
-                (``n_layers`` x ``[B, N]``, token-confidence logits of the detached descriptors).
+                (``[B, L0 + 1, L1 + 1]`` per layer), ``all_confidence_logits0/1``
+                (``[B, N]`` per layer, token-confidence logits of the detached descriptors).
+            start_layer, states: run only layers ``start_layer .. n_layers - 1``, starting from the node
+                states ``states = (desc0 [B, N0, D], desc1 [B, N1, D])`` that enter layer ``start_layer``
+                (what :meth:`trunk_states` returns for ``start_layer``), instead of the projected
+                descriptors. Used to train the last layers from cached trunk states; early exit and
+                pruning must be off (training mode or ``return_all_layers``).
 
         Returns:
             the output dictionary described in the module docstring.
         """
+        return self._run(data, return_all_layers, start_layer, states, None)
+
+    def trunk_states(self, data: Mapping[str, Any], n: int) -> Tuple[torch.Tensor, torch.Tensor]:
+        """The node states after the first ``n`` layers, ``([B, N0, D], [B, N1, D])`` (``n = 0``: the
+        projected, masked descriptors), with early exit and pruning off. ``forward(data,
+        start_layer=n, states=trunk_states(data, n))`` equals ``forward(data)`` without them."""
+        if isinstance(n, bool) or not isinstance(n, int) or not 0 <= n < self.conf.n_layers:
+            raise ValueError(f"n must be an int in [0, {self.conf.n_layers}), got {n!r}")
+        return self._run(data, True, 0, None, n)
+
+    def _run(self, data: Mapping[str, Any], return_all_layers: bool, start_layer: int,
+             states: Optional[Tuple[torch.Tensor, torch.Tensor]], stop_after: Optional[int]):
+        """:meth:`forward` (``stop_after`` None) or :meth:`trunk_states` (the states entering layer
+        ``stop_after``)."""
         conf = self.conf
         validate_inputs(data, conf.input_dim)
+        if isinstance(start_layer, bool) or not isinstance(start_layer, int) or not 0 <= start_layer < conf.n_layers:
+            raise ValueError(f"start_layer must be an int in [0, {conf.n_layers}), got {start_layer!r}")
+        if start_layer > 0 and states is None:
+            raise ValueError("start_layer > 0 needs the node states entering that layer (states=...)")
+        if states is not None and not return_all_layers and not self.training and (
+                conf.depth_confidence > 0 or conf.width_confidence > 0):
+            raise ValueError("states=... needs early exit and pruning off (training mode or return_all_layers)")
         kpts0, kpts1 = data["keypoints0"], data["keypoints1"]
         B, m, _ = kpts0.shape
         n = kpts1.shape[1]
@@ -308,7 +335,12 @@ class LightGlueStick(nn.Module):
         # the model's dtype rules (under autocast, autocast picks the compute dtype)
         kpts0, kpts1 = kpts0.to(ref.dtype), kpts1.to(ref.dtype)
         desc0, desc1 = desc0.to(ref.dtype), desc1.to(ref.dtype)
+        if states is not None:
+            states = _check_states(states, B, m, n, conf.descriptor_dim, ref)
         if m == 0 or n == 0:
+            if stop_after is not None:
+                D = conf.descriptor_dim
+                return desc0.new_zeros((B, m, D)), desc1.new_zeros((B, n, D))
             return _empty_output(B, m, n, L0, L1, desc0.dtype, device)
 
         do_early_stop = conf.depth_confidence > 0 and not self.training and not return_all_layers
@@ -330,8 +362,11 @@ class LightGlueStick(nn.Module):
         if self._compute_dtype is not None:  # reduced precision: the layers' dtype from here on
             enc0, enc1 = enc0.to(self._compute_dtype), enc1.to(self._compute_dtype)
             desc0, desc1 = desc0.to(self._compute_dtype), desc1.to(self._compute_dtype)
-        desc0 = self.input_proj(desc0.contiguous())
-        desc1 = self.input_proj(desc1.contiguous())
+        if states is not None:  # the trunk's states (cast like the descriptors), not the descriptors
+            desc0, desc1 = states[0].to(desc0.dtype), states[1].to(desc1.dtype)
+        else:
+            desc0 = self.input_proj(desc0.contiguous())
+            desc1 = self.input_proj(desc1.contiguous())
         if kmask0 is not None:
             desc0 = desc0.masked_fill(~kmask0[..., None], 0.0)
         if kmask1 is not None:
@@ -376,8 +411,10 @@ class LightGlueStick(nn.Module):
         # whose ALMP update MLP ends in zeros) is skipped: same values, no line work. Decided before the
         # loop (its zero test syncs with the device once per change of the weights, never in the loop)
         almp_identity = [t.line_layer.is_identity() for t in self.transformers]
-        i = 0
-        for i in range(conf.n_layers):
+        i = start_layer
+        for i in range(start_layer, conf.n_layers):
+            if stop_after is not None and i == stop_after:
+                return desc0, desc1
             layer = self.transformers[i]
             g0, g1 = (_NO_LINES, _NO_LINES) if almp_identity[i] else (st.graph0, st.graph1)
             args = (desc0, desc1, st.enc0, st.enc1, g0, g1, st.amask0, st.amask1)
@@ -607,6 +644,20 @@ def _unprune_heads(heads: tuple, st: "_State", m: int, n: int) -> tuple:
     bi = torch.arange(b, device=la.device)[:, None, None]
     full[bi, rows[:, :, None], cols[:, None, :]] = la
     return full[:, : m + 1, : n + 1], lla, raw
+
+
+def _check_states(states: Any, B: int, m: int, n: int, D: int, ref: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+    """``states`` as a pair of floating tensors ``[B, m, D]`` / ``[B, n, D]`` on ``ref``'s device."""
+    if not isinstance(states, (tuple, list)) or len(states) != 2:
+        raise TypeError(f"states must be a pair (desc0, desc1) of tensors, got {type(states).__name__}")
+    for k, (t, size) in enumerate(zip(states, (m, n))):
+        if not isinstance(t, torch.Tensor) or not t.is_floating_point():
+            raise TypeError(f"states[{k}] must be a floating torch.Tensor, got {type(t).__name__}")
+        if tuple(t.shape) != (B, size, D):
+            raise ValueError(f"states[{k}] must be [B, N{k}, D] = {(B, size, D)}, got {tuple(t.shape)}")
+        if t.device != ref.device:
+            raise ValueError(f"states[{k}] is on {t.device} but the model is on {ref.device}")
+    return states[0], states[1]
 
 
 def _mask(mask: Optional[torch.Tensor]) -> Optional[torch.Tensor]:

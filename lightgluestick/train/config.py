@@ -102,6 +102,21 @@ class TrainConfig:
     #: being ``init`` run without lines and without gradient on the same batch. 0 = off (no teacher built).
     distill_weight: float = 0.0
 
+    # ---- cached trunk (:mod:`lightgluestick.train.trunk`) ------------------------------------------
+    #: train only the line path (ALMP + line heads) of the last ``k`` layers from cached trunk states, every
+    #: other parameter frozen and deep supervision on those ``k`` layers; 0 = off (train from the cache).
+    line_path_layers: int = 0
+    #: the folder of trunk states written by ``train export-trunk`` (read when ``line_path_layers > 0``)
+    trunk_cache: Optional[str] = None
+    #: the ``k`` whose entering states ``train export-trunk`` stores
+    trunk_splits: List[int] = field(default_factory=lambda: [1, 3, 9])
+    trunk_dtype: str = "float32"  # "float32" or "float16" states
+    #: a candidate file (``train candidate``) whose parameters replace the initial model's at the start of a
+    #: new run (a fresh optimiser), e.g. the best candidate of an earlier sitting; empty = none
+    init_from: Optional[str] = None
+    #: linear lr warm-up over this many steps (a run continued from ``init_from`` with a fresh optimiser)
+    lr_warmup: int = 0
+
     # ---- loop ---------------------------------------------------------------------------------
     output_dir: str = "runs/train"
     seed: int = 0
@@ -125,7 +140,7 @@ class TrainConfig:
         for k in pos_int:
             v = getattr(self, k)
             need(isinstance(v, int) and not isinstance(v, bool) and v > 0, f"{k} must be a positive integer, got {v!r}")
-        for k in ("val_every", "save_every", "num_workers", "seed", "data_seed"):
+        for k in ("val_every", "save_every", "num_workers", "seed", "data_seed", "line_path_layers", "lr_warmup"):
             v = getattr(self, k)
             need(isinstance(v, int) and not isinstance(v, bool) and v >= 0, f"{k} must be a non-negative integer, got {v!r}")
         for k in ("max_steps", "n_train_pairs", "n_val_pairs", "n_layers", "num_threads"):
@@ -166,6 +181,16 @@ class TrainConfig:
         need(isinstance(self.patch_shape, (list, tuple)) and len(self.patch_shape) == 2
              and all(isinstance(v, int) and v >= 16 for v in self.patch_shape),
              f"patch_shape must be [W, H] with integers >= 16, got {self.patch_shape!r}")
+        ts = self.trunk_splits
+        need(isinstance(ts, (list, tuple)) and ts and all(isinstance(v, int) and not isinstance(v, bool) and v > 0
+                                                         for v in ts),
+             f"trunk_splits must be a non-empty list of positive layer counts, got {ts!r}")
+        need(self.trunk_dtype in ("float32", "float16"), f"trunk_dtype must be float32 or float16, got {self.trunk_dtype!r}")
+        if self.line_path_layers:
+            need(self.trunk_cache is not None, "line_path_layers > 0 trains from cached trunk states: set trunk_cache "
+                                               "(a folder from 'train export-trunk')")
+            need(not self.online, "line_path_layers > 0 trains from cached trunk states, not online")
+            need(self.distill_weight == 0, "line_path_layers > 0 freezes the point path: distill_weight must be 0")
         if self.online:
             need(self.train_images is not None, "online training needs train_images (a folder or a .txt list)")
         else:

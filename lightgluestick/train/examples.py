@@ -111,7 +111,8 @@ def assignment_from_labels(m0: torch.Tensor, n1: int) -> torch.Tensor:
     return A
 
 
-_NODE_AXIS = {"keypoints": 0, "keypoint_scores": 0, "descriptors": 0, "keypoint_mask": 0, "gt_matches": 0}
+_NODE_AXIS = {"keypoints": 0, "keypoint_scores": 0, "descriptors": 0, "keypoint_mask": 0, "gt_matches": 0,
+              "trunk_states": 0}
 _LINE_AXIS = {"lines": 0, "lines_junc_idx": 0, "line_scores": 0, "line_mask": 0, "gt_line_matches": 0}
 
 

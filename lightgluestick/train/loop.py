@@ -122,21 +122,39 @@ class Trainer:
         _set_seed(cfg.seed)
 
         self.online = None
-        if train_set is None:
+        if train_set is None and not cfg.line_path_layers:
             train_set = self._dataset("train")
         if val_set is None and (cfg.val_images if cfg.online else cfg.val_cache):
             val_set = self._dataset("val")
-        self.train_set, self.val_set = train_set, val_set
-        if cfg.max_keypoints_range:  # the cache must hold the largest per-batch budget
+        if cfg.max_keypoints_range and train_set is not None:  # the cache must hold the largest per-batch budget
             check_cache_budget(train_set, cfg.max_keypoints_range[1])
         if cfg.online:
             self.online = OnlineExamples(pipeline if pipeline is not None else make_pipeline(cfg, str(self.device)))
 
         self.model = (model if model is not None else build_model(cfg)).to(self.device)
         self.model.train()
+        if cfg.init_from:
+            from .candidate import load_candidate
+
+            load_candidate(self.model, cfg.init_from)
+        self.start_layer = 0  # the layer the batches' trunk states enter (line_path_layers > 0)
+        if cfg.line_path_layers:
+            from .trunk import TrunkPairs, check_trunk_identity, trunk_fingerprint
+
+            self.start_layer = int(self.model.conf.n_layers) - int(cfg.line_path_layers)
+            check_trunk_identity(self.model, self.start_layer)
+            if train_set is None:
+                train_set = TrunkPairs(cfg.trunk_cache, self.start_layer, cfg.input_dim,
+                                       trunk_fingerprint(self.model, self.start_layer))
         # #11 item 3(b): a frozen copy of the initialisation (before any step or resume), run without lines
+        self.train_set, self.val_set = train_set, val_set
         self.teacher = Teacher(copy.deepcopy(self.model)) if cfg.distill_weight > 0 else None
         self.param_factors = lr_factors(self.model, cfg.lr_scaling)
+        if cfg.line_path_layers:  # only the line path of the last layers trains
+            from .trunk import line_path_parameters
+
+            trainable = set(line_path_parameters(self.model, cfg.line_path_layers))
+            self.param_factors = {n: (f if n in trainable else 0.0) for n, f in self.param_factors.items()}
         for name, prm in self.model.named_parameters():
             if self.param_factors[name] == 0.0:
                 prm.requires_grad_(False)  # frozen: before DDP wraps the model, so it skips them
@@ -155,7 +173,8 @@ class Trainer:
         total = cfg.epochs * self.steps_per_epoch
         self.total_steps = min(total, cfg.max_steps) if cfg.max_steps else total
         lrp = cfg.lr_params(self.steps_per_epoch, cfg.epochs * self.steps_per_epoch)
-        self.lr_rule = ExpLR(lrp["start"], lrp["exp_div_10"], lrp["steps_per_unit"], cfg.lr_schedule == "exp")
+        self.lr_rule = ExpLR(lrp["start"], lrp["exp_div_10"], lrp["steps_per_unit"], cfg.lr_schedule == "exp",
+                             warmup=cfg.lr_warmup)
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, self.lr_rule)
         use_amp = bool(cfg.amp) and self.device.type == "cuda"
         self.amp_dtype = torch.float16 if cfg.amp_dtype == "float16" else torch.bfloat16
@@ -223,16 +242,18 @@ class Trainer:
         cfg = self.cfg
         self.model.train()
         batch = self._prepare(batch)
-        if cfg.max_keypoints_range:  # #11 item 2: one keypoint budget per batch, a function of (seed, step)
+        if cfg.max_keypoints_range and not self.start_layer and not cfg.line_path_layers:
+            # one keypoint budget per batch, a function of (seed, step); trunk states carry their pair's budget
             batch = apply_keypoint_budget(batch, batch_budget(cfg.seed, self.step, *cfg.max_keypoints_range))
         group = self.optimizer.param_groups[0]
         lr = group["lr"] / group.get("lr_factor", 1.0)  # the base lr (checkpoints before lr_scaling: one group)
         self.optimizer.zero_grad(set_to_none=True)
         with torch.autocast(device_type=self.device.type, dtype=self.amp_dtype, enabled=self.use_amp):
-            pred = self.net(batch, return_all_layers=True)
+            pred = self._forward(batch)
             teacher_pred = self.teacher(batch) if self.teacher is not None else None
         pred = {k: ([t.float() for t in v] if k in _ALL_KEYS else v) for k, v in pred.items()}
-        losses = matcher_loss(pred, batch, balance=cfg.nll_balancing)
+        # the line path trains no confidence head: no confidence term
+        losses = matcher_loss(pred, batch, balance=cfg.nll_balancing, with_confidence=not cfg.line_path_layers)
         if teacher_pred is not None:
             losses = add_distillation(losses, pred, teacher_pred, batch, cfg.distill_weight)
         loss = losses["total"].mean()
@@ -257,13 +278,22 @@ class Trainer:
         out.update({"lr": lr, "grad_norm": float(gnorm), "skipped": float(not finite)})
         return out
 
+    def _forward(self, batch: Dict[str, Any]) -> Dict[str, Any]:
+        """The training forward: every layer, or with ``line_path_layers`` the last ones from the batch's
+        trunk states (``trunk_states0/1``)."""
+        if self.cfg.line_path_layers:
+            return self.net(batch, return_all_layers=True, start_layer=self.start_layer,
+                            states=(batch["trunk_states0"], batch["trunk_states1"]))
+        return self.net(batch, return_all_layers=True)
+
     @torch.no_grad()
     def batch_loss(self, batch: Dict[str, Any]) -> float:
         """Training loss (all layers + confidence) of ``batch`` in training mode, without a step."""
         self.model.train()
         batch = self._prepare(batch)
-        pred = self.model(batch, return_all_layers=True)
-        return float(matcher_loss(pred, batch, balance=self.cfg.nll_balancing)["total"].mean())
+        pred = self._forward(batch)
+        return float(matcher_loss(pred, batch, balance=self.cfg.nll_balancing,
+                                  with_confidence=not self.cfg.line_path_layers)["total"].mean())
 
     # ---- validation ------------------------------------------------------------------------------
     @torch.no_grad()

@@ -41,23 +41,27 @@ def param_groups(model: torch.nn.Module, factors: Dict[str, float], lr: float) -
 
 
 class ExpLR:
-    """``factor(step) = gamma ** max(0, u - start + 1)``, ``u = step // steps_per_unit`` (§1.2 rule).
+    """``factor(step) = gamma ** max(0, u - start + 1)``, ``u = step // steps_per_unit`` (§1.2 rule), times
+    ``min(1, (step + 1) / warmup)`` when ``warmup > 0`` (a linear warm-up for a fresh optimiser).
 
     A picklable callable for :class:`torch.optim.lr_scheduler.LambdaLR` (its state travels in the
     scheduler's ``state_dict``).
     """
 
-    def __init__(self, start: float, exp_div_10: float, steps_per_unit: float, enabled: bool = True):
+    def __init__(self, start: float, exp_div_10: float, steps_per_unit: float, enabled: bool = True,
+                 warmup: int = 0):
+        self.warmup = int(warmup)
         self.start = float(start)
         self.exp_div_10 = float(exp_div_10)
         self.steps_per_unit = max(float(steps_per_unit), 1.0)
         self.enabled = bool(enabled)
 
     def __call__(self, step: int) -> float:
+        warm = min(1.0, (step + 1) / self.warmup) if getattr(self, "warmup", 0) > 0 else 1.0
         if not self.enabled:
-            return 1.0
+            return warm
         u = math.floor(step / self.steps_per_unit)
-        return 10.0 ** (-max(0.0, u - self.start + 1) / self.exp_div_10)
+        return warm * 10.0 ** (-max(0.0, u - self.start + 1) / self.exp_div_10)
 
 
 __all__ = ["lr_factors", "param_groups", "ExpLR"]

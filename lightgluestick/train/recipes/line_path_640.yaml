@@ -1,0 +1,13 @@
+# The line path of the last layers trained on cached trunk states (docs/training.md, "Cached trunk"):
+# LightGlue's attention and point heads frozen, the ALMP layers before the trained ones left at their
+# zero initialisation, so the node states entering the trained layers are a fixed function of a pair and
+# are exported once (`train export-trunk`). Same sampler and front-end as cpu_inference_640, twice the
+# distinct pairs: a step from cached states costs a fraction of a full frozen step, and more pairs buy
+# more than more epochs over the same pairs.
+#   lightgluestick train export --recipe line_path_640 --workers 2
+#   lightgluestick train export-trunk --recipe line_path_640
+#   lightgluestick train fit --recipe line_path_640 --resume auto
+base: cpu_inference_640
+train_cache: runs/cache/line_images_train_inference_640_1200.h5
+n_train_pairs: 1200
+output_dir: runs/line_path_640
