@@ -151,14 +151,14 @@ def run(args: argparse.Namespace) -> int:
         candidate_weights(args.weights, out)
         print(f"weights of candidate '{args.weights}' in '{out}'")
         return 0
-    from .checkpoint import _model_of, _run_options, read_train_checkpoint
+    from .checkpoint import model_from_train_checkpoint, read_train_checkpoint
     from .config import load_config
 
     st = read_train_checkpoint(args.source)
     cfg = load_config(None, dict(st["config"]))
     if not cfg.line_path_layers:
         raise ValueError(f"'{args.source}' is not a line-path run (line_path_layers is 0)")
-    model = _model_of(st, _run_options(cfg))
+    model = model_from_train_checkpoint(st)
     meta: Dict[str, Any] = {"recipe": cfg.to_dict(), "step": int(st["step"])}
     if gate is not None:
         meta["gate"] = gate

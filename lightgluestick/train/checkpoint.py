@@ -90,6 +90,14 @@ def _model_of(rec: Dict[str, Any], opts: Dict[str, Any]) -> torch.nn.Module:
     return model
 
 
+def model_from_train_checkpoint(st: Dict[str, Any]) -> torch.nn.Module:
+    """The matcher of a loaded training checkpoint (:func:`read_train_checkpoint`), with its run's options
+    (early exit and pruning off, the run's threshold)."""
+    from .config import load_config
+
+    return _model_of(st, _run_options(load_config(None, dict(st["config"]))))
+
+
 def weights_from_train_checkpoint(path: os.PathLike, out: os.PathLike) -> Path:
     """Write the model of a training checkpoint (``last.pt`` / ``best.pt``) as a weights file in the
     package's format (fp16, like the loop's ``best_weights.pth``), for ``Pipeline(weights=...)``, the
@@ -129,5 +137,6 @@ def set_rng_state(st: Dict[str, Any]) -> None:
         torch.cuda.set_rng_state_all(st["cuda"])
 
 
-__all__ = ["TRAIN_FORMAT", "is_train_checkpoint", "read_train_checkpoint", "build_model", "weights_from_train_checkpoint",
+__all__ = ["TRAIN_FORMAT", "is_train_checkpoint", "read_train_checkpoint", "build_model", "model_from_train_checkpoint",
+           "weights_from_train_checkpoint",
            "rng_state", "set_rng_state"]

@@ -41,7 +41,7 @@ from torch.utils.data import Dataset
 from .budget import apply_keypoint_budget, batch_budget
 from .examples import assignment_from_labels, collate
 
-__all__ = ["PART_SIZE", "TRUNK_FORMAT", "line_path_parameters", "trunk_fingerprint", "check_trunk_identity",
+__all__ = ["PART_SIZE", "TRUNK_FORMAT", "pair_example", "line_path_parameters", "trunk_fingerprint", "check_trunk_identity",
            "export_trunk", "TrunkPairs", "add_arguments", "run"]
 
 #: pairs per part file (one rename per part: what a kill can lose)
@@ -91,7 +91,7 @@ def check_trunk_identity(model: torch.nn.Module, start_layer: int) -> None:
                              f"{start_layer} ALMP layers at their zero initialisation)")
 
 
-def _pair_example(base, p: int, budget_range: Optional[Sequence[int]], seed: int) -> Dict[str, Any]:
+def pair_example(base, p: int, budget_range: Optional[Sequence[int]], seed: int) -> Dict[str, Any]:
     """Pair ``p`` of the training cache as a batch of one, at its keypoint budget."""
     batch = collate([base[p]])
     if budget_range:
@@ -197,7 +197,7 @@ def export_trunk(base, model: torch.nn.Module, out: Union[str, os.PathLike], spl
         for q in todo:
             rows = []
             for p in range(q * PART_SIZE, min(P, (q + 1) * PART_SIZE)):
-                batch = _pair_example(base, p, budget_range, seed)
+                batch = pair_example(base, p, budget_range, seed)
                 data = {k: (v.to(dev) if isinstance(v, torch.Tensor) else v) for k, v in batch.items()}
                 if "view0" in batch:
                     data["view0"] = {"image_size": batch["image_size0"].to(dev)}

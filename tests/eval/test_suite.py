@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from lightgluestick.eval import homography, protocol, suite
+from lightgluestick.eval import homography, protocol, suite, suite_table
 
 
 # ----------------------------------------------------------------------------- counting
@@ -109,6 +109,31 @@ def test_gate_hand_cases():
     assert "| – | – |" in suite.format_gate(res)  # the older result: kp+j cells left empty
 
 
+def test_gate_auc_guard_against_the_shipped_default():
+    # AUC@5 (points + lines) of the candidate minus the default's: -1.0 passes, -1.1 fails; the default's own
+    # column is not judged against itself; without an ``ours`` column the guard is not run (and the table says so)
+    def res_with(auc_mine, auc_default, with_default=True):
+        ms = _gate_results((100, 97.0), (100, 97.0), (100, 97.0), (130, 80.0), (100, 80.0))
+        ms["ours@x"]["auc"] = {"points+lines": [10.0, 40.0, auc_mine]}
+        methods = {"ours@x": {"kind": "ours"}, "lightglue": {"kind": "lightglue"}, "lg-endpoints": {"kind": "lg-endpoints"}}
+        if with_default:
+            ms["ours"] = dict(ms["ours@x"], auc={"points+lines": [10.0, 40.0, auc_default]})
+            methods["ours"] = {"kind": "ours"}
+        return {"settings": {"methods": methods}, "datasets": {"d": {"methods": ms}}}
+
+    g = suite.gate(res_with(59.0, 60.0), "ours@x")["d"]
+    assert g["passed"] and g["checks"]["auc5"] and g["auc5_delta"] == pytest.approx(-1.0)
+    g = suite.gate(res_with(58.9, 60.0), "ours@x")["d"]
+    assert not g["passed"] and g["checks"] == {"points": True, "point_precision": True, "lines": True,
+                                              "line_precision": True, "collapsed": True, "auc5": False}
+    assert "auc5" not in suite.gate(res_with(10.0, 60.0), "ours")["d"]["checks"]
+    md = suite.format_gate(res_with(58.9, 60.0))
+    assert "-1.1 ✘" in md
+    none = res_with(10.0, 0.0, with_default=False)
+    assert "auc5" not in suite.gate(none, "ours@x")["d"]["checks"]
+    assert "not in this run, so not checked" in suite.format_gate(none)
+
+
 def test_collapsed_rule():
     ref = [25, 19, 40, 20, 100, 0]
     mine = [12, 0, 20, 9, 49, 0]
@@ -138,9 +163,18 @@ def test_dataset_summary_and_table_hand_case():
         {"name": "b", "methods": {"ours": _entry(20.0, (30, 30, 30, 40), (35, 35, 33, 45), (7, 7, 7, 8)),
                                   "lightglue": _entry(8.0, (25, 25, 22, 40))}},
     ]
+    # corner errors of the homographies (px; inf = no model)
+    per_pair[0]["methods"]["ours"]["corner_error"] = {"points": 0.5, "lines": 2.0, "points+lines": 0.5}
+    per_pair[1]["methods"]["ours"]["corner_error"] = {"points": 4.0, "lines": math.inf, "points+lines": 2.0}
+    for r in per_pair:
+        r["methods"]["lightglue"]["corner_error"] = {"points": 1.0}
     pools = {s.label: {k: APAccumulator() for k in ("points", "keypoints", "lines")} for s in specs}
     pools["ours"]["keypoints"].add(np.array([0, 1]), np.array([0.9, 0.8]), np.array([0, 5]))  # 1 of 2 positives first
-    d = suite._dataset_summary([None, None], per_pair, pools, specs)
+    d = suite_table.dataset_summary([None, None], per_pair, pools, specs)
+    # trapezoids from (0, 0): both [0.5, 2] -> 0.375 / 1, 2.25 / 3, 4.25 / 5
+    assert d["methods"]["ours"]["auc"]["points+lines"] == pytest.approx([37.5, 75.0, 85.0])
+    assert d["methods"]["ours"]["auc"]["lines"][-1] == pytest.approx(40.0)  # [2, inf]: 2.0 / 5
+    assert set(d["methods"]["lightglue"]["auc"]) == {"points"}  # [1, 1]: (0.25 + 4) / 5 at 5 px
     ours, lg = d["methods"]["ours"], d["methods"]["lightglue"]
     assert ours["keypoints"]["returned"] == 60 and ours["keypoints"]["correct"] == 40
     assert ours["keypoints"]["precision"] == pytest.approx(100 * 40 / 58)
@@ -156,9 +190,10 @@ def test_dataset_summary_and_table_hand_case():
                         "collapse": {"reference": "lightglue", "min_reference_correct": 20, "ratio": 0.5}},
            "datasets": {"toy": d}}
     rows = [r for r in suite.format_suite(res).splitlines() if r.startswith("| ")]
-    assert rows[0] == "| " + " | ".join(suite.TABLE_HEAD) + " |"
-    assert rows[1] == "| toy | ours | 2 | – / 50.0 | 60 / 40 / 69.0 | 75 / 53 / 73.6 | 1 | – | 12 / 10 / 90.9 | 15.0 |"
-    assert rows[2] == "|  | lightglue |  | – / – | 55 / 47 / 85.5 | 55 / 47 / 85.5 | ref | – | – | 7.0 |"
+    assert rows[0] == "| " + " | ".join(suite_table.TABLE_HEAD) + " |"
+    assert rows[1] == ("| toy | ours | 2 | – / 50.0 | 60 / 40 / 69.0 | 75 / 53 / 73.6 | 1 | – | 12 / 10 / 90.9 | "
+                       "37.5 / 75.0 / 85.0 | 75.0 / 40.0 | 15.0 |")
+    assert rows[2] == "|  | lightglue |  | – / – | 55 / 47 / 85.5 | 55 / 47 / 85.5 | ref | – | – | – | 85.0 / – | 7.0 |"
 
 
 def test_image_cache_extracts_a_shared_file_once(tmp_path):
@@ -335,7 +370,16 @@ def test_suite_end_to_end_tiny(data_dir, tiny_pipeline, tmp_path):
         for kind in ("points", "keypoints"):  # the converted LightGlue and the baseline: the same point matches
             assert m["ours@aliked-lightglue"][kind] == m["lg-endpoints"][kind], (name, kind)
         assert m["lightglue"]["keypoints"]["returned"] == m["lightglue"]["points"]["returned"]  # no junctions
-    table, gate_md = res["markdown"].split("\nGate (#11)")
+        # homography AUC of every method and kind it can: points for all but LBD, lines for all but LightGlue
+        for label in methods:
+            kinds = {"points"} | ({"lines", "points+lines"} if label != "lightglue" else set())
+            assert set(m[label]["auc"]) == kinds, (name, label)
+            assert all(len(v) == 3 and 0 <= v[0] <= v[1] <= v[2] <= 100 for v in m[label]["auc"].values())
+        row = d["per_pair"][0]["methods"]["ours@aliked-lightglue"]
+        assert row["corner_error"]["points"] == d["per_pair"][0]["methods"]["lg-endpoints"]["corner_error"]["points"]
+    assert st["homography_auc"] == {"ransac_threshold_px": 2.0, "thresholds_px": [1.0, 3.0, 5.0],
+                                    "kinds": ["points", "lines", "points+lines"]}
+    table, gate_md = res["markdown"].split("\nGate: ")
     rows = [r for r in table.splitlines() if r.startswith("| ")]
     assert len(rows) == 1 + 2 * len(methods) and rows[1].startswith("| oxford_affine | ours | 1 |")
     # the gate tables of the two "ours" columns: 2 datasets + the verdict each

@@ -16,7 +16,7 @@ from lightgluestick.train.candidate import candidate_weights, load_candidate, re
 from lightgluestick.train.config import load_config
 from lightgluestick.train.examples import collate
 from lightgluestick.train.loss import matcher_loss
-from lightgluestick.train.trunk import (TrunkPairs, _pair_example, export_trunk, line_path_parameters,
+from lightgluestick.train.trunk import (TrunkPairs, pair_example, export_trunk, line_path_parameters,
                                         trunk_fingerprint)
 
 SMALL = dict(patch_shape=[160, 120], max_keypoints=64, max_lines=16, device="cpu", progress=False)
@@ -108,7 +108,7 @@ def test_cached_states_equal_the_live_forward_pass(tiny, k):
     budgets = set()
     for p in range(len(ds)):
         item = ds[p]
-        batch = _pair_example(tiny["base"], p, cfg.max_keypoints_range, cfg.seed)
+        batch = pair_example(tiny["base"], p, cfg.max_keypoints_range, cfg.seed)
         live0, live1 = _live_states(model, batch, start)
         n0, n1 = live0.shape[1], live1.shape[1]
         assert torch.equal(item["keypoint_mask0"][:n0], batch["keypoint_mask0"][0])
@@ -132,7 +132,7 @@ def test_step_from_cache_gives_the_live_loss_and_gradients(tiny, tmp_path, k):
     for n, prm in model.named_parameters():
         prm.requires_grad_(n in trainable)
     # the live batch: the two pairs at their budgets, padded to a common size like the cached batch
-    singles = [_pair_example(tiny["base"], p, cfg.max_keypoints_range, cfg.seed) for p in (0, 3)]
+    singles = [pair_example(tiny["base"], p, cfg.max_keypoints_range, cfg.seed) for p in (0, 3)]
     live = {key: cached[key] for key in cached}
     live.pop("trunk_states0")
     live.pop("trunk_states1")

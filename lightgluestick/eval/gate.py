@@ -1,0 +1,135 @@
+"""The shipping gate of the suite (layer 5): which ``ours`` column may become the default matcher.
+
+:func:`gate` judges one column of a suite result per dataset, :func:`format_gate` writes the tables.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Dict, Optional, Tuple
+
+from .suite_methods import REFERENCE
+
+#: a default matcher must, on every suite dataset, return >= 0.97x LightGlue-ALIKED's correct point matches
+#: at a point precision at most 1 point lower, >= 1.2x LG+Endpoints' correct line matches at a line precision
+#: at most 2 points lower, no collapsed pair, and lose at most 1 point of homography AUC@5 (points + lines,
+#: the hybrid RANSAC) against the matcher it would replace (the ``ours`` column: the shipped default)
+GATE = {"point_ratio": 0.97, "point_precision_drop": 1.0, "line_ratio": 1.2, "line_precision_drop": 2.0,
+        "auc5_drop": 1.0}
+GATE_LINE_REFERENCE = "lg-endpoints"
+#: the column the AUC guard compares with: the shipped default matcher
+GATE_AUC_REFERENCE = "ours"
+#: the RANSAC kind and the AUC threshold index (5 px) of the guard
+GATE_AUC_KIND = "points+lines"
+#: the two ways junction targets are counted: "keypoints" (kp, a keypoint matched to a junction is
+#: wrong) and "keypoints_j" (kp+j, :func:`lightgluestick.eval.homography.keypoint_rows_junction_gt`)
+GATE_POINT_COUNTS = ("keypoints", "keypoints_j")
+
+
+def _ratio_delta(mine: Optional[Dict[str, Any]], ref: Optional[Dict[str, Any]]) -> Tuple[Optional[float], Optional[float]]:
+    if not mine or not ref or not ref.get("correct"):
+        return None, None
+    dp = mine["precision"] - ref["precision"]
+    return mine["correct"] / ref["correct"], (float(dp) if math.isfinite(dp) else None)
+
+
+def gate(results: Dict[str, Any], method: str, points: str = "keypoints",
+         line_reference: str = GATE_LINE_REFERENCE) -> Dict[str, Dict[str, Any]]:
+    """The shipping gate (:data:`GATE`) of ``method`` on every dataset of a suite result.
+
+    Args:
+        results: :func:`run_suite`'s result (or its ``suite.json``).
+        method: the label of the column to judge.
+        points: the point counts compared with LightGlue-ALIKED's keypoint counts, one of
+            :data:`GATE_POINT_COUNTS` (LightGlue returns no junction, so its two counts are equal).
+        line_reference: the line reference column (LG+Endpoints).
+
+    Returns:
+        ``{dataset: {"point_ratio", "point_precision_delta", "line_ratio", "line_precision_delta",
+        "collapsed", "auc5_delta", "checks": {name: bool}, "passed": bool}}``; a check whose reference or
+        counts are missing on a dataset (no homography, no line GT) is left out, a missing reference column
+        raises ``ValueError``. The AUC guard (``auc5_delta``: AUC@5 of :data:`GATE_AUC_KIND` minus that of
+        :data:`GATE_AUC_REFERENCE`) runs when that column is in the result and is not ``method`` itself.
+    """
+    if points not in GATE_POINT_COUNTS:
+        raise ValueError(f"points must be one of {GATE_POINT_COUNTS}, got {points!r}")
+    out: Dict[str, Dict[str, Any]] = {}
+    for name, d in results["datasets"].items():
+        ms = d["methods"]
+        for label in (method, REFERENCE, line_reference):
+            if label not in ms:
+                raise ValueError(f"gate: dataset {name!r} has no column {label!r} (columns: {', '.join(ms)})")
+        m = ms[method]
+        if "keypoints" in m and points not in m:
+            raise ValueError(f"gate: dataset {name!r}, column {method!r} has no {points!r} counts (a suite result "
+                             "from an older version): rerun the suite")
+        pr, pd = _ratio_delta(m.get(points), ms[REFERENCE].get("keypoints"))
+        lr, ld = _ratio_delta(m.get("lines"), ms[line_reference].get("lines"))
+        checks: Dict[str, bool] = {}
+        if pr is not None:
+            checks["points"] = pr >= GATE["point_ratio"]
+            checks["point_precision"] = pd is not None and pd >= -GATE["point_precision_drop"]
+        if lr is not None:
+            checks["lines"] = lr >= GATE["line_ratio"]
+            checks["line_precision"] = ld is not None and ld >= -GATE["line_precision_drop"]
+        if "collapsed" in m:
+            checks["collapsed"] = m["collapsed"] == 0
+        ad = None
+        ref_auc = ms.get(GATE_AUC_REFERENCE, {}).get("auc", {}).get(GATE_AUC_KIND)
+        my_auc = m.get("auc", {}).get(GATE_AUC_KIND)
+        if method != GATE_AUC_REFERENCE and ref_auc and my_auc:
+            ad = float(my_auc[-1] - ref_auc[-1])
+            checks["auc5"] = ad >= -GATE["auc5_drop"]
+        out[name] = {"point_ratio": pr, "point_precision_delta": pd, "line_ratio": lr, "line_precision_delta": ld,
+                     "collapsed": m.get("collapsed"), "auc5_delta": ad, "checks": checks,
+                     "passed": bool(checks) and all(checks.values())}
+    return out
+
+
+def _mark(v: Optional[float], ok: Optional[bool], fmt: str) -> str:
+    if v is None:
+        return "–"
+    return format(v, fmt) + ("" if ok is None else (" ✔" if ok else " ✘"))
+
+
+def format_gate(results: Dict[str, Any]) -> str:
+    """Markdown gate tables of every ``ours`` column (empty when the reference columns are missing)."""
+    cols = [lbl for lbl, info in results.get("settings", {}).get("methods", {}).items() if info.get("kind") == "ours"]
+    first = next(iter(results["datasets"].values()), {"methods": {}})["methods"]
+    if not cols or REFERENCE not in first or GATE_LINE_REFERENCE not in first:
+        return ""
+    g = GATE
+    head = ("method", "dataset", "kp correct vs LG", "kp P − LG", "kp+j correct vs LG", "kp+j P − LG",
+            "lines correct vs LG+E", "line P − LG+E", "collapsed", f"AUC@5 both − {GATE_AUC_REFERENCE}",
+            "passes (kp / kp+j)")
+    out = [f"Gate: points >= {g['point_ratio']:g}x LightGlue's correct keypoint matches at precision >= "
+           f"−{g['point_precision_drop']:g}; lines >= {g['line_ratio']:g}x LG+Endpoints' correct matches at "
+           f"precision >= −{g['line_precision_drop']:g}; no collapsed pair; homography AUC@5 (points + lines) >= "
+           f"−{g['auc5_drop']:g} against the shipped default ({GATE_AUC_REFERENCE}"
+           f"{'' if GATE_AUC_REFERENCE in first else ': not in this run, so not checked'}). kp: a keypoint "
+           "matched to a junction is wrong; kp+j: a keypoint matched to a junction is judged by the all-node GT.", "",
+           "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for label in cols:
+        strict = gate(results, label, "keypoints")
+        try:
+            loose = gate(results, label, "keypoints_j")
+        except ValueError:  # an older result without kp+j counts
+            loose = {k: {**v, "point_ratio": None, "point_precision_delta": None, "checks": {}, "passed": False}
+                     for k, v in strict.items()}
+        for name in strict:
+            a, b = strict[name], loose[name]
+            ca, cb = a["checks"], b["checks"]
+            cells = [label, name,
+                     _mark(a["point_ratio"], ca.get("points"), ".2f"), _mark(a["point_precision_delta"], ca.get("point_precision"), "+.1f"),
+                     _mark(b["point_ratio"], cb.get("points"), ".2f"), _mark(b["point_precision_delta"], cb.get("point_precision"), "+.1f"),
+                     _mark(a["line_ratio"], ca.get("lines"), ".2f"), _mark(a["line_precision_delta"], ca.get("line_precision"), "+.1f"),
+                     "–" if a["collapsed"] is None else str(a["collapsed"]),
+                     _mark(a["auc5_delta"], ca.get("auc5"), "+.1f"),
+                     f"{'yes' if a['passed'] else 'no'} / {'yes' if b['passed'] else 'no'}"]
+            out.append("| " + " | ".join(cells) + " |")
+        verdict = [all(r["passed"] for r in x.values()) for x in (strict, loose)]
+        out.append(f"| **{label}** | **every dataset** | | | | | | | | | **{'yes' if verdict[0] else 'no'} / "
+                   f"{'yes' if verdict[1] else 'no'}** |")
+    return "\n".join(out) + "\n"
+
+
