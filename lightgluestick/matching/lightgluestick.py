@@ -297,18 +297,25 @@ class LightGlueStick(nn.Module):
         """
         return self._run(data, return_all_layers, start_layer, states, None)
 
-    def trunk_states(self, data: Mapping[str, Any], n: int) -> Tuple[torch.Tensor, torch.Tensor]:
+    def trunk_states(self, data: Mapping[str, Any], n: Union[int, Sequence[int]]):
         """The node states after the first ``n`` layers, ``([B, N0, D], [B, N1, D])`` (``n = 0``: the
         projected, masked descriptors), with early exit and pruning off. ``forward(data,
-        start_layer=n, states=trunk_states(data, n))`` equals ``forward(data)`` without them."""
-        if isinstance(n, bool) or not isinstance(n, int) or not 0 <= n < self.conf.n_layers:
-            raise ValueError(f"n must be an int in [0, {self.conf.n_layers}), got {n!r}")
-        return self._run(data, True, 0, None, n)
+        start_layer=n, states=trunk_states(data, n))`` equals ``forward(data)`` without them. With a
+        sequence of ``n``, one pass returns ``{n: (desc0, desc1)}`` for each."""
+        many = isinstance(n, (list, tuple))
+        ns = list(n) if many else [n]
+        for v in ns:
+            if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v < self.conf.n_layers:
+                raise ValueError(f"n must be an int in [0, {self.conf.n_layers}), got {v!r}")
+        if not ns:
+            raise ValueError("n must name at least one layer count")
+        out = self._run(data, True, 0, None, sorted(set(ns)))
+        return out if many else out[ns[0]]
 
     def _run(self, data: Mapping[str, Any], return_all_layers: bool, start_layer: int,
-             states: Optional[Tuple[torch.Tensor, torch.Tensor]], stop_after: Optional[int]):
-        """:meth:`forward` (``stop_after`` None) or :meth:`trunk_states` (the states entering layer
-        ``stop_after``)."""
+             states: Optional[Tuple[torch.Tensor, torch.Tensor]], stop_after: Optional[Sequence[int]]):
+        """:meth:`forward` (``stop_after`` None) or :meth:`trunk_states` (``{n: states entering layer n}`` for
+        the sorted layer counts ``stop_after``)."""
         conf = self.conf
         validate_inputs(data, conf.input_dim)
         if isinstance(start_layer, bool) or not isinstance(start_layer, int) or not 0 <= start_layer < conf.n_layers:
@@ -340,7 +347,7 @@ class LightGlueStick(nn.Module):
         if m == 0 or n == 0:
             if stop_after is not None:
                 D = conf.descriptor_dim
-                return desc0.new_zeros((B, m, D)), desc1.new_zeros((B, n, D))
+                return {j: (desc0.new_zeros((B, m, D)), desc1.new_zeros((B, n, D))) for j in stop_after}
             return _empty_output(B, m, n, L0, L1, desc0.dtype, device)
 
         do_early_stop = conf.depth_confidence > 0 and not self.training and not return_all_layers
@@ -412,9 +419,12 @@ class LightGlueStick(nn.Module):
         # loop (its zero test syncs with the device once per change of the weights, never in the loop)
         almp_identity = [t.line_layer.is_identity() for t in self.transformers]
         i = start_layer
+        captured: Dict[int, Tuple[torch.Tensor, torch.Tensor]] = {}
         for i in range(start_layer, conf.n_layers):
-            if stop_after is not None and i == stop_after:
-                return desc0, desc1
+            if stop_after is not None and i in stop_after:
+                captured[i] = (desc0, desc1)
+                if i == stop_after[-1]:
+                    return captured
             layer = self.transformers[i]
             g0, g1 = (_NO_LINES, _NO_LINES) if almp_identity[i] else (st.graph0, st.graph1)
             args = (desc0, desc1, st.enc0, st.enc1, g0, g1, st.amask0, st.amask1)

@@ -111,6 +111,9 @@ class TrainConfig:
     #: the ``k`` whose entering states ``train export-trunk`` stores
     trunk_splits: List[int] = field(default_factory=lambda: [1, 3, 9])
     trunk_dtype: str = "float32"  # "float32" or "float16" states
+    #: the first this many pairs of the training cache get trunk states (the export costs one forward of the
+    #: trunk per pair); empty = every pair
+    trunk_pairs: Optional[int] = None
     #: a candidate file (``train candidate``) whose parameters replace the initial model's at the start of a
     #: new run (a fresh optimiser), e.g. the best candidate of an earlier sitting; empty = none
     init_from: Optional[str] = None
@@ -143,7 +146,7 @@ class TrainConfig:
         for k in ("val_every", "save_every", "num_workers", "seed", "data_seed", "line_path_layers", "lr_warmup"):
             v = getattr(self, k)
             need(isinstance(v, int) and not isinstance(v, bool) and v >= 0, f"{k} must be a non-negative integer, got {v!r}")
-        for k in ("max_steps", "n_train_pairs", "n_val_pairs", "n_layers", "num_threads"):
+        for k in ("max_steps", "n_train_pairs", "n_val_pairs", "n_layers", "num_threads", "trunk_pairs"):
             v = getattr(self, k)
             need(v is None or (isinstance(v, int) and not isinstance(v, bool) and v > 0),
                  f"{k} must be empty or a positive integer, got {v!r}")

@@ -99,8 +99,9 @@ def pair_example(base, p: int, budget_range: Optional[Sequence[int]], seed: int)
     return batch
 
 
-def _config(base, fingerprints: Dict[int, str], splits: Sequence[int], budget_range, seed: int, dtype: str) -> Dict[str, Any]:
-    return {"format": TRUNK_FORMAT, "base_cache": base.config, "n_pairs": len(base),
+def _config(base, n_pairs: int, fingerprints: Dict[int, str], splits: Sequence[int], budget_range, seed: int,
+            dtype: str) -> Dict[str, Any]:
+    return {"format": TRUNK_FORMAT, "base_cache": base.config, "n_pairs": int(n_pairs),
             "splits": sorted(int(s) for s in splits), "fingerprints": {str(s): f for s, f in sorted(fingerprints.items())},
             "max_keypoints_range": list(budget_range) if budget_range else None, "seed": int(seed),
             "dtype": dtype, "part_size": PART_SIZE}
@@ -132,7 +133,7 @@ def _write_part(folder: Path, part: int, rows: List[Dict[str, np.ndarray]]) -> N
 
 def export_trunk(base, model: torch.nn.Module, out: Union[str, os.PathLike], splits: Sequence[int],
                  budget_range: Optional[Sequence[int]] = None, seed: int = 0, dtype: str = "float32",
-                 overwrite: bool = False, progress: bool = True) -> Path:
+                 overwrite: bool = False, progress: bool = True, n_pairs: Optional[int] = None) -> Path:
     """Store the node states entering layer ``n_layers - k`` of every pair of ``base``, for each ``k`` of
     ``splits`` (module docstring for the layout and the resume rule).
 
@@ -146,6 +147,7 @@ def export_trunk(base, model: torch.nn.Module, out: Union[str, os.PathLike], spl
         seed: the budget seed.
         dtype: ``"float32"`` or ``"float16"`` states.
         overwrite: replace a folder made with other settings instead of raising.
+        n_pairs: the first this many pairs of ``base`` (default all).
 
     Returns:
         ``out``.
@@ -159,8 +161,11 @@ def export_trunk(base, model: torch.nn.Module, out: Union[str, os.PathLike], spl
     if dtype not in ("float32", "float16"):
         raise ValueError(f"dtype must be 'float32' or 'float16', got {dtype!r}")
     starts = sorted({n_layers - k for k in ks})
+    P = len(base) if n_pairs is None else int(n_pairs)
+    if isinstance(n_pairs, bool) or not 1 <= P <= len(base):
+        raise ValueError(f"n_pairs must be in [1, {len(base)}] (the pairs of the training cache), got {n_pairs!r}")
     check_trunk_identity(model, max(starts))
-    config = _config(base, {s: trunk_fingerprint(model, s) for s in starts}, ks, budget_range, seed, dtype)
+    config = _config(base, P, {s: trunk_fingerprint(model, s) for s in starts}, ks, budget_range, seed, dtype)
     out = Path(out)
     cfg_file = out / "config.json"
     if out.exists():
@@ -183,7 +188,6 @@ def export_trunk(base, model: torch.nn.Module, out: Union[str, os.PathLike], spl
     tmp_cfg.write_text(json.dumps(config, sort_keys=True))
     os.replace(tmp_cfg, cfg_file)
 
-    P = len(base)
     parts = range((P + PART_SIZE - 1) // PART_SIZE)
     todo = [q for q in parts if not (out / f"part_{q:05d}.h5").is_file()]
     np_dtype = np.float32 if dtype == "float32" else np.float16
@@ -213,8 +217,9 @@ def export_trunk(base, model: torch.nn.Module, out: Union[str, os.PathLike], spl
                             a = _pad(a, L, 0)
                         row[f"{key}{i}"] = a
                 with torch.no_grad():
+                    states = model.trunk_states(data, starts)  # one pass for every split
                     for s in starts:
-                        st = model.trunk_states(data, s)
+                        st = states[s]
                         for i in (0, 1):
                             row[f"states{s}_{i}"] = _pad(st[i][0].float().cpu().numpy().astype(np_dtype), N, 0)
                 rows.append(row)
@@ -346,7 +351,7 @@ def run(args: argparse.Namespace) -> int:
     model = build_model(cfg)
     t0 = time.perf_counter()
     out = export_trunk(base, model, cfg.trunk_cache, cfg.trunk_splits, cfg.max_keypoints_range, cfg.seed,
-                       cfg.trunk_dtype, overwrite=args.overwrite, progress=not args.no_progress)
-    print(f"trunk states of {len(base)} pairs for k = {sorted(cfg.trunk_splits)} in '{out}' "
+                       cfg.trunk_dtype, overwrite=args.overwrite, progress=not args.no_progress, n_pairs=cfg.trunk_pairs)
+    print(f"trunk states of {cfg.trunk_pairs or len(base)} pairs for k = {sorted(cfg.trunk_splits)} in '{out}' "
           f"({time.perf_counter() - t0:.1f} s)")
     return 0

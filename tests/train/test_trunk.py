@@ -204,6 +204,11 @@ def test_trunk_cache_resume_refusal_and_checks(tiny, tmp_path):
         model.transformers[0].line_layer.ffn[-1].bias.fill_(0.1)
     with pytest.raises(ValueError, match="not the identity"):
         export_trunk(base, model, tmp_path / "t2", [1], None, 0, progress=False)
+    sub = export_trunk(base, build_model(cfg), tmp_path / "t4", [1], cfg.max_keypoints_range, cfg.seed,
+                       progress=False, n_pairs=3)
+    assert len(TrunkPairs(sub, N_LAYERS - 1)) == 3
+    with pytest.raises(ValueError, match="n_pairs"):
+        export_trunk(base, build_model(cfg), tmp_path / "t5", [1], None, 0, progress=False, n_pairs=len(base) + 1)
     with pytest.raises(ValueError, match="splits"):
         export_trunk(base, build_model(cfg), tmp_path / "t3", [N_LAYERS + 1], None, 0, progress=False)
 
