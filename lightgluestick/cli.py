@@ -359,7 +359,8 @@ def _run_match(args, image0, image1) -> int:
         result.to_json(args.json)
         print(f"wrote {args.json}", file=log)
     if not args.no_plots:
-        paths = result.plot(Path(args.out))
+        enough = len(result.point_matches) + len(result.line_matches) >= 4
+        paths = result.plot(Path(args.out), inliers=result.estimate_homography(seed=0)[1] if enough else None)
         print("wrote " + ", ".join(paths.values()), file=log)
     return 0
 

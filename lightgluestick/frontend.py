@@ -314,6 +314,14 @@ class Frontend:
         t = time.perf_counter()
         small, scale = self.prepare(image, source)
         lap(timings, "load", t)
+        return self.extract_processed(small, scale, size, segments, segment_scores, timings)
+
+    def extract_processed(self, small: torch.Tensor, scale: Tuple[float, float], size: Tuple[int, int],
+                          segments: Any = None, segment_scores: Any = None,
+                          timings: Optional[Dict[str, float]] = None) -> Wireframe:
+        """:meth:`extract` of an image already processed by :meth:`prepare` (``small [C, h, w]``, its
+        ``scale`` (processed / original px) and the original ``size (W, H)``)."""
+        timings = {} if timings is None else timings
         lines = None
         if segments is not None:
             lines = self._given_lines(segments, segment_scores, size, scale, (small.shape[-1], small.shape[-2]))

@@ -1,4 +1,4 @@
-"""Two images in, point and line matches out (layer 4: the one place that composes the stages).
+"""Two images in, point and line matches out (the one place that composes the stages).
 
 >>> from lightgluestick import Pipeline
 >>> pipe = Pipeline()                                   # ALIKED + OpenCV LSD + shipped weights
@@ -24,7 +24,7 @@ import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar, Dict, Optional, Tuple, Union
+from typing import Any, ClassVar, Dict, Mapping, Optional, Tuple, Union
 
 import numpy as np
 import torch
@@ -56,6 +56,10 @@ class MatchResult:
         early_exit_layer: number of transformer layers that ran (9 without an early exit).
         timings_ms: per stage (``load``, ``lines``, ``wireframe``, ``features``, ``matcher``, ``total``).
         image_sizes: ``((W0, H0), (W1, H1))`` of the original images.
+        images: the two processed (resized) images as ``[h, w]`` / ``[h, w, 3]`` uint8 arrays, for
+            :meth:`plot`; ``(None, None)`` when the result was built without them.
+        image_scales: ``((sx0, sy0), (sx1, sy1))`` processed px per original px of ``images``.
+        sources: the image paths, where the images were given as paths.
     """
 
     keypoints0: np.ndarray
@@ -72,9 +76,10 @@ class MatchResult:
     timings_ms: Dict[str, float]
     image_sizes: Tuple[Tuple[int, int], Tuple[int, int]]
     images: Tuple[Any, Any] = field(default=(None, None), repr=False)
+    image_scales: Tuple[Tuple[float, float], Tuple[float, float]] = ((1.0, 1.0), (1.0, 1.0))
     sources: Tuple[Optional[str], Optional[str]] = (None, None)
 
-    #: the files :meth:`plot` writes, ``{name}.png`` each
+    #: the files :meth:`plot` may write, ``{name}.png`` each (``inliers`` only when given inliers)
     PLOT_NAMES: ClassVar[Tuple[str, ...]] = ("lines", "line_matches", "point_matches", "inliers")
 
     def junctions(self, i: int) -> np.ndarray:
@@ -122,41 +127,57 @@ class MatchResult:
             Path(path).write_text(text)
         return text
 
-    def plot(self, out_dir: Union[str, os.PathLike], prefix: str = "") -> Dict[str, str]:
-        """Write ``lines.png`` (detections), ``line_matches.png``, ``point_matches.png`` (every match,
-        coloured by score) and ``inliers.png`` (a point+line RANSAC homography's inliers in green,
-        outliers in red; skipped with fewer than 4 matches) to ``out_dir``. Returns the paths."""
+    def estimate_homography(self, **options: Any) -> Tuple[Optional[np.ndarray], Dict[str, Any]]:
+        """A point + line RANSAC homography from image 0 to image 1 on the matches:
+        :func:`lightgluestick.geometry.estimate_homography` with ``options``; returns ``(H, info)``."""
+        from .geometry import estimate_homography
+
+        pm, lm = self.point_matches, self.line_matches
+        return estimate_homography(
+            self.keypoints0[pm[:, 0]] if len(pm) else None, self.keypoints1[pm[:, 1]] if len(pm) else None,
+            self.lines0[lm[:, 0]] if len(lm) else None, self.lines1[lm[:, 1]] if len(lm) else None, **options)
+
+    def plot(self, out_dir: Union[str, os.PathLike], prefix: str = "",
+             inliers: Optional[Mapping[str, Any]] = None) -> Dict[str, str]:
+        """Write ``lines.png`` (detections), ``line_matches.png`` and ``point_matches.png`` (every match,
+        coloured by score) to ``out_dir``, drawn on the processed images.
+
+        ``inliers``: the ``info`` of :meth:`estimate_homography` (``point_inliers``, ``line_inliers``,
+        ``success``); when given, ``inliers.png`` shows them in green and the outliers in red.
+        Returns ``{name: path}`` of the files written."""
         from . import viz
 
         if self.images[0] is None:
             raise ValueError("this result holds no images to draw on (it was built without them)")
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
-        paths = {k: str(out / f"{prefix}{k}.png") for k in self.PLOT_NAMES}
+        names = self.PLOT_NAMES if inliers is not None else self.PLOT_NAMES[:-1]
+        paths = {k: str(out / f"{prefix}{k}.png") for k in names}
         im0, im1 = self.images
-        viz.plot_lines([im0, im1], [self.lines0, self.lines1], paths["lines"],
-                       title=f"{len(self.lines0)} / {len(self.lines1)} segments")
-        viz.plot_line_matches(im0, im1, self.lines0, self.lines1, self.line_matches, paths["line_matches"])
-        viz.plot_point_matches(im0, im1, self.keypoints0, self.keypoints1, self.point_matches,
-                               paths["point_matches"], scores=self.point_scores)
-        if len(self.point_matches) + len(self.line_matches) >= 4:
-            from .geometry import estimate_homography
-
+        (k0, k1), (l0, l1) = self._drawn(self.keypoints0, self.keypoints1), self._drawn(self.lines0, self.lines1)
+        viz.plot_lines([im0, im1], [l0, l1], paths["lines"], title=f"{len(l0)} / {len(l1)} segments")
+        viz.plot_line_matches(im0, im1, l0, l1, self.line_matches, paths["line_matches"])
+        viz.plot_point_matches(im0, im1, k0, k1, self.point_matches, paths["point_matches"], scores=self.point_scores)
+        if inliers is not None:
             pm, lm = self.point_matches, self.line_matches
-            _, info = estimate_homography(
-                self.keypoints0[pm[:, 0]] if len(pm) else None, self.keypoints1[pm[:, 1]] if len(pm) else None,
-                self.lines0[lm[:, 0]] if len(lm) else None, self.lines1[lm[:, 1]] if len(lm) else None, seed=0)
-            pin = info.get("point_inliers", np.zeros(len(pm), bool))
-            lin = info.get("line_inliers", np.zeros(len(lm), bool))
-            pin = np.zeros(len(pm), bool) if pin is None else np.asarray(pin, bool)
-            lin = np.zeros(len(lm), bool) if lin is None else np.asarray(lin, bool)
-            note = "" if info.get("success") else f" (no homography: {info.get('reason') or 'failed'})"
-            viz.plot_inliers(im0, im1, self.keypoints0, self.keypoints1, pm, pin, self.lines0, self.lines1, lm, lin,
-                             paths["inliers"], title=f"homography inliers: {int(pin.sum())}/{len(pm)} points, "
+            pin, lin = inliers.get("point_inliers"), inliers.get("line_inliers")
+            pin = np.zeros(len(pm), bool) if pin is None else np.asarray(pin, bool).reshape(-1)
+            lin = np.zeros(len(lm), bool) if lin is None else np.asarray(lin, bool).reshape(-1)
+            if len(pin) != len(pm) or len(lin) != len(lm):
+                raise ValueError(f"inliers hold {len(pin)} point / {len(lin)} line flags for {len(pm)} point / "
+                                 f"{len(lm)} line matches: pass the info of this result's estimate_homography()")
+            note = "" if inliers.get("success") else f" (no homography: {inliers.get('reason') or 'failed'})"
+            viz.plot_inliers(im0, im1, k0, k1, pm, pin, l0, l1, lm, lin, paths["inliers"],
+                             title=f"homography inliers: {int(pin.sum())}/{len(pm)} points, "
                              f"{int(lin.sum())}/{len(lm)} lines{note}")
-        else:
-            paths.pop("inliers")
         return paths
+
+    def _drawn(self, a0: np.ndarray, a1: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+        """Original-pixel coordinates ``[..., 2]`` of both images in the pixels of :attr:`images`."""
+        def to_processed(a, s):
+            return a if tuple(s) == (1.0, 1.0) else (a + 0.5) * np.asarray(s, a.dtype) - 0.5
+
+        return to_processed(a0, self.image_scales[0]), to_processed(a1, self.image_scales[1])
 
 
 def trained_merge_radius(matcher: Any) -> Optional[float]:
@@ -215,7 +236,7 @@ class Pipeline:
             weights and options; the first call takes some seconds) and run from there.
         **frontend_options: ``lines``, ``max_keypoints``, ``max_lines`` (None = no limit, 0 = none),
             ``merge_radius`` (not given or None: the radius the checkpoint's meta says its weights were
-            trained with, e.g. 4.0 for ``lightgluestick-aliked``, else :class:`FrontendConfig`'s),
+            trained with, else :class:`FrontendConfig`'s),
             ``resize``, ``max_pixels``, ``max_decode_pixels``, ``exif``, ``device``,
             ``superpoint_weights``: see :class:`FrontendConfig`.
 
@@ -229,8 +250,6 @@ class Pipeline:
                  precision: Optional[str] = None, line_filter_threshold: Optional[float] = None,
                  backend: str = "torch", onnx_path: Optional[Union[str, os.PathLike]] = None,
                  **frontend_options: Any):
-        if isinstance(frontend, str):  # Pipeline("aliked", ...): the former first positional argument
-            frontend, features = None, frontend
         if frontend_options.get("merge_radius", 0) is None:  # None: the checkpoint's (below)
             frontend_options = {k: v for k, v in frontend_options.items() if k != "merge_radius"}
         radius_given = frontend is not None or "merge_radius" in frontend_options
@@ -248,7 +267,8 @@ class Pipeline:
                 opts.setdefault("precision", precision)
             frontend = Frontend(**opts)
         elif not isinstance(frontend, Frontend):
-            raise TypeError(f"frontend must be a Frontend or FrontendConfig, got {type(frontend).__name__}")
+            raise TypeError(f"frontend must be a Frontend or FrontendConfig, got {type(frontend).__name__} "
+                            "(the feature type is a keyword: Pipeline(features='aliked'))")
         self.frontend = frontend
         if backend not in BACKENDS:
             raise ValueError(f"unknown backend {backend!r}; choose one of {BACKENDS}")
@@ -270,9 +290,10 @@ class Pipeline:
                 weights = DEFAULT_WEIGHTS[self.features_name]
                 if weights is None:
                     raise ValueError("features='superpoint' needs the official LightGlueStick weights: pass weights=PATH")
-            from .matching import load_matcher
+            from .matching import LightGlueStick
 
-            self.matcher = load_matcher(weights, input_dim=self.frontend.descriptor_dim, **opts).to(self.device).eval()
+            self.matcher = LightGlueStick(weights=weights, input_dim=self.frontend.descriptor_dim, **opts)
+            self.matcher = self.matcher.to(self.device).eval()
         trained_radius = trained_merge_radius(self.matcher)
         if not radius_given and trained_radius is not None:
             # the radius the weights were trained with (stored in the checkpoint's meta) is the default
@@ -309,10 +330,10 @@ class Pipeline:
                     weights = DEFAULT_WEIGHTS[self.features_name]
                     if weights is None:
                         raise ValueError("features='superpoint' needs the official LightGlueStick weights: pass weights=PATH")
-                from .matching import load_matcher
+                from .matching import LightGlueStick
 
                 opts = {} if filter_threshold is None else {"filter_threshold": filter_threshold}
-                matcher = load_matcher(weights, input_dim=dim, **opts)
+                matcher = LightGlueStick(weights=weights, input_dim=dim, **opts)
             elif weights is not None or filter_threshold is not None:
                 raise TypeError("pass either a matcher or weights / matcher options, not both")
             mdim = getattr(getattr(matcher, "conf", None), "input_dim", None)
@@ -330,7 +351,7 @@ class Pipeline:
         if precision != "fp32" and precision != self.matcher.precision:
             raise ValueError(f"the ONNX file '{onnx_path}' was exported in {self.matcher.precision}, not {precision}")
 
-    # views of the front-end (kept for the 0.1 attribute names)
+    # views of the front-end
     extractor = property(lambda self: self.frontend.extractor)
     line_detector = property(lambda self: self.frontend.line_detector)
     device = property(lambda self: self.frontend.device)
@@ -352,32 +373,41 @@ class Pipeline:
     max_pixels = property(lambda self: self.frontend.config.max_pixels)
 
     # ------------------------------------------------------------------ stages
-    def extract(self, image: ImageLike, timings: Optional[Dict[str, float]] = None, segments: Any = None) -> Wireframe:
-        """Segments, wireframe and point features of one image (:meth:`Frontend.extract`)."""
-        return self.frontend.extract(image, segments=segments, timings=timings)
+    def extract(self, image: ImageLike, segments: Any = None, segment_scores: Any = None,
+                timings: Optional[Dict[str, float]] = None) -> Wireframe:
+        """Segments, wireframe and point features of one image (:meth:`Frontend.extract`, same arguments)."""
+        return self.frontend.extract(image, segments=segments, segment_scores=segment_scores, timings=timings)
 
     @torch.inference_mode()
     def match_wireframes(self, wf0: Wireframe, wf1: Wireframe) -> Dict[str, Any]:
         """Raw matcher outputs (official keys, batch size 1) for two wireframes."""
         return self.matcher(pair_inputs(wf0, wf1, with_image_size=not self.official))
 
-    def match(self, image0: ImageLike, image1: ImageLike, lines0: Any = None, lines1: Any = None) -> MatchResult:
+    def match(self, image0: ImageLike, image1: ImageLike, segments0: Any = None, segments1: Any = None,
+              **unknown: Any) -> MatchResult:
         """Match two images (paths, ``HxW``/``HxWx3`` numpy arrays, or tensors); each is decoded once.
 
-        ``lines0`` / ``lines1``: optional ``[L, 2, 2]`` segments of your own (original pixels, x-y),
+        ``segments0`` / ``segments1``: optional ``[L, 2, 2]`` segments of your own (original pixels, x-y),
         used as given instead of detecting; ``result.lines{i}`` are then exactly these and
         ``result.line_matches`` index their rows.
         """
+        for old in ("lines0", "lines1"):
+            if old in unknown:
+                raise TypeError(f"match() takes given segments as segments{old[-1]}=, not {old}=")
+        if unknown:
+            raise TypeError(f"match() got unexpected keyword arguments {sorted(unknown)}")
         timings: Dict[str, float] = {}
         t_all = time.perf_counter()
         fe = self.frontend
-        wfs, raw, sizes = [], [], []
-        for im, given in ((image0, lines0), (image1, lines1)):
+        wfs, shown, sizes = [], [], []
+        for im, given in ((image0, segments0), (image1, segments1)):
             t = time.perf_counter()
-            full, size = fe.load(im)  # decoded once: the wireframe and the pictures use it
+            full, size = fe.load(im)
+            small, scale = fe.prepare(full, im)
+            del full  # the result keeps the processed image only
             lap(timings, "load", t)
-            wfs.append(fe.extract_loaded(full, size, im, segments=given, timings=timings))
-            raw.append(full)
+            wfs.append(fe.extract_processed(small, scale, size, segments=given, timings=timings))
+            shown.append(_picture(small))
             sizes.append(size)
         t = time.perf_counter()
         out = self.match_wireframes(*wfs)
@@ -391,7 +421,7 @@ class Pipeline:
             lm, ls = np.zeros((0, 2), np.int64), np.zeros(0, np.float32)
         timings["total"] = (time.perf_counter() - t_all) * 1e3
         kps, lns = [], []
-        for wf, given in zip(wfs, (lines0, lines1)):
+        for wf, given in zip(wfs, (segments0, segments1)):
             nodes, segs = fe.to_original(wf)
             kps.append(nodes.cpu().numpy())
             if given is None:
@@ -400,7 +430,7 @@ class Pipeline:
                 from .lines import lines_from_segments
 
                 lns.append(lines_from_segments(given).segments.float().cpu().numpy().reshape(-1, 2, 2))
-        for k, (wf, given) in enumerate(zip(wfs, (lines0, lines1))):
+        for k, (wf, given) in enumerate(zip(wfs, (segments0, segments1))):
             if given is not None and len(lm):  # wireframe line -> row of the given segments
                 lm[:, k] = wf.line_index.cpu().numpy()[lm[:, k]]
         return MatchResult(
@@ -409,9 +439,16 @@ class Pipeline:
             lines0=lns[0], lines1=lns[1],
             point_matches=pm, point_scores=ps, line_matches=lm, line_scores=ls,
             early_exit_layer=int(out.get("early_exit_layer_idx", 0)),
-            timings_ms=timings, image_sizes=(sizes[0], sizes[1]), images=(raw[0], raw[1]),
+            timings_ms=timings, image_sizes=(sizes[0], sizes[1]), images=(shown[0], shown[1]),
+            image_scales=tuple(tuple(float(v) for v in wf.scale) for wf in wfs),
             sources=tuple(str(i) if isinstance(i, (str, os.PathLike)) else None for i in (image0, image1)),
         )
+
+
+def _picture(image: torch.Tensor) -> np.ndarray:
+    """``[C, H, W]`` float in [0, 1] -> ``[H, W]`` (one channel) or ``[H, W, 3]`` uint8, for the pictures."""
+    a = (image.detach().float().clamp(0, 1) * 255).round().to(torch.uint8).cpu().numpy()
+    return a[0] if a.shape[0] == 1 else np.ascontiguousarray(a.transpose(1, 2, 0))
 
 
 __all__ = ["Pipeline", "MatchResult", "BACKENDS", "DEFAULT_WEIGHTS", "DEFAULT_MAX_PIXELS", "JSON_SCHEMA_VERSION", "resolve_device"]

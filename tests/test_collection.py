@@ -203,7 +203,7 @@ def test_batched_equals_single(features, tmp_path, dtype):
     1.3e-5 (measured), and a batch changes the kernels' rounding as much (the same pair four times, with no
     padding at all, differs from one run by 1.1e-5), so 5e-5 is the float32 bound; in float64 the batched
     and single scores agree to 4e-14 before they are stored as float32."""
-    from lightgluestick.matching import load_matcher
+    from lightgluestick.matching import LightGlueStick
 
     path, names = features
     pairs = [(names[0], names[1]), (names[2], names[0]), (names[1], names[3]), (names[3], names[2]), (names[0], names[3])]
@@ -211,7 +211,7 @@ def test_batched_equals_single(features, tmp_path, dtype):
         pairs = pairs[:3]
 
     def matcher():
-        m = load_matcher("lightgluestick-aliked", input_dim=128, depth_confidence=-1, width_confidence=-1)
+        m = LightGlueStick(weights="lightgluestick-aliked", input_dim=128, depth_confidence=-1, width_confidence=-1)
         return m.double() if dtype == "float64" else m
 
     one = tmp_path / "b1.h5"
@@ -257,7 +257,7 @@ def test_pairs_naming_unknown_images_are_refused_before_any_work(features, tmp_p
     def refuse(*a, **k):
         raise AssertionError("a matcher was built before the pairs were checked")
 
-    monkeypatch.setattr(lm, "load_matcher", refuse)
+    monkeypatch.setattr(lm, "LightGlueStick", refuse)
     path, names = features
     pairs = tmp_path / "pairs.txt"
     pairs.write_text("".join(f"{names[0]} nope_{k}.jpg\n" for k in range(8)))
@@ -438,9 +438,9 @@ def test_batch_groups_cap_padded_nodes():
 def test_match_items_cap_gives_the_same_matches_and_refuses_bad_caps():
     from lightgluestick.bench.matcher import synthetic_wireframe_pair
     from lightgluestick.collection.match import match_items
-    from lightgluestick.matching import load_matcher
+    from lightgluestick.matching import LightGlueStick
 
-    m = load_matcher("lightgluestick-aliked", input_dim=128, depth_confidence=-1, width_confidence=-1).eval()
+    m = LightGlueStick(weights="lightgluestick-aliked", input_dim=128, depth_confidence=-1, width_confidence=-1).eval()
     items = [synthetic_wireframe_pair(60, 8, seed=s) for s in range(3)]
     whole = match_items(m, items)
     parts = match_items(m, items, max_nodes=1)  # one pair per call

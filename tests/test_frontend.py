@@ -53,7 +53,7 @@ def test_given_segments_are_used_as_given(boat, small_pipe):
     """EDLines segments of the line matching benchmark: result.lines are exactly them and the line
     matches index their rows, so the benchmark's ground truth can be read directly."""
     s0, s1 = read_segments(boat / "ed1.txt"), read_segments(boat / "ed6.txt")
-    r = small_pipe.match(str(boat / "img1.png"), str(boat / "img6.png"), lines0=s0, lines1=s1)
+    r = small_pipe.match(str(boat / "img1.png"), str(boat / "img6.png"), segments0=s0, segments1=s1)
     np.testing.assert_allclose(r.lines0, s0, atol=1e-4)
     np.testing.assert_allclose(r.lines1, s1, atol=1e-4)
     lm = r.line_matches
@@ -87,12 +87,12 @@ def test_from_pretrained_and_load_matcher_defaults_from_the_checkpoint(small_pip
     m = LightGlueStick.from_pretrained("aliked")
     sd, ref = m.state_dict(), small_pipe.matcher.state_dict()
     assert all(torch.equal(sd[k], ref[k]) for k in ref)
-    from lightgluestick.matching import load_matcher, save_checkpoint
+    from lightgluestick.matching import save_checkpoint
 
     m.conf.filter_threshold = 0.37  # a calibrated threshold stored in the checkpoint's config
     path = save_checkpoint(m, tmp_path / "cal.pth")
-    assert load_matcher(path).conf.filter_threshold == pytest.approx(0.37)
-    assert load_matcher(path, filter_threshold=0.2).conf.filter_threshold == pytest.approx(0.2)
+    assert LightGlueStick(weights=path).conf.filter_threshold == pytest.approx(0.37)
+    assert LightGlueStick(weights=path, filter_threshold=0.2).conf.filter_threshold == pytest.approx(0.2)
     pipe = Pipeline(weights=str(path), max_keypoints=64, device="cpu")
     assert pipe.matcher.conf.filter_threshold == pytest.approx(0.37)  # not overridden by the Pipeline
 
@@ -215,7 +215,7 @@ def test_pipeline_merge_radius_defaults_to_the_checkpoints(tmp_path):
     """The radius stored in a checkpoint's meta (training recipe or 'frontend') is the Pipeline's default;
     an explicit merge_radius overrides it; a checkpoint that says nothing keeps FrontendConfig's."""
     from lightgluestick.frontend import FrontendConfig
-    from lightgluestick.matching import load_matcher, save_checkpoint
+    from lightgluestick.matching import save_checkpoint
 
     default = FrontendConfig().merge_radius
     m = LightGlueStick(input_dim=128, n_layers=1)
@@ -223,10 +223,10 @@ def test_pipeline_merge_radius_defaults_to_the_checkpoints(tmp_path):
     explicit = save_checkpoint(m, tmp_path / "r2.pth", meta={"recipe": {"merge_radius": 4.0},
                                                              "frontend": {"merge_radius": 2.0}})
     silent = save_checkpoint(m, tmp_path / "none.pth", meta={"recipe": {"max_lines": 100}})
-    m4 = load_matcher(trained)
+    m4 = LightGlueStick(weights=trained)
     assert m4.trained_frontend == {"merge_radius": 4.0}
-    assert load_matcher(explicit).trained_frontend == {"merge_radius": 2.0}  # "frontend" wins over the recipe
-    assert load_matcher(silent).trained_frontend == {}
+    assert LightGlueStick(weights=explicit).trained_frontend == {"merge_radius": 2.0}  # "frontend" wins over the recipe
+    assert LightGlueStick(weights=silent).trained_frontend == {}
     kw = dict(max_keypoints=64, max_lines=20, device="cpu")
     assert Pipeline(weights=str(trained), **kw).merge_radius == 4.0
     assert Pipeline(weights=str(trained), merge_radius=2.5, **kw).merge_radius == 2.5  # explicit wins
@@ -235,7 +235,7 @@ def test_pipeline_merge_radius_defaults_to_the_checkpoints(tmp_path):
     assert Pipeline(fe, m4).merge_radius == 3.5
     bad = save_checkpoint(m, tmp_path / "bad.pth", meta={"recipe": {"merge_radius": -1}})
     with pytest.raises(ValueError, match="merge_radius must be a positive number"):
-        load_matcher(bad)
+        LightGlueStick(weights=bad)
     for r in (0, -1.0, float("nan"), float("inf"), True, "3"):  # an infinite radius would merge every endpoint
         with pytest.raises(ValueError, match="merge_radius must be a positive, finite number"):
             FrontendConfig(merge_radius=r).validate()

@@ -114,7 +114,7 @@ def test_limap_descinfo_keys_shapes_and_dtypes(limap_run):
 
 
 def test_limap_match_pair_mutual_equals_pipeline_with_the_same_segments(limap_run, drawer):
-    """topk = 0: [n, 2] rows of the given segments, exactly Pipeline.match(lines0=..., lines1=...) on the
+    """topk = 0: [n, 2] rows of the given segments, exactly Pipeline.match(segments0=..., segments1=...) on the
     segments in our convention (so the 0.5 px conversion is the right one), and mostly the benchmark's GT."""
     m, s0, s1 = limap_run["matcher"], limap_run["s0"], limap_run["s1"]
     got = m.match_pair(limap_run["d0"], limap_run["d1"])
@@ -122,7 +122,7 @@ def test_limap_match_pair_mutual_equals_pipeline_with_the_same_segments(limap_ru
     assert got[:, 0].min() >= 0 and got[:, 0].max() < len(s0) and got[:, 1].max() < len(s1)
     assert len(np.unique(got[:, 0])) == len(got) and len(np.unique(got[:, 1])) == len(got)  # mutual
     ref = Pipeline(limap_run["ex"].frontend, m.net).match(str(drawer / "1.png"), str(drawer / "2.png"),
-                                                         lines0=s0, lines1=s1)
+                                                         segments0=s0, segments1=s1)
     np.testing.assert_array_equal(got, ref.line_matches)
     groups = read_line_groups(drawer / "ed_GroundTruthMatches.txt", len(s0), len(s1))
     gt = {(int(i), int(j)) for g0, g1 in groups for i in g0 for j in g1}

@@ -111,7 +111,7 @@ def test_cli_match_writes_plots_and_json_on_16bit_and_rgba(tmp_path, graf_pair, 
 
 
 def test_default_pipeline_runs_without_pytlsd(monkeypatch):
-    """#7: the default install is permissive end to end: nothing imports pytlsd (AGPL core)."""
+    """The default install is permissive end to end: nothing imports pytlsd (AGPL core)."""
     import sys
 
     monkeypatch.setitem(sys.modules, "pytlsd", None)  # any `import pytlsd` now raises ImportError
@@ -124,3 +124,65 @@ def test_default_pipeline_runs_without_pytlsd(monkeypatch):
     assert len(r.lines0) >= 4 and len(r.line_matches) >= 1
     with pytest.raises((ImportError, ValueError), match="pytlsd"):
         Pipeline(lines="pytlsd", max_keypoints=128, device="cpu").match(img, img)
+
+
+def test_matcher_of_the_default_pipeline_is_lightgluestick_for_aliked():
+    """One way to build the matcher: ``LightGlueStick(features="aliked")`` is the Pipeline's default matcher."""
+    import torch
+
+    from lightgluestick import LightGlueStick
+
+    ours, ref = LightGlueStick(features="aliked").state_dict(), Pipeline(device="cpu").matcher.state_dict()
+    assert list(ours) == list(ref) and all(torch.equal(ours[k], ref[k]) for k in ref)
+    assert LightGlueStick.from_pretrained("aliked").conf == Pipeline(device="cpu").matcher.conf
+    random = LightGlueStick(features="aliked", weights=None)  # explicit random initialisation
+    assert random.conf.input_dim == 128 and not torch.equal(random.posenc.Wr.weight, ours["posenc.Wr.weight"])
+    with pytest.raises(ValueError, match="no default matcher weights"):
+        LightGlueStick(features="superpoint")
+    with pytest.raises(ValueError, match="128-d descriptors"):
+        LightGlueStick(features="aliked", input_dim=256)
+    with pytest.raises(TypeError, match="unknown options"):
+        LightGlueStick(features="aliked", threshold=0.2)
+
+
+def test_given_segments_take_the_new_names_only(pipe):
+    img = np.zeros((96, 128), np.uint8)
+    seg = np.array([[[10.0, 10.0], [60.0, 10.0]]])
+    with pytest.raises(TypeError, match="segments0="):
+        pipe.match(img, img, lines0=seg)
+    with pytest.raises(TypeError, match="segments1="):
+        pipe.match(img, img, lines1=seg)
+    with pytest.raises(TypeError, match="unexpected keyword"):
+        pipe.match(img, img, segs=seg)
+    with pytest.raises(TypeError, match="features='aliked'"):
+        Pipeline("aliked")
+
+
+def test_result_keeps_the_processed_images_and_plots_what_was_computed(pipe, graf_pair, tmp_path, monkeypatch):
+    """``resize=640``: the result holds the 640 px images (uint8), not the decoded originals, and its
+    pictures draw the original-pixel coordinates on them; ``inliers.png`` only when inliers are given."""
+    import lightgluestick.geometry as geometry
+
+    r = pipe.match(*graf_pair)
+    (w0, h0), _ = r.image_sizes
+    im0 = r.images[0]
+    assert im0.dtype == np.uint8 and max(im0.shape[:2]) == 640 and max(w0, h0) > 640
+    sx, sy = r.image_scales[0]
+    assert sx == pytest.approx(im0.shape[1] / w0) and sy == pytest.approx(im0.shape[0] / h0)
+    k0, _ = r._drawn(r.keypoints0, r.keypoints1)
+    np.testing.assert_allclose(k0, (r.keypoints0 + 0.5) * np.array([sx, sy]) - 0.5, rtol=1e-6)
+    assert (k0 >= -0.5 - 1e-3).all() and (k0[:, 0] <= im0.shape[1] - 0.5 + 1e-3).all()
+
+    def no_ransac(*a, **k):
+        raise AssertionError("plot() ran a RANSAC that was not asked for")
+
+    monkeypatch.setattr(geometry, "estimate_homography", no_ransac)
+    paths = r.plot(tmp_path / "a")
+    assert sorted(paths) == ["line_matches", "lines", "point_matches"]
+    assert not (tmp_path / "a" / "inliers.png").exists()
+    monkeypatch.undo()
+    H, info = r.estimate_homography(seed=0)
+    paths = r.plot(tmp_path / "b", inliers=info)
+    assert (tmp_path / "b" / "inliers.png").stat().st_size > 1000 and "inliers" in paths
+    with pytest.raises(ValueError, match="flags"):
+        r.plot(tmp_path / "c", inliers={"point_inliers": np.ones(3, bool)})

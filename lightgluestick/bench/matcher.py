@@ -162,10 +162,10 @@ def kornia_lightglue(weights: str = "aliked-lightglue", **conf) -> torch.nn.Modu
 
 
 def ours(almp: str = "sparse", weights: str = "lightgluestick-aliked") -> torch.nn.Module:
-    """Our matcher from our default weights, early exit and pruning off."""
-    from lightgluestick.matching import build_from_checkpoint
+    """Our matcher (default: the trained file, whose ALMP is active), early exit and pruning off."""
+    from lightgluestick.matching import LightGlueStick
 
-    return build_from_checkpoint(weights, almp=almp, depth_confidence=-1, width_confidence=-1).eval()
+    return LightGlueStick(weights=weights, almp=almp, depth_confidence=-1, width_confidence=-1).eval()
 
 
 # --------------------------------------------------------------------------------------------------

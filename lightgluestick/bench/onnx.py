@@ -34,13 +34,13 @@ DEFAULT_SIZES = "1024:150,2048:250"
 def run(sizes: Sequence[Tuple[int, int]], repeats: int, threads: int, warmup: int = 1, clock: str = "wall",
         weights: Optional[str] = None) -> Tuple[List[Dict[str, float]], float]:
     """Rows of median ms per pair (PyTorch, onnxruntime) and the export time in seconds."""
-    from ..matching import load_matcher
+    from ..matching import LightGlueStick
     from ..matching.onnx import OnnxMatcher, export_onnx
     from ..weights import DEFAULT_MATCHER
 
     torch.set_num_threads(threads)
     weights = weights or DEFAULT_MATCHER["aliked"]
-    model = load_matcher(weights, input_dim=128, depth_confidence=-1, width_confidence=-1).eval()
+    model = LightGlueStick(weights=weights, input_dim=128, depth_confidence=-1, width_confidence=-1).eval()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "matcher.onnx"

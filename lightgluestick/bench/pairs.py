@@ -50,13 +50,13 @@ def configs_for(batch_sizes: Sequence[int], cap: int, threads: int) -> List[Conf
 def run(batch_sizes: Sequence[int] = (1, 8), keypoints: int = 1024, lines: int = 150, pairs: int = 16,
         repeats: int = 3, threads: int = 2, batch_nodes: Optional[int] = None) -> Dict[str, object]:
     from ..collection.match import CPU_BATCH_NODES, batch_groups, match_items
-    from ..matching import load_matcher
+    from ..matching import LightGlueStick
     from .matcher import synthetic_wireframe_pair
 
     torch.set_num_threads(threads)
     load = _load()
     cap = CPU_BATCH_NODES if batch_nodes is None else batch_nodes
-    matcher = load_matcher("lightgluestick-aliked", input_dim=128, depth_confidence=-1, width_confidence=-1).eval()
+    matcher = LightGlueStick(weights="lightgluestick-aliked", depth_confidence=-1, width_confidence=-1).eval()
     items = [synthetic_wireframe_pair(keypoints, lines, seed=s) for s in range(pairs)]
     nodes = [int(it["keypoints0"].shape[1]) for it in items]
     configs = configs_for(batch_sizes, cap, threads)

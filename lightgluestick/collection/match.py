@@ -387,15 +387,15 @@ def _prepare(features, pairs, out: Path, device, batch_size, weights, matcher, d
                              f"{'; '.join(clash[:3])}" + (f" (and {len(clash) - 3} more)" if len(clash) > 3 else ""))
 
         if matcher is None:
-            from ..matching import load_matcher
+            from ..matching import LightGlueStick
 
             if weights is None:
                 weights = DEFAULT_WEIGHTS.get(feats.config["frontend"]["features"])
                 if weights is None:
                     raise ValueError("these features need the matcher weights to be named: pass weights=PATH "
                                      "(CLI: --weights PATH)")
-            matcher = load_matcher(weights, input_dim=feats.descriptor_dim, depth_confidence=depth_confidence,
-                                   width_confidence=-1)
+            matcher = LightGlueStick(weights=weights, input_dim=feats.descriptor_dim,
+                                     depth_confidence=depth_confidence, width_confidence=-1).eval()
         elif weights is not None:
             raise TypeError("pass either a matcher or weights, not both")
         matcher = matcher.to(dev).eval()

@@ -304,7 +304,7 @@ def build_suite_methods(specs: Sequence[MethodSpec], pipe, ours_weights: Any = N
                 model = model.to(pipe.device).eval()
                 info[s.label] = {"kind": "ours", **pipe_weights(pipe, ours_weights)}
             else:
-                from ..matching import load_matcher
+                from ..matching import LightGlueStick
 
                 # as Pipeline(weights=X) would: the session's depth / width, the checkpoint's thresholds
                 # unless set explicitly
@@ -312,7 +312,8 @@ def build_suite_methods(specs: Sequence[MethodSpec], pipe, ours_weights: Any = N
                             if k in ("filter_threshold", "line_filter_threshold") and v is not None}
                 kw = {"depth_confidence": conf.depth_confidence, "width_confidence": conf.width_confidence,
                       **explicit, **dict(s.options)}
-                model = load_matcher(s.weights, input_dim=pipe.frontend.descriptor_dim, **kw).to(pipe.device).eval()
+                model = LightGlueStick(weights=s.weights, input_dim=pipe.frontend.descriptor_dim, **kw)
+                model = model.to(pipe.device).eval()
                 info[s.label] = {"kind": "ours", **_file_info(s.weights)}
             info[s.label]["filter_threshold"] = float(model.conf.filter_threshold)
             lth = model.conf.line_filter_threshold

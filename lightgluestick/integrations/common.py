@@ -67,7 +67,7 @@ def build_matcher(weights: Any = None, features: str = "aliked", input_dim: Opti
     None: the package's default for ``features``), ``options`` (``depth_confidence``, ``width_confidence``,
     ``filter_threshold``; None values are left to the checkpoint)."""
     from ..frontend import resolve_device
-    from ..matching import load_matcher
+    from ..matching import LightGlueStick
     from ..weights import DEFAULT_MATCHER
 
     if features not in DESCRIPTOR_DIM:
@@ -78,7 +78,7 @@ def build_matcher(weights: Any = None, features: str = "aliked", input_dim: Opti
             raise ValueError(f"features={features!r} has no default matcher weights: name them (weights=PATH)")
     dim = DESCRIPTOR_DIM[features] if input_dim is None else int(input_dim)
     opts = {k: v for k, v in options.items() if v is not None}
-    return load_matcher(weights, input_dim=dim, **opts).to(resolve_device(device)).eval()
+    return LightGlueStick(weights=weights, input_dim=dim, **opts).to(resolve_device(device)).eval()
 
 
 __all__ = ["view_inputs", "build_matcher", "DESCRIPTOR_DIM"]

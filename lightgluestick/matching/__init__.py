@@ -4,17 +4,16 @@
 * :func:`pad_batch` / :func:`split_batch`: single pairs <-> one padded batch with
   ``keypoint_mask{i}`` ``[B, N]`` and ``line_mask{i}`` ``[B, L]`` (bool, ``True`` = real),
 * :func:`validate_inputs` (:mod:`.validate`),
-* checkpoint formats, reading, checks and saving (:mod:`.checkpoints`); building a model from a
-  checkpoint (:func:`load_matcher`, :func:`build_from_checkpoint`, :func:`convert_lightglue`: beside the model).
+* checkpoint formats, reading, checks and saving (:mod:`.checkpoints`); the model reads any of them
+  (``LightGlueStick(weights=...)``); :func:`convert_lightglue` writes a LightGlue file in our format.
 """
 
 from __future__ import annotations
 
 from .checkpoints import load_weights_into, read_checkpoint, save_checkpoint
-from .lightgluestick import (LightGlueStick, LightGlueStickConfig, build_from_checkpoint, convert_lightglue,
-                             load_matcher, pad_batch, split_batch)
+from .lightgluestick import (FEATURE_DIMS, LightGlueStick, LightGlueStickConfig, convert_lightglue, pad_batch,
+                             split_batch)
 from .validate import validate_inputs
 
-__all__ = ["LightGlueStick", "LightGlueStickConfig", "pad_batch", "split_batch", "validate_inputs",
-           "build_from_checkpoint", "convert_lightglue", "load_matcher", "load_weights_into", "read_checkpoint",
-           "save_checkpoint"]
+__all__ = ["LightGlueStick", "LightGlueStickConfig", "FEATURE_DIMS", "pad_batch", "split_batch", "validate_inputs",
+           "convert_lightglue", "load_weights_into", "read_checkpoint", "save_checkpoint"]

@@ -45,7 +45,7 @@ from any of three formats, recognised by their content (never by the file name):
        {"format": "lightgluestick", "version": 1, "config": {...}, "state_dict": {...}, "meta": {...}}
 
    Parameters are stored in float16 by default (buffers keep float32), identical tensors are stored
-   once, and :func:`lightgluestick.matching.build_from_checkpoint` rebuilds the model from the stored config.
+   once, and ``LightGlueStick(weights=path)`` rebuilds the model from the stored config.
 
 Every format is checked completely: an unknown key, a missing key (other than the documented
 optional ones above) or a wrong shape raises a ``ValueError`` that names the keys and the shapes; nothing
@@ -405,7 +405,7 @@ def _check_config(stored: Mapping[str, Any], model: nn.Module, what: str) -> Non
     if diffs:
         raise ValueError(
             f"{what} was saved for another architecture ({'; '.join(diffs)}); build the model from it with "
-            "lightgluestick.matching.build_from_checkpoint(path)"
+            "LightGlueStick(weights=path)"
         )
 
 

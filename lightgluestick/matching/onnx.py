@@ -568,7 +568,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Body of ``lightgluestick export onnx``: load the matcher, export, print one line."""
     from ..weights import DEFAULT_MATCHER
-    from .lightgluestick import load_matcher
+    from .lightgluestick import LightGlueStick
 
     if args.precision != "fp32":  # before loading anything
         raise ValueError(REDUCED_PRECISION_MESSAGE)
@@ -578,7 +578,7 @@ def run(args: argparse.Namespace) -> int:
     opts = {} if args.filter_threshold is None else {"filter_threshold": args.filter_threshold}
     if args.filter_threshold is not None and not 0 <= args.filter_threshold < 1:
         raise ValueError(f"--filter-threshold must be in [0, 1), got {args.filter_threshold}")
-    matcher = load_matcher(weights, input_dim=FEATURE_DESCRIPTOR_DIMS[args.features], **opts)
+    matcher = LightGlueStick(weights=weights, input_dim=FEATURE_DESCRIPTOR_DIMS[args.features], **opts).eval()
     n = int(matcher.conf.n_layers)
     if args.layers is not None and args.layers > n:
         raise ValueError(f"--layers {args.layers}: the matcher has {n} layers")

@@ -6,7 +6,7 @@ filter thresholds of a trained matcher are chosen **separately** as the smallest
 initialisation network (default ``aliked-lightglue-endpoints``) at the initialisation's own thresholds
 (its stored ``filter_threshold`` / ``line_filter_threshold``). The thresholds are stored in the
 checkpoint's config (``filter_threshold``, ``line_filter_threshold``), which
-:func:`lightgluestick.matching.load_matcher` and ``Pipeline`` use by default.
+``LightGlueStick(weights=...)`` and ``Pipeline`` use by default.
 
 The calibrated file also says at which wireframe merge radius it is to be run (``meta.frontend.merge_radius``,
 which ``Pipeline(weights=...)`` uses by default, :func:`lightgluestick.pipeline.trained_merge_radius`):
@@ -194,12 +194,12 @@ def calibrate_thresholds(weights: Any, dataset, init: Any = DEFAULT_INIT, grid: 
         "pairs": P}``; each entry of ``point`` / ``line`` is :func:`select_threshold`'s dict, each of
         ``init`` has the reference's ``threshold``, ``precision``, ``matches``, ``correct``.
     """
-    from ..matching import load_matcher
+    from ..matching import LightGlueStick
 
     g = _check_grid(grid)
     nets = []
     for w in (weights, init):
-        m = w if isinstance(w, torch.nn.Module) else load_matcher(w)
+        m = w if isinstance(w, torch.nn.Module) else LightGlueStick(weights=w)
         nets.append(m.to(device))
     model, ref = nets
     n = len(dataset) if max_pairs is None else min(len(dataset), int(max_pairs))
@@ -228,7 +228,7 @@ def write_calibrated(weights: Union[str, Path], out: Union[str, Path], point_thr
     ``meta["frontend"]["merge_radius"]``: the radius ``Pipeline(weights=out)`` builds wireframes at,
     whatever the training recipe's was; None keeps the source's entry. ``out`` must differ from ``weights``."""
     from ..frontend import FrontendConfig
-    from ..matching import load_matcher
+    from ..matching import LightGlueStick
     from ..matching.checkpoints import read_checkpoint, save_checkpoint
 
     for name, v in (("point_threshold", point_threshold), ("line_threshold", line_threshold)):
@@ -246,7 +246,7 @@ def write_calibrated(weights: Union[str, Path], out: Union[str, Path], point_thr
         old_meta, half = dict(record.get("meta") or {}), (record.get("meta") or {}).get("storage") == "float16"
     except (ValueError, OSError):
         old_meta, half = {}, False
-    model = load_matcher(weights, filter_threshold=float(point_threshold), line_filter_threshold=float(line_threshold))
+    model = LightGlueStick(weights=weights, filter_threshold=float(point_threshold), line_filter_threshold=float(line_threshold))
     dst.parent.mkdir(parents=True, exist_ok=True)
     old_meta.pop("storage", None)
     old_meta.pop("lightgluestick_version", None)

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from lightgluestick.matching import checkpoints as ck
-from lightgluestick.matching.lightgluestick import LightGlueStick, build_from_checkpoint
+from lightgluestick.matching.lightgluestick import LightGlueStick
 from lightgluestick.weights import WeightsNotFoundError, resolve
 
 N_LAYERS = 9
@@ -353,7 +353,7 @@ def test_own_format_round_trip(tmp_path):
     assert record["state_dict"]["transformers.0.self_attn.Wqkv.weight"].dtype == torch.float16
     assert record["state_dict"]["confidence_thresholds"].dtype == torch.float32  # buffers keep float32
 
-    back = build_from_checkpoint(path)
+    back = LightGlueStick(weights=path)
     assert ck._model_conf(back) == ck._model_conf(model)  # the whole config is restored
     assert back.conf.filter_threshold == 0.2 and back.conf.depth_confidence == 0.5 and back.conf.almp == "dense"
     assert not back.training
@@ -366,7 +366,7 @@ def test_own_format_round_trip(tmp_path):
     for k in ("log_assignment", "line_log_assignment", "matches0", "line_matches0"):
         assert torch.equal(a[k], b[k]), k
     # overrides of non-architecture entries; float64 models read the fp16 values exactly
-    assert build_from_checkpoint(path, filter_threshold=0.3).conf.filter_threshold == 0.3
+    assert LightGlueStick(weights=path, filter_threshold=0.3).conf.filter_threshold == 0.3
     m64 = LightGlueStick(**SMALL).double()
     ck.load_weights_into(m64, path)
     assert torch.equal(m64.posenc.Wr.weight, model.posenc.Wr.weight.double())
@@ -376,8 +376,8 @@ def test_own_format_half_rounds_and_float32_is_exact(tmp_path):
     model = _small_model()
     with torch.no_grad():
         model.transformers[0].self_attn.out_proj.bias += 1e-4  # not fp16-representable any more
-    back32 = build_from_checkpoint(ck.save_checkpoint(model, tmp_path / "m32.pth", half=False))
-    back16 = build_from_checkpoint(ck.save_checkpoint(model, tmp_path / "m16.pth", half=True))
+    back32 = LightGlueStick(weights=ck.save_checkpoint(model, tmp_path / "m32.pth", half=False))
+    back16 = LightGlueStick(weights=ck.save_checkpoint(model, tmp_path / "m16.pth", half=True))
     b = model.transformers[0].self_attn.out_proj.bias
     assert torch.equal(back32.transformers[0].self_attn.out_proj.bias, b)
     assert torch.equal(back16.transformers[0].self_attn.out_proj.bias, b.half().float())
@@ -390,16 +390,17 @@ def test_own_format_architecture_mismatch(tmp_path):
         ck.load_weights_into(LightGlueStick(**{**SMALL, "input_dim": 64}), path)
     with pytest.raises(ValueError, match="version"):
         ck.load_weights_into(LightGlueStick(**SMALL), {**torch.load(path, weights_only=True), "version": 99})
-    with pytest.raises(ValueError, match="not a lightgluestick checkpoint"):
-        build_from_checkpoint({"model": {}})
-    with pytest.raises(ValueError, match=r"input_proj\.weight: checkpoint \[64, 32\] vs model \[64, 16\]"):
-        build_from_checkpoint(path, input_dim=16)  # an architecture override: the shapes are compared
-    with pytest.raises(ValueError, match=r"input_dim: checkpoint 32 vs model 256.*build_from_checkpoint"):
-        LightGlueStick(weights=path)  # the constructor loads too, and says how to build a fitting model
+    with pytest.raises(ValueError, match="no matcher weights found"):
+        LightGlueStick(weights={"model": {}})
+    with pytest.raises(ValueError, match=r"expect 32-d descriptors, the features give 16-d"):
+        LightGlueStick(weights=path, input_dim=16)  # an architecture option against the stored one
+    with pytest.raises(ValueError, match=r"saved with n_layers=2, not 3"):
+        LightGlueStick(weights=path, n_layers=3)
+    assert LightGlueStick(weights=path).conf.input_dim == 32  # the stored architecture is built
     record = torch.load(path, weights_only=True)
     record["state_dict"] = {**record["state_dict"], "posenc.Wr.weight": torch.zeros(16, 3)}
     with pytest.raises(ValueError, match=r"posenc\.Wr\.weight: checkpoint \[16, 3\] vs model \[16, 2\]"):
-        build_from_checkpoint(record)
+        LightGlueStick(weights=record)
 
 
 def test_download_flag_reaches_the_registry(tmp_path, monkeypatch):
@@ -433,11 +434,12 @@ def test_identical_tensors_are_stored_once(tmp_path, lightglue_sd):
     assert sum(p.numel() for p in model.parameters()) > 1.5 * n_lightglue
 
 
-def test_shipped_default_weights_load():
-    path = resolve("lightgluestick-aliked")
+@pytest.mark.parametrize("name", ["aliked-lightglue-endpoints", "lightgluestick-aliked"])
+def test_shipped_weights_load(name):
+    path = resolve(name)
     record = ck.read_checkpoint(path)
     assert record["config"]["input_dim"] == 128 and record["meta"]["licence"] == "Apache-2.0"
-    model = build_from_checkpoint("lightgluestick-aliked")
+    model = LightGlueStick(weights=name)
     assert model.conf.input_dim == 128 and not model.training
     if record["meta"].get("init") != "lightglue-on-endpoints":
         # trained weights: they must say what they were trained from and on

@@ -548,10 +548,9 @@ def test_identity_almp_is_skipped_with_the_same_outputs(monkeypatch):
     """The default weights ("LightGlue on endpoints") have an ALMP whose update MLP ends in zeros: in
     inference the layer is skipped (no line work at all) and every output is bitwise what running it gives."""
     from lightgluestick.bench.matcher import synthetic_wireframe_pair
-    from lightgluestick.matching import load_matcher
     from lightgluestick.matching.layers import LineLayer
 
-    m = load_matcher("aliked-lightglue-endpoints", input_dim=128).eval()
+    m = LightGlueStick(weights="aliked-lightglue-endpoints", input_dim=128).eval()
     data = synthetic_wireframe_pair(200, 40, seed=3)
     assert not m.transformers[0].line_layer.is_identity()  # grad mode on, trainable: never skipped
     calls = []
@@ -576,9 +575,8 @@ def test_identity_almp_is_skipped_with_the_same_outputs(monkeypatch):
 
 
 def test_identity_almp_check_follows_weight_changes():
-    from lightgluestick.matching import load_matcher
 
-    m = load_matcher("aliked-lightglue-endpoints", input_dim=128).eval()
+    m = LightGlueStick(weights="aliked-lightglue-endpoints", input_dim=128).eval()
     layer = m.transformers[2].line_layer
     with torch.no_grad():
         assert layer.is_identity()
@@ -589,8 +587,8 @@ def test_identity_almp_check_follows_weight_changes():
     for p in layer.parameters():
         p.requires_grad_(False)
     assert layer.is_identity()  # frozen at zero: no gradient can reach it, so skipping is exact
-    trained = load_matcher("lightgluestick-aliked", input_dim=128).eval()
+    trained = LightGlueStick(weights="lightgluestick-aliked", input_dim=128).eval()
     with torch.inference_mode():
         assert not any(t.line_layer.is_identity() for t in trained.transformers)
-        made_here = load_matcher("aliked-lightglue-endpoints", input_dim=128).eval()  # inference tensors
+        made_here = LightGlueStick(weights="aliked-lightglue-endpoints", input_dim=128).eval()  # inference tensors
         assert made_here.transformers[0].line_layer.is_identity()

@@ -19,7 +19,7 @@ ort = pytest.importorskip("onnxruntime")
 
 from lightgluestick import cli  # noqa: E402
 from lightgluestick.bench.matcher import synthetic_wireframe_pair  # noqa: E402
-from lightgluestick.matching import load_matcher  # noqa: E402
+from lightgluestick.matching import LightGlueStick  # noqa: E402
 from lightgluestick.matching.layers import filter_matches  # noqa: E402
 from lightgluestick.matching.onnx import (  # noqa: E402
     OnnxMatcher,
@@ -48,7 +48,7 @@ def cache_dir(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def matcher():
-    return load_matcher(DEFAULT_MATCHER["aliked"], input_dim=128).eval()
+    return LightGlueStick(weights=DEFAULT_MATCHER["aliked"], input_dim=128).eval()
 
 
 @pytest.fixture(scope="module")
@@ -122,7 +122,7 @@ def test_parity_demo_pair(matcher, onnx_matcher, demo_inputs):
 @pytest.fixture(scope="module")
 def trained():
     """Our trained weights: their ALMP is active (the default's ALMP update is zero), so the line graph counts."""
-    return load_matcher("lightgluestick-aliked", input_dim=128).eval()
+    return LightGlueStick(weights="lightgluestick-aliked", input_dim=128).eval()
 
 
 @pytest.fixture(scope="module")

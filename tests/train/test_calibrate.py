@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from lightgluestick.matching import LightGlueStick, load_matcher, save_checkpoint
+from lightgluestick.matching import LightGlueStick, save_checkpoint
 from lightgluestick.matching.layers import filter_matches
 from lightgluestick.cli import main as cli_main
 from lightgluestick.train.calibrate import (DEFAULT_GRID, calibrate_thresholds, precision_at,
@@ -96,9 +96,9 @@ def test_stored_line_threshold_is_read_and_an_argument_overrides_it(tmp_path):
     m = LightGlueStick.from_pretrained("aliked")
     m.conf.filter_threshold, m.conf.line_filter_threshold = 0.25, 0.6
     path = save_checkpoint(m, tmp_path / "cal.pth")
-    got = load_matcher(path)
+    got = LightGlueStick(weights=path)
     assert got.conf.filter_threshold == pytest.approx(0.25) and got.conf.line_filter_threshold == pytest.approx(0.6)
-    over = load_matcher(path, line_filter_threshold=0.3)
+    over = LightGlueStick(weights=path, line_filter_threshold=0.3)
     assert over.conf.line_filter_threshold == pytest.approx(0.3) and over.conf.filter_threshold == pytest.approx(0.25)
     fe = Frontend(max_keypoints=64, device="cpu")
     pipe = Pipeline(fe, weights=str(path))
@@ -106,7 +106,7 @@ def test_stored_line_threshold_is_read_and_an_argument_overrides_it(tmp_path):
     pipe = Pipeline(fe, weights=str(path), line_filter_threshold=0.45)
     assert pipe.matcher.conf.line_filter_threshold == pytest.approx(0.45)
     # a file without the entry (every file before #11 item 4): lines use the point threshold
-    assert load_matcher("aliked-lightglue-endpoints").conf.line_filter_threshold is None
+    assert LightGlueStick(weights="aliked-lightglue-endpoints").conf.line_filter_threshold is None
 
 
 def test_write_calibrated_keeps_the_weights_and_the_meta(tmp_path):
@@ -134,8 +134,8 @@ def test_write_calibrated_stores_the_radius_to_run_at(tmp_path):
     kept = write_calibrated(src, tmp_path / "kept.pth", 0.2, 0.2)
     assert torch.load(at3, weights_only=True)["meta"]["frontend"] == {"merge_radius": 3.0}
     assert torch.load(at3, weights_only=True)["meta"]["recipe"]["merge_radius"] == 4.0  # the training record stays
-    assert load_matcher(at3).trained_frontend == {"merge_radius": 3.0}
-    assert load_matcher(kept).trained_frontend == {"merge_radius": 4.0}
+    assert LightGlueStick(weights=at3).trained_frontend == {"merge_radius": 3.0}
+    assert LightGlueStick(weights=kept).trained_frontend == {"merge_radius": 4.0}
     kw = dict(max_keypoints=64, device="cpu")
     assert Pipeline(weights=str(at3), **kw).merge_radius == 3.0
     assert Pipeline(weights=str(kept), **kw).merge_radius == 4.0
@@ -155,7 +155,7 @@ def test_calibrating_the_initialisation_against_itself(tiny, tmp_path, capsys):
     from lightgluestick.train.dataset import CachedPairs
 
     ds = CachedPairs(tiny["cfg"].train_cache)
-    init = load_matcher("aliked-lightglue-endpoints")
+    init = LightGlueStick(weights="aliked-lightglue-endpoints")
     res = calibrate_thresholds(init, ds, init=init, grid=(0.05, 0.1, 0.2, 0.5), progress=False)
     assert init.conf.filter_threshold == 0.1 and init.conf.line_filter_threshold is None  # restored after the passes
     for kind in ("point", "line"):
@@ -167,7 +167,7 @@ def test_calibrating_the_initialisation_against_itself(tiny, tmp_path, capsys):
                          "--grid", "0.05,0.1,0.2,0.5", "--no-progress", "--max-pairs", "2"])
     text = capsys.readouterr().out
     assert rc == 0 and "| point |" in text and "| line |" in text
-    m = load_matcher(out)
+    m = LightGlueStick(weights=out)
     stored = torch.load(out, weights_only=True)["meta"]["calibration"]
     assert m.conf.filter_threshold == stored["point"]["threshold"] and m.conf.line_filter_threshold == stored["line"]["threshold"]
     assert torch.load(out, weights_only=True)["meta"]["calibration"]["pairs"] == 2
@@ -214,12 +214,12 @@ def test_a_training_checkpoint_is_calibrated_as_its_model(tiny, tmp_path, capsys
     assert rec["meta"]["step"] == 2 and rec["meta"]["train_checkpoint"] == "last.pt"
     assert ("val" in rec["meta"]) == (tr.best["step"] == 2)  # the validation numbers of that very step, if any
     want = {k: v.detach().half().float() for k, v in tr.model.named_parameters()}  # (buffers follow the config)
-    got = dict(load_matcher(w).named_parameters())
+    got = dict(LightGlueStick(weights=w).named_parameters())
     assert set(got) == set(want) and all(torch.equal(got[k].float(), want[k]) for k in want)
     out = tmp_path / "cal.pth"
     rc = cli_main(["train", "calibrate", "--weights", str(last), "--cache", tiny["cfg"].val_cache, "--out", str(out),
                    "--grid", "0.1,0.5", "--no-progress"])
     assert rc == 0 and "training checkpoint (step 2)" in capsys.readouterr().out
-    cal = dict(load_matcher(out).named_parameters())
+    cal = dict(LightGlueStick(weights=out).named_parameters())
     assert all(torch.equal(cal[k].float(), want[k]) for k in want)
     assert torch.load(out, weights_only=True)["meta"]["step"] == 2 and last.read_bytes() == before

@@ -202,9 +202,9 @@ def test_export_train_validate_end_to_end(tiny, tmp_path, capsys):
     assert np.isfinite(float(rows[-1]["val_loss"]))
     train_rows = list(csv.DictReader(open(out / "train_log.csv")))
     assert [int(r["step"]) for r in train_rows] == [1, 2, 3, 4]
-    from lightgluestick.matching import build_from_checkpoint
+    from lightgluestick.matching import LightGlueStick
 
-    m = build_from_checkpoint(str(out / "best_weights.pth"))
+    m = LightGlueStick(weights=str(out / "best_weights.pth"))
     assert m.conf.n_layers == 2
     # resume from the last checkpoint with a longer run: continues at step 4
     assert main(["train", "fit", "--resume", str(out / "last.pt"), "epochs=3"]) == 0
