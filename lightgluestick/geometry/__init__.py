@@ -1,8 +1,11 @@
-"""Geometry (layer 1: numpy / torch / scipy / OpenCV only; knows nothing of models).
+"""Geometry (numpy / torch / scipy / OpenCV only; knows nothing of models).
 
 * :mod:`.homography`: warping, Hartley normalisation, the point + line incidence DLT, residuals,
   corner error;
-* :mod:`.ransac`: :func:`estimate_homography`, hybrid point + line LO-MSAC;
+* :mod:`.ransac`: :func:`estimate_homography`, hybrid point + line LO-MSAC, built from :mod:`.problem`
+  (residuals, cost, fits), :mod:`.search` (sampling, solvers, local optimisation) and :mod:`.success`
+  (the success rule);
+* :mod:`.sampling`: random homographies for synthetic pairs;
 * :mod:`.pose`: :func:`pose_from_homography`, :func:`relative_pose_error`.
 """
 

@@ -1,4 +1,4 @@
-"""Homography primitives (layer 1: numpy / torch only).
+"""Homography primitives (numpy / torch only).
 
 Conventions: ``H`` maps image 0 to image 1, ``x1 ~ H @ [x0, y0, 1]``; coordinates are ``(x, y)`` pixels
 with the centre of the top-left pixel at (0, 0) (see :mod:`lightgluestick.types`). Segments are
@@ -285,7 +285,7 @@ def solve_minimal_batched(A: np.ndarray, rank_tol: float = 1e-9) -> Tuple[np.nda
         return np.zeros((0, 3, 3)), np.zeros(0, bool)
     if A.shape[1] == 8:
         # minimal systems: complete QR of A^T [9, 8]; the 9th column of Q spans the orthogonal complement of
-        # the row space of A, i.e. its null space (3x faster than a batched full SVD). A rank-deficient A
+        # the row space of A, i.e. its null space (cheaper than a batched full SVD). A rank-deficient A
         # has a (near-)zero diagonal entry of the triangular factor.
         Q, Rt = np.linalg.qr(np.swapaxes(A, 1, 2), mode="complete")
         h = Q[:, :, 8]

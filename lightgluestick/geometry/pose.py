@@ -1,4 +1,4 @@
-"""Homography -> relative pose, and relative pose errors (layer 1: numpy / OpenCV).
+"""Homography -> relative pose, and relative pose errors (numpy / OpenCV).
 
 Camera convention: a 3-D point ``X0`` in camera-0 coordinates is ``X1 = R X0 + t`` in camera 1; pixels
 ``x ~ K X``. A plane ``n^T X0 = d`` (``d > 0``, ``n`` unit, pointing from camera 0 towards the plane)
@@ -7,7 +7,6 @@ induces ``H ~ K1 (R + t n^T / d) K0^-1`` from image 0 to image 1, so ``t`` is kn
 
 from __future__ import annotations
 
-import math
 from typing import Dict, Tuple, Union
 
 import cv2

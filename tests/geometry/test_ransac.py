@@ -208,18 +208,18 @@ def test_solver_subset_and_iteration_bounds(scene):
 
 @pytest.mark.parametrize("n", [40, 2000])  # key-based (small) and rejection (large) samplers
 def test_sampler_distinct_and_proportional(n):
-    from lightgluestick.geometry.ransac import _sample
+    from lightgluestick.geometry.search import sample_indices
 
     rng = np.random.default_rng(0)
-    idx = _sample(rng, n, 4, 3000)
+    idx = sample_indices(rng, n, 4, 3000)
     srt = np.sort(idx, 1)
     assert idx.shape == (3000, 4) and (srt[:, 1:] != srt[:, :-1]).all() and idx.min() >= 0 and idx.max() < n
     # single draws follow the weights exactly in expectation: check the heavy half gets its share
     w = np.where(np.arange(n) < n // 2, 3.0, 1.0)
     w /= w.sum()
-    one = _sample(rng, n, 1, 20000, w)[:, 0]
+    one = sample_indices(rng, n, 1, 20000, w)[:, 0]
     assert abs((one < n // 2).mean() - 0.75) < 0.02
-    four = _sample(rng, n, 4, 2000, w)
+    four = sample_indices(rng, n, 4, 2000, w)
     srt = np.sort(four, 1)
     assert (srt[:, 1:] != srt[:, :-1]).all()
     assert (four < n // 2).mean() > 0.65
@@ -235,7 +235,7 @@ def test_many_lines_only():
 
 
 def test_ml_jacobian_matches_finite_differences():
-    from lightgluestick.geometry.ransac import _ml_jacobian, _ml_residuals
+    from lightgluestick.geometry.problem import ml_jacobian, ml_residuals
 
     rng = np.random.default_rng(3)
     H = random_homography(rng)
@@ -247,14 +247,14 @@ def test_ml_jacobian_matches_finite_differences():
     b = np.concatenate([l0[:, 1], np.ones((5, 1))], 1)
     L0 = np.cross(a, b)
     E1 = np.concatenate([l1, np.ones((5, 2, 1))], 2)
-    J = _ml_jacobian(H, x0, L0, E1)
+    J = ml_jacobian(H, x0, L0, E1)
     assert J.shape == (2 * 7 + 2 * 5, 9)
     num = np.zeros_like(J)
     for k in range(9):
         dH = np.zeros(9)
         dH[k] = 1e-7
-        num[:, k] = (_ml_residuals(H + dH.reshape(3, 3), x0, p1, L0, E1)
-                     - _ml_residuals(H - dH.reshape(3, 3), x0, p1, L0, E1)) / 2e-7
+        num[:, k] = (ml_residuals(H + dH.reshape(3, 3), x0, p1, L0, E1)
+                     - ml_residuals(H - dH.reshape(3, 3), x0, p1, L0, E1)) / 2e-7
     np.testing.assert_allclose(J, num, rtol=1e-5, atol=1e-6 * np.abs(num).max())
 
 

@@ -12,7 +12,8 @@ import pytest
 import torch
 
 from lightgluestick.geometry import corner_error, estimate_homography
-from lightgluestick.geometry.ransac import _Problem, _found_confidence, _verify
+from lightgluestick.geometry.problem import HomographyProblem
+from lightgluestick.geometry.success import found_confidence, verify
 
 from _geometry_synth import W, HH, apply, make_matches, random_homography
 
@@ -86,7 +87,7 @@ def test_lucky_find_in_a_short_search_is_a_failure():
 def test_found_confidence_known_values():
     rng = np.random.default_rng(0)
     p = rng.uniform(0, 500, (2000, 2))
-    prob = _Problem(p, p, np.zeros((0, 2, 2)), np.zeros((0, 2, 2)), 2.0)
+    prob = HomographyProblem(p, p, np.zeros((0, 2, 2)), np.zeros((0, 2, 2)), 2.0)
     inl = np.zeros(2000, bool)
     none = np.zeros(0, bool)
     for k, n_hyp in ((11, 10000), (100, 10000), (100, 1000), (1000, 50)):
@@ -94,9 +95,9 @@ def test_found_confidence_known_values():
         inl[:k] = True
         P = np.prod([(k - j) / (2000 - j) for j in range(4)])
         expect = 1 - (1 - P) ** n_hyp
-        got = _found_confidence(prob, inl, none, np.array([n_hyp, 0, 0, 0]))
+        got = found_confidence(prob, inl, none, np.array([n_hyp, 0, 0, 0]))
         assert got == pytest.approx(expect, rel=1e-9)
-    assert _found_confidence(prob, inl, none, np.array([0, 0, 0, 0])) == 0.0
+    assert found_confidence(prob, inl, none, np.array([0, 0, 0, 0])) == 0.0
 
 
 def test_dense_noise_needs_more_than_the_floor():
@@ -180,14 +181,14 @@ def test_near_singular_h_is_refused():
     Hgt = random_homography(rng)
     p0 = rng.uniform([0, 0], [W, HH], (100, 2))
     p1 = apply(Hgt, p0)
-    prob = _Problem(p0, p1, np.zeros((0, 2, 2)), np.zeros((0, 2, 2)), 2.0)
+    prob = HomographyProblem(p0, p1, np.zeros((0, 2, 2)), np.zeros((0, 2, 2)), 2.0)
     inl, none = np.ones(100, bool), np.zeros(0, bool)
     counts = np.array([500, 0, 0, 0])
     good = prob.T1 @ Hgt @ np.linalg.inv(prob.T0)
-    assert _verify(prob, good, inl, none, counts, 8, 1.0, False, searched_out=False)[0] == ""
+    assert verify(prob, good, inl, none, counts, 8, 1.0, False, searched_out=False)[0] == ""
     U, S, Vt = np.linalg.svd(good)
     bad = U @ np.diag([S[0], 1e-5 * S[0], 1e-5 * S[0]]) @ Vt
-    reason, required = _verify(prob, bad, inl, none, counts, 8, 1.0, False, searched_out=False)
+    reason, required = verify(prob, bad, inl, none, counts, 8, 1.0, False, searched_out=False)
     assert reason.startswith("near-singular homography") and required == 8
 
 
