@@ -1,4 +1,4 @@
-"""argparse value types shared by every command (layer 1): one rule and one message per kind of count."""
+"""argparse value types shared by every command: one rule and one message per kind of count."""
 
 from __future__ import annotations
 

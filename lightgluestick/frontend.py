@@ -1,4 +1,4 @@
-"""The front-end (layer 3): one image in, the wireframe the matcher reads out.
+"""The front-end: one image in, the wireframe the matcher reads out.
 
 >>> from lightgluestick import Frontend
 >>> fe = Frontend()                                     # ALIKED + OpenCV LSD, the defaults below
@@ -34,9 +34,9 @@ PathLike = Union[str, os.PathLike]
 
 #: Default longer-side limit in px (downscale only; see :attr:`FrontendConfig.resize`).
 DEFAULT_RESIZE = 1280
-#: Largest image (width x height, after ``resize``) processed by default: ALIKED needs about 2 KB a
-#: pixel on the CPU (a 3000x2000 photo at full size passed 12 GB), so larger images are refused with
-#: an error that names ``resize`` instead of exhausting memory.
+#: Largest image (width x height, after ``resize``) processed by default: ALIKED's memory grows with the
+#: pixel count, so larger images are refused with an error that names ``resize`` instead of exhausting
+#: memory.
 DEFAULT_MAX_PIXELS = 2048 * 2048
 
 FEATURES = ("aliked", "disk", "superpoint")
@@ -89,9 +89,7 @@ class FrontendConfig:
             (official: 3).
         resize: downscale so that the longer side is at most this many px (``None``: full size);
             never upscales. Results are reported in the original image's pixels. Default
-            :data:`DEFAULT_RESIZE` (1280): a 4000x3000 photo pair matches under 4 GB peak memory (3.4 GB
-            measured; 1600 took 4.8 GB), and on the eval suite's sets it loses nothing measurable
-            against full size (docs/results.md, "Default resize"); LightGlue's own examples use 1024.
+            :data:`DEFAULT_RESIZE` (memory and accuracy of the choice: docs/results.md, "Default resize").
         max_pixels: refuse a processed image larger than this (width x height) with an error naming
             ``resize`` (None: no limit).
         max_decode_pixels: refuse files whose header says more pixels than this, before decoding.

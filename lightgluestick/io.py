@@ -1,4 +1,4 @@
-"""Image loading (layer 2): paths, numpy arrays and tensors into one float tensor ``[C, H, W]``.
+"""Image loading: paths, numpy arrays and tensors into one float tensor ``[C, H, W]``.
 
 Every decoding problem becomes one :class:`ValueError` (or :class:`TypeError` for a wrong type)
 that names the input; nothing is modified in place.

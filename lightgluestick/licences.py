@@ -1,4 +1,4 @@
-"""Licence audit of a default install and of the shipped weight files (layer 5).
+"""Licence audit of a default install and of the shipped weight files.
 
 ``runtime_distributions()`` walks the dependency closure of ``lightgluestick`` *without extras*
 (what ``pip install lightgluestick`` brings), reading each distribution's metadata with

@@ -1,4 +1,4 @@
-"""Default locations of shared data (layer 1). No path of any machine is hard-coded: the data root
+"""Default locations of shared data. No path of any machine is hard-coded: the data root
 is ``$LIGHTGLUESTICK_DATA`` or ``../shared/data`` relative to the current directory (the repo root)."""
 
 from __future__ import annotations

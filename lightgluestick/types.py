@@ -1,4 +1,4 @@
-"""Shared data types and conventions (layer 1: imports nothing else from the package).
+"""Shared data types and conventions (imports nothing else from the package).
 
 Coordinate convention (fixed once, here)
 ----------------------------------------

@@ -1,4 +1,4 @@
-"""The pictures the CLI writes (layer 2): :mod:`lightgluestick.viz2d` drawn into a bare
+"""The pictures the CLI writes: :mod:`lightgluestick.viz2d` drawn into a bare
 ``matplotlib.figure.Figure`` (no pyplot, so matplotlib's backend is never switched), saved as PNG.
 
 Images: ``[C, H, W]`` float tensors in [0, 1] or ``[H, W(, 3)]`` arrays; coordinates (x, y) pixels,

@@ -1,4 +1,4 @@
-"""2-D pictures in LightGlue's ``viz2d`` shape (layer 2): draw into the current figure, show or save it yourself.
+"""2-D pictures in LightGlue's ``viz2d`` shape: draw into the current figure, show or save it yourself.
 
 >>> from lightgluestick import viz2d
 >>> axes = viz2d.plot_images([im0, im1])                   # a new figure, fixed height

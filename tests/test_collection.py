@@ -1,4 +1,4 @@
-"""Image collections (issue #14 items 1, 2, 3, 7): ``extract`` -> features.h5, ``match-pairs`` -> matches.h5.
+"""Image collections: ``extract`` -> features.h5, ``match-pairs`` -> matches.h5.
 
 Small front-end settings throughout (128 keypoints, 40 lines, images resized to 320 px) and one torch thread
 (subprocesses too), so that the machine's other work changes no result between runs."""
@@ -199,10 +199,10 @@ def test_match_pairs_equals_pipeline_match(images, features, tmp_path):
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
 def test_batched_equals_single(features, tmp_path, dtype):
     """B = 4 (padding + masks) against B = 1. The matches are identical. In float32 the scores differ by
-    rounding only: the model turns a 1-ulp change of its input descriptors into score changes of about
-    1.3e-5 (measured), and a batch changes the kernels' rounding as much (the same pair four times, with no
-    padding at all, differs from one run by 1.1e-5), so 5e-5 is the float32 bound; in float64 the batched
-    and single scores agree to 4e-14 before they are stored as float32."""
+    rounding only: a 1-ulp change of the input descriptors moves the scores by about 1e-5, and a batch
+    changes the kernels' rounding as much (even the same pair four times, with no padding), so 5e-5 is the
+    float32 bound; in float64 the batched and single scores agree to rounding before they are stored as
+    float32."""
     from lightgluestick.matching import LightGlueStick
 
     path, names = features

@@ -1,4 +1,4 @@
-"""``match-pairs`` sharded over torchrun ranks (issue #14 item 4): the merged output is the same for K = 1
+"""``match-pairs`` sharded over torchrun ranks: the merged output is the same for K = 1
 and K = 2, a resumed sharded run skips what is done, and a failing or vanished rank is reported by the
 others within the timeout instead of leaving them waiting.
 

@@ -1,4 +1,4 @@
-"""Image collections to COLMAP (issue #14 item 5, acceptance 1): ``to-colmap`` and ``reconstruct``.
+"""Image collections to COLMAP: ``to-colmap`` and ``reconstruct``.
 
 Most tests use hand-made ``features.h5`` / ``matches.h5`` of a synthetic scene (known 3D points seen by
 known cameras), so that they are fast and every figure has a known answer; one test runs the real chain on

@@ -1,4 +1,4 @@
-"""The LIMAP and hloc adapters (issue #14 item 6) on their documented input and output keys.
+"""The LIMAP and hloc adapters on their documented input and output keys.
 
 LIMAP: the extractor on a real image with given segments (EDLines of the line matching benchmark's drawer
 pair, in LIMAP's pixel convention = ours + 0.5), through LIMAP's folder API with stand-ins for its

@@ -107,7 +107,7 @@ def test_resize_and_unscale_roundtrip():
     assert same is img and s == (1.0, 1.0)
 
 
-# ---- one documented rule for values (issue #15 item 7) ----------------------------------------------
+# ---- one documented rule for values --------------------------------------------------------------------
 
 def _ramp(dtype=np.float32):
     return (np.arange(32 * 32, dtype=np.float64).reshape(32, 32) / (32 * 32 - 1)).astype(dtype)

@@ -1,4 +1,4 @@
-"""Licence audit (#7): the default install is free of GPL/AGPL, and the audit catches a fake AGPL package."""
+"""Licence audit: the default install is free of GPL/AGPL, and the audit catches a fake AGPL package."""
 
 import importlib.metadata as md
 

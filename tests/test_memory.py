@@ -1,4 +1,4 @@
-"""The default resize keeps a 12 MP photo pair under 4 GB peak memory (the front-end issue, acceptance 3).
+"""The default resize keeps a 12 MP photo pair under 4 GB peak memory.
 
 Run in a fresh interpreter so that the peak resident set (``ru_maxrss``) is this match's alone.
 """

@@ -1,4 +1,4 @@
-"""Issue #15, "nothing lost, nothing silent": outputs never over inputs, thread safety, memory guards,
+"""Nothing lost, nothing silent: outputs never over inputs, thread safety, memory guards,
 DISK end to end, clear errors for user mistakes, one meaning for 0 and -1.
 
 Every test here failed before its fix (the issue gives the one-line repro of each)."""

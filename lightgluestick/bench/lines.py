@@ -1,4 +1,4 @@
-"""``python -m lightgluestick.bench lines [--root ../shared/data]``: line detectors side by side (issue #7).
+"""``python -m lightgluestick.bench lines [--root ../shared/data]``: line detectors side by side.
 
 On every image of ``oxford_affine`` (4 sequences x 6) and ``line_matching_benchmark`` (both images
 of each pair), for OpenCV's LSD with the chosen preset (``"pytlsd_like"``), OpenCV's defaults

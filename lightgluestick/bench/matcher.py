@@ -20,8 +20,8 @@ read, the absolute times depend on the machine.
 
 On a machine shared with other processes, use ``--threads 1 --clock cpu`` (the CPU time of this process, which
 other processes' load hardly changes), or run with ``OMP_WAIT_POLICY=PASSIVE`` in the environment: with the
-default (spinning) OpenMP wait policy, two threads on two busy cores were measured 4-20x slower than one and
-gave ratios that changed by 2x between runs. The table header prints the load average at the start.
+default (spinning) OpenMP wait policy, threads on busy cores spin against the other load, which makes both
+the times and their ratios unstable. The table header prints the load average at the start.
 """
 
 from __future__ import annotations

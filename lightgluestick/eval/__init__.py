@@ -1,4 +1,4 @@
-"""Evaluation (layer 5): datasets, metrics and the ``eval homography`` / ``eval pose`` commands.
+"""Evaluation: datasets, metrics and the ``eval homography`` / ``eval pose`` commands.
 
 * :mod:`lightgluestick.eval.datasets`: loaders returning :class:`EvalPair` lists (:data:`DATASETS`).
 * :mod:`lightgluestick.eval.metrics`: precision / recall, pooled AP, error AUC.

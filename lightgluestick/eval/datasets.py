@@ -1,4 +1,4 @@
-"""Evaluation datasets (layer 5): every loader returns a list of :class:`EvalPair`.
+"""Evaluation datasets: every loader returns a list of :class:`EvalPair`.
 
 All loaders read the layouts described in the ``SOURCE.md`` of each folder of ``../shared/data``
 (see :func:`lightgluestick.paths.data_root`); a user with the full datasets passes ``root``.

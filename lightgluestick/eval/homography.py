@@ -1,4 +1,4 @@
-"""``lightgluestick eval homography`` (layer 5): point and line matching on a homography dataset.
+"""``lightgluestick eval homography``: point and line matching on a homography dataset.
 
 Protocol of :func:`evaluate_homography` (detections shared by every method: :mod:`.protocol`)
 -------------------------------------------------------------------------------------------

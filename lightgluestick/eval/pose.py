@@ -1,4 +1,4 @@
-"""``lightgluestick eval pose`` (layer 5): relative pose through a homography.
+"""``lightgluestick eval pose``: relative pose through a homography.
 
 :func:`evaluate_pose` (``scannet_sample``, the paper's "dominant plane" protocol): H from the
 matches, :func:`lightgluestick.geometry.pose.pose_from_homography` on its inliers, pose error

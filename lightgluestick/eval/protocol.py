@@ -1,4 +1,4 @@
-"""What the evaluations share (layer 5): method names, extraction of the evaluated images, methods,
+"""What the evaluations share: method names, extraction of the evaluated images, methods,
 pair loading, pooled statistics, RANSAC and the front-end options of the commands.
 
 * Every image is processed once by one :class:`~lightgluestick.pipeline.Pipeline` (keypoints, LSD

@@ -1,4 +1,4 @@
-"""Tables and files of the evaluations (layer 5): markdown tables, ``results.json``, precision-recall plots."""
+"""Tables and files of the evaluations: markdown tables, ``results.json``, precision-recall plots."""
 
 from __future__ import annotations
 

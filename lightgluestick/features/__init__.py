@@ -1,4 +1,4 @@
-"""Point features behind one interface (layer 2): :func:`extractor` builds an :class:`Extractor`.
+"""Point features behind one interface: :func:`extractor` builds an :class:`Extractor`.
 
 >>> ex = extractor("aliked", max_keypoints=2048)           # doctest: +SKIP
 >>> feats, junction_desc = ex.extract(image, junctions)    # image [C, H, W] in [0, 1]; junctions [M, 2]

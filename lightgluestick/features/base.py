@@ -1,4 +1,4 @@
-"""The interface every point-feature extractor implements (layer 2: imports types and weights only).
+"""The interface every point-feature extractor implements (imports types and weights only).
 
 An :class:`Extractor` takes one image and returns its :class:`~lightgluestick.types.Features`
 (keypoints, scores, descriptors), and optionally the descriptors of extra points (the line

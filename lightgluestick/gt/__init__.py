@@ -1,4 +1,4 @@
-"""Ground-truth matches for points and line segments (layer 2).
+"""Ground-truth matches for points and line segments.
 
 Labels (``docs/reference.md`` §2): a match index ``>= 0``, :data:`UNMATCHED`
 (``-1``) or :data:`IGNORE` (``-2``); all outputs are int64 ``[B, N]`` plus a bool

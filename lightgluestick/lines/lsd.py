@@ -175,7 +175,7 @@ def rank_segments(raw: np.ndarray, min_length: float, max_lines: Optional[int]) 
 def clip_segments(segments: np.ndarray, image_size: ImageSize) -> Tuple[np.ndarray, np.ndarray]:
     """Clip segments to the rectangle of pixel centres ``[0, W - 1] x [0, H - 1]`` along their own
     line (Liang-Barsky), so that the direction is kept. LSD's rectangles can reach a few pixels past
-    the border (up to ~5 px measured on Oxford graf).
+    the border by a few pixels.
 
     Args:
         segments: ``[n, 2, 2]`` float (x, y), package convention.

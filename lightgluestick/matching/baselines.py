@@ -1,4 +1,4 @@
-"""Baseline matchers behind the interface of :class:`lightgluestick.matching.LightGlueStick` (layer 2).
+"""Baseline matchers behind the interface of :class:`lightgluestick.matching.LightGlueStick`.
 
 Each baseline takes the official matcher input dictionary (batch size 1, see
 ``../shared/fixtures/lightgluestick_parity/README.md`` and :func:`lightgluestick.types.pair_inputs`):
@@ -45,7 +45,7 @@ Baselines (names of :data:`BASELINES`):
     direction fixes which side is which): LSD orients its segments by the gradient, EDLines does
     not, so the endpoints are first put in gradient order (:func:`orient_by_gradient`, a no-op for
     the package's LSD segments). Single octave (no scale pyramid): a multi-octave variant (minimum
-    Hamming distance over octave pairs) was tried and was worse on line_matching_benchmark.
+    Hamming distance over octave pairs) matches worse on line_matching_benchmark.
     No point matches.
 """
 

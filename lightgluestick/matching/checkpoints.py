@@ -1,4 +1,4 @@
-"""Checkpoints of the LightGlueStick matcher: reading, checking, converting and saving (layer 2).
+"""Checkpoints of the LightGlueStick matcher: reading, checking, converting and saving.
 
 :func:`load_weights_into` fills a :class:`~lightgluestick.matching.lightgluestick.LightGlueStick`
 from any of three formats, recognised by their content (never by the file name):

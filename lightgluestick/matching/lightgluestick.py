@@ -111,9 +111,9 @@ _BF16_FASTER: Dict[str, bool] = {}  # one micro-benchmark per process and CPU ca
 
 
 def bf16_faster_on_cpu() -> bool:
-    """Whether bf16 matrix products beat fp32 on this CPU (AMX / AVX512-BF16 machines: about 10x;
-    an AVX2-only CPU: far slower). Measured once per process on a 512 x 256 x 768 product, the
-    shape of the attention projections; True only at a clear (1.3x) margin."""
+    """Whether bf16 matrix products beat fp32 on this CPU (AMX / AVX512-BF16 machines have bf16 units;
+    an AVX2-only CPU emulates bf16 and is slower). Timed once per process on a 512 x 256 x 768 product,
+    the shape of the attention projections; True only at a clear (1.3x) margin."""
     import time
 
     cap = torch.backends.cpu.get_cpu_capability()

@@ -90,7 +90,7 @@ FEATURE_DESCRIPTOR_DIMS = {"aliked": 128, "disk": 128, "superpoint": 256}
 #: the value of metadata ``lightgluestick_format`` in our files
 FORMAT = "matcher"
 INSTALL_HINT = 'pip install ".[onnx]"  (or: pip install onnx onnxruntime)'
-#: why ``precision="fp16"`` / ``"bf16"`` exports are refused for now (tried with torch 2.13, onnxruntime 1.32)
+#: why ``precision="fp16"`` / ``"bf16"`` exports are refused (the behaviour of torch 2.13 and onnxruntime 1.32)
 REDUCED_PRECISION_MESSAGE = (
     "ONNX export in fp16/bf16 is not available yet: the TorchScript exporter writes LayerNormalization nodes "
     "with mixed fp16/fp32 types, which onnxruntime refuses to load; export in fp32")

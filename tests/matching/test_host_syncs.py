@@ -1,4 +1,4 @@
-"""No host synchronisation inside the matcher's layer loop except the early-exit decision (issue #12, GPU).
+"""No host synchronisation inside the matcher's layer loop except the early-exit decision (what a GPU waits for).
 
 A ``TorchFunctionMode`` records every call that makes the host wait for the device (``bool(tensor)``,
 ``.item()``, ``int(tensor)``, ``.tolist()``, ``.cpu()``, ``nonzero``) between the start of the first

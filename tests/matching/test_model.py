@@ -257,7 +257,7 @@ def test_batch_with_an_empty_image(model64, parity_dir):
 
 @pytest.mark.parametrize("depth", [-1.0, 0.03])
 def test_batched_pruning_equals_single_runs(model64, parity_dir, depth):
-    """#12 item 2: pruning in a padded batch; a pruned node leaves its own pair only. Matches, scores,
+    """Pruning in a padded batch; a pruned node leaves its own pair only. Matches, scores,
     prune counters and line outputs equal the B = 1 runs; the log assignment equals theirs on the nodes
     each pair kept (-inf at its pruned entries), with and without per-pair early exit."""
     items = _batch_items(parity_dir)
@@ -481,7 +481,7 @@ def test_sparse_mode_dispatches_small_graphs_to_the_dense_kernel():
 
 
 # ---------------------------------------------------------------------------------------------
-# precision modes (#12 item 3)
+# precision modes
 # ---------------------------------------------------------------------------------------------
 
 def test_precision_modes_keep_the_fp32_matches_on_real_pairs(data_dir):

@@ -1,4 +1,4 @@
-"""#11 item 4: the threshold rule on a hand-made case, separate point / line thresholds in the matcher,
+"""The threshold rule on a hand-made case, separate point / line thresholds in the matcher,
 stored in and read from the checkpoint, and ``lightgluestick train calibrate`` end to end."""
 
 from __future__ import annotations
@@ -105,7 +105,7 @@ def test_stored_line_threshold_is_read_and_an_argument_overrides_it(tmp_path):
     assert pipe.matcher.conf.line_filter_threshold == pytest.approx(0.6)
     pipe = Pipeline(fe, weights=str(path), line_filter_threshold=0.45)
     assert pipe.matcher.conf.line_filter_threshold == pytest.approx(0.45)
-    # a file without the entry (every file before #11 item 4): lines use the point threshold
+    # a file without the entry: lines use the point threshold
     assert LightGlueStick(weights="aliked-lightglue-endpoints").conf.line_filter_threshold is None
 
 

@@ -1,4 +1,4 @@
-"""#11 item 3(b): the distillation term KL(teacher || student) on hand-computed cases, its masks, and the
+"""The distillation term KL(teacher || student) on hand-computed cases, its masks, and the
 teacher in the loop."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""``lightgluestick train export`` after a crash (issue #15): kill -9 of a real export, damaged leftovers,
+"""``lightgluestick train export`` after a crash: kill -9 of a real export, damaged leftovers,
 caches with rows marked done but never written. Every rerun must give exactly (bitwise) the cache of an
 uninterrupted export, or name the file to remove."""
 

@@ -1,4 +1,4 @@
-"""#11 item 2: the training sampler's ranges (zoom >= 6x, rotations +-180 deg), per-batch keypoint
+"""The training sampler's ranges (zoom >= 6x, rotations +-180 deg), per-batch keypoint
 budgets, and the recipes that inherit the CPU recipe."""
 
 from __future__ import annotations

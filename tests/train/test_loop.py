@@ -440,7 +440,7 @@ def test_lightglue_group_selects_exactly_the_lightglue_layers():
 
 
 def test_frozen_lightglue_layers_without_lines_equal_lightglue(tiny, tmp_path, data_dir):
-    """#11 item 3(a): LightGlue's own layers frozen (lr_scaling factor 0) and the rest trained hard: on a
+    """LightGlue's own layers frozen (lr_scaling factor 0) and the rest trained hard: on a
     real pair with max_lines=0 the model still gives exactly the initialisation's (LightGlue-ALIKED on
     endpoints) outputs, so training cannot damage the point path."""
     from lightgluestick import Frontend, Pipeline

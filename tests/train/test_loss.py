@@ -142,7 +142,7 @@ def test_confidence_targets_ignore_padded_zeros():
 
 
 def test_sparse_nll_equals_the_dense_weighted_sum_and_its_gradient():
-    """#11 item 5: the NLL sums only the non-zero weights; the value and the gradient are the dense
+    """The NLL sums only the non-zero weights; the value and the gradient are the dense
     ``-sum(Wn * la)`` (padded entries -inf, weight 0)."""
     from lightgluestick.train.loss import _normalised_weights, sparse_weights
 
