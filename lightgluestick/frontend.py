@@ -249,7 +249,7 @@ class Frontend:
             seg = seg + 0.5 / self.line_detector.params["scale"]
         return type(lines)(seg.to(self.device), lines.scores.to(torch.float32).to(self.device), (w, h))
 
-    @torch.inference_mode()
+    @torch.no_grad()  # plain tensors out: a matcher may take them with autograd on
     def extract_prepared(self, image: torch.Tensor, lines=None,
                          timings: Optional[Dict[str, float]] = None) -> Wireframe:
         """The wireframe of an already loaded and prepared image ``[C, H, W]`` (its own pixels);

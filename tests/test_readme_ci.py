@@ -38,7 +38,8 @@ def test_ci_runs_exactly_the_readme_install_and_test_commands():
     assert test_cmd in ci, test_cmd
     assert ci.index(install_cmd) < ci.index(test_cmd)  # the install comes first, as in the README
     # nothing else installs or tests: every pip / pytest line of .ci/run is one of the two
-    extra = [line for line in ci if ("pip install" in line and "--upgrade pip" not in line) or "pytest" in line]
+    extra = [line for line in ci if not line.startswith("echo")
+             and (("pip install" in line and "--upgrade pip" not in line) or "pytest" in line)]
     assert set(extra) == {install_cmd, test_cmd}, extra
 
 
