@@ -1,5 +1,5 @@
-"""Frontend (one image in, the wireframe out), Pipeline composition, given segments, from_pretrained,
-load_matcher's stored-config defaults, EXIF orientation, the JSON schema and viz2d."""
+"""Frontend (one image in, the wireframe out), Pipeline composition, given segments, the matcher's
+defaults read from its checkpoint, EXIF orientation, the JSON schema and viz2d."""
 
 from __future__ import annotations
 
@@ -83,7 +83,7 @@ def test_given_segments_through_frontend_extract_keep_row_indices(boat):
         fe.extract(str(boat / "img1.png"), segments=np.zeros((3, 3)))
 
 
-def test_from_pretrained_and_load_matcher_defaults_from_the_checkpoint(small_pipe, tmp_path):
+def test_matcher_options_default_to_the_checkpoint(small_pipe, tmp_path):
     m = LightGlueStick.from_pretrained("aliked")
     sd, ref = m.state_dict(), small_pipe.matcher.state_dict()
     assert all(torch.equal(sd[k], ref[k]) for k in ref)

@@ -63,8 +63,9 @@ def make_problem(rng, n_points, n_lines, outliers, noise, noise0=0.0, slide=0.2,
     """One synthetic problem: ``(H, p0, p1, l0, l1)``, with ``(point_inliers, line_inliers)`` appended
     when ``with_masks``. The outliers are the first ``round(outliers * n)`` matches of each type.
     ``partial = (lo, hi)``: every inlier segment of image 1 is instead a random piece of the mapped
-    segment covering a share in ``[lo, hi]`` of it (partial detection; same endpoint noise). The random
-    draws of the defaults (``noise0 = 0``, ``slide = 0.2``, no ``partial``) are those of earlier versions."""
+    segment covering a share in ``[lo, hi]`` of it (partial detection; same endpoint noise). The defaults
+    (``noise0 = 0``, ``slide = 0.2``, no ``partial``) draw no extra random numbers, so a seed gives the same
+    problems with and without those options' code paths."""
     H = _random_h(rng)
     p0 = rng.uniform([0, 0], [W, HH], (n_points, 2))
     p1 = _apply(H, p0) + rng.normal(0, noise, p0.shape)

@@ -222,7 +222,10 @@ class LightGlueStick(nn.Module):
         if weights is not None:
             obj, source = read_weights(weights, download=download)
             if is_own_format(obj):
-                stored = {k: v for k, v in dict(obj.get("config") or {}).items() if k in _CONF_DEFAULTS}
+                stored = {k: v for k, v in dict(obj.get("config") or {}).items() if k != "weights"}
+                unknown = sorted(set(stored) - set(_CONF_DEFAULTS))
+                if unknown:
+                    raise ValueError(f"checkpoint config entries that LightGlueStick does not accept: {unknown}")
             dim = checkpoint_input_dim(obj)
             if dim is not None:
                 stored["input_dim"] = dim

@@ -60,6 +60,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .layers import normalize_keypoints, sigmoid_log_double_softmax
+from .lightgluestick import FEATURE_DIMS
 
 __all__ = [
     "ONNX_OPSET",
@@ -85,8 +86,8 @@ INPUT_NAMES = ("keypoints0", "keypoints1", "descriptors0", "descriptors1",
 OUTPUT_NAMES = ("log_assignment", "line_log_assignment", "matches0", "matches1", "matching_scores0",
                 "matching_scores1", "line_matches0", "line_matches1", "line_matching_scores0",
                 "line_matching_scores1")
-#: descriptor size of each feature type (ALIKED-n16: 128, DISK: 128, SuperPoint: 256)
-FEATURE_DESCRIPTOR_DIMS = {"aliked": 128, "disk": 128, "superpoint": 256}
+#: descriptor size of each feature type (the matcher's table)
+FEATURE_DESCRIPTOR_DIMS = FEATURE_DIMS
 #: the value of metadata ``lightgluestick_format`` in our files
 FORMAT = "matcher"
 INSTALL_HINT = 'pip install ".[onnx]"  (or: pip install onnx onnxruntime)'
@@ -272,7 +273,7 @@ def export_onnx(
         features: the feature type the matcher is for (recorded; checked against the descriptor size).
         layers: layers to run (None: all ``n_layers``).
         precision: ``"fp32"`` (default). ``"fp16"`` / ``"bf16"`` (layers in that precision, heads in fp32)
-            are refused for now (:data:`REDUCED_PRECISION_MESSAGE`).
+            are refused (:data:`REDUCED_PRECISION_MESSAGE`).
         weights: a description of the weights (recorded in the metadata).
         opset: ONNX opset (>= 17).
 
@@ -559,8 +560,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="layers to run (default: all). The graph runs this fixed depth: early exit and "
                         "point pruning are off in the ONNX model")
     p.add_argument("--precision", default="fp32", choices=["fp32", "fp16", "bf16"],
-                   help="precision of the transformer layers (heads stay fp32); fp16/bf16 are refused for "
-                        "now (the exporter writes mixed-type LayerNormalization nodes that onnxruntime rejects)")
+                   help="precision of the transformer layers (heads stay fp32); fp16/bf16 are refused "
+                        "(the exporter writes mixed-type LayerNormalization nodes that onnxruntime rejects)")
     p.add_argument("--filter-threshold", type=float, default=None,
                    help="match threshold fixed in the graph (default: the checkpoint's)")
 

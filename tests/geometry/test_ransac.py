@@ -265,10 +265,9 @@ def test_lines_reach_the_least_squares_bound(n_points, case):
     endpoints sliding along the line by up to 20 % ("slide"); "partial": image 1 sees only 25-50 % of
     each segment; "noisy image 0": the same noise on image 0 too. The median corner error must be
     within 1.3x of a least-squares fit of the maximum-likelihood residuals on the *true* inliers
-    (independent implementation in the bench), and no success may be far off. With the previous line
-    residual (mapped image-0 endpoints against the line through two noisy image-1 endpoints, which
-    extrapolates it) "partial" was 1.9x (lines) / 1.4x (mixed) the bound, with 6.9 / 10.5 px
-    successes."""
+    (independent implementation in the bench), and no success may be far off. A line residual that maps
+    the image-0 endpoints against the line through two noisy image-1 endpoints (which extrapolates it)
+    fails this bound on "partial"."""
     from lightgluestick.bench.ransac import least_squares_oracle
 
     kw = {"partial": {"partial": (0.25, 0.5)}, "noisy image 0": {"noise0": 0.5}}.get(case, {})

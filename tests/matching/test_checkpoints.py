@@ -401,6 +401,10 @@ def test_own_format_architecture_mismatch(tmp_path):
     record["state_dict"] = {**record["state_dict"], "posenc.Wr.weight": torch.zeros(16, 3)}
     with pytest.raises(ValueError, match=r"posenc\.Wr\.weight: checkpoint \[16, 3\] vs model \[16, 2\]"):
         LightGlueStick(weights=record)
+    record = torch.load(path, weights_only=True)
+    record["config"] = {**record["config"], "threshold": 0.2}
+    with pytest.raises(ValueError, match=r"does not accept: \['threshold'\]"):
+        LightGlueStick(weights=record)
 
 
 def test_download_flag_reaches_the_registry(tmp_path, monkeypatch):

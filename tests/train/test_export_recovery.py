@@ -142,10 +142,10 @@ def test_cached_pairs_and_fit_name_the_file_and_row_of_invalid_data(setup, tmp_p
     assert len(err) == 1 and str(bad) in err[0] and "row 2 (H_0to1" in err[0]
 
 
-# ------------------------------------------------------------------------------------------- item 1
+# ------------------------------------------------------------------------------ rows marked done, never written
 def test_rows_marked_done_but_never_written_are_exported_again(setup, tmp_path):
-    """A cache left by a killed export of an older version: ``done`` set, the row data zeros. The rerun used
-    to report the cache complete; now it redoes exactly those rows."""
+    """A cache whose rows are marked ``done`` but hold zeros (a killed export that never wrote them): the
+    rerun redoes exactly those rows instead of reporting the cache complete."""
     out = tmp_path / "legacy.h5"
     shutil.copy(setup["ref"], out)
     with h5py.File(out, "a") as f:
@@ -195,7 +195,7 @@ def _kill_when_rows_done(cmd, out: Path, n: int, timeout: float = 120.0) -> int:
     return len(list(folder.glob("row_*.npz")))
 
 
-# ------------------------------------------------------------------------------------------- item 2
+# ------------------------------------------------------------------------------------------------------------
 def test_unreadable_part_file_is_discarded_not_taken_for_other_settings(setup, tmp_path):
     """``<out>.part<k>.h5`` of a sharded export of an older version: a part whose writer was killed cannot be
     opened by HDF5 and is discarded with a warning (its pairs are done again); a readable part gives its
