@@ -11,7 +11,6 @@ from __future__ import annotations
 import os
 from typing import Optional, Sequence, Union
 
-import numpy as np
 
 from . import viz2d
 from .viz2d import ArrayLike, as_numpy as _np

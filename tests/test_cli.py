@@ -1,6 +1,5 @@
 """CLI: exit code 2 and one line on stderr for each bad input (no model is built for these)."""
 
-import json
 import subprocess
 import sys
 

@@ -13,7 +13,6 @@ import statistics
 import time
 from typing import Dict, List, Optional
 
-import numpy as np
 import torch
 
 

@@ -661,7 +661,7 @@ def _unprune_heads(heads: tuple, st: "_State", m: int, n: int) -> tuple:
     """Head outputs of packed (pruned) nodes back in the original node indices: the point log
     assignment ``[b, m + 1, n + 1]`` holds -inf at pruned or padded entries (dustbins last)."""
     la, lla, raw = heads
-    b, m_, n_ = la.shape[0], la.shape[1] - 1, la.shape[2] - 1
+    b = la.shape[0]
     rows = torch.where(st.kmask0, st.ind0, m + 1)  # m + 1: a trash row, dropped below
     cols = torch.where(st.kmask1, st.ind1, n + 1)
     rows = torch.cat([rows, rows.new_full((b, 1), m)], 1)
