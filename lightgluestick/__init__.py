@@ -1,4 +1,4 @@
-"""lightgluestick: joint point and line-segment matching (LightGlueStick, ICCV 2025).
+"""lightgluestick: joint point and line-segment matching (LightGlueStick, ICCV 2025 Workshops).
 
 What a user of the API needs, imported lazily so that ``import lightgluestick`` stays cheap:
 
