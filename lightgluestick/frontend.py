@@ -1,4 +1,4 @@
-"""The front-end (layer 3): one image in, the wireframe the matcher reads out.
+"""The front-end: one image in, the wireframe the matcher reads out.
 
 >>> from lightgluestick import Frontend
 >>> fe = Frontend()                                     # ALIKED + OpenCV LSD, the defaults below
@@ -34,9 +34,9 @@ PathLike = Union[str, os.PathLike]
 
 #: Default longer-side limit in px (downscale only; see :attr:`FrontendConfig.resize`).
 DEFAULT_RESIZE = 1280
-#: Largest image (width x height, after ``resize``) processed by default: ALIKED needs about 2 KB a
-#: pixel on the CPU (a 3000x2000 photo at full size passed 12 GB), so larger images are refused with
-#: an error that names ``resize`` instead of exhausting memory.
+#: Largest image (width x height, after ``resize``) processed by default: ALIKED's memory grows with the
+#: pixel count, so larger images are refused with an error that names ``resize`` instead of exhausting
+#: memory.
 DEFAULT_MAX_PIXELS = 2048 * 2048
 
 FEATURES = ("aliked", "disk", "superpoint")
@@ -89,9 +89,7 @@ class FrontendConfig:
             (official: 3).
         resize: downscale so that the longer side is at most this many px (``None``: full size);
             never upscales. Results are reported in the original image's pixels. Default
-            :data:`DEFAULT_RESIZE` (1280): a 4000x3000 photo pair matches under 4 GB peak memory (3.4 GB
-            measured; 1600 took 4.8 GB), and on the eval suite's sets it loses nothing measurable
-            against full size (docs/results.md, "Default resize"); LightGlue's own examples use 1024.
+            :data:`DEFAULT_RESIZE` (memory and accuracy of the choice: docs/results.md, "Default resize").
         max_pixels: refuse a processed image larger than this (width x height) with an error naming
             ``resize`` (None: no limit).
         max_decode_pixels: refuse files whose header says more pixels than this, before decoding.
@@ -251,7 +249,7 @@ class Frontend:
             seg = seg + 0.5 / self.line_detector.params["scale"]
         return type(lines)(seg.to(self.device), lines.scores.to(torch.float32).to(self.device), (w, h))
 
-    @torch.inference_mode()
+    @torch.no_grad()  # plain tensors out: a matcher may take them with autograd on
     def extract_prepared(self, image: torch.Tensor, lines=None,
                          timings: Optional[Dict[str, float]] = None) -> Wireframe:
         """The wireframe of an already loaded and prepared image ``[C, H, W]`` (its own pixels);
@@ -314,6 +312,14 @@ class Frontend:
         t = time.perf_counter()
         small, scale = self.prepare(image, source)
         lap(timings, "load", t)
+        return self.extract_processed(small, scale, size, segments, segment_scores, timings)
+
+    def extract_processed(self, small: torch.Tensor, scale: Tuple[float, float], size: Tuple[int, int],
+                          segments: Any = None, segment_scores: Any = None,
+                          timings: Optional[Dict[str, float]] = None) -> Wireframe:
+        """:meth:`extract` of an image already processed by :meth:`prepare` (``small [C, h, w]``, its
+        ``scale`` (processed / original px) and the original ``size (W, H)``)."""
+        timings = {} if timings is None else timings
         lines = None
         if segments is not None:
             lines = self._given_lines(segments, segment_scores, size, scale, (small.shape[-1], small.shape[-2]))

@@ -1,4 +1,4 @@
-"""The pictures the CLI writes (layer 2): :mod:`lightgluestick.viz2d` drawn into a bare
+"""The pictures the CLI writes: :mod:`lightgluestick.viz2d` drawn into a bare
 ``matplotlib.figure.Figure`` (no pyplot, so matplotlib's backend is never switched), saved as PNG.
 
 Images: ``[C, H, W]`` float tensors in [0, 1] or ``[H, W(, 3)]`` arrays; coordinates (x, y) pixels,
@@ -11,7 +11,6 @@ from __future__ import annotations
 import os
 from typing import Optional, Sequence, Union
 
-import numpy as np
 
 from . import viz2d
 from .viz2d import ArrayLike, as_numpy as _np
