@@ -59,7 +59,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     from ..train.config import load_config
     from ..train.examples import collate
     from ..train.loop import Trainer
-    from ..train.trunk import TrunkPairs, pair_example
+    from ..train.trunk import pair_example
 
     p = argparse.ArgumentParser(prog="python -m lightgluestick.bench line_path", description=__doc__.splitlines()[0])
     p.add_argument("--recipe", default="line_path_640", help="recipe naming train_cache and trunk_cache")
@@ -101,8 +101,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                     peer_batch[f"descriptors{i}"] = desc
                 nodes = (int(batch["keypoints0"].shape[1]), int(batch["lines_junc_idx0"].shape[1]))
             tr.train_step(batch)  # warm-up
-            rows[f"line path, last {k} layer(s), from cached states"] = _timed(lambda: tr.train_step(batch), args.repeats)
-            del tr
+            rows[f"line path, last {k} layer(s), from cached states"] = _timed(
+                lambda tr=tr, batch=batch: tr.train_step(batch), args.repeats)
         peer_tr.train_step(peer_batch)
         peer = _timed(lambda: peer_tr.train_step(peer_batch), args.repeats)
     print(f"torch {torch.__version__}, CPU capability {torch.backends.cpu.get_cpu_capability()}, threads {args.threads}, "

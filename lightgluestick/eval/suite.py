@@ -21,10 +21,14 @@ Protocol (the GT, AP and correctness rules of :func:`lightgluestick.eval.homogra
   a keypoint matched to a junction judged by the all-node GT:
   :func:`lightgluestick.eval.homography.keypoint_rows_junction_gt`), because the wireframe drops the
   keypoints near line endpoints and a keypoint's true partner is then often a junction.
-* **Gate** (#11 item 6, :func:`gate`, :data:`GATE`): for every ``ours`` column, when ``lightglue`` and
+* **Gate** (:func:`lightgluestick.eval.gate.gate`, :data:`~lightgluestick.eval.gate.GATE`): for every ``ours`` column, when ``lightglue`` and
   ``lg-endpoints`` ran too, a second table says per dataset whether it returns >= 0.97x LightGlue's
   correct keypoint matches at a precision at most 1 point lower (under kp and under kp+j), >= 1.2x
-  LG+Endpoints' correct line matches at a line precision at most 2 points lower, and no collapsed pair.
+  LG+Endpoints' correct line matches at a line precision at most 2 points lower, no collapsed pair, and
+  at most 1 point of homography AUC@5 (points + lines) below the ``ours`` column (the shipped default).
+* **Homography AUC** per method: the mean corner error of the homography the hybrid RANSAC
+  (:func:`lightgluestick.eval.protocol.ransac_homography`) finds from its point matches, its line matches
+  and both, as AUC@1/3/5 px (failures count as infinite errors), on every pair with a homography.
 * Lines (methods that match lines): homography GT on the detected segments (§2.2) or the
   benchmark's groups (a match is correct when both segments lie in one group; no ignore label).
 * **Collapsed pairs**: pairs where ``lightglue`` (LightGlue-ALIKED on the keypoints) has at least

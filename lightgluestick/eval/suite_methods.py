@@ -194,7 +194,7 @@ def build_suite_methods(specs: Sequence[MethodSpec], pipe, ours_weights: Any = N
 
     ``ours@X`` is built as ``Pipeline(weights=X)`` builds its matcher, with the pipeline matcher's
     ``depth_confidence`` / ``width_confidence``: its filter thresholds are the checkpoint's own (the
-    calibrated ones of ``train calibrate``, #11 item 4), unless ``matcher_options`` or the column's
+    calibrated ones of ``train calibrate``), unless ``matcher_options`` or the column's
     ``threshold=`` option set them. The LightGlue baselines get the pipeline matcher's
     ``filter_threshold`` as their point and line threshold.
     """

@@ -1,4 +1,4 @@
-"""Keypoint budgets drawn per training batch (#11 item 2: train at inference conditions).
+"""Keypoint budgets drawn per training batch (training at inference conditions).
 
 The front-end (and the cache) keeps ``max_keypoints`` keypoints per view, the largest budget. Each
 training batch draws one budget ``k`` uniform in ``max_keypoints_range = [lo, hi]`` (:func:`batch_budget`,

@@ -1,4 +1,4 @@
-"""Calibrated match thresholds (#11 item 4): ``lightgluestick train calibrate``.
+"""Calibrated match thresholds: ``lightgluestick train calibrate``.
 
 On validation pairs (a feature cache of ``lightgluestick train export``), the points' and the lines'
 filter thresholds of a trained matcher are chosen **separately** as the smallest threshold of a grid
@@ -12,7 +12,7 @@ The calibrated file also says at which wireframe merge radius it is to be run (`
 which ``Pipeline(weights=...)`` uses by default, :func:`lightgluestick.pipeline.trained_merge_radius`):
 by default the front-end's own (``FrontendConfig.merge_radius``, 3 px). That is the reference's rule,
 train at 4 and run at 3 (docs/reference.md §1.3 training, §5.1 the demo), and what the suite measured on
-the #11 variants trained at 4 px (docs/results.md): at 3 px the wireframes keep 2-8 % more keypoints (the
+the variants trained at 4 px (docs/results.md): at 3 px the wireframes keep 2-8 % more keypoints (the
 corners near segment endpoints), and ``variant_frozen`` at step 50 returned 1.03-1.26x LightGlue's correct
 kp+j point matches with no collapsed pair, against 0.88-1.12x and one collapsed evd pair at 4 px.
 ``--merge-radius trained`` writes no entry, so the file runs at its training recipe's radius.

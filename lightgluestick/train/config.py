@@ -54,7 +54,7 @@ class TrainConfig:
     features: str = "aliked"
     lines: str = "opencv"
     max_keypoints: int = 512  # §1.3 homography stage; the front-end's (and the cache's) keypoint budget
-    #: inference conditions (#11 item 2): ``[lo, hi]`` draws one keypoint budget per training batch,
+    #: inference conditions: ``[lo, hi]`` draws one keypoint budget per training batch,
     #: uniform in ``lo..hi`` (seeded by ``seed`` and the step, so a resumed run draws the same); each pair
     #: keeps its junctions and its ``budget`` highest-scoring keypoints. ``hi <= max_keypoints`` (the cache
     #: must hold the largest budget). Empty: every batch uses all cached keypoints.
@@ -97,7 +97,7 @@ class TrainConfig:
     amp: bool = False  # mixed precision (CUDA only)
     amp_dtype: str = "float16"  # "float16" (with GradScaler) or "bfloat16"
     nll_balancing: float = 0.5
-    #: #11 item 3(b): weight of the distillation term (:func:`lightgluestick.train.loss.distillation_loss`):
+    #: weight of the distillation term (:func:`lightgluestick.train.loss.distillation_loss`):
     #: KL(teacher || student) of the keypoint rows' (and columns') assignment distributions, the teacher
     #: being ``init`` run without lines and without gradient on the same batch. 0 = off (no teacher built).
     distill_weight: float = 0.0

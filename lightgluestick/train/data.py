@@ -61,7 +61,7 @@ def sample_training_homographies(
     max_rotation: float = 180.0,
     perspective: Optional[Dict] = None,
 ) -> Tuple[np.ndarray, np.ndarray, str, float]:
-    """Two views of one source image for training at inference conditions (#11 item 2).
+    """Two views of one source image for training at inference conditions.
 
     One kind is drawn with the ``mix`` weights, then:
 

@@ -1,4 +1,4 @@
-"""The frozen teacher of the distillation term (#11 item 3(b)).
+"""The frozen teacher of the distillation term.
 
 The teacher is the initialisation network (``cfg.init``, e.g. LightGlue-ALIKED converted to "LightGlue
 on endpoints"), frozen, in eval mode, run **without lines** and without gradient on the student's batch:

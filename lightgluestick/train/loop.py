@@ -146,7 +146,7 @@ class Trainer:
             if train_set is None:
                 train_set = TrunkPairs(cfg.trunk_cache, self.start_layer, cfg.input_dim,
                                        trunk_fingerprint(self.model, self.start_layer))
-        # #11 item 3(b): a frozen copy of the initialisation (before any step or resume), run without lines
+        # distillation: a frozen copy of the initialisation (before any step or resume), run without lines
         self.train_set, self.val_set = train_set, val_set
         self.teacher = Teacher(copy.deepcopy(self.model)) if cfg.distill_weight > 0 else None
         self.param_factors = lr_factors(self.model, cfg.lr_scaling)

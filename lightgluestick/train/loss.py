@@ -7,7 +7,7 @@
   the final layer's argmax" (GF matcher ``#L81-107``, ``#L877-883``).
 * :func:`matcher_loss`: deep supervision, the plain mean over layers for points and for lines
   (``loss.gamma`` = 1), ``total = (point + line) / 2 + confidence`` (GF matcher ``#L848-899``).
-* :func:`assignment_kl` / :func:`distillation_loss` (#11 item 3(b), ours, not the reference's):
+* :func:`assignment_kl` / :func:`distillation_loss` (ours, not the reference's):
   KL(teacher || student) of the keypoints' assignment distributions, ``total += weight * distill``
   (:func:`add_distillation`).
 
@@ -78,7 +78,7 @@ def sparse_weights(Wn: torch.Tensor):
 
 def _weighted_nll(log_assignment: torch.Tensor, sw) -> torch.Tensor:
     # -sum_ij Wn_ij * la_ij over the non-zero weights only (at most m + n + min(m, n) per pair): a gather
-    # forward and a scatter backward, instead of full-matrix masked products (#11 item 5: the dense form cost
+    # forward and a scatter backward, instead of full-matrix masked products (the dense form costs
     # 2 temporaries of the assignment's size forward and 3 backward, per layer and per kind, points and lines)
     b, i, j, w = sw
     vals = log_assignment[b, i, j] * w.to(log_assignment.dtype)
@@ -164,7 +164,7 @@ def confidence_loss(
     ones = torch.ones(B, 1, dtype=torch.bool, device=final.device)
     cols = torch.cat([mask1.bool(), ones], 1) if mask1 is not None else None  # [B, n+1]
     rows = torch.cat([mask0.bool(), ones], 1) if mask0 is not None else None  # [B, m+1]
-    # one mask for both argmaxes (#11 item 5: one masked copy per layer instead of two): masking the padded
+    # one mask for both argmaxes (one masked copy per layer, not two): masking the padded
     # rows too changes only the argmaxes of padded rows / columns, which the masked means leave out
     pad = None
     if cols is not None or rows is not None:

@@ -10,7 +10,7 @@ threads on a busy machine they include spinning threads.
 
 ``--variants`` adds one table of the training step split into its phases (forward = the student's
 forward with all layers, the teacher's forward for ``distill``, and the losses; backward; optimiser =
-gradient norm + Adam) for the #11 item 3 variants: ``all`` (every layer at lr), ``frozen`` (LightGlue's
+gradient norm + Adam) for the training variants: ``all`` (every layer at lr), ``frozen`` (LightGlue's
 layers at lr factor 0), ``distill`` (``all`` + the distillation term), ``lowlr`` (LightGlue's layers at 0.1).
 """
 
@@ -38,7 +38,7 @@ def _timed(fn, repeats: int):
     return min(walls), min(cpus)
 
 
-#: the #11 item 3 variants as config overrides
+#: the training variants as config overrides
 VARIANTS = {"all": {}, "frozen": {"lr_scaling": [[0, ["@lightglue"]]]}, "distill": {"distill_weight": 1.0},
             "lowlr": {"lr_scaling": [[0.1, ["@lightglue"]]]}}
 

@@ -1,4 +1,4 @@
-# #11 item 2: the CPU recipe at inference conditions. Keypoint budgets drawn per batch up to 2048 (the
+# The CPU recipe at inference conditions. Keypoint budgets drawn per batch up to 2048 (the
 # Pipeline's default; glue-factory trains LightGlue at 2048), larger patches, and a sampler that adds
 # large zooms (2-8x, either direction) and in-plane rotations (+-180 deg) to the reference's warps.
 # line_images are stored at <= 640 px (longest side), so 1024x768 patches upsample the source ~1.6x.

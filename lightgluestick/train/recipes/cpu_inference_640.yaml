@@ -1,4 +1,4 @@
-# #11: the inference-conditions sampler (2-8x zooms, +-180 deg rotations) at a quarter of
+# The inference-conditions sampler (2-8x zooms, +-180 deg rotations) at a quarter of
 # cpu_inference's cost per pair, so that one 3-hour CPU sitting holds the export, two variants side by
 # side, their calibration and the suite: 640x480 patches (the reference's, docs/reference.md §1.1) and
 # keypoint budgets drawn per batch in 512..1024 (cpu_inference: 1024x768, 512..2048). Trained at the

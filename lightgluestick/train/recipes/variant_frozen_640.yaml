@@ -1,4 +1,4 @@
-# #11 item 3(a) on the cheaper cpu_inference_640 cache: LightGlue's own layers frozen.
+# The frozen variant on the cheaper cpu_inference_640 cache: LightGlue's own layers frozen.
 #   lightgluestick train fit --recipe variant_frozen_640 --resume auto
 base: cpu_inference_640
 lr_scaling: [[0, ["@lightglue"]]]

@@ -1,4 +1,4 @@
-# #11 item 3(c): LightGlue's own layers at a tenth of the lr, the rest (ALMP, line and confidence heads)
+# Low-lr variant: LightGlue's own layers at a tenth of the lr, the rest (ALMP, line and confidence heads)
 # at lr.
 #   lightgluestick train fit --recipe variant_lowlr        # --resume auto: starts, or continues after an interruption
 base: cpu_inference
