@@ -81,7 +81,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     import tempfile
 
     with tempfile.TemporaryDirectory() as tmp:
-        peer_tr = Trainer(load_config(None, {**cfg.to_dict(), "lr_scaling": [[0, ["@lightglue"]]],
+        peer_tr = Trainer(load_config(None, {**cfg.to_dict(), "lr_scaling": [[0, ["@lightglue"]]], "line_path_layers": 0,
                                              "output_dir": tmp, "max_keypoints_range": None}))
         idx = list(range(args.batch))
         peer_batch = None

@@ -265,3 +265,21 @@ def test_config_checks(tiny):
         load_config(None, dict(tiny["values"], trunk_splits=[]))
     with pytest.raises(ValueError, match="line_path_layers"):
         load_config(None, dict(tiny["values"], line_path_layers=-1))
+
+
+def test_bench_line_path_prints_the_step_table(tiny, tmp_path, capsys):
+    import yaml
+
+    from lightgluestick.bench.line_path import main as bench
+
+    recipe = tmp_path / "r.yaml"
+    recipe.write_text(yaml.safe_dump({k: v for k, v in tiny["values"].items()}))
+    assert bench(["--recipe", str(recipe), "--ks", "1,2", "--batch", "2", "--repeats", "1"]) == 0
+    out = capsys.readouterr().out
+    rows = [r for r in out.splitlines() if r.startswith("| ")]
+    assert rows[0].startswith("| training step | wall s") and len(rows) == 1 + 1 + 2  # head, peer, k = 1, 2
+    assert "LightGlue frozen, live (peer)" in rows[1] and rows[1].endswith("| 1.00 |")
+    assert "last 1 layer(s)" in rows[2] and "last 2 layer(s)" in rows[3]
+    assert "CPU capability" in out and "load average" in out
+    with pytest.raises(SystemExit):
+        bench(["--recipe", str(recipe), "--ks", "7"])
