@@ -86,6 +86,21 @@ def gate(results: Dict[str, Any], method: str, points: str = "keypoints",
     return out
 
 
+def gate_verdicts(results: Dict[str, Any]) -> Dict[str, Any]:
+    """The gate of every ``ours`` column of a suite result, under both point counts:
+    ``{label: {"keypoints": gate(...), "keypoints_j": gate(...), "passed": {"keypoints": bool, "keypoints_j": bool}}}``
+    (what ``gate.json`` holds; ``{}`` when the reference columns did not run)."""
+    cols = [lbl for lbl, info in results.get("settings", {}).get("methods", {}).items() if info.get("kind") == "ours"]
+    first = next(iter(results["datasets"].values()), {"methods": {}})["methods"]
+    if not cols or REFERENCE not in first or GATE_LINE_REFERENCE not in first:
+        return {}
+    out: Dict[str, Any] = {}
+    for label in cols:
+        per = {pts: gate(results, label, pts) for pts in GATE_POINT_COUNTS}
+        out[label] = {**per, "passed": {pts: all(r["passed"] for r in v.values()) for pts, v in per.items()}}
+    return out
+
+
 def _mark(v: Optional[float], ok: Optional[bool], fmt: str) -> str:
     if v is None:
         return "–"

@@ -69,7 +69,7 @@ from .protocol import (AUC_THRESHOLDS, RANSAC_KINDS, EvalUsageError, add_scored_
                        ransac_homography, scaled_h, to_numpy)
 from .report import json_default
 
-from .gate import GATE, format_gate, gate
+from .gate import GATE, format_gate, gate, gate_verdicts
 from .suite_methods import (RANSAC_THRESHOLD, ALLOWED_DATASETS, BASE_METHODS, COLLAPSE_MIN_CORRECT, COLLAPSE_RATIO, DEFAULT_N_PAIRS,
                             MAX_GIVEN_LINES, METHOD_OPTIONS, REFERENCE, SUITE_DATASETS, SUITE_METHODS, MethodSpec,
                             check_positive, build_suite_methods, check_datasets, frontend_variants, method_radii,
@@ -180,7 +180,7 @@ def run_suite(
         methods: method names (:data:`BASE_METHODS` or ``ours@WEIGHTS``), comma-separated or a list.
             ``lightglue`` is added (as the collapse reference) when missing.
         datasets: among :data:`ALLOWED_DATASETS` (default :data:`SUITE_DATASETS`).
-        out: folder for ``suite.md`` and ``suite.json``.
+        out: folder for ``suite.md``, ``suite.json`` and (when the gate's reference columns ran) ``gate.json``.
         root: data root holding the dataset folders (default :func:`lightgluestick.paths.data_root`).
         n_pairs: pairs of each synthetic set; seed: their seed.
         max_pairs: the first ``max_pairs`` pairs of every dataset.
@@ -340,6 +340,9 @@ def run_suite(
         out_p = Path(out)
         out_p.mkdir(parents=True, exist_ok=True)
         (out_p / "suite.json").write_text(json.dumps(results, indent=1, default=json_default))
+        verdicts = gate_verdicts(results)
+        if verdicts:
+            (out_p / "gate.json").write_text(json.dumps(verdicts, indent=1, default=json_default))
         (out_p / "suite.md").write_text(results["markdown"])
     return results
 

@@ -379,6 +379,11 @@ def test_suite_end_to_end_tiny(data_dir, tiny_pipeline, tmp_path):
         assert row["corner_error"]["points"] == d["per_pair"][0]["methods"]["lg-endpoints"]["corner_error"]["points"]
     assert st["homography_auc"] == {"ransac_threshold_px": 2.0, "thresholds_px": [1.0, 3.0, 5.0],
                                     "kinds": ["points", "lines", "points+lines"]}
+    verdicts = json.loads((tmp_path / "gate.json").read_text())
+    assert set(verdicts) == {"ours", "ours@aliked-lightglue"}
+    assert set(verdicts["ours"]["keypoints"]) == {"oxford_affine", "synthetic_large_rotation"}
+    assert verdicts["ours"]["passed"]["keypoints_j"] == all(
+        r["passed"] for r in suite.gate(saved, "ours", "keypoints_j").values())
     table, gate_md = res["markdown"].split("\nGate: ")
     rows = [r for r in table.splitlines() if r.startswith("| ")]
     assert len(rows) == 1 + 2 * len(methods) and rows[1].startswith("| oxford_affine | ours | 1 |")
