@@ -15,7 +15,8 @@ budgets; padded node slots are masked and do not change the states of the real o
 Layout of ``trunk_cache`` (a folder): ``config.json`` (what the states are a function of: the training
 cache's settings, a fingerprint of the trunk's weights, the budget rule, the splits, the dtype) and
 ``part_NNNNN.h5`` files of up to :data:`PART_SIZE` consecutive pairs, each written to a temporary name,
-flushed and renamed. A killed export keeps every finished part; a rerun with the same settings does the rest.
+flushed and renamed. A killed export keeps every finished part; a rerun with the same settings does the rest,
+also with another pair count (``trunk_pairs``: a part's states do not depend on it).
 
 Datasets of a part (leading axis: the part's pairs; ``N`` node slots, ``L`` line slots, ``D`` state size):
 ``index`` ``[P]``, ``H_0to1`` ``[P, 3, 3]``, and per image ``i``: ``keypoints{i}`` ``[P, N, 2]``,
@@ -115,6 +116,25 @@ def _pad(a: np.ndarray, n: int, axis: int = 1) -> np.ndarray:
     return np.pad(a, width)
 
 
+def _expected(n_pairs: int, part: int) -> int:
+    """Pairs of part ``part`` when ``n_pairs`` pairs have states."""
+    return max(0, min(PART_SIZE, n_pairs - part * PART_SIZE))
+
+
+def _part_size(folder: Path, part: int) -> int:
+    """Pairs in a finished part file (-1 when it is missing or unreadable)."""
+    import h5py
+
+    f = folder / f"part_{part:05d}.h5"
+    if not f.is_file():
+        return -1
+    try:
+        with h5py.File(f, "r") as h:
+            return int(h["index"].shape[0])
+    except (OSError, KeyError):
+        return -1
+
+
 def _write_part(folder: Path, part: int, rows: List[Dict[str, np.ndarray]]) -> None:
     import h5py
 
@@ -177,7 +197,10 @@ def export_trunk(base, model: torch.nn.Module, out: Union[str, os.PathLike], spl
                 old = json.loads(cfg_file.read_text())
             except ValueError:
                 old = None
-        if old != config:
+        # the pair count is not part of the match: a part holds the same states whatever the count
+        same = old is not None and {k: v for k, v in old.items() if k != "n_pairs"} == \
+            {k: v for k, v in config.items() if k != "n_pairs"}
+        if not same:
             if not overwrite and (old is not None or any(out.iterdir())):
                 raise ValueError(f"trunk cache '{out}' was made with other settings (or is unreadable): "
                                  f"pass --overwrite to replace it")
@@ -189,7 +212,7 @@ def export_trunk(base, model: torch.nn.Module, out: Union[str, os.PathLike], spl
     os.replace(tmp_cfg, cfg_file)
 
     parts = range((P + PART_SIZE - 1) // PART_SIZE)
-    todo = [q for q in parts if not (out / f"part_{q:05d}.h5").is_file()]
+    todo = [q for q in parts if _part_size(out, q) != _expected(P, q)]
     np_dtype = np.float32 if dtype == "float32" else np.float16
     N, L = int(base.n_nodes), int(base.n_lines)
     was_training = model.training
@@ -268,7 +291,9 @@ class TrunkPairs(Dataset):
             raise ValueError(f"trunk cache '{self.path}' was computed with other trunk weights than this model's "
                              f"(fingerprint {fps[str(start_layer)]} != {fingerprint}): export it again from this init")
         P, size = int(self.config["n_pairs"]), int(self.config["part_size"])
-        missing = [q for q in range((P + size - 1) // size) if not (self.path / f"part_{q:05d}.h5").is_file()]
+        if size != PART_SIZE:
+            raise ValueError(f"trunk cache '{self.path}' has parts of {size} pairs, this version writes {PART_SIZE}")
+        missing = [q for q in range((P + size - 1) // size) if _part_size(self.path, q) != _expected(P, q)]
         if missing:
             raise ValueError(f"trunk cache '{self.path}' is incomplete ({len(missing)} part(s) missing): run "
                              f"'lightgluestick train export-trunk' again to finish it")

@@ -207,6 +207,14 @@ def test_trunk_cache_resume_refusal_and_checks(tiny, tmp_path):
     sub = export_trunk(base, build_model(cfg), tmp_path / "t4", [1], cfg.max_keypoints_range, cfg.seed,
                        progress=False, n_pairs=3)
     assert len(TrunkPairs(sub, N_LAYERS - 1)) == 3
+    # more pairs later: the part is redone with the new pairs; its states for the first pairs are the same
+    first = TrunkPairs(sub, N_LAYERS - 1)[1]["trunk_states0"]
+    export_trunk(base, build_model(cfg), sub, [1], cfg.max_keypoints_range, cfg.seed, progress=False, n_pairs=5)
+    grown = TrunkPairs(sub, N_LAYERS - 1)
+    assert len(grown) == 5 and torch.equal(grown[1]["trunk_states0"], first)
+    # fewer pairs: the folder now says 2 (its one part is redone at that size)
+    export_trunk(base, build_model(cfg), sub, [1], cfg.max_keypoints_range, cfg.seed, progress=False, n_pairs=2)
+    assert len(TrunkPairs(sub, N_LAYERS - 1)) == 2
     with pytest.raises(ValueError, match="n_pairs"):
         export_trunk(base, build_model(cfg), tmp_path / "t5", [1], None, 0, progress=False, n_pairs=len(base) + 1)
     with pytest.raises(ValueError, match="splits"):

@@ -13,7 +13,7 @@ n_train_pairs: 1200
 output_dir: runs/line_path_640
 trunk_cache: runs/cache/line_images_train_inference_640_1200_trunk
 trunk_splits: [1, 3]
-trunk_pairs: 512
+trunk_pairs: 320
 line_path_layers: 3
 val_every: 0
 save_every: 50
