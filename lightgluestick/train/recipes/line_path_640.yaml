@@ -1,9 +1,9 @@
 # The line path of the last layers trained on cached trunk states (docs/training.md, "Cached trunk"):
 # LightGlue's attention and point heads frozen, the ALMP layers before the trained ones left at their
 # zero initialisation, so the node states entering the trained layers are a fixed function of a pair and
-# are exported once (`train export-trunk`). Same sampler and front-end as cpu_inference_640, twice the
-# distinct pairs: a step from cached states costs a fraction of a full frozen step, and more pairs buy
-# more than more epochs over the same pairs.
+# are exported once (`train export-trunk`, one trunk forward per pair). Same sampler and front-end as
+# cpu_inference_640 over twice its distinct pairs; `trunk_pairs` of them get trunk states (grow it in a
+# later sitting: finished parts are kept).
 #   lightgluestick train export --recipe line_path_640 --workers 2
 #   lightgluestick train export-trunk --recipe line_path_640
 #   lightgluestick train fit --recipe line_path_640 --resume auto

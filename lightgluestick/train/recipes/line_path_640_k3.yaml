@@ -1,9 +1,10 @@
-# The line path of the last three layers from cached trunk states. lr flat to step 180, then /10 every 120.
+# The line path of the last three layers from cached trunk states. 320 pairs (trunk_pairs) x 4 epochs;
+# lr flat to step 160, then /10 every 107.
 #   lightgluestick train fit --recipe line_path_640_k3 --resume auto
 base: line_path_640
 line_path_layers: 3
-epochs: 2
-max_steps: 360
-lr_decay_start: 180
-lr_exp_div_10: 120
+epochs: 4
+max_steps: 320
+lr_decay_start: 160
+lr_exp_div_10: 107
 output_dir: runs/line_path_640_k3
