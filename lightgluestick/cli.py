@@ -7,8 +7,9 @@ the config dataclasses, shown by ``--help``) and ``run(args) -> int`` (bad input
 first row of a group of :data:`GROUPS` that has no command yet (e.g. ``export``) makes the group appear. All parsers are :class:`_Parser`, whose errors, like the ValueErrors
 of ``run``, end in :func:`main`'s one error path.
 
-Bad input (unreadable or missing files, directories, empty or tiny images, unknown options) gives a
-one-line message on stderr and exit code 2; an unexpected failure gives a one-line message and exit
+Bad input (unreadable or missing files, directories, empty or tiny images, unknown options) and a refusing
+environment (a full disk, a write not permitted, an output another process is writing) give a one-line
+message naming the path on stderr and exit code 2; an unexpected failure gives a one-line message and exit
 code 1 (set ``LIGHTGLUESTICK_DEBUG=1`` for the traceback). Nothing else in the package imports this.
 """
 
@@ -262,25 +263,20 @@ def _check_device(device: Optional[str]) -> None:
 
 
 def _same_file(a: Path, b: Path) -> bool:
-    try:
-        if a.exists() and b.exists():
-            return os.path.samefile(a, b)
-    except OSError:
-        pass
-    return os.path.realpath(a) == os.path.realpath(b)
+    from .durable import same_file
+
+    return same_file(a, b)
 
 
 def _writable_target(path: Path, what: str) -> None:
-    """``path`` (a file to write) can be written: not a folder, its folder exists and is writable."""
-    if path.is_dir():
-        raise UsageError(f"{what}: '{path}' is a folder, not a file")
-    if path.exists() and not os.access(path, os.W_OK):
-        raise UsageError(f"{what}: '{path}' is not writable")
-    parent = path.resolve().parent
-    if not parent.is_dir():
-        raise UsageError(f"{what}: folder does not exist: '{parent}'")
-    if not os.access(parent, os.W_OK):
-        raise UsageError(f"{what}: folder is not writable: '{parent}'")
+    """``path`` (a file to write) can be written: not a folder, no file among its folders, its folder exists
+    and is writable (:func:`lightgluestick.durable.check_output_file`)."""
+    from .durable import check_output_file
+
+    try:
+        check_output_file(path, what)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
 
 
 def _check_outputs(args, images) -> None:
@@ -306,9 +302,11 @@ def _check_outputs(args, images) -> None:
                                      "choose another folder")
             if target.exists() and not os.access(target, os.W_OK):
                 raise UsageError(f"--out: '{target}' is not writable")
-        probe = out
-        while not probe.exists():
+        probe = Path(os.path.abspath(out))
+        while not probe.exists() and probe != probe.parent:
             probe = probe.parent
+        if not probe.is_dir():
+            raise UsageError(f"--out '{out}': '{probe}' (in its path) is a file, not a folder")
         if not os.access(probe, os.W_OK):
             raise UsageError(f"--out: folder '{probe}' is not writable")
 
@@ -356,7 +354,9 @@ def _run_match(args, image0, image1) -> int:
     if args.json == "-":
         print(result.to_json())
     elif args.json is not None:
-        result.to_json(args.json)
+        from .durable import write_atomically
+
+        write_atomically(args.json, result.to_json())  # a full disk keeps the previous file whole
         print(f"wrote {args.json}", file=log)
     if not args.no_plots:
         paths = result.plot(Path(args.out))
@@ -395,6 +395,10 @@ def _run_extract(args) -> int:
         return 0
     print(f"extracted {len(report.extracted)} image(s) in {report.seconds:.1f} s "
           f"({len(report.skipped)} already in the file); wrote {out}")
+    if report.ignored:
+        from .collection.extract import ignored_summary
+
+        print(f"{PROG}: warning: {ignored_summary(report.ignored)}", file=sys.stderr)
     if report.failed:
         print(f"{PROG}: warning: {failure_summary(report.failed)}", file=sys.stderr)
     return 0
@@ -408,6 +412,8 @@ def _run_match_pairs(args) -> int:
     _writable_target(out, "--out")
     if _same_file(out, Path(args.features)):
         raise UsageError(f"--out '{out}' is the features file: refusing to overwrite an input")
+    if Path(args.pairs).is_file() and _same_file(out, Path(args.pairs)):
+        raise UsageError(f"--out '{out}' is the pairs file: refusing to overwrite an input")
     from .collection.distributed import RankFailure
 
     extra = {} if args.timeout is None else {"timeout_s": args.timeout}
@@ -422,8 +428,9 @@ def _run_match_pairs(args) -> int:
     if report.rank != 0:  # torchrun: rank 0 reports for all
         return 0
     rate = len(report.matched) / report.seconds if report.seconds > 0 else 0.0
+    redone = f", {len(report.redone)} matched again: their features changed" if report.redone else ""
     print(f"matched {len(report.matched)} pair(s) in {report.seconds:.1f} s ({rate:.2f} pairs/s, "
-          f"{len(report.already)} already in the file); wrote {out}")
+          f"{len(report.already)} already in the file{redone}); wrote {out}")
     if report.skipped:
         print(f"{PROG}: warning: {skipped_summary(report.skipped)}", file=sys.stderr)
     return 0
@@ -485,6 +492,16 @@ def main(argv: Optional[List[str]] = None) -> int:
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=sys.stderr)
         return 130
+    except OSError as exc:  # the environment (full disk, permissions): one line naming the path, exit 2
+        from .durable import storage_error
+
+        err = storage_error(exc, getattr(exc, "filename", None) or "?")
+        if err is None or debug:
+            if debug:
+                raise
+            return _internal_error(exc)
+        print(f"{PROG}: error: {err}", file=sys.stderr)
+        return 2
     except Exception as exc:  # never a traceback for users; LIGHTGLUESTICK_DEBUG=1 shows it
         if debug:
             raise

@@ -110,7 +110,12 @@ def _check_shape(hwc: Tuple[int, ...], name: str, layout: str = "HxWxC") -> None
 
 def image_size_from_header(path: Union[str, os.PathLike]) -> Optional[Tuple[int, int]]:
     """``(W, H)`` read from the file header without decoding the pixels (Pillow, lazily); None when
-    the format is not one Pillow knows (OpenCV then decodes it and the size is checked after)."""
+    the format is not one Pillow knows (OpenCV then decodes it and the size is checked after).
+
+    Raises:
+        ValueError: the header says more pixels than Pillow opens at all (its ``DecompressionBombError``,
+            above ``2 * PIL.Image.MAX_IMAGE_PIXELS``, about 179 MP by default): such a file is refused,
+            never handed to a decoder."""
     try:
         from PIL import Image
     except ImportError:  # pragma: no cover - matplotlib depends on Pillow
@@ -118,6 +123,14 @@ def image_size_from_header(path: Union[str, os.PathLike]) -> Optional[Tuple[int,
     try:
         with Image.open(str(path)) as im:
             return int(im.size[0]), int(im.size[1])
+    except Image.DecompressionBombError as exc:
+        import re
+
+        m = re.search(r"\((\d+) pixels\)", str(exc))
+        said = f"{int(m.group(1)) / 1e6:.0f} MP" if m else "more pixels than Pillow opens"
+        raise ValueError(f"image file '{path}' has a header that says {said}, over Pillow's decompression-bomb "
+                         f"limit: refused before decoding (decoding needs the full image in memory). Downscale "
+                         f"the file") from None
     except Exception:  # not a format Pillow reads (or not an image): cv2 decides
         return None
 

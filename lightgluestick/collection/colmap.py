@@ -50,9 +50,10 @@ from typing import Any, Dict, Iterator, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
-from ..paths import replace_durably
+from ..durable import OutputLock, replace_durably, same_file, storage_error
+from .checks import check_pair_arrays, check_pair_fingerprints, keypoints_fingerprint, read_image_group
 from .match import MATCHES_FORMAT, FeaturesFile
-from .names import describe_names
+from .names import describe_names, image_names, scan_images
 from .store import first_line, iter_entries, parts_dir
 
 PathLike = Union[str, os.PathLike]
@@ -292,9 +293,12 @@ def to_colmap(
 
     Returns:
         a :class:`ColmapReport`.
-    """
-    from tqdm import tqdm
 
+    The database is never one of the inputs (features, matches, the images; by path and by inode), it is
+    written by one process at a time (the lock ``<database>.lock``) and replaced only by a whole new one.
+    Every dataset read is checked (keypoints finite, image sizes positive, ``matches0`` against both node
+    counts, the pairs' fingerprints against the features): a ValueError names the file, group and key.
+    """
     if config is None:
         config = ColmapConfig(**options)
     elif options:
@@ -307,105 +311,161 @@ def to_colmap(
     database = Path(database)
     if database.is_dir():
         raise ValueError(f"database '{database}' is a folder, not a file")
-    if database.exists() and not overwrite:
-        raise ValueError(f"database '{database}' exists: pass --overwrite (overwrite=True) to replace it, "
-                         f"or choose another file")
-    if not database.resolve().parent.is_dir():
-        raise ValueError(f"database folder does not exist: '{database.resolve().parent}'")
     root = None
     if image_dir is not None:
         root = Path(image_dir)
         if not root.is_dir():
             raise ValueError(f"images folder not found: '{root}'" if not root.exists() else f"'{root}' is not a folder")
+    for what, p in (("matches file", Path(matches)), ("features file", Path(features))):
+        if same_file(p, database):
+            raise ValueError(f"database '{database}' is the {what} '{p}': refusing to overwrite an input")
+    if not database.resolve().parent.is_dir():
+        raise ValueError(f"database folder does not exist: '{database.resolve().parent}'")
 
-    import h5py
-
-    for p in (Path(matches), Path(features)):
-        if p.exists() and database.exists() and os.path.samefile(p, database):
-            raise ValueError(f"database '{database}' is the input '{p}': refusing to overwrite an input")
     with ExitStack() as stack:
         feats = stack.enter_context(FeaturesFile(features))
-        mf = _matches_file(Path(matches), feats)
-        stack.callback(mf.close)
-        rows = _read_pairs(mf, feats)
-        report = ColmapReport(path=database)
-        report.failed = {n: e for n, e in feats.entries.items() if e is not None}
-        names = sorted(n for n, e in feats.entries.items() if e is None)
-        if not names:
-            raise ValueError(f"the features file '{feats.path}' holds no usable image")
-        if root is not None:
-            absent = [n for n in names if not (root / n).is_file()]
-            if absent:
-                raise ValueError(f"{len(absent)} image(s) of the features file are not in '{root}': "
-                                 f"{describe_names(absent)} (is --images the folder extract read?)")
-        if cfg.verify:
-            spaced = [n for n in names if any(c.isspace() for c in n)]
-            if spaced:
-                raise ValueError(f"COLMAP's pairs list cannot name images with spaces, needed for the "
-                                 f"verification: {describe_names(spaced)} (rename them, or --no-verify)")
-        image_id = {n: k + 1 for k, n in enumerate(names)}  # sorted names -> ids 1..I
-        ff = h5py.File(feats.path, "r")
-        stack.callback(ff.close)
-        sizes = {n: tuple(int(v) for v in ff[n]["image_size"][()]) for n in names}
-
-        # the pairs to write: usable images, one order per pair, at least min_matches point matches
-        todo: List[Tuple[str, str, np.ndarray]] = []
-        seen = set()
-        for n0, n1, group in rows:
-            if n0 not in image_id or n1 not in image_id or n0 == n1:
-                continue
-            pid = colmap_pair_id(image_id[n0], image_id[n1])
-            if pid in seen:
-                continue
-            seen.add(pid)
-            m = point_matches(mf[group]["matches0"][()])
-            if len(m) < cfg.min_matches:
-                report.few_matches += 1
-                continue
-            todo.append((n0, n1, m))
-        if not todo:
-            raise ValueError(f"no pair of '{mf.filename}' has {cfg.min_matches} or more point matches "
-                             f"({len(rows)} pair(s) in the file): nothing for COLMAP to reconstruct")
-
-        cameras, of_image, report.exif_focal = _cameras(pycolmap, names, sizes, cfg, root)
-        tmp_dir = Path(tempfile.mkdtemp(prefix=f".{database.name}.tmp", dir=database.resolve().parent))
-        tmp = tmp_dir / database.name
-        try:
-            # one transaction: one commit for the whole database, not one per row
-            with pycolmap.Database.open(str(tmp)) as db, pycolmap.DatabaseTransaction(db):
-                for cam in cameras:
-                    db.write_camera(cam, use_camera_id=True)
-                for n in tqdm(names, desc="to-colmap images", unit="img", disable=not progress,
-                              dynamic_ncols=True):
-                    cam = cameras[of_image[n]]
-                    db.write_image(pycolmap.Image(name=n, camera_id=cam.camera_id, image_id=image_id[n]),
-                                   use_image_id=True)
-                    kp = ff[n]["keypoints"][()].astype(np.float32).reshape(-1, 2) + 0.5
-                    db.write_keypoints(image_id[n], np.ascontiguousarray(kp))
-                    report.keypoints += len(kp)
-                for n0, n1, m in tqdm(todo, desc="to-colmap pairs", unit="pair", disable=not progress,
-                                      dynamic_ncols=True):
-                    db.write_matches(image_id[n0], image_id[n1], m)
-                    report.matches += len(m)
-            report.images, report.cameras, report.pairs = len(names), len(cameras), len(todo)
-            if cfg.verify:
-                pairs_txt = tmp_dir / "pairs.txt"
-                pairs_txt.write_text("".join(f"{a} {b}\n" for a, b, _ in todo))
-                opts = pycolmap.TwoViewGeometryOptions()
-                opts.min_num_inliers = cfg.min_matches
-                opts.ransac.max_error = float(cfg.max_error)
-                opts.ransac.min_inlier_ratio = float(cfg.min_inlier_ratio)
-                opts.ransac.max_num_trials = int(cfg.max_num_trials)
-                with colmap_log(verbose):
-                    pycolmap.verify_matches(str(tmp), str(pairs_txt), opts)
-                with pycolmap.Database.open(str(tmp)) as db:
-                    report.verified = int(db.num_verified_image_pairs())
-            replace_durably(tmp, database)
-        finally:
-            shutil.rmtree(tmp_dir, ignore_errors=True)
-        report.names = names
+        if root is not None:  # the images are inputs too (a database named like one of them, a link to one)
+            for n, _ in feats.entries.items():
+                if same_file(root / n, database):
+                    raise ValueError(f"database '{database}' is the input image '{n}' of '{root}': refusing to "
+                                     f"overwrite an input")
+        if database.exists() and not overwrite:
+            raise ValueError(f"database '{database}' exists: pass --overwrite (overwrite=True) to replace it, "
+                             f"or choose another file")
+        lock = OutputLock(database).acquire()
+        stack.callback(lock.release)
+        report = _write_database(stack, pycolmap, feats, Path(matches), database, root, cfg, verbose, progress)
     report.seconds = time.perf_counter() - t0
     return report
+
+
+def _write_database(stack: ExitStack, pycolmap, feats: FeaturesFile, matches: Path, database: Path,
+                    root: Optional[Path], cfg: ColmapConfig, verbose: bool, progress: bool) -> ColmapReport:
+    """The body of :func:`to_colmap` once its inputs are open and checked and the database is locked."""
+    import h5py
+    from tqdm import tqdm
+
+    mf = _matches_file(matches, feats)
+    stack.callback(mf.close)
+    rows = _read_pairs(mf, feats)
+    report = ColmapReport(path=database)
+    report.failed = {n: e for n, e in feats.entries.items() if e is not None}
+    names = sorted(n for n, e in feats.entries.items() if e is None)
+    if not names:
+        raise ValueError(f"the features file '{feats.path}' holds no usable image")
+    if root is not None:
+        absent = [n for n in names if not (root / n).is_file()]
+        if absent:
+            raise ValueError(f"{len(absent)} image(s) of the features file are not in '{root}': "
+                             f"{describe_names(absent)} (is --images the folder extract read?)")
+    if cfg.verify:
+        spaced = [n for n in names if any(c.isspace() for c in n)]
+        if spaced:
+            raise ValueError(f"COLMAP's pairs list cannot name images with spaces, needed for the "
+                             f"verification: {describe_names(spaced)} (rename them, or --no-verify)")
+    image_id = {n: k + 1 for k, n in enumerate(names)}  # sorted names -> ids 1..I
+    ff = h5py.File(feats.path, "r")
+    stack.callback(ff.close)
+    keypoints: Dict[str, np.ndarray] = {}
+    sizes: Dict[str, Tuple[int, int]] = {}
+    for n in names:  # every image checked: finite keypoints [N, 2], a positive size
+        arrays, _ = read_image_group(ff, n, ("keypoints", "image_size"), file=feats.path)
+        keypoints[n] = arrays["keypoints"].astype(np.float32).reshape(-1, 2)
+        sizes[n] = tuple(int(v) for v in arrays["image_size"])
+    fingerprints = {n: keypoints_fingerprint(kp) for n, kp in keypoints.items()}
+
+    # the pairs to write: usable images, one order per pair, at least min_matches point matches
+    todo: List[Tuple[str, str, np.ndarray]] = []
+    seen = set()
+    for n0, n1, group in rows:
+        if n0 not in image_id or n1 not in image_id or n0 == n1:
+            continue
+        where = f"'{mf.filename}', group '{group}'"
+        check_pair_fingerprints(mf[group].attrs, fingerprints[n0], fingerprints[n1], where, n0, n1, feats.path)
+        d = mf[group].get("matches0")
+        if not isinstance(d, h5py.Dataset):
+            raise ValueError(f"{where}, key 'matches0': missing (not a dataset of this group)")
+        m0 = d[()]
+        check_pair_arrays({"matches0": m0}, where, len(keypoints[n0]), len(keypoints[n1]))
+        pid = colmap_pair_id(image_id[n0], image_id[n1])
+        if pid in seen:
+            continue
+        seen.add(pid)
+        m = point_matches(m0)
+        if len(m) < cfg.min_matches:
+            report.few_matches += 1
+            continue
+        todo.append((n0, n1, m))
+    if not todo:
+        raise ValueError(f"no pair of '{mf.filename}' has {cfg.min_matches} or more point matches "
+                         f"({len(rows)} pair(s) in the file): nothing for COLMAP to reconstruct")
+
+    cameras, of_image, report.exif_focal = _cameras(pycolmap, names, sizes, cfg, root)
+    try:
+        tmp_dir = Path(tempfile.mkdtemp(prefix=f".{database.name}.tmp", dir=database.resolve().parent))
+    except OSError as exc:
+        raise (storage_error(exc, database) or exc) from None
+    tmp = tmp_dir / database.name
+    try:
+        # one transaction: one commit for the whole database, not one per row
+        with pycolmap.Database.open(str(tmp)) as db, pycolmap.DatabaseTransaction(db):
+            for cam in cameras:
+                db.write_camera(cam, use_camera_id=True)
+            for n in tqdm(names, desc="to-colmap images", unit="img", disable=not progress,
+                          dynamic_ncols=True):
+                cam = cameras[of_image[n]]
+                db.write_image(pycolmap.Image(name=n, camera_id=cam.camera_id, image_id=image_id[n]),
+                               use_image_id=True)
+                kp = keypoints[n] + 0.5
+                db.write_keypoints(image_id[n], np.ascontiguousarray(kp))
+                report.keypoints += len(kp)
+            for n0, n1, m in tqdm(todo, desc="to-colmap pairs", unit="pair", disable=not progress,
+                                  dynamic_ncols=True):
+                db.write_matches(image_id[n0], image_id[n1], m)
+                report.matches += len(m)
+        report.images, report.cameras, report.pairs = len(names), len(cameras), len(todo)
+        if cfg.verify:
+            pairs_txt = tmp_dir / "pairs.txt"
+            pairs_txt.write_text("".join(f"{a} {b}\n" for a, b, _ in todo))
+            opts = pycolmap.TwoViewGeometryOptions()
+            opts.min_num_inliers = cfg.min_matches
+            opts.ransac.max_error = float(cfg.max_error)
+            opts.ransac.min_inlier_ratio = float(cfg.min_inlier_ratio)
+            opts.ransac.max_num_trials = int(cfg.max_num_trials)
+            with colmap_log(verbose):
+                pycolmap.verify_matches(str(tmp), str(pairs_txt), opts)
+            with pycolmap.Database.open(str(tmp)) as db:
+                report.verified = int(db.num_verified_image_pairs())
+        replace_durably(tmp, database)
+    except Exception as exc:  # a full disk reaches us from SQLite (through pycolmap) or from the OS
+        err = storage_error(exc, database) or _sqlite_storage_error(exc, tmp_dir, database)
+        if err is not None:
+            raise err from None
+        raise
+    finally:
+        shutil.rmtree(tmp_dir, ignore_errors=True)
+    report.names = names
+    return report
+
+
+def _sqlite_storage_error(exc: BaseException, tmp_dir: Path, database: Path):
+    """SQLite (through pycolmap) reports a write the OS refused without the cause ("disk I/O error", "no
+    registered database factory succeeded"): when the folder takes no more (a 1 MB probe write fails with
+    "no space" / "file too large"), say so."""
+    if not isinstance(exc, (OSError, RuntimeError)):
+        return None
+    probe = tmp_dir / ".space-probe"
+    try:
+        with open(probe, "wb") as fh:
+            fh.write(b"\0" * (1 << 20))
+            fh.flush()
+            os.fsync(fh.fileno())
+    except OSError as probe_exc:
+        return storage_error(probe_exc, database)
+    finally:
+        if probe.exists():
+            probe.unlink()
+    return None
 
 
 # ---------------------------------------------------------------------------------------------- reconstruct
@@ -496,7 +556,10 @@ def reconstruct(
     ``OUT/database.db`` and the models in COLMAP's binary layout, the largest as ``OUT/sparse/0/``
     (``cameras.bin``, ``images.bin``, ``points3D.bin``, ``rigs.bin``, ``frames.bin``), the others as
     ``OUT/sparse/1/``, ... by size. An existing ``database.db`` or ``sparse/`` is refused unless
-    ``overwrite``, which also recomputes the HDF5 files.
+    ``overwrite``, which also recomputes the HDF5 files; every output is replaced only by a whole new
+    version (the old ``sparse/`` stays until the new models are written). One run per ``OUT`` at a time
+    (the lock ``<OUT>.lock``). Checked before any work: the image names (no spaces when COLMAP verifies),
+    that no output is an input image.
 
     Args:
         images: the images folder.
@@ -514,9 +577,6 @@ def reconstruct(
     Returns:
         a :class:`ReconstructionSummary` (``registered == 0`` when COLMAP found no initial pair).
     """
-    from .extract import extract_features
-    from .match import match_pairs
-
     pycolmap = import_pycolmap()
     colmap = replace(colmap or ColmapConfig()).validate()
     if min_model_size is not None and (isinstance(min_model_size, bool) or not isinstance(min_model_size, int)
@@ -528,13 +588,48 @@ def reconstruct(
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out '{out}' is a file, not a folder")
+    probe = Path(os.path.abspath(out)).parent
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    if not probe.is_dir():
+        raise ValueError(f"--out '{out}': '{probe}' (in its path) is a file, not a folder")
     db_path, sparse = out / "database.db", out / "sparse"
+    existing = [p for p in (out / "features.h5", out / "matches.h5", db_path) if p.is_file()]
+    pictures = [root / n for n in scan_images(root)[0]] if existing else []
+    for p in existing:
+        if any(same_file(p, q) for q in pictures):
+            raise ValueError(f"'{p}' is an input image of '{root}': refusing to overwrite an input; choose "
+                             f"another --out")
     if not overwrite:
         there = [p for p in (db_path, sparse) if p.exists()]
         if there:
             raise ValueError(f"'{there[0]}' exists: pass --overwrite (overwrite=True) to rebuild the outputs in "
                              f"'{out}', or choose another folder")
+    names, _ = image_names(root, image_list)  # before any work: the names COLMAP will be given
+    if colmap.verify:
+        spaced = [n for n in names if any(c.isspace() for c in n)]
+        if spaced:
+            raise ValueError(f"COLMAP's pairs list cannot name images with spaces, needed for the verification: "
+                             f"{describe_names(spaced)} (rename them, or --no-verify)")
+    for n in names:  # an output that would be created in the place of a listed image
+        for p in (out / "features.h5", out / "matches.h5", db_path):
+            if same_file(root / n, p):
+                raise ValueError(f"'{p}' is the input image '{n}': refusing to overwrite an input; choose "
+                                 f"another --out")
     out.mkdir(parents=True, exist_ok=True)
+    with OutputLock(out):
+        return _reconstruct(pycolmap, root, out, pairs, image_list, colmap, min_model_size, overwrite, verbose,
+                            progress, num_workers, batch_size, weights, frontend_options)
+
+
+def _reconstruct(pycolmap, root: Path, out: Path, pairs, image_list, colmap: ColmapConfig,
+                 min_model_size: Optional[int], overwrite: bool, verbose: bool, progress: bool, num_workers: int,
+                 batch_size: Optional[int], weights: Any, frontend_options: Dict[str, Any]) -> ReconstructionSummary:
+    """The steps of :func:`reconstruct` once its inputs are checked and ``out`` is locked."""
+    from .extract import extract_features
+    from .match import match_pairs
+
+    db_path, sparse = out / "database.db", out / "sparse"
     summary = ReconstructionSummary(out=out)
 
     t = time.perf_counter()
@@ -558,17 +653,22 @@ def reconstruct(
     opts = pycolmap.IncrementalPipelineOptions()
     if min_model_size is not None:
         opts.min_model_size = min_model_size
-    if sparse.exists():
-        shutil.rmtree(sparse)
     work = Path(tempfile.mkdtemp(prefix=".sparse.tmp", dir=out))
     try:
         with colmap_log(verbose):
             models = pycolmap.incremental_mapping(str(db_path), str(root), str(work), opts)
         ranked = sorted(models.values(), key=lambda r: (r.num_reg_images(), r.num_points3D()), reverse=True)
-        sparse.mkdir()
+        new = work / "sparse"
+        new.mkdir()
         for k, rec in enumerate(ranked):
-            (sparse / str(k)).mkdir()
-            rec.write_binary(str(sparse / str(k)))
+            (new / str(k)).mkdir()
+            rec.write_binary(str(new / str(k)))
+        # the old models stay until the new ones are whole: moved aside, the new folder renamed in
+        if sparse.exists():
+            os.replace(sparse, work / "old")
+        os.replace(new, sparse)
+    except OSError as exc:
+        raise (storage_error(exc, sparse) or exc) from None
     finally:
         shutil.rmtree(work, ignore_errors=True)
     summary.seconds["mapping"] = time.perf_counter() - t

@@ -55,7 +55,8 @@ from torch.utils.data import DataLoader, Dataset
 from ..frontend import Frontend, FrontendConfig
 from .distributed import (DEFAULT_TIMEOUT_S, RankGroup, RankInfo, rank_device, rank_from_env, shard, threads_per_rank,
                           wants_cuda)
-from .names import IMAGE_EXTENSIONS, describe_names, list_images, read_image_list
+from ..durable import same_file
+from .names import image_names
 from .store import Entry, H5Store, first_line
 
 PathLike = Union[str, os.PathLike]
@@ -66,13 +67,15 @@ FEATURES_FORMAT = "lightgluestick-features-v1"
 @dataclass
 class ExtractReport:
     """What :func:`extract_features` did: ``extracted`` and ``skipped`` (already in the file) names,
-    ``failed`` ``{name: reason}``, ``path`` of the output, ``seconds``, ``rank`` / ``world_size`` (0 / 1
+    ``failed`` ``{name: reason}``, ``ignored`` ``{name: why}`` (entries of the folder with an image ending
+    that are no image file: folders, symbolic links that loop or lead nowhere), ``path`` of the output, ``seconds``, ``rank`` / ``world_size`` (0 / 1
     unless sharded)."""
 
     path: Path
     extracted: List[str] = field(default_factory=list)
     skipped: List[str] = field(default_factory=list)
     failed: Dict[str, str] = field(default_factory=dict)
+    ignored: Dict[str, str] = field(default_factory=dict)
     seconds: float = 0.0
     rank: int = 0
     world_size: int = 1
@@ -165,21 +168,6 @@ def wireframe_entry(frontend: Frontend, wf, original_size: Tuple[int, int]) -> E
     )
 
 
-def _names(root: Path, image_list: Optional[PathLike]) -> List[str]:
-    if image_list is None:
-        names = list_images(root)
-        if not names:
-            raise ValueError(f"no image files in '{root}' or its subfolders (names ending in "
-                             f"{', '.join(IMAGE_EXTENSIONS)}, any case)")
-        return names
-    names = read_image_list(image_list)
-    missing = [n for n in names if not (root / n).is_file()]
-    if missing:
-        raise ValueError(f"image list '{image_list}' names {len(missing)} file(s) not in '{root}': "
-                         f"{describe_names(missing)}")
-    return names
-
-
 def extract_features(
     images: PathLike,
     out: PathLike,
@@ -245,17 +233,24 @@ def extract_features(
         torch.set_num_threads(before)
 
 
-def _prepare(images, out: Path, image_list, frontend, frontend_options) -> Tuple[Path, List[str], Frontend]:
+def _prepare(images, out: Path, image_list, frontend, frontend_options
+             ) -> Tuple[Path, List[str], Dict[str, str], Frontend]:
     root = Path(images)
     if not root.is_dir():
         raise ValueError(f"images folder not found: '{root}'" if not root.exists() else f"'{root}' is not a folder")
-    names = _names(root, image_list)
+    names, ignored = image_names(root, image_list)
+    if image_list is not None and same_file(out, image_list):
+        raise ValueError(f"output '{out}' is the image list '{image_list}': refusing to overwrite an input")
     try:
         inside = out.resolve().relative_to(root.resolve()).as_posix()
     except ValueError:
         inside = None
     if inside is not None and inside in set(names):
         raise ValueError(f"output '{out}' is the input image '{inside}': refusing to overwrite an input")
+    if out.exists():  # a hard link to an input, or a symbolic link into the folder
+        for n in names:
+            if same_file(out, root / n):
+                raise ValueError(f"output '{out}' is the input image '{n}': refusing to overwrite an input")
     if frontend is None:
         frontend = Frontend(**frontend_options)
     elif frontend_options:
@@ -264,26 +259,24 @@ def _prepare(images, out: Path, image_list, frontend, frontend_options) -> Tuple
         frontend = Frontend(frontend)
     elif not isinstance(frontend, Frontend):
         raise TypeError(f"frontend must be a Frontend or FrontendConfig, got {type(frontend).__name__}")
-    return root, names, frontend
+    return root, names, ignored, frontend
 
 
 def _extract(group: RankGroup, images, out: Path, image_list, frontend, num_workers: int, flush_every: int,
              overwrite: bool, progress: bool, frontend_options: Dict[str, Any]) -> ExtractReport:
-    from tqdm import tqdm
-
     from .. import __version__
 
     t0 = time.perf_counter()
     info = group.info
     err: Optional[BaseException] = None
     try:
-        root, names, frontend = _prepare(images, out, image_list, frontend, frontend_options)
+        root, names, ignored, frontend = _prepare(images, out, image_list, frontend, frontend_options)
     except Exception as exc:  # noqa: BLE001 - every rank learns of it in check()
         err = exc
     group.check(err, "checking the inputs")
     store_args = dict(fmt=FEATURES_FORMAT, config=features_config(frontend), marker="keypoints",
                       attrs={"lightgluestick_version": __version__})
-    plan, err = None, None
+    plan, err, store = None, None, None
     if info.rank == 0:  # rank 0 alone reads what is done (and removes a killed run's temporary files)
         try:
             store = H5Store(out, overwrite=overwrite, **store_args)
@@ -292,11 +285,26 @@ def _extract(group: RankGroup, images, out: Path, image_list, frontend, num_work
             plan = ([n for n in names if n not in skip], done, store.next_index)
         except Exception as exc:  # noqa: BLE001
             err = exc
-    group.check(err, "reading the output")
-    todo, done, base = group.broadcast(plan)
-    if info.rank != 0:
-        store = H5Store(out, scan=False, **store_args)
-    report = ExtractReport(path=out, skipped=list(done), rank=info.rank, world_size=info.world_size)
+    try:
+        group.check(err, "reading the output")
+        todo, done, base = group.broadcast(plan)
+        if info.rank != 0:
+            store = H5Store(out, scan=False, **store_args)
+        return _extract_todo(group, store, root, out, frontend, todo, done, ignored, base, num_workers,
+                             flush_every, progress, t0)
+    finally:
+        if store is not None:
+            store.close()
+
+
+def _extract_todo(group: RankGroup, store: H5Store, root: Path, out: Path, frontend: Frontend, todo: List[str],
+                  done: List[str], ignored: Dict[str, str], base: int, num_workers: int, flush_every: int,
+                  progress: bool, t0: float) -> ExtractReport:
+    from tqdm import tqdm
+
+    info = group.info
+    report = ExtractReport(path=out, skipped=list(done), ignored=dict(ignored), rank=info.rank,
+                           world_size=info.world_size)
 
     mine = shard(todo, flush_every, info)
     err = None
@@ -359,5 +367,13 @@ def failure_summary(failed: Dict[str, str], limit: int = 3) -> str:
     return f"{len(items)} image(s) could not be used and were skipped: {shown}{more}"
 
 
+def ignored_summary(ignored: Dict[str, str], limit: int = 3) -> str:
+    """One line naming the entries of the images folder with an image ending that are no image file."""
+    items = list(ignored.items())
+    shown = "; ".join(f"'{n}' ({why})" for n, why in items[:limit])
+    more = f"; and {len(items) - limit} more" if len(items) > limit else ""
+    return f"passed over {len(items)} entr{'y' if len(items) == 1 else 'ies'} named like images: {shown}{more}"
+
+
 __all__ = ["extract_features", "ExtractReport", "FEATURES_FORMAT", "features_config", "wireframe_entry",
-           "failure_summary"]
+           "failure_summary", "ignored_summary"]

@@ -51,6 +51,8 @@ import torch
 from .distributed import (DEFAULT_TIMEOUT_S, RankGroup, RankInfo, rank_device, rank_from_env, shard, threads_per_rank,
                           wants_cuda)
 from .extract import FEATURES_FORMAT
+from ..durable import same_file
+from .checks import keypoints_fingerprint, read_image_group
 from .names import describe_names, names_to_pair, pairs_from_spec, unique_pairs
 from .store import Entry, H5Store, first_line, iter_entries, parts_dir
 
@@ -62,7 +64,7 @@ MATCHES_FORMAT = "lightgluestick-matches-v1"
 @dataclass
 class MatchReport:
     """What :func:`match_pairs` did: ``matched`` pairs (in this run), ``already`` (in the file before),
-    ``skipped`` ``[(name0, name1, failed image, reason)]`` (an image extract could not read), ``path``,
+    ``redone`` (in the file before, matched on other features: matched again, among ``matched``), ``skipped`` ``[(name0, name1, failed image, reason)]`` (an image extract could not read), ``path``,
     ``seconds`` (matching only; the slowest rank's in a sharded run), ``rank`` / ``world_size`` (0 / 1
     unless sharded)."""
 
@@ -70,6 +72,7 @@ class MatchReport:
     matched: List[Tuple[str, str]] = field(default_factory=list)
     already: List[Tuple[str, str]] = field(default_factory=list)
     skipped: List[Tuple[str, str, str, str]] = field(default_factory=list)
+    redone: List[Tuple[str, str]] = field(default_factory=list)
     seconds: float = 0.0
     rank: int = 0
     world_size: int = 1
@@ -101,9 +104,19 @@ class FeaturesFile:
             self._f.close()
             raise ValueError(f"'{self.path}' is not a features file of 'lightgluestick extract' "
                              f"(format {fmt!r}, expected {FEATURES_FORMAT!r})")
-        self.config: Dict[str, Any] = json.loads(self._f.attrs["config"])
+        try:
+            self.config: Dict[str, Any] = json.loads(self._f.attrs["config"])
+            dim = self.config["descriptor_dim"]
+            front = self.config["frontend"]
+            if isinstance(dim, bool) or not isinstance(dim, int) or dim < 1 or not isinstance(front, dict):
+                raise ValueError("descriptor_dim or frontend of the wrong type")
+        except (TypeError, ValueError, KeyError) as exc:
+            self._f.close()
+            raise ValueError(f"'{self.path}': the file attribute 'config' is not the configuration of "
+                             f"'lightgluestick extract' ({first_line(exc)})") from None
         self.entries: Dict[str, Optional[str]] = dict(iter_entries(self._f, "keypoints"))
         self.interrupted = parts_dir(self.path).is_dir()
+        self._fingerprints: Dict[str, str] = {}
 
     @property
     def descriptor_dim(self) -> int:
@@ -111,28 +124,47 @@ class FeaturesFile:
 
     @property
     def official(self) -> bool:
-        return bool(self.config["frontend"]["official"])
+        return bool(self.config["frontend"].get("official", False))
+
+    def fingerprint(self, name: str) -> str:
+        """The fingerprint of image ``name`` (:func:`~.checks.keypoints_fingerprint` of its ``keypoints``)."""
+        if name not in self._fingerprints:
+            arrays, _ = read_image_group(self._f, name, ("keypoints",), file=self.path)
+            self._fingerprints[name] = keypoints_fingerprint(arrays["keypoints"])
+        return self._fingerprints[name]
+
+    def checked(self, name: str, with_image_size: bool = True) -> Tuple[Dict[str, np.ndarray], Dict[str, Any]]:
+        """The datasets and attributes :meth:`view` reads of image ``name``, each present and checked
+        (:func:`~.checks.read_image_group`): a ValueError names the file, the group and the key."""
+        return read_image_group(
+            self._f, name, ("keypoints", "matcher_keypoints", "descriptors", "scores", "lines_junc_idx",
+                            "line_scores"),
+            ("num_junctions",) + (("matcher_image_size",) if with_image_size else ()),
+            file=self.path, descriptor_dim=self.descriptor_dim)
 
     def view(self, name: str, device: torch.device, with_image_size: bool = True) -> Dict[str, Any]:
         """Matcher inputs of one image (batch size 1, keys without the view index): ``keypoints`` [1, N, 2]
         (``matcher_keypoints``), ``keypoint_scores`` [1, N], ``descriptors`` [1, N, D], ``lines`` [1, L, 2, 2]
         (the nodes at ``lines_junc_idx``), ``lines_junc_idx`` [1, L, 2] int64, ``line_scores`` [1, L],
-        ``view`` = ``{"image_size": [1, 2]}`` (W, H of the processed image; empty when not ``with_image_size``)."""
-        g = self._f[name]
-        kp = torch.from_numpy(g["matcher_keypoints"][()]).to(device)
-        desc = torch.from_numpy(np.ascontiguousarray(g["descriptors"][()].T)).to(device)
-        jidx = torch.from_numpy(g["lines_junc_idx"][()].astype(np.int64)).reshape(-1, 2).to(device)
+        ``view`` = ``{"image_size": [1, 2]}`` (W, H of the processed image; empty when not ``with_image_size``).
+
+        Every dataset and attribute read is checked (:func:`~.checks.read_image_group`): a ValueError names
+        the file, the group and the key."""
+        arrays, attrs = self.checked(name, with_image_size)
+        kp = torch.from_numpy(arrays["matcher_keypoints"].astype(np.float32)).to(device)
+        desc = torch.from_numpy(np.ascontiguousarray(arrays["descriptors"].T.astype(np.float32))).to(device)
+        jidx = torch.from_numpy(arrays["lines_junc_idx"].astype(np.int64)).to(device)
         out: Dict[str, Any] = {
             "keypoints": kp[None],
-            "keypoint_scores": torch.from_numpy(g["scores"][()]).to(device)[None],
+            "keypoint_scores": torch.from_numpy(arrays["scores"].astype(np.float32)).to(device)[None],
             "descriptors": desc[None],
             "lines": kp[jidx].reshape(-1, 2, 2)[None],
             "lines_junc_idx": jidx[None],
-            "line_scores": torch.from_numpy(g["line_scores"][()]).to(device)[None],
+            "line_scores": torch.from_numpy(arrays["line_scores"].astype(np.float32)).to(device)[None],
             "view": {},
         }
         if with_image_size:
-            w, h = (float(v) for v in g.attrs["matcher_image_size"])
+            w, h = (float(v) for v in attrs["matcher_image_size"])
             out["view"] = {"image_size": torch.tensor([[w, h]], device=device)}
         return out
 
@@ -366,14 +398,20 @@ def _prepare(features, pairs, out: Path, device, batch_size, weights, matcher, d
         batch_size = 8
     feats = FeaturesFile(features)
     try:
-        if out.exists() and os.path.samefile(out, feats.path):
+        if same_file(out, feats.path):
             raise ValueError(f"output '{out}' is the features file: refusing to overwrite an input")
+        if isinstance(pairs, (str, os.PathLike)) and Path(pairs).is_file() and same_file(out, pairs):
+            raise ValueError(f"output '{out}' is the pairs file '{pairs}': refusing to overwrite an input")
         names = [n for n, _ in feats.entries.items()]
         if isinstance(pairs, (str, os.PathLike)):
             listed = pairs_from_spec(pairs, names)
         else:
             listed = [(str(a), str(b)) for a, b in pairs]
         listed = unique_pairs(listed)
+        if not listed:
+            what = f"'{os.fspath(pairs)}'" if isinstance(pairs, (str, os.PathLike)) else "the list given"
+            raise ValueError(f"no pair to match: {what} gives no pair ({len(names)} image(s) in "
+                             f"'{feats.path}')")
         used = sorted({n for p in listed for n in p})
         missing = [n for n in used if n not in feats.entries]
         if missing:
@@ -390,7 +428,7 @@ def _prepare(features, pairs, out: Path, device, batch_size, weights, matcher, d
             from ..matching import load_matcher
 
             if weights is None:
-                weights = DEFAULT_WEIGHTS.get(feats.config["frontend"]["features"])
+                weights = DEFAULT_WEIGHTS.get(feats.config["frontend"].get("features"))
                 if weights is None:
                     raise ValueError("these features need the matcher weights to be named: pass weights=PATH "
                                      "(CLI: --weights PATH)")
@@ -422,6 +460,7 @@ def _match_pairs(group: RankGroup, features, pairs, out: Path, device, *, batch_
 
     info = group.info
     feats = None
+    store: Optional[H5Store] = None
     err: Optional[BaseException] = None
     try:
         feats, listed, matcher, config, dev, batch_size = _prepare(features, pairs, out, device, batch_size,
@@ -437,27 +476,17 @@ def _match_pairs(group: RankGroup, features, pairs, out: Path, device, *, batch_
         err = None
         if info.rank == 0:
             try:
-                store = H5Store(out, overwrite=overwrite, **store_args)
-                done = store.entries
-                todo, already, skipped = [], [], []
-                for a, b in listed:
-                    if names_to_pair(a, b) in done or names_to_pair(b, a) in done:
-                        already.append((a, b))
-                        continue
-                    bad = a if feats.entries[a] is not None else b if feats.entries[b] is not None else None
-                    if bad is not None:
-                        skipped.append((a, b, bad, feats.entries[bad] or ""))
-                        continue
-                    todo.append((a, b))
-                plan = (todo, already, skipped, store.next_index)
+                store = H5Store(out, overwrite=overwrite, entry_attrs=("fingerprint0", "fingerprint1"),
+                                **store_args)
+                plan = _plan(feats, listed, store)
             except Exception as exc:  # noqa: BLE001
                 err = exc
         group.check(err, "reading the output")
-        todo, already, skipped, base = group.broadcast(plan)
+        todo, already, skipped, redone, base = group.broadcast(plan)
         if info.rank != 0:
             store = H5Store(out, scan=False, **store_args)
-        report = MatchReport(path=out, already=list(already), skipped=list(skipped), rank=info.rank,
-                             world_size=info.world_size)
+        report = MatchReport(path=out, already=list(already), skipped=list(skipped), redone=list(redone),
+                             rank=info.rank, world_size=info.world_size)
 
         if batch_nodes is None:
             batch_nodes = 0 if dev.type == "cuda" else CPU_BATCH_NODES
@@ -474,8 +503,9 @@ def _match_pairs(group: RankGroup, features, pairs, out: Path, device, *, batch_
                 for b, batch in mine:
                     items = [pair_item(cache[a], cache[c]) for a, c in batch]
                     results = match_items(matcher, items, batch_nodes, workers if dev.type != "cuda" else 1)
-                    entries = {names_to_pair(a, c): Entry(datasets=r, attrs={"name0": a, "name1": c})
-                               for (a, c), r in zip(batch, results)}
+                    entries = {names_to_pair(a, c): Entry(datasets=r, attrs={
+                        "name0": a, "name1": c, "fingerprint0": feats.fingerprint(a),
+                        "fingerprint1": feats.fingerprint(c)}) for (a, c), r in zip(batch, results)}
                     store.write(entries, index=base + b)
                     report.matched.extend(batch)
                     bar.update(len(batch))
@@ -494,9 +524,47 @@ def _match_pairs(group: RankGroup, features, pairs, out: Path, device, *, batch_
         if info.rank == 0:
             store.finish()
     finally:
+        if store is not None:
+            store.close()
         if feats is not None:
             feats.close()
     return report
+
+
+def _plan(feats: FeaturesFile, listed: Sequence[Tuple[str, str]], store: H5Store):
+    """``(todo, already, skipped, redone, base)`` of a run: a listed pair stored (in either order) with the
+    fingerprints of the current features is done; one stored with other fingerprints (or none) is matched
+    again and its stale group left out of the merged file (:meth:`H5Store.drop`)."""
+    done = store.entries
+    todo, already, skipped, redone, stale = [], [], [], [], []
+    for a, b in listed:
+        fresh, old = False, []
+        for key, x, y in ((names_to_pair(a, b), a, b), (names_to_pair(b, a), b, a)):
+            if key not in done or key in old:
+                continue
+            info = store.info.get(key, {})
+            ok = (done[key] is None and feats.entries.get(x) is None and feats.entries.get(y) is None
+                  and info.get("fingerprint0") == feats.fingerprint(x)
+                  and info.get("fingerprint1") == feats.fingerprint(y))
+            if ok:
+                fresh = True
+            else:
+                old.append(key)
+        stale.extend(old)
+        if fresh:
+            already.append((a, b))
+            continue
+        bad = a if feats.entries[a] is not None else b if feats.entries[b] is not None else None
+        if bad is not None:
+            skipped.append((a, b, bad, feats.entries[bad] or ""))
+            continue
+        if old:
+            redone.append((a, b))
+        todo.append((a, b))
+    for n in sorted({x for p in todo for x in p}):  # every image to match, checked before the work
+        feats.checked(n, not feats.official)
+    store.drop(stale)
+    return todo, already, skipped, redone, store.next_index
 
 
 def skipped_summary(skipped: Sequence[Tuple[str, str, str, str]], limit: int = 3) -> str:

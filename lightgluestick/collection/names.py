@@ -4,7 +4,8 @@
   (``"sub/dir/0001.jpg"``); in ``features.h5`` it is the group path (nested groups for each ``'/'``).
 * An **image list** (``--image-list``) has one name per line; empty lines and lines starting with ``#`` are
   skipped, and only the first whitespace-separated field is read (hloc's lists may carry intrinsics after it).
-* A **pairs file** has ``name0 name1`` per line, with the same comment rules (hloc's ``pairs-*.txt``).
+* A **pairs file** has ``name0 name1`` per line, with the same comment rules (hloc's ``pairs-*.txt``); one
+  that names no pair (empty, only comments) is refused.
 * A pair's group in ``matches.h5`` is :func:`names_to_pair`: hloc's ``names_to_pair``, i.e. each name with
   its ``'/'`` replaced by ``'-'``, joined by ``'/'``: the nested groups ``name0`` then ``name1``
   (``"sub/a.jpg", "b.jpg"`` -> ``"sub-a.jpg/b.jpg"``). Readers look a pair up in both orders, as hloc's
@@ -13,10 +14,12 @@
 
 from __future__ import annotations
 
+import errno
 import os
 import re
+import stat
 from pathlib import Path, PurePosixPath
-from typing import Dict, Iterable, List, Sequence, Tuple, Union
+from typing import Dict, Iterable, List, Optional, Sequence, Tuple, Union
 
 PathLike = Union[str, os.PathLike]
 
@@ -61,12 +64,59 @@ def _check_name(name: str, where: str) -> str:
     return str(PurePosixPath(*parts)) if parts else name
 
 
+def scan_images(root: PathLike) -> Tuple[List[str], Dict[str, str]]:
+    """``(names, ignored)``: the names of the image files under ``root`` (recursively; endings
+    :data:`IMAGE_EXTENSIONS`, any case), sorted, and ``{name: why}`` of the entries with such an ending that
+    are not image files (a folder, a symbolic link that loops or leads nowhere, a special file)."""
+    root = Path(root)
+    names: List[str] = []
+    ignored: Dict[str, str] = {}
+    for p in root.rglob("*"):
+        if p.suffix.lower() not in IMAGE_EXTENSIONS:
+            continue
+        name = p.relative_to(root).as_posix()
+        try:
+            st = p.stat()
+        except OSError as exc:
+            if exc.errno == errno.ELOOP:
+                ignored[name] = "a symbolic link that loops"
+            elif p.is_symlink():
+                ignored[name] = "a symbolic link to nothing"
+            else:
+                ignored[name] = f"cannot be read ({exc.strerror or exc})"
+            continue
+        if stat.S_ISREG(st.st_mode):
+            names.append(name)
+        elif stat.S_ISDIR(st.st_mode):
+            ignored[name] = "a folder, not an image file"
+        else:
+            ignored[name] = "not a regular file"
+    return sorted(names), dict(sorted(ignored.items()))
+
+
 def list_images(root: PathLike) -> List[str]:
     """Names of the image files under ``root`` (recursively; endings :data:`IMAGE_EXTENSIONS`), sorted."""
+    return scan_images(root)[0]
+
+
+def image_names(root: PathLike, image_list: Optional[PathLike] = None) -> Tuple[List[str], Dict[str, str]]:
+    """``(names, ignored)`` of a collection: the names of ``image_list`` (each checked to be a file under
+    ``root``), else every image file under ``root`` with the entries :func:`scan_images` passed over.
+    A ValueError names what is wrong: no image at all, or listed names that are not files."""
     root = Path(root)
-    names = [p.relative_to(root).as_posix() for p in root.rglob("*")
-             if p.suffix.lower() in IMAGE_EXTENSIONS and p.is_file()]
-    return sorted(names)
+    if image_list is None:
+        names, ignored = scan_images(root)
+        if not names:
+            extra = f"; passed over: {describe_names([f'{n} ({why})' for n, why in ignored.items()])}" if ignored else ""
+            raise ValueError(f"no image files in '{root}' or its subfolders (names ending in "
+                             f"{', '.join(IMAGE_EXTENSIONS)}, any case){extra}")
+        return names, ignored
+    names = read_image_list(image_list)
+    missing = [n for n in names if not (root / n).is_file()]
+    if missing:
+        raise ValueError(f"image list '{image_list}' names {len(missing)} file(s) not in '{root}': "
+                         f"{describe_names(missing)}")
+    return names, {}
 
 
 def read_image_list(path: PathLike) -> List[str]:
@@ -89,6 +139,8 @@ def read_pairs(path: PathLike) -> List[Tuple[str, str]]:
             raise ValueError(f"pairs file '{path}' line {k}: expected 'name0 name1', got {len(fields)} field(s)")
         where = f"'{path}' line {k}"
         pairs.append((_check_name(fields[0], where), _check_name(fields[1], where)))
+    if not pairs:
+        raise ValueError(f"pairs file '{path}' names no pair (it is empty or holds only comments)")
     return pairs
 
 
@@ -133,5 +185,5 @@ def unique_pairs(pairs: Iterable[Tuple[str, str]]) -> List[Tuple[str, str]]:
     return out
 
 
-__all__ = ["IMAGE_EXTENSIONS", "names_to_pair", "describe_names", "list_images", "read_image_list", "read_pairs",
+__all__ = ["IMAGE_EXTENSIONS", "names_to_pair", "describe_names", "scan_images", "list_images", "image_names", "read_image_list", "read_pairs",
            "exhaustive_pairs", "sequential_pairs", "pairs_from_spec", "unique_pairs"]

@@ -6,9 +6,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
+from pathlib import Path
 
 from ..argtypes import count_arg
+from ..durable import check_output_file, same_file, write_atomically
 from .colmap import reconstruct
 from .to_colmap_cli import add_colmap_arguments, colmap_config
 
@@ -33,10 +36,38 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_colmap_arguments(c)
     c.add_argument("--min-model-size", type=count_arg("--min-model-size", 1), default=None,
                    help="fewest registered images of a further model to keep (None: COLMAP's 10, at most 80%% of the images)")
-    p.add_argument("--summary-json", default=None, metavar="FILE", help="also write the summary as JSON")
+    p.add_argument("--summary-json", default=None, metavar="FILE",
+                   help="also write the summary as JSON (checked before any work; replaced whole, never in place)")
     p.add_argument("--overwrite", action="store_true",
                    help="rebuild everything in --out (else features.h5 / matches.h5 of the same configuration "
                         "are reused and an existing database.db or sparse/ is refused)")
+
+
+def _check_summary_json(args: argparse.Namespace) -> None:
+    """``--summary-json``, before any work: a writable file in an existing folder, and none of the inputs
+    (an image of ``--images``, the image list, the pairs file) nor one of the other outputs in ``--out``."""
+    target = Path(args.summary_json)
+    check_output_file(target, "--summary-json")
+    root, out = Path(args.images), Path(args.out)
+    inputs = [Path(p) for p in (args.image_list, args.pairs) if p is not None and Path(p).is_file()]
+    for p in inputs:
+        if same_file(target, p):
+            raise ValueError(f"--summary-json '{target}' is the input '{p}': refusing to overwrite an input")
+    if root.is_dir():
+        try:
+            inside = Path(os.path.abspath(target)).relative_to(Path(os.path.abspath(root)))
+        except ValueError:
+            inside = None
+        candidates = [root / inside] if inside is not None else []
+        if target.exists():
+            candidates = [p for p in root.rglob("*") if p.is_file()]
+        for p in candidates:
+            if p.exists() and same_file(target, p):
+                raise ValueError(f"--summary-json '{target}' is the input image '{p}': refusing to overwrite "
+                                 f"an input")
+    for p in (out / "features.h5", out / "matches.h5", out / "database.db"):
+        if same_file(target, p):
+            raise ValueError(f"--summary-json '{target}' is the output '{p}': choose another file")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -51,6 +82,8 @@ def run(args: argparse.Namespace) -> int:
             require_pytlsd()
         except ImportError as exc:
             raise ValueError(f"--lines pytlsd: {exc}") from None
+    if args.summary_json is not None:
+        _check_summary_json(args)
     opts = dict(features=args.features, lines=args.lines, max_keypoints=args.max_keypoints,
                 max_lines=args.max_lines, resize=args.resize or None, device=args.device)
     if args.superpoint_weights is not None:
@@ -65,8 +98,7 @@ def run(args: argparse.Namespace) -> int:
 
         print(f"lightgluestick: warning: {failure_summary(summary.failed)}", file=sys.stderr)
     if args.summary_json is not None:
-        with open(args.summary_json, "w") as fh:
-            json.dump(summary.to_dict(), fh, indent=1)
+        write_atomically(args.summary_json, json.dumps(summary.to_dict(), indent=1))
     if summary.registered == 0:
         print("lightgluestick: error: COLMAP registered no image (no initial pair with enough verified matches); "
               "try more pairs (--pairs exhaustive), more keypoints, or --verbose for COLMAP's log", file=sys.stderr)

@@ -19,12 +19,25 @@ An *entry* is a group named by a path (``'/'`` separators make nested groups, as
 that holds the dataset ``marker`` (e.g. ``keypoints``), or an attribute ``error`` (an input that failed,
 recorded so that later steps can name it). Every file (``out`` and each part) carries the attributes
 ``format`` and ``config`` (JSON): a file or part written with another configuration is refused unless
-``overwrite``. Concurrent runs on the same output are not supported (the output never corrupts, but one
-run's parts may be merged by the other).
+``overwrite``.
+
+One writer per output: the store holds an advisory lock on ``<out>.lock``
+(:class:`~lightgluestick.durable.OutputLock`) from its creation to :meth:`H5Store.finish` (or
+:meth:`H5Store.close`); a second process writing the same output is refused with a message naming the
+holder (pid, host, command).
+
+``overwrite`` replaces ``out`` only by a whole new version: it removes the parts of an earlier run and
+marks ``<out>.parts`` as a replacement (the file ``replaces-output``), so that the entries of the old ``out``
+are neither taken as done nor merged; the old ``out`` stays, readable, until :meth:`H5Store.finish` renames
+the new file onto it. A rerun after a kill, with or without ``overwrite``, continues the replacement.
+
+Full disk: every write failure that the operating system reports as "no space" (or "not allowed") is a
+:class:`~lightgluestick.durable.StorageError` naming the file; the output and the finished parts are kept.
 """
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import re
@@ -36,11 +49,14 @@ from typing import Any, Callable, Dict, Iterator, List, Mapping, Optional, Tuple
 
 import numpy as np
 
-from ..paths import replace_durably
+from ..durable import OutputLock, check_room, fsync_dir, replace_durably, storage_error, write_atomically
 
 PathLike = Union[str, os.PathLike]
 
 _PART_RE = re.compile(r"part_(\d+)\.h5")
+
+#: the file in ``<out>.parts`` that marks its parts as a replacement of ``out`` (``overwrite``)
+REPLACES = "replaces-output"
 
 
 @dataclass
@@ -113,8 +129,13 @@ def _warn(message: str) -> None:
     print(f"lightgluestick: warning: {message}", file=sys.stderr)
 
 
+def _write_failure(exc: BaseException, path: Path) -> BaseException:
+    """A full disk or a refused write as a StorageError naming ``path``; any other error as it is."""
+    return storage_error(exc, path) or exc
+
+
 class H5Store:
-    """A crash-safe, resumable HDF5 output (see the module docstring).
+    """A crash-safe, resumable HDF5 output with one writer (see the module docstring).
 
     Args:
         path: the output file.
@@ -123,21 +144,28 @@ class H5Store:
             with another ``fmt`` or ``config`` is refused (``ValueError``) unless ``overwrite``.
         marker: the dataset whose presence makes a group an entry.
         attrs: further file attributes written on :meth:`finish` (not compared, e.g. the package version).
-        overwrite: remove an existing output and its parts first.
+        overwrite: replace the output by the entries of this run (the old one stays until :meth:`finish`).
         warn: called with a one-line message for recoverable damage (a part HDF5 cannot read).
-        scan: read ``path`` and the parts (and remove the temporary files of killed writers). False: a
-            writer only (``entries`` empty, nothing on disk touched), for the further processes of a
-            sharded run (:mod:`.distributed`), which write parts at indices they are given while one
-            process has scanned and will merge.
+        scan: take the output's lock and read ``path`` and the parts (and remove the temporary files of
+            killed writers). False: a writer only (``entries`` empty, nothing on disk touched, no lock), for
+            the further processes of a sharded run (:mod:`.distributed`), which write parts at indices they
+            are given while one process holds the lock, has scanned and will merge.
+        entry_attrs: entry attributes to collect while scanning into :attr:`info`.
 
     Attributes:
         entries: ``{name: error}`` of the entries already stored (in ``path`` or in finished parts); ``error``
             is None for a good entry, the recorded message for a failed input.
+        info: ``{name: {attribute: value}}`` of the ``entry_attrs`` of the entries already stored.
+        replacing: this run's parts replace ``path`` (``overwrite``, or the rerun of an interrupted one).
+
+    Raises:
+        ~lightgluestick.durable.OutputLocked: another process is writing ``path``.
     """
 
     def __init__(self, path: PathLike, fmt: str, config: Mapping[str, Any], marker: str,
                  attrs: Optional[Mapping[str, Any]] = None, overwrite: bool = False,
-                 warn: Callable[[str], None] = _warn, scan: bool = True) -> None:
+                 warn: Callable[[str], None] = _warn, scan: bool = True,
+                 entry_attrs: Tuple[str, ...] = ()) -> None:
         self.path = Path(path)
         self.parts = parts_dir(self.path)
         self.fmt = str(fmt)
@@ -145,22 +173,45 @@ class H5Store:
         self.marker = str(marker)
         self.attrs = dict(attrs or {})
         self.warn = warn
+        self.entry_attrs = tuple(entry_attrs)
         self.entries: Dict[str, Optional[str]] = {}
+        self.info: Dict[str, Dict[str, Any]] = {}
+        self.replacing = False
+        self._drop: set = set()
         self._next = 0
+        self._lock: Optional[OutputLock] = None
         if not scan:
             return
-        if overwrite:
-            if self.path.is_file():
-                self.path.unlink()
-            if self.parts.is_dir():
-                shutil.rmtree(self.parts)
-        self._read_output()
-        self._scan_parts()
+        if self.path.exists() and not self.path.is_file():
+            raise ValueError(f"output '{self.path}' is not a file")
+        self._lock = OutputLock(self.path).acquire()
+        try:
+            if overwrite:
+                self._start_replacement()
+            self.replacing = (self.parts / REPLACES).is_file()
+            if not self.replacing:
+                self._read_output()
+            self._scan_parts()
+        except BaseException:
+            self.close()
+            raise
 
     @property
     def next_index(self) -> int:
         """The index the next part gets (one more than the largest part on disk when scanned)."""
         return self._next
+
+    def close(self) -> None:
+        """Release the output's lock (the parts and the output stay as they are)."""
+        if self._lock is not None:
+            self._lock.release()
+            self._lock = None
+
+    def __enter__(self) -> "H5Store":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
     # ------------------------------------------------------------------ reading what is there
     def _same(self, f) -> bool:
@@ -172,18 +223,38 @@ class H5Store:
                          f"({_config_diff(stored if isinstance(stored, str) else None, self.config_json)}): "
                          f"pass --overwrite (overwrite=True) to replace it, or choose another output")
 
+    def _start_replacement(self) -> None:
+        """``overwrite``: the parts of an earlier run go, the parts folder is marked as a replacement."""
+        try:
+            if self.parts.exists():
+                shutil.rmtree(self.parts)
+            self.parts.mkdir(parents=True)
+            marker = self.parts / REPLACES
+            with open(marker, "w") as fh:
+                fh.write(f"the parts in this folder replace '{self.path.name}'\n")
+                fh.flush()
+                os.fsync(fh.fileno())
+            fsync_dir(self.parts)
+        except OSError as exc:
+            raise _write_failure(exc, self.parts) from None
+
+    def _collect(self, f) -> None:
+        for name, err in iter_entries(f, self.marker):
+            self.entries[name] = err
+            if self.entry_attrs:
+                a = f[name].attrs
+                self.info[name] = {k: a[k] for k in self.entry_attrs if k in a}
+
     def _read_output(self) -> None:
         import h5py
 
         if not self.path.exists():
             return
-        if not self.path.is_file():
-            raise ValueError(f"output '{self.path}' is not a file")
         try:
             with h5py.File(self.path, "r") as f:
                 if not self._same(f):
                     self._refuse(self.path, f)
-                self.entries.update(iter_entries(f, self.marker))
+                self._collect(f)
         except OSError as exc:
             raise ValueError(f"'{self.path}' exists but HDF5 cannot read it ({first_line(exc)}): remove it or "
                              f"pass --overwrite (overwrite=True)") from None
@@ -201,6 +272,8 @@ class H5Store:
     def _scan_parts(self) -> None:
         import h5py
 
+        if self.parts.exists() and not self.parts.is_dir():
+            raise ValueError(f"'{self.parts}' is a file, not the parts folder of '{self.path}': remove it")
         if not self.parts.is_dir():
             return
         for p in sorted(self.parts.iterdir()):
@@ -212,7 +285,7 @@ class H5Store:
                 with h5py.File(p, "r") as g:
                     if not self._same(g):
                         self._refuse(self.parts, g)
-                    self.entries.update(iter_entries(g, self.marker))
+                    self._collect(g)
             except OSError as exc:  # cannot happen with atomic renames, but disks fail: redo its entries
                 self.warn(f"removed '{p}', which HDF5 cannot read ({first_line(exc)}); its entries are computed again")
                 p.unlink()
@@ -234,13 +307,20 @@ class H5Store:
         for k, v in entry.attrs.items():
             g.attrs[k] = v
 
+    def drop(self, names) -> None:
+        """Leave the entries ``names`` out of the merged output (stale ones; an entry written again in a
+        part is kept in its new version)."""
+        self._drop.update(names)
+
     def write(self, entries: Mapping[str, Entry], index: Optional[int] = None) -> Optional[Path]:
         """Store ``entries`` durably as the next part file (temporary name, fsync, rename); returns its path
         (None when ``entries`` is empty). After this returns, a kill cannot lose them.
 
         ``index``: the part's number instead of the next one (the processes of a sharded run number their
         parts from one base, so that the merge, in part order, follows the work's order whatever the
-        number of processes); the temporary name carries the process id, so processes never collide."""
+        number of processes); the temporary name carries the process id, so processes never collide.
+
+        Raises :class:`~lightgluestick.durable.StorageError` for a full disk (the finished parts are kept)."""
         import h5py
 
         if not entries:
@@ -248,39 +328,51 @@ class H5Store:
         if index is not None and (isinstance(index, bool) or not isinstance(index, int) or index < 0):
             raise ValueError(f"part index must be an integer >= 0, got {index!r}")
         k = self._next if index is None else index
-        self.parts.mkdir(parents=True, exist_ok=True)
         final = self.parts / f"part_{k:07d}.h5"
-        tmp = self.parts / f".{final.name}.tmp{os.getpid()}"
+        # built in memory, then written as plain bytes (temporary name, fsync, rename): a write the disk
+        # refuses is then an OSError of this process, never a half-flushed HDF5 file held open by HDF5
+        buf = io.BytesIO()
+        with h5py.File(buf, "w") as g:
+            self._write_attrs(g)
+            for name, entry in entries.items():
+                self._write_entry(g, name, entry)
         try:
-            with h5py.File(tmp, "w") as g:
-                self._write_attrs(g)
-                for name, entry in entries.items():
-                    self._write_entry(g, name, entry)
-            replace_durably(tmp, final)
-        finally:
-            if tmp.exists():
-                tmp.unlink()
+            self.parts.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise _write_failure(exc, self.parts) from None
+        write_atomically(final, buf.getvalue())
         self._next = max(self._next, k + 1)
         for name, entry in entries.items():
             self.entries[name] = None if entry.datasets or "error" not in entry.attrs else str(entry.attrs["error"])
+            if self.entry_attrs:
+                self.info[name] = {a: entry.attrs[a] for a in self.entry_attrs if a in entry.attrs}
         return final
 
     def finish(self) -> Path:
-        """Merge ``path`` and the parts into a temporary file, fsync it, rename it onto ``path`` and remove the
-        parts folder; also creates an empty output when there is none. Returns ``path``."""
+        """Merge ``path`` (unless replacing it) and the parts into a temporary file, fsync it, rename it onto
+        ``path`` and remove the parts folder; also creates an empty output when there is none. Returns
+        ``path``. Raises :class:`~lightgluestick.durable.StorageError` for a full disk (``path`` and the
+        parts are kept: a rerun merges again)."""
         import h5py
 
         parts = self._part_files()
-        if not parts and self.path.exists():
+        keep_old = self.path.exists() and not self.replacing
+        if not parts and keep_old and not self._drop:
             if self.parts.is_dir():
                 shutil.rmtree(self.parts)
+            self.close()
             return self.path
-        self.parts.mkdir(parents=True, exist_ok=True)
         tmp = self.parts / f".merge.h5.tmp{os.getpid()}"
+        need = (self.path.stat().st_size if keep_old else 0) + sum(p.stat().st_size for _, p in parts)
+        check_room(self.parts if self.parts.is_dir() else self.path.parent, need, self.path)
         try:
-            if self.path.exists():
+            self.parts.mkdir(parents=True, exist_ok=True)
+            if keep_old:
                 shutil.copyfile(self.path, tmp)
             with h5py.File(tmp, "a") as f:
+                for name in sorted(self._drop):
+                    if name in f:
+                        del f[name]
                 for _, p in parts:
                     with h5py.File(p, "r") as g:
                         for name, _ in iter_entries(g, self.marker):
@@ -291,11 +383,15 @@ class H5Store:
                             g.copy(g[name], dst, name=leaf)
                 self._write_attrs(f)
             replace_durably(tmp, self.path)
+        except (OSError, RuntimeError) as exc:
+            raise _write_failure(exc, self.path) from None
         finally:
             if tmp.exists():
                 tmp.unlink()
         shutil.rmtree(self.parts)
+        self.replacing = False
+        self.close()
         return self.path
 
 
-__all__ = ["Entry", "H5Store", "iter_entries", "parts_dir"]
+__all__ = ["Entry", "H5Store", "iter_entries", "parts_dir", "REPLACES"]

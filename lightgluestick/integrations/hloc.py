@@ -47,6 +47,7 @@ from typing import Any, Dict, List, Mapping, Optional, Union
 import torch
 from torch import nn
 
+from ..collection.checks import check_hloc_view
 from .common import build_matcher
 
 #: entries for ``hloc.match_features.confs`` (``output``: the matches file's stem, ``model``: the conf)
@@ -142,6 +143,7 @@ class LightGlueStickHloc(HlocModel):
                                  filter_threshold=conf["filter_threshold"])
 
     def _view(self, data: Mapping[str, Any], i: int) -> Dict[str, Any]:
+        check_hloc_view(data, i)  # shapes, dtypes and index ranges of what hloc read from the features file
         desc = data[f"descriptors{i}"]
         kp = data[f"keypoints{i}"]
         if kp.ndim != 3 or kp.shape[-1] != 2:

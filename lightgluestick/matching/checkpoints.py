@@ -179,7 +179,37 @@ def _read(weights: Union[str, os.PathLike], download: bool, allow_pickle: bool) 
     except Exception as exc:  # zip / pickle structure broken: truncated or corrupt
         raise ValueError(f"matcher weights {str(path)!r} cannot be read: corrupt or truncated checkpoint "
                          f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})") from None
+    if isinstance(obj, Mapping) and obj.get("format") == FORMAT_NAME:
+        check_stored_config(obj.get("config"), repr(str(path)))
     return obj, str(path)
+
+
+#: stored matcher options checked on load like the arguments they stand for: ``(rule, allows None)``
+_THRESHOLDS = {"filter_threshold": ("[0, 1)", False), "line_filter_threshold": ("[0, 1)", True),
+               "depth_confidence": ("-1 (off) or (0, 1]", False), "width_confidence": ("-1 (off) or (0, 1]", False)}
+
+
+def check_stored_config(config: Any, source: str) -> None:
+    """The thresholds a checkpoint of our format stores (``config``), checked as the arguments are:
+    ``filter_threshold`` and ``line_filter_threshold`` (None allowed: the point threshold) in [0, 1),
+    ``depth_confidence`` / ``width_confidence`` -1 (off) or in (0, 1]. A NaN, 5.0 or a string is a
+    ValueError naming the file (``source``) and the key; absent keys take the model's defaults."""
+    if config is None:
+        return
+    if not isinstance(config, Mapping):
+        raise ValueError(f"checkpoint {source}: the stored 'config' must be a dict, got {type(config).__name__}")
+    for key, (rule, none_ok) in _THRESHOLDS.items():
+        if key not in config:
+            continue
+        v = config[key]
+        if v is None and none_ok:
+            continue
+        ok = not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
+        if ok:
+            ok = (0 <= v < 1) if rule == "[0, 1)" else (v == -1 or 0 < v <= 1)
+        if not ok:
+            raise ValueError(f"checkpoint {source}: stored config key '{key}' must be {rule}"
+                             f"{' or None' if none_ok else ''}, got {v!r}")
 
 
 _MATCHER_PREFIXES = ("transformers.", "self_attn.", "cross_attn.", "log_assignment.", "input_proj.", "posenc.",
@@ -456,6 +486,7 @@ def load_weights_into(
         if version != FORMAT_VERSION:
             raise ValueError(f"{what}: lightgluestick format version {version!r} is not supported "
                              f"(this code reads version {FORMAT_VERSION})")
+        check_stored_config(record.get("config"), source)
         config = dict(record.get("config") or {})
         _check_config(config, model, what)
         _validate(sd, expected, (), what)
@@ -566,6 +597,7 @@ def own_record(obj: Mapping[str, Any]) -> Dict[str, Any]:
     """A loaded checkpoint of our format, checked (a ValueError names the top-level keys otherwise)."""
     if not is_own_format(obj):
         raise ValueError(f"not a {FORMAT_NAME} checkpoint: top-level keys {_listing(sorted(map(str, obj)))}")
+    check_stored_config(obj.get("config"), "<dict>")
     return dict(obj)
 
 
@@ -634,6 +666,7 @@ __all__ = [
     "FORMAT_VERSION",
     "LoadInfo",
     "TRAINED_FRONTEND_KEYS",
+    "check_stored_config",
     "checkpoint_input_dim",
     "confidence_thresholds",
     "file_sha256",

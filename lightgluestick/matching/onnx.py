@@ -262,6 +262,7 @@ def export_onnx(
     precision: str = "fp32",
     weights: str = "",
     opset: int = ONNX_OPSET,
+    cache_key: str = "",
 ) -> Path:
     """Export ``matcher`` (a LightGlueStick) to an ONNX file (module docstring: signature, metadata).
 
@@ -275,6 +276,7 @@ def export_onnx(
             are refused for now (:data:`REDUCED_PRECISION_MESSAGE`).
         weights: a description of the weights (recorded in the metadata).
         opset: ONNX opset (>= 17).
+        cache_key: the key of :func:`cached_export`'s slot (recorded as ``cache_key`` when given).
 
     Returns:
         the path written.
@@ -336,13 +338,15 @@ def export_onnx(
                 "descriptor_dim": str(int(model.conf.descriptor_dim)), "n_layers": str(wrapper.layers),
                 "precision": precision, "filter_threshold": repr(wrapper.filter_threshold),
                 "weights": str(weights), "opset": str(opset), "version": str(__version__)}
+        if cache_key:
+            meta["cache_key"] = str(cache_key)
         del proto.metadata_props[:]
         for k, v in meta.items():
             entry = proto.metadata_props.add()
             entry.key, entry.value = k, v
         onnx.checker.check_model(proto)
         onnx.save(proto, tmp)
-        from ..paths import replace_durably
+        from ..durable import replace_durably
 
         replace_durably(tmp, path)
     finally:
@@ -516,10 +520,9 @@ def _cache_dir() -> Path:
     return Path(xdg) / "lightgluestick" / "onnx"
 
 
-def default_cache_path(matcher: nn.Module, features: str, layers: Optional[int] = None,
-                       precision: str = "fp32") -> Path:
-    """Where :func:`cached_export` keeps the export of ``matcher``: named by a SHA-256 of its weights,
-    its config, the export options and the package and torch versions (a change of any makes a new file)."""
+def _cache_key(matcher: nn.Module, features: str, layers: Optional[int], precision: str) -> str:
+    """The export's key: a SHA-256 (16 hex digits) of the weights, the config, the export options and the
+    package, torch and opset versions."""
     from .. import __version__
 
     h = hashlib.sha256()
@@ -528,16 +531,56 @@ def default_cache_path(matcher: nn.Module, features: str, layers: Optional[int] 
         h.update(v.detach().float().cpu().contiguous().numpy().tobytes())
     h.update(repr((sorted(matcher.conf.to_dict().items()), features, layers, precision, ONNX_OPSET,
                    __version__, torch.__version__)).encode())
-    return _cache_dir() / f"matcher-{features}-{h.hexdigest()[:16]}.onnx"
+    return h.hexdigest()[:16]
+
+
+def default_cache_path(matcher: nn.Module, features: str, layers: Optional[int] = None,
+                       precision: str = "fp32") -> Path:
+    """Where :func:`cached_export` keeps the export of ``matcher``: named by a SHA-256 of its weights,
+    its config, the export options and the package and torch versions (a change of any makes a new file)."""
+    return _cache_dir() / f"matcher-{features}-{_cache_key(matcher, features, layers, precision)}.onnx"
+
+
+def _cache_mismatch(path: Path, expected: Mapping[str, str]) -> Optional[str]:
+    """Why the file in a cache slot is not the export ``expected`` (its metadata), or None when it is."""
+    try:
+        meta = read_metadata(path)
+    except (ValueError, FileNotFoundError) as exc:
+        return f"it cannot be used ({str(exc).splitlines()[0]})"
+    for k, v in expected.items():
+        if meta.get(k) != v:
+            return f"it was exported with {k} {meta.get(k)!r}, this configuration needs {v!r}"
+    return None
 
 
 def cached_export(matcher: nn.Module, features: str, layers: Optional[int] = None, precision: str = "fp32",
                   weights: str = "") -> Path:
-    """The ONNX file of ``matcher`` in the cache (:func:`default_cache_path`), exported on first use."""
-    path = default_cache_path(matcher, features, layers, precision)
-    if not path.is_file():
-        path.parent.mkdir(parents=True, exist_ok=True)
-        export_onnx(matcher, path, features=features, layers=layers, precision=precision, weights=weights)
+    """The ONNX file of ``matcher`` in the cache (:func:`default_cache_path`), exported on first use.
+
+    The slot is keyed by the exported configuration, and a file found in it is checked before use: its
+    metadata must carry the same key (``cache_key``), features, descriptor size, depth and threshold. A
+    file that fails (another configuration copied there, a truncated or corrupt file) is exported again,
+    with a warning naming it; a file the export cannot replace is a ValueError naming it."""
+    key = _cache_key(matcher, features, layers, precision)
+    path = _cache_dir() / f"matcher-{features}-{key}.onnx"
+    n_layers = int(matcher.conf.n_layers) if layers is None else int(layers)
+    expected = {"cache_key": key, "features": features, "input_dim": str(int(matcher.conf.input_dim)),
+                "n_layers": str(n_layers), "precision": precision,
+                "filter_threshold": repr(float(matcher.conf.filter_threshold))}
+    if path.exists():
+        why = _cache_mismatch(path, expected) if path.is_file() else "it is not a file"
+        if why is None:
+            return path
+        if not path.is_file():
+            raise ValueError(f"the ONNX cache slot '{path}' is not a file: remove it")
+        warnings.warn(f"the cached ONNX file '{path}' is not this matcher's export ({why}): exporting it again",
+                      stacklevel=2)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    export_onnx(matcher, path, features=features, layers=layers, precision=precision, weights=weights,
+                cache_key=key)
+    why = _cache_mismatch(path, expected)
+    if why is not None:
+        raise ValueError(f"the ONNX export '{path}' does not match the matcher ({why})")
     return path
 
 

@@ -58,7 +58,7 @@ from typing import Any, Dict, List, Optional, Union
 import numpy as np
 import torch
 
-from ..paths import fsync_dir, replace_durably
+from ..durable import replace_durably, storage_error, temp_name
 
 class CacheWarning(UserWarning):
     """Work of an interrupted export that could not be used (it is done again); the CLI prints it on one line."""
@@ -239,15 +239,19 @@ def row_arrays(ex: Dict[str, torch.Tensor], source: int, specs: Dict[str, tuple]
 
 def write_row(folder: Path, k: int, row: Dict[str, np.ndarray], config_json: str) -> Path:
     """Store row ``k`` durably as ``row_<k>.npz``: written to a temporary name, fsynced, then renamed, so
-    the file either does not exist or holds the whole row (a kill at any moment cannot leave half a row)."""
+    the file either does not exist or holds the whole row (a kill at any moment cannot leave half a row).
+    A full disk is a :class:`~lightgluestick.durable.StorageError` naming the file."""
     final = folder / _row_name(k)
-    tmp = folder / f".{final.name}.tmp{os.getpid()}"
-    with open(tmp, "wb") as fh:
-        np.savez(fh, __config__=np.array(config_json), **row)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, final)
-    fsync_dir(folder)
+    tmp = temp_name(final)
+    try:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, __config__=np.array(config_json), **row)
+        replace_durably(tmp, final)
+    except OSError as exc:
+        raise (storage_error(exc, final) or exc) from None
+    finally:
+        if tmp.exists():
+            tmp.unlink()
     return final
 
 
@@ -469,6 +473,8 @@ def finish_cache(path: Path, config_json: str, specs: Dict[str, tuple], plan: Ex
                 f.attrs["config"] = config_json
                 f.attrs["format"] = FORMAT
             replace_durably(tmp, path)
+        except OSError as exc:
+            raise (storage_error(exc, path) or exc) from None
         finally:
             if tmp.exists():
                 tmp.unlink()

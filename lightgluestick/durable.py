@@ -1,0 +1,309 @@
+"""Durable outputs (layer 1): the primitives every writer of the package shares.
+
+* :func:`replace_durably` publishes a finished temporary file: fsync, atomic rename onto the output,
+  fsync of the folder. After a kill at any moment the output is either the old file or the whole new one.
+* :func:`write_atomically` writes bytes or text that way (``--json``, ``--summary-json``).
+* :class:`OutputLock` is the one-writer rule: an advisory lock (``flock``) on ``<output>.lock``, beside the
+  output, held by one process at a time. A second writing process is refused with a message naming the
+  holder (pid, host, command); the lock dies with its process, so a killed writer never blocks the next one.
+* :func:`storage_error` turns the operating system's "the disk is full" (``ENOSPC``, ``EDQUOT``, ``EFBIG``:
+  over the file-size limit) and "not allowed" (``EACCES``, ``EPERM``, ``EROFS``) into one
+  :class:`StorageError` naming the path and the cause, also when the error comes from HDF5 or SQLite,
+  which put the errno into their message text.
+* :func:`same_file` compares an output with an input by resolved path and by inode (a hard link or a
+  symbolic link to an input is that input).
+
+Users: :mod:`lightgluestick.collection.store` (``features.h5``, ``matches.h5``), the COLMAP export, the
+training cache's row files (:mod:`lightgluestick.train.rows`), the ONNX export and the CLI's JSON files.
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import re
+import shutil
+import socket
+import sys
+import threading
+from pathlib import Path
+from typing import Dict, List, Optional, Union
+
+PathLike = Union[str, "os.PathLike[str]"]
+
+#: errno values that mean "no room": full disk, full quota, over the process's file-size limit
+NO_SPACE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG})
+#: errno values that mean "not allowed to write here"
+DENIED_ERRNOS = frozenset({errno.EACCES, errno.EPERM, errno.EROFS})
+
+_ERRNO_IN_TEXT = re.compile(r"errno\s*=\s*(\d+)")
+_NO_SPACE_TEXT = ("no space left on device", "disk quota exceeded", "file too large", "database or disk is full")
+
+
+class StorageError(ValueError):
+    """The environment refused a write (disk full, permissions): the message names the path and the cause.
+
+    A ValueError so that the CLI reports it in one line with exit code 2 (the user can act on it)."""
+
+
+class OutputLocked(ValueError):
+    """Another process holds the output's lock (the message names it: pid, host, command)."""
+
+
+# ---------------------------------------------------------------------------------------------- fsync
+def fsync_dir(folder: PathLike) -> None:
+    """Make a rename inside ``folder`` durable (fsync of the directory; a no-op where the platform
+    cannot open a directory, e.g. Windows, where the rename is still atomic)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def replace_durably(tmp: PathLike, final: PathLike) -> None:
+    """Crash-safe publication of a finished file: fsync ``tmp``, rename it onto ``final`` (atomic),
+    fsync the folder. After a kill at any moment ``final`` is either the old file or the whole new one."""
+    with open(tmp, "rb+") as fh:
+        os.fsync(fh.fileno())
+    os.replace(tmp, final)
+    fsync_dir(Path(final).resolve().parent)
+
+
+def temp_name(final: PathLike) -> Path:
+    """The temporary name of ``final`` while it is written: ``.<name>.tmp<pid>`` in the same folder (a
+    rename within one folder is atomic; the pid keeps writers apart)."""
+    final = Path(final)
+    return final.with_name(f".{final.name}.tmp{os.getpid()}")
+
+
+def write_atomically(path: PathLike, data: Union[bytes, str]) -> Path:
+    """Write ``data`` (text as UTF-8) to ``path`` through a temporary file in its folder, fsynced and
+    renamed: ``path`` is the old file or the whole new one, never a part (a full disk keeps the old).
+
+    Raises :class:`StorageError` for a full disk or a refused write."""
+    path = Path(path)
+    tmp = temp_name(path)
+    raw = data.encode() if isinstance(data, str) else bytes(data)
+    try:
+        with open(tmp, "wb") as fh:
+            fh.write(raw)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+        fsync_dir(path.resolve().parent)
+    except OSError as exc:
+        raise (storage_error(exc, path) or exc) from None
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+def check_room(folder: PathLike, need: int, path: PathLike) -> None:
+    """Raise :class:`StorageError` naming ``path`` when ``need`` bytes cannot be written into ``folder``: over
+    its free space, or over this process's file-size limit (``RLIMIT_FSIZE``). Used before a long write
+    whose failure midway would leave a library's file half written (the HDF5 merge)."""
+    try:
+        free = shutil.disk_usage(folder).free
+    except OSError:
+        free = None
+    if free is not None and need > free:
+        raise StorageError(f"cannot write '{path}': no space left on device ({need} bytes needed, {free} free); "
+                           f"the previous output is kept, free some space and run again")
+    try:
+        import resource
+
+        limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+    except (ImportError, OSError, ValueError):
+        return
+    if limit != resource.RLIM_INFINITY and need > limit:
+        raise StorageError(f"cannot write '{path}': no space left: the file-size limit of this process is "
+                           f"reached (File too large: {need} bytes needed, limit {limit}); the previous output "
+                           f"is kept, free some space and run again")
+
+
+# ---------------------------------------------------------------------------------------------- errors
+def _errno_of(exc: BaseException) -> Optional[int]:
+    code = getattr(exc, "errno", None)
+    if isinstance(code, int):
+        return code
+    m = _ERRNO_IN_TEXT.search(str(exc))
+    return int(m.group(1)) if m else None
+
+
+def storage_error(exc: BaseException, path: PathLike) -> Optional[StorageError]:
+    """A :class:`StorageError` naming ``path`` when ``exc`` says the disk is full or the write was refused
+    (from its errno, or from the text HDF5 / SQLite put it in); None for any other error."""
+    code = _errno_of(exc)
+    text = str(exc).lower()
+    where = path
+    if code in NO_SPACE_ERRNOS or any(t in text for t in _NO_SPACE_TEXT):
+        why = os.strerror(code) if code in NO_SPACE_ERRNOS else "no space left on device"
+        if code == errno.EFBIG:
+            why = "no space left: the file-size limit of this process is reached (File too large)"
+        return StorageError(f"cannot write '{where}': {why}; the previous output is kept, free some space "
+                            f"and run again")
+    if code in DENIED_ERRNOS:
+        return StorageError(f"cannot write '{where}': {os.strerror(code)}")
+    return None
+
+
+# ---------------------------------------------------------------------------------------------- same file
+def same_file(a: PathLike, b: PathLike) -> bool:
+    """Whether ``a`` and ``b`` are one file: the same resolved path, or (both existing) the same inode."""
+    a, b = Path(a), Path(b)
+    try:
+        if os.path.realpath(a) == os.path.realpath(b):
+            return True
+        if a.exists() and b.exists():
+            return os.path.samefile(a, b)
+    except OSError:
+        pass
+    return False
+
+
+def check_output_file(path: PathLike, what: str) -> Path:
+    """``path`` (a file about to be written) can be written: not a folder, no file in the way among its
+    folders, its folder exists and is writable. Raises ValueError naming ``what`` (e.g. ``--out``)."""
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{what}: '{path}' is a folder, not a file")
+    if path.exists() and not os.access(path, os.W_OK):
+        raise ValueError(f"{what}: '{path}' is not writable")
+    parent = Path(os.path.abspath(path)).parent
+    probe = parent
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    if probe.exists() and not probe.is_dir():
+        raise ValueError(f"{what}: '{probe}' (in the path of '{path}') is a file, not a folder")
+    if probe != parent:
+        raise ValueError(f"{what}: folder does not exist: '{parent}'")
+    if not os.access(parent, os.W_OK):
+        raise ValueError(f"{what}: folder is not writable: '{parent}'")
+    return path
+
+
+# ---------------------------------------------------------------------------------------------- lock
+def lock_path(output: PathLike) -> Path:
+    """The lock file of an output: ``<output>.lock`` beside it."""
+    output = Path(output)
+    return output.with_name(output.name + ".lock")
+
+
+def _holder_text() -> str:
+    cmd = " ".join(sys.argv) if sys.argv and sys.argv[0] else sys.executable
+    return f"pid {os.getpid()} on {socket.gethostname()}: {cmd}"
+
+
+class OutputLock:
+    """The one-writer lock of ``output``: ``flock(LOCK_EX | LOCK_NB)`` on ``<output>.lock``.
+
+    One process at a time: ``acquire()`` raises :class:`OutputLocked` naming the holder (its pid, host and
+    command, which it wrote into the lock file) when another process holds the lock. Within one process the
+    lock is shared: every ``OutputLock`` of the same lock file holds it together (a count), and the last
+    ``release()`` removes the file and unlocks it. An acquirer checks that the file it locked is still the
+    one at the path (a releaser may have removed it meanwhile) and tries again otherwise. A process killed
+    while holding it leaves the file, unlocked: the next writer goes ahead. Use as a context manager or
+    call ``acquire`` / ``release``.
+    """
+
+    _held: Dict[str, List[int]] = {}  # lock file (real path) -> [descriptor, holders] of this process
+    _guard = threading.Lock()
+
+    def __init__(self, output: PathLike) -> None:
+        self.output = Path(output)
+        self.path = lock_path(self.output)
+        self._key: Optional[str] = None
+
+    @property
+    def held(self) -> bool:
+        return self._key is not None
+
+    def acquire(self) -> "OutputLock":
+        if self._key is not None:
+            raise RuntimeError(f"'{self.path}' is already held by this object")
+        key = os.path.realpath(self.path)
+        with OutputLock._guard:
+            entry = OutputLock._held.get(key)
+            if entry is not None:
+                entry[1] += 1
+            else:
+                OutputLock._held[key] = [self._lock_file(), 1]
+        self._key = key
+        return self
+
+    def _lock_file(self) -> int:
+        import fcntl
+
+        for _ in range(100):
+            try:
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            except OSError as exc:
+                raise (storage_error(exc, self.path) or exc) from None
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError as exc:
+                if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                    os.close(fd)
+                    raise
+                try:
+                    holder = os.pread(fd, 4096, 0).decode(errors="replace").strip() or "another process"
+                finally:
+                    os.close(fd)
+                raise OutputLocked(f"'{self.output}' is being written by another process ({holder}; lock "
+                                   f"'{self.path}'): wait for it to finish, or choose another output") from None
+            try:  # the file we locked must still be the one at the path
+                same = os.fstat(fd).st_ino == os.stat(self.path).st_ino
+            except FileNotFoundError:
+                same = False
+            if not same:
+                os.close(fd)
+                continue
+            try:
+                data = (_holder_text() + "\n").encode()
+                os.ftruncate(fd, 0)
+                os.pwrite(fd, data, 0)
+            except OSError:
+                pass  # the name of the holder is a courtesy; the lock holds without it
+            return fd
+        raise RuntimeError(f"could not lock '{self.path}' (it keeps being replaced)")
+
+    def release(self) -> None:
+        if self._key is None:
+            return
+        key, self._key = self._key, None
+        with OutputLock._guard:
+            entry = OutputLock._held.get(key)
+            if entry is None:
+                return
+            entry[1] -= 1
+            if entry[1] > 0:
+                return
+            del OutputLock._held[key]
+            try:
+                os.unlink(key)
+            except OSError:
+                pass
+            os.close(entry[0])  # closing the descriptor releases the flock
+
+    def __enter__(self) -> "OutputLock":
+        return self.acquire()
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+    def __del__(self) -> None:  # a lock object dropped without release()
+        try:
+            self.release()
+        except Exception:  # noqa: BLE001 - interpreter shutdown
+            pass
+
+
+__all__ = ["StorageError", "OutputLocked", "OutputLock", "lock_path", "fsync_dir", "replace_durably",
+           "temp_name", "write_atomically", "check_room", "storage_error", "same_file", "check_output_file", "NO_SPACE_ERRNOS", "DENIED_ERRNOS"]
