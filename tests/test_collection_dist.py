@@ -162,9 +162,13 @@ def test_torchrun_two_ranks_equals_one_rank_and_resumes(features, tmp_path):
         fmt, cfg = f.attrs["format"], f.attrs["config"]
     import json
 
-    # a part of an interrupted run: pair 3, with recognisable values
+    # a part of an interrupted run: pair 3, with recognisable values and the fingerprints of its features
+    from lightgluestick.collection import FeaturesFile
+
+    with FeaturesFile(path) as ff:
+        prints = {"fingerprint0": ff.fingerprint(pairs[3][0]), "fingerprint1": ff.fingerprint(pairs[3][1])}
     left = {names_to_pair(*pairs[3]): Entry(datasets={"matches0": np.arange(5, dtype=np.int32)},
-                                            attrs={"name0": pairs[3][0], "name1": pairs[3][1]})}
+                                            attrs={"name0": pairs[3][0], "name1": pairs[3][1], **prints})}
     H5Store(one, fmt, json.loads(cfg), marker="matches0").write(left)
     shutil.copyfile(one, two)
     shutil.copytree(parts_dir(one), parts_dir(two))
