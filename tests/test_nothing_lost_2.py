@@ -219,12 +219,6 @@ def test_changed_features_are_matched_again_and_refused_downstream(tmp_path, cap
     out = tmp_path / "matches.h5"
     r1 = match_pairs(feats, "exhaustive", out, device="cpu", progress=False)
     assert len(r1.matched) == 3
-    with h5py.File(out, "r") as f:
-        from lightgluestick.collection.checks import keypoints_fingerprint
-
-        g = f[names_to_pair("v0.jpg", "v1.jpg")]
-        assert g.attrs["fingerprint0"] == keypoints_fingerprint(scene["v0.jpg"]["datasets"]["keypoints"])
-        assert g.attrs["fingerprint0"].startswith("48:")
     stale = tmp_path / "stale.h5"
     shutil.copyfile(out, stale)
 
@@ -238,6 +232,12 @@ def test_changed_features_are_matched_again_and_refused_downstream(tmp_path, cap
     assert len(data) == 3
     assert data[names_to_pair("v0.jpg", "v1.jpg")]["matches0"].max() < 30
     assert data[names_to_pair("v1.jpg", "v2.jpg")]["matches0"].shape == (30,)
+    from lightgluestick.collection.checks import keypoints_fingerprint
+
+    with h5py.File(out, "r") as f:  # per image: the node count and a hash of the keypoints
+        g = f[names_to_pair("v0.jpg", "v1.jpg")]
+        assert g.attrs["fingerprint0"] == keypoints_fingerprint(scene["v0.jpg"]["datasets"]["keypoints"])
+        assert g.attrs["fingerprint0"].startswith("48:") and g.attrs["fingerprint1"].startswith("30:")
 
     # the stale file is refused by to-colmap, verified or not, naming the pair and the image
     pytest.importorskip("pycolmap")
