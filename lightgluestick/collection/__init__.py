@@ -4,7 +4,9 @@
 * :func:`extract_features` (:mod:`.extract`): the layout of ``features.h5``;
 * :func:`match_pairs` (:mod:`.match`): the layout of ``matches.h5``, batched matching;
 * :mod:`.names`: image names, image lists, pairs files, hloc's pair names;
-* :mod:`.store`: how the outputs survive ``kill -9``;
+* :mod:`.store`: how the outputs survive ``kill -9``, one writer per output, ``overwrite`` replacing only whole;
+* :mod:`.checks`: what every reader of these files checks (keys, shapes, dtypes, index ranges) and the
+  fingerprints that tie stored matches to the features they index;
 * :mod:`.distributed`: both steps sharded over the processes of ``torchrun`` (the output does not depend
   on their number).
 * :func:`to_colmap`, :func:`reconstruct` (:mod:`.colmap`, the extra ``[sfm]``): a COLMAP database and

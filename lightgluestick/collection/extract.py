@@ -35,7 +35,11 @@ tries it again. File attributes: ``format`` (``lightgluestick-features-v1``), ``
 configuration, ``descriptor_dim``, ``official``), ``lightgluestick_version``.
 
 Resumable and crash-safe (:mod:`lightgluestick.collection.store`): images already in the file are skipped;
-finished images are stored every ``flush_every`` images, so a killed run loses at most those in flight.
+finished images are stored every ``flush_every`` images, so a killed run loses at most those in flight. One
+process writes an output at a time (the lock ``<out>.lock``); ``overwrite`` keeps the old file until the new
+one is whole. The output is never an input (an image, by path or inode, or the image list); entries of the
+folder named like images that are no image file (folders, looping or broken symbolic links) are named in
+``ExtractReport.ignored``.
 """
 
 from __future__ import annotations

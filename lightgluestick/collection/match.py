@@ -17,7 +17,11 @@ dataset                     shape   dtype     meaning
 ``line_matching_scores0``   [L0]    float32
 ==========================  ======  ========  ===========================================================
 
-Nodes and lines index the ``keypoints`` and ``lines`` of ``features.h5`` (junctions first). File attributes:
+Nodes and lines index the ``keypoints`` and ``lines`` of ``features.h5`` (junctions first). Each pair group
+also carries the attributes ``fingerprint0`` / ``fingerprint1``: the node count and a hash of the keypoints of
+the features it was matched from (:func:`~lightgluestick.collection.checks.keypoints_fingerprint`). A rerun
+matches again every listed pair whose fingerprints differ from the features' now (an image extracted again),
+and drops the stale group; ``to-colmap`` refuses such a pair. File attributes:
 ``format`` (``lightgluestick-matches-v1``), ``config`` (JSON: the features file's configuration, the matcher's
 options and the SHA-256 of its weights), ``lightgluestick_version``.
 
@@ -31,7 +35,10 @@ batched results equal single ones (same matches, scores within float32 rounding,
 
 Resumable and crash-safe (:mod:`lightgluestick.collection.store`): every batch is stored durably when it
 is done, a kill loses at most the batch in flight, and a rerun forms the same batches for the rest (the
-result equals that of an uninterrupted run).
+result equals that of an uninterrupted run). One process writes an output at a time (the lock
+``<out>.lock``); ``overwrite`` keeps the old file until the new one is whole. Checked before any work: the
+output is neither the features file nor the pairs file, the pairs file names at least one pair, every image
+to match has its datasets with the right shapes, dtypes and index ranges (:mod:`.checks`).
 """
 
 from __future__ import annotations
