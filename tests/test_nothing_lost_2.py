@@ -586,3 +586,35 @@ def test_extract_names_what_it_passes_over(tmp_path, capsys, data_dir):
     assert code == 0, err
     assert "'folder.jpg' (a folder, not an image file)" in err and "'loop.jpg' (a symbolic link that loops)" in err
     assert list(_read_all(tmp_path / "f.h5")) == ["a.jpg"]
+
+
+ROW_WRITER = """
+import sys
+from pathlib import Path
+import numpy as np
+from lightgluestick.durable import StorageError
+from lightgluestick.train.rows import write_row
+folder = Path(sys.argv[1])
+try:
+    write_row(folder, 3, {"keypoints0": np.zeros((4096, 2), np.float32)}, "{}")
+except StorageError as exc:
+    print("refused:", exc)
+"""
+
+
+def test_training_row_on_a_full_disk_is_a_storage_error_and_leaves_no_file(tmp_path):
+    """The training cache's rows use the same durable writer: EFBIG (the file-size limit) is named."""
+    script = tmp_path / "write_row.py"
+    script.write_text(ROW_WRITER)
+    folder = tmp_path / "rows"
+    folder.mkdir()
+
+    def full_disk():
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (4096, 4096))
+
+    r = subprocess.run([sys.executable, str(script), str(folder)], env=_env(), capture_output=True, text=True,
+                       timeout=120, preexec_fn=full_disk)
+    assert r.returncode == 0, r.stderr
+    assert "refused: cannot write" in r.stdout and "row_0000003.npz" in r.stdout and "File too large" in r.stdout
+    assert list(folder.iterdir()) == []
