@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, Dict, Optional, Sequence, Union
+from typing import Any, Dict, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import torch
@@ -81,4 +81,20 @@ def build_matcher(weights: Any = None, features: str = "aliked", input_dim: Opti
     return load_matcher(weights, input_dim=dim, **opts).to(resolve_device(device)).eval()
 
 
-__all__ = ["view_inputs", "build_matcher", "DESCRIPTOR_DIM"]
+def extract_with_segments(frontend: Any, image: Any, segments: Any) -> Tuple[Any, Tuple[int, int]]:
+    """``(wireframe, (W, H))``: the :class:`~lightgluestick.types.Wireframe` of ``image`` on the given
+    ``segments`` ``[L, 2, 2]`` (original pixels, the package convention; scores: the front-end's default
+    ``sqrt(length)``) and the original image's size."""
+    full, size = frontend.load(image)
+    return frontend.extract_loaded(full, size, image, segments=segments), size
+
+
+def match_with_segments(pipeline: Any, image0: Any, image1: Any, segments0: Any, segments1: Any) -> Any:
+    """``pipeline.match`` of two images on the given segments ``[L, 2, 2]`` (original pixels, the package
+    convention): the :class:`~lightgluestick.pipeline.MatchResult`, whose ``line_matches`` index the rows
+    of ``segments0`` / ``segments1``. The one place the adapters and their tests name ``Pipeline.match``'s
+    segment arguments."""
+    return pipeline.match(image0, image1, lines0=segments0, lines1=segments1)
+
+
+__all__ = ["view_inputs", "build_matcher", "DESCRIPTOR_DIM", "extract_with_segments", "match_with_segments"]

@@ -47,7 +47,7 @@ from typing import Any, Dict, List, Mapping, Optional, Union
 import torch
 from torch import nn
 
-from .common import build_matcher
+from .common import DESCRIPTOR_DIM, build_matcher
 
 #: entries for ``hloc.match_features.confs`` (``output``: the matches file's stem, ``model``: the conf)
 confs: Dict[str, Dict[str, Any]] = {
@@ -140,6 +140,8 @@ class LightGlueStickHloc(HlocModel):
                                  depth_confidence=conf["depth_confidence"],
                                  width_confidence=conf["width_confidence"],
                                  filter_threshold=conf["filter_threshold"])
+        #: the descriptor size the weights take
+        self.input_dim = int(self.net.conf.input_dim)
 
     def _view(self, data: Mapping[str, Any], i: int) -> Dict[str, Any]:
         desc = data[f"descriptors{i}"]
@@ -188,8 +190,28 @@ class LightGlueStickHloc(HlocModel):
         out[f"view{i}"] = view
         return out
 
+    def _check_features(self, data: Mapping[str, Any], i: int) -> None:
+        """Refuse features the weights were not made for, naming the conf that matches them."""
+        dog = [k for k in (f"scales{i}", f"oris{i}") if k in data]
+        if dog:
+            raise ValueError(
+                f"image {i}'s features carry {', '.join(repr(k[:-1]) for k in dog)}: they are hloc's DoG features "
+                f"(extract_features.confs 'sift' / 'sosnet'), which the LightGlueStick weights were not made for; "
+                f"match them with hloc's match_features.confs['NN-ratio']")
+        dim = int(data[f"descriptors{i}"].shape[1]) if data[f"descriptors{i}"].ndim == 3 else -1
+        if dim != self.input_dim:
+            ours = [n for n, c in confs.items() if DESCRIPTOR_DIM[c["model"]["features"]] == dim]
+            hint = (f"use confs[{ours[0]!r}] of lightgluestick.integrations.hloc" if ours else
+                    "match them with hloc's match_features.confs['superpoint+lightglue'] (SuperPoint), or give "
+                    "this model features='superpoint' and SuperPoint LightGlueStick weights (weights=PATH)"
+                    if dim == 256 else "use a matcher conf made for these features")
+            raise ValueError(f"descriptors{i} are {dim}-dimensional, but the weights of conf features="
+                             f"{self.conf['features']!r} take {self.input_dim}: {hint}")
+
     @torch.inference_mode()
     def _forward(self, data: Mapping[str, Any]) -> Dict[str, Any]:
+        for i in (0, 1):
+            self._check_features(data, i)
         inputs = self._view(data, 0)
         inputs.update(self._view(data, 1))
         pred = self.net(inputs)

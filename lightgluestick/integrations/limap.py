@@ -1,42 +1,60 @@
-"""LightGlueStick as a line extractor and matcher of LIMAP's ``line2d`` registry (cvg/limap).
+"""LightGlueStick as a line extractor and matcher of LIMAP 2 (PyPI ``pylimap``, import name ``limap``).
 
 LIMAP detects segments with its own detector (LSD, DeepLSD, ...; up to ``max_num_2d_segs`` = 3000 per
 image), then asks an *extractor* for a description of exactly those segments and a *matcher* for line
 matches between neighbouring images, as row indices into the segments. This module provides both, with
-the methods and option fields of LIMAP's ``limap/line2d/base_detector.py`` (``BaseDetector``) and
-``base_matcher.py`` (``BaseMatcher``) that its runners call, on the model of its GlueStick wrapper
-(``limap/line2d/GlueStick/extractor.py``, ``matcher.py``), without importing LIMAP:
+the methods and option fields of LIMAP 2's ``limap/image/line/base_detector.py`` (``BaseDetector``) and
+``base_matcher.py`` (``BaseMatcher``) that its ``line_ops`` call, and :func:`register` makes LIMAP's
+registries (``get_extractor`` / ``get_matcher``) return them for the method name ``"lightgluestick"``:
 
->>> from lightgluestick.integrations.limap import LightGlueStickExtractor, LightGlueStickLineMatcher
->>> extractor = LightGlueStickExtractor(max_keypoints=1024)           # front-end options
->>> descinfo = extractor.extract(camview, segs)                        # segs: [N, 5] x1 y1 x2 y2 score
->>> matcher = LightGlueStickLineMatcher(extractor, MatcherOptions(topk=0))
->>> matches = matcher.match_pair(descinfo0, descinfo1)                 # [n, 2] rows of segs0, segs1
+>>> from lightgluestick.integrations import limap as lgs_limap
+>>> lgs_limap.register(max_keypoints=1024)               # front-end options for every extractor LIMAP builds
+>>> # then LIMAP's own limap.image.line.line_detection / line_matching with
+>>> # extractor_method="lightgluestick" and matcher method="lightgluestick" (docs/integrations.md)
 
-Registering them in LIMAP (which has no plug-in mechanism): see the README ("LIMAP and hloc").
+The classes also work without LIMAP installed (:class:`ExtractorOptions` / :class:`MatcherOptions` carry
+LIMAP's option fields and defaults); :func:`register` needs LIMAP >= 2. LIMAP 1.x (``limap.line2d``, its
+``CameraView`` inputs) is detected and refused by :func:`register` with a message.
 
 Conventions
 -----------
-* The image is ``camview.read_image(set_gray=False)``: LIMAP's ``CameraView.read_image`` decodes with
-  ``cv2.imread`` (BGR) and resizes to the camera's ``(w, h)`` when set (``src/limap/base/camera_view.cc``);
-  it is turned into RGB here. The segments are in the pixels of that image.
-* Pixel convention: LIMAP projects and back-projects 2D points with COLMAP's intrinsics
-  (``CameraView::projection`` = ``K (R X + T)``, ``camera_view.cc``), i.e. COLMAP's convention where the
-  centre of the top-left pixel is (0.5, 0.5); ours puts it at (0, 0). So given segments are shifted by
-  ``-pixel_offset`` (default :data:`LIMAP_PIXEL_OFFSET` = 0.5) on the way in. Pass ``pixel_offset=0`` for
-  a detector whose output already counts pixel centres from 0. Matches are row indices, untouched by this.
-* Segment scores: with a 5th column, ``score x sqrt(length)`` (the ranking score LIMAP's GlueStick
-  wrapper computes from the same columns); with 4 columns, our default ``sqrt(length)``.
+* Calls as LIMAP 2 makes them: ``extract(image_path, segs)`` takes the image's path (LIMAP's
+  ``image_paths: dict[int, Path]``); the folder and file methods take and return ``pathlib.Path``
+  (LIMAP's ``line_ops`` are ``@typechecked``); ``extract_all_images(output_folder, image_paths,
+  all_2d_segs, skip_exists)``.
+* The image is read as LIMAP's detectors read it, ``cv2.imread(path)`` (8-bit BGR, EXIF orientation
+  applied by OpenCV), then turned into RGB: the segments and the descriptors see the same pixels.
+* Pixel offset: LIMAP 2's ``lsd`` detector returns ``pytlsd.lsd(gray of cv2.imread(path))`` unchanged,
+  at pytlsd's default ``scale`` 0.8, and pytlsd's raw output is the package convention (centre of the
+  top-left pixel = (0, 0)) plus ``0.5 / scale`` on both axes (:mod:`lightgluestick.lines.lsd`). So the
+  given segments are shifted by ``-pixel_offset`` on the way in, default :data:`LSD_PIXEL_OFFSET` =
+  ``0.5 / 0.8`` = 0.625 px (``tests/integrations/test_limap_real.py`` measures it on an image and its
+  180-degree rotation with LIMAP's own detector). Pass ``pixel_offset=0`` for a detector whose output
+  counts pixel centres from 0. Matches are row indices, untouched by this.
+* Segment scores: every segment is scored by the front-end's rule for given segments (``sqrt(length)``),
+  whether it has 4 columns (LIMAP's batch flow reads them back from its text files) or 5 (its
+  localization runner passes the detector's output): the 5th column is ignored, so the same segment
+  gets the same score in both flows.
 * Every given segment becomes one line of the wireframe, in order (``Frontend.extract(segments=...)``
   neither filters nor reorders); ``descinfo["line_index"]`` keeps the map anyway, and the matches are
   translated through it.
+* Folders: as LIMAP's own modules, ``extract_all_images`` and ``match_all_*`` delete their output folder
+  (``descinfos/lightgluestick``, ``lightgluestick_n{n_neighbors}_top{topk}``) first unless ``skip_exists``,
+  and with ``skip_exists`` keep the files already there. A folder that holds one of the inputs (an image,
+  the descinfo folder) is refused instead of deleted.
+* ``n_jobs`` (LIMAP's ``BaseMatcherOptions``): the number of threads that match images at once, all on the
+  one network (LIMAP's joblib processes would each need a copy of it); ``-1``: one per CPU. The files are
+  the same for any ``n_jobs``.
+* Matches files are LIMAP's format (``limapio.save_npy``: a 0-d object array holding
+  ``{neighbour id: [n, 2] int64}``), so LIMAP's own readers open them; :meth:`~LightGlueStickLineMatcher.read_match`
+  reads them without running code (:func:`read_matches_npy`).
 
 ``descinfo`` keys (numpy arrays, saved with ``np.savez`` as LIMAP's ``limapio.save_npz`` does):
 
 =========================  ==========  ========  ===========================================================
 key                        shape       dtype     meaning
 =========================  ==========  ========  ===========================================================
-``image_shape``            [2]         int64     (H, W) of the image LIMAP gave (the GlueStick wrapper's key)
+``image_shape``            [2]         int64     (H, W) of the image as ``cv2.imread`` decodes it
 ``num_segs``               scalar      int64     number of given segments (rows the matches index)
 ``junctions``              [N, 2]      float32   all nodes (junctions first) as the matcher sees them:
                                                  pixels of the processed image, our convention
@@ -47,23 +65,31 @@ key                        shape       dtype     meaning
 ``line_scores``            [L]         float32   the normalised line scores the matcher reads
 ``lines_junc_idx``         [L, 2]      int64     node index of each endpoint
 ``line_index``             [L]         int64     row of ``segs`` of each wireframe line
-``matcher_image_size``     [2]         int64     (W, H) of the processed image (None-equivalent: [-1, -1]
-                                                 for the official front-end, which gives the matcher none)
+``matcher_image_size``     [2]         int64     (W, H) of the processed image ([-1, -1] for the official
+                                                 front-end, which gives the matcher none)
 =========================  ==========  ========  ===========================================================
 """
 
 from __future__ import annotations
 
+import io
 import os
-from typing import Any, Dict, Iterable, List, Mapping, NamedTuple, Optional, Union
+import pickle
+import shutil
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any, Callable, Dict, Iterable, List, Mapping, NamedTuple, Optional, Union
 
 import numpy as np
 import torch
 
-from .common import build_matcher, view_inputs
+from ..lines.lsd import PYTLSD_DEFAULTS
+from .common import build_matcher, extract_with_segments, view_inputs
 
-#: COLMAP's (and so LIMAP's) pixel convention minus ours: the centre of the top-left pixel is (0.5, 0.5)
-LIMAP_PIXEL_OFFSET = 0.5
+PathLike = Union[str, "os.PathLike[str]"]
+
+#: LIMAP 2's ``lsd`` detector output (raw pytlsd at its default scale) minus the package convention
+LSD_PIXEL_OFFSET = 0.5 / float(PYTLSD_DEFAULTS["scale"])
 
 MODULE_NAME = "lightgluestick"
 
@@ -72,53 +98,165 @@ DESCINFO_KEYS = ("image_shape", "num_segs", "junctions", "junc_scores", "junc_de
 
 
 class ExtractorOptions(NamedTuple):
-    """The fields of LIMAP's ``BaseDetectorOptions`` (any object with these attributes works, LIMAP's own
-    included). ``set_gray`` is ignored: the extractor reads the image in colour. ``weight_path`` is not
-    used (our weights are found by name, see :mod:`lightgluestick.weights`)."""
+    """The fields and defaults of LIMAP's ``BaseDetectorOptions`` (LIMAP's own dataclass works too).
+    ``set_gray`` is ignored: the extractor reads the image in colour. ``max_num_2d_segs`` is LIMAP's
+    detector cap (the segments arrive capped). ``weight_path`` is unused: our weights are found by name
+    (:mod:`lightgluestick.weights`)."""
 
     set_gray: bool = True
     max_num_2d_segs: int = 3000
     do_merge_lines: bool = False
     visualize: bool = False
-    weight_path: Optional[str] = None
+    weight_path: Optional[Path] = None
 
 
 class MatcherOptions(NamedTuple):
-    """The fields of LIMAP's ``BaseMatcherOptions``: ``topk`` (0: mutual matches of the matcher; k > 0: for
-    each line of image 1 its k best lines of image 2 by ``raw_line_scores``), ``n_neighbors`` (only names the
-    output folder), ``n_jobs`` (ignored: pairs are matched one after the other), ``weight_path`` (unused)."""
+    """The fields and defaults of LIMAP's ``BaseMatcherOptions`` (LIMAP's own dataclass works too):
+    ``topk`` (0: the matcher's mutual matches; k > 0: for each line of image 1 its k best lines of image 2
+    by ``raw_line_scores``), ``n_neighbors`` (only names the output folder), ``n_jobs`` (threads matching
+    images at once; -1: one per CPU), ``weight_path`` (unused)."""
 
-    topk: int = 10
+    topk: int = 0
     n_neighbors: int = 20
     n_jobs: int = 1
-    weight_path: Optional[str] = None
+    weight_path: Optional[Path] = None
+
+
+# ---------------------------------------------------------------------------------------------- helpers
+def _path(p: Any, what: str) -> Path:
+    if isinstance(p, bool) or not isinstance(p, (str, os.PathLike)):
+        raise TypeError(f"{what} must be a path (str or pathlib.Path), got {type(p).__name__}")
+    return Path(p)
+
+
+def _img_id(i: Any, what: str = "image id") -> int:
+    if isinstance(i, bool) or not isinstance(i, (int, np.integer)):
+        raise TypeError(f"{what} must be an integer (LIMAP's image ids), got {i!r}")
+    return int(i)
 
 
 def _segments(segs: Any) -> np.ndarray:
     arr = np.asarray(segs, dtype=np.float64)
     if arr.size == 0:
-        return np.zeros((0, 5), np.float64)
+        return np.zeros((0, 4), np.float64)
     if arr.ndim != 2 or arr.shape[1] not in (4, 5):
         raise ValueError(f"segs must be [N, 4] or [N, 5] (x1, y1, x2, y2[, score]), got shape {arr.shape}")
-    if not np.isfinite(arr).all():
-        raise ValueError("segs contain NaN or infinite values")
-    return arr
+    if not np.isfinite(arr[:, :4]).all():
+        raise ValueError("segs contain NaN or infinite coordinates")
+    return arr[:, :4]
 
 
-def _to_rgb(img: Any) -> np.ndarray:
-    arr = np.asarray(img)
-    if arr.ndim == 3 and arr.shape[2] == 3:
-        return np.ascontiguousarray(arr[..., ::-1])  # cv2.imread's BGR -> RGB
-    if arr.ndim == 3 and arr.shape[2] == 4:
-        return np.ascontiguousarray(arr[..., 2::-1])
-    return arr
+def read_image_as_limap(image_path: PathLike) -> np.ndarray:
+    """``[H, W, 3]`` uint8 RGB of ``cv2.imread(image_path)`` (how LIMAP's detectors read the image)."""
+    import cv2
+
+    path = _path(image_path, "image_path")
+    if not path.is_file():
+        raise FileNotFoundError(f"image not found: '{path}'")
+    img = cv2.imread(str(path))
+    if img is None:
+        raise ValueError(f"OpenCV cannot decode '{path}'")
+    return np.ascontiguousarray(img[..., ::-1])
 
 
+def _empty_folder(folder: Path, keep_out: Iterable[Path], what: str) -> None:
+    """LIMAP's ``limapio.delete_folder`` (``shutil.rmtree``), refused when the folder holds an input."""
+    if not folder.exists():
+        return
+    if not folder.is_dir():
+        raise NotADirectoryError(f"{what} '{folder}' exists and is not a folder")
+    root = folder.resolve()
+    for p in keep_out:
+        q = Path(p).resolve()
+        if q == root or root in q.parents:
+            raise ValueError(f"{what} '{folder}' would be emptied (skip_exists=False) but it holds the input "
+                             f"'{p}': choose another output folder")
+    shutil.rmtree(folder)
+
+
+def _n_threads(n_jobs: Any) -> int:
+    if isinstance(n_jobs, bool) or not isinstance(n_jobs, (int, np.integer)) or not (n_jobs >= 1 or n_jobs == -1):
+        raise ValueError(f"options.n_jobs must be an integer >= 1 or -1 (one per CPU), got {n_jobs!r}")
+    return (os.cpu_count() or 1) if n_jobs == -1 else int(n_jobs)
+
+
+# ------------------------------------------------------------------------- LIMAP's matches file, safely
+#: the only globals a numpy ``.npy`` pickle of arrays needs (numpy >= 2 names, then numpy 1.x names)
+_NUMPY_GLOBALS = {
+    ("numpy._core.multiarray", "_reconstruct"), ("numpy.core.multiarray", "_reconstruct"),
+    ("numpy._core.multiarray", "scalar"), ("numpy.core.multiarray", "scalar"),
+    ("numpy", "ndarray"), ("numpy", "dtype"),
+}
+
+
+class _ArraysOnlyUnpickler(pickle.Unpickler):
+    """An unpickler that builds numpy arrays, dtypes and Python containers and nothing else: any other
+    global (a function, a class) is refused before it is looked up, so nothing in the file runs."""
+
+    def find_class(self, module: str, name: str) -> Any:
+        if (module, name) in _NUMPY_GLOBALS:
+            return super().find_class(module, name)
+        raise pickle.UnpicklingError(f"refused to load '{module}.{name}': a LIMAP matches file holds only "
+                                     f"numpy arrays in a dict")
+
+
+def read_matches_npy(fname: PathLike) -> Dict[int, np.ndarray]:
+    """``{neighbour id: [n, 2] int64}`` from a matches file in LIMAP's format (``limapio.save_npy`` of a
+    dict: a ``.npy`` of one pickled object), without executing code: the pickle may name only numpy's
+    array constructors (:class:`_ArraysOnlyUnpickler`); anything else, or another layout, is a ValueError
+    naming the file."""
+    path = _path(fname, "fname")
+    with open(path, "rb") as f:
+        try:
+            major, minor = np.lib.format.read_magic(f)
+            if (major, minor) == (1, 0):
+                _shape, _fortran, dtype = np.lib.format.read_array_header_1_0(f)
+            else:
+                _shape, _fortran, dtype = np.lib.format.read_array_header_2_0(f)
+        except ValueError as e:
+            raise ValueError(f"'{path}' is not a .npy file: {e}") from None
+        if dtype != np.dtype(object):
+            raise ValueError(f"'{path}' holds a {dtype} array, not LIMAP's pickled matches dict")
+        try:
+            obj = _ArraysOnlyUnpickler(io.BytesIO(f.read())).load()
+        except pickle.UnpicklingError as e:
+            raise ValueError(f"'{path}': {e}") from None
+        except Exception as e:  # a truncated or garbled stream
+            raise ValueError(f"'{path}' is not a readable matches file ({type(e).__name__}: {e})") from None
+    item = obj.item() if isinstance(obj, np.ndarray) and obj.dtype == object and obj.shape == () else obj
+    if not isinstance(item, dict):
+        raise ValueError(f"'{path}' does not hold a dict of matches (got {type(item).__name__})")
+    out: Dict[int, np.ndarray] = {}
+    for k, v in item.items():
+        if isinstance(k, bool) or not isinstance(k, (int, np.integer)):
+            raise ValueError(f"'{path}': key {k!r} is not an image id")
+        if not isinstance(v, np.ndarray) or v.dtype.kind not in "iu" or v.ndim != 2 or v.shape[1] != 2:
+            raise ValueError(f"'{path}': the matches of image {k} are not an [n, 2] integer array")
+        out[int(k)] = v.astype(np.int64, copy=False)
+    return out
+
+
+def save_matches_npy(fname: PathLike, matches: Mapping[int, np.ndarray]) -> None:
+    """Write ``matches`` in LIMAP's format (the file :func:`read_matches_npy` and ``limapio.read_npy``
+    read), through a temporary file beside it, so a reader never sees half a file."""
+    path = _path(fname, "fname")
+    data = {_img_id(k, "neighbour id"): np.asarray(v, np.int64).reshape(-1, 2) for k, v in matches.items()}
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "wb") as f:
+            np.save(f, np.array(data, dtype=object), allow_pickle=True)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+# ------------------------------------------------------------------------------------------- extractor
 class LightGlueStickExtractor:
-    """A LIMAP ``line2d`` extractor (the ``BaseDetector`` methods an extractor needs).
+    """A LIMAP 2 line extractor (the ``BaseDetector`` methods an extractor needs).
 
     Args:
-        options: LIMAP's ``BaseDetectorOptions`` or :class:`ExtractorOptions`.
+        options: LIMAP's ``BaseDetectorOptions`` or :class:`ExtractorOptions` (None: the defaults).
         device: None: CUDA when available.
         frontend: a ready :class:`~lightgluestick.frontend.Frontend` (else built from ``frontend_options``).
         pixel_offset: subtracted from the given segments' coordinates (module docstring).
@@ -126,16 +264,20 @@ class LightGlueStickExtractor:
             ``max_keypoints``, ``resize``, ...). ``max_lines`` does not apply: given segments are all used.
     """
 
-    def __init__(self, options: Any = ExtractorOptions(), device: Optional[Union[str, torch.device]] = None,
-                 frontend: Any = None, pixel_offset: float = LIMAP_PIXEL_OFFSET, **frontend_options: Any) -> None:
+    def __init__(self, options: Any = None, device: Optional[Union[str, torch.device]] = None,
+                 frontend: Any = None, pixel_offset: float = LSD_PIXEL_OFFSET, **frontend_options: Any) -> None:
         from ..frontend import Frontend
 
+        options = ExtractorOptions() if options is None else options
         self.options = options
         self.set_gray = getattr(options, "set_gray", True)
         self.max_num_2d_segs = getattr(options, "max_num_2d_segs", 3000)
+        self.do_merge_lines = getattr(options, "do_merge_lines", False)
+        self.visualize = getattr(options, "visualize", False)
         self.weight_path = getattr(options, "weight_path", None)
-        if not isinstance(pixel_offset, (int, float)) or isinstance(pixel_offset, bool) or not np.isfinite(pixel_offset):
-            raise TypeError(f"pixel_offset must be a number, got {pixel_offset!r}")
+        if (isinstance(pixel_offset, bool) or not isinstance(pixel_offset, (int, float))
+                or not np.isfinite(pixel_offset)):
+            raise TypeError(f"pixel_offset must be a finite number, got {pixel_offset!r}")
         self.pixel_offset = float(pixel_offset)
         if frontend is None:
             if device is not None:
@@ -150,22 +292,19 @@ class LightGlueStickExtractor:
     def get_module_name(self) -> str:
         return MODULE_NAME
 
-    def extract(self, camview: Any, segs: Any) -> Dict[str, np.ndarray]:
-        """The descinfo of ``segs`` ``[N, 5]`` (or ``[N, 4]``) in the image of ``camview`` (anything with
-        LIMAP's ``read_image(set_gray)``)."""
-        return self.compute_descinfo(_to_rgb(camview.read_image(set_gray=False)), segs)
+    def extract(self, image_path: PathLike, segs: Any) -> Dict[str, np.ndarray]:
+        """The descinfo of ``segs`` ``[N, 4]`` or ``[N, 5]`` (x1, y1, x2, y2[, score] in LIMAP's detector
+        pixels) in the image at ``image_path``."""
+        arr = _segments(segs)  # checked before the image is decoded
+        return self.compute_descinfo(read_image_as_limap(image_path), arr)
 
     def compute_descinfo(self, image: Any, segs: Any) -> Dict[str, np.ndarray]:
         """The descinfo (module docstring) of ``segs`` in ``image`` (``[H, W]`` or ``[H, W, 3]`` RGB array,
-        or anything :meth:`Frontend.extract` reads)."""
+        or anything :meth:`Frontend.extract` reads), ``segs`` in the pixels LIMAP's detector gives."""
         arr = _segments(segs)
-        seg = (arr[:, :4] - self.pixel_offset).reshape(-1, 2, 2).astype(np.float32)
-        scores = None
-        if arr.shape[1] == 5 and len(arr):
-            scores = (arr[:, 4] * np.sqrt(np.linalg.norm(arr[:, 2:4] - arr[:, 0:2], axis=1))).astype(np.float32)
+        seg = (arr - self.pixel_offset).reshape(-1, 2, 2).astype(np.float32)
         fe = self.frontend
-        full, (w, h) = fe.load(image)
-        wf = fe.extract_loaded(full, (w, h), None, segments=seg, segment_scores=scores)
+        wf, (w, h) = extract_with_segments(fe, image, seg)
 
         def f32(t: torch.Tensor) -> np.ndarray:
             return np.ascontiguousarray(t.detach().float().cpu().numpy())
@@ -178,43 +317,71 @@ class LightGlueStickExtractor:
             "junc_scores": f32(wf.node_scores),
             "junc_desc": f32(wf.node_descriptors.T),
             "num_junctions": np.asarray(int(wf.num_junctions), np.int64),
-            "lines": arr[:, :4].reshape(-1, 2, 2).astype(np.float32),
+            "lines": arr.reshape(-1, 2, 2).astype(np.float32),
             "line_scores": f32(wf.line_scores),
             "lines_junc_idx": wf.lines_junc_idx.detach().cpu().numpy().astype(np.int64),
             "line_index": wf.line_index.detach().cpu().numpy().astype(np.int64),
             "matcher_image_size": size,
         }
 
-    def get_descinfo_folder(self, output_folder: str) -> str:
-        return os.path.join(output_folder, "descinfos", self.get_module_name())
+    def get_segments_folder(self, output_folder: PathLike) -> Path:
+        return _path(output_folder, "output_folder") / "segments"
 
-    def get_descinfo_fname(self, descinfo_folder: str, img_id: Any) -> str:
-        return os.path.join(descinfo_folder, f"descinfo_{img_id}.npz")
+    def get_descinfo_folder(self, output_folder: PathLike) -> Path:
+        return _path(output_folder, "output_folder") / "descinfos" / self.get_module_name()
 
-    def save_descinfo(self, descinfo_folder: str, img_id: Any, descinfo: Mapping[str, Any]) -> None:
-        os.makedirs(descinfo_folder, exist_ok=True)
-        np.savez(self.get_descinfo_fname(descinfo_folder, img_id), **{k: np.asarray(v) for k, v in descinfo.items()})
+    def get_descinfo_fname(self, descinfo_folder: PathLike, img_id: int) -> Path:
+        return _path(descinfo_folder, "descinfo_folder") / f"descinfo_{_img_id(img_id)}.npz"
 
-    def read_descinfo(self, descinfo_folder: str, img_id: Any) -> Dict[str, np.ndarray]:
+    def save_descinfo(self, descinfo_folder: PathLike, img_id: int, descinfo: Mapping[str, Any]) -> None:
+        _check_descinfo(descinfo, f"the descinfo of image {img_id}")
+        folder = _path(descinfo_folder, "descinfo_folder")
+        folder.mkdir(parents=True, exist_ok=True)
+        fname = self.get_descinfo_fname(folder, img_id)
+        tmp = fname.with_name(f".{fname.stem}.{os.getpid()}.tmp.npz")
+        try:
+            np.savez(tmp, **{k: np.asarray(v) for k, v in descinfo.items()})
+            os.replace(tmp, fname)
+        finally:
+            if tmp.exists():
+                tmp.unlink()
+
+    def read_descinfo(self, descinfo_folder: PathLike, img_id: int) -> Dict[str, np.ndarray]:
         fname = self.get_descinfo_fname(descinfo_folder, img_id)
-        if not os.path.isfile(fname):
+        if not fname.is_file():
             raise FileNotFoundError(f"no descinfo for image {img_id!r}: '{fname}'")
         with np.load(fname, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
+            d = {k: z[k] for k in z.files}
+        _check_descinfo(d, f"'{fname}'")
+        return d
 
-    def extract_all_images(self, output_folder: str, imagecols: Any, all_2d_segs: Mapping[Any, Any],
-                           skip_exists: bool = False) -> str:
-        """LIMAP's ``BaseDetector.extract_all_images``: the descinfo of every image of ``imagecols``
-        (``get_img_ids()``, ``camview(img_id)``) for ``all_2d_segs[img_id]``; returns the folder. Unlike
-        LIMAP's, an existing folder is not emptied first (files are replaced one by one)."""
+    def extract_all_images(self, output_folder: PathLike, image_paths: Mapping[int, PathLike],
+                           all_2d_segs: Mapping[int, Any], skip_exists: bool = False) -> Path:
+        """LIMAP's ``BaseDetector.extract_all_images``: the descinfo of every image of ``image_paths``
+        (``{img_id: path}``) for ``all_2d_segs[img_id]``, one ``descinfo_<id>.npz`` each; returns the folder
+        ``output_folder/descinfos/lightgluestick``, emptied first unless ``skip_exists`` (then existing
+        files are kept). Every input is checked before the folder is touched."""
         from tqdm import tqdm
 
+        if not isinstance(image_paths, Mapping) or not isinstance(all_2d_segs, Mapping):
+            raise TypeError("image_paths and all_2d_segs must be dicts keyed by image id "
+                            f"(got {type(image_paths).__name__}, {type(all_2d_segs).__name__})")
+        paths = {_img_id(i): _path(p, f"image_paths[{i}]") for i, p in image_paths.items()}
+        missing = [i for i in paths if i not in all_2d_segs]
+        if missing:
+            raise ValueError(f"all_2d_segs has no segments for image id(s) {missing[:10]}")
+        absent = [str(p) for p in paths.values() if not p.is_file()]
+        if absent:
+            raise FileNotFoundError(f"{len(absent)} image(s) not found, e.g. '{absent[0]}'")
+        segs = {i: _segments(all_2d_segs[i]) for i in paths}
         folder = self.get_descinfo_folder(output_folder)
-        os.makedirs(folder, exist_ok=True)
-        for img_id in tqdm(list(imagecols.get_img_ids()), desc="lightgluestick descinfo"):
-            if skip_exists and os.path.exists(self.get_descinfo_fname(folder, img_id)):
+        if not skip_exists:
+            _empty_folder(folder, paths.values(), "the descinfo folder")
+        folder.mkdir(parents=True, exist_ok=True)
+        for img_id, path in tqdm(list(paths.items()), desc="lightgluestick descinfo"):
+            if skip_exists and self.get_descinfo_fname(folder, img_id).exists():
                 continue
-            self.save_descinfo(folder, img_id, self.extract(imagecols.camview(img_id), all_2d_segs[img_id]))
+            self.save_descinfo(folder, img_id, self.extract(path, segs[img_id]))
         return folder
 
 
@@ -225,12 +392,14 @@ def _check_descinfo(d: Mapping[str, Any], which: str) -> None:
                          f"LightGlueStickExtractor")
 
 
+# --------------------------------------------------------------------------------------------- matcher
 class LightGlueStickLineMatcher:
-    """A LIMAP ``line2d`` matcher (the ``BaseMatcher`` methods LIMAP's runners call).
+    """A LIMAP 2 line matcher (the ``BaseMatcher`` methods LIMAP's ``line_ops`` and runners call).
 
     Args:
         extractor: the :class:`LightGlueStickExtractor` whose descinfos are matched.
-        options: LIMAP's ``BaseMatcherOptions`` or :class:`MatcherOptions` (``topk``, ``n_neighbors``, ...).
+        options: LIMAP's ``BaseMatcherOptions`` or :class:`MatcherOptions` (None: LIMAP's defaults,
+            ``topk`` 0, ``n_neighbors`` 20, ``n_jobs`` 1).
         device: None: the extractor's device.
         weights: matcher checkpoint (None: the default of the extractor's features).
         matcher: an already built LightGlueStick instead of ``weights``.
@@ -238,16 +407,21 @@ class LightGlueStickLineMatcher:
             checkpoint's). Defaults: no early exit, no pruning (reproducible).
     """
 
-    def __init__(self, extractor: Any, options: Any = MatcherOptions(), device: Optional[Union[str, torch.device]] = None,
+    def __init__(self, extractor: Any, options: Any = None, device: Optional[Union[str, torch.device]] = None,
                  weights: Any = None, matcher: Optional[torch.nn.Module] = None, depth_confidence: Optional[float] = -1.0,
                  width_confidence: Optional[float] = -1.0, filter_threshold: Optional[float] = None) -> None:
+        options = MatcherOptions() if options is None else options
         self.extractor = extractor
-        topk = getattr(options, "topk", 10)
+        topk = getattr(options, "topk", 0)
         if isinstance(topk, bool) or not isinstance(topk, (int, np.integer)) or topk < 0:
             raise ValueError(f"options.topk must be an integer >= 0, got {topk!r}")
         self.topk = int(topk)
-        self.n_neighbors = getattr(options, "n_neighbors", 20)
+        n = getattr(options, "n_neighbors", 20)
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)):
+            raise ValueError(f"options.n_neighbors must be an integer, got {n!r}")
+        self.n_neighbors = int(n)
         self.n_jobs = getattr(options, "n_jobs", 1)
+        self._threads = _n_threads(self.n_jobs)
         self.weight_path = getattr(options, "weight_path", None)
         fe = getattr(extractor, "frontend", None)
         dev = device if device is not None else getattr(extractor, "device", None)
@@ -320,56 +494,170 @@ class LightGlueStickLineMatcher:
         rows = np.repeat(np.arange(raw.shape[0]), k)
         return np.stack([idx0[rows], idx1[best.reshape(-1)]], 1).astype(np.int64)
 
-    def get_matches_folder(self, output_folder: str) -> str:
-        return os.path.join(output_folder, f"{self.get_module_name()}_n{self.n_neighbors}_top{self.topk}")
+    def get_matches_folder(self, output_folder: PathLike) -> Path:
+        return _path(output_folder, "output_folder") / f"{self.get_module_name()}_n{self.n_neighbors}_top{self.topk}"
 
-    def read_descinfo(self, descinfo_folder: str, idx: Any) -> Dict[str, np.ndarray]:
+    def read_descinfo(self, descinfo_folder: PathLike, idx: int) -> Dict[str, np.ndarray]:
         return self.extractor.read_descinfo(descinfo_folder, idx)
 
-    def get_match_filename(self, matches_folder: str, idx: Any) -> str:
-        return os.path.join(matches_folder, f"matches_{idx}.npy")
+    def get_match_filename(self, matches_folder: PathLike, idx: int) -> Path:
+        return _path(matches_folder, "matches_folder") / f"matches_{_img_id(idx)}.npy"
 
-    def save_match(self, matches_folder: str, idx: Any, matches: Mapping[Any, np.ndarray]) -> None:
-        """``{neighbour id: [n, 2] matches}`` as a 0-d object array in ``matches_<idx>.npy`` (LIMAP's
-        ``limapio.save_npy`` format, read back with ``allow_pickle=True``)."""
-        os.makedirs(matches_folder, exist_ok=True)
-        with open(self.get_match_filename(matches_folder, idx), "wb") as f:
-            np.save(f, np.array(dict(matches), dtype=object), allow_pickle=True)
+    def save_match(self, matches_folder: PathLike, idx: int, matches: Mapping[int, np.ndarray]) -> None:
+        """``{neighbour id: [n, 2] matches}`` in ``matches_<idx>.npy``, LIMAP's format (:func:`save_matches_npy`)."""
+        folder = _path(matches_folder, "matches_folder")
+        folder.mkdir(parents=True, exist_ok=True)
+        save_matches_npy(self.get_match_filename(folder, idx), matches)
 
-    def read_match(self, matches_folder: str, idx: Any) -> Dict[Any, np.ndarray]:
-        # our own files (save_match); pickle is needed for LIMAP's dict-in-npy format
-        with open(self.get_match_filename(matches_folder, idx), "rb") as f:
-            return np.load(f, allow_pickle=True).item()
+    def read_match(self, matches_folder: PathLike, idx: int) -> Dict[int, np.ndarray]:
+        """The matches :meth:`save_match` (or LIMAP) wrote for image ``idx``, read without running code
+        (:func:`read_matches_npy`)."""
+        return read_matches_npy(self.get_match_filename(matches_folder, idx))
 
-    def _match_lists(self, output_folder: str, lists: Mapping[Any, Iterable[Any]], descinfo_folder: str,
-                     skip_exists: bool) -> str:
+    def _match_lists(self, output_folder: PathLike, lists: Mapping[int, List[int]], descinfo_folder: PathLike,
+                     skip_exists: bool) -> Path:
         from tqdm import tqdm
 
+        dfolder = _path(descinfo_folder, "descinfo_folder")
+        if not dfolder.is_dir():
+            raise FileNotFoundError(f"descinfo folder not found: '{dfolder}'")
+        ids = sorted({i for i in lists} | {j for js in lists.values() for j in js})
+        absent = [i for i in ids if not self.extractor.get_descinfo_fname(dfolder, i).is_file()]
+        if absent:
+            raise FileNotFoundError(f"no descinfo in '{dfolder}' for image id(s) {absent[:10]}")
         folder = self.get_matches_folder(output_folder)
-        os.makedirs(folder, exist_ok=True)
-        for img_id, others in tqdm(list(lists.items()), desc="lightgluestick line matches"):
-            if skip_exists and os.path.exists(self.get_match_filename(folder, img_id)):
-                continue
-            d0 = self.read_descinfo(descinfo_folder, img_id)
-            out: Dict[Any, np.ndarray] = {}
-            for ng in others:
-                if ng != img_id:
-                    out[ng] = self.match_pair(d0, self.read_descinfo(descinfo_folder, ng))
+        if not skip_exists:
+            _empty_folder(folder, [dfolder], "the matches folder")
+        folder.mkdir(parents=True, exist_ok=True)
+
+        def one(img_id: int) -> None:
+            if skip_exists and self.get_match_filename(folder, img_id).exists():
+                return
+            d0 = self.read_descinfo(dfolder, img_id)
+            out = {ng: self.match_pair(d0, self.read_descinfo(dfolder, ng)) for ng in lists[img_id] if ng != img_id}
             self.save_match(folder, img_id, out)
+
+        todo = list(lists)
+        if self._threads == 1:
+            for img_id in tqdm(todo, desc="lightgluestick line matches"):
+                one(img_id)
+        else:
+            with ThreadPoolExecutor(self._threads) as pool:
+                for _ in tqdm(pool.map(one, todo), total=len(todo), desc="lightgluestick line matches"):
+                    pass
         return folder
 
-    def match_all_neighbors(self, output_folder: str, image_ids: Iterable[Any], neighbors: Mapping[Any, List[Any]],
-                            descinfo_folder: str, skip_exists: bool = False) -> str:
+    def match_all_neighbors(self, output_folder: PathLike, image_ids: Iterable[int], neighbors: Mapping[int, List[int]],
+                            descinfo_folder: PathLike, skip_exists: bool = False) -> Path:
         """LIMAP's ``BaseMatcher.match_all_neighbors``: each image against its ``neighbors[img_id]``; one
-        ``matches_<id>.npy`` per image; returns the folder (an existing one is not emptied first)."""
-        return self._match_lists(output_folder, {i: neighbors[i] for i in image_ids}, descinfo_folder, skip_exists)
+        ``matches_<id>.npy`` per image in ``get_matches_folder(output_folder)`` (emptied first unless
+        ``skip_exists``), which is returned."""
+        ids = [_img_id(i) for i in image_ids]
+        missing = [i for i in ids if i not in neighbors]
+        if missing:
+            raise ValueError(f"neighbors has no entry for image id(s) {missing[:10]}")
+        lists = {i: [_img_id(j, "neighbour id") for j in neighbors[i]] for i in ids}
+        return self._match_lists(output_folder, lists, descinfo_folder, skip_exists)
 
-    def match_all_exhaustive_pairs(self, output_folder: str, image_ids: Iterable[Any], descinfo_folder: str,
-                                   skip_exists: bool = False) -> str:
+    def match_all_exhaustive_pairs(self, output_folder: PathLike, image_ids: Iterable[int], descinfo_folder: PathLike,
+                                   skip_exists: bool = False) -> Path:
         """LIMAP's ``BaseMatcher.match_all_exhaustive_pairs``: each image against every other."""
-        ids = list(image_ids)
+        ids = [_img_id(i) for i in image_ids]
         return self._match_lists(output_folder, {i: ids for i in ids}, descinfo_folder, skip_exists)
 
 
+# ------------------------------------------------------------------------------------ LIMAP's registry
+#: what :func:`register` replaced: ``{(module name, attribute): original}``; restored by :func:`unregister`
+_PATCHED: Dict[tuple, Callable[..., Any]] = {}
+_CONFIG: Dict[str, Any] = {}
+
+
+def _limap_line_modules() -> Dict[str, Any]:
+    """LIMAP 2's line modules (``limap.image.line``, its ``register_*`` and ``line_ops``), or an ImportError
+    saying what was found instead."""
+    import importlib
+    import importlib.util
+
+    try:
+        import limap  # noqa: F401
+    except ImportError:
+        raise ImportError("LIMAP is not installed: pip install 'lightgluestick[limap]' (PyPI: pylimap >= 2)") from None
+    try:
+        mods = {n: importlib.import_module(f"limap.image.line.{n}") for n in ("register_detector", "register_matcher",
+                                                                              "line_ops")}
+        mods["package"] = importlib.import_module("limap.image.line")
+    except ImportError as e:
+        if importlib.util.find_spec("limap.line2d") is not None:
+            raise ImportError("LIMAP 1.x found (limap.line2d): lightgluestick.integrations.limap.register() supports "
+                              "LIMAP >= 2 (pip install 'pylimap>=2')") from None
+        raise ImportError(f"this LIMAP has no limap.image.line registries ({e}); LIMAP >= 2 is needed") from None
+    return mods
+
+
+def register(*, device: Optional[Union[str, torch.device]] = None, weights: Any = None,
+             pixel_offset: float = LSD_PIXEL_OFFSET, **frontend_options: Any) -> None:
+    """Add ``"lightgluestick"`` to LIMAP 2's extractor and matcher registries, in one call.
+
+    LIMAP has no plug-in mechanism: its ``get_extractor(method, loptions)`` and
+    ``get_matcher(method, loptions, extractor)`` are replaced by wrappers that build
+    :class:`LightGlueStickExtractor` (from ``loptions.base_options``, ``device``, ``pixel_offset`` and
+    ``frontend_options``) and :class:`LightGlueStickLineMatcher` (``loptions.base_options``, ``weights``)
+    for that name and call LIMAP's own functions for every other name. Every loaded ``limap`` module that
+    holds the getters under their names (``limap.image.line``, ``line_ops``, the ``register_*`` modules, and
+    any other that imported them by name) is patched. Calling it again replaces the options; :func:`unregister`
+    restores LIMAP's functions. The options are checked here, by building one extractor.
+    """
+    import sys
+
+    mods = _limap_line_modules()
+    LightGlueStickExtractor(device=device, pixel_offset=pixel_offset, **frontend_options)  # fail now, not in LIMAP
+    _CONFIG.clear()
+    _CONFIG.update(device=device, weights=weights, pixel_offset=pixel_offset, frontend_options=dict(frontend_options))
+    orig_ext = _PATCHED.get(("limap.image.line.register_detector", "get_extractor"),
+                            mods["register_detector"].get_extractor)
+    orig_match = _PATCHED.get(("limap.image.line.register_matcher", "get_matcher"),
+                              mods["register_matcher"].get_matcher)
+
+    def get_extractor(method: str, loptions: Any) -> Any:
+        if method == MODULE_NAME:
+            return LightGlueStickExtractor(getattr(loptions, "base_options", loptions), device=_CONFIG["device"],
+                                           pixel_offset=_CONFIG["pixel_offset"], **_CONFIG["frontend_options"])
+        return orig_ext(method, loptions)
+
+    def get_matcher(method: str, loptions: Any, extractor: Any) -> Any:
+        if method == MODULE_NAME:
+            if not isinstance(extractor, LightGlueStickExtractor):
+                raise ValueError(f"LIMAP's matcher {MODULE_NAME!r} needs the extractor {MODULE_NAME!r} "
+                                 f"(got {type(extractor).__name__}): set extractor_method='{MODULE_NAME}'")
+            return LightGlueStickLineMatcher(extractor, getattr(loptions, "base_options", loptions),
+                                             weights=_CONFIG["weights"])
+        return orig_match(method, loptions, extractor)
+
+    get_extractor.__doc__ = (orig_ext.__doc__ or "") + f"\n(with {MODULE_NAME!r} added by lightgluestick)"
+    get_matcher.__doc__ = (orig_match.__doc__ or "") + f"\n(with {MODULE_NAME!r} added by lightgluestick)"
+    for attr, orig, new in (("get_extractor", orig_ext, get_extractor), ("get_matcher", orig_match, get_matcher)):
+        for name, mod in list(sys.modules.items()):
+            if mod is None or not (name == "limap" or name.startswith("limap.")):
+                continue
+            cur = getattr(mod, attr, None)
+            if cur is orig or getattr(cur, "_lightgluestick_wraps", None) is orig:
+                _PATCHED.setdefault((name, attr), orig)
+                new._lightgluestick_wraps = orig  # type: ignore[attr-defined]
+                setattr(mod, attr, new)
+
+
+def unregister() -> None:
+    """Put back LIMAP's own ``get_extractor`` / ``get_matcher`` where :func:`register` replaced them."""
+    import sys
+
+    for (name, attr), orig in list(_PATCHED.items()):
+        mod = sys.modules.get(name)
+        if mod is not None:
+            setattr(mod, attr, orig)
+    _PATCHED.clear()
+    _CONFIG.clear()
+
+
 __all__ = ["LightGlueStickExtractor", "LightGlueStickLineMatcher", "ExtractorOptions", "MatcherOptions",
-           "LIMAP_PIXEL_OFFSET", "MODULE_NAME", "DESCINFO_KEYS"]
+           "LSD_PIXEL_OFFSET", "MODULE_NAME", "DESCINFO_KEYS", "register", "unregister", "read_matches_npy",
+           "save_matches_npy", "read_image_as_limap"]
