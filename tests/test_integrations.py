@@ -1,18 +1,21 @@
-"""The LIMAP and hloc adapters (issue #14 item 6) on their documented input and output keys.
+"""The LIMAP and hloc adapters on their documented input and output keys, without LIMAP or hloc installed
+(tests/integrations/ runs them inside LIMAP's and hloc's own code).
 
 LIMAP: the extractor on a real image with given segments (EDLines of the line matching benchmark's drawer
-pair, in LIMAP's pixel convention = ours + 0.5), through LIMAP's folder API with stand-ins for its
-``CameraView`` / ``ImageCollection`` (only ``read_image``, ``get_img_ids``, ``camview`` are used); the
-matcher's mutual matches equal ``Pipeline.match`` on the same segments, and top-k follows
-``raw_line_scores``. hloc: features.h5 / matches.h5 of ``extract`` / ``match-pairs``, loaded the way hloc's
-``FeaturePairsDataset`` loads a pair; the model, also found through the shim by hloc's ``dynamic_load`` rule,
-returns the matches ``match-pairs`` wrote."""
+pair, shifted into the pixels of LIMAP's LSD: ours + LSD_PIXEL_OFFSET), through LIMAP 2's folder API
+(``image_paths`` dict, ``pathlib.Path`` folders); the matcher's mutual matches equal ``Pipeline.match`` on
+the same segments, top-k follows ``raw_line_scores``, 4- and 5-column segments give the same descinfo, and
+a planted pickle in a matches file is refused without running. hloc: features.h5 / matches.h5 of
+``extract`` / ``match-pairs``, loaded the way hloc's ``FeaturePairsDataset`` loads a pair; the model, also
+found through the shim by hloc's ``dynamic_load`` rule, returns the matches ``match-pairs`` wrote."""
 
 from __future__ import annotations
 
 import importlib
 import inspect
 import sys
+import types
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -25,8 +28,9 @@ from lightgluestick import Pipeline
 from lightgluestick.collection import extract_features, match_pairs, names_to_pair
 from lightgluestick.eval.datasets import read_line_groups, read_segments
 from lightgluestick.integrations.hloc import HLOC_SHIM, LightGlueStickHloc, confs, install_hloc_shim
-from lightgluestick.integrations.limap import (DESCINFO_KEYS, LightGlueStickExtractor, LightGlueStickLineMatcher,
-                                               MatcherOptions)
+from lightgluestick.integrations.common import match_with_segments
+from lightgluestick.integrations.limap import (DESCINFO_KEYS, LSD_PIXEL_OFFSET, ExtractorOptions,
+                                               LightGlueStickExtractor, LightGlueStickLineMatcher, MatcherOptions)
 
 FE = dict(max_keypoints=128, resize=320, device="cpu")
 
@@ -39,28 +43,6 @@ def one_thread():
     torch.set_num_threads(n)
 
 
-class CameraView:
-    """LIMAP's ``CameraView.read_image``: ``cv2.imread`` (BGR), then gray if asked (camera_view.cc)."""
-
-    def __init__(self, path):
-        self.path = str(path)
-
-    def read_image(self, set_gray=True):
-        img = cv2.imread(self.path)
-        return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if set_gray else img
-
-
-class ImageCollection:
-    def __init__(self, paths):
-        self.paths = dict(paths)
-
-    def get_img_ids(self):
-        return list(self.paths)
-
-    def camview(self, img_id):
-        return CameraView(self.paths[img_id])
-
-
 @pytest.fixture(scope="module")
 def drawer(data_dir):
     d = data_dir / "line_matching_benchmark" / "drawer"
@@ -70,8 +52,9 @@ def drawer(data_dir):
 
 
 def _limap_segs(s, score=1.0):
-    """Benchmark segments [L, 2, 2] (our convention) as LIMAP's [L, 5] (x1 y1 x2 y2 score, +0.5)."""
-    return np.concatenate([s.reshape(-1, 4) + 0.5, np.full((len(s), 1), score)], 1)
+    """Benchmark segments [L, 2, 2] (our convention) as LIMAP's LSD gives them: [L, 5] (x1 y1 x2 y2 score),
+    shifted by LSD_PIXEL_OFFSET."""
+    return np.concatenate([s.reshape(-1, 4) + LSD_PIXEL_OFFSET, np.full((len(s), 1), score)], 1)
 
 
 @pytest.fixture(scope="module")
@@ -80,21 +63,27 @@ def limap_run(drawer, tmp_path_factory):
     s0, s1 = read_segments(drawer / "ed1.txt"), read_segments(drawer / "ed2.txt")
     out = tmp_path_factory.mktemp("limap")
     ex = LightGlueStickExtractor(**FE)
-    cols = ImageCollection({0: drawer / "1.png", 7: drawer / "2.png"})
-    folder = ex.extract_all_images(str(out), cols, {0: _limap_segs(s0), 7: _limap_segs(s1)})
+    paths = {0: drawer / "1.png", 7: drawer / "2.png"}
+    folder = ex.extract_all_images(out, paths, {0: _limap_segs(s0), 7: _limap_segs(s1)})
     d0, d1 = ex.read_descinfo(folder, 0), ex.read_descinfo(folder, 7)
-    matcher = LightGlueStickLineMatcher(ex, MatcherOptions(topk=0, n_neighbors=1))
-    return dict(ex=ex, s0=s0, s1=s1, d0=d0, d1=d1, matcher=matcher, folder=folder, out=out, cols=cols)
+    matcher = LightGlueStickLineMatcher(ex, MatcherOptions(n_neighbors=1))
+    return dict(ex=ex, s0=s0, s1=s1, d0=d0, d1=d1, matcher=matcher, folder=folder, out=out, paths=paths)
+
+
+def test_limap_options_have_limaps_defaults():
+    assert MatcherOptions() == (0, 20, 1, None)  # BaseMatcherOptions: topk 0, n_neighbors 20, n_jobs 1
+    assert ExtractorOptions() == (True, 3000, False, False, None)  # BaseDetectorOptions
 
 
 def test_limap_descinfo_keys_shapes_and_dtypes(limap_run):
     d0, s0, ex = limap_run["d0"], limap_run["s0"], limap_run["ex"]
-    assert limap_run["folder"].endswith("descinfos/lightgluestick") and ex.get_module_name() == "lightgluestick"
+    assert isinstance(limap_run["folder"], Path) and limap_run["folder"] == limap_run["out"] / "descinfos" / "lightgluestick"
+    assert ex.get_module_name() == "lightgluestick"
     assert sorted(d0) == sorted(DESCINFO_KEYS)
     L, N, J = len(s0), len(d0["junctions"]), int(d0["num_junctions"])
-    np.testing.assert_array_equal(d0["image_shape"], [480, 640])  # (H, W) of the image LIMAP gave
+    np.testing.assert_array_equal(d0["image_shape"], [480, 640])  # (H, W) of the image
     assert int(d0["num_segs"]) == L and d0["lines"].shape == (L, 2, 2)
-    np.testing.assert_allclose(d0["lines"], s0 + 0.5, atol=1e-4)  # the segments as given
+    np.testing.assert_allclose(d0["lines"], s0 + LSD_PIXEL_OFFSET, atol=1e-4)  # the segments as given
     assert d0["junctions"].dtype == np.float32 and d0["junctions"].shape == (N, 2)
     assert d0["junc_desc"].shape == (128, N) and d0["junc_scores"].shape == (N,)
     assert d0["lines_junc_idx"].dtype == np.int64 and d0["lines_junc_idx"].shape == (L, 2)
@@ -103,36 +92,60 @@ def test_limap_descinfo_keys_shapes_and_dtypes(limap_run):
     assert d0["line_scores"].shape == (L,) and float(d0["line_scores"].max()) <= 1.0 + 1e-6
     np.testing.assert_array_equal(d0["matcher_image_size"], [320, 240])  # resize=320: processed (W, H)
     # no segments: an empty description, and nothing to match
-    empty = ex.compute_descinfo(CameraView(limap_run["cols"].paths[0]).read_image(False)[..., ::-1],
-                                np.zeros((0, 5)))
+    empty = ex.extract(limap_run["paths"][0], np.zeros((0, 5)))
     assert empty["lines"].shape == (0, 2, 2) and empty["lines_junc_idx"].shape == (0, 2)
     assert limap_run["matcher"].match_pair(empty, limap_run["d1"]).shape == (0, 2)
     with pytest.raises(ValueError, match=r"\[N, 4\] or \[N, 5\]"):
-        ex.compute_descinfo(np.zeros((64, 64, 3), np.uint8), np.zeros((3, 3)))
+        ex.extract(limap_run["paths"][0], np.zeros((3, 3)))
+    with pytest.raises(FileNotFoundError, match="not found"):
+        ex.extract(limap_run["paths"][0].parent / "missing.png", np.zeros((0, 4)))
     with pytest.raises(ValueError, match="not a descinfo"):
         limap_run["matcher"].match_pair({"lines": d0["lines"]}, limap_run["d1"])
 
 
+def test_limap_4_and_5_column_segments_are_scored_alike(limap_run):
+    """LIMAP's batch flow reads segments back with 4 columns, its localization runner passes 5: the same
+    segments give the same descinfo whatever the 5th column holds."""
+    ex, s0, path = limap_run["ex"], limap_run["s0"], limap_run["paths"][0]
+    five = _limap_segs(s0, score=1.0)
+    five[:, 4] = np.random.default_rng(0).uniform(0.1, 50, len(five))
+    d4, d5 = ex.extract(path, five[:, :4]), ex.extract(path, five)
+    for k in DESCINFO_KEYS:
+        np.testing.assert_array_equal(d4[k], d5[k], err_msg=k)
+    np.testing.assert_array_equal(d4["line_scores"], limap_run["d0"]["line_scores"])
+
+
 def test_limap_match_pair_mutual_equals_pipeline_with_the_same_segments(limap_run, drawer):
-    """topk = 0: [n, 2] rows of the given segments, exactly Pipeline.match(lines0=..., lines1=...) on the
-    segments in our convention (so the 0.5 px conversion is the right one), and mostly the benchmark's GT."""
+    """topk = 0 (LIMAP's default): [n, 2] rows of the given segments, exactly Pipeline.match on the segments
+    in our convention, and mostly the benchmark's GT."""
     m, s0, s1 = limap_run["matcher"], limap_run["s0"], limap_run["s1"]
     got = m.match_pair(limap_run["d0"], limap_run["d1"])
     assert got.dtype == np.int64 and got.ndim == 2 and got.shape[1] == 2 and len(got) > 10
     assert got[:, 0].min() >= 0 and got[:, 0].max() < len(s0) and got[:, 1].max() < len(s1)
     assert len(np.unique(got[:, 0])) == len(got) and len(np.unique(got[:, 1])) == len(got)  # mutual
-    ref = Pipeline(limap_run["ex"].frontend, m.net).match(str(drawer / "1.png"), str(drawer / "2.png"),
-                                                         lines0=s0, lines1=s1)
+    ref = match_with_segments(Pipeline(limap_run["ex"].frontend, m.net), str(drawer / "1.png"),
+                              str(drawer / "2.png"), s0, s1)
     np.testing.assert_array_equal(got, ref.line_matches)
     groups = read_line_groups(drawer / "ed_GroundTruthMatches.txt", len(s0), len(s1))
     gt = {(int(i), int(j)) for g0, g1 in groups for i in g0 for j in g1}
     assert np.mean([(int(i), int(j)) in gt for i, j in got]) > 0.5  # a wrong row mapping gives ~0
     # LIMAP's folder API: one matches_<id>.npy per image, {neighbour id: matches}
-    folder = m.match_all_exhaustive_pairs(str(limap_run["out"]), [0, 7], limap_run["folder"])
-    assert folder.endswith("lightgluestick_n1_top0")
+    folder = m.match_all_exhaustive_pairs(limap_run["out"], [0, 7], limap_run["folder"])
+    assert folder == limap_run["out"] / "lightgluestick_n1_top0"
     saved = m.read_match(folder, 0)
     assert list(saved) == [7]
     np.testing.assert_array_equal(saved[7], got)
+    # n_jobs: images matched on threads, the same files
+    m2 = LightGlueStickLineMatcher(limap_run["ex"], MatcherOptions(n_neighbors=2, n_jobs=2), matcher=m.net)
+    folder2 = m2.match_all_neighbors(limap_run["out"], [0, 7], {0: [7], 7: [0]}, limap_run["folder"])
+    assert folder2.name == "lightgluestick_n2_top0"
+    for i, j in ((0, 7), (7, 0)):
+        np.testing.assert_array_equal(m2.read_match(folder2, i)[j], m.read_match(folder, i)[j])
+    for bad in (0, -2, 1.5, True):
+        with pytest.raises(ValueError, match="n_jobs"):
+            LightGlueStickLineMatcher(limap_run["ex"], MatcherOptions(n_jobs=bad), matcher=m.net)
+    with pytest.raises(FileNotFoundError, match="no descinfo"):
+        m.match_all_exhaustive_pairs(limap_run["out"], [0, 7, 9], limap_run["folder"])
 
 
 def test_limap_topk_follows_raw_line_scores(limap_run):
@@ -156,6 +169,55 @@ def test_limap_topk_follows_raw_line_scores(limap_run):
     assert big.match_pair(d0, d1).shape == (L0 * L1, 2)  # k = min(topk, L2)
     with pytest.raises(ValueError, match="topk"):
         LightGlueStickLineMatcher(limap_run["ex"], MatcherOptions(topk=-1), matcher=m0.net)
+
+
+class _Planted:
+    """Unpickling this calls ``open(path, "w")``: a file appears if the reader executes the pickle."""
+
+    def __init__(self, path):
+        self.path = str(path)
+
+    def __reduce__(self):
+        return (open, (self.path, "w"))
+
+
+def test_limap_read_match_never_runs_code(tmp_path):
+    """A matches file with a planted pickle: numpy's allow_pickle load runs it (the plant works), our
+    reader refuses it and nothing runs; LIMAP-format files of arrays read back."""
+    marker = tmp_path / "ran"
+    folder = tmp_path / "matches"
+    folder.mkdir()
+    evil = folder / "matches_3.npy"
+    with open(evil, "wb") as f:
+        np.save(f, np.array({1: _Planted(marker)}, dtype=object), allow_pickle=True)
+    with open(evil, "rb") as f:
+        np.load(f, allow_pickle=True)
+    assert marker.exists()
+    marker.unlink()
+    ex = types.SimpleNamespace(frontend=None, device="cpu")
+    m = LightGlueStickLineMatcher(ex, matcher=torch.nn.Linear(1, 1))
+    with pytest.raises(ValueError, match=r"matches_3\.npy.*refused to load '(io|builtins)\.open'"):
+        m.read_match(folder, 3)
+    assert not marker.exists()
+    # what LIMAP's limapio.save_npy writes (a dict of int64 arrays in a 0-d object array) reads back
+    good = {1: np.array([[0, 2], [5, 1]], np.int64), 4: np.zeros((0, 2), np.int64)}
+    with open(folder / "matches_0.npy", "wb") as f:
+        np.save(f, np.array(good, dtype=object))
+    back = m.read_match(folder, 0)
+    assert sorted(back) == [1, 4] and all(np.array_equal(back[k], good[k]) for k in good)
+    m.save_match(folder, 2, good)
+    assert all(np.array_equal(m.read_match(folder, 2)[k], good[k]) for k in good)
+    # other layouts are refused by name
+    np.save(folder / "matches_5.npy", np.arange(4))
+    with pytest.raises(ValueError, match="not LIMAP's pickled matches dict"):
+        m.read_match(folder, 5)
+    with open(folder / "matches_6.npy", "wb") as f:
+        np.save(f, np.array({1: "x"}, dtype=object))
+    with pytest.raises(ValueError, match=r"not an \[n, 2\] integer array"):
+        m.read_match(folder, 6)
+    (folder / "matches_8.npy").write_bytes(b"garbage")
+    with pytest.raises(ValueError, match="not a .npy file"):
+        m.read_match(folder, 8)
 
 
 # ---- hloc -----------------------------------------------------------------------------------------
