@@ -28,7 +28,7 @@ def test_default_install_has_no_gpl_and_no_unknown_licence():
         pytest.skip("lightgluestick is not installed (run from an installed venv)")
     infos = licences.runtime_distributions()
     names = {licences._norm(i.name) for i in infos}
-    assert {"torch", "kornia", "numpy", "opencv-contrib-python-headless"} <= names
+    assert {"torch", "kornia", "numpy", "opencv-python"} <= names
     assert "pytlsd" not in names, "pytlsd must stay an optional extra"
     assert licences.audit(infos) == []
 

@@ -398,6 +398,31 @@ def _to_gray_uint8(image: Any, name: str) -> np.ndarray:
     return np.ascontiguousarray(arr)
 
 
+#: how to get OpenCV's contrib modules (``cv2.line_descriptor``) in place of the package's opencv-python:
+#: its contrib build of the same version (a pip extra cannot replace a dependency, and two OpenCV wheels in
+#: one environment both write ``cv2/``)
+CONTRIB_HINT = ("pip uninstall -y opencv-python && pip install opencv-contrib-python==$(python -c "
+                "'import cv2; print(cv2.__version__)')")
+
+
+def lbd_available() -> bool:
+    """Whether the installed OpenCV has the contrib module the LBD baseline needs (``cv2.line_descriptor``)."""
+    import cv2
+
+    return hasattr(cv2, "line_descriptor")
+
+
+def require_line_descriptor():
+    """``cv2.line_descriptor``, or an ImportError saying how to install OpenCV's contrib modules."""
+    import cv2
+
+    if not hasattr(cv2, "line_descriptor"):
+        raise ImportError(f"the LBD baseline needs OpenCV's contrib modules (cv2.line_descriptor), which "
+                          f"opencv-python {cv2.__version__} does not have: swap in the contrib build of the same "
+                          f"version: {CONTRIB_HINT} (docs/integrations.md, 'OpenCV')")
+    return cv2.line_descriptor
+
+
 def keylines_from_segments(segments: np.ndarray):
     """``float [L, 2, 2]`` (x, y) segments → list of ``cv2.line_descriptor.KeyLine`` (octave 0).
 
@@ -405,8 +430,7 @@ def keylines_from_segments(segments: np.ndarray):
     ``octave`` and ``class_id`` (opencv_contrib ``binary_descriptor.cpp``, ``computeImpl`` /
     ``computeLBD``); the other fields are filled for completeness.
     """
-    import cv2
-
+    line_descriptor = require_line_descriptor()
     seg = np.asarray(segments, dtype=np.float64).reshape(-1, 2, 2)
     d = seg[:, 1] - seg[:, 0]
     length = np.hypot(d[:, 0], d[:, 1])
@@ -414,7 +438,7 @@ def keylines_from_segments(segments: np.ndarray):
     mid = seg.mean(1)
     out = []
     for i in range(len(seg)):  # building KeyLine objects has no vectorised API
-        kl = cv2.line_descriptor.KeyLine()
+        kl = line_descriptor.KeyLine()
         (sx, sy), (ex, ey) = seg[i]
         kl.startPointX, kl.startPointY, kl.endPointX, kl.endPointY = float(sx), float(sy), float(ex), float(ey)
         kl.sPointInOctaveX, kl.sPointInOctaveY = float(sx), float(sy)
@@ -484,20 +508,20 @@ class LBD:
             raise ValueError(f"max_distance must be in [0, 256], got {max_distance!r}")
         if not (isinstance(width_of_band, int) and width_of_band >= 1):
             raise ValueError(f"width_of_band must be a positive integer, got {width_of_band!r}")
+        require_line_descriptor()  # before any work
         self.cross_check, self.max_distance, self.width_of_band = cross_check, max_distance, width_of_band
         self.orient = bool(orient)
 
     def describe(self, image: Any, segments: np.ndarray) -> np.ndarray:
         """``uint8 [L, 32]`` LBD descriptors of ``segments`` (``[L, 2, 2]``) in ``image``."""
-        import cv2
-
+        line_descriptor = require_line_descriptor()
         gray = _to_gray_uint8(image, "image")
         seg = np.asarray(segments, dtype=np.float64).reshape(-1, 2, 2)
         if len(seg) == 0:
             return np.zeros((0, 32), np.uint8)
         if self.orient:
             seg = orient_by_gradient(gray, seg)
-        bd = cv2.line_descriptor.BinaryDescriptor.createBinaryDescriptor()
+        bd = line_descriptor.BinaryDescriptor.createBinaryDescriptor()
         bd.setWidthOfBand(self.width_of_band)
         _, desc = bd.compute(gray, keylines_from_segments(seg))
         if desc is None or desc.shape != (len(seg), 32):
@@ -571,4 +595,5 @@ def build_baseline(name: str, **kwargs: Any) -> Any:
 
 
 __all__ = ["LightGlueEndpoints", "NearestNeighbour", "LBD", "BASELINES", "NEEDS_IMAGES", "build_baseline",
-           "mutual_nn", "endpoint_line_scores", "keylines_from_segments", "orient_by_gradient", "check_inputs"]
+           "mutual_nn", "endpoint_line_scores", "keylines_from_segments", "orient_by_gradient", "check_inputs",
+           "lbd_available", "require_line_descriptor", "CONTRIB_HINT"]

@@ -10,6 +10,9 @@ import torch
 
 from lightgluestick.matching import baselines as bl
 
+needs_lbd = pytest.mark.skipif(not bl.lbd_available(), reason="the LBD baseline needs OpenCV's contrib modules "
+                               "(cv2.line_descriptor); opencv-python has none")
+
 
 def _permuted_pair(n=120, n_lines=20, dim=128, seed=0):
     """Image 1 = image 0 with nodes and lines permuted (junctions stay first) and endpoints flipped.
@@ -181,6 +184,7 @@ def _lbd_data(seg0, seg1):
             "orig_lines1": torch.as_tensor(seg1, dtype=torch.float32)[None]}
 
 
+@needs_lbd
 def test_lbd_same_lines_identity(data_dir):
     from lightgluestick.eval.datasets import read_segments
     from lightgluestick.io import load_image
@@ -207,6 +211,7 @@ def test_lbd_same_lines_identity(data_dir):
     assert len(i) > 50 and g.is_correct(np.stack([i, m0[i]], 1)).mean() > 0.6
 
 
+@needs_lbd
 def test_lbd_descriptor_matches_opencv_detection(data_dir):
     """Keylines built from segments give the descriptors OpenCV computes for its own detections."""
     import cv2
@@ -229,6 +234,7 @@ def test_lbd_descriptor_matches_opencv_detection(data_dir):
     np.testing.assert_array_equal(ours, ref)
 
 
+@needs_lbd
 def test_lbd_needs_images():
     seg = np.array([[[0.0, 0.0], [30.0, 0.0]]])
     with pytest.raises(ValueError, match="image0"):
@@ -238,6 +244,7 @@ def test_lbd_needs_images():
     assert out["line_matches0"].shape == (1, 0) and (out["line_matches1"] == -1).all()
 
 
+@needs_lbd
 def test_lbd_orientation_invariant(data_dir):
     """Endpoint order does not matter with orient=True (EDLines segments have no consistent order)."""
     from lightgluestick.eval.datasets import read_segments

@@ -13,6 +13,10 @@ from lightgluestick.cli import main
 from lightgluestick.eval import homography, pose, protocol, report
 from lightgluestick.eval.datasets import LineGT
 from lightgluestick.eval.metrics import APAccumulator
+from lightgluestick.matching.baselines import lbd_available
+
+needs_lbd = pytest.mark.skipif(not lbd_available(), reason="the LBD baseline needs OpenCV's contrib modules "
+                               "(cv2.line_descriptor); opencv-python has none")
 
 
 def test_add_scored_matches_hand_case():
@@ -135,6 +139,7 @@ def small_pipeline():
 
 
 @pytest.mark.slow
+@needs_lbd
 def test_homography_end_to_end_oxford(data_dir, small_pipeline, tmp_path):
     root = data_dir / "oxford_affine"
     res = homography.evaluate_homography("oxford_affine", root=root, methods=protocol.METHODS, out=tmp_path,
@@ -172,6 +177,7 @@ def test_homography_end_to_end_oxford(data_dir, small_pipeline, tmp_path):
 
 
 @pytest.mark.slow
+@needs_lbd
 def test_line_benchmark_and_pose_end_to_end(data_dir, small_pipeline):
     root = data_dir / "line_matching_benchmark"
     from lightgluestick.eval.datasets import line_matching_benchmark
