@@ -1,9 +1,9 @@
 """Adapters for other projects' pipelines (layer 5): LightGlueStick as a line extractor and matcher of
-LIMAP's ``line2d`` registry (:mod:`.limap`) and as a matcher of hloc's ``matchers/`` (:mod:`.hloc`).
+LIMAP 2 (:mod:`.limap`; PyPI ``pylimap``, :func:`.limap.register` adds it to LIMAP's registries) and as a
+matcher of hloc's ``matchers/`` (:mod:`.hloc`; hloc is not on PyPI, the shim follows its call contract).
 
-Neither project is on PyPI, so nothing here imports them: the classes follow their call contracts
-(method names, option fields, input and output keys) by duck typing, and the README says how to register
-them. Importing this package imports neither adapter (each pulls in torch and the matcher when used).
+Neither adapter imports its project at import time, and importing this package imports neither adapter
+(each pulls in torch and the matcher when used). How to install and call them: docs/integrations.md.
 """
 
 __all__ = ["limap", "hloc"]

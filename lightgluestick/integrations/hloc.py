@@ -13,7 +13,11 @@ attributes ``default_conf`` and ``required_inputs``, ``__init__(conf)`` merging 
 ``default_conf`` then calling ``_init(conf)``, ``forward(data)`` checking ``required_inputs`` then calling
 ``_forward(data)``). To make hloc find it, put the shim :data:`HLOC_SHIM` into ``hloc/matchers/`` (e.g.
 :func:`install_hloc_shim`), and pass :data:`confs` ``["lightgluestick"]`` (or add :data:`confs` to
-``hloc.match_features.confs``); see the README.
+``hloc.match_features.confs``); see docs/integrations.md.
+
+Refused features: descriptors whose size the weights do not take, and hloc's DoG features (SIFT / SOSNet,
+which carry ``scales`` / ``oris`` datasets and 128-d descriptors like ALIKED's): a ValueError naming the
+conf that matches them, before any matching.
 
 How lines enter
 ---------------

@@ -401,8 +401,8 @@ def _to_gray_uint8(image: Any, name: str) -> np.ndarray:
 #: how to get OpenCV's contrib modules (``cv2.line_descriptor``) in place of the package's opencv-python:
 #: its contrib build of the same version (a pip extra cannot replace a dependency, and two OpenCV wheels in
 #: one environment both write ``cv2/``)
-CONTRIB_HINT = ("pip uninstall -y opencv-python && pip install opencv-contrib-python==$(python -c "
-                "'import cv2; print(cv2.__version__)')")
+CONTRIB_HINT = ("V=$(python -c 'import cv2; print(cv2.__version__)') && pip uninstall -y opencv-python && "
+                "pip install \"opencv-contrib-python==$V.*\"")
 
 
 def lbd_available() -> bool:

@@ -87,6 +87,6 @@ def test_lbd_baseline_names_how_to_get_contrib():
     if bl.lbd_available():
         assert bl.LBD().width_of_band == 7
         return
-    with pytest.raises(ImportError, match=r"cv2\.line_descriptor.*pip uninstall -y opencv-python && pip install "
-                                          r"opencv-contrib-python=="):
+    with pytest.raises(ImportError, match=r'cv2\.line_descriptor.*pip uninstall -y opencv-python && '
+                                          r'pip install "opencv-contrib-python==\$V\.\*"'):
         bl.LBD()
