@@ -3,8 +3,8 @@
 Three Strecha entry-P10 views (640x427, processed at 320 px): ``lightgluestick extract`` writes
 ``features.h5``; hloc's ``match_features`` with the shim gives the matches ``match-pairs`` writes;
 hloc's ``reconstruction.main`` registers every view; ``triangulation.main`` on that model triangulates
-points when it estimates the two-view geometries (pycolmap >= 4: the default path writes geometries
-without a configuration, which the triangulator skips). hloc's own SIFT features are refused by the shim,
+points when it estimates the two-view geometries (its default path writes geometries without a
+configuration, which some pycolmap 4 releases' triangulator skips: docs/integrations.md). hloc's own SIFT features are refused by the shim,
 and hloc's pairs parser takes no ``#`` comments while ours does."""
 
 from __future__ import annotations
