@@ -25,7 +25,15 @@ from .datasets import DATASETS, DatasetNotFoundError, EvalPair, load_dataset
 from .metrics import APAccumulator, error_auc
 
 METHODS = ("ours", "lg-endpoints", "lightglue", "nn", "lbd")
-DEFAULT_METHODS = ("ours", "lg-endpoints", "nn", "lbd")
+def _default_methods() -> tuple:
+    """The methods ``eval homography`` / ``eval pose`` run when none are named: LBD only where the installed
+    OpenCV has its contrib module (the package's own ``opencv-python`` does not; docs/integrations.md)."""
+    from ..matching.baselines import lbd_available
+
+    return ("ours", "lg-endpoints", "nn") + (("lbd",) if lbd_available() else ())
+
+
+DEFAULT_METHODS = _default_methods()
 POINT_METHODS = frozenset({"ours", "lg-endpoints", "lightglue", "nn"})
 LINE_METHODS = frozenset({"ours", "lg-endpoints", "nn", "lbd"})
 RANSAC_KINDS = ("points", "lines", "points+lines")

@@ -13,7 +13,11 @@ attributes ``default_conf`` and ``required_inputs``, ``__init__(conf)`` merging 
 ``default_conf`` then calling ``_init(conf)``, ``forward(data)`` checking ``required_inputs`` then calling
 ``_forward(data)``). To make hloc find it, put the shim :data:`HLOC_SHIM` into ``hloc/matchers/`` (e.g.
 :func:`install_hloc_shim`), and pass :data:`confs` ``["lightgluestick"]`` (or add :data:`confs` to
-``hloc.match_features.confs``); see the README.
+``hloc.match_features.confs``); see docs/integrations.md.
+
+Refused features: descriptors whose size the weights do not take, and hloc's DoG features (SIFT / SOSNet,
+which carry ``scales`` / ``oris`` datasets and 128-d descriptors like ALIKED's): a ValueError naming the
+conf that matches them, before any matching.
 
 How lines enter
 ---------------
@@ -48,7 +52,7 @@ import torch
 from torch import nn
 
 from ..collection.checks import check_hloc_view
-from .common import build_matcher
+from .common import DESCRIPTOR_DIM, build_matcher
 
 #: entries for ``hloc.match_features.confs`` (``output``: the matches file's stem, ``model``: the conf)
 confs: Dict[str, Dict[str, Any]] = {
@@ -141,6 +145,8 @@ class LightGlueStickHloc(HlocModel):
                                  depth_confidence=conf["depth_confidence"],
                                  width_confidence=conf["width_confidence"],
                                  filter_threshold=conf["filter_threshold"])
+        #: the descriptor size the weights take
+        self.input_dim = int(self.net.conf.input_dim)
 
     def _view(self, data: Mapping[str, Any], i: int) -> Dict[str, Any]:
         check_hloc_view(data, i)  # shapes, dtypes and index ranges of what hloc read from the features file
@@ -190,8 +196,28 @@ class LightGlueStickHloc(HlocModel):
         out[f"view{i}"] = view
         return out
 
+    def _check_features(self, data: Mapping[str, Any], i: int) -> None:
+        """Refuse features the weights were not made for, naming the conf that matches them."""
+        dog = [k for k in (f"scales{i}", f"oris{i}") if k in data]
+        if dog:
+            raise ValueError(
+                f"image {i}'s features carry {', '.join(repr(k[:-1]) for k in dog)}: they are hloc's DoG features "
+                f"(extract_features.confs 'sift' / 'sosnet'), which the LightGlueStick weights were not made for; "
+                f"match them with hloc's match_features.confs['NN-ratio']")
+        dim = int(data[f"descriptors{i}"].shape[1]) if data[f"descriptors{i}"].ndim == 3 else -1
+        if dim != self.input_dim:
+            ours = [n for n, c in confs.items() if DESCRIPTOR_DIM[c["model"]["features"]] == dim]
+            hint = (f"use confs[{ours[0]!r}] of lightgluestick.integrations.hloc" if ours else
+                    "match them with hloc's match_features.confs['superpoint+lightglue'] (SuperPoint), or give "
+                    "this model features='superpoint' and SuperPoint LightGlueStick weights (weights=PATH)"
+                    if dim == 256 else "use a matcher conf made for these features")
+            raise ValueError(f"descriptors{i} are {dim}-dimensional, but the weights of conf features="
+                             f"{self.conf['features']!r} take {self.input_dim}: {hint}")
+
     @torch.inference_mode()
     def _forward(self, data: Mapping[str, Any]) -> Dict[str, Any]:
+        for i in (0, 1):
+            self._check_features(data, i)
         inputs = self._view(data, 0)
         inputs.update(self._view(data, 1))
         pred = self.net(inputs)

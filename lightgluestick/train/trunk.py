@@ -138,17 +138,23 @@ def _part_size(folder: Path, part: int) -> int:
 def _write_part(folder: Path, part: int, rows: List[Dict[str, np.ndarray]]) -> None:
     import h5py
 
+    from ..durable import replace_durably, storage_error, temp_name
+
     final = folder / f"part_{part:05d}.h5"
-    tmp = folder / f".part_{part:05d}.h5.tmp"
-    with h5py.File(tmp, "w") as f:
-        for key in rows[0]:
-            data = np.stack([r[key] for r in rows], 0)
-            opts = {"compression": "lzf", "chunks": (1,) + data.shape[1:]} if data.ndim >= 3 else {}
-            f.create_dataset(key, data=data, **opts)
-        f.attrs["format"] = TRUNK_FORMAT
-    with open(tmp, "rb+") as fh:
-        os.fsync(fh.fileno())
-    os.replace(tmp, final)
+    tmp = temp_name(final)
+    try:
+        with h5py.File(tmp, "w") as f:
+            for key in rows[0]:
+                data = np.stack([r[key] for r in rows], 0)
+                opts = {"compression": "lzf", "chunks": (1,) + data.shape[1:]} if data.ndim >= 3 else {}
+                f.create_dataset(key, data=data, **opts)
+            f.attrs["format"] = TRUNK_FORMAT
+        replace_durably(tmp, final)
+    except OSError as exc:
+        raise (storage_error(exc, final) or exc) from None
+    finally:
+        if tmp.exists():
+            tmp.unlink()
 
 
 def export_trunk(base, model: torch.nn.Module, out: Union[str, os.PathLike], splits: Sequence[int],
@@ -186,71 +192,74 @@ def export_trunk(base, model: torch.nn.Module, out: Union[str, os.PathLike], spl
         raise ValueError(f"n_pairs must be in [1, {len(base)}] (the pairs of the training cache), got {n_pairs!r}")
     check_trunk_identity(model, max(starts))
     config = _config(base, P, {s: trunk_fingerprint(model, s) for s in starts}, ks, budget_range, seed, dtype)
-    out = Path(out)
-    cfg_file = out / "config.json"
-    if out.exists():
-        if not out.is_dir():
-            raise ValueError(f"trunk cache '{out}' exists and is not a folder")
-        old = None
-        if cfg_file.is_file():
-            try:
-                old = json.loads(cfg_file.read_text())
-            except ValueError:
-                old = None
-        # the pair count is not part of the match: a part holds the same states whatever the count
-        same = old is not None and {k: v for k, v in old.items() if k != "n_pairs"} == \
-            {k: v for k, v in config.items() if k != "n_pairs"}
-        if not same:
-            if not overwrite and (old is not None or any(out.iterdir())):
-                raise ValueError(f"trunk cache '{out}' was made with other settings (or is unreadable): "
-                                 f"pass --overwrite to replace it")
-            for f in out.glob("*part_*.h5*"):
-                f.unlink()
-    out.mkdir(parents=True, exist_ok=True)
-    tmp_cfg = out / ".config.json.tmp"
-    tmp_cfg.write_text(json.dumps(config, sort_keys=True))
-    os.replace(tmp_cfg, cfg_file)
+    from ..durable import OutputLock
 
-    parts = range((P + PART_SIZE - 1) // PART_SIZE)
-    todo = [q for q in parts if _part_size(out, q) != _expected(P, q)]
-    np_dtype = np.float32 if dtype == "float32" else np.float16
-    N, L = int(base.n_nodes), int(base.n_lines)
-    was_training = model.training
-    model.eval()
-    dev = next(model.parameters()).device
-    bar = tqdm(total=P, initial=P - sum(min(PART_SIZE, P - q * PART_SIZE) for q in todo), desc=f"trunk {out.name}",
-               unit="pair", disable=not progress, dynamic_ncols=True)
-    try:
-        for q in todo:
-            rows = []
-            for p in range(q * PART_SIZE, min(P, (q + 1) * PART_SIZE)):
-                batch = pair_example(base, p, budget_range, seed)
-                data = {k: (v.to(dev) if isinstance(v, torch.Tensor) else v) for k, v in batch.items()}
-                if "view0" in batch:
-                    data["view0"] = {"image_size": batch["image_size0"].to(dev)}
-                    data["view1"] = {"image_size": batch["image_size1"].to(dev)}
-                row: Dict[str, np.ndarray] = {"index": np.asarray(p, np.int64),
-                                              "H_0to1": batch["H_0to1"][0].numpy().astype(np.float64)}
-                for i in (0, 1):
-                    for key in _PER_IMAGE:
-                        a = batch[f"{key}{i}"][0].numpy()
-                        if key in ("keypoints", "keypoint_mask", "gt_matches"):
-                            a = _pad(a, N, 0)
-                        elif key in ("lines_junc_idx", "line_mask", "gt_line_matches"):
-                            a = _pad(a, L, 0)
-                        row[f"{key}{i}"] = a
-                with torch.no_grad():
-                    states = model.trunk_states(data, starts)  # one pass for every split
-                    for s in starts:
-                        st = states[s]
-                        for i in (0, 1):
-                            row[f"states{s}_{i}"] = _pad(st[i][0].float().cpu().numpy().astype(np_dtype), N, 0)
-                rows.append(row)
-                bar.update(1)
-            _write_part(out, q, rows)
-    finally:
-        bar.close()
-        model.train(was_training)
+    out = Path(out)
+    with OutputLock(out):  # one writer: a second export into the same folder is refused, naming the holder
+        cfg_file = out / "config.json"
+        if out.exists():
+            if not out.is_dir():
+                raise ValueError(f"trunk cache '{out}' exists and is not a folder")
+            old = None
+            if cfg_file.is_file():
+                try:
+                    old = json.loads(cfg_file.read_text())
+                except ValueError:
+                    old = None
+            # the pair count is not part of the match: a part holds the same states whatever the count
+            same = old is not None and {k: v for k, v in old.items() if k != "n_pairs"} == \
+                {k: v for k, v in config.items() if k != "n_pairs"}
+            if not same:
+                if not overwrite and (old is not None or any(out.iterdir())):
+                    raise ValueError(f"trunk cache '{out}' was made with other settings (or is unreadable): "
+                                     f"pass --overwrite to replace it")
+                for f in out.glob("*part_*.h5*"):
+                    f.unlink()
+        out.mkdir(parents=True, exist_ok=True)
+        from ..durable import write_atomically
+
+        write_atomically(cfg_file, json.dumps(config, sort_keys=True))
+
+        parts = range((P + PART_SIZE - 1) // PART_SIZE)
+        todo = [q for q in parts if _part_size(out, q) != _expected(P, q)]
+        np_dtype = np.float32 if dtype == "float32" else np.float16
+        N, L = int(base.n_nodes), int(base.n_lines)
+        was_training = model.training
+        model.eval()
+        dev = next(model.parameters()).device
+        bar = tqdm(total=P, initial=P - sum(min(PART_SIZE, P - q * PART_SIZE) for q in todo), desc=f"trunk {out.name}",
+                   unit="pair", disable=not progress, dynamic_ncols=True)
+        try:
+            for q in todo:
+                rows = []
+                for p in range(q * PART_SIZE, min(P, (q + 1) * PART_SIZE)):
+                    batch = pair_example(base, p, budget_range, seed)
+                    data = {k: (v.to(dev) if isinstance(v, torch.Tensor) else v) for k, v in batch.items()}
+                    if "view0" in batch:
+                        data["view0"] = {"image_size": batch["image_size0"].to(dev)}
+                        data["view1"] = {"image_size": batch["image_size1"].to(dev)}
+                    row: Dict[str, np.ndarray] = {"index": np.asarray(p, np.int64),
+                                                  "H_0to1": batch["H_0to1"][0].numpy().astype(np.float64)}
+                    for i in (0, 1):
+                        for key in _PER_IMAGE:
+                            a = batch[f"{key}{i}"][0].numpy()
+                            if key in ("keypoints", "keypoint_mask", "gt_matches"):
+                                a = _pad(a, N, 0)
+                            elif key in ("lines_junc_idx", "line_mask", "gt_line_matches"):
+                                a = _pad(a, L, 0)
+                            row[f"{key}{i}"] = a
+                    with torch.no_grad():
+                        states = model.trunk_states(data, starts)  # one pass for every split
+                        for s in starts:
+                            st = states[s]
+                            for i in (0, 1):
+                                row[f"states{s}_{i}"] = _pad(st[i][0].float().cpu().numpy().astype(np_dtype), N, 0)
+                    rows.append(row)
+                    bar.update(1)
+                _write_part(out, q, rows)
+        finally:
+            bar.close()
+            model.train(was_training)
     return out
 
 

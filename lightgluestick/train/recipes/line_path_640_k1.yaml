@@ -1,5 +1,5 @@
 # The line path of the last layer alone from cached trunk states (a step is a fraction of k = 3's): more
-# steps in the same sitting. 320 pairs (trunk_pairs) x 10 epochs; lr flat to step 400, then /10 every 267.
+# steps in the same sitting. 800 pairs (trunk_pairs), 4 epochs; lr flat to step 400, then /10 every 267.
 #   lightgluestick train fit --recipe line_path_640_k1 --resume auto
 base: line_path_640
 line_path_layers: 1

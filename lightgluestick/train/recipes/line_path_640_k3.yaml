@@ -1,4 +1,4 @@
-# The line path of the last three layers from cached trunk states. 320 pairs (trunk_pairs) x 4 epochs;
+# The line path of the last three layers from cached trunk states. 800 pairs (trunk_pairs), 1.6 epochs;
 # lr flat to step 160, then /10 every 107.
 #   lightgluestick train fit --recipe line_path_640_k3 --resume auto
 base: line_path_640
