@@ -2,14 +2,12 @@
 
 from __future__ import annotations
 
-import math
 
 import cv2
 import numpy as np
 import pytest
 import torch
 
-from lightgluestick.geometry.sampling import warp_points_np
 from lightgluestick.train.augment import LGAugmentation
 from lightgluestick.train.config import TrainConfig, load_config
 from lightgluestick.train.data import HomographyPairs, image_list

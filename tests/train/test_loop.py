@@ -68,6 +68,7 @@ def test_cache_contents(tiny):
     ex = ds[1]
     N, L = ds.n_nodes, ds.n_lines
     assert ex["keypoints0"].shape == (N, 2) and ex["descriptors0"].shape == (N, 128)
+    assert ex["lines_junc_idx0"].shape == (L, 2) and ex["line_mask0"].shape == (L,)
     assert ex["descriptors0"].dtype == torch.float32 and ex["lines_junc_idx0"].dtype == torch.int64
     m = ex["keypoint_mask0"]
     assert m.any() and not m.all() or m.sum() <= N

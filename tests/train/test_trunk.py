@@ -3,7 +3,6 @@ only the line path of the last layers trains, and candidates carry it between ru
 
 from __future__ import annotations
 
-import json
 
 import cv2
 import numpy as np
@@ -12,7 +11,7 @@ import torch
 
 from lightgluestick.cli import main
 from lightgluestick.train import CachedPairs, Trainer, build_model, export_split
-from lightgluestick.train.candidate import candidate_weights, load_candidate, read_candidate, save_candidate
+from lightgluestick.train.candidate import candidate_weights, load_candidate, read_candidate
 from lightgluestick.train.config import load_config
 from lightgluestick.train.examples import collate
 from lightgluestick.train.loss import matcher_loss
