@@ -1,5 +1,5 @@
 """Command line (layer 7): one tree of subcommands, ``lightgluestick {match,demo,extract,match-pairs,to-colmap,reconstruct,licences}``,
-``lightgluestick eval {homography,pose,suite}``, ``lightgluestick train {export,fit,calibrate}``, ``lightgluestick export {onnx}``.
+``lightgluestick eval {homography,pose,suite}``, ``lightgluestick train {export,fit,export-trunk,candidate,calibrate}``, ``lightgluestick export {onnx}``.
 
 Every command is a row of :func:`commands`: ``(group, name, module, help)``, where ``module`` (a dotted
 module name, imported only when its command is used) has ``add_arguments(parser)`` (defaults read from
