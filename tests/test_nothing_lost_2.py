@@ -522,7 +522,7 @@ def test_storage_error_translation():
 @pytest.mark.parametrize("key,value", [("filter_threshold", float("nan")), ("filter_threshold", 5.0),
                                        ("line_filter_threshold", -0.5), ("depth_confidence", 2.0)])
 def test_checkpoint_thresholds_checked_on_load(tmp_path, capsys, key, value):
-    from lightgluestick.matching import load_matcher
+    from lightgluestick.matching import LightGlueStick
     from lightgluestick.weights import resolve
 
     record = torch.load(resolve("lightgluestick-aliked"), map_location="cpu", weights_only=True)
@@ -530,9 +530,9 @@ def test_checkpoint_thresholds_checked_on_load(tmp_path, capsys, key, value):
     bad = tmp_path / "bad.pth"
     torch.save(record, bad)
     with pytest.raises(ValueError, match=rf"bad\.pth.*'{key}'"):
-        load_matcher(bad, input_dim=128)
+        LightGlueStick(weights=bad, input_dim=128)
     with pytest.raises(ValueError, match=rf"<dict>.*'{key}'"):
-        load_matcher(record, input_dim=128)
+        LightGlueStick(weights=record, input_dim=128)
 
 
 def test_onnx_cache_slot_is_checked_before_use(tmp_path, monkeypatch):
