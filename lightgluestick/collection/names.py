@@ -4,8 +4,8 @@
   (``"sub/dir/0001.jpg"``); in ``features.h5`` it is the group path (nested groups for each ``'/'``).
 * An **image list** (``--image-list``) has one name per line; empty lines and lines starting with ``#`` are
   skipped, and only the first whitespace-separated field is read (hloc's lists may carry intrinsics after it).
-* A **pairs file** has ``name0 name1`` per line, with the same comment rules (hloc's ``pairs-*.txt``); one
-  that names no pair (empty, only comments) is refused.
+* A **pairs file** has ``name0 name1`` per line; blank lines and ``#`` lines are skipped, a superset of hloc's
+  ``pairs-*.txt`` format, whose own parser takes no comments. One that names no pair (empty, only comments) is refused.
 * A pair's group in ``matches.h5`` is :func:`names_to_pair`: hloc's ``names_to_pair``, i.e. each name with
   its ``'/'`` replaced by ``'-'``, joined by ``'/'``: the nested groups ``name0`` then ``name1``
   (``"sub/a.jpg", "b.jpg"`` -> ``"sub-a.jpg/b.jpg"``). Readers look a pair up in both orders, as hloc's
