@@ -24,6 +24,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                                                   "or the resumed run's config)")
     p.add_argument("--resume", default=None, help="training checkpoint to continue, or 'auto' (OUTPUT_DIR/last.pt when it exists, else a new run)")
     p.add_argument("--output-dir", default=None, help="overrides output_dir (None: the recipe's)")
+    p.add_argument("--init-from", default=None,
+                   help="a candidate file (train candidate) whose parameters start a new run, with a fresh optimiser "
+                        "(same as init_from=FILE; add lr_warmup=N for a warm-up)")
     p.add_argument("overrides", nargs="*", help="config overrides key=value (YAML values)")
 
 
@@ -32,6 +35,12 @@ def run(args: argparse.Namespace) -> int:
     overrides = list(args.overrides)
     if args.output_dir:
         overrides.append(f"output_dir={args.output_dir}")
+    if args.init_from:
+        if args.resume:
+            raise ValueError("--init-from starts a new run: it does not go with --resume")
+        if not Path(args.init_from).is_file():
+            raise ValueError(f"--init-from: candidate file not found: '{args.init_from}'")
+        overrides.append(f"init_from={args.init_from}")
     resume = args.resume
     if resume is not None:
         if resume == "auto":

@@ -263,6 +263,14 @@ def test_candidate_round_trip_and_init_from(tiny, tmp_path):
     with pytest.raises(ValueError, match="not a finite"):
         read_candidate(bad)
     assert main(["train", "candidate", "--from", str(cand), "--out", str(cand)]) == 2
+    # the command line: --init-from starts a run from the candidate; a missing file is refused before work
+    import yaml
+
+    recipe = tmp_path / "r.yaml"
+    recipe.write_text(yaml.safe_dump(dict(tiny["values"], line_path_layers=2, max_steps=1, output_dir=str(tmp_path / "r3"))))
+    assert main(["train", "fit", "--recipe", str(recipe), "--init-from", str(cand)]) == 0
+    assert (tmp_path / "r3" / "last.pt").is_file()
+    assert main(["train", "fit", "--recipe", str(recipe), "--init-from", str(tmp_path / "none.pth")]) == 2
 
 
 def test_config_checks(tiny):
