@@ -16,23 +16,12 @@ from __future__ import annotations
 
 import argparse
 import os
-import time
 import warnings
 from typing import Dict, List, Optional, Sequence
 
 import torch
 
 __all__ = ["main"]
-
-
-def _timed(fn, repeats: int):
-    walls, cpus = [], []
-    for _ in range(repeats):
-        t, c = time.perf_counter(), time.process_time()
-        fn()
-        walls.append(time.perf_counter() - t)
-        cpus.append(time.process_time() - c)
-    return min(walls), min(cpus)
 
 
 def _ks(text: str) -> List[int]:
@@ -59,6 +48,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     from ..train.config import load_config
     from ..train.examples import collate
     from ..train.loop import Trainer
+    from ..train.timing import timed
     from ..train.trunk import pair_example
 
     p = argparse.ArgumentParser(prog="python -m lightgluestick.bench line_path", description=__doc__.splitlines()[0])
@@ -101,10 +91,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                     peer_batch[f"descriptors{i}"] = desc
                 nodes = (int(batch["keypoints0"].shape[1]), int(batch["lines_junc_idx0"].shape[1]))
             tr.train_step(batch)  # warm-up
-            rows[f"line path, last {k} layer(s), from cached states"] = _timed(
+            rows[f"line path, last {k} layer(s), from cached states"] = timed(
                 lambda tr=tr, batch=batch: tr.train_step(batch), args.repeats)
         peer_tr.train_step(peer_batch)
-        peer = _timed(lambda: peer_tr.train_step(peer_batch), args.repeats)
+        peer = timed(lambda: peer_tr.train_step(peer_batch), args.repeats)
     print(f"torch {torch.__version__}, CPU capability {torch.backends.cpu.get_cpu_capability()}, threads {args.threads}, "
           f"load average {os.getloadavg()[0]:.1f}; batch {args.batch} ({nodes[0]} node slots, {nodes[1]} line slots "
           f"after trimming), best of {args.repeats}")

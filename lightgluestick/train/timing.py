@@ -25,10 +25,11 @@ from typing import Dict, List, Optional, Sequence
 
 import torch
 
-__all__ = ["main", "step_phases", "VARIANTS"]
+__all__ = ["main", "step_phases", "timed", "VARIANTS"]
 
 
-def _timed(fn, repeats: int):
+def timed(fn, repeats: int):
+    """Best wall and CPU seconds of ``repeats`` calls of ``fn``."""
     walls, cpus = [], []
     for _ in range(repeats):
         t, c = time.perf_counter(), time.process_time()
@@ -118,8 +119,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 tr.model(batch)
             tr.model.train()
 
-        peer_t = _timed(peer, args.repeats)
-        step_t = _timed(lambda: tr.train_step(batch), args.repeats)
+        peer_t = timed(peer, args.repeats)
+        step_t = timed(lambda: tr.train_step(batch), args.repeats)
         nodes = int(batch["keypoints0"].shape[1])
         phases = {}
         for v in variants:

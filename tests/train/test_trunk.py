@@ -5,7 +5,6 @@ from __future__ import annotations
 
 
 import cv2
-import numpy as np
 import pytest
 import torch
 
@@ -22,24 +21,7 @@ SMALL = dict(patch_shape=[160, 120], max_keypoints=64, max_lines=16, device="cpu
 N_LAYERS = 4
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
-def _synthetic(seed: int, w: int = 320, h: int = 240) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    img = (rng.uniform(0.3, 0.7, (h // 8, w // 8, 3)) * 255).astype(np.uint8)
-    img = cv2.resize(img, (w, h), interpolation=cv2.INTER_CUBIC)
-    for _ in range(12):
-        x0, y0 = int(rng.integers(0, w)), int(rng.integers(0, h))
-        x1, y1 = x0 + int(rng.integers(20, 120)), y0 + int(rng.integers(20, 90))
-        colour = tuple(int(v) for v in rng.integers(0, 255, 3))
-        cv2.rectangle(img, (x0, y0), (x1, y1), colour, -1 if rng.uniform() < 0.5 else 2)
-    return img
+from test_loop import _one_thread, _synthetic  # noqa: E402,F401  (one torch thread; the synthetic images)
 
 
 def _init(tmp_path_factory) -> str:
