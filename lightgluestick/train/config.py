@@ -82,6 +82,10 @@ class TrainConfig:
     batch_size: int = 4  # global; divided by the number of processes under torchrun
     epochs: int = 10
     max_steps: Optional[int] = None  # stop early (counts optimiser steps)
+    #: wall-clock budget of this process's training loop in seconds: after the step that reaches it, the
+    #: last checkpoint is written and the run stops (``--resume auto`` goes on later); empty = no budget.
+    #: The lr schedule still counts steps: pick ``max_steps`` and the decay for the steps the budget buys.
+    max_seconds: Optional[float] = None
     lr: float = 1e-4
     lr_schedule: str = "exp"  # "exp" (§1.2) or "constant"
     lr_unit: str = "epoch"  # "epoch" or "step"
@@ -150,6 +154,9 @@ class TrainConfig:
             v = getattr(self, k)
             need(v is None or (isinstance(v, int) and not isinstance(v, bool) and v > 0),
                  f"{k} must be empty or a positive integer, got {v!r}")
+        need(self.max_seconds is None or (isinstance(self.max_seconds, (int, float)) and not isinstance(self.max_seconds, bool)
+                                          and math.isfinite(self.max_seconds) and self.max_seconds > 0),
+             f"max_seconds must be empty or a positive number of seconds, got {self.max_seconds!r}")
         need(isinstance(self.lr, (int, float)) and self.lr > 0, f"lr must be positive, got {self.lr!r}")
         need(self.lr_schedule in ("exp", "constant"), f"lr_schedule must be 'exp' or 'constant', got {self.lr_schedule!r}")
         need(self.lr_unit in ("epoch", "step"), f"lr_unit must be 'epoch' or 'step', got {self.lr_unit!r}")
@@ -271,14 +278,22 @@ def recipe_path(recipe: Union[str, os.PathLike]) -> Path:
     return q
 
 
+#: a number in exponent notation without a dot, which YAML 1.1 (PyYAML) leaves a string
+_FLOAT = re.compile(r"[-+]?[0-9]+[eE][-+]?[0-9]+")
+
+
 def parse_overrides(overrides: Sequence[str]) -> Dict[str, Any]:
+    """``key=value`` strings as a dict, each value read as YAML (``1e-3`` as the number)."""
     out = {}
     for item in overrides:
         if "=" not in item:
             raise ValueError(f"override {item!r} is not key=value")
         k, v = item.split("=", 1)
         try:
-            out[k.strip()] = yaml.safe_load(v) if v.strip() else None
+            value = yaml.safe_load(v) if v.strip() else None
+            if isinstance(value, str) and _FLOAT.fullmatch(value.strip()):
+                value = float(value)  # YAML 1.1 reads 1e-3 (no dot) as a string
+            out[k.strip()] = value
         except yaml.YAMLError as exc:
             first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
             raise ValueError(f"override {item!r}: the value is not valid YAML ({first})") from None

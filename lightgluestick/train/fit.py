@@ -67,7 +67,8 @@ def run(args: argparse.Namespace) -> int:
     result = trainer.fit()
     if trainer.dist.is_main:
         best = result["best"]
-        print(f"done: {result['step']} steps; best line AP {best.get('line_ap', float('nan')):.4f} "
+        how = f"stopped by max_seconds={cfg.max_seconds:g} at" if result.get("stopped_by_time") else "done:"
+        print(f"{how} {result['step']} steps; best line AP {best.get('line_ap', float('nan')):.4f} "
               f"at step {best.get('step')}; outputs in {cfg.output_dir}")
     if trainer.dist.enabled and torch.distributed.is_initialized():
         torch.distributed.destroy_process_group()

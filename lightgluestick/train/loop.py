@@ -431,7 +431,8 @@ class Trainer:
 
     # ---- the run ---------------------------------------------------------------------------------
     def fit(self) -> Dict[str, Any]:
-        """Train to ``total_steps`` (validating and saving on the way); returns the last metrics."""
+        """Train to ``total_steps``, or until ``max_seconds`` have passed (validating and saving on the way);
+        returns the last metrics, with ``stopped_by_time`` True when the budget ended the run early."""
         cfg = self.cfg
         main = self.dist.is_main
         if main:
@@ -446,18 +447,25 @@ class Trainer:
             bar = tqdm(total=self.total_steps, initial=self.step, desc="train", unit="step", dynamic_ncols=True)
         self._start_step = self.step  # 0, or the step of the checkpoint this run resumed from
         last_val: Dict[str, float] = {}
-        t_last = time.perf_counter()
+        t_last = t_begin = time.perf_counter()
         acc: Dict[str, List[float]] = {}
+        out_of_time = False
         for batch in self.batches():
             t0 = time.perf_counter()
             info = self.train_step(batch)
             info["sec_per_step"] = time.perf_counter() - t0
+            out_of_time = cfg.max_seconds is not None and time.perf_counter() - t_begin >= cfg.max_seconds
+            if self.dist.enabled:  # every rank stops at the same step
+                flag = torch.tensor([float(out_of_time)], device=self.device)
+                torch.distributed.all_reduce(flag, op=torch.distributed.ReduceOp.MAX)
+                out_of_time = bool(flag.item())
+            last = self.step == self.total_steps or out_of_time
             for k, v in info.items():
                 acc.setdefault(k, []).append(v)
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix(loss=f"{info['total']:.3f}", lr=f"{info['lr']:.2e}")
-            if main and (self.step % cfg.log_every == 0 or self.step == self.total_steps):
+            if main and (self.step % cfg.log_every == 0 or last):
                 row = {"step": self.step, "epoch": (self.step - 1) // self.steps_per_epoch}
                 row.update({k: float(np.mean(v)) for k, v in acc.items()})
                 row["skipped"] = float(np.sum(acc.get("skipped", [0.0])))
@@ -466,7 +474,7 @@ class Trainer:
                 self._log("train", row)
                 acc, t_last = {}, time.perf_counter()
             do_val = self.val_set is not None and (
-                (cfg.val_every and self.step % cfg.val_every == 0) or self.step == self.total_steps)
+                (cfg.val_every and self.step % cfg.val_every == 0) or last)
             if do_val:
                 if main:
                     last_val = self.validate()
@@ -480,10 +488,16 @@ class Trainer:
                         self.save_weights(self.out / "best_weights.pth",
                                           meta={"step": self.step, "val": last_val, "recipe": cfg.to_dict()})
                 self.dist.barrier()
-            if main and ((cfg.save_every and self.step % cfg.save_every == 0) or self.step == self.total_steps):
+            if main and ((cfg.save_every and self.step % cfg.save_every == 0) or last):
                 self.save(self.out / "last.pt")
+            if last and self.step < self.total_steps:
+                if bar is not None:
+                    bar.write(f"max_seconds={cfg.max_seconds:g} reached at step {self.step}: stopped "
+                              f"(last.pt written; --resume auto continues)")
+                break
         if bar is not None:
             bar.close()
         if self._writer:
             self._writer.close()
-        return {"step": self.step, "val": last_val, "best": self.best}
+        return {"step": self.step, "val": last_val, "best": self.best,
+                "stopped_by_time": bool(out_of_time and self.step < self.total_steps)}

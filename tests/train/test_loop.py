@@ -503,3 +503,37 @@ def test_resumed_run_logs_every_step_once(tiny, tmp_path):
     torch.manual_seed(0)
     Trainer(cfg).fit()  # a fresh start: the old rows go
     assert [int(r["step"]) for r in csv.DictReader(open(log))] == [1, 2, 3, 4]
+
+
+def test_max_seconds_stops_after_the_step_that_reaches_the_budget(tiny, tmp_path, monkeypatch):
+    """The wall-clock budget ends the run after the step that reaches it, with last.pt written at that
+    step; resuming goes on to the end. The clock is the loop's own (``time.perf_counter``), here advanced
+    10 s by every training step."""
+    from lightgluestick.train import loop as loop_mod
+    from lightgluestick.train.checkpoint import read_train_checkpoint
+
+    clock = [1000.0]
+    monkeypatch.setattr(loop_mod.time, "perf_counter", lambda: clock[0])
+    real_step = Trainer.train_step
+
+    def slow_step(self, batch):
+        clock[0] += 10.0
+        return real_step(self, batch)
+
+    monkeypatch.setattr(Trainer, "train_step", slow_step)
+    cfg = _cfg(tiny, tmp_path, batch_size=1, epochs=2, lr=1e-3, val_every=0, save_every=100, max_seconds=25)
+    torch.manual_seed(0)
+    res = Trainer(cfg).fit()  # 8 steps planned; 10, 20, 30 s: the third step reaches 25 s
+    assert res["step"] == 3 and res["stopped_by_time"] is True
+    assert read_train_checkpoint(tmp_path / "run" / "last.pt")["step"] == 3
+    b = Trainer(load_config(None, {**cfg.to_dict(), "max_seconds": None}))
+    b.load(tmp_path / "run" / "last.pt")
+    res = b.fit()
+    assert res["step"] == 8 and res["stopped_by_time"] is False
+    assert read_train_checkpoint(tmp_path / "run" / "last.pt")["step"] == 8
+
+
+@pytest.mark.parametrize("bad", [0, -5, "soon", True, float("inf")])
+def test_max_seconds_must_be_a_positive_number(tiny, tmp_path, bad):
+    with pytest.raises(ValueError, match="max_seconds"):
+        _cfg(tiny, tmp_path, max_seconds=bad)
