@@ -195,6 +195,8 @@ def commands() -> list:
          "store the node states entering the last layers of every cached pair (line-path training)"),
         ("train", "candidate", "lightgluestick.train.candidate",
          "the trainable parameters of a line-path run as a small fp16 candidate file, or a candidate as weights"),
+        ("train", "sitting", "lightgluestick.train.sitting",
+         "a line-path run that fits a wall-clock budget (step cost measured first), ending in a candidate file"),
         ("export", "onnx", "lightgluestick.matching.onnx",
          "the matcher as an ONNX graph (fixed depth: no early exit, no pruning)"),
         ("train", "calibrate", "lightgluestick.train.calibrate",

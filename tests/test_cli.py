@@ -51,7 +51,7 @@ def test_bad_images_exit_2_one_line(tmp_path, good, kind, capsys):
     (["frobnicate"], "invalid choice"),
     (["eval"], "eval needs a task: homography, pose, suite"),
     (["train"], "train needs a step: export, fit"),
-    (["train", "nonsense"], "invalid choice: 'nonsense' (choose from 'export', 'fit', 'export-trunk', 'candidate', 'calibrate')"),
+    (["train", "nonsense"], "invalid choice: 'nonsense' (choose from 'export', 'fit', 'export-trunk', 'candidate', 'sitting', 'calibrate')"),
     (["eval", "nonsense"], "invalid choice: 'nonsense' (choose from 'homography', 'pose', 'suite')"),
 ])
 def test_usage_errors(args, needle, capsys):
