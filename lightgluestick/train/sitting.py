@@ -5,7 +5,8 @@ line-path recipe (``line_path_layers > 0``) and leaves a candidate file behind:
 
 1. the caches the recipe names (the training cache and its trunk states) must exist; with ``--build`` the
    missing ones are made first (``train export`` with one worker per CPU core, ``train export-trunk`` on
-   the recipe's device), and their time counts against ``--seconds``;
+   the recipe's device), and their time counts against ``--seconds``; no validation pass is run (the CPU
+   calibrates the candidate on its validation pairs), so no validation cache is needed;
 2. ``--probe`` training steps of a throwaway run measure the step cost on this machine;
 3. the steps the remaining time buys are planned (:func:`plan_steps`), with the lr shape of the CPU
    recipes scaled to them: flat for the first half, then divided by 10 every third of the run;
@@ -97,11 +98,8 @@ def _build_caches(cfg, progress: bool) -> None:
     from .export import export_split
     from .trunk import export_trunk
 
-    workers = max(1, os.cpu_count() or 1)
-    for split in ("train", "val"):
-        path = getattr(cfg, f"{split}_cache")
-        if path and not Path(path).is_file() and getattr(cfg, f"{split}_images"):
-            export_split(cfg, split, progress=progress, workers=workers)
+    if not Path(cfg.train_cache).is_file():
+        export_split(cfg, "train", progress=progress, workers=max(1, os.cpu_count() or 1))
     model = build_model(cfg)
     if cfg.device not in ("auto", "cpu"):
         model = model.to(cfg.device)
@@ -132,6 +130,8 @@ def run_sitting(cfg, seconds: float, out: Path, probe: int = 5, build: bool = Fa
     t_begin = time.perf_counter()
     if not cfg.line_path_layers:
         raise ValueError("a sitting trains a line-path recipe: set line_path_layers (e.g. --recipe line_path_gpu)")
+    # no validation pass: the CPU calibrates and gates the candidate on its own validation pairs
+    cfg = load_config(None, {**cfg.to_dict(), "val_cache": None, "val_images": None})
     if build:
         _build_caches(cfg, progress)
     _check_caches(cfg)

@@ -70,3 +70,28 @@ def test_overrides_read_exponent_numbers_as_numbers():
 
     assert parse_overrides(["lr=1e-3", "lr_warmup=20", "x=1.0e-4", "name=e5", "y=3e"]) == {
         "lr": 1e-3, "lr_warmup": 20, "x": 1e-4, "name": "e5", "y": "3e"}
+
+
+def test_sitting_build_makes_the_missing_caches_first(tiny, tmp_path, monkeypatch):  # noqa: F811
+    """``--build`` exports the training pairs and their trunk states where they are missing, then trains from
+    them; a second sitting over the same folders builds nothing (the files stay as they are)."""
+    import json
+
+    from lightgluestick.train import CachedPairs
+
+    monkeypatch.setattr(sitting_mod, "probe_step_seconds", lambda cfg, steps: (10.0, 3))
+    monkeypatch.setattr(sitting_mod.time, "perf_counter", lambda: 0.0)
+    v = dict(tiny["values"], train_cache=str(tmp_path / "train.h5"), trunk_cache=str(tmp_path / "trunk"))
+    over = [f"{k}={v[k]}" for k in ("train_images", "train_cache", "trunk_cache", "init", "n_train_pairs",
+                                    "max_keypoints", "max_lines", "batch_size", "epochs", "device")]
+    over += ["patch_shape=[160, 120]", "max_keypoints_range=[24, 64]", f"trunk_splits=[1, 2, {N_LAYERS}]",
+             "line_path_layers=2", "trunk_pairs=6", f"output_dir={tmp_path / 'run'}", "save_every=0"]
+    args = ["train", "sitting", "--recipe", "line_path_640", "--seconds", "50", "--build", "--no-progress", *over]
+    assert main(args + ["--out", str(tmp_path / "c.pth")]) == 0
+    assert read_candidate(tmp_path / "c.pth")["meta"]["step"] == 2  # (50 - 30) / 10
+    assert len(CachedPairs(tmp_path / "train.h5")) == 6
+    conf = json.loads((tmp_path / "trunk" / "config.json").read_text())
+    assert conf["n_pairs"] == 6 and conf["splits"] == [1, 2, N_LAYERS]
+    stamps = {p: p.stat().st_mtime_ns for p in [tmp_path / "train.h5", *(tmp_path / "trunk").glob("part_*.h5")]}
+    assert main(args + ["--out", str(tmp_path / "c2.pth")]) == 0
+    assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
