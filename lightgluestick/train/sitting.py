@@ -128,6 +128,10 @@ def run_sitting(cfg, seconds: float, out: Path, probe: int = 5, build: bool = Fa
     from .loop import Trainer
 
     t_begin = time.perf_counter()
+    if isinstance(seconds, bool) or not isinstance(seconds, (int, float)) or not (math.isfinite(seconds) and seconds > 0):
+        raise ValueError(f"seconds must be a positive number, got {seconds!r}")
+    if (Path(cfg.output_dir) / "last.pt").exists():  # a new run would replace an earlier run's checkpoint and log
+        raise ValueError(f"output_dir '{cfg.output_dir}' holds a run already (last.pt): give another output_dir=")
     if not cfg.line_path_layers:
         raise ValueError("a sitting trains a line-path recipe: set line_path_layers (e.g. --recipe line_path_gpu)")
     # no validation pass: the CPU calibrates and gates the candidate on its own validation pairs

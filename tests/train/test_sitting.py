@@ -63,6 +63,12 @@ def test_sitting_refusals(tiny, tmp_path, capsys):  # noqa: F811
                  f"train_cache={tmp_path / 'none.h5'}", f"trunk_cache={tmp_path / 'none'}"]) == 2
     err = capsys.readouterr().err
     assert "missing training cache" in err and "--build" in err
+    (tmp_path / "old").mkdir()
+    (tmp_path / "old" / "last.pt").write_bytes(b"an earlier run")
+    assert main(["train", "sitting", "--recipe", "line_path_640", "--seconds", "60", "--out", str(tmp_path / "c.pth"),
+                 f"output_dir={tmp_path / 'old'}"]) == 2
+    assert "holds a run already" in capsys.readouterr().err
+    assert (tmp_path / "old" / "last.pt").read_bytes() == b"an earlier run"
 
 
 def test_overrides_read_exponent_numbers_as_numbers():
@@ -93,5 +99,6 @@ def test_sitting_build_makes_the_missing_caches_first(tiny, tmp_path, monkeypatc
     conf = json.loads((tmp_path / "trunk" / "config.json").read_text())
     assert conf["n_pairs"] == 6 and conf["splits"] == [1, 2, N_LAYERS]
     stamps = {p: p.stat().st_mtime_ns for p in [tmp_path / "train.h5", *(tmp_path / "trunk").glob("part_*.h5")]}
-    assert main(args + ["--out", str(tmp_path / "c2.pth")]) == 0
+    again = [a.replace(str(tmp_path / "run"), str(tmp_path / "run2")) for a in args]
+    assert main(again + ["--out", str(tmp_path / "c2.pth")]) == 0
     assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
