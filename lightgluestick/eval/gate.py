@@ -1,6 +1,8 @@
-"""The shipping gate of the suite (layer 5): which ``ours`` column may become the default matcher.
+"""The shipping gate of the suite (layer 5): which ``ours`` column may become the default matcher, and which
+may ship as an opt-in model.
 
-:func:`gate` judges one column of a suite result per dataset, :func:`format_gate` writes the tables.
+:func:`gate` judges one column of a suite result per dataset against :data:`GATE`, :func:`opt_in` against
+the opt-in rule :data:`OPT_IN`, :func:`format_gate` writes the tables.
 """
 
 from __future__ import annotations
@@ -21,6 +23,11 @@ GATE_LINE_REFERENCE = "lg-endpoints"
 GATE_AUC_REFERENCE = "ours"
 #: the RANSAC kind and the AUC threshold index (5 px) of the guard
 GATE_AUC_KIND = "points+lines"
+#: a candidate that fails :data:`GATE` may still ship as an opt-in named model (not the default) when, on
+#: every suite dataset, its line AP is at least LG+Endpoints' + 3, its line precision at least
+#: LG+Endpoints', its kp+j correct point matches at least 0.95x LightGlue-ALIKED's and no pair collapses
+OPT_IN = {"line_ap_gain": 3.0, "line_precision_drop": 0.0, "point_ratio": 0.95}
+
 #: the two ways junction targets are counted: "keypoints" (kp, a keypoint matched to a junction is
 #: wrong) and "keypoints_j" (kp+j, :func:`lightgluestick.eval.homography.keypoint_rows_junction_gt`)
 GATE_POINT_COUNTS = ("keypoints", "keypoints_j")
@@ -86,10 +93,44 @@ def gate(results: Dict[str, Any], method: str, points: str = "keypoints",
     return out
 
 
+def opt_in(results: Dict[str, Any], method: str, line_reference: str = GATE_LINE_REFERENCE) -> Dict[str, Dict[str, Any]]:
+    """The opt-in rule (:data:`OPT_IN`) of ``method`` on every dataset of a suite result.
+
+    Returns:
+        ``{dataset: {"line_ap_gain", "line_precision_delta", "point_ratio", "collapsed", "checks", "passed"}}``;
+        points are counted kp+j (the matches users get) against LightGlue-ALIKED's keypoint matches; a check
+        without its counts on a dataset is left out, as in :func:`gate`.
+    """
+    g = gate(results, method, "keypoints_j", line_reference)
+    out: Dict[str, Dict[str, Any]] = {}
+    for name, d in results["datasets"].items():
+        ms = d["methods"]
+        mine, ref = ms[method].get("lines") or {}, ms[line_reference].get("lines") or {}
+        gain = None
+        if mine.get("ap") is not None and ref.get("ap") is not None:
+            gain = float(mine["ap"] - ref["ap"])
+        r = g[name]
+        checks: Dict[str, bool] = {}
+        if gain is not None:
+            checks["line_ap"] = gain >= OPT_IN["line_ap_gain"]
+        if r["line_ratio"] is not None:
+            checks["line_precision"] = (r["line_precision_delta"] is not None
+                                        and r["line_precision_delta"] >= -OPT_IN["line_precision_drop"])
+        if r["point_ratio"] is not None:
+            checks["points"] = r["point_ratio"] >= OPT_IN["point_ratio"]
+        if r["collapsed"] is not None:
+            checks["collapsed"] = r["collapsed"] == 0
+        out[name] = {"line_ap_gain": gain, "line_precision_delta": r["line_precision_delta"],
+                     "point_ratio": r["point_ratio"], "collapsed": r["collapsed"], "checks": checks,
+                     "passed": bool(checks) and all(checks.values())}
+    return out
+
+
 def gate_verdicts(results: Dict[str, Any]) -> Dict[str, Any]:
-    """The gate of every ``ours`` column of a suite result, under both point counts:
-    ``{label: {"keypoints": gate(...), "keypoints_j": gate(...), "passed": {"keypoints": bool, "keypoints_j": bool}}}``
-    (what ``gate.json`` holds; ``{}`` when the reference columns did not run)."""
+    """The gate of every ``ours`` column of a suite result, under both point counts, and its opt-in rule:
+    ``{label: {"keypoints": gate(...), "keypoints_j": gate(...), "opt_in": opt_in(...), "passed":
+    {"keypoints": bool, "keypoints_j": bool, "opt_in": bool}}}`` (what ``gate.json`` holds; ``{}`` when the
+    reference columns did not run)."""
     cols = [lbl for lbl, info in results.get("settings", {}).get("methods", {}).items() if info.get("kind") == "ours"]
     first = next(iter(results["datasets"].values()), {"methods": {}})["methods"]
     if not cols or REFERENCE not in first or GATE_LINE_REFERENCE not in first:
@@ -97,6 +138,10 @@ def gate_verdicts(results: Dict[str, Any]) -> Dict[str, Any]:
     out: Dict[str, Any] = {}
     for label in cols:
         per = {pts: gate(results, label, pts) for pts in GATE_POINT_COUNTS}
+        try:
+            per["opt_in"] = opt_in(results, label)
+        except ValueError:  # an older result without kp+j counts
+            pass
         out[label] = {**per, "passed": {pts: all(r["passed"] for r in v.values()) for pts, v in per.items()}}
     return out
 
@@ -145,6 +190,28 @@ def format_gate(results: Dict[str, Any]) -> str:
         verdict = [all(r["passed"] for r in x.values()) for x in (strict, loose)]
         out.append(f"| **{label}** | **every dataset** | | | | | | | | | **{'yes' if verdict[0] else 'no'} / "
                    f"{'yes' if verdict[1] else 'no'}** |")
+    opt = []
+    for label in cols:
+        try:
+            rows = opt_in(results, label)
+        except ValueError:  # an older result without kp+j counts
+            continue
+        for name, r in rows.items():
+            c = r["checks"]
+            opt.append("| " + " | ".join([
+                label, name, _mark(r["line_ap_gain"], c.get("line_ap"), "+.1f"),
+                _mark(r["line_precision_delta"], c.get("line_precision"), "+.1f"),
+                _mark(r["point_ratio"], c.get("points"), ".2f"),
+                "–" if r["collapsed"] is None else str(r["collapsed"]), "yes" if r["passed"] else "no"]) + " |")
+        opt.append(f"| **{label}** | **every dataset** | | | | | **{'yes' if all(r['passed'] for r in rows.values()) else 'no'}** |")
+    if opt:
+        o = OPT_IN
+        drop = f" − {o['line_precision_drop']:g}" if o["line_precision_drop"] else ""
+        out += ["", f"Opt-in rule (a named model that is not the default): line AP >= LG+Endpoints' + "
+                    f"{o['line_ap_gain']:g}, line precision >= LG+Endpoints'{drop}, kp+j "
+                    f"correct points >= {o['point_ratio']:g}x LightGlue's, no collapsed pair, on every dataset.", "",
+                "| method | dataset | line AP − LG+E | line P − LG+E | kp+j correct vs LG | collapsed | qualifies |",
+                "|---|---|---|---|---|---|---|", *opt]
     return "\n".join(out) + "\n"
 
 

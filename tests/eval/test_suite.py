@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 
+from lightgluestick.eval import gate as suite_gate
 from lightgluestick.eval import homography, protocol, suite, suite_table
 
 
@@ -132,6 +133,29 @@ def test_gate_auc_guard_against_the_shipped_default():
     none = res_with(10.0, 0.0, with_default=False)
     assert "auc5" not in suite.gate(none, "ours@x")["d"]["checks"]
     assert "not in this run, so not checked" in suite.format_gate(none)
+
+
+def test_opt_in_rule_at_its_bounds():
+    # d1 at the bounds: line AP 20.0 vs 17.0 (+3.0), line precision 80.0 vs 80.0, kp+j 95 vs 100 correct (0.95x),
+    # no collapse: qualifies (while failing the gate: 1.0x the lines). d2 just short on every check.
+    def res_with(ap_mine, ap_ref, lines_p, kp_j, collapsed=0):
+        ms = _gate_results((100, 97.0), (kp_j, 97.0), (100, 97.0), (100, lines_p), (100, 80.0), collapsed=collapsed)
+        ms["ours@x"]["lines"]["ap"], ms["lg-endpoints"]["lines"]["ap"] = ap_mine, ap_ref
+        return ms
+
+    res = {"settings": {"methods": {"ours@x": {"kind": "ours"}, "lightglue": {"kind": "lightglue"},
+                                    "lg-endpoints": {"kind": "lg-endpoints"}}},
+           "datasets": {"d1": {"methods": res_with(20.0, 17.0, 80.0, 95)},
+                        "d2": {"methods": res_with(19.9, 17.0, 79.9, 94, collapsed=1)}}}
+    o = suite_gate.opt_in(res, "ours@x")
+    assert o["d1"]["passed"] and o["d1"]["line_ap_gain"] == pytest.approx(3.0)
+    assert o["d2"]["checks"] == {"line_ap": False, "line_precision": False, "points": False, "collapsed": False}
+    assert not suite.gate(res, "ours@x", points="keypoints_j")["d1"]["passed"]
+    v = suite_gate.gate_verdicts(res)["ours@x"]
+    assert v["passed"]["opt_in"] is False and v["opt_in"]["d1"]["passed"]
+    md = suite.format_gate(res)
+    assert "| ours@x | d1 | +3.0 ✔ | +0.0 ✔ | 0.95 ✔ | 0 | yes |" in md
+    assert "| ours@x | d2 | +2.9 ✘ | -0.1 ✘ | 0.94 ✘ | 1 | no |" in md
 
 
 def test_collapsed_rule():
