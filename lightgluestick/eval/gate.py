@@ -126,6 +126,44 @@ def opt_in(results: Dict[str, Any], method: str, line_reference: str = GATE_LINE
     return out
 
 
+def line_reach(results: Dict[str, Any], line_reference: str = GATE_LINE_REFERENCE) -> Dict[str, Dict[str, Any]]:
+    """What any matcher built on the same point matcher can reach on lines, per dataset of a suite result.
+
+    A pair is *beyond every matcher* when it has point ground truth and no column of the run (LightGlue
+    included) returns one correct point match on it. A model that keeps the point matcher's layers (a
+    trained line path on a frozen trunk) matches lines through the same node states, so its correct line
+    matches on the other pairs are at most their GT lines: ``ceiling`` (those GT lines over the line
+    reference's correct matches) bounds its line ratio, and ``ap_bound`` (those GT lines over all GT
+    lines, in %) its pooled line AP, as long as it matches no line on the pairs beyond every matcher.
+
+    Returns:
+        ``{dataset: {"pairs", "beyond", "positives", "reachable", "reference_correct", "reference_ap",
+        "ceiling", "ap_bound"}}`` for the datasets with per-pair line counts of ``line_reference``.
+    """
+    out: Dict[str, Dict[str, Any]] = {}
+    for name, d in results["datasets"].items():
+        rows = d.get("per_pair") or []
+        ref = d["methods"].get(line_reference, {}).get("lines")
+        if not rows or not ref:
+            continue
+        beyond, pos, reach = 0, 0, 0
+        for row in rows:
+            ms = row["methods"]
+            lines = ms.get(line_reference, {}).get("lines")
+            if lines is None:
+                continue
+            counts = [m["points"]["correct"] for m in ms.values() if m.get("points") is not None]
+            dead = bool(counts) and max(counts) == 0
+            beyond += dead
+            pos += lines["positives"]
+            reach += 0 if dead else lines["positives"]
+        out[name] = {"pairs": len(rows), "beyond": beyond, "positives": pos, "reachable": reach,
+                     "reference_correct": ref["correct"], "reference_ap": ref.get("ap"),
+                     "ceiling": reach / ref["correct"] if ref["correct"] else None,
+                     "ap_bound": 100.0 * reach / pos if pos else None}
+    return out
+
+
 def gate_verdicts(results: Dict[str, Any]) -> Dict[str, Any]:
     """The gate of every ``ours`` column of a suite result, under both point counts, and its opt-in rule:
     ``{label: {"keypoints": gate(...), "keypoints_j": gate(...), "opt_in": opt_in(...), "passed":
@@ -212,6 +250,19 @@ def format_gate(results: Dict[str, Any]) -> str:
                     f"correct points >= {o['point_ratio']:g}x LightGlue's, no collapsed pair, on every dataset.", "",
                 "| method | dataset | line AP − LG+E | line P − LG+E | kp+j correct vs LG | collapsed | qualifies |",
                 "|---|---|---|---|---|---|---|", *opt]
+    reach = line_reach(results)
+    if reach:
+        out += ["", "Line reach on a frozen point matcher: pairs beyond every matcher (no column, LightGlue included, "
+                    "returns one correct point match) and the GT lines of the other pairs, which bound the correct "
+                    "line matches and the line AP of any model on the same trunk (`gate.line_reach`).", "",
+                "| dataset | pairs | beyond every matcher | GT lines on the others / all | LG+E correct lines | "
+                f"{GATE['line_ratio']:g}x LG+E | ceiling vs LG+E | line AP bound | LG+E line AP + {OPT_IN['line_ap_gain']:g} |",
+                "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+        for name, r in reach.items():
+            need_ap = "–" if r["reference_ap"] is None else f"{r['reference_ap'] + OPT_IN['line_ap_gain']:.1f}"
+            out.append(f"| {name} | {r['pairs']} | {r['beyond']} | {r['reachable']} / {r['positives']} | "
+                       f"{r['reference_correct']} | {GATE['line_ratio'] * r['reference_correct']:.0f} | "
+                       f"{_mark(r['ceiling'], None, '.2f')} | {_mark(r['ap_bound'], None, '.1f')} | {need_ap} |")
     return "\n".join(out) + "\n"
 
 

@@ -158,6 +158,28 @@ def test_opt_in_rule_at_its_bounds():
     assert "| ours@x | d2 | +2.9 ✘ | -0.1 ✘ | 0.94 ✘ | 1 | no |" in md
 
 
+def test_line_reach_counts_the_pairs_beyond_every_matcher():
+    # three pairs: p0 is matched (a correct point by LightGlue only), p1 has no correct point in any column, p2
+    # has a correct junction match only (all-node points): p1 alone is beyond every matcher, so the reachable GT
+    # lines are 40 + 20 of 100, against the reference's 30 correct: ceiling 2.0x, AP bound 60 %
+    def col(pts, lines=None):
+        m = {"points": {"correct": pts}}
+        if lines is not None:
+            m["lines"] = {"correct": lines[0], "positives": lines[1]}
+        return m
+
+    per_pair = [{"methods": {"lightglue": col(3), "lg-endpoints": col(0, (25, 40)), "ours@x": col(0, (30, 40))}},
+                {"methods": {"lightglue": col(0), "lg-endpoints": col(0, (0, 40)), "ours@x": col(0, (1, 40))}},
+                {"methods": {"lightglue": col(0), "lg-endpoints": col(1, (5, 20)), "ours@x": col(0, (4, 20))}}]
+    res = {"settings": {"methods": {}}, "datasets": {"d": {"per_pair": per_pair, "methods": {
+        "lg-endpoints": {"lines": {"correct": 30, "positives": 100, "precision": 80.0, "ap": 25.0}}}}}}
+    r = suite_gate.line_reach(res)["d"]
+    assert (r["pairs"], r["beyond"], r["reachable"], r["positives"]) == (3, 1, 60, 100)
+    assert r["ceiling"] == pytest.approx(2.0) and r["ap_bound"] == pytest.approx(60.0)
+    del res["datasets"]["d"]["methods"]["lg-endpoints"]
+    assert suite_gate.line_reach(res) == {}  # no line reference: nothing to bound
+
+
 def test_collapsed_rule():
     ref = [25, 19, 40, 20, 100, 0]
     mine = [12, 0, 20, 9, 49, 0]
