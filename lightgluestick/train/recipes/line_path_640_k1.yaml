@@ -1,10 +1,11 @@
 # The line path of the last layer alone from cached trunk states (a step is a fraction of k = 3's): more
-# steps in the same sitting. 800 pairs (trunk_pairs), 4 epochs; lr flat to step 400, then /10 every 267.
-#   lightgluestick train fit --recipe line_path_640_k1 --resume auto
+# steps in the same sitting. 1200 pairs (trunk_pairs), 1000 steps (3.3 epochs); lr flat to step 500, then
+# /10 every 333. A sitting continues from the best candidate with a fresh optimiser and a warm-up:
+#   lightgluestick train fit --recipe line_path_640_k1 --init-from candidates/line_path.pth lr_warmup=20
 base: line_path_640
 line_path_layers: 1
-epochs: 10
-max_steps: 800
-lr_decay_start: 400
-lr_exp_div_10: 267
+epochs: 4
+max_steps: 1000
+lr_decay_start: 500
+lr_exp_div_10: 333
 output_dir: runs/line_path_640_k1
