@@ -433,9 +433,17 @@ def test_suite_end_to_end_tiny(data_dir, tiny_pipeline, tmp_path):
     table, gate_md = res["markdown"].split("\nGate: ")
     rows = [r for r in table.splitlines() if r.startswith("| ")]
     assert len(rows) == 1 + 2 * len(methods) and rows[1].startswith("| oxford_affine | ours | 1 |")
-    # the gate tables of the two "ours" columns: 2 datasets + the verdict each
-    gate_rows = [r for r in gate_md.splitlines() if r.startswith(("| ours", "| **ours"))]
-    assert len(gate_rows) == 2 * 3 and gate_rows[2].startswith("| **ours** | **every dataset** |")
+    # the gate and the opt-in tables of the two "ours" columns (2 datasets + the verdict each), then the line reach
+    gate_md, rest = gate_md.split("\nOpt-in rule")
+    opt_md, reach_md = rest.split("\nLine reach")
+    for part in (gate_md, opt_md):
+        rows_ = [r for r in part.splitlines() if r.startswith(("| ours", "| **ours"))]
+        assert len(rows_) == 2 * 3 and rows_[2].startswith("| **ours** | **every dataset** |")
+    assert set(verdicts["ours"]["opt_in"]) == {"oxford_affine", "synthetic_large_rotation"}
+    reach = suite_gate.line_reach(saved)
+    assert set(reach) == {"oxford_affine", "synthetic_large_rotation"}
+    for name, r in reach.items():
+        assert f"| {name} | 1 | {r['beyond']} | {r['reachable']} / {r['positives']} |" in reach_md
     lg = m["lightglue"]  # LightGlue returns no junction: its two keypoint counts agree
     assert {k: lg["keypoints"][k] for k in lg["keypoints_j"]} == lg["keypoints_j"]
     assert m["ours"]["keypoints_j"]["correct"] >= m["ours"]["keypoints"]["correct"]
