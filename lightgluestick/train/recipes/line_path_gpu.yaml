@@ -6,7 +6,7 @@
 #       --out runs/line_path_gpu/candidate.pth
 # On a machine without the caches, --build makes them there first (the export's time counts).
 base: line_path_640
-line_path_layers: 3         # a GPU step makes the deeper line path affordable
+line_path_layers: 1         # the k the suite's gate chose on the CPU (k = 3 cost evd homography AUC)
 trunk_pairs: 1200
 batch_size: 16
 num_workers: 4
