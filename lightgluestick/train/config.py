@@ -278,8 +278,17 @@ def recipe_path(recipe: Union[str, os.PathLike]) -> Path:
     return q
 
 
-#: a number in exponent notation without a dot, which YAML 1.1 (PyYAML) leaves a string
-_FLOAT = re.compile(r"[-+]?[0-9]+[eE][-+]?[0-9]+")
+class _Loader(yaml.SafeLoader):
+    """PyYAML's safe loader that also reads a number in exponent notation without a dot (``1e-3``) as a
+    float, as YAML 1.2 does; YAML 1.1 (PyYAML) leaves it a string. Used for recipes and overrides alike."""
+
+
+_Loader.add_implicit_resolver("tag:yaml.org,2002:float", re.compile(r"^[-+]?[0-9][0-9_]*[eE][-+]?[0-9]+$"),
+                              list("-+0123456789"))
+
+
+def _yaml(text: str) -> Any:
+    return yaml.load(text, Loader=_Loader)
 
 
 def parse_overrides(overrides: Sequence[str]) -> Dict[str, Any]:
@@ -290,10 +299,7 @@ def parse_overrides(overrides: Sequence[str]) -> Dict[str, Any]:
             raise ValueError(f"override {item!r} is not key=value")
         k, v = item.split("=", 1)
         try:
-            value = yaml.safe_load(v) if v.strip() else None
-            if isinstance(value, str) and _FLOAT.fullmatch(value.strip()):
-                value = float(value)  # YAML 1.1 reads 1e-3 (no dot) as a string
-            out[k.strip()] = value
+            out[k.strip()] = _yaml(v) if v.strip() else None
         except yaml.YAMLError as exc:
             first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
             raise ValueError(f"override {item!r}: the value is not valid YAML ({first})") from None
@@ -323,7 +329,7 @@ def _recipe_values(recipe: Union[str, os.PathLike], seen: List[Path]) -> Dict[st
     if path.resolve() in seen:
         raise ValueError(f"recipe '{path}': 'base' recipes form a cycle")
     try:
-        loaded = yaml.safe_load(path.read_text()) or {}
+        loaded = _yaml(path.read_text()) or {}
     except yaml.YAMLError as exc:
         raise ValueError(f"recipe '{path}' is not valid YAML: {exc}") from None
     if not isinstance(loaded, dict):

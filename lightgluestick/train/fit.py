@@ -30,6 +30,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("overrides", nargs="*", help="config overrides key=value (YAML values)")
 
 
+def init_from_override(path: str) -> str:
+    """The ``init_from=PATH`` override of an ``--init-from`` option; ValueError when the file is missing."""
+    if not Path(path).is_file():
+        raise ValueError(f"--init-from: candidate file not found: '{path}'")
+    return f"init_from={path}"
+
+
 def run(args: argparse.Namespace) -> int:
     """``lightgluestick train fit``: trains, prints one summary line; bad input raises ValueError."""
     overrides = list(args.overrides)
@@ -38,9 +45,7 @@ def run(args: argparse.Namespace) -> int:
     if args.init_from:
         if args.resume:
             raise ValueError("--init-from starts a new run: it does not go with --resume")
-        if not Path(args.init_from).is_file():
-            raise ValueError(f"--init-from: candidate file not found: '{args.init_from}'")
-        overrides.append(f"init_from={args.init_from}")
+        overrides.append(init_from_override(args.init_from))
     resume = args.resume
     if resume is not None:
         if resume == "auto":
@@ -75,4 +80,4 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["add_arguments", "run"]
+__all__ = ["add_arguments", "init_from_override", "run"]

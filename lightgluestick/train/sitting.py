@@ -93,6 +93,7 @@ def probe_step_seconds(cfg, steps: int) -> Tuple[float, int]:
 def _build_caches(cfg, progress: bool) -> None:
     import os
 
+    from ..frontend import resolve_device
     from .checkpoint import build_model
     from .dataset import CachedPairs
     from .export import export_split
@@ -100,11 +101,7 @@ def _build_caches(cfg, progress: bool) -> None:
 
     if not Path(cfg.train_cache).is_file():
         export_split(cfg, "train", progress=progress, workers=max(1, os.cpu_count() or 1))
-    model = build_model(cfg)
-    if cfg.device not in ("auto", "cpu"):
-        model = model.to(cfg.device)
-    elif cfg.device == "auto" and torch.cuda.is_available():
-        model = model.cuda()
+    model = build_model(cfg).to(resolve_device(None if cfg.device == "auto" else cfg.device))
     export_trunk(CachedPairs(cfg.train_cache), model, cfg.trunk_cache, cfg.trunk_splits, cfg.max_keypoints_range,
                  cfg.seed, cfg.trunk_dtype, progress=progress, n_pairs=cfg.trunk_pairs)
 
@@ -182,11 +179,11 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--out '{out}' is a folder")
     overrides = list(args.overrides)
     if args.init_from:
-        if not Path(args.init_from).is_file():
-            raise ValueError(f"--init-from: candidate file not found: '{args.init_from}'")
+        from .fit import init_from_override
+
+        overrides.append(init_from_override(args.init_from))
         if Path(args.init_from).resolve() == out.resolve():
             raise ValueError(f"--out '{out}' is the --init-from file")
-        overrides.append(f"init_from={args.init_from}")
     if args.no_progress:
         overrides.append("progress=false")
     cfg = load_config(args.recipe, overrides)

@@ -78,6 +78,15 @@ def test_overrides_read_exponent_numbers_as_numbers():
         "lr": 1e-3, "lr_warmup": 20, "x": 1e-4, "name": "e5", "y": "3e"}
 
 
+
+def test_recipes_read_exponent_numbers_as_numbers(tmp_path):
+    from lightgluestick.train.config import load_config
+
+    recipe = tmp_path / "r.yaml"
+    recipe.write_text("base: line_path_640\nlr: 1e-3\n")
+    assert load_config(str(recipe), []).lr == 1e-3
+
+
 def test_sitting_build_makes_the_missing_caches_first(tiny, tmp_path, monkeypatch):  # noqa: F811
     """``--build`` exports the training pairs and their trunk states where they are missing, then trains from
     them; a second sitting over the same folders builds nothing (the files stay as they are)."""
