@@ -8,7 +8,7 @@ the opt-in rule :data:`OPT_IN`, :func:`format_gate` writes the tables.
 from __future__ import annotations
 
 import math
-from typing import Any, Dict, Optional, Tuple
+from typing import Any, Dict, List, Optional, Tuple
 
 from .suite_methods import REFERENCE
 
@@ -126,19 +126,27 @@ def opt_in(results: Dict[str, Any], method: str, line_reference: str = GATE_LINE
     return out
 
 
+#: fewest correct point matches that fix a homography (its minimal sample): a pair where no column reaches it
+#: gives the point matcher no geometry to carry lines by
+MIN_SAMPLE_POINTS = 4
+
+
 def line_reach(results: Dict[str, Any], line_reference: str = GATE_LINE_REFERENCE) -> Dict[str, Dict[str, Any]]:
     """What any matcher built on the same point matcher can reach on lines, per dataset of a suite result.
 
     A pair is *beyond every matcher* when it has point ground truth and no column of the run (LightGlue
-    included) returns one correct point match on it. A model that keeps the point matcher's layers (a
-    trained line path on a frozen trunk) matches lines through the same node states, so its correct line
+    included) returns one correct point match on it, and *below a homography* when no column returns
+    :data:`MIN_SAMPLE_POINTS` (those include the pairs beyond). A model that keeps the point matcher's layers
+    (a trained line path on a frozen trunk) matches lines through the same node states, so its correct line
     matches on the other pairs are at most their GT lines: ``ceiling`` (those GT lines over the line
-    reference's correct matches) bounds its line ratio, and ``ap_bound`` (those GT lines over all GT
-    lines, in %) its pooled line AP, as long as it matches no line on the pairs beyond every matcher.
+    reference's correct matches) bounds its line ratio, and ``ap_bound`` (those GT lines over all GT lines,
+    in %) its pooled line AP, as long as it matches no line on the pairs beyond every matcher;
+    ``ceiling_h`` and ``ap_bound_h`` are the same bounds with the pairs below a homography left out.
 
     Returns:
-        ``{dataset: {"pairs", "beyond", "positives", "reachable", "reference_correct", "reference_ap",
-        "ceiling", "ap_bound"}}`` for the datasets with per-pair line counts of ``line_reference``.
+        ``{dataset: {"pairs", "beyond", "below_h", "positives", "reachable", "reachable_h",
+        "reference_correct", "reference_ap", "ceiling", "ap_bound", "ceiling_h", "ap_bound_h"}}`` for the
+        datasets with per-pair line counts of ``line_reference``.
     """
     out: Dict[str, Dict[str, Any]] = {}
     for name, d in results["datasets"].items():
@@ -146,21 +154,27 @@ def line_reach(results: Dict[str, Any], line_reference: str = GATE_LINE_REFERENC
         ref = d["methods"].get(line_reference, {}).get("lines")
         if not rows or not ref:
             continue
-        beyond, pos, reach = 0, 0, 0
+        beyond, below, pos, reach, reach_h = 0, 0, 0, 0, 0
         for row in rows:
             ms = row["methods"]
             lines = ms.get(line_reference, {}).get("lines")
             if lines is None:
                 continue
             counts = [m["points"]["correct"] for m in ms.values() if m.get("points") is not None]
-            dead = bool(counts) and max(counts) == 0
+            best = max(counts) if counts else None
+            dead = best == 0
+            thin = best is not None and best < MIN_SAMPLE_POINTS
             beyond += dead
+            below += thin
             pos += lines["positives"]
             reach += 0 if dead else lines["positives"]
-        out[name] = {"pairs": len(rows), "beyond": beyond, "positives": pos, "reachable": reach,
-                     "reference_correct": ref["correct"], "reference_ap": ref.get("ap"),
-                     "ceiling": reach / ref["correct"] if ref["correct"] else None,
-                     "ap_bound": 100.0 * reach / pos if pos else None}
+            reach_h += 0 if thin else lines["positives"]
+        c = ref["correct"]
+        out[name] = {"pairs": len(rows), "beyond": beyond, "below_h": below, "positives": pos,
+                     "reachable": reach, "reachable_h": reach_h,
+                     "reference_correct": c, "reference_ap": ref.get("ap"),
+                     "ceiling": reach / c if c else None, "ap_bound": 100.0 * reach / pos if pos else None,
+                     "ceiling_h": reach_h / c if c else None, "ap_bound_h": 100.0 * reach_h / pos if pos else None}
     return out
 
 
@@ -250,19 +264,32 @@ def format_gate(results: Dict[str, Any]) -> str:
                     f"correct points >= {o['point_ratio']:g}x LightGlue's, no collapsed pair, on every dataset.", "",
                 "| method | dataset | line AP − LG+E | line P − LG+E | kp+j correct vs LG | collapsed | qualifies |",
                 "|---|---|---|---|---|---|---|", *opt]
-    reach = line_reach(results)
-    if reach:
-        out += ["", "Line reach on a frozen point matcher: pairs beyond every matcher (no column, LightGlue included, "
-                    "returns one correct point match) and the GT lines of the other pairs, which bound the correct "
-                    "line matches and the line AP of any model on the same trunk (`gate.line_reach`).", "",
-                "| dataset | pairs | beyond every matcher | GT lines on the others / all | LG+E correct lines | "
-                f"{GATE['line_ratio']:g}x LG+E | ceiling vs LG+E | line AP bound | LG+E line AP + {OPT_IN['line_ap_gain']:g} |",
-                "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
-        for name, r in reach.items():
-            need_ap = "–" if r["reference_ap"] is None else f"{r['reference_ap'] + OPT_IN['line_ap_gain']:.1f}"
-            out.append(f"| {name} | {r['pairs']} | {r['beyond']} | {r['reachable']} / {r['positives']} | "
-                       f"{r['reference_correct']} | {GATE['line_ratio'] * r['reference_correct']:.0f} | "
-                       f"{_mark(r['ceiling'], None, '.2f')} | {_mark(r['ap_bound'], None, '.1f')} | {need_ap} |")
+    out += format_line_reach(results)
     return "\n".join(out) + "\n"
 
 
+def format_line_reach(results: Dict[str, Any]) -> List[str]:
+    """The markdown lines of the line-reach table (:func:`line_reach`), a blank line first; ``[]`` when no
+    dataset has per-pair line counts of the line reference. Each bound is given twice: over the pairs with at
+    least one correct point match in some column, and over those with :data:`MIN_SAMPLE_POINTS`."""
+    reach = line_reach(results)
+    if not reach:
+        return []
+    n, need = MIN_SAMPLE_POINTS, OPT_IN["line_ap_gain"]
+    out = ["", "Line reach on a frozen point matcher: the pairs where no column (LightGlue included) returns one "
+               f"correct point match (beyond every matcher) or {n} (below a homography), and the GT lines of the "
+               "other pairs, which bound the correct line matches and the line AP of a model on the same trunk "
+               f"that matches no line where the point matcher finds nothing (`gate.line_reach`; each bound over "
+               f"the pairs with >= 1 / >= {n} correct points).", "",
+           f"| dataset | pairs | beyond every matcher / below a homography | GT lines on the others (>= 1 / >= {n}) "
+           f"/ all | LG+E correct lines | {GATE['line_ratio']:g}x LG+E | ceiling vs LG+E | line AP bound | "
+           f"LG+E line AP + {need:g} |",
+           "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for name, r in reach.items():
+        need_ap = "–" if r["reference_ap"] is None else f"{r['reference_ap'] + need:.1f}"
+        out.append(f"| {name} | {r['pairs']} | {r['beyond']} / {r['below_h']} | {r['reachable']} / "
+                   f"{r['reachable_h']} / {r['positives']} | {r['reference_correct']} | "
+                   f"{GATE['line_ratio'] * r['reference_correct']:.0f} | "
+                   f"{_mark(r['ceiling'], None, '.2f')} / {_mark(r['ceiling_h'], None, '.2f')} | "
+                   f"{_mark(r['ap_bound'], None, '.1f')} / {_mark(r['ap_bound_h'], None, '.1f')} | {need_ap} |")
+    return out

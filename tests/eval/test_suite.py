@@ -159,9 +159,11 @@ def test_opt_in_rule_at_its_bounds():
 
 
 def test_line_reach_counts_the_pairs_beyond_every_matcher():
-    # three pairs: p0 is matched (a correct point by LightGlue only), p1 has no correct point in any column, p2
-    # has a correct junction match only (all-node points): p1 alone is beyond every matcher, so the reachable GT
-    # lines are 40 + 20 of 100, against the reference's 30 correct: ceiling 2.0x, AP bound 60 %
+    # four pairs: p0 is matched (3 correct points by LightGlue only: below a homography's 4), p1 has no correct
+    # point in any column, p2 has a correct junction match only (all-node points), p3 has 4 correct points in one
+    # column. Beyond every matcher: p1 alone, so the reachable GT lines are 40 + 20 + 50 of 150, against the
+    # reference's 30 correct: ceiling 3.67x, AP bound 73.3 %. Below a homography: p0, p1, p2, leaving p3's 50:
+    # ceiling 1.67x, AP bound 33.3 %
     def col(pts, lines=None):
         m = {"points": {"correct": pts}}
         if lines is not None:
@@ -170,12 +172,17 @@ def test_line_reach_counts_the_pairs_beyond_every_matcher():
 
     per_pair = [{"methods": {"lightglue": col(3), "lg-endpoints": col(0, (25, 40)), "ours@x": col(0, (30, 40))}},
                 {"methods": {"lightglue": col(0), "lg-endpoints": col(0, (0, 40)), "ours@x": col(0, (1, 40))}},
-                {"methods": {"lightglue": col(0), "lg-endpoints": col(1, (5, 20)), "ours@x": col(0, (4, 20))}}]
+                {"methods": {"lightglue": col(0), "lg-endpoints": col(1, (5, 20)), "ours@x": col(0, (4, 20))}},
+                {"methods": {"lightglue": col(2), "lg-endpoints": col(4, (0, 50)), "ours@x": col(1, (0, 50))}}]
     res = {"settings": {"methods": {}}, "datasets": {"d": {"per_pair": per_pair, "methods": {
-        "lg-endpoints": {"lines": {"correct": 30, "positives": 100, "precision": 80.0, "ap": 25.0}}}}}}
+        "lg-endpoints": {"lines": {"correct": 30, "positives": 150, "precision": 80.0, "ap": 25.0}}}}}}
     r = suite_gate.line_reach(res)["d"]
-    assert (r["pairs"], r["beyond"], r["reachable"], r["positives"]) == (3, 1, 60, 100)
-    assert r["ceiling"] == pytest.approx(2.0) and r["ap_bound"] == pytest.approx(60.0)
+    assert (r["pairs"], r["beyond"], r["below_h"], r["positives"]) == (4, 1, 3, 150)
+    assert (r["reachable"], r["reachable_h"]) == (110, 50)
+    assert r["ceiling"] == pytest.approx(110 / 30) and r["ap_bound"] == pytest.approx(100 * 110 / 150)
+    assert r["ceiling_h"] == pytest.approx(50 / 30) and r["ap_bound_h"] == pytest.approx(100 / 3)
+    md = "\n".join(suite_gate.format_line_reach(res))
+    assert "| d | 4 | 1 / 3 | 110 / 50 / 150 | 30 | 36 | 3.67 / 1.67 | 73.3 / 33.3 | 28.0 |" in md
     del res["datasets"]["d"]["methods"]["lg-endpoints"]
     assert suite_gate.line_reach(res) == {}  # no line reference: nothing to bound
 
@@ -443,7 +450,8 @@ def test_suite_end_to_end_tiny(data_dir, tiny_pipeline, tmp_path):
     reach = suite_gate.line_reach(saved)
     assert set(reach) == {"oxford_affine", "synthetic_large_rotation"}
     for name, r in reach.items():
-        assert f"| {name} | 1 | {r['beyond']} | {r['reachable']} / {r['positives']} |" in reach_md
+        assert (f"| {name} | 1 | {r['beyond']} / {r['below_h']} | {r['reachable']} / {r['reachable_h']} / "
+                f"{r['positives']} |") in reach_md
     lg = m["lightglue"]  # LightGlue returns no junction: its two keypoint counts agree
     assert {k: lg["keypoints"][k] for k in lg["keypoints_j"]} == lg["keypoints_j"]
     assert m["ours"]["keypoints_j"]["correct"] >= m["ours"]["keypoints"]["correct"]
