@@ -129,19 +129,23 @@ def opt_in(results: Dict[str, Any], method: str, line_reference: str = GATE_LINE
 #: fewest correct point matches that fix a homography (its minimal sample): a pair where no column reaches it
 #: gives the point matcher no geometry to carry lines by
 MIN_SAMPLE_POINTS = 4
+#: the columns that run the frozen point matcher unchanged: LightGlue-ALIKED, LG+Endpoints, the shipped default
+TRUNK_COLUMNS = (REFERENCE, GATE_LINE_REFERENCE, GATE_AUC_REFERENCE)
 
 
 def line_reach(results: Dict[str, Any], line_reference: str = GATE_LINE_REFERENCE) -> Dict[str, Dict[str, Any]]:
     """What any matcher built on the same point matcher can reach on lines, per dataset of a suite result.
 
-    A pair is *beyond every matcher* when it has point ground truth and no column of the run (LightGlue
-    included) returns one correct point match on it, and *below a homography* when no column returns
-    :data:`MIN_SAMPLE_POINTS` (those include the pairs beyond). A model that keeps the point matcher's layers
-    (a trained line path on a frozen trunk) matches lines through the same node states, so its correct line
-    matches on the other pairs are at most their GT lines: ``ceiling`` (those GT lines over the line
-    reference's correct matches) bounds its line ratio, and ``ap_bound`` (those GT lines over all GT lines,
-    in %) its pooled line AP, as long as it matches no line on the pairs beyond every matcher;
-    ``ceiling_h`` and ``ap_bound_h`` are the same bounds with the pairs below a homography left out.
+    The point matcher is judged by the columns that run it unchanged, :data:`TRUNK_COLUMNS` (LightGlue, LG+E,
+    the shipped default), never by a candidate's own column, so a candidate cannot move its own bound. A pair
+    is *beyond every matcher* when it has point ground truth and none of those columns returns one correct
+    point match on it, and *below a homography* when none returns :data:`MIN_SAMPLE_POINTS` (those include
+    the pairs beyond). A model that keeps the point matcher's layers (a trained line path on a frozen trunk)
+    matches lines through the same node states, so its correct line matches on the other pairs are at most
+    their GT lines: ``ceiling`` (those GT lines over the line reference's correct matches) bounds its line
+    ratio, and ``ap_bound`` (those GT lines over all GT lines, in %) its pooled line AP, as long as it matches
+    no line on the pairs beyond every matcher; ``ceiling_h`` and ``ap_bound_h`` are the same bounds with the
+    pairs below a homography left out. A candidate above a bound matches lines where the trunk has no points.
 
     Returns:
         ``{dataset: {"pairs", "beyond", "below_h", "positives", "reachable", "reachable_h",
@@ -160,7 +164,8 @@ def line_reach(results: Dict[str, Any], line_reference: str = GATE_LINE_REFERENC
             lines = ms.get(line_reference, {}).get("lines")
             if lines is None:
                 continue
-            counts = [m["points"]["correct"] for m in ms.values() if m.get("points") is not None]
+            counts = [ms[c]["points"]["correct"] for c in (*TRUNK_COLUMNS, line_reference)
+                      if ms.get(c, {}).get("points") is not None]
             best = max(counts) if counts else None
             dead = best == 0
             thin = best is not None and best < MIN_SAMPLE_POINTS

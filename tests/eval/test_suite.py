@@ -160,10 +160,10 @@ def test_opt_in_rule_at_its_bounds():
 
 def test_line_reach_counts_the_pairs_beyond_every_matcher():
     # four pairs: p0 is matched (3 correct points by LightGlue only: below a homography's 4), p1 has no correct
-    # point in any column, p2 has a correct junction match only (all-node points), p3 has 4 correct points in one
-    # column. Beyond every matcher: p1 alone, so the reachable GT lines are 40 + 20 + 50 of 150, against the
-    # reference's 30 correct: ceiling 3.67x, AP bound 73.3 %. Below a homography: p0, p1, p2, leaving p3's 50:
-    # ceiling 1.67x, AP bound 33.3 %
+    # point in a trunk column (the candidate's own 5 do not count), p2 has a correct junction match only (all-node
+    # points), p3 has 4 correct points in one trunk column. Beyond every matcher: p1 alone, so the reachable GT
+    # lines are 40 + 20 + 50 of 150, against the reference's 30 correct: ceiling 3.67x, AP bound 73.3 %. Below a
+    # homography: p0, p1, p2, leaving p3's 50: ceiling 1.67x, AP bound 33.3 %
     def col(pts, lines=None):
         m = {"points": {"correct": pts}}
         if lines is not None:
@@ -171,7 +171,7 @@ def test_line_reach_counts_the_pairs_beyond_every_matcher():
         return m
 
     per_pair = [{"methods": {"lightglue": col(3), "lg-endpoints": col(0, (25, 40)), "ours@x": col(0, (30, 40))}},
-                {"methods": {"lightglue": col(0), "lg-endpoints": col(0, (0, 40)), "ours@x": col(0, (1, 40))}},
+                {"methods": {"lightglue": col(0), "lg-endpoints": col(0, (0, 40)), "ours@x": col(5, (1, 40))}},
                 {"methods": {"lightglue": col(0), "lg-endpoints": col(1, (5, 20)), "ours@x": col(0, (4, 20))}},
                 {"methods": {"lightglue": col(2), "lg-endpoints": col(4, (0, 50)), "ours@x": col(1, (0, 50))}}]
     res = {"settings": {"methods": {}}, "datasets": {"d": {"per_pair": per_pair, "methods": {
