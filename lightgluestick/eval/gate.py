@@ -281,8 +281,9 @@ def format_line_reach(results: Dict[str, Any]) -> List[str]:
     if not reach:
         return []
     n, need = MIN_SAMPLE_POINTS, OPT_IN["line_ap_gain"]
-    out = ["", "Line reach on a frozen point matcher: the pairs where no column (LightGlue included) returns one "
-               f"correct point match (beyond every matcher) or {n} (below a homography), and the GT lines of the "
+    out = ["", "Line reach on a frozen point matcher: the pairs where no column that runs it unchanged "
+               f"(LightGlue, LG+E, the default) returns one correct point match (beyond every matcher) or {n} "
+               "(below a homography), and the GT lines of the "
                "other pairs, which bound the correct line matches and the line AP of a model on the same trunk "
                f"that matches no line where the point matcher finds nothing (`gate.line_reach`; each bound over "
                f"the pairs with >= 1 / >= {n} correct points).", "",
