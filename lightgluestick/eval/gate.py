@@ -126,8 +126,8 @@ def opt_in(results: Dict[str, Any], method: str, line_reference: str = GATE_LINE
     return out
 
 
-#: fewest correct point matches that fix a homography (its minimal sample): a pair where no column reaches it
-#: gives the point matcher no geometry to carry lines by
+#: fewest correct point matches that fix a homography (its minimal sample): on a pair where no trunk column
+#: (:data:`TRUNK_COLUMNS`) reaches it, the point matcher has no geometry to carry lines by
 MIN_SAMPLE_POINTS = 4
 #: the columns that run the frozen point matcher unchanged: LightGlue-ALIKED, LG+Endpoints, the shipped default
 TRUNK_COLUMNS = (REFERENCE, GATE_LINE_REFERENCE, GATE_AUC_REFERENCE)
@@ -276,17 +276,16 @@ def format_gate(results: Dict[str, Any]) -> str:
 def format_line_reach(results: Dict[str, Any]) -> List[str]:
     """The markdown lines of the line-reach table (:func:`line_reach`), a blank line first; ``[]`` when no
     dataset has per-pair line counts of the line reference. Each bound is given twice: over the pairs with at
-    least one correct point match in some column, and over those with :data:`MIN_SAMPLE_POINTS`."""
+    least one correct point match in a trunk column, and over those with :data:`MIN_SAMPLE_POINTS`."""
     reach = line_reach(results)
     if not reach:
         return []
     n, need = MIN_SAMPLE_POINTS, OPT_IN["line_ap_gain"]
     out = ["", "Line reach on a frozen point matcher: the pairs where no column that runs it unchanged "
                f"(LightGlue, LG+E, the default) returns one correct point match (beyond every matcher) or {n} "
-               "(below a homography), and the GT lines of the "
-               "other pairs, which bound the correct line matches and the line AP of a model on the same trunk "
-               f"that matches no line where the point matcher finds nothing (`gate.line_reach`; each bound over "
-               f"the pairs with >= 1 / >= {n} correct points).", "",
+               "(below a homography), and the GT lines of the other pairs, which bound the correct line matches "
+               "and the line AP of a model on the same trunk that matches no line where the point matcher finds "
+               f"nothing (`gate.line_reach`; each bound over the pairs with >= 1 / >= {n} correct points).", "",
            f"| dataset | pairs | beyond every matcher / below a homography | GT lines on the others (>= 1 / >= {n}) "
            f"/ all | LG+E correct lines | {GATE['line_ratio']:g}x LG+E | ceiling vs LG+E | line AP bound | "
            f"LG+E line AP + {need:g} |",
