@@ -152,13 +152,15 @@ def line_reach(results: Dict[str, Any], line_reference: str = GATE_LINE_REFERENC
         "reference_correct", "reference_ap", "ceiling", "ap_bound", "ceiling_h", "ap_bound_h"}}`` for the
         datasets with per-pair line counts of ``line_reference``.
     """
+    # each bound leaves out the pairs where the trunk's best column has fewer correct points than the tier's
+    tiers = {"": 1, "_h": MIN_SAMPLE_POINTS}
     out: Dict[str, Dict[str, Any]] = {}
     for name, d in results["datasets"].items():
         rows = d.get("per_pair") or []
         ref = d["methods"].get(line_reference, {}).get("lines")
         if not rows or not ref:
             continue
-        beyond, below, pos, reach, reach_h = 0, 0, 0, 0, 0
+        left_out, reach, pos = dict.fromkeys(tiers, 0), dict.fromkeys(tiers, 0), 0
         for row in rows:
             ms = row["methods"]
             lines = ms.get(line_reference, {}).get("lines")
@@ -167,19 +169,20 @@ def line_reach(results: Dict[str, Any], line_reference: str = GATE_LINE_REFERENC
             counts = [ms[c]["points"]["correct"] for c in (*TRUNK_COLUMNS, line_reference)
                       if ms.get(c, {}).get("points") is not None]
             best = max(counts) if counts else None
-            dead = best == 0
-            thin = best is not None and best < MIN_SAMPLE_POINTS
-            beyond += dead
-            below += thin
             pos += lines["positives"]
-            reach += 0 if dead else lines["positives"]
-            reach_h += 0 if thin else lines["positives"]
+            for tier, need in tiers.items():
+                if best is not None and best < need:
+                    left_out[tier] += 1
+                else:
+                    reach[tier] += lines["positives"]
         c = ref["correct"]
-        out[name] = {"pairs": len(rows), "beyond": beyond, "below_h": below, "positives": pos,
-                     "reachable": reach, "reachable_h": reach_h,
-                     "reference_correct": c, "reference_ap": ref.get("ap"),
-                     "ceiling": reach / c if c else None, "ap_bound": 100.0 * reach / pos if pos else None,
-                     "ceiling_h": reach_h / c if c else None, "ap_bound_h": 100.0 * reach_h / pos if pos else None}
+        r: Dict[str, Any] = {"pairs": len(rows), "beyond": left_out[""], "below_h": left_out["_h"], "positives": pos,
+                             "reference_correct": c, "reference_ap": ref.get("ap")}
+        for tier in tiers:
+            r[f"reachable{tier}"] = reach[tier]
+            r[f"ceiling{tier}"] = reach[tier] / c if c else None
+            r[f"ap_bound{tier}"] = 100.0 * reach[tier] / pos if pos else None
+        out[name] = r
     return out
 
 
