@@ -206,10 +206,26 @@ def gate_verdicts(results: Dict[str, Any]) -> Dict[str, Any]:
     return out
 
 
-def _mark(v: Optional[float], ok: Optional[bool], fmt: str) -> str:
+#: decimals added at most so that a failing value does not print as its bound (then it is cut toward -inf)
+_EXTRA_DIGITS = 3
+
+
+def _mark(v: Optional[float], ok: Optional[bool], fmt: str, bound: Optional[float] = None) -> str:
+    """``v`` as ``fmt`` (``".2f"``, ``"+.1f"``) with its verdict. Every check reads ``v >= bound``; a failing
+    value that would round onto its bound (+2.998 against +3 as "+3.0") gets more decimals, so that the
+    printed number fails the rule as the value does."""
     if v is None:
         return "–"
-    return format(v, fmt) + ("" if ok is None else (" ✔" if ok else " ✘"))
+    text = format(v, fmt)
+    if ok is False and bound is not None and v < bound:
+        sign, digits = ("+" if fmt.startswith("+") else ""), int(fmt.rstrip("f").split(".")[1])
+        for d in range(digits, digits + _EXTRA_DIGITS + 1):
+            text = format(v, f"{sign}.{d}f")
+            if float(text) < bound:
+                break
+        else:  # still rounds onto the bound: cut toward -inf at the last digit
+            text = format(math.floor(v * 10 ** d) / 10 ** d, f"{sign}.{d}f")
+    return text + ("" if ok is None else (" ✔" if ok else " ✘"))
 
 
 def format_gate(results: Dict[str, Any]) -> str:
@@ -240,11 +256,14 @@ def format_gate(results: Dict[str, Any]) -> str:
             a, b = strict[name], loose[name]
             ca, cb = a["checks"], b["checks"]
             cells = [label, name,
-                     _mark(a["point_ratio"], ca.get("points"), ".2f"), _mark(a["point_precision_delta"], ca.get("point_precision"), "+.1f"),
-                     _mark(b["point_ratio"], cb.get("points"), ".2f"), _mark(b["point_precision_delta"], cb.get("point_precision"), "+.1f"),
-                     _mark(a["line_ratio"], ca.get("lines"), ".2f"), _mark(a["line_precision_delta"], ca.get("line_precision"), "+.1f"),
+                     _mark(a["point_ratio"], ca.get("points"), ".2f", g["point_ratio"]),
+                     _mark(a["point_precision_delta"], ca.get("point_precision"), "+.1f", -g["point_precision_drop"]),
+                     _mark(b["point_ratio"], cb.get("points"), ".2f", g["point_ratio"]),
+                     _mark(b["point_precision_delta"], cb.get("point_precision"), "+.1f", -g["point_precision_drop"]),
+                     _mark(a["line_ratio"], ca.get("lines"), ".2f", g["line_ratio"]),
+                     _mark(a["line_precision_delta"], ca.get("line_precision"), "+.1f", -g["line_precision_drop"]),
                      "–" if a["collapsed"] is None else str(a["collapsed"]),
-                     _mark(a["auc5_delta"], ca.get("auc5"), "+.1f"),
+                     _mark(a["auc5_delta"], ca.get("auc5"), "+.1f", -g["auc5_drop"]),
                      f"{'yes' if a['passed'] else 'no'} / {'yes' if b['passed'] else 'no'}"]
             out.append("| " + " | ".join(cells) + " |")
         verdict = [all(r["passed"] for r in x.values()) for x in (strict, loose)]
@@ -259,9 +278,9 @@ def format_gate(results: Dict[str, Any]) -> str:
         for name, r in rows.items():
             c = r["checks"]
             opt.append("| " + " | ".join([
-                label, name, _mark(r["line_ap_gain"], c.get("line_ap"), "+.1f"),
-                _mark(r["line_precision_delta"], c.get("line_precision"), "+.1f"),
-                _mark(r["point_ratio"], c.get("points"), ".2f"),
+                label, name, _mark(r["line_ap_gain"], c.get("line_ap"), "+.1f", OPT_IN["line_ap_gain"]),
+                _mark(r["line_precision_delta"], c.get("line_precision"), "+.1f", -OPT_IN["line_precision_drop"]),
+                _mark(r["point_ratio"], c.get("points"), ".2f", OPT_IN["point_ratio"]),
                 "–" if r["collapsed"] is None else str(r["collapsed"]), "yes" if r["passed"] else "no"]) + " |")
         opt.append(f"| **{label}** | **every dataset** | | | | | **{'yes' if all(r['passed'] for r in rows.values()) else 'no'}** |")
     if opt:

@@ -156,6 +156,14 @@ def test_opt_in_rule_at_its_bounds():
     md = suite.format_gate(res)
     assert "| ours@x | d1 | +3.0 ✔ | +0.0 ✔ | 0.95 ✔ | 0 | yes |" in md
     assert "| ours@x | d2 | +2.9 ✘ | -0.1 ✘ | 0.94 ✘ | 1 | no |" in md
+    # a failing value that rounds onto its bound is printed with the decimals that show it fails
+    res["datasets"]["d2"]["methods"]["ours@x"]["lines"]["ap"] = 19.9984
+    res["datasets"]["d2"]["methods"]["ours@x"]["lines"]["precision"] = 79.96
+    res["datasets"]["d2"]["methods"]["ours@x"]["keypoints_j"]["correct"] = 94.999
+    md = suite.format_gate(res)
+    assert "| ours@x | d2 | +2.998 ✘ | -0.04 ✘ | 0.94999 ✘ | 1 | no |" in md
+    assert suite_gate._mark(2.99999999, False, "+.1f", 3.0) == "+2.9999 ✘"  # cut toward -inf
+    assert suite_gate._mark(3.04, True, "+.1f", 3.0) == "+3.0 ✔"
 
 
 def test_line_reach_counts_the_pairs_beyond_every_matcher():
