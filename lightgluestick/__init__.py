@@ -9,7 +9,7 @@ What a user of the API needs, imported lazily so that ``import lightgluestick`` 
 * :func:`estimate_homography`: hybrid point + line RANSAC; :mod:`viz2d`: pictures.
 
 Everything else is imported from its stage: ``lightgluestick.lines``, ``lightgluestick.features``,
-``lightgluestick.geometry``, ``lightgluestick.gt``, ``lightgluestick.eval``, ... (docs/architecture.md).
+``lightgluestick.geometry``, ``lightgluestick_lab.gt``, ``lightgluestick_lab.eval``, ... (docs/architecture.md).
 """
 
 from __future__ import annotations

@@ -1,5 +1,6 @@
 """Command line (layer 7): one tree of subcommands, ``lightgluestick {match,demo,extract,match-pairs,to-colmap,reconstruct,licences}``,
-``lightgluestick eval {homography,pose,suite}``, ``lightgluestick train {export,fit,export-trunk,candidate,calibrate}``, ``lightgluestick export {onnx}``.
+``lightgluestick export {onnx}``, and the groups other distributions add (``lightgluestick eval ...``, ``lightgluestick train ...`` from
+lightgluestick-lab, through the ``lightgluestick.commands`` entry point group).
 
 Every command is a row of :func:`commands`: ``(group, name, module, help)``, where ``module`` (a dotted
 module name, imported only when its command is used) has ``add_arguments(parser)`` (defaults read from
@@ -184,26 +185,30 @@ def commands() -> list:
          "keypoints and matches of extract / match-pairs into a COLMAP database"),
         (None, "reconstruct", "lightgluestick.collection.reconstruct_cli",
          "extract, match, to-colmap and COLMAP's incremental mapping of a folder"),
-        ("eval", "homography", "lightgluestick.eval.homography", "point and line matching on a homography dataset"),
-        ("eval", "pose", "lightgluestick.eval.pose",
-         "relative pose through a homography (dominant plane) on scannet_sample"),
-        ("eval", "suite", "lightgluestick.eval.suite", "no-regression suite: several matchers on several datasets"),
-        ("train", "export", "lightgluestick.train.export",
-         "extract and label a fixed, seeded set of homography pairs into an HDF5 cache"),
-        ("train", "fit", "lightgluestick.train.fit", "train LightGlueStick on homography pairs (cached or online features)"),
-        ("train", "export-trunk", "lightgluestick.train.trunk",
-         "store the node states entering the last layers of every cached pair (line-path training)"),
-        ("train", "candidate", "lightgluestick.train.candidate",
-         "the trainable parameters of a line-path run as a small fp16 candidate file, or a candidate as weights"),
-        ("train", "sitting", "lightgluestick.train.sitting",
-         "a line-path run that fits a wall-clock budget (step cost measured first), ending in a candidate file"),
         ("export", "onnx", "lightgluestick.matching.onnx",
          "the matcher as an ONNX graph (fixed depth: no early exit, no pruning)"),
-        ("train", "calibrate", "lightgluestick.train.calibrate",
-         "choose the point and line match thresholds on validation pairs and store them in the checkpoint"),
         (None, "licences", _Here(_add_licences_arguments, _run_licences),
          "licences of every runtime dependency and weight file"),
-    ]
+    ] + lab_commands()
+
+
+#: the entry point group through which other distributions (the lab) add rows to :func:`commands`
+ENTRY_POINT_GROUP = "lightgluestick.commands"
+
+#: the groups whose commands live in lightgluestick-lab, and how to get them
+LAB_GROUPS = ("eval", "train")
+LAB_INSTALL = "pip install -e lab (from a checkout of the repository) or pip install lightgluestick-lab"
+
+
+def lab_commands() -> list:
+    """Rows of every installed ``lightgluestick.commands`` entry point (a callable returning rows in the
+    format of :func:`commands`); none without the lab."""
+    from importlib.metadata import entry_points
+
+    rows = []
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        rows.extend(ep.load()())
+    return rows
 
 
 def _module(target):
@@ -476,8 +481,19 @@ def _dispatch(args, parser) -> int:
     return 2
 
 
+def _lab_missing(argv: List[str], rows) -> Optional[str]:
+    """The one-line message for a lab group (``train``, ``eval``) named while the lab is not installed."""
+    if argv and argv[0] in LAB_GROUPS and not any(g == argv[0] for g, _, _, _ in rows):
+        return f"'{PROG} {argv[0]}' comes with lightgluestick-lab: {LAB_INSTALL}"
+    return None
+
+
 def main(argv: Optional[List[str]] = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    missing = _lab_missing(argv, commands())
+    if missing is not None:
+        print(f"{PROG}: error: {missing}", file=sys.stderr)
+        return 2
     parser = build_parser(argv)
     debug = os.environ.get("LIGHTGLUESTICK_DEBUG") == "1"
     try:

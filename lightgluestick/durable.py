@@ -14,7 +14,7 @@
   symbolic link to an input is that input).
 
 Users: :mod:`lightgluestick.collection.store` (``features.h5``, ``matches.h5``), the COLMAP export, the
-training cache's row files (:mod:`lightgluestick.train.rows`), the ONNX export and the CLI's JSON files.
+training cache's row files (:mod:`lightgluestick_lab.train.rows`), the ONNX export and the CLI's JSON files.
 """
 
 from __future__ import annotations

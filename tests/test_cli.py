@@ -127,7 +127,7 @@ def test_one_tree_every_subcommand_help_shows_defaults(capsys):
 
 
 def test_eval_suite_help_shows_its_defaults(capsys):
-    from lightgluestick.eval import suite
+    from lightgluestick_lab.eval import suite
 
     with pytest.raises(SystemExit):
         main(["eval", "suite", "--help"])

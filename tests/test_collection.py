@@ -403,7 +403,7 @@ def test_sequential_pairs_file_refused_when_malformed(features, tmp_path, capsys
 
 
 def test_bench_pairs_table():
-    from lightgluestick.bench.pairs import format_table, run
+    from lightgluestick_lab.bench.pairs import format_table, run
 
     res = run(batch_sizes=(1, 3), keypoints=40, lines=6, pairs=3, repeats=1, threads=2, batch_nodes=60)
     table = format_table(res)
@@ -436,7 +436,7 @@ def test_batch_groups_cap_padded_nodes():
 
 
 def test_match_items_cap_gives_the_same_matches_and_refuses_bad_caps():
-    from lightgluestick.bench.matcher import synthetic_wireframe_pair
+    from lightgluestick_lab.bench.matcher import synthetic_wireframe_pair
     from lightgluestick.collection.match import match_items
     from lightgluestick.matching import LightGlueStick
 

@@ -12,7 +12,7 @@ from typing import Dict, Iterator, List, Set, Tuple
 
 ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = ROOT / "docs" / "reference.md"
-SCANNED = ("lightgluestick", "tests")
+SCANNED = ("lightgluestick", "tests", "lab")
 SUFFIXES = {".py", ".md", ".yaml", ".yml", ".txt", ".toml", ".cfg"}
 
 # Files another branch is splitting; they still cite the project's internal notes outside the

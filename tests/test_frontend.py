@@ -12,7 +12,7 @@ import torch
 cv2 = pytest.importorskip("cv2")
 
 from lightgluestick import Frontend, FrontendConfig, LightGlueStick, Pipeline
-from lightgluestick.eval.datasets import read_line_groups, read_segments
+from lightgluestick_lab.eval.datasets import read_line_groups, read_segments
 
 
 @pytest.fixture(scope="module")

@@ -26,7 +26,7 @@ cv2 = pytest.importorskip("cv2")
 
 from lightgluestick import Pipeline
 from lightgluestick.collection import extract_features, match_pairs, names_to_pair
-from lightgluestick.eval.datasets import read_line_groups, read_segments
+from lightgluestick_lab.eval.datasets import read_line_groups, read_segments
 from lightgluestick.integrations.hloc import HLOC_SHIM, LightGlueStickHloc, confs, install_hloc_shim
 from lightgluestick.integrations.common import match_with_segments
 from lightgluestick.integrations.limap import (DESCINFO_KEYS, LSD_PIXEL_OFFSET, ExtractorOptions,

@@ -1,5 +1,6 @@
 """The package's layering (docs/architecture.md), read from the source with ``ast``: no import goes up a
-layer, none takes a private name from another module, and no two modules import each other.
+layer, none takes a private name from another module, no two modules import each other, and nothing in
+the product imports the lab (``lightgluestick_lab`` sits on top of it).
 
 Every import counts, also the lazy ones inside functions."""
 
@@ -17,12 +18,11 @@ PKG = Path(__file__).resolve().parents[1] / "lightgluestick"
 LAYERS = {
     "types": 1, "geometry": 1, "weights": 1, "paths": 1, "licences": 1, "argtypes": 1,
     "durable": 1,  # crash-safe writes, the one-writer lock, disk-full errors: shared by collection and train
-    "features": 2, "matching": 2, "gt": 2, "io": 2, "viz2d": 2, "viz": 2,
+    "features": 2, "matching": 2, "io": 2, "viz2d": 2, "viz": 2,
     "lines": 3, "frontend": 3,
     "pipeline": 4,
-    "eval": 5, "collection": 5,  # collections compose the front-end and the matcher like eval
+    "collection": 5,  # collections compose the front-end and the matcher
     "integrations": 5,  # LIMAP / hloc adapters: the front-end and the matcher in other projects' shapes
-    "train": 6, "bench": 6,  # bench measures training too
     "cli": 7, "__main__": 8,
 }
 
@@ -50,7 +50,7 @@ def _imports(name: str):
                 target = ".".join(base + ([node.module] if node.module else []))
             else:
                 target = node.module or ""
-            if not target.startswith("lightgluestick"):
+            if target != "lightgluestick" and not target.startswith("lightgluestick."):
                 continue
             for alias in node.names:  # `from . import viz` imports the module lightgluestick.viz
                 sub = f"{target}.{alias.name}"
@@ -60,7 +60,7 @@ def _imports(name: str):
                     yield target, [alias.name], node.lineno
         elif isinstance(node, ast.Import):
             for alias in node.names:
-                if alias.name.startswith("lightgluestick"):
+                if alias.name == "lightgluestick" or alias.name.startswith("lightgluestick."):
                     yield alias.name, [], node.lineno
 
 
@@ -117,3 +117,28 @@ def test_no_import_circles():
     for n in list(graph):
         if n not in state:
             visit(n, [n])
+
+
+LAB_NAME = "lightgluestick_lab"
+
+
+def _lab_mentions(f: Path):
+    """Lines of ``f`` that import the lab or name it in a string (``importlib.import_module("lightgluestick_lab...")``)."""
+    tree = ast.parse(f.read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and (node.module or "").split(".")[0] == LAB_NAME:
+            yield node.lineno
+        elif isinstance(node, ast.Import) and any(a.name.split(".")[0] == LAB_NAME for a in node.names):
+            yield node.lineno
+        elif isinstance(node, ast.Constant) and isinstance(node.value, str) and node.value.startswith(LAB_NAME + "."):
+            yield node.lineno
+
+
+def test_the_product_never_imports_the_lab():
+    found = [f"{f.relative_to(PKG.parent)}:{line}" for f, _ in MODULES.values() for line in _lab_mentions(f)]
+    assert not found, found
+
+
+def test_the_product_holds_no_research_stage():
+    for stage in ("train", "eval", "bench", "gt"):
+        assert not (PKG / stage).exists(), f"lightgluestick/{stage} belongs to lightgluestick_lab"

@@ -235,8 +235,8 @@ def test_train_overrides_bad_yaml_and_device_exit_2(capsys):
     code, err = _run(["train", "fit", "--recipe", "cpu", "lr=[1, 2"], capsys)
     assert code == 2 and "not valid YAML" in err and "internal error" not in err
     if not torch.cuda.is_available():
-        from lightgluestick.train.config import load_config
-        from lightgluestick.train.loop import Trainer
+        from lightgluestick_lab.train.config import load_config
+        from lightgluestick_lab.train.loop import Trainer
 
         with pytest.raises(ValueError, match=r"device=cuda: .*CUDA is not available"):
             Trainer(load_config("cpu", ["device=cuda"]), train_set=[], val_set=[], model=torch.nn.Linear(1, 1))

@@ -593,7 +593,7 @@ import sys
 from pathlib import Path
 import numpy as np
 from lightgluestick.durable import StorageError
-from lightgluestick.train.rows import write_row
+from lightgluestick_lab.train.rows import write_row
 folder = Path(sys.argv[1])
 try:
     write_row(folder, 3, {"keypoints0": np.zeros((4096, 2), np.float32)}, "{}")

@@ -196,7 +196,7 @@ def pair_item(v0: Mapping[str, Any], v1: Mapping[str, Any]) -> Dict[str, Any]:
 #: ``b`` pairs padded to ``n`` nodes per image holds at most ``b * n <= CPU_BATCH_NODES``. Larger calls run
 #: slower per pair on the CPU, not faster: the matcher is compute-bound there (SDPA and the linear layers at
 #: 1k+ nodes are near the cores' peak already), and a batch's intermediate tensors outgrow the caches that a
-#: single pair's fit in (``python -m lightgluestick.bench pairs``: one tensor batch of 8 pairs of 1225 nodes
+#: single pair's fit in (``python -m lightgluestick_lab.bench pairs``: one tensor batch of 8 pairs of 1225 nodes
 #: ran at 0.79-0.93x the pairs/s of B=1; batches of small graphs, e.g. 4 x 324 nodes, at up to 1.1x).
 CPU_BATCH_NODES = 2048
 
@@ -230,7 +230,7 @@ def match_items(matcher: torch.nn.Module, items: Sequence[Mapping[str, Any]],
     ``workers > 1`` (CPU): the calls run concurrently on that many threads, sharing the current torch thread
     count between them (``torch.get_num_threads() // workers`` each, at least one; restored after). One
     call per core with one thread each does more work per core than one call on every core
-    (``python -m lightgluestick.bench pairs``); results are the same matches, scores within float32 rounding.
+    (``python -m lightgluestick_lab.bench pairs``); results are the same matches, scores within float32 rounding.
 
     Returns per pair ``matches0`` [N0] int32, ``matching_scores0`` [N0] float32, ``line_matches0`` [L0]
     int32, ``line_matching_scores0`` [L0] float32."""

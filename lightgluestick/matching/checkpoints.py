@@ -614,7 +614,7 @@ def checkpoint_input_dim(obj: Any) -> Optional[int]:
 
 
 #: front-end settings a checkpoint may say it was trained with (``meta["frontend"]``, or the training
-#: ``meta["recipe"]`` that :meth:`lightgluestick.train.loop.Trainer.save_weights` stores)
+#: ``meta["recipe"]`` that :meth:`lightgluestick_lab.train.loop.Trainer.save_weights` stores)
 TRAINED_FRONTEND_KEYS = ("merge_radius",)
 
 

@@ -268,7 +268,7 @@ def test_lines_reach_the_least_squares_bound(n_points, case):
     (independent implementation in the bench), and no success may be far off. A line residual that maps
     the image-0 endpoints against the line through two noisy image-1 endpoints (which extrapolates it)
     fails this bound on "partial"."""
-    from lightgluestick.bench.ransac import least_squares_oracle
+    from lightgluestick_lab.bench.ransac import least_squares_oracle
 
     kw = {"partial": {"partial": (0.25, 0.5)}, "noisy image 0": {"noise0": 0.5}}.get(case, {})
     ours, bound = [], []

@@ -255,7 +255,7 @@ def test_real_extreme_homographies_pass_the_rule(data_dir):
     noise, 30 % outliers) give a success that agrees with the ground truth over the overlap."""
     import cv2
 
-    from lightgluestick.eval import datasets as ds
+    from lightgluestick_lab.eval import datasets as ds
 
     pairs = []
     for name, load in (("evd", ds.evd), ("oxford_affine", ds.oxford_affine)):

@@ -82,7 +82,7 @@ def test_test_and_dev_extras_differ_in_purpose():
 
 
 def test_lbd_baseline_names_how_to_get_contrib():
-    from lightgluestick.matching import baselines as bl
+    from lightgluestick_lab import baselines as bl
 
     if bl.lbd_available():
         assert bl.LBD().width_of_band == 7

@@ -266,7 +266,7 @@ def test_lightglue_input_dim_mismatch_names_shapes(lightglue_sd):
 
 @pytest.fixture(scope="module")
 def converted_and_kornia(lightglue_sd):
-    from lightgluestick.bench.matcher import kornia_lightglue
+    from lightgluestick_lab.bench.matcher import kornia_lightglue
 
     ours = LightGlueStick(input_dim=128)
     ck.load_weights_into(ours, lightglue_sd)
@@ -279,7 +279,7 @@ def test_converted_lightglue_equals_kornia_lightglue(converted_and_kornia, monke
     and its line head == the LightGlue endpoint similarity paired as 0.5 * max(s00 + s11, s01 + s10)."""
     from kornia.feature.lightglue import sigmoid_log_double_softmax
 
-    from lightgluestick.bench.matcher import kornia_inputs, synthetic_wireframe_pair
+    from lightgluestick_lab.bench.matcher import kornia_inputs, synthetic_wireframe_pair
     from lightgluestick.matching.layers import LineLayer
 
     ours, lg = converted_and_kornia
@@ -343,7 +343,7 @@ def _small_model(**conf):
 
 
 def test_own_format_round_trip(tmp_path):
-    from lightgluestick.bench.matcher import synthetic_wireframe_pair
+    from lightgluestick_lab.bench.matcher import synthetic_wireframe_pair
 
     model = _small_model(filter_threshold=0.2, depth_confidence=0.5, width_confidence=-1, almp="dense")
     path = ck.save_checkpoint(model, tmp_path / "m.pth", meta={"run": "test"})
@@ -464,7 +464,7 @@ def test_shipped_weights_load(name):
 
 def test_synthetic_bench_inputs_are_valid_wireframes():
     """The bench / kornia-equality inputs: junctions first, numbered by first appearance, lines on their nodes."""
-    from lightgluestick.bench.matcher import kornia_inputs, synthetic_wireframe_pair
+    from lightgluestick_lab.bench.matcher import kornia_inputs, synthetic_wireframe_pair
 
     d = synthetic_wireframe_pair(50, 20, seed=5, image_size=(320, 240))
     for i in (0, 1):

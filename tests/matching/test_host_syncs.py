@@ -11,7 +11,7 @@ import pytest
 import torch
 from torch.overrides import TorchFunctionMode
 
-from lightgluestick.bench.matcher import synthetic_wireframe_pair
+from lightgluestick_lab.bench.matcher import synthetic_wireframe_pair
 from lightgluestick.matching import LightGlueStick
 
 SYNCS = {"__bool__", "item", "tolist", "cpu", "nonzero", "__int__", "__float__", "__index__", "numpy", "argwhere"}

@@ -18,7 +18,7 @@ pytest.importorskip("onnx")
 ort = pytest.importorskip("onnxruntime")
 
 from lightgluestick import cli  # noqa: E402
-from lightgluestick.bench.matcher import synthetic_wireframe_pair  # noqa: E402
+from lightgluestick_lab.bench.matcher import synthetic_wireframe_pair  # noqa: E402
 from lightgluestick.matching import LightGlueStick  # noqa: E402
 from lightgluestick.matching.layers import filter_matches  # noqa: E402
 from lightgluestick.matching.onnx import (  # noqa: E402
