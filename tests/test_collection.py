@@ -19,6 +19,7 @@ import torch
 
 h5py = pytest.importorskip("h5py")
 
+from _models import active_line_path
 from lightgluestick import Frontend, Pipeline
 from lightgluestick.cli import main
 from lightgluestick.collection import (Entry, H5Store, extract_features, match_pairs, names_to_pair,
@@ -211,7 +212,7 @@ def test_batched_equals_single(features, tmp_path, dtype):
         pairs = pairs[:3]
 
     def matcher():
-        m = LightGlueStick(weights="lightgluestick-aliked", input_dim=128, depth_confidence=-1, width_confidence=-1)
+        m = active_line_path(depth_confidence=-1, width_confidence=-1)
         return m.double() if dtype == "float64" else m
 
     one = tmp_path / "b1.h5"
@@ -440,7 +441,7 @@ def test_match_items_cap_gives_the_same_matches_and_refuses_bad_caps():
     from lightgluestick.collection.match import match_items
     from lightgluestick.matching import LightGlueStick
 
-    m = LightGlueStick(weights="lightgluestick-aliked", input_dim=128, depth_confidence=-1, width_confidence=-1).eval()
+    m = active_line_path(depth_confidence=-1, width_confidence=-1)
     items = [synthetic_wireframe_pair(60, 8, seed=s) for s in range(3)]
     whole = match_items(m, items)
     parts = match_items(m, items, max_nodes=1)  # one pair per call

@@ -241,13 +241,14 @@ def test_pipeline_merge_radius_defaults_to_the_checkpoints(tmp_path):
             FrontendConfig(merge_radius=r).validate()
 
 
-def test_shipped_weights_and_their_merge_radius():
-    """lightgluestick-aliked was trained at radius 4 (its meta's recipe says so); the default weights
+def test_shipped_weights_and_their_merge_radius(tmp_path):
+    """Weights whose meta says they were trained at radius 4 (their recipe) give 4; the default weights
     (a conversion, never trained here) say nothing and keep FrontendConfig's 3."""
     from lightgluestick.frontend import FrontendConfig
-    from lightgluestick.matching import read_checkpoint
+    from lightgluestick.matching import LightGlueStick, read_checkpoint, save_checkpoint
     from lightgluestick.matching.checkpoints import trained_frontend
 
-    assert trained_frontend(read_checkpoint("lightgluestick-aliked")["meta"]) == {"merge_radius": 4.0}
+    r4 = save_checkpoint(LightGlueStick(features="aliked"), tmp_path / "r4.pth", meta={"recipe": {"merge_radius": 4.0}})
+    assert trained_frontend(read_checkpoint(r4)["meta"]) == {"merge_radius": 4.0}
     assert trained_frontend(read_checkpoint("aliked-lightglue-endpoints")["meta"]) == {}
     assert FrontendConfig().merge_radius == 3.0

@@ -197,7 +197,7 @@ def test_weight_files_that_are_not_checkpoints(tmp_path, content, needle):
 
 
 def test_truncated_checkpoint_is_corrupt_not_unsafe(tmp_path):
-    good = resolve("lightgluestick-aliked")
+    good = resolve("aliked-lightglue-endpoints")
     p = tmp_path / "cut.pth"
     p.write_bytes(Path(good).read_bytes()[:100_000])
     with pytest.raises(ValueError, match="corrupt or truncated") as e:

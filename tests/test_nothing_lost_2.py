@@ -525,7 +525,7 @@ def test_checkpoint_thresholds_checked_on_load(tmp_path, capsys, key, value):
     from lightgluestick.matching import LightGlueStick
     from lightgluestick.weights import resolve
 
-    record = torch.load(resolve("lightgluestick-aliked"), map_location="cpu", weights_only=True)
+    record = torch.load(resolve("aliked-lightglue-endpoints"), map_location="cpu", weights_only=True)
     record["config"][key] = value
     bad = tmp_path / "bad.pth"
     torch.save(record, bad)

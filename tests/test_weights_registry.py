@@ -49,14 +49,3 @@ def test_the_wheel_ships_exactly_the_package_weights():
     assert {weights.REGISTRY["aliked-n16"].filename, weights.REGISTRY[weights.DEFAULT_MATCHER["aliked"]].filename} == shipped
 
 
-def test_checkout_only_weights_say_how_to_get_them(monkeypatch, tmp_path):
-    """Outside a source checkout (an installed wheel) the trained file's name gives a hint, not a crash."""
-    spec = weights.REGISTRY["lightgluestick-aliked"]
-    assert spec.source == "checkout"
-    monkeypatch.setattr(weights, "PACKAGE_DIR", tmp_path)  # a package folder without the file
-    with pytest.raises(weights.WeightsNotFoundError, match="not in the wheel.*train fit"):
-        weights.resolve("lightgluestick-aliked")
-    from lightgluestick import LightGlueStick
-
-    with pytest.raises(weights.WeightsNotFoundError, match="source checkout"):
-        LightGlueStick(weights="lightgluestick-aliked")

@@ -451,7 +451,7 @@ def load_weights_into(
     Args:
         model: the matcher; its ``state_dict()`` names and shapes are the reference.
         weights: a registry name (:func:`lightgluestick.weights.resolve`, e.g. ``"aliked-lightglue"``,
-            ``"lightgluestick-aliked"``, ``"lightgluestick-official"``), a path, or an already loaded
+            ``"lightgluestick-official"``), a path, or an already loaded
             checkpoint dict (never modified). The format is recognised from the content, see the module
             docstring.
         download: allow :func:`~lightgluestick.weights.resolve` to fetch a registry URL (users online;

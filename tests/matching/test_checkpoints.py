@@ -438,7 +438,7 @@ def test_identical_tensors_are_stored_once(tmp_path, lightglue_sd):
     assert sum(p.numel() for p in model.parameters()) > 1.5 * n_lightglue
 
 
-@pytest.mark.parametrize("name", ["aliked-lightglue-endpoints", "lightgluestick-aliked"])
+@pytest.mark.parametrize("name", ["aliked-lightglue-endpoints"])
 def test_shipped_weights_load(name):
     path = resolve(name)
     record = ck.read_checkpoint(path)

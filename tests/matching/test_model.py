@@ -9,6 +9,7 @@ import copy
 import pytest
 import torch
 
+from _models import active_line_path
 from lightgluestick.matching import LightGlueStick, pad_batch, split_batch
 from lightgluestick.matching.layers import (
     LineLayer,
@@ -587,7 +588,7 @@ def test_identity_almp_check_follows_weight_changes():
     for p in layer.parameters():
         p.requires_grad_(False)
     assert layer.is_identity()  # frozen at zero: no gradient can reach it, so skipping is exact
-    trained = LightGlueStick(weights="lightgluestick-aliked", input_dim=128).eval()
+    trained = active_line_path()
     with torch.inference_mode():
         assert not any(t.line_layer.is_identity() for t in trained.transformers)
         made_here = LightGlueStick(weights="aliked-lightglue-endpoints", input_dim=128).eval()  # inference tensors

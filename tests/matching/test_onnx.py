@@ -17,9 +17,10 @@ import torch
 pytest.importorskip("onnx")
 ort = pytest.importorskip("onnxruntime")
 
+from _models import active_line_path  # noqa: E402
 from lightgluestick import cli  # noqa: E402
 from lightgluestick_lab.bench.matcher import synthetic_wireframe_pair  # noqa: E402
-from lightgluestick.matching import LightGlueStick  # noqa: E402
+from lightgluestick.matching import LightGlueStick, save_checkpoint  # noqa: E402
 from lightgluestick.matching.layers import filter_matches  # noqa: E402
 from lightgluestick.matching.onnx import (  # noqa: E402
     OnnxMatcher,
@@ -122,15 +123,17 @@ def test_parity_demo_pair(matcher, onnx_matcher, demo_inputs):
 @pytest.fixture(scope="module")
 def trained():
     """Our trained weights: their ALMP is active (the default's ALMP update is zero), so the line graph counts."""
-    return LightGlueStick(weights="lightgluestick-aliked", input_dim=128).eval()
+    return active_line_path()
 
 
 @pytest.fixture(scope="module")
 def onnx_2layers(tmp_path_factory):
-    """'lightgluestick export onnx OUT --weights lightgluestick-aliked --layers 2' (the CLI, once)."""
-    out = tmp_path_factory.mktemp("onnx2") / "m2.onnx"
-    assert cli.main(["export", "onnx", str(out), "--weights", "lightgluestick-aliked", "--layers", "2"]) == 0
-    assert read_metadata(out)["n_layers"] == "2" and read_metadata(out)["weights"] == "lightgluestick-aliked"
+    """'lightgluestick export onnx OUT --weights W --layers 2' (the CLI, once), W the active line path."""
+    folder = tmp_path_factory.mktemp("onnx2")
+    weights = save_checkpoint(active_line_path(), folder / "active.pth", half=False)
+    out = folder / "m2.onnx"
+    assert cli.main(["export", "onnx", str(out), "--weights", str(weights), "--layers", "2"]) == 0
+    assert read_metadata(out)["n_layers"] == "2" and read_metadata(out)["weights"] == str(weights)
     return OnnxMatcher(out)
 
 

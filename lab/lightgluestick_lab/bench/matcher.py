@@ -8,7 +8,7 @@ Median milliseconds per image pair on CPU (``torch.set_num_threads``, 2 by defau
   points only, on the same nodes (junctions + keypoints),
 
 at ``(keypoints, lines)`` sizes such as ``512:100``. Both LightGlueStick variants use our default weights
-(``lightgluestick-aliked``, input_dim 128; the cost does not depend on the values), so the three networks have the same
+(``aliked-lightglue-endpoints``, input_dim 128; the cost does not depend on the values), so the three networks have the same
 descriptor size and the same point layers; early exit and pruning are off in all three
 (``depth_confidence = width_confidence = -1``) so that every pair runs all 9 layers.
 
@@ -161,7 +161,7 @@ def kornia_lightglue(weights: str = "aliked-lightglue", **conf) -> torch.nn.Modu
     return model.eval()
 
 
-def ours(almp: str = "sparse", weights: str = "lightgluestick-aliked") -> torch.nn.Module:
+def ours(almp: str = "sparse", weights: str = "aliked-lightglue-endpoints") -> torch.nn.Module:
     """Our matcher (default: the trained file, whose ALMP is active), early exit and pruning off."""
     from lightgluestick.matching import LightGlueStick
 

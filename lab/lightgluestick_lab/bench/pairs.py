@@ -56,7 +56,7 @@ def run(batch_sizes: Sequence[int] = (1, 8), keypoints: int = 1024, lines: int =
     torch.set_num_threads(threads)
     load = _load()
     cap = CPU_BATCH_NODES if batch_nodes is None else batch_nodes
-    matcher = LightGlueStick(weights="lightgluestick-aliked", depth_confidence=-1, width_confidence=-1).eval()
+    matcher = LightGlueStick(weights="aliked-lightglue-endpoints", depth_confidence=-1, width_confidence=-1).eval()
     items = [synthetic_wireframe_pair(keypoints, lines, seed=s) for s in range(pairs)]
     nodes = [int(it["keypoints0"].shape[1]) for it in items]
     configs = configs_for(batch_sizes, cap, threads)

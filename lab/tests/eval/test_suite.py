@@ -279,16 +279,10 @@ def test_image_cache_extracts_a_shared_file_once(tmp_path):
 
 # ----------------------------------------------------------------------------- arguments
 def test_parse_methods_labels_and_errors(tmp_path):
-    from lightgluestick.weights import resolve
-
-    try:
-        resolve("lightgluestick-aliked")
-    except FileNotFoundError as e:
-        pytest.skip(str(e))
     f = tmp_path / "cand_step100.pth"
     f.write_bytes(b"x")
-    specs = suite.parse_methods(f"ours,ours@lightgluestick-aliked,ours@{f},nn")
-    assert [s.label for s in specs] == ["ours", "ours@lightgluestick-aliked", "ours@cand_step100.pth", "nn"]
+    specs = suite.parse_methods(f"ours,ours@aliked-lightglue-endpoints,ours@{f},nn")
+    assert [s.label for s in specs] == ["ours", "ours@aliked-lightglue-endpoints", "ours@cand_step100.pth", "nn"]
     assert specs[2].weights == str(f) and specs[0].weights is None
     assert [s.points for s in suite.parse_methods("lightglue,lbd")] == [True, False]
     assert [s.lines for s in suite.parse_methods("lightglue,lbd")] == [False, True]
@@ -368,15 +362,24 @@ def test_ours_at_weights_uses_the_checkpoints_calibrated_thresholds(tiny_pipelin
     assert info["ours@cal.pth"]["filter_threshold"] == pytest.approx(0.25)
 
 
-def test_ours_at_weights_gets_wireframes_at_its_trained_merge_radius(tiny_pipeline):
+@pytest.fixture(scope="module")
+def r4_weights(tmp_path_factory):
+    """The default matcher saved as weights that say they were trained on 4 px wireframes."""
+    from lightgluestick.matching import LightGlueStick, save_checkpoint
+
+    path = tmp_path_factory.mktemp("r4") / "r4.pth"
+    return save_checkpoint(LightGlueStick(features="aliked"), path, meta={"frontend": {"merge_radius": 4.0}})
+
+
+def test_ours_at_weights_gets_wireframes_at_its_trained_merge_radius(tiny_pipeline, r4_weights):
     """ours@W is judged on the wireframes Pipeline(weights=W) builds: at the merge radius W was trained
-    with (lightgluestick-aliked: 4 px), the other columns at the pipeline's; a radius given to the suite's
-    pipeline holds for every column."""
-    specs = suite.parse_methods("ours,ours@lightgluestick-aliked,ours@aliked-lightglue-endpoints,lg-endpoints")
+    with (here 4 px), the other columns at the pipeline's; a radius given to the suite's pipeline holds
+    for every column."""
+    specs = suite.parse_methods(f"ours,ours@{r4_weights},ours@aliked-lightglue-endpoints,lg-endpoints")
     fns, _ = suite.build_suite_methods(specs, tiny_pipeline)
     r = suite.method_radii(specs, fns, tiny_pipeline)
     base = tiny_pipeline.merge_radius
-    assert base == 3.0 and r == {"ours": base, "ours@lightgluestick-aliked": 4.0,
+    assert base == 3.0 and r == {"ours": base, "ours@r4.pth": 4.0,
                                  "ours@aliked-lightglue-endpoints": base, "lg-endpoints": base}
     assert set(suite.method_radii(specs, fns, tiny_pipeline, radius_given=True).values()) == {base}
     variants = suite.frontend_variants(tiny_pipeline, r.values())
@@ -387,25 +390,25 @@ def test_ours_at_weights_gets_wireframes_at_its_trained_merge_radius(tiny_pipeli
     assert tiny_pipeline.merge_radius == base  # untouched
 
 
-def test_suite_runs_each_column_on_its_own_wireframes(data_dir, tiny_pipeline, tmp_path):
+def test_suite_runs_each_column_on_its_own_wireframes(data_dir, tiny_pipeline, tmp_path, r4_weights):
     from lightgluestick.pipeline import Pipeline
 
-    res = suite.run_suite(methods="ours,ours@lightgluestick-aliked", datasets="oxford_affine", root=data_dir,
+    res = suite.run_suite(methods=f"ours,ours@{r4_weights}", datasets="oxford_affine", root=data_dir,
                           max_pairs=1, pipeline=tiny_pipeline, progress=False)
     d = res["datasets"]["oxford_affine"]
     assert d["images_extracted"] == 4  # two images at 3 px, two at 4 px
     info = res["settings"]["methods"]
-    assert info["ours"]["merge_radius"] == 3.0 and info["ours@lightgluestick-aliked"]["merge_radius"] == 4.0
+    assert info["ours"]["merge_radius"] == 3.0 and info["ours@r4.pth"]["merge_radius"] == 4.0
     assert info["lightglue"]["merge_radius"] == 3.0
     row = d["per_pair"][0]
     pair = suite._load_pairs("oxford_affine", data_dir, 1, 0, 1)[0]
-    user = Pipeline(weights="lightgluestick-aliked", max_keypoints=128, max_lines=30, device="cpu")
+    user = Pipeline(weights=str(r4_weights), max_keypoints=128, max_lines=30, device="cpu")
     assert user.merge_radius == 4.0
     wf0, wf1 = user.extract(str(pair.image0_path)), user.extract(str(pair.image1_path))
     assert row["frontends"]["merge_radius=4"]["junctions"] == [wf0.num_junctions, wf1.num_junctions]
     assert row["frontends"]["merge_radius=4"]["nodes"] == [wf0.num_nodes, wf1.num_nodes]
     assert row["junctions"] != row["frontends"]["merge_radius=4"]["junctions"]  # the radius changes the graph
-    assert "ours@lightgluestick-aliked at 4 px" in res["markdown"]
+    assert "ours@r4.pth at 4 px" in res["markdown"]
 
 
 @pytest.mark.slow
