@@ -99,12 +99,17 @@ def test_version_and_help_show_the_config_defaults(capsys):
     assert f"(default: {d.features})" in text and "-1 no limit, 0 none" in text
 
 
-def test_eval_and_train_help_list_their_tasks(capsys):
-    for cmd, words in (("eval", ("homography", "pose", "suite")), ("train", ("export", "fit"))):
-        with pytest.raises(SystemExit) as e:
-            main([cmd, "--help"])
-        out = capsys.readouterr().out
-        assert e.value.code == 0 and all(w in out for w in words) and "unrecognized" not in out
+def test_lab_groups_without_the_lab_name_its_install(monkeypatch, capsys):
+    """Without lightgluestick-lab, 'train' and 'eval' are one line naming the install, exit 2."""
+    import lightgluestick.cli as cli
+
+    monkeypatch.setattr(cli, "lab_commands", lambda: [])
+    for group in ("train", "eval"):
+        for words in ([group], [group, "fit", "--help"]):
+            code, err = _run(words, capsys)
+            lines = err.strip().splitlines()
+            assert code == 2 and len(lines) == 1 and "pip install -e lab" in lines[0], (words, err)
+    assert not any(g in ("train", "eval") for g, _, _, _ in cli.commands())
 
 
 def _leaf_commands():
@@ -116,7 +121,7 @@ def _leaf_commands():
 def test_one_tree_every_subcommand_help_shows_defaults(capsys):
     """Every command of the table is a parser of the tree; its --help exits 0 and shows at least one default."""
     leaves = _leaf_commands()
-    assert ["eval", "suite"] in leaves and ["train", "fit"] in leaves and ["match"] in leaves
+    assert ["match"] in leaves and ["export", "onnx"] in leaves
     for words in leaves:
         with pytest.raises(SystemExit) as e:
             main([*words, "--help"])
@@ -124,27 +129,6 @@ def test_one_tree_every_subcommand_help_shows_defaults(capsys):
         assert e.value.code == 0, words
         assert out.startswith(f"usage: lightgluestick {' '.join(words)} "), (words, out[:80])
         assert "(default: " in out, words
-
-
-def test_eval_suite_help_shows_its_defaults(capsys):
-    from lightgluestick_lab.eval import suite
-
-    with pytest.raises(SystemExit):
-        main(["eval", "suite", "--help"])
-    out = " ".join(capsys.readouterr().out.split())
-    assert f"(default: {suite.DEFAULT_N_PAIRS})" in out and "(default: 2)" in out  # --n-pairs, --threads
-
-
-def test_eval_help_takes_frontend_defaults_from_the_config(capsys):
-    from lightgluestick.frontend import FrontendConfig
-
-    d = FrontendConfig()
-    for task in ("homography", "pose"):
-        with pytest.raises(SystemExit):
-            main(["eval", task, "--help"])
-        out = " ".join(capsys.readouterr().out.split())
-        assert f"keypoints per image (default: {d.max_keypoints})" in out
-        assert f"segments per image (default: {d.max_lines})" in out
 
 
 @pytest.mark.parametrize("depth", [0, 1, 2])
