@@ -115,45 +115,92 @@ def estimate_homography(
     """
     like = next((x for x in (points0, lines0, points1, lines1) if isinstance(x, torch.Tensor)), None)
     p0, p1, l0, l1 = validate_pairs(points0, points1, lines0, lines1)
-    if not (isinstance(threshold, (int, float, np.floating)) and not isinstance(threshold, bool)
-            and math.isfinite(threshold) and threshold > 0):
+    enabled, tol_px, min_inliers = _check_options(threshold, confidence, max_iters, min_iters, batch_size, lo_iters,
+                                                  preemptive, min_inliers, allow_reflection, solver, solvers,
+                                                  refine_scale, degeneracy_px)
+    N, M = len(p0), len(l0)
+    info = _initial_info(N, M, solver)
+    if solver == "opencv":
+        prob, Hn = _search_opencv(p0, p1, l0, l1, info, float(threshold), int(max_iters), float(confidence), seed)
+        n_per_solver = np.array([int(max_iters), 0, 0, 0])  # OpenCV reports no count: bound by the most it may draw
+    else:
+        prob, Hn = None, None
+        if N + M < 4:
+            info["reason"] = f"fewer than 4 correspondences ({N} points + {M} lines)"
+        else:
+            rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+            prob = HomographyProblem(p0, p1, l0, l1, float(threshold))
+            Hn = hybrid_search(prob, rng, info, enabled, tol_px, max_iters=max_iters, min_iters=min_iters,
+                               confidence=confidence, batch_size=batch_size, lo_iters=lo_iters,
+                               preemptive=preemptive, refine=refine, refine_scale=float(refine_scale))
+        n_per_solver = np.array([info["solver_counts"][n] for n in SOLVER_NAMES])
+    if Hn is None:
+        return _to_output(None, info, like)
+    H = _verified(prob, Hn, info, n_per_solver, min_inliers, tol_px, bool(allow_reflection), max_iters, confidence)
+    return _to_output(H, info, like)
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float, np.floating)) and not isinstance(v, bool)
+
+
+def _is_count(v, lo: int) -> bool:
+    return isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= lo
+
+
+def _check_options(threshold, confidence, max_iters, min_iters, batch_size, lo_iters, preemptive, min_inliers,
+                   allow_reflection, solver, solvers, refine_scale, degeneracy_px) -> Tuple[np.ndarray, float, int]:
+    """Validate the options of :func:`estimate_homography` (ValueError / TypeError naming the first bad one).
+
+    Returns:
+        ``(enabled, tol_px, min_inliers)``: a bool mask over :data:`SOLVER_NAMES`, the degeneracy distance
+        in pixels and the inlier floor.
+    """
+    if not (_is_number(threshold) and math.isfinite(threshold) and threshold > 0):
         raise ValueError(f"threshold must be a positive finite number of pixels, got {threshold!r}")
-    if not (isinstance(confidence, (int, float, np.floating)) and 0.0 < confidence < 1.0):
+    if not (_is_number(confidence) and 0.0 < confidence < 1.0):
         raise ValueError(f"confidence must be in (0, 1), got {confidence!r}")
     for name, v, lo in (("max_iters", max_iters, 1), ("min_iters", min_iters, 0), ("batch_size", batch_size, 1),
                         ("lo_iters", lo_iters, 0), ("preemptive", preemptive, 0)):
-        if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < lo:
+        if not _is_count(v, lo):
             raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
     if min_inliers is None:
         min_inliers = DEFAULT_MIN_INLIERS
-    elif not isinstance(min_inliers, (int, np.integer)) or isinstance(min_inliers, bool) or min_inliers < 4:
+    elif not _is_count(min_inliers, 4):
         raise ValueError(f"min_inliers must be an integer >= 4 (a homography has 8 degrees of freedom), "
                          f"got {min_inliers!r}")
     if not isinstance(allow_reflection, (bool, np.bool_)):
         raise TypeError(f"allow_reflection must be a bool, got {type(allow_reflection).__name__}")
     if not isinstance(solver, str) or solver not in ESTIMATORS:
         raise ValueError(f"solver must be one of {ESTIMATORS}, got {solver!r}")
-    if solvers is None:
-        enabled = np.ones(len(SOLVERS), bool)
-    else:
-        if isinstance(solvers, str):
-            solvers = (solvers,)
-        if "2P2L" in solvers:
-            raise ValueError("2P2L is not a minimal solver: 2 points + 2 lines give only 7 independent "
-                             "constraints on H (see lightgluestick.geometry.search)")
-        unknown = set(solvers) - set(SOLVER_NAMES)
-        if unknown:
-            raise ValueError(f"unknown solvers {sorted(unknown)}; choose among {SOLVER_NAMES}")
-        enabled = np.array([n in solvers for n in SOLVER_NAMES])
-    if not (isinstance(refine_scale, (int, float, np.floating)) and 1.0 <= refine_scale < math.inf):
+    enabled = _enabled_solvers(solvers)
+    if not (_is_number(refine_scale) and 1.0 <= refine_scale < math.inf):
         raise ValueError(f"refine_scale must be a finite number >= 1, got {refine_scale!r}")
-    if degeneracy_px is not None and not (isinstance(degeneracy_px, (int, float, np.floating))
-                                          and math.isfinite(degeneracy_px) and degeneracy_px >= 0):
+    if degeneracy_px is not None and not (_is_number(degeneracy_px) and math.isfinite(degeneracy_px)
+                                          and degeneracy_px >= 0):
         raise ValueError(f"degeneracy_px must be a finite number >= 0 or None, got {degeneracy_px!r}")
     tol_px = 0.5 * threshold if degeneracy_px is None else float(degeneracy_px)
+    return enabled, tol_px, int(min_inliers)
 
-    N, M = len(p0), len(l0)
-    info = {
+
+def _enabled_solvers(solvers) -> np.ndarray:
+    """``solvers`` (None: all; a name or a tuple of names) as a bool mask over :data:`SOLVER_NAMES`."""
+    if solvers is None:
+        return np.ones(len(SOLVERS), bool)
+    if isinstance(solvers, str):
+        solvers = (solvers,)
+    if "2P2L" in solvers:
+        raise ValueError("2P2L is not a minimal solver: 2 points + 2 lines give only 7 independent "
+                         "constraints on H (see lightgluestick.geometry.search)")
+    unknown = set(solvers) - set(SOLVER_NAMES)
+    if unknown:
+        raise ValueError(f"unknown solvers {sorted(unknown)}; choose among {SOLVER_NAMES}")
+    return np.array([n in solvers for n in SOLVER_NAMES])
+
+
+def _initial_info(N: int, M: int, solver: str) -> dict:
+    """The ``info`` of a failure before any search: nothing inlying, cost ``inf``."""
+    return {
         "success": False,
         "reason": "",
         "point_inliers": np.zeros(N, bool),
@@ -170,53 +217,46 @@ def estimate_homography(
         "degenerate_samples": 0,
         "solver": solver,
     }
-    if solver == "opencv":
-        if M:
-            raise ValueError(f"solver='opencv' takes points only, got {M} line matches; lines need "
-                             f"solver='hybrid'")
-        if seed is not None and not isinstance(seed, (int, np.integer)):
-            raise TypeError(f"solver='opencv' needs an int seed (OpenCV's generator state) or None, got "
-                            f"{type(seed).__name__}")
-        info["converged"] = None
-        if N < 4:
-            info["reason"] = f"fewer than 4 point matches ({N})"
-            return _to_output(None, info, like)
-        prob = HomographyProblem(p0, p1, l0, l1, float(threshold))
-        Hn = _opencv_magsac(p0, p1, prob, float(threshold), int(max_iters), float(confidence),
-                            0 if seed is None else int(seed))
-        if Hn is None:
-            info["reason"] = "OpenCV USAC_MAGSAC found no homography"
-            return _to_output(None, info, like)
-        # OpenCV reports neither its count nor whether it converged: bound the tests by the most it may draw
-        n_per_solver = np.array([int(max_iters), 0, 0, 0])
-    else:
-        rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
-        if N + M < 4:
-            info["reason"] = f"fewer than 4 correspondences ({N} points + {M} lines)"
-            return _to_output(None, info, like)
-        prob = HomographyProblem(p0, p1, l0, l1, float(threshold))
-        Hn = hybrid_search(prob, rng, info, enabled, tol_px, max_iters=max_iters, min_iters=min_iters,
-                            confidence=confidence, batch_size=batch_size, lo_iters=lo_iters,
-                            preemptive=preemptive, refine=refine, refine_scale=float(refine_scale))
-        if Hn is None:
-            return _to_output(None, info, like)
-        n_per_solver = np.array([info["solver_counts"][n] for n in SOLVER_NAMES])
 
+
+def _search_opencv(p0, p1, l0, l1, info: dict, threshold: float, max_iters: int, confidence: float, seed):
+    """``solver="opencv"``: ``(problem, normalised H or None)``; a failure's reason goes into ``info``."""
+    if len(l0):
+        raise ValueError(f"solver='opencv' takes points only, got {len(l0)} line matches; lines need "
+                         f"solver='hybrid'")
+    if seed is not None and not isinstance(seed, (int, np.integer)):
+        raise TypeError(f"solver='opencv' needs an int seed (OpenCV's generator state) or None, got "
+                        f"{type(seed).__name__}")
+    info["converged"] = None
+    if len(p0) < 4:
+        info["reason"] = f"fewer than 4 point matches ({len(p0)})"
+        return None, None
+    prob = HomographyProblem(p0, p1, l0, l1, threshold)
+    Hn = _opencv_magsac(p0, p1, prob, threshold, max_iters, confidence, 0 if seed is None else int(seed))
+    if Hn is None:
+        info["reason"] = "OpenCV USAC_MAGSAC found no homography"
+    return prob, Hn
+
+
+def _verified(prob: HomographyProblem, Hn: np.ndarray, info: dict, n_per_solver: np.ndarray, min_inliers: int,
+              tol_px: float, allow_reflection: bool, max_iters: int, confidence: float) -> Optional[np.ndarray]:
+    """The success rule on a found model: the pixel-space H on success (``info`` filled), else None with
+    ``info["reason"]``."""
     inl_p, inl_l = prob.inliers(Hn)
     inl_l = inl_l & prob.line_ok
-    reason, required = verify(prob, Hn, inl_p, inl_l, n_per_solver, int(min_inliers), tol_px,
-                               bool(allow_reflection), searched_out=info["converged"] is not True)
+    reason, required = verify(prob, Hn, inl_p, inl_l, n_per_solver, min_inliers, tol_px,
+                               allow_reflection, searched_out=info["converged"] is not True)
     info["required_inliers"] = required
     if reason and info["converged"] is not True:
         reason = (f"max iterations ({max_iters}) reached without a model reaching the confidence "
                   f"{confidence}: {reason}")
     if reason:
         info["reason"] = reason
-        return _to_output(None, info, like)
+        return None
     H = normalize_h(denormalize(Hn, prob.T0, prob.T1))
     if not np.isfinite(H).all():
         info["reason"] = "non-finite homography"
-        return _to_output(None, info, like)
+        return None
     info.update(
         success=True,
         point_inliers=inl_p,
@@ -225,7 +265,7 @@ def estimate_homography(
         num_point_inliers=int(inl_p.sum()),
         num_line_inliers=int(inl_l.sum()),
     )
-    return _to_output(H, info, like)
+    return H
 
 
 def _opencv_magsac(p0: np.ndarray, p1: np.ndarray, prob: HomographyProblem, threshold: float, max_iters: int,

@@ -141,7 +141,6 @@ def hybrid_search(prob: HomographyProblem, rng: np.random.Generator, info: dict,
     """The hybrid LO-MSAC loop and the final refinement. Returns the best normalised ``Hn`` (or ``None``
     with ``info["reason"]`` set) and fills the search statistics of ``info``."""
     N = prob.N
-    p0, p1 = prob.p0, prob.p1
     kp = np.array([s[0] for s in SOLVERS])
     kl = np.array([s[1] for s in SOLVERS])
     feasible = enabled & (kp <= N) & (kl <= prob.Mv)
@@ -194,27 +193,10 @@ def hybrid_search(prob: HomographyProblem, rng: np.random.Generator, info: dict,
         ps = np.clip(ps, 0.0, None)
         ps = np.minimum(ps / ps.sum(), 1.0)
         counts = rng.multinomial(B, ps)
-        A_list, ok_list, sid_list = [], [], []
-        for si in np.flatnonzero(counts):  # loop over the (<= 4) solvers of the batch
-            c, (np_, nl) = int(counts[si]), SOLVERS[si]
-            ip = sample_indices(rng, N, np_, c)
-            il = prob.valid_lines[sample_indices(rng, prob.Mv, nl, c, prob.line_w)] if nl else np.zeros((c, 0), np.int64)
-            A = np.concatenate([prob.rows[ip], prob.rows[N + il]], 1).reshape(c, 8, 9)
-            ok = np.ones(c, bool)
-            if np_ >= 3:
-                ok &= point_triples_ok(p0[ip], p1[ip], tol_px, oriented=True)
-            if nl >= 3:
-                ok &= line_triples_ok(prob.lu0[il], prob.lu1[il], 1e-4)
-            if np_ and nl:
-                ok &= points_off_lines(p0[ip], p1[ip], prob.lpx0[il], prob.lpx1[il], tol_px)
-            A_list.append(A)
-            ok_list.append(ok)
-            sid_list.append(np.full(c, si))
+        A, ok, sid = _draw_samples(prob, rng, counts, tol_px)
         n_s += counts
         iters += B
-        A = np.concatenate(A_list, 0)
-        ok = np.concatenate(ok_list, 0)
-        sid = np.concatenate(sid_list, 0)[ok]
+        sid = sid[ok]
         Hs, ok_svd = solve_minimal_batched(A[ok])
         good = ok_svd & ~homography_is_degenerate(Hs)
         Hs, sid = Hs[good], sid[good]
@@ -265,23 +247,52 @@ def hybrid_search(prob: HomographyProblem, rng: np.random.Generator, info: dict,
         return None
 
     if refine:
-        # LM on the inliers at refine_scale * tau, re-selecting them up to 3 times; kept only if the MSAC
-        # cost at that threshold improves (refine_scale = 1: exactly HE's rule, docs/reference.md §4)
-        t2r = prob.thr2 * float(refine_scale) ** 2
-        c_start = c_cur = float(prob.cost(best_H[None], thr2=t2r)[0])
-        H_cur = best_H
-        for _ in range(1 if refine_scale == 1 else 3):
-            ip, il = prob.inliers(H_cur, t2r)
-            Hr = prob.refine(H_cur, ip, il)
-            if Hr is None:
-                break
-            c = float(prob.cost(Hr[None], thr2=t2r)[0])
-            if not c < c_cur:
-                break
-            H_cur, c_cur = Hr, c
-        if c_cur < c_start:
-            best_H = H_cur
-            info["refined"] = True
+        best_H = _refined(prob, best_H, float(refine_scale), info)
+    return best_H
+
+
+def _draw_samples(prob: HomographyProblem, rng: np.random.Generator, counts: np.ndarray, tol_px: float):
+    """Minimal samples of one batch, ``counts[s]`` for solver ``s``: their DLT rows ``A [S, 8, 9]``, the sample
+    checks ``ok [S]`` (collinear points, concurrent lines, points on lines) and the solver of each ``[S]``."""
+    N, p0, p1 = prob.N, prob.p0, prob.p1
+    A_list, ok_list, sid_list = [], [], []
+    for si in np.flatnonzero(counts):  # loop over the (<= 4) solvers of the batch
+        c, (np_, nl) = int(counts[si]), SOLVERS[si]
+        ip = sample_indices(rng, N, np_, c)
+        il = prob.valid_lines[sample_indices(rng, prob.Mv, nl, c, prob.line_w)] if nl else np.zeros((c, 0), np.int64)
+        A = np.concatenate([prob.rows[ip], prob.rows[N + il]], 1).reshape(c, 8, 9)
+        ok = np.ones(c, bool)
+        if np_ >= 3:
+            ok &= point_triples_ok(p0[ip], p1[ip], tol_px, oriented=True)
+        if nl >= 3:
+            ok &= line_triples_ok(prob.lu0[il], prob.lu1[il], 1e-4)
+        if np_ and nl:
+            ok &= points_off_lines(p0[ip], p1[ip], prob.lpx0[il], prob.lpx1[il], tol_px)
+        A_list.append(A)
+        ok_list.append(ok)
+        sid_list.append(np.full(c, si))
+    return np.concatenate(A_list, 0), np.concatenate(ok_list, 0), np.concatenate(sid_list, 0)
+
+
+def _refined(prob: HomographyProblem, best_H: np.ndarray, refine_scale: float, info: dict) -> np.ndarray:
+    """The final refinement: LM on the inliers at ``refine_scale * tau``, re-selecting them up to 3 times; kept
+    (``info["refined"]``) only if the MSAC cost at that threshold improves (``refine_scale = 1``: exactly HE's
+    rule, docs/reference.md §4)."""
+    t2r = prob.thr2 * refine_scale ** 2
+    c_start = c_cur = float(prob.cost(best_H[None], thr2=t2r)[0])
+    H_cur = best_H
+    for _ in range(1 if refine_scale == 1 else 3):
+        ip, il = prob.inliers(H_cur, t2r)
+        Hr = prob.refine(H_cur, ip, il)
+        if Hr is None:
+            break
+        c = float(prob.cost(Hr[None], thr2=t2r)[0])
+        if not c < c_cur:
+            break
+        H_cur, c_cur = Hr, c
+    if c_cur < c_start:
+        info["refined"] = True
+        return H_cur
     return best_H
 
 
