@@ -1,9 +1,7 @@
-# CPU recipe: a 2-core, ~2-hour run from cached features. Measured on the 2-core dev machine
-# (loaded by other jobs, so upper bounds): export ~1.5 CPU-s per pair (640x480, ALIKED + LSD);
-# a training step at batch 4, 512 keypoints + 250 lines (9 layers, all-layer supervision)
-# ~19 CPU-s on one thread, i.e. ~10-15 s wall on two dedicated cores.
-# Budget: export 1000 + 77 pairs (~15-30 min with 2 worker processes), 250 steps (~50-60 min),
-# 3 validations (~5 min). On a shared machine num_threads=1 is faster than 2 (no spinning threads).
+# CPU recipe: a short run from cached features on a small CPU: 1000 + 77 exported pairs (640x480,
+# ALIKED + LSD), 250 training steps at batch 4 with 512 keypoints + 250 lines (9 layers, all-layer
+# supervision), 3 validations. On a machine shared with other jobs, num_threads=1 keeps OpenMP threads
+# from spinning against them.
 #   lightgluestick train export --recipe cpu --workers 2   # writes train_cache and val_cache
 #   lightgluestick train fit --recipe cpu         # --resume auto: starts, or continues after an interruption
 train_images: ../shared/data/line_images/train.txt
@@ -25,11 +23,9 @@ checkpointed: false         # recomputation only costs time on a CPU
 batch_size: 4
 epochs: 1                   # every pair seen once: 250 steps
 lr: 1.0e-4
-lr_scaling: []              # every layer at lr (how the shipped weights were trained)
+lr_scaling: []              # every layer at lr
 # lr_scaling: [[0.1, ["@lightglue"]]] trains the layers LightGlue already trained (attention, point
-# head) 10x slower than ALMP and the line/confidence heads. Measured (400 pairs, 200 steps, weights
-# README "Other runs"): all-node point AP oxford_affine 94.2 vs 93.9, line_matching_benchmark 84.8 vs
-# 83.4, but validation line AP 86.3 vs 86.7.
+# head) 10x slower than ALMP and the line/confidence heads, to keep more of LightGlue's point matching.
 lr_schedule: exp
 lr_unit: step               # §1.2 rule scaled to the run: flat for 125 steps, then down to 1e-6 at step 250
 clip_grad: null

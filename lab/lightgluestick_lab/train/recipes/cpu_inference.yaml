@@ -5,9 +5,9 @@
 # A new cache is needed (other keypoint count, patch size and sampler):
 #   lightgluestick train export --recipe cpu_inference --workers 2
 #   lightgluestick train fit --recipe cpu_inference     # --resume auto: starts, or continues after an interruption
-# Cost (2-core AVX2 CPU): 43-57 s per step on one thread (two runs side by side) (batch 4, up to 2048 keypoints + 250 lines), so
-# 600 steps take 7-9 h over several sittings (--resume auto). On Linux start it with
-# MALLOC_MMAP_THRESHOLD_=1048576: without it glibc kept one run at 13 GB resident (4.6 GB with it).
+# 600 steps of batch 4 (up to 2048 keypoints + 250 lines per view) take hours on a CPU: --resume auto spreads
+# them over several runs (step costs: docs/results.md, "Training costs"). On Linux start it with
+# MALLOC_MMAP_THRESHOLD_=1048576, so that glibc returns the freed buffers of the varying batch sizes.
 base: cpu
 train_cache: runs/cache/line_images_train_inference.h5
 val_cache: runs/cache/line_images_val_inference.h5

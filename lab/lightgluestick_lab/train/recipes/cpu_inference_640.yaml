@@ -1,6 +1,6 @@
 # The inference-conditions sampler (2-8x zooms, +-180 deg rotations) at a quarter of
-# cpu_inference's cost per pair, so that one 3-hour CPU sitting holds the export, two variants side by
-# side, their calibration and the suite: 640x480 patches (the reference's, docs/reference.md §1.1) and
+# cpu_inference's cost per pair, so that the export, two variants side by side, their calibration and
+# the suite fit in a few hours of a CPU: 640x480 patches (the reference's, docs/reference.md §1.1) and
 # keypoint budgets drawn per batch in 512..1024 (cpu_inference: 1024x768, 512..2048). Trained at the
 # reference's training merge radius 4 (§1.3); the reference's demo runs the weights at 3 (§5.1), and so
 # does `train calibrate` (meta.frontend), whose file is what the suite judges.

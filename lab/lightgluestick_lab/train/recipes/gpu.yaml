@@ -4,7 +4,7 @@
 # Online extraction runs the front-end image by image in the main process (OpenCV LSD is CPU-only), so
 # it bounds the step time; for short GPU sessions export a cache first and train from it:
 #   lightgluestick train export --recipe gpu   then   lightgluestick train fit --recipe gpu online=false
-# For a lease of a few minutes, the line path from the CPU sittings' caches is the prepared command:
+# For a lease of a few minutes, the line path from the line_path_640 caches is the prepared command:
 #   lightgluestick train sitting --recipe line_path_gpu --seconds 480 --out candidate.pth   (line_path_gpu.yaml)
 train_images: ../shared/data/line_images/train.txt
 val_images: ../shared/data/line_images/val.txt

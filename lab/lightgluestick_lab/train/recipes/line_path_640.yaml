@@ -1,4 +1,4 @@
-# The line path of the last layers trained on cached trunk states (docs/training.md, "Cached trunk"):
+# The line path of the last layers trained on cached trunk states (docs/training.md, "The line path of the last layers"):
 # LightGlue's attention and point heads frozen, the ALMP layers before the trained ones left at their
 # zero initialisation, so the node states entering the trained layers are a fixed function of a pair and
 # are exported once (`train export-trunk`, one trunk forward per pair). Same sampler and front-end as
