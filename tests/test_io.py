@@ -115,7 +115,7 @@ def _ramp(dtype=np.float32):
 
 @pytest.mark.parametrize("over", [1.0000001, 1.005, 1.02])
 def test_float_slightly_over_one_is_clipped_not_divided(over):
-    """A float image in [0, 1] with a bicubic overshoot stays at its scale (was divided by 255: 0 matches)."""
+    """A float image in [0, 1] with a bicubic overshoot stays at its scale: clipped, not divided by 255 (nothing to match)."""
     a = _ramp()
     a[0, 0] = over
     t, _ = load_image(a)

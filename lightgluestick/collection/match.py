@@ -196,8 +196,8 @@ def pair_item(v0: Mapping[str, Any], v1: Mapping[str, Any]) -> Dict[str, Any]:
 #: ``b`` pairs padded to ``n`` nodes per image holds at most ``b * n <= CPU_BATCH_NODES``. Larger calls run
 #: slower per pair on the CPU, not faster: the matcher is compute-bound there (SDPA and the linear layers at
 #: 1k+ nodes are near the cores' peak already), and a batch's intermediate tensors outgrow the caches that a
-#: single pair's fit in (``python -m lightgluestick_lab.bench pairs``: one tensor batch of 8 pairs of 1225 nodes
-#: ran at 0.79-0.93x the pairs/s of B=1; batches of small graphs, e.g. 4 x 324 nodes, at up to 1.1x).
+#: single pair's fit in; batches of small graphs stay under the cap and are still batched
+#: (``python -m lightgluestick_lab.bench pairs`` times both, docs/results.md "Image collections").
 CPU_BATCH_NODES = 2048
 
 

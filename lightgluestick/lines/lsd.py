@@ -11,7 +11,7 @@ the top-left pixel = (0, 0)), ranked by the official rule (docs/reference.md §5
 keep segments with length >= ``min_length``, score = precision x sqrt(length), the ``max_lines``
 best first.
 
-Coordinate conversions (measured, see ``tests/lines/test_lines_lsd.py::test_step_edge_position``)
+Coordinate conversions (checked by ``tests/lines/test_lines_lsd.py::test_step_edge_position``)
 ------------------------------------------------------------------------------------------
 With ``scale`` the LSD sub-sampling factor (0.8 by default) and a step edge whose true position
 in the package convention is ``x0``:
@@ -27,12 +27,10 @@ in the package convention is ``x0``:
   ``official_coordinates=True`` expresses the OpenCV result in pytlsd's raw frame
   (package convention + ``0.5 / scale``, i.e. OpenCV raw + ``1 / scale - 0.5``).
 
-Measured on the two fixture images and the four Oxford ``img1.png`` (scale 0.8, pytlsd-like
-OpenCV preset, segments matched within 3 px): raw pytlsd minus raw OpenCV (reversed) is
-0.73-0.76 px across the segments (0.5/scale + 0.5/scale - 0.5 = 0.75 predicted) and 0.62-0.65 px
-along them (at the endpoints), so the single shift 0.5/scale of docs/reference.md §5.1 is the
-along-line part; after the conversions above the two detectors agree across the line to ~0.01 px
-on synthetic step edges.
+Across a segment the two raw outputs therefore differ by 0.5/scale + 0.5/scale - 0.5 (pytlsd minus
+OpenCV, endpoints reversed); along it only pytlsd's 0.5/scale remains, the single shift of
+docs/reference.md §5.1. After the conversions above both detectors put a synthetic step edge at its
+true position (within 0.12 px, which the test asserts).
 
 Ranking and ties
 ----------------

@@ -57,9 +57,9 @@ def test_pure_noise_lines_and_mixed_fail():
 @pytest.mark.parametrize("seed", [0, 1, 4, 7])
 def test_95_percent_outliers_found_or_reported(seed, solver):
     """100 true inliers among 2000 (an all-inlier sample has probability 6e-6): either the model is
-    right or it is a failure with a reason, never a wrong H as success. Scene 1 with seed 0 used to
-    return 11 inliers (9 true + 2 outliers) with a 174 px corner error as success; scenes 4 and 7 are
-    found by OpenCV."""
+    right or it is a failure with a reason, never a wrong H as success. With seed 0, scene 1 holds a wrong
+    model supported by 11 inliers (9 true + 2 outliers) that must not come back as a success; scenes 4 and
+    7 are ones OpenCV's solver finds."""
     rng = np.random.default_rng(seed)
     Hgt = random_homography(rng)
     p0, p1, _, _, pin, _ = make_matches(rng, Hgt, 2000, 0, outlier_ratio=0.95, noise=0.5)

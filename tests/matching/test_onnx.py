@@ -107,9 +107,9 @@ def test_parity_demo_pair(matcher, onnx_matcher, demo_inputs):
     for key in ("log_assignment", "line_log_assignment"):
         a, b, c = ref[key], out[key], exact[key].float()
         # onnxruntime is as close to the float64 model as PyTorch fp32 is, in log values and in
-        # probabilities (at 640 px: 1.4e-3 against PyTorch fp32's 1.7e-3 in log values, entries down to
-        # -140; probabilities within 6.8e-5 of PyTorch, about 1.0e-4 at 480 px, fp32's own error);
-        # the exporter's own Log(Sigmoid) was 1.7 off
+        # probabilities: log values reach far below zero, where fp32 itself is off by about 1e-3, so a
+        # fixed bound there would test fp32 rather than the export; the graph's log-sigmoid is the stable
+        # form, not the exporter's Log(Sigmoid(x)), which loses those entries
         _close_as_fp32(a, b, c, key)
         assert (a.exp() - b.exp()).abs().max() < 3e-4, key
     for key in ("matches0", "matches1", "line_matches0", "line_matches1"):
