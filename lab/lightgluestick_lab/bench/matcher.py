@@ -162,7 +162,7 @@ def kornia_lightglue(weights: str = "aliked-lightglue", **conf) -> torch.nn.Modu
 
 
 def ours(almp: str = "sparse", weights: str = "aliked-lightglue-endpoints") -> torch.nn.Module:
-    """Our matcher (default: the trained file, whose ALMP is active), early exit and pruning off."""
+    """Our matcher with ``weights`` (default: the default matcher for ALIKED), early exit and pruning off."""
     from lightgluestick.matching import LightGlueStick
 
     return LightGlueStick(weights=weights, almp=almp, depth_confidence=-1, width_confidence=-1).eval()

@@ -86,7 +86,7 @@ def make_problem(rng, n_points, n_lines, outliers, noise, noise0=0.0, slide=0.2,
         piece = np.stack([m[:, 0] + a[:, None] * d, m[:, 0] + (a + f)[:, None] * d], 1)
         piece = piece + rng.normal(0, noise, piece.shape)
         l1 = np.where((np.arange(n_lines) >= kl)[:, None, None], piece, l1)
-    if noise0 > 0:  # drawn last so that noise0 = 0 reproduces the earlier problems exactly
+    if noise0 > 0:  # drawn last so that noise0 = 0 draws exactly the problems of the other options alone
         p0 = p0 + rng.normal(0, noise0, p0.shape)
         l0 = l0 + rng.normal(0, noise0, l0.shape)
     out = (H, p0, p1, l0, l1)

@@ -11,10 +11,9 @@ checkpoint's config (``filter_threshold``, ``line_filter_threshold``), which
 The calibrated file also says at which wireframe merge radius it is to be run (``meta.frontend.merge_radius``,
 which ``Pipeline(weights=...)`` uses by default, :func:`lightgluestick.pipeline.trained_merge_radius`):
 by default the front-end's own (``FrontendConfig.merge_radius``, 3 px). That is the reference's rule,
-train at 4 and run at 3 (docs/reference.md §1.3 training, §5.1 the demo), and what the suite measured on
-the variants trained at 4 px (docs/results.md): at 3 px the wireframes keep 2-8 % more keypoints (the
-corners near segment endpoints), and ``variant_frozen`` at step 50 returned 1.03-1.26x LightGlue's correct
-kp+j point matches with no collapsed pair, against 0.88-1.12x and one collapsed evd pair at 4 px.
+train at 4 and run at 3 (docs/reference.md §1.3 training, §5.1 the demo): at 3 px the wireframe drops
+fewer keypoints near segment endpoints, which are corners and match best, so the file keeps more correct
+point matches than at its training radius.
 ``--merge-radius trained`` writes no entry, so the file runs at its training recipe's radius.
 
 A match is what :func:`lightgluestick.matching.layers.filter_matches` returns: mutual nearest

@@ -1,4 +1,4 @@
-"""Candidate files (layer 6): the trained line path of a run, small enough to carry from sitting to sitting.
+"""Candidate files (layer 6): the trained line path of a run, small enough to carry from one run to the next.
 
 A candidate holds only the parameters a line-path run trains (:func:`~lightgluestick_lab.train.trunk.line_path_parameters`
 of its last ``k`` layers) in float16, with the run's recipe, its step and, once judged, its gate figures

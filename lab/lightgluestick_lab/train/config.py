@@ -119,7 +119,7 @@ class TrainConfig:
     #: trunk per pair); empty = every pair
     trunk_pairs: Optional[int] = None
     #: a candidate file (``train candidate``) whose parameters replace the initial model's at the start of a
-    #: new run (a fresh optimiser), e.g. the best candidate of an earlier sitting; empty = none
+    #: new run (a fresh optimiser), e.g. ``candidates/line_path.pth``; empty = none
     init_from: Optional[str] = None
     #: linear lr warm-up over this many steps (a run continued from ``init_from`` with a fresh optimiser)
     lr_warmup: int = 0

@@ -103,7 +103,7 @@ def sample_training_homographies(
 
 def sampler_settings(cfg) -> Dict[str, object]:
     """The sampler entries of a :class:`~lightgluestick_lab.train.config.TrainConfig` that an export must record:
-    empty for the reference's sampler alone (so caches made before the mixture existed stay valid)."""
+    empty for the reference's sampler alone, so that its caches, which record no sampler entry, keep matching."""
     mix = {k: float(v) for k, v in dict(cfg.homography_mix).items() if float(v) > 0}
     if set(mix) == {"perspective"}:
         return {}
@@ -181,7 +181,7 @@ class HomographyPairs(Dataset):
         resample_each_epoch: make pair ``k`` depend on the epoch set by :meth:`set_epoch` too
             (default False: the same pairs every epoch, a fixed set like the feature cache).
         mix: weights of the sampler kinds (:func:`sample_training_homographies`); None (default): the
-            reference's §1.1 sampler alone, drawn exactly as before the mixture existed.
+            reference's §1.1 sampler alone, its random numbers drawn exactly as without a mixture.
         zoom_range, max_rotation: the ``zoom`` and ``rotation`` kinds' ranges.
 
     Item ``k`` is a dict: ``image0``, ``image1`` ``[3, H, W]`` float32 in [0, 1]; ``H_0to1`` ``[3, 3]``
@@ -267,7 +267,7 @@ class HomographyPairs(Dataset):
         src = int(self.sources[index])
         img, _ = load_image(self.paths[src])
         rng = self.pair_rng(index)
-        if self.mix is None:  # the reference's sampler, the random numbers drawn as before the mixture
+        if self.mix is None:  # the reference's sampler, the random numbers drawn as without a mixture
             v0, v1, H = sample_homography_pair(_to_hwc(img), rng, self.patch_shape, **self.homography)
         else:
             hwc = _to_hwc(img)

@@ -1,6 +1,6 @@
 """A timed sitting (layer 6): ``lightgluestick train sitting --recipe R --seconds S --out CANDIDATE``.
 
-One prepared command for a machine lent for a fixed time (a CUDA device, or a CPU sitting) that trains a
+One prepared command for a machine lent for a fixed time (a CUDA device, or a CPU) that trains a
 line-path recipe (``line_path_layers > 0``) and leaves a candidate file behind:
 
 1. the caches the recipe names (the training cache and its trunk states) must exist; with ``--build`` the
@@ -159,7 +159,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
     p.epilog = config_help()
     p.add_argument("--recipe", default="line_path_gpu", help="a line-path recipe (name or YAML file)")
-    p.add_argument("--seconds", type=float, required=True, help="the whole sitting's wall-clock budget")
+    p.add_argument("--seconds", type=float, required=True, help="the whole run's wall-clock budget (--build included)")
     p.add_argument("--out", required=True, help="the candidate file to write")
     p.add_argument("--init-from", default=None, help="a candidate file to start from (fresh optimiser)")
     p.add_argument("--probe", type=int, default=5, help="training steps measured before planning")

@@ -265,7 +265,7 @@ def test_lines_hand_made_pair():
     assert out["line_matches1"].tolist() == [[0, 1, UNMATCHED, 3, UNMATCHED]]
     assert out["line_assignment"].sum() == 3 and out["line_matches0"].dtype == torch.int64
     # 30 % overlap: the samples of Bp inside the partner are those with k/49 >= 0.7, k = 35..49
-    # -> 15 > 10. With overlap_th = 0.3 (threshold 15, strict) the pair is no longer a candidate.
+    # -> 15 > 10. With overlap_th = 0.3 (threshold 15, strict) the pair is not a candidate.
     out = line_gt(l0, l1, H, overlap_th=0.3)
     assert out["line_matches0"][0, 1] == UNMATCHED and out["line_matches0"][0, 0] == 0
     # a 3 px perpendicular threshold drops the 4 px pair

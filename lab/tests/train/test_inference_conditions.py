@@ -103,7 +103,7 @@ def test_pairs_with_the_mixture_are_seeded_and_consistent_with_their_homography(
         warped = cv2.warpPerspective(src.permute(1, 2, 0).numpy(), Hm, (96, 72))
         err = np.abs(warped - dst.permute(1, 2, 0).numpy())[4:-4, 4:-4].mean()
         assert err < 0.03
-    # the reference's sampler alone records nothing new, so caches exported before the mixture stay valid
+    # the reference's sampler alone records no sampler entry, so its caches, which hold none, stay valid
     assert sampler_settings(load_config(None, {"train_cache": "x.h5"})) == {}
     assert pairs_options(load_config(None, {"train_cache": "x.h5"}))["mix"] is None
     assert sampler_settings(cfg)["homography_mix"] == {"zoom": 1.0}
