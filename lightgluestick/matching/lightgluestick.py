@@ -79,6 +79,7 @@ from .layers import (
     filter_matches,
     normalize_keypoints,
 )
+from .official import OfficialConfView, OfficialModel, parse_official_conf
 from .validate import validate_inputs
 
 __all__ = ["LightGlueStick", "LightGlueStickConfig", "FEATURE_DIMS", "pad_batch", "split_batch",
@@ -86,8 +87,9 @@ __all__ = ["LightGlueStick", "LightGlueStickConfig", "FEATURE_DIMS", "pad_batch"
 
 
 @dataclass
-class LightGlueStickConfig:
-    """Configuration of :class:`LightGlueStick` (stored in our own checkpoints)."""
+class LightGlueStickConfig(OfficialConfView):
+    """Configuration of :class:`LightGlueStick` (these fields are stored in our own checkpoints; the official
+    conf keys are answered too, :class:`~lightgluestick.matching.official.OfficialConfView`)."""
 
     input_dim: int = 256
     descriptor_dim: int = 256
@@ -153,8 +155,12 @@ _CONF_DEFAULTS = LightGlueStickConfig().to_dict()
 _DEFAULT = "default"  # ``weights`` not given: the default weights of ``features``
 
 
-class LightGlueStick(nn.Module):
+class LightGlueStick(nn.Module, OfficialModel):
     """LightGlueStick matcher (points + line junctions), official parameter names.
+
+    ``LightGlueStick(conf)`` with a dict is the official constructor: the official conf keys merged over the
+    official defaults, ``conf["weights"]`` an official checkpoint path, one of ours or a registry name (None:
+    the official release); see :mod:`lightgluestick.matching.official` and ``docs/official.md``.
 
     ``LightGlueStick(features="aliked")`` is the matcher for ALIKED features with its default weights
     (:data:`lightgluestick.weights.DEFAULT_MATCHER`); ``weights=`` chooses other weights and
@@ -188,20 +194,27 @@ class LightGlueStick(nn.Module):
 
     Raises:
         ValueError: unknown features, an option out of range, weights that do not fit the options or the
-            features (the message names both), or an unreadable checkpoint.
+            features (the message names both), or an unreadable checkpoint; an unknown key of an official
+            conf dict.
         TypeError: an unknown option or a ``weights`` of another type.
         lightgluestick.weights.WeightsNotFoundError: a name or path that is not available.
     """
 
     def __init__(
         self,
-        features: Optional[str] = None,
+        features: Union[None, str, Mapping[str, Any]] = None,
         weights: Union[None, str, PathLike, Mapping[str, Any]] = _DEFAULT,
         *,
         download: bool = False,
         **conf: Any,
     ) -> None:
         super().__init__()
+        official = None
+        if isinstance(features, Mapping):  # the official constructor: one conf dict
+            if weights is not _DEFAULT or conf or download:
+                raise TypeError("pass either the official conf dict or keyword options, not both")
+            official = parse_official_conf(features)
+            features, weights, conf = None, official.weights, dict(official.options)
         unknown = sorted(set(conf) - set(_CONF_DEFAULTS))
         if unknown:
             raise TypeError(f"LightGlueStick got unknown options {unknown}; accepted: {sorted(_CONF_DEFAULTS)}")
@@ -250,6 +263,8 @@ class LightGlueStick(nn.Module):
             info = load_weights_into(self, obj if isinstance(weights, Mapping) or is_own_format(obj) else weights)
             self.trained_frontend = trained_frontend(info.meta)
             self.eval()
+        if official is not None:
+            official.apply(self)
 
     @classmethod
     def from_pretrained(cls, features: str = "aliked", **conf: Any) -> "LightGlueStick":

@@ -427,9 +427,11 @@ def test_no_global_state_and_device_follows_input():
     before = (torch.backends.cudnn.deterministic, torch.backends.cuda.flash_sdp_enabled())
     model = LightGlueStick(n_layers=1)
     assert (torch.backends.cudnn.deterministic, torch.backends.cuda.flash_sdp_enabled()) == before
-    assert not any(hasattr(model, a) for a in ("eye_mask", "DEVICE"))
+    assert not hasattr(model, "DEVICE")
+    # the official eye_mask exists for callers, but nothing is built on a device before it is asked for
+    assert "eye_mask" not in dict(model.named_buffers())
     sd = model.state_dict()
-    assert "confidence_thresholds" in sd and sd["confidence_thresholds"].shape == (1,)
+    assert "confidence_thresholds" in sd and sd["confidence_thresholds"].shape == (1,) and "eye_mask" not in sd
 
 
 def test_inputs_cast_to_model_dtype(model64, parity_dir):
