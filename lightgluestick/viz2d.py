@@ -190,6 +190,35 @@ def plot_line_matches(lines0: ArrayLike, lines1: ArrayLike, color=None, lw: floa
             ax.scatter(seg[:, 0], seg[:, 1], color=[c], s=ps, linewidths=0)
 
 
+def plot_color_line_matches(lines: Sequence[ArrayLike], correct_matches: Optional[ArrayLike] = None, lw: float = 2.0,
+                            indices: Sequence[int] = (0, 1), axes=None, fig=None) -> None:
+    """Matched segments in the official demo's form: ``lines = [lines0, lines1]``, both ``[M, 2, 2]`` with
+    ``lines0[k] <-> lines1[k]``, drawn on the axes ``indices`` of the current figure (or of ``fig``, or on
+    ``axes``), one distinct colour per match.
+
+    ``correct_matches``: optional ``[M]`` bool; the matches marked False are drawn faint (alpha 0.2)."""
+    if len(lines) != len(indices):
+        raise ValueError(f"plot_color_line_matches takes one line array per axis: {len(lines)} arrays, "
+                         f"indices {tuple(indices)}")
+    ls = [as_numpy(x).reshape(-1, 2, 2) for x in lines]
+    if any(len(x) != len(ls[0]) for x in ls):
+        raise ValueError(f"the matched line arrays must have the same length, got {[len(x) for x in ls]}")
+    if axes is None:
+        got = _axes(None, fig, max(indices) + 1)
+        axes = [got[i] for i in indices]
+    n = len(ls[0])
+    alphas = np.ones(n)
+    if correct_matches is not None:
+        ok = as_numpy(correct_matches).astype(bool).reshape(-1)
+        if len(ok) != n:
+            raise ValueError(f"correct_matches has {len(ok)} entries for {n} matches")
+        alphas[~ok] = 0.2
+    cols = distinct_colors(n)
+    for ax, segs in zip(axes, ls):
+        for seg, c, a in zip(segs, cols, alphas):
+            ax.plot(seg[:, 0], seg[:, 1], color=c, linewidth=lw, alpha=a)
+
+
 def add_text(idx: int, text: str, pos=(0.01, 0.99), fs: int = 11, color: str = "w", lcolor: str = "k",
              axes=None, fig=None) -> None:
     """Text in the corner of image ``idx`` (with an outline, readable on any image)."""
@@ -207,5 +236,6 @@ def save_plot(path: Union[str, os.PathLike], fig=None, dpi: Optional[int] = None
     fig.savefig(path, dpi=dpi if dpi is not None else fig.dpi)
 
 
-__all__ = ["plot_images", "plot_keypoints", "plot_matches", "plot_lines", "plot_line_matches", "add_text",
+__all__ = ["plot_images", "plot_keypoints", "plot_matches", "plot_lines", "plot_line_matches", "plot_color_line_matches",
+           "add_text",
            "add_score_colorbar", "score_colors", "distinct_colors", "save_plot", "to_display", "as_numpy", "FIGURE_HEIGHT"]

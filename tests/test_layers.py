@@ -18,12 +18,14 @@ PKG = Path(__file__).resolve().parents[1] / "lightgluestick"
 LAYERS = {
     "types": 1, "geometry": 1, "weights": 1, "paths": 1, "licences": 1, "argtypes": 1,
     "durable": 1,  # crash-safe writes, the one-writer lock, disk-full errors: shared by collection and train
+    "utils": 1, "install": 1,  # the official demo's helpers; which distribution owns the import name
     "features": 2, "matching": 2, "io": 2, "viz2d": 2, "viz": 2,
+    "lightgluestick": 2,  # the official import path of the matcher (lightgluestick.lightgluestick)
     "lines": 3, "frontend": 3,
-    "pipeline": 4,
+    "pipeline": 4, "two_view_pipeline": 4,  # the official TwoViewPipeline conf on the front-end and matcher
     "collection": 5,  # collections compose the front-end and the matcher
     "integrations": 5,  # LIMAP / hloc adapters: the front-end and the matcher in other projects' shapes
-    "cli": 7, "__main__": 8,
+    "cli": 7, "run": 7, "__main__": 8,  # run: the official demo command line
 }
 
 def _modules():
