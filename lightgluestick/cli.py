@@ -42,6 +42,20 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(f"{message} (see '{self.prog} --help')")
 
 
+class _VersionAction(argparse.Action):
+    """``--version``: the version and the owning distribution on stdout, a warning on stderr when several
+    distributions claim the import name (:func:`lightgluestick.install.version_report`); exit 0."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        from .install import version_report
+
+        line, warning = version_report()
+        print(line)
+        if warning:
+            print(warning, file=sys.stderr)
+        parser.exit(0)
+
+
 def _positive_int(name):
     """argparse type: an integer >= 0 (:func:`lightgluestick.argtypes.count_arg`)."""
     return count_arg(name, 0)
@@ -239,7 +253,8 @@ def build_parser(argv: Optional[List[str]] = None) -> argparse.ArgumentParser:
     from . import __version__
 
     parser = _Parser(prog=PROG, description="Joint point and line-segment matching (LightGlueStick).")
-    parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
+    parser.add_argument("--version", action=_VersionAction, nargs=0,
+                        help=f"show the version ({PROG} {__version__}), the distribution that owns the package, and exit")
     sub = parser.add_subparsers(dest="command", parser_class=_Parser, metavar="COMMAND")
     rows = commands()
     chosen = None if argv is None else _selected(list(argv), rows)
