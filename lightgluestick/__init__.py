@@ -3,7 +3,8 @@
 What a user of the API needs, imported lazily so that ``import lightgluestick`` stays cheap:
 
 * :class:`LightGlueStick`: the matcher (the official input dict in, the official outputs out);
-  ``LightGlueStick(features="aliked")`` loads the default weights; :func:`pad_batch` batches pairs;
+  ``LightGlueStick(features="aliked")`` loads the default weights, ``LightGlueStick(conf_dict)`` is the
+  official constructor (also at ``lightgluestick.lightgluestick``, docs/official.md); :func:`pad_batch` batches pairs;
 * :class:`Pipeline` / :class:`MatchResult`: two images in, point and line matches out; :func:`load_image`;
 * :class:`Frontend` / :class:`FrontendConfig`: one image in, its :class:`Wireframe` out;
 * :func:`estimate_homography`: hybrid point + line RANSAC; :mod:`viz2d`: pictures.
