@@ -279,13 +279,13 @@ def _same_file(a: Path, b: Path) -> bool:
     return same_file(a, b)
 
 
-def _writable_target(path: Path, what: str) -> None:
+def _writable_target(path: Path, what: str, kind: str | None = None) -> None:
     """``path`` (a file to write) can be written: not a folder, no file among its folders, its folder exists
-    and is writable (:func:`lightgluestick.durable.check_output_file`)."""
+    and is writable, a file there is of ``kind`` (:func:`lightgluestick.durable.check_output_file`)."""
     from .durable import check_output_file
 
     try:
-        check_output_file(path, what)
+        check_output_file(path, what, kind)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
 
@@ -298,7 +298,7 @@ def _check_outputs(args, images) -> None:
         for i in inputs:
             if _same_file(target, i):
                 raise UsageError(f"--json '{target}' is the input image '{i}': refusing to overwrite an input")
-        _writable_target(target, "--json")
+        _writable_target(target, "--json", "json")
     if not args.no_plots:
         out = Path(args.out)
         if out.exists() and not out.is_dir():
@@ -313,6 +313,8 @@ def _check_outputs(args, images) -> None:
                                      "choose another folder")
             if target.exists() and not os.access(target, os.W_OK):
                 raise UsageError(f"--out: '{target}' is not writable")
+            if target.exists():
+                _writable_target(target, "--out", "png")
         probe = Path(os.path.abspath(out))
         while not probe.exists() and probe != probe.parent:
             probe = probe.parent
@@ -381,7 +383,7 @@ def _run_extract(args) -> int:
 
     _check_device(args.device)
     out = Path(args.out)
-    _writable_target(out, "--out")
+    _writable_target(out, "--out", "hdf5")
     if args.lines == "pytlsd":
         from .lines.lsd import require_pytlsd
 
@@ -421,7 +423,7 @@ def _run_match_pairs(args) -> int:
 
     _check_device(args.device)
     out = Path(args.out)
-    _writable_target(out, "--out")
+    _writable_target(out, "--out", "hdf5")
     if _same_file(out, Path(args.features)):
         raise UsageError(f"--out '{out}' is the features file: refusing to overwrite an input")
     if Path(args.pairs).is_file() and _same_file(out, Path(args.pairs)):

@@ -168,12 +168,44 @@ def same_file(a: PathLike, b: PathLike) -> bool:
     return False
 
 
-def check_output_file(path: PathLike, what: str) -> Path:
+#: the kinds of file the package writes, each with its description and a test of its first bytes
+OUTPUT_KINDS = {
+    "hdf5": ("an HDF5 file", lambda head: head.startswith(b"\x89HDF\r\n\x1a\n")),
+    "sqlite": ("a SQLite database", lambda head: head.startswith(b"SQLite format 3\x00")),
+    "png": ("a PNG image", lambda head: head.startswith(b"\x89PNG\r\n\x1a\n")),
+    "json": ("a JSON file", lambda head: head.lstrip()[:1] in (b"{", b"[")),
+}
+
+
+def check_output_kind(path: PathLike, kind: str, what: str) -> None:
+    """An existing, non-empty file at ``path`` is of ``kind`` (a key of :data:`OUTPUT_KINDS`), judged by its
+    first bytes; otherwise a ValueError naming ``what``: a file of another kind (an image, a document) is
+    never replaced, with or without ``--overwrite``. A missing or empty file passes."""
+    if kind not in OUTPUT_KINDS:
+        raise ValueError(f"unknown output kind {kind!r}: one of {', '.join(OUTPUT_KINDS)}")
+    path = Path(path)
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(64)
+    except (FileNotFoundError, IsADirectoryError, NotADirectoryError):
+        return
+    except OSError as exc:
+        raise ValueError(f"{what}: cannot read '{path}' to check what it holds: {exc.strerror or exc}") from None
+    desc, test = OUTPUT_KINDS[kind]
+    if head and not test(head):
+        raise ValueError(f"{what}: '{path}' exists and is not {desc} (its first bytes say another kind of file): "
+                         f"refusing to replace it, with or without --overwrite; choose another output")
+
+
+def check_output_file(path: PathLike, what: str, kind: str | None = None) -> Path:
     """``path`` (a file about to be written) can be written: not a folder, no file in the way among its
-    folders, its folder exists and is writable. Raises ValueError naming ``what`` (e.g. ``--out``)."""
+    folders, its folder exists and is writable, and (``kind``, see :func:`check_output_kind`) a file already
+    there is of the kind written. Raises ValueError naming ``what`` (e.g. ``--out``)."""
     path = Path(path)
     if path.is_dir():
         raise ValueError(f"{what}: '{path}' is a folder, not a file")
+    if kind is not None:
+        check_output_kind(path, kind, what)
     if path.exists() and not os.access(path, os.W_OK):
         raise ValueError(f"{what}: '{path}' is not writable")
     parent = Path(os.path.abspath(path)).parent
@@ -306,4 +338,5 @@ class OutputLock:
 
 
 __all__ = ["StorageError", "OutputLocked", "OutputLock", "lock_path", "fsync_dir", "replace_durably",
-           "temp_name", "write_atomically", "check_room", "storage_error", "same_file", "check_output_file", "NO_SPACE_ERRNOS", "DENIED_ERRNOS"]
+           "temp_name", "write_atomically", "check_room", "storage_error", "same_file", "check_output_file",
+           "check_output_kind", "OUTPUT_KINDS", "NO_SPACE_ERRNOS", "DENIED_ERRNOS"]

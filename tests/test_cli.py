@@ -161,3 +161,16 @@ def test_unknown_option_at_any_depth_exit_2_one_line(depth, capsys):
         assert "unrecognized arguments: --no-such-option" in lines[0] or "are required" in lines[0], (words, err)
         if len(words) == 2:  # the message points at the command given, not the top level
             assert f"see 'lightgluestick {' '.join(words)} --help'" in lines[0], (words, err)
+
+
+def test_plot_or_json_output_holding_another_kind_of_file_is_refused(good, tmp_path, capsys):
+    out = tmp_path / "plots"
+    out.mkdir()
+    (out / "lines.png").write_bytes(b"\xff\xd8\xff\xe0 a jpeg")
+    code, err = _run(["match", good, good, "--out", str(out)], capsys)
+    assert code == 2 and "lines.png" in err and "is not a PNG image" in err
+    doc = tmp_path / "notes.json"
+    doc.write_text("my notes, not json")
+    code, err = _run(["match", good, good, "--no-plots", "--json", str(doc)], capsys)
+    assert code == 2 and "--json" in err and "is not a JSON file" in err and len(err.strip().splitlines()) == 1
+    assert doc.read_text() == "my notes, not json"

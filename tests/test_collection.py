@@ -325,10 +325,13 @@ def test_store_recovers_from_a_killed_writer(tmp_path):
     assert json.loads(attrs["config"]) == cfg and attrs["format"] == "fmt"
     with pytest.raises(ValueError, match="another configuration.*a: 1 in the file, 2 now"):
         H5Store(out, "fmt", {"a": 2}, marker="matches0")
-    out.write_bytes(b"garbage")
+    out.write_bytes(b"\x89HDF\r\n\x1a\n damaged")
     with pytest.raises(ValueError, match="HDF5 cannot read it"):
         H5Store(out, "fmt", cfg, marker="matches0")
     assert H5Store(out, "fmt", cfg, marker="matches0", overwrite=True).entries == {}
+    out.write_bytes(b"garbage")  # not an HDF5 file at all: never replaced
+    with pytest.raises(ValueError, match="is not an HDF5 file"):
+        H5Store(out, "fmt", cfg, marker="matches0", overwrite=True)
 
 
 @pytest.mark.slow
@@ -477,3 +480,18 @@ def test_match_pairs_refuses_bad_batch_nodes(features, tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 2 and "--batch-nodes" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "m.h5").exists()
+
+
+def test_output_of_another_kind_is_refused_even_with_overwrite(features, tmp_path, capsys):
+    path, _ = features
+    jpeg = tmp_path / "b.jpg"
+    jpeg.write_bytes(b"\xff\xd8\xff\xe0" + b"\0" * 64)
+    before = jpeg.read_bytes()
+    with pytest.raises(ValueError, match="is not an HDF5 file.*with or without --overwrite"):
+        H5Store(jpeg, "fmt", {}, marker="matches0", overwrite=True)
+    for cmd in (["match-pairs", "--features", str(path), "--pairs", "exhaustive"],
+                ["extract", "--images", str(tmp_path)]):
+        assert main(cmd + ["--out", str(jpeg), "--overwrite"]) == 2
+        err = capsys.readouterr().err
+        assert "--out" in err and "is not an HDF5 file" in err and len(err.strip().splitlines()) == 1
+    assert jpeg.read_bytes() == before and not parts_dir(jpeg).exists()

@@ -303,3 +303,18 @@ def test_reconstruct_four_views(data_dir, tmp_path, capsys):
     # a second run without --overwrite is refused (the database exists), the model is kept
     assert main(args) == 2
     assert "exists: pass --overwrite" in capsys.readouterr().err
+
+
+def test_database_that_is_another_kind_of_file_is_refused_even_with_overwrite(scene, capsys):
+    d, _, _, _ = scene
+    jpeg = d / "b.jpg"
+    jpeg.write_bytes(b"\xff\xd8\xff\xe0" + b"\0" * 64)
+    before = jpeg.read_bytes()
+    with pytest.raises(ValueError, match="is not a SQLite database.*with or without --overwrite"):
+        to_colmap(d / "features.h5", d / "matches.h5", jpeg, progress=False, verify=False, overwrite=True)
+    args = ["to-colmap", "--features", str(d / "features.h5"), "--matches", str(d / "matches.h5"),
+            "--database", str(jpeg), "--no-verify", "--overwrite"]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "not a SQLite database" in err and len(err.strip().splitlines()) == 1
+    assert jpeg.read_bytes() == before

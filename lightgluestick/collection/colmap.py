@@ -50,7 +50,7 @@ from typing import Any, Dict, Iterator, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
-from ..durable import OutputLock, replace_durably, same_file, storage_error
+from ..durable import OutputLock, check_output_kind, replace_durably, same_file, storage_error
 from .checks import check_pair_arrays, check_pair_fingerprints, keypoints_fingerprint, read_image_group
 from .match import MATCHES_FORMAT, FeaturesFile
 from .names import describe_names, image_names, scan_images
@@ -311,6 +311,7 @@ def to_colmap(
     database = Path(database)
     if database.is_dir():
         raise ValueError(f"database '{database}' is a folder, not a file")
+    check_output_kind(database, "sqlite", "database")  # an image or a document is never replaced
     root = None
     if image_dir is not None:
         root = Path(image_dir)

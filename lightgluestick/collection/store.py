@@ -49,7 +49,7 @@ from typing import Any, Callable, Dict, Iterator, List, Mapping, Optional, Tuple
 
 import numpy as np
 
-from ..durable import OutputLock, check_room, fsync_dir, replace_durably, storage_error, write_atomically
+from ..durable import OutputLock, check_output_kind, check_room, fsync_dir, replace_durably, storage_error, write_atomically
 
 PathLike = Union[str, os.PathLike]
 
@@ -184,6 +184,7 @@ class H5Store:
             return
         if self.path.exists() and not self.path.is_file():
             raise ValueError(f"output '{self.path}' is not a file")
+        check_output_kind(self.path, "hdf5", "output")  # an image or a document is never replaced
         self._lock = OutputLock(self.path).acquire()
         try:
             if overwrite:
