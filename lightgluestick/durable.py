@@ -15,6 +15,9 @@
 
 Users: :mod:`lightgluestick.collection.store` (``features.h5``, ``matches.h5``), the COLMAP export, the
 training cache's row files (:mod:`lightgluestick_lab.train.rows`), the ONNX export and the CLI's JSON files.
+
+Outputs are symbolic-link aware: a link is followed to its target, which is locked and replaced (the
+link stays a link).
 """
 
 from __future__ import annotations
@@ -66,13 +69,37 @@ def fsync_dir(folder: PathLike) -> None:
         os.close(fd)
 
 
+def resolve_output(path: PathLike) -> Path:
+    """The file an output path stands for: a symbolic link (also one whose target does not exist yet) is
+    followed to its target, so that the target is locked and replaced and the link stays a link."""
+    return Path(os.path.realpath(path))
+
+
 def replace_durably(tmp: PathLike, final: PathLike) -> None:
     """Crash-safe publication of a finished file: fsync ``tmp``, rename it onto ``final`` (atomic),
-    fsync the folder. After a kill at any moment ``final`` is either the old file or the whole new one."""
+    fsync the folder. After a kill at any moment ``final`` is either the old file or the whole new one.
+
+    A symbolic link ``final`` is followed (:func:`resolve_output`): its target is replaced, the link stays.
+    Where ``tmp`` is on another file system than the target, it is first copied beside the target."""
+    target = resolve_output(final)
     with open(tmp, "rb+") as fh:
         os.fsync(fh.fileno())
-    os.replace(tmp, final)
-    fsync_dir(Path(final).resolve().parent)
+    try:
+        os.replace(tmp, target)
+    except OSError as exc:
+        if exc.errno != errno.EXDEV:
+            raise
+        near = temp_name(target)
+        try:
+            shutil.copyfile(tmp, near)
+            with open(near, "rb+") as fh:
+                os.fsync(fh.fileno())
+            os.replace(near, target)
+        finally:
+            if near.exists():
+                near.unlink()
+        os.unlink(tmp)
+    fsync_dir(target.parent)
 
 
 def temp_name(final: PathLike) -> Path:
@@ -86,17 +113,19 @@ def write_atomically(path: PathLike, data: Union[bytes, str]) -> Path:
     """Write ``data`` (text as UTF-8) to ``path`` through a temporary file in its folder, fsynced and
     renamed: ``path`` is the old file or the whole new one, never a part (a full disk keeps the old).
 
+    A symbolic link ``path`` is followed: its target is replaced, the link stays.
+
     Raises :class:`StorageError` for a full disk or a refused write."""
     path = Path(path)
-    tmp = temp_name(path)
+    tmp = temp_name(resolve_output(path))
     raw = data.encode() if isinstance(data, str) else bytes(data)
     try:
         with open(tmp, "wb") as fh:
             fh.write(raw)
             fh.flush()
             os.fsync(fh.fileno())
-        os.replace(tmp, path)
-        fsync_dir(path.resolve().parent)
+        os.replace(tmp, resolve_output(path))
+        fsync_dir(tmp.parent)
     except OSError as exc:
         raise (storage_error(exc, path) or exc) from None
     finally:
@@ -234,7 +263,8 @@ def _holder_text() -> str:
 
 
 class OutputLock:
-    """The one-writer lock of ``output``: ``flock(LOCK_EX | LOCK_NB)`` on ``<output>.lock``.
+    """The one-writer lock of ``output``: ``flock(LOCK_EX | LOCK_NB)`` on ``<output>.lock`` (beside the link's
+    target for a symbolic link ``output``: every name of one file shares one lock).
 
     One process at a time: ``acquire()`` raises :class:`OutputLocked` naming the holder (its pid, host and
     command, which it wrote into the lock file) when another process holds the lock. Within one process the
@@ -249,7 +279,7 @@ class OutputLock:
     _guard = threading.Lock()
 
     def __init__(self, output: PathLike) -> None:
-        self.output = Path(output)
+        self.output = resolve_output(output)  # a symbolic link: its target is what is written
         self.path = lock_path(self.output)
         self._key: Optional[str] = None
 
@@ -338,5 +368,5 @@ class OutputLock:
 
 
 __all__ = ["StorageError", "OutputLocked", "OutputLock", "lock_path", "fsync_dir", "replace_durably",
-           "temp_name", "write_atomically", "check_room", "storage_error", "same_file", "check_output_file",
+           "temp_name", "resolve_output", "write_atomically", "check_room", "storage_error", "same_file", "check_output_file",
            "check_output_kind", "OUTPUT_KINDS", "NO_SPACE_ERRNOS", "DENIED_ERRNOS"]

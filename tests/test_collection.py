@@ -495,3 +495,29 @@ def test_output_of_another_kind_is_refused_even_with_overwrite(features, tmp_pat
         err = capsys.readouterr().err
         assert "--out" in err and "is not an HDF5 file" in err and len(err.strip().splitlines()) == 1
     assert jpeg.read_bytes() == before and not parts_dir(jpeg).exists()
+
+
+def test_symlinked_output_locks_and_replaces_its_target_and_stays_a_link(images, features, tmp_path):
+    import shutil as _shutil
+
+    from lightgluestick.durable import OutputLock, lock_path
+
+    root, names = images
+    target = tmp_path / "store" / "target.h5"
+    target.parent.mkdir()
+    _shutil.copyfile(features[0], target)
+    link = tmp_path / "link.h5"
+    link.symlink_to(target)
+    with OutputLock(link) as lock:
+        assert lock.path == lock_path(target) and lock.path.exists()
+        assert not lock_path(link).exists()
+    (tmp_path / "one.txt").write_text(names[0] + "\n")
+    other = dict(OPTS, max_keypoints=64)  # another configuration: the complete replace of the target
+    assert main(["extract", "--images", str(root), "--image-list", str(tmp_path / "one.txt"), "--out", str(link),
+                 "--overwrite", "--num-workers", "0", "--max-keypoints", "64", "--max-lines", "40",
+                 "--resize", "320", "--device", "cpu"]) == 0
+    assert link.is_symlink() and os.readlink(link) == str(target)
+    data, attrs = _read_all(target)
+    assert list(data) == [names[0]] and json.loads(attrs["config"])["frontend"]["max_keypoints"] == other["max_keypoints"]
+    assert not parts_dir(link).exists() and not parts_dir(target).exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["link.h5", "one.txt", "store"]

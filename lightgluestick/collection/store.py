@@ -49,7 +49,8 @@ from typing import Any, Callable, Dict, Iterator, List, Mapping, Optional, Tuple
 
 import numpy as np
 
-from ..durable import OutputLock, check_output_kind, check_room, fsync_dir, replace_durably, storage_error, write_atomically
+from ..durable import (OutputLock, check_output_kind, check_room, fsync_dir, replace_durably, resolve_output,
+                       storage_error, write_atomically)
 
 PathLike = Union[str, os.PathLike]
 
@@ -138,7 +139,7 @@ class H5Store:
     """A crash-safe, resumable HDF5 output with one writer (see the module docstring).
 
     Args:
-        path: the output file.
+        path: the output file (a symbolic link is followed: its target is locked and replaced).
         fmt: the ``format`` attribute (e.g. ``"lightgluestick-features-v1"``).
         config: everything that determines the entries' content (JSON-serialisable); an existing output
             with another ``fmt`` or ``config`` is refused (``ValueError``) unless ``overwrite``.
@@ -166,7 +167,7 @@ class H5Store:
                  attrs: Optional[Mapping[str, Any]] = None, overwrite: bool = False,
                  warn: Callable[[str], None] = _warn, scan: bool = True,
                  entry_attrs: Tuple[str, ...] = ()) -> None:
-        self.path = Path(path)
+        self.path = resolve_output(path)  # a symbolic link: its target is locked and replaced, the link stays
         self.parts = parts_dir(self.path)
         self.fmt = str(fmt)
         self.config_json = json.dumps(config, sort_keys=True)
