@@ -49,8 +49,16 @@ from typing import Any, Callable, Dict, Iterator, List, Mapping, Optional, Tuple
 
 import numpy as np
 
-from ..durable import (OutputLock, check_output_kind, check_room, fsync_dir, replace_durably, resolve_output,
-                       storage_error, write_atomically)
+from ..durable import (
+    OutputLock,
+    check_output_kind,
+    check_room,
+    fsync_dir,
+    replace_durably,
+    resolve_output,
+    storage_error,
+    write_atomically,
+)
 
 PathLike = Union[str, os.PathLike]
 
