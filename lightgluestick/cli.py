@@ -407,8 +407,9 @@ def _run_extract(args) -> int:
         return 1
     if report.rank != 0:  # torchrun: rank 0 reports for all
         return 0
+    changed = f", {len(report.changed)} extracted again: the image file changed" if report.changed else ""
     print(f"extracted {len(report.extracted)} image(s) in {report.seconds:.1f} s "
-          f"({len(report.skipped)} already in the file); wrote {out}")
+          f"({len(report.skipped)} already in the file{changed}); wrote {out}")
     if report.ignored:
         from .collection.extract import ignored_summary
 

@@ -521,3 +521,27 @@ def test_symlinked_output_locks_and_replaces_its_target_and_stays_a_link(images,
     assert list(data) == [names[0]] and json.loads(attrs["config"])["frontend"]["max_keypoints"] == other["max_keypoints"]
     assert not parts_dir(link).exists() and not parts_dir(target).exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["link.h5", "one.txt", "store"]
+
+
+def test_a_changed_image_is_extracted_again_and_its_pairs_matched_again(images, tmp_path, capsys):
+    import shutil as _shutil
+
+    src, names = images
+    root = tmp_path / "imgs"
+    root.mkdir()
+    for n in names[:3]:
+        _shutil.copy2(src / n, root / n)
+    out, matches = tmp_path / "f.h5", tmp_path / "m.h5"
+    r1 = extract_features(root, out, num_workers=0, progress=False, **OPTS)
+    assert sorted(r1.extracted) == sorted(names[:3]) and r1.changed == []
+    with h5py.File(out, "r") as f:
+        assert str(f[names[0]].attrs["image_fingerprint"]).startswith(f"{(root / names[0]).stat().st_size}:")
+    match_pairs(out, "exhaustive", matches, device="cpu", progress=False)
+    os.utime(root / names[1])  # touched, the same bytes: kept
+    _shutil.copyfile(src / names[4], root / names[0])  # another picture under the same name
+    r2 = extract_features(root, out, num_workers=0, progress=False, **OPTS)
+    assert r2.extracted == [names[0]] and r2.changed == [names[0]] and sorted(r2.skipped) == sorted(names[1:3])
+    assert main(["match-pairs", "--features", str(out), "--pairs", "exhaustive", "--out", str(matches),
+                 "--device", "cpu"]) == 0
+    printed = capsys.readouterr().out
+    assert "matched 2 pair(s)" in printed and "2 matched again: their features changed" in printed

@@ -29,12 +29,18 @@ attr ``matcher_image_size`` [2]         int32     the same (W, H), as read by ``
 attr ``scale``              [2]         float64   processed px per original px (x, y)
 ==========================  ==========  ========  ==========================================================
 
+Each image's group also carries the attribute ``image_fingerprint`` (:func:`image_fingerprint`: the file's
+size, modification time and a hash of its content). A rerun extracts again an image whose file changed
+since (its size or time differs and so does its content hash): its new keypoints then make ``match-pairs``
+match its pairs again (their keypoint fingerprints differ).
+
 An image that cannot be read (or is too small, or over the size limits) gets an empty group with the
 attribute ``error`` (the reason; hloc's readers, which list groups holding datasets, do not see it); a rerun
 tries it again. File attributes: ``format`` (``lightgluestick-features-v1``), ``config`` (JSON: the front-end
 configuration, ``descriptor_dim``, ``official``), ``lightgluestick_version``.
 
-Resumable and crash-safe (:mod:`lightgluestick.collection.store`): images already in the file are skipped;
+Resumable and crash-safe (:mod:`lightgluestick.collection.store`): images already in the file, unchanged,
+are skipped;
 finished images are stored every ``flush_every`` images, so a killed run loses at most those in flight. One
 process writes an output at a time (the lock ``<out>.lock``); ``overwrite`` keeps the old file until the new
 one is whole. The output is never an input (an image, by path or inode, or the image list); entries of the
@@ -72,14 +78,16 @@ FEATURES_FORMAT = "lightgluestick-features-v1"
 class ExtractReport:
     """What :func:`extract_features` did: ``extracted`` and ``skipped`` (already in the file) names,
     ``failed`` ``{name: reason}``, ``ignored`` ``{name: why}`` (entries of the folder with an image ending
-    that are no image file: folders, symbolic links that loop or lead nowhere), ``path`` of the output, ``seconds``, ``rank`` / ``world_size`` (0 / 1
-    unless sharded)."""
+    that are no image file: folders, symbolic links that loop or lead nowhere), ``changed`` (in the file before,
+    extracted again because the image file changed; among ``extracted``), ``path`` of the output,
+    ``seconds``, ``rank`` / ``world_size`` (0 / 1 unless sharded)."""
 
     path: Path
     extracted: List[str] = field(default_factory=list)
     skipped: List[str] = field(default_factory=list)
     failed: Dict[str, str] = field(default_factory=dict)
     ignored: Dict[str, str] = field(default_factory=dict)
+    changed: List[str] = field(default_factory=list)
     seconds: float = 0.0
     rank: int = 0
     world_size: int = 1
@@ -113,12 +121,39 @@ class _ImageFiles(Dataset):
         name = self.names[i]
         path = str(self.root / name)
         try:
+            fingerprint = image_fingerprint(path)
             full, size = self.stages.load(path)
             small, scale = self.stages.prepare(full, path)
         except Exception as exc:  # one bad file must not end the run: reported at the end
             msg = first_line(exc)
             return {"name": name, "error": msg if isinstance(exc, (ValueError, OSError)) else f"{type(exc).__name__}: {msg}"}
-        return {"name": name, "image": small.contiguous(), "scale": tuple(scale), "size": tuple(size)}
+        return {"name": name, "image": small.contiguous(), "scale": tuple(scale), "size": tuple(size),
+                "fingerprint": fingerprint}
+
+
+def image_fingerprint(path: PathLike) -> str:
+    """``"<size>:<mtime ns>:<16 hex digits>"``: the size, the modification time and a SHA-256 of the content
+    of an image file (stored with its features, see :func:`image_unchanged`)."""
+    st = os.stat(path)
+    return f"{st.st_size}:{st.st_mtime_ns}:{_file_digest(path)}"
+
+
+def image_unchanged(path: PathLike, stored: Any) -> bool:
+    """Whether the image file at ``path`` is the one whose :func:`image_fingerprint` is ``stored``: the same
+    size and modification time, or else the same content hash (a copy that kept the bytes). False when
+    ``stored`` is absent or not a fingerprint, or the file cannot be read."""
+    if isinstance(stored, bytes):
+        stored = stored.decode(errors="replace")
+    if not isinstance(stored, str) or stored.count(":") != 2:
+        return False
+    size, mtime, digest = stored.split(":")
+    try:
+        st = os.stat(path)
+        if f"{st.st_size}:{st.st_mtime_ns}" == f"{size}:{mtime}":
+            return True
+        return str(st.st_size) == size and _file_digest(path) == digest
+    except OSError:
+        return False
 
 
 def _as_item(x: Any) -> Any:  # DataLoader(batch_size=None): items as they are
@@ -283,19 +318,26 @@ def _extract(group: RankGroup, images, out: Path, image_list, frontend, num_work
     plan, err, store = None, None, None
     if info.rank == 0:  # rank 0 alone reads what is done (and removes a killed run's temporary files)
         try:
-            store = H5Store(out, overwrite=overwrite, **store_args)
-            done = [n for n in names if n in store.entries and store.entries[n] is None]
-            skip = set(done)
-            plan = ([n for n in names if n not in skip], done, store.next_index)
+            store = H5Store(out, overwrite=overwrite, entry_attrs=("image_fingerprint",), **store_args)
+            stored = [n for n in names if n in store.entries and store.entries[n] is None]
+            changed = [n for n in stored
+                       if not image_unchanged(root / n, store.info.get(n, {}).get("image_fingerprint"))]
+            skip = set(stored) - set(changed)
+            done = [n for n in stored if n in skip]
+            plan = ([n for n in names if n not in skip], done, changed, store.next_index)
         except Exception as exc:  # noqa: BLE001
             err = exc
     try:
         group.check(err, "reading the output")
-        todo, done, base = group.broadcast(plan)
+        todo, done, changed, base = group.broadcast(plan)
         if info.rank != 0:
             store = H5Store(out, scan=False, **store_args)
-        return _extract_todo(group, store, root, out, frontend, todo, done, ignored, base, num_workers,
-                             flush_every, progress, t0)
+        report = _extract_todo(group, store, root, out, frontend, todo, done, ignored, base, num_workers,
+                               flush_every, progress, t0)
+        if info.rank == 0:
+            extracted = set(report.extracted)
+            report.changed = [n for n in changed if n in extracted]
+        return report
     finally:
         if store is not None:
             store.close()
@@ -332,6 +374,7 @@ def _extract_todo(group: RankGroup, store: H5Store, root: Path, out: Path, front
                             wf = frontend.extract_prepared(item["image"])
                             wf.scale = item["scale"]
                             pending[name] = wireframe_entry(frontend, wf, item["size"])
+                            pending[name].attrs["image_fingerprint"] = item["fingerprint"]
                         except ValueError as exc:  # e.g. an image the front-end cannot use
                             error = first_line(exc)
                     if error is not None:
@@ -380,4 +423,4 @@ def ignored_summary(ignored: Dict[str, str], limit: int = 3) -> str:
 
 
 __all__ = ["extract_features", "ExtractReport", "FEATURES_FORMAT", "features_config", "wireframe_entry",
-           "failure_summary", "ignored_summary"]
+           "failure_summary", "ignored_summary", "image_fingerprint", "image_unchanged"]
