@@ -291,8 +291,17 @@ def _writable_target(path: Path, what: str, kind: str | None = None) -> None:
 
 
 def _check_outputs(args, images) -> None:
-    """Every output is checked before any work: never an input image, always writable."""
+    """Every output is checked before any work: never an input image, never another output of this
+    command (``--json`` one of the plots), always writable."""
     inputs = [Path(i) for i in images]
+    if args.json is not None and args.json != "-" and not args.no_plots:
+        from .pipeline import MatchResult
+
+        for name in MatchResult.PLOT_NAMES:
+            plot = Path(args.out) / f"{name}.png"
+            if _same_file(Path(args.json), plot):
+                raise UsageError(f"--json '{args.json}' is the plot '{plot}' of --out: the two outputs would "
+                                 f"overwrite each other; choose another --json file or --out folder")
     if args.json is not None and args.json != "-":
         target = Path(args.json)
         for i in inputs:

@@ -174,3 +174,10 @@ def test_plot_or_json_output_holding_another_kind_of_file_is_refused(good, tmp_p
     code, err = _run(["match", good, good, "--no-plots", "--json", str(doc)], capsys)
     assert code == 2 and "--json" in err and "is not a JSON file" in err and len(err.strip().splitlines()) == 1
     assert doc.read_text() == "my notes, not json"
+
+
+def test_json_that_is_one_of_the_plots_is_refused(good, tmp_path, capsys):
+    out = tmp_path / "D"
+    code, err = _run(["match", good, good, "--out", str(out), "--json", str(out / "lines.png")], capsys)
+    assert code == 2 and "--json" in err and "lines.png" in err and "overwrite each other" in err
+    assert len(err.strip().splitlines()) == 1 and not out.exists()
