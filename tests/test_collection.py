@@ -545,3 +545,40 @@ def test_a_changed_image_is_extracted_again_and_its_pairs_matched_again(images, 
                  "--device", "cpu"]) == 0
     printed = capsys.readouterr().out
     assert "matched 2 pair(s)" in printed and "2 matched again: their features changed" in printed
+
+
+def test_small_shared_memory_falls_back_to_decoding_in_process(images, tmp_path, monkeypatch, capsys):
+    import shutil as _shutil
+
+    from torch.utils.data import DataLoader
+
+    from lightgluestick.collection import extract as extract_mod
+
+    real = _shutil.disk_usage
+
+    def disk_usage(path):  # a container's 64 MB /dev/shm
+        if str(path) == extract_mod.SHM_DIR:
+            return real(path)._replace(free=64 << 20)
+        return real(path)
+
+    monkeypatch.setattr(extract_mod.shutil, "disk_usage", disk_usage)
+    monkeypatch.setattr(extract_mod.os.path, "isdir", lambda p, _isdir=os.path.isdir: p == extract_mod.SHM_DIR or _isdir(p))
+    made = []
+
+    def loader(*a, **k):
+        made.append(k["num_workers"])
+        return DataLoader(*a, **k)
+
+    monkeypatch.setattr(extract_mod, "DataLoader", loader)
+
+    root, names = images
+    (tmp_path / "one.txt").write_text(names[0] + "\n")
+    assert main(["extract", "--images", str(root), "--image-list", str(tmp_path / "one.txt"), "--out",
+                 str(tmp_path / "f.h5"), "--num-workers", "2", "--resize", "1280", "--max-keypoints", "128",
+                 "--max-lines", "40", "--device", "cpu"]) == 0
+    err = capsys.readouterr().err
+    assert made == [0]
+    warned = [line for line in err.splitlines() if "warning" in line]
+    assert len(warned) == 1 and "/dev/shm" in warned[0] and "--num-workers 0" in warned[0]
+    roomy = extract_mod.FrontendConfig(resize=320)
+    assert extract_mod.workers_that_fit(2, roomy) == 2  # 64 MiB hold two workers' 320 px images

@@ -53,10 +53,12 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import os
+import shutil
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import torch
@@ -357,8 +359,10 @@ def _extract_todo(group: RankGroup, store: H5Store, root: Path, out: Path, front
     try:
         if mine:
             order = [n for _, chunk in mine for n in chunk]
+            num_workers = workers_that_fit(num_workers, frontend.config)
             loader = DataLoader(_ImageFiles(root, order, frontend.config), batch_size=None, shuffle=False,
-                                num_workers=num_workers, collate_fn=_as_item)
+                                num_workers=num_workers, collate_fn=_as_item,
+                                timeout=WORKER_TIMEOUT_S if num_workers else 0)
             chunks = iter(mine)
             b, chunk = next(chunks)
             pending: Dict[str, Entry] = {}
@@ -366,7 +370,7 @@ def _extract_todo(group: RankGroup, store: H5Store, root: Path, out: Path, front
             desc = f"extract {out.name}" + (f" ({info})" if info.distributed else "")
             with tqdm(total=len(order), desc=desc, unit="img", disable=not progress or info.rank != 0,
                       dynamic_ncols=True) as bar:
-                for item in loader:
+                for item in _items(loader, num_workers):
                     name = item["name"]
                     error = item.get("error")
                     if error is None:
@@ -404,6 +408,56 @@ def _extract_todo(group: RankGroup, store: H5Store, root: Path, out: Path, front
         store.finish()
     report.seconds = time.perf_counter() - t0
     return report
+
+
+#: where DataLoader workers put the images they hand over (Linux)
+SHM_DIR = "/dev/shm"
+#: seconds the extraction waits for one image from a DataLoader worker before it gives up
+WORKER_TIMEOUT_S = 600.0
+#: images each DataLoader worker holds ready (PyTorch's prefetch_factor)
+_PREFETCH = 2
+
+
+def workers_that_fit(num_workers: int, config: FrontendConfig, warn: Optional[Callable[[str], None]] = None) -> int:
+    """``num_workers``, or 0 when the shared memory the workers hand images over in (:data:`SHM_DIR`) has
+    less free space than the images they hold ready (``num_workers`` x 2 x the largest processed image,
+    3 channels of float32): a worker that runs out of it dies and the run would wait for it forever.
+    The fallback is said in one warning line."""
+    if num_workers == 0 or not os.path.isdir(SHM_DIR):
+        return num_workers
+    try:
+        free = shutil.disk_usage(SHM_DIR).free
+    except OSError:
+        return num_workers
+    side = config.resize or 4096
+    pixels = side * side if config.max_pixels is None else min(side * side, config.max_pixels)
+    need = num_workers * _PREFETCH * pixels * 3 * 4
+    if free >= need:
+        return num_workers
+    (warn or _warn_line)(f"{SHM_DIR} has {free / 2**20:.0f} MiB free, the {num_workers} decoding worker(s) need about "
+                    f"{need / 2**20:.0f} MiB: decoding in this process instead (--num-workers 0); give the "
+                    f"container more shared memory (docker run --shm-size) to decode in parallel")
+    return 0
+
+
+def _warn_line(message: str) -> None:
+    print(f"lightgluestick: warning: {message}", file=sys.stderr)
+
+
+def _items(loader: DataLoader, num_workers: int):
+    """The loader's items; a worker that died or stopped answering is a ValueError naming --num-workers 0."""
+    it = iter(loader)
+    while True:
+        try:
+            item = next(it)
+        except StopIteration:
+            return
+        except RuntimeError as exc:
+            if num_workers == 0:
+                raise
+            raise ValueError(f"a decoding worker failed ({first_line(exc)}): run again with --num-workers 0 "
+                             f"(num_workers=0), or give the workers more shared memory ({SHM_DIR})") from None
+        yield item
 
 
 def failure_summary(failed: Dict[str, str], limit: int = 3) -> str:
