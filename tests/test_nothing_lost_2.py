@@ -531,7 +531,7 @@ def test_checkpoint_thresholds_checked_on_load(tmp_path, capsys, key, value):
     torch.save(record, bad)
     with pytest.raises(ValueError, match=rf"bad\.pth.*'{key}'"):
         LightGlueStick(weights=bad, input_dim=128)
-    with pytest.raises(ValueError, match=rf"<dict>.*'{key}'"):
+    with pytest.raises(ValueError, match=rf"checkpoint dict given as weights.*'{key}'"):
         LightGlueStick(weights=record, input_dim=128)
 
 

@@ -216,7 +216,8 @@ def bilinear_sample_pixels(dense: torch.Tensor, points: torch.Tensor) -> torch.T
 
 
 def load_state_dict(path: PathLike, key: Optional[str] = None) -> Dict[str, torch.Tensor]:
-    """Read a checkpoint on the CPU (``weights_only``); take ``ckpt[key]`` if present; float -> float32."""
+    """Read a checkpoint on the CPU (``weights_only``); take ``ckpt[key]`` if present; float -> float32.
+    A ValueError names the file when it holds no state dict of tensors, or a tensor with NaN or infinity."""
     path = Path(path)
     try:
         ckpt = torch.load(str(path), map_location="cpu", weights_only=True)
@@ -226,6 +227,10 @@ def load_state_dict(path: PathLike, key: Optional[str] = None) -> Dict[str, torc
         ckpt = ckpt[key]
     if not isinstance(ckpt, dict) or not all(isinstance(v, torch.Tensor) for v in ckpt.values()):
         raise ValueError(f"weights file {path} does not hold a state dict of tensors")
+    bad = sorted(str(k) for k, v in ckpt.items() if v.is_floating_point() and not bool(torch.isfinite(v).all()))
+    if bad:
+        raise ValueError(f"weights file '{path}': non-finite values (NaN or infinity) in {', '.join(bad[:5])}"
+                         f"{f' and {len(bad) - 5} more' if len(bad) > 5 else ''}: the weights are damaged")
     return {k: (v.float() if v.is_floating_point() else v) for k, v in ckpt.items()}
 
 

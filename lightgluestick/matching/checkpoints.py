@@ -196,8 +196,10 @@ def check_stored_config(config: Any, source: str) -> None:
     ValueError naming the file (``source``) and the key; absent keys take the model's defaults."""
     if config is None:
         return
+    text = str(source).strip("'")
+    where = "the checkpoint dict given as weights" if text == "<dict>" else f"checkpoint '{text}'"
     if not isinstance(config, Mapping):
-        raise ValueError(f"checkpoint {source}: the stored 'config' must be a dict, got {type(config).__name__}")
+        raise ValueError(f"{where}: the stored 'config' must be a dict, got {type(config).__name__}")
     for key, (rule, none_ok) in _THRESHOLDS.items():
         if key not in config:
             continue
@@ -208,7 +210,7 @@ def check_stored_config(config: Any, source: str) -> None:
         if ok:
             ok = (0 <= v < 1) if rule == "[0, 1)" else (v == -1 or 0 < v <= 1)
         if not ok:
-            raise ValueError(f"checkpoint {source}: stored config key '{key}' must be {rule}"
+            raise ValueError(f"{where}: stored config key '{key}' must be {rule}"
                              f"{' or None' if none_ok else ''}, got {v!r}")
 
 
@@ -228,6 +230,17 @@ def _check_tensors(sd: Mapping[str, Any], what: str) -> None:
     bad = [k for k, v in sd.items() if not isinstance(v, torch.Tensor)]
     if bad:
         raise ValueError(f"{what}: entries that are not tensors: {_listing(sorted(map(str, bad)))}")
+
+
+def check_finite(state: Mapping[str, Any], what: str) -> None:
+    """Every floating tensor of ``state`` is finite; else a ValueError naming ``what`` (the file) and the
+    tensors that hold NaN or infinite values (a damaged file or a diverged training: it would match
+    nothing, silently)."""
+    bad = [str(k) for k, v in state.items()
+           if isinstance(v, torch.Tensor) and v.is_floating_point() and not bool(torch.isfinite(v).all())]
+    if bad:
+        raise ValueError(f"{what}: non-finite values (NaN or infinity) in {_listing(sorted(bad))}: the weights "
+                         f"are damaged or come from a diverged training")
 
 
 def _unwrap(obj: Any) -> Tuple[str, Dict[str, Any], Tuple[str, ...], Dict[str, Any]]:
@@ -445,6 +458,7 @@ def load_weights_into(
     *,
     download: bool = False,
     allow_pickle: bool = False,
+    source: Optional[str] = None,
 ) -> LoadInfo:
     """Fill ``model`` (a LightGlueStick) from a checkpoint, after checking every key and shape.
 
@@ -458,6 +472,7 @@ def load_weights_into(
             never used by the tests).
         allow_pickle: read a file with ``torch.load(weights_only=False)`` if the safe loader refuses it.
             Only for files you trust.
+        source: the file a checkpoint dict was read from, named by the messages (a path names itself).
 
     Returns:
         A :class:`LoadInfo` saying which format and layout was read and what was filled in by rule.
@@ -469,15 +484,18 @@ def load_weights_into(
         lightgluestick.weights.WeightsNotFoundError: a name or path that is not available.
     """
     if isinstance(weights, Mapping):
-        obj, source = weights, "<dict>"
+        obj = weights
+        what = "the checkpoint dict given as weights" if source is None else f"checkpoint '{source}'"
+        source = "<dict>" if source is None else str(source)
     elif isinstance(weights, (str, os.PathLike)):
         obj, source = _read(weights, download, allow_pickle)
+        what = f"checkpoint '{source}'"
     else:
         raise TypeError(f"weights must be a name, a path or a dict, got {type(weights).__name__}")
     kind, sd, ignored, record = _unwrap(obj)
-    what = f"checkpoint {source}"
     _check_is_matcher(sd, what)
     _check_tensors(sd, what)
+    check_finite(sd, what)
     expected = model.state_dict()
     n_layers = _n_layers(model, expected)
 

@@ -247,7 +247,9 @@ class LightGlueStick(nn.Module):
         self.trained_frontend: Dict[str, Any] = {}
         if obj is not None:
             # a path is passed on (not the loaded dict) so that the loader's messages name the file
-            info = load_weights_into(self, obj if isinstance(weights, Mapping) or is_own_format(obj) else weights)
+            own = isinstance(weights, Mapping) or is_own_format(obj)
+            info = load_weights_into(self, obj if own else weights,
+                                     source=None if isinstance(weights, Mapping) else source)
             self.trained_frontend = trained_frontend(info.meta)
             self.eval()
 

@@ -496,3 +496,41 @@ def test_convert_lightglue_writes_the_default_matchers_file_by_default(monkeypat
     out = convert_lightglue()
     assert out.name == REGISTRY[DEFAULT_MATCHER["aliked"]].filename == "aliked_lightglue_endpoints.pth"
     assert written == [out]
+
+
+def test_non_finite_weights_are_refused_naming_the_tensor_and_the_file(tmp_path):
+    from lightgluestick.features.base import load_state_dict
+
+    model = _small_model()
+    path = ck.save_checkpoint(model, tmp_path / "m.pth")
+    record = torch.load(path, map_location="cpu", weights_only=True)
+    key = next(k for k in record["state_dict"] if k.endswith(".bias"))
+    record["state_dict"][key] = record["state_dict"][key].clone()
+    record["state_dict"][key][0] = float("nan")
+    torch.save(record, tmp_path / "nan.pth")
+    with pytest.raises(ValueError, match=rf"nan.pth'.*non-finite values.*{key}"):
+        LightGlueStick(weights=tmp_path / "nan.pth")
+    with pytest.raises(ValueError, match=rf"the checkpoint dict given as weights.*non-finite.*{key}"):
+        ck.load_weights_into(_small_model(), record)
+    sd = {"conv.weight": torch.ones(2, 2), "conv.bias": torch.tensor([0.0, float("inf")])}
+    torch.save(sd, tmp_path / "extractor.pth")
+    with pytest.raises(ValueError, match=r"extractor.pth'.*non-finite values.*conv.bias"):
+        load_state_dict(tmp_path / "extractor.pth")
+
+
+def test_cli_non_finite_weights_exit_2_naming_the_file(tmp_path, capsys):
+    import numpy as np
+    from PIL import Image
+
+    from lightgluestick.cli import main
+
+    record = torch.load(resolve("lightgluestick-aliked"), map_location="cpu", weights_only=True)
+    key = next(k for k in record["state_dict"] if k.endswith(".bias"))
+    record["state_dict"][key] = record["state_dict"][key].clone().fill_(float("nan"))
+    torch.save(record, tmp_path / "nan.pth")
+    img = tmp_path / "a.png"
+    Image.fromarray((np.random.default_rng(0).random((64, 64)) * 255).astype(np.uint8)).save(img)
+    assert main(["match", str(img), str(img), "--no-plots", "--device", "cpu", "--weights",
+                 str(tmp_path / "nan.pth")]) == 2
+    err = capsys.readouterr().err
+    assert "nan.pth" in err and "non-finite" in err and key in err and len(err.strip().splitlines()) == 1
