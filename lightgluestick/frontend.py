@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import time
+import warnings
 from dataclasses import dataclass, fields
 from typing import Any, Dict, Optional, Tuple, Union
 
@@ -40,6 +41,10 @@ DEFAULT_RESIZE = 1280
 DEFAULT_MAX_PIXELS = 2048 * 2048
 
 FEATURES = ("aliked", "disk", "superpoint")
+
+#: Given segments shorter than this at the processing size (px; endpoints that coincide) are left out:
+#: both endpoints would be one junction, a line without a direction that the matcher cannot describe.
+MIN_GIVEN_LENGTH = 1.0
 
 
 def resolve_device(device: Optional[Union[str, torch.device]]) -> torch.device:
@@ -247,7 +252,16 @@ class Frontend:
         seg = torch.stack([seg[..., 0].clamp(0, w - 1), seg[..., 1].clamp(0, h - 1)], -1)
         if self.official:  # the official frame's LSD offset (see to_original)
             seg = seg + 0.5 / self.line_detector.params["scale"]
-        return type(lines)(seg.to(self.device), lines.scores.to(torch.float32).to(self.device), (w, h))
+        scores = lines.scores.to(torch.float32)
+        keep = torch.linalg.norm(seg[:, 1] - seg[:, 0], dim=-1) >= MIN_GIVEN_LENGTH
+        rows = None
+        if not bool(keep.all()):
+            rows = torch.nonzero(keep)[:, 0]
+            dropped = len(seg) - len(rows)
+            warnings.warn(f"{dropped} of the {len(seg)} given segments are shorter than {MIN_GIVEN_LENGTH:g} px at "
+                          f"the processing size (their endpoints coincide): left out, never matched", stacklevel=4)
+            seg, scores = seg[rows], scores[rows]
+        return type(lines)(seg.to(self.device), scores.to(self.device), (w, h)), rows
 
     @torch.no_grad()  # plain tensors out: a matcher may take them with autograd on
     def extract_prepared(self, image: torch.Tensor, lines=None,
@@ -289,8 +303,9 @@ class Frontend:
         Args:
             image: the image; decoded once.
             segments: optional ``[L, 2, 2]`` (or ``[L, 4]``) segments in the **original** image's pixels,
-                used as given (no detection, no filtering, no reordering): ``wireframe.line_index``
-                maps each wireframe line to its row.
+                used as given (no detection, no reordering; only those shorter than
+                :data:`MIN_GIVEN_LENGTH` px at the processing size, whose endpoints coincide, are left out,
+                with a warning that counts them): ``wireframe.line_index`` maps each wireframe line to its row.
             segment_scores: optional ``[L]`` ranking scores of ``segments`` (default ``sqrt(length)``).
             timings: optional dict that receives per-stage milliseconds.
 
@@ -320,12 +335,14 @@ class Frontend:
         """:meth:`extract` of an image already processed by :meth:`prepare` (``small [C, h, w]``, its
         ``scale`` (processed / original px) and the original ``size (W, H)``)."""
         timings = {} if timings is None else timings
-        lines = None
+        lines, rows = None, None
         if segments is not None:
-            lines = self._given_lines(segments, segment_scores, size, scale, (small.shape[-1], small.shape[-2]))
+            lines, rows = self._given_lines(segments, segment_scores, size, scale, (small.shape[-1], small.shape[-2]))
         elif segment_scores is not None:
             raise ValueError("segment_scores given without segments")
         wf = self.extract_prepared(small, lines, timings)
+        if rows is not None:  # line_index: the row of the given segments, also when some were left out
+            wf.line_index = rows.to(wf.line_index.device)[wf.line_index]
         wf.scale = scale
         return wf
 

@@ -251,3 +251,17 @@ def test_shipped_weights_and_their_merge_radius():
     assert trained_frontend(read_checkpoint("lightgluestick-aliked")["meta"]) == {"merge_radius": 4.0}
     assert trained_frontend(read_checkpoint("aliked-lightglue-endpoints")["meta"]) == {}
     assert FrontendConfig().merge_radius == 3.0
+
+
+def test_zero_length_given_segments_are_left_out_and_rows_still_index_the_given_ones(boat, small_pipe):
+    s0, s1 = read_segments(boat / "ed1.txt"), read_segments(boat / "ed6.txt")
+    point = np.array([[[100.0, 100.0], [100.0, 100.0]]], np.float32)
+    g0 = np.concatenate([point, s0, point.copy()])  # rows 0 and L + 1 have coinciding endpoints
+    with pytest.warns(UserWarning, match=rf"2 of the {len(g0)} given segments are shorter than 1 px"):
+        r = small_pipe.match(str(boat / "img1.png"), str(boat / "img6.png"), segments0=g0, segments1=s1)
+    np.testing.assert_allclose(r.lines0, g0, atol=1e-4)  # the given rows, as given
+    lm = r.line_matches
+    assert len(lm) > 10 and not np.isin(lm[:, 0], [0, len(g0) - 1]).any()
+    ref = small_pipe.match(str(boat / "img1.png"), str(boat / "img6.png"), segments0=s0, segments1=s1)
+    np.testing.assert_array_equal(lm[:, 0] - 1, ref.line_matches[:, 0])  # the same matches, one row further
+    np.testing.assert_array_equal(lm[:, 1], ref.line_matches[:, 1])

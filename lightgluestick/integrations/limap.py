@@ -36,8 +36,8 @@ Conventions
   localization runner passes the detector's output): the 5th column is ignored, so the same segment
   gets the same score in both flows.
 * Every given segment becomes one line of the wireframe, in order (``Frontend.extract(segments=...)``
-  neither filters nor reorders); ``descinfo["line_index"]`` keeps the map anyway, and the matches are
-  translated through it.
+  does not reorder, and leaves out only segments whose endpoints coincide, with a warning);
+  ``descinfo["line_index"]`` keeps the map, and the matches are translated through it.
 * Folders: as LIMAP's own modules, ``extract_all_images`` and ``match_all_*`` delete their output folder
   (``descinfos/lightgluestick``, ``lightgluestick_n{n_neighbors}_top{topk}``) first unless ``skip_exists``,
   and with ``skip_exists`` keep the files already there. A folder that holds one of the inputs (an image,
