@@ -7,6 +7,7 @@ that names the input; nothing is modified in place.
 from __future__ import annotations
 
 import os
+import threading
 from pathlib import Path
 from typing import Optional, Tuple, Union
 
@@ -108,31 +109,118 @@ def _check_shape(hwc: Tuple[int, ...], name: str, layout: str = "HxWxC") -> None
         raise ValueError(f"image {name} must have 1, 3 or 4 channels, got {c} (read as {layout})")
 
 
-def image_size_from_header(path: Union[str, os.PathLike]) -> Optional[Tuple[int, int]]:
-    """``(W, H)`` read from the file header without decoding the pixels (Pillow, lazily); None when
-    the format is not one Pillow knows (OpenCV then decodes it and the size is checked after).
+#: the leading bytes of each image format we decode (OpenCV decodes them; :func:`image_size_from_header`
+#: reads their size first): ``(name, test of the first bytes)``
+_FORMATS = (
+    ("JPEG", lambda b: b.startswith(b"\xff\xd8\xff")),
+    ("PNG", lambda b: b.startswith(b"\x89PNG\r\n\x1a\n")),
+    ("TIFF", lambda b: b[:4] in (b"II*\x00", b"MM\x00*")),
+    ("BMP", lambda b: b.startswith(b"BM")),
+    ("WebP", lambda b: b[:4] == b"RIFF" and b[8:12] == b"WEBP"),
+    ("JPEG 2000", lambda b: b.startswith(b"\x00\x00\x00\x0cjP  \r\n\x87\n") or b.startswith(b"\xffO\xffQ")),
+    ("PNM", lambda b: len(b) > 2 and b[:1] == b"P" and b[1:2] in b"123456" and b[2:3].isspace()),
+    ("PFM", lambda b: b[:2] in (b"PF", b"Pf") and b[2:3].isspace()),
+    ("Radiance HDR", lambda b: b.startswith(b"#?RADIANCE") or b.startswith(b"#?RGBE")),
+    ("Sun raster", lambda b: b.startswith(b"\x59\xa6\x6a\x95")),
+)
+#: bytes a file may hold per pixel of its header's size (4 channels of 16 bits, uncompressed) plus
+#: 64 MiB of metadata: a larger file is refused before it is read
+_BYTES_PER_PIXEL = 8
+_SLACK_BYTES = 64 << 20
 
-    Raises:
-        ValueError: the header says more pixels than Pillow opens at all (its ``DecompressionBombError``,
-            above ``2 * PIL.Image.MAX_IMAGE_PIXELS``, about 179 MP by default): such a file is refused,
-            never handed to a decoder."""
+_PIL_LOCK = threading.Lock()
+
+
+def image_format(head: bytes) -> Optional[str]:
+    """The name of the image format whose signature starts ``head`` (the file's first bytes), among
+    those we decode; None for any other content."""
+    for name, test in _FORMATS:
+        if test(head):
+            return name
+    return None
+
+
+def _tokens(fh, count: int, limit: int = 4096) -> list:
+    """The first ``count`` whitespace-separated header tokens of a PNM / PFM file (``#`` comments skipped)."""
+    out, word, comment = [], b"", False
+    for _ in range(limit):
+        c = fh.read(1)
+        if not c:
+            break
+        if comment:
+            comment = c not in b"\r\n"
+            continue
+        if c == b"#" and not word:
+            comment = True
+        elif c.isspace():
+            if word:
+                out.append(word)
+                word = b""
+                if len(out) == count:
+                    break
+        else:
+            word += c
+    return out
+
+
+def _own_header_size(path: Path, fmt: str) -> Optional[Tuple[int, int]]:
+    """``(W, H)`` of the formats Pillow does not read, from their headers; None when unreadable."""
+    import re
+
+    with open(path, "rb") as fh:
+        if fmt == "PFM":
+            t = _tokens(fh, 3)
+            if len(t) == 3 and t[1].isdigit() and t[2].isdigit():
+                return int(t[1]), int(t[2])
+            return None
+        if fmt == "Sun raster":
+            head = fh.read(12)
+            if len(head) < 12:
+                return None
+            return int.from_bytes(head[4:8], "big"), int.from_bytes(head[8:12], "big")
+        if fmt == "Radiance HDR":  # text lines up to an empty one, then e.g. "-Y 480 +X 640"
+            for _ in range(256):
+                line = fh.readline(4096)
+                if not line:
+                    return None
+                if line.strip() == b"":
+                    m = re.match(rb"\s*([-+])([XY])\s+(\d+)\s+([-+])([XY])\s+(\d+)", fh.readline(256))
+                    if not m or m.group(2) == m.group(5):
+                        return None
+                    sizes = {m.group(2): int(m.group(3)), m.group(5): int(m.group(6))}
+                    return sizes[b"X"], sizes[b"Y"]
+            return None
+    return None
+
+
+def image_size_from_header(path: Union[str, os.PathLike]) -> Optional[Tuple[int, int]]:
+    """``(W, H)`` read from the file header without decoding the pixels: Pillow (lazily, its
+    decompression-bomb check and warning off: :func:`read_image_array`'s ``max_pixels`` decides) for the
+    formats it reads, our own reading of the header for Radiance HDR, PFM and Sun raster. None when the
+    file is not one of the formats we decode (:func:`image_format`) or its header cannot be read."""
+    p = Path(path)
+    with open(p, "rb") as fh:
+        fmt = image_format(fh.read(64))
+    if fmt is None:
+        return None
+    if fmt in ("PFM", "Sun raster", "Radiance HDR"):
+        return _own_header_size(p, fmt)
     try:
         from PIL import Image
     except ImportError:  # pragma: no cover - matplotlib depends on Pillow
         return None
-    try:
-        with Image.open(str(path)) as im:
-            return int(im.size[0]), int(im.size[1])
-    except Image.DecompressionBombError as exc:
-        import re
+    import warnings
 
-        m = re.search(r"\((\d+) pixels\)", str(exc))
-        said = f"{int(m.group(1)) / 1e6:.0f} MP" if m else "more pixels than Pillow opens"
-        raise ValueError(f"image file '{path}' has a header that says {said}, over Pillow's decompression-bomb "
-                         f"limit: refused before decoding (decoding needs the full image in memory). Downscale "
-                         f"the file") from None
-    except Exception:  # not a format Pillow reads (or not an image): cv2 decides
-        return None
+    with _PIL_LOCK, warnings.catch_warnings():
+        warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+        limit, Image.MAX_IMAGE_PIXELS = Image.MAX_IMAGE_PIXELS, None
+        try:
+            with Image.open(str(p)) as im:
+                return int(im.size[0]), int(im.size[1])
+        except Exception:  # noqa: BLE001 - a header Pillow cannot read
+            return None
+        finally:
+            Image.MAX_IMAGE_PIXELS = limit
 
 
 def read_image_array(path: Union[str, os.PathLike], max_pixels: Optional[int] = MAX_DECODE_PIXELS,
@@ -140,9 +228,12 @@ def read_image_array(path: Union[str, os.PathLike], max_pixels: Optional[int] = 
     """Decode an image file to a numpy array ``[H, W]`` or ``[H, W, 3]`` in RGB order, any bit depth
     (an alpha channel is dropped).
 
-    Files whose header says more than ``max_pixels`` pixels are refused before decoding. ``exif``:
-    apply the file's EXIF orientation (OpenCV's ``IMREAD_ANYCOLOR | IMREAD_ANYDEPTH`` does), so a
-    photo taken upright comes out upright; ``False`` keeps the sensor orientation."""
+    Before the file is read: its first bytes must be those of a format we decode (:func:`image_format`:
+    JPEG, PNG, TIFF, BMP, WebP, JPEG 2000, PNM, PFM, Radiance HDR, Sun raster), its header must give its
+    size, and (unless ``max_pixels`` is None) the size must be at most ``max_pixels`` pixels and the file
+    at most 8 bytes a pixel of that limit (plus 64 MiB). ``exif``: apply the file's EXIF orientation
+    (OpenCV's ``IMREAD_ANYCOLOR | IMREAD_ANYDEPTH`` does), so a photo taken upright comes out upright;
+    ``False`` keeps the sensor orientation."""
     import cv2
 
     p = Path(path)
@@ -150,11 +241,29 @@ def read_image_array(path: Union[str, os.PathLike], max_pixels: Optional[int] = 
         raise ValueError(f"image file not found: '{p}'")
     if p.is_dir():
         raise ValueError(f"image path is a directory, not a file: '{p}'")
-    if p.stat().st_size == 0:
+    try:
+        nbytes = p.stat().st_size
+        with open(p, "rb") as fh:
+            head = fh.read(64)
+    except OSError as exc:
+        raise ValueError(f"cannot read image file '{p}': {exc.strerror or exc}") from None
+    if nbytes == 0:
         raise ValueError(f"image file is empty (0 bytes): '{p}'")
+    fmt = image_format(head)
+    if fmt is None:
+        raise ValueError(f"cannot decode image file '{p}': its first bytes are not those of an image format "
+                         f"we decode ({', '.join(n for n, _ in _FORMATS)})")
     if max_pixels is not None:
+        most = max_pixels * _BYTES_PER_PIXEL + _SLACK_BYTES
+        if nbytes > most:
+            raise ValueError(f"image file '{p}' is {nbytes / 2**20:.0f} MiB, more than a {fmt} file of the decoding "
+                             f"limit of {max_pixels / 1e6:.0f} MP can hold ({most / 2**20:.0f} MiB): refused before "
+                             f"reading it (max_pixels=None lifts the limit)")
         size = image_size_from_header(p)
-        if size is not None and size[0] * size[1] > max_pixels:
+        if size is None:
+            raise ValueError(f"cannot decode image file '{p}': it starts like a {fmt} file but its header does not "
+                             f"give the image size (damaged or truncated?); the size is checked before decoding")
+        if size[0] * size[1] > max_pixels:
             raise ValueError(
                 f"image file '{p}' is {size[0]}x{size[1]} ({size[0] * size[1] / 1e6:.0f} MP), over the decoding "
                 f"limit of {max_pixels / 1e6:.0f} MP (max_pixels; decoding needs the full image in memory "
@@ -169,7 +278,7 @@ def read_image_array(path: Union[str, os.PathLike], max_pixels: Optional[int] = 
         flags |= cv2.IMREAD_IGNORE_ORIENTATION
     arr = cv2.imdecode(data, flags)
     if arr is None:
-        raise ValueError(f"cannot decode image file '{p}' (not an image, or an unsupported format)")
+        raise ValueError(f"cannot decode image file '{p}' ({fmt}: damaged, or a variant OpenCV does not decode)")
     if arr.ndim == 3:
         if arr.shape[2] == 3:
             arr = cv2.cvtColor(arr, cv2.COLOR_BGR2RGB)
@@ -183,7 +292,7 @@ def load_image(image: ImageLike, grayscale: bool = False, max_pixels: Optional[i
     """Load an image into a float32 tensor ``[C, H, W]`` in ``[0, 1]``.
 
     Args:
-        image: a path; a numpy array ``[H, W]`` / ``[H, W, C]`` (uint8, uint16 or float in [0, 1] or
+        image: a path; a numpy array ``[H, W]`` / ``[H, W, C]`` (uint8, uint16 or float in [0, 1]; channels in
             RGB order); or a tensor ``[H, W]``, ``[C, H, W]`` or ``[1, C, H, W]``. Alpha channels are
             dropped. One rule for values, arrays and tensors alike: **floats** must be in [0, 1]
             (values up to ``FLOAT_TOLERANCE`` = 0.02 outside are clipped, e.g. bicubic overshoot;
@@ -277,4 +386,5 @@ def unscale_points(points: torch.Tensor, scale: Tuple[float, float]) -> torch.Te
     return (points + 0.5) / s - 0.5
 
 
-__all__ = ["load_image", "read_image_array", "image_size_from_header", "FLOAT_TOLERANCE", "MAX_DECODE_PIXELS", "resize_image", "unscale_points", "ImageLike", "MIN_SIDE"]
+__all__ = ["load_image", "read_image_array", "image_size_from_header", "image_format", "FLOAT_TOLERANCE",
+           "MAX_DECODE_PIXELS", "resize_image", "unscale_points", "ImageLike", "MIN_SIDE"]

@@ -181,3 +181,61 @@ def test_pixel_limit_checked_from_the_header_before_decoding(tmp_path, monkeypat
         load_image(p, max_pixels=10_000_000)
     assert calls == []
     assert lio.image_size_from_header(p) == (4000, 3000)
+
+
+def test_formats_pillow_does_not_size_are_sized_from_their_header_before_decoding(tmp_path, monkeypatch):
+    import cv2
+
+    import lightgluestick.io as lio
+
+    hdr = _put(tmp_path / "huge.hdr", b"#?RADIANCE\nFORMAT=32-bit_rle_rgbe\n\n-Y 11000 +X 11000\n" + b"\0" * 64)
+    pfm = _put(tmp_path / "huge.pfm", b"PF\n11000 11000\n-1.0\n" + b"\0" * 64)
+    assert lio.image_size_from_header(hdr) == (11000, 11000) and lio.image_size_from_header(pfm) == (11000, 11000)
+    calls = []
+    monkeypatch.setattr(cv2, "imdecode", lambda *a, **k: calls.append(1))
+    for p in (hdr, pfm):
+        with pytest.raises(ValueError, match=r"11000x11000 \(121 MP\), over the decoding limit of 120 MP"):
+            load_image(p)
+    with pytest.raises(ValueError, match="header does not give the image size"):
+        load_image(_put(tmp_path / "cut.hdr", b"#?RADIANCE\nFORMAT=32-bit_rle_rgbe\n"))
+    assert calls == []
+    small = tmp_path / "small.hdr"
+    monkeypatch.undo()
+    cv2.imwrite(str(small), np.full((20, 30, 3), 0.5, np.float32))
+    assert load_image(small)[1] == (30, 20)
+
+
+@pytest.mark.parametrize("head", [b"", b"\xff\xd8\xff\xe0"])
+def test_a_huge_file_is_refused_by_its_first_bytes_and_size_before_reading(tmp_path, head, capsys):
+    import time
+
+    from lightgluestick.cli import main
+
+    p = tmp_path / "huge.jpg"
+    with open(p, "wb") as f:  # sparse: 3 GB that cost no disk
+        f.write(head)
+        f.truncate(3 << 30)
+    t = time.perf_counter()
+    with pytest.raises(ValueError, match="huge.jpg"):
+        load_image(p)
+    assert main(["match", str(p), str(p), "--no-plots"]) == 2
+    assert time.perf_counter() - t < 1.0
+    err = capsys.readouterr().err
+    assert "huge.jpg" in err and ("first bytes" in err if not head else "MiB" in err)
+
+
+def test_no_pillow_warning_between_its_limit_and_ours(tmp_path, monkeypatch):
+    """Pillow warns from its own limit (89 MP by default); our max_pixels alone decides, in one message."""
+    import warnings
+
+    from PIL import Image
+
+    p = _write(tmp_path, "w.png", np.zeros((300, 400), np.uint8))
+    monkeypatch.setattr(Image, "MAX_IMAGE_PIXELS", 100_000)  # 120 000 px: Pillow would warn (and 2x: refuse)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert load_image(p)[1] == (400, 300)
+        with pytest.raises(ValueError, match="over the decoding limit"):
+            load_image(p, max_pixels=100_000)
+    monkeypatch.setattr(Image, "MAX_IMAGE_PIXELS", 50_000)
+    assert load_image(p)[1] == (400, 300) and Image.MAX_IMAGE_PIXELS == 50_000  # Pillow's setting restored
