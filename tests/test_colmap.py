@@ -318,3 +318,34 @@ def test_database_that_is_another_kind_of_file_is_refused_even_with_overwrite(sc
     err = capsys.readouterr().err
     assert "not a SQLite database" in err and len(err.strip().splitlines()) == 1
     assert jpeg.read_bytes() == before
+
+
+def test_unusable_pairs_are_counted_and_named_never_dropped_silently(scene, capsys):
+    d, names, _, pairs = scene
+    with h5py.File(d / "matches.h5", "a") as f:
+        g = f.create_group(names_to_pair(names[0], names[0]))  # a self-pair
+        g.create_dataset("matches0", data=np.arange(len(pairs[0][2]), dtype=np.int32))
+        g.attrs["name0"] = g.attrs["name1"] = names[0]
+        g = f.create_group("lost/pair")  # a pair group that lost its matches
+        g.attrs["name0"], g.attrs["name1"] = names[1], names[3]
+    rep = to_colmap(d / "features.h5", d / "matches.h5", d / "db.db", progress=False, verify=False)
+    assert rep.pairs == 6 and set(rep.dropped) == {names_to_pair(names[0], names[0]), "lost/pair"}
+    assert "self-pair" in rep.dropped[names_to_pair(names[0], names[0])] and "matches0" in rep.dropped["lost/pair"]
+    assert main(["to-colmap", "--features", str(d / "features.h5"), "--matches", str(d / "matches.h5"),
+                 "--database", str(d / "cli.db"), "--no-verify"]) == 0
+    out, err = capsys.readouterr()
+    assert "2 unusable pair(s) left out" in out
+    warned = [line for line in err.splitlines() if "warning" in line]
+    assert len(warned) == 1 and "2 pair(s)" in warned[0] and "'lost/pair'" in warned[0] and "self-pair" in warned[0]
+
+
+def test_matches_that_are_not_one_to_one_are_refused(scene):
+    d, names, _, pairs = scene
+    a, b, m0 = pairs[0]
+    many = m0.copy()
+    hit = np.flatnonzero(many >= 0)[:3]
+    many[hit] = many[hit[0]]  # three keypoints of image 0 on one keypoint of image 1
+    _write_matches(d / "many.h5", [(a, b, many)] + pairs[1:])
+    with pytest.raises(ValueError, match=r"matches0': not one-to-one: 1 keypoint\(s\) of image 1.*3 times"):
+        to_colmap(d / "features.h5", d / "many.h5", d / "x.db", progress=False, verify=False)
+    assert not (d / "x.db").exists()

@@ -137,7 +137,9 @@ class ColmapReport:
     """What :func:`to_colmap` wrote: ``images``, ``cameras``, ``keypoints`` (all images), ``pairs`` written
     and their point ``matches``, ``verified`` pairs (None without verification), ``few_matches`` (pairs
     left out, under ``min_matches``), ``failed`` ``{image: reason}`` (images extract could not read, left
-    out with their pairs), ``exif_focal`` (images whose focal length came from EXIF), ``names`` (the images
+    out with their pairs), ``exif_focal`` (images whose focal length came from EXIF), ``dropped``
+    ``{pair group: reason}`` (pairs of the matches file left out: without ``matches0``, with an error
+    recorded by match-pairs, self-pairs), ``names`` (the images
     written, in image id order: id = index + 1), ``path``, ``seconds``."""
 
     path: Path
@@ -150,6 +152,7 @@ class ColmapReport:
     few_matches: int = 0
     failed: Dict[str, str] = field(default_factory=dict)
     exif_focal: int = 0
+    dropped: Dict[str, str] = field(default_factory=dict)
     names: List[str] = field(default_factory=list)
     seconds: float = 0.0
 
@@ -198,11 +201,31 @@ def _matches_file(path: Path, feats: FeaturesFile):
     return f
 
 
-def _read_pairs(mf, feats: FeaturesFile) -> List[Tuple[str, str, str]]:
-    """``(name0, name1, group)`` of every pair of an open matches file, checked against the features."""
+def _pairs_without_matches(mf) -> Dict[str, str]:
+    """``{group: reason}`` of the pair groups (``name0`` / ``name1`` attributes) of an open matches file
+    that hold no ``matches0`` dataset and no recorded error."""
+    import h5py
+
+    found: Dict[str, str] = {}
+
+    def visit(name: str, obj) -> None:
+        if (isinstance(obj, h5py.Group) and "name0" in obj.attrs and "name1" in obj.attrs
+                and not isinstance(obj.get("matches0"), h5py.Dataset) and "error" not in obj.attrs):
+            found[name] = "no 'matches0' dataset"
+
+    mf.visititems(visit)
+    return found
+
+
+def _read_pairs(mf, feats: FeaturesFile, dropped: Dict[str, str]) -> List[Tuple[str, str, str]]:
+    """``(name0, name1, group)`` of every pair of an open matches file, checked against the features; the
+    groups left out go into ``dropped`` (``{group: reason}``: no ``matches0``, an error match-pairs
+    recorded)."""
     rows = []
+    dropped.update(_pairs_without_matches(mf))
     for group, err in iter_entries(mf, "matches0"):
         if err is not None:
+            dropped[group] = f"match-pairs recorded an error: {err}"
             continue
         g = mf[group]
         n0, n1 = g.attrs.get("name0"), g.attrs.get("name1")
@@ -256,6 +279,19 @@ def _cameras(pycolmap, names: Sequence[str], sizes: Dict[str, Tuple[int, int]], 
             cameras.append(cam)
         of_image[n] = keys[key]
     return cameras, of_image, sum(f is not None for f in focal.values())
+
+
+def check_one_to_one(matches0: np.ndarray, where: str) -> None:
+    """Every keypoint of image 1 is the match of at most one keypoint of image 0 (what a matcher's mutual
+    assignment gives and COLMAP's two-view geometry assumes); else a ValueError naming ``where``."""
+    m = np.asarray(matches0).reshape(-1)
+    m = m[m >= 0]
+    targets, counts = np.unique(m, return_counts=True)
+    if len(targets) != len(m):
+        shared = targets[counts > 1]
+        raise ValueError(f"{where}, key 'matches0': not one-to-one: {len(shared)} keypoint(s) of image 1 are the "
+                         f"match of several keypoints of image 0 (e.g. keypoint {int(shared[0])}, "
+                         f"{int(counts[counts > 1][0])} times)")
 
 
 def point_matches(matches0: np.ndarray) -> np.ndarray:
@@ -348,8 +384,8 @@ def _write_database(stack: ExitStack, pycolmap, feats: FeaturesFile, matches: Pa
 
     mf = _matches_file(matches, feats)
     stack.callback(mf.close)
-    rows = _read_pairs(mf, feats)
     report = ColmapReport(path=database)
+    rows = _read_pairs(mf, feats, report.dropped)
     report.failed = {n: e for n, e in feats.entries.items() if e is not None}
     names = sorted(n for n, e in feats.entries.items() if e is None)
     if not names:
@@ -379,7 +415,10 @@ def _write_database(stack: ExitStack, pycolmap, feats: FeaturesFile, matches: Pa
     todo: List[Tuple[str, str, np.ndarray]] = []
     seen = set()
     for n0, n1, group in rows:
-        if n0 not in image_id or n1 not in image_id or n0 == n1:
+        if n0 == n1:
+            report.dropped[group] = f"a self-pair ('{n0}' with itself)"
+            continue
+        if n0 not in image_id or n1 not in image_id:  # an image extract could not read: in report.failed
             continue
         where = f"'{mf.filename}', group '{group}'"
         check_pair_fingerprints(mf[group].attrs, fingerprints[n0], fingerprints[n1], where, n0, n1, feats.path)
@@ -388,6 +427,7 @@ def _write_database(stack: ExitStack, pycolmap, feats: FeaturesFile, matches: Pa
             raise ValueError(f"{where}, key 'matches0': missing (not a dataset of this group)")
         m0 = d[()]
         check_pair_arrays({"matches0": m0}, where, len(keypoints[n0]), len(keypoints[n1]))
+        check_one_to_one(m0, where)
         pid = colmap_pair_id(image_id[n0], image_id[n1])
         if pid in seen:
             continue

@@ -62,7 +62,10 @@ def run(args: argparse.Namespace) -> int:
     verified = f", {report.verified} verified" if report.verified is not None else " (not verified)"
     print(f"wrote {report.images} image(s), {report.cameras} camera(s), {report.keypoints} keypoints, "
           f"{report.pairs} pair(s) with {report.matches} point matches{verified} into {report.path} "
-          f"in {report.seconds:.1f} s ({report.few_matches} pair(s) under --min-matches left out)")
+          f"in {report.seconds:.1f} s ({report.few_matches} pair(s) under --min-matches left out"
+          f"{f', {len(report.dropped)} unusable pair(s) left out' if report.dropped else ''})")
+    if report.dropped:
+        print(f"lightgluestick: warning: {dropped_summary(report.dropped)}", file=sys.stderr)
     if report.failed:
         from .extract import failure_summary
 
@@ -70,4 +73,12 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["add_arguments", "run", "add_colmap_arguments", "colmap_config"]
+def dropped_summary(dropped, limit: int = 3) -> str:
+    """One line naming the first few pairs of the matches file that were left out, with their reasons."""
+    items = list(dropped.items())
+    shown = "; ".join(f"{group!r} ({why})" for group, why in items[:limit])
+    more = f"; and {len(items) - limit} more" if len(items) > limit else ""
+    return f"{len(items)} pair(s) of the matches file could not be used and were left out: {shown}{more}"
+
+
+__all__ = ["dropped_summary", "add_arguments", "run", "add_colmap_arguments", "colmap_config"]
