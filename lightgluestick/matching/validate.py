@@ -44,6 +44,29 @@ def _finite(key: str, t: torch.Tensor) -> None:
         raise ValueError(f"{key!r} contains NaN or inf values")
 
 
+#: keypoints may lie this far outside the image (px, plus a fraction of its side): the official frame's
+#: offsets and sub-pixel refinement put some just beyond the border; further out is an error
+KEYPOINT_TOLERANCE_PX = 2.0
+KEYPOINT_TOLERANCE_FRACTION = 0.02
+
+
+def _inside(key: str, kpts: torch.Tensor, size: torch.Tensor, kmask: Optional[torch.Tensor], i: int) -> None:
+    """Every real keypoint lies inside ``(W, H)`` up to the tolerance (one vectorised check)."""
+    if kpts.shape[1] == 0:
+        return
+    wh = size.to(device=kpts.device, dtype=kpts.dtype).reshape(-1, 1, 2)
+    tol = KEYPOINT_TOLERANCE_PX + KEYPOINT_TOLERANCE_FRACTION * wh
+    out = ((kpts < -tol) | (kpts > wh + tol)).any(-1)
+    if kmask is not None:
+        out &= kmask
+    if bool(out.any()):
+        b, n = (int(v) for v in torch.nonzero(out)[0])
+        w, h = (float(v) for v in wh[min(b, wh.shape[0] - 1), 0])
+        x, y = (float(v) for v in kpts[b, n])
+        raise ValueError(f"{key!r}: {int(out.sum())} keypoint(s) outside the image of 'view{i}[\"image_size\"]' = "
+                         f"({w:g}, {h:g}), e.g. node {n} at ({x:.6g}, {y:.6g}) (pixels of that image are expected)")
+
+
 def validate_inputs(data: Mapping[str, Any], descriptor_dim: int) -> None:
     """Check a matcher input dictionary; raise ``ValueError``/``TypeError`` naming the problem.
 
@@ -53,8 +76,8 @@ def validate_inputs(data: Mapping[str, Any], descriptor_dim: int) -> None:
 
     Raises:
         TypeError: a value of the wrong type or dtype (e.g. float ``lines_junc_idx``).
-        ValueError: a missing key, a shape mismatch, non-finite coordinates or descriptors,
-            out-of-range junction indices, lines without junction indices, mismatched batch sizes.
+        ValueError: a missing key, a shape mismatch, non-finite coordinates or descriptors, keypoints
+            outside ``image_size`` (beyond the tolerance), out-of-range junction indices, lines without junction indices, mismatched batch sizes.
     """
     if not isinstance(data, Mapping):
         raise TypeError(f"the matcher input must be a dict, got {type(data).__name__}")
@@ -165,6 +188,7 @@ def validate_inputs(data: Mapping[str, Any], descriptor_dim: int) -> None:
                     )
                 if not bool(torch.isfinite(size.double()).all()) or bool((size <= 0).any()):
                     raise ValueError(f"'view{i}[\"image_size\"]' must be finite and positive, got {size.tolist()}")
+                _inside(kk, kpts, size, kmask, i)
     d0, d1 = data["descriptors0"].shape[-1], data["descriptors1"].shape[-1]
     if d0 != d1:
         raise ValueError(f"descriptor dimensions differ: {d0} (descriptors0) vs {d1} (descriptors1)")

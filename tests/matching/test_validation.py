@@ -242,3 +242,20 @@ def test_inputs_not_modified(conf):
         train_out = model.train()(data, return_all_layers=True)
         model.eval()
         assert _equal(data, before) and len(train_out["all_log_assignment"]) == 2
+
+
+def test_keypoints_far_outside_the_image_size_are_refused(model):
+    data = _pair()
+    data["keypoints1"] = data["keypoints1"].clone()
+    data["keypoints1"][0, 3] = torch.tensor([100_000.0, 50.0])  # 1000x the width
+    _expect(model, data, ValueError, r"'keypoints1': 1 keypoint\(s\) outside the image.*\(100, 100\).*node 3")
+    near = _pair()
+    near["keypoints0"] = near["keypoints0"].clone()
+    near["keypoints0"][0, :2] = torch.tensor([[-0.5, -0.5], [101.0, 100.5]])  # the border's tolerance
+    validate_inputs(near, D)
+    masked = _pair()
+    masked["keypoints0"] = masked["keypoints0"].clone()
+    masked["keypoints0"][0, -1] = 1e6  # a padded node may hold anything
+    masked["keypoint_mask0"] = torch.ones(1, 12, dtype=torch.bool)
+    masked["keypoint_mask0"][0, -1] = False
+    validate_inputs(masked, D)
