@@ -396,9 +396,16 @@ class Pipeline:
                 raise TypeError(f"match() takes given segments as segments{old[-1]}=, not {old}=")
         if unknown:
             raise TypeError(f"match() got unexpected keyword arguments {sorted(unknown)}")
+        fe = self.frontend
+        if segments0 is not None or segments1 is not None:  # what the matcher must hold, before any work
+            from .lines import lines_from_segments
+            from .matching.validate import check_matcher_memory
+
+            cap = fe.config.max_lines if (fe.config.max_lines or 0) > 0 else 0
+            counts = [cap if g is None else len(lines_from_segments(g).segments) for g in (segments0, segments1)]
+            check_matcher_memory((2 * counts[0], 2 * counts[1]), (counts[0], counts[1]), device=fe.device)
         timings: Dict[str, float] = {}
         t_all = time.perf_counter()
-        fe = self.frontend
         wfs, shown, sizes = [], [], []
         for im, given in ((image0, segments0), (image1, segments1)):
             t = time.perf_counter()

@@ -21,11 +21,13 @@ keypoints and zero lines are valid. Nothing is modified.
 
 from __future__ import annotations
 
-from typing import Any, Mapping, Optional
+import math
+import os
+from typing import Any, Mapping, Optional, Tuple
 
 import torch
 
-__all__ = ["validate_inputs"]
+__all__ = ["validate_inputs", "check_matcher_memory", "free_memory"]
 
 
 def _tensor(data: Mapping[str, Any], key: str, required: bool = True) -> Optional[torch.Tensor]:
@@ -42,6 +44,55 @@ def _tensor(data: Mapping[str, Any], key: str, required: bool = True) -> Optiona
 def _finite(key: str, t: torch.Tensor) -> None:
     if t.numel() and not bool(torch.isfinite(t).all()):
         raise ValueError(f"{key!r} contains NaN or inf values")
+
+
+#: bytes the matcher holds per pair of nodes (and per pair of lines) of the two images: its float32
+#: score and assignment matrices, about four live copies at once
+BYTES_PER_PAIR = 16
+#: sizes under this many bytes are not compared with the free memory (no system call on the hot path)
+_CHECK_FROM_BYTES = 1 << 30
+
+
+def free_memory(device: Optional[torch.device] = None) -> Optional[int]:
+    """Bytes free for the matcher on ``device``: the GPU's free memory for CUDA, the memory the system says
+    is available (``MemAvailable`` of ``/proc/meminfo``, else the physical memory) otherwise; None if
+    unknown."""
+    if device is not None and torch.device(device).type == "cuda":
+        try:
+            return int(torch.cuda.mem_get_info(torch.device(device))[0])
+        except (RuntimeError, AssertionError):
+            return None
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def check_matcher_memory(nodes: Tuple[int, int], lines: Tuple[int, int], batch: int = 1,
+                         device: Optional[torch.device] = None) -> None:
+    """The matcher's score matrices of ``nodes`` (N0, N1) and ``lines`` (L0, L1) fit in the free memory
+    (:func:`free_memory`, :data:`BYTES_PER_PAIR`); else a ValueError naming the counts, the bytes needed,
+    the limit and ``--max-lines`` / ``--max-keypoints``, before any of the work."""
+    (n0, n1), (l0, l1) = nodes, lines
+    need = BYTES_PER_PAIR * batch * (n0 * n1 + l0 * l1)
+    if need < _CHECK_FROM_BYTES:
+        return
+    free = free_memory(device)
+    if free is None or need <= free:
+        return
+    gb = 1e9
+    limit = int(math.sqrt(free / BYTES_PER_PAIR / batch / 5))  # L lines and their 2 L junctions an image
+    raise ValueError(f"matching {l0} x {l1} lines ({n0} x {n1} nodes, junctions included) needs about "
+                     f"{need / gb:.0f} GB, more than the {free / gb:.0f} GB free on {device or 'cpu'}: at most about "
+                     f"{limit} lines an image fit (with their junctions); pass --max-lines N (max_lines=N), "
+                     f"--max-keypoints N, or fewer segments")
 
 
 #: keypoints may lie this far outside the image (px, plus a fraction of its side): the official frame's
@@ -67,6 +118,14 @@ def _inside(key: str, kpts: torch.Tensor, size: torch.Tensor, kmask: Optional[to
                          f"({w:g}, {h:g}), e.g. node {n} at ({x:.6g}, {y:.6g}) (pixels of that image are expected)")
 
 
+def _count_lines(data: Mapping[str, Any], i: int) -> int:
+    for key in (f"lines_junc_idx{i}", f"lines{i}"):
+        t = data.get(key)
+        if isinstance(t, torch.Tensor) and t.dim() >= 2:
+            return int(t.shape[1])
+    return 0
+
+
 def validate_inputs(data: Mapping[str, Any], descriptor_dim: int) -> None:
     """Check a matcher input dictionary; raise ``ValueError``/``TypeError`` naming the problem.
 
@@ -77,7 +136,8 @@ def validate_inputs(data: Mapping[str, Any], descriptor_dim: int) -> None:
     Raises:
         TypeError: a value of the wrong type or dtype (e.g. float ``lines_junc_idx``).
         ValueError: a missing key, a shape mismatch, non-finite coordinates or descriptors, keypoints
-            outside ``image_size`` (beyond the tolerance), out-of-range junction indices, lines without junction indices, mismatched batch sizes.
+            outside ``image_size`` (beyond the tolerance), out-of-range junction indices, lines without
+            junction indices, mismatched batch sizes, more nodes or lines than the free memory holds.
     """
     if not isinstance(data, Mapping):
         raise TypeError(f"the matcher input must be a dict, got {type(data).__name__}")
@@ -189,6 +249,9 @@ def validate_inputs(data: Mapping[str, Any], descriptor_dim: int) -> None:
                 if not bool(torch.isfinite(size.double()).all()) or bool((size <= 0).any()):
                     raise ValueError(f"'view{i}[\"image_size\"]' must be finite and positive, got {size.tolist()}")
                 _inside(kk, kpts, size, kmask, i)
+    sizes = [(data[f"keypoints{i}"].shape[1], _count_lines(data, i)) for i in (0, 1)]
+    check_matcher_memory((sizes[0][0], sizes[1][0]), (sizes[0][1], sizes[1][1]), batch or 1,
+                         data["keypoints0"].device)
     d0, d1 = data["descriptors0"].shape[-1], data["descriptors1"].shape[-1]
     if d0 != d1:
         raise ValueError(f"descriptor dimensions differ: {d0} (descriptors0) vs {d1} (descriptors1)")

@@ -259,3 +259,17 @@ def test_keypoints_far_outside_the_image_size_are_refused(model):
     masked["keypoint_mask0"] = torch.ones(1, 12, dtype=torch.bool)
     masked["keypoint_mask0"][0, -1] = False
     validate_inputs(masked, D)
+
+
+def test_line_counts_the_memory_cannot_hold_are_refused_before_the_work(model, monkeypatch):
+    from lightgluestick.matching import validate as val
+
+    monkeypatch.setattr(val, "free_memory", lambda device=None: 8 << 30)  # an 8 GB machine
+    with pytest.raises(ValueError, match=r"100000 x 100000 lines .* needs about 160 GB, more than the 9 GB free.*"
+                                         r"at most about \d+ lines .*--max-lines"):
+        val.check_matcher_memory((0, 0), (100_000, 100_000))
+    val.check_matcher_memory((2048, 2048), (512, 512))  # the usual sizes pass
+    data = _pair()
+    monkeypatch.setattr(val, "BYTES_PER_PAIR", 1 << 40)  # the forward checks it too
+    monkeypatch.setattr(val, "_CHECK_FROM_BYTES", 0)
+    _expect(model, data, ValueError, "--max-lines")
