@@ -338,6 +338,8 @@ def _run_match(args, image0, image1) -> int:
     from .pipeline import Pipeline
 
     if args.out is None:
+        if args.json == "-":  # the JSON on stdout is the output: no plots unless --out names a folder
+            args.no_plots = True
         args.out = "lightgluestick_out"
     for path in (image0, image1):
         load_image(path)  # fail fast, with the file's name, before any model is built

@@ -102,6 +102,14 @@ def replace_durably(tmp: PathLike, final: PathLike) -> None:
     fsync_dir(target.parent)
 
 
+def umask_mode(base: int = 0o666) -> int:
+    """``base`` under this process's umask: the mode ``open()`` gives a new file (``tempfile.mkstemp``
+    gives 0600 whatever the umask; a published output gets this mode instead)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return base & ~mask
+
+
 def temp_name(final: PathLike) -> Path:
     """The temporary name of ``final`` while it is written: ``.<name>.tmp<pid>`` in the same folder (a
     rename within one folder is atomic; the pid keeps writers apart)."""
@@ -368,5 +376,5 @@ class OutputLock:
 
 
 __all__ = ["StorageError", "OutputLocked", "OutputLock", "lock_path", "fsync_dir", "replace_durably",
-           "temp_name", "resolve_output", "write_atomically", "check_room", "storage_error", "same_file", "check_output_file",
+           "temp_name", "umask_mode", "resolve_output", "write_atomically", "check_room", "storage_error", "same_file", "check_output_file",
            "check_output_kind", "OUTPUT_KINDS", "NO_SPACE_ERRNOS", "DENIED_ERRNOS"]

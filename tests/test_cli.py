@@ -181,3 +181,10 @@ def test_json_that_is_one_of_the_plots_is_refused(good, tmp_path, capsys):
     code, err = _run(["match", good, good, "--out", str(out), "--json", str(out / "lines.png")], capsys)
     assert code == 2 and "--json" in err and "lines.png" in err and "overwrite each other" in err
     assert len(err.strip().splitlines()) == 1 and not out.exists()
+
+
+def test_json_on_stdout_without_out_writes_no_plots(good, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code = main(["match", good, good, "--json", "-", "--device", "cpu", "--max-keypoints", "64"])
+    out = capsys.readouterr().out
+    assert code == 0 and out.lstrip().startswith("{") and not (tmp_path / "lightgluestick_out").exists()

@@ -582,3 +582,12 @@ def test_small_shared_memory_falls_back_to_decoding_in_process(images, tmp_path,
     assert len(warned) == 1 and "/dev/shm" in warned[0] and "--num-workers 0" in warned[0]
     roomy = extract_mod.FrontendConfig(resize=320)
     assert extract_mod.workers_that_fit(2, roomy) == 2  # 64 MiB hold two workers' 320 px images
+
+
+def test_summaries_show_names_escaped():
+    from lightgluestick.collection import failure_summary
+    from lightgluestick.collection.names import describe_names
+
+    line = failure_summary({"a\nb.jpg": "cannot decode"})
+    assert "\n" not in line and "'a\\nb.jpg'" in line
+    assert describe_names(["x\ry.jpg"]) == "'x\\ry.jpg'"

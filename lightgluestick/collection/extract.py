@@ -463,7 +463,7 @@ def _items(loader: DataLoader, num_workers: int):
 def failure_summary(failed: Dict[str, str], limit: int = 3) -> str:
     """One line naming the failed images (the first few with their reasons, and the count of the rest)."""
     items = list(failed.items())
-    shown = "; ".join(f"'{n}' ({why})" for n, why in items[:limit])
+    shown = "; ".join(f"{n!r} ({why})" for n, why in items[:limit])
     more = f"; and {len(items) - limit} more" if len(items) > limit else ""
     return f"{len(items)} image(s) could not be used and were skipped: {shown}{more}"
 
@@ -471,7 +471,7 @@ def failure_summary(failed: Dict[str, str], limit: int = 3) -> str:
 def ignored_summary(ignored: Dict[str, str], limit: int = 3) -> str:
     """One line naming the entries of the images folder with an image ending that are no image file."""
     items = list(ignored.items())
-    shown = "; ".join(f"'{n}' ({why})" for n, why in items[:limit])
+    shown = "; ".join(f"{n!r} ({why})" for n, why in items[:limit])
     more = f"; and {len(items) - limit} more" if len(items) > limit else ""
     return f"passed over {len(items)} entr{'y' if len(items) == 1 else 'ies'} named like images: {shown}{more}"
 

@@ -36,7 +36,7 @@ def names_to_pair(name0: str, name1: str) -> str:
 
 def describe_names(names: Sequence[str], limit: int = 5) -> str:
     """``'a', 'b', 'c' (and 7 more)``: the first few names and the count of the rest."""
-    shown = ", ".join(f"'{n}'" for n in names[:limit])
+    shown = ", ".join(repr(n) for n in names[:limit])  # a newline in a name is shown escaped
     return shown + (f" (and {len(names) - limit} more)" if len(names) > limit else "")
 
 

@@ -347,8 +347,9 @@ def export_onnx(
             entry.key, entry.value = k, v
         onnx.checker.check_model(proto)
         onnx.save(proto, tmp)
-        from ..durable import replace_durably
+        from ..durable import replace_durably, umask_mode
 
+        os.chmod(tmp, umask_mode())  # mkstemp's 0600: the umask decides, as for every other output
         replace_durably(tmp, path)
     finally:
         if os.path.exists(tmp):

@@ -253,3 +253,9 @@ def test_errors(onnx_file, tmp_path, monkeypatch, capsys):
         OnnxMatcher(onnx_file)
     assert cli.main(["match", str(DEMO_PAIR[0]), str(DEMO_PAIR[1]), "--backend", "onnxruntime", "--no-plots"]) == 2
     assert '.[onnx]' in capsys.readouterr().err
+
+
+def test_exported_file_mode_follows_the_umask(onnx_file):
+    from lightgluestick.durable import umask_mode
+
+    assert os.stat(onnx_file).st_mode & 0o777 == umask_mode()
