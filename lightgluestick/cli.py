@@ -294,26 +294,35 @@ def _same_file(a: Path, b: Path) -> bool:
     return same_file(a, b)
 
 
-def _writable_target(path: Path, what: str) -> None:
+def _writable_target(path: Path, what: str, kind: str | None = None) -> None:
     """``path`` (a file to write) can be written: not a folder, no file among its folders, its folder exists
-    and is writable (:func:`lightgluestick.durable.check_output_file`)."""
+    and is writable, a file there is of ``kind`` (:func:`lightgluestick.durable.check_output_file`)."""
     from .durable import check_output_file
 
     try:
-        check_output_file(path, what)
+        check_output_file(path, what, kind)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
 
 
 def _check_outputs(args, images) -> None:
-    """Every output is checked before any work: never an input image, always writable."""
+    """Every output is checked before any work: never an input image, never another output of this
+    command (``--json`` one of the plots), always writable."""
     inputs = [Path(i) for i in images]
+    if args.json is not None and args.json != "-" and not args.no_plots:
+        from .pipeline import MatchResult
+
+        for name in MatchResult.PLOT_NAMES:
+            plot = Path(args.out) / f"{name}.png"
+            if _same_file(Path(args.json), plot):
+                raise UsageError(f"--json '{args.json}' is the plot '{plot}' of --out: the two outputs would "
+                                 f"overwrite each other; choose another --json file or --out folder")
     if args.json is not None and args.json != "-":
         target = Path(args.json)
         for i in inputs:
             if _same_file(target, i):
                 raise UsageError(f"--json '{target}' is the input image '{i}': refusing to overwrite an input")
-        _writable_target(target, "--json")
+        _writable_target(target, "--json", "json")
     if not args.no_plots:
         out = Path(args.out)
         if out.exists() and not out.is_dir():
@@ -328,6 +337,8 @@ def _check_outputs(args, images) -> None:
                                      "choose another folder")
             if target.exists() and not os.access(target, os.W_OK):
                 raise UsageError(f"--out: '{target}' is not writable")
+            if target.exists():
+                _writable_target(target, "--out", "png")
         probe = Path(os.path.abspath(out))
         while not probe.exists() and probe != probe.parent:
             probe = probe.parent
@@ -342,6 +353,8 @@ def _run_match(args, image0, image1) -> int:
     from .pipeline import Pipeline
 
     if args.out is None:
+        if args.json == "-":  # the JSON on stdout is the output: no plots unless --out names a folder
+            args.no_plots = True
         args.out = "lightgluestick_out"
     for path in (image0, image1):
         load_image(path)  # fail fast, with the file's name, before any model is built
@@ -396,7 +409,7 @@ def _run_extract(args) -> int:
 
     _check_device(args.device)
     out = Path(args.out)
-    _writable_target(out, "--out")
+    _writable_target(out, "--out", "hdf5")
     if args.lines == "pytlsd":
         from .lines.lsd import require_pytlsd
 
@@ -420,8 +433,9 @@ def _run_extract(args) -> int:
         return 1
     if report.rank != 0:  # torchrun: rank 0 reports for all
         return 0
+    changed = f", {len(report.changed)} extracted again: the image file changed" if report.changed else ""
     print(f"extracted {len(report.extracted)} image(s) in {report.seconds:.1f} s "
-          f"({len(report.skipped)} already in the file); wrote {out}")
+          f"({len(report.skipped)} already in the file{changed}); wrote {out}")
     if report.ignored:
         from .collection.extract import ignored_summary
 
@@ -436,7 +450,7 @@ def _run_match_pairs(args) -> int:
 
     _check_device(args.device)
     out = Path(args.out)
-    _writable_target(out, "--out")
+    _writable_target(out, "--out", "hdf5")
     if _same_file(out, Path(args.features)):
         raise UsageError(f"--out '{out}' is the features file: refusing to overwrite an input")
     if Path(args.pairs).is_file() and _same_file(out, Path(args.pairs)):

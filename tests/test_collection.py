@@ -326,10 +326,13 @@ def test_store_recovers_from_a_killed_writer(tmp_path):
     assert json.loads(attrs["config"]) == cfg and attrs["format"] == "fmt"
     with pytest.raises(ValueError, match="another configuration.*a: 1 in the file, 2 now"):
         H5Store(out, "fmt", {"a": 2}, marker="matches0")
-    out.write_bytes(b"garbage")
+    out.write_bytes(b"\x89HDF\r\n\x1a\n damaged")
     with pytest.raises(ValueError, match="HDF5 cannot read it"):
         H5Store(out, "fmt", cfg, marker="matches0")
     assert H5Store(out, "fmt", cfg, marker="matches0", overwrite=True).entries == {}
+    out.write_bytes(b"garbage")  # not an HDF5 file at all: never replaced
+    with pytest.raises(ValueError, match="is not an HDF5 file"):
+        H5Store(out, "fmt", cfg, marker="matches0", overwrite=True)
 
 
 @pytest.mark.slow
@@ -478,3 +481,114 @@ def test_match_pairs_refuses_bad_batch_nodes(features, tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 2 and "--batch-nodes" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "m.h5").exists()
+
+
+def test_output_of_another_kind_is_refused_even_with_overwrite(features, tmp_path, capsys):
+    path, _ = features
+    jpeg = tmp_path / "b.jpg"
+    jpeg.write_bytes(b"\xff\xd8\xff\xe0" + b"\0" * 64)
+    before = jpeg.read_bytes()
+    with pytest.raises(ValueError, match="is not an HDF5 file.*with or without --overwrite"):
+        H5Store(jpeg, "fmt", {}, marker="matches0", overwrite=True)
+    for cmd in (["match-pairs", "--features", str(path), "--pairs", "exhaustive"],
+                ["extract", "--images", str(tmp_path)]):
+        assert main(cmd + ["--out", str(jpeg), "--overwrite"]) == 2
+        err = capsys.readouterr().err
+        assert "--out" in err and "is not an HDF5 file" in err and len(err.strip().splitlines()) == 1
+    assert jpeg.read_bytes() == before and not parts_dir(jpeg).exists()
+
+
+def test_symlinked_output_locks_and_replaces_its_target_and_stays_a_link(images, features, tmp_path):
+    import shutil as _shutil
+
+    from lightgluestick.durable import OutputLock, lock_path
+
+    root, names = images
+    target = tmp_path / "store" / "target.h5"
+    target.parent.mkdir()
+    _shutil.copyfile(features[0], target)
+    link = tmp_path / "link.h5"
+    link.symlink_to(target)
+    with OutputLock(link) as lock:
+        assert lock.path == lock_path(target) and lock.path.exists()
+        assert not lock_path(link).exists()
+    (tmp_path / "one.txt").write_text(names[0] + "\n")
+    other = dict(OPTS, max_keypoints=64)  # another configuration: the complete replace of the target
+    assert main(["extract", "--images", str(root), "--image-list", str(tmp_path / "one.txt"), "--out", str(link),
+                 "--overwrite", "--num-workers", "0", "--max-keypoints", "64", "--max-lines", "40",
+                 "--resize", "320", "--device", "cpu"]) == 0
+    assert link.is_symlink() and os.readlink(link) == str(target)
+    data, attrs = _read_all(target)
+    assert list(data) == [names[0]] and json.loads(attrs["config"])["frontend"]["max_keypoints"] == other["max_keypoints"]
+    assert not parts_dir(link).exists() and not parts_dir(target).exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["link.h5", "one.txt", "store"]
+
+
+def test_a_changed_image_is_extracted_again_and_its_pairs_matched_again(images, tmp_path, capsys):
+    import shutil as _shutil
+
+    src, names = images
+    root = tmp_path / "imgs"
+    root.mkdir()
+    for n in names[:3]:
+        _shutil.copy2(src / n, root / n)
+    out, matches = tmp_path / "f.h5", tmp_path / "m.h5"
+    r1 = extract_features(root, out, num_workers=0, progress=False, **OPTS)
+    assert sorted(r1.extracted) == sorted(names[:3]) and r1.changed == []
+    with h5py.File(out, "r") as f:
+        assert str(f[names[0]].attrs["image_fingerprint"]).startswith(f"{(root / names[0]).stat().st_size}:")
+    match_pairs(out, "exhaustive", matches, device="cpu", progress=False)
+    os.utime(root / names[1])  # touched, the same bytes: kept
+    _shutil.copyfile(src / names[4], root / names[0])  # another picture under the same name
+    r2 = extract_features(root, out, num_workers=0, progress=False, **OPTS)
+    assert r2.extracted == [names[0]] and r2.changed == [names[0]] and sorted(r2.skipped) == sorted(names[1:3])
+    assert main(["match-pairs", "--features", str(out), "--pairs", "exhaustive", "--out", str(matches),
+                 "--device", "cpu"]) == 0
+    printed = capsys.readouterr().out
+    assert "matched 2 pair(s)" in printed and "2 matched again: their features changed" in printed
+
+
+def test_small_shared_memory_falls_back_to_decoding_in_process(images, tmp_path, monkeypatch, capsys):
+    import shutil as _shutil
+
+    from torch.utils.data import DataLoader
+
+    from lightgluestick.collection import extract as extract_mod
+
+    real = _shutil.disk_usage
+
+    def disk_usage(path):  # a container's 64 MB /dev/shm
+        if str(path) == extract_mod.SHM_DIR:
+            return real(path)._replace(free=64 << 20)
+        return real(path)
+
+    monkeypatch.setattr(extract_mod.shutil, "disk_usage", disk_usage)
+    monkeypatch.setattr(extract_mod.os.path, "isdir", lambda p, _isdir=os.path.isdir: p == extract_mod.SHM_DIR or _isdir(p))
+    made = []
+
+    def loader(*a, **k):
+        made.append(k["num_workers"])
+        return DataLoader(*a, **k)
+
+    monkeypatch.setattr(extract_mod, "DataLoader", loader)
+
+    root, names = images
+    (tmp_path / "one.txt").write_text(names[0] + "\n")
+    assert main(["extract", "--images", str(root), "--image-list", str(tmp_path / "one.txt"), "--out",
+                 str(tmp_path / "f.h5"), "--num-workers", "2", "--resize", "1280", "--max-keypoints", "128",
+                 "--max-lines", "40", "--device", "cpu"]) == 0
+    err = capsys.readouterr().err
+    assert made == [0]
+    warned = [line for line in err.splitlines() if "warning" in line]
+    assert len(warned) == 1 and "/dev/shm" in warned[0] and "--num-workers 0" in warned[0]
+    roomy = extract_mod.FrontendConfig(resize=320)
+    assert extract_mod.workers_that_fit(2, roomy) == 2  # 64 MiB hold two workers' 320 px images
+
+
+def test_summaries_show_names_escaped():
+    from lightgluestick.collection import failure_summary
+    from lightgluestick.collection.names import describe_names
+
+    line = failure_summary({"a\nb.jpg": "cannot decode"})
+    assert "\n" not in line and "'a\\nb.jpg'" in line
+    assert describe_names(["x\ry.jpg"]) == "'x\\ry.jpg'"

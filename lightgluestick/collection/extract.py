@@ -29,12 +29,18 @@ attr ``matcher_image_size`` [2]         int32     the same (W, H), as read by ``
 attr ``scale``              [2]         float64   processed px per original px (x, y)
 ==========================  ==========  ========  ==========================================================
 
+Each image's group also carries the attribute ``image_fingerprint`` (:func:`image_fingerprint`: the file's
+size, modification time and a hash of its content). A rerun extracts again an image whose file changed
+since (its size or time differs and so does its content hash): its new keypoints then make ``match-pairs``
+match its pairs again (their keypoint fingerprints differ).
+
 An image that cannot be read (or is too small, or over the size limits) gets an empty group with the
 attribute ``error`` (the reason; hloc's readers, which list groups holding datasets, do not see it); a rerun
 tries it again. File attributes: ``format`` (``lightgluestick-features-v1``), ``config`` (JSON: the front-end
 configuration, ``descriptor_dim``, ``official``), ``lightgluestick_version``.
 
-Resumable and crash-safe (:mod:`lightgluestick.collection.store`): images already in the file are skipped;
+Resumable and crash-safe (:mod:`lightgluestick.collection.store`): images already in the file, unchanged,
+are skipped;
 finished images are stored every ``flush_every`` images, so a killed run loses at most those in flight. One
 process writes an output at a time (the lock ``<out>.lock``); ``overwrite`` keeps the old file until the new
 one is whole. The output is never an input (an image, by path or inode, or the image list); entries of the
@@ -47,10 +53,12 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import os
+import shutil
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import torch
@@ -72,14 +80,16 @@ FEATURES_FORMAT = "lightgluestick-features-v1"
 class ExtractReport:
     """What :func:`extract_features` did: ``extracted`` and ``skipped`` (already in the file) names,
     ``failed`` ``{name: reason}``, ``ignored`` ``{name: why}`` (entries of the folder with an image ending
-    that are no image file: folders, symbolic links that loop or lead nowhere), ``path`` of the output, ``seconds``, ``rank`` / ``world_size`` (0 / 1
-    unless sharded)."""
+    that are no image file: folders, symbolic links that loop or lead nowhere), ``changed`` (in the file before,
+    extracted again because the image file changed; among ``extracted``), ``path`` of the output,
+    ``seconds``, ``rank`` / ``world_size`` (0 / 1 unless sharded)."""
 
     path: Path
     extracted: List[str] = field(default_factory=list)
     skipped: List[str] = field(default_factory=list)
     failed: Dict[str, str] = field(default_factory=dict)
     ignored: Dict[str, str] = field(default_factory=dict)
+    changed: List[str] = field(default_factory=list)
     seconds: float = 0.0
     rank: int = 0
     world_size: int = 1
@@ -113,12 +123,39 @@ class _ImageFiles(Dataset):
         name = self.names[i]
         path = str(self.root / name)
         try:
+            fingerprint = image_fingerprint(path)
             full, size = self.stages.load(path)
             small, scale = self.stages.prepare(full, path)
         except Exception as exc:  # one bad file must not end the run: reported at the end
             msg = first_line(exc)
             return {"name": name, "error": msg if isinstance(exc, (ValueError, OSError)) else f"{type(exc).__name__}: {msg}"}
-        return {"name": name, "image": small.contiguous(), "scale": tuple(scale), "size": tuple(size)}
+        return {"name": name, "image": small.contiguous(), "scale": tuple(scale), "size": tuple(size),
+                "fingerprint": fingerprint}
+
+
+def image_fingerprint(path: PathLike) -> str:
+    """``"<size>:<mtime ns>:<16 hex digits>"``: the size, the modification time and a SHA-256 of the content
+    of an image file (stored with its features, see :func:`image_unchanged`)."""
+    st = os.stat(path)
+    return f"{st.st_size}:{st.st_mtime_ns}:{_file_digest(path)}"
+
+
+def image_unchanged(path: PathLike, stored: Any) -> bool:
+    """Whether the image file at ``path`` is the one whose :func:`image_fingerprint` is ``stored``: the same
+    size and modification time, or else the same content hash (a copy that kept the bytes). False when
+    ``stored`` is absent or not a fingerprint, or the file cannot be read."""
+    if isinstance(stored, bytes):
+        stored = stored.decode(errors="replace")
+    if not isinstance(stored, str) or stored.count(":") != 2:
+        return False
+    size, mtime, digest = stored.split(":")
+    try:
+        st = os.stat(path)
+        if f"{st.st_size}:{st.st_mtime_ns}" == f"{size}:{mtime}":
+            return True
+        return str(st.st_size) == size and _file_digest(path) == digest
+    except OSError:
+        return False
 
 
 def _as_item(x: Any) -> Any:  # DataLoader(batch_size=None): items as they are
@@ -283,19 +320,26 @@ def _extract(group: RankGroup, images, out: Path, image_list, frontend, num_work
     plan, err, store = None, None, None
     if info.rank == 0:  # rank 0 alone reads what is done (and removes a killed run's temporary files)
         try:
-            store = H5Store(out, overwrite=overwrite, **store_args)
-            done = [n for n in names if n in store.entries and store.entries[n] is None]
-            skip = set(done)
-            plan = ([n for n in names if n not in skip], done, store.next_index)
+            store = H5Store(out, overwrite=overwrite, entry_attrs=("image_fingerprint",), **store_args)
+            stored = [n for n in names if n in store.entries and store.entries[n] is None]
+            changed = [n for n in stored
+                       if not image_unchanged(root / n, store.info.get(n, {}).get("image_fingerprint"))]
+            skip = set(stored) - set(changed)
+            done = [n for n in stored if n in skip]
+            plan = ([n for n in names if n not in skip], done, changed, store.next_index)
         except Exception as exc:  # noqa: BLE001
             err = exc
     try:
         group.check(err, "reading the output")
-        todo, done, base = group.broadcast(plan)
+        todo, done, changed, base = group.broadcast(plan)
         if info.rank != 0:
             store = H5Store(out, scan=False, **store_args)
-        return _extract_todo(group, store, root, out, frontend, todo, done, ignored, base, num_workers,
-                             flush_every, progress, t0)
+        report = _extract_todo(group, store, root, out, frontend, todo, done, ignored, base, num_workers,
+                               flush_every, progress, t0)
+        if info.rank == 0:
+            extracted = set(report.extracted)
+            report.changed = [n for n in changed if n in extracted]
+        return report
     finally:
         if store is not None:
             store.close()
@@ -315,8 +359,10 @@ def _extract_todo(group: RankGroup, store: H5Store, root: Path, out: Path, front
     try:
         if mine:
             order = [n for _, chunk in mine for n in chunk]
+            num_workers = workers_that_fit(num_workers, frontend.config)
             loader = DataLoader(_ImageFiles(root, order, frontend.config), batch_size=None, shuffle=False,
-                                num_workers=num_workers, collate_fn=_as_item)
+                                num_workers=num_workers, collate_fn=_as_item,
+                                timeout=WORKER_TIMEOUT_S if num_workers else 0)
             chunks = iter(mine)
             b, chunk = next(chunks)
             pending: Dict[str, Entry] = {}
@@ -324,7 +370,7 @@ def _extract_todo(group: RankGroup, store: H5Store, root: Path, out: Path, front
             desc = f"extract {out.name}" + (f" ({info})" if info.distributed else "")
             with tqdm(total=len(order), desc=desc, unit="img", disable=not progress or info.rank != 0,
                       dynamic_ncols=True) as bar:
-                for item in loader:
+                for item in _items(loader, num_workers):
                     name = item["name"]
                     error = item.get("error")
                     if error is None:
@@ -332,6 +378,7 @@ def _extract_todo(group: RankGroup, store: H5Store, root: Path, out: Path, front
                             wf = frontend.extract_prepared(item["image"])
                             wf.scale = item["scale"]
                             pending[name] = wireframe_entry(frontend, wf, item["size"])
+                            pending[name].attrs["image_fingerprint"] = item["fingerprint"]
                         except ValueError as exc:  # e.g. an image the front-end cannot use
                             error = first_line(exc)
                     if error is not None:
@@ -363,10 +410,60 @@ def _extract_todo(group: RankGroup, store: H5Store, root: Path, out: Path, front
     return report
 
 
+#: where DataLoader workers put the images they hand over (Linux)
+SHM_DIR = "/dev/shm"
+#: seconds the extraction waits for one image from a DataLoader worker before it gives up
+WORKER_TIMEOUT_S = 600.0
+#: images each DataLoader worker holds ready (PyTorch's prefetch_factor)
+_PREFETCH = 2
+
+
+def workers_that_fit(num_workers: int, config: FrontendConfig, warn: Optional[Callable[[str], None]] = None) -> int:
+    """``num_workers``, or 0 when the shared memory the workers hand images over in (:data:`SHM_DIR`) has
+    less free space than the images they hold ready (``num_workers`` x 2 x the largest processed image,
+    3 channels of float32): a worker that runs out of it dies and the run would wait for it forever.
+    The fallback is said in one warning line."""
+    if num_workers == 0 or not os.path.isdir(SHM_DIR):
+        return num_workers
+    try:
+        free = shutil.disk_usage(SHM_DIR).free
+    except OSError:
+        return num_workers
+    side = config.resize or 4096
+    pixels = side * side if config.max_pixels is None else min(side * side, config.max_pixels)
+    need = num_workers * _PREFETCH * pixels * 3 * 4
+    if free >= need:
+        return num_workers
+    (warn or _warn_line)(f"{SHM_DIR} has {free / 2**20:.0f} MiB free, the {num_workers} decoding worker(s) need about "
+                    f"{need / 2**20:.0f} MiB: decoding in this process instead (--num-workers 0); give the "
+                    f"container more shared memory (docker run --shm-size) to decode in parallel")
+    return 0
+
+
+def _warn_line(message: str) -> None:
+    print(f"lightgluestick: warning: {message}", file=sys.stderr)
+
+
+def _items(loader: DataLoader, num_workers: int):
+    """The loader's items; a worker that died or stopped answering is a ValueError naming --num-workers 0."""
+    it = iter(loader)
+    while True:
+        try:
+            item = next(it)
+        except StopIteration:
+            return
+        except RuntimeError as exc:
+            if num_workers == 0:
+                raise
+            raise ValueError(f"a decoding worker failed ({first_line(exc)}): run again with --num-workers 0 "
+                             f"(num_workers=0), or give the workers more shared memory ({SHM_DIR})") from None
+        yield item
+
+
 def failure_summary(failed: Dict[str, str], limit: int = 3) -> str:
     """One line naming the failed images (the first few with their reasons, and the count of the rest)."""
     items = list(failed.items())
-    shown = "; ".join(f"'{n}' ({why})" for n, why in items[:limit])
+    shown = "; ".join(f"{n!r} ({why})" for n, why in items[:limit])
     more = f"; and {len(items) - limit} more" if len(items) > limit else ""
     return f"{len(items)} image(s) could not be used and were skipped: {shown}{more}"
 
@@ -374,10 +471,10 @@ def failure_summary(failed: Dict[str, str], limit: int = 3) -> str:
 def ignored_summary(ignored: Dict[str, str], limit: int = 3) -> str:
     """One line naming the entries of the images folder with an image ending that are no image file."""
     items = list(ignored.items())
-    shown = "; ".join(f"'{n}' ({why})" for n, why in items[:limit])
+    shown = "; ".join(f"{n!r} ({why})" for n, why in items[:limit])
     more = f"; and {len(items) - limit} more" if len(items) > limit else ""
     return f"passed over {len(items)} entr{'y' if len(items) == 1 else 'ies'} named like images: {shown}{more}"
 
 
 __all__ = ["extract_features", "ExtractReport", "FEATURES_FORMAT", "features_config", "wireframe_entry",
-           "failure_summary", "ignored_summary"]
+           "failure_summary", "ignored_summary", "image_fingerprint", "image_unchanged"]

@@ -242,3 +242,34 @@ def test_inputs_not_modified(conf):
         train_out = model.train()(data, return_all_layers=True)
         model.eval()
         assert _equal(data, before) and len(train_out["all_log_assignment"]) == 2
+
+
+def test_keypoints_far_outside_the_image_size_are_refused(model):
+    data = _pair()
+    data["keypoints1"] = data["keypoints1"].clone()
+    data["keypoints1"][0, 3] = torch.tensor([100_000.0, 50.0])  # 1000x the width
+    _expect(model, data, ValueError, r"'keypoints1': 1 keypoint\(s\) outside the image.*\(100, 100\).*node 3")
+    near = _pair()
+    near["keypoints0"] = near["keypoints0"].clone()
+    near["keypoints0"][0, :2] = torch.tensor([[-0.5, -0.5], [101.0, 100.5]])  # the border's tolerance
+    validate_inputs(near, D)
+    masked = _pair()
+    masked["keypoints0"] = masked["keypoints0"].clone()
+    masked["keypoints0"][0, -1] = 1e6  # a padded node may hold anything
+    masked["keypoint_mask0"] = torch.ones(1, 12, dtype=torch.bool)
+    masked["keypoint_mask0"][0, -1] = False
+    validate_inputs(masked, D)
+
+
+def test_line_counts_the_memory_cannot_hold_are_refused_before_the_work(model, monkeypatch):
+    from lightgluestick.matching import validate as val
+
+    monkeypatch.setattr(val, "free_memory", lambda device=None: 8 << 30)  # an 8 GB machine
+    with pytest.raises(ValueError, match=r"100000 x 100000 lines .* needs about 160 GB, more than the 9 GB free.*"
+                                         r"at most about \d+ lines .*--max-lines"):
+        val.check_matcher_memory((0, 0), (100_000, 100_000))
+    val.check_matcher_memory((2048, 2048), (512, 512))  # the usual sizes pass
+    data = _pair()
+    monkeypatch.setattr(val, "BYTES_PER_PAIR", 1 << 40)  # the forward checks it too
+    monkeypatch.setattr(val, "_CHECK_FROM_BYTES", 0)
+    _expect(model, data, ValueError, "--max-lines")
