@@ -29,6 +29,7 @@ import torch
 
 from .io import MAX_DECODE_PIXELS, ImageLike, load_image, resize_image, unscale_points
 from .types import Features, Wireframe
+from .weights import FEATURE_TYPES
 
 PathLike = Union[str, os.PathLike]
 
@@ -39,7 +40,8 @@ DEFAULT_RESIZE = 1280
 #: memory.
 DEFAULT_MAX_PIXELS = 2048 * 2048
 
-FEATURES = ("aliked", "disk", "superpoint")
+#: the feature types (:data:`lightgluestick.weights.FEATURE_TYPES`)
+FEATURES = tuple(FEATURE_TYPES)
 
 
 def resolve_device(device: Optional[Union[str, torch.device]]) -> torch.device:

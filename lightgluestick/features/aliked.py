@@ -18,7 +18,7 @@ from typing import Optional, Tuple
 
 import torch
 
-from ..weights import resolve
+from ..weights import FEATURE_TYPES, resolve
 from .base import Extractor, PathLike, load_into, load_state_dict, sort_by_score, to_rgb
 
 
@@ -91,7 +91,7 @@ class ALIKED(Extractor):
             detection_threshold=self.detection_threshold,
             nms_radius=self.nms_radius,
         )
-        path = resolve(weights if weights is not None else "aliked-n16")
+        path = resolve(weights if weights is not None else FEATURE_TYPES["aliked"].extractor_weights)
         load_into(self.net, load_state_dict(path), path)
         self.weights_path = path
         self.descriptor_dim = int(self.net.desc_head.sf_conv.weight.shape[0])

@@ -20,7 +20,7 @@ from typing import Optional, Tuple
 import torch
 import torch.nn.functional as F
 
-from ..weights import resolve
+from ..weights import FEATURE_TYPES, resolve
 from .base import Extractor, PathLike, bilinear_sample_pixels, load_into, load_state_dict, sort_by_score, to_rgb
 
 
@@ -59,7 +59,7 @@ class DISK(Extractor):
             raise TypeError(f"max_keypoints must be an int or None, got {type(max_keypoints).__name__}")
         if int(nms_window) < 1:
             raise ValueError(f"nms_window must be >= 1, got {nms_window}")
-        path = resolve(weights if weights is not None else "disk")
+        path = resolve(weights if weights is not None else FEATURE_TYPES["disk"].extractor_weights)
         self.max_keypoints = max_keypoints if (max_keypoints is not None and max_keypoints > 0) else None
         self.detection_threshold = float(detection_threshold)
         self.nms_window = int(nms_window)

@@ -20,7 +20,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..weights import REGISTRY, resolve
+from ..weights import FEATURE_TYPES, REGISTRY, resolve
 from .base import Extractor, PathLike, load_into, load_state_dict, sort_by_score, to_gray
 
 
@@ -211,7 +211,7 @@ class SuperPoint(Extractor):
     ) -> None:
         super().__init__()
         if weights is None:
-            spec = REGISTRY["superpoint"]
+            spec = REGISTRY[FEATURE_TYPES["superpoint"].extractor_weights]
             raise ValueError(
                 "SuperPoint weights are not shipped (Magic Leap non-commercial licence): pass weights=PATH "
                 f"to superpoint_v1.pth, or weights='superpoint' with download=True to fetch {spec.url}"
@@ -229,7 +229,7 @@ class SuperPoint(Extractor):
         self.official_coordinates = bool(official_coordinates)
         self.junction_sampling = junction_sampling
         self.border_from_image_size = bool(border_from_image_size)
-        self.descriptor_dim = 256
+        self.descriptor_dim = FEATURE_TYPES["superpoint"].descriptor_dim
         self.net = SuperPointNet(self.descriptor_dim)
         path = self._weights_path(weights, download)
         load_into(self.net, load_state_dict(path), path)

@@ -7,6 +7,8 @@ from typing import Any, Dict, Optional, Sequence, Tuple, Union
 import numpy as np
 import torch
 
+from ..weights import FEATURE_DIMS
+
 ArrayLike = Union[np.ndarray, torch.Tensor]
 
 
@@ -57,8 +59,9 @@ def view_inputs(i: int, nodes: ArrayLike, node_scores: ArrayLike, descriptors: A
     }
 
 
-#: descriptor size of each front-end's features (for building a matcher before any features are seen)
-DESCRIPTOR_DIM = {"aliked": 128, "disk": 128, "superpoint": 256}
+#: descriptor size of each front-end's features (for building a matcher before any features are seen):
+#: :data:`lightgluestick.weights.FEATURE_DIMS`
+DESCRIPTOR_DIM = FEATURE_DIMS
 
 
 def build_matcher(weights: Any = None, features: str = "aliked", input_dim: Optional[int] = None,

@@ -67,7 +67,7 @@ import torch
 from torch import nn
 from torch.utils.checkpoint import checkpoint
 
-from ..weights import DEFAULT_MATCHER
+from ..weights import DEFAULT_MATCHER, FEATURE_DIMS
 from .layers import (
     LearnableFourierPositionalEncoding,
     LineGraph,
@@ -143,9 +143,6 @@ def resolve_precision(precision: str, device: Union[str, torch.device]) -> torch
         return torch.bfloat16 if device.type == "cpu" and bf16_faster_on_cpu() else torch.float32
     return {"fp32": torch.float32, "fp16": torch.float16, "bf16": torch.bfloat16}[precision]
 
-
-#: descriptor size of each supported feature type (``LightGlueStick(features=...)``)
-FEATURE_DIMS: Dict[str, int] = {"aliked": 128, "disk": 128, "superpoint": 256}
 
 #: the matcher options a model accepts (``LightGlueStick(**conf)``), with their defaults
 _CONF_DEFAULTS = LightGlueStickConfig().to_dict()

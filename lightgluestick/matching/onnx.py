@@ -59,8 +59,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ..weights import FEATURE_DIMS
 from .layers import normalize_keypoints, sigmoid_log_double_softmax
-from .lightgluestick import FEATURE_DIMS
 
 __all__ = [
     "ONNX_OPSET",
@@ -86,7 +86,7 @@ INPUT_NAMES = ("keypoints0", "keypoints1", "descriptors0", "descriptors1",
 OUTPUT_NAMES = ("log_assignment", "line_log_assignment", "matches0", "matches1", "matching_scores0",
                 "matching_scores1", "line_matches0", "line_matches1", "line_matching_scores0",
                 "line_matching_scores1")
-#: descriptor size of each feature type (the matcher's table)
+#: descriptor size of each feature type (:data:`lightgluestick.weights.FEATURE_DIMS`)
 FEATURE_DESCRIPTOR_DIMS = FEATURE_DIMS
 #: the value of metadata ``lightgluestick_format`` in our files
 FORMAT = "matcher"

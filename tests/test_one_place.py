@@ -1,0 +1,47 @@
+"""Each piece of shared knowledge lives in one place: these tests read the source (product and lab) and
+fail where a second copy comes back."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PRODUCT = ROOT / "lightgluestick"
+LAB = ROOT / "lab" / "lightgluestick_lab"
+
+
+def _sources(*roots: Path):
+    for root in roots:
+        if root.is_dir():
+            for f in sorted(root.rglob("*.py")):
+                yield f, f.read_text()
+
+
+def _rel(f: Path) -> str:
+    return f.relative_to(ROOT).as_posix()
+
+
+def test_one_table_of_feature_types():
+    """Descriptor sizes per feature type are written only in lightgluestick.weights.FEATURE_TYPES."""
+    table = re.compile(r"""["'](aliked|disk|superpoint)["']\s*:\s*(128|256)\b""")
+    found = [_rel(f) for f, text in _sources(PRODUCT, LAB) if table.search(text)]
+    assert not found, found
+
+
+def test_the_feature_table_agrees_with_its_readers():
+    from lightgluestick import weights
+    from lightgluestick.features import EXTRACTORS
+    from lightgluestick.frontend import FEATURES
+    from lightgluestick.integrations.common import DESCRIPTOR_DIM
+    from lightgluestick.matching import FEATURE_DIMS
+    from lightgluestick.matching.onnx import FEATURE_DESCRIPTOR_DIMS
+
+    assert set(EXTRACTORS) == set(FEATURES) == set(weights.FEATURE_TYPES)
+    for dims in (FEATURE_DIMS, DESCRIPTOR_DIM, FEATURE_DESCRIPTOR_DIMS):
+        assert dims == {k: t.descriptor_dim for k, t in weights.FEATURE_TYPES.items()}
+    for name, t in weights.FEATURE_TYPES.items():
+        assert t.extractor_weights in weights.REGISTRY, name
+        assert t.default_matcher is None or t.default_matcher in weights.REGISTRY, name
+        assert weights.DEFAULT_MATCHER[name] == t.default_matcher
+        assert t.extractor_licence == weights.REGISTRY[t.extractor_weights].licence
