@@ -36,7 +36,8 @@ from .types import Wireframe, pair_inputs
 #: Version of the JSON written by :meth:`MatchResult.to_json` (README "JSON output").
 JSON_SCHEMA_VERSION = 2
 
-from .weights import DEFAULT_MATCHER as DEFAULT_WEIGHTS  # noqa: E402  (one place: weights/__init__.py)
+from .weights import DEFAULT_MATCHER as DEFAULT_WEIGHTS  # noqa: E402,F401  (public alias of weights.DEFAULT_MATCHER)
+from .weights import matcher_weights  # noqa: E402
 
 #: matcher backends of :class:`Pipeline` (``backend=``)
 BACKENDS = ("torch", "onnxruntime")
@@ -286,10 +287,7 @@ class Pipeline:
                 raise TypeError("pass either a matcher or weights / matcher options, not both")
             self.matcher = matcher.to(self.device).eval()
         else:
-            if weights is None:
-                weights = DEFAULT_WEIGHTS[self.features_name]
-                if weights is None:
-                    raise ValueError("features='superpoint' needs the official LightGlueStick weights: pass weights=PATH")
+            weights = matcher_weights(weights, self.features_name)
             from .matching import LightGlueStick
 
             self.matcher = LightGlueStick(weights=weights, input_dim=self.frontend.descriptor_dim, **opts)
@@ -326,10 +324,7 @@ class Pipeline:
         dim = self.frontend.descriptor_dim
         if onnx_path is None:
             if matcher is None:
-                if weights is None:
-                    weights = DEFAULT_WEIGHTS[self.features_name]
-                    if weights is None:
-                        raise ValueError("features='superpoint' needs the official LightGlueStick weights: pass weights=PATH")
+                weights = matcher_weights(weights, self.features_name)
                 from .matching import LightGlueStick
 
                 opts = {} if filter_threshold is None else {"filter_threshold": filter_threshold}

@@ -6,6 +6,8 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 PRODUCT = ROOT / "lightgluestick"
 LAB = ROOT / "lab" / "lightgluestick_lab"
@@ -45,3 +47,21 @@ def test_the_feature_table_agrees_with_its_readers():
         assert t.default_matcher is None or t.default_matcher in weights.REGISTRY, name
         assert weights.DEFAULT_MATCHER[name] == t.default_matcher
         assert t.extractor_licence == weights.REGISTRY[t.extractor_weights].licence
+
+
+def test_one_default_weight_fallback():
+    """Only lightgluestick.weights.matcher_weights looks a feature type's default matcher weights up."""
+    lookup = re.compile(r"\b(DEFAULT_MATCHER|DEFAULT_WEIGHTS)\s*(\[|\.get\()")
+    found = [_rel(f) for f, text in _sources(PRODUCT, LAB) if lookup.search(text)]
+    assert not found, found
+
+
+def test_matcher_weights_falls_back_to_the_table_with_one_error():
+    from lightgluestick import weights
+
+    assert weights.matcher_weights("x.pth", "superpoint") == "x.pth"
+    assert weights.matcher_weights(None, "aliked") == weights.FEATURE_TYPES["aliked"].default_matcher
+    with pytest.raises(ValueError, match="no default matcher weights"):
+        weights.matcher_weights(None, "superpoint")
+    with pytest.raises(ValueError, match="features must be one of"):
+        weights.matcher_weights(None, "sift")

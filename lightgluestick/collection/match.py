@@ -396,7 +396,7 @@ def match_pairs(
 def _prepare(features, pairs, out: Path, device, batch_size, weights, matcher, depth_confidence):
     """Every rank's checks (before any work) and its matcher: ``(feats, listed pairs, matcher, config, dev, B)``."""
     from ..frontend import resolve_device
-    from ..pipeline import DEFAULT_WEIGHTS
+    from ..weights import matcher_weights
 
     dev = resolve_device(device)
     if dev.type == "cuda":
@@ -434,11 +434,7 @@ def _prepare(features, pairs, out: Path, device, batch_size, weights, matcher, d
         if matcher is None:
             from ..matching import LightGlueStick
 
-            if weights is None:
-                weights = DEFAULT_WEIGHTS.get(feats.config["frontend"].get("features"))
-                if weights is None:
-                    raise ValueError("these features need the matcher weights to be named: pass weights=PATH "
-                                     "(CLI: --weights PATH)")
+            weights = matcher_weights(weights, feats.config["frontend"].get("features"))
             matcher = LightGlueStick(weights=weights, input_dim=feats.descriptor_dim,
                                      depth_confidence=depth_confidence, width_confidence=-1).eval()
         elif weights is not None:

@@ -71,14 +71,11 @@ def build_matcher(weights: Any = None, features: str = "aliked", input_dim: Opti
     ``filter_threshold``; None values are left to the checkpoint)."""
     from ..frontend import resolve_device
     from ..matching import LightGlueStick
-    from ..weights import DEFAULT_MATCHER
+    from ..weights import matcher_weights
 
     if features not in DESCRIPTOR_DIM:
         raise ValueError(f"features must be one of {sorted(DESCRIPTOR_DIM)}, got {features!r}")
-    if weights is None:
-        weights = DEFAULT_MATCHER.get(features)
-        if weights is None:
-            raise ValueError(f"features={features!r} has no default matcher weights: name them (weights=PATH)")
+    weights = matcher_weights(weights, features)
     dim = DESCRIPTOR_DIM[features] if input_dim is None else int(input_dim)
     opts = {k: v for k, v in options.items() if v is not None}
     return LightGlueStick(weights=weights, input_dim=dim, **opts).to(resolve_device(device)).eval()

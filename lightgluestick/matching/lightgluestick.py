@@ -67,7 +67,7 @@ import torch
 from torch import nn
 from torch.utils.checkpoint import checkpoint
 
-from ..weights import DEFAULT_MATCHER, FEATURE_DIMS
+from ..weights import FEATURE_DIMS, matcher_weights
 from .layers import (
     LearnableFourierPositionalEncoding,
     LineGraph,
@@ -205,10 +205,7 @@ class LightGlueStick(nn.Module):
         if features is not None and features not in FEATURE_DIMS:
             raise ValueError(f"features must be one of {sorted(FEATURE_DIMS)} or None, got {features!r}")
         if weights is _DEFAULT:
-            weights = DEFAULT_MATCHER[features] if features is not None else None
-            if features is not None and weights is None:
-                raise ValueError(f"features={features!r} has no default matcher weights: pass weights= (a path or "
-                                 "a loaded checkpoint) or weights=None for a random initialisation")
+            weights = matcher_weights(None, features) if features is not None else None
         if weights is not None and not isinstance(weights, (str, PathLike, Mapping)):
             raise TypeError(f"weights must be a name, a path, a checkpoint dict or None, got {type(weights).__name__}")
 

@@ -611,14 +611,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Body of ``lightgluestick export onnx``: load the matcher, export, print one line."""
-    from ..weights import DEFAULT_MATCHER
+    from ..weights import matcher_weights
     from .lightgluestick import LightGlueStick
 
     if args.precision != "fp32":  # before loading anything
         raise ValueError(REDUCED_PRECISION_MESSAGE)
-    weights = args.weights if args.weights is not None else DEFAULT_MATCHER.get(args.features)
-    if weights is None:
-        raise ValueError(f"features={args.features!r} has no default matcher weights: pass --weights PATH")
+    weights = matcher_weights(args.weights, args.features)
     opts = {} if args.filter_threshold is None else {"filter_threshold": args.filter_threshold}
     if args.filter_threshold is not None and not 0 <= args.filter_threshold < 1:
         raise ValueError(f"--filter-threshold must be in [0, 1), got {args.filter_threshold}")

@@ -36,10 +36,10 @@ def run(sizes: Sequence[Tuple[int, int]], repeats: int, threads: int, warmup: in
     """Rows of median ms per pair (PyTorch, onnxruntime) and the export time in seconds."""
     from lightgluestick.matching import LightGlueStick
     from lightgluestick.matching.onnx import OnnxMatcher, export_onnx
-    from lightgluestick.weights import DEFAULT_MATCHER
+    from lightgluestick.weights import matcher_weights
 
     torch.set_num_threads(threads)
-    weights = weights or DEFAULT_MATCHER["aliked"]
+    weights = matcher_weights(weights, "aliked")
     model = LightGlueStick(weights=weights, input_dim=128, depth_confidence=-1, width_confidence=-1).eval()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:

@@ -282,11 +282,11 @@ def frontend_variants(pipe, radii) -> Dict[float, Any]:
 
 def pipe_weights(pipe, weights: Any = None) -> Dict[str, Any]:
     """Registry name, file and hash of ``weights`` (None: the pipeline's default matcher weights)."""
-    from lightgluestick.pipeline import DEFAULT_WEIGHTS
+    from lightgluestick.weights import matcher_weights
 
     if isinstance(weights, dict):
         return {"name": None, "file": "<checkpoint dict>", "sha256": None}
-    return _file_info(DEFAULT_WEIGHTS[pipe.features_name] if weights is None else weights)
+    return _file_info(matcher_weights(weights, pipe.features_name))
 
 
 # ----------------------------------------------------------------------------- the run
