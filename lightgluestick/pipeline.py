@@ -301,10 +301,11 @@ class Pipeline:
                                                        merge_radius=trained_radius).validate()
         if hasattr(self.matcher, "set_precision"):
             self.matcher.set_precision(self.frontend.config.precision if precision is None else precision)
-        dim = getattr(getattr(self.matcher, "conf", None), "input_dim", None)
-        if dim is not None and dim != self.frontend.descriptor_dim:
-            raise ValueError(f"matcher weights {str(weights)!r} expect {dim}-d descriptors but "
-                             f"features={self.features_name!r} gives {self.frontend.descriptor_dim}-d")
+        from .matching.validate import check_descriptor_dim
+
+        check_descriptor_dim(getattr(getattr(self.matcher, "conf", None), "input_dim", None),
+                             self.frontend.descriptor_dim, f"matcher weights {str(weights)!r}",
+                             f"features={self.features_name!r}")
 
     def _init_onnx(self, matcher, weights, depth_confidence, width_confidence, filter_threshold, precision,
                    onnx_path) -> None:
@@ -331,10 +332,10 @@ class Pipeline:
                 matcher = LightGlueStick(weights=weights, input_dim=dim, **opts)
             elif weights is not None or filter_threshold is not None:
                 raise TypeError("pass either a matcher or weights / matcher options, not both")
-            mdim = getattr(getattr(matcher, "conf", None), "input_dim", None)
-            if mdim is not None and mdim != dim:
-                raise ValueError(f"matcher weights {str(weights)!r} expect {mdim}-d descriptors but "
-                                 f"features={self.features_name!r} gives {dim}-d")
+            from .matching.validate import check_descriptor_dim
+
+            check_descriptor_dim(getattr(getattr(matcher, "conf", None), "input_dim", None), dim,
+                                 f"matcher weights {str(weights)!r}", f"features={self.features_name!r}")
             onnx_path = cached_export(matcher, self.features_name, precision=precision,
                                       weights=str(weights) if not isinstance(weights, dict) else "<dict>")
         elif matcher is not None or weights is not None:

@@ -65,3 +65,18 @@ def test_matcher_weights_falls_back_to_the_table_with_one_error():
         weights.matcher_weights(None, "superpoint")
     with pytest.raises(ValueError, match="features must be one of"):
         weights.matcher_weights(None, "sift")
+
+
+def test_one_descriptor_size_check():
+    """Only lightgluestick.matching.validate.check_descriptor_dim words a descriptor-size mismatch."""
+    wording = re.compile(r"-d descriptors|-dimensional|descriptor dimension \{")
+    found = [_rel(f) for f, text in _sources(PRODUCT, LAB)
+             if f.name != "validate.py" and any(wording.search(line) and ("f\"" in line or "f'" in line)
+                                                 for line in text.splitlines())]
+    assert not found, found
+    from lightgluestick.matching import check_descriptor_dim
+
+    check_descriptor_dim(128, 128)
+    check_descriptor_dim(None, 256)
+    with pytest.raises(ValueError, match="the matcher expect 128-d descriptors, the features give 256-d"):
+        check_descriptor_dim(128, 256)

@@ -139,7 +139,7 @@ def test_matcher_of_the_default_pipeline_is_lightgluestick_for_aliked():
     assert random.conf.input_dim == 128 and not torch.equal(random.posenc.Wr.weight, ours["posenc.Wr.weight"])
     with pytest.raises(ValueError, match="no default matcher weights"):
         LightGlueStick(features="superpoint")
-    with pytest.raises(ValueError, match="128-d descriptors"):
+    with pytest.raises(ValueError, match="expect 256-d descriptors, features='aliked' give 128-d"):
         LightGlueStick(features="aliked", input_dim=256)
     with pytest.raises(TypeError, match="unknown options"):
         LightGlueStick(features="aliked", threshold=0.2)

@@ -440,10 +440,10 @@ def _prepare(features, pairs, out: Path, device, batch_size, weights, matcher, d
         elif weights is not None:
             raise TypeError("pass either a matcher or weights, not both")
         matcher = matcher.to(dev).eval()
-        dim = getattr(getattr(matcher, "conf", None), "input_dim", None)
-        if dim is not None and int(dim) != feats.descriptor_dim:
-            raise ValueError(f"the matcher expects {dim}-d descriptors, the features file holds "
-                             f"{feats.descriptor_dim}-d")
+        from ..matching.validate import check_descriptor_dim
+
+        check_descriptor_dim(getattr(getattr(matcher, "conf", None), "input_dim", None), feats.descriptor_dim,
+                             "the matcher's weights", f"the features of '{feats.path}'")
         conf = getattr(matcher, "conf", None)
         conf_d = conf.to_dict() if hasattr(conf, "to_dict") else {}
         conf_d.pop("checkpointed", None)

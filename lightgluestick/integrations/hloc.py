@@ -211,8 +211,10 @@ class LightGlueStickHloc(HlocModel):
                     "match them with hloc's match_features.confs['superpoint+lightglue'] (SuperPoint), or give "
                     "this model features='superpoint' and SuperPoint LightGlueStick weights (weights=PATH)"
                     if dim == 256 else "use a matcher conf made for these features")
-            raise ValueError(f"descriptors{i} are {dim}-dimensional, but the weights of conf features="
-                             f"{self.conf['features']!r} take {self.input_dim}: {hint}")
+            from ..matching.validate import check_descriptor_dim
+
+            check_descriptor_dim(self.input_dim, dim, f"the weights of conf features={self.conf['features']!r}",
+                                 f"descriptors{i}", hint=f": {hint}")
 
     @torch.inference_mode()
     def _forward(self, data: Mapping[str, Any]) -> Dict[str, Any]:

@@ -13,7 +13,8 @@ from __future__ import annotations
 from .checkpoints import load_weights_into, read_checkpoint, save_checkpoint
 from .lightgluestick import (FEATURE_DIMS, LightGlueStick, LightGlueStickConfig, convert_lightglue, pad_batch,
                              split_batch)
-from .validate import validate_inputs
+from .validate import check_descriptor_dim, validate_inputs
 
 __all__ = ["LightGlueStick", "LightGlueStickConfig", "FEATURE_DIMS", "pad_batch", "split_batch", "validate_inputs",
+           "check_descriptor_dim",
            "convert_lightglue", "load_weights_into", "read_checkpoint", "save_checkpoint"]

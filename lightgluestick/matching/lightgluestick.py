@@ -79,7 +79,7 @@ from .layers import (
     filter_matches,
     normalize_keypoints,
 )
-from .validate import validate_inputs
+from .validate import check_descriptor_dim, validate_inputs
 
 __all__ = ["LightGlueStick", "LightGlueStickConfig", "FEATURE_DIMS", "pad_batch", "split_batch",
            "convert_lightglue"]
@@ -226,14 +226,13 @@ class LightGlueStick(nn.Module):
         given = dict(conf)
         if features is not None:
             fdim = FEATURE_DIMS[features]
-            if given.get("input_dim", fdim) != fdim:
-                raise ValueError(f"features={features!r} give {fdim}-d descriptors, not input_dim={given['input_dim']}")
+            check_descriptor_dim(given.get("input_dim", fdim), fdim, f"the options (input_dim={given.get('input_dim')})",
+                                 f"features={features!r}")
             given["input_dim"] = fdim
         for k in ARCH_KEYS:
             if k in given and k in stored and given[k] != stored[k]:
                 if k == "input_dim":
-                    raise ValueError(f"matcher weights {source} expect {stored[k]}-d descriptors, the features give "
-                                     f"{given[k]}-d")
+                    check_descriptor_dim(stored[k], given[k], f"matcher weights {source}")
                 raise ValueError(f"matcher weights {source} were saved with {k}={stored[k]!r}, not {given[k]!r}")
         self._build(**{**_CONF_DEFAULTS, **stored, **given})
         #: front-end settings the loaded checkpoint says it was trained with (e.g. ``{"merge_radius": 4.0}``;

@@ -61,6 +61,7 @@ from torch import nn
 
 from ..weights import FEATURE_DIMS
 from .layers import normalize_keypoints, sigmoid_log_double_softmax
+from .validate import check_descriptor_dim
 
 __all__ = [
     "ONNX_OPSET",
@@ -293,9 +294,7 @@ def export_onnx(
     if features not in FEATURE_DESCRIPTOR_DIMS:
         raise ValueError(f"unknown features {features!r}; choose one of {sorted(FEATURE_DESCRIPTOR_DIMS)}")
     input_dim = int(matcher.conf.input_dim)
-    if FEATURE_DESCRIPTOR_DIMS[features] != input_dim:
-        raise ValueError(f"the matcher expects {input_dim}-d descriptors but features={features!r} gives "
-                         f"{FEATURE_DESCRIPTOR_DIMS[features]}-d")
+    check_descriptor_dim(input_dim, FEATURE_DESCRIPTOR_DIMS[features], "the matcher's weights", f"features={features!r}")
     if precision not in ("fp32", "fp16", "bf16"):
         raise ValueError(f"precision must be 'fp32', 'fp16' or 'bf16', got {precision!r}")
     if precision != "fp32":
@@ -445,9 +444,7 @@ class OnnxMatcher:
         if features is not None and features != self.features:
             raise ValueError(f"ONNX file '{self.path}' was exported for features={self.features!r}, "
                              f"not {features!r}: export one with 'lightgluestick export onnx OUT --features {features}'")
-        if input_dim is not None and int(input_dim) != self.input_dim:
-            raise ValueError(f"ONNX file '{self.path}' expects {self.input_dim}-d descriptors, the features give "
-                             f"{int(input_dim)}-d")
+        check_descriptor_dim(self.input_dim, input_dim, f"ONNX file '{self.path}'")
 
     def __repr__(self) -> str:
         return (f"OnnxMatcher('{self.path}', features={self.features!r}, input_dim={self.input_dim}, "

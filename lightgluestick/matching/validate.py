@@ -25,7 +25,26 @@ from typing import Any, Mapping, Optional
 
 import torch
 
-__all__ = ["validate_inputs"]
+__all__ = ["validate_inputs", "check_descriptor_dim"]
+
+
+def check_descriptor_dim(expected: Any, given: Any, matcher: str = "the matcher", features: str = "the features",
+                         hint: str = "") -> None:
+    """Refuse descriptors of another size than the matcher takes: the one check (and wording) of it for the
+    model's inputs, its construction, the pipeline, ``match-pairs``, ONNX export and the integrations.
+
+    Args:
+        expected: the matcher's ``input_dim`` (None: not known, nothing to check).
+        given: the features' descriptor size (None: not known).
+        matcher, features: what the message names as the two sides (plural nouns: "... expect", "... give").
+        hint: appended to the message (what to do instead).
+
+    Raises:
+        ValueError: ``"{matcher} expect {expected}-d descriptors, {features} give {given}-d{hint}"``.
+    """
+    if expected is None or given is None or int(expected) == int(given):
+        return
+    raise ValueError(f"{matcher} expect {int(expected)}-d descriptors, {features} give {int(given)}-d{hint}")
 
 
 def _tensor(data: Mapping[str, Any], key: str, required: bool = True) -> Optional[torch.Tensor]:
@@ -84,9 +103,7 @@ def validate_inputs(data: Mapping[str, Any], descriptor_dim: int) -> None:
                     f"{dk!r} has shape {list(desc.shape)}, which looks like the [B, D, N] layout; "
                     f"the matcher expects [B, N, D] = [{B}, {N}, {descriptor_dim}] (transpose it)"
                 )
-            raise ValueError(
-                f"{dk!r} has descriptor dimension {desc.shape[-1]}, the model expects {descriptor_dim}"
-            )
+            check_descriptor_dim(descriptor_dim, desc.shape[-1], "the matcher's layers", f"the features ({dk!r})")
         if desc.shape[1] != N:
             raise ValueError(f"{dk!r} has {desc.shape[1]} rows but {kk!r} has {N} keypoints")
         _finite(kk, kpts)

@@ -169,7 +169,7 @@ def test_shim_refuses_a_descriptor_size_its_weights_do_not_take(scene):
     data = {"keypoints0": torch.rand(1, 10, 2) * 100, "keypoints1": torch.rand(1, 12, 2) * 100,
             "descriptors0": torch.rand(1, 256, 10), "descriptors1": torch.rand(1, 256, 12),
             "image0": torch.empty(1, 1, 100, 100), "image1": torch.empty(1, 1, 100, 100)}
-    with pytest.raises(ValueError, match=r"256-dimensional.*take 128.*superpoint\+lightglue"):
+    with pytest.raises(ValueError, match=r"expect 128-d descriptors, descriptors0 give 256-d.*superpoint\+lightglue"):
         model(data)
     data["descriptors0"], data["descriptors1"] = torch.rand(1, 128, 10), torch.rand(1, 128, 12)
     assert model(data)["matches0"].shape == (1, 10)  # the right size goes through

@@ -70,7 +70,7 @@ def test_not_a_dict_or_not_tensors(model):
 def test_wrong_descriptor_dim(model):
     data = _pair()
     data["descriptors0"] = torch.randn(1, 12, D + 1)
-    _expect(model, data, ValueError, "descriptor dimension 33")
+    _expect(model, data, ValueError, "give 33-d")
 
 
 def test_descriptors_in_bdn_layout(model):
