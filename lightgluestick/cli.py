@@ -265,7 +265,7 @@ def build_parser(argv: Optional[List[str]] = None) -> argparse.ArgumentParser:
 def _check_device(device: Optional[str]) -> None:
     if device is None:
         return
-    from .pipeline import resolve_device
+    from .frontend import resolve_device
 
     try:
         resolve_device(device)

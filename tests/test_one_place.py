@@ -80,3 +80,15 @@ def test_one_descriptor_size_check():
     check_descriptor_dim(None, 256)
     with pytest.raises(ValueError, match="the matcher expect 128-d descriptors, the features give 256-d"):
         check_descriptor_dim(128, 256)
+
+
+def test_one_device_resolver():
+    """``resolve_device`` is defined once (lightgluestick.frontend) and every --device check calls it."""
+    defs = [_rel(f) for f, text in _sources(PRODUCT, LAB) if re.search(r"^def resolve_device\(", text, re.M)]
+    assert defs == ["lightgluestick/frontend.py"], defs
+    from lightgluestick import frontend, pipeline
+
+    assert pipeline.resolve_device is frontend.resolve_device
+    for f, text in _sources(PRODUCT, LAB):
+        body = text.split("def _check_device(", 1)[1].split("\ndef ", 1)[0] if "def _check_device(" in text else ""
+        assert not body or "resolve_device(" in body, _rel(f)

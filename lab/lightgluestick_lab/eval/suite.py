@@ -379,14 +379,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _check_device(device: Optional[str]) -> None:
+    """``--device`` names a device of this machine (:func:`lightgluestick.frontend.resolve_device`)."""
+    from lightgluestick.frontend import resolve_device
+
     if device is None:
         return
     try:
-        dev = torch.device(device)
-    except (RuntimeError, ValueError):
-        raise EvalUsageError(f"invalid --device {device!r}") from None
-    if dev.type == "cuda" and not torch.cuda.is_available():
-        raise EvalUsageError(f"--device {device}: CUDA is not available on this machine")
+        resolve_device(device)
+    except ValueError as exc:
+        raise EvalUsageError(f"--device: {exc}") from None
 
 
 def run(args: argparse.Namespace) -> int:
