@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import List, Optional
 
 PROG = "lightgluestick"
-from .argtypes import confidence_arg as _confidence_arg, count_arg, limit_arg as _limit  # noqa: E402  (light: argparse only)
+from .argtypes import count_arg  # noqa: E402  (light: argparse only)
 from .paths import ASSETS, DEMO_PAIR  # noqa: E402,F401  (DEMO_PAIR: part of the CLI module's API)
 
 
@@ -42,35 +42,19 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(f"{message} (see '{self.prog} --help')")
 
 
-def _positive_int(name):
-    """argparse type: an integer >= 0 (:func:`lightgluestick.argtypes.count_arg`)."""
-    return count_arg(name, 0)
-
-
 def _add_match_options(p: argparse.ArgumentParser) -> None:
     """Options of ``match`` / ``demo``; defaults are read from :class:`FrontendConfig` (one place)."""
-    from .frontend import FEATURES, FrontendConfig
+    from . import options
+    from .frontend import FrontendConfig
 
     d = FrontendConfig()
     p.add_argument("--out", default=None, help="folder for the PNG plots (None: ./lightgluestick_out)")
     p.add_argument("--json", default=None, metavar="FILE|-", help="write the matches as JSON to FILE, or '-' for stdout")
-    p.add_argument("--features", default=d.features, choices=list(FEATURES), help="point features")
-    p.add_argument("--weights", default=None, help="matcher checkpoint: name or path (None: the shipped default)")
-    p.add_argument("--superpoint-weights", default=None, help="SuperPoint weights path (features=superpoint only)")
-    p.add_argument("--lines", default=d.lines, choices=["opencv", "pytlsd"], help="line detector")
-    p.add_argument("--max-keypoints", type=_limit("--max-keypoints"), default=d.max_keypoints,
-                   help="keypoints per image: -1 no limit, 0 none (junctions only)")
-    p.add_argument("--max-lines", type=_limit("--max-lines"), default=d.max_lines,
-                   help="segments per image: -1 no limit, 0 none (points only)")
-    p.add_argument("--depth-confidence", type=_confidence_arg("--depth-confidence"), default=None,
-                   help="early exit: -1 off, e.g. 0.95 (None: the checkpoint's stored value)")
-    p.add_argument("--width-confidence", type=_confidence_arg("--width-confidence"), default=None,
-                   help="point pruning: -1 off, e.g. 0.99 (None: the checkpoint's stored value)")
-    p.add_argument("--resize", type=_positive_int("--resize"), default=d.resize,
-                   help="downscale so that the longer side is at most N px (0 or None: full size)")
-    p.add_argument("--device", default=d.device, help="cpu, cuda, cuda:1, ... (None: cuda if available)")
-    p.add_argument("--precision", default=d.precision, choices=["fp32", "fp16", "bf16", "auto"],
-                   help="matcher and extractor precision; auto: fp16 on CUDA, bf16 on a CPU only where it is faster, else fp32")
+    options.add_weights(p)
+    options.add_frontend_options(p, d)
+    options.add_depth_confidence(p)
+    options.add_width_confidence(p)
+    options.add_precision(p, d.precision)
     p.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
     p.add_argument("--backend", default=None, choices=["torch", "onnxruntime"],
                    help="matcher backend (default: torch; --onnx implies onnxruntime). onnxruntime runs a fixed "
@@ -124,10 +108,11 @@ def _add_match_pairs_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--batch-nodes", type=count_arg("--batch-nodes", 0), default=None,
                    help="cap on the padded nodes of one matcher call (pairs x largest node count); larger "
                         "batches are matched in parts (None: 2048 on the CPU, no cap on CUDA; 0: no cap)")
-    p.add_argument("--weights", default=None, help="matcher checkpoint: name or path (None: shipped weights)")
-    p.add_argument("--depth-confidence", type=_confidence_arg("--depth-confidence"), default=_default_of(match_pairs, "depth_confidence"), help="early exit: -1 off, e.g. 0.95")
-    p.add_argument("--device", default=None, help="cpu, cuda, cuda:1, ... (None: cuda if available; "
-                   "cuda:LOCAL_RANK under torchrun)")
+    from .options import add_depth_confidence, add_device, add_weights
+
+    add_weights(p)
+    add_depth_confidence(p, _default_of(match_pairs, "depth_confidence"), none="off")
+    add_device(p, more="; cuda:LOCAL_RANK under torchrun")
     p.add_argument("--overwrite", action="store_true", help="replace an output written with another configuration")
     _add_rank_options(p)
 

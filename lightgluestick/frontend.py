@@ -358,23 +358,11 @@ def lap(timings: Dict[str, float], key: str, t0: float) -> float:
 # ------------------------------------------------------------------ command-line options
 def add_frontend_arguments(p: Any, num_workers: bool = False) -> None:
     """The front-end options of the commands that extract image folders (``extract``, ``reconstruct``),
-    defaults and help from :class:`FrontendConfig` (one place); ``p``: a parser or an argument group."""
-    from .argtypes import count_arg, limit_arg
+    defaults from :class:`FrontendConfig` (one place), the options themselves from :mod:`lightgluestick.options`;
+    ``p``: a parser or an argument group."""
+    from .options import add_frontend_options
 
-    d = FrontendConfig()
-    p.add_argument("--features", default=d.features, choices=list(FEATURES), help="point features")
-    p.add_argument("--superpoint-weights", default=None, help="SuperPoint weights path (features=superpoint only)")
-    p.add_argument("--lines", default=d.lines, choices=["opencv", "pytlsd"], help="line detector")
-    p.add_argument("--max-keypoints", type=limit_arg("--max-keypoints"), default=d.max_keypoints,
-                   help="keypoints per image: -1 no limit, 0 none (junctions only)")
-    p.add_argument("--max-lines", type=limit_arg("--max-lines"), default=d.max_lines,
-                   help="segments per image: -1 no limit, 0 none (points only)")
-    p.add_argument("--resize", type=count_arg("--resize", 0), default=d.resize,
-                   help="downscale so that the longer side is at most N px (0 or None: full size)")
-    p.add_argument("--device", default=d.device, help="cpu, cuda, cuda:1, ... (None: cuda if available)")
-    if num_workers:
-        p.add_argument("--num-workers", type=count_arg("--num-workers", 0), default=2,
-                       help="DataLoader processes that decode the images (0: none)")
+    add_frontend_options(p, FrontendConfig(), num_workers=num_workers)
 
 __all__ = ["Frontend", "FrontendConfig", "DEFAULT_MAX_PIXELS", "DEFAULT_RESIZE", "resolve_device", "lap",
            "add_frontend_arguments"]

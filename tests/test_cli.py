@@ -143,8 +143,8 @@ def test_eval_help_takes_frontend_defaults_from_the_config(capsys):
         with pytest.raises(SystemExit):
             main(["eval", task, "--help"])
         out = " ".join(capsys.readouterr().out.split())
-        assert f"keypoints per image (default: {d.max_keypoints})" in out
-        assert f"segments per image (default: {d.max_lines})" in out
+        assert f"keypoints per image: -1 no limit, 0 none (junctions only) (default: {d.max_keypoints})" in out
+        assert f"segments per image: -1 no limit, 0 none (points only) (default: {d.max_lines})" in out
 
 
 @pytest.mark.parametrize("depth", [0, 1, 2])

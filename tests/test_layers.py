@@ -17,6 +17,7 @@ PKG = Path(__file__).resolve().parents[1] / "lightgluestick"
 #: top-level module or sub-package -> layer (a module may import its own layer and the ones below)
 LAYERS = {
     "types": 1, "geometry": 1, "weights": 1, "paths": 1, "licences": 1, "argtypes": 1,
+    "options": 1,  # the command-line options several commands take, each declared once
     "durable": 1,  # crash-safe writes, the one-writer lock, disk-full errors: shared by collection and train
     "features": 2, "matching": 2, "io": 2, "viz2d": 2, "viz": 2,
     "lines": 3, "frontend": 3,

@@ -92,3 +92,51 @@ def test_one_device_resolver():
     for f, text in _sources(PRODUCT, LAB):
         body = text.split("def _check_device(", 1)[1].split("\ndef ", 1)[0] if "def _check_device(" in text else ""
         assert not body or "resolve_device(" in body, _rel(f)
+
+
+#: options of one meaning wherever they appear (``--weights``, ``--features``, ``--lines`` also name other
+#: things in some commands: a features file, a count of lines, a training checkpoint)
+SHARED_OPTIONS = ("--max-keypoints", "--max-lines", "--device", "--depth-confidence", "--width-confidence",
+                  "--resize", "--superpoint-weights", "--num-workers")
+#: the training timer's budgets are the training recipe's positive counts, not a pipeline's limits
+OWN_MEANING = {("lab/lightgluestick_lab/train/timing.py", "--max-keypoints"),
+               ("lab/lightgluestick_lab/train/timing.py", "--max-lines")}
+
+
+def test_shared_options_are_declared_once():
+    """The options several commands take are declared only in lightgluestick/options.py."""
+    found = []
+    for f, text in _sources(PRODUCT, LAB):
+        if f.name == "options.py" and f.parent == PRODUCT:
+            continue
+        for opt in SHARED_OPTIONS:
+            if re.search(r"add_argument\(\s*[\"']" + re.escape(opt) + r"[\"']", text) and (_rel(f), opt) not in OWN_MEANING:
+                found.append(f"{_rel(f)}: {opt}")
+    assert not found, found
+
+
+def _parsers_with(option: str):
+    import argparse
+
+    from lightgluestick.cli import build_parser
+
+    stack = [("lightgluestick", build_parser())]
+    seen = []
+    while stack:
+        prog, parser = stack.pop()
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                stack.extend((f"{prog} {name}", sub) for name, sub in action.choices.items())
+            elif option in action.option_strings:
+                seen.append((prog, action))
+    return seen
+
+
+@pytest.mark.parametrize("option", ["--max-keypoints", "--max-lines"])
+def test_every_command_with_a_limit_takes_minus_one_for_all(option):
+    found = _parsers_with(option)
+    progs = {p for p, _ in found}
+    assert {"lightgluestick match", "lightgluestick extract", "lightgluestick eval suite"} <= progs, progs
+    for prog, action in found:
+        assert action.type is not None and action.type("-1") is None, prog  # None: no limit
+        assert action.type("0") == 0 and action.type("5") == 5, prog

@@ -18,6 +18,7 @@ from .to_colmap_cli import add_colmap_arguments, colmap_config
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from ..frontend import add_frontend_arguments
+    from ..options import add_weights
 
     p.add_argument("--images", required=True, metavar="DIR", help="images folder (names are paths relative to it)")
     p.add_argument("--out", required=True, metavar="DIR",
@@ -29,7 +30,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("front-end (as in 'extract')")
     add_frontend_arguments(g, num_workers=True)
     m = p.add_argument_group("matching (as in 'match-pairs')")
-    m.add_argument("--weights", default=None, help="matcher checkpoint: name or path (None: the shipped default)")
+    add_weights(m)
     m.add_argument("--batch-size", type=count_arg("--batch-size", 1), default=None,
                    help="pairs per durable write and, up to 2048 padded nodes on the CPU, per matcher call (None: 8)")
     c = p.add_argument_group("COLMAP")

@@ -590,12 +590,11 @@ def cached_export(matcher: nn.Module, features: str, layers: Optional[int] = Non
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of ``lightgluestick export onnx``."""
     from ..argtypes import count_arg
+    from ..options import add_features, add_weights
 
     p.add_argument("output", metavar="OUT.onnx", help="the ONNX file to write")
-    p.add_argument("--features", default="aliked", choices=sorted(FEATURE_DESCRIPTOR_DIMS),
-                   help="feature type the matcher is for (picks the default weights and the descriptor size)")
-    p.add_argument("--weights", default=None, help="matcher checkpoint: registry name or path "
-                                                   "(default: the shipped default for --features)")
+    add_features(p)
+    add_weights(p)
     p.add_argument("--layers", type=count_arg("--layers", 1), default=None,
                    help="layers to run (default: all). The graph runs this fixed depth: early exit and "
                         "point pruning are off in the ONNX model")

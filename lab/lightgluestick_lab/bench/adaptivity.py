@@ -199,6 +199,8 @@ def merge_runs(folders: Sequence[str]) -> Dict[str, Any]:
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
+    from lightgluestick.options import add_weights
+
     p = argparse.ArgumentParser(prog="python -m lightgluestick_lab.bench adaptivity",
                                 description=__doc__.split("\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
@@ -211,8 +213,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--ap-tolerance", type=float, default=0.5)
     p.add_argument("--out", default=None, help="folder for adaptivity.md / adaptivity.json (+ the suite's files)")
     p.add_argument("--plot", default=None, help="PNG of AP against relative time")
-    p.add_argument("--weights", default=None,
-                   help="matcher weights of every grid cell (registry name or file; default: the package default)")
+    add_weights(p, "matcher weights of every grid cell")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--from-runs", default=None,
                    help="comma-separated --out folders of earlier runs (their suite.json, same grid): summarise "

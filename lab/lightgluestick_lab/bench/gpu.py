@@ -180,8 +180,10 @@ def format_table(res: Dict[str, List[dict]], device: torch.device, repeats: int,
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
+    from lightgluestick.options import add_device
+
     p = argparse.ArgumentParser(prog="python -m lightgluestick_lab.bench gpu", description=__doc__.split("\n")[0])
-    p.add_argument("--device", default="cuda", help="cuda, cuda:1, ... (cpu only with --smoke)")
+    add_device(p, "cuda", more="; the CPU only with --smoke")
     p.add_argument("--sizes", default=None, help=f"KEYPOINTS:LINES,... (default {DEFAULT_SIZES}; smoke {SMOKE_SIZES})")
     p.add_argument("--precisions", default=",".join(PRECISIONS), help="comma-separated (default %(default)s)")
     p.add_argument("--repeats", type=int, default=None, help="timed calls per cell (default 20; smoke 1)")

@@ -59,10 +59,12 @@ def agreement(a: np.ndarray, b: np.ndarray, tol: float = 1.0) -> float:
 
 
 def main(argv=None) -> int:
+    from lightgluestick.options import add_max_lines
+
     ap = argparse.ArgumentParser(prog="python -m lightgluestick_lab.bench lines", description=__doc__.split("\n")[0])
     ap.add_argument("--root", type=Path, default=None,
                     help="data root (default: $LIGHTGLUESTICK_DATA or ../shared/data)")
-    ap.add_argument("--max-lines", type=int, default=250)
+    add_max_lines(ap, 250)
     ap.add_argument("--limit", type=int, default=0, help="at most this many images per set (0: all)")
     args = ap.parse_args(argv)
 

@@ -373,7 +373,7 @@ def format_table(rows: Sequence[Dict[str, float]], threads: int, repeats: int, c
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    from lightgluestick.argtypes import confidence_arg
+    from lightgluestick.options import add_depth_confidence, add_width_confidence
 
     p = argparse.ArgumentParser(prog="python -m lightgluestick_lab.bench matcher", description=__doc__.split("\n")[0])
     p.add_argument("--threads", type=int, default=2)
@@ -389,10 +389,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                    help=f"real pairs instead of synthetic sizes, comma-separated among {','.join(REAL_PAIRS)}: ours at the "
                         "Pipeline defaults against kornia LightGlue at its own defaults (0.95 / 0.99)")
     p.add_argument("--root", default=None, help="data root for --pairs oxford/evd (default ../shared/data)")
-    p.add_argument("--depth-confidence", type=confidence_arg("--depth-confidence"), default=None,
-                   help="--pairs: ours' early exit (-1 off; default: the Pipeline's)")
-    p.add_argument("--width-confidence", type=confidence_arg("--width-confidence"), default=None,
-                   help="--pairs: ours' point pruning (-1 off; default: the Pipeline's)")
+    # with --pairs: ours' early exit and point pruning
+    add_depth_confidence(p, none="the Pipeline's")
+    add_width_confidence(p, none="the Pipeline's")
     args = p.parse_args(list(argv) if argv is not None else None)
     if args.pairs is not None:
         chosen = [x.strip() for x in args.pairs.split(",") if x.strip()]

@@ -89,13 +89,15 @@ def format_table(rows: Sequence[Dict[str, float]], threads: int, repeats: int, c
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
+    from lightgluestick.options import add_weights
+
     p = argparse.ArgumentParser(prog="python -m lightgluestick_lab.bench onnx", description=__doc__.split("\n")[0])
     p.add_argument("--threads", type=int, default=2, help="threads of both backends (default %(default)s)")
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--warmup", type=int, default=1)
     p.add_argument("--sizes", default=DEFAULT_SIZES, help="KEYPOINTS:LINES,... (default %(default)s)")
     p.add_argument("--clock", choices=sorted(CLOCKS), default="wall")
-    p.add_argument("--weights", default=None, help="matcher weights (default: the shipped ALIKED default)")
+    add_weights(p)
     args = p.parse_args(list(argv) if argv is not None else None)
     if args.threads < 1 or args.repeats < 1 or args.warmup < 0:
         p.error("--threads and --repeats must be >= 1, --warmup >= 0")

@@ -131,13 +131,15 @@ def run_real(pairs: List[str], repeats: int = 3, threads: int = 2, root: Optiona
 
 
 def main(argv=None) -> int:
+    from lightgluestick.options import add_max_keypoints, add_max_lines
+
     ap = argparse.ArgumentParser(prog="python -m lightgluestick_lab.bench pipeline", description=__doc__)
     ap.add_argument("--features", default="aliked")
     ap.add_argument("--lines", default="opencv,pytlsd")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--max-keypoints", type=int, default=2048)
-    ap.add_argument("--max-lines", type=int, default=250)
+    add_max_keypoints(ap, 2048)
+    add_max_lines(ap, 250)
     ap.add_argument("--image0")
     ap.add_argument("--image1")
     ap.add_argument("--pairs", default=None,

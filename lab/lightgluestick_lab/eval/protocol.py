@@ -265,17 +265,18 @@ def pipeline_config(pipe, kwargs) -> Dict[str, Any]:
 # ----------------------------------------------------------------------------- command-line options
 def add_pipeline_arguments(p: argparse.ArgumentParser) -> None:
     """Front-end and matcher options of ``eval homography`` / ``eval pose``; defaults from
-    :class:`~lightgluestick.frontend.FrontendConfig` (one place)."""
-    from lightgluestick.frontend import FEATURES, FrontendConfig
+    :class:`~lightgluestick.frontend.FrontendConfig` (one place), the options from :mod:`lightgluestick.options`."""
+    from lightgluestick import options
+    from lightgluestick.frontend import FrontendConfig
 
     d = FrontendConfig()
-    p.add_argument("--weights", default=None, help="matcher weights of 'ours', name or path (None: the shipped default)")
-    p.add_argument("--features", default=d.features, choices=list(FEATURES), help="point features")
-    p.add_argument("--lines", default=d.lines, choices=["opencv", "pytlsd"], help="line detector")
-    p.add_argument("--max-keypoints", type=int, default=d.max_keypoints, help="keypoints per image")
-    p.add_argument("--max-lines", type=int, default=d.max_lines, help="segments per image")
-    p.add_argument("--resize", type=int, default=d.resize, help="longer side at most N px (None: full size)")
-    p.add_argument("--device", default=d.device, help="cpu, cuda, ... (None: cuda if available)")
+    options.add_weights(p, "matcher weights of 'ours'")
+    options.add_features(p, d.features)
+    options.add_lines(p, d.lines)
+    options.add_max_keypoints(p, d.max_keypoints)
+    options.add_max_lines(p, d.max_lines)
+    options.add_resize(p, d.resize)
+    options.add_device(p, d.device)
 
 
 def default_of(fn: Callable, name: str) -> Any:
@@ -288,10 +289,11 @@ def default_of(fn: Callable, name: str) -> Any:
 
 def pipeline_kwargs(args: argparse.Namespace) -> Dict[str, Any]:
     """The :class:`~lightgluestick.pipeline.Pipeline` options of :func:`add_pipeline_arguments`' values
-    (None entries left out, so the pipeline's defaults apply)."""
-    kw = dict(features=args.features, lines=args.lines, max_keypoints=args.max_keypoints, max_lines=args.max_lines,
-              resize=args.resize, device=args.device, weights=args.weights)
-    return {k: v for k, v in kw.items() if v is not None}
+    (None entries left out, so the pipeline's defaults apply, except the limits: ``--max-keypoints -1`` is None,
+    no limit)."""
+    kw = dict(features=args.features, lines=args.lines, resize=args.resize, device=args.device, weights=args.weights)
+    return {**{k: v for k, v in kw.items() if v is not None},
+            "max_keypoints": args.max_keypoints, "max_lines": args.max_lines}
 
 
 __all__ = ["METHODS", "DEFAULT_METHODS", "POINT_METHODS", "LINE_METHODS", "RANSAC_KINDS", "HOMOGRAPHY_DATASETS",

@@ -61,6 +61,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 import numpy as np
 import torch
 
+from lightgluestick import options
 from lightgluestick.argtypes import count_arg
 from .datasets import SYNTHETIC_DATASETS, DatasetNotFoundError, EvalPair, LineGT, load_dataset
 from .metrics import APAccumulator
@@ -370,11 +371,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="pairs of each synthetic set")
     p.add_argument("--seed", type=int, default=d["seed"], help="seed of the synthetic sets")
     p.add_argument("--threads", type=_positive_int("--threads"), default=2, help="torch CPU threads")
-    p.add_argument("--device", default=None, help="cpu, cuda, ... (None: cuda if available)")
-    p.add_argument("--max-keypoints", type=_positive_int("--max-keypoints"), default=None,
-                   help="override the pipeline's default (for quick checks only; None: FrontendConfig's)")
-    p.add_argument("--max-lines", type=_positive_int("--max-lines"), default=None,
-                   help="override the pipeline's default (for quick checks only; None: FrontendConfig's)")
+    options.add_device(p)
+    # overrides of the pipeline's defaults, for quick checks only
+    options.add_max_keypoints(p, options.PIPELINE_DEFAULT)
+    options.add_max_lines(p, options.PIPELINE_DEFAULT)
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
@@ -392,8 +392,10 @@ def _check_device(device: Optional[str]) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """``lightgluestick eval suite``: the table on stdout, files in ``--out``; bad input raises ValueError."""
-    pkw = {k: v for k, v in dict(max_keypoints=args.max_keypoints, max_lines=args.max_lines,
-                                  device=args.device).items() if v is not None}
+    pkw = {k: v for k, v in dict(max_keypoints=args.max_keypoints, max_lines=args.max_lines).items()
+           if options.given(v)}
+    if args.device is not None:
+        pkw["device"] = args.device
     _check_device(args.device)
     torch.set_num_threads(args.threads)
     res = run_suite(methods=args.methods, datasets=args.datasets, out=args.out, root=args.root,

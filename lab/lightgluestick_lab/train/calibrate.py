@@ -286,6 +286,7 @@ def _radius_arg(text: str) -> Optional[float]:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from lightgluestick.frontend import FrontendConfig
+    from lightgluestick.options import add_device
 
     default_radius = FrontendConfig().merge_radius
     p.add_argument("--weights", required=True, help="the matcher to calibrate: a weights file, a registry name, or a training checkpoint (last.pt / best.pt of train fit)")
@@ -301,7 +302,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--grid", default="0.05:0.95:0.05", help="thresholds searched: LO:HI:STEP or a comma list")
     p.add_argument("--max-pairs", type=int, default=None, help="use only the first N validation pairs")
     p.add_argument("--batch-size", type=int, default=4, help="validation pairs per matcher call")
-    p.add_argument("--device", default="cpu")
+    add_device(p, "cpu")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     p.add_argument("--no-progress", action="store_true")
 

@@ -76,6 +76,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     from .config import load_config
     from .loop import Trainer
 
+    from lightgluestick.options import add_device
+
     p = argparse.ArgumentParser(prog="python -m lightgluestick_lab.train.timing", description=__doc__.splitlines()[0])
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--batch", type=int, default=4)
@@ -84,7 +86,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--max-lines", type=int, default=250)
     p.add_argument("--repeats", type=int, default=2)
     p.add_argument("--images", default=None, help="images (default: the CPU recipe's train_images)")
-    p.add_argument("--device", default="cpu")
+    add_device(p, "cpu")
     p.add_argument("--variants", default=None, help=f"comma list of {sorted(VARIANTS)}: the step by phase for each")
     p.add_argument("--init", default=None, help="the model to train (default: the CPU recipe's init)")
     args = p.parse_args(list(argv) if argv is not None else None)
