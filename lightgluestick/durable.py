@@ -71,7 +71,13 @@ def replace_durably(tmp: PathLike, final: PathLike) -> None:
     fsync the folder. After a kill at any moment ``final`` is either the old file or the whole new one."""
     with open(tmp, "rb+") as fh:
         os.fsync(fh.fileno())
-    os.replace(tmp, final)
+    move_durably(tmp, final)
+
+
+def move_durably(src: PathLike, final: PathLike) -> None:
+    """Rename ``src`` (a finished file or folder, in the same file system) onto ``final`` (atomic) and fsync
+    the folder of ``final``: the one place the package renames anything into place."""
+    os.replace(src, final)
     fsync_dir(Path(final).resolve().parent)
 
 
@@ -95,8 +101,7 @@ def write_atomically(path: PathLike, data: Union[bytes, str]) -> Path:
             fh.write(raw)
             fh.flush()
             os.fsync(fh.fileno())
-        os.replace(tmp, path)
-        fsync_dir(path.resolve().parent)
+        move_durably(tmp, path)
     except OSError as exc:
         raise (storage_error(exc, path) or exc) from None
     finally:

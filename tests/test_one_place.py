@@ -140,3 +140,10 @@ def test_every_command_with_a_limit_takes_minus_one_for_all(option):
     for prog, action in found:
         assert action.type is not None and action.type("-1") is None, prog  # None: no limit
         assert action.type("0") == 0 and action.type("5") == 5, prog
+
+
+def test_every_rename_into_place_goes_through_durable():
+    """``os.replace`` / ``os.rename`` appear only in lightgluestick/durable.py (which fsyncs around them)."""
+    found = [_rel(f) for f, text in _sources(PRODUCT, LAB)
+             if re.search(r"\bos\.(replace|rename)\(", text) and _rel(f) != "lightgluestick/durable.py"]
+    assert not found, found

@@ -50,7 +50,7 @@ from typing import Any, Dict, Iterator, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
-from ..durable import OutputLock, replace_durably, same_file, storage_error
+from ..durable import OutputLock, move_durably, replace_durably, same_file, storage_error
 from .checks import check_pair_arrays, check_pair_fingerprints, keypoints_fingerprint, read_image_group
 from .match import MATCHES_FORMAT, FeaturesFile
 from .names import describe_names, image_names, scan_images
@@ -665,8 +665,8 @@ def _reconstruct(pycolmap, root: Path, out: Path, pairs, image_list, colmap: Col
             rec.write_binary(str(new / str(k)))
         # the old models stay until the new ones are whole: moved aside, the new folder renamed in
         if sparse.exists():
-            os.replace(sparse, work / "old")
-        os.replace(new, sparse)
+            move_durably(sparse, work / "old")
+        move_durably(new, sparse)
     except OSError as exc:
         raise (storage_error(exc, sparse) or exc) from None
     finally:

@@ -83,6 +83,7 @@ from typing import Any, Callable, Dict, Iterable, List, Mapping, NamedTuple, Opt
 import numpy as np
 import torch
 
+from ..durable import replace_durably
 from ..lines.lsd import PYTLSD_DEFAULTS
 from .common import build_matcher, extract_with_segments, view_inputs
 
@@ -245,7 +246,7 @@ def save_matches_npy(fname: PathLike, matches: Mapping[int, np.ndarray]) -> None
     try:
         with open(tmp, "wb") as f:
             np.save(f, np.array(data, dtype=object), allow_pickle=True)
-        os.replace(tmp, path)
+        replace_durably(tmp, path)
     finally:
         if tmp.exists():
             tmp.unlink()
@@ -341,7 +342,7 @@ class LightGlueStickExtractor:
         tmp = fname.with_name(f".{fname.stem}.{os.getpid()}.tmp.npz")
         try:
             np.savez(tmp, **{k: np.asarray(v) for k, v in descinfo.items()})
-            os.replace(tmp, fname)
+            replace_durably(tmp, fname)
         finally:
             if tmp.exists():
                 tmp.unlink()

@@ -67,6 +67,8 @@ from typing import Any, Dict, List, Mapping, Optional, Tuple, Union
 import torch
 from torch import nn
 
+from ..durable import replace_durably
+
 FORMAT_NAME = "lightgluestick"
 FORMAT_VERSION = 1
 
@@ -562,7 +564,7 @@ def save_checkpoint(
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
     torch.save(record, str(tmp))
-    os.replace(tmp, path)
+    replace_durably(tmp, path)
     return path
 
 

@@ -22,6 +22,8 @@ from typing import Any, Dict, Optional, Union
 
 import torch
 
+from lightgluestick.durable import replace_durably
+
 __all__ = ["CANDIDATE_FORMAT", "save_candidate", "read_candidate", "load_candidate", "candidate_weights",
            "add_arguments", "run"]
 
@@ -47,7 +49,7 @@ def save_candidate(model: torch.nn.Module, k: int, path: Union[str, os.PathLike]
     tmp = path.with_name(f".{path.name}.tmp")
     torch.save({"format": CANDIDATE_FORMAT, "line_path_layers": int(k), "n_layers": int(model.conf.n_layers),
                 "params": params, "meta": json.dumps(meta, sort_keys=True)}, str(tmp))
-    os.replace(tmp, path)
+    replace_durably(tmp, path)
     return path
 
 

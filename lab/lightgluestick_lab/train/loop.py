@@ -34,6 +34,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 from torch.utils.data.distributed import DistributedSampler
 
+from lightgluestick.durable import replace_durably
 from lightgluestick.pipeline import resolve_device
 from .checkpoint import TRAIN_FORMAT, build_model, read_train_checkpoint, rng_state, set_rng_state
 from .budget import apply_keypoint_budget, batch_budget, check_cache_budget
@@ -349,7 +350,7 @@ class Trainer:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(path.name + ".tmp")
         torch.save(self.state_dict(), str(tmp))
-        os.replace(tmp, path)
+        replace_durably(tmp, path)
         return path
 
     def load(self, path: os.PathLike) -> None:
@@ -406,7 +407,7 @@ class Trainer:
             w = csv.DictWriter(fh, fieldnames=list(rows[0]))
             w.writeheader()
             w.writerows(keep)
-        os.replace(tmp, path)
+        replace_durably(tmp, path)
 
     def _tb(self):
         if self._writer is None and self.cfg.tensorboard:
