@@ -146,7 +146,7 @@ class MatchResult:
         ``inliers``: the ``info`` of :meth:`estimate_homography` (``point_inliers``, ``line_inliers``,
         ``success``); when given, ``inliers.png`` shows them in green and the outliers in red.
         Returns ``{name: path}`` of the files written."""
-        from . import viz
+        from . import viz2d
 
         if self.images[0] is None:
             raise ValueError("this result holds no images to draw on (it was built without them)")
@@ -156,9 +156,9 @@ class MatchResult:
         paths = {k: str(out / f"{prefix}{k}.png") for k in names}
         im0, im1 = self.images
         (k0, k1), (l0, l1) = self._drawn(self.keypoints0, self.keypoints1), self._drawn(self.lines0, self.lines1)
-        viz.plot_lines([im0, im1], [l0, l1], paths["lines"], title=f"{len(l0)} / {len(l1)} segments")
-        viz.plot_line_matches(im0, im1, l0, l1, self.line_matches, paths["line_matches"])
-        viz.plot_point_matches(im0, im1, k0, k1, self.point_matches, paths["point_matches"], scores=self.point_scores)
+        viz2d.save_lines([im0, im1], [l0, l1], paths["lines"], title=f"{len(l0)} / {len(l1)} segments")
+        viz2d.save_line_matches(im0, im1, l0, l1, self.line_matches, paths["line_matches"])
+        viz2d.save_point_matches(im0, im1, k0, k1, self.point_matches, paths["point_matches"], scores=self.point_scores)
         if inliers is not None:
             pm, lm = self.point_matches, self.line_matches
             pin, lin = inliers.get("point_inliers"), inliers.get("line_inliers")
@@ -168,7 +168,7 @@ class MatchResult:
                 raise ValueError(f"inliers hold {len(pin)} point / {len(lin)} line flags for {len(pm)} point / "
                                  f"{len(lm)} line matches: pass the info of this result's estimate_homography()")
             note = "" if inliers.get("success") else f" (no homography: {inliers.get('reason') or 'failed'})"
-            viz.plot_inliers(im0, im1, k0, k1, pm, pin, l0, l1, lm, lin, paths["inliers"],
+            viz2d.save_inliers(im0, im1, k0, k1, pm, pin, l0, l1, lm, lin, paths["inliers"],
                              title=f"homography inliers: {int(pin.sum())}/{len(pm)} points, "
                              f"{int(lin.sum())}/{len(lm)} lines{note}")
         return paths

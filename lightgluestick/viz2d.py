@@ -6,6 +6,9 @@
 >>> viz2d.plot_line_matches(lines0[lm[:, 0]], lines1[lm[:, 1]])
 >>> viz2d.save_plot("matches.png")
 
+The ``save_*`` functions draw a whole picture into a bare figure and write it as PNG (the CLI's and
+:meth:`lightgluestick.pipeline.MatchResult.plot`'s files).
+
 Nothing here switches matplotlib's backend (notebooks keep theirs). Every function draws on
 ``axes`` when given, else on the axes of ``fig`` / the current figure; :func:`plot_images` with
 ``fig=matplotlib.figure.Figure()`` draws without pyplot at all (how the CLI writes its PNGs).
@@ -207,5 +210,77 @@ def save_plot(path: Union[str, os.PathLike], fig=None, dpi: Optional[int] = None
     fig.savefig(path, dpi=dpi if dpi is not None else fig.dpi)
 
 
+# ------------------------------------------------------------------ whole pictures written to files
+# Each draws into a bare ``matplotlib.figure.Figure`` (no pyplot, no backend switch) and saves a PNG: the
+# pictures of the CLI and of ``MatchResult.plot``.
+
+#: resolution of the PNGs the ``save_*`` functions write
+DPI = 150
+
+
+def _file_figure(images: Sequence[ArrayLike], titles=None):
+    from matplotlib.figure import Figure
+
+    fig = Figure()
+    axes = plot_images(images, titles=titles, dpi=DPI, fig=fig)
+    return fig, axes
+
+
+def save_lines(images: Sequence[ArrayLike], lines: Sequence[ArrayLike], path, title: str | None = None) -> None:
+    """Detected segments ``[L, 2, 2]`` on each image (orange) with endpoints (cyan)."""
+    fig, axes = _file_figure(images)
+    plot_lines(lines, axes=axes)
+    if title:
+        add_text(0, title, fs=8, axes=axes)
+    save_plot(path, fig=fig)
+
+
+def save_line_matches(image0: ArrayLike, image1: ArrayLike, lines0: ArrayLike, lines1: ArrayLike,
+                      matches: ArrayLike, path, title: str | None = None) -> None:
+    """All matched segments, one distinct colour per match; ``matches`` ``[M, 2]`` indices into the lines."""
+    fig, axes = _file_figure([image0, image1])
+    l0, l1 = as_numpy(lines0).reshape(-1, 2, 2), as_numpy(lines1).reshape(-1, 2, 2)
+    m = as_numpy(matches).reshape(-1, 2).astype(int)
+    plot_line_matches(l0[m[:, 0]], l1[m[:, 1]], axes=axes)
+    add_text(0, title or f"{len(m)} line matches (all drawn)", fs=8, axes=axes)
+    save_plot(path, fig=fig)
+
+
+def save_point_matches(image0: ArrayLike, image1: ArrayLike, kpts0: ArrayLike, kpts1: ArrayLike,
+                       matches: ArrayLike, path, scores: ArrayLike | None = None,
+                       title: str | None = None) -> None:
+    """All point matches, coloured by score (red 0 -> green 1, colour bar), both ends marked;
+    unmatched keypoints as small grey dots."""
+    fig, axes = _file_figure([image0, image1])
+    k0, k1 = as_numpy(kpts0).reshape(-1, 2), as_numpy(kpts1).reshape(-1, 2)
+    m = as_numpy(matches).reshape(-1, 2).astype(int)
+    plot_keypoints([k0, k1], colors="lightgrey", ps=1.5, a=0.6, axes=axes)
+    plot_matches(k0[m[:, 0]], k1[m[:, 1]], scores=scores, lw=0.5, ps=3, axes=axes)
+    add_text(0, title or f"{len(m)} point matches (all drawn)", fs=8, axes=axes)
+    save_plot(path, fig=fig)
+
+
+def save_inliers(image0: ArrayLike, image1: ArrayLike, kpts0: ArrayLike, kpts1: ArrayLike, point_matches: ArrayLike,
+                 point_inliers: ArrayLike, lines0: ArrayLike, lines1: ArrayLike, line_matches: ArrayLike,
+                 line_inliers: ArrayLike, path, title: str | None = None) -> None:
+    """RANSAC verdicts of a homography fit: inlier matches green, outliers red (points and lines)."""
+    fig, axes = _file_figure([image0, image1])
+    k0, k1 = as_numpy(kpts0).reshape(-1, 2), as_numpy(kpts1).reshape(-1, 2)
+    pm = as_numpy(point_matches).reshape(-1, 2).astype(int)
+    pin = as_numpy(point_inliers).reshape(-1).astype(bool)
+    l0, l1 = as_numpy(lines0).reshape(-1, 2, 2), as_numpy(lines1).reshape(-1, 2, 2)
+    lm = as_numpy(line_matches).reshape(-1, 2).astype(int)
+    lin = as_numpy(line_inliers).reshape(-1).astype(bool)
+    for sel, colour in ((~pin, "red"), (pin, "lime")):
+        plot_matches(k0[pm[sel, 0]], k1[pm[sel, 1]], color=colour, lw=0.5, ps=3, a=0.7, axes=axes)
+    for sel, colour in ((~lin, "red"), (lin, "lime")):
+        plot_line_matches(l0[lm[sel, 0]], l1[lm[sel, 1]], color=colour, lw=2, axes=axes)
+    summary = f"homography inliers: {int(pin.sum())}/{len(pm)} points, {int(lin.sum())}/{len(lm)} lines"
+    add_text(0, title or summary, fs=8, axes=axes)
+    save_plot(path, fig=fig)
+
+
+
 __all__ = ["plot_images", "plot_keypoints", "plot_matches", "plot_lines", "plot_line_matches", "add_text",
-           "add_score_colorbar", "score_colors", "distinct_colors", "save_plot", "to_display", "as_numpy", "FIGURE_HEIGHT"]
+           "add_score_colorbar", "score_colors", "distinct_colors", "save_plot", "to_display", "as_numpy", "FIGURE_HEIGHT",
+           "save_lines", "save_line_matches", "save_point_matches", "save_inliers", "DPI"]

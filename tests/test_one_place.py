@@ -147,3 +147,21 @@ def test_every_rename_into_place_goes_through_durable():
     found = [_rel(f) for f, text in _sources(PRODUCT, LAB)
              if re.search(r"\bos\.(replace|rename)\(", text) and _rel(f) != "lightgluestick/durable.py"]
     assert not found, found
+
+
+def test_no_library_code_switches_the_matplotlib_backend():
+    found = [_rel(f) for f, text in _sources(PRODUCT, LAB) if re.search(r"matplotlib\.use\(|pyplot\.switch_backend\(", text)]
+    assert not found, found
+
+
+def test_viz_is_a_deprecated_shim_of_viz2d():
+    import importlib
+    import sys
+
+    from lightgluestick import viz2d
+
+    sys.modules.pop("lightgluestick.viz", None)
+    with pytest.warns(DeprecationWarning, match="viz2d"):
+        viz = importlib.import_module("lightgluestick.viz")
+    assert viz.plot_lines is viz2d.save_lines and viz.plot_inliers is viz2d.save_inliers
+    assert viz.plot_line_matches is viz2d.save_line_matches and viz.plot_point_matches is viz2d.save_point_matches

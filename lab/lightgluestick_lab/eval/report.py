@@ -81,10 +81,7 @@ def save_results(results: Dict[str, Any], pools: Optional[Dict[str, Dict[str, AP
     (out / "table.md").write_text(results["markdown"])
     if not pools:
         return
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: the caller's backend stays as it is
 
     for kind in ("points", "lines"):
         curves = {}
@@ -95,7 +92,8 @@ def save_results(results: Dict[str, Any], pools: Optional[Dict[str, Dict[str, AP
                     curves[m] = (c["precision"] / 100.0, c["recall"] / 100.0)
         if not curves:
             continue
-        fig, ax = plt.subplots(figsize=(5, 4))
+        fig = Figure(figsize=(5, 4))
+        ax = fig.add_subplot()
         for m, (prec, rec) in curves.items():
             ap = results["methods"][m].get(kind, {}).get("ap", float("nan"))
             ax.plot(rec, prec, label=f"{m} (AP {ap:.1f})")
@@ -108,7 +106,6 @@ def save_results(results: Dict[str, Any], pools: Optional[Dict[str, Dict[str, AP
         ax.legend(loc="lower left", fontsize=8)
         fig.tight_layout()
         fig.savefig(out / f"pr_{kind}.png", dpi=120)
-        plt.close(fig)
 
 
 
