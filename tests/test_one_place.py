@@ -3,6 +3,7 @@ fail where a second copy comes back."""
 
 from __future__ import annotations
 
+import ast
 import re
 from pathlib import Path
 
@@ -165,3 +166,17 @@ def test_viz_is_a_deprecated_shim_of_viz2d():
         viz = importlib.import_module("lightgluestick.viz")
     assert viz.plot_lines is viz2d.save_lines and viz.plot_inliers is viz2d.save_inliers
     assert viz.plot_line_matches is viz2d.save_line_matches and viz.plot_point_matches is viz2d.save_point_matches
+
+
+def test_one_file_hash():
+    """Files are hashed only by lightgluestick.weights.file_sha256 (other hashes digest tensors in memory)."""
+    found = []
+    for f, text in _sources(PRODUCT, LAB):
+        if _rel(f) == "lightgluestick/weights/__init__.py":
+            continue
+        for fn in ast.walk(ast.parse(text)):
+            if isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                src = ast.unparse(fn)
+                if "hashlib." in src and re.search(r"\bopen\(|\.read_bytes\(", src):
+                    found.append(f"{_rel(f)}: {fn.name}")
+    assert not found, found

@@ -45,7 +45,6 @@ folder named like images that are no image file (folders, looping or broken symb
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import os
 import time
 from dataclasses import dataclass, field
@@ -128,11 +127,9 @@ def _as_item(x: Any) -> Any:  # DataLoader(batch_size=None): items as they are
 def _file_digest(path: Optional[PathLike]) -> Optional[str]:
     if path is None:
         return None
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()[:16]
+    from ..weights import file_sha256
+
+    return file_sha256(path)[:16]
 
 
 def features_config(frontend: Frontend) -> Dict[str, Any]:

@@ -68,6 +68,7 @@ import torch
 from torch import nn
 
 from ..durable import replace_durably
+from ..weights import file_sha256  # noqa: F401  (public here too: converted checkpoints record it)
 
 FORMAT_NAME = "lightgluestick"
 FORMAT_VERSION = 1
@@ -643,15 +644,6 @@ def trained_frontend(meta: Optional[Mapping[str, Any]]) -> Dict[str, Any]:
 
 # --------------------------------------------------------------------------------------------------
 # helpers of the conversion of a LightGlue checkpoint (lightgluestick.matching.convert_lightglue)
-
-
-def file_sha256(path: Union[str, os.PathLike]) -> str:
-    """Hex sha256 of a file (recorded in converted checkpoints' meta)."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def lightglue_input_dim(sd: Mapping[str, torch.Tensor]) -> Optional[int]:

@@ -4,7 +4,6 @@ build on a pipeline, and the front-ends (merge radii) they need. Used by :mod:`.
 from __future__ import annotations
 
 import copy
-import hashlib
 import inspect
 from dataclasses import dataclass
 from pathlib import Path
@@ -172,15 +171,11 @@ def check_positive(name: str, v: Optional[int]) -> None:
 
 
 def _file_info(weights: Union[str, Path]) -> Dict[str, Any]:
-    from lightgluestick.weights import REGISTRY, resolve
+    from lightgluestick.weights import REGISTRY, file_sha256, resolve
 
     path = resolve(weights)
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
     return {"name": str(weights) if str(weights) in REGISTRY else None, "file": path.name,
-            "sha256": h.hexdigest()[:16]}
+            "sha256": file_sha256(path)[:16]}
 
 
 def build_suite_methods(specs: Sequence[MethodSpec], pipe, ours_weights: Any = None,
