@@ -84,21 +84,30 @@ def replace_durably(tmp: PathLike, final: PathLike) -> None:
     target = resolve_output(final)
     with open(tmp, "rb+") as fh:
         os.fsync(fh.fileno())
+    move_durably(tmp, target)
+
+
+def move_durably(src: PathLike, final: PathLike) -> None:
+    """Rename ``src`` (a finished file or folder) onto ``final`` (atomic) and fsync the folder of ``final``:
+    the one place the package renames anything into place. A symbolic link ``final`` is followed
+    (:func:`resolve_output`). A file ``src`` on another file system than the target is first copied beside
+    the target (and fsynced), then renamed."""
+    target = resolve_output(final)
     try:
-        os.replace(tmp, target)
+        os.replace(src, target)
     except OSError as exc:
-        if exc.errno != errno.EXDEV:
+        if exc.errno != errno.EXDEV or not os.path.isfile(src):
             raise
         near = temp_name(target)
         try:
-            shutil.copyfile(tmp, near)
+            shutil.copyfile(src, near)
             with open(near, "rb+") as fh:
                 os.fsync(fh.fileno())
             os.replace(near, target)
         finally:
             if near.exists():
                 near.unlink()
-        os.unlink(tmp)
+        os.unlink(src)
     fsync_dir(target.parent)
 
 
@@ -132,8 +141,7 @@ def write_atomically(path: PathLike, data: Union[bytes, str]) -> Path:
             fh.write(raw)
             fh.flush()
             os.fsync(fh.fileno())
-        os.replace(tmp, resolve_output(path))
-        fsync_dir(tmp.parent)
+        move_durably(tmp, path)
     except OSError as exc:
         raise (storage_error(exc, path) or exc) from None
     finally:

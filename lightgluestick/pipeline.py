@@ -36,7 +36,8 @@ from .types import Wireframe, pair_inputs
 #: Version of the JSON written by :meth:`MatchResult.to_json` (README "JSON output").
 JSON_SCHEMA_VERSION = 2
 
-from .weights import DEFAULT_MATCHER as DEFAULT_WEIGHTS  # noqa: E402  (one place: weights/__init__.py)
+from .weights import DEFAULT_MATCHER as DEFAULT_WEIGHTS  # noqa: E402,F401  (public alias of weights.DEFAULT_MATCHER)
+from .weights import matcher_weights  # noqa: E402
 
 #: matcher backends of :class:`Pipeline` (``backend=``)
 BACKENDS = ("torch", "onnxruntime")
@@ -145,7 +146,7 @@ class MatchResult:
         ``inliers``: the ``info`` of :meth:`estimate_homography` (``point_inliers``, ``line_inliers``,
         ``success``); when given, ``inliers.png`` shows them in green and the outliers in red.
         Returns ``{name: path}`` of the files written."""
-        from . import viz
+        from . import viz2d
 
         if self.images[0] is None:
             raise ValueError("this result holds no images to draw on (it was built without them)")
@@ -155,9 +156,9 @@ class MatchResult:
         paths = {k: str(out / f"{prefix}{k}.png") for k in names}
         im0, im1 = self.images
         (k0, k1), (l0, l1) = self._drawn(self.keypoints0, self.keypoints1), self._drawn(self.lines0, self.lines1)
-        viz.plot_lines([im0, im1], [l0, l1], paths["lines"], title=f"{len(l0)} / {len(l1)} segments")
-        viz.plot_line_matches(im0, im1, l0, l1, self.line_matches, paths["line_matches"])
-        viz.plot_point_matches(im0, im1, k0, k1, self.point_matches, paths["point_matches"], scores=self.point_scores)
+        viz2d.save_lines([im0, im1], [l0, l1], paths["lines"], title=f"{len(l0)} / {len(l1)} segments")
+        viz2d.save_line_matches(im0, im1, l0, l1, self.line_matches, paths["line_matches"])
+        viz2d.save_point_matches(im0, im1, k0, k1, self.point_matches, paths["point_matches"], scores=self.point_scores)
         if inliers is not None:
             pm, lm = self.point_matches, self.line_matches
             pin, lin = inliers.get("point_inliers"), inliers.get("line_inliers")
@@ -167,7 +168,7 @@ class MatchResult:
                 raise ValueError(f"inliers hold {len(pin)} point / {len(lin)} line flags for {len(pm)} point / "
                                  f"{len(lm)} line matches: pass the info of this result's estimate_homography()")
             note = "" if inliers.get("success") else f" (no homography: {inliers.get('reason') or 'failed'})"
-            viz.plot_inliers(im0, im1, k0, k1, pm, pin, l0, l1, lm, lin, paths["inliers"],
+            viz2d.save_inliers(im0, im1, k0, k1, pm, pin, l0, l1, lm, lin, paths["inliers"],
                              title=f"homography inliers: {int(pin.sum())}/{len(pm)} points, "
                              f"{int(lin.sum())}/{len(lm)} lines{note}")
         return paths
@@ -286,10 +287,7 @@ class Pipeline:
                 raise TypeError("pass either a matcher or weights / matcher options, not both")
             self.matcher = matcher.to(self.device).eval()
         else:
-            if weights is None:
-                weights = DEFAULT_WEIGHTS[self.features_name]
-                if weights is None:
-                    raise ValueError("features='superpoint' needs the official LightGlueStick weights: pass weights=PATH")
+            weights = matcher_weights(weights, self.features_name)
             from .matching import LightGlueStick
 
             self.matcher = LightGlueStick(weights=weights, input_dim=self.frontend.descriptor_dim, **opts)
@@ -303,10 +301,11 @@ class Pipeline:
                                                        merge_radius=trained_radius).validate()
         if hasattr(self.matcher, "set_precision"):
             self.matcher.set_precision(self.frontend.config.precision if precision is None else precision)
-        dim = getattr(getattr(self.matcher, "conf", None), "input_dim", None)
-        if dim is not None and dim != self.frontend.descriptor_dim:
-            raise ValueError(f"matcher weights {str(weights)!r} expect {dim}-d descriptors but "
-                             f"features={self.features_name!r} gives {self.frontend.descriptor_dim}-d")
+        from .matching.validate import check_descriptor_dim
+
+        check_descriptor_dim(getattr(getattr(self.matcher, "conf", None), "input_dim", None),
+                             self.frontend.descriptor_dim, f"matcher weights {str(weights)!r}",
+                             f"features={self.features_name!r}")
 
     def _init_onnx(self, matcher, weights, depth_confidence, width_confidence, filter_threshold, precision,
                    onnx_path) -> None:
@@ -326,20 +325,17 @@ class Pipeline:
         dim = self.frontend.descriptor_dim
         if onnx_path is None:
             if matcher is None:
-                if weights is None:
-                    weights = DEFAULT_WEIGHTS[self.features_name]
-                    if weights is None:
-                        raise ValueError("features='superpoint' needs the official LightGlueStick weights: pass weights=PATH")
+                weights = matcher_weights(weights, self.features_name)
                 from .matching import LightGlueStick
 
                 opts = {} if filter_threshold is None else {"filter_threshold": filter_threshold}
                 matcher = LightGlueStick(weights=weights, input_dim=dim, **opts)
             elif weights is not None or filter_threshold is not None:
                 raise TypeError("pass either a matcher or weights / matcher options, not both")
-            mdim = getattr(getattr(matcher, "conf", None), "input_dim", None)
-            if mdim is not None and mdim != dim:
-                raise ValueError(f"matcher weights {str(weights)!r} expect {mdim}-d descriptors but "
-                                 f"features={self.features_name!r} gives {dim}-d")
+            from .matching.validate import check_descriptor_dim
+
+            check_descriptor_dim(getattr(getattr(matcher, "conf", None), "input_dim", None), dim,
+                                 f"matcher weights {str(weights)!r}", f"features={self.features_name!r}")
             onnx_path = cached_export(matcher, self.features_name, precision=precision,
                                       weights=str(weights) if not isinstance(weights, dict) else "<dict>")
         elif matcher is not None or weights is not None:

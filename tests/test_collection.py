@@ -204,7 +204,6 @@ def test_batched_equals_single(features, tmp_path, dtype):
     changes the kernels' rounding as much (even the same pair four times, with no padding), so 5e-5 is the
     float32 bound; in float64 the batched and single scores agree to rounding before they are stored as
     float32."""
-    from lightgluestick.matching import LightGlueStick
 
     path, names = features
     pairs = [(names[0], names[1]), (names[2], names[0]), (names[1], names[3]), (names[3], names[2]), (names[0], names[3])]
@@ -442,7 +441,6 @@ def test_batch_groups_cap_padded_nodes():
 def test_match_items_cap_gives_the_same_matches_and_refuses_bad_caps():
     from lightgluestick_lab.bench.matcher import synthetic_wireframe_pair
     from lightgluestick.collection.match import match_items
-    from lightgluestick.matching import LightGlueStick
 
     m = active_line_path(depth_confidence=-1, width_confidence=-1)
     items = [synthetic_wireframe_pair(60, 8, seed=s) for s in range(3)]

@@ -7,6 +7,8 @@ from typing import Any, Dict, Optional, Sequence, Tuple, Union
 import numpy as np
 import torch
 
+from ..weights import FEATURE_DIMS
+
 ArrayLike = Union[np.ndarray, torch.Tensor]
 
 
@@ -57,8 +59,9 @@ def view_inputs(i: int, nodes: ArrayLike, node_scores: ArrayLike, descriptors: A
     }
 
 
-#: descriptor size of each front-end's features (for building a matcher before any features are seen)
-DESCRIPTOR_DIM = {"aliked": 128, "disk": 128, "superpoint": 256}
+#: descriptor size of each front-end's features (for building a matcher before any features are seen):
+#: :data:`lightgluestick.weights.FEATURE_DIMS`
+DESCRIPTOR_DIM = FEATURE_DIMS
 
 
 def build_matcher(weights: Any = None, features: str = "aliked", input_dim: Optional[int] = None,
@@ -68,14 +71,11 @@ def build_matcher(weights: Any = None, features: str = "aliked", input_dim: Opti
     ``filter_threshold``; None values are left to the checkpoint)."""
     from ..frontend import resolve_device
     from ..matching import LightGlueStick
-    from ..weights import DEFAULT_MATCHER
+    from ..weights import matcher_weights
 
     if features not in DESCRIPTOR_DIM:
         raise ValueError(f"features must be one of {sorted(DESCRIPTOR_DIM)}, got {features!r}")
-    if weights is None:
-        weights = DEFAULT_MATCHER.get(features)
-        if weights is None:
-            raise ValueError(f"features={features!r} has no default matcher weights: name them (weights=PATH)")
+    weights = matcher_weights(weights, features)
     dim = DESCRIPTOR_DIM[features] if input_dim is None else int(input_dim)
     opts = {k: v for k, v in options.items() if v is not None}
     return LightGlueStick(weights=weights, input_dim=dim, **opts).to(resolve_device(device)).eval()

@@ -67,7 +67,7 @@ import torch
 from torch import nn
 from torch.utils.checkpoint import checkpoint
 
-from ..weights import DEFAULT_MATCHER
+from ..weights import FEATURE_DIMS, matcher_weights
 from .layers import (
     LearnableFourierPositionalEncoding,
     LineGraph,
@@ -80,7 +80,7 @@ from .layers import (
     normalize_keypoints,
 )
 from .official import OfficialConfView, OfficialModel, parse_official_conf
-from .validate import validate_inputs
+from .validate import check_descriptor_dim, validate_inputs
 
 __all__ = ["LightGlueStick", "LightGlueStickConfig", "FEATURE_DIMS", "pad_batch", "split_batch",
            "convert_lightglue"]
@@ -145,9 +145,6 @@ def resolve_precision(precision: str, device: Union[str, torch.device]) -> torch
         return torch.bfloat16 if device.type == "cpu" and bf16_faster_on_cpu() else torch.float32
     return {"fp32": torch.float32, "fp16": torch.float16, "bf16": torch.bfloat16}[precision]
 
-
-#: descriptor size of each supported feature type (``LightGlueStick(features=...)``)
-FEATURE_DIMS: Dict[str, int] = {"aliked": 128, "disk": 128, "superpoint": 256}
 
 #: the matcher options a model accepts (``LightGlueStick(**conf)``), with their defaults
 _CONF_DEFAULTS = LightGlueStickConfig().to_dict()
@@ -221,10 +218,7 @@ class LightGlueStick(nn.Module, OfficialModel):
         if features is not None and features not in FEATURE_DIMS:
             raise ValueError(f"features must be one of {sorted(FEATURE_DIMS)} or None, got {features!r}")
         if weights is _DEFAULT:
-            weights = DEFAULT_MATCHER[features] if features is not None else None
-            if features is not None and weights is None:
-                raise ValueError(f"features={features!r} has no default matcher weights: pass weights= (a path or "
-                                 "a loaded checkpoint) or weights=None for a random initialisation")
+            weights = matcher_weights(None, features) if features is not None else None
         if weights is not None and not isinstance(weights, (str, PathLike, Mapping)):
             raise TypeError(f"weights must be a name, a path, a checkpoint dict or None, got {type(weights).__name__}")
 
@@ -245,14 +239,13 @@ class LightGlueStick(nn.Module, OfficialModel):
         given = dict(conf)
         if features is not None:
             fdim = FEATURE_DIMS[features]
-            if given.get("input_dim", fdim) != fdim:
-                raise ValueError(f"features={features!r} give {fdim}-d descriptors, not input_dim={given['input_dim']}")
+            check_descriptor_dim(given.get("input_dim", fdim), fdim, f"the options (input_dim={given.get('input_dim')})",
+                                 f"features={features!r}")
             given["input_dim"] = fdim
         for k in ARCH_KEYS:
             if k in given and k in stored and given[k] != stored[k]:
                 if k == "input_dim":
-                    raise ValueError(f"matcher weights {source} expect {stored[k]}-d descriptors, the features give "
-                                     f"{given[k]}-d")
+                    check_descriptor_dim(stored[k], given[k], f"matcher weights {source}")
                 raise ValueError(f"matcher weights {source} were saved with {k}={stored[k]!r}, not {given[k]!r}")
         self._build(**{**_CONF_DEFAULTS, **stored, **given})
         #: front-end settings the loaded checkpoint says it was trained with (e.g. ``{"merge_radius": 4.0}``;

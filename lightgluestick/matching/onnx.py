@@ -59,8 +59,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ..weights import FEATURE_DIMS
 from .layers import normalize_keypoints, sigmoid_log_double_softmax
-from .lightgluestick import FEATURE_DIMS
+from .validate import check_descriptor_dim
 
 __all__ = [
     "ONNX_OPSET",
@@ -86,7 +87,7 @@ INPUT_NAMES = ("keypoints0", "keypoints1", "descriptors0", "descriptors1",
 OUTPUT_NAMES = ("log_assignment", "line_log_assignment", "matches0", "matches1", "matching_scores0",
                 "matching_scores1", "line_matches0", "line_matches1", "line_matching_scores0",
                 "line_matching_scores1")
-#: descriptor size of each feature type (the matcher's table)
+#: descriptor size of each feature type (:data:`lightgluestick.weights.FEATURE_DIMS`)
 FEATURE_DESCRIPTOR_DIMS = FEATURE_DIMS
 #: the value of metadata ``lightgluestick_format`` in our files
 FORMAT = "matcher"
@@ -293,9 +294,7 @@ def export_onnx(
     if features not in FEATURE_DESCRIPTOR_DIMS:
         raise ValueError(f"unknown features {features!r}; choose one of {sorted(FEATURE_DESCRIPTOR_DIMS)}")
     input_dim = int(matcher.conf.input_dim)
-    if FEATURE_DESCRIPTOR_DIMS[features] != input_dim:
-        raise ValueError(f"the matcher expects {input_dim}-d descriptors but features={features!r} gives "
-                         f"{FEATURE_DESCRIPTOR_DIMS[features]}-d")
+    check_descriptor_dim(input_dim, FEATURE_DESCRIPTOR_DIMS[features], "the matcher's weights", f"features={features!r}")
     if precision not in ("fp32", "fp16", "bf16"):
         raise ValueError(f"precision must be 'fp32', 'fp16' or 'bf16', got {precision!r}")
     if precision != "fp32":
@@ -446,9 +445,7 @@ class OnnxMatcher:
         if features is not None and features != self.features:
             raise ValueError(f"ONNX file '{self.path}' was exported for features={self.features!r}, "
                              f"not {features!r}: export one with 'lightgluestick export onnx OUT --features {features}'")
-        if input_dim is not None and int(input_dim) != self.input_dim:
-            raise ValueError(f"ONNX file '{self.path}' expects {self.input_dim}-d descriptors, the features give "
-                             f"{int(input_dim)}-d")
+        check_descriptor_dim(self.input_dim, input_dim, f"ONNX file '{self.path}'")
 
     def __repr__(self) -> str:
         return (f"OnnxMatcher('{self.path}', features={self.features!r}, input_dim={self.input_dim}, "
@@ -594,12 +591,11 @@ def cached_export(matcher: nn.Module, features: str, layers: Optional[int] = Non
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of ``lightgluestick export onnx``."""
     from ..argtypes import count_arg
+    from ..options import add_features, add_weights
 
     p.add_argument("output", metavar="OUT.onnx", help="the ONNX file to write")
-    p.add_argument("--features", default="aliked", choices=sorted(FEATURE_DESCRIPTOR_DIMS),
-                   help="feature type the matcher is for (picks the default weights and the descriptor size)")
-    p.add_argument("--weights", default=None, help="matcher checkpoint: registry name or path "
-                                                   "(default: the shipped default for --features)")
+    add_features(p)
+    add_weights(p)
     p.add_argument("--layers", type=count_arg("--layers", 1), default=None,
                    help="layers to run (default: all). The graph runs this fixed depth: early exit and "
                         "point pruning are off in the ONNX model")
@@ -612,14 +608,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Body of ``lightgluestick export onnx``: load the matcher, export, print one line."""
-    from ..weights import DEFAULT_MATCHER
+    from ..weights import matcher_weights
     from .lightgluestick import LightGlueStick
 
     if args.precision != "fp32":  # before loading anything
         raise ValueError(REDUCED_PRECISION_MESSAGE)
-    weights = args.weights if args.weights is not None else DEFAULT_MATCHER.get(args.features)
-    if weights is None:
-        raise ValueError(f"features={args.features!r} has no default matcher weights: pass --weights PATH")
+    weights = matcher_weights(args.weights, args.features)
     opts = {} if args.filter_threshold is None else {"filter_threshold": args.filter_threshold}
     if args.filter_threshold is not None and not 0 <= args.filter_threshold < 1:
         raise ValueError(f"--filter-threshold must be in [0, 1), got {args.filter_threshold}")

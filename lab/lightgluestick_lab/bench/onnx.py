@@ -36,10 +36,10 @@ def run(sizes: Sequence[Tuple[int, int]], repeats: int, threads: int, warmup: in
     """Rows of median ms per pair (PyTorch, onnxruntime) and the export time in seconds."""
     from lightgluestick.matching import LightGlueStick
     from lightgluestick.matching.onnx import OnnxMatcher, export_onnx
-    from lightgluestick.weights import DEFAULT_MATCHER
+    from lightgluestick.weights import matcher_weights
 
     torch.set_num_threads(threads)
-    weights = weights or DEFAULT_MATCHER["aliked"]
+    weights = matcher_weights(weights, "aliked")
     model = LightGlueStick(weights=weights, input_dim=128, depth_confidence=-1, width_confidence=-1).eval()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -89,13 +89,15 @@ def format_table(rows: Sequence[Dict[str, float]], threads: int, repeats: int, c
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
+    from lightgluestick.options import add_weights
+
     p = argparse.ArgumentParser(prog="python -m lightgluestick_lab.bench onnx", description=__doc__.split("\n")[0])
     p.add_argument("--threads", type=int, default=2, help="threads of both backends (default %(default)s)")
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--warmup", type=int, default=1)
     p.add_argument("--sizes", default=DEFAULT_SIZES, help="KEYPOINTS:LINES,... (default %(default)s)")
     p.add_argument("--clock", choices=sorted(CLOCKS), default="wall")
-    p.add_argument("--weights", default=None, help="matcher weights (default: the shipped ALIKED default)")
+    add_weights(p)
     args = p.parse_args(list(argv) if argv is not None else None)
     if args.threads < 1 or args.repeats < 1 or args.warmup < 0:
         p.error("--threads and --repeats must be >= 1, --warmup >= 0")

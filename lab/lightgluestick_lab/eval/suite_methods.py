@@ -4,7 +4,6 @@ build on a pipeline, and the front-ends (merge radii) they need. Used by :mod:`.
 from __future__ import annotations
 
 import copy
-import hashlib
 import inspect
 from dataclasses import dataclass
 from pathlib import Path
@@ -172,15 +171,11 @@ def check_positive(name: str, v: Optional[int]) -> None:
 
 
 def _file_info(weights: Union[str, Path]) -> Dict[str, Any]:
-    from lightgluestick.weights import REGISTRY, resolve
+    from lightgluestick.weights import REGISTRY, file_sha256, resolve
 
     path = resolve(weights)
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
     return {"name": str(weights) if str(weights) in REGISTRY else None, "file": path.name,
-            "sha256": h.hexdigest()[:16]}
+            "sha256": file_sha256(path)[:16]}
 
 
 def build_suite_methods(specs: Sequence[MethodSpec], pipe, ours_weights: Any = None,
@@ -282,11 +277,11 @@ def frontend_variants(pipe, radii) -> Dict[float, Any]:
 
 def pipe_weights(pipe, weights: Any = None) -> Dict[str, Any]:
     """Registry name, file and hash of ``weights`` (None: the pipeline's default matcher weights)."""
-    from lightgluestick.pipeline import DEFAULT_WEIGHTS
+    from lightgluestick.weights import matcher_weights
 
     if isinstance(weights, dict):
         return {"name": None, "file": "<checkpoint dict>", "sha256": None}
-    return _file_info(DEFAULT_WEIGHTS[pipe.features_name] if weights is None else weights)
+    return _file_info(matcher_weights(weights, pipe.features_name))
 
 
 # ----------------------------------------------------------------------------- the run
