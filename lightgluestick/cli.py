@@ -1,4 +1,4 @@
-"""Command line (layer 7): one tree of subcommands, ``lightgluestick {match,demo,extract,match-pairs,to-colmap,reconstruct,licences}``,
+"""Command line (layer 7): one tree of subcommands, ``lightgluestick {match,demo,extract,match-pairs,to-colmap,reconstruct,web,licences}``,
 ``lightgluestick export {onnx}``, and the groups other distributions add (``lightgluestick eval ...``, ``lightgluestick train ...`` from
 lightgluestick-lab, through the ``lightgluestick.commands`` entry point group).
 
@@ -187,6 +187,8 @@ def commands() -> list:
          "extract, match, to-colmap and COLMAP's incremental mapping of a folder"),
         ("export", "onnx", "lightgluestick.matching.onnx",
          "the matcher as an ONNX graph (fixed depth: no early exit, no pruning)"),
+        (None, "web", "lightgluestick.web",
+         "a local page to match two images in a browser (needs pip install \"lightgluestick[web]\")"),
         (None, "licences", _Here(_add_licences_arguments, _run_licences),
          "licences of every runtime dependency and weight file"),
     ] + lab_commands()

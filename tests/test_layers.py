@@ -23,6 +23,7 @@ LAYERS = {
     "pipeline": 4,
     "collection": 5,  # collections compose the front-end and the matcher
     "integrations": 5,  # LIMAP / hloc adapters: the front-end and the matcher in other projects' shapes
+    "web": 6,  # the matching page: the pipeline behind a local Gradio page (cli names it, never imports it)
     "cli": 7, "__main__": 8,
 }
 
