@@ -84,6 +84,7 @@ class MatchOptions:
     Attributes:
         features: point features, one of :data:`lightgluestick.frontend.FEATURES`.
         max_keypoints, max_lines: per image; ``None`` no limit, ``0`` none, ``N`` the strongest N.
+        resize: downscale so that the longer side is at most this many px (``None``: full size).
         filter_threshold, depth_confidence, width_confidence: matcher options; ``None`` the value stored in
             the checkpoint (what ``Pipeline()`` uses); -1 turns early exit / pruning off.
         ransac: fit a point + line homography to the matches and show its inliers.
@@ -95,6 +96,7 @@ class MatchOptions:
     features: str = FrontendConfig.features
     max_keypoints: int | None = FrontendConfig.max_keypoints
     max_lines: int | None = FrontendConfig.max_lines
+    resize: int | None = FrontendConfig.resize
     filter_threshold: float | None = None
     depth_confidence: float | None = None
     width_confidence: float | None = None
@@ -110,6 +112,9 @@ class MatchOptions:
             v = getattr(self, name)
             if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 0):
                 raise ValueError(f"{name} must be None (no limit), 0 (none) or a positive count, got {v!r}")
+        if self.resize is not None and (isinstance(self.resize, bool) or not isinstance(self.resize, int)
+                                        or self.resize < 1):
+            raise ValueError(f"resize must be None (full size) or a positive number of px, got {self.resize!r}")
         if self.filter_threshold is not None and not 0 <= self.filter_threshold < 1:
             raise ValueError(f"filter threshold must be in [0, 1), got {self.filter_threshold}")
         for name in ("depth_confidence", "width_confidence"):
@@ -124,7 +129,7 @@ class MatchOptions:
 
     def model_key(self) -> tuple:
         """The options that need their own :class:`Pipeline` (the others apply to a built one)."""
-        return (self.features, self.max_keypoints, self.max_lines, self.filter_threshold,
+        return (self.features, self.max_keypoints, self.max_lines, self.resize, self.filter_threshold,
                 self.depth_confidence, self.width_confidence)
 
 
@@ -142,6 +147,17 @@ def _limit_from_page(value: Any, name: str) -> int | None:
         return limit_arg(name)(str(int(value)) if float(value) == int(value) else str(value))
     except (argparse.ArgumentTypeError, TypeError, ValueError, OverflowError):
         raise ValueError(f"{name} must be -1 (no limit), 0 (none) or a positive whole number, got {value!r}") from None
+
+
+def _resize_from_page(value: Any) -> int | None:
+    """The page's resize (0 full size, N px) as the front-end option (None, N); ValueError when malformed."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        v = -1.0
+    if v < 0 or v != int(v):
+        raise ValueError(f"resize must be 0 (full size) or a whole number of px, got {value!r}")
+    return int(v) or None
 
 
 def _confidence_from_page(value: Any, name: str) -> float:
@@ -267,7 +283,7 @@ class Matcher:
                 self._pipes.move_to_end(key)
                 return self._pipes[key]
             kwargs = dict(features=options.features, max_keypoints=options.max_keypoints,
-                          max_lines=options.max_lines, filter_threshold=options.filter_threshold,
+                          max_lines=options.max_lines, resize=options.resize, filter_threshold=options.filter_threshold,
                           depth_confidence=options.depth_confidence, width_confidence=options.width_confidence)
             if self.device is not None:
                 kwargs["device"] = self.device
@@ -438,7 +454,7 @@ def build_page(matcher: Matcher, work_dir: Path, queue_size: int = DEFAULT_QUEUE
         return (pics[0], pics[0].preview, pics[1], pics[1].preview, None, None,
                 f"The example pair: '{DEMO_PAIR[0].name}' and '{DEMO_PAIR[1].name}'.")
 
-    def run(pic0, pic1, features, max_kp, max_lines, thr, depth, width, ransac, ransac_thr, *more,
+    def run(pic0, pic1, features, max_kp, max_lines, resize, thr, depth, width, ransac, ransac_thr, *more,
             progress=gr.Progress()):  # noqa: B008 - how Gradio asks for a progress bar
         empty = (None, None, None, "", "", gr.update(value=None, interactive=False))
         missing = [w for p, w in zip((pic0, pic1), IMAGE_NAMES, strict=True) if p is None]
@@ -450,6 +466,7 @@ def build_page(matcher: Matcher, work_dir: Path, queue_size: int = DEFAULT_QUEUE
                 features=str(features),
                 max_keypoints=_limit_from_page(max_kp, "max keypoints"),
                 max_lines=_limit_from_page(max_lines, "max lines"),
+                resize=_resize_from_page(resize),
                 filter_threshold=None if _same(thr, stored.get("filter_threshold")) else float(thr),
                 depth_confidence=None if _same(depth, stored.get("depth_confidence")) else
                 _confidence_from_page(depth, "depth confidence"),
@@ -499,6 +516,8 @@ def build_page(matcher: Matcher, work_dir: Path, queue_size: int = DEFAULT_QUEUE
                                    label="max keypoints (-1 no limit, 0 none)", elem_id="lgs-max-keypoints")
                 max_lines = gr.Number(value=-1 if d.max_lines is None else d.max_lines, precision=0,
                                       label="max lines (-1 no limit, 0 none)", elem_id="lgs-max-lines")
+                resize = gr.Number(value=d.resize or 0, precision=0, label="resize: longer side in px (0 full size)",
+                                   elem_id="lgs-resize")
             with gr.Row():
                 thr = gr.Slider(0.0, 0.99, value=shown(d.filter_threshold, "filter_threshold", 0.1), step=0.01,
                                 label="filter threshold (match score)", elem_id="lgs-filter-threshold")
@@ -532,7 +551,7 @@ def build_page(matcher: Matcher, work_dir: Path, queue_size: int = DEFAULT_QUEUE
                               concurrency_limit=None)
         example_button.click(example, None, [pics[0], previews[0], pics[1], previews[1], uploads[0], uploads[1], status],
                              concurrency_limit=None)
-        match_button.click(run, [pics[0], pics[1], features, max_kp, max_lines, thr, depth, width, ransac, ransac_thr,
+        match_button.click(run, [pics[0], pics[1], features, max_kp, max_lines, resize, thr, depth, width, ransac, ransac_thr,
                                  *optional],
                            [point_plot, line_plot, inlier_plot, counts, timings, download, status],
                            concurrency_limit=1, concurrency_id="match")

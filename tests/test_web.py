@@ -25,7 +25,7 @@ from lightgluestick import cli, web
 from lightgluestick.paths import DEMO_PAIR
 
 REPO = Path(__file__).resolve().parents[1]
-SMALL = {"max_keypoints": 256, "max_lines": 64}  # small, for speed
+SMALL = {"max_keypoints": 256, "max_lines": 64, "resize": 640}  # small, for speed
 
 
 # --------------------------------------------------------------------------- without a browser
@@ -64,13 +64,13 @@ def test_the_page_defaults_are_the_pipelines():
 
     d = web.default_options()
     c = FrontendConfig()
-    assert (d.features, d.max_keypoints, d.max_lines) == (c.features, c.max_keypoints, c.max_lines)
+    assert (d.features, d.max_keypoints, d.max_lines, d.resize) == (c.features, c.max_keypoints, c.max_lines, c.resize)
     params = inspect.signature(Pipeline.__init__).parameters
     for name in ("filter_threshold", "depth_confidence", "width_confidence"):
         assert getattr(d, name) is None is params[name].default  # None: the checkpoint's value, as Pipeline()
     assert d.ransac_threshold == inspect.signature(estimate_homography).parameters["threshold"].default
     for bad in (dict(features="sift"), dict(max_keypoints=-3), dict(filter_threshold=1.5),
-                dict(depth_confidence=0), dict(ransac_threshold=0), dict(rotations=0)):
+                dict(depth_confidence=0), dict(resize=0), dict(ransac_threshold=0), dict(rotations=0)):
         with pytest.raises(ValueError):
             web.MatchOptions(**bad).validate()
 
@@ -203,14 +203,26 @@ def _write_screenshot(page, tmp_path) -> Path:
 
 @pytest.mark.slow
 def test_the_page_matches_the_example_pair_like_the_pipeline(browser_page, server, tmp_path):
+    import threading
+
     from lightgluestick import Pipeline
 
+    # the same images and options through the API, computed while the page works
+    ref_out = {}
+
+    def reference():
+        r = Pipeline(device="cpu", **SMALL).match(str(DEMO_PAIR[0]), str(DEMO_PAIR[1]))
+        ref_out["result"], ref_out["info"] = r, r.estimate_homography(threshold=2.0, seed=0)[1]
+
+    worker = threading.Thread(target=reference)
+    worker.start()
     page = browser_page
     page.click("#lgs-example")
     _status(page, "example pair")
     page.fill("#lgs-max-keypoints input", str(SMALL["max_keypoints"]))
     page.fill("#lgs-max-lines input", str(SMALL["max_lines"]))
-    page.locator("#lgs-max-lines input").blur()
+    page.fill("#lgs-resize input", str(SMALL["resize"]))
+    page.locator("#lgs-resize input").blur()
     page.click("#lgs-match")
     _status(page, "point matches and", timeout=150_000)
     shown = {k: _count(page, k) for k in ("keypoints0", "keypoints1", "lines0", "lines1", "point_matches",
@@ -220,9 +232,8 @@ def test_the_page_matches_the_example_pair_like_the_pipeline(browser_page, serve
     for plot in ("#lgs-point-matches", "#lgs-line-matches", "#lgs-inliers"):
         assert page.locator(f"{plot} img").count() == 1, plot
 
-    # the same images and options through the API
-    ref = Pipeline(device="cpu", **SMALL).match(str(DEMO_PAIR[0]), str(DEMO_PAIR[1]))
-    info = ref.estimate_homography(threshold=2.0, seed=0)[1]
+    worker.join()
+    ref, info = ref_out["result"], ref_out["info"]
     assert shown == {"keypoints0": len(ref.keypoints0), "keypoints1": len(ref.keypoints1),
                      "lines0": len(ref.lines0), "lines1": len(ref.lines1),
                      "point_matches": len(ref.point_matches), "line_matches": len(ref.line_matches),
