@@ -224,6 +224,7 @@ def test_the_page_matches_the_example_pair_like_the_pipeline(browser_page, serve
     page.fill("#lgs-resize input", str(SMALL["resize"]))
     page.locator("#lgs-resize input").blur()
     page.click("#lgs-match")
+    page.wait_for_selector("[role=progressbar], .progress-text", timeout=20_000)  # the progress indicator
     _status(page, "point matches and", timeout=150_000)
     shown = {k: _count(page, k) for k in ("keypoints0", "keypoints1", "lines0", "lines1", "point_matches",
                                           "line_matches", "point_inliers", "line_inliers")}
