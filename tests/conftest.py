@@ -1,4 +1,4 @@
-"""Shared test fixtures: where the shared data and the parity fixtures live.
+"""Shared test fixtures: where the shared data and the parity fixtures live; a small image pair on disk.
 
 ``$LIGHTGLUESTICK_SHARED`` (default: ``../shared`` next to the repository root)."""
 
@@ -39,3 +39,18 @@ def fixtures_dir() -> Path:
 @pytest.fixture(scope="session")
 def data_dir() -> Path:
     return _need(DATA)
+
+
+@pytest.fixture
+def pair(tmp_path):
+    """Two small textured images written to disk (a shifted crop of one pattern)."""
+    cv2 = pytest.importorskip("cv2")
+    import numpy as np
+
+    rng = np.random.default_rng(3)
+    base = cv2.GaussianBlur((rng.random((200, 260)) * 255).astype(np.uint8), (0, 0), 2)
+    cv2.rectangle(base, (40, 40), (180, 150), 255, 3)
+    a, b = tmp_path / "a.png", tmp_path / "b.png"
+    cv2.imwrite(str(a), base[:160, :220])
+    cv2.imwrite(str(b), base[10:170, 12:232])
+    return a, b
