@@ -1,5 +1,6 @@
 """CLI: exit code 2 and one line on stderr for each bad input (no model is built for these)."""
 
+import json
 import subprocess
 import sys
 
@@ -7,6 +8,8 @@ import numpy as np
 import pytest
 
 cv2 = pytest.importorskip("cv2")
+
+from _cli_run import main_err, main_out_err, run_module  # noqa: E402
 
 from lightgluestick.cli import DEMO_PAIR, main
 
@@ -161,3 +164,92 @@ def test_unknown_option_at_any_depth_exit_2_one_line(depth, capsys):
         assert "unrecognized arguments: --no-such-option" in lines[0] or "are required" in lines[0], (words, err)
         if len(words) == 2:  # the message points at the command given, not the top level
             assert f"see 'lightgluestick {' '.join(words)} --help'" in lines[0], (words, err)
+
+
+# ==== output checks of `match` and `extract`: outputs never over inputs, refused before any work ==============
+
+@pytest.fixture
+def no_pipeline(monkeypatch):
+    """Any attempt to build a Pipeline fails the test: the check must come before any work."""
+    import lightgluestick.pipeline as lp
+
+    def refuse(*a, **k):
+        raise AssertionError("a Pipeline was built before the output check")
+
+    monkeypatch.setattr(lp, "Pipeline", refuse)
+
+
+def test_json_onto_an_input_is_refused_and_the_input_kept(pair, capsys, no_pipeline):
+    a, b = pair
+    before = a.read_bytes()
+    code, err = main_err(["match", a, b, "--json", a, "--no-plots"], capsys)
+    assert code == 2 and "refusing to overwrite an input" in err and len(err.strip().splitlines()) == 1
+    assert a.read_bytes() == before
+
+
+def test_out_folder_holding_an_input_under_a_plot_name_is_refused(pair, tmp_path, capsys, no_pipeline):
+    a, b = pair
+    out = tmp_path / "out"
+    out.mkdir()
+    img = out / "point_matches.png"
+    img.write_bytes(a.read_bytes())
+    before = img.read_bytes()
+    code, err = main_err(["match", img, b, "--out", out], capsys)
+    assert code == 2 and "would overwrite the input image" in err
+    assert img.read_bytes() == before
+
+
+def test_out_is_a_file_and_unwritable_json_exit_2_before_work(pair, tmp_path, capsys, no_pipeline):
+    a, b = pair
+    f = tmp_path / "file.txt"
+    f.write_text("x")
+    code, err = main_err(["match", a, b, "--out", f], capsys)
+    assert code == 2 and "is a file, not a folder" in err
+    code, err = main_err(["match", a, b, "--json", tmp_path, "--no-plots"], capsys)
+    assert code == 2 and "is a folder, not a file" in err
+    code, err = main_err(["match", a, b, "--json", tmp_path / "nope" / "m.json", "--no-plots"], capsys)
+    assert code == 2 and "folder does not exist" in err
+
+
+def test_outputs_checked_before_any_work(tmp_path, capsys, monkeypatch):
+    import lightgluestick.pipeline as lp
+
+    def refuse(*a, **k):
+        raise AssertionError("a Pipeline was built before the output check")
+
+    monkeypatch.setattr(lp, "Pipeline", refuse)
+    from lightgluestick.paths import DEMO_PAIR
+
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    code, _, err = main_out_err(["match", DEMO_PAIR[0], DEMO_PAIR[1], "--out", afile / "sub"], capsys)
+    assert code == 2 and "is a file, not a folder" in err, err
+    code, _, err = main_out_err(["match", DEMO_PAIR[0], DEMO_PAIR[1], "--no-plots", "--json", afile / "m.json"], capsys)
+    assert code == 2 and "is a file, not a folder" in err, err
+    code, _, err = main_out_err(["extract", "--images", tmp_path, "--out", afile / "f.h5"], capsys)
+    assert code == 2 and "is a file, not a folder" in err, err
+
+
+def test_json_on_a_full_disk_keeps_the_previous_file(tmp_path):
+    """--json is replaced whole, never cut short: on a full disk the previous file stays and no temporary is left."""
+    from lightgluestick.paths import DEMO_PAIR
+
+    target = tmp_path / "m.json"
+    previous = json.dumps({"previous": list(range(3000))})  # a good JSON file, larger than the limit below
+    target.write_text(previous)
+    r = run_module(["match", DEMO_PAIR[0], DEMO_PAIR[1], "--json", target, "--no-plots", "--device", "cpu",
+                    "--resize", "320", "--max-keypoints", "128", "--max-lines", "40"], limit_bytes=4096)
+    assert r.returncode == 2, (r.returncode, r.stderr[-800:])
+    err = r.stderr.strip().splitlines()
+    assert len(err) == 1 and str(target) in err[0] and "File too large" in err[0], err
+    assert target.read_text() == previous
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.json"]  # no temporary file left
+
+
+def test_cli_minus_one_is_no_limit_and_bad_limits_exit_2(capsys, pair):
+    code, err = main_err(["match", *pair, "--max-lines", "-2", "--no-plots"], capsys)
+    assert code == 2 and "-1 (no limit), 0 (none)" in err
+    code, err = main_err(["eval", "homography", "--dataset", "oxford_affine", "--max-pairs", "-3"], capsys)
+    assert code == 2 and "max_pairs must be a positive integer" in err
+
+# ==== end of the output checks of `match` and `extract` ========================================================

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -19,6 +20,8 @@ import torch
 
 h5py = pytest.importorskip("h5py")
 
+from _cli_run import main_out_err, run_module, subprocess_env  # noqa: E402
+from _features_h5 import feature_image, feature_scene, read_datasets, write_features  # noqa: E402
 from _models import active_line_path
 from lightgluestick import Frontend, Pipeline
 from lightgluestick.cli import main
@@ -478,3 +481,238 @@ def test_match_pairs_refuses_bad_batch_nodes(features, tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 2 and "--batch-nodes" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "m.h5").exists()
+
+
+# ==== one writer per output, matches bound to their features, checked reads, full disks, pairs and image names ===
+
+def _wait_for(pred, proc, seconds=240):
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline and proc.poll() is None:
+        if pred():
+            return True
+        time.sleep(0.01)
+    return False
+
+
+HOLDER = """
+import sys, time
+from lightgluestick.collection.store import H5Store
+store = H5Store(sys.argv[1], "lightgluestick-matches-v1", {"any": 1}, marker="matches0")
+print("holding", flush=True)
+time.sleep(600)
+"""
+
+
+def test_a_second_writer_is_refused_naming_the_holder(tmp_path):
+    feats = write_features(tmp_path / "features.h5", feature_scene(3))
+    out = tmp_path / "matches.h5"
+    script = tmp_path / "hold_output.py"
+    script.write_text(HOLDER)
+    holder = subprocess.Popen([sys.executable, str(script), str(out)], env=subprocess_env(), stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "holding"
+        r = run_module(["match-pairs", "--features", feats, "--pairs", "exhaustive", "--out", out, "--device", "cpu"])
+        assert r.returncode == 2, (r.returncode, r.stderr)
+        err = r.stderr.strip()
+        assert len(err.splitlines()) == 1 and "being written by another process" in err
+        assert f"pid {holder.pid} on {os.uname().nodename}" in err and "hold_output.py" in err
+        assert not out.exists()
+        # extract is refused the same way (the same lock rule for every output)
+        from lightgluestick.paths import DEMO_PAIR
+
+        images = tmp_path / "images"
+        images.mkdir()
+        shutil.copyfile(DEMO_PAIR[0], images / "a.jpg")
+        r2 = run_module(["extract", "--images", images, "--out", out, "--device", "cpu"])
+        assert r2.returncode == 2 and "being written by another process" in r2.stderr, r2.stderr
+    finally:
+        holder.kill()
+        holder.wait()
+    # the lock dies with its holder (kill -9 included): the next run goes through
+    r = run_module(["match-pairs", "--features", feats, "--pairs", "exhaustive", "--out", out, "--device", "cpu"])
+    assert r.returncode == 0, r.stderr
+    assert len(read_datasets(out)) == 3
+
+
+def test_changed_features_are_matched_again_and_refused_downstream(tmp_path, capsys):
+    scene = feature_scene(3)
+    feats = write_features(tmp_path / "features.h5", scene)
+    out = tmp_path / "matches.h5"
+    r1 = match_pairs(feats, "exhaustive", out, device="cpu", progress=False)
+    assert len(r1.matched) == 3
+    stale = tmp_path / "stale.h5"
+    shutil.copyfile(out, stale)
+
+    # v1 changes (extract --overwrite after the image changed): 30 nodes instead of 48
+    scene["v1.jpg"] = feature_image(30, seed=11)
+    write_features(feats, scene)
+    r2 = match_pairs(feats, "exhaustive", out, device="cpu", progress=False)
+    assert sorted(r2.matched) == [("v0.jpg", "v1.jpg"), ("v1.jpg", "v2.jpg")]
+    assert r2.redone == r2.matched and r2.already == [("v0.jpg", "v2.jpg")]
+    data = read_datasets(out)
+    assert len(data) == 3
+    assert data[names_to_pair("v0.jpg", "v1.jpg")]["matches0"].max() < 30
+    assert data[names_to_pair("v1.jpg", "v2.jpg")]["matches0"].shape == (30,)
+    from lightgluestick.collection.checks import keypoints_fingerprint
+
+    with h5py.File(out, "r") as f:  # per image: the node count and a hash of the keypoints
+        g = f[names_to_pair("v0.jpg", "v1.jpg")]
+        assert g.attrs["fingerprint0"] == keypoints_fingerprint(scene["v0.jpg"]["datasets"]["keypoints"])
+        assert g.attrs["fingerprint0"].startswith("48:") and g.attrs["fingerprint1"].startswith("30:")
+
+    # the stale file is refused by to-colmap, verified or not, naming the pair and the image
+    pytest.importorskip("pycolmap")
+    for extra in ([], ["--no-verify"]):
+        code, _, err = main_out_err(["to-colmap", "--features", feats, "--matches", stale, "--database",
+                                     tmp_path / "db.db", "--min-matches", "1"] + extra, capsys)
+        assert code == 2 and "matched on other features of 'v1.jpg'" in err, err
+        assert not (tmp_path / "db.db").exists()
+
+
+def test_hloc_inputs_are_checked():
+    from lightgluestick.collection.checks import check_hloc_view
+
+    kp = torch.rand(1, 10, 2) * 100
+    good = {"keypoints0": kp, "descriptors0": torch.rand(1, 128, 10), "lines_junc_idx0": torch.tensor([[[0.0, 1.0]]])}
+    check_hloc_view(good, 0)
+    with pytest.raises(ValueError, match="lines_junc_idx0.*shape 1x1x3"):
+        check_hloc_view({**good, "lines_junc_idx0": torch.zeros(1, 1, 3)}, 0)
+    with pytest.raises(ValueError, match="lines_junc_idx0.*outside the 10 keypoints0"):
+        check_hloc_view({**good, "lines_junc_idx0": torch.tensor([[[0.0, 1e6]]])}, 0)
+    with pytest.raises(ValueError, match="keypoints0.*NaN"):
+        check_hloc_view({**good, "keypoints0": torch.full((1, 10, 2), float("nan"))}, 0)
+
+
+def _colmap_scene(tmp_path):
+    images = tmp_path / "images"
+    images.mkdir()
+    scene = feature_scene(2)
+    for n in scene:
+        (images / n).write_bytes(b"JPEG bytes of " + n.encode())
+    feats = write_features(tmp_path / "features.h5", scene)
+    m = tmp_path / "matches.h5"
+    match_pairs(feats, "exhaustive", m, device="cpu", progress=False)
+    return images, feats, m
+
+
+def test_outputs_onto_inputs_are_refused_with_overwrite_too(tmp_path, capsys):
+    pytest.importorskip("pycolmap")
+    images, feats, m = _colmap_scene(tmp_path)
+    before = (images / "v0.jpg").read_bytes()
+    code, _, err = main_out_err(["to-colmap", "--features", feats, "--matches", m, "--database", images / "v0.jpg",
+                                 "--images", images, "--overwrite", "--min-matches", "1"], capsys)
+    assert code == 2 and "refusing to overwrite an input" in err and "--overwrite" not in err, err
+    assert (images / "v0.jpg").read_bytes() == before
+
+    pairs = tmp_path / "pairs.txt"
+    pairs.write_text("v0.jpg v1.jpg\n")
+    for args in (["--overwrite"], []):
+        code, _, err = main_out_err(["match-pairs", "--features", feats, "--pairs", pairs, "--out", pairs,
+                                     "--device", "cpu"] + args, capsys)
+        assert code == 2 and "is the pairs file" in err and "--overwrite" not in err, err
+        assert pairs.read_text() == "v0.jpg v1.jpg\n"
+
+    lst = tmp_path / "list.txt"
+    lst.write_text("v0.jpg\n")
+    code, _, err = main_out_err(["extract", "--images", images, "--image-list", lst, "--out", lst, "--overwrite"], capsys)
+    assert code == 2 and "is the image list" in err and "--overwrite" not in err, err
+    assert lst.read_text() == "v0.jpg\n"
+    link = tmp_path / "elsewhere.h5"  # a hard link to an input image, outside the images folder
+    os.link(images / "v1.jpg", link)
+    code, _, err = main_out_err(["extract", "--images", images, "--out", link, "--overwrite"], capsys)
+    assert code == 2 and "is the input image 'v1.jpg'" in err, err
+    assert (images / "v1.jpg").read_bytes() == b"JPEG bytes of v1.jpg"
+
+
+def test_kill_9_during_overwrite_keeps_the_previous_output(tmp_path):
+    scene = feature_scene(6, nodes=400)
+    feats = write_features(tmp_path / "features.h5", scene)
+    out = tmp_path / "matches.h5"
+    first = tmp_path / "first.txt"
+    first.write_text("v4.jpg v5.jpg\n")  # the last pair of the exhaustive order
+    match_pairs(feats, first, out, device="cpu", progress=False)
+    old = out.read_bytes()
+    cmd = ["match-pairs", "--features", feats, "--out", out, "--device", "cpu", "--batch-size", "1",
+           "--pairs", "exhaustive"]
+    proc = subprocess.Popen([sys.executable, "-m", "lightgluestick"] + [str(c) for c in cmd + ["--overwrite"]],
+                            env=subprocess_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    parts = parts_dir(out)
+    started = _wait_for(lambda: parts.is_dir() and any(p.name.startswith("part_") for p in parts.iterdir()), proc)
+    assert started and proc.poll() is None, "the run ended before it could be killed"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.communicate()
+    assert out.read_bytes() == old  # the previous output, whole and unchanged
+    stored = sum(1 for p in parts.iterdir() if p.name.startswith("part_"))
+    assert 1 <= stored < 15
+    # the rerun (without --overwrite) finishes the replacement: the parts are kept, the old file's pair
+    # (v4, v5: not yet reached) is not taken as done
+    r = run_module(cmd)
+    assert r.returncode == 0, r.stderr
+    assert f"matched {15 - stored} pair(s)" in r.stdout and f"{stored} already in the file" in r.stdout, r.stdout
+    assert len(read_datasets(out)) == 15 and not parts.exists()
+
+
+@pytest.mark.parametrize("edit,needle", [
+    (lambda g: g.__delitem__("descriptors"), "group 'v1.jpg', key 'descriptors': missing"),
+    (lambda g: g.attrs.__delitem__("matcher_image_size"), "key 'attribute matcher_image_size': missing"),
+    (lambda g: g["lines_junc_idx"].__setitem__((0, 0), 10 ** 6), "key 'lines_junc_idx': indices in [1, 1000000]"),
+    (lambda g: (g.__delitem__("lines_junc_idx"), g.create_dataset("lines_junc_idx", data=np.zeros((4, 3), np.int32))),
+     "key 'lines_junc_idx': shape 4x3, expected ?x2"),
+    (lambda g: g["matcher_keypoints"].__setitem__((3, 0), np.nan), "key 'matcher_keypoints': holds NaN"),
+])
+def test_match_pairs_reads_checked_features(tmp_path, capsys, edit, needle):
+    feats = write_features(tmp_path / "features.h5", feature_scene(2))
+    with h5py.File(feats, "a") as f:
+        edit(f["v1.jpg"])
+    code, _, err = main_out_err(["match-pairs", "--features", feats, "--pairs", "exhaustive", "--out",
+                                 tmp_path / "m.h5", "--device", "cpu"], capsys)
+    assert code == 2 and needle in err and str(feats) in err, err
+    assert len(err.strip().splitlines()) == 1
+
+
+def test_full_disk_during_match_pairs_names_the_path_and_keeps_the_output(tmp_path):
+    feats = write_features(tmp_path / "features.h5", feature_scene(4, nodes=400))
+    out = tmp_path / "matches.h5"
+    first = tmp_path / "first.txt"
+    first.write_text("v0.jpg v1.jpg\n")
+    match_pairs(feats, first, out, device="cpu", progress=False)
+    old = out.read_bytes()
+    r = run_module(["match-pairs", "--features", feats, "--pairs", "exhaustive", "--out", out, "--device", "cpu"],
+                   limit_bytes=4096)
+    assert r.returncode == 2, (r.returncode, r.stderr[-800:])
+    err = [line for line in r.stderr.splitlines() if line.startswith("lightgluestick")]  # not the progress bar
+    assert len(err) == 1 and "cannot write" in err[0] and str(tmp_path) in err[0] and "File too large" in err[0], err
+    assert "internal error" not in r.stderr and "Traceback" not in r.stderr
+    assert out.read_bytes() == old
+    r = run_module(["match-pairs", "--features", feats, "--pairs", "exhaustive", "--out", out, "--device", "cpu"])
+    assert r.returncode == 0 and len(read_datasets(out)) == 6, r.stderr
+
+
+@pytest.mark.parametrize("text", ["", "# only a comment\n\n   \n"])
+def test_empty_pairs_file_is_an_error(tmp_path, capsys, text):
+    feats = write_features(tmp_path / "features.h5", feature_scene(2))
+    pairs = tmp_path / "pairs.txt"
+    pairs.write_text(text)
+    code, _, err = main_out_err(["match-pairs", "--features", feats, "--pairs", pairs, "--out", tmp_path / "m.h5",
+                                 "--device", "cpu"], capsys)
+    assert code == 2 and "names no pair" in err and str(pairs) in err, err
+    assert not (tmp_path / "m.h5").exists()
+
+
+def test_extract_names_what_it_passes_over(tmp_path, capsys, data_dir):
+    src = sorted((data_dir / "line_images" / "images").glob("*_entry-P10_*.jpg"))
+    if not src:
+        pytest.skip("entry-P10 images not found")
+    images = tmp_path / "images"
+    images.mkdir()
+    shutil.copyfile(src[0], images / "a.jpg")
+    (images / "folder.jpg").mkdir()
+    os.symlink("loop.jpg", images / "loop.jpg")
+    code, _, err = main_out_err(["extract", "--images", images, "--out", tmp_path / "f.h5", "--device", "cpu",
+                                 "--resize", "320", "--max-keypoints", "64", "--max-lines", "20", "--num-workers", "0"],
+                                capsys)
+    assert code == 0, err
+    assert "'folder.jpg' (a folder, not an image file)" in err and "'loop.jpg' (a symbolic link that loops)" in err
+    assert list(read_datasets(tmp_path / "f.h5")) == ["a.jpg"]
+
+# ==== end of the output, feature-binding and input-check tests of the collection commands ===

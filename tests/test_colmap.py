@@ -19,8 +19,12 @@ import torch
 h5py = pytest.importorskip("h5py")
 pycolmap = pytest.importorskip("pycolmap")
 
+from _cli_run import main_out_err, run_module  # noqa: E402
+from _features_h5 import FEATURES_CONFIG, feature_scene, write_features  # noqa: E402
+
 from lightgluestick.cli import main
 from lightgluestick.collection import MATCHES_FORMAT, FEATURES_FORMAT, names_to_pair
+from lightgluestick.collection import match_pairs  # noqa: E402
 from lightgluestick.collection.colmap import (COLMAP_MAX_NUM_IMAGES, ColmapConfig, colmap_pair_id,
                                               import_pycolmap, point_matches, reconstruct, to_colmap)
 
@@ -303,3 +307,97 @@ def test_reconstruct_four_views(data_dir, tmp_path, capsys):
     # a second run without --overwrite is refused (the database exists), the model is kept
     assert main(args) == 2
     assert "exists: pass --overwrite" in capsys.readouterr().err
+
+
+# ==== to-colmap and reconstruct: foreign matches, outputs onto inputs, checks before work, checked reads, full disk ===
+
+def test_out_of_range_matches_without_fingerprints_are_refused_not_a_crash(tmp_path):
+    """A foreign matches.h5 (no fingerprints) with node indices past the image: a refusal naming the key, in a
+    subprocess (pycolmap crashed on such indices)."""
+    pytest.importorskip("pycolmap")
+    feats = write_features(tmp_path / "features.h5", feature_scene(2))
+    m = tmp_path / "matches.h5"
+    with h5py.File(m, "w") as f:
+        f.attrs["format"] = MATCHES_FORMAT
+        f.attrs["config"] = json.dumps({"features": FEATURES_CONFIG, "matcher": {}}, sort_keys=True)
+        g = f.create_group(names_to_pair("v0.jpg", "v1.jpg"))
+        g.create_dataset("matches0", data=np.arange(48, dtype=np.int32) + 1000)
+        g.attrs["name0"], g.attrs["name1"] = "v0.jpg", "v1.jpg"
+    for extra in ([], ["--no-verify"]):
+        r = run_module(["to-colmap", "--features", feats, "--matches", m, "--database", tmp_path / "db.db",
+                        "--min-matches", "1"] + extra)
+        assert r.returncode == 2, (r.returncode, r.stderr[-500:])
+        assert "key 'matches0'" in r.stderr and "outside [-1, 48)" in r.stderr, r.stderr
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["features.h5", "matches.h5"]
+
+
+def test_summary_json_onto_an_input_image_refused_before_work(tmp_path, capsys, monkeypatch):
+    pytest.importorskip("pycolmap")
+    import lightgluestick.collection.reconstruct_cli as rc
+
+    def work(*a, **k):
+        raise AssertionError("the reconstruction started before --summary-json was checked")
+
+    monkeypatch.setattr(rc, "reconstruct", work)
+    images = tmp_path / "images"
+    images.mkdir()
+    (images / "a.jpg").write_bytes(b"jpeg")
+    code, _, err = main_out_err(["reconstruct", "--images", images, "--out", tmp_path / "rec", "--summary-json",
+                                 images / "a.jpg"], capsys)
+    assert code == 2 and "refusing to overwrite an input" in err, err
+    assert (images / "a.jpg").read_bytes() == b"jpeg"
+
+
+def test_reconstruct_checks_summary_json_and_image_names_before_work(tmp_path, capsys, monkeypatch):
+    pytest.importorskip("pycolmap")
+    import lightgluestick.collection.extract as ex
+    import lightgluestick.collection.reconstruct_cli as rc
+    from lightgluestick.collection.colmap import reconstruct
+
+    def work(*a, **k):
+        raise AssertionError("the work started before the checks")
+
+    images = tmp_path / "images"
+    images.mkdir()
+    for n in ("a.jpg", "b c.jpg"):
+        (images / n).write_bytes(b"jpeg")
+    monkeypatch.setattr(ex, "extract_features", work)
+    with pytest.raises(ValueError, match=r"spaces.*'b c\.jpg'"):
+        reconstruct(images, tmp_path / "rec")
+    monkeypatch.setattr(rc, "reconstruct", work)
+    code, _, err = main_out_err(["reconstruct", "--images", images, "--out", tmp_path / "rec", "--summary-json",
+                                 tmp_path / "missing" / "dir" / "s.json"], capsys)
+    assert code == 2 and "--summary-json: folder does not exist" in err, err
+
+
+@pytest.mark.parametrize("edit,needle", [
+    (lambda g: g["keypoints"].__setitem__((2, 1), np.nan), "key 'keypoints': holds NaN"),
+    (lambda g: g["image_size"].__setitem__(slice(None), 0), "key 'image_size': image size [0, 0] is not positive"),
+    (lambda g: g.__delitem__("image_size"), "key 'image_size': missing"),
+])
+def test_to_colmap_reads_checked_features(tmp_path, capsys, edit, needle):
+    pytest.importorskip("pycolmap")
+    feats = write_features(tmp_path / "features.h5", feature_scene(2))
+    m = tmp_path / "matches.h5"
+    match_pairs(feats, "exhaustive", m, device="cpu", progress=False)
+    with h5py.File(feats, "a") as f:
+        edit(f["v0.jpg"])
+    code, _, err = main_out_err(["to-colmap", "--features", feats, "--matches", m, "--database", tmp_path / "d.db",
+                                 "--min-matches", "1", "--no-verify"], capsys)
+    assert code == 2 and needle in err and "group 'v0.jpg'" in err, err
+    assert not (tmp_path / "d.db").exists()
+
+
+def test_full_disk_during_to_colmap_names_the_database(tmp_path):
+    pytest.importorskip("pycolmap")
+    feats = write_features(tmp_path / "features.h5", feature_scene(4, nodes=400))
+    m = tmp_path / "matches.h5"
+    match_pairs(feats, "exhaustive", m, device="cpu", progress=False)
+    db = tmp_path / "d.db"
+    r = run_module(["to-colmap", "--features", feats, "--matches", m, "--database", db, "--min-matches", "1",
+                    "--no-verify"], limit_bytes=16 * 1024)
+    assert r.returncode == 2, (r.returncode, r.stderr[-800:])
+    assert "cannot write" in r.stderr and str(db) in r.stderr and "internal error" not in r.stderr, r.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["features.h5", "matches.h5"]
+
+# ==== end of the to-colmap and reconstruct input and output checks ===

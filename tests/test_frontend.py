@@ -11,6 +11,8 @@ import torch
 
 cv2 = pytest.importorskip("cv2")
 
+from _cli_run import main_err  # noqa: E402
+
 from lightgluestick import Frontend, FrontendConfig, LightGlueStick, Pipeline
 from lightgluestick_lab.eval.datasets import read_line_groups, read_segments
 
@@ -252,3 +254,53 @@ def test_shipped_weights_and_their_merge_radius(tmp_path):
     assert trained_frontend(read_checkpoint(r4)["meta"]) == {"merge_radius": 4.0}
     assert trained_frontend(read_checkpoint("aliked-lightglue-endpoints")["meta"]) == {}
     assert FrontendConfig().merge_radius == 3.0
+
+
+# ==== pixel limits, devices, and one meaning for 0 and None of the front-end's limits ===========================
+
+def test_large_image_refused_with_a_message_naming_resize(tmp_path):
+    p = tmp_path / "big.png"
+    cv2.imwrite(str(p), np.zeros((300, 400), np.uint8))
+    pipe = Pipeline(max_keypoints=64, max_lines=10, device="cpu", max_pixels=100_000)
+    with pytest.raises(ValueError, match=r"400x300 \(0.1 MP\).*over max_pixels.*resize=N"):
+        pipe.match(p, p)
+    # with a resize under the limit the same image runs, results in the original pixels
+    small = Pipeline(max_keypoints=64, max_lines=10, device="cpu", max_pixels=100_000, resize=320)
+    r = small.match(p, p)
+    assert r.image_sizes == ((400, 300), (400, 300))
+
+
+def test_default_pixel_limit_refuses_a_12_mp_photo_at_full_size_before_features(tmp_path):
+    p = tmp_path / "photo.jpg"
+    cv2.imwrite(str(p), np.zeros((3000, 4000), np.uint8))
+    with pytest.raises(ValueError, match="resize"):
+        Pipeline(max_keypoints=64, device="cpu", resize=None).match(p, p)
+
+
+def test_unavailable_devices(capsys, pair):
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="CUDA is not available"):
+            Pipeline(device="cuda", max_keypoints=64)
+        code, err = main_err(["match", *pair, "--device", "cuda", "--no-plots"], capsys)
+        assert code == 2 and "CUDA is not available" in err
+    code, err = main_err(["match", *pair, "--device", "mps", "--no-plots"], capsys)
+    if not (hasattr(torch.backends, "mps") and torch.backends.mps.is_available()):
+        assert code == 2 and "not available" in err and "internal error" not in err
+    code, err = main_err(["match", *pair, "--device", "banana", "--no-plots"], capsys)
+    assert code == 2 and "invalid device" in err
+
+
+def test_zero_means_none_for_keypoints_and_lines(pair):
+    a, b = pair
+    no_kp = Pipeline(max_keypoints=0, max_lines=60, device="cpu").match(a, b)
+    assert len(no_kp.keypoints0) == no_kp.num_junctions0 > 0  # the graph holds only junctions
+    no_lines = Pipeline(max_keypoints=128, max_lines=0, device="cpu").match(a, b)
+    assert len(no_lines.lines0) == 0 and no_lines.num_junctions0 == 0 and len(no_lines.keypoints0) > 0
+    unlimited = Pipeline(max_keypoints=None, max_lines=None, device="cpu").match(a, b)
+    capped = Pipeline(max_keypoints=32, max_lines=5, device="cpu").match(a, b)
+    assert len(unlimited.lines0) > len(capped.lines0) == 5
+    assert len(unlimited.keypoints0) - unlimited.num_junctions0 > 32 >= len(capped.keypoints0) - capped.num_junctions0
+    with pytest.raises(ValueError, match="0: none"):
+        Pipeline(max_keypoints=-1)
+
+# ==== end of the pixel-limit, device and limit tests ===========================================================

@@ -1,5 +1,7 @@
 """Image loading: every input kind, every bad input gives one clear error, inputs untouched."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -181,3 +183,42 @@ def test_pixel_limit_checked_from_the_header_before_decoding(tmp_path, monkeypat
         load_image(p, max_pixels=10_000_000)
     assert calls == []
     assert lio.image_size_from_header(p) == (4000, 3000)
+
+
+# ==== the decode guard holds for the largest headers ===========================================================
+
+def _png_header(path: Path, w: int, h: int) -> Path:
+    """A small PNG whose header says ``w x h`` (grey, 8 bit) with a few rows of data."""
+    import struct
+    import zlib
+
+    def chunk(t, d):
+        return struct.pack(">I", len(d)) + t + d + struct.pack(">I", zlib.crc32(t + d) & 0xFFFFFFFF)
+
+    data = zlib.compress((b"\0" + b"\0" * w) * 4, 9)
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 0, 0, 0, 0))
+                     + chunk(b"IDAT", data) + chunk(b"IEND", b""))
+    return path
+
+
+def test_header_over_pillows_bomb_limit_is_refused_before_decoding(tmp_path, monkeypatch):
+    import lightgluestick.io as lio
+
+    p = _png_header(tmp_path / "huge.png", 15000, 15000)  # 225 MP: Pillow raises DecompressionBombError
+    assert p.stat().st_size < 100_000
+
+    def decoder_reached(*a, **k):
+        raise AssertionError("the image was handed to the decoder")
+
+    monkeypatch.setattr(cv2, "imdecode", decoder_reached)
+    with pytest.raises(ValueError, match=r"huge\.png.*225 MP.*refused before decoding"):
+        lio.image_size_from_header(p)
+    with pytest.raises(ValueError, match="refused before decoding"):
+        lio.load_image(p)
+    # under the limit of Pillow but over ours (144 MP) is refused by our limit, as before
+    q = _png_header(tmp_path / "big.png", 12000, 12000)
+    assert lio.image_size_from_header(q) == (12000, 12000)
+    with pytest.raises(ValueError, match="over the decoding limit"):
+        lio.load_image(q)
+
+# ==== end of the decode-guard test =============================================================================

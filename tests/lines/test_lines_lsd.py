@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import importlib.util
+import sys
 
 import cv2
 import numpy as np
 import pytest
 import torch
+from _cli_run import main_err
 
 from lightgluestick.lines import LineDetector, detect_lines, lines_from_segments
 from lightgluestick.lines.lsd import clip_segments, lsd_input_uint8, rank_segments, to_gray_float
@@ -235,3 +237,33 @@ def test_pytlsd_missing_gives_install_hint(monkeypatch):
     with pytest.raises(ImportError, match=r"lightgluestick\[pytlsd\]"):
         LineDetector("pytlsd")
     assert len(detect_lines(step_image(60), "opencv")) > 0  # the default path does not need it
+
+
+# ==== one OpenCV detector per thread; the pytlsd back-end asked for without pytlsd ============================
+
+def test_line_detector_has_one_opencv_detector_per_thread():
+    import pickle
+    import threading
+
+    from lightgluestick.lines import LineDetector
+
+    det = LineDetector(max_lines=50)
+    img = np.zeros((64, 64), np.uint8)
+    img[16:48, 16:48] = 255
+    det(img)
+    mine = det._local.cv_detector
+    seen = []
+    t = threading.Thread(target=lambda: (det(img), seen.append(det._local.cv_detector)))
+    t.start()
+    t.join()
+    assert seen and seen[0] is not mine
+    again = pickle.loads(pickle.dumps(det))  # still picklable for worker processes
+    np.testing.assert_array_equal(again(img).segments.numpy(), det(img).segments.numpy())
+
+
+def test_lines_pytlsd_without_pytlsd_exit_2(monkeypatch, pair, capsys):
+    monkeypatch.setitem(sys.modules, "pytlsd", None)
+    code, err = main_err(["match", *pair, "--lines", "pytlsd", "--no-plots"], capsys)
+    assert code == 2 and "pip install 'lightgluestick[pytlsd]'" in err and "internal error" not in err
+
+# ==== end of the per-thread detector and pytlsd tests ==========================================================

@@ -9,6 +9,7 @@ from __future__ import annotations
 import copy
 import json
 import os
+import shutil
 import sys
 
 import pytest
@@ -256,3 +257,31 @@ def test_errors(onnx_file, tmp_path, monkeypatch, capsys):
         OnnxMatcher(onnx_file)
     assert cli.main(["match", str(DEMO_PAIR[0]), str(DEMO_PAIR[1]), "--backend", "onnxruntime", "--no-plots"]) == 2
     assert '.[onnx]' in capsys.readouterr().err
+
+
+# ==== the ONNX cache slot is checked before use ================================================================
+
+def test_onnx_cache_slot_is_checked_before_use(tmp_path, monkeypatch):
+    pytest.importorskip("onnx")
+    pytest.importorskip("onnxruntime")
+    from lightgluestick.matching.lightgluestick import LightGlueStick
+    from lightgluestick.matching.onnx import cached_export, export_onnx, read_metadata
+
+    monkeypatch.setenv("LIGHTGLUESTICK_CACHE", str(tmp_path / "cache"))
+    torch.manual_seed(0)
+    m = LightGlueStick(input_dim=128, descriptor_dim=64, n_layers=3, num_heads=2).eval()
+    slot = cached_export(m, "aliked")
+    assert read_metadata(slot)["n_layers"] == "3"
+    export_onnx(m, tmp_path / "two.onnx", layers=2)  # another configuration copied into the slot
+    shutil.copyfile(tmp_path / "two.onnx", slot)
+    with pytest.warns(UserWarning, match="is not this matcher's export"):
+        assert cached_export(m, "aliked") == slot
+    assert read_metadata(slot)["n_layers"] == "3"
+    slot.write_bytes(slot.read_bytes()[:500])  # a truncated file: a clear warning, exported again
+    with pytest.warns(UserWarning, match="cannot be used"):
+        cached_export(m, "aliked")
+    assert read_metadata(slot)["n_layers"] == "3"
+    assert cached_export(m, "aliked") == slot  # a good slot is used as it is
+
+
+# ==== end of the ONNX cache-slot test ==========================================================================

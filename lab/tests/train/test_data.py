@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from lightgluestick.cli import main
 from lightgluestick_lab.train.augment import LGAugmentation
 from lightgluestick_lab.train.config import TrainConfig, load_config
 from lightgluestick_lab.train.data import HomographyPairs, image_list
@@ -151,3 +152,25 @@ def test_lr_rule_matches_reference_schedule():
     # a single epoch never decays
     assert ExpLR(**TrainConfig(train_cache="x.h5", epochs=1).lr_params(10, 10))(9) == 1.0
     assert ExpLR(1, 1, 1, enabled=False)(1000) == 1.0
+
+
+# ==== `train` overrides that are no YAML, a device the machine lacks ===========================================
+
+def _run(args, capsys):
+    code = main([str(a) for a in args])
+    err = capsys.readouterr().err
+    return code, err
+
+
+def test_train_overrides_bad_yaml_and_device_exit_2(capsys):
+    code, err = _run(["train", "fit", "--recipe", "cpu", "lr=[1, 2"], capsys)
+    assert code == 2 and "not valid YAML" in err and "internal error" not in err
+    if not torch.cuda.is_available():
+        from lightgluestick_lab.train.config import load_config
+        from lightgluestick_lab.train.loop import Trainer
+
+        with pytest.raises(ValueError, match=r"device=cuda: .*CUDA is not available"):
+            Trainer(load_config("cpu", ["device=cuda"]), train_set=[], val_set=[], model=torch.nn.Linear(1, 1))
+
+
+# ==== end of the override and device tests ====================================================================

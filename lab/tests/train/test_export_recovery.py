@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import resource
 import shutil
 import signal
 import subprocess
@@ -282,3 +283,49 @@ def test_kill9_during_sharded_export_then_rerun_equals_uninterrupted(setup, tmp_
     assert f"train: {N_PAIRS} pairs" in r.stdout
     _assert_same_cache(out, setup["ref"])
     assert not rows_dir(out).exists()
+
+
+# ==== a training row on a full disk: the durable writer's StorageError, no file left ===========================
+
+REPO = Path(__file__).resolve().parents[3]
+
+
+def _env():
+    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+ROW_WRITER = """
+import sys
+from pathlib import Path
+import numpy as np
+from lightgluestick.durable import StorageError
+from lightgluestick_lab.train.rows import write_row
+folder = Path(sys.argv[1])
+try:
+    write_row(folder, 3, {"keypoints0": np.zeros((4096, 2), np.float32)}, "{}")
+except StorageError as exc:
+    print("refused:", exc)
+"""
+
+
+def test_training_row_on_a_full_disk_is_a_storage_error_and_leaves_no_file(tmp_path):
+    """The training cache's rows use the same durable writer: EFBIG (the file-size limit) is named."""
+    script = tmp_path / "write_row.py"
+    script.write_text(ROW_WRITER)
+    folder = tmp_path / "rows"
+    folder.mkdir()
+
+    def full_disk():
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (4096, 4096))
+
+    r = subprocess.run([sys.executable, str(script), str(folder)], env=_env(), capture_output=True, text=True,
+                       timeout=120, preexec_fn=full_disk)
+    assert r.returncode == 0, r.stderr
+    assert "refused: cannot write" in r.stdout and "row_0000003.npz" in r.stdout and "File too large" in r.stdout
+    assert list(folder.iterdir()) == []
+
+
+# ==== end of the full-disk training-row test ==================================================================
