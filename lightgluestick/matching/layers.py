@@ -16,7 +16,7 @@ Masks: ``True`` means "a real entry". ``node_mask`` ``[B, N]`` and ``line_mask``
 from __future__ import annotations
 
 import math
-from typing import NamedTuple, Optional, Tuple
+from typing import List, NamedTuple, Optional, Tuple
 
 import torch
 import torch.nn.functional as F
@@ -314,24 +314,46 @@ class LineLayer(SelfBlock):
     neighbours (docs/reference.md §5.4, LGS #L186-220, #L300-306). Same rotary encoding as the
     self block, restricted to the junction rows."""
 
+    _zero_update: Optional[bool] = None  # the kept zero test of is_identity (None: not made yet)
+
     def is_identity(self) -> bool:
         """True when the layer cannot change its input: the last linear layer of the update MLP is all
         zero (weight and bias), so ``x + ffn([x, message]) == x`` for finite ``x``, and no gradient can
         reach it (grad mode off, or that linear layer frozen). LightGlue weights converted to
-        LightGlueStick ("LightGlue on endpoints", the default weights) start that way. The zero test
-        runs once per change of the weights (keyed on their storage, dtype and version counters; every
-        time for weights made under ``inference_mode``, which have no version counter)."""
-        lin = self.ffn[-1]
-        params = [lin.weight] + ([lin.bias] if lin.bias is not None else [])
+        LightGlueStick ("LightGlue on endpoints", the default weights) start that way.
+
+        The zero test reads the weights (one host sync) the first time it is needed and is kept until
+        the weights may have changed through the module: ``train()`` / ``eval()``, ``to()`` and the
+        other device or dtype moves, ``load_state_dict``, or :meth:`forget_identity`. Weights edited in
+        place otherwise (e.g. under ``torch.no_grad``) are seen after one of those."""
+        params = self.update_weights()
         if torch.is_grad_enabled() and any(p.requires_grad for p in params):
+            self.forget_identity()  # a layer gradients reach may be trained: test again when next asked
             return False
-        if any(p.is_inference() for p in params):  # made under inference_mode: no version counter to key on
-            return all(not bool(p.any()) for p in params)
-        key = tuple((p.data_ptr(), p.dtype, p._version) for p in params)
-        if getattr(self, "_zero_key", None) != key:
-            self._zero = all(not bool(p.any()) for p in params)
-            self._zero_key = key
-        return self._zero
+        if self._zero_update is None:
+            self._zero_update = all(not bool(p.any()) for p in params)
+        return self._zero_update
+
+    def update_weights(self) -> List[torch.Tensor]:
+        """The parameters of the last linear layer of the update MLP (weight, then bias if any)."""
+        lin = self.ffn[-1]
+        return [lin.weight] + ([lin.bias] if lin.bias is not None else [])
+
+    def forget_identity(self) -> None:
+        """Drop the kept zero test of :meth:`is_identity` (the next call reads the weights again)."""
+        self._zero_update = None
+
+    def train(self, mode: bool = True) -> "LineLayer":
+        self.forget_identity()
+        return super().train(mode)
+
+    def _apply(self, fn, recurse: bool = True):  # every device / dtype move of the module
+        self.forget_identity()
+        return super()._apply(fn, recurse)
+
+    def _load_from_state_dict(self, *args, **kwargs) -> None:  # load_state_dict, of this module or a parent
+        self.forget_identity()
+        super()._load_from_state_dict(*args, **kwargs)
 
     def forward(self, x: torch.Tensor, encoding: torch.Tensor, graph: LineGraph) -> torch.Tensor:  # type: ignore[override]
         """``x`` ``[B, N, D]`` all nodes; returns ``x`` with the junction rows updated."""

@@ -61,7 +61,7 @@ import os
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
-from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
+from typing import Any, Dict, List, Mapping, NamedTuple, Optional, Sequence, Tuple, Union
 
 import torch
 from torch import nn
@@ -81,8 +81,8 @@ from .layers import (
 )
 from .validate import validate_inputs
 
-__all__ = ["LightGlueStick", "LightGlueStickConfig", "FEATURE_DIMS", "pad_batch", "split_batch",
-           "convert_lightglue"]
+__all__ = ["LightGlueStick", "LightGlueStickConfig", "MatchState", "Heads", "FEATURE_DIMS", "pad_batch",
+           "split_batch", "convert_lightglue"]
 
 
 @dataclass
@@ -334,263 +334,280 @@ class LightGlueStick(nn.Module):
         self.precision = {torch.float32: "fp32", torch.float16: "fp16", torch.bfloat16: "bf16"}.get(dtype, str(dtype))
         return self
 
-    def _head_in(self, x: torch.Tensor) -> torch.Tensor:
-        """Layer outputs into the heads' dtype (a no-op at full precision)."""
+    @property
+    def compute_dtype(self) -> torch.dtype:
+        """The dtype the input projection and the transformer layers run in: the model's dtype, or the
+        lower one chosen by :meth:`set_precision`."""
+        return self._compute_dtype if self._compute_dtype is not None else self.posenc.Wr.weight.dtype
+
+    def head_input(self, x: torch.Tensor) -> torch.Tensor:
+        """Layer outputs in the heads' dtype, the model's dtype (a no-op at full precision)."""
         return x if self._compute_dtype is None else x.to(self.posenc.Wr.weight.dtype)
 
-    def forward(self, data: Mapping[str, Any], return_all_layers: bool = False, *, start_layer: int = 0,
-                states: Optional[Tuple[torch.Tensor, torch.Tensor]] = None) -> Dict[str, Any]:
+    def forward(self, data: Mapping[str, Any]) -> Dict[str, Any]:
         """Match two sets of nodes (keypoints + junctions) and their lines.
+
+        Per layer: self and cross attention with ALMP on the junction rows (:meth:`run_layer`); in eval
+        mode, the confident pairs leave the batch with the assignment of that layer's head
+        (``depth_confidence > 0``, LGS #L674-679) and the unmatchable points are pruned
+        (``width_confidence > 0``, LGS #L680-699). The pairs still running after the last layer leave
+        with its head.
 
         Args:
             data: the input dictionary (module docstring; :mod:`.validate` for the checks).
-            return_all_layers: training outputs; disables early exit and pruning and adds
-                ``all_log_assignment`` (one ``[B, N0 + 1, N1 + 1]`` per layer run, the point head of
-                each layer on that layer's descriptors), ``all_line_log_assignment``
-                (``[B, L0 + 1, L1 + 1]`` per layer), ``all_confidence_logits0/1``
-                (``[B, N]`` per layer, token-confidence logits of the detached descriptors).
-            start_layer, states: run only layers ``start_layer .. n_layers - 1``, starting from the node
-                states ``states = (desc0 [B, N0, D], desc1 [B, N1, D])`` that enter layer ``start_layer``
-                (what :meth:`trunk_states` returns for ``start_layer``), instead of the projected
-                descriptors. Used to train the last layers from cached trunk states; early exit and
-                pruning must be off (training mode or ``return_all_layers``).
 
         Returns:
             the output dictionary described in the module docstring.
         """
-        return self._run(data, return_all_layers, start_layer, states, None)
+        early_exit = self.conf.depth_confidence > 0 and not self.training
+        pruning = self.conf.width_confidence > 0 and not self.training
+        st = self.encode(data, pack=pruning)
+        if st is None:
+            return self.empty_output(data)
+        batch = st
+        prune0 = prune1 = None
+        if pruning:
+            prune0 = torch.ones(st.ind0.shape, dtype=torch.long, device=st.pairs.device)
+            prune1 = torch.ones(st.ind1.shape, dtype=torch.long, device=st.pairs.device)
+        if early_exit:  # original m + n per pair
+            total = _node_counts(st.kmask0, st.m, st.pairs) + _node_counts(st.kmask1, st.n, st.pairs)
+        exit_layers = torch.full_like(st.pairs, self.conf.n_layers)
+        left: List[Tuple[torch.Tensor, Dict[str, torch.Tensor]]] = []  # (pairs, outputs) of the pairs that left
+        skip_almp = self.identity_almp_layers()
+        i = 0
+        for i in range(self.conf.n_layers):
+            st.desc0, st.desc1 = self.run_layer(i, st, skip_almp[i])
+            tokens = None
+            if early_exit:
+                tokens = self.token_confidence[i](self.head_input(st.desc0), self.head_input(st.desc1))
+                stop = self.confident_pairs(i, st, tokens, total)
+                n_stop = int(stop.sum())  # the loop's one host sync: the early-exit decision
+                if n_stop:
+                    done = st if n_stop == stop.numel() else st.select(torch.nonzero(stop).squeeze(1))
+                    left.append((done.pairs, self.exit_outputs(i, done)))
+                    exit_layers[done.pairs] = i + 1
+                    if done is st:
+                        break
+                    keep = torch.nonzero(~stop).squeeze(1)
+                    st = st.select(keep)
+                    tokens = (tokens[0].index_select(0, keep), tokens[1].index_select(0, keep))
+            if pruning:
+                st = self.prune(i, st, tokens, prune0, prune1)
+        else:
+            left.append((st.pairs, self.exit_outputs(i, st)))
+        return self.assemble_outputs(batch, left, i + 1, exit_layers, prune0, prune1)
 
-    def trunk_states(self, data: Mapping[str, Any], n: Union[int, Sequence[int]]):
-        """The node states after the first ``n`` layers, ``([B, N0, D], [B, N1, D])`` (``n = 0``: the
-        projected, masked descriptors), with early exit and pruning off. ``forward(data,
-        start_layer=n, states=trunk_states(data, n))`` equals ``forward(data)`` without them. With a
-        sequence of ``n``, one pass returns ``{n: (desc0, desc1)}`` for each."""
-        many = isinstance(n, (list, tuple))
-        ns = list(n) if many else [n]
-        for v in ns:
-            if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v < self.conf.n_layers:
-                raise ValueError(f"n must be an int in [0, {self.conf.n_layers}), got {v!r}")
-        if not ns:
-            raise ValueError("n must name at least one layer count")
-        out = self._run(data, True, 0, None, sorted(set(ns)))
-        return out if many else out[ns[0]]
+    def encode(self, data: Mapping[str, Any], pack: bool = False) -> Optional["MatchState"]:
+        """Check the inputs and build the state entering layer 0: the projected descriptors, the rotary
+        encodings of the normalised node positions (LGS #L608-613, #L647-649), the line graphs and the
+        masks.
 
-    def _run(self, data: Mapping[str, Any], return_all_layers: bool, start_layer: int,
-             states: Optional[Tuple[torch.Tensor, torch.Tensor]], stop_after: Optional[Sequence[int]]):
-        """:meth:`forward` (``stop_after`` None) or :meth:`trunk_states` (``{n: states entering layer n}`` for
-        the sorted layer counts ``stop_after``)."""
+        Args:
+            data: the input dictionary (module docstring).
+            pack: prepare point pruning: record each slot's original node index (``ind0/1``) and, for a
+                batch or padded inputs, give every pair a node mask (all True where unpadded).
+
+        Returns:
+            the :class:`MatchState` of the whole batch, or None when an image has no node
+            (:meth:`empty_output` is then the result).
+        """
         conf = self.conf
         validate_inputs(data, conf.input_dim)
-        if isinstance(start_layer, bool) or not isinstance(start_layer, int) or not 0 <= start_layer < conf.n_layers:
-            raise ValueError(f"start_layer must be an int in [0, {conf.n_layers}), got {start_layer!r}")
-        if start_layer > 0 and states is None:
-            raise ValueError("start_layer > 0 needs the node states entering that layer (states=...)")
-        if states is not None and not return_all_layers and not self.training and (
-                conf.depth_confidence > 0 or conf.width_confidence > 0):
-            raise ValueError("states=... needs early exit and pruning off (training mode or return_all_layers)")
         kpts0, kpts1 = data["keypoints0"], data["keypoints1"]
         B, m, _ = kpts0.shape
         n = kpts1.shape[1]
         device = kpts0.device
-        idx0, lmask0, L0 = _lines(data, 0, B, device)
-        idx1, lmask1, L1 = _lines(data, 1, B, device)
-        kmask0 = _mask(data.get("keypoint_mask0"))
-        kmask1 = _mask(data.get("keypoint_mask1"))
-        desc0 = data["descriptors0"]
-        desc1 = data["descriptors1"]
+        lines0, lines1 = _lines(data, 0, B, device), _lines(data, 1, B, device)
+        kmask0, kmask1 = _mask(data.get("keypoint_mask0")), _mask(data.get("keypoint_mask1"))
         ref = self.posenc.Wr.weight
         for key in ("keypoints0", "keypoints1", "descriptors0", "descriptors1"):
             if data[key].device != ref.device:
                 raise ValueError(f"{key!r} is on {data[key].device} but the model is on {ref.device}")
-        # the model's dtype rules (under autocast, autocast picks the compute dtype)
-        kpts0, kpts1 = kpts0.to(ref.dtype), kpts1.to(ref.dtype)
-        desc0, desc1 = desc0.to(ref.dtype), desc1.to(ref.dtype)
-        if states is not None:
-            states = _check_states(states, B, m, n, conf.descriptor_dim, ref)
         if m == 0 or n == 0:
-            if stop_after is not None:
-                D = conf.descriptor_dim
-                return {j: (desc0.new_zeros((B, m, D)), desc1.new_zeros((B, n, D))) for j in stop_after}
-            return _empty_output(B, m, n, L0, L1, desc0.dtype, device)
-
-        do_early_stop = conf.depth_confidence > 0 and not self.training and not return_all_layers
-        do_point_pruning = conf.width_confidence > 0 and not self.training and not return_all_layers
-        # B == 1 unpadded: the official path (pruned nodes removed; log_assignment over the kept nodes).
-        # Batches / padding: each pair prunes its own nodes; kept nodes are packed to the front of their
-        # row (stable, so junction rows stay first), the batch shrinks to the largest count, and the
-        # outputs come back in the original node indices (log_assignment -inf at pruned entries).
-        batched_pruning = do_point_pruning and (B != 1 or kmask0 is not None or kmask1 is not None)
-        if batched_pruning:
+            return None
+        # B == 1 unpadded: pruned nodes are removed (the official path). Batches and padded inputs: each
+        # pair's kept nodes are packed to the front of its rows behind a node mask.
+        if pack and (B != 1 or kmask0 is not None or kmask1 is not None):
             kmask0 = kmask0 if kmask0 is not None else torch.ones((B, m), dtype=torch.bool, device=device)
             kmask1 = kmask1 if kmask1 is not None else torch.ones((B, n), dtype=torch.bool, device=device)
-
-        # positional encoding from normalised node positions (LGS #L608-613, #L647-649)
-        size0 = _image_size(data, 0)
-        size1 = _image_size(data, 1)
-        enc0 = self.posenc(normalize_keypoints(kpts0, size0, kmask0))
-        enc1 = self.posenc(normalize_keypoints(kpts1, size1, kmask1))
+        # the model's dtype rules (under autocast, autocast picks the compute dtype)
+        enc0 = self.posenc(normalize_keypoints(kpts0.to(ref.dtype), _image_size(data, 0), kmask0))
+        enc1 = self.posenc(normalize_keypoints(kpts1.to(ref.dtype), _image_size(data, 1), kmask1))
+        desc0, desc1 = data["descriptors0"].to(ref.dtype), data["descriptors1"].to(ref.dtype)
         if self._compute_dtype is not None:  # reduced precision: the layers' dtype from here on
             enc0, enc1 = enc0.to(self._compute_dtype), enc1.to(self._compute_dtype)
             desc0, desc1 = desc0.to(self._compute_dtype), desc1.to(self._compute_dtype)
-        if states is not None:  # the trunk's states (cast like the descriptors), not the descriptors
-            desc0, desc1 = states[0].to(desc0.dtype), states[1].to(desc1.dtype)
-        else:
-            desc0 = self.input_proj(desc0.contiguous())
-            desc1 = self.input_proj(desc1.contiguous())
-        if kmask0 is not None:
-            desc0 = desc0.masked_fill(~kmask0[..., None], 0.0)
-        if kmask1 is not None:
-            desc1 = desc1.masked_fill(~kmask1[..., None], 0.0)
-
         dense = conf.almp == "dense"
         # "sparse": the neighbour table, except for small graphs (J <= almp_dense_below), where the
         # dense masked kernel is faster on CPU and its J x J mask is negligible (same values)
         below = 0 if dense else conf.almp_dense_below
-        graph0 = build_line_graph(idx0, lmask0, dense, dense_below=below)
-        graph1 = build_line_graph(idx1, lmask1, dense, dense_below=below)
-        amask0, amask1 = _key_mask(kmask0), _key_mask(kmask1)
-        # padded line slots may hold any index: point them at node 0 (masked in the heads)
-        sidx0 = idx0 if lmask0 is None else idx0.masked_fill(~lmask0[..., None], 0)
-        sidx1 = idx1 if lmask1 is None else idx1.masked_fill(~lmask1[..., None], 0)
-
-        # per-pair state that shrinks as pairs exit
-        st = _State(
-            pairs=torch.arange(B, device=device), enc0=enc0, enc1=enc1, graph0=graph0, graph1=graph1,
-            amask0=amask0, amask1=amask1, kmask0=kmask0, kmask1=kmask1, idx0=sidx0, idx1=sidx1,
-            lmask0=lmask0, lmask1=lmask1,
+        return MatchState(
+            pairs=torch.arange(B, device=device), m=m, n=n,
+            desc0=_mask_nodes(self.input_proj(desc0.contiguous()), kmask0),
+            desc1=_mask_nodes(self.input_proj(desc1.contiguous()), kmask1),
+            enc0=enc0, enc1=enc1,
+            graph0=build_line_graph(lines0[0], lines0[1], dense, dense_below=below),
+            graph1=build_line_graph(lines1[0], lines1[1], dense, dense_below=below),
+            amask0=_key_mask(kmask0), amask1=_key_mask(kmask1), kmask0=kmask0, kmask1=kmask1,
+            idx0=_line_slots(*lines0), idx1=_line_slots(*lines1), lmask0=lines0[1], lmask1=lines1[1],
+            ind0=torch.arange(m, device=device)[None].expand(B, m) if pack else None,
+            ind1=torch.arange(n, device=device)[None].expand(B, n) if pack else None,
         )
-        if do_early_stop:
-            total = _count(kmask0, B, m, device) + _count(kmask1, B, n, device)  # original m + n per pair
-        exit_layer = torch.full((B,), conf.n_layers, dtype=torch.long, device=device)
-        finished: List[tuple] = []  # (pair indices, head outputs)
 
-        if do_point_pruning and not batched_pruning:
-            ind0 = torch.arange(0, m, device=device)[None]
-            ind1 = torch.arange(0, n, device=device)[None]
-            prune0 = torch.ones_like(ind0)
-            prune1 = torch.ones_like(ind1)
-        if batched_pruning:
-            st.ind0 = torch.arange(m, device=device)[None].expand(B, m)
-            st.ind1 = torch.arange(n, device=device)[None].expand(B, n)
-            prune0 = torch.ones((B, m), dtype=torch.long, device=device)
-            prune1 = torch.ones((B, n), dtype=torch.long, device=device)
+    def empty_output(self, data: Mapping[str, Any]) -> Dict[str, Any]:
+        """The official early return when an image has no node (LGS #L570-602): no dustbins, all
+        unmatched, zero scores."""
+        B, m = data["keypoints0"].shape[:2]
+        n = data["keypoints1"].shape[1]
+        L0, L1 = (_lines(data, i, B, data["keypoints0"].device)[0].shape[1] for i in (0, 1))
+        return _empty_output(B, m, n, L0, L1, self.posenc.Wr.weight.dtype, data["keypoints0"].device)
 
-        all_la, all_lla, all_c0, all_c1 = [], [], [], []
-        use_ckpt = conf.checkpointed and self.training and torch.is_grad_enabled()
-        # an ALMP layer that is exactly the identity (e.g. the default "LightGlue on endpoints" weights,
-        # whose ALMP update MLP ends in zeros) is skipped: same values, no line work. Decided before the
-        # loop (its zero test syncs with the device once per change of the weights, never in the loop)
-        almp_identity = [t.line_layer.is_identity() for t in self.transformers]
-        i = start_layer
-        captured: Dict[int, Tuple[torch.Tensor, torch.Tensor]] = {}
-        for i in range(start_layer, conf.n_layers):
-            if stop_after is not None and i in stop_after:
-                captured[i] = (desc0, desc1)
-                if i == stop_after[-1]:
-                    return captured
-            layer = self.transformers[i]
-            g0, g1 = (_NO_LINES, _NO_LINES) if almp_identity[i] else (st.graph0, st.graph1)
-            args = (desc0, desc1, st.enc0, st.enc1, g0, g1, st.amask0, st.amask1)
-            if use_ckpt:
-                desc0, desc1 = checkpoint(layer, *args, use_reentrant=False)
+    def identity_almp_layers(self) -> List[bool]:
+        """Per layer, whether its ALMP is exactly the identity (:meth:`~.layers.LineLayer.is_identity`, e.g.
+        the default "LightGlue on endpoints" weights, whose ALMP update MLP ends in zeros): such a layer
+        runs without junction rows, same values, no line work. Asked before the layer loop, so that the
+        zero test never syncs with the device inside it."""
+        return [t.line_layer.is_identity() for t in self.transformers]
+
+    def run_layer(self, i: int, st: "MatchState", skip_almp: bool = False) -> Tuple[torch.Tensor, torch.Tensor]:
+        """Layer ``i`` on the node states of ``st``: self attention, ALMP on the junction rows, cross
+        attention (docs/reference.md §5.3-§5.4). ``skip_almp``: the layer's ALMP is the identity
+        (:meth:`identity_almp_layers`), so it runs without junction rows (same values). Gradient
+        checkpointing with ``checkpointed`` in training mode. Returns the new ``(desc0, desc1)``."""
+        layer = self.transformers[i]
+        g0, g1 = (_NO_LINES, _NO_LINES) if skip_almp else (st.graph0, st.graph1)
+        args = (st.desc0, st.desc1, st.enc0, st.enc1, g0, g1, st.amask0, st.amask1)
+        if self.conf.checkpointed and self.training and torch.is_grad_enabled():
+            return checkpoint(layer, *args, use_reentrant=False)
+        return layer(*args)
+
+    def heads(self, i: int, st: "MatchState") -> "Heads":
+        """The point and line assignment of head ``i`` on the node states of ``st`` (packed layout
+        when pruned)."""
+        head = self.log_assignment[i]
+        desc0, desc1 = self.head_input(st.desc0), self.head_input(st.desc1)
+        la = head(desc0, desc1, st.kmask0, st.kmask1)
+        lla, raw = head.line_assignment(desc0, desc1, st.idx0, st.idx1, st.lmask0, st.lmask1)
+        return Heads(la, lla, raw)
+
+    def confident_pairs(self, i: int, st: "MatchState", tokens: Tuple[torch.Tensor, torch.Tensor],
+                        total: torch.Tensor) -> torch.Tensor:
+        """``[b]`` bool, the pairs of ``st`` whose ratio of confident tokens after layer ``i`` passes
+        ``depth_confidence`` (LGS #L774-785: the ratio is over the original ``m + n`` nodes of the pair,
+        ``total`` ``[B]``, and checked at every layer)."""
+        thr = self.confidence_thresholds[i]
+        low = _count_true(tokens[0] < thr, st.kmask0) + _count_true(tokens[1] < thr, st.kmask1)
+        ratio = 1.0 - low.float() / total.index_select(0, st.pairs).float()
+        return ratio > self.conf.depth_confidence
+
+    def prune(self, i: int, st: "MatchState", tokens: Optional[Tuple[torch.Tensor, torch.Tensor]],
+              prune0: torch.Tensor, prune1: torch.Tensor) -> "MatchState":
+        """Point pruning after layer ``i`` (LGS #L680-699, #L765-772): a node stays when its
+        matchability exceeds ``1 - width_confidence``, when it is a junction of its pair, or when its
+        token is not confident (``tokens``, with early exit). The kept nodes of each pair are packed
+        to the front of its rows (stable: junction rows stay first) and the rows shrink to the largest
+        count; their encodings, original indices and masks follow. Adds 1 to the counters ``prune0/1``
+        ``[B, N]`` of every kept node. Returns the new state."""
+        changes: Dict[str, Any] = {}
+        for k, counter in ((0, prune0), (1, prune1)):
+            desc, kmask = getattr(st, f"desc{k}"), getattr(st, f"kmask{k}")
+            keep = self.kept_nodes(i, desc, None if tokens is None else tokens[k], getattr(st, f"graph{k}"))
+            if kmask is not None:
+                keep = keep & kmask
+            count = keep.sum(1)
+            size = int(count.max()) if count.numel() else 0
+            order = torch.argsort((~keep).to(torch.int8), dim=1, stable=True)[:, :size]
+            enc = getattr(st, f"enc{k}")
+            ind = getattr(st, f"ind{k}").gather(1, order)
+            kmask = None if kmask is None else torch.arange(size, device=desc.device)[None] < count[:, None]
+            pairs = st.pairs[:, None].expand_as(ind)
+            if kmask is not None:
+                pairs, kept = pairs[kmask], ind[kmask]
             else:
-                desc0, desc1 = layer(*args)
-            if return_all_layers:
-                last_heads = self._heads(i, desc0, desc1, st)
-                all_la.append(last_heads[0])
-                all_lla.append(last_heads[1])
-                all_c0.append(self.token_confidence[i].logits(self._head_in(desc0)))
-                all_c1.append(self.token_confidence[i].logits(self._head_in(desc1)))
-            token0 = token1 = None
-            if do_early_stop:
-                # LGS #L674-679, #L774-785: ratio over the original m + n, checked at every layer
-                token0, token1 = self.token_confidence[i](self._head_in(desc0), self._head_in(desc1))
-                thr = self.confidence_thresholds[i]
-                low = _count_true(token0 < thr, st.kmask0) + _count_true(token1 < thr, st.kmask1)
-                ratio = 1.0 - low.float() / total.index_select(0, st.pairs).float()
-                stop = ratio > conf.depth_confidence
-                n_stop = int(stop.sum())  # the loop's one host sync: the early-exit decision
-                if n_stop == stop.numel():
-                    break
-                if n_stop:
-                    # these pairs keep the assignment of head i; the others run on
-                    sel = torch.nonzero(stop).squeeze(1)
-                    done = st.index(sel)
-                    heads_i = self._heads(i, desc0.index_select(0, sel), desc1.index_select(0, sel), done)
-                    if batched_pruning:
-                        heads_i = _unprune_heads(heads_i, done, m, n)
-                    finished.append((done.pairs, heads_i))
-                    exit_layer[done.pairs] = i + 1
-                    keep = torch.nonzero(~stop).squeeze(1)
-                    desc0, desc1 = desc0.index_select(0, keep), desc1.index_select(0, keep)
-                    token0, token1 = token0.index_select(0, keep), token1.index_select(0, keep)
-                    st = st.index(keep)
-            if batched_pruning:
-                desc0, desc1 = self._prune_batched(i, desc0, desc1, token0, token1, st, prune0, prune1)
-            elif do_point_pruning:
-                # LGS #L680-699: junction rows are never pruned; the rotary encoding is pruned too
-                keep0 = self._prune_mask(i, desc0, token0, graph0.num_rows)
-                keep1 = self._prune_mask(i, desc1, token1, graph1.num_rows)
-                ind0, ind1 = ind0.index_select(1, keep0), ind1.index_select(1, keep1)
-                desc0, desc1 = desc0.index_select(1, keep0), desc1.index_select(1, keep1)
-                st.enc0, st.enc1 = st.enc0.index_select(-2, keep0), st.enc1.index_select(-2, keep1)
-                prune0[:, ind0] += 1
-                prune1[:, ind1] += 1
-        if do_early_stop:
-            exit_layer[st.pairs] = i + 1
-        heads = last_heads if return_all_layers else self._heads(i, desc0, desc1, st)
-        if batched_pruning:
-            heads = _unprune_heads(heads, st, m, n)
-        finished.append((st.pairs, heads))
-        la, lla, raw = _assemble(finished, B)
+                pairs, kept = pairs.reshape(-1), ind.reshape(-1)
+            counter.index_put_((pairs, kept), torch.ones_like(kept), accumulate=True)
+            changes.update({
+                f"desc{k}": desc.gather(1, order[..., None].expand(-1, -1, desc.shape[-1])),
+                f"enc{k}": enc.gather(-2, order[None, :, None, :, None].expand(
+                    enc.shape[0], -1, enc.shape[2], -1, enc.shape[-1])),
+                f"ind{k}": ind, f"kmask{k}": kmask, f"amask{k}": _key_mask(kmask),
+            })
+        return dataclasses.replace(st, **changes)
 
-        single_pruning = do_point_pruning and not batched_pruning
-        m0, m1, ms0, ms1 = filter_matches(la, conf.filter_threshold, kmask0 if not single_pruning else None,
-                                          kmask1 if not single_pruning else None)
-        if batched_pruning:
-            prune0, prune1 = prune0 * kmask0, prune1 * kmask1
-        elif do_point_pruning:
-            # map back to the original node indices (LGS #L705-714)
-            m0_ = torch.full((B, m), -1, device=device, dtype=m0.dtype)
-            m1_ = torch.full((B, n), -1, device=device, dtype=m1.dtype)
-            m0_[:, ind0] = torch.where(m0 == -1, -1, ind1.gather(1, m0.clamp(min=0)))
-            m1_[:, ind1] = torch.where(m1 == -1, -1, ind0.gather(1, m1.clamp(min=0)))
-            ms0_ = ms0.new_zeros((B, m))
-            ms1_ = ms1.new_zeros((B, n))
-            ms0_[:, ind0] = ms0
-            ms1_[:, ind1] = ms1
-            m0, m1, ms0, ms1 = m0_, m1_, ms0_, ms1_
-        else:
-            prune0 = torch.ones_like(ms0) * conf.n_layers
-            prune1 = torch.ones_like(ms1) * conf.n_layers
-            if kmask0 is not None:
-                prune0 = prune0 * kmask0
-            if kmask1 is not None:
-                prune1 = prune1 * kmask1
+    def kept_nodes(self, i: int, desc: torch.Tensor, token: Optional[torch.Tensor], graph: LineGraph) -> torch.Tensor:
+        """``[b, N]`` bool, the nodes that point pruning keeps after layer ``i`` (padding not excluded):
+        matchable, a junction of the pair (never pruned) or, with ``token``, not confident."""
+        scores = self.log_assignment[i].get_matchability(self.head_input(desc))
+        rows = torch.arange(scores.shape[1], device=scores.device)[None]
+        junction = rows < graph.num_rows
+        if graph.row_mask is not None:
+            rm = graph.row_mask[..., 0]
+            junction = junction & torch.cat([rm, rm.new_zeros((rm.shape[0], scores.shape[1] - rm.shape[1]))], 1)
+        keep = (scores > (1 - self.conf.width_confidence)) | junction
+        if token is not None:  # low-confidence points are never pruned
+            keep = keep | (token <= self.confidence_thresholds[i])
+        return keep
+
+    def exit_outputs(self, i: int, st: "MatchState") -> Dict[str, torch.Tensor]:
+        """The outputs of the pairs of ``st`` leaving after layer ``i``: :meth:`match_outputs` of head ``i``."""
+        return self.match_outputs(self.heads(i, st), st)
+
+    def match_outputs(self, heads: "Heads", st: "MatchState") -> Dict[str, torch.Tensor]:
+        """Matches of the pairs of ``st`` from their head outputs, in the original node indices.
+
+        Point and line matches are mutual nearest neighbours above ``filter_threshold`` /
+        ``line_filter_threshold`` (:func:`~.layers.filter_matches`). After pruning, the matches go back
+        to the original node indices (LGS #L705-714); the log assignment stays over the kept nodes for
+        one unpadded pair (the official output) and goes back to ``[b, m + 1, n + 1]`` otherwise, -inf at
+        pruned entries.
+
+        Returns:
+            ``log_assignment``, ``line_log_assignment``, ``raw_line_scores``, ``matches0/1``,
+            ``matching_scores0/1``, ``line_matches0/1``, ``line_matching_scores0/1`` (``b`` rows).
+        """
+        conf = self.conf
+        la = heads.log_assignment
+        m0, m1, ms0, ms1 = filter_matches(la, conf.filter_threshold, st.kmask0, st.kmask1)
+        if st.ind0 is not None:
+            m0, ms0 = _unpack_matches(m0, ms0, st.ind0, st.ind1, st.m)
+            m1, ms1 = _unpack_matches(m1, ms1, st.ind1, st.ind0, st.n)
+            if st.kmask0 is not None:
+                la = _unpack_assignment(la, st)
         line_th = conf.filter_threshold if conf.line_filter_threshold is None else conf.line_filter_threshold
-        lm0, lm1, lms0, lms1 = filter_matches(lla, line_th, lmask0, lmask1)
-        pred: Dict[str, Any] = {
-            "matches0": m0,
-            "matches1": m1,
-            "matching_scores0": ms0,
-            "matching_scores1": ms1,
-            "log_assignment": la,
-            "prune0": prune0,
-            "prune1": prune1,
-            "early_exit_layer_idx": i + 1,
-            "early_exit_layers": exit_layer,
-            "line_log_assignment": lla,
-            "line_matches0": lm0,
-            "line_matches1": lm1,
-            "line_matching_scores0": lms0,
-            "line_matching_scores1": lms1,
-            "raw_line_scores": raw,
+        lm0, lm1, lms0, lms1 = filter_matches(heads.line_log_assignment, line_th, st.lmask0, st.lmask1)
+        return {
+            "matches0": m0, "matches1": m1, "matching_scores0": ms0, "matching_scores1": ms1,
+            "log_assignment": la, "line_log_assignment": heads.line_log_assignment,
+            "line_matches0": lm0, "line_matches1": lm1, "line_matching_scores0": lms0,
+            "line_matching_scores1": lms1, "raw_line_scores": heads.raw_line_scores,
         }
-        if return_all_layers:
-            pred["all_log_assignment"] = all_la
-            pred["all_line_log_assignment"] = all_lla
-            pred["all_confidence_logits0"] = all_c0
-            pred["all_confidence_logits1"] = all_c1
+
+    def assemble_outputs(self, batch: "MatchState", left: Sequence[Tuple[torch.Tensor, Dict[str, torch.Tensor]]],
+                         layers_run: int, exit_layers: torch.Tensor, prune0: Optional[torch.Tensor] = None,
+                         prune1: Optional[torch.Tensor] = None) -> Dict[str, Any]:
+        """The output dictionary (module docstring) of the whole batch.
+
+        Args:
+            batch: the state :meth:`encode` returned (its masks are the batch's).
+            left: ``(pairs, match_outputs)`` of each group of pairs that left the layers together.
+            layers_run: ``early_exit_layer_idx``; ``exit_layers``: ``[B]`` int64, per pair.
+            prune0, prune1: the pruning counters ``[B, N]``, or None without pruning (then
+                ``n_layers`` for every real node, as a float).
+        """
+        out = _assemble(left, batch.pairs.numel())
+        if prune0 is None:
+            prune0 = torch.ones_like(out["matching_scores0"]) * self.conf.n_layers
+            prune1 = torch.ones_like(out["matching_scores1"]) * self.conf.n_layers
+        if batch.kmask0 is not None:
+            prune0 = prune0 * batch.kmask0
+        if batch.kmask1 is not None:
+            prune1 = prune1 * batch.kmask1
+        pred: Dict[str, Any] = {k: out[k] for k in ("matches0", "matches1", "matching_scores0", "matching_scores1",
+                                                     "log_assignment")}
+        pred.update({"prune0": prune0, "prune1": prune1, "early_exit_layer_idx": layers_run,
+                     "early_exit_layers": exit_layers})
+        pred.update({k: out[k] for k in ("line_log_assignment", "line_matches0", "line_matches1",
+                                         "line_matching_scores0", "line_matching_scores1", "raw_line_scores")})
         return pred
 
     def compile_layers(self, **compile_kwargs: Any) -> "LightGlueStick":
@@ -602,77 +619,44 @@ class LightGlueStick(nn.Module):
             layer.compile(**compile_kwargs)
         return self
 
-    # -----------------------------------------------------------------------------------------
-
-    def _heads(self, i: int, desc0: torch.Tensor, desc1: torch.Tensor, st: "_State"):
-        """Point and line assignment of head ``i``: (log_assignment, line_log_assignment, raw)."""
-        head = self.log_assignment[i]
-        desc0, desc1 = self._head_in(desc0), self._head_in(desc1)
-        la = head(desc0, desc1, st.kmask0, st.kmask1)
-        lla, raw = head.line_assignment(desc0, desc1, st.idx0, st.idx1, st.lmask0, st.lmask1)
-        return la, lla, raw
-
-    def _prune_batched(self, i: int, desc0: torch.Tensor, desc1: torch.Tensor, token0: Optional[torch.Tensor],
-                       token1: Optional[torch.Tensor], st: "_State", prune0: torch.Tensor, prune1: torch.Tensor):
-        """Point pruning after layer ``i`` for a padded batch: the same rule as :meth:`_prune_mask`
-        per pair (its own junction rows are never pruned), kept nodes packed to the front; updates
-        ``st`` (encodings, masks, original indices) and the prune counters in place."""
-        out = []
-        for k, desc, token in ((0, desc0, token0), (1, desc1, token1)):
-            kmask, graph, ind = getattr(st, f"kmask{k}"), getattr(st, f"graph{k}"), getattr(st, f"ind{k}")
-            scores = self.log_assignment[i].get_matchability(self._head_in(desc))
-            rows = torch.arange(scores.shape[1], device=scores.device)[None]
-            junction = rows < graph.num_rows
-            if graph.row_mask is not None:
-                rm = graph.row_mask[..., 0]
-                junction = junction & torch.cat([rm, rm.new_zeros((rm.shape[0], scores.shape[1] - rm.shape[1]))], 1)
-            keep = (scores > (1 - self.conf.width_confidence)) | junction
-            if token is not None:  # low-confidence points are never pruned
-                keep = keep | (token <= self.confidence_thresholds[i])
-            keep = keep & kmask
-            count = keep.sum(1)
-            size = int(count.max()) if count.numel() else 0
-            order = torch.argsort((~keep).to(torch.int8), dim=1, stable=True)[:, :size]
-            desc = desc.gather(1, order[..., None].expand(-1, -1, desc.shape[-1]))
-            enc = getattr(st, f"enc{k}")
-            enc = enc.gather(-2, order[None, :, None, :, None].expand(enc.shape[0], -1, enc.shape[2], -1, enc.shape[-1]))
-            ind = ind.gather(1, order)
-            kmask = torch.arange(size, device=desc.device)[None] < count[:, None]
-            counter = prune0 if k == 0 else prune1  # official: +1 for every layer a node survives
-            pairs = st.pairs[:, None].expand_as(ind)
-            counter.index_put_((pairs[kmask], ind[kmask]), torch.ones_like(ind[kmask]), accumulate=True)
-            setattr(st, f"enc{k}", enc)
-            setattr(st, f"ind{k}", ind)
-            setattr(st, f"kmask{k}", kmask)
-            setattr(st, f"amask{k}", _key_mask(kmask))
-            out.append(desc)
-        return out[0], out[1]
-
-    def _prune_mask(self, i: int, desc: torch.Tensor, token: Optional[torch.Tensor], num_junctions: int) -> torch.Tensor:
-        """Indices of the nodes kept after layer ``i`` (B == 1; LGS #L680-699, #L765-772)."""
-        scores = self.log_assignment[i].get_matchability(self._head_in(desc))
-        rows = torch.arange(scores.shape[1], device=scores.device)[None]
-        scores = torch.where(rows < num_junctions, torch.ones_like(scores), scores)
-        keep = scores > (1 - self.conf.width_confidence)
-        if token is not None:  # low-confidence points are never pruned
-            keep = keep | (token <= self.confidence_thresholds[i])
-        return torch.nonzero(keep[0]).squeeze(1)
-
 
 # ---------------------------------------------------------------------------------------------
-# helpers
+# the state of a forward
 # ---------------------------------------------------------------------------------------------
 
 
-#: the line graph of a layer whose ALMP is skipped (:meth:`LineLayer.is_identity`): no junction rows
+#: the line graph of a layer whose ALMP is skipped (:meth:`LightGlueStick.identity_almp_layers`): no junction rows
 _NO_LINES = LineGraph(0, None, None, None, None)
 
 
+class Heads(NamedTuple):
+    """The outputs of one assignment head (:meth:`LightGlueStick.heads`)."""
+
+    #: ``[b, N0 + 1, N1 + 1]`` point log assignment, dustbins last
+    log_assignment: torch.Tensor
+    #: ``[b, L0 + 1, L1 + 1]`` line log assignment, dustbins last
+    line_log_assignment: torch.Tensor
+    #: ``[b, L0, L1]`` line similarity before the softmaxes
+    raw_line_scores: torch.Tensor
+
+
 @dataclass
-class _State:
-    """Batch-indexed tensors of the pairs still running (early exit removes pairs)."""
+class MatchState:
+    """The tensors of the pairs still in the layers (batch index first, ``b`` pairs; the encodings
+    ``[2, b, 1, N, d]`` have it second), as :meth:`LightGlueStick.encode` builds them.
+
+    ``pairs`` ``[b]``: each row's pair in the batch. ``m``, ``n``: the batch's node counts before
+    pruning. ``desc0/1`` ``[b, N, D]``: node states. ``enc0/1``: rotary encodings. ``graph0/1``: line
+    graphs. ``kmask0/1`` ``[b, N]``: real nodes, ``amask0/1`` the matching attention key masks (None:
+    all real). ``idx0/1`` ``[b, L, 2]``: junction rows of each line (padded lines: 0), ``lmask0/1``
+    ``[b, L]``: real lines. ``ind0/1`` ``[b, N]``: original node index of each row, with pruning only.
+    """
 
     pairs: torch.Tensor
+    m: int
+    n: int
+    desc0: torch.Tensor
+    desc1: torch.Tensor
     enc0: torch.Tensor
     enc1: torch.Tensor
     graph0: LineGraph
@@ -685,30 +669,45 @@ class _State:
     idx1: torch.Tensor
     lmask0: Optional[torch.Tensor]
     lmask1: Optional[torch.Tensor]
-    ind0: Optional[torch.Tensor] = None  # [B, N'] original node index of each slot (batched pruning)
+    ind0: Optional[torch.Tensor] = None
     ind1: Optional[torch.Tensor] = None
 
-    def index(self, sel: torch.Tensor) -> "_State":
+    def select(self, sel: torch.Tensor) -> "MatchState":
+        """The state of the rows ``sel`` (1-D int64)."""
+
         def b(t):
             return None if t is None else t.index_select(0, sel)
 
-        return _State(
-            pairs=self.pairs.index_select(0, sel),
-            enc0=self.enc0.index_select(1, sel),
-            enc1=self.enc1.index_select(1, sel),
-            graph0=self.graph0.index_batch(sel),
-            graph1=self.graph1.index_batch(sel),
+        return MatchState(
+            pairs=self.pairs.index_select(0, sel), m=self.m, n=self.n, desc0=b(self.desc0), desc1=b(self.desc1),
+            enc0=self.enc0.index_select(1, sel), enc1=self.enc1.index_select(1, sel),
+            graph0=self.graph0.index_batch(sel), graph1=self.graph1.index_batch(sel),
             amask0=b(self.amask0), amask1=b(self.amask1), kmask0=b(self.kmask0), kmask1=b(self.kmask1),
             idx0=b(self.idx0), idx1=b(self.idx1), lmask0=b(self.lmask0), lmask1=b(self.lmask1),
             ind0=b(self.ind0), ind1=b(self.ind1),
         )
 
 
-def _unprune_heads(heads: tuple, st: "_State", m: int, n: int) -> tuple:
-    """Head outputs of packed (pruned) nodes back in the original node indices: the point log
-    assignment ``[b, m + 1, n + 1]`` holds -inf at pruned or padded entries (dustbins last)."""
-    la, lla, raw = heads
-    b = la.shape[0]
+# ---------------------------------------------------------------------------------------------
+# helpers
+# ---------------------------------------------------------------------------------------------
+
+
+def _unpack_matches(matches: torch.Tensor, scores: torch.Tensor, ind: torch.Tensor, other_ind: torch.Tensor,
+                    size: int) -> Tuple[torch.Tensor, torch.Tensor]:
+    """Matches ``[b, N']`` and scores of packed rows (original indices ``ind``, partners' ``other_ind``)
+    as ``[b, size]`` over the original nodes; pruned nodes are unmatched with score 0. Each row of
+    ``ind`` holds distinct indices."""
+    b = matches.shape[0]
+    target = torch.where(matches == -1, -1, other_ind.gather(1, matches.clamp(min=0)))
+    out = matches.new_full((b, size), -1).scatter_(1, ind, target)
+    return out, scores.new_zeros((b, size)).scatter_(1, ind, scores)
+
+
+def _unpack_assignment(la: torch.Tensor, st: MatchState) -> torch.Tensor:
+    """The point log assignment of packed rows ``[b, N0' + 1, N1' + 1]`` in the original node indices
+    ``[b, m + 1, n + 1]``, -inf at pruned or padded entries (dustbins last)."""
+    b, m, n = la.shape[0], st.m, st.n
     rows = torch.where(st.kmask0, st.ind0, m + 1)  # m + 1: a trash row, dropped below
     cols = torch.where(st.kmask1, st.ind1, n + 1)
     rows = torch.cat([rows, rows.new_full((b, 1), m)], 1)
@@ -716,21 +715,7 @@ def _unprune_heads(heads: tuple, st: "_State", m: int, n: int) -> tuple:
     full = la.new_full((b, m + 2, n + 2), float("-inf"))
     bi = torch.arange(b, device=la.device)[:, None, None]
     full[bi, rows[:, :, None], cols[:, None, :]] = la
-    return full[:, : m + 1, : n + 1], lla, raw
-
-
-def _check_states(states: Any, B: int, m: int, n: int, D: int, ref: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
-    """``states`` as a pair of floating tensors ``[B, m, D]`` / ``[B, n, D]`` on ``ref``'s device."""
-    if not isinstance(states, (tuple, list)) or len(states) != 2:
-        raise TypeError(f"states must be a pair (desc0, desc1) of tensors, got {type(states).__name__}")
-    for k, (t, size) in enumerate(zip(states, (m, n))):
-        if not isinstance(t, torch.Tensor) or not t.is_floating_point():
-            raise TypeError(f"states[{k}] must be a floating torch.Tensor, got {type(t).__name__}")
-        if tuple(t.shape) != (B, size, D):
-            raise ValueError(f"states[{k}] must be [B, N{k}, D] = {(B, size, D)}, got {tuple(t.shape)}")
-        if t.device != ref.device:
-            raise ValueError(f"states[{k}] is on {t.device} but the model is on {ref.device}")
-    return states[0], states[1]
+    return full[:, : m + 1, : n + 1]
 
 
 def _mask(mask: Optional[torch.Tensor]) -> Optional[torch.Tensor]:
@@ -749,10 +734,14 @@ def _key_mask(mask: Optional[torch.Tensor]) -> Optional[torch.Tensor]:
     return (mask | empty)[:, None, None, :]
 
 
-def _count(mask: Optional[torch.Tensor], B: int, n: int, device) -> torch.Tensor:
-    if mask is None:
-        return torch.full((B,), n, dtype=torch.long, device=device)
-    return mask.sum(1)
+def _mask_nodes(desc: torch.Tensor, mask: Optional[torch.Tensor]) -> torch.Tensor:
+    """``desc`` ``[B, N, D]`` with the padded rows set to 0."""
+    return desc if mask is None else desc.masked_fill(~mask[..., None], 0.0)
+
+
+def _node_counts(mask: Optional[torch.Tensor], size: int, pairs: torch.Tensor) -> torch.Tensor:
+    """``[B]`` number of real nodes of each pair."""
+    return torch.full_like(pairs, size) if mask is None else mask.sum(1)
 
 
 def _count_true(flags: torch.Tensor, mask: Optional[torch.Tensor]) -> torch.Tensor:
@@ -761,13 +750,18 @@ def _count_true(flags: torch.Tensor, mask: Optional[torch.Tensor]) -> torch.Tens
     return flags.sum(1)
 
 
-def _lines(data: Mapping[str, Any], i: int, B: int, device):
+def _lines(data: Mapping[str, Any], i: int, B: int, device) -> Tuple[torch.Tensor, Optional[torch.Tensor]]:
+    """``lines_junc_idx{i}`` as int64 ``[B, L, 2]`` (``L = 0`` when absent) and ``line_mask{i}`` (None: all real)."""
     idx = data.get(f"lines_junc_idx{i}")
     if idx is None:
         idx = torch.zeros((B, 0, 2), dtype=torch.long, device=device)
-    idx = idx.long()
-    lmask = _mask(data.get(f"line_mask{i}"))
-    return idx, lmask, idx.shape[1]
+    return idx.long(), _mask(data.get(f"line_mask{i}"))
+
+
+def _line_slots(idx: torch.Tensor, lmask: Optional[torch.Tensor]) -> torch.Tensor:
+    """Junction rows of each line for the heads: padded line slots may hold any index, so they point at
+    node 0 (masked in the heads)."""
+    return idx if lmask is None else idx.masked_fill(~lmask[..., None], 0)
 
 
 def _image_size(data: Mapping[str, Any], i: int) -> Optional[torch.Tensor]:
@@ -777,18 +771,17 @@ def _image_size(data: Mapping[str, Any], i: int) -> Optional[torch.Tensor]:
     return view.get("image_size")
 
 
-def _assemble(finished: Sequence[tuple], B: int):
-    """Put the head outputs of the pairs that exited at different layers back in batch order."""
-    if len(finished) == 1:
-        return finished[0][1]
-    out = []
-    for k in range(3):
-        ref = finished[-1][1][k] if finished[-1][1][k].shape[0] else finished[0][1][k]
+def _assemble(left: Sequence[Tuple[torch.Tensor, Dict[str, torch.Tensor]]], B: int) -> Dict[str, torch.Tensor]:
+    """The outputs of the groups of pairs that left the layers at different layers, in batch order."""
+    if len(left) == 1:
+        return dict(left[0][1])
+    out = {}
+    for key, ref in left[-1][1].items():
         full = ref.new_zeros((B,) + tuple(ref.shape[1:]))
-        for pairs, heads in finished:
-            full.index_copy_(0, pairs, heads[k])
-        out.append(full)
-    return tuple(out)
+        for pairs, outputs in left:
+            full.index_copy_(0, pairs, outputs[key])
+        out[key] = full
+    return out
 
 
 def _empty_output(B: int, m: int, n: int, L0: int, L1: int, dtype, device) -> Dict[str, Any]:

@@ -1,6 +1,6 @@
 """Behaviour of the LightGlueStick matcher beyond the official fixtures: any number of junctions,
 sparse = dense ALMP, batched = single runs (with per-pair early exit), zero lines / keypoints,
-training outputs, gradient checkpointing."""
+gradient checkpointing (the training outputs: lab/tests/train/test_model.py)."""
 
 from __future__ import annotations
 
@@ -361,39 +361,8 @@ def test_filter_matches_hand_computed():
 
 
 # ---------------------------------------------------------------------------------------------
-# training outputs, checkpointing, autocast, no global state
+# checkpointing, autocast, no global state
 # ---------------------------------------------------------------------------------------------
-
-
-def test_return_all_layers(model64, parity_dir):
-    data = _case_input(parity_dir, "small")
-    m = copy.copy(model64)
-    m.conf = copy.copy(model64.conf)
-    m.conf.depth_confidence = 0.03
-    with torch.no_grad():
-        early = m(data)
-        full = m(data, return_all_layers=True)  # disables early exit
-    n = m.conf.n_layers
-    assert full["early_exit_layer_idx"] == n and early["early_exit_layer_idx"] == 6
-    for key in ("all_log_assignment", "all_line_log_assignment", "all_confidence_logits0", "all_confidence_logits1"):
-        assert len(full[key]) == n
-    assert torch.equal(full["all_log_assignment"][-1], full["log_assignment"])
-    # head 5 on layer 5's descriptors is what the early exit returns
-    assert (full["all_log_assignment"][5] - early["log_assignment"]).abs().max() < 1e-9
-    assert (full["all_line_log_assignment"][5] - early["line_log_assignment"]).abs().max() < 1e-9
-    N0, N1 = data["keypoints0"].shape[1], data["keypoints1"].shape[1]
-    assert full["all_confidence_logits0"][0].shape == (1, N0)
-    assert full["all_confidence_logits1"][8].shape == (1, N1)
-
-
-def test_confidence_logits_are_detached():
-    gen = torch.Generator().manual_seed(5)
-    data = _random_pair(gen, 30, 25, 6, 5, dim=32)
-    model = LightGlueStick(input_dim=32, descriptor_dim=32, n_layers=3, num_heads=2).train()
-    out = model(data, return_all_layers=True)
-    out["all_confidence_logits0"][2].sum().backward()
-    assert model.token_confidence[2].token[0].weight.grad is not None
-    assert all(p.grad is None for p in model.transformers.parameters())
 
 
 def test_checkpointed_gradients_equal():
@@ -404,7 +373,7 @@ def test_checkpointed_gradients_equal():
         torch.manual_seed(0)
         model = LightGlueStick(input_dim=32, descriptor_dim=32, n_layers=2, num_heads=2, checkpointed=ckpt)
         model = model.double().train()
-        out = model(data, return_all_layers=True)
+        out = model(data)
         loss = out["log_assignment"][:, :-1, :-1].exp().sum() + out["line_log_assignment"].sum()
         loss.backward()
         grads.append(torch.cat([p.grad.flatten() for p in model.transformers.parameters()]))
@@ -580,9 +549,18 @@ def test_identity_almp_check_follows_weight_changes():
     layer = m.transformers[2].line_layer
     with torch.no_grad():
         assert layer.is_identity()
-        layer.ffn[-1].weight[0, 0] = 1e-4  # in place: the version counter changes
+        layer.ffn[-1].weight[0, 0] = 1e-4  # in place, outside the module: seen after forget_identity()
+        layer.forget_identity()
         assert not layer.is_identity()
         layer.ffn[-1].weight.zero_()
+        assert not layer.is_identity()  # the kept test
+        m.eval()  # train() / eval(), to() and load_state_dict read the weights again
+        assert layer.is_identity()
+        layer.ffn[-1].bias[1] = 1.0
+        m.load_state_dict(m.state_dict())
+        assert not layer.is_identity()
+        layer.ffn[-1].bias.zero_()
+        m.double()
         assert layer.is_identity()
     for p in layer.parameters():
         p.requires_grad_(False)

@@ -19,6 +19,7 @@ ort = pytest.importorskip("onnxruntime")
 
 from lightgluestick import cli  # noqa: E402
 from lightgluestick_lab.bench.matcher import synthetic_wireframe_pair  # noqa: E402
+from lightgluestick_lab.train.model import TrainableLightGlueStick  # noqa: E402
 from lightgluestick.matching import LightGlueStick  # noqa: E402
 from lightgluestick.matching.layers import filter_matches  # noqa: E402
 from lightgluestick.matching.onnx import (  # noqa: E402
@@ -121,8 +122,9 @@ def test_parity_demo_pair(matcher, onnx_matcher, demo_inputs):
 
 @pytest.fixture(scope="module")
 def trained():
-    """Our trained weights: their ALMP is active (the default's ALMP update is zero), so the line graph counts."""
-    return LightGlueStick(weights="lightgluestick-aliked", input_dim=128).eval()
+    """Our trained weights: their ALMP is active (the default's ALMP update is zero), so the line graph counts
+    (the lab's class, for the heads of every layer)."""
+    return TrainableLightGlueStick(weights="lightgluestick-aliked", input_dim=128).eval()
 
 
 @pytest.fixture(scope="module")

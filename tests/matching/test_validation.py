@@ -239,6 +239,6 @@ def test_inputs_not_modified(conf):
         before = _clone(data)
         model(data)
         assert _equal(data, before)
-        train_out = model.train()(data, return_all_layers=True)
+        train_out = model.train()(data)
         model.eval()
-        assert _equal(data, before) and len(train_out["all_log_assignment"]) == 2
+        assert _equal(data, before) and train_out["early_exit_layer_idx"] == 2

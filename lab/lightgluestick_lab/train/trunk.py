@@ -5,7 +5,7 @@ left at their zero initialisation (exactly the identity, which inference skips),
 layer ``s`` are a fixed function of a cached pair and of its keypoint budget. ``lightgluestick train
 export-trunk`` computes them once per pair of a training cache, for every ``k`` of ``trunk_splits``, and
 stores them with the budgeted pair; ``lightgluestick train fit`` with ``line_path_layers: k`` then runs only
-layers ``s ..`` from them (:meth:`~lightgluestick.matching.LightGlueStick.forward` with ``states``), training
+layers ``s ..`` from them (:meth:`~lightgluestick_lab.train.model.TrainableLightGlueStick.forward` with ``states``), training
 the ALMP layers and the line heads of those layers (:func:`line_path_parameters`).
 
 Every pair keeps one keypoint budget, drawn in ``max_keypoints_range`` from ``(seed, pair index)``
@@ -165,7 +165,7 @@ def export_trunk(base, model: torch.nn.Module, out: Union[str, os.PathLike], spl
 
     Args:
         base: the training cache (:class:`~lightgluestick_lab.train.dataset.CachedPairs`).
-        model: the initialisation (its first ALMP layers the identity, :func:`check_trunk_identity`); run in
+        model: a :class:`~lightgluestick_lab.train.model.TrainableLightGlueStick`, the initialisation (its first ALMP layers the identity, :func:`check_trunk_identity`); run in
             eval mode without gradients, on its device.
         out: the folder.
         splits: the ``k`` (layers trained from the states), each in ``[1, n_layers]``.
