@@ -165,8 +165,9 @@ def export_trunk(base, model: torch.nn.Module, out: Union[str, os.PathLike], spl
 
     Args:
         base: the training cache (:class:`~lightgluestick_lab.train.dataset.CachedPairs`).
-        model: a :class:`~lightgluestick_lab.train.model.TrainableLightGlueStick`, the initialisation (its first ALMP layers the identity, :func:`check_trunk_identity`); run in
-            eval mode without gradients, on its device.
+        model: the initialisation, a :class:`~lightgluestick_lab.train.model.TrainableLightGlueStick` (its first
+            ALMP layers the identity, :func:`check_trunk_identity`); run in eval mode without gradients, on its
+            device.
         out: the folder.
         splits: the ``k`` (layers trained from the states), each in ``[1, n_layers]``.
         budget_range: ``[lo, hi]`` keypoints per view, one budget per pair; None keeps every cached keypoint.
