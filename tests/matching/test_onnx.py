@@ -21,6 +21,7 @@ ort = pytest.importorskip("onnxruntime")
 from _models import active_line_path  # noqa: E402
 from lightgluestick import cli  # noqa: E402
 from lightgluestick_lab.bench.matcher import synthetic_wireframe_pair  # noqa: E402
+from lightgluestick_lab.train.model import TrainableLightGlueStick  # noqa: E402
 from lightgluestick.matching import LightGlueStick, save_checkpoint  # noqa: E402
 from lightgluestick.matching.layers import filter_matches  # noqa: E402
 from lightgluestick.matching.onnx import (  # noqa: E402
@@ -123,8 +124,11 @@ def test_parity_demo_pair(matcher, onnx_matcher, demo_inputs):
 
 @pytest.fixture(scope="module")
 def trained():
-    """Our trained weights: their ALMP is active (the default's ALMP update is zero), so the line graph counts."""
-    return active_line_path()
+    """Weights whose ALMP is active (the default's ALMP update is zero), so the line graph counts
+    (the lab's class, for the heads of every layer)."""
+    model = TrainableLightGlueStick(features="aliked").eval()
+    model.load_state_dict(active_line_path().state_dict())
+    return model.eval()
 
 
 @pytest.fixture(scope="module")
