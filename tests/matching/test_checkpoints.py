@@ -526,7 +526,7 @@ def test_cli_non_finite_weights_exit_2_naming_the_file(tmp_path, capsys):
 
     from lightgluestick.cli import main
 
-    record = torch.load(resolve("lightgluestick-aliked"), map_location="cpu", weights_only=True)
+    record = torch.load(resolve("aliked-lightglue-endpoints"), map_location="cpu", weights_only=True)
     key = next(k for k in record["state_dict"] if k.endswith(".bias"))
     record["state_dict"][key] = record["state_dict"][key].clone().fill_(float("nan"))
     torch.save(record, tmp_path / "nan.pth")
