@@ -276,7 +276,8 @@ class Pipeline:
             raise ValueError("onnx_path is for backend='onnxruntime'")
         self.backend = backend
         if backend == "onnxruntime":
-            self._init_onnx(matcher, weights, depth_confidence, width_confidence, filter_threshold, precision, onnx_path)
+            self._init_onnx(matcher, weights, depth_confidence, width_confidence, filter_threshold, precision, onnx_path,
+                            line_filter_threshold)
             return
         opts = {k: v for k, v in dict(depth_confidence=depth_confidence, width_confidence=width_confidence,
                                       filter_threshold=filter_threshold,
@@ -309,7 +310,7 @@ class Pipeline:
                              f"features={self.features_name!r} gives {self.frontend.descriptor_dim}-d")
 
     def _init_onnx(self, matcher, weights, depth_confidence, width_confidence, filter_threshold, precision,
-                   onnx_path) -> None:
+                   onnx_path, line_filter_threshold=None) -> None:
         """``backend="onnxruntime"``: an :class:`~lightgluestick.matching.onnx.OnnxMatcher` as the matcher."""
         from .matching.onnx import OnnxMatcher, cached_export, require_onnxruntime
 
@@ -332,9 +333,10 @@ class Pipeline:
                         raise ValueError("features='superpoint' needs the official LightGlueStick weights: pass weights=PATH")
                 from .matching import LightGlueStick
 
-                opts = {} if filter_threshold is None else {"filter_threshold": filter_threshold}
+                opts = {k: v for k, v in (("filter_threshold", filter_threshold),
+                                          ("line_filter_threshold", line_filter_threshold)) if v is not None}
                 matcher = LightGlueStick(weights=weights, input_dim=dim, **opts)
-            elif weights is not None or filter_threshold is not None:
+            elif weights is not None or filter_threshold is not None or line_filter_threshold is not None:
                 raise TypeError("pass either a matcher or weights / matcher options, not both")
             mdim = getattr(getattr(matcher, "conf", None), "input_dim", None)
             if mdim is not None and mdim != dim:
@@ -344,7 +346,9 @@ class Pipeline:
                                       weights=str(weights) if not isinstance(weights, dict) else "<dict>")
         elif matcher is not None or weights is not None:
             raise TypeError("with onnx_path the ONNX file fixes the matcher: pass no matcher and no weights")
-        self.matcher = OnnxMatcher(onnx_path, features=self.features_name, input_dim=dim, device=self.device)
+        # a line threshold other than the file's: OnnxMatcher filters the line matches again
+        self.matcher = OnnxMatcher(onnx_path, features=self.features_name, input_dim=dim, device=self.device,
+                                   line_filter_threshold=line_filter_threshold)
         if filter_threshold is not None and abs(filter_threshold - self.matcher.filter_threshold) > 1e-12:
             raise ValueError(f"the ONNX file '{onnx_path}' has filter_threshold {self.matcher.filter_threshold} "
                              f"fixed in its graph, not {filter_threshold}: export it with --filter-threshold")

@@ -30,12 +30,16 @@ input                        shape / dtype           meaning
 Outputs: ``log_assignment`` ``[1, N0 + 1, N1 + 1]`` and ``line_log_assignment`` ``[1, L0 + 1, L1 + 1]``
 (float32, dustbins last), ``matches0`` ``[1, N0]`` / ``matches1`` ``[1, N1]`` (int64, -1 = none),
 ``matching_scores0`` / ``1``, ``line_matches0`` ``[1, L0]`` / ``line_matches1`` ``[1, L1]``,
-``line_matching_scores0`` / ``1``. The match filter's threshold is fixed at export (metadata
-``filter_threshold``). An image with **no node at all** cannot go through attention; the runtime
+``line_matching_scores0`` / ``1``. The match filters' thresholds are fixed at export (metadata
+``filter_threshold`` for the points, ``line_filter_threshold`` for the lines: the matcher's
+``line_filter_threshold``, or its point threshold when that is None, as in the PyTorch model);
+:class:`OnnxMatcher` filters the line matches again from ``line_log_assignment`` when it is asked for
+another line threshold. An image with **no node at all** cannot go through attention; the runtime
 matcher (:class:`OnnxMatcher`) answers that case itself with the PyTorch model's empty output.
 
 Metadata (``metadata_props``): ``lightgluestick_format`` (= ``"matcher"``), ``features``,
-``input_dim``, ``descriptor_dim``, ``n_layers``, ``precision``, ``filter_threshold``, ``weights``,
+``input_dim``, ``descriptor_dim``, ``n_layers``, ``precision``, ``filter_threshold``,
+``line_filter_threshold``, ``weights``,
 ``opset``, ``version`` (the package's).
 
 Exporter: the TorchScript exporter (``torch.onnx.export(..., dynamo=False)``), which needs nothing
@@ -59,7 +63,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .layers import normalize_keypoints, sigmoid_log_double_softmax
+from .layers import filter_matches, normalize_keypoints, sigmoid_log_double_softmax
 from .lightgluestick import FEATURE_DIMS
 
 __all__ = [
@@ -139,6 +143,12 @@ def export_filter_matches(scores: torch.Tensor, th: float) -> Tuple[torch.Tensor
     return m0[:, :-1], m1[:, :-1], ms0[:, :-1], ms1[:, :-1]
 
 
+def _line_threshold(conf: Any) -> float:
+    """The line matches' threshold of a matcher config: ``line_filter_threshold``, else ``filter_threshold``."""
+    th = getattr(conf, "line_filter_threshold", None)
+    return float(conf.filter_threshold if th is None else th)
+
+
 class ExportableMatcher(nn.Module):
     """A LightGlueStick at a fixed depth with the flat tensor signature of the ONNX graph (module docstring).
 
@@ -161,6 +171,7 @@ class ExportableMatcher(nn.Module):
         self.matcher = matcher
         self.layers = layers
         self.filter_threshold = float(matcher.conf.filter_threshold)
+        self.line_filter_threshold = _line_threshold(matcher.conf)
 
     def _almp(self, block: nn.Module, x: torch.Tensor, enc: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
         """ALMP on the junction rows ``[0, J)``, ``J = max(idx) + 1`` (0 without lines), dense mask.
@@ -228,7 +239,7 @@ class ExportableMatcher(nn.Module):
         la = head(desc0, desc1)
         lla = self._line_head(head, desc0, desc1, lines_junc_idx0, lines_junc_idx1)
         m0, m1, ms0, ms1 = export_filter_matches(la, self.filter_threshold)
-        lm0, lm1, lms0, lms1 = export_filter_matches(lla, self.filter_threshold)
+        lm0, lm1, lms0, lms1 = export_filter_matches(lla, self.line_filter_threshold)
         return la, lla, m0, m1, ms0, ms1, lm0, lm1, lms0, lms1
 
 
@@ -338,6 +349,7 @@ def export_onnx(
         meta = {"lightgluestick_format": FORMAT, "features": features, "input_dim": str(input_dim),
                 "descriptor_dim": str(int(model.conf.descriptor_dim)), "n_layers": str(wrapper.layers),
                 "precision": precision, "filter_threshold": repr(wrapper.filter_threshold),
+                "line_filter_threshold": repr(wrapper.line_filter_threshold),
                 "weights": str(weights), "opset": str(opset), "version": str(__version__)}
         if cache_key:
             meta["cache_key"] = str(cache_key)
@@ -413,11 +425,20 @@ class OnnxMatcher:
         providers: onnxruntime execution providers (None: CUDA first when ``device`` is CUDA and
             available, then the CPU).
         device: where the outputs go (the inputs are copied to the host for onnxruntime).
+        line_filter_threshold: the line matches' threshold, in [0, 1) (None: the one fixed in the graph,
+            metadata ``line_filter_threshold``; a file without it: its ``filter_threshold``). Another
+            value filters the line matches again from ``line_log_assignment``, as the PyTorch matcher does.
     """
 
     def __init__(self, path: Union[str, os.PathLike], *, features: Optional[str] = None,
                  input_dim: Optional[int] = None, threads: Optional[int] = None,
-                 providers: Optional[Sequence[str]] = None, device: Union[str, torch.device] = "cpu") -> None:
+                 providers: Optional[Sequence[str]] = None, device: Union[str, torch.device] = "cpu",
+                 line_filter_threshold: float | None = None) -> None:
+        if line_filter_threshold is not None:
+            if isinstance(line_filter_threshold, bool) or not isinstance(line_filter_threshold, (int, float)):
+                raise TypeError(f"line_filter_threshold must be a number, got {type(line_filter_threshold).__name__}")
+            if not 0 <= line_filter_threshold < 1:
+                raise ValueError(f"line_filter_threshold must be in [0, 1), got {line_filter_threshold!r}")
         ort = require_onnxruntime()
         self.path = Path(path)
         if not self.path.is_file():
@@ -443,6 +464,10 @@ class OnnxMatcher:
         self.n_layers = int(self.metadata["n_layers"])
         self.precision = self.metadata.get("precision", "fp32")
         self.filter_threshold = float(self.metadata["filter_threshold"])
+        #: the line threshold fixed in the graph
+        self.graph_line_filter_threshold = float(self.metadata.get("line_filter_threshold", self.filter_threshold))
+        self.line_filter_threshold = (self.graph_line_filter_threshold if line_filter_threshold is None
+                                      else float(line_filter_threshold))
         if features is not None and features != self.features:
             raise ValueError(f"ONNX file '{self.path}' was exported for features={self.features!r}, "
                              f"not {features!r}: export one with 'lightgluestick export onnx OUT --features {features}'")
@@ -500,7 +525,12 @@ class OnnxMatcher:
                    "line_matching_scores0": torch.zeros((1, L0)), "line_matching_scores1": torch.zeros((1, L1))}
             return {k: v.to(dev) for k, v in out.items()}
         values = self.session.run(list(OUTPUT_NAMES), feed)
-        out: Dict[str, Any] = {k: torch.from_numpy(v).to(dev) for k, v in zip(OUTPUT_NAMES, values)}
+        out: Dict[str, Any] = {k: torch.from_numpy(v) for k, v in zip(OUTPUT_NAMES, values)}
+        if self.line_filter_threshold != self.graph_line_filter_threshold:
+            lm = filter_matches(out["line_log_assignment"], self.line_filter_threshold)
+            keys = ("line_matches0", "line_matches1", "line_matching_scores0", "line_matching_scores1")
+            out.update(zip(keys, lm, strict=True))
+        out = {k: v.to(dev) for k, v in out.items()}
         out["prune0"] = torch.full((1, m), float(self.n_layers), device=dev)
         out["prune1"] = torch.full((1, n), float(self.n_layers), device=dev)
         out["early_exit_layer_idx"] = self.n_layers
@@ -560,7 +590,7 @@ def cached_export(matcher: nn.Module, features: str, layers: Optional[int] = Non
     """The ONNX file of ``matcher`` in the cache (:func:`default_cache_path`), exported on first use.
 
     The slot is keyed by the exported configuration, and a file found in it is checked before use: its
-    metadata must carry the same key (``cache_key``), features, descriptor size, depth and threshold. A
+    metadata must carry the same key (``cache_key``), features, descriptor size, depth and thresholds. A
     file that fails (another configuration copied there, a truncated or corrupt file) is exported again,
     with a warning naming it; a file the export cannot replace is a ValueError naming it."""
     key = _cache_key(matcher, features, layers, precision)
@@ -568,7 +598,8 @@ def cached_export(matcher: nn.Module, features: str, layers: Optional[int] = Non
     n_layers = int(matcher.conf.n_layers) if layers is None else int(layers)
     expected = {"cache_key": key, "features": features, "input_dim": str(int(matcher.conf.input_dim)),
                 "n_layers": str(n_layers), "precision": precision,
-                "filter_threshold": repr(float(matcher.conf.filter_threshold))}
+                "filter_threshold": repr(float(matcher.conf.filter_threshold)),
+                "line_filter_threshold": repr(_line_threshold(matcher.conf))}
     if path.exists():
         why = _cache_mismatch(path, expected) if path.is_file() else "it is not a file"
         if why is None:
@@ -608,6 +639,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "(the exporter writes mixed-type LayerNormalization nodes that onnxruntime rejects)")
     p.add_argument("--filter-threshold", type=float, default=None,
                    help="match threshold fixed in the graph (default: the checkpoint's)")
+    p.add_argument("--line-filter-threshold", type=float, default=None,
+                   help="line match threshold fixed in the graph (default: the checkpoint's, else --filter-threshold)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -620,9 +653,12 @@ def run(args: argparse.Namespace) -> int:
     weights = args.weights if args.weights is not None else DEFAULT_MATCHER.get(args.features)
     if weights is None:
         raise ValueError(f"features={args.features!r} has no default matcher weights: pass --weights PATH")
-    opts = {} if args.filter_threshold is None else {"filter_threshold": args.filter_threshold}
-    if args.filter_threshold is not None and not 0 <= args.filter_threshold < 1:
-        raise ValueError(f"--filter-threshold must be in [0, 1), got {args.filter_threshold}")
+    opts = {}
+    for name, value in (("filter_threshold", args.filter_threshold), ("line_filter_threshold", args.line_filter_threshold)):
+        if value is not None:
+            if not 0 <= value < 1:
+                raise ValueError(f"--{name.replace('_', '-')} must be in [0, 1), got {value}")
+            opts[name] = value
     matcher = LightGlueStick(weights=weights, input_dim=FEATURE_DESCRIPTOR_DIMS[args.features], **opts).eval()
     n = int(matcher.conf.n_layers)
     if args.layers is not None and args.layers > n:

@@ -120,6 +120,44 @@ def test_parity_demo_pair(matcher, onnx_matcher, demo_inputs):
     assert out["early_exit_layer_idx"] == 9
 
 
+@pytest.mark.parametrize("th", [0.05, 0.3, 0.6])
+def test_line_filter_threshold_parity(onnx_file, demo_inputs, th):
+    """OnnxMatcher(line_filter_threshold=th) gives the PyTorch matcher's line matches at that threshold."""
+    torch_matcher = LightGlueStick(weights=DEFAULT_MATCHER["aliked"], input_dim=128, line_filter_threshold=th).eval()
+    om = OnnxMatcher(onnx_file, line_filter_threshold=th)
+    assert om.line_filter_threshold == th and om.graph_line_filter_threshold == torch_matcher.conf.filter_threshold
+    with torch.inference_mode():
+        ref = torch_matcher(demo_inputs)
+    out = om(demo_inputs)
+    for key in ("line_matches0", "line_matches1", "matches0", "matches1"):
+        assert torch.equal(ref[key], out[key]), key
+    assert (ref["line_matching_scores0"] - out["line_matching_scores0"]).abs().max() < 1e-4
+    assert int((out["line_matches0"] > -1).sum()) > 5
+    with pytest.raises(ValueError, match=r"line_filter_threshold must be in \[0, 1\)"):
+        OnnxMatcher(onnx_file, line_filter_threshold=1.5)
+
+
+def test_line_filter_threshold_fixed_in_the_graph(trained, tmp_path):
+    """'export onnx --line-filter-threshold 0.3' filters the graph's line matches at 0.3 and records it;
+    the point threshold stays the checkpoint's."""
+    weights = save_checkpoint(trained, tmp_path / "active.pth", half=False)
+    out = tmp_path / "lines03.onnx"
+    assert cli.main(["export", "onnx", str(out), "--weights", str(weights), "--layers", "2",
+                     "--line-filter-threshold", "0.3"]) == 0
+    meta = read_metadata(out)
+    assert float(meta["line_filter_threshold"]) == 0.3
+    assert float(meta["filter_threshold"]) == trained.conf.filter_threshold
+    om = OnnxMatcher(out)
+    assert om.line_filter_threshold == om.graph_line_filter_threshold == 0.3
+    d = synthetic_wireframe_pair(150, 40, seed=3)
+    with torch.inference_mode():
+        ref = trained(d, return_all_layers=True)
+    got = om(d)
+    want = filter_matches(ref["all_line_log_assignment"][1], 0.3)
+    assert torch.equal(got["line_matches0"], want[0]) and torch.equal(got["line_matches1"], want[1])
+    assert cli.main(["export", "onnx", str(tmp_path / "x.onnx"), "--line-filter-threshold", "1.2"]) == 2
+
+
 @pytest.fixture(scope="module")
 def trained():
     """Our trained weights: their ALMP is active (the default's ALMP update is zero), so the line graph counts."""
