@@ -349,7 +349,7 @@ def _check_outputs(args, images) -> None:
 
 
 def _run_match(args, image0, image1) -> int:
-    from .io import load_image
+    from .io import check_image_file
     from .pipeline import Pipeline
 
     if args.out is None:
@@ -357,7 +357,7 @@ def _run_match(args, image0, image1) -> int:
             args.no_plots = True
         args.out = "lightgluestick_out"
     for path in (image0, image1):
-        load_image(path)  # fail fast, with the file's name, before any model is built
+        check_image_file(path)  # fail fast, with the file's name, before any model is built (no decoding)
     _check_device(args.device)
     _check_outputs(args, (image0, image1))
     if args.lines == "pytlsd":

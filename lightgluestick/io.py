@@ -223,20 +223,9 @@ def image_size_from_header(path: Union[str, os.PathLike]) -> Optional[Tuple[int,
             Image.MAX_IMAGE_PIXELS = limit
 
 
-def read_image_array(path: Union[str, os.PathLike], max_pixels: Optional[int] = MAX_DECODE_PIXELS,
-                     exif: bool = True) -> np.ndarray:
-    """Decode an image file to a numpy array ``[H, W]`` or ``[H, W, 3]`` in RGB order, any bit depth
-    (an alpha channel is dropped).
-
-    Before the file is read: its first bytes must be those of a format we decode (:func:`image_format`:
-    JPEG, PNG, TIFF, BMP, WebP, JPEG 2000, PNM, PFM, Radiance HDR, Sun raster), its header must give its
-    size, and (unless ``max_pixels`` is None) the size must be at most ``max_pixels`` pixels and the file
-    at most 8 bytes a pixel of that limit (plus 64 MiB). ``exif``: apply the file's EXIF orientation
-    (OpenCV's ``IMREAD_ANYCOLOR | IMREAD_ANYDEPTH`` does), so a photo taken upright comes out upright;
-    ``False`` keeps the sensor orientation."""
-    import cv2
-
-    p = Path(path)
+def _checked_file(p: Path, max_pixels: int | None) -> tuple[str, tuple[int, int] | None]:
+    """The checks :func:`read_image_array` makes before reading ``p``: ``(format name, (W, H) from the
+    header or None when ``max_pixels`` is None and the header was not read)``; ValueError naming ``p``."""
     if not p.exists():
         raise ValueError(f"image file not found: '{p}'")
     if p.is_dir():
@@ -253,6 +242,7 @@ def read_image_array(path: Union[str, os.PathLike], max_pixels: Optional[int] = 
     if fmt is None:
         raise ValueError(f"cannot decode image file '{p}': its first bytes are not those of an image format "
                          f"we decode ({', '.join(n for n, _ in _FORMATS)})")
+    size = None
     if max_pixels is not None:
         most = max_pixels * _BYTES_PER_PIXEL + _SLACK_BYTES
         if nbytes > most:
@@ -269,6 +259,40 @@ def read_image_array(path: Union[str, os.PathLike], max_pixels: Optional[int] = 
                 f"limit of {max_pixels / 1e6:.0f} MP (max_pixels; decoding needs the full image in memory "
                 "before any resize). Downscale the file, or pass max_pixels=None if you have the memory"
             )
+    return fmt, size
+
+
+def check_image_file(path: str | os.PathLike, max_pixels: int | None = MAX_DECODE_PIXELS) -> tuple[int, int]:
+    """Check an image file without decoding its pixels: what :func:`read_image_array` checks before reading
+    it (it exists, is a file, is not empty, starts like a format we decode, is within ``max_pixels``),
+    and its header's size (``(W, H)``, returned; the EXIF orientation is not applied) is at least
+    ``MIN_SIDE`` a side. ValueError naming the file otherwise; a damaged body is found when decoding."""
+    p = Path(path)
+    fmt, size = _checked_file(p, max_pixels)
+    if size is None:
+        size = image_size_from_header(p)
+    if size is None:
+        raise ValueError(f"cannot decode image file '{p}': it starts like a {fmt} file but its header does not "
+                         f"give the image size (damaged or truncated?)")
+    _check_shape((size[1], size[0], 1), _describe(str(p)))
+    return size
+
+
+def read_image_array(path: Union[str, os.PathLike], max_pixels: Optional[int] = MAX_DECODE_PIXELS,
+                     exif: bool = True) -> np.ndarray:
+    """Decode an image file to a numpy array ``[H, W]`` or ``[H, W, 3]`` in RGB order, any bit depth
+    (an alpha channel is dropped).
+
+    Before the file is read: its first bytes must be those of a format we decode (:func:`image_format`:
+    JPEG, PNG, TIFF, BMP, WebP, JPEG 2000, PNM, PFM, Radiance HDR, Sun raster), its header must give its
+    size, and (unless ``max_pixels`` is None) the size must be at most ``max_pixels`` pixels and the file
+    at most 8 bytes a pixel of that limit (plus 64 MiB). ``exif``: apply the file's EXIF orientation
+    (OpenCV's ``IMREAD_ANYCOLOR | IMREAD_ANYDEPTH`` does), so a photo taken upright comes out upright;
+    ``False`` keeps the sensor orientation."""
+    import cv2
+
+    p = Path(path)
+    fmt = _checked_file(p, max_pixels)[0]
     try:
         data = np.fromfile(str(p), dtype=np.uint8)
     except OSError as exc:
@@ -386,5 +410,5 @@ def unscale_points(points: torch.Tensor, scale: Tuple[float, float]) -> torch.Te
     return (points + 0.5) / s - 0.5
 
 
-__all__ = ["load_image", "read_image_array", "image_size_from_header", "image_format", "FLOAT_TOLERANCE",
+__all__ = ["load_image", "read_image_array", "check_image_file", "image_size_from_header", "image_format", "FLOAT_TOLERANCE",
            "MAX_DECODE_PIXELS", "resize_image", "unscale_points", "ImageLike", "MIN_SIDE"]

@@ -172,3 +172,36 @@ def test_json_on_stdout_without_out_writes_no_plots(good, tmp_path, capsys, monk
     code = main(["match", good, good, "--json", "-", "--device", "cpu", "--max-keypoints", "64"])
     out = capsys.readouterr().out
     assert code == 0 and out.lstrip().startswith("{") and not (tmp_path / "lightgluestick_out").exists()
+
+
+def test_match_decodes_each_image_once(good, tmp_path, capsys, monkeypatch):
+    """The early check reads headers only; the pipeline decodes each file once and the JSON names both sources."""
+    import json
+
+    import lightgluestick.io as lio
+
+    other = tmp_path / "other.png"
+    cv2.imwrite(str(other), (np.random.default_rng(1).random((64, 80)) * 255).astype(np.uint8))
+    decoded = []
+    real = lio.read_image_array
+
+    def counting(path, *a, **k):
+        decoded.append(str(path))
+        return real(path, *a, **k)
+
+    monkeypatch.setattr(lio, "read_image_array", counting)
+    code = main(["match", good, str(other), "--json", "-", "--no-plots", "--device", "cpu", "--max-keypoints", "64"])
+    out = capsys.readouterr().out
+    assert code == 0 and sorted(decoded) == sorted([good, str(other)])
+    doc = json.loads(out)
+    assert (doc["image0"], doc["image1"]) == (good, str(other))
+
+
+def test_damaged_image_body_exit_2_names_the_file(good, tmp_path, capsys):
+    """A file whose header passes the early check but whose pixels do not decode: one line naming it."""
+    bad = tmp_path / "cut.png"
+    data = open(good, "rb").read()
+    bad.write_bytes(data[:60])
+    code, err = _run(["match", good, str(bad), "--no-plots", "--device", "cpu", "--max-keypoints", "64"], capsys)
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and str(bad) in lines[0] and "Traceback" not in err

@@ -239,3 +239,25 @@ def test_no_pillow_warning_between_its_limit_and_ours(tmp_path, monkeypatch):
             load_image(p, max_pixels=100_000)
     monkeypatch.setattr(Image, "MAX_IMAGE_PIXELS", 50_000)
     assert load_image(p)[1] == (400, 300) and Image.MAX_IMAGE_PIXELS == 50_000  # Pillow's setting restored
+
+
+def test_check_image_file_reads_the_header_only(tmp_path, monkeypatch):
+    """check_image_file: the size from the header, the pre-decoding refusals, and no pixel decoded."""
+    import cv2
+
+    import lightgluestick.io as lio
+
+    p = tmp_path / "a b.png"
+    cv2.imwrite(str(p), np.zeros((40, 50), np.uint8))
+    tiny = tmp_path / "tiny.png"
+    cv2.imwrite(str(tiny), np.zeros((4, 50), np.uint8))
+    calls = []
+    monkeypatch.setattr(cv2, "imdecode", lambda *a, **k: calls.append(1))
+    assert lio.check_image_file(p) == (50, 40)
+    with pytest.raises(ValueError, match="too small"):
+        lio.check_image_file(tiny)
+    with pytest.raises(ValueError, match="over the decoding limit"):
+        lio.check_image_file(p, max_pixels=100)
+    with pytest.raises(ValueError, match="not found"):
+        lio.check_image_file(tmp_path / "missing.png")
+    assert calls == []
