@@ -31,11 +31,26 @@ class UsageError(Exception):
     """Bad command-line input: reported in one line, exit code 2."""
 
 
+class _DefaultsFormatter(argparse.HelpFormatter):
+    """Help that ends an option's text with ``(default: X)`` when the option is not required, its default
+    is neither None nor SUPPRESS, and the text does not state a default itself."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if action.required or action.default is None or action.default is argparse.SUPPRESS:
+            return text
+        if "%(default)" in text or "default:" in text.lower() or "(default" in text.lower():
+            return text
+        if action.option_strings or action.nargs in (argparse.OPTIONAL, argparse.ZERO_OR_MORE):
+            return f"{text} (default: %(default)s)" if text else "(default: %(default)s)"
+        return text
+
+
 class _Parser(argparse.ArgumentParser):
     """The parser class of every (sub)command: help shows the defaults; an error is one line, exit code 2."""
 
     def __init__(self, *args, **kwargs):
-        kwargs.setdefault("formatter_class", argparse.ArgumentDefaultsHelpFormatter)
+        kwargs.setdefault("formatter_class", _DefaultsFormatter)
         super().__init__(*args, **kwargs)
 
     def error(self, message: str):  # one line instead of usage + message

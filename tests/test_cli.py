@@ -119,7 +119,8 @@ def _leaf_commands():
 
 
 def test_one_tree_every_subcommand_help_shows_defaults(capsys):
-    """Every command of the table is a parser of the tree; its --help exits 0 and shows at least one default."""
+    """Every command of the table is a parser of the tree; its --help exits 0 and shows a default when an
+    option has one."""
     leaves = _leaf_commands()
     assert ["match"] in leaves and ["export", "onnx"] in leaves
     for words in leaves:
@@ -128,7 +129,9 @@ def test_one_tree_every_subcommand_help_shows_defaults(capsys):
         out = " ".join(capsys.readouterr().out.split())
         assert e.value.code == 0, words
         assert out.startswith(f"usage: lightgluestick {' '.join(words)} "), (words, out[:80])
-        assert "(default: " in out, words
+        shown = [a for a in _leaf_parser(words)._actions if a.option_strings and not a.required
+                 and a.default not in (None, __import__("argparse").SUPPRESS) and a.help != __import__("argparse").SUPPRESS]
+        assert "(default: " in out or not shown, words
 
 
 @pytest.mark.parametrize("depth", [0, 1, 2])
@@ -205,3 +208,33 @@ def test_damaged_image_body_exit_2_names_the_file(good, tmp_path, capsys):
     code, err = _run(["match", good, str(bad), "--no-plots", "--device", "cpu", "--max-keypoints", "64"], capsys)
     lines = err.strip().splitlines()
     assert code == 2 and len(lines) == 1 and str(bad) in lines[0] and "Traceback" not in err
+
+
+def test_help_states_each_default_once_and_none_for_required_options(capsys):
+    """No option's help shows '(default:' twice, nor '(default: None)', and no required option shows a default."""
+    import re
+
+    for words in _leaf_commands():
+        parser = _leaf_parser(words)
+        with pytest.raises(SystemExit):
+            main([*words, "--help"])
+        out = capsys.readouterr().out
+        entries = re.split(r"\n  (?=-)", out)  # one entry per option
+        for entry in entries:
+            flat = " ".join(entry.split())
+            assert flat.count("(default:") <= 1, (words, flat)
+            assert "(default: None)" not in flat, (words, flat)
+        for action in parser._actions:
+            if action.required and action.option_strings:
+                entry = next(e for e in entries if e.lstrip().startswith(action.option_strings[0]))
+                assert "(default:" not in entry, (words, entry)
+
+
+def _leaf_parser(words):
+    from lightgluestick.cli import build_parser
+
+    parser = build_parser([*words])
+    for w in words:
+        sub = next(a for a in parser._actions if isinstance(a, __import__("argparse")._SubParsersAction))
+        parser = sub.choices[w]
+    return parser
