@@ -100,6 +100,8 @@ REDUCED_PRECISION_MESSAGE = (
     "ONNX export in fp16/bf16 is not available yet: the TorchScript exporter writes LayerNormalization nodes "
     "with mixed fp16/fp32 types, which onnxruntime refuses to load; export in fp32")
 _DTYPES = {"fp32": torch.float32, "fp16": torch.float16, "bf16": torch.bfloat16}
+#: the precisions ``export onnx`` writes (:data:`REDUCED_PRECISION_MESSAGE` for the others)
+EXPORT_PRECISIONS = ("fp32",)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -634,9 +636,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--layers", type=count_arg("--layers", 1), default=None,
                    help="layers to run (default: all). The graph runs this fixed depth: early exit and "
                         "point pruning are off in the ONNX model")
-    p.add_argument("--precision", default="fp32", choices=["fp32", "fp16", "bf16"],
-                   help="precision of the transformer layers (heads stay fp32); fp16/bf16 are refused "
-                        "(the exporter writes mixed-type LayerNormalization nodes that onnxruntime rejects)")
+    p.add_argument("--precision", default="fp32", choices=list(EXPORT_PRECISIONS),
+                   help="precision of the graph (fp16/bf16 exports are not offered: the exporter writes "
+                        "mixed-type LayerNormalization nodes that onnxruntime rejects)")
     p.add_argument("--filter-threshold", type=float, default=None,
                    help="match threshold fixed in the graph (default: the checkpoint's)")
     p.add_argument("--line-filter-threshold", type=float, default=None,

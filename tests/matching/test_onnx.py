@@ -287,13 +287,30 @@ def test_errors(onnx_file, tmp_path, monkeypatch, capsys):
     err = capsys.readouterr().err
     assert "has 9 layers" in err and len(err.strip().splitlines()) == 1
     assert cli.main(["export", "onnx", str(tmp_path / "x.onnx"), "--precision", "fp16"]) == 2
-    assert "fp16/bf16" in capsys.readouterr().err
+    assert "invalid choice: 'fp16'" in capsys.readouterr().err
     # onnxruntime missing: the extra is named
     monkeypatch.setitem(sys.modules, "onnxruntime", None)
     with pytest.raises(ImportError, match=r"\.\[onnx\]"):
         OnnxMatcher(onnx_file)
     assert cli.main(["match", str(DEMO_PAIR[0]), str(DEMO_PAIR[1]), "--backend", "onnxruntime", "--no-plots"]) == 2
     assert '.[onnx]' in capsys.readouterr().err
+
+
+def test_export_precision_choices_are_the_ones_that_export(capsys, tmp_path):
+    """'export onnx --precision' offers fp32 only; fp16 and bf16 are refused by argparse, before any work."""
+    import argparse
+
+    from lightgluestick.matching.onnx import add_arguments
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    action = next(a for a in p._actions if a.dest == "precision")
+    assert list(action.choices) == ["fp32"] and action.default == "fp32"
+    for value in ("fp16", "bf16"):
+        assert cli.main(["export", "onnx", str(tmp_path / "x.onnx"), "--precision", value]) == 2
+        err = capsys.readouterr().err
+        assert f"invalid choice: '{value}'" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "x.onnx").exists()
 
 
 def test_exported_file_mode_follows_the_umask(onnx_file):
