@@ -131,18 +131,25 @@ def weight_files() -> List[Tuple[str, str, str, str]]:
 
 
 def markdown_table(infos: Optional[List[LicenceInfo]] = None) -> str:
-    """The README's licence table: runtime dependencies, optional extras and weight files."""
+    """The licence tables: the installed runtime dependencies, the installed optional extras (the others
+    are named in one line, with no licence), and the weight files."""
     infos = runtime_distributions() if infos is None else infos
     lines = ["| runtime dependency | version | licence | from |", "|---|---|---|---|"]
     for i in infos:
+        if i.source == "missing":  # a requirement of another platform that pip skipped: not installed
+            continue
         lines.append(f"| {i.name} | {i.version} | {i.licence or '**undetermined**'} | {i.source} |")
-    lines += ["", "| optional | licence | role |", "|---|---|---|"]
+    rows, absent = [], []
     for name, role in OPTIONAL.items():
         try:
-            lic = licence_of(md.distribution(name)).licence
+            info = licence_of(md.distribution(name))
         except md.PackageNotFoundError:
-            lic = KNOWN_LICENCES.get(name, ("not installed", ""))[0]
-        lines.append(f"| {name} | {lic} | {role} |")
+            absent.append(name)
+            continue
+        rows.append(f"| {name} | {info.version} | {info.licence or '**undetermined**'} | {role} |")
+    lines += ["", "| optional (installed) | version | licence | role |", "|---|---|---|---|", *rows]
+    if absent:
+        lines += ["", f"not installed, so not listed: {', '.join(absent)}"]
     lines += ["", "| weights | file | licence | origin |", "|---|---|---|---|"]
     for row in weight_files():
         lines.append("| " + " | ".join(row) + " |")
