@@ -288,7 +288,7 @@ def build_parser(argv: Optional[List[str]] = None) -> argparse.ArgumentParser:
         if chosen is None or (group, name) in chosen:
             module = _module(target)
             module.add_arguments(p)
-            p.set_defaults(_run=module.run, _prog=p.prog)
+            p.set_defaults(_run=module.run, _prog=p.prog, _parser=p)
     return parser
 
 
@@ -540,6 +540,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         return 2
     parser = build_parser(argv)
     debug = os.environ.get("LIGHTGLUESTICK_DEBUG") == "1"
+    args = None
     try:
         args, extra = parser.parse_known_args(argv)
         if extra:  # named by the deepest command given, not the top level
@@ -554,7 +555,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         if isinstance(exc, ImportError) and "pip install" not in str(exc):
             return _internal_error(exc)  # an import bug inside the package, not a missing optional extra
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        print(f"{PROG}: error: {msg}", file=sys.stderr)
+        print(f"{PROG}: error: {_option_names(msg, args)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=sys.stderr)
@@ -573,6 +574,27 @@ def main(argv: Optional[List[str]] = None) -> int:
         if debug:
             raise
         return _internal_error(exc)
+
+
+def _option_names(msg: str, args: Optional[argparse.Namespace]) -> str:
+    """``msg`` (an API error) in the command's terms: ``name=value`` becomes ``--name value`` and a bare
+    ``multi_word`` API name becomes its option, for each option of the command that ran (``args._parser``)
+    whose option string the message does not already hold."""
+    import re
+
+    parser = getattr(args, "_parser", None)
+    if parser is None:
+        return msg
+    for action in parser._actions:
+        longs = [o for o in action.option_strings if o.startswith("--")]
+        dest = action.dest
+        if not longs or not dest.isidentifier() or longs[0] in msg:
+            continue
+        opt = longs[0]
+        msg = re.sub(rf"(?<![\w.'\-]){dest}=(['\"]?)([^\s,;:)'\"]*)\1", lambda m, o=opt: f"{o} {m.group(2)}", msg)
+        if "_" in dest:
+            msg = re.sub(rf"(?<![\w.'\-]){dest}(?![\w(])", opt, msg)
+    return msg
 
 
 def _internal_error(exc: BaseException) -> int:

@@ -238,3 +238,33 @@ def _leaf_parser(words):
         sub = next(a for a in parser._actions if isinstance(a, __import__("argparse")._SubParsersAction))
         parser = sub.choices[w]
     return parser
+
+
+@pytest.mark.parametrize("args,option,api", [
+    (["match", "{good}", "{good}", "--features", "superpoint", "--no-plots", "--device", "cpu"],
+     "--superpoint-weights PATH", "superpoint_weights"),
+    (["extract", "--images", "{dir}", "--out", "{dir}/f.h5", "--features", "superpoint", "--device", "cpu"],
+     "--superpoint-weights PATH", "superpoint_weights"),
+    (["match", "{good}", "{good}", "--backend", "onnxruntime", "--depth-confidence", "0.9", "--no-plots",
+      "--device", "cpu"], "--depth-confidence 0.9", "depth_confidence"),
+])
+def test_api_errors_name_the_option(good, tmp_path, capsys, args, option, api):
+    """A ValueError of the API that reaches the CLI names the command's option, not the API field."""
+    if "onnxruntime" in args:
+        pytest.importorskip("onnxruntime")
+    words = [a.format(good=good, dir=str(tmp_path)) for a in args]
+    code, err = _run(words, capsys)
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and option in lines[0] and api not in lines[0], lines
+
+
+def test_option_names_rewrites_api_fields_of_the_command_only():
+    from lightgluestick.cli import _option_names, build_parser
+
+    args = build_parser(["match", "a", "b"]).parse_args(["match", "a", "b"])
+    assert _option_names("max_keypoints must be -1 (no limit), got -7", args) == "--max-keypoints must be -1 (no limit), got -7"
+    assert _option_names("use backend='torch' or leave it unset", args) == "use --backend torch or leave it unset"
+    assert _option_names("width_confidence=2 and max_lines=-9", args) == "--width-confidence 2 and --max-lines -9"
+    kept = "pass resize=N (CLI --resize N); merge_radius=3 of FrontendConfig.max_pixels"
+    assert _option_names(kept, args) == kept  # --resize already named; no such options in 'match'
+    assert _option_names("max_keypoints=3", None) == "max_keypoints=3"
