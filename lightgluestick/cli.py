@@ -576,7 +576,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         return _internal_error(exc)
 
 
-def _option_names(msg: str, args: Optional[argparse.Namespace]) -> str:
+def _option_names(msg: str, args: argparse.Namespace | None) -> str:
     """``msg`` (an API error) in the command's terms: ``name=value`` becomes ``--name value`` and a bare
     ``multi_word`` API name becomes its option, for each option of the command that ran (``args._parser``)
     whose option string the message does not already hold."""
