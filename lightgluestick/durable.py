@@ -13,7 +13,8 @@
 * :func:`same_file` compares an output with an input by resolved path and by inode (a hard link or a
   symbolic link to an input is that input).
 
-Users: :mod:`lightgluestick.collection.store` (``features.h5``, ``matches.h5``), the COLMAP export, the
+Users: :mod:`lightgluestick.collection.store` (``features.h5``, ``matches.h5``), the COLMAP export, the plots
+(:func:`lightgluestick.viz2d.save_plot`), the
 training cache's row files (:mod:`lightgluestick_lab.train.rows`), the ONNX export and the CLI's JSON files.
 
 Outputs are symbolic-link aware: a link is followed to its target, which is locked and replaced (the

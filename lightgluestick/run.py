@@ -108,7 +108,7 @@ def run_demo(img1: str, img2: str, conf: dict[str, Any], out: Path = Path("."), 
     for (what, draw), name in zip(drawings, PICTURES, strict=True):
         viz2d.plot_images([img0, img1_], [f"Image 1 - {what}", f"Image 2 - {what}"], dpi=100)
         draw()
-        plt.savefig(out / name)
+        viz2d.save_plot(out / name)  # atomic: a failed write keeps the previous picture
         if not show:
             plt.close(plt.gcf())
     if show:

@@ -230,10 +230,31 @@ def add_text(idx: int, text: str, pos=(0.01, 0.99), fs: int = 11, color: str = "
 
 
 def save_plot(path: Union[str, os.PathLike], fig=None, dpi: Optional[int] = None) -> None:
-    """Write ``fig`` (default: the current pyplot figure) to ``path`` (folders created)."""
+    """Write ``fig`` (default: the current pyplot figure) to ``path`` (folders created), atomically: the
+    picture is drawn into a temporary file in the same folder, fsynced and renamed onto ``path``
+    (:func:`lightgluestick.durable.replace_durably`), so ``path`` is the old file or the whole new one.
+    The format comes from ``path``'s suffix (matplotlib's default, PNG, without one).
+
+    Raises :class:`lightgluestick.durable.StorageError` naming ``path`` for a full disk or a refused write."""
+    from .durable import replace_durably, resolve_output, storage_error, temp_name, umask_mode
+
     fig = fig if fig is not None else _pyplot().gcf()
-    os.makedirs(os.path.dirname(os.path.abspath(path)) or ".", exist_ok=True)
-    fig.savefig(path, dpi=dpi if dpi is not None else fig.dpi)
+    try:
+        os.makedirs(os.path.dirname(os.path.abspath(path)) or ".", exist_ok=True)
+    except OSError as exc:
+        raise (storage_error(exc, path) or exc) from None
+    suffix = os.path.splitext(os.fspath(path))[1].lstrip(".").lower()
+    tmp = temp_name(resolve_output(path))
+    try:
+        with open(tmp, "wb") as fh:
+            fig.savefig(fh, format=suffix or None, dpi=dpi if dpi is not None else fig.dpi)
+        os.chmod(tmp, umask_mode())
+        replace_durably(tmp, path)
+    except OSError as exc:
+        raise (storage_error(exc, path) or exc) from None
+    finally:
+        if tmp.exists():
+            tmp.unlink()
 
 
 __all__ = ["plot_images", "plot_keypoints", "plot_matches", "plot_lines", "plot_line_matches", "plot_color_line_matches",

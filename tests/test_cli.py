@@ -268,3 +268,38 @@ def test_option_names_rewrites_api_fields_of_the_command_only():
     kept = "pass resize=N (CLI --resize N); merge_radius=3 of FrontendConfig.max_pixels"
     assert _option_names(kept, args) == kept  # --resize already named; no such options in 'match'
     assert _option_names("max_keypoints=3", None) == "max_keypoints=3"
+
+
+def test_full_disk_while_plotting_keeps_the_previous_png_and_names_it(good, tmp_path, capsys, monkeypatch):
+    """A plot written on a full disk: exit 2, one line naming the PNG, the previous PNG whole, no temp file."""
+    import errno
+
+    from matplotlib.figure import Figure
+
+    out = tmp_path / "plots"
+    out.mkdir()
+    previous = out / "lines.png"
+    cv2.imwrite(str(previous), np.full((20, 30), 7, np.uint8))
+    before = previous.read_bytes()
+
+    def full_disk(self, fname, *a, **k):
+        fname.write(b"\x89PNG\r\n\x1a\n partial")
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(Figure, "savefig", full_disk)
+    code, err = _run(["match", good, good, "--out", str(out), "--device", "cpu", "--max-keypoints", "64"], capsys)
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and f"cannot write '{previous}'" in lines[0], lines
+    assert "No space left on device" in lines[0]
+    assert previous.read_bytes() == before and sorted(p.name for p in out.iterdir()) == ["lines.png"]
+
+
+def test_plots_are_written_whole_with_the_umask_mode(good, tmp_path, capsys):
+    from lightgluestick.durable import umask_mode
+
+    out = tmp_path / "plots"
+    assert main(["match", good, good, "--out", str(out), "--device", "cpu", "--max-keypoints", "64"]) == 0
+    names = sorted(p.name for p in out.iterdir())
+    assert names and all(n.endswith(".png") for n in names), names
+    for p in out.iterdir():
+        assert p.read_bytes().startswith(b"\x89PNG") and p.stat().st_mode & 0o777 == umask_mode()
