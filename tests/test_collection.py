@@ -592,3 +592,26 @@ def test_summaries_show_names_escaped():
     line = failure_summary({"a\nb.jpg": "cannot decode"})
     assert "\n" not in line and "'a\\nb.jpg'" in line
     assert describe_names(["x\ry.jpg"]) == "'x\\ry.jpg'"
+
+
+def test_names_with_spaces_are_read_and_shown_whole(tmp_path, capsys):
+    """An image list line is the name whole (an hloc row with intrinsics: its first field); a pairs file takes
+    tab-separated names with spaces; a missing listed name is shown whole, a newline in it escaped."""
+    from lightgluestick.collection.names import image_names, read_image_list
+
+    root = tmp_path / "imgs"
+    root.mkdir()
+    lst = tmp_path / "list.txt"
+    lst.write_text("a b.jpg\nq.jpg SIMPLE_RADIAL 640 480 500 320 240 0.1\n  c  d.png  \n")
+    assert read_image_list(lst) == ["a b.jpg", "q.jpg", "c  d.png"]
+    with pytest.raises(ValueError, match=r"names 3 file\(s\) not in .*'a b\.jpg', 'q\.jpg', 'c  d\.png'"):
+        image_names(root, lst)
+    pairs = tmp_path / "pairs.txt"
+    pairs.write_text("a b.jpg\tc d.jpg\nx.jpg y.jpg\n")
+    assert read_pairs(pairs) == [("a b.jpg", "c d.jpg"), ("x.jpg", "y.jpg")]
+    pairs.write_text("a b.jpg c.jpg\n")
+    with pytest.raises(ValueError, match=r"line 1: .*tab\), got 'a b\.jpg c\.jpg'"):
+        read_pairs(pairs)
+    code = main(["extract", "--images", str(root), "--image-list", str(lst), "--out", str(tmp_path / "f.h5")] + CLI_OPTS)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "'a b.jpg'" in err[0] and "'c  d.png'" in err[0], err

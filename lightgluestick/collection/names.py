@@ -3,9 +3,11 @@
 * An image's **name** is its path relative to the images folder, with ``'/'`` separators
   (``"sub/dir/0001.jpg"``); in ``features.h5`` it is the group path (nested groups for each ``'/'``).
 * An **image list** (``--image-list``) has one name per line; empty lines and lines starting with ``#`` are
-  skipped, and only the first whitespace-separated field is read (hloc's lists may carry intrinsics after it).
-* A **pairs file** has ``name0 name1`` per line; blank lines and ``#`` lines are skipped, a superset of hloc's
-  ``pairs-*.txt`` format, whose own parser takes no comments. One that names no pair (empty, only comments) is refused.
+  skipped. A line is the name whole (spaces included), except an hloc query list's row, a name followed by
+  a camera model and its numbers (``q.jpg SIMPLE_RADIAL 640 480 500 320 240 0.1``), whose first field is read.
+* A **pairs file** has ``name0 name1`` per line, or ``name0<TAB>name1`` when the names hold spaces; blank lines
+  and ``#`` lines are skipped, a superset of hloc's ``pairs-*.txt`` format, whose own parser takes no comments.
+  One that names no pair (empty, only comments) is refused.
 * A pair's group in ``matches.h5`` is :func:`names_to_pair`: hloc's ``names_to_pair``, i.e. each name with
   its ``'/'`` replaced by ``'-'``, joined by ``'/'``: the nested groups ``name0`` then ``name1``
   (``"sub/a.jpg", "b.jpg"`` -> ``"sub-a.jpg/b.jpg"``). Readers look a pair up in both orders, as hloc's
@@ -40,7 +42,7 @@ def describe_names(names: Sequence[str], limit: int = 5) -> str:
     return shown + (f" (and {len(names) - limit} more)" if len(names) > limit else "")
 
 
-def _read_lines(path: Path, what: str) -> List[Tuple[int, List[str]]]:
+def _read_lines(path: Path, what: str) -> List[Tuple[int, str]]:
     if not path.is_file():
         raise ValueError(f"{what} not found: '{path}'" if not path.exists() else f"{what} '{path}' is not a file")
     try:
@@ -51,8 +53,21 @@ def _read_lines(path: Path, what: str) -> List[Tuple[int, List[str]]]:
     for k, line in enumerate(text.splitlines(), 1):
         s = line.strip()
         if s and not s.startswith("#"):
-            rows.append((k, s.split()))
+            rows.append((k, s))
     return rows
+
+
+_NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
+
+
+def _list_entry(line: str) -> str:
+    """The image name of an image-list line: the line, or its first field when the rest is a camera model
+    (capitals, digits, underscores) and numbers, as in hloc's query lists with intrinsics."""
+    fields = line.split()
+    rest = fields[1:]
+    if len(rest) >= 2 and re.fullmatch(r"[A-Z][A-Z0-9_]*", rest[0]) and all(_NUMBER.fullmatch(f) for f in rest[1:]):
+        return fields[0]
+    return line
 
 
 def _check_name(name: str, where: str) -> str:
@@ -123,20 +138,23 @@ def read_image_list(path: PathLike) -> List[str]:
     """Names of an image list file (first field of each non-comment line), duplicates dropped, order kept."""
     path = Path(path)
     seen: Dict[str, None] = {}
-    for k, fields in _read_lines(path, "image list"):
-        seen.setdefault(_check_name(fields[0], f"'{path}' line {k}"), None)
+    for k, line in _read_lines(path, "image list"):
+        seen.setdefault(_check_name(_list_entry(line), f"'{path}' line {k}"), None)
     if not seen:
         raise ValueError(f"image list '{path}' names no image")
     return list(seen)
 
 
 def read_pairs(path: PathLike) -> List[Tuple[str, str]]:
-    """The ``name0 name1`` rows of a pairs file, in file order (a ValueError names a malformed line)."""
+    """The ``name0 name1`` (or ``name0<TAB>name1``) rows of a pairs file, in file order (a ValueError names
+    a malformed line, shown whole)."""
     path = Path(path)
     pairs = []
-    for k, fields in _read_lines(path, "pairs file"):
-        if len(fields) != 2:
-            raise ValueError(f"pairs file '{path}' line {k}: expected 'name0 name1', got {len(fields)} field(s)")
+    for k, line in _read_lines(path, "pairs file"):
+        fields = [f.strip() for f in line.split("\t")] if "\t" in line else line.split()
+        if len(fields) != 2 or not all(fields):
+            raise ValueError(f"pairs file '{path}' line {k}: expected 'name0 name1' (names with spaces: "
+                             f"separated by a tab), got {line!r}")
         where = f"'{path}' line {k}"
         pairs.append((_check_name(fields[0], where), _check_name(fields[1], where)))
     if not pairs:
