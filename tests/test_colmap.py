@@ -349,3 +349,27 @@ def test_matches_that_are_not_one_to_one_are_refused(scene):
     with pytest.raises(ValueError, match=r"matches0': not one-to-one: 1 keypoint\(s\) of image 1.*3 times"):
         to_colmap(d / "features.h5", d / "many.h5", d / "x.db", progress=False, verify=False)
     assert not (d / "x.db").exists()
+
+
+def test_names_with_spaces_are_verified_and_mapped(tmp_path):
+    """Image names with spaces go through to-colmap's verification and COLMAP's mapping; a pycolmap that
+    verifies through a pairs list only refuses them before any work, naming them."""
+    from types import SimpleNamespace
+
+    from lightgluestick.collection.colmap import check_verifiable_names
+
+    names = ["a 0.jpg", "a 1.jpg", "b  2.jpg", "sub dir/v 3.jpg"]
+    kps, ids = _scene(len(names))
+    pairs = [(names[i], names[j], _matches0(ids[i], ids[j])) for i in range(4) for j in range(i + 1, 4)]
+    _write_features(tmp_path / "features.h5", names, kps)
+    _write_matches(tmp_path / "matches.h5", pairs)
+    rep = to_colmap(tmp_path / "features.h5", tmp_path / "matches.h5", tmp_path / "db.db", progress=False)
+    assert rep.verified == 6 and rep.names == sorted(names)
+    models = pycolmap.incremental_mapping(str(tmp_path / "db.db"), str(tmp_path), str(tmp_path / "sparse"))
+    rec = max(models.values(), key=lambda r: r.num_reg_images())
+    assert sorted(rec.images[i].name for i in rec.reg_image_ids()) == sorted(names)
+    check_verifiable_names(pycolmap, names)  # this pycolmap takes them
+    old = SimpleNamespace(__version__="3.10", verify_matches=None)
+    with pytest.raises(ValueError, match=r"cannot name images with spaces: 'a 0\.jpg', 'a 1\.jpg', 'b  2\.jpg'"):
+        check_verifiable_names(old, names)
+    check_verifiable_names(old, ["a.jpg"])

@@ -396,10 +396,7 @@ def _write_database(stack: ExitStack, pycolmap, feats: FeaturesFile, matches: Pa
             raise ValueError(f"{len(absent)} image(s) of the features file are not in '{root}': "
                              f"{describe_names(absent)} (is --images the folder extract read?)")
     if cfg.verify:
-        spaced = [n for n in names if any(c.isspace() for c in n)]
-        if spaced:
-            raise ValueError(f"COLMAP's pairs list cannot name images with spaces, needed for the "
-                             f"verification: {describe_names(spaced)} (rename them, or --no-verify)")
+        check_verifiable_names(pycolmap, names)
     image_id = {n: k + 1 for k, n in enumerate(names)}  # sorted names -> ids 1..I
     ff = h5py.File(feats.path, "r")
     stack.callback(ff.close)
@@ -466,15 +463,18 @@ def _write_database(stack: ExitStack, pycolmap, feats: FeaturesFile, matches: Pa
                 report.matches += len(m)
         report.images, report.cameras, report.pairs = len(names), len(cameras), len(todo)
         if cfg.verify:
-            pairs_txt = tmp_dir / "pairs.txt"
-            pairs_txt.write_text("".join(f"{a} {b}\n" for a, b, _ in todo))
             opts = pycolmap.TwoViewGeometryOptions()
             opts.min_num_inliers = cfg.min_matches
             opts.ransac.max_error = float(cfg.max_error)
             opts.ransac.min_inlier_ratio = float(cfg.min_inlier_ratio)
             opts.ransac.max_num_trials = int(cfg.max_num_trials)
             with colmap_log(verbose):
-                pycolmap.verify_matches(str(tmp), str(pairs_txt), opts)
+                if _verifies_without_pairs_file(pycolmap):  # every matched pair of the database, by id
+                    pycolmap.geometric_verification(str(tmp), two_view_geometry_options=opts)
+                else:
+                    pairs_txt = tmp_dir / "pairs.txt"
+                    pairs_txt.write_text("".join(f"{a} {b}\n" for a, b, _ in todo))
+                    pycolmap.verify_matches(str(tmp), str(pairs_txt), opts)
             with pycolmap.Database.open(str(tmp)) as db:
                 report.verified = int(db.num_verified_image_pairs())
         replace_durably(tmp, database)
@@ -487,6 +487,24 @@ def _write_database(stack: ExitStack, pycolmap, feats: FeaturesFile, matches: Pa
         shutil.rmtree(tmp_dir, ignore_errors=True)
     report.names = names
     return report
+
+
+def _verifies_without_pairs_file(pycolmap) -> bool:
+    """True when this pycolmap verifies every matched pair of a database (``geometric_verification`` with
+    its default ``ExistingMatchedPairingOptions``), so no pairs list of names is needed."""
+    return hasattr(pycolmap, "geometric_verification") and hasattr(pycolmap, "ExistingMatchedPairingOptions")
+
+
+def check_verifiable_names(pycolmap, names) -> None:
+    """Names with whitespace cannot go through the pairs list an older pycolmap's verification reads (space
+    separated): a ValueError naming them there; a pycolmap that verifies without the list takes any name."""
+    if _verifies_without_pairs_file(pycolmap):
+        return
+    spaced = [n for n in names if any(c.isspace() for c in n)]
+    if spaced:
+        raise ValueError(f"this pycolmap ({getattr(pycolmap, '__version__', '?')}) verifies through a pairs list, "
+                         f"which cannot name images with spaces: {describe_names(spaced)} (rename them, "
+                         f"upgrade pycolmap, or --no-verify)")
 
 
 def _sqlite_storage_error(exc: BaseException, tmp_dir: Path, database: Path):
@@ -599,8 +617,8 @@ def reconstruct(
     ``OUT/sparse/1/``, ... by size. An existing ``database.db`` or ``sparse/`` is refused unless
     ``overwrite``, which also recomputes the HDF5 files; every output is replaced only by a whole new
     version (the old ``sparse/`` stays until the new models are written). One run per ``OUT`` at a time
-    (the lock ``<OUT>.lock``). Checked before any work: the image names (no spaces when COLMAP verifies),
-    that no output is an input image.
+    (the lock ``<OUT>.lock``). Checked before any work: the image names (no spaces where this pycolmap
+    verifies through a pairs list), that no output is an input image.
 
     Args:
         images: the images folder.
@@ -648,10 +666,7 @@ def reconstruct(
                              f"'{out}', or choose another folder")
     names, _ = image_names(root, image_list)  # before any work: the names COLMAP will be given
     if colmap.verify:
-        spaced = [n for n in names if any(c.isspace() for c in n)]
-        if spaced:
-            raise ValueError(f"COLMAP's pairs list cannot name images with spaces, needed for the verification: "
-                             f"{describe_names(spaced)} (rename them, or --no-verify)")
+        check_verifiable_names(pycolmap, names)
     for n in names:  # an output that would be created in the place of a listed image
         for p in (out / "features.h5", out / "matches.h5", db_path):
             if same_file(root / n, p):
