@@ -373,3 +373,25 @@ def test_names_with_spaces_are_verified_and_mapped(tmp_path):
     with pytest.raises(ValueError, match=r"cannot name images with spaces: 'a 0\.jpg', 'a 1\.jpg', 'b  2\.jpg'"):
         check_verifiable_names(old, names)
     check_verifiable_names(old, ["a.jpg"])
+
+
+def test_reconstruct_without_a_model_prints_no_nan(tmp_path, capsys, monkeypatch):
+    """No image registered: the table says 'none (no model)' (no 'nan'), one error line, exit 1, and the
+    summary JSON holds null for the means."""
+    from lightgluestick.collection import reconstruct_cli
+    from lightgluestick.collection.colmap import ReconstructionSummary
+
+    empty = ReconstructionSummary(out=tmp_path / "rec", images=3, unregistered=["a b.jpg", "c.jpg", "d.jpg"])
+    assert "nan" not in empty.table() and empty.table().count("none (no model)") == 3
+    monkeypatch.setattr(reconstruct_cli, "reconstruct", lambda *a, **k: empty)
+    (tmp_path / "imgs").mkdir()
+    code = main(["reconstruct", "--images", str(tmp_path / "imgs"), "--out", str(tmp_path / "rec"),
+                 "--summary-json", str(tmp_path / "s.json")])
+    captured = capsys.readouterr()
+    err = captured.err.strip().splitlines()
+    assert code == 1 and "nan" not in captured.out and "none (no model)" in captured.out
+    assert len(err) == 1 and "registered no image" in err[0]
+    s = json.loads((tmp_path / "s.json").read_text())
+    assert s["registered"] == 0 and s["reprojection_error"] is None
+    some = ReconstructionSummary(out=tmp_path, images=2, registered=2, points=0)
+    assert "none (no 3D point)" in some.table() and "nan" not in some.table()

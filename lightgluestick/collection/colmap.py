@@ -550,14 +550,20 @@ class ReconstructionSummary:
     seconds: Dict[str, float] = field(default_factory=dict)
 
     def table(self) -> str:
-        """A Markdown table of the figures."""
+        """A Markdown table of the figures; a mean that has no value (no model, or a model without points)
+        reads "none (no model)" or "none (no 3D point)", never "nan"."""
         c = self.colmap
+        empty = "none (no model)" if self.registered == 0 else "none (no 3D point)"
+
+        def mean(v: float, fmt: str) -> str:
+            return empty if math.isnan(v) else format(v, fmt)
+
         rows = [
             ("images registered / total", f"{self.registered} / {self.images}"),
             ("3D points", f"{self.points}"),
-            ("mean reprojection error (px)", f"{self.reprojection_error:.3f}"),
-            ("mean track length", f"{self.track_length:.2f}"),
-            ("mean observations per image", f"{self.observations_per_image:.1f}"),
+            ("mean reprojection error (px)", mean(self.reprojection_error, ".3f")),
+            ("mean track length", mean(self.track_length, ".2f")),
+            ("mean observations per image", mean(self.observations_per_image, ".1f")),
             ("models", f"{self.models}"),
         ]
         if c is not None:
