@@ -262,7 +262,7 @@ def test_cli_minus_one_is_no_limit_and_bad_limits_exit_2(capsys, pair):
     code, err = _run(["match", *pair, "--max-lines", "-2", "--no-plots"], capsys)
     assert code == 2 and "-1 (no limit), 0 (none)" in err
     code, err = _run(["eval", "homography", "--dataset", "oxford_affine", "--max-pairs", "-3"], capsys)
-    assert code == 2 and "max_pairs must be a positive integer" in err
+    assert code == 2 and "--max-pairs must be a positive integer" in err
 
 
 @pytest.mark.parametrize("value,shape", [(255, (480, 640, 3)), (0, (100, 100)), (0, (1024, 768)), (255, (1024, 768))])

@@ -424,8 +424,12 @@ def test_reconstruct_checks_summary_json_and_image_names_before_work(tmp_path, c
     for n in ("a.jpg", "b c.jpg"):
         (images / n).write_bytes(b"jpeg")
     monkeypatch.setattr(ex, "extract_features", work)
-    with pytest.raises(ValueError, match=r"spaces.*'b c\.jpg'"):
-        reconstruct(images, tmp_path / "rec")
+    import lightgluestick.collection.colmap as cm
+
+    with monkeypatch.context() as m:  # a pycolmap that verifies through a space-separated pairs list only
+        m.setattr(cm, "_verifies_without_pairs_file", lambda pycolmap: False)
+        with pytest.raises(ValueError, match=r"spaces.*'b c\.jpg'"):
+            reconstruct(images, tmp_path / "rec")
     monkeypatch.setattr(rc, "reconstruct", work)
     code, _, err = _run(["reconstruct", "--images", images, "--out", tmp_path / "rec", "--summary-json",
                          tmp_path / "missing" / "dir" / "s.json"], capsys)
