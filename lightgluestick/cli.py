@@ -31,11 +31,26 @@ class UsageError(Exception):
     """Bad command-line input: reported in one line, exit code 2."""
 
 
+class _DefaultsFormatter(argparse.HelpFormatter):
+    """Help that ends an option's text with ``(default: X)`` when the option is not required, its default
+    is neither None nor SUPPRESS, and the text does not state a default itself."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if action.required or action.default is None or action.default is argparse.SUPPRESS:
+            return text
+        if "%(default)" in text or "default:" in text.lower() or "(default" in text.lower():
+            return text
+        if action.option_strings or action.nargs in (argparse.OPTIONAL, argparse.ZERO_OR_MORE):
+            return f"{text} (default: %(default)s)" if text else "(default: %(default)s)"
+        return text
+
+
 class _Parser(argparse.ArgumentParser):
     """The parser class of every (sub)command: help shows the defaults; an error is one line, exit code 2."""
 
     def __init__(self, *args, **kwargs):
-        kwargs.setdefault("formatter_class", argparse.ArgumentDefaultsHelpFormatter)
+        kwargs.setdefault("formatter_class", _DefaultsFormatter)
         super().__init__(*args, **kwargs)
 
     def error(self, message: str):  # one line instead of usage + message
@@ -265,7 +280,7 @@ def build_parser(argv: Optional[List[str]] = None) -> argparse.ArgumentParser:
         if chosen is None or (group, name) in chosen:
             module = _module(target)
             module.add_arguments(p)
-            p.set_defaults(_run=module.run, _prog=p.prog)
+            p.set_defaults(_run=module.run, _prog=p.prog, _parser=p)
     return parser
 
 
@@ -341,7 +356,7 @@ def _check_outputs(args, images) -> None:
 
 
 def _run_match(args, image0, image1) -> int:
-    from .io import load_image
+    from .io import check_image_file
     from .pipeline import Pipeline
 
     if args.out is None:
@@ -349,7 +364,7 @@ def _run_match(args, image0, image1) -> int:
             args.no_plots = True
         args.out = "lightgluestick_out"
     for path in (image0, image1):
-        load_image(path)  # fail fast, with the file's name, before any model is built
+        check_image_file(path)  # fail fast, with the file's name, before any model is built (no decoding)
     _check_device(args.device)
     _check_outputs(args, (image0, image1))
     if args.lines == "pytlsd":
@@ -517,6 +532,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         return 2
     parser = build_parser(argv)
     debug = os.environ.get("LIGHTGLUESTICK_DEBUG") == "1"
+    args = None
     try:
         args, extra = parser.parse_known_args(argv)
         if extra:  # named by the deepest command given, not the top level
@@ -531,7 +547,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         if isinstance(exc, ImportError) and "pip install" not in str(exc):
             return _internal_error(exc)  # an import bug inside the package, not a missing optional extra
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        print(f"{PROG}: error: {msg}", file=sys.stderr)
+        print(f"{PROG}: error: {_option_names(msg, args)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=sys.stderr)
@@ -550,6 +566,27 @@ def main(argv: Optional[List[str]] = None) -> int:
         if debug:
             raise
         return _internal_error(exc)
+
+
+def _option_names(msg: str, args: argparse.Namespace | None) -> str:
+    """``msg`` (an API error) in the command's terms: ``name=value`` becomes ``--name value`` and a bare
+    ``multi_word`` API name becomes its option, for each option of the command that ran (``args._parser``)
+    whose option string the message does not already hold."""
+    import re
+
+    parser = getattr(args, "_parser", None)
+    if parser is None:
+        return msg
+    for action in parser._actions:
+        longs = [o for o in action.option_strings if o.startswith("--")]
+        dest = action.dest
+        if not longs or not dest.isidentifier() or longs[0] in msg:
+            continue
+        opt = longs[0]
+        msg = re.sub(rf"(?<![\w.'\-]){dest}=(['\"]?)([^\s,;:)'\"]*)\1", lambda m, o=opt: f"{o} {m.group(2)}", msg)
+        if "_" in dest:
+            msg = re.sub(rf"(?<![\w.'\-]){dest}(?![\w(])", opt, msg)
+    return msg
 
 
 def _internal_error(exc: BaseException) -> int:

@@ -122,7 +122,8 @@ def _leaf_commands():
 
 
 def test_one_tree_every_subcommand_help_shows_defaults(capsys):
-    """Every command of the table is a parser of the tree; its --help exits 0 and shows at least one default."""
+    """Every command of the table is a parser of the tree; its --help exits 0 and shows a default when an
+    option has one."""
     leaves = _leaf_commands()
     assert ["match"] in leaves and ["export", "onnx"] in leaves
     for words in leaves:
@@ -131,7 +132,9 @@ def test_one_tree_every_subcommand_help_shows_defaults(capsys):
         out = " ".join(capsys.readouterr().out.split())
         assert e.value.code == 0, words
         assert out.startswith(f"usage: lightgluestick {' '.join(words)} "), (words, out[:80])
-        assert "(default: " in out, words
+        shown = [a for a in _leaf_parser(words)._actions if a.option_strings and not a.required
+                 and a.default not in (None, __import__("argparse").SUPPRESS) and a.help != __import__("argparse").SUPPRESS]
+        assert "(default: " in out or not shown, words
 
 
 @pytest.mark.parametrize("depth", [0, 1, 2])
@@ -175,8 +178,7 @@ def test_json_on_stdout_without_out_writes_no_plots(good, tmp_path, capsys, monk
     code = main(["match", good, good, "--json", "-", "--device", "cpu", "--max-keypoints", "64"])
     out = capsys.readouterr().out
     assert code == 0 and out.lstrip().startswith("{") and not (tmp_path / "lightgluestick_out").exists()
-# ==== output checks of `match` and `extract`: outputs never over inputs, refused before any work ==============
-
+# ==== output checks of `match` and `extract`: outputs never over inputs, refused before any work =======
 @pytest.fixture
 def no_pipeline(monkeypatch):
     """Any attempt to build a Pipeline fails the test: the check must come before any work."""
@@ -259,6 +261,135 @@ def test_cli_minus_one_is_no_limit_and_bad_limits_exit_2(capsys, pair):
     code, err = main_err(["match", *pair, "--max-lines", "-2", "--no-plots"], capsys)
     assert code == 2 and "-1 (no limit), 0 (none)" in err
     code, err = main_err(["eval", "homography", "--dataset", "oxford_affine", "--max-pairs", "-3"], capsys)
-    assert code == 2 and "max_pairs must be a positive integer" in err
+    assert code == 2 and "--max-pairs must be a positive integer" in err
 
 # ==== end of the output checks of `match` and `extract` ========================================================
+=======
+
+
+def test_match_decodes_each_image_once(good, tmp_path, capsys, monkeypatch):
+    """The early check reads headers only; the pipeline decodes each file once and the JSON names both sources."""
+    import json
+
+    import lightgluestick.io as lio
+
+    other = tmp_path / "other.png"
+    cv2.imwrite(str(other), (np.random.default_rng(1).random((64, 80)) * 255).astype(np.uint8))
+    decoded = []
+    real = lio.read_image_array
+
+    def counting(path, *a, **k):
+        decoded.append(str(path))
+        return real(path, *a, **k)
+
+    monkeypatch.setattr(lio, "read_image_array", counting)
+    code = main(["match", good, str(other), "--json", "-", "--no-plots", "--device", "cpu", "--max-keypoints", "64"])
+    out = capsys.readouterr().out
+    assert code == 0 and sorted(decoded) == sorted([good, str(other)])
+    doc = json.loads(out)
+    assert (doc["image0"], doc["image1"]) == (good, str(other))
+
+
+def test_damaged_image_body_exit_2_names_the_file(good, tmp_path, capsys):
+    """A file whose header passes the early check but whose pixels do not decode: one line naming it."""
+    bad = tmp_path / "cut.png"
+    data = open(good, "rb").read()
+    bad.write_bytes(data[:60])
+    code, err = _run(["match", good, str(bad), "--no-plots", "--device", "cpu", "--max-keypoints", "64"], capsys)
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and str(bad) in lines[0] and "Traceback" not in err
+
+
+def test_help_states_each_default_once_and_none_for_required_options(capsys):
+    """No option's help shows '(default:' twice, nor '(default: None)', and no required option shows a default."""
+    import re
+
+    for words in _leaf_commands():
+        parser = _leaf_parser(words)
+        with pytest.raises(SystemExit):
+            main([*words, "--help"])
+        out = capsys.readouterr().out
+        entries = re.split(r"\n  (?=-)", out)  # one entry per option
+        for entry in entries:
+            flat = " ".join(entry.split())
+            assert flat.count("(default:") <= 1, (words, flat)
+            assert "(default: None)" not in flat, (words, flat)
+        for action in parser._actions:
+            if action.required and action.option_strings:
+                entry = next(e for e in entries if e.lstrip().startswith(action.option_strings[0]))
+                assert "(default:" not in entry, (words, entry)
+
+
+def _leaf_parser(words):
+    from lightgluestick.cli import build_parser
+
+    parser = build_parser([*words])
+    for w in words:
+        sub = next(a for a in parser._actions if isinstance(a, __import__("argparse")._SubParsersAction))
+        parser = sub.choices[w]
+    return parser
+
+
+@pytest.mark.parametrize("args,option,api", [
+    (["match", "{good}", "{good}", "--features", "superpoint", "--no-plots", "--device", "cpu"],
+     "--superpoint-weights PATH", "superpoint_weights"),
+    (["extract", "--images", "{dir}", "--out", "{dir}/f.h5", "--features", "superpoint", "--device", "cpu"],
+     "--superpoint-weights PATH", "superpoint_weights"),
+    (["match", "{good}", "{good}", "--backend", "onnxruntime", "--depth-confidence", "0.9", "--no-plots",
+      "--device", "cpu"], "--depth-confidence 0.9", "depth_confidence"),
+])
+def test_api_errors_name_the_option(good, tmp_path, capsys, args, option, api):
+    """A ValueError of the API that reaches the CLI names the command's option, not the API field."""
+    if "onnxruntime" in args:
+        pytest.importorskip("onnxruntime")
+    words = [a.format(good=good, dir=str(tmp_path)) for a in args]
+    code, err = _run(words, capsys)
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and option in lines[0] and api not in lines[0], lines
+
+
+def test_option_names_rewrites_api_fields_of_the_command_only():
+    from lightgluestick.cli import _option_names, build_parser
+
+    args = build_parser(["match", "a", "b"]).parse_args(["match", "a", "b"])
+    assert _option_names("max_keypoints must be -1 (no limit), got -7", args) == "--max-keypoints must be -1 (no limit), got -7"
+    assert _option_names("use backend='torch' or leave it unset", args) == "use --backend torch or leave it unset"
+    assert _option_names("width_confidence=2 and max_lines=-9", args) == "--width-confidence 2 and --max-lines -9"
+    kept = "pass resize=N (CLI --resize N); merge_radius=3 of FrontendConfig.max_pixels"
+    assert _option_names(kept, args) == kept  # --resize already named; no such options in 'match'
+    assert _option_names("max_keypoints=3", None) == "max_keypoints=3"
+
+
+def test_full_disk_while_plotting_keeps_the_previous_png_and_names_it(good, tmp_path, capsys, monkeypatch):
+    """A plot written on a full disk: exit 2, one line naming the PNG, the previous PNG whole, no temp file."""
+    import errno
+
+    from matplotlib.figure import Figure
+
+    out = tmp_path / "plots"
+    out.mkdir()
+    previous = out / "lines.png"
+    cv2.imwrite(str(previous), np.full((20, 30), 7, np.uint8))
+    before = previous.read_bytes()
+
+    def full_disk(self, fname, *a, **k):
+        fname.write(b"\x89PNG\r\n\x1a\n partial")
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(Figure, "savefig", full_disk)
+    code, err = _run(["match", good, good, "--out", str(out), "--device", "cpu", "--max-keypoints", "64"], capsys)
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and f"cannot write '{previous}'" in lines[0], lines
+    assert "No space left on device" in lines[0]
+    assert previous.read_bytes() == before and sorted(p.name for p in out.iterdir()) == ["lines.png"]
+
+
+def test_plots_are_written_whole_with_the_umask_mode(good, tmp_path, capsys):
+    from lightgluestick.durable import umask_mode
+
+    out = tmp_path / "plots"
+    assert main(["match", good, good, "--out", str(out), "--device", "cpu", "--max-keypoints", "64"]) == 0
+    names = sorted(p.name for p in out.iterdir())
+    assert names and all(n.endswith(".png") for n in names), names
+    for p in out.iterdir():
+        assert p.read_bytes().startswith(b"\x89PNG") and p.stat().st_mode & 0o777 == umask_mode()

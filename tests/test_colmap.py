@@ -406,8 +406,12 @@ def test_reconstruct_checks_summary_json_and_image_names_before_work(tmp_path, c
     for n in ("a.jpg", "b c.jpg"):
         (images / n).write_bytes(b"jpeg")
     monkeypatch.setattr(ex, "extract_features", work)
-    with pytest.raises(ValueError, match=r"spaces.*'b c\.jpg'"):
-        reconstruct(images, tmp_path / "rec")
+    import lightgluestick.collection.colmap as cm
+
+    with monkeypatch.context() as m:  # a pycolmap that verifies through a space-separated pairs list only
+        m.setattr(cm, "_verifies_without_pairs_file", lambda pycolmap: False)
+        with pytest.raises(ValueError, match=r"spaces.*'b c\.jpg'"):
+            reconstruct(images, tmp_path / "rec")
     monkeypatch.setattr(rc, "reconstruct", work)
     code, _, err = main_out_err(["reconstruct", "--images", images, "--out", tmp_path / "rec", "--summary-json",
                                  tmp_path / "missing" / "dir" / "s.json"], capsys)
@@ -445,3 +449,49 @@ def test_full_disk_during_to_colmap_names_the_database(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["features.h5", "matches.h5"]
 
 # ==== end of the to-colmap and reconstruct input and output checks ===
+
+
+def test_names_with_spaces_are_verified_and_mapped(tmp_path):
+    """Image names with spaces go through to-colmap's verification and COLMAP's mapping; a pycolmap that
+    verifies through a pairs list only refuses them before any work, naming them."""
+    from types import SimpleNamespace
+
+    from lightgluestick.collection.colmap import check_verifiable_names
+
+    names = ["a 0.jpg", "a 1.jpg", "b  2.jpg", "sub dir/v 3.jpg"]
+    kps, ids = _scene(len(names))
+    pairs = [(names[i], names[j], _matches0(ids[i], ids[j])) for i in range(4) for j in range(i + 1, 4)]
+    _write_features(tmp_path / "features.h5", names, kps)
+    _write_matches(tmp_path / "matches.h5", pairs)
+    rep = to_colmap(tmp_path / "features.h5", tmp_path / "matches.h5", tmp_path / "db.db", progress=False)
+    assert rep.verified == 6 and rep.names == sorted(names)
+    models = pycolmap.incremental_mapping(str(tmp_path / "db.db"), str(tmp_path), str(tmp_path / "sparse"))
+    rec = max(models.values(), key=lambda r: r.num_reg_images())
+    assert sorted(rec.images[i].name for i in rec.reg_image_ids()) == sorted(names)
+    check_verifiable_names(pycolmap, names)  # this pycolmap takes them
+    old = SimpleNamespace(__version__="3.10", verify_matches=None)
+    with pytest.raises(ValueError, match=r"cannot name images with spaces: 'a 0\.jpg', 'a 1\.jpg', 'b  2\.jpg'"):
+        check_verifiable_names(old, names)
+    check_verifiable_names(old, ["a.jpg"])
+
+
+def test_reconstruct_without_a_model_prints_no_nan(tmp_path, capsys, monkeypatch):
+    """No image registered: the table says 'none (no model)' (no 'nan'), one error line, exit 1, and the
+    summary JSON holds null for the means."""
+    from lightgluestick.collection import reconstruct_cli
+    from lightgluestick.collection.colmap import ReconstructionSummary
+
+    empty = ReconstructionSummary(out=tmp_path / "rec", images=3, unregistered=["a b.jpg", "c.jpg", "d.jpg"])
+    assert "nan" not in empty.table() and empty.table().count("none (no model)") == 3
+    monkeypatch.setattr(reconstruct_cli, "reconstruct", lambda *a, **k: empty)
+    (tmp_path / "imgs").mkdir()
+    code = main(["reconstruct", "--images", str(tmp_path / "imgs"), "--out", str(tmp_path / "rec"),
+                 "--summary-json", str(tmp_path / "s.json")])
+    captured = capsys.readouterr()
+    err = captured.err.strip().splitlines()
+    assert code == 1 and "nan" not in captured.out and "none (no model)" in captured.out
+    assert len(err) == 1 and "registered no image" in err[0]
+    s = json.loads((tmp_path / "s.json").read_text())
+    assert s["registered"] == 0 and s["reprojection_error"] is None
+    some = ReconstructionSummary(out=tmp_path, images=2, registered=2, points=0)
+    assert "none (no 3D point)" in some.table() and "nan" not in some.table()

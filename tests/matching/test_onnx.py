@@ -122,6 +122,44 @@ def test_parity_demo_pair(matcher, onnx_matcher, demo_inputs):
     assert out["early_exit_layer_idx"] == 9
 
 
+@pytest.mark.parametrize("th", [0.05, 0.3, 0.6])
+def test_line_filter_threshold_parity(onnx_file, demo_inputs, th):
+    """OnnxMatcher(line_filter_threshold=th) gives the PyTorch matcher's line matches at that threshold."""
+    torch_matcher = LightGlueStick(weights=DEFAULT_MATCHER["aliked"], input_dim=128, line_filter_threshold=th).eval()
+    om = OnnxMatcher(onnx_file, line_filter_threshold=th)
+    assert om.line_filter_threshold == th and om.graph_line_filter_threshold == torch_matcher.conf.filter_threshold
+    with torch.inference_mode():
+        ref = torch_matcher(demo_inputs)
+    out = om(demo_inputs)
+    for key in ("line_matches0", "line_matches1", "matches0", "matches1"):
+        assert torch.equal(ref[key], out[key]), key
+    assert (ref["line_matching_scores0"] - out["line_matching_scores0"]).abs().max() < 1e-4
+    assert int((out["line_matches0"] > -1).sum()) > 5
+    with pytest.raises(ValueError, match=r"line_filter_threshold must be in \[0, 1\)"):
+        OnnxMatcher(onnx_file, line_filter_threshold=1.5)
+
+
+def test_line_filter_threshold_fixed_in_the_graph(trained, tmp_path):
+    """'export onnx --line-filter-threshold 0.3' filters the graph's line matches at 0.3 and records it;
+    the point threshold stays the checkpoint's."""
+    weights = save_checkpoint(trained, tmp_path / "active.pth", half=False)
+    out = tmp_path / "lines03.onnx"
+    assert cli.main(["export", "onnx", str(out), "--weights", str(weights), "--layers", "2",
+                     "--line-filter-threshold", "0.3"]) == 0
+    meta = read_metadata(out)
+    assert float(meta["line_filter_threshold"]) == 0.3
+    assert float(meta["filter_threshold"]) == trained.conf.filter_threshold
+    om = OnnxMatcher(out)
+    assert om.line_filter_threshold == om.graph_line_filter_threshold == 0.3
+    d = synthetic_wireframe_pair(150, 40, seed=3)
+    with torch.inference_mode():
+        ref = trained(d, return_all_layers=True)
+    got = om(d)
+    want = filter_matches(ref["all_line_log_assignment"][1], 0.3)
+    assert torch.equal(got["line_matches0"], want[0]) and torch.equal(got["line_matches1"], want[1])
+    assert cli.main(["export", "onnx", str(tmp_path / "x.onnx"), "--line-filter-threshold", "1.2"]) == 2
+
+
 @pytest.fixture(scope="module")
 def trained():
     """Weights whose ALMP is active (the default's ALMP update is zero), so the line graph counts
@@ -254,13 +292,30 @@ def test_errors(onnx_file, tmp_path, monkeypatch, capsys):
     err = capsys.readouterr().err
     assert "has 9 layers" in err and len(err.strip().splitlines()) == 1
     assert cli.main(["export", "onnx", str(tmp_path / "x.onnx"), "--precision", "fp16"]) == 2
-    assert "fp16/bf16" in capsys.readouterr().err
+    assert "invalid choice: 'fp16'" in capsys.readouterr().err
     # onnxruntime missing: the extra is named
     monkeypatch.setitem(sys.modules, "onnxruntime", None)
     with pytest.raises(ImportError, match=r"\.\[onnx\]"):
         OnnxMatcher(onnx_file)
     assert cli.main(["match", str(DEMO_PAIR[0]), str(DEMO_PAIR[1]), "--backend", "onnxruntime", "--no-plots"]) == 2
     assert '.[onnx]' in capsys.readouterr().err
+
+
+def test_export_precision_choices_are_the_ones_that_export(capsys, tmp_path):
+    """'export onnx --precision' offers fp32 only; fp16 and bf16 are refused by argparse, before any work."""
+    import argparse
+
+    from lightgluestick.matching.onnx import add_arguments
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    action = next(a for a in p._actions if a.dest == "precision")
+    assert list(action.choices) == ["fp32"] and action.default == "fp32"
+    for value in ("fp16", "bf16"):
+        assert cli.main(["export", "onnx", str(tmp_path / "x.onnx"), "--precision", value]) == 2
+        err = capsys.readouterr().err
+        assert f"invalid choice: '{value}'" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "x.onnx").exists()
 
 
 def test_exported_file_mode_follows_the_umask(onnx_file):
