@@ -264,7 +264,6 @@ def test_cli_minus_one_is_no_limit_and_bad_limits_exit_2(capsys, pair):
     assert code == 2 and "--max-pairs must be a positive integer" in err
 
 # ==== end of the output checks of `match` and `extract` ========================================================
-=======
 
 
 def test_match_decodes_each_image_once(good, tmp_path, capsys, monkeypatch):

@@ -277,7 +277,6 @@ def test_header_over_pillows_bomb_limit_is_refused_before_decoding(tmp_path, mon
         lio.load_image(q)
 
 # ==== end of the decode-guard test =============================================================================
-=======
 
 
 def test_check_image_file_reads_the_header_only(tmp_path, monkeypatch):
