@@ -416,7 +416,7 @@ def _run_extract(args) -> int:
 
     _check_device(args.device)
     out = Path(args.out)
-    _writable_target(out, "--out", "hdf5")
+    _writable_target(out, "--out")  # its kind (HDF5) is checked by the store, after the inputs are named
     if args.lines == "pytlsd":
         from .lines.lsd import require_pytlsd
 
@@ -457,11 +457,11 @@ def _run_match_pairs(args) -> int:
 
     _check_device(args.device)
     out = Path(args.out)
-    _writable_target(out, "--out", "hdf5")
-    if _same_file(out, Path(args.features)):
+    if _same_file(out, Path(args.features)):  # an input is named as such, before the output's own checks
         raise UsageError(f"--out '{out}' is the features file: refusing to overwrite an input")
     if Path(args.pairs).is_file() and _same_file(out, Path(args.pairs)):
         raise UsageError(f"--out '{out}' is the pairs file: refusing to overwrite an input")
+    _writable_target(out, "--out", "hdf5")
     from .collection.distributed import RankFailure
 
     extra = {} if args.timeout is None else {"timeout_s": args.timeout}

@@ -491,11 +491,14 @@ def test_output_of_another_kind_is_refused_even_with_overwrite(features, tmp_pat
     before = jpeg.read_bytes()
     with pytest.raises(ValueError, match="is not an HDF5 file.*with or without --overwrite"):
         H5Store(jpeg, "fmt", {}, marker="matches0", overwrite=True)
-    for cmd in (["match-pairs", "--features", str(path), "--pairs", "exhaustive"],
-                ["extract", "--images", str(tmp_path)]):
-        assert main(cmd + ["--out", str(jpeg), "--overwrite"]) == 2
-        err = capsys.readouterr().err
-        assert "--out" in err and "is not an HDF5 file" in err and len(err.strip().splitlines()) == 1
+    cmd = ["match-pairs", "--features", str(path), "--pairs", "exhaustive"]
+    assert main(cmd + ["--out", str(jpeg), "--overwrite"]) == 2
+    err = capsys.readouterr().err
+    assert "--out" in err and "is not an HDF5 file" in err and len(err.strip().splitlines()) == 1
+    # extract over an image of its own folder: that image is an input, and the message says so first
+    assert main(["extract", "--images", str(tmp_path), "--out", str(jpeg), "--overwrite"]) == 2
+    err = capsys.readouterr().err
+    assert "is the input image 'b.jpg'" in err and len(err.strip().splitlines()) == 1
     assert jpeg.read_bytes() == before and not parts_dir(jpeg).exists()
 
 

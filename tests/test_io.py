@@ -266,9 +266,8 @@ def test_header_over_pillows_bomb_limit_is_refused_before_decoding(tmp_path, mon
         raise AssertionError("the image was handed to the decoder")
 
     monkeypatch.setattr(cv2, "imdecode", decoder_reached)
-    with pytest.raises(ValueError, match=r"huge\.png.*225 MP.*refused before decoding"):
-        lio.image_size_from_header(p)
-    with pytest.raises(ValueError, match="refused before decoding"):
+    assert lio.image_size_from_header(p) == (15000, 15000)  # the header alone, whatever Pillow's limit
+    with pytest.raises(ValueError, match=r"huge\.png.*225 MP.*over the decoding limit"):
         lio.load_image(p)
     # under the limit of Pillow but over ours (144 MP) is refused by our limit, as before
     q = _png_header(tmp_path / "big.png", 12000, 12000)

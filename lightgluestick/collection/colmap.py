@@ -347,7 +347,6 @@ def to_colmap(
     database = Path(database)
     if database.is_dir():
         raise ValueError(f"database '{database}' is a folder, not a file")
-    check_output_kind(database, "sqlite", "database")  # an image or a document is never replaced
     root = None
     if image_dir is not None:
         root = Path(image_dir)
@@ -366,6 +365,7 @@ def to_colmap(
                 if same_file(root / n, database):
                     raise ValueError(f"database '{database}' is the input image '{n}' of '{root}': refusing to "
                                      f"overwrite an input")
+        check_output_kind(database, "sqlite", "database")  # an image or a document is never replaced
         if database.exists() and not overwrite:
             raise ValueError(f"database '{database}' exists: pass --overwrite (overwrite=True) to replace it, "
                              f"or choose another file")
