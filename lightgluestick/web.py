@@ -1,19 +1,12 @@
 """The matching page (layer 6): ``lightgluestick web`` serves a local Gradio page to match two images.
 
-The page takes two images (an upload, a paste, or the shipped example pair), the options of
-:class:`~lightgluestick.pipeline.Pipeline` users turn most (defaults read from :class:`FrontendConfig`,
-the ``Pipeline`` signature and the default checkpoint: one place), and shows the pictures the CLI writes,
-the counts, the time of each stage and the result as the JSON of ``lightgluestick match --json``.
-
-It is safe to leave running on a workstation: it listens on 127.0.0.1 by default, creates no public
-link, sends no analytics, fetches nothing from outside (fonts and scripts come with Gradio, the weights
-with the package), runs one match at a time behind a queue of bounded length, decodes every upload
-through :func:`lightgluestick.io.load_image` (the guard of the CLI) and reports a refused file in words
-(which image, what is wrong), never a traceback or a server path. Uploads and results live in one
-temporary folder, removed when the server stops.
-
-Gradio is an optional dependency, the ``web`` extra (``pip install "lightgluestick[web]"``); it is imported
-only when a page is built, so this module imports without it.
+Two images (upload, paste or the shipped example pair) and the ``Pipeline`` options users turn most (defaults
+from :class:`FrontendConfig`, the ``Pipeline`` signature and the default checkpoint) in; the CLI's pictures,
+counts, stage times and the JSON of ``lightgluestick match --json`` out. Safe on a workstation: 127.0.0.1 by
+default, no public link, no analytics, nothing fetched from outside, one match at a time behind a bounded
+queue, every upload decoded through :func:`lightgluestick.io.load_image` (the CLI's guard), refusals in words
+(never a traceback or a server path), one temporary folder removed when the server stops. Gradio (the ``web``
+extra) is imported only when a page is built.
 """
 
 from __future__ import annotations
@@ -55,7 +48,7 @@ PREVIEW_SIDE = 768
 #: the seed of the RANSAC, the one ``lightgluestick match`` uses
 RANSAC_SEED = 0
 
-#: the names of the two inputs, as the page shows them
+#: the two inputs, as the page names them
 IMAGE_NAMES = ("image 1", "image 2")
 
 
@@ -84,13 +77,11 @@ class MatchOptions:
     Attributes:
         features: point features, one of :data:`lightgluestick.frontend.FEATURES`.
         max_keypoints, max_lines: per image; ``None`` no limit, ``0`` none, ``N`` the strongest N.
-        resize: downscale so that the longer side is at most this many px (``None``: full size).
-        filter_threshold, depth_confidence, width_confidence: matcher options; ``None`` the value stored in
-            the checkpoint (what ``Pipeline()`` uses); -1 turns early exit / pruning off.
-        ransac: fit a point + line homography to the matches and show its inliers.
-        ransac_threshold: its inlier threshold in px of image 2.
-        rotations: the rotation search of :meth:`Pipeline.match` (``None``: off); used only where
-            ``Pipeline.match`` takes a ``rotations`` argument.
+        resize: longer side at most this many px (``None``: full size).
+        filter_threshold, depth_confidence, width_confidence: matcher options; ``None`` the checkpoint's
+            (what ``Pipeline()`` uses); -1 turns early exit / pruning off.
+        ransac, ransac_threshold: fit a point + line homography and show its inliers (threshold: px of image 2).
+        rotations: the rotation search of :meth:`Pipeline.match` (``None``: off), where it takes one.
     """
 
     features: str = FrontendConfig.features
@@ -171,14 +162,8 @@ def _confidence_from_page(value: Any, name: str) -> float:
 
 @dataclass(frozen=True)
 class Picture:
-    """One input of the page: the file to match and the name the page shows for it.
-
-    Attributes:
-        path: the file on the server (an upload in the page's temporary folder, or a shipped example).
-        name: the file name the user knows (never a server path).
-        size: ``(W, H)`` pixels.
-        preview: a small PNG of it (what the page shows; EXIF orientation applied).
-    """
+    """One input of the page: ``path`` on the server (an upload or a shipped example), ``name`` the user
+    knows (never a server path), ``size`` ``(W, H)`` px, ``preview`` a small PNG (EXIF orientation applied)."""
 
     path: str
     name: str
@@ -223,17 +208,9 @@ def explain_image_error(exc: BaseException, path: str, name: str, which: str) ->
 
 
 def read_picture(path: str, name: str, which: str, work_dir: Path) -> Picture:
-    """Decode ``path`` through the CLI's guard (:func:`lightgluestick.io.load_image`: existence, size,
-    pixel count from the header, format) and write its preview into ``work_dir``.
-
-    Args:
-        path: the file (an upload or an example).
-        name: the name the user knows it by (shown in messages).
-        which: ``"image 1"`` or ``"image 2"``.
-        work_dir: folder for the preview.
-
-    Returns:
-        the :class:`Picture`.
+    """The :class:`Picture` of ``path`` (known to the user as ``name``; ``which``: ``"image 1"`` or
+    ``"image 2"``), decoded through the CLI's guard (:func:`lightgluestick.io.load_image`: existence, size,
+    pixel count from the header, format), its preview written into ``work_dir``.
 
     Raises:
         UploadError: the file is refused; the message says which image and why.
@@ -304,13 +281,8 @@ class Matcher:
                 if conf is not None and getattr(conf, k, None) is not None}
 
     def match(self, pic0: Picture, pic1: Picture, options: MatchOptions, out_dir: Path, progress=None) -> dict[str, Any]:
-        """Match two pictures and write what the page shows into ``out_dir``.
-
-        Args:
-            pic0, pic1: the inputs (:func:`read_picture`).
-            options: the page's options (validated here).
-            out_dir: folder of this match's pictures and JSON (created).
-            progress: ``progress(fraction, desc)`` callback, or None.
+        """Match two :func:`read_picture` inputs with ``options`` (validated here) and write this match's
+        pictures and JSON into ``out_dir`` (created); ``progress``: ``progress(fraction, desc)`` or None.
 
         Returns:
             ``{"result": MatchResult, "counts": {...}, "timings_ms": {...}, "plots": {name: png path},
@@ -404,17 +376,9 @@ _BUTTONS = ["download", "fullscreen"]
 
 
 def build_page(matcher: Matcher, work_dir: Path, queue_size: int = DEFAULT_QUEUE_SIZE):
-    """The Gradio page (a ``gr.Blocks``, queued: one match at a time, at most ``queue_size`` waiting).
-
-    Args:
-        matcher: the shared pipelines.
-        work_dir: the temporary folder of previews and results (Gradio's uploads go there too: see
-            :func:`start`).
-        queue_size: the length of the queue; a request beyond it is told that the page is busy.
-
-    Returns:
-        the ``gr.Blocks`` (not launched).
-    """
+    """The Gradio page, a ``gr.Blocks`` (not launched) on the shared pipelines of ``matcher``, queued: one
+    match at a time, at most ``queue_size`` waiting (one more is told the page is busy). ``work_dir``: the
+    temporary folder of previews and results (Gradio's uploads go there too: see :func:`start`)."""
     if queue_size < 1:
         raise ValueError(f"queue_size must be >= 1, got {queue_size}")
     gr = require_gradio()
@@ -584,6 +548,16 @@ def free_port(host: str = DEFAULT_HOST) -> int:
         return int(s.getsockname()[1])
 
 
+def _clean_up(work_dir: Path, restore_env: dict[str, str | None]) -> None:
+    """Remove the page's temporary folder and put the environment variables back."""
+    shutil.rmtree(work_dir, ignore_errors=True)
+    for k, v in restore_env.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
+
+
 class Server:
     """A running page. ``url``: its address; ``work_dir``: its temporary folder; :meth:`close` stops it and
     removes the folder."""
@@ -601,12 +575,7 @@ class Server:
         try:
             self.page.close()
         finally:
-            shutil.rmtree(self.work_dir, ignore_errors=True)
-            for k, v in self._restore_env.items():
-                if v is None:
-                    os.environ.pop(k, None)
-                else:
-                    os.environ[k] = v
+            _clean_up(self.work_dir, self._restore_env)
 
     def __enter__(self) -> Server:
         return self
@@ -617,18 +586,10 @@ class Server:
 
 def start(host: str = DEFAULT_HOST, port: int = 0, device: str | None = None,
           queue_size: int = DEFAULT_QUEUE_SIZE, matcher: Matcher | None = None) -> Server:
-    """Build the page and serve it in the background.
-
-    Args:
-        host: the address to listen on (default 127.0.0.1: this machine only).
-        port: the TCP port (0: a free one).
-        device: the device of the pipelines (None: CUDA when available).
-        queue_size: matches that may wait behind the running one.
-        matcher: the pipelines to use (None: a new :class:`Matcher` on ``device``).
-
-    Returns:
-        the :class:`Server` (``url``, ``work_dir``, ``close()``).
-    """
+    """Build the page and serve it in the background on ``host`` (default: this machine only) and ``port``
+    (0: a free one); ``device``: the pipelines' (None: CUDA when available); ``queue_size``: matches that may
+    wait behind the running one; ``matcher``: the pipelines (None: a new :class:`Matcher` on ``device``).
+    Returns the :class:`Server` (``url``, ``work_dir``, ``close()``)."""
     if not isinstance(port, int) or not 0 <= port <= 65535:
         raise ValueError(f"port must be 0 (a free one) or in 1..65535, got {port!r}")
     if not host:
@@ -654,12 +615,7 @@ def start(host: str = DEFAULT_HOST, port: int = 0, device: str | None = None,
                     allowed_paths=[str(work_dir)], css=_CSS, enable_monitoring=False,
                     footer_links=["gradio", "settings"], run_history=False)
     except BaseException:
-        shutil.rmtree(work_dir, ignore_errors=True)
-        for k, v in restore.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
+        _clean_up(work_dir, restore)
         raise
     shown_host = f"[{host}]" if ":" in host else host
     return Server(page, f"http://{shown_host}:{port}/", work_dir, matcher, restore)
@@ -671,30 +627,25 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of ``lightgluestick web``."""
     p.add_argument("--host", default=DEFAULT_HOST,
                    help="address to listen on (127.0.0.1: this machine only; 0.0.0.0 opens it to the network)")
-    p.add_argument("--port", type=_port, default=0, help="TCP port (0: a free one)")
+    p.add_argument("--port", type=_int_arg("--port", 0, 65535, "0 (a free one) or in 1..65535"), default=0,
+                   help="TCP port (0: a free one)")
     p.add_argument("--device", default=FrontendConfig.device, help="cpu, cuda, cuda:1, ... (None: cuda if available)")
-    p.add_argument("--queue-size", type=_at_least_one, default=DEFAULT_QUEUE_SIZE,
+    p.add_argument("--queue-size", type=_int_arg("--queue-size", 1, None, ">= 1"), default=DEFAULT_QUEUE_SIZE,
                    help="matches that may wait behind the running one (one runs at a time)")
 
 
-def _port(s: str) -> int:
-    try:
-        v = int(s)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--port must be an integer, got {s!r}") from None
-    if not 0 <= v <= 65535:
-        raise argparse.ArgumentTypeError(f"--port must be 0 (a free one) or in 1..65535, got {v}")
-    return v
+def _int_arg(flag: str, lo: int, hi: int | None, allowed: str):
+    """An argparse type: an integer in ``lo..hi`` (``hi`` None: no upper bound), else an error naming ``flag``."""
+    def parse(s: str) -> int:
+        try:
+            v = int(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{flag} must be an integer, got {s!r}") from None
+        if v < lo or (hi is not None and v > hi):
+            raise argparse.ArgumentTypeError(f"{flag} must be {allowed}, got {v}")
+        return v
 
-
-def _at_least_one(s: str) -> int:
-    try:
-        v = int(s)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--queue-size must be an integer, got {s!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"--queue-size must be >= 1, got {v}")
-    return v
+    return parse
 
 
 def run(args) -> int:
