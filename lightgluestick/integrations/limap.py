@@ -1,53 +1,42 @@
 """LightGlueStick as a line extractor and matcher of LIMAP 2 (PyPI ``pylimap``, import name ``limap``).
 
-LIMAP detects segments with its own detector (LSD, DeepLSD, ...; up to ``max_num_2d_segs`` = 3000 per
-image), then asks an *extractor* for a description of exactly those segments and a *matcher* for line
-matches between neighbouring images, as row indices into the segments. This module provides both, with
-the methods and option fields of LIMAP 2's ``limap/image/line/base_detector.py`` (``BaseDetector``) and
-``base_matcher.py`` (``BaseMatcher``) that its ``line_ops`` call, and :func:`register` makes LIMAP's
-registries (``get_extractor`` / ``get_matcher``) return them for the method name ``"lightgluestick"``:
+LIMAP detects segments with its own detector (LSD, DeepLSD, ...; at most ``max_num_2d_segs`` = 3000 per
+image), then asks an *extractor* to describe exactly those segments and a *matcher* for line matches between
+neighbouring images, as row indices into the segments. This module provides both, with the methods and
+options of LIMAP 2's ``BaseDetector`` / ``BaseMatcher`` (``limap/image/line/base_detector.py``,
+``base_matcher.py``) that its ``line_ops`` call; :func:`register` makes LIMAP's ``get_extractor`` /
+``get_matcher`` return them for the method name ``"lightgluestick"``:
 
 >>> from lightgluestick.integrations import limap as lgs_limap
 >>> lgs_limap.register(max_keypoints=1024)               # front-end options for every extractor LIMAP builds
 >>> # then LIMAP's own limap.image.line.line_detection / line_matching with
 >>> # extractor_method="lightgluestick" and matcher method="lightgluestick" (docs/integrations.md)
 
-The classes also work without LIMAP installed (:class:`ExtractorOptions` / :class:`MatcherOptions` carry
-LIMAP's option fields and defaults); :func:`register` needs LIMAP >= 2. LIMAP 1.x (``limap.line2d``, its
-``CameraView`` inputs) is detected and refused by :func:`register` with a message.
+The classes work without LIMAP (:class:`ExtractorOptions` / :class:`MatcherOptions` carry its option fields
+and defaults); :func:`register` needs LIMAP >= 2 and refuses LIMAP 1.x (``limap.line2d``) with a message.
 
 Conventions
 -----------
-* Calls as LIMAP 2 makes them: ``extract(image_path, segs)`` takes the image's path (LIMAP's
-  ``image_paths: dict[int, Path]``); the folder and file methods take and return ``pathlib.Path``
-  (LIMAP's ``line_ops`` are ``@typechecked``); ``extract_all_images(output_folder, image_paths,
-  all_2d_segs, skip_exists)``.
-* The image is read as LIMAP's detectors read it, ``cv2.imread(path)`` (8-bit BGR, EXIF orientation
-  applied by OpenCV), then turned into RGB: the segments and the descriptors see the same pixels.
-* Pixel offset: LIMAP 2's ``lsd`` detector returns ``pytlsd.lsd(gray of cv2.imread(path))`` unchanged,
-  at pytlsd's default ``scale`` 0.8, and pytlsd's raw output is the package convention (centre of the
-  top-left pixel = (0, 0)) plus ``0.5 / scale`` on both axes (:mod:`lightgluestick.lines.lsd`). So the
-  given segments are shifted by ``-pixel_offset`` on the way in, default :data:`LSD_PIXEL_OFFSET` =
-  ``0.5 / 0.8`` = 0.625 px (``tests/integrations/test_limap_real.py`` measures it on an image and its
-  180-degree rotation with LIMAP's own detector). Pass ``pixel_offset=0`` for a detector whose output
-  counts pixel centres from 0. Matches are row indices, untouched by this.
-* Segment scores: every segment is scored by the front-end's rule for given segments (``sqrt(length)``),
-  whether it has 4 columns (LIMAP's batch flow reads them back from its text files) or 5 (its
-  localization runner passes the detector's output): the 5th column is ignored, so the same segment
-  gets the same score in both flows.
-* Every given segment becomes one line of the wireframe, in order (``Frontend.extract(segments=...)``
-  does not reorder, and leaves out only segments whose endpoints coincide, with a warning);
-  ``descinfo["line_index"]`` keeps the map, and the matches are translated through it.
-* Folders: as LIMAP's own modules, ``extract_all_images`` and ``match_all_*`` delete their output folder
-  (``descinfos/lightgluestick``, ``lightgluestick_n{n_neighbors}_top{topk}``) first unless ``skip_exists``,
-  and with ``skip_exists`` keep the files already there. A folder that holds one of the inputs (an image,
-  the descinfo folder) is refused instead of deleted.
-* ``n_jobs`` (LIMAP's ``BaseMatcherOptions``): the number of threads that match images at once, all on the
-  one network (LIMAP's joblib processes would each need a copy of it); ``-1``: one per CPU. The files are
-  the same for any ``n_jobs``.
-* Matches files are LIMAP's format (``limapio.save_npy``: a 0-d object array holding
-  ``{neighbour id: [n, 2] int64}``), so LIMAP's own readers open them; :meth:`~LightGlueStickLineMatcher.read_match`
-  reads them without running code (:func:`read_matches_npy`).
+* Calls as LIMAP 2 makes them: ``extract(image_path, segs)``; folder and file methods take and return
+  ``pathlib.Path`` (LIMAP's ``line_ops`` are ``@typechecked``).
+* The image is read as LIMAP's detectors read it, ``cv2.imread(path)`` (8-bit BGR, EXIF applied), then made
+  RGB: segments and descriptors see the same pixels.
+* Pixel offset: LIMAP 2's ``lsd`` detector returns raw ``pytlsd.lsd`` at its default ``scale`` 0.8, which is
+  the package convention (centre of the top-left pixel = (0, 0)) plus ``0.5 / scale`` on both axes
+  (:mod:`lightgluestick.lines.lsd`); given segments are shifted by ``-pixel_offset``, default
+  :data:`LSD_PIXEL_OFFSET` = 0.625 px (measured by ``tests/integrations/test_limap_real.py`` with LIMAP's
+  detector on an image and its 180-degree rotation). ``pixel_offset=0`` for a detector counting pixel
+  centres from 0.
+* Segment scores: the front-end's rule for given segments (``sqrt(length)``), for 4 columns (LIMAP's batch
+  flow) or 5 (its localization runner; the 5th is ignored), so a segment scores the same in both flows.
+* Every given segment becomes one wireframe line, in order (only segments whose endpoints coincide are left
+  out, with a warning); ``descinfo["line_index"]`` keeps the map, and matches are translated through it.
+* Folders: as in LIMAP, ``extract_all_images`` and ``match_all_*`` delete their output folder
+  (``descinfos/lightgluestick``, ``lightgluestick_n{n_neighbors}_top{topk}``) first unless ``skip_exists``
+  (then existing files are kept); a folder holding an input is refused instead of deleted.
+* ``n_jobs``: threads matching images at once on the one network (``-1``: one per CPU); same files for any.
+* Matches files are LIMAP's format (``limapio.save_npy`` of ``{neighbour id: [n, 2] int64}``), read without
+  running code by :func:`read_matches_npy`.
 
 ``descinfo`` keys (numpy arrays, saved with ``np.savez`` as LIMAP's ``limapio.save_npz`` does):
 
@@ -56,8 +45,7 @@ key                        shape       dtype     meaning
 =========================  ==========  ========  ===========================================================
 ``image_shape``            [2]         int64     (H, W) of the image as ``cv2.imread`` decodes it
 ``num_segs``               scalar      int64     number of given segments (rows the matches index)
-``junctions``              [N, 2]      float32   all nodes (junctions first) as the matcher sees them:
-                                                 pixels of the processed image, our convention
+``junctions``              [N, 2]      float32   all nodes (junctions first), processed-image pixels
 ``junc_scores``            [N]         float32   node scores
 ``junc_desc``              [D, N]      float32   node descriptors (the GlueStick wrapper's D x N layout)
 ``num_junctions``          scalar      int64     ``J``
@@ -65,8 +53,7 @@ key                        shape       dtype     meaning
 ``line_scores``            [L]         float32   the normalised line scores the matcher reads
 ``lines_junc_idx``         [L, 2]      int64     node index of each endpoint
 ``line_index``             [L]         int64     row of ``segs`` of each wireframe line
-``matcher_image_size``     [2]         int64     (W, H) of the processed image ([-1, -1] for the official
-                                                 front-end, which gives the matcher none)
+``matcher_image_size``     [2]         int64     (W, H) of the processed image ([-1, -1]: official front-end)
 =========================  ==========  ========  ===========================================================
 """
 
@@ -99,10 +86,9 @@ DESCINFO_KEYS = ("image_shape", "num_segs", "junctions", "junc_scores", "junc_de
 
 
 class ExtractorOptions(NamedTuple):
-    """The fields and defaults of LIMAP's ``BaseDetectorOptions`` (LIMAP's own dataclass works too).
-    ``set_gray`` is ignored: the extractor reads the image in colour. ``max_num_2d_segs`` is LIMAP's
-    detector cap (the segments arrive capped). ``weight_path`` is unused: our weights are found by name
-    (:mod:`lightgluestick.weights`)."""
+    """The fields and defaults of LIMAP's ``BaseDetectorOptions`` (LIMAP's own dataclass works too). Unused:
+    ``set_gray`` (the image is read in colour), ``max_num_2d_segs`` (the segments arrive capped),
+    ``weight_path`` (weights are found by name, :mod:`lightgluestick.weights`)."""
 
     set_gray: bool = True
     max_num_2d_segs: int = 3000
@@ -209,11 +195,9 @@ def read_matches_npy(fname: PathLike) -> Dict[int, np.ndarray]:
     path = _path(fname, "fname")
     with open(path, "rb") as f:
         try:
-            major, minor = np.lib.format.read_magic(f)
-            if (major, minor) == (1, 0):
-                _shape, _fortran, dtype = np.lib.format.read_array_header_1_0(f)
-            else:
-                _shape, _fortran, dtype = np.lib.format.read_array_header_2_0(f)
+            fmt = np.lib.format
+            read_header = fmt.read_array_header_1_0 if fmt.read_magic(f) == (1, 0) else fmt.read_array_header_2_0
+            dtype = read_header(f)[2]
         except ValueError as e:
             raise ValueError(f"'{path}' is not a .npy file: {e}") from None
         if dtype != np.dtype(object):
@@ -242,10 +226,18 @@ def save_matches_npy(fname: PathLike, matches: Mapping[int, np.ndarray]) -> None
     read), through a temporary file beside it, so a reader never sees half a file."""
     path = _path(fname, "fname")
     data = {_img_id(k, "neighbour id"): np.asarray(v, np.int64).reshape(-1, 2) for k, v in matches.items()}
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
+
+    def write(tmp: Path) -> None:
         with open(tmp, "wb") as f:
             np.save(f, np.array(data, dtype=object), allow_pickle=True)
+
+    _write_beside(path, path.with_name(f".{path.name}.{os.getpid()}.tmp"), write)
+
+
+def _write_beside(path: Path, tmp: Path, write: Callable[[Path], None]) -> None:
+    """``write(tmp)``, then ``tmp`` replaces ``path`` durably; ``tmp`` never stays behind."""
+    try:
+        write(tmp)
         replace_durably(tmp, path)
     finally:
         if tmp.exists():
@@ -269,13 +261,9 @@ class LightGlueStickExtractor:
                  frontend: Any = None, pixel_offset: float = LSD_PIXEL_OFFSET, **frontend_options: Any) -> None:
         from ..frontend import Frontend
 
-        options = ExtractorOptions() if options is None else options
-        self.options = options
-        self.set_gray = getattr(options, "set_gray", True)
-        self.max_num_2d_segs = getattr(options, "max_num_2d_segs", 3000)
-        self.do_merge_lines = getattr(options, "do_merge_lines", False)
-        self.visualize = getattr(options, "visualize", False)
-        self.weight_path = getattr(options, "weight_path", None)
+        self.options = options = ExtractorOptions() if options is None else options
+        for name, default in ExtractorOptions._field_defaults.items():  # set_gray, max_num_2d_segs, ...
+            setattr(self, name, getattr(options, name, default))
         if (isinstance(pixel_offset, bool) or not isinstance(pixel_offset, (int, float))
                 or not np.isfinite(pixel_offset)):
             raise TypeError(f"pixel_offset must be a finite number, got {pixel_offset!r}")
@@ -339,13 +327,8 @@ class LightGlueStickExtractor:
         folder = _path(descinfo_folder, "descinfo_folder")
         folder.mkdir(parents=True, exist_ok=True)
         fname = self.get_descinfo_fname(folder, img_id)
-        tmp = fname.with_name(f".{fname.stem}.{os.getpid()}.tmp.npz")
-        try:
-            np.savez(tmp, **{k: np.asarray(v) for k, v in descinfo.items()})
-            replace_durably(tmp, fname)
-        finally:
-            if tmp.exists():
-                tmp.unlink()
+        _write_beside(fname, fname.with_name(f".{fname.stem}.{os.getpid()}.tmp.npz"),
+                      lambda tmp: np.savez(tmp, **{k: np.asarray(v) for k, v in descinfo.items()}))
 
     def read_descinfo(self, descinfo_folder: PathLike, img_id: int) -> Dict[str, np.ndarray]:
         fname = self.get_descinfo_fname(descinfo_folder, img_id)
@@ -358,10 +341,9 @@ class LightGlueStickExtractor:
 
     def extract_all_images(self, output_folder: PathLike, image_paths: Mapping[int, PathLike],
                            all_2d_segs: Mapping[int, Any], skip_exists: bool = False) -> Path:
-        """LIMAP's ``BaseDetector.extract_all_images``: the descinfo of every image of ``image_paths``
-        (``{img_id: path}``) for ``all_2d_segs[img_id]``, one ``descinfo_<id>.npz`` each; returns the folder
-        ``output_folder/descinfos/lightgluestick``, emptied first unless ``skip_exists`` (then existing
-        files are kept). Every input is checked before the folder is touched."""
+        """LIMAP's ``BaseDetector.extract_all_images``: ``descinfo_<id>.npz`` of ``all_2d_segs[id]`` in
+        ``image_paths[id]`` for every id, in the returned ``output_folder/descinfos/lightgluestick`` (module
+        docstring: Folders). Every input is checked before the folder is touched."""
         from tqdm import tqdm
 
         if not isinstance(image_paths, Mapping) or not isinstance(all_2d_segs, Mapping):
@@ -399,11 +381,10 @@ class LightGlueStickLineMatcher:
 
     Args:
         extractor: the :class:`LightGlueStickExtractor` whose descinfos are matched.
-        options: LIMAP's ``BaseMatcherOptions`` or :class:`MatcherOptions` (None: LIMAP's defaults,
-            ``topk`` 0, ``n_neighbors`` 20, ``n_jobs`` 1).
+        options: LIMAP's ``BaseMatcherOptions`` or :class:`MatcherOptions` (None: LIMAP's defaults).
         device: None: the extractor's device.
-        weights: matcher checkpoint (None: the default of the extractor's features).
-        matcher: an already built LightGlueStick instead of ``weights``.
+        weights, matcher: a checkpoint (None: the default of the extractor's features), or a built
+            LightGlueStick instead.
         depth_confidence, width_confidence, filter_threshold: matcher options (-1 off; None: the
             checkpoint's). Defaults: no early exit, no pruning (reproducible).
     """
@@ -413,14 +394,11 @@ class LightGlueStickLineMatcher:
                  width_confidence: Optional[float] = -1.0, filter_threshold: Optional[float] = None) -> None:
         options = MatcherOptions() if options is None else options
         self.extractor = extractor
-        topk = getattr(options, "topk", 0)
-        if isinstance(topk, bool) or not isinstance(topk, (int, np.integer)) or topk < 0:
-            raise ValueError(f"options.topk must be an integer >= 0, got {topk!r}")
-        self.topk = int(topk)
-        n = getattr(options, "n_neighbors", 20)
-        if isinstance(n, bool) or not isinstance(n, (int, np.integer)):
-            raise ValueError(f"options.n_neighbors must be an integer, got {n!r}")
-        self.n_neighbors = int(n)
+        for name, allowed, ok in (("topk", " >= 0", lambda v: v >= 0), ("n_neighbors", "", lambda v: True)):
+            v = getattr(options, name, MatcherOptions._field_defaults[name])
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not ok(v):
+                raise ValueError(f"options.{name} must be an integer{allowed}, got {v!r}")
+            setattr(self, name, int(v))
         self.n_jobs = getattr(options, "n_jobs", 1)
         self._threads = _n_threads(self.n_jobs)
         self.weight_path = getattr(options, "weight_path", None)
@@ -471,12 +449,10 @@ class LightGlueStickLineMatcher:
 
     @torch.inference_mode()
     def match_pair(self, descinfo1: Mapping[str, Any], descinfo2: Mapping[str, Any]) -> np.ndarray:
-        """Line matches ``[n, 2]`` int64: rows ``(i, j)`` = segment ``i`` of image 1, segment ``j`` of
-        image 2 (rows of the ``segs`` given to :meth:`LightGlueStickExtractor.extract`).
-
-        ``topk == 0``: the matcher's mutual matches (``line_matches0``), by ``i``. ``topk = k > 0``: for
-        every line ``i`` of image 1, its ``min(k, L2)`` best lines of image 2 by ``raw_line_scores``, best
-        first (``L1 * min(k, L2)`` rows, grouped by ``i``), as LIMAP's GlueStick matcher does."""
+        """Line matches ``[n, 2]`` int64, rows ``(i, j)``: segment ``i`` of image 1, ``j`` of image 2 (rows of
+        the ``segs`` given to :meth:`LightGlueStickExtractor.extract`). ``topk == 0``: the mutual matches
+        (``line_matches0``), by ``i``; ``topk = k > 0``: for every line ``i`` its ``min(k, L2)`` best lines by
+        ``raw_line_scores``, best first, grouped by ``i``, as LIMAP's GlueStick matcher does."""
         idx0 = np.asarray(descinfo1.get("line_index", []), np.int64).reshape(-1)
         idx1 = np.asarray(descinfo2.get("line_index", []), np.int64).reshape(-1)
         if self.topk == 0:
@@ -538,21 +514,16 @@ class LightGlueStickLineMatcher:
             out = {ng: self.match_pair(d0, self.read_descinfo(dfolder, ng)) for ng in lists[img_id] if ng != img_id}
             self.save_match(folder, img_id, out)
 
-        todo = list(lists)
-        if self._threads == 1:
-            for img_id in tqdm(todo, desc="lightgluestick line matches"):
-                one(img_id)
-        else:
-            with ThreadPoolExecutor(self._threads) as pool:
-                for _ in tqdm(pool.map(one, todo), total=len(todo), desc="lightgluestick line matches"):
-                    pass
+        with ThreadPoolExecutor(self._threads) as pool:
+            runs = map(one, lists) if self._threads == 1 else pool.map(one, lists)
+            for _ in tqdm(runs, total=len(lists), desc="lightgluestick line matches"):
+                pass
         return folder
 
     def match_all_neighbors(self, output_folder: PathLike, image_ids: Iterable[int], neighbors: Mapping[int, List[int]],
                             descinfo_folder: PathLike, skip_exists: bool = False) -> Path:
-        """LIMAP's ``BaseMatcher.match_all_neighbors``: each image against its ``neighbors[img_id]``; one
-        ``matches_<id>.npy`` per image in ``get_matches_folder(output_folder)`` (emptied first unless
-        ``skip_exists``), which is returned."""
+        """LIMAP's ``BaseMatcher.match_all_neighbors``: each image against its ``neighbors[img_id]``, one
+        ``matches_<id>.npy`` each in the returned ``get_matches_folder(output_folder)`` (module docstring: Folders)."""
         ids = [_img_id(i) for i in image_ids]
         missing = [i for i in ids if i not in neighbors]
         if missing:
@@ -597,16 +568,14 @@ def _limap_line_modules() -> Dict[str, Any]:
 
 def register(*, device: Optional[Union[str, torch.device]] = None, weights: Any = None,
              pixel_offset: float = LSD_PIXEL_OFFSET, **frontend_options: Any) -> None:
-    """Add ``"lightgluestick"`` to LIMAP 2's extractor and matcher registries, in one call.
+    """Add ``"lightgluestick"`` to LIMAP 2's extractor and matcher registries.
 
-    LIMAP has no plug-in mechanism: its ``get_extractor(method, loptions)`` and
-    ``get_matcher(method, loptions, extractor)`` are replaced by wrappers that build
-    :class:`LightGlueStickExtractor` (from ``loptions.base_options``, ``device``, ``pixel_offset`` and
-    ``frontend_options``) and :class:`LightGlueStickLineMatcher` (``loptions.base_options``, ``weights``)
-    for that name and call LIMAP's own functions for every other name. Every loaded ``limap`` module that
-    holds the getters under their names (``limap.image.line``, ``line_ops``, the ``register_*`` modules, and
-    any other that imported them by name) is patched. Calling it again replaces the options; :func:`unregister`
-    restores LIMAP's functions. The options are checked here, by building one extractor.
+    LIMAP has no plug-in mechanism: its ``get_extractor(method, loptions)`` / ``get_matcher(method, loptions,
+    extractor)`` are replaced, in every loaded ``limap`` module that holds them by name, by wrappers that build
+    :class:`LightGlueStickExtractor` (``loptions.base_options``, ``device``, ``pixel_offset``,
+    ``frontend_options``) / :class:`LightGlueStickLineMatcher` (``loptions.base_options``, ``weights``) for
+    that name and call LIMAP's own for any other. The options are checked here by building one extractor;
+    calling again replaces them; :func:`unregister` restores LIMAP's functions.
     """
     import sys
 
@@ -634,9 +603,8 @@ def register(*, device: Optional[Union[str, torch.device]] = None, weights: Any 
                                              weights=_CONFIG["weights"])
         return orig_match(method, loptions, extractor)
 
-    get_extractor.__doc__ = (orig_ext.__doc__ or "") + f"\n(with {MODULE_NAME!r} added by lightgluestick)"
-    get_matcher.__doc__ = (orig_match.__doc__ or "") + f"\n(with {MODULE_NAME!r} added by lightgluestick)"
     for attr, orig, new in (("get_extractor", orig_ext, get_extractor), ("get_matcher", orig_match, get_matcher)):
+        new.__doc__ = (orig.__doc__ or "") + f"\n(with {MODULE_NAME!r} added by lightgluestick)"
         for name, mod in list(sys.modules.items()):
             if mod is None or not (name == "limap" or name.startswith("limap.")):
                 continue
