@@ -20,15 +20,11 @@ def _tensor(x: ArrayLike, dtype: torch.dtype, device: torch.device) -> torch.Ten
 def view_inputs(i: int, nodes: ArrayLike, node_scores: ArrayLike, descriptors: ArrayLike,
                 lines_junc_idx: ArrayLike, line_scores: ArrayLike, image_size: Optional[Sequence[float]],
                 device: torch.device) -> Dict[str, Any]:
-    """The matcher input keys of view ``i`` (batch size 1), as :meth:`Wireframe.matcher_inputs` builds them.
-
-    Args:
-        nodes: ``[N, 2]`` (x, y) pixels as the matcher sees them (junctions first).
-        node_scores: ``[N]``.
-        descriptors: ``[N, D]`` (rows = nodes).
-        lines_junc_idx: ``[L, 2]`` node index of each endpoint (any integer or integral float dtype).
-        line_scores: ``[L]``.
-        image_size: ``(W, H)`` for the matcher's normalisation, or None (the official front-end's demo).
+    """The matcher input keys of view ``i`` (batch size 1), as :meth:`Wireframe.matcher_inputs` builds them,
+    from ``nodes`` ``[N, 2]`` (x, y) pixels as the matcher sees them (junctions first), ``node_scores`` ``[N]``,
+    ``descriptors`` ``[N, D]``, ``lines_junc_idx`` ``[L, 2]`` (node of each endpoint; any integer or integral
+    float dtype), ``line_scores`` ``[L]`` and ``image_size`` ``(W, H)`` for the matcher's normalisation (None:
+    the official front-end's demo).
 
     Returns:
         ``keypoints{i}`` [1, N, 2], ``keypoint_scores{i}`` [1, N], ``descriptors{i}`` [1, N, D],
@@ -59,8 +55,7 @@ def view_inputs(i: int, nodes: ArrayLike, node_scores: ArrayLike, descriptors: A
     }
 
 
-#: descriptor size of each front-end's features (for building a matcher before any features are seen):
-#: :data:`lightgluestick.weights.FEATURE_DIMS`
+#: descriptor size of each front-end's features (:data:`lightgluestick.weights.FEATURE_DIMS`)
 DESCRIPTOR_DIM = FEATURE_DIMS
 
 

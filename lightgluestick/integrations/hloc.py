@@ -1,37 +1,28 @@
 """LightGlueStick as a matcher of hloc (cvg/Hierarchical-Localization), in the shape of its ``matchers/``.
 
-hloc's ``match_features`` builds a matcher with ``dynamic_load(hloc.matchers, conf["model"]["name"])`` (the
-one subclass of ``hloc.utils.base_model.BaseModel`` defined in module ``hloc/matchers/<name>.py``), calls it
-with ``conf["model"]``, and feeds it one pair at a time: every dataset of the two images' groups in the
-features file, as float tensors with a batch dimension and the suffix ``0`` / ``1``, plus ``image0`` /
-``image1``, empty tensors ``[1, 1, H, W]`` that carry the image size (``FeaturePairsDataset`` in
-``hloc/match_features.py``). It stores ``matches0`` (as int16) and ``matching_scores0`` (as float16) of the
-output under hloc's pair name (``writer_fn``).
+hloc's ``match_features`` builds a matcher with ``dynamic_load(hloc.matchers, conf["model"]["name"])`` (the one
+``hloc.utils.base_model.BaseModel`` subclass defined in ``hloc/matchers/<name>.py``), calls it with
+``conf["model"]`` and feeds it one pair at a time: every dataset of the two images' feature groups, as float
+tensors with a batch dimension and the suffix ``0`` / ``1``, plus ``image0`` / ``image1``, empty ``[1, 1, H, W]``
+tensors carrying the image size (``FeaturePairsDataset``). It stores ``matches0`` (int16) and
+``matching_scores0`` (float16) under the pair's name.
 
-:class:`LightGlueStickHloc` follows that contract without importing hloc (hloc's ``BaseModel``: class
-attributes ``default_conf`` and ``required_inputs``, ``__init__(conf)`` merging ``conf`` over
-``default_conf`` then calling ``_init(conf)``, ``forward(data)`` checking ``required_inputs`` then calling
-``_forward(data)``). To make hloc find it, put the shim :data:`HLOC_SHIM` into ``hloc/matchers/`` (e.g.
-:func:`install_hloc_shim`), and pass :data:`confs` ``["lightgluestick"]`` (or add :data:`confs` to
-``hloc.match_features.confs``); see docs/integrations.md.
+:class:`LightGlueStickHloc` follows that contract (``default_conf``, ``required_inputs``, ``_init``,
+``_forward``) without importing hloc. To make hloc find it, put :data:`HLOC_SHIM` into ``hloc/matchers/``
+(:func:`install_hloc_shim`) and use :data:`confs` ``["lightgluestick"]``; see docs/integrations.md. Refused,
+with a ValueError naming the conf that matches them: descriptors of a size the weights do not take, and hloc's
+DoG features (SIFT / SOSNet: ``scales`` / ``oris`` datasets, 128-d descriptors like ALIKED's).
 
-Refused features: descriptors whose size the weights do not take, and hloc's DoG features (SIFT / SOSNet,
-which carry ``scales`` / ``oris`` datasets and 128-d descriptors like ALIKED's): a ValueError naming the
-conf that matches them, before any matching.
+Lines: hloc has none, but passes every dataset of a group, so a ``features.h5`` of ``lightgluestick extract``
+brings ``lines_junc_idx{i}`` ``[1, L, 2]`` (cast to float by hloc, back to integers here) and
+``line_scores{i}`` ``[1, L]``; points and lines are then matched jointly and ``line_matches0`` /
+``line_matching_scores0`` returned too (hloc does not store them: ``lightgluestick match-pairs`` does).
+Without them (hloc's own extractors), points only.
 
-How lines enter
----------------
-hloc has no lines, but its loader passes every dataset of a group, so a ``features.h5`` written by
-``lightgluestick extract`` brings its lines along: ``lines_junc_idx{i}`` ``[1, L, 2]`` (as float: hloc's
-loader casts everything; turned back into integers here) and ``line_scores{i}`` ``[1, L]``; with them the
-model matches points and lines jointly and returns ``line_matches0`` / ``line_matching_scores0`` too
-(hloc does not store them: use ``lightgluestick match-pairs`` for a file with both). Without them (features
-of hloc's own extractors, e.g. SuperPoint with the SuperPoint LightGlueStick weights), points only.
-
-Coordinates: ``matcher_keypoints{i}`` and ``matcher_image_size{i}`` (the processed image's pixels and size,
-datasets of our ``features.h5``) when both are present, so that the matches equal those of
-``lightgluestick match-pairs``; otherwise ``keypoints{i}`` (original pixels, hloc's convention = ours: the
-centre of the top-left pixel is (0, 0)) with the size of ``image{i}`` (or ``image_size{i}``).
+Coordinates: ``matcher_keypoints{i}`` and ``matcher_image_size{i}`` (processed-image pixels and size, in our
+``features.h5``) when both are present, so the matches equal ``match-pairs``'; else ``keypoints{i}`` (original
+pixels; hloc's convention is ours: centre of the top-left pixel = (0, 0)) with the size of ``image{i}`` (or
+``image_size{i}``).
 
 Inputs (``[B, ...]``; hloc uses B = 1): ``keypoints0/1`` [B, N, 2], ``descriptors0/1`` [B, D, N] (hloc's
 layout), ``image0/1`` [B, C, H, W] or ``image_size0/1`` [B, 2] (W, H) unless ``official_frontend``;
@@ -56,14 +47,9 @@ from .common import DESCRIPTOR_DIM, build_matcher
 
 #: entries for ``hloc.match_features.confs`` (``output``: the matches file's stem, ``model``: the conf)
 confs: Dict[str, Dict[str, Any]] = {
-    "lightgluestick": {
-        "output": "matches-lightgluestick",
-        "model": {"name": "lightgluestick", "features": "aliked"},
-    },
-    "lightgluestick-disk": {
-        "output": "matches-lightgluestick-disk",
-        "model": {"name": "lightgluestick", "features": "disk"},
-    },
+    "lightgluestick": {"output": "matches-lightgluestick", "model": {"name": "lightgluestick", "features": "aliked"}},
+    "lightgluestick-disk": {"output": "matches-lightgluestick-disk",
+                            "model": {"name": "lightgluestick", "features": "disk"}},
 }
 
 #: the file to put at ``hloc/matchers/lightgluestick.py``: hloc's dynamic_load takes the one BaseModel
@@ -123,16 +109,9 @@ class LightGlueStickHloc(HlocModel):
     """
 
     default_conf: Dict[str, Any] = {
-        "name": "lightgluestick",
-        "features": "aliked",
-        "weights": None,
-        "input_dim": None,
-        "depth_confidence": -1.0,
-        "width_confidence": -1.0,
-        "filter_threshold": None,
-        "lines": True,
-        "official_frontend": False,
-        "device": "cpu",
+        "name": "lightgluestick", "features": "aliked", "weights": None, "input_dim": None,
+        "depth_confidence": -1.0, "width_confidence": -1.0, "filter_threshold": None, "lines": True,
+        "official_frontend": False, "device": "cpu",
     }
     required_inputs: List[str] = ["keypoints0", "descriptors0", "keypoints1", "descriptors1"]
 
@@ -142,9 +121,7 @@ class LightGlueStickHloc(HlocModel):
             raise ValueError(f"unknown conf key(s) {unknown}; known: {sorted(self.default_conf)}")
         # built on the CPU (hloc calls .to(device) on the model afterwards)
         self.net = build_matcher(conf["weights"], conf["features"], conf["input_dim"], conf["device"],
-                                 depth_confidence=conf["depth_confidence"],
-                                 width_confidence=conf["width_confidence"],
-                                 filter_threshold=conf["filter_threshold"])
+                                 **{k: conf[k] for k in ("depth_confidence", "width_confidence", "filter_threshold")})
         #: the descriptor size the weights take
         self.input_dim = int(self.net.conf.input_dim)
 
