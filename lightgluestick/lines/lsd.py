@@ -1,46 +1,36 @@
 """Line-segment detection (LSD) with one interface for OpenCV's LSD and pytlsd (layer: lines).
 
-Two back-ends, selected with ``method``:
-
-* ``"opencv"`` (default): ``cv2.createLineSegmentDetector`` (Apache-2.0 since OpenCV 4.5.4).
-* ``"pytlsd"``: the binding the official LightGlueStick front-end uses (optional extra; its
-  ``src/lsd.cpp`` is AGPL-3.0, so it is imported only when asked for).
-
-Both return :class:`lightgluestick.types.Lines` in the package convention (x, y pixels, centre of
-the top-left pixel = (0, 0)), ranked by the official rule (docs/reference.md §5.1 "LSD"):
-keep segments with length >= ``min_length``, score = precision x sqrt(length), the ``max_lines``
-best first.
+``method="opencv"`` (default): ``cv2.createLineSegmentDetector`` (Apache-2.0 since OpenCV 4.5.4);
+``method="pytlsd"``: the binding the official front-end uses (optional extra; its ``src/lsd.cpp`` is
+AGPL-3.0, so it is imported only when asked for). Both return :class:`lightgluestick.types.Lines` in the
+package convention (x, y pixels, centre of the top-left pixel = (0, 0)), ranked by the official rule
+(docs/reference.md §5.1 "LSD"): length >= ``min_length``, score = precision x sqrt(length), the
+``max_lines`` best first.
 
 Coordinate conversions (checked by ``tests/lines/test_lines_lsd.py::test_step_edge_position``)
 ------------------------------------------------------------------------------------------
-With ``scale`` the LSD sub-sampling factor (0.8 by default) and a step edge whose true position
-in the package convention is ``x0``:
+For the LSD sub-sampling ``scale`` (0.8 by default) and a step edge at ``x0`` (package convention):
 
-* pytlsd returns ``x0 + 0.5 / scale`` (it omits LSD's output shift, docs/reference.md §5.1, and its
-  gradient sits half a pixel after the edge), on both axes. We subtract ``0.5 / scale``
-  (0.625 px at scale 0.8). ``official_coordinates=True`` skips this and returns pytlsd's raw
-  numbers, which is what the official pipeline feeds its matcher.
-* OpenCV returns ``x0 - (0.5 / scale - 0.5)`` across the segment (its ``cv::resize`` uses the
-  half-pixel mapping), so we add ``0.5 / scale - 0.5`` (0.125 px at scale 0.8). OpenCV also
-  orders the endpoints the other way round from pytlsd (the segment direction is reversed), so we
-  swap them; after that the orientation convention (which side is brighter) is pytlsd's.
-  ``official_coordinates=True`` expresses the OpenCV result in pytlsd's raw frame
-  (package convention + ``0.5 / scale``, i.e. OpenCV raw + ``1 / scale - 0.5``).
+* pytlsd returns ``x0 + 0.5 / scale`` on both axes (it omits LSD's output shift, docs/reference.md §5.1,
+  and its gradient sits half a pixel after the edge): we subtract ``0.5 / scale`` (0.625 px at 0.8).
+  ``official_coordinates=True`` returns pytlsd's raw numbers, what the official pipeline feeds its matcher.
+* OpenCV returns ``x0 - (0.5 / scale - 0.5)`` across the segment (its ``cv::resize`` uses the half-pixel
+  mapping): we add ``0.5 / scale - 0.5`` (0.125 px at 0.8), and swap the endpoints (OpenCV's direction is
+  reversed w.r.t. pytlsd's, whose brighter-side convention then holds). ``official_coordinates=True``
+  gives pytlsd's raw frame (package convention + ``0.5 / scale`` = OpenCV raw + ``1 / scale - 0.5``).
 
-Across a segment the two raw outputs therefore differ by 0.5/scale + 0.5/scale - 0.5 (pytlsd minus
-OpenCV, endpoints reversed); along it only pytlsd's 0.5/scale remains, the single shift of
-docs/reference.md §5.1. After the conversions above both detectors put a synthetic step edge at its
-true position (within 0.12 px, which the test asserts).
+So the raw outputs differ by ``1 / scale - 0.5`` across a segment (endpoints reversed) and by pytlsd's
+``0.5 / scale`` along it, the single shift of docs/reference.md §5.1; converted, both put a synthetic
+step edge at its true position within 0.12 px (the test asserts it).
 
 Ranking and ties
 ----------------
-Lengths and scores are computed in float32 (as the official ``LSD.filter_lines``; a float64
-length moves scores by one ulp), on the returned segments (converted, clipped to the image), or on
-pytlsd's raw output with ``official_coordinates=True`` (bitwise the official selection). The
-official code sorts with numpy's unstable quicksort; we use a **stable** sort of ``-score``, so
-equal scores keep the detector's output order. With OpenCV's ``LSD_REFINE_STD`` the precision is
-a constant (ang_th / 180) and the rule ranks by length. Unlike the official code (which does not reorder
-when ``max_num_lines`` is None), ``max_lines=None`` keeps every segment, still sorted.
+Lengths and scores are float32 (as the official ``LSD.filter_lines``; float64 moves scores by one ulp),
+computed on the returned segments (converted, clipped), or on pytlsd's raw output with
+``official_coordinates=True`` (bitwise the official selection). Ties: a **stable** sort of ``-score``
+(equal scores keep the detector's order; the official code uses numpy's unstable quicksort). With OpenCV's
+``LSD_REFINE_STD`` the precision is constant (ang_th / 180): the rule ranks by length. ``max_lines=None``
+keeps every segment, still sorted (the official code does not reorder then).
 """
 
 from __future__ import annotations
@@ -76,19 +66,14 @@ DEFAULT_OPENCV_PRESET = "pytlsd_like"
 PYTLSD_DEFAULTS: Dict[str, Any] = dict(scale=0.8, sigma_scale=0.6, density_th=0.0)
 
 
-# ----------------------------------------------------------------------------------------------
-# image handling
-# ----------------------------------------------------------------------------------------------
+# ---------------------------------------------------------------------------------------------- image handling
 def to_gray_float(image: ImageLike) -> Tuple[torch.Tensor, ImageSize, torch.device]:
-    """Validate an image and return it as a float32 gray tensor ``[H, W]`` in [0, 1] (CPU).
+    """``(gray [H, W] float32 in [0, 1] on CPU, (W, H), the device results go back to)`` of a checked image.
 
-    Accepted: float tensor ``[H, W]``, ``[C, H, W]`` or ``[1, C, H, W]`` (C = 1 or 3, values in
-    [0, 1]); numpy ``[H, W]`` or ``[H, W, 3]`` (``[H, W, 1]`` too), uint8 (0..255) or float ([0, 1]).
-    uint8 is divided by 255 in float64 and cast to float32 (as the official ``numpy_image_to_torch``).
-    RGB → gray = 0.299 R + 0.587 G + 0.114 B in float32 (docs/reference.md §5.1 "Image input").
-
-    Returns:
-        gray ``[H, W]`` float32 on CPU, ``(W, H)``, and the device the result should go back to.
+    Accepted: float tensor ``[H, W]``, ``[C, H, W]`` or ``[1, C, H, W]`` (C = 1 or 3, values in [0, 1]);
+    numpy ``[H, W]``, ``[H, W, 1]`` or ``[H, W, 3]``, uint8 (divided by 255 in float64, then float32, as
+    the official ``numpy_image_to_torch``) or float. RGB → gray = 0.299 R + 0.587 G + 0.114 B in float32
+    (docs/reference.md §5.1 "Image input").
     """
     device = torch.device("cpu")
     if isinstance(image, torch.Tensor):
@@ -141,25 +126,17 @@ def to_gray_float(image: ImageLike) -> Tuple[torch.Tensor, ImageSize, torch.devi
 
 
 def lsd_input_uint8(gray: torch.Tensor) -> np.ndarray:
-    """The official LSD input: ``np.uint8(gray_float * 255)`` (truncation, docs/reference.md §5.1).
-
-    ``gray``: float32 ``[H, W]`` in [0, 1]. Returns uint8 ``[H, W]`` (C-contiguous)."""
+    """The official LSD input, uint8 ``[H, W]`` (C-contiguous): ``np.uint8(gray * 255)`` of float32 ``gray``
+    in [0, 1] (truncation, docs/reference.md §5.1)."""
     g = gray.clamp(0.0, 1.0).numpy()
     return np.ascontiguousarray(np.uint8(g * 255))
 
 
-# ----------------------------------------------------------------------------------------------
-# ranking rule
-# ----------------------------------------------------------------------------------------------
+# ---------------------------------------------------------------------------------------------- ranking rule
 def rank_segments(raw: np.ndarray, min_length: float, max_lines: Optional[int]) -> Tuple[np.ndarray, np.ndarray]:
-    """Official LSD filter on raw detections (docs/reference.md §5.1; LGS ``lsd.py#L53-68``).
-
-    Args:
-        raw: ``[n, 5]`` float32 ``x1, y1, x2, y2, precision`` in the detector's own coordinates.
-    Returns:
-        ``(order, scores)``: int64 row indices into ``raw`` (best first, stable for ties) and their
-        float32 scores ``precision * sqrt(length)``.
-    """
+    """Official LSD filter (docs/reference.md §5.1; LGS ``lsd.py#L53-68``) on ``raw`` ``[n, 5]`` float32
+    ``x1, y1, x2, y2, precision`` (the detector's coordinates): ``(order, scores)``, int64 rows of ``raw``
+    (best first, stable for ties) and their float32 ``precision * sqrt(length)``."""
     raw = np.asarray(raw, dtype=np.float32)
     lengths = np.linalg.norm(raw[:, 2:4] - raw[:, 0:2], axis=1)  # float32, as the official filter
     keep = np.nonzero(lengths >= np.float32(min_length))[0]
@@ -171,42 +148,30 @@ def rank_segments(raw: np.ndarray, min_length: float, max_lines: Optional[int]) 
 
 
 def clip_segments(segments: np.ndarray, image_size: ImageSize) -> Tuple[np.ndarray, np.ndarray]:
-    """Clip segments to the rectangle of pixel centres ``[0, W - 1] x [0, H - 1]`` along their own
-    line (Liang-Barsky), so that the direction is kept. LSD's rectangles can reach a few pixels past
-    the border by a few pixels.
-
-    Args:
-        segments: ``[n, 2, 2]`` float (x, y), package convention.
-        image_size: ``(W, H)``.
-    Returns:
-        ``(clipped [n, 2, 2] float32, valid [n] bool)``; ``valid`` is False for a segment entirely
-        outside (its row is then meaningless). Endpoints already inside are returned unchanged.
-    """
+    """Clip ``segments`` ``[n, 2, 2]`` (x, y, package convention) to the pixel centres ``[0, W - 1] x
+    [0, H - 1]`` of ``image_size`` ``(W, H)`` along their own line (Liang-Barsky: the direction is kept;
+    LSD's rectangles can reach a few pixels past the border). Returns ``(clipped [n, 2, 2] float32, valid
+    [n] bool)``; ``valid`` is False for a segment entirely outside (its row is then meaningless); endpoints
+    already inside are unchanged."""
     w, h = image_size
-    p0 = segments[:, 0].astype(np.float64)
-    p1 = segments[:, 1].astype(np.float64)
+    p0, p1 = segments[:, 0].astype(np.float64), segments[:, 1].astype(np.float64)
     d = p1 - p0
-    lo = np.zeros(2)
-    hi = np.array([w - 1.0, h - 1.0])
+    lo, hi = np.zeros(2), np.array([w - 1.0, h - 1.0])
     with np.errstate(divide="ignore", invalid="ignore"):
-        ta = (lo - p0) / d
-        tb = (hi - p0) / d
-    t_in = np.where(d != 0, np.minimum(ta, tb), np.where((p0 >= lo) & (p0 <= hi), -np.inf, np.inf))
-    t_out = np.where(d != 0, np.maximum(ta, tb), np.where((p0 >= lo) & (p0 <= hi), np.inf, -np.inf))
-    t0 = np.maximum(0.0, t_in.max(axis=1))
-    t1 = np.minimum(1.0, t_out.min(axis=1))
-    valid = t0 <= t1
+        ta, tb = (lo - p0) / d, (hi - p0) / d
+    inside = (p0 >= lo) & (p0 <= hi)
+    t_in = np.where(d != 0, np.minimum(ta, tb), np.where(inside, -np.inf, np.inf))
+    t_out = np.where(d != 0, np.maximum(ta, tb), np.where(inside, np.inf, -np.inf))
+    t0, t1 = np.maximum(0.0, t_in.max(axis=1)), np.minimum(1.0, t_out.min(axis=1))
     q0 = np.where((t0 > 0)[:, None], p0 + t0[:, None] * d, p0)
     q1 = np.where((t1 < 1)[:, None], p0 + t1[:, None] * d, p1)
-    out = np.stack([q0, q1], axis=1)
-    out = np.clip(out, lo, hi)  # rounding
-    return out.astype(np.float32), valid
+    out = np.clip(np.stack([q0, q1], axis=1), lo, hi)  # rounding
+    return out.astype(np.float32), t0 <= t1
 
 
-# ----------------------------------------------------------------------------------------------
-# back-ends
-# ----------------------------------------------------------------------------------------------
-def _import_pytlsd():
+# ---------------------------------------------------------------------------------------------- back-ends
+def require_pytlsd():
+    """The ``pytlsd`` module, or an ImportError whose message gives the install command."""
     try:
         import pytlsd  # noqa: PLC0415  (optional, AGPL inside: imported only on request)
     except ImportError as exc:  # pragma: no cover - depends on the environment
@@ -215,11 +180,6 @@ def _import_pytlsd():
             "pip install 'lightgluestick[pytlsd]'; or use method='opencv'"
         ) from exc
     return pytlsd
-
-
-def require_pytlsd():
-    """The ``pytlsd`` module, or an ImportError whose message gives the install command."""
-    return _import_pytlsd()
 
 
 def _check_number(name: str, value: Any, lo: float, hi: float, lo_open: bool = False) -> float:
@@ -232,6 +192,11 @@ def _check_number(name: str, value: Any, lo: float, hi: float, lo_open: bool = F
     return v
 
 
+#: ``(name, lo, hi, lo_open)`` of the numeric detector parameters
+_NUMBER_RANGES = (("scale", 0.0, 1.0, True), ("sigma_scale", 0.0, math.inf, True), ("density_th", 0.0, 1.0, False),
+                  ("quant", 0.0, math.inf, False), ("ang_th", 0.0, 180.0, True), ("log_eps", -math.inf, math.inf, False))
+
+
 class LineDetector:
     """Line-segment detector with the official ranking rule; ``LineDetector(...)(image) -> Lines``.
 
@@ -239,14 +204,11 @@ class LineDetector:
         method: ``"opencv"`` (default) or ``"pytlsd"`` (optional extra).
         max_lines: keep the best ``max_lines`` segments (``None``: all). Official demo: 250.
         min_length: minimum segment length in pixels (inclusive). Official: 15.
-        official_coordinates: return coordinates in pytlsd's raw frame (package convention
-            + 0.5 / scale) instead of the package convention; with pytlsd these are its exact
-            outputs (bitwise parity with the official front-end). The official rule is then applied
-            to the raw segments as the official code does, and nothing is clipped.
-        clip: (package convention only) clip the segments to the pixel-centre rectangle
-            ``[0, W - 1] x [0, H - 1]`` along their line before ranking (LSD's rectangles can reach
-            past the border), so every returned segment is inside the image and the length rule
-            holds for what is returned. Segments entirely outside are dropped.
+        official_coordinates: coordinates in pytlsd's raw frame (package convention + 0.5 / scale); with
+            pytlsd its exact outputs (bitwise parity with the official front-end), ranked on the raw
+            segments as the official code does, nothing clipped.
+        clip: (package convention only) :func:`clip_segments` before ranking, so every returned segment
+            is inside the image and the length rule holds for it; segments entirely outside are dropped.
         preset: OpenCV only, ``"pytlsd_like"`` (default: REFINE_ADV, density_th 0, log_eps 0, like
             pytlsd) or ``"opencv_default"`` (``cv2.createLineSegmentDetector()``'s defaults).
         refine, scale, sigma_scale, quant, ang_th, log_eps, density_th, n_bins: OpenCV parameters
@@ -256,15 +218,8 @@ class LineDetector:
     See the module docstring for the coordinate conversions and the tie rule.
     """
 
-    def __init__(
-        self,
-        method: str = "opencv",
-        max_lines: Optional[int] = 250,
-        min_length: float = 15.0,
-        official_coordinates: bool = False,
-        clip: bool = True,
-        **options: Any,
-    ) -> None:
+    def __init__(self, method: str = "opencv", max_lines: Optional[int] = 250, min_length: float = 15.0,
+                 official_coordinates: bool = False, clip: bool = True, **options: Any) -> None:
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")
         if max_lines is not None:
@@ -278,39 +233,27 @@ class LineDetector:
         self.min_length = _check_number("min_length", min_length, 0.0, float("inf"))
         self.official_coordinates = bool(official_coordinates)
         self.clip = bool(clip)
+        self.preset = options.pop("preset", DEFAULT_OPENCV_PRESET) if method == "opencv" else None
+        if method == "opencv" and self.preset not in OPENCV_PRESETS:
+            raise ValueError(f"preset must be one of {tuple(OPENCV_PRESETS)}, got {self.preset!r}")
+        params = dict(OPENCV_PRESETS[self.preset] if method == "opencv" else PYTLSD_DEFAULTS)
+        unknown = set(options) - set(params)
+        if unknown:
+            what, also = ("OpenCV LSD", " and 'preset'") if method == "opencv" else ("pytlsd", "")
+            raise TypeError(f"unknown {what} option(s) {sorted(unknown)}; known: {sorted(params)}{also}")
+        params.update(options)
         if method == "opencv":
-            preset = options.pop("preset", DEFAULT_OPENCV_PRESET)
-            if preset not in OPENCV_PRESETS:
-                raise ValueError(f"preset must be one of {tuple(OPENCV_PRESETS)}, got {preset!r}")
-            params = dict(OPENCV_PRESETS[preset])
-            unknown = set(options) - set(params)
-            if unknown:
-                raise TypeError(f"unknown OpenCV LSD option(s) {sorted(unknown)}; known: {sorted(params)} and 'preset'")
-            params.update(options)
             refine = params["refine"]
-            if isinstance(refine, str):
-                if refine.lower() not in _REFINE:
-                    raise ValueError(f"refine must be one of {tuple(_REFINE)} or 0/1/2, got {refine!r}")
-                refine = _REFINE[refine.lower()]
-            elif refine not in (0, 1, 2) or isinstance(refine, bool):
-                raise ValueError(f"refine must be one of {tuple(_REFINE)} or 0/1/2, got {refine!r}")
+            refine = _REFINE.get(refine.lower(), refine) if isinstance(refine, str) else refine
+            if isinstance(refine, (bool, str)) or refine not in (0, 1, 2):
+                raise ValueError(f"refine must be one of {tuple(_REFINE)} or 0/1/2, got {params['refine']!r}")
             params["refine"] = int(refine)
-            self.preset = preset
         else:
-            params = dict(PYTLSD_DEFAULTS)
-            unknown = set(options) - set(params)
-            if unknown:
-                raise TypeError(f"unknown pytlsd option(s) {sorted(unknown)}; known: {sorted(params)}")
-            params.update(options)
-            self.preset = None
-            _import_pytlsd()  # fail early, with the install hint
-        params["scale"] = _check_number("scale", params["scale"], 0.0, 1.0, lo_open=True)
-        params["sigma_scale"] = _check_number("sigma_scale", params["sigma_scale"], 0.0, float("inf"), lo_open=True)
-        params["density_th"] = _check_number("density_th", params["density_th"], 0.0, 1.0)
+            require_pytlsd()  # fail early, with the install hint
+        for name, lo, hi, lo_open in _NUMBER_RANGES:
+            if name in params:
+                params[name] = _check_number(name, params[name], lo, hi, lo_open)
         if method == "opencv":
-            params["quant"] = _check_number("quant", params["quant"], 0.0, float("inf"))
-            params["ang_th"] = _check_number("ang_th", params["ang_th"], 0.0, 180.0, lo_open=True)
-            params["log_eps"] = _check_number("log_eps", params["log_eps"], -float("inf"), float("inf"))
             nb = params["n_bins"]
             if isinstance(nb, bool) or not isinstance(nb, (int, np.integer)) or nb < 1:
                 raise ValueError(f"n_bins must be a positive int, got {nb!r}")
@@ -344,7 +287,7 @@ class LineDetector:
     def _raw_from_uint8(self, img: np.ndarray) -> np.ndarray:
         p = self.params
         if self.method == "pytlsd":
-            out = _import_pytlsd().lsd(img, scale=p["scale"], sigma_scale=p["sigma_scale"], density_th=p["density_th"])
+            out = require_pytlsd().lsd(img, scale=p["scale"], sigma_scale=p["sigma_scale"], density_th=p["density_th"])
             return np.asarray(out, dtype=np.float32).reshape(-1, 5)
         detector = getattr(self._local, "cv_detector", None)
         if detector is None:
@@ -379,13 +322,9 @@ class LineDetector:
         return np.ascontiguousarray(segs + np.float32(shift))
 
     def __call__(self, image: ImageLike) -> Lines:
-        """Detect, rank and convert. ``image``: see :func:`to_gray_float`.
-
-        Returns:
-            :class:`Lines` with ``segments`` ``[L, 2, 2]`` float32 (x, y), ``scores`` ``[L]``
-            float32 (precision x sqrt(length), descending), ``image_size`` (W, H); tensors on the
-            input tensor's device (CPU for numpy input).
-        """
+        """Detect, rank and convert ``image`` (see :func:`to_gray_float`): :class:`Lines`, ``segments``
+        ``[L, 2, 2]`` float32 (x, y), ``scores`` ``[L]`` float32 descending, ``image_size`` (W, H), on the
+        input tensor's device (CPU for numpy input)."""
         gray, size, device = to_gray_float(image)
         raw = self._raw_from_uint8(lsd_input_uint8(gray))
         if self.official_coordinates:
@@ -406,40 +345,22 @@ class LineDetector:
         )
 
 
-def detect_lines(
-    image: ImageLike,
-    method: str = "opencv",
-    max_lines: Optional[int] = 250,
-    min_length: float = 15.0,
-    **options: Any,
-) -> Lines:
-    """Detect line segments: ``LineDetector(method, max_lines, min_length, **options)(image)``.
-
-    Args:
-        image: float tensor ``[C, H, W]`` / ``[H, W]`` in [0, 1] (C = 1 or 3), or a uint8 / float
-            numpy array ``[H, W]`` / ``[H, W, 3]``.
-        method: ``"opencv"`` (default, permissive) or ``"pytlsd"`` (optional, official parity).
-        max_lines, min_length, **options: see :class:`LineDetector`.
-
-    Returns:
-        :class:`Lines`: ``segments`` ``[L, 2, 2]`` (x, y) pixels, centre of the top-left pixel =
-        (0, 0) (unless ``official_coordinates=True``), ``scores`` ``[L]`` descending.
-    """
+def detect_lines(image: ImageLike, method: str = "opencv", max_lines: Optional[int] = 250, min_length: float = 15.0,
+                 **options: Any) -> Lines:
+    """``LineDetector(method, max_lines, min_length, **options)(image)``: :class:`Lines` of ``image`` (as
+    :func:`to_gray_float` takes it); ``method`` ``"opencv"`` (default, permissive) or ``"pytlsd"`` (optional,
+    official parity)."""
     return LineDetector(method=method, max_lines=max_lines, min_length=min_length, **options)(image)
 
 
-def lines_from_segments(
-    segments: Union[torch.Tensor, np.ndarray, Sequence],
-    scores: Optional[Union[torch.Tensor, np.ndarray, Sequence]] = None,
-    image_size: Optional[ImageSize] = None,
-) -> Lines:
+def lines_from_segments(segments: Union[torch.Tensor, np.ndarray, Sequence],
+                        scores: Optional[Union[torch.Tensor, np.ndarray, Sequence]] = None,
+                        image_size: Optional[ImageSize] = None) -> Lines:
     """Wrap user-given segments as :class:`Lines` (no reordering: row ``l`` stays row ``l``).
 
     Args:
-        segments: ``[N, 2, 2]`` (or ``[N, 4]``) (x, y) pixels in the package convention
-            (centre of the top-left pixel = (0, 0)); tensor, array or nested sequence.
-        scores: ``[N]`` (higher = better). Default: ``sqrt(length)`` (the LSD rule with a constant
-            precision).
+        segments: ``[N, 2, 2]`` (or ``[N, 4]``) (x, y) pixels, package convention; tensor, array or sequence.
+        scores: ``[N]`` (higher = better). Default: ``sqrt(length)`` (the LSD rule, constant precision).
         image_size: ``(W, H)``; when given, every endpoint must lie inside the image extent
             ``[-0.5, W - 0.5] x [-0.5, H - 0.5]`` (with 0.5 px slack).
 
