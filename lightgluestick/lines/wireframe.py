@@ -5,18 +5,15 @@ LGS ``lightgluestick/wireframe.py``) without scikit-learn:
 
 1. line scores / (max + 1e-8) (only when there are lines);
 2. keypoints closer than ``radius`` (strict ``<``) to any **original** endpoint are dropped;
-3. single-linkage clustering of the 2L endpoints (order l0.e0, l0.e1, l1.e0, ...) with links at
-   distance ``<= radius`` (= sklearn ``DBSCAN(eps=radius, min_samples=1)``), clusters numbered in
-   order of first appearance (as DBSCAN's labels);
+3. single-linkage clustering of the 2L endpoints (order l0.e0, l0.e1, l1.e0, ...), links at distance
+   ``<= radius`` (= sklearn ``DBSCAN(eps=radius, min_samples=1)``), numbered by first appearance;
 4. junction = mean of its endpoints, junction score = mean of their normalised line scores;
-5. snapped lines = junctions[labels], ``lines_junc_idx`` = labels (both ends of a short line can
-   fall into one junction);
+5. snapped lines = junctions[labels], ``lines_junc_idx`` = labels (a short line's ends may share one);
 6. junction descriptors from a user callable (the official one samples the dense SuperPoint map
    with the "corner" convention);
 7. nodes = [junctions; kept keypoints], scores and descriptors in the same order.
 
-Coordinates are taken as given: whatever convention the lines and keypoints share (the package
-convention, or the official one for parity) comes out.
+Coordinates come out in whatever convention the lines and keypoints share (package or official).
 """
 
 from __future__ import annotations
@@ -83,15 +80,8 @@ def _check_radius(radius: float) -> float:
 
 
 def single_linkage_labels(points: torch.Tensor, radius: float) -> torch.Tensor:
-    """Connected components of the graph "distance <= radius" (single linkage).
-
-    Args:
-        points: ``[P, 2]`` float.
-        radius: link distance (inclusive), in the units of ``points``.
-    Returns:
-        ``[P]`` int64 labels on ``points.device``, numbered 0.. in order of first appearance
-        (the labels sklearn ``DBSCAN(eps=radius, min_samples=1)`` gives).
-    """
+    """Single-linkage labels of ``points`` ``[P, 2]`` (components of "distance <= radius"): ``[P]`` int64 on
+    ``points.device``, numbered 0.. by first appearance (sklearn ``DBSCAN(eps=radius, min_samples=1)``'s)."""
     from scipy.sparse import coo_matrix  # noqa: PLC0415
     from scipy.sparse.csgraph import connected_components  # noqa: PLC0415
     from scipy.spatial import cKDTree  # noqa: PLC0415
@@ -111,26 +101,16 @@ def single_linkage_labels(points: torch.Tensor, radius: float) -> torch.Tensor:
 
 
 def merge_endpoints(lines: Lines, radius: float = 3.0) -> Junctions:
-    """Merge the endpoints of ``lines`` into junctions (docs/reference.md §5.1 wireframe items 1, 3-5).
-
-    Args:
-        lines: :class:`Lines` with ``L`` segments (not modified).
-        radius: single-linkage distance in pixels (``<=`` links, as DBSCAN's eps). Official: 3.
-    Returns:
-        :class:`Junctions`; with ``L = 0``, ``J = 0`` and empty tensors.
-    """
+    """:class:`Junctions` of the endpoints of ``lines`` (not modified; docs/reference.md §5.1 wireframe items
+    1, 3-5), linked at distance ``<= radius`` px (DBSCAN's eps; official: 3). ``L = 0``: empty, ``J = 0``."""
     _check_lines(lines)
     r = _check_radius(radius)
     seg, sc = lines.segments, lines.scores
     n_lines = seg.shape[0]
     if n_lines == 0:
-        return Junctions(
-            junctions=seg.new_zeros(0, 2),
-            junction_scores=sc.new_zeros(0),
-            lines_junc_idx=torch.zeros(0, 2, dtype=torch.int64, device=seg.device),
-            snapped=seg.new_zeros(0, 2, 2),
-            line_scores=sc.clone(),
-        )
+        return Junctions(junctions=seg.new_zeros(0, 2), junction_scores=sc.new_zeros(0),
+                         lines_junc_idx=torch.zeros(0, 2, dtype=torch.int64, device=seg.device),
+                         snapped=seg.new_zeros(0, 2, 2), line_scores=sc.clone())
     line_scores = sc / (sc.max() + 1e-8)  # LGS wireframe.py#L175-176 (not in place here)
     endpoints = seg.reshape(-1, 2)
     labels = single_linkage_labels(endpoints, r)
@@ -140,13 +120,8 @@ def merge_endpoints(lines: Lines, radius: float = 3.0) -> Junctions:
         0, labels[:, None].repeat(1, 2), endpoints, reduce="mean", include_self=False)
     junction_scores = line_scores.new_zeros(n_junc).scatter_reduce(
         0, labels, torch.repeat_interleave(line_scores, 2), reduce="mean", include_self=False)
-    return Junctions(
-        junctions=junctions,
-        junction_scores=junction_scores,
-        lines_junc_idx=labels.reshape(-1, 2),
-        snapped=junctions[labels].reshape(-1, 2, 2),
-        line_scores=line_scores,
-    )
+    return Junctions(junctions=junctions, junction_scores=junction_scores, lines_junc_idx=labels.reshape(-1, 2),
+                     snapped=junctions[labels].reshape(-1, 2, 2), line_scores=line_scores)
 
 
 def _check_features(features: Features) -> None:
@@ -182,14 +157,8 @@ def keypoints_near_endpoints(points: torch.Tensor, segments: torch.Tensor, radiu
     return out
 
 
-def assemble_wireframe(
-    features: Features,
-    lines: Lines,
-    junctions: Junctions,
-    junction_descriptors: torch.Tensor,
-    radius: float = 3.0,
-    keypoint_removal_points: Optional[torch.Tensor] = None,
-) -> Wireframe:
+def assemble_wireframe(features: Features, lines: Lines, junctions: Junctions, junction_descriptors: torch.Tensor,
+                       radius: float = 3.0, keypoint_removal_points: Optional[torch.Tensor] = None) -> Wireframe:
     """Join junctions and keypoints into a :class:`Wireframe` (docs/reference.md §5.1 items 2, 7).
 
     Args:
@@ -198,9 +167,8 @@ def assemble_wireframe(
         junctions: :func:`merge_endpoints` of ``lines``.
         junction_descriptors: ``[J, D]`` descriptors of the junctions.
         radius: keypoints with distance ``< radius`` to an ORIGINAL endpoint are dropped.
-        keypoint_removal_points: ``[N, 2]`` positions used for that distance instead of
-            ``features.keypoints`` (the official parity path measures with SuperPoint's +0.5
-            output coordinates, see the front-end fixture README).
+        keypoint_removal_points: ``[N, 2]`` positions for that distance instead of ``features.keypoints``
+            (the official parity path uses SuperPoint's +0.5 outputs, see the front-end fixture README).
     Returns:
         :class:`Wireframe` with nodes ``[J + K, 2]`` = [junctions; kept keypoints], ``keypoint_index``
         ``[K]`` (row in ``features``), ``line_index`` ``[L]`` (row in ``lines``), and
@@ -243,44 +211,25 @@ def assemble_wireframe(
     removed = keypoints_near_endpoints(probe, lines.segments, r)
     keep = torch.nonzero(~removed).reshape(-1)
 
-    nodes = torch.cat([junctions.junctions.to(kp.dtype), kp[keep]], dim=0)
-    node_scores = torch.cat([junctions.junction_scores.to(kps.dtype), kps[keep]], dim=0)
-    node_descriptors = torch.cat([junction_descriptors.to(kpd.dtype), kpd[keep]], dim=0)
     return Wireframe(
-        nodes=nodes,
-        node_scores=node_scores,
-        node_descriptors=node_descriptors,
-        num_junctions=n_junc,
-        lines=junctions.snapped.clone(),
-        lines_junc_idx=junctions.lines_junc_idx.clone(),
-        line_scores=junctions.line_scores.clone(),
-        orig_lines=lines.segments.clone(),
-        line_index=torch.arange(n_lines, dtype=torch.int64, device=device),
-        keypoint_index=keep.to(torch.int64),
-        image_size=image_size,
-        extras={"keypoint_removed": removed},
-    )
+        nodes=torch.cat([junctions.junctions.to(kp.dtype), kp[keep]], dim=0),
+        node_scores=torch.cat([junctions.junction_scores.to(kps.dtype), kps[keep]], dim=0),
+        node_descriptors=torch.cat([junction_descriptors.to(kpd.dtype), kpd[keep]], dim=0),
+        num_junctions=n_junc, lines=junctions.snapped.clone(), lines_junc_idx=junctions.lines_junc_idx.clone(),
+        line_scores=junctions.line_scores.clone(), orig_lines=lines.segments.clone(),
+        line_index=torch.arange(n_lines, dtype=torch.int64, device=device), keypoint_index=keep.to(torch.int64),
+        image_size=image_size, extras={"keypoint_removed": removed})
 
 
-def build_wireframe(
-    features: Features,
-    lines: Lines,
-    describe: Callable[[torch.Tensor], torch.Tensor],
-    radius: float = 3.0,
-    keypoint_removal_points: Optional[torch.Tensor] = None,
-) -> Wireframe:
-    """:func:`merge_endpoints` + ``describe(junctions [J, 2]) -> [J, D]`` + :func:`assemble_wireframe`.
-
-    ``describe`` is not called when there are no junctions (``J = 0``); its output must be a
-    ``[J, D]`` tensor with the features' ``D``.
-    """
+def build_wireframe(features: Features, lines: Lines, describe: Callable[[torch.Tensor], torch.Tensor],
+                    radius: float = 3.0, keypoint_removal_points: Optional[torch.Tensor] = None) -> Wireframe:
+    """:func:`merge_endpoints` + ``describe(junctions [J, 2]) -> [J, D]`` (the features' ``D``; not called
+    when ``J = 0``) + :func:`assemble_wireframe`."""
     if not callable(describe):
         raise TypeError("describe must be callable (junctions [J, 2] -> descriptors [J, D]), "
                         f"got {type(describe).__name__}")
     _check_features(features)
     junctions = merge_endpoints(lines, radius)
-    if len(junctions) == 0:
-        desc = features.descriptors.new_zeros(0, features.descriptors.shape[1])
-    else:
-        desc = describe(junctions.junctions.clone())
+    desc = (describe(junctions.junctions.clone()) if len(junctions)
+            else features.descriptors.new_zeros(0, features.descriptors.shape[1]))
     return assemble_wireframe(features, lines, junctions, desc, radius, keypoint_removal_points)
