@@ -2,16 +2,11 @@
 
 Code written for the official package (``aubingazhib/LightGlueStick``) builds the matcher from one conf
 dict, ``LightGlueStick({"weights": path, "depth_confidence": 0.95})``, and reads ``net.conf.<key>``,
-``net.default_conf``, ``net.required_data_keys``, ``net.url`` and ``net.eye_mask``. This module gives
-the one matcher class that surface:
-
-* :func:`parse_official_conf`: the official conf dict, checked and merged over :data:`OFFICIAL_CONF`
-  (an unknown key is a ``ValueError`` naming it and the valid keys), split into our constructor's
-  arguments and the official-only entries;
-* :class:`OfficialConfView`: a base of :class:`~lightgluestick.matching.LightGlueStickConfig`, so that
-  ``model.conf`` also answers the official keys (``conf.max_num_lines``, ``conf["depth_confidence"]``,
-  ``dict(conf)`` = the merged official conf) while ``dataclasses.asdict(conf)`` stays our fields;
-* :class:`OfficialModel`: a base of the matcher holding the official class attributes and ``eye_mask``.
+``net.default_conf``, ``net.required_data_keys``, ``net.url`` and ``net.eye_mask``: :func:`parse_official_conf`
+checks such a dict and splits it for our constructor, :class:`OfficialConfView` (a base of
+:class:`~lightgluestick.matching.LightGlueStickConfig`) makes ``model.conf`` answer the official keys while
+``dataclasses.asdict(conf)`` stays our fields, and :class:`OfficialModel` (a base of the matcher) holds the
+official class attributes and ``eye_mask``.
 
 What each official key does here:
 
@@ -57,25 +52,14 @@ __all__ = ["OFFICIAL_CONF", "OFFICIAL_DEFAULT_CONF", "OFFICIAL_BASE_CONF", "OFFI
 
 #: the official class's ``default_conf``
 OFFICIAL_DEFAULT_CONF: dict[str, Any] = {
-    "name": "lightgluestick",
-    "input_dim": 256,
-    "add_scale_ori": False,
-    "descriptor_dim": 256,
-    "n_layers": 9,
-    "num_heads": 4,
-    "flash": True,
-    "depth_confidence": -1,
-    "width_confidence": -1,
-    "filter_threshold": 0.1,
-    "weights": None,
-    "max_num_lines": 600,
+    "name": "lightgluestick", "input_dim": 256, "add_scale_ori": False, "descriptor_dim": 256, "n_layers": 9,
+    "num_heads": 4, "flash": True, "depth_confidence": -1, "width_confidence": -1, "filter_threshold": 0.1,
+    "weights": None, "max_num_lines": 600,
 }
 #: the entries the official base model merges in
 OFFICIAL_BASE_CONF: dict[str, Any] = {
-    "loss": {"gamma": 1.0, "fn": "nll", "nll_balancing": 0.5},
-    "trainable": True,
-    "freeze_batch_normalization": False,
-    "timeit": False,
+    "loss": {"gamma": 1.0, "fn": "nll", "nll_balancing": 0.5}, "trainable": True,
+    "freeze_batch_normalization": False, "timeit": False,
 }
 #: the merged official conf, in the official order: what ``dict(model.conf)`` holds
 OFFICIAL_CONF: dict[str, Any] = {**OFFICIAL_DEFAULT_CONF, **OFFICIAL_BASE_CONF}
@@ -96,11 +80,10 @@ _OWN = tuple(k for k in OFFICIAL_CONF if k not in _SHARED)
 class OfficialConfView:
     """The official keys on our config dataclass (a base class; adds no dataclass field).
 
-    Attribute access: our fields as before, plus the official-only keys (``name``, ``add_scale_ori``,
-    ``flash``, ``weights``, ``max_num_lines``, ``loss``, ``trainable``, ``freeze_batch_normalization``,
-    ``timeit``; their official defaults unless the conf dict door set them). Mapping access
-    (``conf[key]``, ``key in conf``, ``keys()``, ``items()``, ``get()``, ``dict(conf)``) covers exactly
-    the official keys; :meth:`to_official` returns them as a plain dict.
+    Attributes: our fields, plus the official-only keys (``name``, ``add_scale_ori``, ``flash``, ``weights``,
+    ``max_num_lines``, ``loss``, ``trainable``, ``freeze_batch_normalization``, ``timeit``; official defaults
+    unless the conf dict set them). Mapping access (``conf[key]``, ``in``, ``keys()``, ``items()``, ``get()``,
+    ``dict(conf)``) covers exactly the official keys; :meth:`to_official` returns them as a plain dict.
     """
 
     def __getattr__(self, name: str) -> Any:  # only called for names not found the usual way
@@ -190,11 +173,8 @@ def _number(key: str, v: Any) -> float:
 
 
 def parse_official_conf(conf: Mapping[str, Any]) -> OfficialConf:
-    """Check an official conf dict and split it for our constructor; resolves (and if needed downloads)
-    the weights last, after every other key is checked.
-
-    Args:
-        conf: any subset of :data:`OFFICIAL_CONF`'s keys (a dict, or an OmegaConf ``DictConfig``).
+    """Check ``conf`` (any subset of :data:`OFFICIAL_CONF`'s keys; a dict or an OmegaConf ``DictConfig``) and
+    split it for our constructor; the weights are resolved (if needed downloaded) last.
 
     Raises:
         ValueError: an unknown key (named, with the valid keys), ``add_scale_ori=True``, a bad value.
@@ -211,10 +191,10 @@ def parse_official_conf(conf: Mapping[str, Any]) -> OfficialConf:
     options: dict[str, Any] = {}
     extras = {k: copy.deepcopy(OFFICIAL_CONF[k]) for k in _OWN}
     for key, v in given.items():
-        if key in ("input_dim", "descriptor_dim", "n_layers", "num_heads"):
+        if key in ("input_dim", "descriptor_dim", "n_layers", "num_heads", "max_num_lines"):
             if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
                 raise ValueError(f"conf[{key!r}] must be a positive int, got {v!r}")
-            options[key] = v
+            (options if key in _SHARED else extras)[key] = v
         elif key in ("depth_confidence", "width_confidence", "filter_threshold"):
             options[key] = float(_number(key, v))
         elif key == "name":
@@ -228,10 +208,6 @@ def parse_official_conf(conf: Mapping[str, Any]) -> OfficialConf:
             extras[key] = v
         elif key in ("flash", "trainable", "freeze_batch_normalization", "timeit"):
             extras[key] = _flag(key, v)
-        elif key == "max_num_lines":
-            if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
-                raise ValueError(f"conf['max_num_lines'] must be a positive int, got {v!r}")
-            extras[key] = v
         elif key == "loss":
             if not isinstance(v, Mapping):
                 raise TypeError(f"conf['loss'] must be a dict, got {type(v).__name__}")
@@ -253,10 +229,8 @@ def _official_weights(weights: Any) -> Any:
     from ..weights import official_release
     from .checkpoints import read_weights
 
-    if weights is not None:
+    if weights is not None and str(weights) != "lightgluestick-official":
         key = str(weights)
-        if key == "lightgluestick-official":
-            return read_weights(official_release(), allow_pickle=True)[0]
         if key in REGISTRY:
             return key
         path = Path(os.path.expanduser(key))
@@ -270,19 +244,17 @@ def _official_weights(weights: Any) -> Any:
 
 
 class OfficialModel:
-    """The official class attributes of the matcher (a base of
-    :class:`~lightgluestick.matching.LightGlueStick`).
+    """The official class attributes of the matcher (a base of :class:`~lightgluestick.matching.LightGlueStick`).
 
     Attributes:
-        default_conf: the official ``default_conf`` (:data:`OFFICIAL_DEFAULT_CONF`; the base model's
-            entries are in :data:`OFFICIAL_CONF`).
+        default_conf: the official ``default_conf`` (:data:`OFFICIAL_DEFAULT_CONF`; with the base model's
+            entries: :data:`OFFICIAL_CONF`).
         required_data_keys: the official list of input keys.
         url: the official release checkpoint.
-        eye_mask: ``[1, n, n]`` float identity, ``n = 2 * conf.max_num_lines`` (1200 by default), built
-            on the model's device at first use and then moved by ``.to()`` like a buffer (it is a
-            non-persistent buffer: never in the ``state_dict``). The official class builds its line mask
-            from it; this matcher does not need it, so a caller may replace it (e.g. by a larger
-            identity for large wireframes) without changing any result.
+        eye_mask: ``[1, n, n]`` float identity, ``n = 2 * conf.max_num_lines`` (1200 by default), built on the
+            model's device at first use, then moved by ``.to()`` (a non-persistent buffer: never in the
+            ``state_dict``). The official class builds its line mask from it; this matcher does not need it,
+            so replacing it (e.g. by a larger identity) changes no result.
     """
 
     default_conf: ClassVar[dict[str, Any]] = OFFICIAL_DEFAULT_CONF
@@ -294,8 +266,7 @@ class OfficialModel:
         buffers = self.__dict__["_buffers"]
         if buffers.get("eye_mask") is None:
             n = 2 * int(self.conf.max_num_lines)
-            ref = self.confidence_thresholds
-            self._set_eye_mask(torch.eye(n, device=ref.device)[None])
+            self._set_eye_mask(torch.eye(n, device=self.confidence_thresholds.device)[None])
         return buffers["eye_mask"]
 
     @eye_mask.setter
