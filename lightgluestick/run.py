@@ -1,16 +1,10 @@
 """The official demo's command line: ``python -m lightgluestick.run -img1 A -img2 B``.
 
-Matches two images with the official :class:`~lightgluestick.two_view_pipeline.TwoViewPipeline` conf and
-writes the demo's four pictures, ``detected_lines.png``, ``detected_points.png``, ``line_matches.png`` and
-``point_matches.png`` (into ``--out``, default the current folder, as the official demo), then shows them
-unless ``--skip-imshow``.
-
-Flags: ``-img1`` / ``-img2`` (default: the shipped demo pair), ``--max_pts`` (keypoints per image, default
-1000), ``--max_lines`` (segments per image, default 300; both are applied here), ``--skip-imshow``, and ours:
-``--features`` (``aliked``, the default with shipped weights, or ``superpoint`` with ``--superpoint-weights``),
-``--weights`` (matcher checkpoint; default: our ALIKED matcher, or the official release for SuperPoint),
-``--depth-confidence``, ``--out``. Bad input (a missing or unreadable image, a bad flag): one line on
-stderr, exit code 2.
+Matches two images with the official :class:`~lightgluestick.two_view_pipeline.TwoViewPipeline` conf,
+writes the demo's four :data:`PICTURES` into ``--out`` (default: the current folder, as the official demo)
+and shows them unless ``--skip-imshow``. The official flags, plus ours (``--features``, ``--weights``,
+``--depth-confidence``, ``--out``, ``--device``: see ``--help``). Bad input (a missing or unreadable image,
+a bad flag): one line on stderr, exit code 2.
 """
 
 from __future__ import annotations
@@ -45,29 +39,21 @@ def build_conf(max_pts: int = 1000, max_lines: int = 300, features: str = "alike
     if weights is not None:
         matcher["weights"] = weights
     return {
-        "name": "two_view_pipeline",
-        "use_lines": True,
+        "name": "two_view_pipeline", "use_lines": True,
         "extractor": {
-            "name": "wireframe",
-            "point_extractor": points,
+            "name": "wireframe", "point_extractor": points,
             "line_extractor": {"name": "lsd", "trainable": False, "max_num_lines": max_lines,
                                "force_num_lines": False, "min_length": 15},
             "wireframe_params": {"merge_points": True, "merge_line_endpoints": True, "nms_radius": 3},
         },
-        "matcher": matcher,
-        "ground_truth": {"from_pose_depth": False},
+        "matcher": matcher, "ground_truth": {"from_pose_depth": False},
     }
 
 
 def run_demo(img1: str, img2: str, conf: dict[str, Any], out: Path = Path("."), show: bool = False,
              device: str | None = None) -> dict[str, Any]:
-    """The demo script: read both images as gray, match, draw the four pictures into ``out``.
-
-    Returns the numpy predictions (``batch_to_np`` of the pipeline output).
-
-    Raises:
-        ValueError: an image that is missing or cannot be read (the message names it).
-    """
+    """The demo script: read both images as gray, match, draw the four pictures into ``out``; returns the numpy
+    predictions (``batch_to_np`` of the pipeline output). ValueError: an image is missing or unreadable (named)."""
     import cv2
     import matplotlib.pyplot as plt
     import torch
@@ -90,11 +76,9 @@ def run_demo(img1: str, img2: str, conf: dict[str, Any], out: Path = Path("."), 
     with torch.no_grad():
         pred = batch_to_np(pipeline(x))
     kp0, kp1, m0 = pred["keypoints0"], pred["keypoints1"], pred["matches0"]
-    valid = m0 != -1
-    matched_kps0, matched_kps1 = kp0[valid], kp1[m0[valid]]
     lines0, lines1, lm0 = pred["lines0"], pred["lines1"], pred["line_matches0"]
-    lvalid = lm0 != -1
-    matched_lines0, matched_lines1 = lines0[lvalid], lines1[lm0[lvalid]]
+    matched_kps0, matched_kps1 = kp0[m0 != -1], kp1[m0[m0 != -1]]
+    matched_lines0, matched_lines1 = lines0[lm0 != -1], lines1[lm0[lm0 != -1]]
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

@@ -15,11 +15,10 @@ The official demo's conf runs as written, on our :class:`~lightgluestick.fronten
 >>> pipe = TwoViewPipeline(conf).to(device).eval()
 >>> pred = pipe({"view0": {"image": image0}, "view1": {"image": image1}})   # [1, C, H, W] in [0, 1]
 
-SuperPoint's weights are under a non-commercial licence and never shipped: give their path as
-``point_extractor["weights"]`` or put ``superpoint_v1.pth`` (URL in the message) in torch hub's
-``checkpoints`` folder; or use ``point_extractor: {"name": "aliked"}`` (shipped BSD-3 weights; the
-matcher then defaults to our ALIKED weights). With SuperPoint the front-end is the official one
-(coordinates in its frame, as the official pipeline returns them; pytlsd for the lines when installed).
+SuperPoint's weights (non-commercial) are never shipped: give ``point_extractor["weights"]`` or put
+``superpoint_v1.pth`` (URL in the message) in torch hub's ``checkpoints`` folder, or use ``{"name":
+"aliked"}`` (shipped BSD-3 weights; the matcher then defaults to ours). With SuperPoint the front-end is
+the official one (its coordinate frame, as the official pipeline; pytlsd for the lines when installed).
 
 Output (batch size 1; ``i`` = 0, 1): the wireframe of each image, ``keypoints{i}`` ``[1, N, 2]`` (the
 ``num_junctions{i}`` junctions first), ``keypoint_scores{i}`` ``[1, N]``, ``descriptors{i}`` ``[1, N, D]``,
@@ -154,20 +153,18 @@ class TwoViewPipeline(nn.Module):
         ex = _block(conf, "extractor", _EXTRACTOR, "")
         if ex.get("name", "wireframe") != "wireframe":
             raise ValueError(f"conf['extractor']['name'] must be 'wireframe', got {ex.get('name')!r}")
-        pts = _block(ex, "point_extractor", _POINTS, "['extractor']")
-        lns = _block(ex, "line_extractor", _LINES, "['extractor']")
-        wf = _block(ex, "wireframe_params", _WIREFRAME, "['extractor']")
-        _check_fixed(pts, "point_extractor", "['extractor']['point_extractor']")
-        _check_fixed(lns, "line_extractor", "['extractor']['line_extractor']")
-        _check_fixed(wf, "wireframe_params", "['extractor']['wireframe_params']")
+        blocks = {k: _block(ex, k, valid, "['extractor']")
+                  for k, valid in (("point_extractor", _POINTS), ("line_extractor", _LINES), ("wireframe_params", _WIREFRAME))}
+        for k, block in blocks.items():
+            _check_fixed(block, k, f"['extractor'][{k!r}]")
+        pts, lns, wf = blocks.values()
         features = str(pts.get("name", "superpoint")).lower()
         if features not in FEATURE_DIMS:
             raise ValueError(f"point_extractor['name'] must be one of {sorted(FEATURE_DIMS)}, got {pts.get('name')!r}")
-        if features != "superpoint" and pts.get("descriptor_dim", FEATURE_DIMS[features]) != FEATURE_DIMS[features]:
-            raise ValueError(f"{features} descriptors have {FEATURE_DIMS[features]} dimensions, "
-                             f"not point_extractor['descriptor_dim'] = {pts['descriptor_dim']}")
-        if features == "superpoint" and pts.get("descriptor_dim", 256) != 256:
-            raise ValueError("SuperPoint descriptors have 256 dimensions")
+        if pts.get("descriptor_dim", FEATURE_DIMS[features]) != FEATURE_DIMS[features]:
+            raise ValueError(f"{'SuperPoint' if features == 'superpoint' else features} descriptors have "
+                             f"{FEATURE_DIMS[features]} dimensions, not point_extractor['descriptor_dim'] = "
+                             f"{pts['descriptor_dim']}")
         if lns.get("name", "lsd") != "lsd":
             raise ValueError(f"line_extractor['name'] must be 'lsd', got {lns.get('name')!r}")
         method = lns.get("method") or ("pytlsd" if importlib.util.find_spec("pytlsd") else "opencv")
@@ -240,24 +237,14 @@ class TwoViewPipeline(nn.Module):
         }
 
     def forward(self, data: Mapping[str, Any]) -> dict[str, Any]:
-        """Extract both views and match them.
-
-        Args:
-            data: ``{"view0": {"image": [1, C, H, W]}, "view1": {...}}`` (float in [0, 1], gray or RGB;
-                ``image0`` / ``image1`` at the top level work too). A view's ``image_size`` ``[1, 2]``
-                (W, H), when given, is passed to the matcher; without it the matcher normalises by the
-                keypoints' extent, as the official pipeline does. Not modified.
-
-        Returns:
-            the wireframe keys of both images and the matcher outputs (module docstring).
-        """
+        """The wireframe keys of both views and the matcher outputs (module docstring) of ``data`` (not modified):
+        ``{"view0": {"image": [1, C, H, W]}, "view1": {...}}``, float in [0, 1], gray or RGB (``image0`` /
+        ``image1`` at the top level work too). A view's ``image_size`` ``[1, 2]`` (W, H), when given, goes to
+        the matcher; without it the matcher normalises by the keypoints' extent, as the official pipeline."""
         if not isinstance(data, Mapping):
             raise TypeError(f"the pipeline input must be a dict, got {type(data).__name__}")
-        images = [self._image(data, i) for i in (0, 1)]
-        wfs = [self.frontend.extract_prepared(im) for im in images]
-        pred: dict[str, Any] = {}
-        for i, wf in enumerate(wfs):
-            pred.update(self._wireframe_outputs(wf, i))
+        wfs = [self.frontend.extract_prepared(self._image(data, i)) for i in (0, 1)]
+        pred: dict[str, Any] = {**self._wireframe_outputs(wfs[0], 0), **self._wireframe_outputs(wfs[1], 1)}
         inputs = pair_inputs(wfs[0], wfs[1], with_image_size=False)
         for i in (0, 1):
             view = data.get(f"view{i}")
