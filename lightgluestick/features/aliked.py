@@ -1,15 +1,11 @@
 """ALIKED (aliked-n16) through :class:`kornia.feature.ALIKED`, the default point features.
 
-Coordinates (kornia 0.9.2, ``kornia/feature/aliked/aliked.py``): the detector (``DKD.forward``)
-forms the integer position of a score-map maximum (column, row), adds the soft-argmax residual and
-normalises with ``keypoints_xy / [w - 1, h - 1] * 2 - 1``; its score is read with
-``grid_sample(..., align_corners=True)``. ``ALIKED.forward`` returns ``[w - 1, h - 1] * (k + 1) / 2``
-and the descriptor head (``SDDH.forward``) maps the normalised points back with
-``(k / 2 + 0.5) * [w - 1, h - 1]`` and samples with ``align_corners=True``. With
-``align_corners=True`` the normalised value -1 is the centre of the first pixel and +1 that of the
-last, so kornia's ALIKED pixels are already this package's convention (centre of the top-left
-pixel = (0, 0)): the conversion is the identity, and extra points are normalised with the same
-``p / [W - 1, H - 1] * 2 - 1`` as the keypoints.
+Coordinates (kornia 0.9.2, ``kornia/feature/aliked/aliked.py``): the detector (``DKD.forward``) takes the
+integer (column, row) of a score-map maximum plus the soft-argmax residual, normalised by ``/ [w - 1, h - 1]
+* 2 - 1``, and reads its score with ``grid_sample(..., align_corners=True)``; ``ALIKED.forward`` returns
+``[w - 1, h - 1] * (k + 1) / 2`` and the descriptor head (``SDDH.forward``) samples with
+``align_corners=True`` too. There -1 / +1 are the centres of the first / last pixel, so kornia's pixels are
+already the package convention (identity conversion), and extra points are normalised as the keypoints.
 """
 
 from __future__ import annotations
@@ -19,7 +15,7 @@ from typing import Optional, Tuple
 import torch
 
 from ..weights import FEATURE_TYPES, resolve
-from .base import Extractor, PathLike, load_into, load_state_dict, sort_by_score, to_rgb
+from .base import Extractor, PathLike, check_max_keypoints, sort_by_score, to_rgb
 
 
 def _channels_last(image: torch.Tensor) -> bool:
@@ -32,9 +28,8 @@ def _channels_last(image: torch.Tensor) -> bool:
 class ALIKED(Extractor):
     """ALIKED keypoints and 128-D descriptors (Zhao et al., TIM 2023), kornia's implementation.
 
-    Junction (extra point) descriptors come from ALIKED's own sparse deformable descriptor head
-    (SDDH), run once on the detected keypoints and the extra points together, so describing a
-    keypoint's own position reproduces its descriptor.
+    Junction (extra point) descriptors come from ALIKED's sparse deformable descriptor head (SDDH), run once
+    on the keypoints and the extra points together: a keypoint's own position reproduces its descriptor.
 
     Args:
         weights: registry name or path of an ALIKED state dict (default: the packaged fp16 copy of
@@ -44,10 +39,9 @@ class ALIKED(Extractor):
             an image with no maximum above it keeps the maxima above its mean score). ``<= 0``: the
             ``max_keypoints`` strongest maxima (top-k mode).
         nms_radius: non-maximum suppression radius (window ``2 r + 1``), also the border margin.
-        min_score: keypoints scoring below this are dropped (default 0.05). kornia's fallback for an
-            image without any maximum above ``detection_threshold`` keeps the maxima of a flat score
-            map: a blank 1024x768 image gave 81 keypoints scoring under 0.006, and two blank images
-            a "match". Real images score far above it (the lowest seen on the eval sets: 0.17).
+        min_score: keypoints scoring below this are dropped (default 0.05): kornia's fallback keeps the
+            maxima of a flat score map (a blank 1024x768 image gave 81 keypoints under 0.006, and two
+            blank images a "match"); real images score far above it (lowest seen on the eval sets: 0.17).
         model_name: kornia configuration; only ``"aliked-n16"`` has packaged weights.
         device: torch device (default CPU).
 
@@ -58,26 +52,17 @@ class ALIKED(Extractor):
     name = "aliked"
     min_size = 8
 
-    def __init__(
-        self,
-        weights: Optional[PathLike] = None,
-        max_keypoints: Optional[int] = 2048,
-        detection_threshold: float = 0.2,
-        nms_radius: int = 2,
-        min_score: float = 0.05,
-        model_name: str = "aliked-n16",
-        device: Optional[torch.device] = None,
-    ) -> None:
+    def __init__(self, weights: Optional[PathLike] = None, max_keypoints: Optional[int] = 2048,
+                 detection_threshold: float = 0.2, nms_radius: int = 2, min_score: float = 0.05,
+                 model_name: str = "aliked-n16", device: Optional[torch.device] = None) -> None:
         super().__init__()
         from kornia.feature import ALIKED as KorniaALIKED
 
-        if max_keypoints is not None and not isinstance(max_keypoints, int):
-            raise TypeError(f"max_keypoints must be an int or None, got {type(max_keypoints).__name__}")
+        self.max_keypoints = check_max_keypoints(max_keypoints, -1)
         if int(nms_radius) < 1:
             raise ValueError(f"nms_radius must be >= 1, got {nms_radius}")
         if weights is None and model_name != "aliked-n16":
             raise ValueError(f"no packaged weights for {model_name!r}: pass weights=PATH")
-        self.max_keypoints = max_keypoints if (max_keypoints is not None and max_keypoints > 0) else -1
         self.detection_threshold = float(detection_threshold)
         self.nms_radius = int(nms_radius)
         if isinstance(min_score, bool) or not isinstance(min_score, (int, float)) or not 0 <= min_score < 1:
@@ -85,22 +70,14 @@ class ALIKED(Extractor):
         self.min_score = float(min_score)
         if self.detection_threshold <= 0 and self.max_keypoints <= 0:
             raise ValueError("top-k mode (detection_threshold <= 0) needs max_keypoints > 0")
-        self.net = KorniaALIKED(
-            model_name=model_name,
-            max_num_keypoints=self.max_keypoints,
-            detection_threshold=self.detection_threshold,
-            nms_radius=self.nms_radius,
-        )
-        path = resolve(weights if weights is not None else FEATURE_TYPES["aliked"].extractor_weights)
-        load_into(self.net, load_state_dict(path), path)
-        self.weights_path = path
+        self.net = KorniaALIKED(model_name=model_name, max_num_keypoints=self.max_keypoints,
+                                detection_threshold=self.detection_threshold, nms_radius=self.nms_radius)
         self.descriptor_dim = int(self.net.desc_head.sf_conv.weight.shape[0])
-        self.to(device if device is not None else "cpu")
-        self.eval()
+        self._load_weights(resolve(weights if weights is not None else FEATURE_TYPES["aliked"].extractor_weights),
+                           device)
 
-    def _extract(
-        self, image: torch.Tensor, points: Optional[torch.Tensor]
-    ) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor, Optional[torch.Tensor]]:
+    def _extract(self, image: torch.Tensor, points: Optional[torch.Tensor]
+                 ) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor, Optional[torch.Tensor]]:
         img = to_rgb(image)
         h, w = img.shape[-2:]
         fmap, smap = self.net.extract_dense_map(img, channels_last=_channels_last(img))
@@ -117,9 +94,7 @@ class ALIKED(Extractor):
         kpts = wh * (kn + 1) / 2.0  # kornia ALIKED.forward; = package pixels (identity, see module doc)
         scores, kpts, kdesc = sort_by_score(kpts, desc[:n], scores=sc)
         keep = int((scores >= self.min_score).sum())  # sorted: the weak ones are the tail
-        scores, kpts, kdesc = scores[:keep], kpts[:keep], kdesc[:keep]
-        extra = desc[n:] if points is not None else None
-        return kpts, scores, kdesc, extra
+        return kpts[:keep], scores[:keep], kdesc[:keep], (desc[n:] if points is not None else None)
 
 
 def make_fp16_weights(src: PathLike, dst: PathLike) -> None:

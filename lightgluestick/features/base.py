@@ -1,11 +1,8 @@
 """The interface every point-feature extractor implements (imports types and weights only).
 
-An :class:`Extractor` takes one image and returns its :class:`~lightgluestick.types.Features`
-(keypoints, scores, descriptors), and optionally the descriptors of extra points (the line
-junctions of the wireframe) computed in the same forward pass.
-
-Conventions (see :mod:`lightgluestick.types`): keypoints are ``(x, y)`` pixels with the centre of
-the top-left pixel at ``(0, 0)``; the image covers ``[-0.5, W - 0.5] x [-0.5, H - 0.5]``.
+An :class:`Extractor` returns the :class:`~lightgluestick.types.Features` of one image, and optionally the
+descriptors of extra points (the wireframe's junctions) from the same forward pass. Keypoints are ``(x, y)``
+pixels, centre of the top-left pixel at ``(0, 0)``; the image covers ``[-0.5, W - 0.5] x [-0.5, H - 0.5]``.
 """
 
 from __future__ import annotations
@@ -40,30 +37,26 @@ class Extractor(torch.nn.Module, abc.ABC):
     min_size: int = 1
 
     # ------------------------------------------------------------------ public API
-    def extract(
-        self, image: torch.Tensor, extra_points: Optional[torch.Tensor] = None
-    ) -> Tuple[Features, Optional[torch.Tensor]]:
+    def extract(self, image: torch.Tensor,
+                extra_points: Optional[torch.Tensor] = None) -> Tuple[Features, Optional[torch.Tensor]]:
         """Detect and describe keypoints; describe ``extra_points`` in the same forward pass.
 
         Args:
-            image: ``[C, H, W]`` or ``[1, C, H, W]`` float image in ``[0, 1]``, ``C`` = 1 (gray) or
-                3 (RGB), on the extractor's device. It is not modified.
-            extra_points: optional ``[M, 2]`` float (x, y) pixels (package convention, inside the
-                image ``[-0.5, W - 0.5] x [-0.5, H - 0.5]``) to describe, e.g. line junctions.
+            image: ``[C, H, W]`` or ``[1, C, H, W]`` float in ``[0, 1]``, ``C`` = 1 (gray) or 3 (RGB), on the
+                extractor's device; not modified.
+            extra_points: optional ``[M, 2]`` float (x, y) pixels inside the image (e.g. line junctions).
 
         Returns:
-            ``(features, extra_descriptors)``: :class:`Features` with keypoints ``[N, 2]``, scores
-            ``[N]`` (sorted descending), descriptors ``[N, D]`` and ``image_size`` ``(W, H)``;
-            ``extra_descriptors`` ``[M, D]`` (None when ``extra_points`` is None).
-            All on the extractor's device, in its dtype (float32).
+            ``(features, extra_descriptors)``: :class:`Features` (keypoints ``[N, 2]``, scores ``[N]``
+            descending, descriptors ``[N, D]``, ``image_size`` ``(W, H)``) and ``[M, D]`` (None without
+            ``extra_points``), on the extractor's device and dtype (float32).
         """
         img = self._check_image(image)
         h, w = int(img.shape[-2]), int(img.shape[-1])
         pts = self._check_points(extra_points, w, h)
         with torch.no_grad():
             kpts, scores, desc, extra = self._extract(img, pts)
-        feats = Features(keypoints=kpts, scores=scores, descriptors=desc, image_size=(w, h))
-        return feats, extra
+        return Features(keypoints=kpts, scores=scores, descriptors=desc, image_size=(w, h)), extra
 
     def describe(self, image: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
         """Descriptors ``[M, D]`` of ``points`` ``[M, 2]`` (x, y pixels) in ``image`` (see :meth:`extract`)."""
@@ -73,9 +66,8 @@ class Extractor(torch.nn.Module, abc.ABC):
         assert extra is not None
         return extra
 
-    def forward(
-        self, image: torch.Tensor, extra_points: Optional[torch.Tensor] = None
-    ) -> Tuple[Features, Optional[torch.Tensor]]:
+    def forward(self, image: torch.Tensor,
+                extra_points: Optional[torch.Tensor] = None) -> Tuple[Features, Optional[torch.Tensor]]:
         """Same as :meth:`extract`."""
         return self.extract(image, extra_points)
 
@@ -99,14 +91,18 @@ class Extractor(torch.nn.Module, abc.ABC):
 
     # ------------------------------------------------------------------ to implement
     @abc.abstractmethod
-    def _extract(
-        self, image: torch.Tensor, points: Optional[torch.Tensor]
-    ) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor, Optional[torch.Tensor]]:
-        """``image`` ``[1, C, H, W]`` (validated, model dtype and device), ``points`` ``[M, 2]`` or None.
+    def _extract(self, image: torch.Tensor, points: Optional[torch.Tensor]
+                 ) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor, Optional[torch.Tensor]]:
+        """Keypoints ``[N, 2]``, scores ``[N]`` (descending), descriptors ``[N, D]`` and the descriptors of
+        ``points`` ``[M, D]`` (or None) of ``image`` ``[1, C, H, W]`` (validated, model dtype and device)."""
 
-        Returns keypoints ``[N, 2]``, scores ``[N]`` (descending), descriptors ``[N, D]`` and the
-        descriptors of ``points`` ``[M, D]`` (or None).
-        """
+    def _load_weights(self, path, device: Optional[torch.device], key: Optional[str] = None) -> None:
+        """Load the state dict at ``path`` (``ckpt[key]`` if given) into ``self.net``, move to ``device``
+        (None: CPU) and freeze."""
+        load_into(self.net, load_state_dict(path, key=key), path)
+        self.weights_path = path
+        self.to(device if device is not None else "cpu")
+        self.eval()
 
     # ------------------------------------------------------------------ input checks
     def _point_bounds(self, w: int, h: int) -> Tuple[float, float, float, float]:
@@ -132,10 +128,8 @@ class Extractor(torch.nn.Module, abc.ABC):
         if h == 0 or w == 0:
             raise ValueError(f"image is empty: shape {tuple(image.shape)}")
         if h < self.min_size or w < self.min_size:
-            raise ValueError(
-                f"image of {w}x{h} pixels (W x H) is too small for {self.name or type(self).__name__}: "
-                f"each side must be at least {self.min_size} pixels"
-            )
+            raise ValueError(f"image of {w}x{h} pixels (W x H) is too small for {self.name or type(self).__name__}: "
+                             f"each side must be at least {self.min_size} pixels")
         if image.device != self.device:
             raise ValueError(f"image is on {image.device} but the extractor is on {self.device}; move one of them")
         if not bool(torch.isfinite(img).all()):
@@ -164,14 +158,20 @@ class Extractor(torch.nn.Module, abc.ABC):
             bad = (xs < x0) | (xs > x1) | (ys < y0) | (ys > y1)
             if bool(bad.any()):
                 i = int(bad.nonzero()[0, 0])
-                raise ValueError(
-                    f"{int(bad.sum())} extra point(s) lie outside the image [{x0}, {x1}] x [{y0}, {y1}] "
-                    f"(first: index {i}, (x, y) = ({float(xs[i]):.3f}, {float(ys[i]):.3f}))"
-                )
+                raise ValueError(f"{int(bad.sum())} extra point(s) lie outside the image [{x0}, {x1}] x [{y0}, {y1}] "
+                                 f"(first: index {i}, (x, y) = ({float(xs[i]):.3f}, {float(ys[i]):.3f}))")
         return points.to(self.dtype)
 
 
 # ---------------------------------------------------------------------- helpers shared by the extractors
+def check_max_keypoints(max_keypoints: Optional[int], unlimited: Optional[int]) -> Optional[int]:
+    """``max_keypoints`` if > 0, else ``unlimited`` (the extractor's spelling of "no limit"); TypeError unless
+    an int or None."""
+    if max_keypoints is not None and not isinstance(max_keypoints, int):
+        raise TypeError(f"max_keypoints must be an int or None, got {type(max_keypoints).__name__}")
+    return max_keypoints if (max_keypoints is not None and max_keypoints > 0) else unlimited
+
+
 def to_rgb(image: torch.Tensor) -> torch.Tensor:
     """``[B, 1|3, H, W]`` -> ``[B, 3, H, W]`` (a gray image is repeated on the three channels)."""
     return image.expand(-1, 3, -1, -1) if image.shape[1] == 1 else image
@@ -186,15 +186,8 @@ def to_gray(image: torch.Tensor) -> torch.Tensor:
 
 
 def bilinear_sample_pixels(dense: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
-    """Bilinear sample of a dense map at pixel positions, exact at integer positions.
-
-    Args:
-        dense: ``[D, H, W]`` map whose element ``[:, i, j]`` sits at pixel (x, y) = (j, i).
-        points: ``[M, 2]`` (x, y) pixels; positions outside ``[0, W-1] x [0, H-1]`` are clamped to it.
-
-    Returns:
-        ``[M, D]``; at an integer position the row equals ``dense[:, y, x]`` bit for bit.
-    """
+    """``[M, D]`` bilinear samples of ``dense`` ``[D, H, W]`` (element ``[:, i, j]`` at pixel (x, y) = (j, i)) at
+    ``points`` ``[M, 2]`` (x, y), clamped to ``[0, W-1] x [0, H-1]``; bit for bit ``dense[:, y, x]`` at integers."""
     d, h, w = dense.shape
     if points.shape[0] == 0:
         return dense.new_zeros(0, d)
@@ -205,10 +198,7 @@ def bilinear_sample_pixels(dense: torch.Tensor, points: torch.Tensor) -> torch.T
     x0, y0 = x0f.long(), y0f.long()
     x1, y1 = (x0 + 1).clamp(max=w - 1), (y0 + 1).clamp(max=h - 1)
     flat = dense.reshape(d, h * w)
-    v00 = flat[:, y0 * w + x0]
-    v01 = flat[:, y0 * w + x1]
-    v10 = flat[:, y1 * w + x0]
-    v11 = flat[:, y1 * w + x1]
+    v00, v01, v10, v11 = flat[:, y0 * w + x0], flat[:, y0 * w + x1], flat[:, y1 * w + x0], flat[:, y1 * w + x1]
     # At an integer position ax = ay = 0, so every other term is an exact 0 * v and the sum is v00.
     top = v00 * (1 - ax) + v01 * ax
     bot = v10 * (1 - ax) + v11 * ax
@@ -236,18 +226,15 @@ def load_state_dict(path: PathLike, key: Optional[str] = None) -> Dict[str, torc
 
 def load_into(module: torch.nn.Module, state: Dict[str, torch.Tensor], path: PathLike) -> None:
     """``module.load_state_dict(state, strict=True)`` with an error naming the file and the keys."""
-    missing, unexpected = [], []
     own = module.state_dict()
     missing = [k for k in own if k not in state]
     unexpected = [k for k in state if k not in own]
     shapes = [k for k in own if k in state and tuple(own[k].shape) != tuple(state[k].shape)]
     if missing or unexpected or shapes:
-        raise ValueError(
-            f"weights file {path} does not fit {type(module).__name__}: "
-            f"missing keys {missing[:5]}{'...' if len(missing) > 5 else ''}, "
-            f"unexpected keys {unexpected[:5]}{'...' if len(unexpected) > 5 else ''}, "
-            f"wrong shapes {shapes[:5]}"
-        )
+        raise ValueError(f"weights file {path} does not fit {type(module).__name__}: "
+                         f"missing keys {missing[:5]}{'...' if len(missing) > 5 else ''}, "
+                         f"unexpected keys {unexpected[:5]}{'...' if len(unexpected) > 5 else ''}, "
+                         f"wrong shapes {shapes[:5]}")
     module.load_state_dict(state, strict=True)
 
 
@@ -257,12 +244,5 @@ def sort_by_score(*tensors: torch.Tensor, scores: torch.Tensor) -> Tuple[torch.T
     return (scores[order],) + tuple(t[order] for t in tensors)
 
 
-__all__ = [
-    "Extractor",
-    "to_rgb",
-    "to_gray",
-    "bilinear_sample_pixels",
-    "load_state_dict",
-    "load_into",
-    "sort_by_score",
-]
+__all__ = ["Extractor", "to_rgb", "to_gray", "bilinear_sample_pixels", "load_state_dict", "load_into", "sort_by_score",
+           "check_max_keypoints"]

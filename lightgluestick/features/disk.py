@@ -1,16 +1,13 @@
 """DISK through :class:`kornia.feature.DISK` with the ``depth`` weights.
 
-Coordinates (kornia 0.9.2, ``kornia/feature/disk/detector.py`` ``heatmap_to_keypoints`` and
-``structs.py`` ``Keypoints.merge_with_descriptors``): a keypoint is the integer (column, row) of a
-strict heatmap maximum, and its descriptor is ``dense[:, row, col]``, L2-normalised. Element
-``[row, col]`` of the maps belongs to the pixel whose centre is (col, row) in this package's
-convention, so no conversion is needed. Extra points are described by bilinear interpolation of the
-same (unnormalised) dense map in that pixel frame, then L2-normalised: at an integer position this
-is exactly the keypoint's descriptor.
+Coordinates (kornia 0.9.2, ``kornia/feature/disk/detector.py`` ``heatmap_to_keypoints`` and ``structs.py``
+``Keypoints.merge_with_descriptors``): a keypoint is the integer (column, row) of a strict heatmap maximum,
+its descriptor ``dense[:, row, col]`` L2-normalised; element ``[row, col]`` is the pixel centred at (col, row)
+in the package convention, so no conversion is needed. Extra points: bilinear samples of the same
+unnormalised map, then L2-normalised (at an integer position exactly the keypoint's descriptor).
 
-DISK's U-Net needs sides that are multiples of 16 (and at least 32): the image is zero-padded at the
-bottom and right and the maps are cropped back before detection (as kornia's ``pad_if_not_divisible``), so no
-keypoint lies in the padding.
+DISK's U-Net needs sides that are multiples of 16 (and at least 32): the image is zero-padded at the bottom
+and right and the maps cropped back before detection (as kornia's ``pad_if_not_divisible``).
 """
 
 from __future__ import annotations
@@ -21,7 +18,7 @@ import torch
 import torch.nn.functional as F
 
 from ..weights import FEATURE_TYPES, resolve
-from .base import Extractor, PathLike, bilinear_sample_pixels, load_into, load_state_dict, sort_by_score, to_rgb
+from .base import Extractor, PathLike, bilinear_sample_pixels, check_max_keypoints, sort_by_score, to_rgb
 
 
 class DISK(Extractor):
@@ -44,31 +41,20 @@ class DISK(Extractor):
     name = "disk"
     min_size = 8
 
-    def __init__(
-        self,
-        weights: Optional[PathLike] = None,
-        max_keypoints: Optional[int] = 2048,
-        detection_threshold: float = 0.0,
-        nms_window: int = 5,
-        device: Optional[torch.device] = None,
-    ) -> None:
+    def __init__(self, weights: Optional[PathLike] = None, max_keypoints: Optional[int] = 2048,
+                 detection_threshold: float = 0.0, nms_window: int = 5, device: Optional[torch.device] = None) -> None:
         super().__init__()
         from kornia.feature import DISK as KorniaDISK
 
-        if max_keypoints is not None and not isinstance(max_keypoints, int):
-            raise TypeError(f"max_keypoints must be an int or None, got {type(max_keypoints).__name__}")
+        self.max_keypoints = check_max_keypoints(max_keypoints, None)
         if int(nms_window) < 1:
             raise ValueError(f"nms_window must be >= 1, got {nms_window}")
         path = resolve(weights if weights is not None else FEATURE_TYPES["disk"].extractor_weights)
-        self.max_keypoints = max_keypoints if (max_keypoints is not None and max_keypoints > 0) else None
         self.detection_threshold = float(detection_threshold)
         self.nms_window = int(nms_window)
         self.net = KorniaDISK()
-        load_into(self.net, load_state_dict(path, key="extractor"), path)
-        self.weights_path = path
         self.descriptor_dim = int(self.net.desc_dim)
-        self.to(device if device is not None else "cpu")
-        self.eval()
+        self._load_weights(path, device, key="extractor")
 
     def dense(self, image: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
         """Heatmap ``[1, 1, H, W]`` and unnormalised dense descriptors ``[1, D, H, W]`` of a validated image."""
@@ -82,22 +68,17 @@ class DISK(Extractor):
         heat, desc = self.net.heatmap_and_dense_descriptors(img)
         return heat[..., :h, :w], desc[..., :h, :w]
 
-    def _extract(
-        self, image: torch.Tensor, points: Optional[torch.Tensor]
-    ) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor, Optional[torch.Tensor]]:
+    def _extract(self, image: torch.Tensor, points: Optional[torch.Tensor]
+                 ) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor, Optional[torch.Tensor]]:
         from kornia.feature.disk.detector import heatmap_to_keypoints
 
         heat, dense = self.dense(image)
-        kp = heatmap_to_keypoints(
-            heat, n=self.max_keypoints, window_size=self.nms_window, score_threshold=self.detection_threshold
-        )[0]
+        kp = heatmap_to_keypoints(heat, n=self.max_keypoints, window_size=self.nms_window,
+                                  score_threshold=self.detection_threshold)[0]
         xy = kp.xys  # integer (x, y)
         desc = F.normalize(dense[0][:, xy[:, 1], xy[:, 0]].t(), dim=-1)  # kornia merge_with_descriptors
-        kpts = xy.to(dense.dtype)
-        scores, kpts, desc = sort_by_score(kpts, desc, scores=kp.detection_logp.to(dense.dtype))
-        extra = None
-        if points is not None:
-            extra = F.normalize(bilinear_sample_pixels(dense[0], points), dim=-1)
+        scores, kpts, desc = sort_by_score(xy.to(dense.dtype), desc, scores=kp.detection_logp.to(dense.dtype))
+        extra = None if points is None else F.normalize(bilinear_sample_pixels(dense[0], points), dim=-1)
         return kpts, scores, desc, extra
 
 

@@ -21,7 +21,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..weights import FEATURE_TYPES, REGISTRY, resolve
-from .base import Extractor, PathLike, load_into, load_state_dict, sort_by_score, to_gray
+from .base import Extractor, PathLike, check_max_keypoints, sort_by_score, to_gray
 
 
 class SuperPointNet(nn.Module):
@@ -62,15 +62,8 @@ class SuperPointNet(nn.Module):
 
 
 def simple_nms(scores: torch.Tensor, radius: int) -> torch.Tensor:
-    """The official max-pool NMS with two suppression iterations (LGS ``superpoint.py#L59-79``).
-
-    Args:
-        scores: ``[B, H, W]`` score map.
-        radius: window ``2 radius + 1``.
-
-    Returns:
-        ``[B, H, W]``: scores at the kept positions, 0 elsewhere.
-    """
+    """The official max-pool NMS, two suppression iterations (LGS ``superpoint.py#L59-79``), of ``scores``
+    ``[B, H, W]`` in windows of ``2 radius + 1``: the scores at the kept positions, 0 elsewhere."""
 
     def pool(t: torch.Tensor) -> torch.Tensor:
         return F.max_pool2d(t, kernel_size=2 * radius + 1, stride=1, padding=radius)
@@ -87,17 +80,10 @@ def simple_nms(scores: torch.Tensor, radius: int) -> torch.Tensor:
 def sample_descriptors_legacy(dense: torch.Tensor, points: torch.Tensor, stride: int = 8) -> torch.Tensor:
     """The official "legacy" keypoint descriptor sampler (LGS ``superpoint.py`` ``sample_descriptors``).
 
-    Per axis ``g = (k - s/2 + 0.5) / (s w - s/2 - 0.5) * 2 - 1``, bilinear ``grid_sample`` with
-    ``align_corners=True``, then L2 normalisation (docs/reference.md §5.1).
-
-    Args:
-        dense: ``[1, D, h, w]`` dense descriptors.
-        points: ``[M, 2]`` (x, y) **integer pixel indices** (= this package's convention; the
-            official code calls it before adding 0.5).
-        stride: ``s``, 8.
-
-    Returns:
-        ``[M, D]``.
+    ``[M, D]`` of ``dense`` ``[1, D, h, w]`` at ``points`` ``[M, 2]`` (x, y) **integer pixel indices** (the
+    package convention; the official code calls it before adding 0.5): per axis ``g = (k - s/2 + 0.5) /
+    (s w - s/2 - 0.5) * 2 - 1`` (``s`` = ``stride``), bilinear ``grid_sample`` with ``align_corners=True``,
+    then L2 normalisation (docs/reference.md §5.1).
     """
     _check_dense(dense, points)
     b, c, h, w = dense.shape
@@ -111,24 +97,16 @@ def sample_descriptors_legacy(dense: torch.Tensor, points: torch.Tensor, stride:
 def sample_descriptors_corner(dense: torch.Tensor, points: torch.Tensor, stride: int = 8) -> torch.Tensor:
     """The official wireframe junction sampler, "corner convention" (LGS ``wireframe.py#L8-19``).
 
-    Per axis ``g = x / (s w) * 2 - 1``, bilinear ``grid_sample`` with ``align_corners=False``, then
-    L2 normalisation (docs/reference.md §5.1, wireframe item 6). This is a different formula from
-    :func:`sample_descriptors_legacy` (used for the keypoints).
-
-    Args:
-        dense: ``[1, D, h, w]`` dense descriptors.
-        points: ``[M, 2]`` (x, y) in the coordinates the official code passes: the means of the raw
-            pytlsd endpoints (no shift applied here).
-        stride: ``s``; the official wireframe uses ``H_image // h`` (8 for ``H >= 64``).
-
-    Returns:
-        ``[M, D]``.
+    ``[M, D]`` of ``dense`` ``[1, D, h, w]`` at ``points`` ``[M, 2]`` (x, y) as the official code passes them
+    (means of raw pytlsd endpoints, not shifted here): per axis ``g = x / (s w) * 2 - 1`` (``s`` = ``stride``;
+    the official wireframe uses ``H_image // h``), bilinear ``grid_sample`` with ``align_corners=False``, then
+    L2 normalisation (docs/reference.md §5.1, wireframe item 6); not the keypoints' formula
+    (:func:`sample_descriptors_legacy`).
     """
     _check_dense(dense, points)
     b, c, h, w = dense.shape
     k = points[None].to(dense.dtype)
-    k = k / (k.new_tensor([w, h]) * stride)
-    k = k * 2 - 1
+    k = k / (k.new_tensor([w, h]) * stride) * 2 - 1
     out = F.grid_sample(dense, k.view(b, 1, -1, 2), mode="bilinear", align_corners=False)
     return F.normalize(out.reshape(b, c, -1), p=2, dim=1)[0].t()
 
@@ -196,33 +174,21 @@ class SuperPoint(Extractor):
     name = "superpoint"
     min_size = 8
 
-    def __init__(
-        self,
-        weights: Optional[PathLike] = None,
-        max_keypoints: Optional[int] = 2048,
-        detection_threshold: float = 0.005,
-        nms_radius: int = 4,
-        remove_borders: int = 4,
-        official_coordinates: bool = False,
-        junction_sampling: str = "legacy",
-        border_from_image_size: bool = False,
-        download: bool = False,
-        device: Optional[torch.device] = None,
-    ) -> None:
+    def __init__(self, weights: Optional[PathLike] = None, max_keypoints: Optional[int] = 2048,
+                 detection_threshold: float = 0.005, nms_radius: int = 4, remove_borders: int = 4,
+                 official_coordinates: bool = False, junction_sampling: str = "legacy",
+                 border_from_image_size: bool = False, download: bool = False,
+                 device: Optional[torch.device] = None) -> None:
         super().__init__()
         if weights is None:
             spec = REGISTRY[FEATURE_TYPES["superpoint"].extractor_weights]
-            raise ValueError(
-                "SuperPoint weights are not shipped (Magic Leap non-commercial licence): pass weights=PATH "
-                f"to superpoint_v1.pth, or weights='superpoint' with download=True to fetch {spec.url}"
-            )
-        if max_keypoints is not None and not isinstance(max_keypoints, int):
-            raise TypeError(f"max_keypoints must be an int or None, got {type(max_keypoints).__name__}")
+            raise ValueError("SuperPoint weights are not shipped (Magic Leap non-commercial licence): pass weights=PATH "
+                             f"to superpoint_v1.pth, or weights='superpoint' with download=True to fetch {spec.url}")
+        self.max_keypoints = check_max_keypoints(max_keypoints, -1)
         if junction_sampling not in ("legacy", "corner"):
             raise ValueError(f"junction_sampling must be 'legacy' or 'corner', got {junction_sampling!r}")
         if int(nms_radius) < 0 or int(remove_borders) < 0:
             raise ValueError("nms_radius and remove_borders must be >= 0")
-        self.max_keypoints = max_keypoints if (max_keypoints is not None and max_keypoints > 0) else -1
         self.detection_threshold = float(detection_threshold)
         self.nms_radius = int(nms_radius)
         self.remove_borders = int(remove_borders)
@@ -231,11 +197,7 @@ class SuperPoint(Extractor):
         self.border_from_image_size = bool(border_from_image_size)
         self.descriptor_dim = FEATURE_TYPES["superpoint"].descriptor_dim
         self.net = SuperPointNet(self.descriptor_dim)
-        path = self._weights_path(weights, download)
-        load_into(self.net, load_state_dict(path), path)
-        self.weights_path = path
-        self.to(device if device is not None else "cpu")
-        self.eval()
+        self._load_weights(self._weights_path(weights, download), device)
 
     @staticmethod
     def _weights_path(weights: PathLike, download: bool):
@@ -288,20 +250,17 @@ class SuperPoint(Extractor):
             return 0.0, float(w), 0.0, float(h)
         return super()._point_bounds(w, h)
 
-    def _extract(
-        self, image: torch.Tensor, points: Optional[torch.Tensor]
-    ) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor, Optional[torch.Tensor]]:
+    def _extract(self, image: torch.Tensor, points: Optional[torch.Tensor]
+                 ) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor, Optional[torch.Tensor]]:
         h, w = int(image.shape[-2]), int(image.shape[-1])
         scores, dense = self.dense_outputs(image)
         kp, sc = self._detect(scores, (h, w))
         desc = sample_descriptors_legacy(dense, kp, 8)
         extra = None
-        if points is not None:
-            if self.junction_sampling == "corner":
-                extra = sample_descriptors_corner(dense, points, h // dense.shape[2])  # LGS wireframe.py#L183
-            else:
-                p = points - 0.5 if self.official_coordinates else points
-                extra = sample_descriptors_legacy(dense, p, 8)
+        if points is not None and self.junction_sampling == "corner":
+            extra = sample_descriptors_corner(dense, points, h // dense.shape[2])  # LGS wireframe.py#L183
+        elif points is not None:
+            extra = sample_descriptors_legacy(dense, points - 0.5 if self.official_coordinates else points, 8)
         if self.official_coordinates:
             return kp + 0.5, sc, desc, extra
         sc, kp, desc = sort_by_score(kp, desc, scores=sc)
