@@ -2,29 +2,26 @@
 
 >>> # torchrun --nproc_per_node=2 -m lightgluestick match-pairs --features f.h5 --pairs exhaustive --out m.h5
 
-A step knows it is one of several processes from the variables torchrun sets (``RANK``, ``WORLD_SIZE``,
-``LOCAL_RANK``, with ``MASTER_ADDR`` / ``MASTER_PORT`` for the rendezvous); ``WORLD_SIZE`` unset or 1 is
-an ordinary single-process run. The processes form one group: backend ``gloo`` on the CPU, and on CUDA
-``cpu:gloo,cuda:nccl`` (NCCL for CUDA tensors; the few small Python objects the ranks exchange, and the
-barriers, go over gloo, so no CUDA memory or stream is involved in them). Each CUDA rank uses
-``cuda:LOCAL_RANK`` unless the device names an index.
+torchrun's variables (``RANK``, ``WORLD_SIZE``, ``LOCAL_RANK``, ``MASTER_ADDR`` / ``MASTER_PORT``) make a
+step one of ``K`` ranks; ``WORLD_SIZE`` unset or 1 is an ordinary run. The group's backend is ``gloo`` on
+the CPU and ``cpu:gloo,cuda:nccl`` on CUDA (the small Python objects exchanged and the barriers go over
+gloo, touching no CUDA memory or stream); each CUDA rank uses ``cuda:LOCAL_RANK`` unless given an index.
 
-How a step uses the group (:func:`~lightgluestick.collection.match_pairs`; ``extract_features`` deals
-groups of ``flush_every`` images the same way):
+How a step uses the group (:func:`~lightgluestick.collection.match_pairs`; ``extract_features`` the same
+with groups of ``flush_every`` images):
 
-1. every rank checks the inputs; :meth:`RankGroup.check` gathers the outcome, so that a rank that fails
-   makes every rank raise (naming the rank and its message) instead of leaving the others waiting;
-2. rank 0 alone reads what the output already holds (it is the only one that removes a killed run's
-   temporary files) and broadcasts the work left and the first free part index;
-3. the work is cut into batches in its order; batch ``b`` goes to rank ``b % K`` and is stored as part
-   ``base + b``: the parts on disk, and so the merge, do not depend on ``K``;
-4. a gather (also the barrier: a rank that died is reported, one that hangs ends in the timeout), then
-   rank 0 merges the output and every rank's parts in part order and removes the parts.
+1. every rank checks the inputs; :meth:`RankGroup.check` makes every rank raise (naming the failed rank)
+   instead of leaving the others waiting;
+2. rank 0 alone reads what the output holds (and removes a killed run's temporary files), then broadcasts
+   the work left and the first free part index;
+3. batch ``b`` of the work, in order, goes to rank ``b % K`` and is stored as part ``base + b``: the parts,
+   and so the merge, do not depend on ``K``;
+4. a gather (the barrier: a dead rank is reported, a hung one ends in the timeout), then rank 0 merges the
+   parts in part order and removes them.
 
-Every wait has a timeout (``timeout_s``, default :data:`DEFAULT_TIMEOUT_S`): setting up the group and
-each exchange; ranks that lose contact raise a ``RuntimeError`` saying what to do (the finished batches
-stay in ``<out>.parts``: a rerun resumes). Each rank sets ``torch.set_num_threads`` to the CPU cores
-available divided by ``K`` (at least 1) unless told a number (torchrun itself sets ``OMP_NUM_THREADS=1``).
+Every wait (set-up, each exchange) times out after ``timeout_s`` (:data:`DEFAULT_TIMEOUT_S`) with a
+``RuntimeError`` saying what to do (finished batches stay in ``<out>.parts``: a rerun resumes). Each rank
+uses the available CPU cores divided by ``K`` (at least 1) threads unless told a number.
 """
 
 from __future__ import annotations
@@ -139,15 +136,10 @@ class RankFailure(RuntimeError):
 
 
 class RankGroup:
-    """The process group of a sharded step (see the module docstring), a context manager.
-
-    Args:
-        info: this process's rank (:func:`rank_from_env`).
-        cuda: whether the ranks run on CUDA (adds NCCL to the group; the same on every rank).
-        timeout_s: seconds to wait for the others, in the set-up and in every exchange.
-
-    A single process (``info.world_size == 1``) needs no group: every method then works locally.
-    When a default group already exists (the caller set one up), it is used and left open.
+    """The process group of a sharded step (module docstring), a context manager, for this process's ``info``
+    (:func:`rank_from_env`); ``cuda`` (the same on every rank) adds NCCL; ``timeout_s``: the wait for the others
+    in the set-up and every exchange. A single process needs no group (every method works locally); an
+    existing default group is used and left open.
     """
 
     def __init__(self, info: RankInfo, cuda: bool = False, timeout_s: float = DEFAULT_TIMEOUT_S) -> None:
@@ -173,8 +165,7 @@ class RankGroup:
         # turns out to be wrong still joins, and reports through check()
         self.backend = "cpu:gloo,cuda:nccl" if cuda else "gloo"
         try:
-            dist.init_process_group(self.backend, init_method="env://", rank=info.rank,
-                                    world_size=info.world_size,
+            dist.init_process_group(self.backend, init_method="env://", rank=info.rank, world_size=info.world_size,
                                     timeout=datetime.timedelta(seconds=self.timeout_s))
         except Exception as exc:  # noqa: BLE001 - a timeout or a refused connection: say what to do
             raise RankFailure(f"{info}: could not join the other ranks ({self.backend}) within {self.timeout_s:g} s: "
@@ -214,18 +205,15 @@ class RankGroup:
 
         Raises (on every rank) when any rank failed: this rank's own exception as it is; else, for the
         first failed rank, a ``ValueError`` (bad input there) or :class:`RankFailure` naming it."""
-        kind = None if error is None else ("input" if isinstance(error, (ValueError, TypeError, FileNotFoundError))
-                                            else "other")
-        mine = None if error is None else (kind, f"{type(error).__name__}: {first_line(error)}", first_line(error))
+        mine = None if error is None else (isinstance(error, (ValueError, TypeError, FileNotFoundError)),
+                                           f"{type(error).__name__}: {first_line(error)}", first_line(error))
         outcomes = self.gather(mine, what)
         if error is not None:
             raise error
-        for r, o in enumerate(outcomes):
-            if o is not None:
-                k, full, msg = o
-                if k == "input":
-                    raise ValueError(f"rank {r} of {self.info.world_size} refused the input while {what}: {msg}")
-                raise RankFailure(f"rank {r} of {self.info.world_size} failed while {what}: {full}")
+        for r, (bad_input, full, msg) in ((r, o) for r, o in enumerate(outcomes) if o is not None):
+            if bad_input:
+                raise ValueError(f"rank {r} of {self.info.world_size} refused the input while {what}: {msg}")
+            raise RankFailure(f"rank {r} of {self.info.world_size} failed while {what}: {full}")
 
     def close(self) -> None:
         if self._owned:

@@ -4,17 +4,17 @@
   (``"sub/dir/0001.jpg"``); in ``features.h5`` it is the group path (nested groups for each ``'/'``).
 * An **image list** (``--image-list``) has one name per line; empty lines and lines starting with ``#`` are
   skipped, and only the first whitespace-separated field is read (hloc's lists may carry intrinsics after it).
-* A **pairs file** has ``name0 name1`` per line; blank lines and ``#`` lines are skipped, a superset of hloc's
-  ``pairs-*.txt`` format, whose own parser takes no comments. One that names no pair (empty, only comments) is refused.
-* A pair's group in ``matches.h5`` is :func:`names_to_pair`: hloc's ``names_to_pair``, i.e. each name with
-  its ``'/'`` replaced by ``'-'``, joined by ``'/'``: the nested groups ``name0`` then ``name1``
-  (``"sub/a.jpg", "b.jpg"`` -> ``"sub-a.jpg/b.jpg"``). Readers look a pair up in both orders, as hloc's
-  ``find_pair`` does; the real names are also stored as the group's attributes ``name0`` and ``name1``.
+* A **pairs file** has ``name0 name1`` per line; blank and ``#`` lines are skipped (a superset of hloc's
+  ``pairs-*.txt``, whose parser takes no comments); one that names no pair is refused.
+* A pair's group in ``matches.h5`` is :func:`names_to_pair` (hloc's): the nested groups ``name0`` then
+  ``name1``, each with ``'/'`` -> ``'-'`` (``"sub/a.jpg", "b.jpg"`` -> ``"sub-a.jpg/b.jpg"``). Readers look a
+  pair up in both orders, as hloc's ``find_pair``; the real names are the group's attributes ``name0`` / ``name1``.
 """
 
 from __future__ import annotations
 
 import errno
+import itertools
 import os
 import re
 import stat
@@ -47,12 +47,8 @@ def _read_lines(path: Path, what: str) -> List[Tuple[int, List[str]]]:
         text = path.read_text()
     except (OSError, UnicodeDecodeError) as exc:
         raise ValueError(f"cannot read {what} '{path}': {exc}") from None
-    rows = []
-    for k, line in enumerate(text.splitlines(), 1):
-        s = line.strip()
-        if s and not s.startswith("#"):
-            rows.append((k, s.split()))
-    return rows
+    rows = ((k, line.strip()) for k, line in enumerate(text.splitlines(), 1))
+    return [(k, s.split()) for k, s in rows if s and not s.startswith("#")]
 
 
 def _check_name(name: str, where: str) -> str:
@@ -146,8 +142,7 @@ def read_pairs(path: PathLike) -> List[Tuple[str, str]]:
 
 def exhaustive_pairs(names: Iterable[str]) -> List[Tuple[str, str]]:
     """Every pair ``(a, b)`` with ``a < b`` in sorted name order."""
-    s = sorted(set(names))
-    return [(s[i], s[j]) for i in range(len(s)) for j in range(i + 1, len(s))]
+    return list(itertools.combinations(sorted(set(names)), 2))
 
 
 def sequential_pairs(names: Iterable[str], n: int) -> List[Tuple[str, str]]:
@@ -175,15 +170,12 @@ def pairs_from_spec(spec: PathLike, names: Iterable[str]) -> List[Tuple[str, str
 
 def unique_pairs(pairs: Iterable[Tuple[str, str]]) -> List[Tuple[str, str]]:
     """Pairs without repeats: the first of ``(a, b)``, ``(a, b)`` again or ``(b, a)`` is kept (hloc's rule)."""
-    seen = set()
-    out = []
+    seen: Dict[Tuple[str, str], None] = {}
     for a, b in pairs:
-        if (a, b) in seen or (b, a) in seen:
-            continue
-        seen.add((a, b))
-        out.append((a, b))
-    return out
+        if (b, a) not in seen:
+            seen.setdefault((a, b), None)
+    return list(seen)
 
 
-__all__ = ["IMAGE_EXTENSIONS", "names_to_pair", "describe_names", "scan_images", "list_images", "image_names", "read_image_list", "read_pairs",
-           "exhaustive_pairs", "sequential_pairs", "pairs_from_spec", "unique_pairs"]
+__all__ = ["IMAGE_EXTENSIONS", "names_to_pair", "describe_names", "scan_images", "list_images", "image_names",
+           "read_image_list", "read_pairs", "exhaustive_pairs", "sequential_pairs", "pairs_from_spec", "unique_pairs"]
