@@ -432,10 +432,8 @@ def build_page(matcher: Matcher, work_dir: Path, queue_size: int = DEFAULT_QUEUE
                 max_lines=_limit_from_page(max_lines, "max lines"),
                 resize=_resize_from_page(resize),
                 filter_threshold=None if _same(thr, stored.get("filter_threshold")) else float(thr),
-                depth_confidence=None if _same(depth, stored.get("depth_confidence")) else
-                _confidence_from_page(depth, "depth confidence"),
-                width_confidence=None if _same(width, stored.get("width_confidence")) else
-                _confidence_from_page(width, "width confidence"),
+                **{f"{k}_confidence": None if _same(v, stored.get(f"{k}_confidence")) else
+                   _confidence_from_page(v, f"{k} confidence") for k, v in (("depth", depth), ("width", width))},
                 ransac=bool(ransac), ransac_threshold=float(ransac_thr), rotations=rotations,
             ).validate()
         except (ValueError, TypeError) as exc:
@@ -509,10 +507,9 @@ def build_page(matcher: Matcher, work_dir: Path, queue_size: int = DEFAULT_QUEUE
                                buttons=_BUTTONS, elem_id="lgs-inliers")
 
         for i, which in enumerate(IMAGE_NAMES):
-            uploads[i].upload(lambda f, w=which: take(f, w), uploads[i], [pics[i], previews[i], status],
-                              concurrency_limit=None)
-            previews[i].input(lambda v, w=which: take_pasted(v, w), previews[i], [pics[i], previews[i], status],
-                              concurrency_limit=None)
+            outs = [pics[i], previews[i], status]
+            uploads[i].upload(lambda f, w=which: take(f, w), uploads[i], outs, concurrency_limit=None)
+            previews[i].input(lambda v, w=which: take_pasted(v, w), previews[i], outs, concurrency_limit=None)
         example_button.click(example, None, [pics[0], previews[0], pics[1], previews[1], uploads[0], uploads[1], status],
                              concurrency_limit=None)
         match_button.click(run, [pics[0], pics[1], features, max_kp, max_lines, resize, thr, depth, width, ransac, ransac_thr,

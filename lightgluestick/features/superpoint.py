@@ -123,52 +123,41 @@ def _check_dense(dense: torch.Tensor, points: torch.Tensor) -> None:
 class SuperPoint(Extractor):
     """SuperPoint keypoints and 256-D descriptors with the official LightGlueStick post-processing.
 
-    Post-processing, in the official order (LGS ``superpoint.py#L240-333``): NMS with two
-    suppression iterations, border removal (score −1 on the first/last ``remove_borders`` rows and
-    columns of the ``8 floor(H/8) x 8 floor(W/8)`` score map), threshold (strict ``>``), top-k with
-    ``torch.topk(sorted=True)``; descriptors from the L2-normalised dense map by the legacy sampler at
-    the integer positions.
+    Post-processing, in the official order (LGS ``superpoint.py#L240-333``): NMS with two suppression
+    iterations, border removal (score −1 on the first/last ``remove_borders`` rows and columns of the
+    ``8 floor(H/8) x 8 floor(W/8)`` score map), threshold (strict ``>``), ``torch.topk(sorted=True)``;
+    descriptors from the L2-normalised dense map by the legacy sampler at the integer positions.
 
-    Coordinates: ``official_coordinates=False`` (default) returns keypoints in the package convention
-    (official − 0.5, i.e. the integer pixel index); ``True`` returns exactly the official ``+0.5``
-    output. The matcher hardly cares which: the node positions are normalised by
-    ``(k − size/2) / (max(w, h)/2)`` and enter the network only through a rotary encoding of
-    self-attention and ALMP, where ``q_i·k_j`` depends on ``Wr(k̂_j − k̂_i)``, i.e. on differences of
-    positions (docs/reference.md §5.2; the fallback ``size = 1 + max − min`` without ``image_size`` is
-    shift-invariant too). A shift common to all nodes therefore changes nothing; the only change is
-    that the keypoints move by 0.5 px relative to the junctions (which come from the unshifted LSD
-    endpoints), about ``0.5 / (max(w, h)/2)`` in normalised units. The wireframe's keypoint removal,
-    however, compares keypoints with LSD endpoints at an absolute radius (< 3 px; official: the +0.5
-    keypoints against the raw endpoints, §5.1 addenda), so which keypoints it removes depends on the
-    convention: use ``official_coordinates=True`` to reproduce the official wireframe.
+    Coordinates: the package convention (official − 0.5, the integer pixel index) unless
+    ``official_coordinates`` (exactly the official ``+0.5`` output). The matcher hardly cares: positions
+    enter only through a rotary encoding of ``(k − size/2) / (max(w, h)/2)`` in self-attention and ALMP,
+    where ``q_i·k_j`` depends on ``k̂_j − k̂_i`` (docs/reference.md §5.2; the fallback ``size = 1 + max − min``
+    is shift-invariant too), so only the 0.5 px shift of the keypoints relative to the junctions (from the
+    unshifted LSD endpoints) remains. The wireframe's keypoint removal, however, compares keypoints with LSD
+    endpoints at an absolute radius (< 3 px; official: +0.5 keypoints against raw endpoints, §5.1 addenda):
+    ``official_coordinates=True`` reproduces the official wireframe.
 
-    Extra points (junctions) are given in the same convention as the returned keypoints and are
-    described by ``junction_sampling``: ``"legacy"`` (default) uses the keypoints' own sampler, so a
-    keypoint's position reproduces its descriptor; ``"corner"`` reproduces the official wireframe: it
-    applies :func:`sample_descriptors_corner` to the points **as given** with stride
-    ``H // h`` (the official pipeline feeds it the raw pytlsd endpoint means, which are in the
-    package convention, although the formula was written for pixel corners).
+    Extra points (junctions), in the returned keypoints' convention, are described by ``junction_sampling``:
+    ``"legacy"`` (default) with the keypoints' sampler, so a keypoint's position reproduces its descriptor;
+    ``"corner"`` as the official wireframe: :func:`sample_descriptors_corner` of the points **as given**,
+    stride ``H // h`` (the official pipeline feeds it raw pytlsd endpoint means, in the package convention,
+    though the formula was written for pixel corners).
 
     Args:
         weights: path or URL of ``superpoint_v1.pth`` (or the registry name ``"superpoint"`` with
             ``download=True``). Required: the weights are not shipped (non-commercial licence).
         max_keypoints: top-k (``None`` or ``<= 0``: all detections; official demo 2048).
-        detection_threshold: 0.005 (strict ``>``).
-        nms_radius: 4.
-        remove_borders: 4 (0 disables).
-        official_coordinates: see above.
-        junction_sampling: ``"legacy"`` or ``"corner"``.
-        border_from_image_size: reproduce the official behaviour when the data holds an
-            ``image_size``: the bottom/right borders are cut at ``H − remove_borders`` and
-            ``W − remove_borders`` of the (smaller) score map, so for ``H % 8`` in 1..3 only part of the
-            bottom border is removed and none for ``H % 8 >= 4`` (§5.1 addenda). Default False, as
-            the official demo (which passes no ``image_size``).
+        detection_threshold, nms_radius, remove_borders: 0.005 (strict ``>``), 4, 4 (0 disables).
+        official_coordinates, junction_sampling: see above (``"legacy"`` or ``"corner"``).
+        border_from_image_size: the official behaviour when the data holds an ``image_size``: bottom/right
+            borders cut at ``H − remove_borders`` / ``W − remove_borders`` of the (smaller) score map, so for
+            ``H % 8`` in 1..3 only part of the bottom border goes and none for ``H % 8 >= 4`` (§5.1 addenda).
+            Default False, as the official demo (which passes no ``image_size``).
         download: allow downloading ``weights`` given as the registry name or a URL (online only).
         device: torch device (default CPU).
 
-    Keypoint order: with ``official_coordinates=True`` the official order (``topk`` order when
-    there are more than ``max_keypoints`` detections, otherwise row-major); otherwise sorted by
-    descending score (stable, so ties stay in the official order).
+    Keypoint order: with ``official_coordinates`` the official one (``topk`` order beyond ``max_keypoints``
+    detections, else row-major); otherwise descending score (stable: ties keep the official order).
     """
 
     name = "superpoint"
