@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from . import options
 from .paths import DEMO_PAIR
 
 __all__ = ["main", "build_conf", "run_demo"]
@@ -109,12 +110,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max_lines", type=int, default=300, help="segments per image (-1: no limit)")
     p.add_argument("--skip-imshow", default=False, action="store_true", help="write the pictures, do not show them")
     p.add_argument("--features", default="aliked", choices=["aliked", "superpoint"], help="point features")
-    p.add_argument("--superpoint-weights", default=None, help="SuperPoint weights (non-commercial, not shipped)")
+    options.add_superpoint_weights(p)
     p.add_argument("--weights", default=None, help="matcher checkpoint (default: the one for --features)")
-    p.add_argument("--depth-confidence", type=float, default=-1,
-                   help="early exit when this share of tokens is confident (-1: off; e.g. 0.95)")
+    options.add_depth_confidence(p, default=-1)
     p.add_argument("--out", default=".", help="folder for the four pictures")
-    p.add_argument("--device", default=None, help="cpu, cuda, ... (default: cuda when available)")
+    options.add_device(p)
     args = p.parse_args(argv)
     conf = build_conf(args.max_pts, args.max_lines, args.features, args.superpoint_weights, args.weights,
                       args.depth_confidence)

@@ -43,7 +43,8 @@ from .frontend import Frontend
 from .matching import FEATURE_DIMS, LightGlueStick
 from .matching.official import OFFICIAL_CONF
 from .types import Wireframe, pair_inputs
-from .weights import DEFAULT_MATCHER, REGISTRY
+from .matching.validate import check_descriptor_dim
+from .weights import REGISTRY, matcher_weights
 
 __all__ = ["TwoViewPipeline"]
 
@@ -161,10 +162,8 @@ class TwoViewPipeline(nn.Module):
         features = str(pts.get("name", "superpoint")).lower()
         if features not in FEATURE_DIMS:
             raise ValueError(f"point_extractor['name'] must be one of {sorted(FEATURE_DIMS)}, got {pts.get('name')!r}")
-        if pts.get("descriptor_dim", FEATURE_DIMS[features]) != FEATURE_DIMS[features]:
-            raise ValueError(f"{'SuperPoint' if features == 'superpoint' else features} descriptors have "
-                             f"{FEATURE_DIMS[features]} dimensions, not point_extractor['descriptor_dim'] = "
-                             f"{pts['descriptor_dim']}")
+        check_descriptor_dim(pts.get("descriptor_dim"), FEATURE_DIMS[features], "point_extractor['descriptor_dim'] and "
+                             "the descriptors it names", f"{features} features")
         if lns.get("name", "lsd") != "lsd":
             raise ValueError(f"line_extractor['name'] must be 'lsd', got {lns.get('name')!r}")
         method = lns.get("method") or ("pytlsd" if importlib.util.find_spec("pytlsd") else "opencv")
@@ -186,7 +185,7 @@ class TwoViewPipeline(nn.Module):
             raise ValueError(f"conf['matcher']['name'] must be 'lightgluestick', got {mconf.get('name')!r}")
         mconf["name"] = "lightgluestick"
         if features != "superpoint" and mconf.get("weights") is None:
-            mconf["weights"] = DEFAULT_MATCHER[features]  # the official release is a SuperPoint matcher
+            mconf["weights"] = matcher_weights(None, features)  # the official release is a SuperPoint matcher
         self.conf = conf
         self.frontend = Frontend(**options)
         if min_length != self.frontend.line_detector.min_length:
@@ -197,9 +196,8 @@ class TwoViewPipeline(nn.Module):
                                                        official_coordinates=self.frontend.official)
         self.extractor = self.frontend.extractor
         self.matcher = LightGlueStick(mconf)
-        if self.matcher.conf.input_dim != self.frontend.descriptor_dim:
-            raise ValueError(f"the matcher weights take {self.matcher.conf.input_dim}-d descriptors, {features} gives "
-                             f"{self.frontend.descriptor_dim}-d: give matching conf['matcher']['weights']")
+        check_descriptor_dim(self.matcher.conf.input_dim, self.frontend.descriptor_dim, "the matcher weights",
+                             f"{features} features", ": give matching conf['matcher']['weights']")
 
     def _apply(self, fn, *args, **kwargs):
         out = super()._apply(fn, *args, **kwargs)

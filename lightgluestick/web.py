@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from . import io as image_io
+from . import options
 from .argtypes import confidence_arg, limit_arg
 from .frontend import FEATURES, FrontendConfig
 from .paths import DEMO_PAIR
@@ -626,7 +627,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="address to listen on (127.0.0.1: this machine only; 0.0.0.0 opens it to the network)")
     p.add_argument("--port", type=_int_arg("--port", 0, 65535, "0 (a free one) or in 1..65535"), default=0,
                    help="TCP port (0: a free one)")
-    p.add_argument("--device", default=FrontendConfig.device, help="cpu, cuda, cuda:1, ... (None: cuda if available)")
+    options.add_device(p, default=FrontendConfig.device)
     p.add_argument("--queue-size", type=_int_arg("--queue-size", 1, None, ">= 1"), default=DEFAULT_QUEUE_SIZE,
                    help="matches that may wait behind the running one (one runs at a time)")
 
