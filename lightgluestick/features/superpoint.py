@@ -21,7 +21,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..weights import FEATURE_TYPES, REGISTRY, resolve
-from .base import Extractor, PathLike, load_into, load_state_dict, sort_by_score, to_gray
+from .base import Extractor, PathLike, check_max_keypoints, sort_by_score, to_gray
 
 
 class SuperPointNet(nn.Module):
@@ -62,15 +62,8 @@ class SuperPointNet(nn.Module):
 
 
 def simple_nms(scores: torch.Tensor, radius: int) -> torch.Tensor:
-    """The official max-pool NMS with two suppression iterations (LGS ``superpoint.py#L59-79``).
-
-    Args:
-        scores: ``[B, H, W]`` score map.
-        radius: window ``2 radius + 1``.
-
-    Returns:
-        ``[B, H, W]``: scores at the kept positions, 0 elsewhere.
-    """
+    """The official max-pool NMS, two suppression iterations (LGS ``superpoint.py#L59-79``), of ``scores``
+    ``[B, H, W]`` in windows of ``2 radius + 1``: the scores at the kept positions, 0 elsewhere."""
 
     def pool(t: torch.Tensor) -> torch.Tensor:
         return F.max_pool2d(t, kernel_size=2 * radius + 1, stride=1, padding=radius)
@@ -87,17 +80,10 @@ def simple_nms(scores: torch.Tensor, radius: int) -> torch.Tensor:
 def sample_descriptors_legacy(dense: torch.Tensor, points: torch.Tensor, stride: int = 8) -> torch.Tensor:
     """The official "legacy" keypoint descriptor sampler (LGS ``superpoint.py`` ``sample_descriptors``).
 
-    Per axis ``g = (k - s/2 + 0.5) / (s w - s/2 - 0.5) * 2 - 1``, bilinear ``grid_sample`` with
-    ``align_corners=True``, then L2 normalisation (docs/reference.md §5.1).
-
-    Args:
-        dense: ``[1, D, h, w]`` dense descriptors.
-        points: ``[M, 2]`` (x, y) **integer pixel indices** (= this package's convention; the
-            official code calls it before adding 0.5).
-        stride: ``s``, 8.
-
-    Returns:
-        ``[M, D]``.
+    ``[M, D]`` of ``dense`` ``[1, D, h, w]`` at ``points`` ``[M, 2]`` (x, y) **integer pixel indices** (the
+    package convention; the official code calls it before adding 0.5): per axis ``g = (k - s/2 + 0.5) /
+    (s w - s/2 - 0.5) * 2 - 1`` (``s`` = ``stride``), bilinear ``grid_sample`` with ``align_corners=True``,
+    then L2 normalisation (docs/reference.md §5.1).
     """
     _check_dense(dense, points)
     b, c, h, w = dense.shape
@@ -111,24 +97,16 @@ def sample_descriptors_legacy(dense: torch.Tensor, points: torch.Tensor, stride:
 def sample_descriptors_corner(dense: torch.Tensor, points: torch.Tensor, stride: int = 8) -> torch.Tensor:
     """The official wireframe junction sampler, "corner convention" (LGS ``wireframe.py#L8-19``).
 
-    Per axis ``g = x / (s w) * 2 - 1``, bilinear ``grid_sample`` with ``align_corners=False``, then
-    L2 normalisation (docs/reference.md §5.1, wireframe item 6). This is a different formula from
-    :func:`sample_descriptors_legacy` (used for the keypoints).
-
-    Args:
-        dense: ``[1, D, h, w]`` dense descriptors.
-        points: ``[M, 2]`` (x, y) in the coordinates the official code passes: the means of the raw
-            pytlsd endpoints (no shift applied here).
-        stride: ``s``; the official wireframe uses ``H_image // h`` (8 for ``H >= 64``).
-
-    Returns:
-        ``[M, D]``.
+    ``[M, D]`` of ``dense`` ``[1, D, h, w]`` at ``points`` ``[M, 2]`` (x, y) as the official code passes them
+    (means of raw pytlsd endpoints, not shifted here): per axis ``g = x / (s w) * 2 - 1`` (``s`` = ``stride``;
+    the official wireframe uses ``H_image // h``), bilinear ``grid_sample`` with ``align_corners=False``, then
+    L2 normalisation (docs/reference.md §5.1, wireframe item 6); not the keypoints' formula
+    (:func:`sample_descriptors_legacy`).
     """
     _check_dense(dense, points)
     b, c, h, w = dense.shape
     k = points[None].to(dense.dtype)
-    k = k / (k.new_tensor([w, h]) * stride)
-    k = k * 2 - 1
+    k = k / (k.new_tensor([w, h]) * stride) * 2 - 1
     out = F.grid_sample(dense, k.view(b, 1, -1, 2), mode="bilinear", align_corners=False)
     return F.normalize(out.reshape(b, c, -1), p=2, dim=1)[0].t()
 
@@ -145,84 +123,61 @@ def _check_dense(dense: torch.Tensor, points: torch.Tensor) -> None:
 class SuperPoint(Extractor):
     """SuperPoint keypoints and 256-D descriptors with the official LightGlueStick post-processing.
 
-    Post-processing, in the official order (LGS ``superpoint.py#L240-333``): NMS with two
-    suppression iterations, border removal (score −1 on the first/last ``remove_borders`` rows and
-    columns of the ``8 floor(H/8) x 8 floor(W/8)`` score map), threshold (strict ``>``), top-k with
-    ``torch.topk(sorted=True)``; descriptors from the L2-normalised dense map by the legacy sampler at
-    the integer positions.
+    Post-processing, in the official order (LGS ``superpoint.py#L240-333``): NMS with two suppression
+    iterations, border removal (score −1 on the first/last ``remove_borders`` rows and columns of the
+    ``8 floor(H/8) x 8 floor(W/8)`` score map), threshold (strict ``>``), ``torch.topk(sorted=True)``;
+    descriptors from the L2-normalised dense map by the legacy sampler at the integer positions.
 
-    Coordinates: ``official_coordinates=False`` (default) returns keypoints in the package convention
-    (official − 0.5, i.e. the integer pixel index); ``True`` returns exactly the official ``+0.5``
-    output. The matcher hardly cares which: the node positions are normalised by
-    ``(k − size/2) / (max(w, h)/2)`` and enter the network only through a rotary encoding of
-    self-attention and ALMP, where ``q_i·k_j`` depends on ``Wr(k̂_j − k̂_i)``, i.e. on differences of
-    positions (docs/reference.md §5.2; the fallback ``size = 1 + max − min`` without ``image_size`` is
-    shift-invariant too). A shift common to all nodes therefore changes nothing; the only change is
-    that the keypoints move by 0.5 px relative to the junctions (which come from the unshifted LSD
-    endpoints), about ``0.5 / (max(w, h)/2)`` in normalised units. The wireframe's keypoint removal,
-    however, compares keypoints with LSD endpoints at an absolute radius (< 3 px; official: the +0.5
-    keypoints against the raw endpoints, §5.1 addenda), so which keypoints it removes depends on the
-    convention: use ``official_coordinates=True`` to reproduce the official wireframe.
+    Coordinates: the package convention (official − 0.5, the integer pixel index) unless
+    ``official_coordinates`` (exactly the official ``+0.5`` output). The matcher hardly cares: positions
+    enter only through a rotary encoding of ``(k − size/2) / (max(w, h)/2)`` in self-attention and ALMP,
+    where ``q_i·k_j`` depends on ``k̂_j − k̂_i`` (docs/reference.md §5.2; the fallback ``size = 1 + max − min``
+    is shift-invariant too), so only the 0.5 px shift of the keypoints relative to the junctions (from the
+    unshifted LSD endpoints) remains. The wireframe's keypoint removal, however, compares keypoints with LSD
+    endpoints at an absolute radius (< 3 px; official: +0.5 keypoints against raw endpoints, §5.1 addenda):
+    ``official_coordinates=True`` reproduces the official wireframe.
 
-    Extra points (junctions) are given in the same convention as the returned keypoints and are
-    described by ``junction_sampling``: ``"legacy"`` (default) uses the keypoints' own sampler, so a
-    keypoint's position reproduces its descriptor; ``"corner"`` reproduces the official wireframe: it
-    applies :func:`sample_descriptors_corner` to the points **as given** with stride
-    ``H // h`` (the official pipeline feeds it the raw pytlsd endpoint means, which are in the
-    package convention, although the formula was written for pixel corners).
+    Extra points (junctions), in the returned keypoints' convention, are described by ``junction_sampling``:
+    ``"legacy"`` (default) with the keypoints' sampler, so a keypoint's position reproduces its descriptor;
+    ``"corner"`` as the official wireframe: :func:`sample_descriptors_corner` of the points **as given**,
+    stride ``H // h`` (the official pipeline feeds it raw pytlsd endpoint means, in the package convention,
+    though the formula was written for pixel corners).
 
     Args:
         weights: path or URL of ``superpoint_v1.pth`` (or the registry name ``"superpoint"`` with
             ``download=True``). Required: the weights are not shipped (non-commercial licence).
         max_keypoints: top-k (``None`` or ``<= 0``: all detections; official demo 2048).
-        detection_threshold: 0.005 (strict ``>``).
-        nms_radius: 4.
-        remove_borders: 4 (0 disables).
-        official_coordinates: see above.
-        junction_sampling: ``"legacy"`` or ``"corner"``.
-        border_from_image_size: reproduce the official behaviour when the data holds an
-            ``image_size``: the bottom/right borders are cut at ``H − remove_borders`` and
-            ``W − remove_borders`` of the (smaller) score map, so for ``H % 8`` in 1..3 only part of the
-            bottom border is removed and none for ``H % 8 >= 4`` (§5.1 addenda). Default False, as
-            the official demo (which passes no ``image_size``).
+        detection_threshold, nms_radius, remove_borders: 0.005 (strict ``>``), 4, 4 (0 disables).
+        official_coordinates, junction_sampling: see above (``"legacy"`` or ``"corner"``).
+        border_from_image_size: the official behaviour when the data holds an ``image_size``: bottom/right
+            borders cut at ``H − remove_borders`` / ``W − remove_borders`` of the (smaller) score map, so for
+            ``H % 8`` in 1..3 only part of the bottom border goes and none for ``H % 8 >= 4`` (§5.1 addenda).
+            Default False, as the official demo (which passes no ``image_size``).
         download: allow downloading ``weights`` given as the registry name or a URL (online only).
         device: torch device (default CPU).
 
-    Keypoint order: with ``official_coordinates=True`` the official order (``topk`` order when
-    there are more than ``max_keypoints`` detections, otherwise row-major); otherwise sorted by
-    descending score (stable, so ties stay in the official order).
+    Keypoint order: with ``official_coordinates`` the official one (``topk`` order beyond ``max_keypoints``
+    detections, else row-major); otherwise descending score (stable: ties keep the official order).
     """
 
     name = "superpoint"
     min_size = 8
 
-    def __init__(
-        self,
-        weights: Optional[PathLike] = None,
-        max_keypoints: Optional[int] = 2048,
-        detection_threshold: float = 0.005,
-        nms_radius: int = 4,
-        remove_borders: int = 4,
-        official_coordinates: bool = False,
-        junction_sampling: str = "legacy",
-        border_from_image_size: bool = False,
-        download: bool = False,
-        device: Optional[torch.device] = None,
-    ) -> None:
+    def __init__(self, weights: Optional[PathLike] = None, max_keypoints: Optional[int] = 2048,
+                 detection_threshold: float = 0.005, nms_radius: int = 4, remove_borders: int = 4,
+                 official_coordinates: bool = False, junction_sampling: str = "legacy",
+                 border_from_image_size: bool = False, download: bool = False,
+                 device: Optional[torch.device] = None) -> None:
         super().__init__()
         if weights is None:
             spec = REGISTRY[FEATURE_TYPES["superpoint"].extractor_weights]
-            raise ValueError(
-                "SuperPoint weights are not shipped (Magic Leap non-commercial licence): pass weights=PATH "
-                f"to superpoint_v1.pth, or weights='superpoint' with download=True to fetch {spec.url}"
-            )
-        if max_keypoints is not None and not isinstance(max_keypoints, int):
-            raise TypeError(f"max_keypoints must be an int or None, got {type(max_keypoints).__name__}")
+            raise ValueError("SuperPoint weights are not shipped (Magic Leap non-commercial licence): pass weights=PATH "
+                             f"to superpoint_v1.pth, or weights='superpoint' with download=True to fetch {spec.url}")
+        self.max_keypoints = check_max_keypoints(max_keypoints, -1)
         if junction_sampling not in ("legacy", "corner"):
             raise ValueError(f"junction_sampling must be 'legacy' or 'corner', got {junction_sampling!r}")
         if int(nms_radius) < 0 or int(remove_borders) < 0:
             raise ValueError("nms_radius and remove_borders must be >= 0")
-        self.max_keypoints = max_keypoints if (max_keypoints is not None and max_keypoints > 0) else -1
         self.detection_threshold = float(detection_threshold)
         self.nms_radius = int(nms_radius)
         self.remove_borders = int(remove_borders)
@@ -231,11 +186,7 @@ class SuperPoint(Extractor):
         self.border_from_image_size = bool(border_from_image_size)
         self.descriptor_dim = FEATURE_TYPES["superpoint"].descriptor_dim
         self.net = SuperPointNet(self.descriptor_dim)
-        path = self._weights_path(weights, download)
-        load_into(self.net, load_state_dict(path), path)
-        self.weights_path = path
-        self.to(device if device is not None else "cpu")
-        self.eval()
+        self._load_weights(self._weights_path(weights, download), device)
 
     @staticmethod
     def _weights_path(weights: PathLike, download: bool):
@@ -288,20 +239,17 @@ class SuperPoint(Extractor):
             return 0.0, float(w), 0.0, float(h)
         return super()._point_bounds(w, h)
 
-    def _extract(
-        self, image: torch.Tensor, points: Optional[torch.Tensor]
-    ) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor, Optional[torch.Tensor]]:
+    def _extract(self, image: torch.Tensor, points: Optional[torch.Tensor]
+                 ) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor, Optional[torch.Tensor]]:
         h, w = int(image.shape[-2]), int(image.shape[-1])
         scores, dense = self.dense_outputs(image)
         kp, sc = self._detect(scores, (h, w))
         desc = sample_descriptors_legacy(dense, kp, 8)
         extra = None
-        if points is not None:
-            if self.junction_sampling == "corner":
-                extra = sample_descriptors_corner(dense, points, h // dense.shape[2])  # LGS wireframe.py#L183
-            else:
-                p = points - 0.5 if self.official_coordinates else points
-                extra = sample_descriptors_legacy(dense, p, 8)
+        if points is not None and self.junction_sampling == "corner":
+            extra = sample_descriptors_corner(dense, points, h // dense.shape[2])  # LGS wireframe.py#L183
+        elif points is not None:
+            extra = sample_descriptors_legacy(dense, points - 0.5 if self.official_coordinates else points, 8)
         if self.official_coordinates:
             return kp + 0.5, sc, desc, extra
         sc, kp, desc = sort_by_score(kp, desc, scores=sc)
