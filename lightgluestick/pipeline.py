@@ -34,7 +34,7 @@ from .io import ImageLike
 from .types import Wireframe, pair_inputs
 
 #: Version of the JSON written by :meth:`MatchResult.to_json` (README "JSON output").
-JSON_SCHEMA_VERSION = 2
+JSON_SCHEMA_VERSION = 3
 
 from .weights import DEFAULT_MATCHER as DEFAULT_WEIGHTS  # noqa: E402  (one place: weights/__init__.py)
 
@@ -60,6 +60,13 @@ class MatchResult:
             :meth:`plot`; ``(None, None)`` when the result was built without them.
         image_scales: ``((sx0, sy0), (sx1, sy1))`` processed px per original px of ``images``.
         sources: the image paths, where the images were given as paths.
+        rotation1: the counter-clockwise turn (degrees: 0, 90, 180 or 270) applied to image 1 before it
+            was matched (``np.rot90(image1, rotation1 // 90)`` is what was matched); 0 without a rotation
+            search. Every coordinate above stays in the pixels of image 1 **as given**.
+        rotation_search: the turns the search tried, in order, one dict each: ``rotation`` (degrees),
+            ``point_matches`` and ``line_matches`` (counts at the search stage, 0 first) and ``score`` (the figure
+            the choice ranked, rule ``rotation_rule``); empty without a search.
+        rotation_rule: the rule of :func:`lightgluestick.rotation.turn_score` the search used (None without one).
     """
 
     keypoints0: np.ndarray
@@ -78,6 +85,9 @@ class MatchResult:
     images: Tuple[Any, Any] = field(default=(None, None), repr=False)
     image_scales: Tuple[Tuple[float, float], Tuple[float, float]] = ((1.0, 1.0), (1.0, 1.0))
     sources: Tuple[Optional[str], Optional[str]] = (None, None)
+    rotation1: int = 0
+    rotation_search: tuple[dict[str, Any], ...] = ()
+    rotation_rule: str | None = None
 
     #: the files :meth:`plot` may write, ``{name}.png`` each (``inliers`` only when given inliers)
     PLOT_NAMES: ClassVar[Tuple[str, ...]] = ("lines", "line_matches", "point_matches", "inliers")
@@ -106,6 +116,8 @@ class MatchResult:
                                  "point_match_xy[k] = [x0, y0, x1, y1] of match k",
                 "line_matches": "[i, j, score]: lines0[i] <-> lines1[j]; lines are [[x, y], [x, y]] endpoints; "
                                 "line_match_xy[k] = [[x, y], [x, y]] of lines0[i] then of lines1[j]",
+                "rotation1": "counter-clockwise quarter turn (degrees) applied to image 1 before matching; "
+                             "coordinates stay in the pixels of image 1 as given",
             },
             "image0": self.sources[0], "image1": self.sources[1],
             "image_size0": list(self.image_sizes[0]), "image_size1": list(self.image_sizes[1]),
@@ -117,6 +129,11 @@ class MatchResult:
             "line_matches": rows(lm, self.line_scores),
             "line_match_xy": f64(np.concatenate([self.lines0[lm[:, 0]], self.lines1[lm[:, 1]]], 1).reshape(-1, 4, 2), 3),
             "early_exit_layer": self.early_exit_layer,
+            "rotation1": int(self.rotation1),
+            "rotation_search": {"rule": self.rotation_rule,
+                                "turns": [{"rotation": int(t["rotation"]), "point_matches": int(t["point_matches"]),
+                                           "line_matches": int(t["line_matches"]), "score": round(float(t["score"]), 6)}
+                                          for t in self.rotation_search]},
             "timings_ms": {k: round(float(v), 2) for k, v in self.timings_ms.items()},
         }
 
@@ -384,33 +401,57 @@ class Pipeline:
         return self.matcher(pair_inputs(wf0, wf1, with_image_size=not self.official))
 
     def match(self, image0: ImageLike, image1: ImageLike, segments0: Any = None, segments1: Any = None,
-              **unknown: Any) -> MatchResult:
+              *, rotations: Any = None, **unknown: Any) -> MatchResult:
         """Match two images (paths, ``HxW``/``HxWx3`` numpy arrays, or tensors); each is decoded once.
 
         ``segments0`` / ``segments1``: optional ``[L, 2, 2]`` segments of your own (original pixels, x-y),
         used as given instead of detecting; ``result.lines{i}`` are then exactly these and
         ``result.line_matches`` index their rows.
+
+        ``rotations``: None (default: one pass, image 1 as given) or quarter turns in degrees,
+        counter-clockwise, e.g. ``(0, 90, 180, 270)`` or ``"all"``: image 1 is also matched after each of
+        these exact turns and the best is kept (:mod:`lightgluestick.rotation`: every turn is matched
+        with the :data:`~lightgluestick.rotation.SEARCH_KEYPOINTS` strongest keypoints of each image and
+        ranked by the :data:`~lightgluestick.rotation.DEFAULT_RULE` rule, then the chosen turn is matched
+        with all of them). Image 0 and each turn of image 1 are extracted once. ``result.rotation1`` is the
+        chosen turn and ``result.rotation_search`` the figures of every turn; every coordinate of the
+        result stays in the pixels of image 1 as given. A list that is not distinct multiples of 90 in
+        [0, 360) is a ValueError before any work.
         """
         for old in ("lines0", "lines1"):
             if old in unknown:
                 raise TypeError(f"match() takes given segments as segments{old[-1]}=, not {old}=")
         if unknown:
             raise TypeError(f"match() got unexpected keyword arguments {sorted(unknown)}")
+        from . import rotation as rot
+
+        turns = None if rotations is None else rot.ordered(rot.check_rotations(rotations))
         timings: Dict[str, float] = {}
         t_all = time.perf_counter()
         fe = self.frontend
-        wfs, shown, sizes = [], [], []
-        for im, given in ((image0, segments0), (image1, segments1)):
+        loaded = []
+        for im in (image0, image1):
             t = time.perf_counter()
             full, size = fe.load(im)
             small, scale = fe.prepare(full, im)
             del full  # the result keeps the processed image only
             lap(timings, "load", t)
-            wfs.append(fe.extract_processed(small, scale, size, segments=given, timings=timings))
-            shown.append(_picture(small))
-            sizes.append(size)
+            loaded.append((small, scale, size))
+        wf0 = fe.extract_processed(*loaded[0], segments=segments0, timings=timings)
+        small1, scale1, size1 = loaded[1]
+        search, angle = (), 0
+        if turns is None:
+            wf1 = fe.extract_processed(small1, scale1, size1, segments=segments1, timings=timings)
+        else:
+            wf1s = {a: self._extract_turned(small1, scale1, size1, segments1, a, timings) for a in turns}
+            if len(turns) > 1:
+                search = self._rank_turns(wf0, wf1s, timings)
+                angle = rot.choose((t["rotation"], t["score"]) for t in search)
+            else:
+                angle = turns[0]
+            wf1 = wf1s[angle]
         t = time.perf_counter()
-        out = self.match_wireframes(*wfs)
+        out = self.match_wireframes(wf0, wf1)
         if self.device.type == "cuda":
             torch.cuda.synchronize(self.device)
         lap(timings, "matcher", t)
@@ -421,8 +462,10 @@ class Pipeline:
             lm, ls = np.zeros((0, 2), np.int64), np.zeros(0, np.float32)
         timings["total"] = (time.perf_counter() - t_all) * 1e3
         kps, lns = [], []
-        for wf, given in zip(wfs, (segments0, segments1)):
+        for k, (wf, given) in enumerate(zip((wf0, wf1), (segments0, segments1), strict=True)):
             nodes, segs = fe.to_original(wf)
+            if k == 1 and angle:  # turned original pixels -> image 1 as given
+                nodes, segs = rot.unturn_points(nodes, angle, size1), rot.unturn_points(segs, angle, size1)
             kps.append(nodes.cpu().numpy())
             if given is None:
                 lns.append(segs.cpu().numpy().reshape(-1, 2, 2))
@@ -430,19 +473,77 @@ class Pipeline:
                 from .lines import lines_from_segments
 
                 lns.append(lines_from_segments(given).segments.float().cpu().numpy().reshape(-1, 2, 2))
-        for k, (wf, given) in enumerate(zip(wfs, (segments0, segments1))):
+        for k, (wf, given) in enumerate(zip((wf0, wf1), (segments0, segments1), strict=True)):
             if given is not None and len(lm):  # wireframe line -> row of the given segments
                 lm[:, k] = wf.line_index.cpu().numpy()[lm[:, k]]
+        shown1 = _picture(small1)
         return MatchResult(
             keypoints0=kps[0], keypoints1=kps[1],
-            num_junctions0=int(wfs[0].num_junctions), num_junctions1=int(wfs[1].num_junctions),
+            num_junctions0=int(wf0.num_junctions), num_junctions1=int(wf1.num_junctions),
             lines0=lns[0], lines1=lns[1],
             point_matches=pm, point_scores=ps, line_matches=lm, line_scores=ls,
             early_exit_layer=int(out.get("early_exit_layer_idx", 0)),
-            timings_ms=timings, image_sizes=(sizes[0], sizes[1]), images=(shown[0], shown[1]),
-            image_scales=tuple(tuple(float(v) for v in wf.scale) for wf in wfs),
+            timings_ms=timings, image_sizes=(loaded[0][2], size1), images=(_picture(loaded[0][0]), shown1),
+            image_scales=(tuple(float(v) for v in wf0.scale), tuple(float(v) for v in scale1)),
             sources=tuple(str(i) if isinstance(i, (str, os.PathLike)) else None for i in (image0, image1)),
+            rotation1=int(angle), rotation_search=tuple(search),
+            rotation_rule=rot.DEFAULT_RULE if search else None,
         )
+
+    def _extract_turned(self, small: torch.Tensor, scale: tuple[float, float], size: tuple[int, int],
+                        segments: Any, angle: int, timings: dict[str, float]) -> Wireframe:
+        """The wireframe of a processed image ``small [C, h, w]`` turned by ``angle`` degrees (exact
+        ``torch.rot90``), in the turned image's pixels: ``to_original`` of it gives the turned original
+        image's pixels (:func:`~lightgluestick.rotation.unturn_points` with ``size`` maps them back)."""
+        from . import rotation as rot
+
+        if not angle:
+            return self.frontend.extract_processed(small, scale, size, segments=segments, timings=timings)
+        if segments is not None:  # the given rows, in the turned original image's pixels
+            from .lines import lines_from_segments
+
+            seg = lines_from_segments(segments, image_size=size).segments.to(torch.float64)
+            segments = rot.turn_points(seg, angle, size).cpu().numpy()
+        turned_scale = (scale[1], scale[0]) if (angle // 90) % 2 else scale
+        return self.frontend.extract_processed(rot.turn_image(small, angle), turned_scale,
+                                               rot.turned_size(size, angle), segments=segments, timings=timings)
+
+    def _rank_turns(self, wf0: Wireframe, wf1s: dict[int, Wireframe], timings: dict[str, float]) -> list:
+        """The search stage: every turn of ``wf1s`` (angle -> wireframe) matched with ``wf0``, each side cut
+        to its :data:`~lightgluestick.rotation.SEARCH_KEYPOINTS` strongest keypoints; one dict per turn
+        (``rotation``, ``point_matches``, ``line_matches``, ``score`` by the default rule)."""
+        from . import rotation as rot
+
+        t = time.perf_counter()
+        few0 = strongest_keypoints(wf0, rot.SEARCH_KEYPOINTS)
+        rows = []
+        for a, wf1 in wf1s.items():
+            out = self.match_wireframes(few0, strongest_keypoints(wf1, rot.SEARCH_KEYPOINTS))
+            pm, ps = _matches_from_output(out["matches0"][0], out["matching_scores0"][0])
+            ls = (_matches_from_output(out["line_matches0"][0], out["line_matching_scores0"][0])[1]
+                  if "line_matches0" in out else np.zeros(0, np.float32))
+            score = rot.turn_score(rot.DEFAULT_RULE, np.zeros((len(pm), 2)), np.zeros((len(pm), 2)), ps, ls)
+            rows.append({"rotation": int(a), "point_matches": int(len(pm)), "line_matches": int(len(ls)),
+                         "score": float(score)})
+        if self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
+        lap(timings, "rotation_search", t)
+        return rows
+
+
+def strongest_keypoints(wf: Wireframe, n: int | None) -> Wireframe:
+    """``wf`` with only its ``n`` highest-scoring keypoint nodes (every junction and line kept; node order
+    otherwise unchanged); ``wf`` itself when it has no more than ``n`` (or ``n`` is None)."""
+    import dataclasses
+
+    j, k = int(wf.num_junctions), wf.num_nodes - int(wf.num_junctions)
+    if n is None or k <= n:
+        return wf
+    top = torch.topk(wf.node_scores[j:], n).indices.sort().values
+    keep = torch.cat([torch.arange(j, device=top.device), top + j])
+    return dataclasses.replace(wf, nodes=wf.nodes[keep], node_scores=wf.node_scores[keep],
+                               node_descriptors=wf.node_descriptors[keep], keypoint_index=wf.keypoint_index[top],
+                               extras={})
 
 
 def _picture(image: torch.Tensor) -> np.ndarray:

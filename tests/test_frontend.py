@@ -133,7 +133,7 @@ def test_json_schema(small_pipe, boat, tmp_path):
     r = small_pipe.match(str(boat / "img1.png"), str(boat / "img6.png"))
     text = r.to_json()
     d = json.loads(text)
-    assert d["schema_version"] == 2 and "junctions" in d["conventions"]["keypoints"]
+    assert d["schema_version"] == 3 and "junctions" in d["conventions"]["keypoints"]
     xy = np.array(d["point_match_xy"])
     pm = np.array(d["point_matches"])[:, :2].astype(int)
     np.testing.assert_allclose(xy[:, :2], np.array(d["keypoints0"])[pm[:, 0]])

@@ -1,0 +1,125 @@
+"""Rotation search: exact quarter turns of coordinates, the search on the demo pair, validation."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from lightgluestick import Pipeline
+from lightgluestick import rotation as rot
+from lightgluestick.paths import DEMO_PAIR
+
+
+@pytest.fixture(scope="module")
+def pipe():
+    return Pipeline(max_keypoints=256, max_lines=64, resize=384, device="cpu")
+
+
+@pytest.fixture(scope="module")
+def demo():
+    return tuple(np.ascontiguousarray(cv2.imread(str(p))[:, :, ::-1]) for p in DEMO_PAIR)
+
+
+@pytest.fixture(scope="module")
+def upright(pipe, demo):
+    return pipe.match(*demo)
+
+
+@pytest.mark.parametrize("angle", [0, 90, 180, 270])
+def test_turn_points_follows_np_rot90_exactly(angle):
+    rng = np.random.default_rng(angle)
+    img = rng.integers(0, 255, (7, 11, 3), dtype=np.uint8)  # H = 7, W = 11
+    size = (11, 7)
+    turned = np.rot90(img, angle // 90)
+    assert turned.shape[1::-1] == rot.turned_size(size, angle)
+    xy = np.stack(np.meshgrid(np.arange(11), np.arange(7)), -1).reshape(-1, 2).astype(np.float64)
+    txy = rot.turn_points(xy, angle, size)
+    ti = txy.astype(int)
+    np.testing.assert_array_equal(turned[ti[:, 1], ti[:, 0]], img[xy[:, 1].astype(int), xy[:, 0].astype(int)])
+    np.testing.assert_array_equal(rot.unturn_points(txy, angle, size), xy)
+    # torch in, torch out, same numbers; the tensor turn equals np.rot90
+    np.testing.assert_array_equal(rot.turn_points(torch.from_numpy(xy), angle, size).numpy(), txy)
+    chw = torch.from_numpy(img).permute(2, 0, 1)
+    np.testing.assert_array_equal(rot.turn_image(chw, angle).permute(1, 2, 0).numpy(), turned)
+    np.testing.assert_array_equal(rot.turn_image(img, angle), turned)
+
+
+def test_one_quarter_turn_is_y_then_w_minus_1_minus_x():
+    np.testing.assert_array_equal(rot.turn_points(np.array([[2.5, 1.25]]), 90, (10, 4)), [[1.25, 6.5]])
+
+
+@pytest.mark.parametrize("bad", [[], [45], [360], [-90], [0, 0], [90.0], [True], "diagonal", 90, [0, "90"]])
+def test_bad_rotations_are_refused_before_any_work(pipe, monkeypatch, bad):
+    def no_work(*a, **k):
+        raise AssertionError("work started")
+
+    monkeypatch.setattr(pipe.frontend, "load", no_work)
+    with pytest.raises(ValueError):
+        pipe.match("a.png", "b.png", rotations=bad)
+
+
+def test_parse_rotations():
+    assert rot.parse_rotations("all") == (0, 90, 180, 270)
+    assert rot.parse_rotations("0, 180") == (0, 180)
+    for bad in ("", "0,,90", "0,45", "90,90", "x"):
+        with pytest.raises(ValueError):
+            rot.parse_rotations(bad)
+
+
+def test_no_rotations_is_one_pass_as_before(pipe, demo, upright):
+    assert upright.rotation1 == 0 and upright.rotation_search == () and upright.rotation_rule is None
+    assert "rotation_search" not in upright.timings_ms
+    only0 = pipe.match(*demo, rotations=[0])
+    np.testing.assert_array_equal(only0.point_matches, upright.point_matches)
+    np.testing.assert_array_equal(only0.keypoints1, upright.keypoints1)
+    np.testing.assert_array_equal(only0.line_matches, upright.line_matches)
+    d = json.loads(upright.to_json())
+    assert d["rotation1"] == 0 and d["rotation_search"] == {"rule": None, "turns": []}
+
+
+@pytest.mark.parametrize("k", [1, 2, 3])
+def test_turned_demo_pair_is_found_and_stays_in_the_given_pixels(pipe, demo, upright, k):
+    im0, im1 = demo
+    given = np.ascontiguousarray(np.rot90(im1, k))
+    r = pipe.match(im0, given, rotations="all")
+    assert r.rotation1 == (360 - 90 * k) % 360
+    assert [t["rotation"] for t in r.rotation_search] == [0, 90, 180, 270]
+    best = max(r.rotation_search, key=lambda t: t["score"])
+    assert best["rotation"] == r.rotation1 and r.rotation_rule == rot.DEFAULT_RULE
+    size1 = (im1.shape[1], im1.shape[0])
+    h, w = given.shape[:2]
+    sx, sy = r.image_scales[1]
+    assert r.image_sizes[1] == (w, h) and r.images[1].shape[:2] == (round(h * sy), round(w * sx))
+    assert (r.keypoints1[:, 0].max() <= w - 1) and (r.keypoints1[:, 1].max() <= h - 1)
+    # the same matches as the upright pair, in the pixels of the turned image as given
+    assert len(r.point_matches) >= 0.9 * len(upright.point_matches)
+    up = rot.unturn_points(r.keypoints1, 90 * k, size1)
+    a = np.concatenate([r.keypoints0[r.point_matches[:, 0]], up[r.point_matches[:, 1]]], 1)
+    b = np.concatenate([upright.keypoints0[upright.point_matches[:, 0]], upright.keypoints1[upright.point_matches[:, 1]]], 1)
+    d = np.abs(a[:, None] - b[None]).max(-1).min(1)
+    assert (d < 0.5).mean() > 0.9
+    # RANSAC on the result as given: as many inliers as the upright pair gives
+    _, info = r.estimate_homography(seed=0)
+    _, info0 = upright.estimate_homography(seed=0)
+    assert info["success"] and info["point_inliers"].sum() >= 0.8 * info0["point_inliers"].sum() > 30
+    d = json.loads(r.to_json())
+    assert d["rotation1"] == r.rotation1 and len(d["rotation_search"]["turns"]) == 4
+    assert d["image_size1"] == [w, h]
+
+
+def test_upright_pair_stays_upright(pipe, demo, upright):
+    r = pipe.match(*demo, rotations=(90, 0, 270, 180))
+    assert r.rotation1 == 0
+    np.testing.assert_array_equal(r.point_matches, upright.point_matches)
+
+
+def test_given_segments_follow_the_turn(pipe, demo):
+    im0, im1 = demo
+    given = np.ascontiguousarray(np.rot90(im1, 1))
+    segs = np.array([[[10.0, 20.0], [200.0, 40.0]], [[5.0, 600.0], [300.0, 900.0]]])
+    r = pipe.match(im0, given, segments1=segs, rotations="all")
+    np.testing.assert_allclose(r.lines1, segs, atol=1e-4)
