@@ -5,7 +5,7 @@ from __future__ import annotations
 import importlib
 import sys
 
-BENCHES = ("matcher", "pipeline", "ransac", "lines", "train", "line_path", "pairs", "adaptivity", "onnx", "gpu")
+BENCHES = ("matcher", "pipeline", "ransac", "lines", "train", "line_path", "pairs", "adaptivity", "onnx", "gpu", "rotation")
 
 
 def main(argv=None) -> int:
