@@ -49,4 +49,19 @@ def confidence_arg(name: str) -> Callable[[str], float]:
     return parse
 
 
-__all__ = ["count_arg", "limit_arg", "confidence_arg"]
+def rotations_arg() -> Callable[[str], tuple]:
+    """argparse type of ``--rotations``: quarter turns in degrees, ``0,90,180,270``, or ``all`` (the four);
+    distinct multiples of 90 in [0, 360) (:func:`lightgluestick.rotation.parse_rotations`)."""
+
+    def parse(s: str) -> tuple:
+        from .rotation import parse_rotations
+
+        try:
+            return parse_rotations(s)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    return parse
+
+
+__all__ = ["count_arg", "limit_arg", "confidence_arg", "rotations_arg"]

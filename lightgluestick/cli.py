@@ -49,6 +49,7 @@ def _positive_int(name):
 
 def _add_match_options(p: argparse.ArgumentParser) -> None:
     """Options of ``match`` / ``demo``; defaults are read from :class:`FrontendConfig` (one place)."""
+    from .argtypes import rotations_arg
     from .frontend import FEATURES, FrontendConfig
 
     d = FrontendConfig()
@@ -78,6 +79,9 @@ def _add_match_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--onnx", default=None, metavar="FILE",
                    help="ONNX matcher from 'lightgluestick export onnx' (default with --backend onnxruntime: "
                         "export the matcher once into the cache)")
+    p.add_argument("--rotations", type=rotations_arg(), default=None, metavar="0,90,180,270|all",
+                   help="also match image 1 after these counter-clockwise quarter turns and keep the best "
+                        "(None: image 1 as given, one pass); results stay in image 1's pixels as given")
 
 
 def _at_least_one(name):
@@ -357,11 +361,17 @@ def _run_match(args, image0, image1) -> int:
                     resize=args.resize or None, precision=args.precision,
                     device=args.device, superpoint_weights=args.superpoint_weights,
                     backend=backend, onnx_path=args.onnx)
-    result = pipe.match(str(image0), str(image1))
+    result = pipe.match(str(image0), str(image1), rotations=args.rotations)
     log = sys.stderr if args.json == "-" else sys.stdout
     print(f"{len(result.point_matches)} point matches, {len(result.line_matches)} line matches "
           f"({len(result.lines0)}/{len(result.lines1)} segments, {len(result.keypoints0)}/{len(result.keypoints1)} nodes); "
           + ", ".join(f"{k} {v:.0f} ms" for k, v in result.timings_ms.items()), file=log)
+    if args.rotations is not None:
+        tried = ", ".join(f"{t['rotation']}: {t['point_matches']}+{t['line_matches']} ({t['score']:.1f})"
+                          for t in result.rotation_search)
+        print(f"rotation1 {result.rotation1} (image 1 turned counter-clockwise by {result.rotation1} degrees was "
+              f"matched; coordinates are in image 1 as given)" + (f"; turns tried, point+line matches (score): {tried}"
+                                                                  if tried else ""), file=log)
     if args.json == "-":
         print(result.to_json())
     elif args.json is not None:

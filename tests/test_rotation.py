@@ -123,3 +123,33 @@ def test_given_segments_follow_the_turn(pipe, demo):
     segs = np.array([[[10.0, 20.0], [200.0, 40.0]], [[5.0, 600.0], [300.0, 900.0]]])
     r = pipe.match(im0, given, segments1=segs, rotations="all")
     np.testing.assert_allclose(r.lines1, segs, atol=1e-4)
+
+
+def test_cli_match_rotations_summary_json_and_plots(demo, tmp_path, capsys):
+    from lightgluestick.cli import main
+
+    turned = tmp_path / "turned.png"
+    cv2.imwrite(str(turned), np.ascontiguousarray(np.rot90(demo[1], 1))[:, :, ::-1])
+    out_json = tmp_path / "m.json"
+    rc = main(["match", str(DEMO_PAIR[0]), str(turned), "--rotations", "all", "--json", str(out_json),
+               "--out", str(tmp_path / "plots"), "--max-keypoints", "256", "--max-lines", "64", "--resize", "384",
+               "--device", "cpu"])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "rotation1 270" in text
+    d = json.loads(out_json.read_text())
+    assert d["schema_version"] == 3 and d["rotation1"] == 270 and d["image_size1"] == [682, 1024]
+    assert [t["rotation"] for t in d["rotation_search"]["turns"]] == [0, 90, 180, 270]
+    xy = np.array(d["point_match_xy"])
+    assert xy[:, 2].max() <= 681 and xy[:, 3].max() <= 1023  # image 1's pixels as given (portrait)
+    for name in ("point_matches", "line_matches", "inliers"):
+        assert (tmp_path / "plots" / f"{name}.png").is_file()
+
+
+@pytest.mark.parametrize("bad", ["45", "0,0", "", "90,x", "360"])
+def test_cli_bad_rotations_one_line_exit_2(bad, capsys):
+    from lightgluestick.cli import main
+
+    assert main(["match", str(DEMO_PAIR[0]), str(DEMO_PAIR[1]), "--rotations", bad, "--no-plots"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--rotations" in err
