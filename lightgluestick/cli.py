@@ -49,7 +49,7 @@ def _positive_int(name):
 
 def _add_match_options(p: argparse.ArgumentParser) -> None:
     """Options of ``match`` / ``demo``; defaults are read from :class:`FrontendConfig` (one place)."""
-    from .argtypes import rotations_arg
+    from .argtypes import add_rotations_argument
     from .frontend import FEATURES, FrontendConfig
 
     d = FrontendConfig()
@@ -79,9 +79,8 @@ def _add_match_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--onnx", default=None, metavar="FILE",
                    help="ONNX matcher from 'lightgluestick export onnx' (default with --backend onnxruntime: "
                         "export the matcher once into the cache)")
-    p.add_argument("--rotations", type=rotations_arg(), default=None, metavar="0,90,180,270|all",
-                   help="also match image 1 after these counter-clockwise quarter turns and keep the best "
-                        "(None: image 1 as given, one pass); results stay in image 1's pixels as given")
+    add_rotations_argument(p, "also match image 1 after each of these turns and keep the best (None: image 1 "
+                              "as given, one pass); results stay in image 1's pixels as given")
 
 
 def _at_least_one(name):
@@ -99,6 +98,10 @@ def _add_extract_options(p: argparse.ArgumentParser) -> None:
     add_frontend_arguments(p, num_workers=True)
     p.add_argument("--flush-every", type=_at_least_one("--flush-every"), default=8,
                    help="images per durable write: a killed run loses at most these")
+    from .argtypes import add_rotations_argument
+
+    add_rotations_argument(p, "decide each image's turn once, against the first image (kept at 0), and store "
+                              "its features in the given image's pixels with the turn recorded (None: as given)")
     p.add_argument("--overwrite", action="store_true", help="replace an output written with another configuration")
     _add_rank_options(p)
 
@@ -132,6 +135,10 @@ def _add_match_pairs_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--depth-confidence", type=_confidence_arg("--depth-confidence"), default=_default_of(match_pairs, "depth_confidence"), help="early exit: -1 off, e.g. 0.95")
     p.add_argument("--device", default=None, help="cpu, cuda, cuda:1, ... (None: cuda if available; "
                    "cuda:LOCAL_RANK under torchrun)")
+    from .argtypes import add_rotations_argument
+
+    add_rotations_argument(p, "the turns the features were extracted with ('extract --rotations'): checked, "
+                              "the turns themselves are decided by extract")
     p.add_argument("--overwrite", action="store_true", help="replace an output written with another configuration")
     _add_rank_options(p)
 
@@ -409,7 +416,7 @@ def _run_extract(args) -> int:
     try:
         report = extract_features(args.images, out, image_list=args.image_list, num_workers=args.num_workers,
                                   flush_every=args.flush_every, overwrite=args.overwrite, threads=args.threads,
-                                  **extra, **opts)
+                                  rotations=args.rotations, **extra, **opts)
     except RankFailure as exc:  # torchrun: another rank failed or cannot be reached (not an internal error)
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 1
@@ -443,7 +450,7 @@ def _run_match_pairs(args) -> int:
         report = match_pairs(args.features, args.pairs, out, batch_size=args.batch_size,
                              batch_nodes=args.batch_nodes, weights=args.weights,
                              depth_confidence=args.depth_confidence, device=args.device, overwrite=args.overwrite,
-                             threads=args.threads, **extra)
+                             threads=args.threads, rotations=args.rotations, **extra)
     except RankFailure as exc:  # torchrun: another rank failed or cannot be reached (not an internal error)
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 1

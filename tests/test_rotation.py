@@ -153,3 +153,77 @@ def test_cli_bad_rotations_one_line_exit_2(bad, capsys):
     assert main(["match", str(DEMO_PAIR[0]), str(DEMO_PAIR[1]), "--rotations", bad, "--no-plots"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "--rotations" in err
+
+
+# ---- collections -----------------------------------------------------------------------------------------
+def _views(data_dir, n):
+    root = data_dir / "line_images" / "images"
+    names = sorted(p.name for p in root.glob("*_entry-P10_*.jpg"))[:n]
+    if len(names) < n:
+        pytest.skip("entry-P10 images not found")
+    return root, names
+
+
+def _turned_collection(root, names, folder, turns):
+    """``names`` of ``root`` into ``folder`` as PNGs, image ``i`` turned by ``turns.get(i, 0)`` degrees."""
+    folder.mkdir()
+    out = []
+    for i, n in enumerate(names):
+        img = cv2.imread(str(root / n))
+        cv2.imwrite(str(folder / (n[:-4] + ".png")), np.ascontiguousarray(np.rot90(img, turns.get(i, 0) // 90)))
+        out.append(n[:-4] + ".png")
+    return out
+
+
+def test_extract_records_each_images_turn_in_the_given_pixels(data_dir, tmp_path, capsys):
+    import h5py
+
+    from lightgluestick.cli import main
+
+    root, names = _views(data_dir, 3)
+    pngs = _turned_collection(root, names, tmp_path / "img", {1: 90, 2: 270})
+    feats = tmp_path / "f.h5"
+    opts = ["--max-keypoints", "256", "--max-lines", "64", "--device", "cpu", "--num-workers", "0"]
+    assert main(["extract", "--images", str(tmp_path / "img"), "--out", str(feats), "--rotations", "all"] + opts) == 0
+    with h5py.File(feats, "r") as f:
+        cfg = json.loads(f.attrs["config"])
+        assert cfg["rotations"] == [0, 90, 180, 270] and cfg["rotation_reference"] == pngs[0]
+        turns = [int(f[n].attrs["rotation"]) for n in pngs]
+        assert turns == [0, 270, 90]  # the turn that brings each image back upright
+        for n in pngs:
+            w, h = f[n]["image_size"][()]
+            kp = f[n]["keypoints"][()]
+            assert kp[:, 0].max() <= w - 1 and kp[:, 1].max() <= h - 1
+        # the matcher's frame is the turned image's: portrait images seen landscape
+        assert tuple(f[pngs[1]]["matcher_image_size"][()]) == tuple(f[pngs[0]]["matcher_image_size"][()])
+    # match-pairs checks that the features carry the same search, else one line, exit 2
+    assert main(["match-pairs", "--features", str(feats), "--pairs", "exhaustive", "--out", str(tmp_path / "m.h5"),
+                 "--rotations", "0,90", "--device", "cpu"]) == 2
+    assert "extract --rotations 0,90" in capsys.readouterr().err
+    assert main(["match-pairs", "--features", str(feats), "--pairs", "exhaustive", "--out", str(tmp_path / "m.h5"),
+                 "--rotations", "all", "--device", "cpu"]) == 0
+    with h5py.File(tmp_path / "m.h5", "r") as f:
+        groups = []
+        f.visititems(lambda k, v: groups.append(k) if k.split("/")[-1] == "matches0" else None)
+        counts = [int((f[g][()] > -1).sum()) for g in groups]
+    assert len(counts) == 3 and min(counts) > 50, counts
+
+
+@pytest.mark.slow
+def test_reconstruct_with_a_third_of_the_images_turned(data_dir, tmp_path, capsys):
+    """Six entry-P10 views, two of them turned: as many registered and the same reprojection error."""
+    from lightgluestick.cli import main
+
+    root, names = _views(data_dir, 6)
+    opts = ["--max-keypoints", "512", "--max-lines", "100", "--device", "cpu", "--num-workers", "0"]
+    summaries = {}
+    for tag, turns, extra in (("upright", {}, []), ("turned", {1: 90, 4: 270}, ["--rotations", "all"])):
+        _turned_collection(root, names, tmp_path / tag, turns)
+        js = tmp_path / f"{tag}.json"
+        assert main(["reconstruct", "--images", str(tmp_path / tag), "--out", str(tmp_path / f"rec_{tag}"),
+                     "--summary-json", str(js)] + opts + extra) == 0
+        summaries[tag] = json.loads(js.read_text())
+    up, tu = summaries["upright"], summaries["turned"]
+    print("upright", up["registered"], up["reprojection_error"], "turned", tu["registered"], tu["reprojection_error"])
+    assert tu["registered"] == up["registered"] == 6
+    assert abs(tu["reprojection_error"] - up["reprojection_error"]) <= 0.1 * up["reprojection_error"]

@@ -547,6 +547,7 @@ def reconstruct(
     num_workers: int = 2,
     batch_size: Optional[int] = None,
     weights: Any = None,
+    rotations: Any = None,
     **frontend_options: Any,
 ) -> ReconstructionSummary:
     """Reconstruct a small image collection: ``extract`` -> pairs -> ``match-pairs`` -> :func:`to_colmap` ->
@@ -572,6 +573,8 @@ def reconstruct(
             first model).
         overwrite, verbose, progress: as in :func:`to_colmap`.
         num_workers: decoding processes of ``extract``; batch_size, weights: as in ``match_pairs``.
+        rotations: the quarter turns of ``extract``'s rotation search (each image's turn decided once,
+            against the reference image; :mod:`lightgluestick.collection.extract`), or None.
         **frontend_options: :class:`~lightgluestick.frontend.FrontendConfig` fields (``resize``, ...).
 
     Returns:
@@ -605,6 +608,10 @@ def reconstruct(
         if there:
             raise ValueError(f"'{there[0]}' exists: pass --overwrite (overwrite=True) to rebuild the outputs in "
                              f"'{out}', or choose another folder")
+    if rotations is not None:
+        from ..rotation import check_rotations
+
+        frontend_options = dict(frontend_options, rotations=check_rotations(rotations))
     names, _ = image_names(root, image_list)  # before any work: the names COLMAP will be given
     if colmap.verify:
         spaced = [n for n in names if any(c.isspace() for c in n)]

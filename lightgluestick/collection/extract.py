@@ -27,7 +27,18 @@ dataset / attribute         shape       dtype     meaning
 attr ``num_junctions``      scalar      int       ``J``
 attr ``matcher_image_size`` [2]         int32     the same (W, H), as read by ``match-pairs``
 attr ``scale``              [2]         float64   processed px per original px (x, y)
+attr ``rotation``           scalar      int       with ``rotations``: the counter-clockwise quarter turn
+                                                  (degrees) the image was extracted at (``matcher_*`` are
+                                                  in the turned processed image's pixels; ``keypoints``,
+                                                  ``lines`` and ``image_size`` stay in the image as given)
 ==========================  ==========  ========  ==========================================================
+
+Rotation search (``rotations=(0, 90, 180, 270)``, CLI ``--rotations``): each image's quarter turn is decided
+once, when it is extracted, against the **reference image** (the first name of the collection, always
+kept at 0; named in the file's ``config`` as ``rotation_reference``): the rule of
+:meth:`lightgluestick.Pipeline.match` with ``rotations`` (every turn matched with the reference on the
+strongest keypoints, the best kept), with the collection's default matcher. Its features are stored in the
+given image's pixels, so the matches of ``match-pairs`` stay valid for hloc's readers and ``to-colmap``.
 
 An image that cannot be read (or is too small, or over the size limits) gets an empty group with the
 attribute ``error`` (the reason; hloc's readers, which list groups holding datasets, do not see it); a rerun
@@ -121,6 +132,40 @@ class _ImageFiles(Dataset):
         return {"name": name, "image": small.contiguous(), "scale": tuple(scale), "size": tuple(size)}
 
 
+class _Turner:
+    """The rotation search of ``extract``: each image's turn against the reference image (turn 0), with
+    the search of :meth:`lightgluestick.Pipeline.match` and the default matcher of the features."""
+
+    def __init__(self, frontend: Frontend, root: Path, reference: str, rotations: Tuple[int, ...]) -> None:
+        from ..pipeline import Pipeline
+
+        self.pipe = Pipeline(frontend)
+        self.reference, self.rotations = reference, rotations
+        self.stages = _ImageStages(frontend.config)
+        self.root = root
+        self._ref = None
+
+    def reference_wireframe(self):
+        if self._ref is None:
+            path = str(self.root / self.reference)
+            full, size = self.stages.load(path)
+            small, scale = self.stages.prepare(full, path)
+            self._ref = self.pipe.frontend.extract_processed(small, scale, size)
+        return self._ref
+
+    def __call__(self, name: str, image: torch.Tensor, scale, size) -> Tuple[Any, int]:
+        """``(wireframe, turn)`` of one processed image ``[C, h, w]`` (``scale``, original ``size (W, H)``)."""
+        from ..rotation import choose
+
+        if name == self.reference or len(self.rotations) == 1:
+            angle = 0 if name == self.reference else self.rotations[0]
+            return self.pipe._extract_turned(image, tuple(scale), tuple(size), None, angle, {}), angle
+        wfs = {a: self.pipe._extract_turned(image, tuple(scale), tuple(size), None, a, {}) for a in self.rotations}
+        rows = self.pipe._rank_turns(self.reference_wireframe(), wfs, {})
+        angle = choose((r["rotation"], r["score"]) for r in rows)
+        return wfs[angle], angle
+
+
 def _as_item(x: Any) -> Any:  # DataLoader(batch_size=None): items as they are
     return x
 
@@ -145,9 +190,15 @@ def features_config(frontend: Frontend) -> Dict[str, Any]:
     return {"frontend": cfg, "descriptor_dim": int(frontend.descriptor_dim)}
 
 
-def wireframe_entry(frontend: Frontend, wf, original_size: Tuple[int, int]) -> Entry:
-    """The ``features.h5`` group of one wireframe (layout in the module docstring)."""
+def wireframe_entry(frontend: Frontend, wf, original_size: Tuple[int, int], rotation: Optional[int] = None) -> Entry:
+    """The ``features.h5`` group of one wireframe (layout in the module docstring). ``rotation``: the turn
+    ``wf`` was extracted at (its image turned counter-clockwise by that many degrees): ``keypoints`` and
+    ``lines`` are mapped back to the image as given (``original_size``), the ``rotation`` attribute recorded."""
     nodes, segs = frontend.to_original(wf)
+    if rotation:
+        from ..rotation import unturn_points
+
+        nodes, segs = unturn_points(nodes, rotation, original_size), unturn_points(segs, rotation, original_size)
 
     def f32(t: torch.Tensor) -> np.ndarray:
         return np.ascontiguousarray(t.detach().float().cpu().numpy())
@@ -168,6 +219,7 @@ def wireframe_entry(frontend: Frontend, wf, original_size: Tuple[int, int]) -> E
             "num_junctions": int(wf.num_junctions),
             "matcher_image_size": np.asarray(wf.image_size, np.int32),
             "scale": np.asarray(tuple(getattr(wf, "scale", (1.0, 1.0))), np.float64),
+            **({} if rotation is None else {"rotation": int(rotation)}),
         },
     )
 
@@ -185,6 +237,7 @@ def extract_features(
     threads: Optional[int] = None,
     timeout_s: float = DEFAULT_TIMEOUT_S,
     rank: Optional[RankInfo] = None,
+    rotations: Any = None,
     **frontend_options: Any,
 ) -> ExtractReport:
     """Extract the wireframe of every image of ``images`` into ``out`` (layout in the module docstring).
@@ -205,6 +258,9 @@ def extract_features(
             process, the available cores divided by the number of ranks in a sharded run.
         timeout_s: sharded runs: seconds a rank waits for the others before it gives up.
         rank: this process's place in a sharded run; None: from torchrun's environment variables.
+        rotations: None, or quarter turns in degrees (e.g. ``(0, 90, 180, 270)`` or ``"all"``): each image's
+            turn is decided against the reference image (module docstring, "Rotation search") and
+            recorded in its ``rotation`` attribute; a bad list is a ValueError before any work.
 
     Sharded (``torchrun --nproc_per_node=K``, :mod:`lightgluestick.collection.distributed`): the groups of
     ``flush_every`` images left to extract are dealt to the ranks in turn and rank 0 merges the parts in
@@ -214,6 +270,10 @@ def extract_features(
         an :class:`ExtractReport`; unreadable images are in ``report.failed`` (and recorded in the file).
         In a sharded run, rank 0's report covers every rank; the others' their own images.
     """
+    if rotations is not None:
+        from ..rotation import check_rotations, ordered
+
+        rotations = ordered(check_rotations(rotations))
     info = rank_from_env() if rank is None else rank
     for name, v, lo in (("num_workers", num_workers, 0), ("flush_every", flush_every, 1)):
         if isinstance(v, bool) or not isinstance(v, int) or v < lo:
@@ -232,7 +292,7 @@ def extract_features(
     try:
         with RankGroup(info, cuda=cuda, timeout_s=timeout_s) as group:
             return _extract(group, images, Path(out), image_list, frontend, num_workers, flush_every, overwrite,
-                            progress, frontend_options)
+                            progress, frontend_options, rotations)
     finally:
         torch.set_num_threads(before)
 
@@ -267,7 +327,7 @@ def _prepare(images, out: Path, image_list, frontend, frontend_options
 
 
 def _extract(group: RankGroup, images, out: Path, image_list, frontend, num_workers: int, flush_every: int,
-             overwrite: bool, progress: bool, frontend_options: Dict[str, Any]) -> ExtractReport:
+             overwrite: bool, progress: bool, frontend_options: Dict[str, Any], rotations=None) -> ExtractReport:
     from .. import __version__
 
     t0 = time.perf_counter()
@@ -278,7 +338,15 @@ def _extract(group: RankGroup, images, out: Path, image_list, frontend, num_work
     except Exception as exc:  # noqa: BLE001 - every rank learns of it in check()
         err = exc
     group.check(err, "checking the inputs")
-    store_args = dict(fmt=FEATURES_FORMAT, config=features_config(frontend), marker="keypoints",
+    config = features_config(frontend)
+    turner = None
+    if rotations is not None and err is None:
+        from ..rotation import DEFAULT_RULE, SEARCH_KEYPOINTS
+
+        config.update(rotations=list(rotations), rotation_reference=names[0] if names else None,
+                      rotation_rule=DEFAULT_RULE, rotation_search_keypoints=SEARCH_KEYPOINTS)
+        turner = _Turner(frontend, root, names[0], rotations) if names else None
+    store_args = dict(fmt=FEATURES_FORMAT, config=config, marker="keypoints",
                       attrs={"lightgluestick_version": __version__})
     plan, err, store = None, None, None
     if info.rank == 0:  # rank 0 alone reads what is done (and removes a killed run's temporary files)
@@ -295,7 +363,7 @@ def _extract(group: RankGroup, images, out: Path, image_list, frontend, num_work
         if info.rank != 0:
             store = H5Store(out, scan=False, **store_args)
         return _extract_todo(group, store, root, out, frontend, todo, done, ignored, base, num_workers,
-                             flush_every, progress, t0)
+                             flush_every, progress, t0, turner)
     finally:
         if store is not None:
             store.close()
@@ -303,7 +371,7 @@ def _extract(group: RankGroup, images, out: Path, image_list, frontend, num_work
 
 def _extract_todo(group: RankGroup, store: H5Store, root: Path, out: Path, frontend: Frontend, todo: List[str],
                   done: List[str], ignored: Dict[str, str], base: int, num_workers: int, flush_every: int,
-                  progress: bool, t0: float) -> ExtractReport:
+                  progress: bool, t0: float, turner: Optional["_Turner"] = None) -> ExtractReport:
     from tqdm import tqdm
 
     info = group.info
@@ -329,9 +397,13 @@ def _extract_todo(group: RankGroup, store: H5Store, root: Path, out: Path, front
                     error = item.get("error")
                     if error is None:
                         try:
-                            wf = frontend.extract_prepared(item["image"])
-                            wf.scale = item["scale"]
-                            pending[name] = wireframe_entry(frontend, wf, item["size"])
+                            if turner is None:
+                                wf = frontend.extract_prepared(item["image"])
+                                wf.scale = item["scale"]
+                                pending[name] = wireframe_entry(frontend, wf, item["size"])
+                            else:
+                                wf, angle = turner(name, item["image"], item["scale"], item["size"])
+                                pending[name] = wireframe_entry(frontend, wf, item["size"], angle)
                         except ValueError as exc:  # e.g. an image the front-end cannot use
                             error = first_line(exc)
                     if error is not None:

@@ -328,6 +328,7 @@ def match_pairs(
     device: Optional[Union[str, torch.device]] = None,
     overwrite: bool = False,
     progress: bool = True,
+    rotations: Any = None,
     threads: Optional[int] = None,
     timeout_s: float = DEFAULT_TIMEOUT_S,
     rank: Optional[RankInfo] = None,
@@ -360,6 +361,10 @@ def match_pairs(
         timeout_s: sharded runs: seconds a rank waits for the others before it gives up.
         rank: this process's place in a sharded run; None: from torchrun's environment variables
             (:func:`~lightgluestick.collection.distributed.rank_from_env`).
+        rotations: None, or the quarter turns (degrees) of a rotation search: each image's turn is decided
+            once, by ``extract`` with the same ``rotations`` (its features then carry the turn, and the
+            matches index keypoints in the given images' pixels); a features file extracted without
+            them, or with other turns, is a ValueError before any work.
 
     Sharded (``torchrun --nproc_per_node=K``, :mod:`lightgluestick.collection.distributed`): the batches of
     the pairs left to match are dealt to the ranks in turn (batch ``b`` to rank ``b % K``), each rank stores
@@ -370,6 +375,8 @@ def match_pairs(
         a :class:`MatchReport`; pairs with an image that extract could not read are in ``report.skipped``.
         In a sharded run, rank 0's report lists every rank's pairs; the others' list their own.
     """
+    if rotations is not None:
+        check_extracted_rotations(features, rotations)
     info = rank_from_env() if rank is None else rank
     if batch_size is not None and (isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1):
         raise ValueError(f"batch_size must be None or an integer >= 1, got {batch_size!r}")
@@ -391,6 +398,20 @@ def match_pairs(
                                 progress=progress)
     finally:
         torch.set_num_threads(before)
+
+
+def check_extracted_rotations(features: PathLike, rotations: Any) -> None:
+    """``features`` was extracted with the rotation search over ``rotations`` (same turns, any order), else
+    a ValueError saying how to extract it."""
+    from ..rotation import check_rotations
+
+    wanted = sorted(check_rotations(rotations))
+    with FeaturesFile(features) as feats:
+        stored = feats.config.get("rotations")
+    if stored is None or sorted(stored) != wanted:
+        have = "no rotation search" if stored is None else f"--rotations {','.join(str(v) for v in stored)}"
+        raise ValueError(f"'{features}' was extracted with {have}: each image's turn is decided when it is "
+                         f"extracted; run 'lightgluestick extract --rotations {','.join(str(v) for v in wanted)}' first")
 
 
 def _prepare(features, pairs, out: Path, device, batch_size, weights, matcher, depth_confidence):

@@ -10,7 +10,7 @@ import os
 import sys
 from pathlib import Path
 
-from ..argtypes import count_arg
+from ..argtypes import add_rotations_argument, count_arg
 from ..durable import check_output_file, same_file, write_atomically
 from .colmap import reconstruct
 from .to_colmap_cli import add_colmap_arguments, colmap_config
@@ -28,6 +28,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="which pairs to match: all, each image with its next N (sorted names), or a pairs file")
     g = p.add_argument_group("front-end (as in 'extract')")
     add_frontend_arguments(g, num_workers=True)
+    add_rotations_argument(g, "decide each image's turn once, against the first image (kept at 0), as "
+                              "'extract --rotations' (None: every image as given)")
     m = p.add_argument_group("matching (as in 'match-pairs')")
     m.add_argument("--weights", default=None, help="matcher checkpoint: name or path (None: the shipped default)")
     m.add_argument("--batch-size", type=count_arg("--batch-size", 1), default=None,
@@ -91,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
     summary = reconstruct(args.images, args.out, pairs=args.pairs, image_list=args.image_list,
                           colmap=colmap_config(args), min_model_size=args.min_model_size,
                           overwrite=args.overwrite, verbose=args.verbose, num_workers=args.num_workers,
-                          batch_size=args.batch_size, weights=args.weights, **opts)
+                          batch_size=args.batch_size, weights=args.weights, rotations=args.rotations, **opts)
     print(summary.table())
     if summary.failed:
         from .extract import failure_summary
