@@ -42,6 +42,8 @@ OFFSETS = (0, 30, -30)
 FULL_RULES = ("matches", "confidence", "homography", "fundamental")
 TWO_STAGE_RULES = ("two-stage:confidence", "two-stage:matches")
 MIN_CORRECT = 20
+#: a case whose two best turns leave in-plane rotations within this many degrees of each other accepts both
+AMBIGUOUS_DEG = 10.0
 PX = 3.0
 
 
@@ -127,6 +129,22 @@ def _read(path) -> np.ndarray:
     return a[0] if a.shape[0] == 1 else np.ascontiguousarray(a.transpose(1, 2, 0))
 
 
+def in_plane_map(size: tuple[int, int], degrees: float) -> tuple[np.ndarray, tuple[int, int]]:
+    """The 3x3 map of an image of ``size (W, H)`` turned by ``degrees`` counter-clockwise about its centre
+    onto a canvas grown to hold it all, and that canvas's ``(W, H)`` (pixel centres at integers)."""
+    import cv2
+
+    w, h = size
+    if degrees == 0:
+        return np.eye(3), (w, h)
+    M = cv2.getRotationMatrix2D(((w - 1) / 2, (h - 1) / 2), degrees, 1.0)
+    c, s = abs(M[0, 0]), abs(M[0, 1])
+    nw, nh = int(np.ceil(w * c + h * s)), int(np.ceil(w * s + h * c))
+    M[0, 2] += (nw - 1) / 2 - (w - 1) / 2
+    M[1, 2] += (nh - 1) / 2 - (h - 1) / 2
+    return np.vstack([M, [0, 0, 1]]), (nw, nh)
+
+
 def in_plane(image: np.ndarray, degrees: float) -> tuple[np.ndarray, np.ndarray]:
     """``image`` turned by ``degrees`` counter-clockwise about its centre (bilinear, canvas grown to hold
     it all) and the 3x3 map of its pixels into the new image (pixel centres at integers)."""
@@ -134,14 +152,42 @@ def in_plane(image: np.ndarray, degrees: float) -> tuple[np.ndarray, np.ndarray]
 
     if degrees == 0:
         return image, np.eye(3)
-    h, w = image.shape[:2]
-    M = cv2.getRotationMatrix2D(((w - 1) / 2, (h - 1) / 2), degrees, 1.0)
-    c, s = abs(M[0, 0]), abs(M[0, 1])
-    nw, nh = int(np.ceil(w * c + h * s)), int(np.ceil(w * s + h * c))
-    M[0, 2] += (nw - 1) / 2 - (w - 1) / 2
-    M[1, 2] += (nh - 1) / 2 - (h - 1) / 2
-    out = cv2.warpAffine(image, M, (nw, nh), flags=cv2.INTER_LINEAR, borderValue=0)
-    return out, np.vstack([M, [0, 0, 1]])
+    H, (nw, nh) = in_plane_map((image.shape[1], image.shape[0]), degrees)
+    return cv2.warpAffine(image, H[:2], (nw, nh), flags=cv2.INTER_LINEAR, borderValue=0), H
+
+
+def residual_degrees(H_0to1: np.ndarray, size0: tuple[int, int], size1: tuple[int, int], offset: float,
+                     turn: int) -> float:
+    """The in-plane rotation (degrees, in (-180, 180]) left between image 0 and image 1 turned by ``offset``
+    (interpolated) then by the quarter turn ``turn``: the angle of the ground truth's local map at the
+    centre of image 0. The right turn of a case is the one that leaves the smallest."""
+    from lightgluestick.rotation import turn_points
+
+    Hb, size_b = in_plane_map(size1, offset)
+    H = Hb @ H_0to1
+    c = np.array([[(size0[0] - 1) / 2, (size0[1] - 1) / 2]])
+    pts = np.concatenate([c, c + [[1.0, 0.0]], c + [[0.0, 1.0]]])
+    q = turn_points(_apply(H, pts), turn, size_b)
+    J = np.stack([q[1] - q[0], q[2] - q[0]], 1)  # columns: d/dx, d/dy
+    return float(np.degrees(np.arctan2(J[1, 0] - J[0, 1], J[0, 0] + J[1, 1])))
+
+
+def add_residuals(measured: Sequence[dict[str, Any]], pairs: Sequence | None = None) -> None:
+    """Fill ``residual`` (:func:`residual_degrees`) in every cell of ``measured`` that lacks it (pairs
+    found again by dataset and name when not given)."""
+    from lightgluestick.io import image_size_from_header
+
+    if pairs is None:
+        pairs = [p for _, p in pairs_for_choice(10 ** 6, None, range(2, 7))]
+    by_name = {p.name: p for p in pairs}
+    for m in measured:
+        if all("residual" in m[f"{o}/{t}"] for o in OFFSETS for t in TURNS):
+            continue
+        p = by_name[m["name"]]
+        s0, s1 = (tuple(image_size_from_header(x)) for x in (p.image0_path, p.image1_path))
+        for off in OFFSETS:
+            for t in TURNS:
+                m[f"{off}/{t}"]["residual"] = residual_degrees(p.H_0to1, s0, s1, off, t)
 
 
 def _apply(H: np.ndarray, xy: np.ndarray) -> np.ndarray:
@@ -192,6 +238,8 @@ def measure_pair(pipe, pair) -> dict[str, Any]:
                     err = np.linalg.norm(_apply(H, f["p0"]) - p1, axis=1) if len(p1) else np.zeros(0)
                     cell["correct"] = int((err < PX).sum())
                     cell["matches"] = int(len(p1))
+            cell["residual"] = residual_degrees(pair.H_0to1, (im0.shape[1], im0.shape[0]),
+                                                (im1.shape[1], im1.shape[0]), off, o)
             rows[f"{off}/{o}"] = cell
     return rows
 
@@ -214,16 +262,22 @@ def evaluate(measured: Sequence[dict[str, Any]], rules: Sequence[str]) -> dict[s
     out = {}
     for rule in rules:
         conf = np.zeros((4, 4), int)  # right rotation1 x chosen rotation1, eligible cases
-        tally = {"turned": [0, 0], "upright": [0, 0], "offset": [0, 0], "all_turned": [0, 0]}
+        tally = {"turned": [0, 0], "upright": [0, 0], "offset": [0, 0], "all_turned": [0, 0], "ambiguous": [0, 0],
+                 "offset_matchable": [0, 0]}
         ratios: dict[str, tuple[list, list]] = {"turned": ([], []), "offset": ([], [])}
         for m in measured:
             up = m["0/0"]
             eligible = up["correct"] >= MIN_CORRECT
             for off in OFFSETS:
+                res = {o: abs(m[f"{off}/{o}"]["residual"]) for o in TURNS}
+                best_o = min(TURNS, key=res.__getitem__)
+                fine = {o for o in TURNS if res[o] <= res[best_o] + AMBIGUOUS_DEG}  # near 45: either of two
                 for a in TURNS:  # image 1 given turned by a: trying turn t reads orientation a + t
-                    right = (360 - a) % 360
+                    right = (best_o - a) % 360
                     chosen = rot.choose((t, _score(m[f"{off}/{(a + t) % 360}"], rule)) for t in TURNS)
-                    ok = chosen == right
+                    ok = (a + chosen) % 360 in fine
+                    if len(fine) > 1:
+                        tally["ambiguous"][1] += 1
                     kind = "upright" if (off == 0 and a == 0) else ("turned" if off == 0 else "offset")
                     if eligible:
                         tally[kind][0] += ok
@@ -231,6 +285,9 @@ def evaluate(measured: Sequence[dict[str, Any]], rules: Sequence[str]) -> dict[s
                         if kind != "upright":
                             tally["all_turned"][0] += ok
                             tally["all_turned"][1] += 1
+                        if kind == "offset" and m[f"{off}/{best_o}"]["correct"] >= MIN_CORRECT:
+                            tally["offset_matchable"][0] += ok
+                            tally["offset_matchable"][1] += 1
                         conf[TURNS.index(right), TURNS.index(chosen)] += 1
                         if ok and kind != "upright":
                             c = m[f"{off}/{(a + chosen) % 360}"]
@@ -250,8 +307,8 @@ def format_choice(ev: dict[str, Any], measured: Sequence[dict[str, Any]], header
             a, b = t[k]
             return f"{a}/{b} ({100 * a / b:.1f} %)" if b else "-"
 
-        lines.append(f"rule {rule}: turned {pct('turned')}, +-30 {pct('offset')}, all turned {pct('all_turned')}, "
-                     f"upright kept {pct('upright')}")
+        lines.append(f"rule {rule}: quarter-turned {pct('turned')}, +-30 {pct('offset')} (of which matchable at the "
+                     f"right turn {pct('offset_matchable')}), all turned {pct('all_turned')}, upright kept {pct('upright')}")
         lines.append("  right\\chosen " + "".join(f"{a:>6}" for a in TURNS))
         for i, a in enumerate(TURNS):
             lines.append(f"  {a:>12} " + "".join(f"{v:>6}" for v in e["confusion"][i]))
@@ -310,6 +367,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if a.from_json:
             with open(a.from_json) as f:
                 measured = json.load(f)
+            add_residuals(measured)
             print(format_choice(evaluate(measured, FULL_RULES + TWO_STAGE_RULES), measured, f"from {a.from_json}"))
             return 0
         text, _ = choice(a.evd, a.limit, a.max_keypoints or 512, a.max_lines or 128, a.resize, a.threads, a.save,
