@@ -211,11 +211,14 @@ def test_extract_records_each_images_turn_in_the_given_pixels(data_dir, tmp_path
 
 @pytest.mark.slow
 def test_reconstruct_with_a_third_of_the_images_turned(data_dir, tmp_path, capsys):
-    """Six entry-P10 views, two of them turned: as many registered and the same reprojection error."""
+    """Six entry-P10 views, two of them turned: as many registered and the same reprojection error. One
+    camera per image in both runs (by default images of one size share a camera, so turning two of them
+    would also change the camera model COLMAP fits)."""
     from lightgluestick.cli import main
 
     root, names = _views(data_dir, 6)
-    opts = ["--max-keypoints", "512", "--max-lines", "100", "--device", "cpu", "--num-workers", "0"]
+    opts = ["--max-keypoints", "512", "--max-lines", "100", "--device", "cpu", "--num-workers", "0",
+            "--camera-mode", "per_image"]
     summaries = {}
     for tag, turns, extra in (("upright", {}, []), ("turned", {1: 90, 4: 270}, ["--rotations", "all"])):
         _turned_collection(root, names, tmp_path / tag, turns)
@@ -227,3 +230,22 @@ def test_reconstruct_with_a_third_of_the_images_turned(data_dir, tmp_path, capsy
     print("upright", up["registered"], up["reprojection_error"], "turned", tu["registered"], tu["reprojection_error"])
     assert tu["registered"] == up["registered"] == 6
     assert abs(tu["reprojection_error"] - up["reprojection_error"]) <= 0.1 * up["reprojection_error"]
+
+
+def test_one_turn_given_is_matched_without_a_search(pipe, demo, upright):
+    given = np.ascontiguousarray(np.rot90(demo[1], 1))
+    r = pipe.match(demo[0], given, rotations=[270])
+    assert r.rotation1 == 270 and r.rotation_search == () and "rotation_search" not in r.timings_ms
+    assert len(r.point_matches) >= 0.9 * len(upright.point_matches)
+
+
+def test_strongest_keypoints_keeps_junctions_and_lines(pipe, demo):
+    from lightgluestick.pipeline import strongest_keypoints
+
+    wf = pipe.extract(demo[0])
+    few = strongest_keypoints(wf, 32)
+    j = wf.num_junctions
+    assert few.num_nodes == j + 32 and few.num_lines == wf.num_lines
+    np.testing.assert_array_equal(few.nodes[:j].numpy(), wf.nodes[:j].numpy())
+    assert few.node_scores[j:].min() >= torch.topk(wf.node_scores[j:], 32).values.min()
+    assert strongest_keypoints(wf, None) is wf
