@@ -40,7 +40,7 @@ import torch
 TURNS = (0, 90, 180, 270)
 OFFSETS = (0, 30, -30)
 FULL_RULES = ("matches", "confidence", "homography", "fundamental")
-TWO_STAGE_RULES = ("two-stage:confidence", "two-stage:matches")
+TWO_STAGE_RULES = ("two-stage:confidence", "two-stage:matches", "two-stage:homography")
 MIN_CORRECT = 20
 #: a case whose two best turns leave in-plane rotations within this many degrees of each other accepts both
 AMBIGUOUS_DEG = 10.0
@@ -231,7 +231,7 @@ def measure_pair(pipe, pair) -> dict[str, Any]:
             cell = {}
             for stage, kp in (("full", None), ("few", rot.SEARCH_KEYPOINTS)):
                 f = _figures(pipe, wf0, wf1, kp)
-                rules = FULL_RULES if stage == "full" else ("confidence", "matches")
+                rules = FULL_RULES if stage == "full" else ("confidence", "matches", "homography")
                 cell[stage] = {r: rot.turn_score(r, f["p0"], f["p1"], f["ps"], f["ls"], f["l0"], f["l1"]) for r in rules}
                 if stage == "full":  # correct point matches, in the offset image's pixels as given
                     p1 = rot.unturn_points(f["p1"], o, size_b)
@@ -253,6 +253,13 @@ def _score(cell: dict[str, Any], rule: str) -> float:
     if rule.startswith("two-stage:"):
         return cell["few"][rule.split(":", 1)[1]]
     return cell["full"][rule]
+
+
+def _rules(measured: Sequence[dict[str, Any]]) -> tuple[str, ...]:
+    """The rules every cell of ``measured`` has a score of (a file saved before a rule was added lacks it)."""
+    cells = [m[f"{o}/{t}"] for m in measured for o in OFFSETS for t in TURNS]
+    return tuple(r for r in FULL_RULES + TWO_STAGE_RULES
+                 if all((r.split(":", 1)[1] in c["few"]) if r.startswith("two-stage:") else (r in c["full"]) for c in cells))
 
 
 def evaluate(measured: Sequence[dict[str, Any]], rules: Sequence[str]) -> dict[str, Any]:
@@ -368,7 +375,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             with open(a.from_json) as f:
                 measured = json.load(f)
             add_residuals(measured)
-            print(format_choice(evaluate(measured, FULL_RULES + TWO_STAGE_RULES), measured, f"from {a.from_json}"))
+            print(format_choice(evaluate(measured, _rules(measured)), measured, f"from {a.from_json}"))
             return 0
         text, _ = choice(a.evd, a.limit, a.max_keypoints or 512, a.max_lines or 128, a.resize, a.threads, a.save,
                          [int(v) for v in a.oxford.split(",") if v])
