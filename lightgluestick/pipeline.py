@@ -515,14 +515,23 @@ class Pipeline:
         from . import rotation as rot
 
         t = time.perf_counter()
+        rule = rot.DEFAULT_RULE
+        geometric = rule in ("homography", "fundamental")
         few0 = strongest_keypoints(wf0, rot.SEARCH_KEYPOINTS)
+        xy0 = [x.cpu().numpy() for x in self.frontend.to_original(few0)] if geometric else None
         rows = []
         for a, wf1 in wf1s.items():
-            out = self.match_wireframes(few0, strongest_keypoints(wf1, rot.SEARCH_KEYPOINTS))
+            few1 = strongest_keypoints(wf1, rot.SEARCH_KEYPOINTS)
+            out = self.match_wireframes(few0, few1)
             pm, ps = _matches_from_output(out["matches0"][0], out["matching_scores0"][0])
-            ls = (_matches_from_output(out["line_matches0"][0], out["line_matching_scores0"][0])[1]
-                  if "line_matches0" in out else np.zeros(0, np.float32))
-            score = rot.turn_score(rot.DEFAULT_RULE, np.zeros((len(pm), 2)), np.zeros((len(pm), 2)), ps, ls)
+            lm, ls = (_matches_from_output(out["line_matches0"][0], out["line_matching_scores0"][0])
+                      if "line_matches0" in out else (np.zeros((0, 2), np.int64), np.zeros(0, np.float32)))
+            if geometric:  # each image in its own (turned) original pixels: RANSAC needs no common frame
+                xy1 = [x.cpu().numpy() for x in self.frontend.to_original(few1)]
+                segs0, segs1 = xy0[1].reshape(-1, 2, 2), xy1[1].reshape(-1, 2, 2)
+                score = rot.turn_score(rule, xy0[0][pm[:, 0]], xy1[0][pm[:, 1]], ps, ls, segs0[lm[:, 0]], segs1[lm[:, 1]])
+            else:
+                score = rot.turn_score(rule, np.zeros((len(pm), 2)), np.zeros((len(pm), 2)), ps, ls)
             rows.append({"rotation": int(a), "point_matches": int(len(pm)), "line_matches": int(len(ls)),
                          "score": float(score)})
         if self.device.type == "cuda":
