@@ -79,6 +79,7 @@ def _positive_int(name):
 def _add_match_options(p: argparse.ArgumentParser) -> None:
     """Options of ``match`` / ``demo``; defaults are read from :class:`FrontendConfig` (one place)."""
     from . import options
+    from .argtypes import add_rotations_argument
     from .frontend import FrontendConfig
 
     d = FrontendConfig()
@@ -96,6 +97,8 @@ def _add_match_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--onnx", default=None, metavar="FILE",
                    help="ONNX matcher from 'lightgluestick export onnx' (default with --backend onnxruntime: "
                         "export the matcher once into the cache)")
+    add_rotations_argument(p, "also match image 1 after each of these turns and keep the best (None: image 1 "
+                              "as given, one pass); results stay in image 1's pixels as given")
 
 
 def _at_least_one(name):
@@ -113,6 +116,10 @@ def _add_extract_options(p: argparse.ArgumentParser) -> None:
     add_frontend_arguments(p, num_workers=True)
     p.add_argument("--flush-every", type=_at_least_one("--flush-every"), default=8,
                    help="images per durable write: a killed run loses at most these")
+    from .argtypes import add_rotations_argument
+
+    add_rotations_argument(p, "decide each image's turn once, against the first image (kept at 0), and store "
+                              "its features in the given image's pixels with the turn recorded (None: as given)")
     p.add_argument("--overwrite", action="store_true", help="replace an output written with another configuration")
     _add_rank_options(p)
 
@@ -147,6 +154,10 @@ def _add_match_pairs_options(p: argparse.ArgumentParser) -> None:
     add_weights(p)
     add_depth_confidence(p, _default_of(match_pairs, "depth_confidence"), none="off")
     add_device(p, more="; cuda:LOCAL_RANK under torchrun")
+    from .argtypes import add_rotations_argument
+
+    add_rotations_argument(p, "the turns the features were extracted with ('extract --rotations'): checked, "
+                              "the turns themselves are decided by extract")
     p.add_argument("--overwrite", action="store_true", help="replace an output written with another configuration")
     _add_rank_options(p)
 
@@ -392,11 +403,17 @@ def _run_match(args, image0, image1) -> int:
                     resize=args.resize or None, precision=args.precision,
                     device=args.device, superpoint_weights=args.superpoint_weights,
                     backend=backend, onnx_path=args.onnx)
-    result = pipe.match(str(image0), str(image1))
+    result = pipe.match(str(image0), str(image1), rotations=args.rotations)
     log = sys.stderr if args.json == "-" else sys.stdout
     print(f"{len(result.point_matches)} point matches, {len(result.line_matches)} line matches "
           f"({len(result.lines0)}/{len(result.lines1)} segments, {len(result.keypoints0)}/{len(result.keypoints1)} nodes); "
           + ", ".join(f"{k} {v:.0f} ms" for k, v in result.timings_ms.items()), file=log)
+    if args.rotations is not None:
+        tried = ", ".join(f"{t['rotation']}: {t['point_matches']}+{t['line_matches']} ({t['score']:.1f})"
+                          for t in result.rotation_search)
+        print(f"rotation1 {result.rotation1} (image 1 turned counter-clockwise by {result.rotation1} degrees was "
+              f"matched; coordinates are in image 1 as given)" + (f"; turns tried, point+line matches (score): {tried}"
+                                                                  if tried else ""), file=log)
     if args.json == "-":
         print(result.to_json())
     elif args.json is not None:
@@ -434,7 +451,7 @@ def _run_extract(args) -> int:
     try:
         report = extract_features(args.images, out, image_list=args.image_list, num_workers=args.num_workers,
                                   flush_every=args.flush_every, overwrite=args.overwrite, threads=args.threads,
-                                  **extra, **opts)
+                                  rotations=args.rotations, **extra, **opts)
     except RankFailure as exc:  # torchrun: another rank failed or cannot be reached (not an internal error)
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 1
@@ -469,7 +486,7 @@ def _run_match_pairs(args) -> int:
         report = match_pairs(args.features, args.pairs, out, batch_size=args.batch_size,
                              batch_nodes=args.batch_nodes, weights=args.weights,
                              depth_confidence=args.depth_confidence, device=args.device, overwrite=args.overwrite,
-                             threads=args.threads, **extra)
+                             threads=args.threads, rotations=args.rotations, **extra)
     except RankFailure as exc:  # torchrun: another rank failed or cannot be reached (not an internal error)
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 1
