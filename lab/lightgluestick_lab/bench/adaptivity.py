@@ -129,8 +129,8 @@ def format_table(summary: Dict[str, Any]) -> str:
                 f(c["points"]), f(c["keypoints"]), f(c["lines"]), f(c["keypoints_precision"]),
                 f(c["lines_precision"]), f(c["layers"], 2), f(None if c["node_layers"] is None else 100 * c["node_layers"]) + " %",
                 f(c["ms"], 0), f(c["ms_ratio"], 2)]) + " |")
-    out += ["", "| depth | width | worst AP drop vs off | passes (<= %g) | node x layer work / pair | total ms / off |"
-            % summary["ap_tolerance"], "|---|---|---|---|---|---|"]
+    out += ["", f"| depth | width | worst AP drop vs off | passes (<= {summary['ap_tolerance']:g}) "
+            "| node x layer work / pair | total ms / off |", "|---|---|---|---|---|---|"]
     for r in summary["rows"]:
         out.append(f"| {_fmt(r['depth_confidence'])} | {_fmt(r['width_confidence'])} | {r['worst_ap_drop']:.2f} | "
                    f"{'yes' if r['passes'] else 'no'} | {f(r['work'], 2)} | {r['ms_ratio']:.2f} |")

@@ -97,24 +97,24 @@ def run(device: torch.device, sizes, precisions: Sequence[str], repeats: int, wa
         if compile_layers:
             models[f"{p}/compiled"] = copy.deepcopy(base).set_precision(p).compile_layers()
     rows: List[dict] = []
-    for k, l in sizes:
-        data = _to(synthetic_wireframe_pair(k, l, seed=k + l), device)
+    for k, n_lines in sizes:
+        data = _to(synthetic_wireframe_pair(k, n_lines, seed=k + n_lines), device)
         kdata = kornia_inputs(data)
         for p in precisions:
-            row = {"keypoints": k, "lines": l, "nodes": data["keypoints0"].shape[1], "precision": p}
+            row = {"keypoints": k, "lines": n_lines, "nodes": data["keypoints0"].shape[1], "precision": p}
             for kind in ("eager", "compiled"):
                 m = models.get(f"{p}/{kind}")
                 if m is None or not budget.ok():
                     row[kind] = None
                     continue
 
-                def call(m=m):
+                def call(m=m, data=data):
                     with torch.inference_mode():
                         return m(data)
 
                 row[kind] = time_calls(call, device, repeats, warmup + (2 if kind == "compiled" else 0))
             if budget.ok():
-                def lg():
+                def lg(p=p, kdata=kdata):
                     with torch.inference_mode(), torch.autocast(device.type, dtype=_DT[p], enabled=p != "fp32"):
                         return lightglue(kdata)
 

@@ -201,8 +201,8 @@ def parse_sizes(text: str) -> List[Tuple[int, int]]:
     sizes = []
     for item in text.split(","):
         try:
-            k, l = item.split(":")
-            sizes.append((int(k), int(l)))
+            k, n_lines = item.split(":")
+            sizes.append((int(k), int(n_lines)))
         except ValueError:
             raise ValueError(f"bad size {item!r}: expected KEYPOINTS:LINES, e.g. 512:100") from None
     return sizes
@@ -220,8 +220,8 @@ def run(
     for prec in extra:
         models[f"ours_{prec}"] = ours("sparse").set_precision(prec)
     rows = []
-    for k, l in sizes:
-        data = synthetic_wireframe_pair(k, l, seed=k + l)
+    for k, n_lines in sizes:
+        data = synthetic_wireframe_pair(k, n_lines, seed=k + n_lines)
         kdata = kornia_inputs(data)
         nodes = (data["keypoints0"].shape[1], data["keypoints1"].shape[1])
 
@@ -236,7 +236,7 @@ def run(
         t = time_interleaved(fns, repeats, warmup, clock)
         med = [statistics.median(x) for x in t]
         row = {
-            "keypoints": k, "lines": l, "nodes0": nodes[0], "nodes1": nodes[1],
+            "keypoints": k, "lines": n_lines, "nodes0": nodes[0], "nodes1": nodes[1],
             "junctions": int(data["lines_junc_idx0"].max()) + 1,
             "ours": med[0], "ours_dense": med[1], "lightglue": med[2],
             "ours/lightglue": med[0] / med[2], "sparse/dense": med[0] / med[1],
@@ -345,7 +345,7 @@ def format_real_table(rows: Sequence[Dict[str, float]], threads: int, repeats: i
 
 def _load() -> str:
     try:
-        return "%.1f" % os.getloadavg()[0]
+        return f"{os.getloadavg()[0]:.1f}"
     except (AttributeError, OSError):  # not on every platform
         return "n/a"
 

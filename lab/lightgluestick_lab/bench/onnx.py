@@ -48,19 +48,22 @@ def run(sizes: Sequence[Tuple[int, int]], repeats: int, threads: int, warmup: in
         export_onnx(model, path, features="aliked", weights=weights)
         export_s = time.perf_counter() - t0
         om = OnnxMatcher(path, threads=threads)
-        for k, l in sizes:
-            data = synthetic_wireframe_pair(k, l, seed=k + l)
+        for k, n_lines in sizes:
+            data = synthetic_wireframe_pair(k, n_lines, seed=k + n_lines)
 
-            def torch_call():
+            def torch_call(data=data):
                 with torch.inference_mode():
                     return model(data)
 
-            t = time_interleaved([torch_call, lambda: om(data)], repeats, warmup, clock)
+            def onnx_call(data=data):
+                return om(data)
+
+            t = time_interleaved([torch_call, onnx_call], repeats, warmup, clock)
             med = [statistics.median(x) for x in t]
             a, b = torch_call(), om(data)
             same = all(torch.equal(a[key], b[key]) for key in ("matches0", "matches1", "line_matches0", "line_matches1"))
             rows.append({
-                "keypoints": k, "lines": l, "nodes0": data["keypoints0"].shape[1], "nodes1": data["keypoints1"].shape[1],
+                "keypoints": k, "lines": n_lines, "nodes0": data["keypoints0"].shape[1], "nodes1": data["keypoints1"].shape[1],
                 "junctions": int(data["lines_junc_idx0"].max()) + 1, "torch": med[0], "onnxruntime": med[1],
                 "ratio": med[1] / med[0], "prob_diff": float((a["log_assignment"].exp() - b["log_assignment"].exp()).abs().max()),
                 "same": same,
@@ -72,7 +75,7 @@ def format_table(rows: Sequence[Dict[str, float]], threads: int, repeats: int, c
     import onnxruntime
 
     what = "wall-clock" if clock == "wall" else "process CPU time"
-    load = "%.1f" % os.getloadavg()[0] if hasattr(os, "getloadavg") else "n/a"
+    load = f"{os.getloadavg()[0]:.1f}" if hasattr(os, "getloadavg") else "n/a"
     lines = [
         f"CPU, {threads} thread(s) each, {what}, median of {repeats} interleaved runs, ms per pair "
         f"(torch {torch.__version__}, onnxruntime {onnxruntime.__version__}, CPU capability "

@@ -29,7 +29,7 @@ Config = Tuple[int, int, int]
 
 def _load() -> str:
     try:
-        return "%.1f" % os.getloadavg()[0]
+        return f"{os.getloadavg()[0]:.1f}"
     except (AttributeError, OSError):
         return "n/a"
 
@@ -110,10 +110,10 @@ def format_table(res: Dict[str, object]) -> str:
     for c in cs:
         b, n, w = c
         pps = res["pairs"] / med[c]  # type: ignore[operator]
-        rows.append(f"| {b} | {'<= %d' % n if n else 'no cap'} | {res['calls'][c]} | {w} ({max(1, t // w)}) | "  # type: ignore[index]
+        rows.append(f"| {b} | {f'<= {n:d}' if n else 'no cap'} | {res['calls'][c]} | {w} ({max(1, t // w)}) | "  # type: ignore[index]
                     f"{pps:.2f} | {1e3 / pps:.0f} | {pps / base:.2f} |")
     for (b, n, w), (same, dmax) in res["agree"].items():  # type: ignore[union-attr]
-        rows.append(f"\nB={b} ({'<= %d nodes' % n if n else 'no cap'}, {w} at once) against B={cs[0][0]}: matches "
+        rows.append(f"\nB={b} ({f'<= {n:d} nodes' if n else 'no cap'}, {w} at once) against B={cs[0][0]}: matches "
                     f"{'identical' if same else 'DIFFERENT'}, max |score difference| {dmax:.1e}")
     return "\n".join(rows)
 

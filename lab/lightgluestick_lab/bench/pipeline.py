@@ -65,8 +65,8 @@ def run(features: str = "aliked", lines: List[str] = ("opencv", "pytlsd"), repea
         ratio = f" {med[1] / med[0]:.2f} |" if len(pipes) == 2 and med[0] > 0 else ""
         rows.append(f"| {k} | " + " | ".join(f"{m:.1f}" for m in med) + " |" + ratio)
     rows.append("")
-    for d, (n, l, pm, lm) in counts.items():
-        rows.append(f"- lines={d}: {n} nodes and {l} segments in image 0, {pm} point and {lm} line matches")
+    for d, (n, n_segments, pm, lm) in counts.items():
+        rows.append(f"- lines={d}: {n} nodes and {n_segments} segments in image 0, {pm} point and {lm} line matches")
     return "\n".join(rows)
 
 

@@ -324,11 +324,11 @@ class Trainer:
             ln.add(pred["line_matches0"].cpu(), pred["line_matching_scores0"].float().cpu(),
                    batch["gt_line_matches0"].cpu())
         self.model.train(was_training)
-        p, l = pt.compute(), ln.compute()  # percent
+        pts, lns = pt.compute(), ln.compute()  # percent
         return {"val_loss": float(torch.cat(losses).mean()) if losses else float("nan"),
-                "point_ap": float(p["ap"]), "point_precision": float(p["precision"]),
-                "point_recall": float(p["recall"]), "line_ap": float(l["ap"]),
-                "line_precision": float(l["precision"]), "line_recall": float(l["recall"])}
+                "point_ap": float(pts["ap"]), "point_precision": float(pts["precision"]),
+                "point_recall": float(pts["recall"]), "line_ap": float(lns["ap"]),
+                "line_precision": float(lns["precision"]), "line_recall": float(lns["recall"])}
 
     # ---- checkpoints -----------------------------------------------------------------------------
     def state_dict(self) -> Dict[str, Any]:
