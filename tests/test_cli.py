@@ -9,9 +9,9 @@ import pytest
 
 cv2 = pytest.importorskip("cv2")
 
-from _cli_run import main_err, main_out_err, run_module  # noqa: E402
+from _cli_run import main_err, main_out_err, run_module  # noqa: E402  (after importorskip)
 
-from lightgluestick.cli import DEMO_PAIR, main
+from lightgluestick.cli import DEMO_PAIR, main  # noqa: E402  (after importorskip)
 
 
 def _run(args, capsys):

@@ -20,14 +20,14 @@ import torch
 
 h5py = pytest.importorskip("h5py")
 
-from _cli_run import main_out_err, run_module, subprocess_env  # noqa: E402
-from _features_h5 import feature_image, feature_scene, read_datasets, write_features  # noqa: E402
-from _models import active_line_path
-from lightgluestick import Frontend, Pipeline
-from lightgluestick.cli import main
-from lightgluestick.collection import (Entry, H5Store, extract_features, match_pairs, names_to_pair,
+from _cli_run import main_out_err, run_module, subprocess_env  # noqa: E402  (after importorskip)
+from _features_h5 import feature_image, feature_scene, read_datasets, write_features  # noqa: E402  (after importorskip)
+from _models import active_line_path  # noqa: E402  (after importorskip)
+from lightgluestick import Frontend, Pipeline  # noqa: E402  (after importorskip)
+from lightgluestick.cli import main  # noqa: E402  (after importorskip)
+from lightgluestick.collection import (Entry, H5Store, extract_features, match_pairs, names_to_pair,  # noqa: E402  (after importorskip)
                                        pairs_from_spec, read_pairs, unique_pairs)
-from lightgluestick.collection.store import parts_dir
+from lightgluestick.collection.store import parts_dir  # noqa: E402  (after importorskip)
 
 REPO = Path(__file__).resolve().parents[1]
 OPTS = dict(max_keypoints=128, max_lines=40, resize=320, device="cpu")

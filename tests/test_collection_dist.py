@@ -22,9 +22,9 @@ import torch
 
 h5py = pytest.importorskip("h5py")
 
-from lightgluestick.collection import Entry, H5Store, extract_features, match_pairs, names_to_pair
-from lightgluestick.collection.distributed import RankInfo, rank_device, rank_from_env, shard, threads_per_rank
-from lightgluestick.collection.store import parts_dir
+from lightgluestick.collection import Entry, H5Store, extract_features, match_pairs, names_to_pair  # noqa: E402  (after importorskip)
+from lightgluestick.collection.distributed import RankInfo, rank_device, rank_from_env, shard, threads_per_rank  # noqa: E402  (after importorskip)
+from lightgluestick.collection.store import parts_dir  # noqa: E402  (after importorskip)
 
 REPO = Path(__file__).resolve().parents[1]
 OPTS = dict(max_keypoints=64, max_lines=30, resize=240, device="cpu")

@@ -19,13 +19,13 @@ import torch
 h5py = pytest.importorskip("h5py")
 pycolmap = pytest.importorskip("pycolmap")
 
-from _cli_run import main_out_err, run_module  # noqa: E402
-from _features_h5 import FEATURES_CONFIG, feature_scene, write_features  # noqa: E402
+from _cli_run import main_out_err, run_module  # noqa: E402  (after importorskip)
+from _features_h5 import FEATURES_CONFIG, feature_scene, write_features  # noqa: E402  (after importorskip)
 
-from lightgluestick.cli import main
-from lightgluestick.collection import MATCHES_FORMAT, FEATURES_FORMAT, names_to_pair
-from lightgluestick.collection import match_pairs  # noqa: E402
-from lightgluestick.collection.colmap import (COLMAP_MAX_NUM_IMAGES, ColmapConfig, colmap_pair_id,
+from lightgluestick.cli import main  # noqa: E402  (after importorskip)
+from lightgluestick.collection import MATCHES_FORMAT, FEATURES_FORMAT, names_to_pair  # noqa: E402  (after importorskip)
+from lightgluestick.collection import match_pairs  # noqa: E402  (after importorskip)
+from lightgluestick.collection.colmap import (COLMAP_MAX_NUM_IMAGES, ColmapConfig, colmap_pair_id,  # noqa: E402  (after importorskip)
                                               import_pycolmap, point_matches, reconstruct, to_colmap)
 
 W, H, F = 640, 480, 500.0

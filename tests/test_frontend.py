@@ -11,10 +11,10 @@ import torch
 
 cv2 = pytest.importorskip("cv2")
 
-from _cli_run import main_err  # noqa: E402
+from _cli_run import main_err  # noqa: E402  (after importorskip)
 
-from lightgluestick import Frontend, FrontendConfig, LightGlueStick, Pipeline
-from lightgluestick_lab.eval.datasets import read_line_groups, read_segments
+from lightgluestick import Frontend, FrontendConfig, LightGlueStick, Pipeline  # noqa: E402  (after importorskip)
+from lightgluestick_lab.eval.datasets import read_line_groups, read_segments  # noqa: E402  (after importorskip)
 
 
 @pytest.fixture(scope="module")

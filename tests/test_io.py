@@ -8,7 +8,7 @@ import torch
 
 cv2 = pytest.importorskip("cv2")
 
-from lightgluestick.io import load_image, resize_image, unscale_points
+from lightgluestick.io import load_image, resize_image, unscale_points  # noqa: E402  (after importorskip)
 
 
 def _write(tmp_path, name, arr):

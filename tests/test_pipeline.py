@@ -8,11 +8,11 @@ import pytest
 
 cv2 = pytest.importorskip("cv2")
 
-from _cli_run import main_err  # noqa: E402
+from _cli_run import main_err  # noqa: E402  (after importorskip)
 
-from lightgluestick import Pipeline
-from lightgluestick.cli import main
-from lightgluestick.weights import WeightsNotFoundError, resolve  # noqa: E402
+from lightgluestick import Pipeline  # noqa: E402  (after importorskip)
+from lightgluestick.cli import main  # noqa: E402  (after importorskip)
+from lightgluestick.weights import WeightsNotFoundError, resolve  # noqa: E402  (after importorskip)
 
 
 @pytest.fixture(scope="module")

@@ -22,9 +22,9 @@ import torch
 pycolmap = pytest.importorskip("pycolmap", reason="the hloc tests need pycolmap (pip install 'lightgluestick[sfm]')")
 h5py = pytest.importorskip("h5py")
 
-from lightgluestick.collection import extract_features, match_pairs, names_to_pair
-from lightgluestick.collection.names import read_pairs
-from lightgluestick.integrations.hloc import LightGlueStickHloc, confs, install_hloc_shim
+from lightgluestick.collection import extract_features, match_pairs, names_to_pair  # noqa: E402  (after importorskip)
+from lightgluestick.collection.names import read_pairs  # noqa: E402  (after importorskip)
+from lightgluestick.integrations.hloc import LightGlueStickHloc, confs, install_hloc_shim  # noqa: E402  (after importorskip)
 
 SNAPSHOT = Path(__file__).resolve().parents[1] / "third_party" / "hloc"
 FE = dict(max_keypoints=512, max_lines=100, resize=320, device="cpu")
