@@ -40,7 +40,7 @@ def test_bad_images_exit_2_one_line(tmp_path, good, kind, capsys):
         cv2.imwrite(str(bad), np.zeros((1, 1), np.uint8))
     code, err = _run(["match", good, str(bad), "--no-plots"], capsys)
     assert code == 2
-    lines = [l for l in err.splitlines() if l.strip()]
+    lines = [line for line in err.splitlines() if line.strip()]
     assert len(lines) == 1 and lines[0].startswith("lightgluestick: error:") and "Traceback" not in err
     assert str(bad) in lines[0] or kind == "onepixel" and "too small" in lines[0]
 

@@ -152,7 +152,7 @@ def test_extract_skips_what_is_done_and_refuses_another_configuration(images, tm
                  "--max-keypoints", "64", "--max-lines", "40", "--resize", "320", "--device", "cpu"])
     err = capsys.readouterr().err
     assert code == 2 and "another configuration" in err and "--overwrite" in err
-    assert len([l for l in err.splitlines() if "error" in l]) == 1
+    assert len([line for line in err.splitlines() if "error" in line]) == 1
     r3 = extract_features(root, out, image_list=lst, num_workers=0, progress=False, overwrite=True, **other)
     assert r3.extracted == [names[0]]
     with h5py.File(out, "r") as f:
@@ -282,7 +282,7 @@ def test_unreadable_image_is_reported_and_its_pairs_skipped(images, tmp_path, ca
     feats, out = tmp_path / "f.h5", tmp_path / "m.h5"
     code = main(["extract", "--images", str(d), "--out", str(feats), "--num-workers", "1"] + CLI_OPTS)
     cap = capsys.readouterr()
-    warn = [l for l in cap.err.splitlines() if "warning" in l]
+    warn = [line for line in cap.err.splitlines() if "warning" in line]
     assert code == 0 and len(warn) == 1 and "1 image(s) could not be used" in warn[0] and "'broken.jpg'" in warn[0]
     assert "extracted 2 image(s)" in cap.out
     with h5py.File(feats, "r") as f:
@@ -291,7 +291,7 @@ def test_unreadable_image_is_reported_and_its_pairs_skipped(images, tmp_path, ca
     code = main(["match-pairs", "--features", str(feats), "--pairs", "exhaustive", "--out", str(out),
                  "--device", "cpu", "--batch-size", "2"])
     cap = capsys.readouterr()
-    warn = [l for l in cap.err.splitlines() if "warning" in l]
+    warn = [line for line in cap.err.splitlines() if "warning" in line]
     assert code == 0 and len(warn) == 1 and "skipped 2 pair(s)" in warn[0] and "'broken.jpg' (2 pair(s)" in warn[0]
     data, _ = _read_all(out)
     assert list(data) == ["a.jpg/sub-b.jpg"]  # the one good pair, hloc's pair name
@@ -414,7 +414,7 @@ def test_bench_pairs_table():
     res = run(batch_sizes=(1, 3), keypoints=40, lines=6, pairs=3, repeats=1, threads=2, batch_nodes=60)
     table = format_table(res)
     assert "CPU capability" in table and torch.backends.cpu.get_cpu_capability() in table
-    rows = [l for l in table.splitlines() if l.startswith("| 1 |") or l.startswith("| 3 |")]
+    rows = [line for line in table.splitlines() if line.startswith("| 1 |") or line.startswith("| 3 |")]
     assert len(rows) == 4 and rows[0].startswith("| 1 | no cap | 3 | 1 (2) |") and rows[0].endswith("| 1.00 |")
     lo, hi = res["nodes"]
     assert hi <= 60 < 2 * lo  # so the capped rows run one pair per call

@@ -181,7 +181,7 @@ def test_torchrun_two_ranks_equals_one_rank_and_resumes(features, tmp_path):
            "--out", str(two), "--device", "cpu", "--batch-size", "2", "--threads", "1", "--timeout", "120"]
     r = subprocess.run(cmd, env=_env(), capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
-    said = [l for l in r.stdout.splitlines() if l.startswith("matched")]
+    said = [line for line in r.stdout.splitlines() if line.startswith("matched")]
     assert len(said) == 1 and "matched 4 pair(s)" in said[0] and "2 already in the file" in said[0], r.stdout
     assert not parts_dir(two).exists()
     data = _assert_identical(one, two)
@@ -277,7 +277,7 @@ def test_a_rank_alone_gives_up_after_the_timeout(features, tmp_path):
                         "exhaustive", "--out", str(out), "--device", "cpu", "--timeout", "3"], env=env,
                        capture_output=True, text=True, timeout=120)
     assert time.monotonic() - t0 < 60
-    ours = [l for l in r.stderr.splitlines() if l.startswith("lightgluestick:")]
+    ours = [line for line in r.stderr.splitlines() if line.startswith("lightgluestick:")]
     assert r.returncode == 1 and len(ours) == 1, r.stderr[-2000:]
     assert "rank 0 of 2: could not join the other ranks (gloo) within 3 s" in ours[0] and "internal" not in ours[0]
     assert not out.exists() and not parts_dir(out).exists()
@@ -305,9 +305,9 @@ def test_torchrun_extract_two_ranks_equals_one(data_dir, tmp_path):
            "lightgluestick", "extract", "--images", str(d), "--out", str(two), "--timeout", "120"] + opts
     r = subprocess.run(cmd, env=_env(), capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
-    said = [l for l in r.stdout.splitlines() if l.startswith("extracted")]
+    said = [line for line in r.stdout.splitlines() if line.startswith("extracted")]
     assert len(said) == 1 and "extracted 3 image(s)" in said[0], r.stdout
-    warn = [l for l in r.stderr.splitlines() if "warning" in l and "could not be used" in l]
+    warn = [line for line in r.stderr.splitlines() if "warning" in line and "could not be used" in line]
     assert len(warn) == 1 and "'b_broken.jpg'" in warn[0], r.stderr[-3000:]
     assert not parts_dir(two).exists()
     data = _assert_identical(one, two)

@@ -225,12 +225,12 @@ def incidence_rows(points0: Optional[np.ndarray], points1: Optional[np.ndarray],
         p1 = as_float64(points1, "points1")
         n = p0.shape[0]
         x0 = np.concatenate([p0, np.ones((n, 1))], 1)  # [N, 3]
-        l = np.zeros((n, 2, 3))
-        l[:, 0, 0] = 1.0
-        l[:, 0, 2] = -p1[:, 0]
-        l[:, 1, 1] = 1.0
-        l[:, 1, 2] = -p1[:, 1]
-        blocks.append((l[:, :, :, None] * x0[:, None, None, :]).reshape(n, 2, 9))
+        lines_p1 = np.zeros((n, 2, 3))
+        lines_p1[:, 0, 0] = 1.0
+        lines_p1[:, 0, 2] = -p1[:, 0]
+        lines_p1[:, 1, 1] = 1.0
+        lines_p1[:, 1, 2] = -p1[:, 1]
+        blocks.append((lines_p1[:, :, :, None] * x0[:, None, None, :]).reshape(n, 2, 9))
     if lines0 is not None and len(lines0):
         s0 = as_float64(lines0, "lines0")
         m = s0.shape[0]
@@ -382,9 +382,9 @@ def validate_pairs(points0, points1, lines0, lines1):
     else:
         l0 = as_float64(lines0, "lines0")
         l1 = as_float64(lines1, "lines1")
-        for name, l in (("lines0", l0), ("lines1", l1)):
-            if l.ndim != 3 or l.shape[1:] != (2, 2):
-                raise ValueError(f"{name} must have shape [M, 2, 2], got {l.shape}")
+        for name, segs in (("lines0", l0), ("lines1", l1)):
+            if segs.ndim != 3 or segs.shape[1:] != (2, 2):
+                raise ValueError(f"{name} must have shape [M, 2, 2], got {segs.shape}")
         if l0.shape[0] != l1.shape[0]:
             raise ValueError(f"lines0 and lines1 differ in length: {l0.shape[0]} vs {l1.shape[0]}")
         if not (np.isfinite(l0).all() and np.isfinite(l1).all()):

@@ -94,9 +94,9 @@ def found_confidence(prob: HomographyProblem, inl_p: np.ndarray, inl_l: np.ndarr
         if n_s <= 0:
             continue
         P = 1.0
-        for I, n, k in zip(counts, sizes, (kp, kl)):
+        for n_inliers, n, k in zip(counts, sizes, (kp, kl)):
             for j in range(k):
-                P *= max(I - j, 0) / (n - j) if n > j else 0.0
+                P *= max(n_inliers - j, 0) / (n - j) if n > j else 0.0
         log_fail += float(n_s) * (math.log1p(-P) if P < 1.0 else -math.inf)
     return 1.0 - math.exp(log_fail)
 

@@ -868,11 +868,11 @@ def pad_batch(items: Sequence[Mapping[str, Any]]) -> Dict[str, Any]:
                 continue
             ref = next(it[key] for it, h in zip(items, have) if h)
             tensors = []
-            for it, h, l in zip(items, have, ls):
+            for it, h, n_lines in zip(items, have, ls):
                 if h:
                     tensors.append(it[key])
                 else:
-                    if l > 0:
+                    if n_lines > 0:
                         raise ValueError(f"{key!r} is missing in a pad_batch item with {l} lines")
                     tensors.append(ref.new_zeros((1, 0) + tuple(ref.shape[2:])))
             out[key] = _pad_stack(tensors, Lmax)

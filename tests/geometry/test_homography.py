@@ -88,7 +88,7 @@ def test_hartley_normalization_properties():
     assert np.isfinite(T1).all() and T1[0, 0] == 1.0
 
 
-@pytest.mark.parametrize("mix", MIXES, ids=[f"{p}P{l}L" for p, l in MIXES])
+@pytest.mark.parametrize("mix", MIXES, ids=[f"{p}P{n_lines}L" for p, n_lines in MIXES])
 def test_minimal_solver_recovers_exact_h(mix):
     rng = np.random.default_rng(10 + mix[0])
     for _ in range(5):
@@ -128,9 +128,9 @@ def test_batched_minimal_solver_all_mixes_at_once():
     T0, T1 = pair_normalizations(p0, p1, l0, l1)
     rows = incidence_rows(apply(T0, p0), apply(T1, p1), apply(T0, l0), apply(T1, l1))  # [80, 2, 9]
     samples = []
-    for p, l in MIXES:
+    for p, n_lines in MIXES:
         for _ in range(20):
-            samples.append(np.concatenate([rng.choice(40, p, replace=False), 40 + rng.choice(40, l, replace=False)]))
+            samples.append(np.concatenate([rng.choice(40, p, replace=False), 40 + rng.choice(40, n_lines, replace=False)]))
     A = rows[np.array(samples)].reshape(-1, 8, 9)
     Hn, ok = solve_minimal_batched(A)
     assert ok.all()

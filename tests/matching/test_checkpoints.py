@@ -218,14 +218,14 @@ def test_lightglue_conversion_rules(lightglue_sd):
     assert len(shared) == len(lightglue_sd) == 251 + 2  # + input_proj 128 -> 256 (ALIKED)
     for k in shared:
         assert torch.equal(sd[k], lightglue_sd[k].float()), k
-    for l in range(N_LAYERS):
-        p = f"transformers.{l}."
+    for layer in range(N_LAYERS):
+        p = f"transformers.{layer}."
         for rest in ("Wqkv.weight", "Wqkv.bias", "out_proj.weight", "out_proj.bias", "ffn.0.weight", "ffn.0.bias",
                      "ffn.1.weight", "ffn.1.bias"):
             assert torch.equal(sd[p + "line_layer." + rest], sd[p + "self_attn." + rest]), rest
         assert torch.count_nonzero(sd[p + "line_layer.ffn.3.weight"]) == 0
         assert torch.count_nonzero(sd[p + "line_layer.ffn.3.bias"]) == 0
-        a = f"log_assignment.{l}."
+        a = f"log_assignment.{layer}."
         for rest in ("weight", "bias"):
             assert torch.equal(sd[a + "final_proj_line." + rest], sd[a + "final_proj." + rest])
             assert torch.equal(sd[a + "endp_matchability." + rest], sd[a + "matchability." + rest])

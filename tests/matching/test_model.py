@@ -48,24 +48,24 @@ def _case_input(parity_dir, name, dtype=torch.float64):
 def _random_pair(gen, n0, n1, l0, l1, shared=True, dim=256, size=(640.0, 480.0), dtype=torch.float32):
     """A random single-pair input; with ``shared``, lines reuse junctions (junction ids < 2L)."""
     data = {}
-    for i, (n, l) in enumerate(((n0, l0), (n1, l1))):
+    for i, (n, n_lines) in enumerate(((n0, l0), (n1, l1))):
         kp = torch.rand(1, n, 2, generator=gen, dtype=dtype) * torch.tensor(size, dtype=dtype)
         desc = torch.nn.functional.normalize(torch.randn(1, n, dim, generator=gen, dtype=dtype), dim=-1)
-        if l == 0:
+        if n_lines == 0:
             idx = torch.zeros(1, 0, 2, dtype=torch.long)
         elif shared:
-            nj = max(2, min(n, (3 * l) // 2))
-            idx = torch.randint(0, nj, (1, l, 2), generator=gen)
-            idx[0, :, 0] = torch.arange(l) % nj  # make the junction ids cover 0..nj-1 roughly
+            nj = max(2, min(n, (3 * n_lines) // 2))
+            idx = torch.randint(0, nj, (1, n_lines, 2), generator=gen)
+            idx[0, :, 0] = torch.arange(n_lines) % nj  # make the junction ids cover 0..nj-1 roughly
         else:
-            idx = torch.arange(2 * l).view(1, l, 2)
+            idx = torch.arange(2 * n_lines).view(1, n_lines, 2)
         data.update({
             f"keypoints{i}": kp,
             f"descriptors{i}": desc,
             f"keypoint_scores{i}": torch.rand(1, n, generator=gen, dtype=dtype),
-            f"lines{i}": kp[0, idx.reshape(-1)].reshape(1, l, 2, 2),
+            f"lines{i}": kp[0, idx.reshape(-1)].reshape(1, n_lines, 2, 2),
             f"lines_junc_idx{i}": idx,
-            f"line_scores{i}": torch.rand(1, l, generator=gen, dtype=dtype),
+            f"line_scores{i}": torch.rand(1, n_lines, generator=gen, dtype=dtype),
             f"view{i}": {"image_size": torch.tensor([list(size)], dtype=dtype)},
         })
     return data

@@ -20,16 +20,16 @@ def model():
 def _pair(n0=12, n1=10, l0=3, l1=2, B=1):
     g = torch.Generator().manual_seed(0)
     data = {}
-    for i, (n, l) in enumerate(((n0, l0), (n1, l1))):
+    for i, (n, n_lines) in enumerate(((n0, l0), (n1, l1))):
         kp = torch.rand(B, n, 2, generator=g) * 100
-        idx = torch.arange(2 * l).view(1, l, 2).repeat(B, 1, 1)
+        idx = torch.arange(2 * n_lines).view(1, n_lines, 2).repeat(B, 1, 1)
         data.update({
             f"keypoints{i}": kp,
             f"descriptors{i}": torch.randn(B, n, D, generator=g),
             f"keypoint_scores{i}": torch.rand(B, n, generator=g),
-            f"lines{i}": torch.rand(B, l, 2, 2, generator=g) * 100,
+            f"lines{i}": torch.rand(B, n_lines, 2, 2, generator=g) * 100,
             f"lines_junc_idx{i}": idx,
-            f"line_scores{i}": torch.rand(B, l, generator=g),
+            f"line_scores{i}": torch.rand(B, n_lines, generator=g),
             f"view{i}": {"image_size": torch.tensor([[100.0, 100.0]] * B)},
         })
     return data

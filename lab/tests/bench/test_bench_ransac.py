@@ -14,7 +14,7 @@ from lightgluestick.geometry import corner_error
 def test_bench_ransac_prints_a_table(capsys):
     assert bench.main(["--repeats", "2", "--points", "100", "--lines", "80", "--threads", "1"]) == 0
     out = capsys.readouterr().out
-    rows = [l for l in out.splitlines() if l.startswith("| ") and "method" not in l]
+    rows = [line for line in out.splitlines() if line.startswith("| ") and "method" not in line]
     cells = [[c.strip() for c in r.strip("|").split("|")] for r in rows]
     # per input: the oracle first, then ours; on points also solver="opencv" and the direct cv2 call
     assert [(c[0].split(":")[0], c[1]) for c in cells] == [
