@@ -29,9 +29,9 @@ def test_the_rest_stays_importable_from_its_module():
 
     assert all(callable(f) for f in (APAccumulator, corner_error, warp_points, merge_endpoints, save_checkpoint))
     with pytest.raises(AttributeError):
-        lightgluestick.merge_endpoints
+        _ = lightgluestick.merge_endpoints
 
 
 def test_unknown_attribute():
     with pytest.raises(AttributeError):
-        lightgluestick.does_not_exist
+        _ = lightgluestick.does_not_exist

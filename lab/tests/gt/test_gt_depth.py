@@ -51,7 +51,10 @@ def plane_scene(tilt=15.0):
     nR = R @ n  # (n·R^T r) = (R n)·r
     depth1 = (d + n @ (R.T @ t)) / (rays @ nR)
     assert depth0.min() > 0 and depth1.min() > 0
-    tt = lambda x: torch.as_tensor(x, dtype=D)
+
+    def tt(x):
+        return torch.as_tensor(x, dtype=D)
+
     return tt(K), tt(T01), tt(Hm), tt(depth0), tt(depth1)
 
 
