@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 
+from _train_helpers import _cfg
 from lightgluestick.matching import LightGlueStick, save_checkpoint
 from lightgluestick.matching.layers import filter_matches
 from lightgluestick.cli import main as cli_main
@@ -19,6 +20,8 @@ from lightgluestick_lab.train.calibrate import (DEFAULT_GRID, calibrate_threshol
 SCORES = np.array([0.95, 0.85, 0.75, 0.65, 0.55, 0.45, 0.35, 0.25])
 CORRECT = np.array([1, 1, 1, 0, 1, 0, 0, 0], dtype=bool)
 GRID = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
+
+pytestmark = pytest.mark.usefixtures("_one_thread")
 
 
 def test_precision_at_counts_strictly_above_the_threshold():
@@ -146,9 +149,6 @@ def test_write_calibrated_stores_the_radius_to_run_at(tmp_path):
     assert not (tmp_path / "bad.pth").exists()
 
 
-from test_loop import _one_thread, tiny  # noqa: E402,F401  (a tiny exported cache)
-
-
 def test_calibrating_the_initialisation_against_itself(tiny, tmp_path, capsys):
     """The bar is the reference's own precision at 0.1, so calibrating that same network picks 0.1 or a
     smaller grid value, and meets the bar."""
@@ -200,8 +200,6 @@ def test_calibrate_cli_bad_input_exit_2(tmp_path, capsys):
 def test_a_training_checkpoint_is_calibrated_as_its_model(tiny, tmp_path, capsys):
     """train calibrate --weights last.pt: the run's model (as best_weights.pth would hold it, fp16),
     calibrated and written with the step in its meta; the training checkpoint is left unchanged."""
-    from test_loop import _cfg
-
     from lightgluestick_lab.train.checkpoint import weights_from_train_checkpoint
     from lightgluestick_lab.train.loop import Trainer
 

@@ -8,8 +8,11 @@ import math
 import pytest
 import torch
 
+from _train_helpers import _cfg
 from lightgluestick_lab.train.distill import LINE_KEYS, Teacher, without_lines
 from lightgluestick_lab.train.loss import assignment_kl, distillation_loss, keypoint_rows
+
+pytestmark = pytest.mark.usefixtures("_one_thread")
 
 
 def _kl(p, q):
@@ -120,7 +123,6 @@ def test_without_lines_and_teacher_frozen():
 
 
 # ------------------------------------------------------------------------------------------ in the loop
-from test_loop import _cfg, _one_thread, tiny  # noqa: E402,F401  (the tiny exported cache and its config)
 
 
 def test_no_teacher_by_default(tiny, tmp_path):

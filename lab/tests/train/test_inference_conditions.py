@@ -10,11 +10,14 @@ import numpy as np
 import pytest
 import torch
 
+from _train_helpers import SMALL
 from lightgluestick_lab.sampling import warp_points_np
 from lightgluestick_lab.gt import gt_point_matches_homography
 from lightgluestick_lab.train.budget import apply_keypoint_budget, batch_budget, check_cache_budget
 from lightgluestick_lab.train.config import HOMOGRAPHY_KINDS, load_config
 from lightgluestick_lab.train.data import SAMPLER_KINDS, HomographyPairs, pairs_options, sample_training_homographies, sampler_settings
+
+pytestmark = pytest.mark.usefixtures("_one_thread")
 
 
 def _area(p):
@@ -219,9 +222,6 @@ def test_variant_recipes_inherit_the_cpu_recipe(tmp_path):
     b.write_text("base: a.yaml\n")
     with pytest.raises(ValueError, match="cycle"):
         load_config(a)
-
-
-from test_loop import SMALL, _one_thread, tiny  # noqa: E402,F401  (tiny synthetic images and caches)
 
 
 def test_export_with_the_mixture_then_train_with_budgets(tiny, tmp_path):

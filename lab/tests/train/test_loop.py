@@ -5,61 +5,18 @@ from __future__ import annotations
 import csv
 import json
 
-import cv2
 import h5py
 import numpy as np
 import pytest
 import torch
 
+from _train_helpers import SMALL, _cfg
 from lightgluestick.cli import main
 from lightgluestick_lab.train import CachedPairs, collate, export_split
 from lightgluestick_lab.train.config import load_config
 from lightgluestick_lab.train import Trainer, build_model
 
-SMALL = dict(patch_shape=[160, 120], max_keypoints=64, max_lines=16, device="cpu", progress=False)
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _one_thread():
-    """Tiny tensors: one thread is faster, and far faster on a loaded machine (no spinning workers)."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
-def _synthetic(seed: int, w: int = 320, h: int = 240) -> np.ndarray:
-    """Smooth texture plus filled and outlined rectangles: corners for keypoints, edges for LSD."""
-    rng = np.random.default_rng(seed)
-    img = (rng.uniform(0.3, 0.7, (h // 8, w // 8, 3)) * 255).astype(np.uint8)
-    img = cv2.resize(img, (w, h), interpolation=cv2.INTER_CUBIC)
-    for _ in range(12):
-        x0, y0 = int(rng.integers(0, w)), int(rng.integers(0, h))
-        x1, y1 = x0 + int(rng.integers(20, 120)), y0 + int(rng.integers(20, 90))
-        colour = tuple(int(v) for v in rng.integers(0, 255, 3))
-        cv2.rectangle(img, (x0, y0), (x1, y1), colour, -1 if rng.uniform() < 0.5 else 2)
-    return img
-
-
-@pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
-    root = tmp_path_factory.mktemp("train")
-    imgs = root / "imgs"
-    imgs.mkdir()
-    for i in range(4):
-        cv2.imwrite(str(imgs / f"{i}.png"), cv2.cvtColor(_synthetic(i), cv2.COLOR_RGB2BGR))
-    cfg = load_config(None, dict(train_images=str(imgs), val_images=str(imgs), train_cache=str(root / "train.h5"),
-                                 val_cache=str(root / "val.h5"), n_train_pairs=4, n_val_pairs=2, **SMALL))
-    export_split(cfg, "train", progress=False)
-    export_split(cfg, "val", progress=False)
-    return {"root": root, "imgs": imgs, "cfg": cfg}
-
-
-def _cfg(tiny, tmp_path, **kw):
-    base = dict(train_cache=tiny["cfg"].train_cache, val_cache=tiny["cfg"].val_cache, init="none", n_layers=2,
-                batch_size=2, epochs=2, output_dir=str(tmp_path / "run"), **SMALL)
-    base.update(kw)
-    return load_config(None, base)
+pytestmark = pytest.mark.usefixtures("_one_thread")
 
 
 def test_cache_contents(tiny):

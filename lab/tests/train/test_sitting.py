@@ -5,13 +5,13 @@ from __future__ import annotations
 import pytest
 import torch
 
+from _train_helpers import N_LAYERS
 from lightgluestick.cli import main
 from lightgluestick_lab.train import sitting as sitting_mod
 from lightgluestick_lab.train.candidate import read_candidate
 from lightgluestick_lab.train.sitting import plan_steps
 
-from test_trunk import N_LAYERS, tiny  # noqa: F401  (the 4-layer trunk cache of 6 pairs)
-from test_loop import _one_thread  # noqa: F401
+pytestmark = pytest.mark.usefixtures("_one_thread")
 
 
 def test_plan_scales_the_lr_shape_to_the_steps_the_budget_buys():
@@ -28,13 +28,14 @@ def test_plan_refuses_what_buys_nothing(args, msg):
         plan_steps(*args, reserve=30.0)
 
 
-def test_sitting_trains_the_planned_steps_and_writes_a_candidate(tiny, tmp_path, monkeypatch, capsys):  # noqa: F811
+def test_sitting_trains_the_planned_steps_and_writes_a_candidate(trunk_tiny, tmp_path, monkeypatch, capsys):
     """With a measured step of 10 s (the probe replaced) and 70 s, the plan is (70 - 30) / 10 = 4 steps: the
     run does them, the candidate holds the trained line path of the last layer and the plan."""
     monkeypatch.setattr(sitting_mod, "probe_step_seconds", lambda cfg, steps: (10.0, 3))
     monkeypatch.setattr(sitting_mod.time, "perf_counter", lambda: 0.0)  # no time passes outside the steps
     out = tmp_path / "cand.pth"
-    over = [f"{k}={v}" for k, v in tiny["values"].items() if k not in ("patch_shape", "max_keypoints_range", "trunk_splits")]
+    over = [f"{k}={v}" for k, v in trunk_tiny["values"].items()
+            if k not in ("patch_shape", "max_keypoints_range", "trunk_splits")]
     over += ["patch_shape=[160, 120]", "max_keypoints_range=[24, 64]", f"trunk_splits=[1, 2, {N_LAYERS}]",
              "line_path_layers=1", "lr=1e-3", f"output_dir={tmp_path / 'run'}", "save_every=0", "val_every=0"]
     assert main(["train", "sitting", "--recipe", "line_path_640", "--seconds", "70", "--out", str(out),
@@ -45,14 +46,14 @@ def test_sitting_trains_the_planned_steps_and_writes_a_candidate(tiny, tmp_path,
     assert rec["meta"]["recipe"]["lr_decay_start"] == 2
     from lightgluestick_lab.train import build_model
 
-    init = build_model(tiny["cfg"]).state_dict()
+    init = build_model(trunk_tiny["cfg"]).state_dict()
     changed = [n for n, t in rec["params"].items() if not torch.allclose(t.float(), init[n].half().float())]
     assert changed and all(n.startswith(f"transformers.{N_LAYERS - 1}.") or f"log_assignment.{N_LAYERS - 1}." in n
                            for n in changed)
     assert "4 of 4 planned steps" in capsys.readouterr().out
 
 
-def test_sitting_refusals(tiny, tmp_path, capsys):  # noqa: F811
+def test_sitting_refusals(trunk_tiny, tmp_path, capsys):
     assert main(["train", "sitting", "--recipe", "cpu", "--seconds", "60", "--out", str(tmp_path / "c.pth")]) == 2
     assert "line_path_layers" in capsys.readouterr().err
     assert main(["train", "sitting", "--seconds", "-1", "--out", str(tmp_path / "c.pth")]) == 2
@@ -87,7 +88,7 @@ def test_recipes_read_exponent_numbers_as_numbers(tmp_path):
     assert load_config(str(recipe), []).lr == 1e-3
 
 
-def test_sitting_build_makes_the_missing_caches_first(tiny, tmp_path, monkeypatch):  # noqa: F811
+def test_sitting_build_makes_the_missing_caches_first(trunk_tiny, tmp_path, monkeypatch):
     """``--build`` exports the training pairs and their trunk states where they are missing, then trains from
     them; a second sitting over the same folders builds nothing (the files stay as they are)."""
     import json
@@ -96,7 +97,7 @@ def test_sitting_build_makes_the_missing_caches_first(tiny, tmp_path, monkeypatc
 
     monkeypatch.setattr(sitting_mod, "probe_step_seconds", lambda cfg, steps: (10.0, 3))
     monkeypatch.setattr(sitting_mod.time, "perf_counter", lambda: 0.0)
-    v = dict(tiny["values"], train_cache=str(tmp_path / "train.h5"), trunk_cache=str(tmp_path / "trunk"))
+    v = dict(trunk_tiny["values"], train_cache=str(tmp_path / "train.h5"), trunk_cache=str(tmp_path / "trunk"))
     over = [f"{k}={v[k]}" for k in ("train_images", "train_cache", "trunk_cache", "init", "n_train_pairs",
                                     "max_keypoints", "max_lines", "batch_size", "epochs", "device")]
     over += ["patch_shape=[160, 120]", "max_keypoints_range=[24, 64]", f"trunk_splits=[1, 2, {N_LAYERS}]",

@@ -5,7 +5,9 @@ from __future__ import annotations
 import pytest
 import torch
 
-from test_loop import _cfg, _one_thread, tiny  # noqa: F401  (a tiny exported cache)
+from _train_helpers import _cfg
+
+pytestmark = pytest.mark.usefixtures("_one_thread")
 
 
 @pytest.mark.parametrize("over", [{}, {"distill_weight": 1.0}, {"lr_scaling": [[0, [r"\.self_attn\."]]]}])

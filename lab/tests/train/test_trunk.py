@@ -4,12 +4,12 @@ only the line path of the last layers trains, and candidates carry it between ru
 from __future__ import annotations
 
 
-import cv2
 import pytest
 import torch
 
+from _train_helpers import N_LAYERS
 from lightgluestick.cli import main
-from lightgluestick_lab.train import CachedPairs, Trainer, build_model, export_split
+from lightgluestick_lab.train import Trainer, build_model
 from lightgluestick_lab.train.candidate import candidate_weights, load_candidate, read_candidate
 from lightgluestick_lab.train.config import load_config
 from lightgluestick_lab.train.examples import collate
@@ -17,46 +17,7 @@ from lightgluestick_lab.train.loss import matcher_loss
 from lightgluestick_lab.train.trunk import (TrunkPairs, pair_example, export_trunk, line_path_parameters,
                                         trunk_fingerprint)
 
-SMALL = dict(patch_shape=[160, 120], max_keypoints=64, max_lines=16, device="cpu", progress=False)
-N_LAYERS = 4
-
-
-from test_loop import _one_thread, _synthetic  # noqa: E402,F401  (one torch thread; the synthetic images)
-
-
-def _init(tmp_path_factory) -> str:
-    """A random 4-layer matcher whose ALMP updates are zero (as LightGlue on endpoints), saved as a file."""
-    from lightgluestick.matching.checkpoints import save_checkpoint
-    from lightgluestick.matching import LightGlueStick
-
-    torch.manual_seed(0)
-    model = LightGlueStick(weights=None, input_dim=128, n_layers=N_LAYERS)
-    with torch.no_grad():
-        for t in model.transformers:
-            t.line_layer.ffn[-1].weight.zero_()
-            t.line_layer.ffn[-1].bias.zero_()
-    path = tmp_path_factory.mktemp("init") / "init.pth"
-    save_checkpoint(model, path, half=False)
-    return str(path)
-
-
-@pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
-    root = tmp_path_factory.mktemp("trunk")
-    imgs = root / "imgs"
-    imgs.mkdir()
-    for i in range(4):
-        cv2.imwrite(str(imgs / f"{i}.png"), cv2.cvtColor(_synthetic(i), cv2.COLOR_RGB2BGR))
-    init = _init(tmp_path_factory)
-    values = dict(train_images=str(imgs), train_cache=str(root / "train.h5"), n_train_pairs=6, init=init,
-                  max_keypoints_range=[24, 64], trunk_cache=str(root / "trunk"), trunk_splits=[1, 2, N_LAYERS],
-                  batch_size=2, epochs=1, **SMALL)
-    cfg = load_config(None, values)
-    export_split(cfg, "train", progress=False)
-    base = CachedPairs(cfg.train_cache)
-    export_trunk(base, build_model(cfg), cfg.trunk_cache, cfg.trunk_splits, cfg.max_keypoints_range, cfg.seed,
-                 progress=False)
-    return {"root": root, "values": values, "cfg": cfg, "base": base}
+pytestmark = pytest.mark.usefixtures("_one_thread")
 
 
 def _live_states(model, data, start):
@@ -81,15 +42,15 @@ def _live_states(model, data, start):
 
 
 @pytest.mark.parametrize("k", [1, 2, N_LAYERS])
-def test_cached_states_equal_the_live_forward_pass(tiny, k):
-    cfg = tiny["cfg"]
+def test_cached_states_equal_the_live_forward_pass(trunk_tiny, k):
+    cfg = trunk_tiny["cfg"]
     model = build_model(cfg).eval()
     start = N_LAYERS - k
     ds = TrunkPairs(cfg.trunk_cache, start, 128, trunk_fingerprint(model, start))
     budgets = set()
     for p in range(len(ds)):
         item = ds[p]
-        batch = pair_example(tiny["base"], p, cfg.max_keypoints_range, cfg.seed)
+        batch = pair_example(trunk_tiny["base"], p, cfg.max_keypoints_range, cfg.seed)
         live0, live1 = _live_states(model, batch, start)
         n0, n1 = live0.shape[1], live1.shape[1]
         assert torch.equal(item["keypoint_mask0"][:n0], batch["keypoint_mask0"][0])
@@ -101,8 +62,8 @@ def test_cached_states_equal_the_live_forward_pass(tiny, k):
 
 
 @pytest.mark.parametrize("k", [1, 2])
-def test_step_from_cache_gives_the_live_loss_and_gradients(tiny, tmp_path, k):
-    cfg = load_config(None, dict(tiny["values"], line_path_layers=k, output_dir=str(tmp_path / "run")))
+def test_step_from_cache_gives_the_live_loss_and_gradients(trunk_tiny, tmp_path, k):
+    cfg = load_config(None, dict(trunk_tiny["values"], line_path_layers=k, output_dir=str(tmp_path / "run")))
     trainer = Trainer(cfg)
     start = N_LAYERS - k
     items = [trainer.train_set[0], trainer.train_set[3]]
@@ -113,7 +74,7 @@ def test_step_from_cache_gives_the_live_loss_and_gradients(tiny, tmp_path, k):
     for n, prm in model.named_parameters():
         prm.requires_grad_(n in trainable)
     # the live batch: the two pairs at their budgets, padded to a common size like the cached batch
-    singles = [pair_example(tiny["base"], p, cfg.max_keypoints_range, cfg.seed) for p in (0, 3)]
+    singles = [pair_example(trunk_tiny["base"], p, cfg.max_keypoints_range, cfg.seed) for p in (0, 3)]
     live = {key: cached[key] for key in cached}
     live.pop("trunk_states0")
     live.pop("trunk_states1")
@@ -143,8 +104,8 @@ def test_step_from_cache_gives_the_live_loss_and_gradients(tiny, tmp_path, k):
         assert float((g - ref_grads[n]).abs().max() / scale) < 1e-4, n
 
 
-def test_only_the_line_path_of_the_last_layers_trains(tiny, tmp_path):
-    cfg = load_config(None, dict(tiny["values"], line_path_layers=2, output_dir=str(tmp_path / "run"), max_steps=2,
+def test_only_the_line_path_of_the_last_layers_trains(trunk_tiny, tmp_path):
+    cfg = load_config(None, dict(trunk_tiny["values"], line_path_layers=2, output_dir=str(tmp_path / "run"), max_steps=2,
                                  save_every=1))
     trainer = Trainer(cfg)
     before = {n: p.detach().clone() for n, p in trainer.model.state_dict().items()}
@@ -161,8 +122,8 @@ def test_only_the_line_path_of_the_last_layers_trains(tiny, tmp_path):
     assert (tmp_path / "run" / "last.pt").is_file()
 
 
-def test_trunk_cache_resume_refusal_and_checks(tiny, tmp_path):
-    cfg, base = tiny["cfg"], tiny["base"]
+def test_trunk_cache_resume_refusal_and_checks(trunk_tiny, tmp_path):
+    cfg, base = trunk_tiny["cfg"], trunk_tiny["base"]
     model = build_model(cfg)
     out = tmp_path / "trunk"
     export_trunk(base, model, out, [1], cfg.max_keypoints_range, cfg.seed, progress=False)
@@ -202,8 +163,8 @@ def test_trunk_cache_resume_refusal_and_checks(tiny, tmp_path):
         export_trunk(base, build_model(cfg), tmp_path / "t3", [N_LAYERS + 1], None, 0, progress=False)
 
 
-def test_candidate_round_trip_and_init_from(tiny, tmp_path):
-    cfg = load_config(None, dict(tiny["values"], line_path_layers=2, output_dir=str(tmp_path / "run"), max_steps=2,
+def test_candidate_round_trip_and_init_from(trunk_tiny, tmp_path):
+    cfg = load_config(None, dict(trunk_tiny["values"], line_path_layers=2, output_dir=str(tmp_path / "run"), max_steps=2,
                                  save_every=2))
     trainer = Trainer(cfg)
     trainer.fit()
@@ -227,7 +188,7 @@ def test_candidate_round_trip_and_init_from(tiny, tmp_path):
     for n in rec["params"]:
         torch.testing.assert_close(m.state_dict()[n], td[n].half().float())
     # a new run from it: its parameters at step 0, a warm-up from lr / warmup
-    cfg2 = load_config(None, dict(tiny["values"], line_path_layers=2, output_dir=str(tmp_path / "run2"),
+    cfg2 = load_config(None, dict(trunk_tiny["values"], line_path_layers=2, output_dir=str(tmp_path / "run2"),
                                   init_from=str(cand), lr_warmup=4, max_steps=1))
     t2 = Trainer(cfg2)
     for n in rec["params"]:
@@ -249,28 +210,29 @@ def test_candidate_round_trip_and_init_from(tiny, tmp_path):
     import yaml
 
     recipe = tmp_path / "r.yaml"
-    recipe.write_text(yaml.safe_dump(dict(tiny["values"], line_path_layers=2, max_steps=1, output_dir=str(tmp_path / "r3"))))
+    recipe.write_text(yaml.safe_dump(dict(trunk_tiny["values"], line_path_layers=2, max_steps=1,
+                                          output_dir=str(tmp_path / "r3"))))
     assert main(["train", "fit", "--recipe", str(recipe), "--init-from", str(cand)]) == 0
     assert (tmp_path / "r3" / "last.pt").is_file()
     assert main(["train", "fit", "--recipe", str(recipe), "--init-from", str(tmp_path / "none.pth")]) == 2
 
 
-def test_config_checks(tiny):
+def test_config_checks(trunk_tiny):
     with pytest.raises(ValueError, match="trunk_cache"):
-        load_config(None, dict(tiny["values"], trunk_cache=None, line_path_layers=1))
+        load_config(None, dict(trunk_tiny["values"], trunk_cache=None, line_path_layers=1))
     with pytest.raises(ValueError, match="trunk_splits"):
-        load_config(None, dict(tiny["values"], trunk_splits=[]))
+        load_config(None, dict(trunk_tiny["values"], trunk_splits=[]))
     with pytest.raises(ValueError, match="line_path_layers"):
-        load_config(None, dict(tiny["values"], line_path_layers=-1))
+        load_config(None, dict(trunk_tiny["values"], line_path_layers=-1))
 
 
-def test_bench_line_path_prints_the_step_table(tiny, tmp_path, capsys):
+def test_bench_line_path_prints_the_step_table(trunk_tiny, tmp_path, capsys):
     import yaml
 
     from lightgluestick_lab.bench.line_path import main as bench
 
     recipe = tmp_path / "r.yaml"
-    recipe.write_text(yaml.safe_dump({k: v for k, v in tiny["values"].items()}))
+    recipe.write_text(yaml.safe_dump({k: v for k, v in trunk_tiny["values"].items()}))
     assert bench(["--recipe", str(recipe), "--ks", "1,2", "--batch", "2", "--repeats", "1"]) == 0
     out = capsys.readouterr().out
     rows = [r for r in out.splitlines() if r.startswith("| ")]
