@@ -94,7 +94,7 @@ class MatchResult:
             return np.round(np.asarray(a, np.float64), nd).tolist()
 
         def rows(m, s):
-            return [[int(a), int(b), round(float(c), 6)] for (a, b), c in zip(m.tolist(), s.tolist())]
+            return [[int(a), int(b), round(float(c), 6)] for (a, b), c in zip(m.tolist(), s.tolist(), strict=True)]
 
         pm, lm = self.point_matches, self.line_matches
         return {
@@ -424,7 +424,7 @@ class Pipeline:
             lm, ls = np.zeros((0, 2), np.int64), np.zeros(0, np.float32)
         timings["total"] = (time.perf_counter() - t_all) * 1e3
         kps, lns = [], []
-        for wf, given in zip(wfs, (segments0, segments1)):
+        for wf, given in zip(wfs, (segments0, segments1), strict=True):
             nodes, segs = fe.to_original(wf)
             kps.append(nodes.cpu().numpy())
             if given is None:
@@ -433,7 +433,7 @@ class Pipeline:
                 from .lines import lines_from_segments
 
                 lns.append(lines_from_segments(given).segments.float().cpu().numpy().reshape(-1, 2, 2))
-        for k, (wf, given) in enumerate(zip(wfs, (segments0, segments1))):
+        for k, (wf, given) in enumerate(zip(wfs, (segments0, segments1), strict=True)):
             if given is not None and len(lm):  # wireframe line -> row of the given segments
                 lm[:, k] = wf.line_index.cpu().numpy()[lm[:, k]]
         return MatchResult(

@@ -74,7 +74,7 @@ def plot_images(images: Sequence[ArrayLike], titles: Optional[Sequence[str]] = N
         fig.set_size_inches(*size)
         fig.set_dpi(dpi)
     axes = fig.subplots(1, len(ims), gridspec_kw={"width_ratios": ratios}, squeeze=False)[0]
-    for k, (ax, im) in enumerate(zip(axes, ims)):
+    for k, (ax, im) in enumerate(zip(axes, ims, strict=True)):
         ax.imshow(im, cmap="gray" if im.ndim == 2 else None, vmin=0, vmax=1)
         ax.set_axis_off()
         ax.set_xlim(-0.5, im.shape[1] - 0.5)
@@ -101,7 +101,7 @@ def plot_keypoints(kpts: Sequence[ArrayLike], colors: Union[str, Sequence] = "li
     axes = _axes(axes, fig, len(kpts))
     if isinstance(colors, str) or (len(kpts) and not isinstance(colors, (list, tuple))):
         colors = [colors] * len(kpts)
-    for ax, k, c in zip(axes, kpts, colors):
+    for ax, k, c in zip(axes, kpts, colors, strict=False):
         k = as_numpy(k).reshape(-1, 2)
         ax.scatter(k[:, 0], k[:, 1], c=c, s=ps, linewidths=0, alpha=a)
 
@@ -134,7 +134,7 @@ def plot_matches(kpts0: ArrayLike, kpts1: ArrayLike, color=None, scores: Optiona
         cols = score_colors(scores, cmap)
     else:
         cols = np.broadcast_to(np.array([0.0, 0.9, 0.0, 1.0]), (len(k0), 4))
-    for (p, q), c in zip(zip(k0, k1), cols):
+    for (p, q), c in zip(zip(k0, k1, strict=True), cols, strict=False):
         figure.add_artist(ConnectionPatch(xyA=p, xyB=q, coordsA="data", coordsB="data", axesA=ax0, axesB=ax1,
                                           color=c, linewidth=lw, alpha=a, clip_on=True))
     ax0.scatter(k0[:, 0], k0[:, 1], c=cols, s=ps, linewidths=0)
@@ -169,7 +169,7 @@ def plot_lines(lines: Sequence[ArrayLike], line_colors: Union[str, Sequence] = "
                point_colors: Union[str, Sequence] = "cyan", ps: float = 4, lw: float = 1.5, axes=None, fig=None) -> None:
     """Segments ``[L, 2, 2]`` per image (one array per axis), endpoints marked."""
     axes = _axes(axes, fig, len(lines))
-    for k, (ax, ls) in enumerate(zip(axes, lines)):
+    for k, (ax, ls) in enumerate(zip(axes, lines, strict=False)):
         ls = as_numpy(ls).reshape(-1, 2, 2)
         lc = line_colors if isinstance(line_colors, str) else line_colors[k]
         pc = point_colors if isinstance(point_colors, str) else point_colors[k]
@@ -188,7 +188,7 @@ def plot_line_matches(lines0: ArrayLike, lines1: ArrayLike, color=None, lw: floa
         raise ValueError(f"lines0 and lines1 must have the same length, got {len(l0)} and {len(l1)}")
     cols = distinct_colors(len(l0)) if color is None else [color] * len(l0)
     for ax, ls in ((ax0, l0), (ax1, l1)):
-        for seg, c in zip(ls, cols):
+        for seg, c in zip(ls, cols, strict=True):
             ax.plot(seg[:, 0], seg[:, 1], color=c, linewidth=lw)
             ax.scatter(seg[:, 0], seg[:, 1], color=[c], s=ps, linewidths=0)
 
@@ -217,8 +217,8 @@ def plot_color_line_matches(lines: Sequence[ArrayLike], correct_matches: Optiona
             raise ValueError(f"correct_matches has {len(ok)} entries for {n} matches")
         alphas[~ok] = 0.2
     cols = distinct_colors(n)
-    for ax, segs in zip(axes, ls):
-        for seg, c, a in zip(segs, cols, alphas):
+    for ax, segs in zip(axes, ls, strict=False):
+        for seg, c, a in zip(segs, cols, alphas, strict=True):
             ax.plot(seg[:, 0], seg[:, 1], color=c, linewidth=lw, alpha=a)
 
 

@@ -41,7 +41,7 @@ def _shape(a: np.ndarray) -> str:
 def _floats(where: str, key: str, a: np.ndarray, shape: Tuple[Optional[int], ...]) -> None:
     if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
         raise _fail(where, key, f"dtype {a.dtype}, expected floats")
-    if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
+    if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape, strict=True)):
         want = "x".join("?" if s is None else str(s) for s in shape)
         raise _fail(where, key, f"shape {_shape(a)}, expected {want}")
     if a.size and not np.isfinite(a).all():
@@ -51,7 +51,7 @@ def _floats(where: str, key: str, a: np.ndarray, shape: Tuple[Optional[int], ...
 def _ints(where: str, key: str, a: np.ndarray, shape: Tuple[Optional[int], ...]) -> None:
     if not np.issubdtype(a.dtype, np.integer):
         raise _fail(where, key, f"dtype {a.dtype}, expected integers")
-    if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
+    if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape, strict=True)):
         want = "x".join("?" if s is None else str(s) for s in shape)
         raise _fail(where, key, f"shape {_shape(a)}, expected {want}")
 

@@ -264,7 +264,7 @@ def match_items(matcher: torch.nn.Module, items: Sequence[Mapping[str, Any]],
             torch.set_num_threads(before)
     outs = [o for g in per_group for o in g]
     res = []
-    for item, o in zip(items, outs):
+    for item, o in zip(items, outs, strict=True):
         n_lines = int(item["lines_junc_idx0"].shape[1])
         lm = o.get("line_matches0")
         ls = o.get("line_matching_scores0")
@@ -508,7 +508,7 @@ def _match_pairs(group: RankGroup, features, pairs, out: Path, device, *, batch_
                     results = match_items(matcher, items, batch_nodes, workers if dev.type != "cuda" else 1)
                     entries = {names_to_pair(a, c): Entry(datasets=r, attrs={
                         "name0": a, "name1": c, "fingerprint0": feats.fingerprint(a),
-                        "fingerprint1": feats.fingerprint(c)}) for (a, c), r in zip(batch, results)}
+                        "fingerprint1": feats.fingerprint(c)}) for (a, c), r in zip(batch, results, strict=True)}
                     store.write(entries, index=base + b)
                     report.matched.extend(batch)
                     bar.update(len(batch))

@@ -83,7 +83,7 @@ def pose_from_homography(H: Array, K0: Array, K1: Array, points0: Array, points1
     Hc = np.linalg.inv(K1m) @ Hm @ K0m
     n_sol, Rs, ts, ns = cv2.decomposeHomographyMat(Hc, np.eye(3))
     cands = [(np.asarray(R, np.float64), np.asarray(t, np.float64).reshape(3),
-              np.asarray(n, np.float64).reshape(3)) for R, t, n in zip(Rs, ts, ns)]
+              np.asarray(n, np.float64).reshape(3)) for R, t, n in zip(Rs, ts, ns, strict=True)]
     m0 = np.concatenate([p0, np.ones((len(p0), 1))], 1) @ np.linalg.inv(K0m).T
     m1 = np.concatenate([p1, np.ones((len(p1), 1))], 1) @ np.linalg.inv(K1m).T
     mean_ray = (m0 / np.linalg.norm(m0, axis=1, keepdims=True)).mean(0)

@@ -146,7 +146,7 @@ def hybrid_search(prob: HomographyProblem, rng: np.random.Generator, info: dict,
     feasible = enabled & (kp <= N) & (kl <= prob.Mv)
     if not feasible.any():
         info["reason"] = (f"no feasible minimal solver ({N} points, {prob.Mv} usable lines, "
-                          f"solvers {[n for n, e in zip(SOLVER_NAMES, enabled) if e]})")
+                          f"solvers {[n for n, e in zip(SOLVER_NAMES, enabled, strict=True) if e]})")
         return None
 
     best_H, best_cost = None, np.inf
@@ -164,7 +164,7 @@ def hybrid_search(prob: HomographyProblem, rng: np.random.Generator, info: dict,
         if eps is None:
             return np.full(len(SOLVERS), 0.5 ** 4)
         P = np.ones(len(SOLVERS))
-        for e, n, k in zip(eps, n_type, (kp, kl)):
+        for e, n, k in zip(eps, n_type, (kp, kl), strict=True):
             for j in range(int(k.max())):  # <= 4 factors
                 f = max(e * n - j, 0.0) / (n - j) if n > j else 0.0
                 P = np.where(k > j, P * f, P)
@@ -183,7 +183,7 @@ def hybrid_search(prob: HomographyProblem, rng: np.random.Generator, info: dict,
     # tiny problems: once every distinct minimal sample has very likely been drawn (5x their number:
     # each is missed with probability < 1 %), more iterations cannot find anything new
     n_distinct = sum(math.comb(N, int(a)) * math.comb(prob.Mv, int(b))
-                     for a, b, f in zip(kp, kl, feasible) if f)
+                     for a, b, f in zip(kp, kl, feasible, strict=True) if f)
     use_subset = preemptive > 0 and prob.set_subset(rng, int(preemptive))
     B = int(min(batch_size, max_iters))
     while iters < max_iters:
@@ -239,7 +239,7 @@ def hybrid_search(prob: HomographyProblem, rng: np.random.Generator, info: dict,
 
     info["iterations"] = int(iters)
     info["converged"] = bool(converged)
-    info["solver_counts"] = {n: int(c) for n, c in zip(SOLVER_NAMES, n_s)}
+    info["solver_counts"] = {n: int(c) for n, c in zip(SOLVER_NAMES, n_s, strict=True)}
     info["degenerate_samples"] = int(n_degen)
     info["lo_runs"] = int(lo_runs)
     if best_H is None:

@@ -90,11 +90,11 @@ def found_confidence(prob: HomographyProblem, inl_p: np.ndarray, inl_l: np.ndarr
     counts = (int(inl_p.sum()), int(inl_l.sum()))
     sizes = (prob.N, prob.Mv)
     log_fail = 0.0
-    for (kp, kl), n_s in zip(SOLVERS, n_per_solver):
+    for (kp, kl), n_s in zip(SOLVERS, n_per_solver, strict=True):
         if n_s <= 0:
             continue
         P = 1.0
-        for n_inliers, n, k in zip(counts, sizes, (kp, kl)):
+        for n_inliers, n, k in zip(counts, sizes, (kp, kl), strict=True):
             for j in range(k):
                 P *= max(n_inliers - j, 0) / (n - j) if n > j else 0.0
         log_fail += float(n_s) * (math.log1p(-P) if P < 1.0 else -math.inf)

@@ -866,9 +866,9 @@ def pad_batch(items: Sequence[Mapping[str, Any]]) -> Dict[str, Any]:
             have = [key in it and it[key] is not None for it in items]
             if not any(have):
                 continue
-            ref = next(it[key] for it, h in zip(items, have) if h)
+            ref = next(it[key] for it, h in zip(items, have, strict=True) if h)
             tensors = []
-            for it, h, n_lines in zip(items, have, ls):
+            for it, h, n_lines in zip(items, have, ls, strict=True):
                 if h:
                     tensors.append(it[key])
                 else:

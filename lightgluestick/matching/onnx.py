@@ -497,7 +497,7 @@ class OnnxMatcher:
                    "line_matching_scores0": torch.zeros((1, L0)), "line_matching_scores1": torch.zeros((1, L1))}
             return {k: v.to(dev) for k, v in out.items()}
         values = self.session.run(list(OUTPUT_NAMES), feed)
-        out: Dict[str, Any] = {k: torch.from_numpy(v).to(dev) for k, v in zip(OUTPUT_NAMES, values)}
+        out: Dict[str, Any] = {k: torch.from_numpy(v).to(dev) for k, v in zip(OUTPUT_NAMES, values, strict=True)}
         out["prune0"] = torch.full((1, m), float(self.n_layers), device=dev)
         out["prune1"] = torch.full((1, n), float(self.n_layers), device=dev)
         out["early_exit_layer_idx"] = self.n_layers
