@@ -450,7 +450,7 @@ def test_match_items_cap_gives_the_same_matches_and_refuses_bad_caps():
     whole = match_items(m, items)
     parts = match_items(m, items, max_nodes=1)  # one pair per call
     assert len(whole) == len(parts) == 3
-    for w, p in zip(whole, parts):
+    for w, p in zip(whole, parts, strict=True):
         np.testing.assert_array_equal(w["matches0"], p["matches0"])
         np.testing.assert_array_equal(w["line_matches0"], p["line_matches0"])
         np.testing.assert_allclose(w["matching_scores0"], p["matching_scores0"], atol=1e-4, rtol=0)
@@ -461,7 +461,7 @@ def test_match_items_cap_gives_the_same_matches_and_refuses_bad_caps():
         assert torch.get_num_threads() == 2  # restored
     finally:
         torch.set_num_threads(before)
-    for w, p in zip(whole, threaded):
+    for w, p in zip(whole, threaded, strict=True):
         np.testing.assert_array_equal(w["matches0"], p["matches0"])
         np.testing.assert_array_equal(w["line_matches0"], p["line_matches0"])
         np.testing.assert_allclose(w["line_matching_scores0"], p["line_matching_scores0"], atol=1e-4, rtol=0)

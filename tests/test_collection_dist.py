@@ -230,7 +230,7 @@ def _two_ranks(script, args, timeout):
                                                   MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port)))
              for r in (0, 1)]
     outs = [p.communicate(timeout=timeout) for p in procs]
-    return [(p.returncode, o.strip().splitlines()[-1] if o.strip() else "", e) for p, (o, e) in zip(procs, outs)]
+    return [(p.returncode, o.strip().splitlines()[-1] if o.strip() else "", e) for p, (o, e) in zip(procs, outs, strict=True)]
 
 
 @pytest.mark.slow
@@ -293,7 +293,7 @@ def test_torchrun_extract_two_ranks_equals_one(data_dir, tmp_path):
         pytest.skip("entry-P10 images not found")
     d = tmp_path / "imgs"
     d.mkdir()
-    for new, old in zip(("a.jpg", "c.jpg", "d.jpg"), names):
+    for new, old in zip(("a.jpg", "c.jpg", "d.jpg"), names, strict=True):
         os.symlink(root / old, d / new)
     (d / "b_broken.jpg").write_bytes(b"\xff\xd8 not a jpeg")  # item 1 of 4: rank 1's at flush-every 1
     opts = ["--max-keypoints", "64", "--max-lines", "30", "--resize", "240", "--device", "cpu",

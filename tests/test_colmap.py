@@ -59,7 +59,7 @@ def _write_features(path: Path, names, kps, config=CONFIG, failed=()):
     with h5py.File(path, "w") as f:
         f.attrs["format"] = FEATURES_FORMAT
         f.attrs["config"] = json.dumps(config, sort_keys=True)
-        for n, kp in zip(names, kps):
+        for n, kp in zip(names, kps, strict=True):
             g = f.create_group(n)
             g.create_dataset("keypoints", data=kp)
             g.create_dataset("image_size", data=np.array([W, H], np.int32))
@@ -124,7 +124,7 @@ def test_database_keypoints_shifted_and_pair_ids(scene):
     con = sqlite3.connect(str(d / "db.db"))
     ids = dict(con.execute("SELECT name, image_id FROM images").fetchall())
     assert ids == {n: k + 1 for k, n in enumerate(sorted(names))}  # sorted names -> ids 1..4
-    for n, kp in zip(names, kps):
+    for n, kp in zip(names, kps, strict=True):
         rows, cols, data = _blob_rows(con, "keypoints", "image_id", ids[n])
         got = np.frombuffer(data, np.float32).reshape(rows, cols)
         assert got.shape == (len(kp), 2)

@@ -201,7 +201,7 @@ def test_concurrent_calls_give_the_sequential_results(pair):
     seq = [pipe.match(*j) for j in jobs]
     with ThreadPoolExecutor(2) as ex:
         par = list(ex.map(lambda j: pipe.match(*j), jobs))
-    for r, s in zip(par, seq):
+    for r, s in zip(par, seq, strict=True):
         np.testing.assert_array_equal(r.lines0, s.lines0)
         np.testing.assert_array_equal(r.point_matches, s.point_matches)
         np.testing.assert_array_equal(r.line_matches, s.line_matches)

@@ -88,7 +88,7 @@ def test_determinism_and_no_global_state():
     np.random.seed(123)  # global numpy state must not matter
     b = sample_homography_corners((400, 300), (640, 480), np.random.default_rng(7))
     c = sample_homography_corners((400, 300), (640, 480), np.random.default_rng(8))
-    for x, y in zip(a, b):
+    for x, y in zip(a, b, strict=True):
         np.testing.assert_array_equal(x, y)
     assert not np.allclose(a[0], c[0])
 
@@ -122,7 +122,7 @@ def test_pair_determinism():
     img = _textured()
     a = sample_homography_pair(img, np.random.default_rng(11), patch_shape=(64, 48))
     b = sample_homography_pair(img, np.random.default_rng(11), patch_shape=(64, 48))
-    for x, y in zip(a, b):
+    for x, y in zip(a, b, strict=True):
         np.testing.assert_array_equal(x, y)
 
 

@@ -13,7 +13,7 @@ def random_homography(rng: np.random.Generator, jitter: float = 80.0) -> np.ndar
     dst = src + rng.uniform(-jitter, jitter, (4, 2))
     # solve the 4-point DLT directly (independent of the code under test)
     A = []
-    for (x, y), (u, v) in zip(src, dst):
+    for (x, y), (u, v) in zip(src, dst, strict=True):
         A.append([x, y, 1, 0, 0, 0, -u * x, -u * y, -u])
         A.append([0, 0, 0, x, y, 1, -v * x, -v * y, -v])
     h = np.linalg.svd(np.array(A))[2][-1]

@@ -90,7 +90,7 @@ def test_deterministic_with_seed_and_inputs_untouched(scene):
     np.testing.assert_array_equal(ia["point_inliers"], ib["point_inliers"])
     np.testing.assert_array_equal(ia["line_inliers"], ib["line_inliers"])
     assert ia["iterations"] == ib["iterations"] and ia["solver_counts"] == ib["solver_counts"]
-    for a, c in zip((p0, p1, l0, l1), copies):
+    for a, c in zip((p0, p1, l0, l1), copies, strict=True):
         np.testing.assert_array_equal(a, c)
 
 
@@ -102,7 +102,7 @@ def test_torch_inputs_give_torch_outputs(scene):
     assert isinstance(Hest, torch.Tensor) and Hest.dtype == torch.float32
     assert info["point_inliers"].dtype == torch.bool and info["line_inliers"].shape == (300,)
     assert corner_error(Hest.double(), torch.from_numpy(H), SIZE) < 0.5
-    for a, b in zip(t, before):
+    for a, b in zip(t, before, strict=True):
         assert torch.equal(a, b)
 
 

@@ -219,7 +219,7 @@ def test_opencv_solver_result_layout_and_determinism():
     H2, info2 = estimate_homography(p0, p1, seed=3, solver="opencv")
     np.testing.assert_array_equal(H, H2)
     np.testing.assert_array_equal(m, info2["point_inliers"])
-    for a, c in zip((p0, p1), copies):
+    for a, c in zip((p0, p1), copies, strict=True):
         np.testing.assert_array_equal(a, c)
     # torch in, torch out
     Ht, infot = estimate_homography(torch.from_numpy(p0).float(), torch.from_numpy(p1).float(), seed=3,

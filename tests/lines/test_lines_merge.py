@@ -126,7 +126,7 @@ def test_inputs_not_modified():
     before = [t.clone() for t in (lines.segments, lines.scores, feats.keypoints, feats.scores, feats.descriptors)]
     wf = build_wireframe(feats, lines, lambda p: torch.nn.functional.normalize(torch.ones(len(p), 4), dim=1))
     after = (lines.segments, lines.scores, feats.keypoints, feats.scores, feats.descriptors)
-    assert all(torch.equal(a, b) for a, b in zip(before, after))
+    assert all(torch.equal(a, b) for a, b in zip(before, after, strict=True))
     # outputs do not alias the inputs
     wf.orig_lines += 1
     wf.line_scores += 1

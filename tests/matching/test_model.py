@@ -217,7 +217,7 @@ def test_batched_equals_single_runs(model64, parity_dir, with_size):
     assert out["log_assignment"].shape[0] == 4
     n_matches = sum(int((s["matches0"] >= 0).sum()) for s in singles)
     assert n_matches > 10
-    for single, cut in zip(singles, split_batch(out, batch)):
+    for single, cut in zip(singles, split_batch(out, batch), strict=True):
         _assert_same(single, cut)
     # padded entries: -1 / 0
     km = batch["keypoint_mask0"]
@@ -239,7 +239,7 @@ def test_batched_early_exit_is_per_pair(model64, parity_dir):
     assert max(exits) < m.conf.n_layers and len(set(exits)) > 1  # pairs leave at different layers
     assert out["early_exit_layers"].tolist() == exits
     assert out["early_exit_layer_idx"] == max(exits)
-    for single, cut in zip(singles, split_batch(out, batch)):
+    for single, cut in zip(singles, split_batch(out, batch), strict=True):
         _assert_same(single, cut)
 
 
@@ -272,7 +272,7 @@ def test_batched_pruning_equals_single_runs(model64, parity_dir, depth):
         out = m(batch)
     pruned = sum(int((s["prune0"] < m.conf.n_layers).sum()) for s in singles)
     assert pruned > 10  # the setting really prunes
-    for single, cut in zip(singles, split_batch(out, batch)):
+    for single, cut in zip(singles, split_batch(out, batch), strict=True):
         for key in ("matches0", "matches1", "prune0", "prune1", "line_matches0", "line_matches1"):
             assert torch.equal(cut[key], single[key].to(cut[key].dtype)), key
         for key in ("matching_scores0", "matching_scores1", "line_matching_scores0", "line_log_assignment"):

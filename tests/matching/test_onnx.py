@@ -196,7 +196,7 @@ def test_export_filter_matches_equals_filter_matches(m, n):
         la[:, 0, 0] = 100.0
     got = export_filter_matches(la, 0.1)
     want = filter_matches(la, 0.1)
-    for a, b in zip(got, want):
+    for a, b in zip(got, want, strict=True):
         assert a.shape == b.shape and torch.equal(a, b)
     if m and n:
         assert (got[0][:, 0] == 0).all()

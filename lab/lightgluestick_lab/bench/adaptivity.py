@@ -153,7 +153,7 @@ def plot(summary: Dict[str, Any], path: str) -> None:
     colours = matplotlib.colormaps["tab10"]
     chosen = summary["chosen"]["label"]
     ref = config_label(OFF, OFF)
-    for ax, (kind, title) in zip(axes, AP_KINDS):
+    for ax, (kind, title) in zip(axes, AP_KINDS, strict=True):
         for j, name in enumerate(names):
             base = next(r["datasets"][name][kind] for r in summary["rows"] if r["label"] == ref)
             if base is None:

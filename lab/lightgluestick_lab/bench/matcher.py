@@ -241,7 +241,7 @@ def run(
             "ours": med[0], "ours_dense": med[1], "lightglue": med[2],
             "ours/lightglue": med[0] / med[2], "sparse/dense": med[0] / med[1],
         }
-        for prec, v in zip(extra, med[3:]):
+        for prec, v in zip(extra, med[3:], strict=True):
             row[f"ours_{prec}"] = v
             row[f"{prec}/fp32"] = v / med[0]
         rows.append(row)

@@ -77,8 +77,8 @@ def run(batch_sizes: Sequence[int] = (1, 8), keypoints: int = 1024, lines: int =
     agree = {}
     for c in configs[1:]:
         same = all(np.array_equal(r["matches0"], o["matches0"]) and np.array_equal(r["line_matches0"], o["line_matches0"])
-                   for r, o in zip(ref, results[c]))
-        dmax = max(float(np.abs(r["matching_scores0"] - o["matching_scores0"]).max()) for r, o in zip(ref, results[c]))
+                   for r, o in zip(ref, results[c], strict=True))
+        dmax = max(float(np.abs(r["matching_scores0"] - o["matching_scores0"]).max()) for r, o in zip(ref, results[c], strict=True))
         agree[c] = (same, dmax)
     times: Dict[Config, List[float]] = {c: [] for c in configs}
     for _ in range(repeats):

@@ -199,7 +199,7 @@ def average_precision(scores, pred_matches, gt_matches) -> float:
     if isinstance(pred_matches, (list, tuple)):
         if not (len(pred_matches) == len(scores) == len(gt_matches)):
             raise ValueError("scores, pred_matches and gt_matches must have the same number of pairs")
-        for s, p, g in zip(scores, pred_matches, gt_matches):
+        for s, p, g in zip(scores, pred_matches, gt_matches, strict=True):
             acc.add(p, s, g)
     else:
         acc.add(pred_matches, scores, gt_matches)
@@ -289,7 +289,7 @@ def homography_auc(
     if sizes.shape != (len(est), 2):
         raise ValueError(f"image_size must be (W, H) or [P, 2], got shape {list(sizes.shape)}")
     errs = []
-    for h, g, s in zip(est, gts, sizes):
+    for h, g, s in zip(est, gts, sizes, strict=True):
         if h is not None:
             h = to_numpy(h, "H_est").astype(np.float64)
             if not np.isfinite(h).all():

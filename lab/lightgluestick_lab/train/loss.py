@@ -324,7 +324,7 @@ def distillation_loss(student_layers: Sequence[torch.Tensor], teacher_layers: Se
     rows0, rows1 = keypoint_rows(batch, 0, m), keypoint_rows(batch, 1, n)
     mask0, mask1 = batch.get("keypoint_mask0"), batch.get("keypoint_mask1")
     per_layer = []
-    for s, t in zip(student_layers, teacher_layers):
+    for s, t in zip(student_layers, teacher_layers, strict=True):
         kl = assignment_kl(s, t, rows0, mask1)
         if symmetric:
             kl = (kl + assignment_kl(s.transpose(1, 2), t.transpose(1, 2), rows1, mask0)) / 2.0

@@ -122,7 +122,7 @@ class TrainableLightGlueStick(LightGlueStick):
     def entering_states(self, st: MatchState, states: States) -> States:
         """``states`` in the layers' dtype with the padded rows of ``st`` set to 0."""
         out = []
-        for t, mask in zip(states, (st.kmask0, st.kmask1)):
+        for t, mask in zip(states, (st.kmask0, st.kmask1), strict=True):
             t = t.to(self.compute_dtype)
             out.append(t if mask is None else t.masked_fill(~mask[..., None], 0.0))
         return out[0], out[1]
@@ -142,7 +142,7 @@ def check_states(states: Any, data: Mapping[str, Any], D: int, device: torch.dev
     n = data["keypoints1"].shape[1]
     if not isinstance(states, (tuple, list)) or len(states) != 2:
         raise TypeError(f"states must be a pair (desc0, desc1) of tensors, got {type(states).__name__}")
-    for k, (t, size) in enumerate(zip(states, (m, n))):
+    for k, (t, size) in enumerate(zip(states, (m, n), strict=True)):
         if not isinstance(t, torch.Tensor) or not t.is_floating_point():
             raise TypeError(f"states[{k}] must be a floating torch.Tensor, got {type(t).__name__}")
         if tuple(t.shape) != (B, size, D):

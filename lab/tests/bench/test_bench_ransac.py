@@ -36,7 +36,7 @@ def test_bench_ransac_prints_a_table(capsys):
 def test_problem_generator_is_seeded_and_keeps_its_draws():
     a = bench.make_problem(np.random.default_rng(4), 50, 10, 0.5, 1.0)
     b = bench.make_problem(np.random.default_rng(4), 50, 10, 0.5, 1.0, with_masks=True)
-    for x, y in zip(a, b):
+    for x, y in zip(a, b, strict=False):
         np.testing.assert_array_equal(x, y)
     pin, lin = b[5], b[6]
     assert pin.sum() == 25 and lin.sum() == 5 and not pin[:25].any()

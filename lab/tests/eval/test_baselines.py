@@ -224,7 +224,7 @@ def test_lbd_descriptor_matches_opencv_detection(data_dir):
     kls = [k for k in bd.detect(gray) if k.octave == 0][:100]
     seg = np.array([[[k.startPointX, k.startPointY], [k.endPointX, k.endPointY]] for k in kls])
     d = seg[:, 1] - seg[:, 0]
-    for k, (dx, dy) in zip(kls, d):
+    for k, (dx, dy) in zip(kls, d, strict=True):
         # the two fields we set differently from EDLines: the support length (rounded segment length
         # instead of the edge-chain pixel count) and the direction (recomputed from the endpoints)
         k.numOfPixels = max(int(round(np.hypot(dx, dy))), 1)

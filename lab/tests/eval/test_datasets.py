@@ -185,9 +185,9 @@ def test_synthetic_homography_reproducible(tmp_path):
     b = ds.synthetic_homography(tmp_path, n_pairs=4, seed=3, patch_shape=(64, 48))
     c = ds.synthetic_homography(tmp_path, n_pairs=4, seed=4, patch_shape=(64, 48))
     assert len(a) == 4 and [p.name for p in a] == [p.name for p in b]
-    for p, q in zip(a, b):
+    for p, q in zip(a, b, strict=True):
         np.testing.assert_array_equal(p.H_0to1, q.H_0to1)
-    assert not all(np.allclose(p.H_0to1, q.H_0to1) for p, q in zip(a, c))
+    assert not all(np.allclose(p.H_0to1, q.H_0to1) for p, q in zip(a, c, strict=True))
     im0, im1 = a[0].images()
     assert im0.shape == (48, 64, 3) and im1.shape == (48, 64, 3)
     # the patches are related by H_0to1: warping patch 0 with H reproduces patch 1 where both are valid
@@ -282,7 +282,7 @@ def test_large_scale_rotation_loaders(tmp_path, loader, key):
     a = loader(tmp_path, n_pairs=12, seed=3, patch_shape=(64, 48))
     b = loader(tmp_path, n_pairs=12, seed=3, patch_shape=(64, 48))
     assert len(a) == 12 and [p.name for p in a] == [p.name for p in b]
-    for p, q in zip(a, b):
+    for p, q in zip(a, b, strict=True):
         np.testing.assert_array_equal(p.H_0to1, q.H_0to1)
     values = np.array([p.meta[key] for p in a])
     for p in a:  # the recorded value is the one in H

@@ -94,7 +94,7 @@ def test_ap_bad_inputs_and_not_modified():
     pred, scores, gt = torch.tensor([0, 1]), torch.tensor([0.5, 0.4]), torch.tensor([0, -2])
     c = [t.clone() for t in (pred, scores, gt)]
     acc.add(pred, scores, gt)
-    assert all(torch.equal(a, b) for a, b in zip((pred, scores, gt), c))
+    assert all(torch.equal(a, b) for a, b in zip((pred, scores, gt), c, strict=True))
     with pytest.raises(ValueError, match="shape"):
         acc.add(np.array([0, 1]), np.array([0.5]), np.array([0, 1]))
     with pytest.raises(ValueError, match="shape"):

@@ -207,10 +207,10 @@ def test_collapsed_rule():
 
 
 def _entry(ms, kp, pts=None, lines=None):
-    e = {"ms": ms, "keypoints": dict(zip(("returned", "judged", "correct", "positives"), kp))}
-    e["points"] = dict(zip(("returned", "judged", "correct", "positives"), pts or kp))
+    e = {"ms": ms, "keypoints": dict(zip(("returned", "judged", "correct", "positives"), kp, strict=True))}
+    e["points"] = dict(zip(("returned", "judged", "correct", "positives"), pts or kp, strict=True))
     if lines is not None:
-        e["lines"] = dict(zip(("returned", "judged", "correct", "positives"), lines))
+        e["lines"] = dict(zip(("returned", "judged", "correct", "positives"), lines, strict=True))
     return e
 
 

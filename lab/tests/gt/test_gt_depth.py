@@ -179,7 +179,7 @@ def test_depth_batched_equals_per_item_and_not_modified():
     args = [kp0, kp1, dep0, dep1, Ks, Ks, Ts]
     copies = [a.clone() for a in args]
     out = gt_point_matches_depth(*args, mask1=mask1)
-    for a, c in zip(args, copies):
+    for a, c in zip(args, copies, strict=True):
         assert torch.equal(a, c)
     for b in range(2):
         ob = gt_point_matches_depth(*[a[b:b + 1] for a in args], mask1=mask1[b:b + 1])

@@ -182,7 +182,7 @@ def test_points_inputs_not_modified():
     mask0[0, 3] = False
     copies = [t.clone() for t in (kp0, kp1, H, mask0)]
     gt_point_matches_homography(kp0, kp1, H, mask0=mask0)
-    for a, b in zip((kp0, kp1, H, mask0), copies):
+    for a, b in zip((kp0, kp1, H, mask0), copies, strict=True):
         assert torch.equal(a, b) or (torch.isnan(a) == torch.isnan(b)).all()
     assert torch.isnan(kp0[0, 3]).all()
 

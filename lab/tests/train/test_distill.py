@@ -17,7 +17,7 @@ pytestmark = pytest.mark.usefixtures("_one_thread")
 
 def _kl(p, q):
     """KL(p || q) of two lists of probabilities, written out."""
-    return sum(pi * math.log(pi / qi) for pi, qi in zip(p, q) if pi > 0)
+    return sum(pi * math.log(pi / qi) for pi, qi in zip(p, q, strict=True) if pi > 0)
 
 
 def _log(rows):
@@ -93,13 +93,13 @@ def test_distillation_loss_uses_keypoint_rows_of_both_images_and_all_layers():
     T = [torch.randn(B, m + 1, n + 1) for _ in range(3)]
     got = distillation_loss(S, T, batch)
     want = []
-    for s, t in zip(S, T):
+    for s, t in zip(S, T, strict=True):
         a = assignment_kl(s, t, r0, batch["keypoint_mask1"])
         b = assignment_kl(s.transpose(1, 2), t.transpose(1, 2), keypoint_rows(batch, 1, n), batch["keypoint_mask0"])
         want.append((a + b) / 2)
     assert torch.allclose(got, torch.stack(want).mean(0))
     one = distillation_loss(S, T, batch, symmetric=False)
-    assert torch.allclose(one, torch.stack([assignment_kl(s, t, r0, batch["keypoint_mask1"]) for s, t in zip(S, T)]).mean(0))
+    assert torch.allclose(one, torch.stack([assignment_kl(s, t, r0, batch["keypoint_mask1"]) for s, t in zip(S, T, strict=True)]).mean(0))
     # a junction row of image 0 (row 0 of pair 0) does not matter
     S2 = [s.clone() for s in S]
     S2[1][0, 0] += torch.randn(n + 1) * 3

@@ -132,7 +132,7 @@ def test_resume_reproduces_next_step_exactly(tiny, tmp_path):
         if b.step == 5:
             break
     assert info_b["total"] == info_a["total"] and info_b["lr"] == info_a["lr"]
-    for (k, pa), pb in zip(a.model.state_dict().items(), b.model.state_dict().values()):
+    for (k, pa), pb in zip(a.model.state_dict().items(), b.model.state_dict().values(), strict=True):
         assert torch.equal(pa, pb), k
     sa, sb = a.optimizer.state_dict()["state"], b.optimizer.state_dict()["state"]
     assert all(torch.equal(sa[k]["exp_avg_sq"], sb[k]["exp_avg_sq"]) for k in sa)
@@ -241,7 +241,7 @@ def test_init_from_training_checkpoint_and_weights(tiny, tmp_path):
     w = tr.save_weights(tmp_path / "w.pth")
     m1 = build_model(_cfg(tiny, tmp_path, init=str(ck), n_layers=None))
     m2 = build_model(_cfg(tiny, tmp_path, init=str(w), n_layers=None))
-    for (k, a), b, c in zip(tr.model.state_dict().items(), m1.state_dict().values(), m2.state_dict().values()):
+    for (k, a), b, c in zip(tr.model.state_dict().items(), m1.state_dict().values(), m2.state_dict().values(), strict=True):
         assert torch.equal(a, b), k
         assert torch.allclose(a.float(), c.float(), rtol=1e-3, atol=1e-3), k  # fp16 storage
     assert m1.conf.n_layers == 2 and m1.conf.depth_confidence == -1
@@ -325,7 +325,7 @@ def test_lr_scaling_resume_and_mismatch(tiny, tmp_path):
     b.load(tmp_path / "s1.pt")
     info_b = b.train_step(next(b.batches()))
     assert info_a["total"] == info_b["total"]
-    for (k, pa), pb in zip(a.model.state_dict().items(), b.model.state_dict().values()):
+    for (k, pa), pb in zip(a.model.state_dict().items(), b.model.state_dict().values(), strict=True):
         assert torch.equal(pa, pb), k
     c = Trainer(_cfg(tiny, tmp_path, batch_size=1, lr=1e-3))  # one group, the checkpoint has two
     with pytest.raises(ValueError, match="lr_scaling"):
