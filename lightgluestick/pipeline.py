@@ -104,7 +104,7 @@ class MatchResult:
             return np.round(np.asarray(a, np.float64), nd).tolist()
 
         def rows(m, s):
-            return [[int(a), int(b), round(float(c), 6)] for (a, b), c in zip(m.tolist(), s.tolist())]
+            return [[int(a), int(b), round(float(c), 6)] for (a, b), c in zip(m.tolist(), s.tolist(), strict=True)]
 
         pm, lm = self.point_matches, self.line_matches
         return {

@@ -22,9 +22,9 @@ import torch
 
 h5py = pytest.importorskip("h5py")
 
-from lightgluestick.collection import Entry, H5Store, extract_features, match_pairs, names_to_pair
-from lightgluestick.collection.distributed import RankInfo, rank_device, rank_from_env, shard, threads_per_rank
-from lightgluestick.collection.store import parts_dir
+from lightgluestick.collection import Entry, H5Store, extract_features, match_pairs, names_to_pair  # noqa: E402  (after importorskip)
+from lightgluestick.collection.distributed import RankInfo, rank_device, rank_from_env, shard, threads_per_rank  # noqa: E402  (after importorskip)
+from lightgluestick.collection.store import parts_dir  # noqa: E402  (after importorskip)
 
 REPO = Path(__file__).resolve().parents[1]
 OPTS = dict(max_keypoints=64, max_lines=30, resize=240, device="cpu")
@@ -181,7 +181,7 @@ def test_torchrun_two_ranks_equals_one_rank_and_resumes(features, tmp_path):
            "--out", str(two), "--device", "cpu", "--batch-size", "2", "--threads", "1", "--timeout", "120"]
     r = subprocess.run(cmd, env=_env(), capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
-    said = [l for l in r.stdout.splitlines() if l.startswith("matched")]
+    said = [line for line in r.stdout.splitlines() if line.startswith("matched")]
     assert len(said) == 1 and "matched 4 pair(s)" in said[0] and "2 already in the file" in said[0], r.stdout
     assert not parts_dir(two).exists()
     data = _assert_identical(one, two)
@@ -230,7 +230,7 @@ def _two_ranks(script, args, timeout):
                                                   MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port)))
              for r in (0, 1)]
     outs = [p.communicate(timeout=timeout) for p in procs]
-    return [(p.returncode, o.strip().splitlines()[-1] if o.strip() else "", e) for p, (o, e) in zip(procs, outs)]
+    return [(p.returncode, o.strip().splitlines()[-1] if o.strip() else "", e) for p, (o, e) in zip(procs, outs, strict=True)]
 
 
 @pytest.mark.slow
@@ -277,7 +277,7 @@ def test_a_rank_alone_gives_up_after_the_timeout(features, tmp_path):
                         "exhaustive", "--out", str(out), "--device", "cpu", "--timeout", "3"], env=env,
                        capture_output=True, text=True, timeout=120)
     assert time.monotonic() - t0 < 60
-    ours = [l for l in r.stderr.splitlines() if l.startswith("lightgluestick:")]
+    ours = [line for line in r.stderr.splitlines() if line.startswith("lightgluestick:")]
     assert r.returncode == 1 and len(ours) == 1, r.stderr[-2000:]
     assert "rank 0 of 2: could not join the other ranks (gloo) within 3 s" in ours[0] and "internal" not in ours[0]
     assert not out.exists() and not parts_dir(out).exists()
@@ -293,7 +293,7 @@ def test_torchrun_extract_two_ranks_equals_one(data_dir, tmp_path):
         pytest.skip("entry-P10 images not found")
     d = tmp_path / "imgs"
     d.mkdir()
-    for new, old in zip(("a.jpg", "c.jpg", "d.jpg"), names):
+    for new, old in zip(("a.jpg", "c.jpg", "d.jpg"), names, strict=True):
         os.symlink(root / old, d / new)
     (d / "b_broken.jpg").write_bytes(b"\xff\xd8 not a jpeg")  # item 1 of 4: rank 1's at flush-every 1
     opts = ["--max-keypoints", "64", "--max-lines", "30", "--resize", "240", "--device", "cpu",
@@ -305,9 +305,9 @@ def test_torchrun_extract_two_ranks_equals_one(data_dir, tmp_path):
            "lightgluestick", "extract", "--images", str(d), "--out", str(two), "--timeout", "120"] + opts
     r = subprocess.run(cmd, env=_env(), capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
-    said = [l for l in r.stdout.splitlines() if l.startswith("extracted")]
+    said = [line for line in r.stdout.splitlines() if line.startswith("extracted")]
     assert len(said) == 1 and "extracted 3 image(s)" in said[0], r.stdout
-    warn = [l for l in r.stderr.splitlines() if "warning" in l and "could not be used" in l]
+    warn = [line for line in r.stderr.splitlines() if "warning" in line and "could not be used" in line]
     assert len(warn) == 1 and "'b_broken.jpg'" in warn[0], r.stderr[-3000:]
     assert not parts_dir(two).exists()
     data = _assert_identical(one, two)

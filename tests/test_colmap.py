@@ -19,13 +19,13 @@ import torch
 h5py = pytest.importorskip("h5py")
 pycolmap = pytest.importorskip("pycolmap")
 
-from _cli_run import main_out_err, run_module  # noqa: E402
-from _features_h5 import FEATURES_CONFIG, feature_scene, write_features  # noqa: E402
+from _cli_run import main_out_err, run_module  # noqa: E402  (after importorskip)
+from _features_h5 import FEATURES_CONFIG, feature_scene, write_features  # noqa: E402  (after importorskip)
 
-from lightgluestick.cli import main
-from lightgluestick.collection import MATCHES_FORMAT, FEATURES_FORMAT, names_to_pair
-from lightgluestick.collection import match_pairs  # noqa: E402
-from lightgluestick.collection.colmap import (COLMAP_MAX_NUM_IMAGES, ColmapConfig, colmap_pair_id,
+from lightgluestick.cli import main  # noqa: E402  (after importorskip)
+from lightgluestick.collection import MATCHES_FORMAT, FEATURES_FORMAT, names_to_pair  # noqa: E402  (after importorskip)
+from lightgluestick.collection import match_pairs  # noqa: E402  (after importorskip)
+from lightgluestick.collection.colmap import (COLMAP_MAX_NUM_IMAGES, ColmapConfig, colmap_pair_id,  # noqa: E402  (after importorskip)
                                               import_pycolmap, point_matches, reconstruct, to_colmap)
 
 W, H, F = 640, 480, 500.0
@@ -59,7 +59,7 @@ def _write_features(path: Path, names, kps, config=CONFIG, failed=()):
     with h5py.File(path, "w") as f:
         f.attrs["format"] = FEATURES_FORMAT
         f.attrs["config"] = json.dumps(config, sort_keys=True)
-        for n, kp in zip(names, kps):
+        for n, kp in zip(names, kps, strict=True):
             g = f.create_group(n)
             g.create_dataset("keypoints", data=kp)
             g.create_dataset("image_size", data=np.array([W, H], np.int32))
@@ -124,7 +124,7 @@ def test_database_keypoints_shifted_and_pair_ids(scene):
     con = sqlite3.connect(str(d / "db.db"))
     ids = dict(con.execute("SELECT name, image_id FROM images").fetchall())
     assert ids == {n: k + 1 for k, n in enumerate(sorted(names))}  # sorted names -> ids 1..4
-    for n, kp in zip(names, kps):
+    for n, kp in zip(names, kps, strict=True):
         rows, cols, data = _blob_rows(con, "keypoints", "image_id", ids[n])
         got = np.frombuffer(data, np.float32).reshape(rows, cols)
         assert got.shape == (len(kp), 2)

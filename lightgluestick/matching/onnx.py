@@ -524,7 +524,7 @@ class OnnxMatcher:
                    "line_matching_scores0": torch.zeros((1, L0)), "line_matching_scores1": torch.zeros((1, L1))}
             return {k: v.to(dev) for k, v in out.items()}
         values = self.session.run(list(OUTPUT_NAMES), feed)
-        out: Dict[str, Any] = {k: torch.from_numpy(v) for k, v in zip(OUTPUT_NAMES, values)}
+        out: Dict[str, Any] = {k: torch.from_numpy(v) for k, v in zip(OUTPUT_NAMES, values, strict=True)}
         if self.line_filter_threshold != self.graph_line_filter_threshold:
             lm = filter_matches(out["line_log_assignment"], self.line_filter_threshold)
             keys = ("line_matches0", "line_matches1", "line_matching_scores0", "line_matching_scores1")

@@ -48,24 +48,24 @@ def _case_input(parity_dir, name, dtype=torch.float64):
 def _random_pair(gen, n0, n1, l0, l1, shared=True, dim=256, size=(640.0, 480.0), dtype=torch.float32):
     """A random single-pair input; with ``shared``, lines reuse junctions (junction ids < 2L)."""
     data = {}
-    for i, (n, l) in enumerate(((n0, l0), (n1, l1))):
+    for i, (n, n_lines) in enumerate(((n0, l0), (n1, l1))):
         kp = torch.rand(1, n, 2, generator=gen, dtype=dtype) * torch.tensor(size, dtype=dtype)
         desc = torch.nn.functional.normalize(torch.randn(1, n, dim, generator=gen, dtype=dtype), dim=-1)
-        if l == 0:
+        if n_lines == 0:
             idx = torch.zeros(1, 0, 2, dtype=torch.long)
         elif shared:
-            nj = max(2, min(n, (3 * l) // 2))
-            idx = torch.randint(0, nj, (1, l, 2), generator=gen)
-            idx[0, :, 0] = torch.arange(l) % nj  # make the junction ids cover 0..nj-1 roughly
+            nj = max(2, min(n, (3 * n_lines) // 2))
+            idx = torch.randint(0, nj, (1, n_lines, 2), generator=gen)
+            idx[0, :, 0] = torch.arange(n_lines) % nj  # make the junction ids cover 0..nj-1 roughly
         else:
-            idx = torch.arange(2 * l).view(1, l, 2)
+            idx = torch.arange(2 * n_lines).view(1, n_lines, 2)
         data.update({
             f"keypoints{i}": kp,
             f"descriptors{i}": desc,
             f"keypoint_scores{i}": torch.rand(1, n, generator=gen, dtype=dtype),
-            f"lines{i}": kp[0, idx.reshape(-1)].reshape(1, l, 2, 2),
+            f"lines{i}": kp[0, idx.reshape(-1)].reshape(1, n_lines, 2, 2),
             f"lines_junc_idx{i}": idx,
-            f"line_scores{i}": torch.rand(1, l, generator=gen, dtype=dtype),
+            f"line_scores{i}": torch.rand(1, n_lines, generator=gen, dtype=dtype),
             f"view{i}": {"image_size": torch.tensor([list(size)], dtype=dtype)},
         })
     return data
@@ -217,7 +217,7 @@ def test_batched_equals_single_runs(model64, parity_dir, with_size):
     assert out["log_assignment"].shape[0] == 4
     n_matches = sum(int((s["matches0"] >= 0).sum()) for s in singles)
     assert n_matches > 10
-    for single, cut in zip(singles, split_batch(out, batch)):
+    for single, cut in zip(singles, split_batch(out, batch), strict=True):
         _assert_same(single, cut)
     # padded entries: -1 / 0
     km = batch["keypoint_mask0"]
@@ -239,7 +239,7 @@ def test_batched_early_exit_is_per_pair(model64, parity_dir):
     assert max(exits) < m.conf.n_layers and len(set(exits)) > 1  # pairs leave at different layers
     assert out["early_exit_layers"].tolist() == exits
     assert out["early_exit_layer_idx"] == max(exits)
-    for single, cut in zip(singles, split_batch(out, batch)):
+    for single, cut in zip(singles, split_batch(out, batch), strict=True):
         _assert_same(single, cut)
 
 
@@ -272,7 +272,7 @@ def test_batched_pruning_equals_single_runs(model64, parity_dir, depth):
         out = m(batch)
     pruned = sum(int((s["prune0"] < m.conf.n_layers).sum()) for s in singles)
     assert pruned > 10  # the setting really prunes
-    for single, cut in zip(singles, split_batch(out, batch)):
+    for single, cut in zip(singles, split_batch(out, batch), strict=True):
         for key in ("matches0", "matches1", "prune0", "prune1", "line_matches0", "line_matches1"):
             assert torch.equal(cut[key], single[key].to(cut[key].dtype)), key
         for key in ("matching_scores0", "matching_scores1", "line_matching_scores0", "line_log_assignment"):

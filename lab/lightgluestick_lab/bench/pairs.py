@@ -29,7 +29,7 @@ Config = Tuple[int, int, int]
 
 def _load() -> str:
     try:
-        return "%.1f" % os.getloadavg()[0]
+        return f"{os.getloadavg()[0]:.1f}"
     except (AttributeError, OSError):
         return "n/a"
 
@@ -77,8 +77,8 @@ def run(batch_sizes: Sequence[int] = (1, 8), keypoints: int = 1024, lines: int =
     agree = {}
     for c in configs[1:]:
         same = all(np.array_equal(r["matches0"], o["matches0"]) and np.array_equal(r["line_matches0"], o["line_matches0"])
-                   for r, o in zip(ref, results[c]))
-        dmax = max(float(np.abs(r["matching_scores0"] - o["matching_scores0"]).max()) for r, o in zip(ref, results[c]))
+                   for r, o in zip(ref, results[c], strict=True))
+        dmax = max(float(np.abs(r["matching_scores0"] - o["matching_scores0"]).max()) for r, o in zip(ref, results[c], strict=True))
         agree[c] = (same, dmax)
     times: Dict[Config, List[float]] = {c: [] for c in configs}
     for _ in range(repeats):
@@ -110,10 +110,10 @@ def format_table(res: Dict[str, object]) -> str:
     for c in cs:
         b, n, w = c
         pps = res["pairs"] / med[c]  # type: ignore[operator]
-        rows.append(f"| {b} | {'<= %d' % n if n else 'no cap'} | {res['calls'][c]} | {w} ({max(1, t // w)}) | "  # type: ignore[index]
+        rows.append(f"| {b} | {f'<= {n:d}' if n else 'no cap'} | {res['calls'][c]} | {w} ({max(1, t // w)}) | "  # type: ignore[index]
                     f"{pps:.2f} | {1e3 / pps:.0f} | {pps / base:.2f} |")
     for (b, n, w), (same, dmax) in res["agree"].items():  # type: ignore[union-attr]
-        rows.append(f"\nB={b} ({'<= %d nodes' % n if n else 'no cap'}, {w} at once) against B={cs[0][0]}: matches "
+        rows.append(f"\nB={b} ({f'<= {n:d} nodes' if n else 'no cap'}, {w} at once) against B={cs[0][0]}: matches "
                     f"{'identical' if same else 'DIFFERENT'}, max |score difference| {dmax:.1e}")
     return "\n".join(rows)
 

@@ -14,7 +14,7 @@ from lightgluestick.geometry import corner_error
 def test_bench_ransac_prints_a_table(capsys):
     assert bench.main(["--repeats", "2", "--points", "100", "--lines", "80", "--threads", "1"]) == 0
     out = capsys.readouterr().out
-    rows = [l for l in out.splitlines() if l.startswith("| ") and "method" not in l]
+    rows = [line for line in out.splitlines() if line.startswith("| ") and "method" not in line]
     cells = [[c.strip() for c in r.strip("|").split("|")] for r in rows]
     # per input: the oracle first, then ours; on points also solver="opencv" and the direct cv2 call
     assert [(c[0].split(":")[0], c[1]) for c in cells] == [
@@ -36,7 +36,7 @@ def test_bench_ransac_prints_a_table(capsys):
 def test_problem_generator_is_seeded_and_keeps_its_draws():
     a = bench.make_problem(np.random.default_rng(4), 50, 10, 0.5, 1.0)
     b = bench.make_problem(np.random.default_rng(4), 50, 10, 0.5, 1.0, with_masks=True)
-    for x, y in zip(a, b):
+    for x, y in zip(a, b, strict=False):
         np.testing.assert_array_equal(x, y)
     pin, lin = b[5], b[6]
     assert pin.sum() == 25 and lin.sum() == 5 and not pin[:25].any()

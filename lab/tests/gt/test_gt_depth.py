@@ -51,7 +51,10 @@ def plane_scene(tilt=15.0):
     nR = R @ n  # (n·R^T r) = (R n)·r
     depth1 = (d + n @ (R.T @ t)) / (rays @ nR)
     assert depth0.min() > 0 and depth1.min() > 0
-    tt = lambda x: torch.as_tensor(x, dtype=D)
+
+    def tt(x):
+        return torch.as_tensor(x, dtype=D)
+
     return tt(K), tt(T01), tt(Hm), tt(depth0), tt(depth1)
 
 
@@ -176,7 +179,7 @@ def test_depth_batched_equals_per_item_and_not_modified():
     args = [kp0, kp1, dep0, dep1, Ks, Ks, Ts]
     copies = [a.clone() for a in args]
     out = gt_point_matches_depth(*args, mask1=mask1)
-    for a, c in zip(args, copies):
+    for a, c in zip(args, copies, strict=True):
         assert torch.equal(a, c)
     for b in range(2):
         ob = gt_point_matches_depth(*[a[b:b + 1] for a in args], mask1=mask1[b:b + 1])

@@ -5,7 +5,9 @@ from __future__ import annotations
 import pytest
 import torch
 
-from test_loop import _cfg, _one_thread, tiny  # noqa: F401  (a tiny exported cache)
+from _train_helpers import _cfg
+
+pytestmark = pytest.mark.usefixtures("_one_thread")
 
 
 @pytest.mark.parametrize("over", [{}, {"distill_weight": 1.0}, {"lr_scaling": [[0, [r"\.self_attn\."]]]}])
@@ -19,9 +21,9 @@ def test_step_phases_make_the_same_update_as_train_step(tiny, tmp_path, over):
     batch = collate([ds[0], ds[1]])
     a = Trainer(_cfg(tiny, tmp_path, lr=1e-3, lr_schedule="constant", **over))
     b = Trainer(_cfg(tiny, tmp_path, lr=1e-3, lr_schedule="constant", **over))
-    assert all(torch.equal(p, q) for p, q in zip(a.model.parameters(), b.model.parameters()))
+    assert all(torch.equal(p, q) for p, q in zip(a.model.parameters(), b.model.parameters(), strict=True))
     a.train_step(batch)
     ph = step_phases(b, b._prepare(batch))
     assert set(ph) == {"forward", "backward", "optimiser", "step"} and all(v > 0 for v in ph.values())
-    assert all(torch.equal(p, q) for p, q in zip(a.model.parameters(), b.model.parameters()))
-    assert any(not torch.equal(p, q) for p, q in zip(a.model.parameters(), Trainer(_cfg(tiny, tmp_path)).model.parameters()))
+    assert all(torch.equal(p, q) for p, q in zip(a.model.parameters(), b.model.parameters(), strict=True))
+    assert any(not torch.equal(p, q) for p, q in zip(a.model.parameters(), Trainer(_cfg(tiny, tmp_path)).model.parameters(), strict=True))
