@@ -873,7 +873,7 @@ def pad_batch(items: Sequence[Mapping[str, Any]]) -> Dict[str, Any]:
                     tensors.append(it[key])
                 else:
                     if n_lines > 0:
-                        raise ValueError(f"{key!r} is missing in a pad_batch item with {l} lines")
+                        raise ValueError(f"{key!r} is missing in a pad_batch item with {n_lines} lines")
                     tensors.append(ref.new_zeros((1, 0) + tuple(ref.shape[2:])))
             out[key] = _pad_stack(tensors, Lmax)
         out[f"line_mask{i}"] = _lengths_mask(ls, Lmax, out[f"keypoints{i}"].device)
