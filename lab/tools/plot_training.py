@@ -27,15 +27,13 @@ def main(argv=None) -> int:
     ap.add_argument("--window", type=int, default=5)
     a = ap.parse_args(argv)
 
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import numpy as np
+    from matplotlib.figure import Figure
 
     tr = _read(a.run_dir / "train_log.csv")
     va = _read(a.run_dir / "val_log.csv")
-    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(9, 3.2), dpi=100)
+    fig = Figure(figsize=(9, 3.2), dpi=100)
+    ax0, ax1 = fig.subplots(1, 2)
     for key, colour in (("point", "tab:blue"), ("line", "tab:orange")):
         x, y = np.array(tr["step"]), np.array(tr[key])
         ax0.plot(x, y, color=colour, alpha=0.3, linewidth=0.8)
