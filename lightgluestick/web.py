@@ -376,6 +376,111 @@ _CSS = """
 _BUTTONS = ["download", "fullscreen"]
 
 
+def _take_upload(file_value, which: str, work_dir: Path):
+    """An upload of gr.File -> (Picture or None, preview, status)."""
+    if file_value is None:
+        return None, None, ""
+    path = file_value if isinstance(file_value, str) else getattr(file_value, "name", str(file_value))
+    name = os.path.basename(path)
+    try:
+        pic = read_picture(path, name, which, work_dir)
+    except UploadError as exc:
+        return None, None, f"**Refused:** {exc}"
+    except Exception as exc:  # noqa: BLE001 - the page shows words, the log the details
+        _log_failure(exc)
+        return None, None, f"**Refused:** {which} could not be read ({type(exc).__name__})."
+    return pic, pic.preview, f"{which.capitalize()}: '{name}', {pic.size[0]} x {pic.size[1]} px."
+
+
+def _take_paste(value, which: str, work_dir: Path):
+    """A paste into the preview (a file Gradio stored) -> the same as an upload."""
+    if value is None:
+        return None, None, ""
+    pic, preview, status = _take_upload(value, which, work_dir)
+    if pic is not None:
+        pic = dataclasses.replace(pic, name=f"pasted_{which.replace(' ', '')}.png")
+        status = f"{which.capitalize()}: pasted, {pic.size[0]} x {pic.size[1]} px."
+    return pic, preview, status
+
+
+def _page_options(stored: dict[str, float], features, max_kp, max_lines, resize, thr, depth, width, ransac,
+                  ransac_thr, *more) -> MatchOptions:
+    """The page's option values as validated :class:`MatchOptions` (a checkpoint value as ``None``)."""
+    return MatchOptions(
+        features=str(features),
+        max_keypoints=_limit_from_page(max_kp, "max keypoints"),
+        max_lines=_limit_from_page(max_lines, "max lines"),
+        resize=_resize_from_page(resize),
+        filter_threshold=None if _same(thr, stored.get("filter_threshold")) else float(thr),
+        **{f"{k}_confidence": None if _same(v, stored.get(f"{k}_confidence")) else
+           _confidence_from_page(v, f"{k} confidence") for k, v in (("depth", depth), ("width", width))},
+        ransac=bool(ransac), ransac_threshold=float(ransac_thr), rotations=int(more[0]) if more and more[0] else None,
+    ).validate()
+
+
+def _input_panel(gr):
+    """The two previews (paste here) and uploads, and the status line: ``(previews, uploads, example, match,
+    status)``."""
+    previews, uploads = [], []
+    with gr.Row():
+        for i, which in enumerate(IMAGE_NAMES):
+            with gr.Column():
+                previews.append(gr.Image(label=f"{which.capitalize()} (paste here)", type="filepath",
+                                         sources=["clipboard"], interactive=True, height=280, buttons=["fullscreen"],
+                                         elem_id=f"lgs-preview{i}"))
+                uploads.append(gr.File(label=f"Upload {which}", file_count="single", type="filepath",
+                                       elem_id=f"lgs-upload{i}"))
+    with gr.Row():
+        example_button = gr.Button("Load the example pair", elem_id="lgs-example")
+        match_button = gr.Button("Match", variant="primary", elem_id="lgs-match")
+    return previews, uploads, example_button, match_button, gr.Markdown("", elem_id="lgs-status")
+
+
+def _options_panel(gr, d: MatchOptions, stored: dict[str, float]) -> list:
+    """The option inputs, in the order of :func:`_page_options` (the rotation search where it exists)."""
+    def shown(v, key, off=-1.0):
+        return float(v) if v is not None else stored.get(key, off)
+
+    with gr.Accordion("Options (the defaults are Pipeline()'s)", open=True):
+        with gr.Row():
+            inputs = [
+                gr.Dropdown(list(FEATURES), value=d.features, label="features", elem_id="lgs-features"),
+                gr.Number(value=-1 if d.max_keypoints is None else d.max_keypoints, precision=0,
+                          label="max keypoints (-1 no limit, 0 none)", elem_id="lgs-max-keypoints"),
+                gr.Number(value=-1 if d.max_lines is None else d.max_lines, precision=0,
+                          label="max lines (-1 no limit, 0 none)", elem_id="lgs-max-lines"),
+                gr.Number(value=d.resize or 0, precision=0, label="resize: longer side in px (0 full size)",
+                          elem_id="lgs-resize")]
+        with gr.Row():
+            inputs += [
+                gr.Slider(0.0, 0.99, value=shown(d.filter_threshold, "filter_threshold", 0.1), step=0.01,
+                          label="filter threshold (match score)", elem_id="lgs-filter-threshold"),
+                gr.Number(value=shown(d.depth_confidence, "depth_confidence"),
+                          label="depth confidence (early exit; -1 off)", elem_id="lgs-depth"),
+                gr.Number(value=shown(d.width_confidence, "width_confidence"),
+                          label="width confidence (point pruning; -1 off)", elem_id="lgs-width")]
+        with gr.Row():
+            inputs += [gr.Checkbox(value=d.ransac, label="RANSAC homography (inliers)", elem_id="lgs-ransac"),
+                       gr.Number(value=d.ransac_threshold, label="RANSAC threshold (px)",
+                                 elem_id="lgs-ransac-threshold")]
+        if _match_takes("rotations"):  # only where Pipeline.match takes it
+            inputs.append(gr.Number(value=0, precision=0, label="rotation search (0 off)", elem_id="lgs-rotations"))
+    return inputs
+
+
+def _result_panel(gr) -> list:
+    """The outputs of a match, in the order ``run`` returns them (the status line last, added by the caller)."""
+    with gr.Row():
+        counts = gr.HTML("", label="counts", elem_id="lgs-counts")
+        timings = gr.HTML("", label="time per stage", elem_id="lgs-timings")
+        download = gr.DownloadButton("Download the matches (.json)", value=None, interactive=False,
+                                     elem_id="lgs-download")
+    plots = [gr.Image(label=label, type="filepath", interactive=False, buttons=_BUTTONS, elem_id=elem_id)
+             for label, elem_id in (("point matches", "lgs-point-matches"), ("line matches", "lgs-line-matches"),
+                                    ("RANSAC inliers (green) and outliers (red)", "lgs-inliers"))]
+    return [*plots, counts, timings, download]
+
+
 def build_page(matcher: Matcher, work_dir: Path, queue_size: int = DEFAULT_QUEUE_SIZE):
     """The Gradio page, a ``gr.Blocks`` (not launched) on the shared pipelines of ``matcher``, queued: one
     match at a time, at most ``queue_size`` waiting (one more is told the page is busy). ``work_dir``: the
@@ -383,65 +488,24 @@ def build_page(matcher: Matcher, work_dir: Path, queue_size: int = DEFAULT_QUEUE
     if queue_size < 1:
         raise ValueError(f"queue_size must be >= 1, got {queue_size}")
     gr = require_gradio()
-    d = default_options()
-    stored = matcher.checkpoint_values(d)  # the default checkpoint's values: what Pipeline() runs with
-
-    def shown(v, key, off=-1.0):
-        return float(v) if v is not None else stored.get(key, off)
-
-    def take(file_value, which):
-        """An upload of gr.File -> (Picture or None, preview, status)."""
-        if file_value is None:
-            return None, None, ""
-        path = file_value if isinstance(file_value, str) else getattr(file_value, "name", str(file_value))
-        name = os.path.basename(path)
-        try:
-            pic = read_picture(path, name, which, work_dir)
-        except UploadError as exc:
-            return None, None, f"**Refused:** {exc}"
-        except Exception as exc:  # noqa: BLE001 - the page shows words, the log the details
-            _log_failure(exc)
-            return None, None, f"**Refused:** {which} could not be read ({type(exc).__name__})."
-        return pic, pic.preview, f"{which.capitalize()}: '{name}', {pic.size[0]} x {pic.size[1]} px."
-
-    def take_pasted(value, which):
-        """A paste into the preview (a file Gradio stored) -> the same as an upload."""
-        if value is None:
-            return None, None, ""
-        pic, preview, status = take(value, which)
-        if pic is not None:
-            pic = dataclasses.replace(pic, name=f"pasted_{which.replace(' ', '')}.png")
-            status = f"{which.capitalize()}: pasted, {pic.size[0]} x {pic.size[1]} px."
-        return pic, preview, status
+    stored = matcher.checkpoint_values(default_options())  # the default checkpoint's: what Pipeline() runs with
 
     def example():
         pics = [read_picture(str(p), p.name, w, work_dir) for p, w in zip(DEMO_PAIR, IMAGE_NAMES, strict=True)]
         return (pics[0], pics[0].preview, pics[1], pics[1].preview, None, None,
                 f"The example pair: '{DEMO_PAIR[0].name}' and '{DEMO_PAIR[1].name}'.")
 
-    def run(pic0, pic1, features, max_kp, max_lines, resize, thr, depth, width, ransac, ransac_thr, *more,
-            progress=gr.Progress()):  # noqa: B008 - how Gradio asks for a progress bar
+    def run(pic0, pic1, *values, progress=gr.Progress()):  # noqa: B008 - how Gradio asks for a progress bar
         empty = (None, None, None, "", "", gr.update(value=None, interactive=False))
         missing = [w for p, w in zip((pic0, pic1), IMAGE_NAMES, strict=True) if p is None]
         if missing:
             return (*empty, f"**Cannot match:** add {' and '.join(missing)} first (upload, paste, or the example pair).")
         try:
-            rotations = int(more[0]) if more and more[0] else None
-            opts = MatchOptions(
-                features=str(features),
-                max_keypoints=_limit_from_page(max_kp, "max keypoints"),
-                max_lines=_limit_from_page(max_lines, "max lines"),
-                resize=_resize_from_page(resize),
-                filter_threshold=None if _same(thr, stored.get("filter_threshold")) else float(thr),
-                **{f"{k}_confidence": None if _same(v, stored.get(f"{k}_confidence")) else
-                   _confidence_from_page(v, f"{k} confidence") for k, v in (("depth", depth), ("width", width))},
-                ransac=bool(ransac), ransac_threshold=float(ransac_thr), rotations=rotations,
-            ).validate()
+            opts = _page_options(stored, *values)
         except (ValueError, TypeError) as exc:
             return (*empty, f"**Cannot match:** {exc}.")
-        out_dir = work_dir / "results" / uuid.uuid4().hex
         try:
-            done = matcher.match(pic0, pic1, opts, out_dir, progress=progress)
+            done = matcher.match(pic0, pic1, opts, work_dir / "results" / uuid.uuid4().hex, progress=progress)
         except UploadError as exc:
             return (*empty, f"**Refused:** {exc}")
         except ModelError as exc:
@@ -459,64 +523,19 @@ def build_page(matcher: Matcher, work_dir: Path, queue_size: int = DEFAULT_QUEUE
         gr.Markdown("## LightGlueStick: point and line matching\nTwo images in: their point and line-segment "
                     "matches out, as `lightgluestick match` gives them.")
         pics = [gr.State(None), gr.State(None)]
-        previews, uploads = [], []
-        with gr.Row():
-            for which in IMAGE_NAMES:
-                with gr.Column():
-                    previews.append(gr.Image(label=f"{which.capitalize()} (paste here)", type="filepath",
-                                             sources=["clipboard"], interactive=True, height=280, buttons=["fullscreen"],
-                                             elem_id=f"lgs-preview{len(previews)}"))
-                    uploads.append(gr.File(label=f"Upload {which}", file_count="single", type="filepath",
-                                           elem_id=f"lgs-upload{len(uploads)}"))
-        with gr.Row():
-            example_button = gr.Button("Load the example pair", elem_id="lgs-example")
-            match_button = gr.Button("Match", variant="primary", elem_id="lgs-match")
-        status = gr.Markdown("", elem_id="lgs-status")
-        with gr.Accordion("Options (the defaults are Pipeline()'s)", open=True):
-            with gr.Row():
-                features = gr.Dropdown(list(FEATURES), value=d.features, label="features", elem_id="lgs-features")
-                max_kp = gr.Number(value=-1 if d.max_keypoints is None else d.max_keypoints, precision=0,
-                                   label="max keypoints (-1 no limit, 0 none)", elem_id="lgs-max-keypoints")
-                max_lines = gr.Number(value=-1 if d.max_lines is None else d.max_lines, precision=0,
-                                      label="max lines (-1 no limit, 0 none)", elem_id="lgs-max-lines")
-                resize = gr.Number(value=d.resize or 0, precision=0, label="resize: longer side in px (0 full size)",
-                                   elem_id="lgs-resize")
-            with gr.Row():
-                thr = gr.Slider(0.0, 0.99, value=shown(d.filter_threshold, "filter_threshold", 0.1), step=0.01,
-                                label="filter threshold (match score)", elem_id="lgs-filter-threshold")
-                depth = gr.Number(value=shown(d.depth_confidence, "depth_confidence"),
-                                  label="depth confidence (early exit; -1 off)", elem_id="lgs-depth")
-                width = gr.Number(value=shown(d.width_confidence, "width_confidence"),
-                                  label="width confidence (point pruning; -1 off)", elem_id="lgs-width")
-            with gr.Row():
-                ransac = gr.Checkbox(value=d.ransac, label="RANSAC homography (inliers)", elem_id="lgs-ransac")
-                ransac_thr = gr.Number(value=d.ransac_threshold, label="RANSAC threshold (px)", elem_id="lgs-ransac-threshold")
-            # options that exist only where Pipeline.match takes them
-            optional = []
-            if _match_takes("rotations"):
-                optional.append(gr.Number(value=0, precision=0, label="rotation search (0 off)", elem_id="lgs-rotations"))
-        with gr.Row():
-            counts = gr.HTML("", label="counts", elem_id="lgs-counts")
-            timings = gr.HTML("", label="time per stage", elem_id="lgs-timings")
-            download = gr.DownloadButton("Download the matches (.json)", value=None, interactive=False,
-                                         elem_id="lgs-download")
-        point_plot = gr.Image(label="point matches", type="filepath", interactive=False, buttons=_BUTTONS,
-                              elem_id="lgs-point-matches")
-        line_plot = gr.Image(label="line matches", type="filepath", interactive=False, buttons=_BUTTONS,
-                             elem_id="lgs-line-matches")
-        inlier_plot = gr.Image(label="RANSAC inliers (green) and outliers (red)", type="filepath", interactive=False,
-                               buttons=_BUTTONS, elem_id="lgs-inliers")
-
+        previews, uploads, example_button, match_button, status = _input_panel(gr)
+        option_inputs = _options_panel(gr, default_options(), stored)
+        outputs = _result_panel(gr)
         for i, which in enumerate(IMAGE_NAMES):
             outs = [pics[i], previews[i], status]
-            uploads[i].upload(lambda f, w=which: take(f, w), uploads[i], outs, concurrency_limit=None)
-            previews[i].input(lambda v, w=which: take_pasted(v, w), previews[i], outs, concurrency_limit=None)
+            uploads[i].upload(lambda f, w=which: _take_upload(f, w, work_dir), uploads[i], outs,
+                              concurrency_limit=None)
+            previews[i].input(lambda v, w=which: _take_paste(v, w, work_dir), previews[i], outs,
+                              concurrency_limit=None)
         example_button.click(example, None, [pics[0], previews[0], pics[1], previews[1], uploads[0], uploads[1], status],
                              concurrency_limit=None)
-        match_button.click(run, [pics[0], pics[1], features, max_kp, max_lines, resize, thr, depth, width, ransac, ransac_thr,
-                                 *optional],
-                           [point_plot, line_plot, inlier_plot, counts, timings, download, status],
-                           concurrency_limit=1, concurrency_id="match")
+        match_button.click(run, [*pics, *option_inputs], [*outputs, status], concurrency_limit=1,
+                           concurrency_id="match")
     page.queue(default_concurrency_limit=1, max_size=queue_size, api_open=False)
     return page
 
