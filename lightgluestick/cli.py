@@ -1,29 +1,24 @@
-"""Command line (layer 7): one tree of subcommands, ``lightgluestick {match,demo,extract,match-pairs,to-colmap,reconstruct,web,licences}``,
-``lightgluestick export {onnx}``, and the groups other distributions add (``lightgluestick eval ...``, ``lightgluestick train ...`` from
-lightgluestick-lab, through the ``lightgluestick.commands`` entry point group).
+"""Command line (layer 7): ``lightgluestick {match,demo,extract,match-pairs,to-colmap,reconstruct,web,licences}``,
+``lightgluestick export {onnx}`` and the groups other distributions add (``eval``, ``train`` from lightgluestick-lab,
+through the ``lightgluestick.commands`` entry point group), one row of :func:`commands` each.
 
-Every command is a row of :func:`commands`: ``(group, name, module, help)``, where ``module`` (a dotted
-module name, imported only when its command is used) has ``add_arguments(parser)`` (defaults read from
-the config dataclasses, shown by ``--help``) and ``run(args) -> int`` (bad input raises ValueError); the
-first row of a group of :data:`GROUPS` that has no command yet (e.g. ``export``) makes the group appear. All parsers are :class:`_Parser`, whose errors, like the ValueErrors
-of ``run``, end in :func:`main`'s one error path.
-
-Bad input (unreadable or missing files, directories, empty or tiny images, unknown options) and a refusing
-environment (a full disk, a write not permitted, an output another process is writing) give a one-line
-message naming the path on stderr and exit code 2; an unexpected failure gives a one-line message and exit
-code 1 (set ``LIGHTGLUESTICK_DEBUG=1`` for the traceback). Nothing else in the package imports this.
+Bad input (unreadable or missing files, tiny images, unknown options) and a refusing environment (a full disk,
+a write not permitted, an output another process is writing) give one line naming the path on stderr, exit
+code 2; an unexpected failure one line, exit code 1 (``LIGHTGLUESTICK_DEBUG=1``: the traceback). Nothing else
+in the package imports this.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
 import sys
 from pathlib import Path
 from typing import List, Optional
 
 PROG = "lightgluestick"
-from .argtypes import count_arg  # noqa: E402  (light: argparse only)
+from .argtypes import add_rotations_argument, count_arg  # noqa: E402  (light: argparse only)
 from .paths import ASSETS, DEMO_PAIR  # noqa: E402,F401  (DEMO_PAIR: part of the CLI module's API)
 
 
@@ -71,15 +66,9 @@ class _VersionAction(argparse.Action):
         parser.exit(0)
 
 
-def _positive_int(name):
-    """argparse type: an integer >= 0 (:func:`lightgluestick.argtypes.count_arg`)."""
-    return count_arg(name, 0)
-
-
 def _add_match_options(p: argparse.ArgumentParser) -> None:
     """Options of ``match`` / ``demo``; defaults are read from :class:`FrontendConfig` (one place)."""
     from . import options
-    from .argtypes import add_rotations_argument
     from .frontend import FrontendConfig
 
     d = FrontendConfig()
@@ -101,10 +90,6 @@ def _add_match_options(p: argparse.ArgumentParser) -> None:
                               "as given, one pass); results stay in image 1's pixels as given")
 
 
-def _at_least_one(name):
-    return count_arg(name, 1)
-
-
 def _add_extract_options(p: argparse.ArgumentParser) -> None:
     """Options of ``extract``; front-end defaults are read from :class:`FrontendConfig` (one place)."""
     from .frontend import add_frontend_arguments
@@ -114,10 +99,8 @@ def _add_extract_options(p: argparse.ArgumentParser) -> None:
                    help="file naming the images to use, one per line (None: every image file under DIR)")
     p.add_argument("--out", required=True, metavar="FILE", help="features HDF5 file to write or complete")
     add_frontend_arguments(p, num_workers=True)
-    p.add_argument("--flush-every", type=_at_least_one("--flush-every"), default=8,
+    p.add_argument("--flush-every", type=count_arg("--flush-every", 1), default=8,
                    help="images per durable write: a killed run loses at most these")
-    from .argtypes import add_rotations_argument
-
     add_rotations_argument(p, "decide each image's turn once, against the first image (kept at 0), and store "
                               "its features in the given image's pixels with the turn recorded (None: as given)")
     p.add_argument("--overwrite", action="store_true", help="replace an output written with another configuration")
@@ -125,37 +108,30 @@ def _add_extract_options(p: argparse.ArgumentParser) -> None:
 
 
 def _add_rank_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--threads", type=_at_least_one("--threads"), default=None,
+    p.add_argument("--threads", type=count_arg("--threads", 1), default=None,
                    help="torch threads (default: unchanged; under torchrun the CPU cores / number of ranks)")
     p.add_argument("--timeout", type=_seconds("--timeout"), default=None, metavar="SECONDS",
                    help="under torchrun: how long a rank waits for the others before it gives up (default 1800)")
 
 
-def _default_of(fn, name: str):
-    """The default of parameter ``name`` of ``fn`` (option defaults read from the API, one place)."""
+def _add_match_pairs_options(p: argparse.ArgumentParser) -> None:
     import inspect
 
-    return inspect.signature(fn).parameters[name].default
-
-
-def _add_match_pairs_options(p: argparse.ArgumentParser) -> None:
     from .collection.match import match_pairs
+    from .options import add_depth_confidence, add_device, add_weights
+
     p.add_argument("--features", required=True, metavar="FILE", help="features file written by 'extract'")
     p.add_argument("--pairs", required=True, metavar="FILE|exhaustive|sequential:N",
                    help="pairs file ('name0 name1' per line), 'exhaustive' or 'sequential:N'")
     p.add_argument("--out", required=True, metavar="FILE", help="matches HDF5 file to write or complete")
-    p.add_argument("--batch-size", type=_at_least_one("--batch-size"), default=None,
+    p.add_argument("--batch-size", type=count_arg("--batch-size", 1), default=None,
                    help="pairs per durable write and, up to --batch-nodes, per matcher call (None: 8)")
     p.add_argument("--batch-nodes", type=count_arg("--batch-nodes", 0), default=None,
                    help="cap on the padded nodes of one matcher call (pairs x largest node count); larger "
                         "batches are matched in parts (None: 2048 on the CPU, no cap on CUDA; 0: no cap)")
-    from .options import add_depth_confidence, add_device, add_weights
-
     add_weights(p)
-    add_depth_confidence(p, _default_of(match_pairs, "depth_confidence"), none="off")
+    add_depth_confidence(p, inspect.signature(match_pairs).parameters["depth_confidence"].default, none="off")
     add_device(p, more="; cuda:LOCAL_RANK under torchrun")
-    from .argtypes import add_rotations_argument
-
     add_rotations_argument(p, "the turns the features were extracted with ('extract --rotations'): checked, "
                               "the turns themselves are decided by extract")
     p.add_argument("--overwrite", action="store_true", help="replace an output written with another configuration")
@@ -163,6 +139,7 @@ def _add_match_pairs_options(p: argparse.ArgumentParser) -> None:
 
 
 def _seconds(name):
+    """argparse type: a number of seconds > 0."""
     def parse(s):
         try:
             v = float(s)
@@ -243,14 +220,6 @@ def lab_commands() -> list:
     return rows
 
 
-def _module(target):
-    if isinstance(target, str):
-        import importlib
-
-        return importlib.import_module(target)
-    return target
-
-
 def _selected(argv: List[str], rows) -> set:
     """The ``(group, name)`` of the command that ``argv`` names (empty when none is named yet)."""
     words = []
@@ -289,7 +258,7 @@ def build_parser(argv: Optional[List[str]] = None) -> argparse.ArgumentParser:
             groups[group] = g.add_subparsers(dest=f"{group}_{noun}", parser_class=_Parser, metavar=noun.upper())
         p = (sub if group is None else groups[group]).add_parser(name, help=help_text, description=help_text)
         if chosen is None or (group, name) in chosen:
-            module = _module(target)
+            module = importlib.import_module(target) if isinstance(target, str) else target
             module.add_arguments(p)
             p.set_defaults(_run=module.run, _prog=p.prog, _parser=p)
     return parser
@@ -312,6 +281,27 @@ def _same_file(a: Path, b: Path) -> bool:
     return same_file(a, b)
 
 
+def _require(check, flag: str) -> None:
+    """``check()`` (an optional extra's ``require_*``); its ImportError (the install hint) as a UsageError."""
+    try:
+        check()
+    except ImportError as exc:
+        raise UsageError(f"{flag}: {exc}") from None
+
+
+def _ranked(run, *args, timeout=None, **kwargs):
+    """``(report, None)`` of ``run(*args, **kwargs)`` (``timeout_s=timeout`` when given), or ``(None, exit
+    code)`` where this torchrun rank does not report: another rank failed (1, said here) or it is not rank 0."""
+    from .collection.distributed import RankFailure
+
+    try:
+        report = run(*args, **kwargs, **({} if timeout is None else {"timeout_s": timeout}))
+    except RankFailure as exc:  # another rank failed or cannot be reached (not an internal error)
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return None, 1
+    return (report, None) if report.rank == 0 else (None, 0)
+
+
 def _writable_target(path: Path, what: str, kind: str | None = None) -> None:
     """``path`` (a file to write) can be written: not a folder, no file among its folders, its folder exists
     and is writable, a file there is of ``kind`` (:func:`lightgluestick.durable.check_output_file`)."""
@@ -326,16 +316,17 @@ def _writable_target(path: Path, what: str, kind: str | None = None) -> None:
 def _check_outputs(args, images) -> None:
     """Every output is checked before any work: never an input image, never another output of this
     command (``--json`` one of the plots), always writable."""
-    inputs = [Path(i) for i in images]
-    if args.json is not None and args.json != "-" and not args.no_plots:
-        from .pipeline import MatchResult
+    from .pipeline import MatchResult
 
+    inputs = [Path(i) for i in images]
+    to_file = args.json is not None and args.json != "-"
+    if to_file and not args.no_plots:
         for name in MatchResult.PLOT_NAMES:
             plot = Path(args.out) / f"{name}.png"
             if _same_file(Path(args.json), plot):
                 raise UsageError(f"--json '{args.json}' is the plot '{plot}' of --out: the two outputs would "
                                  f"overwrite each other; choose another --json file or --out folder")
-    if args.json is not None and args.json != "-":
+    if to_file:
         target = Path(args.json)
         for i in inputs:
             if _same_file(target, i):
@@ -345,8 +336,6 @@ def _check_outputs(args, images) -> None:
         out = Path(args.out)
         if out.exists() and not out.is_dir():
             raise UsageError(f"--out '{out}' is a file, not a folder")
-        from .pipeline import MatchResult
-
         for name in MatchResult.PLOT_NAMES:
             target = out / f"{name}.png"
             for i in inputs:
@@ -381,20 +370,14 @@ def _run_match(args, image0, image1) -> int:
     if args.lines == "pytlsd":
         from .lines.lsd import require_pytlsd  # the install hint, before any work
 
-        try:
-            require_pytlsd()
-        except ImportError as exc:
-            raise UsageError(f"--lines pytlsd: {exc}") from None
+        _require(require_pytlsd, "--lines pytlsd")
     backend = args.backend or ("onnxruntime" if args.onnx is not None else "torch")
     if args.onnx is not None and backend != "onnxruntime":
         raise UsageError("--onnx FILE runs the matcher with --backend onnxruntime, not torch")
     if backend == "onnxruntime":
         from .matching.onnx import require_onnxruntime
 
-        try:
-            require_onnxruntime()
-        except ImportError as exc:
-            raise UsageError(f"--backend onnxruntime: {exc}") from None
+        _require(require_onnxruntime, "--backend onnxruntime")
         if args.onnx is not None and not Path(args.onnx).is_file():
             raise UsageError(f"--onnx: file not found: '{args.onnx}'")
     pipe = Pipeline(features=args.features, weights=args.weights, lines=args.lines,
@@ -437,26 +420,16 @@ def _run_extract(args) -> int:
     if args.lines == "pytlsd":
         from .lines.lsd import require_pytlsd
 
-        try:
-            require_pytlsd()
-        except ImportError as exc:
-            raise UsageError(f"--lines pytlsd: {exc}") from None
+        _require(require_pytlsd, "--lines pytlsd")
     opts = dict(features=args.features, lines=args.lines, max_keypoints=args.max_keypoints,
                 max_lines=args.max_lines, resize=args.resize or None, device=args.device)
     if args.superpoint_weights is not None:
         opts["superpoint_weights"] = args.superpoint_weights
-    from .collection.distributed import RankFailure
-
-    extra = {} if args.timeout is None else {"timeout_s": args.timeout}
-    try:
-        report = extract_features(args.images, out, image_list=args.image_list, num_workers=args.num_workers,
-                                  flush_every=args.flush_every, overwrite=args.overwrite, threads=args.threads,
-                                  rotations=args.rotations, **extra, **opts)
-    except RankFailure as exc:  # torchrun: another rank failed or cannot be reached (not an internal error)
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return 1
-    if report.rank != 0:  # torchrun: rank 0 reports for all
-        return 0
+    report, code = _ranked(extract_features, args.images, out, image_list=args.image_list,
+                           num_workers=args.num_workers, flush_every=args.flush_every, overwrite=args.overwrite,
+                           threads=args.threads, rotations=args.rotations, timeout=args.timeout, **opts)
+    if report is None:
+        return code
     changed = f", {len(report.changed)} extracted again: the image file changed" if report.changed else ""
     print(f"extracted {len(report.extracted)} image(s) in {report.seconds:.1f} s "
           f"({len(report.skipped)} already in the file{changed}); wrote {out}")
@@ -479,19 +452,12 @@ def _run_match_pairs(args) -> int:
     if Path(args.pairs).is_file() and _same_file(out, Path(args.pairs)):
         raise UsageError(f"--out '{out}' is the pairs file: refusing to overwrite an input")
     _writable_target(out, "--out", "hdf5")
-    from .collection.distributed import RankFailure
-
-    extra = {} if args.timeout is None else {"timeout_s": args.timeout}
-    try:
-        report = match_pairs(args.features, args.pairs, out, batch_size=args.batch_size,
-                             batch_nodes=args.batch_nodes, weights=args.weights,
-                             depth_confidence=args.depth_confidence, device=args.device, overwrite=args.overwrite,
-                             threads=args.threads, rotations=args.rotations, **extra)
-    except RankFailure as exc:  # torchrun: another rank failed or cannot be reached (not an internal error)
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return 1
-    if report.rank != 0:  # torchrun: rank 0 reports for all
-        return 0
+    report, code = _ranked(match_pairs, args.features, args.pairs, out, batch_size=args.batch_size,
+                           batch_nodes=args.batch_nodes, weights=args.weights,
+                           depth_confidence=args.depth_confidence, device=args.device, overwrite=args.overwrite,
+                           threads=args.threads, rotations=args.rotations, timeout=args.timeout)
+    if report is None:
+        return code
     rate = len(report.matched) / report.seconds if report.seconds > 0 else 0.0
     redone = f", {len(report.redone)} matched again: their features changed" if report.redone else ""
     print(f"matched {len(report.matched)} pair(s) in {report.seconds:.1f} s ({rate:.2f} pairs/s, "
@@ -558,31 +524,31 @@ def main(argv: Optional[List[str]] = None) -> int:
     except UsageError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
-    except (ValueError, TypeError, FileNotFoundError, IsADirectoryError, PermissionError, ImportError) as exc:
-        if debug:
-            raise
-        if isinstance(exc, ImportError) and "pip install" not in str(exc):
-            return _internal_error(exc)  # an import bug inside the package, not a missing optional extra
-        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        print(f"{PROG}: error: {_option_names(msg, args)}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=sys.stderr)
         return 130
-    except OSError as exc:  # the environment (full disk, permissions): one line naming the path, exit 2
-        from .durable import storage_error
-
-        err = storage_error(exc, getattr(exc, "filename", None) or "?")
-        if err is None or debug:
-            if debug:
-                raise
-            return _internal_error(exc)
-        print(f"{PROG}: error: {err}", file=sys.stderr)
-        return 2
     except Exception as exc:  # never a traceback for users; LIGHTGLUESTICK_DEBUG=1 shows it
         if debug:
             raise
+        return _failure(exc, args)
+
+
+def _failure(exc: Exception, args: argparse.Namespace | None) -> int:
+    """Report ``exc`` in one line: bad input (ValueError, TypeError, a missing file, the ImportError of an
+    extra to install) and a refusing environment (full disk, permissions: :func:`storage_error`) exit 2;
+    anything else (e.g. an import bug inside the package) is an internal error, exit 1."""
+    from .durable import storage_error
+
+    err = None
+    if isinstance(exc, (ValueError, TypeError, FileNotFoundError, IsADirectoryError, PermissionError, ImportError)):
+        if not isinstance(exc, ImportError) or "pip install" in str(exc):
+            err = _option_names(str(exc).splitlines()[0] if str(exc) else type(exc).__name__, args)
+    elif isinstance(exc, OSError):
+        err = storage_error(exc, getattr(exc, "filename", None) or "?")
+    if err is None:
         return _internal_error(exc)
+    print(f"{PROG}: error: {err}", file=sys.stderr)
+    return 2
 
 
 def _option_names(msg: str, args: argparse.Namespace | None) -> str:
