@@ -1,24 +1,10 @@
-"""Durable outputs (layer 1): the primitives every writer of the package shares.
-
-* :func:`replace_durably` publishes a finished temporary file: fsync, atomic rename onto the output,
-  fsync of the folder. After a kill at any moment the output is either the old file or the whole new one.
-* :func:`write_atomically` writes bytes or text that way (``--json``, ``--summary-json``).
-* :class:`OutputLock` is the one-writer rule: an advisory lock (``flock``) on ``<output>.lock``, beside the
-  output, held by one process at a time. A second writing process is refused with a message naming the
-  holder (pid, host, command); the lock dies with its process, so a killed writer never blocks the next one.
-* :func:`storage_error` turns the operating system's "the disk is full" (``ENOSPC``, ``EDQUOT``, ``EFBIG``:
-  over the file-size limit) and "not allowed" (``EACCES``, ``EPERM``, ``EROFS``) into one
-  :class:`StorageError` naming the path and the cause, also when the error comes from HDF5 or SQLite,
-  which put the errno into their message text.
-* :func:`same_file` compares an output with an input by resolved path and by inode (a hard link or a
-  symbolic link to an input is that input).
-
-Users: :mod:`lightgluestick.collection.store` (``features.h5``, ``matches.h5``), the COLMAP export, the plots
-(:func:`lightgluestick.viz2d.save_plot`), the
-training cache's row files (:mod:`lightgluestick_lab.train.rows`), the ONNX export and the CLI's JSON files.
-
-Outputs are symbolic-link aware: a link is followed to its target, which is locked and replaced (the
-link stays a link).
+"""Durable outputs (layer 1), shared by every writer of the package (the HDF5 stores, the COLMAP export, the
+plots, the lab's row files, the ONNX export, the CLI's JSON): crash-safe publication (:func:`replace_durably`,
+:func:`write_atomically`: the old file or the whole new one), the one-writer lock (:class:`OutputLock`, a
+``flock`` on ``<output>.lock`` that names its holder and dies with its process), "disk full" / "not allowed"
+in one :class:`StorageError` naming the path (:func:`storage_error`, also from HDF5's and SQLite's message
+text) and output-vs-input checks (:func:`same_file`). A symbolic-link output is followed to its target, which
+is locked and replaced (the link stays a link).
 """
 
 from __future__ import annotations
@@ -45,9 +31,8 @@ _NO_SPACE_TEXT = ("no space left on device", "disk quota exceeded", "file too la
 
 
 class StorageError(ValueError):
-    """The environment refused a write (disk full, permissions): the message names the path and the cause.
-
-    A ValueError so that the CLI reports it in one line with exit code 2 (the user can act on it)."""
+    """The environment refused a write (disk full, permissions): the message names the path and the cause (a
+    ValueError: the CLI reports it in one line, exit code 2)."""
 
 
 class OutputLocked(ValueError):
@@ -56,8 +41,7 @@ class OutputLocked(ValueError):
 
 # ---------------------------------------------------------------------------------------------- fsync
 def fsync_dir(folder: PathLike) -> None:
-    """Make a rename inside ``folder`` durable (fsync of the directory; a no-op where the platform
-    cannot open a directory, e.g. Windows, where the rename is still atomic)."""
+    """Make a rename inside ``folder`` durable (a no-op where a directory cannot be opened, e.g. Windows)."""
     try:
         fd = os.open(folder, os.O_RDONLY)
     except OSError:
@@ -71,17 +55,13 @@ def fsync_dir(folder: PathLike) -> None:
 
 
 def resolve_output(path: PathLike) -> Path:
-    """The file an output path stands for: a symbolic link (also one whose target does not exist yet) is
-    followed to its target, so that the target is locked and replaced and the link stays a link."""
+    """The file an output path stands for: a symbolic link (also to a missing target) followed to its target."""
     return Path(os.path.realpath(path))
 
 
 def replace_durably(tmp: PathLike, final: PathLike) -> None:
-    """Crash-safe publication of a finished file: fsync ``tmp``, rename it onto ``final`` (atomic),
-    fsync the folder. After a kill at any moment ``final`` is either the old file or the whole new one.
-
-    A symbolic link ``final`` is followed (:func:`resolve_output`): its target is replaced, the link stays.
-    Where ``tmp`` is on another file system than the target, it is first copied beside the target."""
+    """Publish a finished file: fsync ``tmp``, then :func:`move_durably` onto ``final``. After a kill at any
+    moment ``final`` is either the old file or the whole new one."""
     target = resolve_output(final)
     with open(tmp, "rb+") as fh:
         os.fsync(fh.fileno())
@@ -89,10 +69,9 @@ def replace_durably(tmp: PathLike, final: PathLike) -> None:
 
 
 def move_durably(src: PathLike, final: PathLike) -> None:
-    """Rename ``src`` (a finished file or folder) onto ``final`` (atomic) and fsync the folder of ``final``:
-    the one place the package renames anything into place. A symbolic link ``final`` is followed
-    (:func:`resolve_output`). A file ``src`` on another file system than the target is first copied beside
-    the target (and fsynced), then renamed."""
+    """Rename ``src`` (a finished file or folder) onto ``final`` (atomic; a link followed, :func:`resolve_output`)
+    and fsync the folder: the one place the package renames anything into place. A file on another file
+    system is first copied (and fsynced) beside the target."""
     target = resolve_output(final)
     try:
         os.replace(src, target)
@@ -113,27 +92,21 @@ def move_durably(src: PathLike, final: PathLike) -> None:
 
 
 def umask_mode(base: int = 0o666) -> int:
-    """``base`` under this process's umask: the mode ``open()`` gives a new file (``tempfile.mkstemp``
-    gives 0600 whatever the umask; a published output gets this mode instead)."""
+    """``base`` under this process's umask: the mode ``open()`` gives a new file (``mkstemp`` gives 0600)."""
     mask = os.umask(0)
     os.umask(mask)
     return base & ~mask
 
 
 def temp_name(final: PathLike) -> Path:
-    """The temporary name of ``final`` while it is written: ``.<name>.tmp<pid>`` in the same folder (a
-    rename within one folder is atomic; the pid keeps writers apart)."""
+    """``.<name>.tmp<pid>`` beside ``final``: its name while written (same folder: an atomic rename)."""
     final = Path(final)
     return final.with_name(f".{final.name}.tmp{os.getpid()}")
 
 
 def write_atomically(path: PathLike, data: Union[bytes, str]) -> Path:
-    """Write ``data`` (text as UTF-8) to ``path`` through a temporary file in its folder, fsynced and
-    renamed: ``path`` is the old file or the whole new one, never a part (a full disk keeps the old).
-
-    A symbolic link ``path`` is followed: its target is replaced, the link stays.
-
-    Raises :class:`StorageError` for a full disk or a refused write."""
+    """Write ``data`` (text as UTF-8) to ``path`` (a link: its target) through a fsynced temporary file renamed
+    into place: the old file or the whole new one. Raises :class:`StorageError` (full disk, refused write)."""
     path = Path(path)
     tmp = temp_name(resolve_output(path))
     raw = data.encode() if isinstance(data, str) else bytes(data)
@@ -152,9 +125,8 @@ def write_atomically(path: PathLike, data: Union[bytes, str]) -> Path:
 
 
 def check_room(folder: PathLike, need: int, path: PathLike) -> None:
-    """Raise :class:`StorageError` naming ``path`` when ``need`` bytes cannot be written into ``folder``: over
-    its free space, or over this process's file-size limit (``RLIMIT_FSIZE``). Used before a long write
-    whose failure midway would leave a library's file half written (the HDF5 merge)."""
+    """Raise :class:`StorageError` naming ``path`` when ``need`` bytes exceed ``folder``'s free space or this
+    process's ``RLIMIT_FSIZE``: before a write whose failure midway would leave a file half written."""
     try:
         free = shutil.disk_usage(folder).free
     except OSError:
@@ -188,15 +160,14 @@ def storage_error(exc: BaseException, path: PathLike) -> Optional[StorageError]:
     (from its errno, or from the text HDF5 / SQLite put it in); None for any other error."""
     code = _errno_of(exc)
     text = str(exc).lower()
-    where = path
     if code in NO_SPACE_ERRNOS or any(t in text for t in _NO_SPACE_TEXT):
         why = os.strerror(code) if code in NO_SPACE_ERRNOS else "no space left on device"
         if code == errno.EFBIG:
             why = "no space left: the file-size limit of this process is reached (File too large)"
-        return StorageError(f"cannot write '{where}': {why}; the previous output is kept, free some space "
+        return StorageError(f"cannot write '{path}': {why}; the previous output is kept, free some space "
                             f"and run again")
     if code in DENIED_ERRNOS:
-        return StorageError(f"cannot write '{where}': {os.strerror(code)}")
+        return StorageError(f"cannot write '{path}': {os.strerror(code)}")
     return None
 
 
@@ -224,9 +195,8 @@ OUTPUT_KINDS = {
 
 
 def check_output_kind(path: PathLike, kind: str, what: str) -> None:
-    """An existing, non-empty file at ``path`` is of ``kind`` (a key of :data:`OUTPUT_KINDS`), judged by its
-    first bytes; otherwise a ValueError naming ``what``: a file of another kind (an image, a document) is
-    never replaced, with or without ``--overwrite``. A missing or empty file passes."""
+    """A ValueError naming ``what`` unless a file at ``path`` is missing, empty or of ``kind`` (a key of
+    :data:`OUTPUT_KINDS`) by its first bytes: another kind of file is never replaced, even with ``--overwrite``."""
     if kind not in OUTPUT_KINDS:
         raise ValueError(f"unknown output kind {kind!r}: one of {', '.join(OUTPUT_KINDS)}")
     path = Path(path)
@@ -244,9 +214,8 @@ def check_output_kind(path: PathLike, kind: str, what: str) -> None:
 
 
 def check_output_file(path: PathLike, what: str, kind: str | None = None) -> Path:
-    """``path`` (a file about to be written) can be written: not a folder, no file in the way among its
-    folders, its folder exists and is writable, and (``kind``, see :func:`check_output_kind`) a file already
-    there is of the kind written. Raises ValueError naming ``what`` (e.g. ``--out``)."""
+    """``path``, or a ValueError naming ``what`` (e.g. ``--out``) unless it can be written: not a folder, no file
+    among its folders, its folder exists and is writable, a file there is of ``kind`` (:func:`check_output_kind`)."""
     path = Path(path)
     if path.is_dir():
         raise ValueError(f"{what}: '{path}' is a folder, not a file")
@@ -280,16 +249,13 @@ def _holder_text() -> str:
 
 
 class OutputLock:
-    """The one-writer lock of ``output``: ``flock(LOCK_EX | LOCK_NB)`` on ``<output>.lock`` (beside the link's
-    target for a symbolic link ``output``: every name of one file shares one lock).
+    """The one-writer lock of ``output``: ``flock(LOCK_EX | LOCK_NB)`` on ``<output>.lock`` beside its target.
 
-    One process at a time: ``acquire()`` raises :class:`OutputLocked` naming the holder (its pid, host and
-    command, which it wrote into the lock file) when another process holds the lock. Within one process the
-    lock is shared: every ``OutputLock`` of the same lock file holds it together (a count), and the last
-    ``release()`` removes the file and unlocks it. An acquirer checks that the file it locked is still the
-    one at the path (a releaser may have removed it meanwhile) and tries again otherwise. A process killed
-    while holding it leaves the file, unlocked: the next writer goes ahead. Use as a context manager or
-    call ``acquire`` / ``release``.
+    ``acquire()`` raises :class:`OutputLocked` naming the holder (pid, host, command: written into the lock
+    file) when another process holds it. Within one process it is shared (a count); the last ``release()``
+    removes the file and unlocks it. An acquirer re-checks that the file it locked is still the one at the
+    path (a releaser may have removed it) and tries again otherwise. A killed holder leaves the file
+    unlocked: the next writer goes ahead. A context manager, or ``acquire`` / ``release``.
     """
 
     _held: Dict[str, List[int]] = {}  # lock file (real path) -> [descriptor, holders] of this process
