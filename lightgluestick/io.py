@@ -1,8 +1,5 @@
-"""Image loading: paths, numpy arrays and tensors into one float tensor ``[C, H, W]``.
-
-Every decoding problem becomes one :class:`ValueError` (or :class:`TypeError` for a wrong type)
-that names the input; nothing is modified in place.
-"""
+"""Image loading: paths, numpy arrays and tensors into one float tensor ``[C, H, W]``; every problem is one
+ValueError (TypeError: a wrong type) naming the input; nothing is modified in place."""
 
 from __future__ import annotations
 
@@ -38,8 +35,7 @@ _INT_TENSOR_DTYPES = tuple(getattr(torch, n) for n in ("uint8", "int8", "int16",
 
 
 def _float_to_unit(x, name: str, lo, hi):
-    """The one rule for float images: values in [0, 1]; within FLOAT_TOLERANCE outside it they are
-    clipped; further out is a ValueError (an 8-bit image stored as float must be divided by 255)."""
+    """The one rule for float images: in [0, 1], clipped within FLOAT_TOLERANCE of it, else a ValueError."""
     if lo < -FLOAT_TOLERANCE or hi > 1.0 + FLOAT_TOLERANCE:
         raise ValueError(
             f"float image {name} has values in [{float(lo):.4g}, {float(hi):.4g}]; float images must be in "
@@ -49,9 +45,8 @@ def _float_to_unit(x, name: str, lo, hi):
 
 
 def _integer_scale(dtype, name: str, lo: int, hi: int) -> float:
-    """The one rule for integer images: scaled by the dtype's range (uint8 / 255, uint16 / 65535,
-    int16 / 32767, ...); negative values are an error; a warning when the values use under 1/16 of
-    the range (e.g. 8-bit data in a uint16 array), since the image then comes out nearly black."""
+    """The one rule for integer images, the divisor: the dtype's max (negative values: ValueError; a warning
+    when they use under 1/16 of the range, e.g. 8-bit data in a uint16 array: it comes out dark)."""
     import warnings
 
     info = np.iinfo(dtype)
@@ -77,10 +72,9 @@ def _array_to_float(arr: np.ndarray, name: str) -> np.ndarray:
         if out.size:
             out = _float_to_unit(out, name, out.min(), out.max())
     elif np.issubdtype(arr.dtype, np.integer):
-        if arr.size == 0:
-            out = arr.astype(np.float32)
-        else:
-            out = arr.astype(np.float32) / _integer_scale(arr.dtype, name, int(arr.min()), int(arr.max()))
+        out = arr.astype(np.float32)
+        if arr.size:
+            out /= _integer_scale(arr.dtype, name, int(arr.min()), int(arr.max()))
     else:
         raise TypeError(f"image {name} has unsupported dtype {arr.dtype}")
     if out.ndim == 2:
@@ -94,12 +88,11 @@ def _check_shape(hwc: Tuple[int, ...], name: str, layout: str = "HxWxC") -> None
         raise ValueError(f"image {name} must be HxW or {layout}, got shape {hwc}")
     h, w, c = hwc
     given = (h, w, c) if layout == "HxWxC" else (c, h, w)
-    if c not in (1, 3, 4) and layout == "HxWxC" and given[0] in (1, 3, 4):
-        raise ValueError(f"image {name}: numpy arrays are read as HxWxC (channels last); shape {given} looks "
-                         "like CxHxW: pass array.transpose(1, 2, 0)")
-    if c not in (1, 3, 4) and layout == "CxHxW" and given[-1] in (1, 3, 4):
-        raise ValueError(f"image {name}: tensors are read as CxHxW (channels first); shape {given} looks "
-                         "like HxWxC: pass tensor.permute(2, 0, 1)")
+    if c not in (1, 3, 4) and (given[0] if layout == "HxWxC" else given[-1]) in (1, 3, 4):
+        what, fix = (("numpy arrays", "CxHxW: pass array.transpose(1, 2, 0)") if layout == "HxWxC" else
+                     ("tensors", "HxWxC: pass tensor.permute(2, 0, 1)"))
+        order = "channels last" if layout == "HxWxC" else "channels first"
+        raise ValueError(f"image {name}: {what} are read as {layout} ({order}); shape {given} looks like {fix}")
     if h == 0 or w == 0:
         raise ValueError(f"image {name} is empty (size {w}x{h}, read as {layout})")
     if h < MIN_SIDE or w < MIN_SIDE:
@@ -132,8 +125,7 @@ _PIL_LOCK = threading.Lock()
 
 
 def image_format(head: bytes) -> Optional[str]:
-    """The name of the image format whose signature starts ``head`` (the file's first bytes), among
-    those we decode; None for any other content."""
+    """The format we decode whose signature starts ``head`` (a file's first bytes), or None."""
     for name, test in _FORMATS:
         if test(head):
             return name
@@ -194,10 +186,8 @@ def _own_header_size(path: Path, fmt: str) -> Optional[Tuple[int, int]]:
 
 
 def image_size_from_header(path: Union[str, os.PathLike]) -> Optional[Tuple[int, int]]:
-    """``(W, H)`` read from the file header without decoding the pixels: Pillow (lazily, its
-    decompression-bomb check and warning off: :func:`read_image_array`'s ``max_pixels`` decides) for the
-    formats it reads, our own reading of the header for Radiance HDR, PFM and Sun raster. None when the
-    file is not one of the formats we decode (:func:`image_format`) or its header cannot be read."""
+    """``(W, H)`` from the file header, undecoded (Pillow, its bomb check off: ``max_pixels`` decides; our own
+    reading for Radiance HDR, PFM and Sun raster); None for another format or an unreadable header."""
     p = Path(path)
     with open(p, "rb") as fh:
         fmt = image_format(fh.read(64))
@@ -224,8 +214,7 @@ def image_size_from_header(path: Union[str, os.PathLike]) -> Optional[Tuple[int,
 
 
 def _checked_file(p: Path, max_pixels: int | None) -> tuple[str, tuple[int, int] | None]:
-    """The checks :func:`read_image_array` makes before reading ``p``: ``(format name, (W, H) from the
-    header or None when ``max_pixels`` is None and the header was not read)``; ValueError naming ``p``."""
+    """The checks before reading ``p``: ``(format, (W, H) or None where max_pixels is None)``; else ValueError."""
     if not p.exists():
         raise ValueError(f"image file not found: '{p}'")
     if p.is_dir():
@@ -263,10 +252,8 @@ def _checked_file(p: Path, max_pixels: int | None) -> tuple[str, tuple[int, int]
 
 
 def check_image_file(path: str | os.PathLike, max_pixels: int | None = MAX_DECODE_PIXELS) -> tuple[int, int]:
-    """Check an image file without decoding its pixels: what :func:`read_image_array` checks before reading
-    it (it exists, is a file, is not empty, starts like a format we decode, is within ``max_pixels``),
-    and its header's size (``(W, H)``, returned; the EXIF orientation is not applied) is at least
-    ``MIN_SIDE`` a side. ValueError naming the file otherwise; a damaged body is found when decoding."""
+    """The header's ``(W, H)`` (EXIF orientation not applied) of an image file that passes, undecoded, the
+    checks of :func:`read_image_array` and has ``MIN_SIDE`` px a side; else a ValueError naming the file."""
     p = Path(path)
     fmt, size = _checked_file(p, max_pixels)
     if size is None:
@@ -280,15 +267,11 @@ def check_image_file(path: str | os.PathLike, max_pixels: int | None = MAX_DECOD
 
 def read_image_array(path: Union[str, os.PathLike], max_pixels: Optional[int] = MAX_DECODE_PIXELS,
                      exif: bool = True) -> np.ndarray:
-    """Decode an image file to a numpy array ``[H, W]`` or ``[H, W, 3]`` in RGB order, any bit depth
-    (an alpha channel is dropped).
+    """Decode an image file to a numpy array ``[H, W]``, ``[H, W, 3]`` (RGB) or ``[H, W, 4]``, any bit depth.
 
-    Before the file is read: its first bytes must be those of a format we decode (:func:`image_format`:
-    JPEG, PNG, TIFF, BMP, WebP, JPEG 2000, PNM, PFM, Radiance HDR, Sun raster), its header must give its
-    size, and (unless ``max_pixels`` is None) the size must be at most ``max_pixels`` pixels and the file
-    at most 8 bytes a pixel of that limit (plus 64 MiB). ``exif``: apply the file's EXIF orientation
-    (OpenCV's ``IMREAD_ANYCOLOR | IMREAD_ANYDEPTH`` does), so a photo taken upright comes out upright;
-    ``False`` keeps the sensor orientation."""
+    Before reading: its first bytes must be those of a format we decode (:func:`image_format`), and unless
+    ``max_pixels`` is None its header's size at most ``max_pixels`` and the file at most 8 bytes a pixel of
+    that (plus 64 MiB). ``exif``: apply the EXIF orientation (False: the sensor's)."""
     import cv2
 
     p = Path(path)
@@ -316,17 +299,12 @@ def load_image(image: ImageLike, grayscale: bool = False, max_pixels: Optional[i
     """Load an image into a float32 tensor ``[C, H, W]`` in ``[0, 1]``.
 
     Args:
-        image: a path; a numpy array ``[H, W]`` / ``[H, W, C]`` (uint8, uint16 or float in [0, 1]; channels in
-            RGB order); or a tensor ``[H, W]``, ``[C, H, W]`` or ``[1, C, H, W]``. Alpha channels are
-            dropped. One rule for values, arrays and tensors alike: **floats** must be in [0, 1]
-            (values up to ``FLOAT_TOLERANCE`` = 0.02 outside are clipped, e.g. bicubic overshoot;
-            further out is a ValueError: divide 8-bit data by 255); **integers** are scaled by
-            their dtype's range (uint8 / 255, uint16 / 65535, int16 / 32767, ...), with a warning
-            when the values use under 1/16 of it (8-bit data in a uint16 array); negative integers
-            are an error; bool is 0 / 1.
+        image: a path; a numpy array ``[H, W]`` / ``[H, W, C]`` (RGB); or a tensor ``[H, W]``, ``[C, H, W]``
+            or ``[1, C, H, W]``; alpha is dropped. **Floats** must be in [0, 1] (up to ``FLOAT_TOLERANCE``
+            outside is clipped); **integers** are divided by their dtype's max (uint8 / 255, uint16 / 65535,
+            ...; a warning under 1/16 of it; negative: an error); bool is 0 / 1.
         grayscale: convert to one channel (0.299 R + 0.587 G + 0.114 B).
-        max_pixels: refuse files whose header says more pixels than this, before decoding
-            (default ``MAX_DECODE_PIXELS`` = 120 MP; None: no limit).
+        max_pixels: refuse files whose header says more pixels, before decoding (None: no limit).
         exif: files only: apply the EXIF orientation (default); False keeps the sensor orientation.
 
     Returns:
@@ -338,11 +316,9 @@ def load_image(image: ImageLike, grayscale: bool = False, max_pixels: Optional[i
         TypeError: unsupported input type or dtype.
     """
     name = _describe(image)
-    if isinstance(image, (str, os.PathLike)):
-        hwc = _array_to_float(read_image_array(image, max_pixels=max_pixels, exif=exif), name)
-        _check_shape(hwc.shape, name)
-        t = torch.from_numpy(np.ascontiguousarray(hwc.transpose(2, 0, 1)))
-    elif isinstance(image, np.ndarray):
+    if isinstance(image, (str, os.PathLike, np.ndarray)):
+        if not isinstance(image, np.ndarray):
+            image = read_image_array(image, max_pixels=max_pixels, exif=exif)
         hwc = _array_to_float(image, name)
         _check_shape(hwc.shape, name)
         t = torch.from_numpy(np.ascontiguousarray(hwc.transpose(2, 0, 1)))
@@ -365,11 +341,8 @@ def load_image(image: ImageLike, grayscale: bool = False, max_pixels: Optional[i
             if t.numel():
                 t = _float_to_unit(t, name, float(t.min()), float(t.max()))
         elif t.dtype in _INT_TENSOR_DTYPES:
-            if t.numel():
-                npdt = np.dtype(str(t.dtype).replace("torch.", ""))
-                t = t.float() / _integer_scale(npdt, name, int(t.min()), int(t.max()))
-            else:
-                t = t.float()
+            npdt = np.dtype(str(t.dtype).replace("torch.", ""))
+            t = t.float() / _integer_scale(npdt, name, int(t.min()), int(t.max())) if t.numel() else t.float()
         else:
             raise TypeError(f"image tensor {name} has unsupported dtype {t.dtype}")
         _check_shape((t.shape[1], t.shape[2], t.shape[0]), name, layout="CxHxW")
@@ -385,12 +358,8 @@ def load_image(image: ImageLike, grayscale: bool = False, max_pixels: Optional[i
 
 
 def resize_image(image: torch.Tensor, max_side: int) -> Tuple[torch.Tensor, Tuple[float, float]]:
-    """Resize ``[C, H, W]`` so that its longer side is at most ``max_side`` (antialiased bilinear).
-
-    Returns ``(resized, (sx, sy))`` with ``s = new / old`` per axis ((1, 1) when no resize was
-    needed). Pixel coordinates convert as ``x_old = (x_new + 0.5) / sx - 0.5`` (pixel centres at
-    integers), see :func:`unscale_points`.
-    """
+    """``[C, H, W]`` with its longer side at most ``max_side`` (antialiased bilinear) and ``(sx, sy)``, ``new /
+    old`` per axis: ``x_old = (x_new + 0.5) / sx - 0.5`` (pixel centres at integers, :func:`unscale_points`)."""
     if max_side is None or max_side <= 0:
         return image, (1.0, 1.0)
     h, w = image.shape[-2:]
