@@ -5,15 +5,11 @@
 >>> wf = fe.extract("a.jpg")                            # detected segments
 >>> wf = fe.extract("a.jpg", segments=my_segments)      # your own [L, 2, 2] segments, used as given
 
-:class:`FrontendConfig` holds every front-end default in one place; :class:`Frontend` loads an image
-once (EXIF orientation applied, pixel limits checked), resizes it, detects or takes the segments,
-merges their endpoints into junctions, describes keypoints and junctions in one pass and assembles
-the :class:`~lightgluestick.types.Wireframe`. It builds no matcher: evaluation, training and
-``Pipeline`` all share it.
-
-Coordinates: (x, y) pixels, centre of the top-left pixel = (0, 0). A :class:`Wireframe` is in the
-pixels of the *processed* (possibly resized) image; ``wireframe.scale`` = processed px per original px,
-and :meth:`Frontend.to_original` maps its points back.
+:class:`FrontendConfig` holds every front-end default; :class:`Frontend` (no matcher: evaluation, training
+and ``Pipeline`` share it) loads, resizes, detects or takes the segments, merges their endpoints into
+junctions, describes keypoints and junctions in one pass and assembles the Wireframe. Coordinates: (x, y)
+px, centre of the top-left pixel = (0, 0), in the *processed* image; ``wireframe.scale`` = processed px per
+original px (:meth:`Frontend.to_original` maps back).
 """
 
 from __future__ import annotations
@@ -36,9 +32,8 @@ PathLike = Union[str, os.PathLike]
 
 #: Default longer-side limit in px (downscale only; see :attr:`FrontendConfig.resize`).
 DEFAULT_RESIZE = 1280
-#: Largest image (width x height, after ``resize``) processed by default: ALIKED's memory grows with the
-#: pixel count, so larger images are refused with an error that names ``resize`` instead of exhausting
-#: memory.
+#: Largest image (width x height, after ``resize``) processed by default (ALIKED's memory grows with the
+#: pixel count): larger ones are refused with an error naming ``resize``.
 DEFAULT_MAX_PIXELS = 2048 * 2048
 
 #: the feature types (:data:`lightgluestick.weights.FEATURE_TYPES`)
@@ -92,23 +87,18 @@ class FrontendConfig:
             ``"superpoint"`` (non-commercial weights: pass ``superpoint_weights``).
         lines: segment detector, ``"opencv"`` (Apache-2.0) or ``"pytlsd"`` (optional AGPL extra).
         max_keypoints, max_lines: per image; ``None`` = no limit, ``0`` = none, ``N`` = the strongest N.
-        merge_radius: endpoint-merge and keypoint-removal radius in px of the processed image
-            (official: 3).
-        resize: downscale so that the longer side is at most this many px (``None``: full size);
-            never upscales. Results are reported in the original image's pixels. Default
-            :data:`DEFAULT_RESIZE` (memory and accuracy of the choice: docs/results.md, "Default resize").
-        max_pixels: refuse a processed image larger than this (width x height) with an error naming
-            ``resize`` (None: no limit).
+        merge_radius: endpoint-merge and keypoint-removal radius in px of the processed image (official: 3).
+        resize: downscale the longer side to at most this many px (``None``: full size; never upscales;
+            results in the original pixels); memory and accuracy of the default: docs/results.md, "Default resize".
+        max_pixels: refuse a larger processed image (width x height) with an error naming ``resize`` (None: no limit).
         max_decode_pixels: refuse files whose header says more pixels than this, before decoding.
-        exif: apply the EXIF orientation of image files (a phone photo shot upright comes out
-            upright); ``False`` keeps the sensor orientation.
+        exif: apply the EXIF orientation of image files (``False``: the sensor orientation).
         device: ``"cpu"``, ``"cuda"``, ... (None: CUDA when available).
         official: reproduce the official front-end exactly (None: True for SuperPoint).
         superpoint_weights: path of SuperPoint weights (``features="superpoint"`` only).
-        precision: the extractor's compute precision, ``"fp32"``, ``"fp16"``, ``"bf16"`` or ``"auto"``
-            (fp16 on CUDA; bf16 on a CPU only where it is measured faster, else fp32: never a slower
-            mode; :func:`~lightgluestick.matching.lightgluestick.resolve_precision`). Reduced modes run
-            the network under ``torch.autocast``; keypoints, scores and descriptors come back float32.
+        precision: the extractor's, ``"fp32"``, ``"fp16"``, ``"bf16"`` or ``"auto"`` (never a slower mode:
+            :func:`~lightgluestick.matching.lightgluestick.resolve_precision`); reduced modes run under
+            ``torch.autocast``, outputs come back float32.
     """
 
     features: str = "aliked"
@@ -192,30 +182,13 @@ class Frontend:
         self.extractor = extractor(cfg.features, max_keypoints=ex_max, device=self.device, **kw).eval()
         self.line_detector = LineDetector(method=cfg.lines, max_lines=cfg.max_lines, official_coordinates=self.official)
 
-    # convenience views of the config (used by evaluation and training)
-    @property
-    def features_name(self) -> str:
-        return self.config.features
-
-    @property
-    def merge_radius(self) -> float:
-        return float(self.config.merge_radius)
-
-    @property
-    def resize(self) -> Optional[int]:
-        return self.config.resize
-
-    @property
-    def max_lines(self) -> Optional[int]:
-        return self.config.max_lines
-
-    @property
-    def max_keypoints(self) -> Optional[int]:
-        return self.config.max_keypoints
-
-    @property
-    def descriptor_dim(self) -> int:
-        return int(self.extractor.descriptor_dim)
+    # views of the config (used by evaluation and training)
+    features_name = property(lambda self: self.config.features)
+    merge_radius = property(lambda self: float(self.config.merge_radius))
+    resize = property(lambda self: self.config.resize)
+    max_lines = property(lambda self: self.config.max_lines)
+    max_keypoints = property(lambda self: self.config.max_keypoints)
+    descriptor_dim = property(lambda self: int(self.extractor.descriptor_dim))
 
     def __repr__(self) -> str:
         return f"Frontend({self.config})"
@@ -300,20 +273,15 @@ class Frontend:
 
     def extract(self, image: ImageLike, segments: Any = None, segment_scores: Any = None,
                 timings: Optional[Dict[str, float]] = None) -> Wireframe:
-        """Wireframe of one image (a path, an ``HxW``/``HxWxC`` array or a ``[C, H, W]`` tensor).
+        """The :class:`Wireframe` (processed pixels; ``scale`` maps back) of one image, decoded once.
 
         Args:
-            image: the image; decoded once.
+            image: a path, an ``HxW``/``HxWxC`` array or a ``[C, H, W]`` tensor.
             segments: optional ``[L, 2, 2]`` (or ``[L, 4]``) segments in the **original** image's pixels,
-                used as given (no detection, no reordering; only those shorter than
-                :data:`MIN_GIVEN_LENGTH` px at the processing size, whose endpoints coincide, are left out,
-                with a warning that counts them): ``wireframe.line_index`` maps each wireframe line to its row.
+                used as given (only those under :data:`MIN_GIVEN_LENGTH` px at the processing size are left
+                out, with a warning): ``wireframe.line_index`` maps each wireframe line to its row.
             segment_scores: optional ``[L]`` ranking scores of ``segments`` (default ``sqrt(length)``).
             timings: optional dict that receives per-stage milliseconds.
-
-        Returns:
-            :class:`Wireframe` in the processed image's pixels; ``wireframe.scale`` maps back
-            (:meth:`to_original`).
         """
         timings = {} if timings is None else timings
         t = time.perf_counter()
@@ -371,15 +339,13 @@ def lap(timings: Dict[str, float], key: str, t0: float) -> float:
     return t1
 
 
-
-# ------------------------------------------------------------------ command-line options
 def add_frontend_arguments(p: Any, num_workers: bool = False) -> None:
-    """The front-end options of the commands that extract image folders (``extract``, ``reconstruct``),
-    defaults from :class:`FrontendConfig` (one place), the options themselves from :mod:`lightgluestick.options`;
-    ``p``: a parser or an argument group."""
+    """The front-end options (:mod:`lightgluestick.options`) of ``extract`` / ``reconstruct`` on ``p`` (a
+    parser or an argument group), defaults from :class:`FrontendConfig`."""
     from .options import add_frontend_options
 
     add_frontend_options(p, FrontendConfig(), num_workers=num_workers)
+
 
 __all__ = ["Frontend", "FrontendConfig", "DEFAULT_MAX_PIXELS", "DEFAULT_RESIZE", "resolve_device", "lap",
            "add_frontend_arguments"]
