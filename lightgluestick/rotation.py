@@ -1,13 +1,9 @@
 """Quarter turns of an image and of coordinates, and the rotation search's choice rule.
 
-The point extractors and the matcher are not rotation invariant, so a pair whose second image is turned by
-a quarter turn gives almost no matches. :meth:`lightgluestick.Pipeline.match` with ``rotations=`` also
-matches image 1 after exact quarter turns (``np.rot90``, no interpolation) and keeps the best turn; every
-coordinate of its result stays in the pixels of image 1 as given.
-
-Conventions: a turn is counter-clockwise, in degrees, one of 0, 90, 180, 270 (``k = angle // 90`` quarter
-turns, as ``np.rot90(image, k)``). The centre of the top-left pixel is (0, 0), so one CCW quarter turn of an
-image of width ``W`` moves pixel ``(x, y)`` to ``(y, W - 1 - x)``.
+The extractors and the matcher are not rotation invariant: :meth:`lightgluestick.Pipeline.match` with
+``rotations=`` also matches image 1 after exact quarter turns (``np.rot90``) and keeps the best, its result
+in image 1's pixels as given. A turn is counter-clockwise, in degrees, one of 0, 90, 180, 270 (``np.rot90(image,
+angle // 90)``); with the top-left pixel centre at (0, 0) one turn moves ``(x, y)`` to ``(y, W - 1 - x)``.
 """
 
 from __future__ import annotations
@@ -36,15 +32,8 @@ Array = np.ndarray | torch.Tensor
 
 
 def check_rotations(rotations: Any) -> tuple[int, ...]:
-    """Validate a list of turns: ints, multiples of 90 in [0, 360), no repeats, not empty.
-
-    Args:
-        rotations: a sequence of ints (degrees, counter-clockwise), or the string ``"all"``.
-    Returns:
-        the turns as a tuple, in the order given.
-    Raises:
-        ValueError: anything else (a float, a bool, 45, 360, -90, a repeated angle, an empty list).
-    """
+    """``rotations`` (ints, degrees counter-clockwise, or ``"all"``) as a tuple in the given order; a
+    ValueError unless they are distinct multiples of 90 in [0, 360), at least one (no float, bool, 45, -90)."""
     if isinstance(rotations, str):
         if rotations.strip().lower() == "all":
             return ALL_ROTATIONS
@@ -69,9 +58,8 @@ def parse_rotations(text: str) -> tuple[int, ...]:
     """``"0,90,180,270"`` or ``"all"`` (the command-line form) -> :func:`check_rotations` of it."""
     if text.strip().lower() == "all":
         return ALL_ROTATIONS
-    parts = [p.strip() for p in text.split(",")]
     values = []
-    for p in parts:
+    for p in (p.strip() for p in text.split(",")):
         try:
             values.append(int(p))
         except ValueError:
@@ -95,31 +83,22 @@ def turn_image(image: Any, angle: int) -> Any:
 
 
 def turn_points(xy: Array, angle: int, size: tuple[int, int]) -> Array:
-    """Coordinates ``[..., 2]`` (x, y) of an image of ``size (W, H)`` -> the same points in that image
-    turned counter-clockwise by ``angle`` degrees (exact; the top-left pixel centre is (0, 0)).
-
-    One quarter turn: ``(x, y) -> (y, W - 1 - x)``. Returns the type it was given (numpy or torch)."""
+    """Points ``[..., 2]`` (x, y) of an image of ``size (W, H)`` in that image turned counter-clockwise by
+    ``angle`` degrees (exact; one turn: ``(x, y) -> (y, W - 1 - x)``), as the type given (numpy or torch)."""
     k = (angle // 90) % 4
     w, h = size
+    stack = torch.stack if isinstance(xy, torch.Tensor) else np.stack
     out = xy
     for _ in range(k):
-        x, y = out[..., 0], out[..., 1]
-        out = _stack(y, (w - 1) - x, out)
+        out = stack([out[..., 1], (w - 1) - out[..., 0]], -1)
         w, h = h, w
     return out
 
 
 def unturn_points(xy: Array, angle: int, size: tuple[int, int]) -> Array:
-    """Inverse of :func:`turn_points`: coordinates in the image turned by ``angle`` -> the image as given
-    (``size (W, H)`` is the size of the image **as given**)."""
+    """Inverse of :func:`turn_points` (``size (W, H)``: the image's **as given**)."""
     k = (angle // 90) % 4
     return turn_points(xy, (4 - k) % 4 * 90, turned_size(size, angle))
-
-
-def _stack(x: Array, y: Array, like: Array) -> Array:
-    if isinstance(like, torch.Tensor):
-        return torch.stack([x, y], -1)
-    return np.stack([x, y], -1)
 
 
 def turn_score(rule: str, points0: np.ndarray, points1: np.ndarray, point_scores: np.ndarray,
@@ -149,11 +128,8 @@ def turn_score(rule: str, points0: np.ndarray, points1: np.ndarray, point_scores
         _, info = estimate_homography(points0 if len(points0) else None, points1 if len(points0) else None,
                                       lines0 if len(line_scores) else None, lines1 if len(line_scores) else None,
                                       threshold=threshold, seed=0, max_iters=2000)
-        n = 0
-        for key in ("point_inliers", "line_inliers"):
-            if info.get(key) is not None:
-                n += int(np.asarray(info[key], bool).sum())
-        return float(n)
+        return float(sum(int(np.asarray(info[key], bool).sum()) for key in ("point_inliers", "line_inliers")
+                         if info.get(key) is not None))
     if rule == "fundamental":
         import cv2
 

@@ -1,17 +1,10 @@
 """Shared data types and conventions (imports nothing else from the package).
 
-Coordinate convention (fixed once, here)
-----------------------------------------
-All coordinates in this package are ``(x, y)`` in pixels of the image *as given*, ``x`` = column,
-``y`` = row, and **the centre of the top-left pixel is (0, 0)** (the convention of
-``cv2.warpPerspective`` and of homographies in the shipped datasets). Converters at the edges:
-
-* SuperPoint (official) emits ``integer + 0.5``; we keep its keypoints exactly as the official
-  code does when parity is asked for, see :mod:`lightgluestick.features.superpoint`.
-* OpenCV's LSD puts endpoints about ``0.5 / scale`` px up-left of pytlsd's; the line detector
-  converts them, see :mod:`lightgluestick.lines.lsd`.
-
-Shapes use ``N`` keypoints, ``L`` line segments, ``J`` junctions, ``D`` descriptor channels.
+Coordinates, fixed once here: ``(x, y)`` pixels of the image *as given* (``x`` column, ``y`` row), **the
+centre of the top-left pixel is (0, 0)** (``cv2.warpPerspective``'s convention and the shipped datasets').
+Converted at the edges: official SuperPoint's ``integer + 0.5`` (kept where parity is asked for,
+:mod:`lightgluestick.features.superpoint`) and OpenCV LSD's ``0.5 / scale`` px offset from pytlsd
+(:mod:`lightgluestick.lines.lsd`). Shapes: ``N`` keypoints, ``L`` segments, ``J`` junctions, ``D`` channels.
 """
 
 from __future__ import annotations
@@ -44,12 +37,8 @@ class Features:
         return int(self.keypoints.shape[0])
 
     def to(self, device) -> "Features":
-        return replace(
-            self,
-            keypoints=self.keypoints.to(device),
-            scores=self.scores.to(device),
-            descriptors=self.descriptors.to(device),
-        )
+        return replace(self, keypoints=self.keypoints.to(device), scores=self.scores.to(device),
+                       descriptors=self.descriptors.to(device))
 
 
 @dataclass
@@ -79,8 +68,7 @@ class Wireframe:
         node_scores: ``[J + K]``.
         node_descriptors: ``[J + K, D]``.
         num_junctions: ``J``.
-        lines: ``[L, 2, 2]`` segments snapped to their junctions
-            (``lines[l, e] == nodes[lines_junc_idx[l, e]]``).
+        lines: ``[L, 2, 2]`` segments snapped to their junctions (``lines[l, e] == nodes[lines_junc_idx[l, e]]``).
         lines_junc_idx: ``[L, 2]`` int64 node index of each endpoint (``< J``).
         line_scores: ``[L]`` normalised line scores.
         orig_lines: ``[L, 2, 2]`` the detected segments before snapping (what users draw).
@@ -104,26 +92,16 @@ class Wireframe:
     #: processed px per original px (x, y): ``(1, 1)`` unless the front-end resized the image
     scale: Tuple[float, float] = (1.0, 1.0)
 
-    @property
-    def num_nodes(self) -> int:
-        return int(self.nodes.shape[0])
-
-    @property
-    def num_lines(self) -> int:
-        return int(self.lines.shape[0])
+    num_nodes = property(lambda self: int(self.nodes.shape[0]))
+    num_lines = property(lambda self: int(self.lines.shape[0]))
 
     def matcher_inputs(self, i: int, with_image_size: bool = True) -> Dict[str, torch.Tensor]:
-        """The official matcher input keys of view ``i`` (0 or 1), batch size 1.
-
-        Returns ``keypoints{i}`` ``[1, N, 2]``, ``keypoint_scores{i}`` ``[1, N]``,
-        ``descriptors{i}`` ``[1, N, D]``, ``lines{i}`` ``[1, L, 2, 2]``, ``lines_junc_idx{i}``
-        ``[1, L, 2]``, ``line_scores{i}`` ``[1, L]`` and ``view{i}`` = ``{"image_size": [1, 2]}``
-        (``(W, H)``; omitted when ``with_image_size`` is False, as the official demo does).
-        """
+        """The official matcher inputs of view ``i`` (0 or 1), batch size 1: ``keypoints{i}`` ``[1, N, 2]``,
+        ``keypoint_scores{i}`` ``[1, N]``, ``descriptors{i}`` ``[1, N, D]``, ``lines{i}`` ``[1, L, 2, 2]``,
+        ``lines_junc_idx{i}`` ``[1, L, 2]``, ``line_scores{i}`` ``[1, L]`` and ``view{i}`` = ``{"image_size":
+        [1, 2]}`` (``(W, H)``; omitted when ``with_image_size`` is False, as the official demo does)."""
         w, h = self.image_size
-        view = {}
-        if with_image_size:
-            view["image_size"] = torch.tensor([[float(w), float(h)]], device=self.nodes.device)
+        view = {"image_size": torch.tensor([[float(w), float(h)]], device=self.nodes.device)} if with_image_size else {}
         return {
             f"keypoints{i}": self.nodes[None],
             f"keypoint_scores{i}": self.node_scores[None],
