@@ -1,19 +1,12 @@
-"""Checks of what is read from ``features.h5`` and ``matches.h5`` (ours, hand-edited or foreign).
+"""Checks of what is read from ``features.h5`` and ``matches.h5`` (ours, hand-edited or foreign), for every
+reader: a missing group, dataset or attribute, a wrong shape or dtype, a non-finite coordinate, an empty
+image size or an index out of range is a ValueError naming the file, the group and the key.
 
-Every reader goes through these: a missing group, dataset or attribute, a wrong shape or dtype, a
-non-finite coordinate, an empty image size or an index out of range is a ValueError naming the file, the
-group and the key, never a KeyError or an IndexError from deep inside, never silent garbage.
-
-Stored matches carry a **fingerprint** of the features they index: per image, ``"<N>:<hash>"`` with ``N``
-the node count and ``hash`` the first 16 hex digits of the SHA-256 of its ``keypoints`` (float32,
-little-endian, C order), as the pair attributes ``fingerprint0`` / ``fingerprint1``
-(:func:`keypoints_fingerprint`). A pair whose fingerprints differ from the features' is matched again by
-``match-pairs`` and refused by every other reader (:func:`check_pair_fingerprints`).
-
-* :func:`read_image_group`: datasets and attributes of one image of ``features.h5``, checked;
-* :func:`check_image_arrays`: the same checks on arrays already read;
-* :func:`check_pair_arrays`: ``matches0`` / ``line_matches0`` of one pair against the two images;
-* :func:`check_hloc_view`: the tensors hloc's loader passes for one image of our ``features.h5``.
+Stored matches carry per image a **fingerprint** of the features they index, ``"<N>:<hash>"`` (node count,
+first 16 hex digits of the SHA-256 of ``keypoints`` as little-endian float32 in C order), as the pair
+attributes ``fingerprint0`` / ``fingerprint1`` (:func:`keypoints_fingerprint`): a pair whose fingerprints
+differ from the features' is matched again by ``match-pairs`` and refused by every other reader
+(:func:`check_pair_fingerprints`).
 """
 
 from __future__ import annotations
@@ -38,22 +31,19 @@ def _shape(a: np.ndarray) -> str:
     return "x".join(str(s) for s in a.shape) or "scalar"
 
 
-def _floats(where: str, key: str, a: np.ndarray, shape: Tuple[Optional[int], ...]) -> None:
-    if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
-        raise _fail(where, key, f"dtype {a.dtype}, expected floats")
+def _ints(where: str, key: str, a: np.ndarray, shape: Tuple[Optional[int], ...], floats: bool = False) -> None:
+    """``a`` is of ``shape`` (None: any length) and holds integers (``floats``: or floats, all finite)."""
+    if not (np.issubdtype(a.dtype, np.integer) or (floats and np.issubdtype(a.dtype, np.floating))):
+        raise _fail(where, key, f"dtype {a.dtype}, expected {'floats' if floats else 'integers'}")
     if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
         want = "x".join("?" if s is None else str(s) for s in shape)
         raise _fail(where, key, f"shape {_shape(a)}, expected {want}")
-    if a.size and not np.isfinite(a).all():
+    if floats and a.size and not np.isfinite(a).all():
         raise _fail(where, key, "holds NaN or infinite values")
 
 
-def _ints(where: str, key: str, a: np.ndarray, shape: Tuple[Optional[int], ...]) -> None:
-    if not np.issubdtype(a.dtype, np.integer):
-        raise _fail(where, key, f"dtype {a.dtype}, expected integers")
-    if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
-        want = "x".join("?" if s is None else str(s) for s in shape)
-        raise _fail(where, key, f"shape {_shape(a)}, expected {want}")
+def _floats(where: str, key: str, a: np.ndarray, shape: Tuple[Optional[int], ...]) -> None:
+    _ints(where, key, a, shape, floats=True)
 
 
 def _size(where: str, key: str, a: np.ndarray) -> None:
@@ -65,12 +55,11 @@ def _size(where: str, key: str, a: np.ndarray) -> None:
 
 def check_image_arrays(arrays: Mapping[str, Any], attrs: Mapping[str, Any], where: str,
                        descriptor_dim: Optional[int] = None) -> None:
-    """Check the arrays of one image of ``features.h5`` (any subset of its layout, see
-    :mod:`.extract`) and their consistency: ``keypoints`` / ``matcher_keypoints`` ``[N, 2]`` finite,
-    ``descriptors`` ``[D, N]``, ``scores`` ``[N]``, ``image_size`` / ``matcher_image_size`` two positive
-    numbers, ``lines_junc_idx`` ``[L, 2]`` integers in ``[0, J)`` (``J`` = attribute ``num_junctions`` when
-    given, else ``N``), ``lines`` ``[L, 2, 2]``, ``line_scores`` ``[L]``; attribute ``num_junctions`` in
-    ``[0, N]``. ``where`` names the file and the group (``"'f.h5', group 'a.jpg'"``)."""
+    """Check any subset of one image of ``features.h5`` (layout: :mod:`.extract`) and its consistency:
+    ``keypoints`` / ``matcher_keypoints`` ``[N, 2]`` finite, ``descriptors`` ``[D, N]``, ``scores`` ``[N]``,
+    ``image_size`` / ``matcher_image_size`` two positive numbers, ``lines_junc_idx`` ``[L, 2]`` in ``[0, J)``
+    (``J``: attribute ``num_junctions`` in ``[0, N]``, else ``N``), ``lines`` ``[L, 2, 2]``, ``line_scores``
+    ``[L]``. ``where`` names the file and the group (``"'f.h5', group 'a.jpg'"``)."""
     a = {k: np.asarray(v) for k, v in arrays.items()}
     n = None
     for key in ("keypoints", "matcher_keypoints"):
@@ -158,9 +147,8 @@ def check_pair_arrays(arrays: Mapping[str, Any], where: str, n0: int, n1: int,
 
 def check_pair_fingerprints(attrs: Mapping[str, Any], fingerprint0: str, fingerprint1: str, where: str,
                             name0: str, name1: str, features: Any) -> bool:
-    """Compare a pair's stored ``fingerprint0`` / ``fingerprint1`` with the features' (ValueError naming the
-    image whose features changed). Returns False when the pair carries no fingerprints (files of other
-    programs), True when they match."""
+    """Whether the pair carries ``fingerprint0`` / ``fingerprint1`` (False: another program's file); a
+    ValueError naming the image whose features changed where they differ from the features'."""
     if "fingerprint0" not in attrs and "fingerprint1" not in attrs:
         return False
     for key, want, name in (("fingerprint0", fingerprint0, name0), ("fingerprint1", fingerprint1, name1)):
@@ -180,10 +168,10 @@ def _host(t: Any) -> np.ndarray:
 
 
 def check_hloc_view(data: Mapping[str, Any], i: int) -> None:
-    """Check the tensors hloc's loader gives for image ``i`` (suffix ``0`` / ``1``, batch first, every
-    dataset cast to float): ``keypoints{i}`` ``[B, N, 2]`` finite, ``descriptors{i}`` ``[B, D, N]``,
+    """Check the tensors hloc's loader gives for image ``i`` (batch first, every dataset cast to float):
+    ``keypoints{i}`` / ``matcher_keypoints{i}`` ``[B, N, 2]`` finite, ``descriptors{i}`` ``[B, D, N]``,
     ``lines_junc_idx{i}`` ``[B, L, 2]`` whole numbers in ``[0, N)``, ``line_scores{i}`` ``[B, L]``,
-    ``matcher_keypoints{i}`` like the keypoints, ``image_size{i}`` / ``matcher_image_size{i}`` positive."""
+    ``image_size{i}`` / ``matcher_image_size{i}`` positive."""
     where = f"hloc input of image {i}"
 
     def get(k: str) -> Optional[np.ndarray]:

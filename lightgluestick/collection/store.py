@@ -1,38 +1,21 @@
 """Crash-safe, resumable HDF5 outputs (``features.h5`` of ``extract``, ``matches.h5`` of ``match-pairs``).
 
-An HDF5 file that is open for writing is not crash-safe: a writer killed with ``kill -9`` (or a power cut)
-can leave entries whose data never left HDF5's caches, or a file HDF5 cannot open at all. So the output
-file ``out`` is never open for writing while work is being done:
+An HDF5 file open for writing is not crash-safe (``kill -9`` can leave cached entries unwritten, or a file
+HDF5 cannot open), so the output ``out`` is never open for writing while work is done: each finished batch
+is its own small file ``<out>.parts/part_<k>.h5``, written under a temporary name, fsynced and renamed (a
+part exists only complete); :meth:`H5Store.finish` merges ``out`` and the parts into a temporary copy,
+fsyncs it, renames it onto ``out`` and removes ``<out>.parts`` (meanwhile the disk holds the output twice).
+After a kill at any moment ``out`` is the last finished run's file and the parts every batch since; a rerun
+with the same configuration takes both as done and merges at its end (a later part wins for an entry).
 
-* each finished batch goes into its own small HDF5 file ``<out>.parts/part_<k>.h5``, written under a
-  temporary name (``.part_<k>.h5.tmp<pid>``), fsynced and then renamed: a part file exists only complete;
-* :meth:`H5Store.finish` merges ``out`` and the parts into a temporary copy
-  (``<out>.parts/.merge.h5.tmp<pid>``), fsyncs it, renames it onto ``out`` and removes ``<out>.parts``.
-
-After a kill at any moment, ``out`` is the file of the last finished run (it always opens) and
-``<out>.parts`` holds every batch finished since; temporary files are the only casualties. A rerun with the
-same configuration removes the temporary files, takes the entries of ``out`` and of the parts as done
-(only the batch in flight is computed again) and merges everything at its end. A later part wins over an
-earlier one and over ``out`` for the same entry. While merging, the disk holds the output twice.
-
-An *entry* is a group named by a path (``'/'`` separators make nested groups, as in hloc's files): a group
-that holds the dataset ``marker`` (e.g. ``keypoints``), or an attribute ``error`` (an input that failed,
-recorded so that later steps can name it). Every file (``out`` and each part) carries the attributes
-``format`` and ``config`` (JSON): a file or part written with another configuration is refused unless
-``overwrite``.
-
-One writer per output: the store holds an advisory lock on ``<out>.lock``
-(:class:`~lightgluestick.durable.OutputLock`) from its creation to :meth:`H5Store.finish` (or
-:meth:`H5Store.close`); a second process writing the same output is refused with a message naming the
-holder (pid, host, command).
-
-``overwrite`` replaces ``out`` only by a whole new version: it removes the parts of an earlier run and
-marks ``<out>.parts`` as a replacement (the file ``replaces-output``), so that the entries of the old ``out``
-are neither taken as done nor merged; the old ``out`` stays, readable, until :meth:`H5Store.finish` renames
-the new file onto it. A rerun after a kill, with or without ``overwrite``, continues the replacement.
-
-Full disk: every write failure that the operating system reports as "no space" (or "not allowed") is a
-:class:`~lightgluestick.durable.StorageError` naming the file; the output and the finished parts are kept.
+An *entry* is a group named by a path (``'/'`` nests groups, as in hloc's files) that holds the dataset
+``marker`` or an attribute ``error`` (a failed input, recorded so that later steps can name it). Every file
+carries the attributes ``format`` and ``config`` (JSON): another configuration is refused unless
+``overwrite``, which replaces ``out`` only by a whole new version (``<out>.parts`` is marked
+``replaces-output``: the old entries are neither done nor merged; the old ``out`` stays readable until
+:meth:`H5Store.finish`; a rerun continues the replacement). One writer per output
+(:class:`~lightgluestick.durable.OutputLock` from creation to :meth:`H5Store.finish` or ``close``); a full
+disk is a :class:`~lightgluestick.durable.StorageError` naming the file, the output and parts kept.
 """
 
 from __future__ import annotations
@@ -85,11 +68,6 @@ def parts_dir(path: PathLike) -> Path:
 def first_line(exc: BaseException) -> str:
     text = str(exc).strip()
     return text.splitlines()[0] if text else type(exc).__name__
-
-
-def _split(name: str) -> Tuple[str, str]:
-    parent, _, leaf = name.rpartition("/")
-    return parent, leaf
 
 
 def iter_entries(f, marker: str) -> Iterator[Tuple[str, Optional[str]]]:
@@ -149,22 +127,19 @@ class H5Store:
     Args:
         path: the output file (a symbolic link is followed: its target is locked and replaced).
         fmt: the ``format`` attribute (e.g. ``"lightgluestick-features-v1"``).
-        config: everything that determines the entries' content (JSON-serialisable); an existing output
-            with another ``fmt`` or ``config`` is refused (``ValueError``) unless ``overwrite``.
+        config: what determines the entries' content (JSON-serialisable); an output with another ``fmt``
+            or ``config`` is refused (``ValueError``) unless ``overwrite``.
         marker: the dataset whose presence makes a group an entry.
         attrs: further file attributes written on :meth:`finish` (not compared, e.g. the package version).
-        overwrite: replace the output by the entries of this run (the old one stays until :meth:`finish`).
+        overwrite: replace the output by this run's entries (the old one stays until :meth:`finish`).
         warn: called with a one-line message for recoverable damage (a part HDF5 cannot read).
-        scan: take the output's lock and read ``path`` and the parts (and remove the temporary files of
-            killed writers). False: a writer only (``entries`` empty, nothing on disk touched, no lock), for
-            the further processes of a sharded run (:mod:`.distributed`), which write parts at indices they
-            are given while one process holds the lock, has scanned and will merge.
-        entry_attrs: entry attributes to collect while scanning into :attr:`info`.
+        scan: lock, read ``path`` and the parts, remove killed writers' temporary files. False: a writer
+            only (nothing read or locked), for the other processes of a sharded run (:mod:`.distributed`).
+        entry_attrs: entry attributes collected into :attr:`info` while scanning.
 
     Attributes:
-        entries: ``{name: error}`` of the entries already stored (in ``path`` or in finished parts); ``error``
-            is None for a good entry, the recorded message for a failed input.
-        info: ``{name: {attribute: value}}`` of the ``entry_attrs`` of the entries already stored.
+        entries: ``{name: error}`` already stored (``error``: None, or a failed input's message).
+        info: ``{name: {attribute: value}}`` of the ``entry_attrs`` of those.
         replacing: this run's parts replace ``path`` (``overwrite``, or the rerun of an interrupted one).
 
     Raises:
@@ -318,19 +293,14 @@ class H5Store:
             g.attrs[k] = v
 
     def drop(self, names) -> None:
-        """Leave the entries ``names`` out of the merged output (stale ones; an entry written again in a
-        part is kept in its new version)."""
+        """Leave the (stale) entries ``names`` out of the merge; one written again in a part keeps that version."""
         self._drop.update(names)
 
     def write(self, entries: Mapping[str, Entry], index: Optional[int] = None) -> Optional[Path]:
-        """Store ``entries`` durably as the next part file (temporary name, fsync, rename); returns its path
-        (None when ``entries`` is empty). After this returns, a kill cannot lose them.
-
-        ``index``: the part's number instead of the next one (the processes of a sharded run number their
-        parts from one base, so that the merge, in part order, follows the work's order whatever the
-        number of processes); the temporary name carries the process id, so processes never collide.
-
-        Raises :class:`~lightgluestick.durable.StorageError` for a full disk (the finished parts are kept)."""
+        """Store ``entries`` durably as the next part file and return its path (None: no entries); then a kill
+        cannot lose them. ``index``: the part's number instead (a sharded run's processes number their parts
+        from one base, so the merge follows the work's order). Raises
+        :class:`~lightgluestick.durable.StorageError` for a full disk (the finished parts are kept)."""
         import h5py
 
         if not entries:
@@ -359,10 +329,9 @@ class H5Store:
         return final
 
     def finish(self) -> Path:
-        """Merge ``path`` (unless replacing it) and the parts into a temporary file, fsync it, rename it onto
-        ``path`` and remove the parts folder; also creates an empty output when there is none. Returns
-        ``path``. Raises :class:`~lightgluestick.durable.StorageError` for a full disk (``path`` and the
-        parts are kept: a rerun merges again)."""
+        """Merge ``path`` (unless replacing it) and the parts durably onto ``path`` (created empty where there
+        is none), remove the parts and return ``path``. Raises :class:`~lightgluestick.durable.StorageError`
+        for a full disk (``path`` and the parts are kept: a rerun merges again)."""
         import h5py
 
         parts = self._part_files()
@@ -388,7 +357,7 @@ class H5Store:
                         for name, _ in iter_entries(g, self.marker):
                             if name in f:
                                 del f[name]
-                            parent, leaf = _split(name)
+                            parent, _, leaf = name.rpartition("/")
                             dst = f.require_group(parent) if parent else f
                             g.copy(g[name], dst, name=leaf)
                 self._write_attrs(f)
