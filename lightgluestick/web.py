@@ -1,12 +1,9 @@
-"""The matching page (layer 6): ``lightgluestick web`` serves a local Gradio page to match two images.
-
-Two images (upload, paste or the shipped example pair) and the ``Pipeline`` options users turn most (defaults
-from :class:`FrontendConfig`, the ``Pipeline`` signature and the default checkpoint) in; the CLI's pictures,
-counts, stage times and the JSON of ``lightgluestick match --json`` out. Safe on a workstation: 127.0.0.1 by
-default, no public link, no analytics, nothing fetched from outside, one match at a time behind a bounded
-queue, every upload decoded through :func:`lightgluestick.io.load_image` (the CLI's guard), refusals in words
-(never a traceback or a server path), one temporary folder removed when the server stops. Gradio (the ``web``
-extra) is imported only when a page is built.
+"""The matching page (layer 6): ``lightgluestick web`` serves a local Gradio page (the ``web`` extra, imported
+only when a page is built) to match two images (upload, paste or the example pair) with the ``Pipeline``
+options users turn most; out come the CLI's pictures, counts, stage times and JSON. Safe on a workstation:
+127.0.0.1, no public link, no analytics, one match at a time behind a bounded queue, uploads decoded through
+the CLI's guard (:func:`lightgluestick.io.load_image`), refusals in words (never a traceback or a server
+path), one temporary folder removed when the server stops.
 """
 
 from __future__ import annotations
@@ -82,8 +79,7 @@ class MatchOptions:
         filter_threshold, depth_confidence, width_confidence: matcher options; ``None`` the checkpoint's
             (what ``Pipeline()`` uses); -1 turns early exit / pruning off.
         ransac, ransac_threshold: fit a point + line homography and show its inliers (threshold: px of image 2).
-        rotations: the rotation search of :meth:`Pipeline.match` (``None``: off), where it takes one.
-    """
+        rotations: the rotation search of :meth:`Pipeline.match` (``None``: off), where it takes one."""
 
     features: str = FrontendConfig.features
     max_keypoints: int | None = FrontendConfig.max_keypoints
@@ -173,12 +169,11 @@ class Picture:
 
 
 class UploadError(ValueError):
-    """An input the page refuses; the message is for the user (which image, what is wrong)."""
+    """An input the page refuses; the message, for the user, says which image and what is wrong."""
 
 
 class ModelError(ValueError):
-    """A set of options no pipeline can be built for (e.g. features whose weights are not installed);
-    the message is for the user."""
+    """Options no pipeline can be built for (e.g. features without weights); the message is for the user."""
 
 
 def _without_paths(text: str) -> str:
@@ -187,9 +182,8 @@ def _without_paths(text: str) -> str:
 
 
 def explain_image_error(exc: BaseException, path: str, name: str, which: str) -> str:
-    """The message the page shows for ``exc``, raised by :func:`lightgluestick.io.load_image` on the file
-    ``path`` that the user knows as ``name``: which image, what is wrong in plain words, and the guard's
-    own detail without the server path."""
+    """The page's message for ``exc`` of :func:`lightgluestick.io.load_image` on ``path`` (the user's ``name``):
+    which image, what is wrong in plain words, and the guard's detail without the server path."""
     detail = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
     for spelled in (f"'{path}'", path, os.path.basename(path)):
         detail = detail.replace(spelled, f"'{name}'" if spelled.startswith("'") else name)
@@ -209,13 +203,8 @@ def explain_image_error(exc: BaseException, path: str, name: str, which: str) ->
 
 
 def read_picture(path: str, name: str, which: str, work_dir: Path) -> Picture:
-    """The :class:`Picture` of ``path`` (known to the user as ``name``; ``which``: ``"image 1"`` or
-    ``"image 2"``), decoded through the CLI's guard (:func:`lightgluestick.io.load_image`: existence, size,
-    pixel count from the header, format), its preview written into ``work_dir``.
-
-    Raises:
-        UploadError: the file is refused; the message says which image and why.
-    """
+    """The :class:`Picture` of ``path`` (the user's ``name``; ``which``: ``"image 1"`` or ``"image 2"``) through
+    the CLI's guard (:func:`lightgluestick.io.load_image`), its preview in ``work_dir``; UploadError if refused."""
     import cv2
     import numpy as np
 
@@ -236,12 +225,8 @@ def read_picture(path: str, name: str, which: str, work_dir: Path) -> Picture:
 # --------------------------------------------------------------------------- matching
 
 class Matcher:
-    """The pipelines of the page, built once per set of model options and shared by every visitor.
-
-    Args:
-        device: ``"cpu"``, ``"cuda"``, ... (None: CUDA when available), as :class:`FrontendConfig`.
-        cache_size: how many pipelines stay loaded (the least recently used one is dropped).
-    """
+    """The pipelines of the page, built once per set of model options, shared by every visitor, on ``device``
+    (None: CUDA when available); ``cache_size`` stay loaded (the least recently used one is dropped)."""
 
     def __init__(self, device: str | None = None, cache_size: int = PIPELINE_CACHE_SIZE):
         if cache_size < 1:
@@ -282,17 +267,11 @@ class Matcher:
                 if conf is not None and getattr(conf, k, None) is not None}
 
     def match(self, pic0: Picture, pic1: Picture, options: MatchOptions, out_dir: Path, progress=None) -> dict[str, Any]:
-        """Match two :func:`read_picture` inputs with ``options`` (validated here) and write this match's
-        pictures and JSON into ``out_dir`` (created); ``progress``: ``progress(fraction, desc)`` or None.
-
-        Returns:
-            ``{"result": MatchResult, "counts": {...}, "timings_ms": {...}, "plots": {name: png path},
-            "json": path}``; ``counts`` holds ``keypoints0/1``, ``lines0/1``, ``point_matches``,
-            ``line_matches``, ``point_inliers``, ``line_inliers`` (None without RANSAC) and ``homography``.
-
-        Raises:
-            UploadError: an input is refused by the pipeline's own checks (message for the user).
-        """
+        """Match two :func:`read_picture` inputs with ``options`` (validated here), pictures and JSON written into
+        ``out_dir``; ``progress``: ``progress(fraction, desc)`` or None. Returns ``{"result": MatchResult,
+        "counts", "timings_ms", "plots": {name: png path}, "json": path}``; ``counts``: ``keypoints0/1``,
+        ``lines0/1``, ``point_matches``, ``line_matches``, ``point_inliers``, ``line_inliers`` (None without
+        RANSAC), ``homography``. UploadError: an input the pipeline's checks refuse."""
         options.validate()
         step = progress or (lambda *a, **k: None)
         step(0.05, desc="loading the matcher")
@@ -322,10 +301,8 @@ class Matcher:
         json_path.write_text(result.to_json())
 
         def inliers(key):
-            if info is None:
-                return None
-            flags = info.get(key)
-            return 0 if flags is None else int(sum(bool(f) for f in list(flags)))
+            flags = None if info is None else info.get(key)
+            return None if info is None else 0 if flags is None else int(sum(bool(f) for f in list(flags)))
 
         counts = {
             "keypoints0": len(result.keypoints0), "keypoints1": len(result.keypoints1),
@@ -576,8 +553,7 @@ def _clean_up(work_dir: Path, restore_env: dict[str, str | None]) -> None:
 
 
 class Server:
-    """A running page. ``url``: its address; ``work_dir``: its temporary folder; :meth:`close` stops it and
-    removes the folder."""
+    """A running page at ``url``; :meth:`close` stops it and removes its temporary folder ``work_dir``."""
 
     def __init__(self, page, url: str, work_dir: Path, matcher: Matcher, restore_env: dict[str, str | None]):
         self.page, self.url, self.work_dir, self.matcher = page, url, work_dir, matcher
@@ -603,10 +579,8 @@ class Server:
 
 def start(host: str = DEFAULT_HOST, port: int = 0, device: str | None = None,
           queue_size: int = DEFAULT_QUEUE_SIZE, matcher: Matcher | None = None) -> Server:
-    """Build the page and serve it in the background on ``host`` (default: this machine only) and ``port``
-    (0: a free one); ``device``: the pipelines' (None: CUDA when available); ``queue_size``: matches that may
-    wait behind the running one; ``matcher``: the pipelines (None: a new :class:`Matcher` on ``device``).
-    Returns the :class:`Server` (``url``, ``work_dir``, ``close()``)."""
+    """The :class:`Server` of the page, served in the background on ``host`` (default: this machine only) and
+    ``port`` (0: a free one); ``queue_size`` matches may wait; ``matcher``: None, a new one on ``device``."""
     if not isinstance(port, int) or not 0 <= port <= 65535:
         raise ValueError(f"port must be 0 (a free one) or in 1..65535, got {port!r}")
     if not host:
