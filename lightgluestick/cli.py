@@ -19,6 +19,7 @@ from typing import List, Optional
 
 PROG = "lightgluestick"
 from .argtypes import add_rotations_argument, count_arg  # noqa: E402  (light: argparse only)
+from .durable import check_output_file, same_file, storage_error, write_atomically  # noqa: E402  (light: stdlib only)
 from .paths import ASSETS, DEMO_PAIR  # noqa: E402,F401  (DEMO_PAIR: part of the CLI module's API)
 
 
@@ -275,12 +276,6 @@ def _check_device(device: Optional[str]) -> None:
         raise UsageError(f"--device: {exc}") from None
 
 
-def _same_file(a: Path, b: Path) -> bool:
-    from .durable import same_file
-
-    return same_file(a, b)
-
-
 def _require(check, flag: str) -> None:
     """``check()`` (an optional extra's ``require_*``); its ImportError (the install hint) as a UsageError."""
     try:
@@ -303,10 +298,7 @@ def _ranked(run, *args, timeout=None, **kwargs):
 
 
 def _writable_target(path: Path, what: str, kind: str | None = None) -> None:
-    """``path`` (a file to write) can be written: not a folder, no file among its folders, its folder exists
-    and is writable, a file there is of ``kind`` (:func:`lightgluestick.durable.check_output_file`)."""
-    from .durable import check_output_file
-
+    """:func:`lightgluestick.durable.check_output_file`, its ValueError as a UsageError."""
     try:
         check_output_file(path, what, kind)
     except ValueError as exc:
@@ -323,13 +315,13 @@ def _check_outputs(args, images) -> None:
     if to_file and not args.no_plots:
         for name in MatchResult.PLOT_NAMES:
             plot = Path(args.out) / f"{name}.png"
-            if _same_file(Path(args.json), plot):
+            if same_file(Path(args.json), plot):
                 raise UsageError(f"--json '{args.json}' is the plot '{plot}' of --out: the two outputs would "
                                  f"overwrite each other; choose another --json file or --out folder")
     if to_file:
         target = Path(args.json)
         for i in inputs:
-            if _same_file(target, i):
+            if same_file(target, i):
                 raise UsageError(f"--json '{target}' is the input image '{i}': refusing to overwrite an input")
         _writable_target(target, "--json", "json")
     if not args.no_plots:
@@ -339,7 +331,7 @@ def _check_outputs(args, images) -> None:
         for name in MatchResult.PLOT_NAMES:
             target = out / f"{name}.png"
             for i in inputs:
-                if _same_file(target, i):
+                if same_file(target, i):
                     raise UsageError(f"--out '{out}' would overwrite the input image '{i}' ({name}.png): "
                                      "choose another folder")
             if target.exists() and not os.access(target, os.W_OK):
@@ -400,8 +392,6 @@ def _run_match(args, image0, image1) -> int:
     if args.json == "-":
         print(result.to_json())
     elif args.json is not None:
-        from .durable import write_atomically
-
         write_atomically(args.json, result.to_json())  # a full disk keeps the previous file whole
         print(f"wrote {args.json}", file=log)
     if not args.no_plots:
@@ -447,9 +437,9 @@ def _run_match_pairs(args) -> int:
 
     _check_device(args.device)
     out = Path(args.out)
-    if _same_file(out, Path(args.features)):  # an input is named as such, before the output's own checks
+    if same_file(out, Path(args.features)):  # an input is named as such, before the output's own checks
         raise UsageError(f"--out '{out}' is the features file: refusing to overwrite an input")
-    if Path(args.pairs).is_file() and _same_file(out, Path(args.pairs)):
+    if Path(args.pairs).is_file() and same_file(out, Path(args.pairs)):
         raise UsageError(f"--out '{out}' is the pairs file: refusing to overwrite an input")
     _writable_target(out, "--out", "hdf5")
     report, code = _ranked(match_pairs, args.features, args.pairs, out, batch_size=args.batch_size,
@@ -537,8 +527,6 @@ def _failure(exc: Exception, args: argparse.Namespace | None) -> int:
     """Report ``exc`` in one line: bad input (ValueError, TypeError, a missing file, the ImportError of an
     extra to install) and a refusing environment (full disk, permissions: :func:`storage_error`) exit 2;
     anything else (e.g. an import bug inside the package) is an internal error, exit 1."""
-    from .durable import storage_error
-
     err = None
     if isinstance(exc, (ValueError, TypeError, FileNotFoundError, IsADirectoryError, PermissionError, ImportError)):
         if not isinstance(exc, ImportError) or "pip install" in str(exc):
