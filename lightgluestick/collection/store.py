@@ -116,11 +116,6 @@ def _warn(message: str) -> None:
     print(f"lightgluestick: warning: {message}", file=sys.stderr)
 
 
-def _write_failure(exc: BaseException, path: Path) -> BaseException:
-    """A full disk or a refused write as a StorageError naming ``path``; any other error as it is."""
-    return storage_error(exc, path) or exc
-
-
 class H5Store:
     """A crash-safe, resumable HDF5 output with one writer (see the module docstring).
 
@@ -199,14 +194,19 @@ class H5Store:
         self.close()
 
     # ------------------------------------------------------------------ reading what is there
-    def _same(self, f) -> bool:
-        return f.attrs.get("format") == self.fmt and f.attrs.get("config") == self.config_json
-
-    def _refuse(self, where: Path, f) -> None:
+    def _collect(self, f, where: Path) -> None:
+        """Take the entries of ``f`` (an open file of this store), or a ValueError naming ``where`` when it
+        was written with another format or configuration."""
         stored = f.attrs.get("config")
-        raise ValueError(f"'{where}' was written with another configuration or by another program "
-                         f"({_config_diff(stored if isinstance(stored, str) else None, self.config_json)}): "
-                         f"pass --overwrite (overwrite=True) to replace it, or choose another output")
+        if f.attrs.get("format") != self.fmt or stored != self.config_json:
+                raise ValueError(f"'{where}' was written with another configuration or by another program "
+                             f"({_config_diff(stored if isinstance(stored, str) else None, self.config_json)}): "
+                             f"pass --overwrite (overwrite=True) to replace it, or choose another output")
+        for name, err in iter_entries(f, self.marker):
+            self.entries[name] = err
+            if self.entry_attrs:
+                a = f[name].attrs
+                self.info[name] = {k: a[k] for k in self.entry_attrs if k in a}
 
     def _start_replacement(self) -> None:
         """``overwrite``: the parts of an earlier run go, the parts folder is marked as a replacement."""
@@ -221,14 +221,7 @@ class H5Store:
                 os.fsync(fh.fileno())
             fsync_dir(self.parts)
         except OSError as exc:
-            raise _write_failure(exc, self.parts) from None
-
-    def _collect(self, f) -> None:
-        for name, err in iter_entries(f, self.marker):
-            self.entries[name] = err
-            if self.entry_attrs:
-                a = f[name].attrs
-                self.info[name] = {k: a[k] for k in self.entry_attrs if k in a}
+            raise (storage_error(exc, self.parts) or exc) from None
 
     def _read_output(self) -> None:
         import h5py
@@ -237,9 +230,7 @@ class H5Store:
             return
         try:
             with h5py.File(self.path, "r") as f:
-                if not self._same(f):
-                    self._refuse(self.path, f)
-                self._collect(f)
+                self._collect(f, self.path)
         except OSError as exc:
             raise ValueError(f"'{self.path}' exists but HDF5 cannot read it ({first_line(exc)}): remove it or "
                              f"pass --overwrite (overwrite=True)") from None
@@ -247,12 +238,8 @@ class H5Store:
     def _part_files(self) -> List[Tuple[int, Path]]:
         if not self.parts.is_dir():
             return []
-        found = []
-        for p in self.parts.iterdir():
-            m = _PART_RE.fullmatch(p.name)
-            if m:
-                found.append((int(m.group(1)), p))
-        return sorted(found)
+        found = ((_PART_RE.fullmatch(p.name), p) for p in self.parts.iterdir())
+        return sorted((int(m.group(1)), p) for m, p in found if m)
 
     def _scan_parts(self) -> None:
         import h5py
@@ -268,19 +255,14 @@ class H5Store:
             self._next = max(self._next, k + 1)
             try:
                 with h5py.File(p, "r") as g:
-                    if not self._same(g):
-                        self._refuse(self.parts, g)
-                    self._collect(g)
+                    self._collect(g, self.parts)
             except OSError as exc:  # cannot happen with atomic renames, but disks fail: redo its entries
                 self.warn(f"removed '{p}', which HDF5 cannot read ({first_line(exc)}); its entries are computed again")
                 p.unlink()
 
     # ------------------------------------------------------------------ writing
     def _write_attrs(self, f) -> None:
-        f.attrs["format"] = self.fmt
-        f.attrs["config"] = self.config_json
-        for k, v in self.attrs.items():
-            f.attrs[k] = v
+        f.attrs.update({"format": self.fmt, "config": self.config_json, **self.attrs})
 
     @staticmethod
     def _write_entry(f, name: str, entry: Entry) -> None:
@@ -319,7 +301,7 @@ class H5Store:
         try:
             self.parts.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
-            raise _write_failure(exc, self.parts) from None
+            raise (storage_error(exc, self.parts) or exc) from None
         write_atomically(final, buf.getvalue())
         self._next = max(self._next, k + 1)
         for name, entry in entries.items():
@@ -363,7 +345,7 @@ class H5Store:
                 self._write_attrs(f)
             replace_durably(tmp, self.path)
         except (OSError, RuntimeError) as exc:
-            raise _write_failure(exc, self.path) from None
+            raise (storage_error(exc, self.path) or exc) from None
         finally:
             if tmp.exists():
                 tmp.unlink()
