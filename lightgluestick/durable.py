@@ -9,6 +9,7 @@ is locked and replaced (the link stays a link).
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import os
 import re
@@ -331,10 +332,8 @@ class OutputLock:
             if entry[1] > 0:
                 return
             del OutputLock._held[key]
-            try:
+            with contextlib.suppress(OSError):
                 os.unlink(key)
-            except OSError:
-                pass
             os.close(entry[0])  # closing the descriptor releases the flock
 
     def __enter__(self) -> "OutputLock":
@@ -344,10 +343,8 @@ class OutputLock:
         self.release()
 
     def __del__(self) -> None:  # a lock object dropped without release()
-        try:
+        with contextlib.suppress(Exception):  # interpreter shutdown
             self.release()
-        except Exception:  # noqa: BLE001 - interpreter shutdown
-            pass
 
 
 __all__ = ["StorageError", "OutputLocked", "OutputLock", "lock_path", "fsync_dir", "replace_durably",

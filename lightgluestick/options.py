@@ -1,10 +1,7 @@
-"""The command-line options that several commands take, each declared once: its name, its value type
-(:mod:`lightgluestick.argtypes`), its help. Every command of the product and of the lab adds them from
-here, so ``--max-keypoints -1`` (no limit) means the same wherever the option exists.
-
-Each ``add_*`` function takes a parser or an argument group and the option's default, which the caller reads
-from its own configuration (``FrontendConfig``, a function's signature); :data:`PIPELINE_DEFAULT` is the
-default of an option that overrides a pipeline setting only when given.
+"""The command-line options several commands (of the product and the lab) take, each declared once (name,
+type from :mod:`lightgluestick.argtypes`, help), so ``--max-keypoints -1`` means the same everywhere. Each
+``add_*`` takes a parser or an argument group and the default the caller reads from its own configuration;
+:data:`PIPELINE_DEFAULT`: the default of an option that overrides a pipeline setting only when given.
 """
 
 from __future__ import annotations
