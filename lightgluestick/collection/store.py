@@ -1,38 +1,21 @@
 """Crash-safe, resumable HDF5 outputs (``features.h5`` of ``extract``, ``matches.h5`` of ``match-pairs``).
 
-An HDF5 file that is open for writing is not crash-safe: a writer killed with ``kill -9`` (or a power cut)
-can leave entries whose data never left HDF5's caches, or a file HDF5 cannot open at all. So the output
-file ``out`` is never open for writing while work is being done:
+An HDF5 file open for writing is not crash-safe (``kill -9`` can leave cached entries unwritten, or a file
+HDF5 cannot open), so the output ``out`` is never open for writing while work is done: each finished batch
+is its own small file ``<out>.parts/part_<k>.h5``, written under a temporary name, fsynced and renamed (a
+part exists only complete); :meth:`H5Store.finish` merges ``out`` and the parts into a temporary copy,
+fsyncs it, renames it onto ``out`` and removes ``<out>.parts`` (meanwhile the disk holds the output twice).
+After a kill at any moment ``out`` is the last finished run's file and the parts every batch since; a rerun
+with the same configuration takes both as done and merges at its end (a later part wins for an entry).
 
-* each finished batch goes into its own small HDF5 file ``<out>.parts/part_<k>.h5``, written under a
-  temporary name (``.part_<k>.h5.tmp<pid>``), fsynced and then renamed: a part file exists only complete;
-* :meth:`H5Store.finish` merges ``out`` and the parts into a temporary copy
-  (``<out>.parts/.merge.h5.tmp<pid>``), fsyncs it, renames it onto ``out`` and removes ``<out>.parts``.
-
-After a kill at any moment, ``out`` is the file of the last finished run (it always opens) and
-``<out>.parts`` holds every batch finished since; temporary files are the only casualties. A rerun with the
-same configuration removes the temporary files, takes the entries of ``out`` and of the parts as done
-(only the batch in flight is computed again) and merges everything at its end. A later part wins over an
-earlier one and over ``out`` for the same entry. While merging, the disk holds the output twice.
-
-An *entry* is a group named by a path (``'/'`` separators make nested groups, as in hloc's files): a group
-that holds the dataset ``marker`` (e.g. ``keypoints``), or an attribute ``error`` (an input that failed,
-recorded so that later steps can name it). Every file (``out`` and each part) carries the attributes
-``format`` and ``config`` (JSON): a file or part written with another configuration is refused unless
-``overwrite``.
-
-One writer per output: the store holds an advisory lock on ``<out>.lock``
-(:class:`~lightgluestick.durable.OutputLock`) from its creation to :meth:`H5Store.finish` (or
-:meth:`H5Store.close`); a second process writing the same output is refused with a message naming the
-holder (pid, host, command).
-
-``overwrite`` replaces ``out`` only by a whole new version: it removes the parts of an earlier run and
-marks ``<out>.parts`` as a replacement (the file ``replaces-output``), so that the entries of the old ``out``
-are neither taken as done nor merged; the old ``out`` stays, readable, until :meth:`H5Store.finish` renames
-the new file onto it. A rerun after a kill, with or without ``overwrite``, continues the replacement.
-
-Full disk: every write failure that the operating system reports as "no space" (or "not allowed") is a
-:class:`~lightgluestick.durable.StorageError` naming the file; the output and the finished parts are kept.
+An *entry* is a group named by a path (``'/'`` nests groups, as in hloc's files) that holds the dataset
+``marker`` or an attribute ``error`` (a failed input, recorded so that later steps can name it). Every file
+carries the attributes ``format`` and ``config`` (JSON): another configuration is refused unless
+``overwrite``, which replaces ``out`` only by a whole new version (``<out>.parts`` is marked
+``replaces-output``: the old entries are neither done nor merged; the old ``out`` stays readable until
+:meth:`H5Store.finish`; a rerun continues the replacement). One writer per output
+(:class:`~lightgluestick.durable.OutputLock` from creation to :meth:`H5Store.finish` or ``close``); a full
+disk is a :class:`~lightgluestick.durable.StorageError` naming the file, the output and parts kept.
 """
 
 from __future__ import annotations
@@ -87,11 +70,6 @@ def first_line(exc: BaseException) -> str:
     return text.splitlines()[0] if text else type(exc).__name__
 
 
-def _split(name: str) -> Tuple[str, str]:
-    parent, _, leaf = name.rpartition("/")
-    return parent, leaf
-
-
 def iter_entries(f, marker: str) -> Iterator[Tuple[str, Optional[str]]]:
     """``(name, error)`` of every entry of an open HDF5 file or group (``error`` None for a good one)."""
     import h5py
@@ -138,33 +116,25 @@ def _warn(message: str) -> None:
     print(f"lightgluestick: warning: {message}", file=sys.stderr)
 
 
-def _write_failure(exc: BaseException, path: Path) -> BaseException:
-    """A full disk or a refused write as a StorageError naming ``path``; any other error as it is."""
-    return storage_error(exc, path) or exc
-
-
 class H5Store:
     """A crash-safe, resumable HDF5 output with one writer (see the module docstring).
 
     Args:
         path: the output file (a symbolic link is followed: its target is locked and replaced).
         fmt: the ``format`` attribute (e.g. ``"lightgluestick-features-v1"``).
-        config: everything that determines the entries' content (JSON-serialisable); an existing output
-            with another ``fmt`` or ``config`` is refused (``ValueError``) unless ``overwrite``.
+        config: what determines the entries' content (JSON-serialisable); an output with another ``fmt``
+            or ``config`` is refused (``ValueError``) unless ``overwrite``.
         marker: the dataset whose presence makes a group an entry.
         attrs: further file attributes written on :meth:`finish` (not compared, e.g. the package version).
-        overwrite: replace the output by the entries of this run (the old one stays until :meth:`finish`).
+        overwrite: replace the output by this run's entries (the old one stays until :meth:`finish`).
         warn: called with a one-line message for recoverable damage (a part HDF5 cannot read).
-        scan: take the output's lock and read ``path`` and the parts (and remove the temporary files of
-            killed writers). False: a writer only (``entries`` empty, nothing on disk touched, no lock), for
-            the further processes of a sharded run (:mod:`.distributed`), which write parts at indices they
-            are given while one process holds the lock, has scanned and will merge.
-        entry_attrs: entry attributes to collect while scanning into :attr:`info`.
+        scan: lock, read ``path`` and the parts, remove killed writers' temporary files. False: a writer
+            only (nothing read or locked), for the other processes of a sharded run (:mod:`.distributed`).
+        entry_attrs: entry attributes collected into :attr:`info` while scanning.
 
     Attributes:
-        entries: ``{name: error}`` of the entries already stored (in ``path`` or in finished parts); ``error``
-            is None for a good entry, the recorded message for a failed input.
-        info: ``{name: {attribute: value}}`` of the ``entry_attrs`` of the entries already stored.
+        entries: ``{name: error}`` already stored (``error``: None, or a failed input's message).
+        info: ``{name: {attribute: value}}`` of the ``entry_attrs`` of those.
         replacing: this run's parts replace ``path`` (``overwrite``, or the rerun of an interrupted one).
 
     Raises:
@@ -224,14 +194,19 @@ class H5Store:
         self.close()
 
     # ------------------------------------------------------------------ reading what is there
-    def _same(self, f) -> bool:
-        return f.attrs.get("format") == self.fmt and f.attrs.get("config") == self.config_json
-
-    def _refuse(self, where: Path, f) -> None:
+    def _collect(self, f, where: Path) -> None:
+        """Take the entries of ``f`` (an open file of this store), or a ValueError naming ``where`` when it
+        was written with another format or configuration."""
         stored = f.attrs.get("config")
-        raise ValueError(f"'{where}' was written with another configuration or by another program "
-                         f"({_config_diff(stored if isinstance(stored, str) else None, self.config_json)}): "
-                         f"pass --overwrite (overwrite=True) to replace it, or choose another output")
+        if f.attrs.get("format") != self.fmt or stored != self.config_json:
+                raise ValueError(f"'{where}' was written with another configuration or by another program "
+                             f"({_config_diff(stored if isinstance(stored, str) else None, self.config_json)}): "
+                             f"pass --overwrite (overwrite=True) to replace it, or choose another output")
+        for name, err in iter_entries(f, self.marker):
+            self.entries[name] = err
+            if self.entry_attrs:
+                a = f[name].attrs
+                self.info[name] = {k: a[k] for k in self.entry_attrs if k in a}
 
     def _start_replacement(self) -> None:
         """``overwrite``: the parts of an earlier run go, the parts folder is marked as a replacement."""
@@ -246,14 +221,7 @@ class H5Store:
                 os.fsync(fh.fileno())
             fsync_dir(self.parts)
         except OSError as exc:
-            raise _write_failure(exc, self.parts) from None
-
-    def _collect(self, f) -> None:
-        for name, err in iter_entries(f, self.marker):
-            self.entries[name] = err
-            if self.entry_attrs:
-                a = f[name].attrs
-                self.info[name] = {k: a[k] for k in self.entry_attrs if k in a}
+            raise (storage_error(exc, self.parts) or exc) from None
 
     def _read_output(self) -> None:
         import h5py
@@ -262,9 +230,7 @@ class H5Store:
             return
         try:
             with h5py.File(self.path, "r") as f:
-                if not self._same(f):
-                    self._refuse(self.path, f)
-                self._collect(f)
+                self._collect(f, self.path)
         except OSError as exc:
             raise ValueError(f"'{self.path}' exists but HDF5 cannot read it ({first_line(exc)}): remove it or "
                              f"pass --overwrite (overwrite=True)") from None
@@ -272,12 +238,8 @@ class H5Store:
     def _part_files(self) -> List[Tuple[int, Path]]:
         if not self.parts.is_dir():
             return []
-        found = []
-        for p in self.parts.iterdir():
-            m = _PART_RE.fullmatch(p.name)
-            if m:
-                found.append((int(m.group(1)), p))
-        return sorted(found)
+        found = ((_PART_RE.fullmatch(p.name), p) for p in self.parts.iterdir())
+        return sorted((int(m.group(1)), p) for m, p in found if m)
 
     def _scan_parts(self) -> None:
         import h5py
@@ -293,19 +255,14 @@ class H5Store:
             self._next = max(self._next, k + 1)
             try:
                 with h5py.File(p, "r") as g:
-                    if not self._same(g):
-                        self._refuse(self.parts, g)
-                    self._collect(g)
+                    self._collect(g, self.parts)
             except OSError as exc:  # cannot happen with atomic renames, but disks fail: redo its entries
                 self.warn(f"removed '{p}', which HDF5 cannot read ({first_line(exc)}); its entries are computed again")
                 p.unlink()
 
     # ------------------------------------------------------------------ writing
     def _write_attrs(self, f) -> None:
-        f.attrs["format"] = self.fmt
-        f.attrs["config"] = self.config_json
-        for k, v in self.attrs.items():
-            f.attrs[k] = v
+        f.attrs.update({"format": self.fmt, "config": self.config_json, **self.attrs})
 
     @staticmethod
     def _write_entry(f, name: str, entry: Entry) -> None:
@@ -318,19 +275,14 @@ class H5Store:
             g.attrs[k] = v
 
     def drop(self, names) -> None:
-        """Leave the entries ``names`` out of the merged output (stale ones; an entry written again in a
-        part is kept in its new version)."""
+        """Leave the (stale) entries ``names`` out of the merge; one written again in a part keeps that version."""
         self._drop.update(names)
 
     def write(self, entries: Mapping[str, Entry], index: Optional[int] = None) -> Optional[Path]:
-        """Store ``entries`` durably as the next part file (temporary name, fsync, rename); returns its path
-        (None when ``entries`` is empty). After this returns, a kill cannot lose them.
-
-        ``index``: the part's number instead of the next one (the processes of a sharded run number their
-        parts from one base, so that the merge, in part order, follows the work's order whatever the
-        number of processes); the temporary name carries the process id, so processes never collide.
-
-        Raises :class:`~lightgluestick.durable.StorageError` for a full disk (the finished parts are kept)."""
+        """Store ``entries`` durably as the next part file and return its path (None: no entries); then a kill
+        cannot lose them. ``index``: the part's number instead (a sharded run's processes number their parts
+        from one base, so the merge follows the work's order). Raises
+        :class:`~lightgluestick.durable.StorageError` for a full disk (the finished parts are kept)."""
         import h5py
 
         if not entries:
@@ -349,7 +301,7 @@ class H5Store:
         try:
             self.parts.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
-            raise _write_failure(exc, self.parts) from None
+            raise (storage_error(exc, self.parts) or exc) from None
         write_atomically(final, buf.getvalue())
         self._next = max(self._next, k + 1)
         for name, entry in entries.items():
@@ -359,10 +311,9 @@ class H5Store:
         return final
 
     def finish(self) -> Path:
-        """Merge ``path`` (unless replacing it) and the parts into a temporary file, fsync it, rename it onto
-        ``path`` and remove the parts folder; also creates an empty output when there is none. Returns
-        ``path``. Raises :class:`~lightgluestick.durable.StorageError` for a full disk (``path`` and the
-        parts are kept: a rerun merges again)."""
+        """Merge ``path`` (unless replacing it) and the parts durably onto ``path`` (created empty where there
+        is none), remove the parts and return ``path``. Raises :class:`~lightgluestick.durable.StorageError`
+        for a full disk (``path`` and the parts are kept: a rerun merges again)."""
         import h5py
 
         parts = self._part_files()
@@ -388,13 +339,13 @@ class H5Store:
                         for name, _ in iter_entries(g, self.marker):
                             if name in f:
                                 del f[name]
-                            parent, leaf = _split(name)
+                            parent, _, leaf = name.rpartition("/")
                             dst = f.require_group(parent) if parent else f
                             g.copy(g[name], dst, name=leaf)
                 self._write_attrs(f)
             replace_durably(tmp, self.path)
         except (OSError, RuntimeError) as exc:
-            raise _write_failure(exc, self.path) from None
+            raise (storage_error(exc, self.path) or exc) from None
         finally:
             if tmp.exists():
                 tmp.unlink()
