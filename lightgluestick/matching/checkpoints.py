@@ -1,55 +1,43 @@
 """Checkpoints of the LightGlueStick matcher: reading, checking, converting and saving.
 
-:func:`load_weights_into` fills a :class:`~lightgluestick.matching.lightgluestick.LightGlueStick`
-from any of three formats, recognised by their content (never by the file name):
+:func:`load_weights_into` fills a :class:`~lightgluestick.matching.lightgluestick.LightGlueStick` from
+three formats, recognised by content (never by file name):
 
 1. **Official** glue-factory checkpoints ``{"model": {"matcher.<key>": tensor, "extractor.<key>": ...}}``
-   (the release ``lightgluestick.tar``; docs/reference.md §5.5). The ``matcher.`` entries are kept with the
-   prefix stripped, everything else (``extractor.*``, ``optimizer``, ``conf``, ...) is ignored. A flat
-   state dict with the official names (``model.state_dict()``) is read the same way. Two layouts:
+   (the release ``lightgluestick.tar``; docs/reference.md §5.5) or a flat state dict with the official
+   names: the ``matcher.`` entries are kept, prefix stripped, the rest is ignored. Two layouts:
+   *inference* (``n_layers`` heads ``token_confidence.{0..n-1}`` and the buffer ``confidence_thresholds``)
+   and *training* (``n_layers - 1`` heads, no buffer). A missing last head is set to **zero**: confidence
+   ``sigmoid(0) = 0.5``, below every threshold (all >= 0.80), so the last layer has no effective exit
+   check (as in glue-factory / LightGlue) and pruning's confidence gate keeps every token. The buffer
+   comes from the official formula ``clip(0.8 + 0.1 exp(-4 i / n), 0, 1)`` (docs/reference.md §5.5).
 
-   * *inference* (LightGlueStick's own class): ``n_layers`` confidence heads ``token_confidence.{0..n-1}``
-     and the buffer ``confidence_thresholds``;
-   * *training* (glue-factory's training class): ``n_layers - 1`` heads and no buffer. The missing last
-     head is set to **zero** (weight 0, bias 0), so its confidence is ``sigmoid(0) = 0.5`` for every
-     token, below every threshold (all >= 0.80): the last layer never counts a token as confident,
-     i.e. it has no effective exit check (exiting at the last layer would change nothing anyway, and
-     glue-factory / LightGlue skip the check there), and with point pruning its confidence gate keeps
-     every token. The buffer is computed with the official formula ``clip(0.8 + 0.1 exp(-4 i / n), 0, 1)``
-     (docs/reference.md §5.5), the values the inference class stores.
+2. **LightGlue** checkpoints (cvg/LightGlue ``aliked_lightglue.pth`` / ``disk_lightglue.pth``; registry
+   ``"aliked-lightglue"``, ``"disk-lightglue"``): ``self_attn.{i}.*`` / ``cross_attn.{i}.*`` are renamed
+   ``transformers.{i}.self_attn.*`` / ``...cross_attn.*`` (the new naming is accepted as is), and the line
+   parts make the network exactly **"LightGlue on endpoints"**:
 
-2. **LightGlue** checkpoints (cvg/LightGlue releases such as ``aliked_lightglue.pth`` /
-   ``disk_lightglue.pth``; registry names ``"aliked-lightglue"``, ``"disk-lightglue"``). Their keys
-   ``self_attn.{i}.*`` / ``cross_attn.{i}.*`` are renamed to ``transformers.{i}.self_attn.*`` /
-   ``transformers.{i}.cross_attn.*`` (files already in the new naming are accepted as they are); the
-   shared parts then agree with LightGlueStick in name and shape. The line parts are initialised so
-   that the network is exactly **"LightGlue on endpoints"**:
-
-   * ALMP (``transformers.{l}.line_layer``): ``Wqkv``, ``out_proj``, ``ffn.0``, ``ffn.1`` are copies of
-     the same layer's ``self_attn`` (a sensible start for training), and the last ffn Linear
-     ``ffn.3`` is **zero** (weight and bias), so the residual update ``x + ffn([x, msg])`` is exactly
-     ``x``: ALMP leaves every descriptor unchanged.
+   * ALMP (``transformers.{l}.line_layer``): ``Wqkv``, ``out_proj``, ``ffn.0``, ``ffn.1`` copy the layer's
+     ``self_attn`` (a start for training); the last Linear ``ffn.3`` is **zero**, so ``x + ffn([x, msg])``
+     is ``x``: ALMP leaves every descriptor unchanged.
    * ``log_assignment.{l}.final_proj_line`` = ``final_proj``: the point head computes
-     ``(P x0 / 256^(1/4)) . (P x1 / 256^(1/4))`` and the line head ``(P x0) . (P x1) / sqrt(256)``,
-     the same scaling (both ``1/16`` for D = 256; in general ``(D^(-1/4))^2 = D^(-1/2)``), so the
-     endpoint similarity of the line head equals the point similarity without any rescaling.
-   * ``log_assignment.{l}.endp_matchability`` = ``matchability``.
-   * LightGlue has ``n_layers - 1`` (or ``n_layers``) confidence heads: a missing last head is zero as
-     above; ``confidence_thresholds`` comes from the formula.
+     ``(P x0 / D^(1/4)) . (P x1 / D^(1/4))``, the line head ``(P x0) . (P x1) / sqrt(D)``, the same scaling
+     (``(D^(-1/4))^2 = D^(-1/2)``), so the endpoint similarity equals the point similarity.
+   * ``log_assignment.{l}.endp_matchability`` = ``matchability``; a missing last confidence head is zero
+     and ``confidence_thresholds`` comes from the formula, as above.
 
-   The descriptor size must agree: ALIKED / DISK LightGlue has ``input_proj`` 128 -> 256, so the model
-   needs ``input_dim=128`` (a mismatch is a ``ValueError`` naming both shapes).
+   The descriptor size must agree (ALIKED / DISK: ``input_proj`` 128 -> 256, so ``input_dim=128``; a
+   mismatch is a ``ValueError`` naming both shapes).
 
 3. **Our own** format, written by :func:`save_checkpoint`::
 
        {"format": "lightgluestick", "version": 1, "config": {...}, "state_dict": {...}, "meta": {...}}
 
-   Parameters are stored in float16 by default (buffers keep float32), identical tensors are stored
-   once, and ``LightGlueStick(weights=path)`` rebuilds the model from the stored config.
+   Parameters in float16 by default (buffers float32), identical tensors stored once;
+   ``LightGlueStick(weights=path)`` rebuilds the model from the stored config.
 
-Every format is checked completely: an unknown key, a missing key (other than the documented
-optional ones above) or a wrong shape raises a ``ValueError`` that names the keys and the shapes; nothing
-is loaded with ``strict=False``.
+Every format is checked completely: an unknown, missing (beyond the optional keys above) or wrongly shaped
+key raises a ``ValueError`` naming keys and shapes; nothing is loaded with ``strict=False``.
 """
 
 from __future__ import annotations
@@ -89,16 +77,12 @@ class LoadInfo:
     """What :func:`load_weights_into` read.
 
     Attributes:
-        format: ``"official"`` (glue-factory / LightGlueStick names), ``"lightglue"`` or ``"lightgluestick"``
-            (our own format).
-        layout: ``"inference"`` / ``"training"`` for official checkpoints (see the module docstring),
-            ``"lightglue"`` for LightGlue, ``"lightgluestick-v1"`` for ours.
-        filled: the model keys that did not come from the checkpoint but from the documented rules
-            (zero confidence head, threshold formula, line parts of a LightGlue conversion).
-        ignored: checkpoint keys that were deliberately skipped (``extractor.*`` and other non-matcher
-            entries of a pipeline checkpoint).
-        config: the stored config (our format only), else ``{}``.
-        meta: the stored meta (our format only), else ``{}``.
+        format: ``"official"``, ``"lightglue"`` or ``"lightgluestick"`` (ours).
+        layout: ``"inference"`` / ``"training"`` (official), ``"lightglue"``, ``"lightgluestick-v1"``.
+        filled: model keys set by the documented rules (zero confidence head, threshold formula, line
+            parts of a LightGlue conversion), not read.
+        ignored: checkpoint keys deliberately skipped (``extractor.*`` and other non-matcher entries).
+        config, meta: the stored config and meta (our format only), else ``{}``.
         source: the path read, or ``"<dict>"``.
     """
 
@@ -109,10 +93,6 @@ class LoadInfo:
     config: Dict[str, Any] = field(default_factory=dict)
     meta: Dict[str, Any] = field(default_factory=dict)
     source: str = "<dict>"
-
-
-# --------------------------------------------------------------------------------------------------
-# small helpers
 
 
 def confidence_thresholds(n_layers: int) -> torch.Tensor:
@@ -193,10 +173,8 @@ _THRESHOLDS = {"filter_threshold": ("[0, 1)", False), "line_filter_threshold": (
 
 
 def check_stored_config(config: Any, source: str) -> None:
-    """The thresholds a checkpoint of our format stores (``config``), checked as the arguments are:
-    ``filter_threshold`` and ``line_filter_threshold`` (None allowed: the point threshold) in [0, 1),
-    ``depth_confidence`` / ``width_confidence`` -1 (off) or in (0, 1]. A NaN, 5.0 or a string is a
-    ValueError naming the file (``source``) and the key; absent keys take the model's defaults."""
+    """The thresholds stored in ``config`` (our format), checked as the arguments are (:data:`_THRESHOLDS`);
+    a NaN, 5.0 or a string is a ValueError naming the file (``source``) and the key."""
     if config is None:
         return
     text = str(source).strip("'")
@@ -236,9 +214,8 @@ def _check_tensors(sd: Mapping[str, Any], what: str) -> None:
 
 
 def check_finite(state: Mapping[str, Any], what: str) -> None:
-    """Every floating tensor of ``state`` is finite; else a ValueError naming ``what`` (the file) and the
-    tensors that hold NaN or infinite values (a damaged file or a diverged training: it would match
-    nothing, silently)."""
+    """A ValueError naming ``what`` (the file) and the floating tensors of ``state`` holding NaN or infinity
+    (a damaged file or a diverged training would match nothing, silently)."""
     bad = [str(k) for k, v in state.items()
            if isinstance(v, torch.Tensor) and v.is_floating_point() and not bool(torch.isfinite(v).all())]
     if bad:
@@ -247,11 +224,8 @@ def check_finite(state: Mapping[str, Any], what: str) -> None:
 
 
 def _unwrap(obj: Any) -> Tuple[str, Dict[str, Any], Tuple[str, ...], Dict[str, Any]]:
-    """Split a loaded checkpoint into (kind, flat state dict, ignored keys, own-format record).
-
-    kind: ``"lightgluestick"`` (our format), ``"named"`` (a flat dict with official or LightGlue names,
-    prefix already stripped).
-    """
+    """``(kind, flat state dict, ignored keys, own-format record)`` of a loaded checkpoint; kind
+    ``"lightgluestick"`` (ours) or ``"named"`` (official or LightGlue names, prefix stripped)."""
     if not isinstance(obj, Mapping):
         raise ValueError(f"a checkpoint must be a dict, got {type(obj).__name__}")
     if obj.get("format") == FORMAT_NAME:
@@ -323,13 +297,8 @@ def _validate(
         for k in sd
         if k in expected and tuple(sd[k].shape) != tuple(expected[k].shape)
     )
-    problems = []
-    if wrong:
-        problems.append(f"{len(wrong)} wrong shape(s): {_listing(wrong)}")
-    if unknown:
-        problems.append(f"{len(unknown)} unknown key(s): {_listing(unknown)}")
-    if missing:
-        problems.append(f"{len(missing)} missing key(s): {_listing(missing)}")
+    problems = [f"{len(keys)} {name}: {_listing(keys)}" for name, keys in
+                (("wrong shape(s)", wrong), ("unknown key(s)", unknown), ("missing key(s)", missing)) if keys]
     if problems:
         hint = ""
         ip = "input_proj.weight"
@@ -348,15 +317,10 @@ def _validate(
 
 def _load_exact(model: nn.Module, full: Mapping[str, torch.Tensor]) -> None:
     """Copy every entry into the model (casting to each entry's dtype); ``full`` is complete and checked."""
-    # load_state_dict copies each value into the existing tensor (Tensor.copy_ casts float16 / float32
-    # storage to the model's dtype and moves it to the model's device)
+    # copied into the existing tensors: cast to the model's dtype, moved to its device
     result = model.load_state_dict({k: v.detach() for k, v in full.items()}, strict=True)
     if result.missing_keys or result.unexpected_keys:  # cannot happen with strict=True; belt and braces
         raise ValueError(f"internal error while loading: {result}")
-
-
-# --------------------------------------------------------------------------------------------------
-# the three formats
 
 
 def _complete_official(
@@ -418,22 +382,15 @@ def _complete_lightglue(
         full["confidence_thresholds"] = confidence_thresholds(n_layers).reshape(expected["confidence_thresholds"].shape)
     for k in line_keys:
         m = _LINE_LAYER.match(k)
-        if m:
-            layer, rest = m.group(1), m.group(2)
-            if rest.startswith("ffn.3."):
-                # the last Linear of the ALMP ffn is zero: the residual update is exactly 0
-                full[k] = torch.zeros(expected[k].shape, dtype=torch.float32)
-            else:
-                src = f"transformers.{layer}.self_attn.{rest}"
-                if src not in sd or tuple(sd[src].shape) != tuple(expected[k].shape):
-                    raise ValueError(f"{what}: cannot initialise {k} {_shape(expected[k])} from {src}")
-                full[k] = sd[src]
+        if m and m.group(2).startswith("ffn.3."):
+            # the last Linear of the ALMP ffn is zero: the residual update is exactly 0
+            full[k] = torch.zeros(expected[k].shape, dtype=torch.float32)
         else:
-            m = _LINE_HEAD.match(k)
-            layer, head, rest = m.group(1), m.group(2), m.group(3)
-            # final_proj_line <- final_proj: same scaling, (D^-1/4)^2 == D^-1/2 (module docstring)
-            src_head = "final_proj" if head == "final_proj_line" else "matchability"
-            src = f"log_assignment.{layer}.{src_head}.{rest}"
+            if m:
+                src = f"transformers.{m.group(1)}.self_attn.{m.group(2)}"
+            else:  # final_proj_line <- final_proj: same scaling, (D^-1/4)^2 == D^-1/2 (module docstring)
+                layer, head, rest = _LINE_HEAD.match(k).groups()
+                src = f"log_assignment.{layer}.{'final_proj' if head == 'final_proj_line' else 'matchability'}.{rest}"
             if src not in sd or tuple(sd[src].shape) != tuple(expected[k].shape):
                 raise ValueError(f"{what}: cannot initialise {k} {_shape(expected[k])} from {src}")
             full[k] = sd[src]
@@ -463,22 +420,16 @@ def load_weights_into(
     allow_pickle: bool = False,
     source: Optional[str] = None,
 ) -> LoadInfo:
-    """Fill ``model`` (a LightGlueStick) from a checkpoint, after checking every key and shape.
+    """Fill ``model`` (a LightGlueStick, whose ``state_dict()`` is the reference) from a checkpoint, after
+    checking every key and shape; returns the :class:`LoadInfo`.
 
     Args:
-        model: the matcher; its ``state_dict()`` names and shapes are the reference.
-        weights: a registry name (:func:`lightgluestick.weights.resolve`, e.g. ``"aliked-lightglue"``,
-            ``"lightgluestick-official"``), a path, or an already loaded
-            checkpoint dict (never modified). The format is recognised from the content, see the module
-            docstring.
-        download: allow :func:`~lightgluestick.weights.resolve` to fetch a registry URL (users online;
-            never used by the tests).
-        allow_pickle: read a file with ``torch.load(weights_only=False)`` if the safe loader refuses it.
-            Only for files you trust.
-        source: the file a checkpoint dict was read from, named by the messages (a path names itself).
-
-    Returns:
-        A :class:`LoadInfo` saying which format and layout was read and what was filled in by rule.
+        weights: a registry name (:func:`lightgluestick.weights.resolve`, e.g. ``"aliked-lightglue"``), a
+            path, or a loaded checkpoint dict (never modified), of any format of the module docstring.
+        download: allow :func:`~lightgluestick.weights.resolve` to fetch a registry URL.
+        allow_pickle: read with ``torch.load(weights_only=False)`` if the safe loader refuses the file
+            (trusted files only).
+        source: the file a checkpoint dict was read from, named by the messages.
 
     Raises:
         ValueError: unknown, missing (beyond the documented optional keys) or wrongly shaped entries,
@@ -527,10 +478,6 @@ def load_weights_into(
     return LoadInfo("official", layout, filled, ignored, {}, {}, source)
 
 
-# --------------------------------------------------------------------------------------------------
-# our own format
-
-
 def _config_for_saving(model: nn.Module) -> Dict[str, Any]:
     conf = _model_conf(model)
     conf.pop("weights", None)  # a path or a name is not part of the architecture
@@ -546,19 +493,9 @@ def save_checkpoint(
     meta: Optional[Mapping[str, Any]] = None,
     half: bool = True,
 ) -> Path:
-    """Write ``model`` in our format ``{"format", "version", "config", "state_dict", "meta"}``.
-
-    Args:
-        model: the matcher (its ``conf`` dataclass is stored as ``config``, without ``weights``).
-        path: the file to write (written to a temporary name first, then renamed).
-        meta: free JSON-like information (origin, licence, training run, ...).
-        half: store the parameters in float16 (buffers keep float32). They are read back as float32
-            values into the model's dtype. Tensors with equal values (e.g. the zero ALMP output layers or the
-            line heads of a LightGlue conversion) are stored once.
-
-    Returns:
-        The path written.
-    """
+    """Write ``model`` in our format (``conf`` as ``config``, without ``weights``) to ``path`` (through a
+    temporary name) and return it. ``meta``: free JSON-like information. ``half``: parameters in float16
+    (buffers float32), read back into the model's dtype. Tensors with equal values are stored once."""
     from lightgluestick import __version__
 
     params = {name for name, _ in model.named_parameters()}
@@ -658,10 +595,6 @@ def trained_frontend(meta: Optional[Mapping[str, Any]]) -> Dict[str, Any]:
                 raise ValueError(f"checkpoint meta {source}.{key} must be a positive number, got {v!r}")
             out[key] = float(v)
     return out
-
-
-# --------------------------------------------------------------------------------------------------
-# helpers of the conversion of a LightGlue checkpoint (lightgluestick.matching.convert_lightglue)
 
 
 def lightglue_input_dim(sd: Mapping[str, torch.Tensor]) -> Optional[int]:
