@@ -4,8 +4,8 @@ Conventions: ``H`` maps image 0 to image 1, ``x1 ~ H @ [x0, y0, 1]``; coordinate
 with the centre of the top-left pixel at (0, 0) (see :mod:`lightgluestick.types`). Segments are
 ``[..., 2, 2]`` arrays, ``seg[..., e, :]`` = (x, y) of endpoint ``e``.
 
-Public functions accept numpy arrays or torch tensors; the result follows the type (and, for torch,
-the dtype and device) of the inputs unless stated otherwise.
+Public functions take numpy arrays or torch tensors; the result follows the inputs' type (torch: dtype
+and device) unless stated otherwise.
 
 The linear solver treats points and lines uniformly: every correspondence yields two *incidence
 constraints* ``l^T H x0 = 0`` with ``x0`` a homogeneous point of image 0 and ``l`` a line of image 1
@@ -81,16 +81,9 @@ def _check_last(x, size: int, name: str) -> None:
 
 # ------------------------------------------------------------------------------------------ warping
 def warp_points(H: Array, points: Array) -> Array:
-    """Map points with a homography.
-
-    Args:
-        H: ``[3, 3]``, or ``[*B, 3, 3]`` batched (then ``points`` is ``[*B, N, 2]``, broadcasting).
-        points: ``[..., 2]`` (x, y) pixels in the source image.
-
-    Returns:
-        ``[..., 2]`` mapped points, same type as ``points`` (torch: dtype promoted with ``H``).
-        Points mapped to the line at infinity come out as ``inf``/``nan`` (no silent clamping).
-    """
+    """``[..., 2]`` ``points`` (x, y pixels) mapped by ``H`` ``[3, 3]`` or ``[*B, 3, 3]`` (then ``points``
+    ``[*B, N, 2]``, broadcasting), same type as ``points`` (torch: dtype promoted with ``H``). Points mapped
+    to the line at infinity come out as ``inf``/``nan`` (no silent clamping)."""
     _check_h(H)
     _check_last(points, 2, "points")
     if _is_torch(points) != _is_torch(H):
@@ -119,15 +112,8 @@ def warp_points(H: Array, points: Array) -> Array:
 
 
 def warp_lines(H: Array, segments: Array) -> Array:
-    """Map line segments by mapping their endpoints.
-
-    Args:
-        H: ``[3, 3]`` (or ``[*B, 3, 3]`` with ``segments`` ``[*B, L, 2, 2]``).
-        segments: ``[..., 2, 2]`` endpoints (x, y) in the source image.
-
-    Returns:
-        ``[..., 2, 2]`` mapped endpoints.
-    """
+    """``[..., 2, 2]`` segments mapped by their endpoints (``H`` ``[3, 3]``, or ``[*B, 3, 3]`` with
+    ``segments`` ``[*B, L, 2, 2]``)."""
     _check_h(H)
     _check_last(segments, 2, "segments")
     if segments.ndim < 2 or segments.shape[-2] != 2:
@@ -142,15 +128,9 @@ def warp_lines(H: Array, segments: Array) -> Array:
 
 # ------------------------------------------------------------------------------------ normalisation
 def hartley_normalization(points: np.ndarray) -> np.ndarray:
-    """Hartley's isotropic normalisation of a point set.
-
-    Args:
-        points: ``[N, 2]`` numpy array.
-
-    Returns:
-        ``T`` ``[3, 3]`` float64 similarity (``x_n = s (x - c)``) that moves the centroid to the origin and
-        makes the mean distance to it ``sqrt(2)``. A set with zero spread (or no points) gets ``s = 1``.
-    """
+    """Hartley's isotropic normalisation of ``points`` ``[N, 2]`` (numpy): ``T`` ``[3, 3]`` float64,
+    ``x_n = s (x - c)``, centroid to the origin, mean distance to it ``sqrt(2)``; ``s = 1`` for a set with
+    zero spread (or no points)."""
     pts = as_float64(points, "points")
     if pts.ndim != 2 or pts.shape[1] != 2:
         raise ValueError(f"points must have shape [N, 2], got {pts.shape}")
@@ -166,14 +146,7 @@ def hartley_normalization(points: np.ndarray) -> np.ndarray:
 
 
 def normalize_points(points: Array) -> Tuple[Array, Array]:
-    """Apply Hartley normalisation.
-
-    Args:
-        points: ``[N, 2]``.
-
-    Returns:
-        ``(points_n [N, 2], T [3, 3])`` with ``points_n = T * points`` (same type as ``points``).
-    """
+    """``(points_n [N, 2], T [3, 3])``, ``points_n = T * points`` Hartley-normalised (type of ``points``)."""
     _check_last(points, 2, "points")
     T = hartley_normalization(as_float64(points, "points"))
     if _is_torch(points):
@@ -185,15 +158,8 @@ def normalize_points(points: Array) -> Tuple[Array, Array]:
 
 
 def line_through_segments(segments: np.ndarray) -> np.ndarray:
-    """Homogeneous line through each segment, normalised to ``a^2 + b^2 = 1``.
-
-    Args:
-        segments: ``[..., 2, 2]`` numpy endpoints.
-
-    Returns:
-        ``[..., 3]`` float64 ``(a, b, c)`` with ``a x + b y + c = 0``; rows of zero-length segments are
-        ``nan`` (the line is undefined).
-    """
+    """``[..., 3]`` float64 ``(a, b, c)``, ``a x + b y + c = 0``, ``a^2 + b^2 = 1``, the line through each
+    numpy segment ``[..., 2, 2]``; ``nan`` for zero-length segments (the line is undefined)."""
     seg = as_float64(segments, "segments")
     p = seg[..., 0, :]
     q = seg[..., 1, :]
@@ -209,16 +175,9 @@ def line_through_segments(segments: np.ndarray) -> np.ndarray:
 
 def incidence_rows(points0: Optional[np.ndarray], points1: Optional[np.ndarray],
                    lines0: Optional[np.ndarray] = None, lines1: Optional[np.ndarray] = None) -> np.ndarray:
-    """The two DLT rows of every correspondence (see the module docstring).
-
-    Args:
-        points0, points1: ``[N, 2]`` numpy (or ``None``).
-        lines0, lines1: ``[M, 2, 2]`` numpy segments (or ``None``).
-
-    Returns:
-        ``[N + M, 2, 9]`` float64: points first, then lines. Rows of zero-length segments of image 1 are
-        ``nan``.
-    """
+    """The two DLT rows (module docstring) of every point match ``[N, 2]`` and segment match
+    ``[M, 2, 2]`` (each pair numpy or None): ``[N + M, 2, 9]`` float64, points first; ``nan`` rows for
+    zero-length segments of image 1."""
     blocks = []
     if points0 is not None and len(points0):
         p0 = as_float64(points0, "points0")
@@ -263,18 +222,10 @@ def normalize_h(H: np.ndarray) -> np.ndarray:
 
 
 def solve_minimal_batched(A: np.ndarray, rank_tol: float = 1e-9) -> Tuple[np.ndarray, np.ndarray]:
-    """Null vectors of a batch of DLT systems.
-
-    Args:
-        A: ``[S, R, 9]`` with ``R >= 8`` (``R = 8`` for minimal samples), normalised coordinates.
-        rank_tol: a system is rank-deficient (degenerate sample) when its 8th singular value (minimal
-            systems: the smallest diagonal entry of the QR factor of ``A^T``) is below ``rank_tol`` times
-            the largest.
-
-    Returns:
-        ``(H [S, 3, 3], ok [S] bool)``: ``H`` is the unit-norm (least-squares) null vector, ``ok`` is False
-        for non-finite or rank-deficient systems.
-    """
+    """Null vectors of a batch of DLT systems ``A`` ``[S, R >= 8, 9]`` (normalised coordinates):
+    ``(H [S, 3, 3] unit-norm least-squares null vector, ok [S] bool)``. ``ok`` is False for non-finite
+    systems and rank-deficient ones (degenerate samples): 8th singular value (minimal systems: smallest
+    diagonal entry of the QR factor of ``A^T``) below ``rank_tol`` times the largest."""
     A = np.asarray(A, dtype=np.float64)
     if A.ndim != 3 or A.shape[2] != 9 or A.shape[1] < 8:
         raise ValueError(f"A must have shape [S, R >= 8, 9], got {A.shape}")
@@ -300,15 +251,8 @@ def solve_minimal_batched(A: np.ndarray, rank_tol: float = 1e-9) -> Tuple[np.nda
 
 
 def homography_is_degenerate(H: np.ndarray, cond_tol: float = 1e-7) -> np.ndarray:
-    """True for non-finite or near-singular homographies.
-
-    Args:
-        H: ``[..., 3, 3]`` numpy (best in Hartley-normalised coordinates, where a valid H is well-conditioned).
-        cond_tol: degenerate when ``sigma_min / sigma_max < cond_tol``.
-
-    Returns:
-        ``[...]`` bool.
-    """
+    """``[...]`` bool, True for non-finite or near-singular (``sigma_min / sigma_max < cond_tol``) numpy
+    homographies ``[..., 3, 3]`` (best Hartley-normalised, where a valid H is well-conditioned)."""
     H = np.asarray(H, dtype=np.float64)
     finite = np.isfinite(H).all((-1, -2))
     Hs = np.where(finite[..., None, None], H, 0.0)
@@ -319,10 +263,8 @@ def homography_is_degenerate(H: np.ndarray, cond_tol: float = 1e-7) -> np.ndarra
 def solve_homography_dlt(points0: Optional[Array] = None, points1: Optional[Array] = None,
                          lines0: Optional[Array] = None, lines1: Optional[Array] = None,
                          weights: Optional[Array] = None, normalize: bool = True) -> Optional[Array]:
-    """Linear (DLT) homography from any mix of >= 4 point and line correspondences.
-
-    Minimal (exactly 4 correspondences: 8 equations) or over-determined (least squares on the algebraic
-    incidence error, per-correspondence ``weights`` optional).
+    """Linear (DLT) homography from any mix of >= 4 point and line correspondences: minimal (4, i.e. 8
+    equations) or least squares on the algebraic incidence error.
 
     Args:
         points0, points1: ``[N, 2]`` point matches (or ``None``).
@@ -332,8 +274,8 @@ def solve_homography_dlt(points0: Optional[Array] = None, points1: Optional[Arra
         normalize: Hartley-normalise each image (points and endpoints together) before solving.
 
     Returns:
-        ``H`` ``[3, 3]`` with ``H[2, 2] = 1`` (numpy float64, or a float64 tensor when the inputs are
-        tensors), or ``None`` when the configuration is degenerate (rank-deficient system, singular H).
+        ``H`` ``[3, 3]``, ``H[2, 2] = 1`` (numpy float64, a float64 tensor for tensor inputs), or ``None``
+        for a degenerate configuration (rank-deficient system, singular H).
     """
     is_t = any(_is_torch(x) for x in (points0, points1, lines0, lines1))
     p0, p1, l0, l1 = validate_pairs(points0, points1, lines0, lines1)
@@ -365,30 +307,22 @@ def validate_pairs(points0, points1, lines0, lines1):
         raise ValueError("points0 and points1 must be given together")
     if (lines0 is None) != (lines1 is None):
         raise ValueError("lines0 and lines1 must be given together")
-    if points0 is None:
-        p0 = p1 = np.zeros((0, 2))
-    else:
-        p0 = as_float64(points0, "points0")
-        p1 = as_float64(points1, "points1")
-        for name, p in (("points0", p0), ("points1", p1)):
-            if p.ndim != 2 or p.shape[1] != 2:
-                raise ValueError(f"{name} must have shape [N, 2], got {p.shape}")
-        if p0.shape[0] != p1.shape[0]:
-            raise ValueError(f"points0 and points1 differ in length: {p0.shape[0]} vs {p1.shape[0]}")
-        if not (np.isfinite(p0).all() and np.isfinite(p1).all()):
-            raise ValueError("points0/points1 contain NaN or inf")
-    if lines0 is None:
-        l0 = l1 = np.zeros((0, 2, 2))
-    else:
-        l0 = as_float64(lines0, "lines0")
-        l1 = as_float64(lines1, "lines1")
-        for name, l in (("lines0", l0), ("lines1", l1)):
-            if l.ndim != 3 or l.shape[1:] != (2, 2):
-                raise ValueError(f"{name} must have shape [M, 2, 2], got {l.shape}")
-        if l0.shape[0] != l1.shape[0]:
-            raise ValueError(f"lines0 and lines1 differ in length: {l0.shape[0]} vs {l1.shape[0]}")
-        if not (np.isfinite(l0).all() and np.isfinite(l1).all()):
-            raise ValueError("lines0/lines1 contain NaN or inf")
+    out = []
+    for kind, a, b, shape in (("points", points0, points1, "[N, 2]"), ("lines", lines0, lines1, "[M, 2, 2]")):
+        tail = (2,) if kind == "points" else (2, 2)
+        if a is None:
+            out += [np.zeros((0,) + tail)] * 2
+            continue
+        x0, x1 = as_float64(a, f"{kind}0"), as_float64(b, f"{kind}1")
+        for name, x in ((f"{kind}0", x0), (f"{kind}1", x1)):
+            if x.ndim != len(tail) + 1 or x.shape[1:] != tail:
+                raise ValueError(f"{name} must have shape {shape}, got {x.shape}")
+        if x0.shape[0] != x1.shape[0]:
+            raise ValueError(f"{kind}0 and {kind}1 differ in length: {x0.shape[0]} vs {x1.shape[0]}")
+        if not (np.isfinite(x0).all() and np.isfinite(x1).all()):
+            raise ValueError(f"{kind}0/{kind}1 contain NaN or inf")
+        out += [x0, x1]
+    p0, p1, l0, l1 = out
     return p0, p1, l0, l1
 
 
@@ -401,15 +335,9 @@ def pair_normalizations(p0, p1, l0, l1) -> Tuple[np.ndarray, np.ndarray]:
 
 # ---------------------------------------------------------------------------------------- residuals
 def point_transfer_error(H: np.ndarray, points0: np.ndarray, points1: np.ndarray) -> np.ndarray:
-    """Forward transfer error ``||points1 - H(points0)||`` in pixels of image 1.
-
-    Args:
-        H: ``[3, 3]`` or batched ``[B, 3, 3]`` (numpy).
-        points0, points1: ``[N, 2]``.
-
-    Returns:
-        ``[N]`` (or ``[B, N]``) float64; points mapped to infinity give ``inf``.
-    """
+    """Forward transfer error ``||points1 - H(points0)||`` (pixels of image 1) of ``[N, 2]`` matches,
+    ``H`` ``[3, 3]`` or ``[B, 3, 3]`` (numpy): ``[N]`` or ``[B, N]`` float64, ``inf`` for points mapped to
+    infinity."""
     H = as_float64(H, "H")
     p0 = as_float64(points0, "points0")
     p1 = as_float64(points1, "points1")
@@ -419,19 +347,11 @@ def point_transfer_error(H: np.ndarray, points0: np.ndarray, points1: np.ndarray
 
 
 def line_transfer_error(H: np.ndarray, lines0: np.ndarray, lines1: np.ndarray) -> np.ndarray:
-    """``d1 + d2``, the distances of the two ``H``-mapped endpoints of each segment of image 0 to the
-    infinite line through its match in image 1, in pixels (the direction of the reference's final
-    least squares, docs/reference.md §4 "Refinement"). It measures against a line fitted to two noisy
-    image-1 endpoints, extrapolated where the segments overlap only partly; :func:`estimate_homography`
-    scores and refines with :func:`line_endpoint_error` instead.
-
-    Args:
-        H: ``[3, 3]`` or ``[B, 3, 3]`` (numpy).
-        lines0, lines1: ``[M, 2, 2]``.
-
-    Returns:
-        ``[M]`` (or ``[B, M]``) float64; undefined lines (zero-length segment in image 1) give ``inf``.
-    """
+    """``d1 + d2``, the distances (pixels) of the two ``H``-mapped endpoints of each segment of image 0 to
+    the infinite line through its match in image 1 (the direction of the reference's final least squares,
+    docs/reference.md §4 "Refinement"): ``[M]`` (or ``[B, M]``) float64, ``inf`` for undefined lines. It
+    measures against a line fitted to two noisy endpoints, extrapolated where segments overlap partly;
+    :func:`estimate_homography` scores and refines with :func:`line_endpoint_error` instead."""
     H = as_float64(H, "H")
     l0 = as_float64(lines0, "lines0")
     l1 = line_through_segments(lines1)  # [M, 3]
@@ -453,20 +373,13 @@ def line_cofactor(H: np.ndarray) -> np.ndarray:
 
 def line_endpoint_error(H: np.ndarray, lines0: np.ndarray, lines1: np.ndarray) -> np.ndarray:
     """Maximum-likelihood line residual: the signed distances (pixels of image 1) of the two endpoints of
-    each image-1 segment to the infinite line through its image-0 segment mapped by ``H``.
+    each image-1 segment ``[M, 2, 2]`` to the line through its image-0 segment mapped by ``H`` ``[3, 3]``
+    or ``[B, 3, 3]``: ``[M, 2]`` (or ``[B, M, 2]``) float64, ``nan`` where the image-0 segment has zero
+    length or maps to the line at infinity.
 
-    For Gaussian endpoint noise in image 1 this is the exact likelihood (the image-0 line is a
-    parameter), and it does not change when the image-1 endpoints slide along the line (partial
-    detections), unlike an endpoint-to-endpoint error. It is the reference's scoring direction
+    Exact likelihood for Gaussian endpoint noise in image 1 (the image-0 line is a parameter), invariant
+    to image-1 endpoints sliding along the line (partial detections); the reference's scoring direction
     (docs/reference.md §4, "Residuals used for scoring"); :func:`line_transfer_error` is the other one.
-
-    Args:
-        H: ``[3, 3]`` or ``[B, 3, 3]`` (numpy), image 0 -> image 1.
-        lines0, lines1: ``[M, 2, 2]`` matched segments.
-
-    Returns:
-        ``[M, 2]`` (or ``[B, M, 2]``) float64 signed distances; ``nan`` where the image-0 segment has
-        zero length or its line is mapped to the line at infinity.
     """
     H = as_float64(H, "H")
     _check_h(H)
@@ -484,16 +397,9 @@ def line_endpoint_error(H: np.ndarray, lines0: np.ndarray, lines1: np.ndarray) -
 
 
 def sym_transfer_error(H: Array, points0: Array, points1: Array) -> Array:
-    """Symmetric transfer error: mean of the forward (in image 1) and backward (in image 0) errors
-    (docs/reference.md §3.2, GF ``eval/utils.py``).
-
-    Args:
-        H: ``[3, 3]`` image 0 -> image 1.
-        points0, points1: ``[N, 2]``.
-
-    Returns:
-        ``[N]`` pixels (numpy float64, or a tensor on the device of ``points0`` when it is a tensor).
-    """
+    """Symmetric transfer error, mean of the forward (image 1) and backward (image 0) errors of ``[N, 2]``
+    matches under ``H`` ``[3, 3]`` (docs/reference.md §3.2, GF ``eval/utils.py``): ``[N]`` pixels, numpy
+    float64 or a tensor on the device of a tensor ``points0``."""
     _check_h(H)
     is_t = _is_torch(points0)
     Hn = as_float64(H, "H")
@@ -511,16 +417,9 @@ def sym_transfer_error(H: Array, points0: Array, points1: Array) -> Array:
 
 
 def corner_error(H_est: Optional[Array], H_gt: Array, image_size: Sequence[float]) -> float:
-    """Mean distance between the image-0 corners mapped by ``H_est`` and by ``H_gt`` (docs/reference.md §3.1).
-
-    Args:
-        H_est: ``[3, 3]`` estimate (image 0 -> image 1), or ``None`` for a failed estimation.
-        H_gt: ``[3, 3]`` ground truth.
-        image_size: ``(W, H)`` of image 0; corners ``(0,0), (W,0), (W,H), (0,H)``.
-
-    Returns:
-        Pixels (float); ``inf`` when ``H_est`` is ``None`` or maps a corner to infinity.
-    """
+    """Mean distance (pixels) between the image-0 corners ``(0,0), (W,0), (W,H), (0,H)`` mapped by ``H_est``
+    and by ``H_gt`` (docs/reference.md §3.1); ``inf`` when ``H_est`` is ``None`` (failed) or maps a corner
+    to infinity."""
     _check_h(H_gt, "H_gt")
     if len(image_size) != 2:
         raise ValueError(f"image_size must be (W, H), got {image_size!r}")
