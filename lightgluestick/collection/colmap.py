@@ -5,32 +5,25 @@
 >>> summary = reconstruct("images/", "rec/", pairs="sequential:5")   # extract, match, to_colmap, mapping
 >>> print(summary.table())
 
-:func:`to_colmap` writes what ``extract`` and ``match-pairs`` stored into a COLMAP database, through pycolmap:
+:func:`to_colmap` writes what ``extract`` and ``match-pairs`` stored into a COLMAP database (pycolmap):
 
-* **cameras**: one per group of images that share a size and an EXIF focal length (``camera_mode="auto"``;
-  images without EXIF focal length of the same size share one camera, as frames of one device usually do),
-  or one for all images (``"single"``, same size needed), or one per image (``"per_image"``). The model is
-  ``camera_model`` (COLMAP's default ``SIMPLE_RADIAL``), the principal point the image centre, the focal
-  length from EXIF when ``image_dir`` is given and the file has it (COLMAP's own EXIF reader,
-  ``pycolmap.infer_camera_from_image``; marked as a prior, which the mapper trusts more), else
-  ``focal_factor * max(W, H)`` (COLMAP's ``default_focal_length_factor``, 1.2).
-* **images**: every image of the features file that extract could read, named as there (paths relative to
-  the images folder), in sorted name order (image ids 1, 2, ...).
-* **keypoints**: all ``N`` nodes of each image (``keypoints [N, 2]``, the ``J`` junctions first), **plus
-  0.5**: ours put the centre of the top-left pixel at (0, 0), COLMAP at (0.5, 0.5) (COLMAP's documentation,
-  "Output format": the upper-left image corner has the coordinate (0, 0), so the centre of the first
-  pixel is at (0.5, 0.5)).
-* **matches**: the point matches of ``matches0`` (node ``i`` of image 0 with node ``matches0[i]`` of image
-  1). Junctions are nodes, so a matched junction is a point match like any other and reaches COLMAP as
-  one (the two endpoints of a matched line are junctions, and their matches are in ``matches0`` when the
-  matcher matched them as points); ``line_matches0`` has no COLMAP counterpart and is not written. Pairs
-  with fewer than ``min_matches`` point matches are left out (COLMAP could not verify them: its
-  ``min_num_inliers`` is 15). COLMAP stores a pair once, under ``pair_id = 2147483647 * min(id1, id2) +
-  max(id1, id2)`` with the columns in that order (pycolmap swaps them when needed).
-* **two-view geometries** (``verify=True``): COLMAP's geometric verification (``pycolmap.verify_matches``:
-  F, E or H by RANSAC with ``max_error`` px); the mapper only uses verified inlier matches.
+* **cameras**: one per image size and EXIF focal length (``camera_mode="auto"``; same-size images without
+  EXIF share one, as frames of one device do), one for all (``"single"``, one size) or one per image
+  (``"per_image"``); model ``camera_model`` (default ``SIMPLE_RADIAL``), principal point at the centre,
+  focal length from EXIF with ``image_dir`` (``pycolmap.infer_camera_from_image``, marked as a prior,
+  which the mapper trusts more), else ``focal_factor * max(W, H)`` (COLMAP's 1.2).
+* **images**: every image extract could read, named as in the features file, in sorted order (ids 1, 2, ...).
+* **keypoints**: all ``N`` nodes (``keypoints [N, 2]``, junctions first) **plus 0.5**: ours put the centre
+  of the top-left pixel at (0, 0), COLMAP at (0.5, 0.5) (its "Output format": the upper-left image corner
+  is (0, 0)).
+* **matches**: the point matches of ``matches0``. Junctions are nodes, so a matched junction reaches COLMAP
+  as a point match; ``line_matches0`` has no COLMAP counterpart. Pairs under ``min_matches`` are left out
+  (COLMAP's ``min_num_inliers`` is 15). A pair is stored once, ``pair_id = 2147483647 * min(id1, id2) +
+  max(id1, id2)``, columns in that order (pycolmap swaps them when needed).
+* **two-view geometries** (``verify=True``): ``pycolmap.verify_matches`` (F, E or H by RANSAC with
+  ``max_error`` px); the mapper uses only verified inliers.
 
-The database is written under a temporary name and renamed at the end: a failed run leaves no half database.
+The database is written under a temporary name and renamed at the end (no half database after a failure).
 :func:`reconstruct` chains :func:`~lightgluestick.collection.extract_features`, the pairs,
 :func:`~lightgluestick.collection.match_pairs`, :func:`to_colmap` and ``pycolmap.incremental_mapping``.
 """
@@ -77,6 +70,10 @@ def import_pycolmap():
     return pycolmap
 
 
+def _not_a_folder(root: Path) -> str:
+    return f"images folder not found: '{root}'" if not root.exists() else f"'{root}' is not a folder"
+
+
 def colmap_pair_id(image_id0: int, image_id1: int) -> int:
     """COLMAP's id of the pair of two image ids (order-free): ``2147483647 * min + max``."""
     a, b = (image_id0, image_id1) if image_id0 < image_id1 else (image_id1, image_id0)
@@ -89,14 +86,12 @@ class ColmapConfig:
 
     Attributes:
         camera_model: a COLMAP camera model name (``SIMPLE_RADIAL``, ``PINHOLE``, ``OPENCV``, ...).
-        camera_mode: ``"auto"`` (one camera per image size and EXIF focal length), ``"single"`` (one for
-            all, which needs one image size) or ``"per_image"``.
+        camera_mode: ``"auto"``, ``"single"`` or ``"per_image"`` (module docstring).
         focal_factor: the focal length prior without EXIF, in units of the longer image side.
         min_matches: pairs with fewer point matches are not written.
-        verify: run COLMAP's two-view geometric verification.
-        max_error: RANSAC threshold of the verification, px.
-        min_inlier_ratio: RANSAC's lowest expected inlier ratio (sets the number of trials; hloc uses 0.1).
-        max_num_trials: RANSAC's most trials (hloc uses 20000).
+        verify, max_error: run COLMAP's two-view verification, its RANSAC threshold (px).
+        min_inlier_ratio, max_num_trials: RANSAC's lowest expected inlier ratio and most trials (hloc: 0.1,
+            20000).
     """
 
     camera_model: str = "SIMPLE_RADIAL"
@@ -138,9 +133,8 @@ class ColmapReport:
     and their point ``matches``, ``verified`` pairs (None without verification), ``few_matches`` (pairs
     left out, under ``min_matches``), ``failed`` ``{image: reason}`` (images extract could not read, left
     out with their pairs), ``exif_focal`` (images whose focal length came from EXIF), ``dropped``
-    ``{pair group: reason}`` (pairs of the matches file left out: without ``matches0``, with an error
-    recorded by match-pairs, self-pairs), ``names`` (the images
-    written, in image id order: id = index + 1), ``path``, ``seconds``."""
+    ``{pair group: reason}`` (pairs left out: without ``matches0``, with a recorded error, self-pairs),
+    ``names`` (the images written, id = index + 1), ``path``, ``seconds``."""
 
     path: Path
     images: int = 0
@@ -314,21 +308,13 @@ def to_colmap(
     progress: bool = True,
     **options: Any,
 ) -> ColmapReport:
-    """Write the keypoints and point matches of ``features`` / ``matches`` into the COLMAP database
-    ``database`` (cameras, images, keypoints, matches, two-view geometries; see the module docstring).
+    """Write the keypoints and point matches of ``features.h5`` (``extract``) and ``matches.h5``
+    (``match-pairs`` on these features; another configuration is refused) into the COLMAP SQLite
+    ``database`` as the module docstring says, and return the :class:`ColmapReport`.
 
-    Args:
-        features: ``features.h5`` of ``extract``.
-        matches: ``matches.h5`` of ``match-pairs`` on these features (another configuration is refused).
-        database: the SQLite file to write; an existing file is refused unless ``overwrite``.
-        image_dir: the images folder, for EXIF focal lengths (None: the ``focal_factor`` prior for all).
-        config: a :class:`ColmapConfig`; None: built from ``options`` (its fields).
-        overwrite: replace an existing ``database``.
-        verbose: show COLMAP's log (else warnings only).
-        progress: tqdm bars.
-
-    Returns:
-        a :class:`ColmapReport`.
+    ``image_dir``: the images folder, for EXIF focal lengths (None: the ``focal_factor`` prior for all).
+    ``config``: a :class:`ColmapConfig`, else built from ``options``. An existing database is refused unless
+    ``overwrite``; ``verbose`` shows COLMAP's log (else warnings only), ``progress`` tqdm bars.
 
     The database is never one of the inputs (features, matches, the images; by path and by inode), it is
     written by one process at a time (the lock ``<database>.lock``) and replaced only by a whole new one.
@@ -351,7 +337,7 @@ def to_colmap(
     if image_dir is not None:
         root = Path(image_dir)
         if not root.is_dir():
-            raise ValueError(f"images folder not found: '{root}'" if not root.exists() else f"'{root}' is not a folder")
+            raise ValueError(_not_a_folder(root))
     for what, p in (("matches file", Path(matches)), ("features file", Path(features))):
         if same_file(p, database):
             raise ValueError(f"database '{database}' is the {what} '{p}': refusing to overwrite an input")
@@ -619,17 +605,15 @@ def reconstruct(
     ``pycolmap.incremental_mapping``.
 
     Writes ``OUT/features.h5``, ``OUT/matches.h5`` (resumed when they exist with the same configuration),
-    ``OUT/database.db`` and the models in COLMAP's binary layout, the largest as ``OUT/sparse/0/``
-    (``cameras.bin``, ``images.bin``, ``points3D.bin``, ``rigs.bin``, ``frames.bin``), the others as
-    ``OUT/sparse/1/``, ... by size. An existing ``database.db`` or ``sparse/`` is refused unless
-    ``overwrite``, which also recomputes the HDF5 files; every output is replaced only by a whole new
-    version (the old ``sparse/`` stays until the new models are written). One run per ``OUT`` at a time
-    (the lock ``<OUT>.lock``). Checked before any work: the image names (no spaces where this pycolmap
-    verifies through a pairs list), that no output is an input image.
+    ``OUT/database.db`` and the models in COLMAP's binary layout, by size ``OUT/sparse/0/`` (``cameras.bin``,
+    ``images.bin``, ``points3D.bin``, ``rigs.bin``, ``frames.bin``), ``OUT/sparse/1/``, ... An existing
+    ``database.db`` or ``sparse/`` is refused unless ``overwrite`` (which also recomputes the HDF5 files);
+    each output is replaced only by a whole new version (the old ``sparse/`` stays until the new one is
+    written); one run per ``OUT`` (lock ``<OUT>.lock``). Checked first: the image names (no spaces where
+    this pycolmap verifies through a pairs list), that no output is an input image.
 
     Args:
-        images: the images folder.
-        out: the output folder (created).
+        images, out: the images folder and the output folder (created).
         pairs: ``"exhaustive"``, ``"sequential:N"`` or a pairs file (``name0 name1`` per line).
         image_list: optional file naming the images to use (default: every image file under ``images``).
         colmap: a :class:`ColmapConfig` (None: its defaults).
@@ -652,7 +636,7 @@ def reconstruct(
         raise ValueError(f"min_model_size must be None or an integer >= 1, got {min_model_size!r}")
     root = Path(images)
     if not root.is_dir():
-        raise ValueError(f"images folder not found: '{root}'" if not root.exists() else f"'{root}' is not a folder")
+        raise ValueError(_not_a_folder(root))
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out '{out}' is a file, not a folder")
