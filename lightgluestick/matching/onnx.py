@@ -1,18 +1,14 @@
 """ONNX export of the LightGlueStick matcher and an onnxruntime matcher with the PyTorch matcher's interface.
 
 The exported graph runs a **fixed depth** (``n_layers``, or fewer with ``layers``): early exit and point
-pruning are off, because both change tensor shapes and the control flow with the data. Everything else
-is the PyTorch model's computation, node for node:
-
-* keypoint normalisation with the image size, the rotary positional encoding,
-* per layer: self-attention, ALMP on the junction rows, cross-attention; ALMP uses the dense masked
-  form (a ``[J, J]`` neighbour mask built in the graph from ``lines_junc_idx`` with two one-hot
-  matrix products, no data-dependent shapes), which gives the values of the sparse neighbour table
-  (:func:`lightgluestick.matching.layers.build_line_graph`),
-* the point and line assignment heads of the last layer run and the mutual-nearest-neighbour filter
-  (:func:`export_filter_matches`, the values of
-  :func:`lightgluestick.matching.layers.filter_matches`, written so that no reduction ever runs
-  over an empty axis: a graph with zero lines in one or both images runs as well).
+pruning are off (both make shapes and control flow depend on the data). The rest is the PyTorch model's
+computation, node for node: keypoint normalisation with the image size, rotary encoding, per layer
+self-attention, ALMP on the junction rows, cross-attention, then the last layer's point and line heads
+and the mutual-nearest-neighbour filter. ALMP uses the dense masked form, its ``[J, J]`` mask built in the
+graph from ``lines_junc_idx`` with two one-hot matrix products (the values of the sparse neighbour table,
+:func:`lightgluestick.matching.layers.build_line_graph`); :func:`export_filter_matches` gives the values of
+:func:`lightgluestick.matching.layers.filter_matches` without a reduction over an empty axis, so graphs
+with zero lines in one or both images run too.
 
 Graph signature (batch size 1; ``N`` nodes = the ``J`` junctions first, then the keypoints;
 ``L`` lines; every ``N`` and ``L`` is a dynamic axis, opset 17):
@@ -27,26 +23,22 @@ input                        shape / dtype           meaning
 ``image_size0`` / ``1``      ``[1, 2]`` float32      ``(W, H)`` used to normalise the keypoints
 ===========================  ======================  ==============================================
 
-Outputs: ``log_assignment`` ``[1, N0 + 1, N1 + 1]`` and ``line_log_assignment`` ``[1, L0 + 1, L1 + 1]``
-(float32, dustbins last), ``matches0`` ``[1, N0]`` / ``matches1`` ``[1, N1]`` (int64, -1 = none),
-``matching_scores0`` / ``1``, ``line_matches0`` ``[1, L0]`` / ``line_matches1`` ``[1, L1]``,
-``line_matching_scores0`` / ``1``. The match filters' thresholds are fixed at export (metadata
-``filter_threshold`` for the points, ``line_filter_threshold`` for the lines: the matcher's
-``line_filter_threshold``, or its point threshold when that is None, as in the PyTorch model);
-:class:`OnnxMatcher` filters the line matches again from ``line_log_assignment`` when it is asked for
-another line threshold. An image with **no node at all** cannot go through attention; the runtime
-matcher (:class:`OnnxMatcher`) answers that case itself with the PyTorch model's empty output.
+Outputs, in :data:`OUTPUT_NAMES` order, as the PyTorch matcher's: ``log_assignment`` ``[1, N0 + 1, N1 + 1]``
+and ``line_log_assignment`` ``[1, L0 + 1, L1 + 1]`` (float32, dustbins last), ``matches0/1`` (int64, -1 =
+none), ``matching_scores0/1``, ``line_matches0/1``, ``line_matching_scores0/1``. The filters' thresholds
+are fixed at export (metadata ``filter_threshold``; ``line_filter_threshold``, the point threshold when the
+matcher's is None); :class:`OnnxMatcher` refilters the line matches from ``line_log_assignment`` for
+another line threshold, and answers an image with **no node** (which cannot go through attention) itself
+with the PyTorch model's empty output.
 
-Metadata (``metadata_props``): ``lightgluestick_format`` (= ``"matcher"``), ``features``,
-``input_dim``, ``descriptor_dim``, ``n_layers``, ``precision``, ``filter_threshold``,
-``line_filter_threshold``, ``weights``,
-``opset``, ``version`` (the package's).
+Metadata (``metadata_props``): ``lightgluestick_format`` (= ``"matcher"``), ``features``, ``input_dim``,
+``descriptor_dim``, ``n_layers``, ``precision``, ``filter_threshold``, ``line_filter_threshold``,
+``weights``, ``opset``, ``version`` (the package's).
 
-Exporter: the TorchScript exporter (``torch.onnx.export(..., dynamo=False)``), which needs nothing
-beyond torch and onnx. The dynamo exporter needs the ``onnxscript`` package, which is not a dependency;
-the traced graph here has no Python control flow left that tracing could freeze (the junction count is
-a tensor, the slices use ``torch.arange`` of tensors), and the parity tests check the exported graph at
-other sizes than the tracing inputs (zero lines included).
+Exporter: TorchScript (``torch.onnx.export(..., dynamo=False)``), needing only torch and onnx (dynamo
+needs ``onnxscript``, not a dependency). The traced graph has no Python control flow left to freeze (the
+junction count is a tensor, slices use ``torch.arange`` of tensors); the parity tests run it at other
+sizes than the tracing inputs, zero lines included.
 """
 
 from __future__ import annotations
@@ -111,20 +103,11 @@ EXPORT_PRECISIONS = ("fp32",)
 
 
 def export_filter_matches(scores: torch.Tensor, th: float) -> Tuple[torch.Tensor, ...]:
-    """:func:`~lightgluestick.matching.layers.filter_matches` (batch of pairs, no masks) without a
-    reduction over an empty axis, for graphs where ``M`` or ``N`` may be 0.
-
-    The dustbin row and column of ``scores`` are set to ``-inf`` and kept, so that both argmaxes run
-    over ``N + 1`` / ``M + 1`` entries; a row whose best entry is the (``-inf``) dustbin has no match.
-
-    Args:
-        scores: ``[B, M + 1, N + 1]`` log assignment, dustbins last.
-        th: a mutual match is kept when ``exp(score) > th``.
-
-    Returns:
-        ``matches0`` ``[B, M]`` int64 (-1 = none), ``matches1`` ``[B, N]``, ``mscores0`` ``[B, M]``,
-        ``mscores1`` ``[B, N]`` (the values of ``filter_matches``).
-    """
+    """:func:`~lightgluestick.matching.layers.filter_matches` (no masks) of ``scores`` ``[B, M + 1, N + 1]``
+    (dustbins last), threshold ``th``, without a reduction over an empty axis (``M`` or ``N`` may be 0):
+    the dustbins are set to ``-inf`` and kept, so both argmaxes run over ``N + 1`` / ``M + 1`` entries and
+    a row whose best entry is the dustbin has no match. Returns ``matches0`` ``[B, M]`` int64 (-1 =
+    none), ``matches1`` ``[B, N]``, ``mscores0`` ``[B, M]``, ``mscores1`` ``[B, N]``."""
     m1p, n1p = scores.shape[1], scores.shape[2]  # M + 1, N + 1
     rows = torch.arange(m1p, device=scores.device)
     cols = torch.arange(n1p, device=scores.device)
@@ -153,16 +136,10 @@ def _line_threshold(conf: Any) -> float:
 
 
 class ExportableMatcher(nn.Module):
-    """A LightGlueStick at a fixed depth with the flat tensor signature of the ONNX graph (module docstring).
-
-    Shares the parameters of ``matcher`` (nothing is copied; the matcher's precision, from
-    :meth:`LightGlueStick.set_precision`, is used: layers in it, normalisation and heads in fp32).
-
-    Args:
-        matcher: a :class:`~lightgluestick.matching.lightgluestick.LightGlueStick`.
-        layers: number of layers to run (1..n_layers; None: all); the head of the last one gives the
-            output, as an early exit after that layer would.
-    """
+    """``matcher`` (a LightGlueStick) at a fixed depth with the graph's flat tensor signature. Shares its
+    parameters and precision (:meth:`LightGlueStick.set_precision`: layers in it, normalisation and heads
+    in fp32). ``layers``: layers to run (1..n_layers; None: all), the last one's head gives the output, as
+    an early exit after that layer would."""
 
     def __init__(self, matcher: nn.Module, layers: Optional[int] = None) -> None:
         super().__init__()
@@ -279,22 +256,17 @@ def export_onnx(
     opset: int = ONNX_OPSET,
     cache_key: str = "",
 ) -> Path:
-    """Export ``matcher`` (a LightGlueStick) to an ONNX file (module docstring: signature, metadata).
+    """Export ``matcher`` (a LightGlueStick, not modified; its early-exit and pruning settings are ignored)
+    to the ``.onnx`` file ``path`` (replaced atomically) and return it; signature and metadata in the module
+    docstring.
 
     Args:
-        matcher: the model (its early-exit and pruning settings are ignored: the graph runs a fixed depth).
-            Not modified: a reduced ``precision`` is applied to a copy.
-        path: the ``.onnx`` file to write (replaced atomically).
         features: the feature type the matcher is for (recorded; checked against the descriptor size).
         layers: layers to run (None: all ``n_layers``).
-        precision: ``"fp32"`` (default). ``"fp16"`` / ``"bf16"`` (layers in that precision, heads in fp32)
-            are refused (:data:`REDUCED_PRECISION_MESSAGE`).
-        weights: a description of the weights (recorded in the metadata).
+        precision: ``"fp32"``; ``"fp16"`` / ``"bf16"`` are refused (:data:`REDUCED_PRECISION_MESSAGE`).
+        weights: a description of the weights (recorded).
         opset: ONNX opset (>= 17).
         cache_key: the key of :func:`cached_export`'s slot (recorded as ``cache_key`` when given).
-
-    Returns:
-        the path written.
     """
     import copy
 
@@ -320,18 +292,12 @@ def export_onnx(
     if not path.resolve().parent.is_dir():
         raise FileNotFoundError(f"folder of the ONNX output does not exist: '{path.resolve().parent}'")
     model = copy.deepcopy(matcher).cpu().float().eval()
-    if precision != "fp32":
-        model.set_precision(precision)
     wrapper = ExportableMatcher(model, layers).eval()
-    dyn = {}
+    dyn = {"log_assignment": {1: "N0p1", 2: "N1p1"}, "line_log_assignment": {1: "L0p1", 2: "L1p1"}}
     for i in (0, 1):
-        dyn[f"keypoints{i}"] = {1: f"N{i}"}
-        dyn[f"descriptors{i}"] = {1: f"N{i}"}
-        dyn[f"lines_junc_idx{i}"] = {1: f"L{i}"}
-    dyn.update({"log_assignment": {1: "N0p1", 2: "N1p1"}, "line_log_assignment": {1: "L0p1", 2: "L1p1"},
-                "matches0": {1: "N0"}, "matches1": {1: "N1"}, "matching_scores0": {1: "N0"},
-                "matching_scores1": {1: "N1"}, "line_matches0": {1: "L0"}, "line_matches1": {1: "L1"},
-                "line_matching_scores0": {1: "L0"}, "line_matching_scores1": {1: "L1"}})
+        for key, axis in (("keypoints", "N"), ("descriptors", "N"), ("lines_junc_idx", "L"), ("matches", "N"),
+                          ("matching_scores", "N"), ("line_matches", "L"), ("line_matching_scores", "L")):
+            dyn[f"{key}{i}"] = {1: f"{axis}{i}"}
     fd, tmp = tempfile.mkstemp(suffix=".onnx.tmp", dir=str(path.resolve().parent))
     os.close(fd)
     try:
@@ -411,17 +377,14 @@ def _checked_metadata(sess, path: Path) -> Dict[str, str]:
 class OnnxMatcher:
     """The matcher through onnxruntime, called like the PyTorch :class:`LightGlueStick`.
 
-    ``OnnxMatcher(path)(data)`` takes the official input dictionary of one pair (batch size 1:
-    ``keypoints{i}`` ``[1, N, 2]``, ``descriptors{i}`` ``[1, N, D]``, ``lines_junc_idx{i}`` ``[1, L, 2]``,
-    optional ``view{i}["image_size"]``; no padding masks) and returns the PyTorch matcher's keys
-    (``matches0/1``, ``matching_scores0/1``, ``log_assignment``, ``line_*``, ``prune0/1``,
-    ``early_exit_layer_idx`` = the fixed depth), as CPU tensors. Without ``image_size`` the keypoint
-    extent is used (``1 + max - min``), as in the PyTorch model.
+    ``OnnxMatcher(path)(data)`` takes the input dictionary of one unpadded pair (batch size 1; optional
+    ``view{i}["image_size"]``, else the keypoint extent ``1 + max - min`` as in PyTorch) and returns the
+    PyTorch matcher's keys (``early_exit_layer_idx`` = the fixed depth) on ``device``.
 
     Args:
         path: a file from :func:`export_onnx`.
-        features: when given, the file must have been exported for these features (else ValueError).
-        input_dim: when given, the descriptor size the caller feeds (else ValueError).
+        features, input_dim: when given, the features the file must be for and the descriptor size the
+            caller feeds (else ValueError).
         threads: ``intra_op_num_threads`` (None: ``torch.get_num_threads()``, so both backends use the same).
         providers: onnxruntime execution providers (None: CUDA first when ``device`` is CUDA and
             available, then the CPU).
@@ -514,15 +477,9 @@ class OnnxMatcher:
         L0, L1 = feed["lines_junc_idx0"].shape[1], feed["lines_junc_idx1"].shape[1]
         dev = self.device
         if m == 0 or n == 0:  # no node: the PyTorch model's early return (nothing to attend to)
-            la = torch.zeros((1, m, n))
-            lla = torch.zeros((1, L0, L1))
-            out = {"log_assignment": la, "line_log_assignment": lla,
-                   "matches0": torch.full((1, m), -1, dtype=torch.long), "matches1": torch.full((1, n), -1, dtype=torch.long),
-                   "matching_scores0": torch.zeros((1, m)), "matching_scores1": torch.zeros((1, n)),
-                   "line_matches0": torch.full((1, L0), -1, dtype=torch.long),
-                   "line_matches1": torch.full((1, L1), -1, dtype=torch.long),
-                   "line_matching_scores0": torch.zeros((1, L0)), "line_matching_scores1": torch.zeros((1, L1))}
-            return {k: v.to(dev) for k, v in out.items()}
+            from .lightgluestick import _empty_output
+
+            return _empty_output(1, m, n, L0, L1, torch.float32, dev)
         values = self.session.run(list(OUTPUT_NAMES), feed)
         out: Dict[str, Any] = {k: torch.from_numpy(v) for k, v in zip(OUTPUT_NAMES, values)}
         if self.line_filter_threshold != self.graph_line_filter_threshold:
@@ -588,10 +545,9 @@ def cached_export(matcher: nn.Module, features: str, layers: Optional[int] = Non
                   weights: str = "") -> Path:
     """The ONNX file of ``matcher`` in the cache (:func:`default_cache_path`), exported on first use.
 
-    The slot is keyed by the exported configuration, and a file found in it is checked before use: its
-    metadata must carry the same key (``cache_key``), features, descriptor size, depth and thresholds. A
-    file that fails (another configuration copied there, a truncated or corrupt file) is exported again,
-    with a warning naming it; a file the export cannot replace is a ValueError naming it."""
+    A file found in the slot must carry the same ``cache_key``, features, descriptor size, depth and
+    thresholds; one that does not (another configuration, a truncated or corrupt file) is exported again
+    with a warning naming it; one the export cannot replace is a ValueError naming it."""
     key = _cache_key(matcher, features, layers, precision)
     path = _cache_dir() / f"matcher-{features}-{key}.onnx"
     n_layers = int(matcher.conf.n_layers) if layers is None else int(layers)
