@@ -33,30 +33,26 @@ attr ``rotation``           scalar      int       with ``rotations``: the counte
                                                   ``lines`` and ``image_size`` stay in the image as given)
 ==========================  ==========  ========  ==========================================================
 
-Each image's group also carries the attribute ``image_fingerprint`` (:func:`image_fingerprint`: the file's
-size, modification time and a hash of its content). A rerun extracts again an image whose file changed
-since (its size or time differs and so does its content hash): its new keypoints then make ``match-pairs``
-match its pairs again (their keypoint fingerprints differ).
+Each group also carries ``image_fingerprint`` (:func:`image_fingerprint`: the file's size, modification
+time and content hash): a rerun extracts again an image whose file changed, and its new keypoints make
+``match-pairs`` match its pairs again (their keypoint fingerprints differ).
 
 Rotation search (``rotations=(0, 90, 180, 270)``, CLI ``--rotations``): each image's quarter turn is decided
-once, when it is extracted, against the **reference image** (the first name of the collection, always
-kept at 0; named in the file's ``config`` as ``rotation_reference``): the rule of
-:meth:`lightgluestick.Pipeline.match` with ``rotations`` (every turn matched with the reference on the
-strongest keypoints, the best kept), with the collection's default matcher. Its features are stored in the
-given image's pixels, so the matches of ``match-pairs`` stay valid for hloc's readers and ``to-colmap``.
+once, at extraction, against the **reference image** (the collection's first name, kept at 0; the file's
+``config`` names it ``rotation_reference``) by the rule of :meth:`lightgluestick.Pipeline.match` with
+``rotations``, with the default matcher. Features are stored in the given image's pixels, so the matches
+of ``match-pairs`` stay valid for hloc's readers and ``to-colmap``.
 
-An image that cannot be read (or is too small, or over the size limits) gets an empty group with the
-attribute ``error`` (the reason; hloc's readers, which list groups holding datasets, do not see it); a rerun
-tries it again. File attributes: ``format`` (``lightgluestick-features-v1``), ``config`` (JSON: the front-end
+An image that cannot be read (too small, over the size limits) gets an empty group with the attribute
+``error`` (the reason; hloc's readers, which list groups holding datasets, do not see it), tried again on a
+rerun. File attributes: ``format`` (``lightgluestick-features-v1``), ``config`` (JSON: the front-end
 configuration, ``descriptor_dim``, ``official``), ``lightgluestick_version``.
 
-Resumable and crash-safe (:mod:`lightgluestick.collection.store`): images already in the file, unchanged,
-are skipped;
-finished images are stored every ``flush_every`` images, so a killed run loses at most those in flight. One
-process writes an output at a time (the lock ``<out>.lock``); ``overwrite`` keeps the old file until the new
-one is whole. The output is never an input (an image, by path or inode, or the image list); entries of the
-folder named like images that are no image file (folders, looping or broken symbolic links) are named in
-``ExtractReport.ignored``.
+Resumable and crash-safe (:mod:`lightgluestick.collection.store`): unchanged images already in the file are
+skipped, finished ones stored every ``flush_every`` images (a kill loses at most those in flight). One
+process writes an output at a time (lock ``<out>.lock``); ``overwrite`` keeps the old file until the new one
+is whole. The output is never an input (an image, by path or inode, or the image list); folder entries
+named like images that are no image file (folders, looping or broken links) are in ``ExtractReport.ignored``.
 """
 
 from __future__ import annotations
@@ -280,11 +276,10 @@ def extract_features(
         images: the images folder; names are paths relative to it.
         out: the HDF5 file to write (created, or completed when it exists with the same configuration).
         image_list: optional file naming the images to use (default: every image file under ``images``);
-            names not found in ``images`` are refused before any work, listed.
+            names not in ``images`` are refused, listed, before any work.
         frontend: a :class:`Frontend` or :class:`FrontendConfig`; None: built from ``frontend_options``
             (:class:`FrontendConfig`'s fields; ``device`` None = ``cuda:LOCAL_RANK`` in a sharded run).
-        num_workers: DataLoader worker processes that decode and resize the images (0: in this process);
-            the extraction itself runs in this process, on the front-end's device.
+        num_workers: DataLoader processes that decode and resize (0: this process, which extracts).
         flush_every: images per durable write (a kill loses at most these).
         overwrite: replace an output written with another configuration (else ``ValueError``).
         progress: show a tqdm bar (rank 0's share in a sharded run).
@@ -292,17 +287,15 @@ def extract_features(
             process, the available cores divided by the number of ranks in a sharded run.
         timeout_s: sharded runs: seconds a rank waits for the others before it gives up.
         rank: this process's place in a sharded run; None: from torchrun's environment variables.
-        rotations: None, or quarter turns in degrees (e.g. ``(0, 90, 180, 270)`` or ``"all"``): each image's
-            turn is decided against the reference image (module docstring, "Rotation search") and
-            recorded in its ``rotation`` attribute; a bad list is a ValueError before any work.
+        rotations: None, or quarter turns in degrees (``(0, 90, 180, 270)`` or ``"all"``), decided per image
+            (module docstring, "Rotation search"), recorded as ``rotation``; a bad list is a ValueError first.
 
     Sharded (``torchrun --nproc_per_node=K``, :mod:`lightgluestick.collection.distributed`): the groups of
-    ``flush_every`` images left to extract are dealt to the ranks in turn and rank 0 merges the parts in
-    the images' order, so the output does not depend on ``K`` (as :func:`match_pairs`).
+    ``flush_every`` images left are dealt to the ranks in turn and rank 0 merges the parts in the images'
+    order, so the output does not depend on ``K`` (as :func:`match_pairs`).
 
-    Returns:
-        an :class:`ExtractReport`; unreadable images are in ``report.failed`` (and recorded in the file).
-        In a sharded run, rank 0's report covers every rank; the others' their own images.
+    Returns the :class:`ExtractReport` (unreadable images in ``report.failed``, also recorded in the file);
+    rank 0's covers every rank, the others' their own images.
     """
     if rotations is not None:
         from ..rotation import check_rotations, ordered
