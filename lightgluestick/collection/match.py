@@ -18,27 +18,24 @@ dataset                     shape   dtype     meaning
 ==========================  ======  ========  ===========================================================
 
 Nodes and lines index the ``keypoints`` and ``lines`` of ``features.h5`` (junctions first). Each pair group
-also carries the attributes ``fingerprint0`` / ``fingerprint1``: the node count and a hash of the keypoints of
-the features it was matched from (:func:`~lightgluestick.collection.checks.keypoints_fingerprint`). A rerun
-matches again every listed pair whose fingerprints differ from the features' now (an image extracted again),
-and drops the stale group; ``to-colmap`` refuses such a pair. File attributes:
-``format`` (``lightgluestick-matches-v1``), ``config`` (JSON: the features file's configuration, the matcher's
-options and the SHA-256 of its weights), ``lightgluestick_version``.
+carries ``fingerprint0`` / ``fingerprint1``, the node count and keypoint hash of the features it was matched
+from (:func:`~lightgluestick.collection.checks.keypoints_fingerprint`): a rerun matches again each listed
+pair whose fingerprints changed (an image extracted again) and drops the stale group; ``to-colmap`` refuses
+such a pair. File attributes: ``format`` (``lightgluestick-matches-v1``), ``config`` (JSON: the features'
+configuration, the matcher's options, the SHA-256 of its weights), ``lightgluestick_version``.
 
-The matcher reads each image's ``matcher_keypoints`` (the processed image's pixels) and
-``matcher_image_size`` from ``features.h5``: exactly what :meth:`Pipeline.match` feeds it, so the matches
-equal those of ``Pipeline.match`` on the same two images with the same options. Pairs are stored ``B`` at a
-time and matched in calls of up to ``B`` pairs (:func:`~lightgluestick.matching.lightgluestick.pad_batch` /
-``split_batch``: padding with masks), capped on the CPU at ``CPU_BATCH_NODES`` padded nodes per call;
-batched results equal single ones (same matches, scores within float32 rounding, 1e-4). Point pruning is off
-(``width_confidence = -1``, the Pipeline's default).
+The matcher reads each image's ``matcher_keypoints`` and ``matcher_image_size``, exactly what
+:meth:`Pipeline.match` feeds it, so the matches equal ``Pipeline.match``'s with the same options. Pairs are
+stored ``B`` at a time and matched in calls of up to ``B`` pairs (padded with masks:
+:func:`~lightgluestick.matching.lightgluestick.pad_batch` / ``split_batch``), capped on the CPU at
+``CPU_BATCH_NODES`` padded nodes per call; batched results equal single ones (same matches, scores within
+1e-4). Point pruning is off (``width_confidence = -1``, the Pipeline's default).
 
-Resumable and crash-safe (:mod:`lightgluestick.collection.store`): every batch is stored durably when it
-is done, a kill loses at most the batch in flight, and a rerun forms the same batches for the rest (the
-result equals that of an uninterrupted run). One process writes an output at a time (the lock
-``<out>.lock``); ``overwrite`` keeps the old file until the new one is whole. Checked before any work: the
-output is neither the features file nor the pairs file, the pairs file names at least one pair, every image
-to match has its datasets with the right shapes, dtypes and index ranges (:mod:`.checks`).
+Resumable and crash-safe (:mod:`lightgluestick.collection.store`): each batch is stored durably when done,
+a kill loses at most the batch in flight, and a rerun forms the same batches for the rest. One process
+writes an output at a time (lock ``<out>.lock``); ``overwrite`` keeps the old file until the new one is
+whole. Checked before any work: the output is neither the features nor the pairs file, the pairs file names
+a pair, every image to match has well-formed datasets (shapes, dtypes, index ranges: :mod:`.checks`).
 """
 
 from __future__ import annotations
@@ -354,26 +351,19 @@ def match_pairs(
         matcher: an already built LightGlueStick instead of ``weights`` (put on ``device``, eval mode).
         depth_confidence: early exit (-1 off, as ``lightgluestick match``), decided per pair.
         device: None = CUDA when available (``cuda:LOCAL_RANK`` in a sharded run).
-        overwrite: replace an output written with another configuration (else ``ValueError``).
-        progress: show a tqdm bar (pairs/s; rank 0's share in a sharded run).
-        threads: ``torch.set_num_threads`` for the run (restored after); None: unchanged in a single
-            process, the available cores divided by the number of ranks in a sharded run.
-        timeout_s: sharded runs: seconds a rank waits for the others before it gives up.
-        rank: this process's place in a sharded run; None: from torchrun's environment variables
-            (:func:`~lightgluestick.collection.distributed.rank_from_env`).
-        rotations: None, or the quarter turns (degrees) of a rotation search: each image's turn is decided
-            once, by ``extract`` with the same ``rotations`` (its features then carry the turn, and the
-            matches index keypoints in the given images' pixels); a features file extracted without
-            them, or with other turns, is a ValueError before any work.
+        overwrite, progress, threads, timeout_s, rank: as in
+            :func:`~lightgluestick.collection.extract_features` (tqdm in pairs/s).
+        rotations: None, or the quarter turns (degrees) ``extract`` searched with the same ``rotations``
+            (which decided each image's turn; the matches index keypoints in the given images' pixels); a
+            features file extracted without them, or with other turns, is a ValueError before any work.
 
-    Sharded (``torchrun --nproc_per_node=K``, :mod:`lightgluestick.collection.distributed`): the batches of
-    the pairs left to match are dealt to the ranks in turn (batch ``b`` to rank ``b % K``), each rank stores
-    its own parts, and rank 0 merges them in the pairs' order: the output is the same for every ``K``
-    (bitwise for the same ``threads``: the CPU kernels' rounding may depend on the thread count).
+    Sharded (``torchrun --nproc_per_node=K``, :mod:`lightgluestick.collection.distributed`): batch ``b`` of
+    the pairs left goes to rank ``b % K``, each rank stores its parts and rank 0 merges them in the pairs'
+    order: the same output for every ``K`` (bitwise for the same ``threads``: CPU rounding may depend on
+    the thread count).
 
-    Returns:
-        a :class:`MatchReport`; pairs with an image that extract could not read are in ``report.skipped``.
-        In a sharded run, rank 0's report lists every rank's pairs; the others' list their own.
+    Returns the :class:`MatchReport` (pairs with an unreadable image in ``report.skipped``); rank 0's lists
+    every rank's pairs, the others' their own.
     """
     if rotations is not None:
         check_extracted_rotations(features, rotations)
