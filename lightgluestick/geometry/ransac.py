@@ -67,13 +67,11 @@ def estimate_homography(
 ) -> Tuple[Optional[Union[np.ndarray, torch.Tensor]], Dict]:
     """Robust homography from point and/or line-segment matches (hybrid LO-MSAC, see the module doc).
 
-    ``info["success"]`` is True, and ``H`` returned, only when a model was found and it passes the success
-    rule of :mod:`.success`: at least ``max(min_inliers, 4 + k)`` inliers (a line counts 1; ``k`` the
-    extra inliers chance cannot explain over the hypotheses drawn), a non-degenerate inlier set, a search
-    long enough for that support (when it stopped at ``max_iters``), and an H that is well-conditioned over
-    its inliers, keeps its horizon off them and preserves orientation (unless ``allow_reflection``).
-    Otherwise ``H`` is None and ``info["reason"]`` names the first rule that failed. A model found before
-    the confidence bound was reached that passes the rule is a success with ``converged`` False.
+    ``H`` is returned (``info["success"]``) only when a model was found and passes the success rule of
+    :mod:`.success` (enough inliers beyond chance, non-degenerate, a search long enough for that support,
+    a well-conditioned, orientation-preserving H); otherwise ``H`` is None and ``info["reason"]`` names the
+    first rule that failed. A passing model found before the confidence bound is reached has ``converged``
+    False.
 
     Args:
         points0, points1: ``[N, 2]`` matched points (x, y) pixels in image 0 / image 1, or ``None``.
