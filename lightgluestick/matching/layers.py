@@ -23,20 +23,9 @@ import torch.nn.functional as F
 from torch import nn
 
 __all__ = [
-    "normalize_keypoints",
-    "rotate_half",
-    "apply_rotary",
-    "LearnableFourierPositionalEncoding",
-    "TokenConfidence",
-    "SelfBlock",
-    "LineLayer",
-    "CrossBlock",
-    "TransformerLayer",
-    "LineGraph",
-    "build_line_graph",
-    "neighbour_attention",
-    "sigmoid_log_double_softmax",
-    "MatchAssignment",
+    "normalize_keypoints", "rotate_half", "apply_rotary", "LearnableFourierPositionalEncoding",
+    "TokenConfidence", "SelfBlock", "LineLayer", "CrossBlock", "TransformerLayer", "LineGraph",
+    "build_line_graph", "neighbour_attention", "sigmoid_log_double_softmax", "MatchAssignment",
     "filter_matches",
 ]
 
@@ -49,20 +38,13 @@ __all__ = [
 def normalize_keypoints(
     kpts: torch.Tensor, size: Optional[torch.Tensor] = None, mask: Optional[torch.Tensor] = None
 ) -> torch.Tensor:
-    """Map pixel coordinates to roughly ``[-1, 1]`` (docs/reference.md §5.2, LGS #L33-44).
+    """``kpts`` ``[B, N, 2]`` (x, y) pixels mapped to roughly ``[-1, 1]``, dtype kept:
+    ``k' = (k - size / 2) / (max(size) / 2)`` (docs/reference.md §5.2, LGS #L33-44).
 
-    ``k' = (k - size / 2) / (max(size) / 2)``.
-
-    Args:
-        kpts: ``[B, N, 2]`` (x, y) pixels.
-        size: image size ``(W, H)`` as ``[B, 2]``, ``[1, 2]`` or ``[2]``. When ``None``, the
-            official fallback is used (the behaviour of the official demo, which passes no image
-            size): ``size = 1 + max(kpts) - min(kpts)`` per image and axis, over the real nodes;
-            the shift is still ``size / 2``, not the centre of the keypoints' bounding box.
-        mask: ``[B, N]`` bool, real nodes; padded rows are set to 0 in the result.
-
-    Returns:
-        ``[B, N, 2]`` normalised coordinates, dtype of ``kpts``.
+    ``size``: ``(W, H)`` as ``[B, 2]``, ``[1, 2]`` or ``[2]``; None: the official fallback (the official
+    demo passes no size), ``size = 1 + max(kpts) - min(kpts)`` per image and axis over the real nodes,
+    shift still ``size / 2`` (not the bounding box centre). ``mask`` ``[B, N]``: real nodes; padded rows
+    are 0 in the result.
     """
     if size is None:
         if mask is None:
@@ -219,11 +201,9 @@ def build_line_graph(
     lines_junc_idx: torch.Tensor, line_mask: Optional[torch.Tensor] = None, dense: bool = False,
     dense_below: int = 0,
 ) -> LineGraph:
-    """Neighbourhoods of the ALMP line layer (docs/reference.md §5.4, LGS #L57-69).
-
-    A junction attends to itself and to the other endpoint of every line through it. Several
-    lines joining the same two junctions count once (the official mask is boolean). The number of
-    junction rows of pair ``b`` is ``J_b = max(lines_junc_idx[b]) + 1`` over its real lines.
+    """Neighbourhoods of the ALMP line layer (docs/reference.md §5.4, LGS #L57-69): a junction attends to
+    itself and to the other endpoint of every line through it, repeated lines counting once (the official
+    mask is boolean). Pair ``b`` has ``J_b = max(lines_junc_idx[b]) + 1`` junction rows over its real lines.
 
     Args:
         lines_junc_idx: ``[B, L, 2]`` int node index of each endpoint.
@@ -232,9 +212,6 @@ def build_line_graph(
             ``[B, J, K]`` neighbour table (``K`` = max degree + 1, linear in the number of lines).
         dense_below: also build the dense mask when ``J <= dense_below`` (small graphs, where the
             fused dense kernel is faster; 0 = never).
-
-    Returns:
-        :class:`LineGraph`.
     """
     B, L, _ = lines_junc_idx.shape
     device = lines_junc_idx.device
@@ -282,16 +259,10 @@ def build_line_graph(
 def neighbour_attention(
     q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, nbr: torch.Tensor, nbr_mask: torch.Tensor
 ) -> torch.Tensor:
-    """Sparse attention over a padded neighbour table, equal to the masked dense SDPA.
-
-    Args:
-        q, k, v: ``[B, J, H, d]`` rows of the junctions (q and k rotated).
-        nbr: ``[B, J, K]`` int64 neighbour rows; ``nbr_mask``: ``[B, J, K]`` valid slots (each
-            row must have at least one valid slot; self is always there).
-
-    Returns:
-        ``[B, J, H, d]`` context. Cost and memory ``O(B J K H d)``: linear in the number of lines.
-    """
+    """Sparse attention over a padded neighbour table, equal to the masked dense SDPA: ``[B, J, H, d]``
+    context of the junction rows ``q, k, v`` ``[B, J, H, d]`` (q and k rotated) over the neighbour rows
+    ``nbr`` ``[B, J, K]`` int64, valid slots ``nbr_mask`` (at least one per row; self is always there).
+    Cost and memory ``O(B J K H d)``: linear in the number of lines."""
     B, J, H, d = k.shape
     K = nbr.shape[-1]
     if B == 1:
@@ -469,25 +440,22 @@ class TransformerLayer(nn.Module):
 # ---------------------------------------------------------------------------------------------
 
 
-def sigmoid_log_double_softmax(
-    sim: torch.Tensor,
-    z0: torch.Tensor,
-    z1: torch.Tensor,
-    mask0: Optional[torch.Tensor] = None,
-    mask1: Optional[torch.Tensor] = None,
-) -> torch.Tensor:
-    """Log assignment with dustbins from similarities and matchability logits (LGS #L311-323).
+def _pair_masks(mask0: Optional[torch.Tensor], mask1: Optional[torch.Tensor], like: torch.Tensor):
+    """``(m0 [B, M], m1 [B, N], valid [B, M, N])`` for ``like`` ``[B, M, N]``: None masks as all True."""
+    b, m, n = like.shape
+    m0 = mask0 if mask0 is not None else like.new_ones((b, m), dtype=torch.bool)
+    m1 = mask1 if mask1 is not None else like.new_ones((b, n), dtype=torch.bool)
+    return m0, m1, m0[:, :, None] & m1[:, None, :]
 
+
+def sigmoid_log_double_softmax(sim: torch.Tensor, z0: torch.Tensor, z1: torch.Tensor,
+                               mask0: Optional[torch.Tensor] = None,
+                               mask1: Optional[torch.Tensor] = None) -> torch.Tensor:
+    """Log assignment ``[B, M + 1, N + 1]`` (dustbins last) from similarities ``sim`` ``[B, M, N]`` and
+    matchability logits ``z0`` ``[B, M, 1]``, ``z1`` ``[B, N, 1]`` (LGS #L311-323):
     ``P[:M, :N] = log_softmax_rows(S) + log_softmax_cols(S) + logsigmoid(z0_i) + logsigmoid(z1_j)``,
-    dustbin column ``logsigmoid(-z0)``, dustbin row ``logsigmoid(-z1)``, corner 0.
-
-    Args:
-        sim: ``[B, M, N]``; ``z0`` ``[B, M, 1]``, ``z1`` ``[B, N, 1]`` logits.
-        mask0, mask1: ``[B, M]`` / ``[B, N]`` bool real entries, or ``None``. Padded entries do
-            not take part in the softmaxes and hold 0 in the result.
-
-    Returns:
-        ``[B, M + 1, N + 1]``; the dustbins are the last row and column.
+    dustbin column ``logsigmoid(-z0)``, dustbin row ``logsigmoid(-z1)``, corner 0. Entries padded by
+    ``mask0`` / ``mask1`` (``[B, M]`` / ``[B, N]`` bool, None: all real) stay out of the softmaxes, hold 0.
     """
     b, m, n = sim.shape
     certainties = F.logsigmoid(z0) + F.logsigmoid(z1).transpose(1, 2)
@@ -495,9 +463,7 @@ def sigmoid_log_double_softmax(
     d1 = F.logsigmoid(-z1.squeeze(-1))
     valid = None
     if mask0 is not None or mask1 is not None:
-        m0 = mask0 if mask0 is not None else sim.new_ones((b, m), dtype=torch.bool)
-        m1 = mask1 if mask1 is not None else sim.new_ones((b, n), dtype=torch.bool)
-        valid = m0[:, :, None] & m1[:, None, :]
+        m0, m1, valid = _pair_masks(mask0, mask1, sim)
         # a finite fill keeps fully padded rows free of NaN (in the values and the gradients)
         sim = sim.masked_fill(~valid, torch.finfo(sim.dtype).min)
         d0 = d0.masked_fill(~m0, 0.0)
@@ -524,13 +490,8 @@ class MatchAssignment(nn.Module):
         self.final_proj = nn.Linear(dim, dim, bias=True)
         self.final_proj_line = nn.Linear(dim, dim, bias=True)
 
-    def forward(
-        self,
-        desc0: torch.Tensor,
-        desc1: torch.Tensor,
-        mask0: Optional[torch.Tensor] = None,
-        mask1: Optional[torch.Tensor] = None,
-    ) -> torch.Tensor:
+    def forward(self, desc0: torch.Tensor, desc1: torch.Tensor, mask0: Optional[torch.Tensor] = None,
+                mask1: Optional[torch.Tensor] = None) -> torch.Tensor:
         """Point log assignment ``[B, N0 + 1, N1 + 1]`` over all nodes (junctions included).
 
         ``S = (final_proj(x0) / D^0.25) (final_proj(x1) / D^0.25)^T``, ``z = matchability(x)``.
@@ -542,26 +503,16 @@ class MatchAssignment(nn.Module):
         z0, z1 = self.matchability(desc0), self.matchability(desc1)
         return sigmoid_log_double_softmax(sim, z0, z1, mask0, mask1)
 
-    def line_assignment(
-        self,
-        desc0: torch.Tensor,
-        desc1: torch.Tensor,
-        lines_junc_idx0: torch.Tensor,
-        lines_junc_idx1: torch.Tensor,
-        line_mask0: Optional[torch.Tensor] = None,
-        line_mask1: Optional[torch.Tensor] = None,
-    ) -> Tuple[torch.Tensor, torch.Tensor]:
-        """Line log assignment ``[B, L0 + 1, L1 + 1]`` and raw line scores ``[B, L0, L1]``.
+    def line_assignment(self, desc0: torch.Tensor, desc1: torch.Tensor, lines_junc_idx0: torch.Tensor,
+                        lines_junc_idx1: torch.Tensor, line_mask0: Optional[torch.Tensor] = None,
+                        line_mask1: Optional[torch.Tensor] = None) -> Tuple[torch.Tensor, torch.Tensor]:
+        """Line log assignment ``[B, L0 + 1, L1 + 1]`` and raw line scores ``[B, L0, L1]`` (LGS #L349-393).
 
-        Endpoint similarity ``s = final_proj_line(x0[a]) . final_proj_line(x1[b]) / sqrt(D)``;
-        line score ``0.5 * max(s00 + s11, s01 + s10)`` (either endpoint order); line
-        matchability = mean of the two endpoints' ``endp_matchability`` logits (LGS #L349-393).
-        The official code projects the first ``2L`` node rows and gathers the endpoint rows; we
-        gather first, which is the same computation and works for any junction index.
-
-        Args:
-            lines_junc_idx0/1: ``[B, L, 2]`` int64 node indices (padded lines must hold a valid
-                index, e.g. 0; they are masked by ``line_mask``).
+        Endpoint similarity ``s = final_proj_line(x0[a]) . final_proj_line(x1[b]) / sqrt(D)``; line score
+        ``0.5 * max(s00 + s11, s01 + s10)`` (either endpoint order); line matchability: the mean of the
+        endpoints' ``endp_matchability`` logits. The official code projects the first ``2L`` node rows and
+        then gathers; gathering first is the same computation for any junction index.
+        ``lines_junc_idx0/1`` ``[B, L, 2]`` int64: padded lines must hold a valid index (e.g. 0).
         """
         B, L0, _ = lines_junc_idx0.shape
         L1 = lines_junc_idx1.shape[1]
@@ -582,9 +533,7 @@ class MatchAssignment(nn.Module):
         z1 = self.endp_matchability(e1).reshape(B, L1, 2).mean(2, keepdim=True)
         scores = sigmoid_log_double_softmax(raw, z0, z1, line_mask0, line_mask1)
         if line_mask0 is not None or line_mask1 is not None:
-            m0 = line_mask0 if line_mask0 is not None else raw.new_ones((B, L0), dtype=torch.bool)
-            m1 = line_mask1 if line_mask1 is not None else raw.new_ones((B, L1), dtype=torch.bool)
-            raw = raw.masked_fill(~(m0[:, :, None] & m1[:, None, :]), 0.0)
+            raw = raw.masked_fill(~_pair_masks(line_mask0, line_mask1, raw)[2], 0.0)
         return scores, raw
 
     def get_matchability(self, desc: torch.Tensor) -> torch.Tensor:
@@ -592,23 +541,13 @@ class MatchAssignment(nn.Module):
         return torch.sigmoid(self.matchability(desc)).squeeze(-1)
 
 
-def filter_matches(
-    scores: torch.Tensor,
-    th: float,
-    mask0: Optional[torch.Tensor] = None,
-    mask1: Optional[torch.Tensor] = None,
-):
-    """Mutual-nearest-neighbour matches from a log assignment (docs/reference.md §5.5, LGS #L426-444).
-
-    Args:
-        scores: ``[B, M + 1, N + 1]`` log assignment (dustbins last).
-        th: keep a mutual match when ``exp(score) > th`` (strict).
-        mask0, mask1: ``[B, M]`` / ``[B, N]`` bool real entries, or ``None``.
-
-    Returns:
-        ``matches0`` ``[B, M]`` int64 (-1 = none), ``matches1`` ``[B, N]``, ``mscores0``,
-        ``mscores1`` (mutual-but-rejected entries keep their score, padded entries are 0).
-    """
+def filter_matches(scores: torch.Tensor, th: float, mask0: Optional[torch.Tensor] = None,
+                   mask1: Optional[torch.Tensor] = None):
+    """Mutual-nearest-neighbour matches from a log assignment ``scores`` ``[B, M + 1, N + 1]`` (dustbins
+    last), kept when ``exp(score) > th`` (docs/reference.md §5.5, LGS #L426-444); ``mask0`` / ``mask1``
+    ``[B, M]`` / ``[B, N]`` bool real entries, or None. Returns ``matches0`` ``[B, M]`` int64 (-1 = none),
+    ``matches1`` ``[B, N]``, ``mscores0``, ``mscores1`` (mutual-but-rejected entries keep their score,
+    padded entries are 0)."""
     b = scores.shape[0]
     m, n = scores.shape[1] - 1, scores.shape[2] - 1
     if m == 0 or n == 0:
