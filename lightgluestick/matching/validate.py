@@ -15,8 +15,7 @@ key (``i`` = 0, 1)            shape / dtype              meaning
 ``line_mask{i}``              ``[B, L]`` bool            ``True`` = real line (optional)
 ============================  =========================  ==========================================
 
-Other keys (``keypoint_scores{i}``, ``line_scores{i}``, ...) are allowed and ignored. Zero
-keypoints and zero lines are valid. Nothing is modified.
+Other keys (``keypoint_scores{i}``, ...) are ignored; zero keypoints and lines are valid; nothing is modified.
 """
 
 from __future__ import annotations
@@ -32,18 +31,10 @@ __all__ = ["validate_inputs", "check_descriptor_dim", "check_matcher_memory", "f
 
 def check_descriptor_dim(expected: Any, given: Any, matcher: str = "the matcher", features: str = "the features",
                          hint: str = "") -> None:
-    """Refuse descriptors of another size than the matcher takes: the one check (and wording) of it for the
-    model's inputs, its construction, the pipeline, ``match-pairs``, ONNX export and the integrations.
-
-    Args:
-        expected: the matcher's ``input_dim`` (None: not known, nothing to check).
-        given: the features' descriptor size (None: not known).
-        matcher, features: what the message names as the two sides (plural nouns: "... expect", "... give").
-        hint: appended to the message (what to do instead).
-
-    Raises:
-        ValueError: ``"{matcher} expect {expected}-d descriptors, {features} give {given}-d{hint}"``.
-    """
+    """The one check (and wording), everywhere, that descriptors of size ``given`` fit the matcher's
+    ``input_dim`` ``expected`` (either None: unknown, not checked); else a ValueError
+    ``"{matcher} expect {expected}-d descriptors, {features} give {given}-d{hint}"`` (``matcher``,
+    ``features``: plural nouns naming the two sides; ``hint``: what to do instead)."""
     if expected is None or given is None or int(expected) == int(given):
         return
     raise ValueError(f"{matcher} expect {int(expected)}-d descriptors, {features} give {int(given)}-d{hint}")
