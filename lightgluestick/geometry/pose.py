@@ -44,24 +44,17 @@ def _depths(R: np.ndarray, t: np.ndarray, m0: np.ndarray, m1: np.ndarray) -> Tup
 
 def pose_from_homography(H: Array, K0: Array, K1: Array, points0: Array, points1: Array,
                          ) -> Tuple[np.ndarray, np.ndarray, Dict]:
-    """Relative pose from a plane-induced homography with known intrinsics.
+    """Relative pose from a plane-induced homography ``H`` ``[3, 3]`` (image 0 -> 1, pixels), intrinsics
+    ``K0``, ``K1`` ``[3, 3]`` and ``[N >= 1, 2]`` inlier matches (pixels).
 
-    ``cv2.decomposeHomographyMat`` on the calibrated homography ``K1^-1 H K0`` gives up to 4
-    candidates ``(R, t / d, n)``. The choice (documented, deterministic):
+    ``cv2.decomposeHomographyMat`` of ``K1^-1 H K0`` gives up to 4 candidates ``(R, t / d, n)``, chosen
+    deterministically by
 
-    1. **cheirality**: keep the candidates under which the most of the given (inlier) matches
-       triangulate in front of both cameras (``z0 > 0`` and ``z1 > 0``) *and* lie on the plane in front of
-       camera 0 (``n^T m0 > 0``, i.e. positive plane depth). This removes the mirrored pair ``(R, -t, -n)``.
-    2. **tie-break**: among the remaining (typically two, which no amount of noise-free data can
-       separate), take the plane normal that faces camera 0 most directly, i.e. the largest
-       ``|n . m_mean|`` with ``m_mean`` the mean unit viewing ray of the matches (the plane the matches
-       lie on is more often seen front-on than at grazing angles; ``info["ambiguous"]`` tells when this
-       rule decided).
-
-    Args:
-        H: ``[3, 3]`` homography from image 0 to image 1 (pixels).
-        K0, K1: ``[3, 3]`` intrinsics of camera 0 and camera 1.
-        points0, points1: ``[N, 2]`` inlier matches (pixels), N >= 1.
+    1. **cheirality**: the most matches triangulated in front of both cameras (``z0 > 0``, ``z1 > 0``) *and*
+       on the plane in front of camera 0 (``n^T m0 > 0``), which removes the mirrored ``(R, -t, -n)``;
+    2. **tie-break** among the rest (typically two, inseparable even without noise): the normal facing
+       camera 0 most directly, largest ``|n . m_mean|`` (``m_mean`` the mean unit viewing ray; planes are
+       more often seen front-on than at grazing angles); ``info["ambiguous"]`` says when this decided.
 
     Returns:
         ``(R [3, 3], t [3], info)`` numpy float64; ``t`` has unit norm. ``info``: ``normal`` (``n`` in
@@ -139,14 +132,8 @@ def rotation_error(R: Array, R_gt: Array) -> Union[float, np.ndarray]:
 
 def relative_pose_error(R: Array, t: Array, R_gt: Array, t_gt: Array
                         ) -> Tuple[Union[float, np.ndarray], Union[float, np.ndarray]]:
-    """Relative pose error of docs/reference.md §3.3 (GF ``geometry/epipolar.py``, ``eval/utils.py``).
-
-    Args:
-        R, R_gt: ``[..., 3, 3]`` rotations; t, t_gt: ``[..., 3]`` translations (any scale).
-
-    Returns:
-        ``(t_err_deg, R_err_deg)`` (floats for single poses, arrays for batches). The pose error used
-        for the pose AUC is ``max(t_err, R_err)``.
-    """
+    """Relative pose error of docs/reference.md §3.3 (GF ``geometry/epipolar.py``, ``eval/utils.py``) of
+    rotations ``[..., 3, 3]`` and translations ``[..., 3]`` (any scale): ``(t_err_deg, R_err_deg)``, floats
+    or arrays; the pose AUC uses ``max(t_err, R_err)``."""
     return translation_angle_error(t, t_gt), rotation_error(R, R_gt)
 
