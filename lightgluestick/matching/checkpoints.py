@@ -153,11 +153,9 @@ def _read(weights: Union[str, os.PathLike], download: bool, allow_pickle: bool) 
         obj = torch.load(str(path), map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:  # objects beyond tensors and containers: a real but unsafe file
         if not allow_pickle:
-            raise ValueError(
-                f"matcher weights {str(path)!r} hold Python objects beyond tensors, which the safe loader "
-                "refuses. If you trust the file, load it yourself (torch.load(path, weights_only=False)) and "
-                "pass the dict, e.g. Pipeline(weights=that_dict)"
-            ) from exc
+            raise ValueError(f"matcher weights {str(path)!r} hold Python objects beyond tensors, which the safe "
+                             "loader refuses. If you trust the file, load it yourself (torch.load(path, "
+                             "weights_only=False)) and pass the dict, e.g. Pipeline(weights=that_dict)") from exc
         obj = torch.load(str(path), map_location="cpu", weights_only=False)
     except Exception as exc:  # zip / pickle structure broken: truncated or corrupt
         raise ValueError(f"matcher weights {str(path)!r} cannot be read: corrupt or truncated checkpoint "
@@ -283,20 +281,13 @@ def _rename_lightglue(sd: Mapping[str, torch.Tensor]) -> Dict[str, torch.Tensor]
     return out
 
 
-def _validate(
-    sd: Mapping[str, torch.Tensor],
-    expected: Mapping[str, torch.Tensor],
-    optional: Tuple[str, ...],
-    what: str,
-) -> None:
+def _validate(sd: Mapping[str, torch.Tensor], expected: Mapping[str, torch.Tensor], optional: Tuple[str, ...],
+              what: str) -> None:
     """Unknown keys, missing keys (beyond ``optional``) and wrong shapes -> one ValueError naming them."""
     unknown = sorted(k for k in sd if k not in expected)
     missing = sorted(k for k in expected if k not in sd and k not in optional)
-    wrong = sorted(
-        f"{k}: checkpoint {_shape(sd[k])} vs model {_shape(expected[k])}"
-        for k in sd
-        if k in expected and tuple(sd[k].shape) != tuple(expected[k].shape)
-    )
+    wrong = sorted(f"{k}: checkpoint {_shape(sd[k])} vs model {_shape(expected[k])}"
+                   for k in sd if k in expected and tuple(sd[k].shape) != tuple(expected[k].shape))
     problems = [f"{len(keys)} {name}: {_listing(keys)}" for name, keys in
                 (("wrong shape(s)", wrong), ("unknown key(s)", unknown), ("missing key(s)", missing)) if keys]
     if problems:
@@ -400,26 +391,15 @@ def _complete_lightglue(
 
 def _check_config(stored: Mapping[str, Any], model: nn.Module, what: str) -> None:
     have = _model_conf(model)
-    diffs = [
-        f"{k}: checkpoint {stored[k]!r} vs model {have[k]!r}"
-        for k in ARCH_KEYS
-        if k in stored and k in have and stored[k] != have[k]
-    ]
+    diffs = [f"{k}: checkpoint {stored[k]!r} vs model {have[k]!r}"
+             for k in ARCH_KEYS if k in stored and k in have and stored[k] != have[k]]
     if diffs:
-        raise ValueError(
-            f"{what} was saved for another architecture ({'; '.join(diffs)}); build the model from it with "
-            "LightGlueStick(weights=path)"
-        )
+        raise ValueError(f"{what} was saved for another architecture ({'; '.join(diffs)}); build the model from "
+                         "it with LightGlueStick(weights=path)")
 
 
-def load_weights_into(
-    model: nn.Module,
-    weights: WeightsArg,
-    *,
-    download: bool = False,
-    allow_pickle: bool = False,
-    source: Optional[str] = None,
-) -> LoadInfo:
+def load_weights_into(model: nn.Module, weights: WeightsArg, *, download: bool = False, allow_pickle: bool = False,
+                      source: Optional[str] = None) -> LoadInfo:
     """Fill ``model`` (a LightGlueStick, whose ``state_dict()`` is the reference) from a checkpoint, after
     checking every key and shape; returns the :class:`LoadInfo`.
 
@@ -487,12 +467,8 @@ def _config_for_saving(model: nn.Module) -> Dict[str, Any]:
     return conf
 
 
-def save_checkpoint(
-    model: nn.Module,
-    path: Union[str, os.PathLike],
-    meta: Optional[Mapping[str, Any]] = None,
-    half: bool = True,
-) -> Path:
+def save_checkpoint(model: nn.Module, path: Union[str, os.PathLike], meta: Optional[Mapping[str, Any]] = None,
+                    half: bool = True) -> Path:
     """Write ``model`` in our format (``conf`` as ``config``, without ``weights``) to ``path`` (through a
     temporary name) and return it. ``meta``: free JSON-like information. ``half``: parameters in float16
     (buffers float32), read back into the model's dtype. Tensors with equal values are stored once."""
@@ -524,9 +500,7 @@ def save_checkpoint(
     return path
 
 
-def read_checkpoint(
-    weights: Union[str, os.PathLike], *, download: bool = False
-) -> Dict[str, Any]:
+def read_checkpoint(weights: Union[str, os.PathLike], *, download: bool = False) -> Dict[str, Any]:
     """The record of a file in our format (checked: format name and version), without building a model."""
     obj, source = _read(weights, download, allow_pickle=False)
     if not isinstance(obj, Mapping) or obj.get("format") != FORMAT_NAME:
@@ -606,21 +580,8 @@ def lightglue_input_dim(sd: Mapping[str, torch.Tensor]) -> Optional[int]:
 
 
 __all__ = [
-    "ARCH_KEYS",
-    "FORMAT_NAME",
-    "FORMAT_VERSION",
-    "LoadInfo",
-    "TRAINED_FRONTEND_KEYS",
-    "check_stored_config",
-    "checkpoint_input_dim",
-    "confidence_thresholds",
-    "file_sha256",
-    "is_own_format",
-    "lightglue_input_dim",
-    "own_record",
-    "read_weights",
-    "trained_frontend",
-    "load_weights_into",
-    "read_checkpoint",
+    "ARCH_KEYS", "FORMAT_NAME", "FORMAT_VERSION", "LoadInfo", "TRAINED_FRONTEND_KEYS", "check_stored_config",
+    "checkpoint_input_dim", "confidence_thresholds", "file_sha256", "is_own_format", "lightglue_input_dim",
+    "own_record", "read_weights", "trained_frontend", "load_weights_into", "read_checkpoint",
     "save_checkpoint",
 ]
