@@ -60,20 +60,9 @@ from .layers import filter_matches, normalize_keypoints, sigmoid_log_double_soft
 from .validate import check_descriptor_dim
 
 __all__ = [
-    "ONNX_OPSET",
-    "INPUT_NAMES",
-    "OUTPUT_NAMES",
-    "FEATURE_DESCRIPTOR_DIMS",
-    "ExportableMatcher",
-    "export_filter_matches",
-    "export_onnx",
-    "read_metadata",
-    "require_onnxruntime",
-    "OnnxMatcher",
-    "default_cache_path",
-    "cached_export",
-    "add_arguments",
-    "run",
+    "ONNX_OPSET", "INPUT_NAMES", "OUTPUT_NAMES", "FEATURE_DESCRIPTOR_DIMS", "ExportableMatcher",
+    "export_filter_matches", "export_onnx", "read_metadata", "require_onnxruntime", "OnnxMatcher",
+    "default_cache_path", "cached_export", "add_arguments", "run",
 ]
 
 #: ONNX opset of the export (``scaled_dot_product_attention`` and LayerNorm as single ops need >= 17).
