@@ -31,21 +31,10 @@ import torch
 Array = Union[np.ndarray, torch.Tensor]
 
 __all__ = [
-    "warp_points",
-    "warp_lines",
-    "hartley_normalization",
-    "normalize_points",
-    "line_through_segments",
-    "incidence_rows",
-    "solve_homography_dlt",
-    "solve_minimal_batched",
-    "homography_is_degenerate",
-    "point_transfer_error",
-    "line_transfer_error",
-    "line_endpoint_error",
-    "line_cofactor",
-    "sym_transfer_error",
-    "corner_error",
+    "warp_points", "warp_lines", "hartley_normalization", "normalize_points", "line_through_segments",
+    "incidence_rows", "solve_homography_dlt", "solve_minimal_batched", "homography_is_degenerate",
+    "point_transfer_error", "line_transfer_error", "line_endpoint_error", "line_cofactor",
+    "sym_transfer_error", "corner_error",
 ]
 
 
