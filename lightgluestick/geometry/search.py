@@ -1,13 +1,12 @@
 """The hybrid LO-MSAC search: minimal samples of four solvers, sample checks, local optimisation.
 
-Four minimal solvers (4 points, 3 points + 1 line, 1 point + 3 lines, 4 lines) are all solved by the same
-8 x 9 incidence DLT (:mod:`.homography`). **There is no 2-point + 2-line solver**, although the paper lists
-one (docs/reference.md §4): 2 point and 2 line matches give only 7 independent constraints. With ``p`` the
-intersection of the two lines, the points and ``p`` fix H up to ``diag(alpha, beta, gamma)`` in the basis
-``(x_a, x_b, p)``; a line through ``p`` is then mapped according to ``alpha / beta`` alone, so the second
-line repeats the first line's constraint and ``gamma`` stays free (``tests/geometry/test_homography.py``
-checks the 2-D null space). 3 + 1 and 1 + 3 are minimal (three points fix H up to ``diag``, a general line
-fixes the two ratios; dually for three lines and a point).
+The four minimal solvers (4 points, 3 points + 1 line, 1 point + 3 lines, 4 lines) share the 8 x 9
+incidence DLT (:mod:`.homography`). **There is no 2-point + 2-line solver**, although the paper lists one
+(docs/reference.md §4): with ``p`` the lines' intersection, the points and ``p`` fix H up to
+``diag(alpha, beta, gamma)`` in the basis ``(x_a, x_b, p)``, a line through ``p`` is mapped by
+``alpha / beta`` alone, so the second line repeats the first's constraint and ``gamma`` stays free (7
+constraints; ``tests/geometry/test_homography.py`` checks the 2-D null space). 3 + 1 and 1 + 3 are minimal
+(three points fix H up to ``diag``, a general line the two ratios; dually for three lines and a point).
 
 * sampling: points uniform, lines with probability proportional to ``sqrt(length)`` of the image-1
   segment, without repetition inside a sample; zero-length segments are never sampled (§4 "Sampling");
@@ -17,9 +16,9 @@ fixes the two ratios; dually for three lines and a point).
   (``prod_j (I_t - j) / (n_t - j)`` over the ``k_t(s)`` members of each type, exact for sampling without
   replacement), and the inlier counts ``I_t`` discount the members of the minimal sample the best model
   came from (they fit it whether or not it is right). 10 % of every batch is spread uniformly over the
-  feasible solvers, so that a first model supported by one type alone does not starve the solvers of the
-  other type. Stop once ``prod_s (1 - P_s)^{n_s} <= 1 - confidence`` and at least ``min_iters``
-  hypotheses were drawn; the last batch is sized to what the bound still needs;
+  feasible solvers, so a first model supported by one type does not starve the other type's solvers.
+  Stop once ``prod_s (1 - P_s)^{n_s} <= 1 - confidence`` and at least ``min_iters`` hypotheses were
+  drawn; the last batch is sized to what the bound still needs;
 * sample checks before solving: no point within ``degeneracy_px`` of the line through two others (either
   image), the oriented constraint for 4 points, no three (nearly) concurrent lines, no sample point on a
   sample line; after solving: rank of the 8 x 9 system, conditioning of H, finiteness;
