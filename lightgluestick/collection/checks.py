@@ -35,7 +35,7 @@ def _ints(where: str, key: str, a: np.ndarray, shape: Tuple[Optional[int], ...],
     """``a`` is of ``shape`` (None: any length) and holds integers (``floats``: or floats, all finite)."""
     if not (np.issubdtype(a.dtype, np.integer) or (floats and np.issubdtype(a.dtype, np.floating))):
         raise _fail(where, key, f"dtype {a.dtype}, expected {'floats' if floats else 'integers'}")
-    if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape, strict=False)):
+    if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape, strict=True)):
         want = "x".join("?" if s is None else str(s) for s in shape)
         raise _fail(where, key, f"shape {_shape(a)}, expected {want}")
     if floats and a.size and not np.isfinite(a).all():
