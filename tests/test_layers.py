@@ -19,6 +19,7 @@ LAYERS = {
     "types": 1, "geometry": 1, "weights": 1, "paths": 1, "licences": 1, "argtypes": 1,
     "options": 1,  # the command-line options several commands take, each declared once
     "durable": 1,  # crash-safe writes, the one-writer lock, disk-full errors: shared by collection and train
+    "rotation": 1,  # exact quarter turns of images and of their coordinates, the turn-choice rule
     "utils": 1, "install": 1,  # the official demo's helpers; which distribution owns the import name
     "features": 2, "matching": 2, "io": 2, "viz2d": 2, "viz": 2,
     "lightgluestick": 2,  # the official import path of the matcher (lightgluestick.lightgluestick)

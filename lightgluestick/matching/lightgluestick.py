@@ -425,7 +425,7 @@ class LightGlueStick(nn.Module, OfficialModel):
         B, m = data["keypoints0"].shape[:2]
         n = data["keypoints1"].shape[1]
         L0, L1 = (_lines(data, i, B, data["keypoints0"].device)[0].shape[1] for i in (0, 1))
-        return _empty_output(B, m, n, L0, L1, self.posenc.Wr.weight.dtype, data["keypoints0"].device)
+        return no_node_output(B, m, n, L0, L1, self.posenc.Wr.weight.dtype, data["keypoints0"].device)
 
     def identity_almp_layers(self) -> List[bool]:
         """Per layer, whether its ALMP is exactly the identity (:meth:`~.layers.LineLayer.is_identity`, e.g.
@@ -732,7 +732,7 @@ def _assemble(left: Sequence[Tuple[torch.Tensor, Dict[str, torch.Tensor]]], B: i
     return out
 
 
-def _empty_output(B: int, m: int, n: int, L0: int, L1: int, dtype, device) -> Dict[str, Any]:
+def no_node_output(B: int, m: int, n: int, L0: int, L1: int, dtype, device) -> Dict[str, Any]:
     """The official early return when an image has no node (LGS #L570-602)."""
     dtype = dtype if dtype.is_floating_point else torch.float32
     out = {"log_assignment": torch.zeros((B, m, n), dtype=dtype, device=device),

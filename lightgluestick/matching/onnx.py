@@ -466,9 +466,9 @@ class OnnxMatcher:
         L0, L1 = feed["lines_junc_idx0"].shape[1], feed["lines_junc_idx1"].shape[1]
         dev = self.device
         if m == 0 or n == 0:  # no node: the PyTorch model's early return (nothing to attend to)
-            from .lightgluestick import _empty_output
+            from .lightgluestick import no_node_output
 
-            return _empty_output(1, m, n, L0, L1, torch.float32, dev)
+            return no_node_output(1, m, n, L0, L1, torch.float32, dev)
         values = self.session.run(list(OUTPUT_NAMES), feed)
         out: Dict[str, Any] = {k: torch.from_numpy(v) for k, v in zip(OUTPUT_NAMES, values, strict=True)}
         if self.line_filter_threshold != self.graph_line_filter_threshold:

@@ -37,6 +37,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from lightgluestick import options
+
 TURNS = (0, 90, 180, 270)
 OFFSETS = (0, 30, -30)
 FULL_RULES = ("matches", "confidence", "homography", "fundamental")
@@ -354,13 +356,18 @@ def choice(evd_count: int = 2, limit: int | None = None, max_keypoints: int = 51
     return format_choice(ev, measured, header), ev
 
 
+def _or(value: Any, default: int) -> Any:
+    """An option's value, or the mode's ``default`` when it was not given (-1 stays None: no limit)."""
+    return value if options.given(value) else default
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m lightgluestick_lab.bench rotation", description=__doc__.split("\n")[0])
     p.add_argument("--choice", action="store_true", help="confusion table per rule on real turned pairs")
     p.add_argument("--repeats", type=int, default=2, help="timing: interleaved rounds")
-    p.add_argument("--max-keypoints", type=int, default=None, help="default: 1024 (timing), 512 (--choice)")
-    p.add_argument("--max-lines", type=int, default=None, help="default: 250 (timing), 128 (--choice)")
-    p.add_argument("--resize", type=int, default=480, help="--choice: longer side of the processed images")
+    options.add_max_keypoints(p, options.PIPELINE_DEFAULT)  # not given: 1024 (timing), 512 (--choice)
+    options.add_max_lines(p, options.PIPELINE_DEFAULT)  # not given: 250 (timing), 128 (--choice)
+    options.add_resize(p, 480)  # --choice: longer side of the processed images
     p.add_argument("--evd", type=int, default=2, help="--choice: how many evd pairs")
     p.add_argument("--oxford", default="3", help="--choice: oxford_affine pairs 1-N for these N (comma-separated)")
     p.add_argument("--limit", type=int, default=None, help="--choice: at most this many pairs")
@@ -377,11 +384,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             add_residuals(measured)
             print(format_choice(evaluate(measured, _rules(measured)), measured, f"from {a.from_json}"))
             return 0
-        text, _ = choice(a.evd, a.limit, a.max_keypoints or 512, a.max_lines or 128, a.resize, a.threads, a.save,
+        text, _ = choice(a.evd, a.limit, _or(a.max_keypoints, 512), _or(a.max_lines, 128), a.resize, a.threads, a.save,
                          [int(v) for v in a.oxford.split(",") if v])
         print(text)
         return 0
-    print(format_timing(timing(a.repeats, a.max_keypoints or 1024, a.max_lines or 250, a.threads)))
+    print(format_timing(timing(a.repeats, _or(a.max_keypoints, 1024), _or(a.max_lines, 250), a.threads)))
     return 0
 
 
