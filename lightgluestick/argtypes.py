@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import argparse
-from typing import Callable, Optional
+from collections.abc import Callable
 
 
 def count_arg(name: str, low: int = 0) -> Callable[[str], int]:
@@ -21,9 +21,9 @@ def count_arg(name: str, low: int = 0) -> Callable[[str], int]:
     return parse
 
 
-def limit_arg(name: str) -> Callable[[str], Optional[int]]:
+def limit_arg(name: str) -> Callable[[str], int | None]:
     """``--max-keypoints`` / ``--max-lines``: -1 = no limit (None), 0 = none, N = at most N."""
-    def parse(s: str) -> Optional[int]:
+    def parse(s: str) -> int | None:
         try:
             v = int(s)
         except ValueError:

@@ -15,7 +15,6 @@ import importlib
 import os
 import sys
 from pathlib import Path
-from typing import List, Optional
 
 PROG = "lightgluestick"
 from .argtypes import add_rotations_argument, count_arg  # noqa: E402  (light: argparse only)
@@ -221,7 +220,7 @@ def lab_commands() -> list:
     return rows
 
 
-def _selected(argv: List[str], rows) -> set:
+def _selected(argv: list[str], rows) -> set:
     """The ``(group, name)`` of the command that ``argv`` names (empty when none is named yet)."""
     words = []
     for a in argv:
@@ -235,7 +234,7 @@ def _selected(argv: List[str], rows) -> set:
     return {(words[0], words[1])} if len(words) == 2 else set()
 
 
-def build_parser(argv: Optional[List[str]] = None) -> argparse.ArgumentParser:
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     """The whole tree: top-level commands and groups (``eval``, ``train``, ...) of subcommands. With
     ``argv``, only the command it names gets its options (the others' modules are not imported)."""
     from . import __version__
@@ -265,7 +264,7 @@ def build_parser(argv: Optional[List[str]] = None) -> argparse.ArgumentParser:
     return parser
 
 
-def _check_device(device: Optional[str]) -> None:
+def _check_device(device: str | None) -> None:
     if device is None:
         return
     from .frontend import resolve_device
@@ -490,14 +489,14 @@ def _dispatch(args, parser) -> int:
     return 2
 
 
-def _lab_missing(argv: List[str], rows) -> Optional[str]:
+def _lab_missing(argv: list[str], rows) -> str | None:
     """The one-line message for a lab group (``train``, ``eval``) named while the lab is not installed."""
     if argv and argv[0] in LAB_GROUPS and not any(g == argv[0] for g, _, _, _ in rows):
         return f"'{PROG} {argv[0]}' comes with lightgluestick-lab: {LAB_INSTALL}"
     return None
 
 
-def main(argv: Optional[List[str]] = None) -> int:
+def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     missing = _lab_missing(argv, commands())
     if missing is not None:

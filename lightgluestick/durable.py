@@ -18,7 +18,7 @@ import socket
 import sys
 import threading
 from pathlib import Path
-from typing import Dict, List, Optional, Union
+from typing import Union
 
 PathLike = Union[str, "os.PathLike[str]"]
 
@@ -105,7 +105,7 @@ def temp_name(final: PathLike) -> Path:
     return final.with_name(f".{final.name}.tmp{os.getpid()}")
 
 
-def write_atomically(path: PathLike, data: Union[bytes, str]) -> Path:
+def write_atomically(path: PathLike, data: bytes | str) -> Path:
     """Write ``data`` (text as UTF-8) to ``path`` (a link: its target) through a fsynced temporary file renamed
     into place: the old file or the whole new one. Raises :class:`StorageError` (full disk, refused write)."""
     path = Path(path)
@@ -148,7 +148,7 @@ def check_room(folder: PathLike, need: int, path: PathLike) -> None:
 
 
 # ---------------------------------------------------------------------------------------------- errors
-def _errno_of(exc: BaseException) -> Optional[int]:
+def _errno_of(exc: BaseException) -> int | None:
     code = getattr(exc, "errno", None)
     if isinstance(code, int):
         return code
@@ -156,7 +156,7 @@ def _errno_of(exc: BaseException) -> Optional[int]:
     return int(m.group(1)) if m else None
 
 
-def storage_error(exc: BaseException, path: PathLike) -> Optional[StorageError]:
+def storage_error(exc: BaseException, path: PathLike) -> StorageError | None:
     """A :class:`StorageError` naming ``path`` when ``exc`` says the disk is full or the write was refused
     (from its errno, or from the text HDF5 / SQLite put it in); None for any other error."""
     code = _errno_of(exc)
@@ -259,19 +259,19 @@ class OutputLock:
     unlocked: the next writer goes ahead. A context manager, or ``acquire`` / ``release``.
     """
 
-    _held: Dict[str, List[int]] = {}  # lock file (real path) -> [descriptor, holders] of this process
+    _held: dict[str, list[int]] = {}  # lock file (real path) -> [descriptor, holders] of this process
     _guard = threading.Lock()
 
     def __init__(self, output: PathLike) -> None:
         self.output = resolve_output(output)  # a symbolic link: its target is what is written
         self.path = lock_path(self.output)
-        self._key: Optional[str] = None
+        self._key: str | None = None
 
     @property
     def held(self) -> bool:
         return self._key is not None
 
-    def acquire(self) -> "OutputLock":
+    def acquire(self) -> OutputLock:
         if self._key is not None:
             raise RuntimeError(f"'{self.path}' is already held by this object")
         key = os.path.realpath(self.path)
@@ -336,7 +336,7 @@ class OutputLock:
                 os.unlink(key)
             os.close(entry[0])  # closing the descriptor releases the flock
 
-    def __enter__(self) -> "OutputLock":
+    def __enter__(self) -> OutputLock:
         return self.acquire()
 
     def __exit__(self, *exc) -> None:

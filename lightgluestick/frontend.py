@@ -19,7 +19,7 @@ import os
 import time
 import warnings
 from dataclasses import dataclass, fields
-from typing import Any, Dict, Optional, Tuple, Union
+from typing import Any
 
 import numpy as np
 import torch
@@ -28,7 +28,7 @@ from .io import MAX_DECODE_PIXELS, ImageLike, load_image, resize_image, unscale_
 from .types import Features, Wireframe
 from .weights import FEATURE_TYPES
 
-PathLike = Union[str, os.PathLike]
+PathLike = str | os.PathLike
 
 #: Default longer-side limit in px (downscale only; see :attr:`FrontendConfig.resize`).
 DEFAULT_RESIZE = 1280
@@ -44,7 +44,7 @@ FEATURES = tuple(FEATURE_TYPES)
 MIN_GIVEN_LENGTH = 1.0
 
 
-def resolve_device(device: Optional[Union[str, torch.device]]) -> torch.device:
+def resolve_device(device: str | torch.device | None) -> torch.device:
     """``device`` as a :class:`torch.device` (None: CUDA when available, else CPU); a ValueError
     naming the device when it is malformed or not available on this machine."""
     if device is None:
@@ -69,7 +69,7 @@ def resolve_device(device: Optional[Union[str, torch.device]]) -> torch.device:
     return dev
 
 
-def _limit(name: str, v: Optional[int]) -> Optional[int]:
+def _limit(name: str, v: int | None) -> int | None:
     """``max_keypoints`` / ``max_lines``: None = no limit, 0 = none, N = at most N."""
     if v is None:
         return None
@@ -103,19 +103,19 @@ class FrontendConfig:
 
     features: str = "aliked"
     lines: str = "opencv"
-    max_keypoints: Optional[int] = 2048
-    max_lines: Optional[int] = 250
+    max_keypoints: int | None = 2048
+    max_lines: int | None = 250
     merge_radius: float = 3.0
-    resize: Optional[int] = DEFAULT_RESIZE
-    max_pixels: Optional[int] = DEFAULT_MAX_PIXELS
-    max_decode_pixels: Optional[int] = MAX_DECODE_PIXELS
+    resize: int | None = DEFAULT_RESIZE
+    max_pixels: int | None = DEFAULT_MAX_PIXELS
+    max_decode_pixels: int | None = MAX_DECODE_PIXELS
     exif: bool = True
-    device: Optional[str] = None
-    official: Optional[bool] = None
-    superpoint_weights: Optional[PathLike] = None
+    device: str | None = None
+    official: bool | None = None
+    superpoint_weights: PathLike | None = None
     precision: str = "fp32"
 
-    def validate(self) -> "FrontendConfig":
+    def validate(self) -> FrontendConfig:
         from .matching.lightgluestick import PRECISIONS
 
         if not isinstance(self.precision, str) or self.precision not in PRECISIONS:
@@ -154,7 +154,7 @@ class Frontend:
         ``device``; ``official``: whether the official front-end is reproduced.
     """
 
-    def __init__(self, config: Optional[FrontendConfig] = None, **overrides: Any) -> None:
+    def __init__(self, config: FrontendConfig | None = None, **overrides: Any) -> None:
         from .features import extractor
         from .lines import LineDetector
 
@@ -172,7 +172,7 @@ class Frontend:
 
         #: dtype the extractor network computes in (float32 unless ``precision`` picks a reduced mode)
         self.compute_dtype = resolve_precision(cfg.precision, self.device)
-        kw: Dict[str, Any] = {}
+        kw: dict[str, Any] = {}
         if cfg.features == "superpoint":
             kw["weights"] = cfg.superpoint_weights
             if self.official:
@@ -194,12 +194,12 @@ class Frontend:
         return f"Frontend({self.config})"
 
     # ------------------------------------------------------------------ stages
-    def load(self, image: ImageLike) -> Tuple[torch.Tensor, Tuple[int, int]]:
+    def load(self, image: ImageLike) -> tuple[torch.Tensor, tuple[int, int]]:
         """Decode once: ``(tensor [C, H, W] in [0, 1], (W, H))`` of the original image (EXIF applied
         per ``config.exif``; files over ``max_decode_pixels`` refused before decoding)."""
         return load_image(image, max_pixels=self.config.max_decode_pixels, exif=self.config.exif)
 
-    def prepare(self, image: torch.Tensor, source: Any = None) -> Tuple[torch.Tensor, Tuple[float, float]]:
+    def prepare(self, image: torch.Tensor, source: Any = None) -> tuple[torch.Tensor, tuple[float, float]]:
         """Resize a loaded image per ``config.resize`` and check ``max_pixels``: ``(processed, scale)``."""
         small, scale = resize_image(image, self.config.resize)
         h, w = int(small.shape[-2]), int(small.shape[-1])
@@ -214,8 +214,8 @@ class Frontend:
             )
         return small, scale
 
-    def _given_lines(self, segments: Any, scores: Any, size: Tuple[int, int], scale: Tuple[float, float],
-                     processed: Tuple[int, int]):
+    def _given_lines(self, segments: Any, scores: Any, size: tuple[int, int], scale: tuple[float, float],
+                     processed: tuple[int, int]):
         from .lines import lines_from_segments
 
         lines = lines_from_segments(segments, scores, image_size=size)  # checks shape, values, extent
@@ -240,7 +240,7 @@ class Frontend:
 
     @torch.no_grad()  # plain tensors out: a matcher may take them with autograd on
     def extract_prepared(self, image: torch.Tensor, lines=None,
-                         timings: Optional[Dict[str, float]] = None) -> Wireframe:
+                         timings: dict[str, float] | None = None) -> Wireframe:
         """The wireframe of an already loaded and prepared image ``[C, H, W]`` (its own pixels);
         ``lines``: :class:`~lightgluestick.types.Lines` to use instead of detecting."""
         from .lines import assemble_wireframe, merge_endpoints
@@ -272,7 +272,7 @@ class Frontend:
         return feats, (jdesc.to(f32) if isinstance(jdesc, torch.Tensor) else jdesc)
 
     def extract(self, image: ImageLike, segments: Any = None, segment_scores: Any = None,
-                timings: Optional[Dict[str, float]] = None) -> Wireframe:
+                timings: dict[str, float] | None = None) -> Wireframe:
         """The :class:`Wireframe` (processed pixels; ``scale`` maps back) of one image, decoded once.
 
         Args:
@@ -289,8 +289,8 @@ class Frontend:
         lap(timings, "load", t)
         return self.extract_loaded(full, size, image, segments, segment_scores, timings)
 
-    def extract_loaded(self, image: torch.Tensor, size: Tuple[int, int], source: Any = None, segments: Any = None,
-                       segment_scores: Any = None, timings: Optional[Dict[str, float]] = None) -> Wireframe:
+    def extract_loaded(self, image: torch.Tensor, size: tuple[int, int], source: Any = None, segments: Any = None,
+                       segment_scores: Any = None, timings: dict[str, float] | None = None) -> Wireframe:
         """:meth:`extract` of an image already decoded by :meth:`load` (``image [C, H, W]``, its
         original ``size (W, H)``; ``source`` only names it in messages)."""
         timings = {} if timings is None else timings
@@ -299,9 +299,9 @@ class Frontend:
         lap(timings, "load", t)
         return self.extract_processed(small, scale, size, segments, segment_scores, timings)
 
-    def extract_processed(self, small: torch.Tensor, scale: Tuple[float, float], size: Tuple[int, int],
+    def extract_processed(self, small: torch.Tensor, scale: tuple[float, float], size: tuple[int, int],
                           segments: Any = None, segment_scores: Any = None,
-                          timings: Optional[Dict[str, float]] = None) -> Wireframe:
+                          timings: dict[str, float] | None = None) -> Wireframe:
         """:meth:`extract` of an image already processed by :meth:`prepare` (``small [C, h, w]``, its
         ``scale`` (processed / original px) and the original ``size (W, H)``)."""
         timings = {} if timings is None else timings
@@ -316,7 +316,7 @@ class Frontend:
         wf.scale = scale
         return wf
 
-    def to_original(self, wf: Wireframe) -> Tuple[torch.Tensor, torch.Tensor]:
+    def to_original(self, wf: Wireframe) -> tuple[torch.Tensor, torch.Tensor]:
         """Nodes ``[N, 2]`` and the segments ``[L, 2, 2]`` (before snapping) of ``wf`` in the original
         image's pixels and the package convention (the official frame's offsets removed)."""
         nodes, segs = wf.nodes.float(), wf.orig_lines.float()
@@ -332,7 +332,7 @@ class Frontend:
         return unscale_points(nodes, scale), unscale_points(segs, scale)
 
 
-def lap(timings: Dict[str, float], key: str, t0: float) -> float:
+def lap(timings: dict[str, float], key: str, t0: float) -> float:
     """Add the milliseconds since ``t0`` to ``timings[key]``; returns the current time."""
     t1 = time.perf_counter()
     timings[key] = timings.get(key, 0.0) + (t1 - t0) * 1e3

@@ -6,12 +6,11 @@ from __future__ import annotations
 import os
 import threading
 from pathlib import Path
-from typing import Optional, Tuple, Union
 
 import numpy as np
 import torch
 
-ImageLike = Union[str, os.PathLike, np.ndarray, torch.Tensor]
+ImageLike = str | os.PathLike | np.ndarray | torch.Tensor
 
 MIN_SIDE = 16  # smaller images cannot hold a single LSD segment of the minimum length nor a feature cell
 
@@ -82,7 +81,7 @@ def _array_to_float(arr: np.ndarray, name: str) -> np.ndarray:
     return out
 
 
-def _check_shape(hwc: Tuple[int, ...], name: str, layout: str = "HxWxC") -> None:
+def _check_shape(hwc: tuple[int, ...], name: str, layout: str = "HxWxC") -> None:
     """``hwc`` = (H, W, C) as read under ``layout`` (the layout the input type implies)."""
     if len(hwc) != 3:
         raise ValueError(f"image {name} must be HxW or {layout}, got shape {hwc}")
@@ -124,7 +123,7 @@ _SLACK_BYTES = 64 << 20
 _PIL_LOCK = threading.Lock()
 
 
-def image_format(head: bytes) -> Optional[str]:
+def image_format(head: bytes) -> str | None:
     """The format we decode whose signature starts ``head`` (a file's first bytes), or None."""
     for name, test in _FORMATS:
         if test(head):
@@ -155,7 +154,7 @@ def _tokens(fh, count: int, limit: int = 4096) -> list:
     return out
 
 
-def _own_header_size(path: Path, fmt: str) -> Optional[Tuple[int, int]]:
+def _own_header_size(path: Path, fmt: str) -> tuple[int, int] | None:
     """``(W, H)`` of the formats Pillow does not read, from their headers; None when unreadable."""
     import re
 
@@ -185,7 +184,7 @@ def _own_header_size(path: Path, fmt: str) -> Optional[Tuple[int, int]]:
     return None
 
 
-def image_size_from_header(path: Union[str, os.PathLike]) -> Optional[Tuple[int, int]]:
+def image_size_from_header(path: str | os.PathLike) -> tuple[int, int] | None:
     """``(W, H)`` from the file header, undecoded (Pillow, its bomb check off: ``max_pixels`` decides; our own
     reading for Radiance HDR, PFM and Sun raster); None for another format or an unreadable header."""
     p = Path(path)
@@ -265,7 +264,7 @@ def check_image_file(path: str | os.PathLike, max_pixels: int | None = MAX_DECOD
     return size
 
 
-def read_image_array(path: Union[str, os.PathLike], max_pixels: Optional[int] = MAX_DECODE_PIXELS,
+def read_image_array(path: str | os.PathLike, max_pixels: int | None = MAX_DECODE_PIXELS,
                      exif: bool = True) -> np.ndarray:
     """Decode an image file to a numpy array ``[H, W]``, ``[H, W, 3]`` (RGB) or ``[H, W, 4]``, any bit depth.
 
@@ -294,8 +293,8 @@ def read_image_array(path: Union[str, os.PathLike], max_pixels: Optional[int] = 
     return arr
 
 
-def load_image(image: ImageLike, grayscale: bool = False, max_pixels: Optional[int] = MAX_DECODE_PIXELS,
-               exif: bool = True) -> Tuple[torch.Tensor, Tuple[int, int]]:
+def load_image(image: ImageLike, grayscale: bool = False, max_pixels: int | None = MAX_DECODE_PIXELS,
+               exif: bool = True) -> tuple[torch.Tensor, tuple[int, int]]:
     """Load an image into a float32 tensor ``[C, H, W]`` in ``[0, 1]``.
 
     Args:
@@ -357,7 +356,7 @@ def load_image(image: ImageLike, grayscale: bool = False, max_pixels: Optional[i
     return t.contiguous(), (int(t.shape[2]), int(t.shape[1]))
 
 
-def resize_image(image: torch.Tensor, max_side: int) -> Tuple[torch.Tensor, Tuple[float, float]]:
+def resize_image(image: torch.Tensor, max_side: int) -> tuple[torch.Tensor, tuple[float, float]]:
     """``[C, H, W]`` with its longer side at most ``max_side`` (antialiased bilinear) and ``(sx, sy)``, ``new /
     old`` per axis: ``x_old = (x_new + 0.5) / sx - 0.5`` (pixel centres at integers, :func:`unscale_points`)."""
     if max_side is None or max_side <= 0:
@@ -371,7 +370,7 @@ def resize_image(image: torch.Tensor, max_side: int) -> Tuple[torch.Tensor, Tupl
     return out.clamp_(0, 1), (nw / w, nh / h)
 
 
-def unscale_points(points: torch.Tensor, scale: Tuple[float, float]) -> torch.Tensor:
+def unscale_points(points: torch.Tensor, scale: tuple[float, float]) -> torch.Tensor:
     """Map ``[..., 2]`` pixel coordinates of a resized image back to the original image."""
     if scale == (1.0, 1.0):
         return points

@@ -10,11 +10,11 @@ from __future__ import annotations
 
 import importlib.metadata as md
 import re
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Dict, Iterable, List, Optional, Tuple
 
 # Distributions whose metadata states no usable licence: name -> (licence, where it was checked).
-KNOWN_LICENCES: Dict[str, Tuple[str, str]] = {
+KNOWN_LICENCES: dict[str, tuple[str, str]] = {
     "pytlsd": ("MIT wrapper around AGPL-3.0-or-later LSD code (src/lsd.cpp)",
                "iago-suarez/pytlsd LICENSE and src/lsd.cpp header (docs/reference.md §7)"),
 }
@@ -68,7 +68,7 @@ def is_gpl(licence: str) -> bool:
     return re.search(r"(?<![L\w])A?GPL", s) is not None
 
 
-def _requirements(dist: md.Distribution) -> List[str]:
+def _requirements(dist: md.Distribution) -> list[str]:
     from packaging.requirements import Requirement
 
     reqs = [Requirement(r) for r in dist.requires or []]
@@ -76,9 +76,9 @@ def _requirements(dist: md.Distribution) -> List[str]:
     return [r.name for r in reqs if r.marker is None or r.marker.evaluate({"extra": ""})]
 
 
-def runtime_distributions(root: str = "lightgluestick") -> List[LicenceInfo]:
+def runtime_distributions(root: str = "lightgluestick") -> list[LicenceInfo]:
     """Licence info of every distribution in the default-install dependency closure of ``root``."""
-    seen: Dict[str, LicenceInfo] = {}
+    seen: dict[str, LicenceInfo] = {}
     stack = [(root, "")]
     while stack:
         name, parent = stack.pop()
@@ -97,7 +97,7 @@ def runtime_distributions(root: str = "lightgluestick") -> List[LicenceInfo]:
     return sorted((v for k, v in seen.items() if k != _norm(root)), key=lambda i: _norm(i.name))
 
 
-def audit(infos: Iterable[LicenceInfo]) -> List[str]:
+def audit(infos: Iterable[LicenceInfo]) -> list[str]:
     """Problems found: GPL/AGPL licences and undetermined ones (empty list = clean)."""
     problems = []
     for i in infos:
@@ -110,7 +110,7 @@ def audit(infos: Iterable[LicenceInfo]) -> List[str]:
     return problems
 
 
-def weight_files() -> List[Tuple[str, str, str, str]]:
+def weight_files() -> list[tuple[str, str, str, str]]:
     """``(name, file, licence, origin)`` of every registry entry (shipped ones marked)."""
     from .weights import REGISTRY
 
@@ -119,7 +119,7 @@ def weight_files() -> List[Tuple[str, str, str, str]]:
             for spec in REGISTRY.values()]
 
 
-def markdown_table(infos: Optional[List[LicenceInfo]] = None) -> str:
+def markdown_table(infos: list[LicenceInfo] | None = None) -> str:
     """The licence tables: the installed runtime dependencies, the installed optional extras (the others
     are named in one line, with no licence), and the weight files."""
     infos = runtime_distributions() if infos is None else infos

@@ -22,9 +22,10 @@ from __future__ import annotations
 import json
 import os
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar, Dict, Mapping, Optional, Tuple, Union
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -81,24 +82,24 @@ class MatchResult:
     line_matches: np.ndarray
     line_scores: np.ndarray
     early_exit_layer: int
-    timings_ms: Dict[str, float]
-    image_sizes: Tuple[Tuple[int, int], Tuple[int, int]]
-    images: Tuple[Any, Any] = field(default=(None, None), repr=False)
-    image_scales: Tuple[Tuple[float, float], Tuple[float, float]] = ((1.0, 1.0), (1.0, 1.0))
-    sources: Tuple[Optional[str], Optional[str]] = (None, None)
+    timings_ms: dict[str, float]
+    image_sizes: tuple[tuple[int, int], tuple[int, int]]
+    images: tuple[Any, Any] = field(default=(None, None), repr=False)
+    image_scales: tuple[tuple[float, float], tuple[float, float]] = ((1.0, 1.0), (1.0, 1.0))
+    sources: tuple[str | None, str | None] = (None, None)
     rotation1: int = 0
     rotation_search: tuple[dict[str, Any], ...] = ()
     rotation_rule: str | None = None
 
     #: the files :meth:`plot` may write, ``{name}.png`` each (``inliers`` only when given inliers)
-    PLOT_NAMES: ClassVar[Tuple[str, ...]] = ("lines", "line_matches", "point_matches", "inliers")
+    PLOT_NAMES: ClassVar[tuple[str, ...]] = ("lines", "line_matches", "point_matches", "inliers")
 
     def junctions(self, i: int) -> np.ndarray:
         """Junction coordinates ``[J, 2]`` of image ``i`` (the first rows of ``keypoints{i}``)."""
         kp, nj = (self.keypoints0, self.num_junctions0) if i == 0 else (self.keypoints1, self.num_junctions1)
         return kp[:nj]
 
-    def to_dict(self) -> Dict[str, Any]:
+    def to_dict(self) -> dict[str, Any]:
         """JSON-ready dictionary (schema ``JSON_SCHEMA_VERSION``; README "JSON output")."""
         def f64(a, nd):  # float32 -> float64 before rounding: 780.8, not 780.7999877929688
             return np.round(np.asarray(a, np.float64), nd).tolist()
@@ -138,14 +139,14 @@ class MatchResult:
             "timings_ms": {k: round(float(v), 2) for k, v in self.timings_ms.items()},
         }
 
-    def to_json(self, path: Union[str, os.PathLike, None] = None, indent: Optional[int] = None) -> str:
+    def to_json(self, path: str | os.PathLike | None = None, indent: int | None = None) -> str:
         """The result as JSON text; also written to ``path`` when given."""
         text = json.dumps(self.to_dict(), indent=indent)
         if path is not None:
             Path(path).write_text(text)
         return text
 
-    def estimate_homography(self, **options: Any) -> Tuple[Optional[np.ndarray], Dict[str, Any]]:
+    def estimate_homography(self, **options: Any) -> tuple[np.ndarray | None, dict[str, Any]]:
         """A point + line RANSAC homography from image 0 to image 1 on the matches:
         :func:`lightgluestick.geometry.estimate_homography` with ``options``; returns ``(H, info)``."""
         from .geometry import estimate_homography
@@ -155,8 +156,8 @@ class MatchResult:
             self.keypoints0[pm[:, 0]] if len(pm) else None, self.keypoints1[pm[:, 1]] if len(pm) else None,
             self.lines0[lm[:, 0]] if len(lm) else None, self.lines1[lm[:, 1]] if len(lm) else None, **options)
 
-    def plot(self, out_dir: Union[str, os.PathLike], prefix: str = "",
-             inliers: Optional[Mapping[str, Any]] = None) -> Dict[str, str]:
+    def plot(self, out_dir: str | os.PathLike, prefix: str = "",
+             inliers: Mapping[str, Any] | None = None) -> dict[str, str]:
         """Write ``lines.png`` (detections), ``line_matches.png`` and ``point_matches.png`` (every match,
         coloured by score) to ``out_dir``, drawn on the processed images.
 
@@ -190,7 +191,7 @@ class MatchResult:
                              f"{int(lin.sum())}/{len(lm)} lines{note}")
         return paths
 
-    def _drawn(self, a0: np.ndarray, a1: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    def _drawn(self, a0: np.ndarray, a1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Original-pixel coordinates ``[..., 2]`` of both images in the pixels of :attr:`images`."""
         def to_processed(a, s):
             return a if tuple(s) == (1.0, 1.0) else (a + 0.5) * np.asarray(s, a.dtype) - 0.5
@@ -198,7 +199,7 @@ class MatchResult:
         return to_processed(a0, self.image_scales[0]), to_processed(a1, self.image_scales[1])
 
 
-def trained_merge_radius(matcher: Any) -> Optional[float]:
+def trained_merge_radius(matcher: Any) -> float | None:
     """The junction merge radius ``matcher``'s checkpoint says to run it at (``trained_frontend``, from its
     meta: ``frontend.merge_radius`` as ``train calibrate`` writes it, else the training recipe's radius), or
     None when the checkpoint records none. ``Pipeline(weights=W)`` builds its wireframes at this radius
@@ -207,14 +208,14 @@ def trained_merge_radius(matcher: Any) -> Optional[float]:
     return None if r is None else float(r)
 
 
-def _matches_from_output(m0: torch.Tensor, s0: torch.Tensor) -> Tuple[np.ndarray, np.ndarray]:
+def _matches_from_output(m0: torch.Tensor, s0: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
     valid = m0 > -1
     i = torch.nonzero(valid, as_tuple=False).reshape(-1)
     pairs = torch.stack([i, m0[i]], -1) if len(i) else torch.zeros(0, 2, dtype=torch.long)
     return pairs.cpu().numpy().astype(np.int64), s0[i].float().clamp(0, 1).cpu().numpy()
 
 
-def _all_matches(out: Mapping[str, Any]) -> Tuple[np.ndarray, ...]:
+def _all_matches(out: Mapping[str, Any]) -> tuple[np.ndarray, ...]:
     """``(point_matches, point_scores, line_matches, line_scores)`` of a matcher output (pair 0)."""
     pm, ps = _matches_from_output(out["matches0"][0], out["matching_scores0"][0])
     if "line_matches0" not in out:
@@ -270,12 +271,12 @@ class Pipeline:
     A Pipeline may be shared by threads: concurrent calls give the sequential results.
     """
 
-    def __init__(self, frontend: Optional[Union[Frontend, FrontendConfig]] = None, matcher: Optional[torch.nn.Module] = None,
-                 *, features: Optional[str] = None, weights: Any = None,
-                 depth_confidence: Optional[float] = None, width_confidence: Optional[float] = None,
-                 filter_threshold: Optional[float] = None, official_frontend: Optional[bool] = None,
-                 precision: Optional[str] = None, line_filter_threshold: Optional[float] = None,
-                 backend: str = "torch", onnx_path: Optional[Union[str, os.PathLike]] = None,
+    def __init__(self, frontend: Frontend | FrontendConfig | None = None, matcher: torch.nn.Module | None = None,
+                 *, features: str | None = None, weights: Any = None,
+                 depth_confidence: float | None = None, width_confidence: float | None = None,
+                 filter_threshold: float | None = None, official_frontend: bool | None = None,
+                 precision: str | None = None, line_filter_threshold: float | None = None,
+                 backend: str = "torch", onnx_path: str | os.PathLike | None = None,
                  **frontend_options: Any):
         if frontend_options.get("merge_radius", 0) is None:  # None: the checkpoint's (below)
             frontend_options = {k: v for k, v in frontend_options.items() if k != "merge_radius"}
@@ -379,11 +380,11 @@ class Pipeline:
     merge_radius = property(lambda self: self.frontend.merge_radius)
 
     @property
-    def resize(self) -> Optional[int]:
+    def resize(self) -> int | None:
         return self.frontend.resize
 
     @resize.setter
-    def resize(self, value: Optional[int]) -> None:  # validated like the constructor argument
+    def resize(self, value: int | None) -> None:  # validated like the constructor argument
         import dataclasses
 
         self.frontend.config = dataclasses.replace(self.frontend.config, resize=value).validate()
@@ -393,12 +394,12 @@ class Pipeline:
 
     # ------------------------------------------------------------------ stages
     def extract(self, image: ImageLike, segments: Any = None, segment_scores: Any = None,
-                timings: Optional[Dict[str, float]] = None) -> Wireframe:
+                timings: dict[str, float] | None = None) -> Wireframe:
         """Segments, wireframe and point features of one image (:meth:`Frontend.extract`, same arguments)."""
         return self.frontend.extract(image, segments=segments, segment_scores=segment_scores, timings=timings)
 
     @torch.inference_mode()
-    def match_wireframes(self, wf0: Wireframe, wf1: Wireframe) -> Dict[str, Any]:
+    def match_wireframes(self, wf0: Wireframe, wf1: Wireframe) -> dict[str, Any]:
         """Raw matcher outputs (official keys, batch size 1) for two wireframes."""
         return self.matcher(pair_inputs(wf0, wf1, with_image_size=not self.official))
 
@@ -434,7 +435,7 @@ class Pipeline:
             cap = fe.config.max_lines if (fe.config.max_lines or 0) > 0 else 0
             counts = [cap if g is None else len(lines_from_segments(g).segments) for g in (segments0, segments1)]
             check_matcher_memory((2 * counts[0], 2 * counts[1]), (counts[0], counts[1]), device=fe.device)
-        timings: Dict[str, float] = {}
+        timings: dict[str, float] = {}
         t_all = time.perf_counter()
         loaded = []
         for im in (image0, image1):

@@ -42,8 +42,8 @@ from torch import nn
 from .frontend import Frontend
 from .matching import FEATURE_DIMS, LightGlueStick
 from .matching.official import OFFICIAL_CONF
-from .types import Wireframe, pair_inputs
 from .matching.validate import check_descriptor_dim
+from .types import Wireframe, pair_inputs
 from .weights import REGISTRY, matcher_weights
 
 __all__ = ["TwoViewPipeline"]

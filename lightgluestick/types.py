@@ -10,11 +10,10 @@ Converted at the edges: official SuperPoint's ``integer + 0.5`` (kept where pari
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from typing import Dict, Optional, Tuple
 
 import torch
 
-ImageSize = Tuple[int, int]  # (W, H) in pixels
+ImageSize = tuple[int, int]  # (W, H) in pixels
 
 
 @dataclass
@@ -36,7 +35,7 @@ class Features:
     def __len__(self) -> int:
         return int(self.keypoints.shape[0])
 
-    def to(self, device) -> "Features":
+    def to(self, device) -> Features:
         return replace(self, keypoints=self.keypoints.to(device), scores=self.scores.to(device),
                        descriptors=self.descriptors.to(device))
 
@@ -53,7 +52,7 @@ class Lines:
 
     segments: torch.Tensor
     scores: torch.Tensor
-    image_size: Optional[ImageSize] = None
+    image_size: ImageSize | None = None
 
     def __len__(self) -> int:
         return int(self.segments.shape[0])
@@ -88,14 +87,14 @@ class Wireframe:
     line_index: torch.Tensor
     keypoint_index: torch.Tensor
     image_size: ImageSize
-    extras: Dict[str, torch.Tensor] = field(default_factory=dict)
+    extras: dict[str, torch.Tensor] = field(default_factory=dict)
     #: processed px per original px (x, y): ``(1, 1)`` unless the front-end resized the image
-    scale: Tuple[float, float] = (1.0, 1.0)
+    scale: tuple[float, float] = (1.0, 1.0)
 
     num_nodes = property(lambda self: int(self.nodes.shape[0]))
     num_lines = property(lambda self: int(self.lines.shape[0]))
 
-    def matcher_inputs(self, i: int, with_image_size: bool = True) -> Dict[str, torch.Tensor]:
+    def matcher_inputs(self, i: int, with_image_size: bool = True) -> dict[str, torch.Tensor]:
         """The official matcher inputs of view ``i`` (0 or 1), batch size 1: ``keypoints{i}`` ``[1, N, 2]``,
         ``keypoint_scores{i}`` ``[1, N]``, ``descriptors{i}`` ``[1, N, D]``, ``lines{i}`` ``[1, L, 2, 2]``,
         ``lines_junc_idx{i}`` ``[1, L, 2]``, ``line_scores{i}`` ``[1, L]`` and ``view{i}`` = ``{"image_size":
@@ -113,7 +112,7 @@ class Wireframe:
         }
 
 
-def pair_inputs(wf0: Wireframe, wf1: Wireframe, with_image_size: bool = True) -> Dict[str, torch.Tensor]:
+def pair_inputs(wf0: Wireframe, wf1: Wireframe, with_image_size: bool = True) -> dict[str, torch.Tensor]:
     """Matcher input dictionary (batch size 1) for a pair of wireframes."""
     data = wf0.matcher_inputs(0, with_image_size)
     data.update(wf1.matcher_inputs(1, with_image_size))

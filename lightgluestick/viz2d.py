@@ -19,12 +19,12 @@ coordinates: (x, y) pixels, pixel centres at integers.
 from __future__ import annotations
 
 import os
-from typing import Optional, Sequence, Union
+from collections.abc import Sequence
 
 import numpy as np
 import torch
 
-ArrayLike = Union[np.ndarray, torch.Tensor]
+ArrayLike = np.ndarray | torch.Tensor
 
 #: Figure height in inches at the default size; widths follow the images' aspect ratios.
 FIGURE_HEIGHT = 4.5
@@ -57,7 +57,7 @@ def _pyplot():
     return plt
 
 
-def plot_images(images: Sequence[ArrayLike], titles: Optional[Sequence[str]] = None, height: float = FIGURE_HEIGHT,
+def plot_images(images: Sequence[ArrayLike], titles: Sequence[str] | None = None, height: float = FIGURE_HEIGHT,
                 dpi: int = 100, pad: float = 0.05, fig=None):
     """Images side by side in one row, at a fixed figure ``height`` (inches). Returns the axes.
 
@@ -95,7 +95,7 @@ def _axes(axes, fig, n: int = 2):
     return got[:n]
 
 
-def plot_keypoints(kpts: Sequence[ArrayLike], colors: Union[str, Sequence] = "lime", ps: float = 4, axes=None, fig=None,
+def plot_keypoints(kpts: Sequence[ArrayLike], colors: str | Sequence = "lime", ps: float = 4, axes=None, fig=None,
                    a: float = 1.0) -> None:
     """Keypoints ``[N, 2]`` per image (one array per axis)."""
     axes = _axes(axes, fig, len(kpts))
@@ -114,7 +114,7 @@ def score_colors(scores: ArrayLike, cmap: str = "RdYlGn") -> np.ndarray:
     return matplotlib.colormaps[cmap](s)
 
 
-def plot_matches(kpts0: ArrayLike, kpts1: ArrayLike, color=None, scores: Optional[ArrayLike] = None, lw: float = 0.8,
+def plot_matches(kpts0: ArrayLike, kpts1: ArrayLike, color=None, scores: ArrayLike | None = None, lw: float = 0.8,
                  ps: float = 4, a: float = 0.8, axes=None, fig=None, colorbar: bool = True,
                  cmap: str = "RdYlGn") -> None:
     """Matched points ``kpts0[k] <-> kpts1[k]`` (both ``[K, 2]``): every match is drawn as a line
@@ -165,8 +165,8 @@ def distinct_colors(n: int) -> np.ndarray:
     return matplotlib.colormaps["hsv"](rng.permutation(n) / n)
 
 
-def plot_lines(lines: Sequence[ArrayLike], line_colors: Union[str, Sequence] = "orange",
-               point_colors: Union[str, Sequence] = "cyan", ps: float = 4, lw: float = 1.5, axes=None, fig=None) -> None:
+def plot_lines(lines: Sequence[ArrayLike], line_colors: str | Sequence = "orange",
+               point_colors: str | Sequence = "cyan", ps: float = 4, lw: float = 1.5, axes=None, fig=None) -> None:
     """Segments ``[L, 2, 2]`` per image (one array per axis), endpoints marked."""
     axes = _axes(axes, fig, len(lines))
     for k, (ax, ls) in enumerate(zip(axes, lines, strict=False)):
@@ -193,7 +193,7 @@ def plot_line_matches(lines0: ArrayLike, lines1: ArrayLike, color=None, lw: floa
             ax.scatter(seg[:, 0], seg[:, 1], color=[c], s=ps, linewidths=0)
 
 
-def plot_color_line_matches(lines: Sequence[ArrayLike], correct_matches: Optional[ArrayLike] = None, lw: float = 2.0,
+def plot_color_line_matches(lines: Sequence[ArrayLike], correct_matches: ArrayLike | None = None, lw: float = 2.0,
                             indices: Sequence[int] = (0, 1), axes=None, fig=None) -> None:
     """Matched segments in the official demo's form: ``lines = [lines0, lines1]``, both ``[M, 2, 2]`` with
     ``lines0[k] <-> lines1[k]``, drawn on the axes ``indices`` of the current figure (or of ``fig``, or on
@@ -232,7 +232,7 @@ def add_text(idx: int, text: str, pos=(0.01, 0.99), fs: int = 11, color: str = "
     t.set_path_effects([path_effects.Stroke(linewidth=1.5, foreground=lcolor), path_effects.Normal()])
 
 
-def save_plot(path: Union[str, os.PathLike], fig=None, dpi: Optional[int] = None) -> None:
+def save_plot(path: str | os.PathLike, fig=None, dpi: int | None = None) -> None:
     """Write ``fig`` (default: the current pyplot figure) to ``path`` (folders created), atomically: the
     picture is drawn into a temporary file in the same folder, fsynced and renamed onto ``path``
     (:func:`lightgluestick.durable.replace_durably`), so ``path`` is the old file or the whole new one.

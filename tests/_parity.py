@@ -17,8 +17,6 @@ scores tie within floating-point noise. So:
 
 from __future__ import annotations
 
-from typing import Optional
-
 import torch
 
 
@@ -33,8 +31,8 @@ def match_point_sets(ours: torch.Tensor, ref: torch.Tensor, tol_px: float = 1e-3
 
 
 def assert_same_point_set(ours: torch.Tensor, ref: torch.Tensor,
-                          ours_scores: Optional[torch.Tensor] = None, ref_scores: Optional[torch.Tensor] = None,
-                          ours_desc: Optional[torch.Tensor] = None, ref_desc: Optional[torch.Tensor] = None,
+                          ours_scores: torch.Tensor | None = None, ref_scores: torch.Tensor | None = None,
+                          ours_desc: torch.Tensor | None = None, ref_desc: torch.Tensor | None = None,
                           tol_px: float = 1e-3, min_fraction: float = 0.99, score_tie: float = 1e-5,
                           score_atol: float = 1e-5, desc_atol: float = 1e-5) -> torch.Tensor:
     """Assert that two keypoint sets ``[N, 2]`` / ``[M, 2]`` agree under the rules of this module.

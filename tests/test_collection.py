@@ -23,10 +23,19 @@ h5py = pytest.importorskip("h5py")
 from _cli_run import main_out_err, run_module, subprocess_env  # noqa: E402  (after importorskip)
 from _features_h5 import feature_image, feature_scene, read_datasets, write_features  # noqa: E402  (after importorskip)
 from _models import active_line_path  # noqa: E402  (after importorskip)
+
 from lightgluestick import Frontend, Pipeline  # noqa: E402  (after importorskip)
 from lightgluestick.cli import main  # noqa: E402  (after importorskip)
-from lightgluestick.collection import (Entry, H5Store, extract_features, match_pairs, names_to_pair,  # noqa: E402  (after importorskip)
-                                       pairs_from_spec, read_pairs, unique_pairs)
+from lightgluestick.collection import (  # noqa: E402  (after importorskip)
+    Entry,
+    H5Store,
+    extract_features,
+    match_pairs,
+    names_to_pair,
+    pairs_from_spec,
+    read_pairs,
+    unique_pairs,
+)
 from lightgluestick.collection.store import parts_dir  # noqa: E402  (after importorskip)
 
 REPO = Path(__file__).resolve().parents[1]
@@ -442,8 +451,8 @@ def test_batch_groups_cap_padded_nodes():
 
 
 def test_match_items_cap_gives_the_same_matches_and_refuses_bad_caps():
-    from lightgluestick_lab.bench.matcher import synthetic_wireframe_pair
     from lightgluestick.collection.match import match_items
+    from lightgluestick_lab.bench.matcher import synthetic_wireframe_pair
 
     m = active_line_path(depth_confidence=-1, width_confidence=-1)
     items = [synthetic_wireframe_pair(60, 8, seed=s) for s in range(3)]

@@ -23,10 +23,21 @@ from _cli_run import main_out_err, run_module  # noqa: E402  (after importorskip
 from _features_h5 import FEATURES_CONFIG, feature_scene, write_features  # noqa: E402  (after importorskip)
 
 from lightgluestick.cli import main  # noqa: E402  (after importorskip)
-from lightgluestick.collection import MATCHES_FORMAT, FEATURES_FORMAT, names_to_pair  # noqa: E402  (after importorskip)
-from lightgluestick.collection import match_pairs  # noqa: E402  (after importorskip)
-from lightgluestick.collection.colmap import (COLMAP_MAX_NUM_IMAGES, ColmapConfig, colmap_pair_id,  # noqa: E402  (after importorskip)
-                                              import_pycolmap, point_matches, reconstruct, to_colmap)
+from lightgluestick.collection import (  # noqa: E402  (after importorskip)
+    FEATURES_FORMAT,
+    MATCHES_FORMAT,
+    match_pairs,  # noqa: E402  (after importorskip)
+    names_to_pair,
+)
+from lightgluestick.collection.colmap import (  # noqa: E402  (after importorskip)
+    COLMAP_MAX_NUM_IMAGES,
+    ColmapConfig,
+    colmap_pair_id,
+    import_pycolmap,
+    point_matches,
+    reconstruct,
+    to_colmap,
+)
 
 W, H, F = 640, 480, 500.0
 CONFIG = {"frontend": {"features": "aliked", "max_keypoints": 64}, "descriptor_dim": 128}

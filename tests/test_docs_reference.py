@@ -7,8 +7,8 @@ document) and the official code through the aliases of its "Sources" table (``LG
 from __future__ import annotations
 
 import re
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Dict, Iterator, List, Set, Tuple
 
 ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = ROOT / "docs" / "reference.md"
@@ -17,7 +17,7 @@ SUFFIXES = {".py", ".md", ".yaml", ".yml", ".txt", ".toml", ".cfg"}
 
 # Files another branch is splitting; they still cite the project's internal notes outside the
 # repository. The lead empties this tuple after merging that branch, and then they are checked too.
-NOT_YET_REWRITTEN: Tuple[str, ...] = ()  # files still citing ../shared/docs (none left)
+NOT_YET_REWRITTEN: tuple[str, ...] = ()  # files still citing ../shared/docs (none left)
 
 _SECTION = re.compile(r"§(\d+(?:\.\d+)?)")
 _EXPLICIT = re.compile(r"docs/reference\.md`*\s*§(\d+(?:\.\d+)?)")
@@ -30,7 +30,7 @@ _LINK = re.compile(r"https://github\.com/([\w.-]+/[\w.-]+)/(?:blob|tree)/([0-9a-
 _OUTSIDE = ("shared/" + "docs", "reference" + "_facts")
 
 
-def _files() -> Iterator[Tuple[str, str]]:
+def _files() -> Iterator[tuple[str, str]]:
     for top in SCANNED:
         for p in sorted((ROOT / top).rglob("*")):
             if p.is_file() and p.suffix in SUFFIXES and "__pycache__" not in p.parts:
@@ -41,11 +41,11 @@ def _reference() -> str:
     return REFERENCE.read_text(encoding="utf-8")
 
 
-def _sections() -> Set[str]:
+def _sections() -> set[str]:
     return set(_HEADING.findall(_reference()))
 
 
-def _legend() -> Dict[str, str]:
+def _legend() -> dict[str, str]:
     """alias -> 40-digit commit, from the "Sources and citation aliases" table."""
     return dict(_LEGEND_ROW.findall(_reference()))
 
@@ -59,7 +59,7 @@ def test_sections_are_headings_without_duplicates() -> None:
 
 def test_every_cited_section_exists() -> None:
     sections = _sections()
-    missing: List[str] = []
+    missing: list[str] = []
     n_explicit = 0
     for rel, text in _files():
         n_explicit += len(_EXPLICIT.findall(text))

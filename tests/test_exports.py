@@ -22,10 +22,10 @@ def test_the_top_level_is_small():
 
 
 def test_the_rest_stays_importable_from_its_module():
-    from lightgluestick_lab.eval.metrics import APAccumulator
     from lightgluestick.geometry import corner_error, warp_points
     from lightgluestick.lines import merge_endpoints
     from lightgluestick.matching import save_checkpoint
+    from lightgluestick_lab.eval.metrics import APAccumulator
 
     assert all(callable(f) for f in (APAccumulator, corner_error, warp_points, merge_endpoints, save_checkpoint))
     with pytest.raises(AttributeError):

@@ -151,8 +151,9 @@ def test_viz2d_draws_into_the_current_figure_and_keeps_the_backend():
     import matplotlib
 
     backend = matplotlib.get_backend()
-    from lightgluestick import viz2d
     import matplotlib.pyplot as plt
+
+    from lightgluestick import viz2d
 
     im = np.zeros((100, 200, 3), np.uint8)
     axes = viz2d.plot_images([im, im])

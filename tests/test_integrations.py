@@ -26,11 +26,17 @@ cv2 = pytest.importorskip("cv2")
 
 from lightgluestick import Pipeline  # noqa: E402  (after importorskip)
 from lightgluestick.collection import extract_features, match_pairs, names_to_pair  # noqa: E402  (after importorskip)
-from lightgluestick_lab.eval.datasets import read_line_groups, read_segments  # noqa: E402  (after importorskip)
-from lightgluestick.integrations.hloc import HLOC_SHIM, LightGlueStickHloc, confs, install_hloc_shim  # noqa: E402  (after importorskip)
 from lightgluestick.integrations.common import match_with_segments  # noqa: E402  (after importorskip)
-from lightgluestick.integrations.limap import (DESCINFO_KEYS, LSD_PIXEL_OFFSET, ExtractorOptions,  # noqa: E402  (after importorskip)
-                                               LightGlueStickExtractor, LightGlueStickLineMatcher, MatcherOptions)
+from lightgluestick.integrations.hloc import HLOC_SHIM, LightGlueStickHloc, confs, install_hloc_shim  # noqa: E402  (after importorskip)
+from lightgluestick.integrations.limap import (  # noqa: E402  (after importorskip)
+    DESCINFO_KEYS,
+    LSD_PIXEL_OFFSET,
+    ExtractorOptions,
+    LightGlueStickExtractor,
+    LightGlueStickLineMatcher,
+    MatcherOptions,
+)
+from lightgluestick_lab.eval.datasets import read_line_groups, read_segments  # noqa: E402  (after importorskip)
 
 FE = dict(max_keypoints=128, resize=320, device="cpu")
 

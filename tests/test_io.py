@@ -172,6 +172,7 @@ def test_chw_array_and_hwc_tensor_say_which_layout_was_assumed():
 def test_pixel_limit_checked_from_the_header_before_decoding(tmp_path, monkeypatch):
     """A small PNG that decodes to a huge image is refused from its header: cv2 never decodes it."""
     import cv2
+
     import lightgluestick.io as lio
 
     p = tmp_path / "big.png"

@@ -6,9 +6,9 @@ import torch
 
 pytest.importorskip("pytlsd", reason="pytlsd extra not installed (pip install lightgluestick[pytlsd])")
 
-from lightgluestick import Pipeline
-
 from _parity import assert_same_point_set, match_point_sets
+
+from lightgluestick import Pipeline
 
 
 @pytest.mark.slow

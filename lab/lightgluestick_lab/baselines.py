@@ -51,8 +51,9 @@ Baselines (names of :data:`BASELINES`):
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable, Dict, Optional, Tuple, Union
+from typing import Any
 
 import numpy as np
 import torch
@@ -62,7 +63,7 @@ Tensor = torch.Tensor
 
 
 # ----------------------------------------------------------------------------- shared helpers
-def _view_size(data: Dict[str, Any], i: int, kpts: Tensor) -> Tensor:
+def _view_size(data: dict[str, Any], i: int, kpts: Tensor) -> Tensor:
     """``[B, 2]`` (W, H) from ``view{i}["image_size"]``, else ``1 + max(kpts) - min(kpts)`` (as LGS does)."""
     view = data.get(f"view{i}", {}) or {}
     size = view.get("image_size") if isinstance(view, dict) else None
@@ -76,7 +77,7 @@ def _view_size(data: Dict[str, Any], i: int, kpts: Tensor) -> Tensor:
     return 1 + kpts.amax(1) - kpts.amin(1).clamp(max=0)
 
 
-def check_inputs(data: Dict[str, Any], need_descriptors: bool = True) -> None:
+def check_inputs(data: dict[str, Any], need_descriptors: bool = True) -> None:
     """Validate the matcher input dictionary (batch size 1); raise ValueError/TypeError naming the key."""
     if not isinstance(data, dict):
         raise TypeError(f"matcher input must be a dict, got {type(data).__name__}")
@@ -106,7 +107,7 @@ def check_inputs(data: Dict[str, Any], need_descriptors: bool = True) -> None:
             raise ValueError(f"lines_junc_idx{i} indexes outside the {k.shape[1]} nodes of keypoints{i}")
 
 
-def mutual_nn(scores: Tensor, threshold: Optional[float] = None) -> Tuple[Tensor, Tensor, Tensor, Tensor]:
+def mutual_nn(scores: Tensor, threshold: float | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """Mutual nearest neighbours of a score matrix (higher = better).
 
     Args:
@@ -158,7 +159,7 @@ def endpoint_line_scores(node_scores: Tensor, idx0: Tensor, idx1: Tensor) -> Ten
     return 0.5 * torch.maximum(same, swap)
 
 
-def _line_outputs(b: int, l0: int, l1: int, ref: Tensor) -> Dict[str, Tensor]:
+def _line_outputs(b: int, l0: int, l1: int, ref: Tensor) -> dict[str, Tensor]:
     dev = ref.device
     return {
         "line_matches0": torch.full((b, l0), -1, dtype=torch.long, device=dev),
@@ -168,18 +169,18 @@ def _line_outputs(b: int, l0: int, l1: int, ref: Tensor) -> Dict[str, Tensor]:
     }
 
 
-def _num_lines(data: Dict[str, Any], i: int) -> int:
+def _num_lines(data: dict[str, Any], i: int) -> int:
     idx = data.get(f"lines_junc_idx{i}")
     return 0 if idx is None else int(idx.shape[1])
 
 
-def _num_junctions(data: Dict[str, Any], i: int) -> int:
+def _num_junctions(data: dict[str, Any], i: int) -> int:
     idx = data.get(f"lines_junc_idx{i}")
     return 0 if idx is None or idx.numel() == 0 else int(idx.max()) + 1
 
 
 # ----------------------------------------------------------------------------- LightGlue (+ endpoints)
-def _load_lightglue_state(weights: Union[str, Path]) -> Dict[str, Tensor]:
+def _load_lightglue_state(weights: str | Path) -> dict[str, Tensor]:
     from lightgluestick.weights import resolve
 
     path = resolve(weights)
@@ -213,7 +214,7 @@ class LightGlueEndpoints(nn.Module):
             must stay off for the line pairing, which needs the full assignment).
     """
 
-    def __init__(self, weights: Union[str, Path] = "aliked-lightglue", points_only: bool = False,
+    def __init__(self, weights: str | Path = "aliked-lightglue", points_only: bool = False,
                  filter_threshold: float = 0.1, line_threshold: float = 0.1,
                  depth_confidence: float = -1, width_confidence: float = -1):
         super().__init__()
@@ -242,7 +243,7 @@ class LightGlueEndpoints(nn.Module):
         self.line_threshold = float(line_threshold)
 
     def _run(self, kpts0: Tensor, kpts1: Tensor, desc0: Tensor, desc1: Tensor,
-             size0: Tensor, size1: Tensor) -> Dict[str, Tensor]:
+             size0: Tensor, size1: Tensor) -> dict[str, Tensor]:
         # kornia rejects keypoints outside the image after normalisation; a junction can sit a
         # fraction of a pixel outside (merged endpoints), so clamp it onto the border.
         k0 = torch.minimum(kpts0.clamp(min=0), size0[:, None] - 1)
@@ -251,7 +252,7 @@ class LightGlueEndpoints(nn.Module):
                          "image1": {"keypoints": k1, "descriptors": desc1, "image_size": size1}})
 
     @torch.inference_mode()
-    def forward(self, data: Dict[str, Any]) -> Dict[str, Tensor]:
+    def forward(self, data: dict[str, Any]) -> dict[str, Tensor]:
         check_inputs(data)
         kpts0, kpts1 = data["keypoints0"], data["keypoints1"]
         desc0, desc1 = data["descriptors0"], data["descriptors1"]
@@ -264,7 +265,7 @@ class LightGlueEndpoints(nn.Module):
         b, n, m = kpts0.shape[0], kpts0.shape[1], kpts1.shape[1]
         l0, l1 = _num_lines(data, 0), _num_lines(data, 1)
         dev = kpts0.device
-        out: Dict[str, Tensor] = {
+        out: dict[str, Tensor] = {
             "matches0": torch.full((b, n), -1, dtype=torch.long, device=dev),
             "matches1": torch.full((b, m), -1, dtype=torch.long, device=dev),
             "matching_scores0": kpts0.new_zeros(b, n),
@@ -308,8 +309,8 @@ class NearestNeighbour(nn.Module):
         line_threshold: minimum line similarity ``0.5 * max(s00 + s11, s01 + s10)`` (None: none).
     """
 
-    def __init__(self, threshold: Optional[float] = None, ratio: Optional[float] = None,
-                 line_threshold: Optional[float] = None):
+    def __init__(self, threshold: float | None = None, ratio: float | None = None,
+                 line_threshold: float | None = None):
         super().__init__()
         for name, v, lo, hi in (("threshold", threshold, -1.0, 1.0), ("ratio", ratio, 0.0, 1.0),
                                 ("line_threshold", line_threshold, -1.0, 1.0)):
@@ -318,7 +319,7 @@ class NearestNeighbour(nn.Module):
         self.threshold, self.ratio, self.line_threshold = threshold, ratio, line_threshold
 
     @torch.inference_mode()
-    def forward(self, data: Dict[str, Any]) -> Dict[str, Tensor]:
+    def forward(self, data: dict[str, Any]) -> dict[str, Tensor]:
         check_inputs(data)
         d0 = torch.nn.functional.normalize(data["descriptors0"], dim=-1)
         d1 = torch.nn.functional.normalize(data["descriptors1"], dim=-1)
@@ -502,7 +503,7 @@ class LBD:
             returned indices are unchanged); False: in the given order.
     """
 
-    def __init__(self, cross_check: bool = True, max_distance: Optional[int] = None, width_of_band: int = 7,
+    def __init__(self, cross_check: bool = True, max_distance: int | None = None, width_of_band: int = 7,
                  orient: bool = True):
         if max_distance is not None and not (0 <= max_distance <= 256):
             raise ValueError(f"max_distance must be in [0, 256], got {max_distance!r}")
@@ -528,7 +529,7 @@ class LBD:
             raise RuntimeError(f"LBD returned {None if desc is None else desc.shape} descriptors for {len(seg)} segments")
         return desc
 
-    def __call__(self, data: Dict[str, Any], image0: Any = None, image1: Any = None) -> Dict[str, Tensor]:
+    def __call__(self, data: dict[str, Any], image0: Any = None, image1: Any = None) -> dict[str, Tensor]:
         import cv2
 
         check_inputs(data, need_descriptors=False)
@@ -548,7 +549,7 @@ class LBD:
                 raise ValueError(f"orig_lines{i}/lines{i} must be a tensor [1, L, 2, 2]")
             segs.append(s[0].detach().cpu().double().numpy())
         l0, l1 = len(segs[0]), len(segs[1])
-        out: Dict[str, Tensor] = {
+        out: dict[str, Tensor] = {
             "matches0": torch.full((b, n), -1, dtype=torch.long, device=ref.device),
             "matches1": torch.full((b, m), -1, dtype=torch.long, device=ref.device),
             "matching_scores0": ref.new_zeros(b, n), "matching_scores1": ref.new_zeros(b, m),
@@ -577,7 +578,7 @@ class LBD:
 
 
 # ----------------------------------------------------------------------------- registry
-BASELINES: Dict[str, Callable[..., Any]] = {
+BASELINES: dict[str, Callable[..., Any]] = {
     "lg-endpoints": LightGlueEndpoints,
     "lightglue": lambda **kw: LightGlueEndpoints(points_only=True, **kw),
     "nn": NearestNeighbour,

@@ -13,7 +13,6 @@ seed gives the same homographies and the same patches.
 from __future__ import annotations
 
 import math
-from typing import Tuple
 
 import cv2
 import numpy as np
@@ -32,7 +31,7 @@ __all__ = [
 ]
 
 
-def _check_size(name: str, value) -> Tuple[float, float]:
+def _check_size(name: str, value) -> tuple[float, float]:
     try:
         w, h = value
         w, h = float(w), float(h)
@@ -43,7 +42,7 @@ def _check_size(name: str, value) -> Tuple[float, float]:
     return w, h
 
 
-def center_patch(shape: Tuple[float, float], patch_shape: Tuple[float, float] | None = None) -> np.ndarray:
+def center_patch(shape: tuple[float, float], patch_shape: tuple[float, float] | None = None) -> np.ndarray:
     """Integer corners of a ``patch_shape`` rectangle centred in a ``shape`` rectangle.
 
     Args:
@@ -105,8 +104,8 @@ def warp_points_np(points: np.ndarray, H: np.ndarray) -> np.ndarray:
 
 
 def sample_homography_corners(
-    shape: Tuple[float, float],
-    patch_shape: Tuple[float, float],
+    shape: tuple[float, float],
+    patch_shape: tuple[float, float],
     rng: np.random.Generator,
     difficulty: float = 0.7,
     translation: float = 1.0,
@@ -114,7 +113,7 @@ def sample_homography_corners(
     n_angles: int = 10,
     min_convexity: float = 0.05,
     max_tries: int = 10000,
-) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Sample the source quadrilateral of a random patch (docs/reference.md §1.1, steps 1-6).
 
     Defaults are the LightGlueStick homography config (d = 0.7, max angle 45 deg, 10 angles).
@@ -192,9 +191,9 @@ def sample_homography_corners(
 def sample_homography_pair(
     image: np.ndarray,
     rng: np.random.Generator,
-    patch_shape: Tuple[int, int] = (640, 480),
+    patch_shape: tuple[int, int] = (640, 480),
     **cfg,
-) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Two independent random patches of one image and the homography between them (§1.1 "Pair composition").
 
     Args:
@@ -246,7 +245,7 @@ def similarity(scale: float, angle_deg: float, src_centre, dst_centre) -> np.nda
     return np.array([[c, -s, dx - c * sx + s * sy], [s, c, dy - s * sx - c * sy], [0.0, 0.0, 1.0]])
 
 
-def _patch_extent(patch_shape) -> Tuple[int, int]:
+def _patch_extent(patch_shape) -> tuple[int, int]:
     pw, ph = (int(v) for v in patch_shape)
     if pw < 2 or ph < 2:
         raise ValueError(f"patch_shape must be at least (2, 2), got {patch_shape!r}")
@@ -254,12 +253,12 @@ def _patch_extent(patch_shape) -> Tuple[int, int]:
 
 
 def sample_zoom_homographies(
-    shape: Tuple[float, float],
-    patch_shape: Tuple[int, int],
+    shape: tuple[float, float],
+    patch_shape: tuple[int, int],
     rng: np.random.Generator,
     min_scale: float = 2.0,
     max_scale: float = 8.0,
-) -> Tuple[np.ndarray, np.ndarray, float]:
+) -> tuple[np.ndarray, np.ndarray, float]:
     """Two views of a source image where view 1 is a region of view 0 ``s`` times smaller, scaled up.
 
     View 0 is the largest centred rectangle of the patch's aspect ratio in the source, scaled to the
@@ -288,11 +287,11 @@ def sample_zoom_homographies(
 
 
 def sample_rotation_homographies(
-    shape: Tuple[float, float],
-    patch_shape: Tuple[int, int],
+    shape: tuple[float, float],
+    patch_shape: tuple[int, int],
     rng: np.random.Generator,
     max_angle: float = 180.0,
-) -> Tuple[np.ndarray, np.ndarray, float]:
+) -> tuple[np.ndarray, np.ndarray, float]:
     """Two views of a source image related by an in-plane rotation about the patch centre.
 
     Both views show the source disc of radius ``(min(W, H) - 1) / 2 - 1`` px (centre uniform where the
@@ -321,8 +320,8 @@ def sample_rotation_homographies(
     return H0, similarity(1.0, angle, pc, pc) @ H0, angle
 
 
-def warp_pair(image: np.ndarray, H0: np.ndarray, H1: np.ndarray, patch_shape: Tuple[int, int]
-              ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+def warp_pair(image: np.ndarray, H0: np.ndarray, H1: np.ndarray, patch_shape: tuple[int, int]
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``cv2.warpPerspective`` of ``image`` (``[H, W(, C)]`` float) by ``H0`` and ``H1`` (bilinear, black border).
 
     Returns ``img0``, ``img1`` (``[ph, pw(, C)]`` float32) and ``H_0to1 = H1 H0^-1`` (``h33 = 1``).

@@ -12,7 +12,8 @@ differ from the features' is matched again by ``match-pairs`` and refused by eve
 from __future__ import annotations
 
 import hashlib
-from typing import Any, Dict, Mapping, Optional, Sequence, Tuple
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -31,7 +32,7 @@ def _shape(a: np.ndarray) -> str:
     return "x".join(str(s) for s in a.shape) or "scalar"
 
 
-def _ints(where: str, key: str, a: np.ndarray, shape: Tuple[Optional[int], ...], floats: bool = False) -> None:
+def _ints(where: str, key: str, a: np.ndarray, shape: tuple[int | None, ...], floats: bool = False) -> None:
     """``a`` is of ``shape`` (None: any length) and holds integers (``floats``: or floats, all finite)."""
     if not (np.issubdtype(a.dtype, np.integer) or (floats and np.issubdtype(a.dtype, np.floating))):
         raise _fail(where, key, f"dtype {a.dtype}, expected {'floats' if floats else 'integers'}")
@@ -42,7 +43,7 @@ def _ints(where: str, key: str, a: np.ndarray, shape: Tuple[Optional[int], ...],
         raise _fail(where, key, "holds NaN or infinite values")
 
 
-def _floats(where: str, key: str, a: np.ndarray, shape: Tuple[Optional[int], ...]) -> None:
+def _floats(where: str, key: str, a: np.ndarray, shape: tuple[int | None, ...]) -> None:
     _ints(where, key, a, shape, floats=True)
 
 
@@ -54,7 +55,7 @@ def _size(where: str, key: str, a: np.ndarray) -> None:
 
 
 def check_image_arrays(arrays: Mapping[str, Any], attrs: Mapping[str, Any], where: str,
-                       descriptor_dim: Optional[int] = None) -> None:
+                       descriptor_dim: int | None = None) -> None:
     """Check any subset of one image of ``features.h5`` (layout: :mod:`.extract`) and its consistency:
     ``keypoints`` / ``matcher_keypoints`` ``[N, 2]`` finite, ``descriptors`` ``[D, N]``, ``scores`` ``[N]``,
     ``image_size`` / ``matcher_image_size`` two positive numbers, ``lines_junc_idx`` ``[L, 2]`` in ``[0, J)``
@@ -99,8 +100,8 @@ def check_image_arrays(arrays: Mapping[str, Any], attrs: Mapping[str, Any], wher
 
 
 def read_image_group(f, name: str, keys: Sequence[str], attr_keys: Sequence[str] = (), *,
-                     file: Any = None, descriptor_dim: Optional[int] = None
-                     ) -> Tuple[Dict[str, np.ndarray], Dict[str, Any]]:
+                     file: Any = None, descriptor_dim: int | None = None
+                     ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """``(datasets, attributes)`` ``keys`` / ``attr_keys`` of the group ``name`` of the open HDF5 file ``f``
     (``features.h5``), every one present and checked (:func:`check_image_arrays`)."""
     import h5py
@@ -109,13 +110,13 @@ def read_image_group(f, name: str, keys: Sequence[str], attr_keys: Sequence[str]
     g = f.get(name)
     if not isinstance(g, h5py.Group):
         raise ValueError(f"{where}: no such group (or not a group)")
-    out: Dict[str, np.ndarray] = {}
+    out: dict[str, np.ndarray] = {}
     for k in keys:
         d = g.get(k)
         if not isinstance(d, h5py.Dataset):
             raise _fail(where, k, "missing (not a dataset of this group)")
         out[k] = d[()]
-    attrs: Dict[str, Any] = {}
+    attrs: dict[str, Any] = {}
     for k in attr_keys:
         if k not in g.attrs:
             raise _fail(where, f"attribute {k}", "missing")
@@ -125,7 +126,7 @@ def read_image_group(f, name: str, keys: Sequence[str], attr_keys: Sequence[str]
 
 
 def check_pair_arrays(arrays: Mapping[str, Any], where: str, n0: int, n1: int,
-                      l0: Optional[int] = None, l1: Optional[int] = None) -> None:
+                      l0: int | None = None, l1: int | None = None) -> None:
     """Check one pair of ``matches.h5``: ``matches0 [n0]`` integers in ``[-1, n1)`` (node counts of the two
     images), ``matching_scores0 [n0]`` finite, and when present ``line_matches0 [l0]`` in ``[-1, l1)``."""
     a = {k: np.asarray(v) for k, v in arrays.items()}
@@ -174,7 +175,7 @@ def check_hloc_view(data: Mapping[str, Any], i: int) -> None:
     ``image_size{i}`` / ``matcher_image_size{i}`` positive."""
     where = f"hloc input of image {i}"
 
-    def get(k: str) -> Optional[np.ndarray]:
+    def get(k: str) -> np.ndarray | None:
         v = data.get(f"{k}{i}")
         return None if v is None else _host(v)
 

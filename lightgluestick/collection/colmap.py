@@ -36,10 +36,11 @@ import os
 import shutil
 import tempfile
 import time
+from collections.abc import Iterator, Sequence
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any, Dict, Iterator, List, Optional, Sequence, Tuple, Union
+from typing import Any
 
 import numpy as np
 
@@ -49,7 +50,7 @@ from .match import MATCHES_FORMAT, FeaturesFile
 from .names import describe_names, image_names, scan_images
 from .store import first_line, iter_entries, parts_dir
 
-PathLike = Union[str, os.PathLike]
+PathLike = str | os.PathLike
 
 #: COLMAP's largest image id + 1 (``kMaxNumImages``), the factor of its pair ids
 #: (``colmap/scene/database.h``: ``pair_id = kMaxNumImages * image_id1 + image_id2`` with ``id1 < id2``).
@@ -103,7 +104,7 @@ class ColmapConfig:
     min_inlier_ratio: float = 0.1
     max_num_trials: int = 20000
 
-    def validate(self) -> "ColmapConfig":
+    def validate(self) -> ColmapConfig:
         pycolmap = import_pycolmap()
         models = [m for m in pycolmap.CameraModelId.__members__ if m != "INVALID"]
         if not isinstance(self.camera_model, str) or self.camera_model.upper() not in models:
@@ -142,12 +143,12 @@ class ColmapReport:
     keypoints: int = 0
     pairs: int = 0
     matches: int = 0
-    verified: Optional[int] = None
+    verified: int | None = None
     few_matches: int = 0
-    failed: Dict[str, str] = field(default_factory=dict)
+    failed: dict[str, str] = field(default_factory=dict)
     exif_focal: int = 0
-    dropped: Dict[str, str] = field(default_factory=dict)
-    names: List[str] = field(default_factory=list)
+    dropped: dict[str, str] = field(default_factory=dict)
+    names: list[str] = field(default_factory=list)
     seconds: float = 0.0
 
 
@@ -195,12 +196,12 @@ def _matches_file(path: Path, feats: FeaturesFile):
     return f
 
 
-def _pairs_without_matches(mf) -> Dict[str, str]:
+def _pairs_without_matches(mf) -> dict[str, str]:
     """``{group: reason}`` of the pair groups (``name0`` / ``name1`` attributes) of an open matches file
     that hold no ``matches0`` dataset and no recorded error."""
     import h5py
 
-    found: Dict[str, str] = {}
+    found: dict[str, str] = {}
 
     def visit(name: str, obj) -> None:
         if (isinstance(obj, h5py.Group) and "name0" in obj.attrs and "name1" in obj.attrs
@@ -211,7 +212,7 @@ def _pairs_without_matches(mf) -> Dict[str, str]:
     return found
 
 
-def _read_pairs(mf, feats: FeaturesFile, dropped: Dict[str, str]) -> List[Tuple[str, str, str]]:
+def _read_pairs(mf, feats: FeaturesFile, dropped: dict[str, str]) -> list[tuple[str, str, str]]:
     """``(name0, name1, group)`` of every pair of an open matches file, checked against the features; the
     groups left out go into ``dropped`` (``{group: reason}``: no ``matches0``, an error match-pairs
     recorded)."""
@@ -234,7 +235,7 @@ def _read_pairs(mf, feats: FeaturesFile, dropped: Dict[str, str]) -> List[Tuple[
     return rows
 
 
-def _exif_focal(pycolmap, path: Path, size: Tuple[int, int]) -> Optional[float]:
+def _exif_focal(pycolmap, path: Path, size: tuple[int, int]) -> float | None:
     """The focal length in px from the EXIF of ``path`` (COLMAP's reader), scaled to ``size``; None if absent."""
     try:
         cam = pycolmap.infer_camera_from_image(str(path))
@@ -246,10 +247,10 @@ def _exif_focal(pycolmap, path: Path, size: Tuple[int, int]) -> Optional[float]:
     return float(cam.focal_length) * max(size) / max(int(cam.width), int(cam.height))
 
 
-def _cameras(pycolmap, names: Sequence[str], sizes: Dict[str, Tuple[int, int]], cfg: ColmapConfig,
-             image_dir: Optional[Path]) -> Tuple[List[Any], Dict[str, int], int]:
+def _cameras(pycolmap, names: Sequence[str], sizes: dict[str, tuple[int, int]], cfg: ColmapConfig,
+             image_dir: Path | None) -> tuple[list[Any], dict[str, int], int]:
     """The cameras (pycolmap.Camera, ids 1..C), the camera index of each image, the count of EXIF focals."""
-    focal: Dict[str, Optional[float]] = {}
+    focal: dict[str, float | None] = {}
     for n in names:
         focal[n] = _exif_focal(pycolmap, image_dir / n, sizes[n]) if image_dir is not None else None
     if cfg.camera_mode == "single":
@@ -257,9 +258,9 @@ def _cameras(pycolmap, names: Sequence[str], sizes: Dict[str, Tuple[int, int]], 
         if len(found) > 1:
             raise ValueError(f"camera_mode 'single' needs one image size, the images have {len(found)}: "
                              f"{', '.join(f'{w}x{h}' for w, h in found[:4])}; use 'auto' or 'per_image'")
-    keys: Dict[Any, int] = {}
-    of_image: Dict[str, int] = {}
-    cameras: List[Any] = []
+    keys: dict[Any, int] = {}
+    of_image: dict[str, int] = {}
+    cameras: list[Any] = []
     for n in names:
         w, h = sizes[n]
         f = focal[n]
@@ -300,8 +301,8 @@ def to_colmap(
     features: PathLike,
     matches: PathLike,
     database: PathLike,
-    image_dir: Optional[PathLike] = None,
-    config: Optional[ColmapConfig] = None,
+    image_dir: PathLike | None = None,
+    config: ColmapConfig | None = None,
     *,
     overwrite: bool = False,
     verbose: bool = False,
@@ -363,7 +364,7 @@ def to_colmap(
 
 
 def _write_database(stack: ExitStack, pycolmap, feats: FeaturesFile, matches: Path, database: Path,
-                    root: Optional[Path], cfg: ColmapConfig, verbose: bool, progress: bool) -> ColmapReport:
+                    root: Path | None, cfg: ColmapConfig, verbose: bool, progress: bool) -> ColmapReport:
     """The body of :func:`to_colmap` once its inputs are open and checked and the database is locked."""
     import h5py
     from tqdm import tqdm
@@ -386,8 +387,8 @@ def _write_database(stack: ExitStack, pycolmap, feats: FeaturesFile, matches: Pa
     image_id = {n: k + 1 for k, n in enumerate(names)}  # sorted names -> ids 1..I
     ff = h5py.File(feats.path, "r")
     stack.callback(ff.close)
-    keypoints: Dict[str, np.ndarray] = {}
-    sizes: Dict[str, Tuple[int, int]] = {}
+    keypoints: dict[str, np.ndarray] = {}
+    sizes: dict[str, tuple[int, int]] = {}
     for n in names:  # every image checked: finite keypoints [N, 2], a positive size
         arrays, _ = read_image_group(ff, n, ("keypoints", "image_size"), file=feats.path)
         keypoints[n] = arrays["keypoints"].astype(np.float32).reshape(-1, 2)
@@ -395,7 +396,7 @@ def _write_database(stack: ExitStack, pycolmap, feats: FeaturesFile, matches: Pa
     fingerprints = {n: keypoints_fingerprint(kp) for n, kp in keypoints.items()}
 
     # the pairs to write: usable images, one order per pair, at least min_matches point matches
-    todo: List[Tuple[str, str, np.ndarray]] = []
+    todo: list[tuple[str, str, np.ndarray]] = []
     seen = set()
     for n0, n1, group in rows:
         if n0 == n1:
@@ -530,10 +531,10 @@ class ReconstructionSummary:
     track_length: float = float("nan")
     observations_per_image: float = float("nan")
     models: int = 0
-    unregistered: List[str] = field(default_factory=list)
-    failed: Dict[str, str] = field(default_factory=dict)
-    colmap: Optional[ColmapReport] = None
-    seconds: Dict[str, float] = field(default_factory=dict)
+    unregistered: list[str] = field(default_factory=list)
+    failed: dict[str, str] = field(default_factory=dict)
+    colmap: ColmapReport | None = None
+    seconds: dict[str, float] = field(default_factory=dict)
 
     def table(self) -> str:
         """A Markdown table of the figures; a mean that has no value (no model, or a model without points)
@@ -562,7 +563,7 @@ class ReconstructionSummary:
         lines += [f"| {k.ljust(w)} | {v} |" for k, v in rows]
         return "\n".join(lines)
 
-    def to_dict(self) -> Dict[str, Any]:
+    def to_dict(self) -> dict[str, Any]:
         """The figures as JSON-ready values (NaN, for no model, becomes None)."""
         d = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("colmap", "out")}
         d = {k: None if isinstance(v, float) and math.isnan(v) else v for k, v in d.items()}
@@ -572,7 +573,7 @@ class ReconstructionSummary:
         return d
 
 
-def summarise(rec, images: int, names: Sequence[str]) -> Dict[str, Any]:
+def summarise(rec, images: int, names: Sequence[str]) -> dict[str, Any]:
     """The summary figures of a ``pycolmap.Reconstruction`` (``images``: the total; ``names``: all images)."""
     reg = {rec.images[i].name for i in rec.reg_image_ids()}
     return dict(
@@ -587,16 +588,16 @@ def summarise(rec, images: int, names: Sequence[str]) -> Dict[str, Any]:
 def reconstruct(
     images: PathLike,
     out: PathLike,
-    pairs: Union[str, PathLike] = "exhaustive",
+    pairs: str | PathLike = "exhaustive",
     *,
-    image_list: Optional[PathLike] = None,
-    colmap: Optional[ColmapConfig] = None,
-    min_model_size: Optional[int] = None,
+    image_list: PathLike | None = None,
+    colmap: ColmapConfig | None = None,
+    min_model_size: int | None = None,
     overwrite: bool = False,
     verbose: bool = False,
     progress: bool = True,
     num_workers: int = 2,
-    batch_size: Optional[int] = None,
+    batch_size: int | None = None,
     weights: Any = None,
     rotations: Any = None,
     **frontend_options: Any,
@@ -676,8 +677,8 @@ def reconstruct(
 
 
 def _reconstruct(pycolmap, root: Path, out: Path, pairs, image_list, colmap: ColmapConfig,
-                 min_model_size: Optional[int], overwrite: bool, verbose: bool, progress: bool, num_workers: int,
-                 batch_size: Optional[int], weights: Any, frontend_options: Dict[str, Any]) -> ReconstructionSummary:
+                 min_model_size: int | None, overwrite: bool, verbose: bool, progress: bool, num_workers: int,
+                 batch_size: int | None, weights: Any, frontend_options: dict[str, Any]) -> ReconstructionSummary:
     """The steps of :func:`reconstruct` once its inputs are checked and ``out`` is locked."""
     from .extract import extract_features
     from .match import match_pairs

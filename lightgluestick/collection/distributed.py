@@ -28,8 +28,9 @@ from __future__ import annotations
 
 import datetime
 import os
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Callable, List, Optional, Sequence, Tuple, TypeVar, Union
+from typing import Any, TypeVar
 
 import torch
 
@@ -57,7 +58,7 @@ class RankInfo:
         return f"rank {self.rank} of {self.world_size}"
 
 
-def _env_int(env: Any, name: str, default: Optional[int]) -> Optional[int]:
+def _env_int(env: Any, name: str, default: int | None) -> int | None:
     raw = env.get(name)
     if raw is None or raw.strip() == "":
         return default
@@ -67,7 +68,7 @@ def _env_int(env: Any, name: str, default: Optional[int]) -> Optional[int]:
         raise ValueError(f"environment variable {name}={raw!r} is not an integer (torchrun sets it)") from None
 
 
-def rank_from_env(env: Optional[Any] = None) -> RankInfo:
+def rank_from_env(env: Any | None = None) -> RankInfo:
     """This process's :class:`RankInfo` from torchrun's variables (``os.environ`` by default); a single
     process when ``WORLD_SIZE`` is unset or 1. Inconsistent values are a ``ValueError`` naming them."""
     env = os.environ if env is None else env
@@ -90,7 +91,7 @@ def rank_from_env(env: Optional[Any] = None) -> RankInfo:
     return RankInfo(rank, world, local)
 
 
-def rank_device(device: Optional[Union[str, torch.device]], info: RankInfo) -> Optional[Union[str, torch.device]]:
+def rank_device(device: str | torch.device | None, info: RankInfo) -> str | torch.device | None:
     """The device of one rank: ``cuda:LOCAL_RANK`` for None (when CUDA is available) or a bare ``"cuda"``;
     any other device (an explicit ``cuda:N``, ``cpu``) as given."""
     if not info.distributed:
@@ -106,7 +107,7 @@ def rank_device(device: Optional[Union[str, torch.device]], info: RankInfo) -> O
     return device
 
 
-def wants_cuda(device: Optional[Union[str, torch.device]]) -> bool:
+def wants_cuda(device: str | torch.device | None) -> bool:
     """Whether ``device`` (None: CUDA when available) is a CUDA device; a malformed name counts as not
     CUDA here, the front-end / matcher then names the problem, reported through the rank group."""
     if device is None:
@@ -117,7 +118,7 @@ def wants_cuda(device: Optional[Union[str, torch.device]]) -> bool:
         return False
 
 
-def threads_per_rank(world_size: int, threads: Optional[int] = None) -> int:
+def threads_per_rank(world_size: int, threads: int | None = None) -> int:
     """``threads`` when given (>= 1), else the CPU cores this process may use divided by ``world_size``
     (at least 1)."""
     if threads is not None:
@@ -148,7 +149,7 @@ class RankGroup:
         self.info = info
         self.timeout_s = float(timeout_s)
         self._owned = False
-        self.backend: Optional[str] = None
+        self.backend: str | None = None
         if not info.distributed:
             return
         import torch.distributed as dist
@@ -180,13 +181,13 @@ class RankGroup:
             raise RankFailure(f"{self.info}: lost the other ranks while {what} (a rank failed or hangs: see its "
                               f"message; waited at most {self.timeout_s:g} s): {first_line(exc)}") from None
 
-    def gather(self, obj: Any, what: str = "exchanging results") -> List[Any]:
+    def gather(self, obj: Any, what: str = "exchanging results") -> list[Any]:
         """Every rank's ``obj``, in rank order (a collective: every rank must call it)."""
         if not self.info.distributed:
             return [obj]
         import torch.distributed as dist
 
-        out: List[Any] = [None] * self.info.world_size
+        out: list[Any] = [None] * self.info.world_size
         self._collective(what, lambda: dist.all_gather_object(out, obj))
         return out
 
@@ -200,7 +201,7 @@ class RankGroup:
         self._collective(what, lambda: dist.broadcast_object_list(box, src=0))
         return box[0]
 
-    def check(self, error: Optional[BaseException], what: str) -> None:
+    def check(self, error: BaseException | None, what: str) -> None:
         """Agree on the outcome of a step every rank did (``error``: this rank's exception or None).
 
         Raises (on every rank) when any rank failed: this rank's own exception as it is; else, for the
@@ -225,14 +226,14 @@ class RankGroup:
                 pass
             self._owned = False
 
-    def __enter__(self) -> "RankGroup":
+    def __enter__(self) -> RankGroup:
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
 
 
-def shard(items: Sequence[T], batch_size: int, info: RankInfo) -> List[Tuple[int, List[T]]]:
+def shard(items: Sequence[T], batch_size: int, info: RankInfo) -> list[tuple[int, list[T]]]:
     """This rank's batches of ``items``: ``(b, items[b*B:(b+1)*B])`` for every batch ``b`` with
     ``b % world_size == rank``, in order."""
     n = (len(items) + batch_size - 1) // batch_size

@@ -62,22 +62,22 @@ import os
 import shutil
 import sys
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple, Union
+from typing import Any
 
 import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 
-from ..frontend import Frontend, FrontendConfig
-from .distributed import (DEFAULT_TIMEOUT_S, RankGroup, RankInfo, rank_device, rank_from_env, shard, threads_per_rank,
-                          wants_cuda)
 from ..durable import same_file
+from ..frontend import Frontend, FrontendConfig
+from .distributed import DEFAULT_TIMEOUT_S, RankGroup, RankInfo, rank_device, rank_from_env, shard, threads_per_rank, wants_cuda
 from .names import image_names
 from .store import Entry, H5Store, first_line
 
-PathLike = Union[str, os.PathLike]
+PathLike = str | os.PathLike
 
 FEATURES_FORMAT = "lightgluestick-features-v1"
 
@@ -91,11 +91,11 @@ class ExtractReport:
     ``seconds``, ``rank`` / ``world_size`` (0 / 1 unless sharded)."""
 
     path: Path
-    extracted: List[str] = field(default_factory=list)
-    skipped: List[str] = field(default_factory=list)
-    failed: Dict[str, str] = field(default_factory=dict)
-    ignored: Dict[str, str] = field(default_factory=dict)
-    changed: List[str] = field(default_factory=list)
+    extracted: list[str] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+    failed: dict[str, str] = field(default_factory=dict)
+    ignored: dict[str, str] = field(default_factory=dict)
+    changed: list[str] = field(default_factory=list)
     seconds: float = 0.0
     rank: int = 0
     world_size: int = 1
@@ -125,7 +125,7 @@ class _ImageFiles(Dataset):
     def __len__(self) -> int:
         return len(self.names)
 
-    def __getitem__(self, i: int) -> Dict[str, Any]:
+    def __getitem__(self, i: int) -> dict[str, Any]:
         name = self.names[i]
         path = str(self.root / name)
         try:
@@ -168,7 +168,7 @@ class _Turner:
     """The rotation search of ``extract``: each image's turn against the reference image (turn 0), with
     the search of :meth:`lightgluestick.Pipeline.match` and the default matcher of the features."""
 
-    def __init__(self, frontend: Frontend, root: Path, reference: str, rotations: Tuple[int, ...]) -> None:
+    def __init__(self, frontend: Frontend, root: Path, reference: str, rotations: tuple[int, ...]) -> None:
         from ..pipeline import Pipeline
 
         self.pipe = Pipeline(frontend)
@@ -185,7 +185,7 @@ class _Turner:
             self._ref = self.pipe.frontend.extract_processed(small, scale, size)
         return self._ref
 
-    def __call__(self, name: str, image: torch.Tensor, scale, size) -> Tuple[Any, int]:
+    def __call__(self, name: str, image: torch.Tensor, scale, size) -> tuple[Any, int]:
         """``(wireframe, turn)`` of one processed image ``[C, h, w]`` (``scale``, original ``size (W, H)``)."""
         from ..rotation import choose
 
@@ -202,7 +202,7 @@ def _as_item(x: Any) -> Any:  # DataLoader(batch_size=None): items as they are
     return x
 
 
-def _file_digest(path: Optional[PathLike]) -> Optional[str]:
+def _file_digest(path: PathLike | None) -> str | None:
     if path is None:
         return None
     from ..weights import file_sha256
@@ -210,7 +210,7 @@ def _file_digest(path: Optional[PathLike]) -> Optional[str]:
     return file_sha256(path)[:16]
 
 
-def features_config(frontend: Frontend) -> Dict[str, Any]:
+def features_config(frontend: Frontend) -> dict[str, Any]:
     """Everything that determines the content of ``features.h5`` (the device does not)."""
     cfg = dataclasses.asdict(frontend.config)
     cfg.pop("device", None)
@@ -220,7 +220,7 @@ def features_config(frontend: Frontend) -> Dict[str, Any]:
     return {"frontend": cfg, "descriptor_dim": int(frontend.descriptor_dim)}
 
 
-def wireframe_entry(frontend: Frontend, wf, original_size: Tuple[int, int], rotation: Optional[int] = None) -> Entry:
+def wireframe_entry(frontend: Frontend, wf, original_size: tuple[int, int], rotation: int | None = None) -> Entry:
     """The ``features.h5`` group of one wireframe (layout in the module docstring). ``rotation``: the turn
     ``wf`` was extracted at (its image turned counter-clockwise by that many degrees): ``keypoints`` and
     ``lines`` are mapped back to the image as given (``original_size``), the ``rotation`` attribute recorded."""
@@ -257,16 +257,16 @@ def wireframe_entry(frontend: Frontend, wf, original_size: Tuple[int, int], rota
 def extract_features(
     images: PathLike,
     out: PathLike,
-    image_list: Optional[PathLike] = None,
-    frontend: Optional[Union[Frontend, FrontendConfig]] = None,
+    image_list: PathLike | None = None,
+    frontend: Frontend | FrontendConfig | None = None,
     *,
     num_workers: int = 2,
     flush_every: int = 8,
     overwrite: bool = False,
     progress: bool = True,
-    threads: Optional[int] = None,
+    threads: int | None = None,
     timeout_s: float = DEFAULT_TIMEOUT_S,
-    rank: Optional[RankInfo] = None,
+    rank: RankInfo | None = None,
     rotations: Any = None,
     **frontend_options: Any,
 ) -> ExtractReport:
@@ -325,7 +325,7 @@ def extract_features(
 
 
 def _prepare(images, out: Path, image_list, frontend, frontend_options
-             ) -> Tuple[Path, List[str], Dict[str, str], Frontend]:
+             ) -> tuple[Path, list[str], dict[str, str], Frontend]:
     root = Path(images)
     if not root.is_dir():
         raise ValueError(f"images folder not found: '{root}'" if not root.exists() else f"'{root}' is not a folder")
@@ -354,12 +354,12 @@ def _prepare(images, out: Path, image_list, frontend, frontend_options
 
 
 def _extract(group: RankGroup, images, out: Path, image_list, frontend, num_workers: int, flush_every: int,
-             overwrite: bool, progress: bool, frontend_options: Dict[str, Any], rotations=None) -> ExtractReport:
+             overwrite: bool, progress: bool, frontend_options: dict[str, Any], rotations=None) -> ExtractReport:
     from .. import __version__
 
     t0 = time.perf_counter()
     info = group.info
-    err: Optional[BaseException] = None
+    err: BaseException | None = None
     try:
         root, names, ignored, frontend = _prepare(images, out, image_list, frontend, frontend_options)
     except Exception as exc:  # noqa: BLE001 - every rank learns of it in check()
@@ -403,9 +403,9 @@ def _extract(group: RankGroup, images, out: Path, image_list, frontend, num_work
             store.close()
 
 
-def _extract_todo(group: RankGroup, store: H5Store, root: Path, out: Path, frontend: Frontend, todo: List[str],
-                  done: List[str], ignored: Dict[str, str], base: int, num_workers: int, flush_every: int,
-                  progress: bool, t0: float, turner: Optional["_Turner"] = None) -> ExtractReport:
+def _extract_todo(group: RankGroup, store: H5Store, root: Path, out: Path, frontend: Frontend, todo: list[str],
+                  done: list[str], ignored: dict[str, str], base: int, num_workers: int, flush_every: int,
+                  progress: bool, t0: float, turner: _Turner | None = None) -> ExtractReport:
     from tqdm import tqdm
 
     info = group.info
@@ -423,7 +423,7 @@ def _extract_todo(group: RankGroup, store: H5Store, root: Path, out: Path, front
                                 timeout=WORKER_TIMEOUT_S if num_workers else 0)
             chunks = iter(mine)
             b, chunk = next(chunks)
-            pending: Dict[str, Entry] = {}
+            pending: dict[str, Entry] = {}
             seen = 0
             desc = f"extract {out.name}" + (f" ({info})" if info.distributed else "")
             with tqdm(total=len(order), desc=desc, unit="img", disable=not progress or info.rank != 0,
@@ -480,7 +480,7 @@ WORKER_TIMEOUT_S = 600.0
 _PREFETCH = 2
 
 
-def workers_that_fit(num_workers: int, config: FrontendConfig, warn: Optional[Callable[[str], None]] = None) -> int:
+def workers_that_fit(num_workers: int, config: FrontendConfig, warn: Callable[[str], None] | None = None) -> int:
     """``num_workers``, or 0 when the shared memory the workers hand images over in (:data:`SHM_DIR`) has
     less free space than the images they hold ready (``num_workers`` x 2 x the largest processed image,
     3 channels of float32): a worker that runs out of it dies and the run would wait for it forever.
@@ -522,7 +522,7 @@ def _items(loader: DataLoader, num_workers: int):
         yield item
 
 
-def failure_summary(failed: Dict[str, str], limit: int = 3) -> str:
+def failure_summary(failed: dict[str, str], limit: int = 3) -> str:
     """One line naming the failed images (the first few with their reasons, and the count of the rest)."""
     items = list(failed.items())
     shown = "; ".join(f"{n!r} ({why})" for n, why in items[:limit])
@@ -530,7 +530,7 @@ def failure_summary(failed: Dict[str, str], limit: int = 3) -> str:
     return f"{len(items)} image(s) could not be used and were skipped: {shown}{more}"
 
 
-def ignored_summary(ignored: Dict[str, str], limit: int = 3) -> str:
+def ignored_summary(ignored: dict[str, str], limit: int = 3) -> str:
     """One line naming the entries of the images folder with an image ending that are no image file."""
     items = list(ignored.items())
     shown = "; ".join(f"{n!r} ({why})" for n, why in items[:limit])

@@ -45,22 +45,22 @@ import json
 import os
 import time
 from collections import OrderedDict
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
+from typing import Any
 
 import numpy as np
 import torch
 
-from .distributed import (DEFAULT_TIMEOUT_S, RankGroup, RankInfo, rank_device, rank_from_env, shard, threads_per_rank,
-                          wants_cuda)
-from .extract import FEATURES_FORMAT
 from ..durable import same_file
 from .checks import keypoints_fingerprint, read_image_group
+from .distributed import DEFAULT_TIMEOUT_S, RankGroup, RankInfo, rank_device, rank_from_env, shard, threads_per_rank, wants_cuda
+from .extract import FEATURES_FORMAT
 from .names import describe_names, names_to_pair, pairs_from_spec, unique_pairs
 from .store import Entry, H5Store, first_line, iter_entries, parts_dir
 
-PathLike = Union[str, os.PathLike]
+PathLike = str | os.PathLike
 
 MATCHES_FORMAT = "lightgluestick-matches-v1"
 
@@ -73,10 +73,10 @@ class MatchReport:
     unless sharded)."""
 
     path: Path
-    matched: List[Tuple[str, str]] = field(default_factory=list)
-    already: List[Tuple[str, str]] = field(default_factory=list)
-    skipped: List[Tuple[str, str, str, str]] = field(default_factory=list)
-    redone: List[Tuple[str, str]] = field(default_factory=list)
+    matched: list[tuple[str, str]] = field(default_factory=list)
+    already: list[tuple[str, str]] = field(default_factory=list)
+    skipped: list[tuple[str, str, str, str]] = field(default_factory=list)
+    redone: list[tuple[str, str]] = field(default_factory=list)
     seconds: float = 0.0
     rank: int = 0
     world_size: int = 1
@@ -109,7 +109,7 @@ class FeaturesFile:
             raise ValueError(f"'{self.path}' is not a features file of 'lightgluestick extract' "
                              f"(format {fmt!r}, expected {FEATURES_FORMAT!r})")
         try:
-            self.config: Dict[str, Any] = json.loads(self._f.attrs["config"])
+            self.config: dict[str, Any] = json.loads(self._f.attrs["config"])
             dim = self.config["descriptor_dim"]
             front = self.config["frontend"]
             if isinstance(dim, bool) or not isinstance(dim, int) or dim < 1 or not isinstance(front, dict):
@@ -118,9 +118,9 @@ class FeaturesFile:
             self._f.close()
             raise ValueError(f"'{self.path}': the file attribute 'config' is not the configuration of "
                              f"'lightgluestick extract' ({first_line(exc)})") from None
-        self.entries: Dict[str, Optional[str]] = dict(iter_entries(self._f, "keypoints"))
+        self.entries: dict[str, str | None] = dict(iter_entries(self._f, "keypoints"))
         self.interrupted = parts_dir(self.path).is_dir()
-        self._fingerprints: Dict[str, str] = {}
+        self._fingerprints: dict[str, str] = {}
 
     @property
     def descriptor_dim(self) -> int:
@@ -137,7 +137,7 @@ class FeaturesFile:
             self._fingerprints[name] = keypoints_fingerprint(arrays["keypoints"])
         return self._fingerprints[name]
 
-    def checked(self, name: str, with_image_size: bool = True) -> Tuple[Dict[str, np.ndarray], Dict[str, Any]]:
+    def checked(self, name: str, with_image_size: bool = True) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """The datasets and attributes :meth:`view` reads of image ``name``, each present and checked
         (:func:`~.checks.read_image_group`): a ValueError names the file, the group and the key."""
         return read_image_group(
@@ -146,7 +146,7 @@ class FeaturesFile:
             ("num_junctions",) + (("matcher_image_size",) if with_image_size else ()),
             file=self.path, descriptor_dim=self.descriptor_dim)
 
-    def view(self, name: str, device: torch.device, with_image_size: bool = True) -> Dict[str, Any]:
+    def view(self, name: str, device: torch.device, with_image_size: bool = True) -> dict[str, Any]:
         """Matcher inputs of one image (batch size 1, keys without the view index): ``keypoints`` [1, N, 2]
         (``matcher_keypoints``), ``keypoint_scores`` [1, N], ``descriptors`` [1, N, D], ``lines`` [1, L, 2, 2]
         (the nodes at ``lines_junc_idx``), ``lines_junc_idx`` [1, L, 2] int64, ``line_scores`` [1, L],
@@ -158,7 +158,7 @@ class FeaturesFile:
         kp = torch.from_numpy(arrays["matcher_keypoints"].astype(np.float32)).to(device)
         desc = torch.from_numpy(np.ascontiguousarray(arrays["descriptors"].T.astype(np.float32))).to(device)
         jidx = torch.from_numpy(arrays["lines_junc_idx"].astype(np.int64)).to(device)
-        out: Dict[str, Any] = {
+        out: dict[str, Any] = {
             "keypoints": kp[None],
             "keypoint_scores": torch.from_numpy(arrays["scores"].astype(np.float32)).to(device)[None],
             "descriptors": desc[None],
@@ -175,14 +175,14 @@ class FeaturesFile:
     def close(self) -> None:
         self._f.close()
 
-    def __enter__(self) -> "FeaturesFile":
+    def __enter__(self) -> FeaturesFile:
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
 
 
-def pair_item(v0: Mapping[str, Any], v1: Mapping[str, Any]) -> Dict[str, Any]:
+def pair_item(v0: Mapping[str, Any], v1: Mapping[str, Any]) -> dict[str, Any]:
     """The matcher input of one pair from two :meth:`FeaturesFile.view` dictionaries."""
     item = {f"{k}0": v for k, v in v0.items()}
     item.update({f"{k}1": v for k, v in v1.items()})
@@ -198,14 +198,14 @@ def pair_item(v0: Mapping[str, Any], v1: Mapping[str, Any]) -> Dict[str, Any]:
 CPU_BATCH_NODES = 2048
 
 
-def batch_groups(items: Sequence[Mapping[str, Any]], max_nodes: Optional[int]) -> List[List[int]]:
+def batch_groups(items: Sequence[Mapping[str, Any]], max_nodes: int | None) -> list[list[int]]:
     """Split ``items`` (in order) into consecutive groups of at least one pair whose padded size, the group's
     length times its largest node count in either image, stays within ``max_nodes`` (None or 0: one group)."""
     if not items:
         return []
     if not max_nodes:
         return [list(range(len(items)))]
-    groups: List[List[int]] = [[]]
+    groups: list[list[int]] = [[]]
     widest = 0
     for i, it in enumerate(items):
         n = max(int(it["keypoints0"].shape[-2]), int(it["keypoints1"].shape[-2]))
@@ -219,7 +219,7 @@ def batch_groups(items: Sequence[Mapping[str, Any]], max_nodes: Optional[int]) -
 
 
 def match_items(matcher: torch.nn.Module, items: Sequence[Mapping[str, Any]],
-                max_nodes: Optional[int] = None, workers: int = 1) -> List[Dict[str, np.ndarray]]:
+                max_nodes: int | None = None, workers: int = 1) -> list[dict[str, np.ndarray]]:
     """Match pairs (matcher inputs of batch size 1 each): one pair directly, more through ``pad_batch`` /
     ``split_batch``, in matcher calls of at most ``max_nodes`` padded nodes (:func:`batch_groups`; None or 0:
     one call).
@@ -239,7 +239,7 @@ def match_items(matcher: torch.nn.Module, items: Sequence[Mapping[str, Any]],
         raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
 
     @torch.inference_mode()  # thread-local: entered in the thread that runs the call
-    def call(group: List[int]) -> List[Dict[str, torch.Tensor]]:
+    def call(group: list[int]) -> list[dict[str, torch.Tensor]]:
         if len(group) == 1:
             return [matcher(items[group[0]])]
         data = pad_batch([items[i] for i in group])
@@ -286,8 +286,8 @@ def weights_digest(matcher: torch.nn.Module) -> str:
     return h.hexdigest()[:16]
 
 
-def _collisions(names: Sequence[str]) -> List[str]:
-    by_key: Dict[str, List[str]] = {}
+def _collisions(names: Sequence[str]) -> list[str]:
+    by_key: dict[str, list[str]] = {}
     for n in names:
         by_key.setdefault(n.replace("/", "-"), []).append(n)
     return [" = ".join(f"'{n}'" for n in v) for v in by_key.values() if len(v) > 1]
@@ -298,9 +298,9 @@ class _ViewCache:
 
     def __init__(self, feats: FeaturesFile, device: torch.device, with_image_size: bool, size: int = 64) -> None:
         self.feats, self.device, self.with_size, self.size = feats, device, with_image_size, size
-        self._d: "OrderedDict[str, Dict[str, Any]]" = OrderedDict()
+        self._d: OrderedDict[str, dict[str, Any]] = OrderedDict()
 
-    def __getitem__(self, name: str) -> Dict[str, Any]:
+    def __getitem__(self, name: str) -> dict[str, Any]:
         if name in self._d:
             self._d.move_to_end(name)
             return self._d[name]
@@ -313,22 +313,22 @@ class _ViewCache:
 
 def match_pairs(
     features: PathLike,
-    pairs: Union[PathLike, Sequence[Tuple[str, str]]],
+    pairs: PathLike | Sequence[tuple[str, str]],
     out: PathLike,
     *,
-    batch_size: Optional[int] = None,
-    batch_nodes: Optional[int] = None,
-    workers: Optional[int] = None,
+    batch_size: int | None = None,
+    batch_nodes: int | None = None,
+    workers: int | None = None,
     weights: Any = None,
-    matcher: Optional[torch.nn.Module] = None,
+    matcher: torch.nn.Module | None = None,
     depth_confidence: float = -1.0,
-    device: Optional[Union[str, torch.device]] = None,
+    device: str | torch.device | None = None,
     overwrite: bool = False,
     progress: bool = True,
     rotations: Any = None,
-    threads: Optional[int] = None,
+    threads: int | None = None,
     timeout_s: float = DEFAULT_TIMEOUT_S,
-    rank: Optional[RankInfo] = None,
+    rank: RankInfo | None = None,
 ) -> MatchReport:
     """Match image pairs from ``features`` (written by :func:`~lightgluestick.collection.extract_features`)
     into ``out`` (layout in the module docstring).
@@ -474,8 +474,8 @@ def _match_pairs(group: RankGroup, features, pairs, out: Path, device, *, batch_
 
     info = group.info
     feats = None
-    store: Optional[H5Store] = None
-    err: Optional[BaseException] = None
+    store: H5Store | None = None
+    err: BaseException | None = None
     try:
         feats, listed, matcher, config, dev, batch_size = _prepare(features, pairs, out, device, batch_size,
                                                                    weights, matcher, depth_confidence)
@@ -545,7 +545,7 @@ def _match_pairs(group: RankGroup, features, pairs, out: Path, device, *, batch_
     return report
 
 
-def _plan(feats: FeaturesFile, listed: Sequence[Tuple[str, str]], store: H5Store):
+def _plan(feats: FeaturesFile, listed: Sequence[tuple[str, str]], store: H5Store):
     """``(todo, already, skipped, redone, base)`` of a run: a listed pair stored (in either order) with the
     fingerprints of the current features is done; one stored with other fingerprints (or none) is matched
     again and its stale group left out of the merged file (:meth:`H5Store.drop`)."""
@@ -581,9 +581,9 @@ def _plan(feats: FeaturesFile, listed: Sequence[Tuple[str, str]], store: H5Store
     return todo, already, skipped, redone, store.next_index
 
 
-def skipped_summary(skipped: Sequence[Tuple[str, str, str, str]], limit: int = 3) -> str:
+def skipped_summary(skipped: Sequence[tuple[str, str, str, str]], limit: int = 3) -> str:
     """One line naming the images whose pairs were skipped (with their reasons) and the pair counts."""
-    per: "OrderedDict[str, List[Any]]" = OrderedDict()
+    per: OrderedDict[str, list[Any]] = OrderedDict()
     for _, _, bad, why in skipped:
         per.setdefault(bad, [0, why])[0] += 1
     items = list(per.items())

@@ -20,10 +20,10 @@ import errno
 import os
 import re
 import stat
+from collections.abc import Iterable, Sequence
 from pathlib import Path, PurePosixPath
-from typing import Dict, Iterable, List, Optional, Sequence, Tuple, Union
 
-PathLike = Union[str, os.PathLike]
+PathLike = str | os.PathLike
 
 #: File name endings ``extract`` takes from a folder when no image list is given (any letter case).
 IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm", ".pbm", ".jp2")
@@ -42,7 +42,7 @@ def describe_names(names: Sequence[str], limit: int = 5) -> str:
     return shown + (f" (and {len(names) - limit} more)" if len(names) > limit else "")
 
 
-def _read_lines(path: Path, what: str) -> List[Tuple[int, str]]:
+def _read_lines(path: Path, what: str) -> list[tuple[int, str]]:
     if not path.is_file():
         raise ValueError(f"{what} not found: '{path}'" if not path.exists() else f"{what} '{path}' is not a file")
     try:
@@ -79,13 +79,13 @@ def _check_name(name: str, where: str) -> str:
     return str(PurePosixPath(*parts)) if parts else name
 
 
-def scan_images(root: PathLike) -> Tuple[List[str], Dict[str, str]]:
+def scan_images(root: PathLike) -> tuple[list[str], dict[str, str]]:
     """``(names, ignored)``: the names of the image files under ``root`` (recursively; endings
     :data:`IMAGE_EXTENSIONS`, any case), sorted, and ``{name: why}`` of the entries with such an ending that
     are not image files (a folder, a symbolic link that loops or leads nowhere, a special file)."""
     root = Path(root)
-    names: List[str] = []
-    ignored: Dict[str, str] = {}
+    names: list[str] = []
+    ignored: dict[str, str] = {}
     for p in root.rglob("*"):
         if p.suffix.lower() not in IMAGE_EXTENSIONS:
             continue
@@ -109,12 +109,12 @@ def scan_images(root: PathLike) -> Tuple[List[str], Dict[str, str]]:
     return sorted(names), dict(sorted(ignored.items()))
 
 
-def list_images(root: PathLike) -> List[str]:
+def list_images(root: PathLike) -> list[str]:
     """Names of the image files under ``root`` (recursively; endings :data:`IMAGE_EXTENSIONS`), sorted."""
     return scan_images(root)[0]
 
 
-def image_names(root: PathLike, image_list: Optional[PathLike] = None) -> Tuple[List[str], Dict[str, str]]:
+def image_names(root: PathLike, image_list: PathLike | None = None) -> tuple[list[str], dict[str, str]]:
     """``(names, ignored)`` of a collection: the names of ``image_list`` (each checked to be a file under
     ``root``), else every image file under ``root`` with the entries :func:`scan_images` passed over.
     A ValueError names what is wrong: no image at all, or listed names that are not files."""
@@ -134,10 +134,10 @@ def image_names(root: PathLike, image_list: Optional[PathLike] = None) -> Tuple[
     return names, {}
 
 
-def read_image_list(path: PathLike) -> List[str]:
+def read_image_list(path: PathLike) -> list[str]:
     """Names of an image list file (first field of each non-comment line), duplicates dropped, order kept."""
     path = Path(path)
-    seen: Dict[str, None] = {}
+    seen: dict[str, None] = {}
     for k, line in _read_lines(path, "image list"):
         seen.setdefault(_check_name(_list_entry(line), f"'{path}' line {k}"), None)
     if not seen:
@@ -145,7 +145,7 @@ def read_image_list(path: PathLike) -> List[str]:
     return list(seen)
 
 
-def read_pairs(path: PathLike) -> List[Tuple[str, str]]:
+def read_pairs(path: PathLike) -> list[tuple[str, str]]:
     """The ``name0 name1`` (or ``name0<TAB>name1``) rows of a pairs file, in file order (a ValueError names
     a malformed line, shown whole)."""
     path = Path(path)
@@ -162,13 +162,13 @@ def read_pairs(path: PathLike) -> List[Tuple[str, str]]:
     return pairs
 
 
-def exhaustive_pairs(names: Iterable[str]) -> List[Tuple[str, str]]:
+def exhaustive_pairs(names: Iterable[str]) -> list[tuple[str, str]]:
     """Every pair ``(a, b)`` with ``a < b`` in sorted name order."""
     s = sorted(set(names))
     return [(s[i], s[j]) for i in range(len(s)) for j in range(i + 1, len(s))]
 
 
-def sequential_pairs(names: Iterable[str], n: int) -> List[Tuple[str, str]]:
+def sequential_pairs(names: Iterable[str], n: int) -> list[tuple[str, str]]:
     """Each image with its next ``n`` images in sorted name order (video frames, ordered captures)."""
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ValueError(f"sequential:N needs N >= 1, got {n!r}")
@@ -176,7 +176,7 @@ def sequential_pairs(names: Iterable[str], n: int) -> List[Tuple[str, str]]:
     return [(s[i], s[j]) for i in range(len(s)) for j in range(i + 1, min(i + 1 + n, len(s)))]
 
 
-def pairs_from_spec(spec: PathLike, names: Iterable[str]) -> List[Tuple[str, str]]:
+def pairs_from_spec(spec: PathLike, names: Iterable[str]) -> list[tuple[str, str]]:
     """``exhaustive``, ``sequential:N`` (over ``names``) or the path of a pairs file.
 
     The keywords win over a file of the same name (write ``./exhaustive`` for such a file)."""
@@ -191,7 +191,7 @@ def pairs_from_spec(spec: PathLike, names: Iterable[str]) -> List[Tuple[str, str
     return read_pairs(text)
 
 
-def unique_pairs(pairs: Iterable[Tuple[str, str]]) -> List[Tuple[str, str]]:
+def unique_pairs(pairs: Iterable[tuple[str, str]]) -> list[tuple[str, str]]:
     """Pairs without repeats: the first of ``(a, b)``, ``(a, b)`` again or ``(b, a)`` is kept (hloc's rule)."""
     seen = set()
     out = []

@@ -26,9 +26,10 @@ import os
 import re
 import shutil
 import sys
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Dict, Iterator, List, Mapping, Optional, Tuple, Union
+from typing import Any
 
 import numpy as np
 
@@ -43,7 +44,7 @@ from ..durable import (
     write_atomically,
 )
 
-PathLike = Union[str, os.PathLike]
+PathLike = str | os.PathLike
 
 _PART_RE = re.compile(r"part_(\d+)\.h5")
 
@@ -55,8 +56,8 @@ REPLACES = "replaces-output"
 class Entry:
     """One output group: ``datasets`` (name -> array) and ``attrs`` (name -> scalar, string or array)."""
 
-    datasets: Dict[str, np.ndarray] = field(default_factory=dict)
-    attrs: Dict[str, Any] = field(default_factory=dict)
+    datasets: dict[str, np.ndarray] = field(default_factory=dict)
+    attrs: dict[str, Any] = field(default_factory=dict)
 
 
 def parts_dir(path: PathLike) -> Path:
@@ -70,11 +71,11 @@ def first_line(exc: BaseException) -> str:
     return text.splitlines()[0] if text else type(exc).__name__
 
 
-def iter_entries(f, marker: str) -> Iterator[Tuple[str, Optional[str]]]:
+def iter_entries(f, marker: str) -> Iterator[tuple[str, str | None]]:
     """``(name, error)`` of every entry of an open HDF5 file or group (``error`` None for a good one)."""
     import h5py
 
-    found: List[Tuple[str, Optional[str]]] = []
+    found: list[tuple[str, str | None]] = []
 
     def visit(name: str, obj) -> None:
         if isinstance(obj, h5py.Group):
@@ -87,15 +88,15 @@ def iter_entries(f, marker: str) -> Iterator[Tuple[str, Optional[str]]]:
     return iter(found)
 
 
-def _config_diff(stored: Optional[str], ours: str) -> str:
+def _config_diff(stored: str | None, ours: str) -> str:
     """A short description of what differs between two configuration JSONs (for the refusal message)."""
     try:
         a, b = json.loads(stored) if stored else {}, json.loads(ours)
     except (TypeError, ValueError):
         return "no readable configuration in the file"
 
-    def flat(d: Any, prefix: str = "") -> Dict[str, Any]:
-        out: Dict[str, Any] = {}
+    def flat(d: Any, prefix: str = "") -> dict[str, Any]:
+        out: dict[str, Any] = {}
         if isinstance(d, dict):
             for k, v in d.items():
                 out.update(flat(v, f"{prefix}{k}."))
@@ -142,9 +143,9 @@ class H5Store:
     """
 
     def __init__(self, path: PathLike, fmt: str, config: Mapping[str, Any], marker: str,
-                 attrs: Optional[Mapping[str, Any]] = None, overwrite: bool = False,
+                 attrs: Mapping[str, Any] | None = None, overwrite: bool = False,
                  warn: Callable[[str], None] = _warn, scan: bool = True,
-                 entry_attrs: Tuple[str, ...] = ()) -> None:
+                 entry_attrs: tuple[str, ...] = ()) -> None:
         self.path = resolve_output(path)  # a symbolic link: its target is locked and replaced, the link stays
         self.parts = parts_dir(self.path)
         self.fmt = str(fmt)
@@ -153,12 +154,12 @@ class H5Store:
         self.attrs = dict(attrs or {})
         self.warn = warn
         self.entry_attrs = tuple(entry_attrs)
-        self.entries: Dict[str, Optional[str]] = {}
-        self.info: Dict[str, Dict[str, Any]] = {}
+        self.entries: dict[str, str | None] = {}
+        self.info: dict[str, dict[str, Any]] = {}
         self.replacing = False
         self._drop: set = set()
         self._next = 0
-        self._lock: Optional[OutputLock] = None
+        self._lock: OutputLock | None = None
         if not scan:
             return
         if self.path.exists() and not self.path.is_file():
@@ -187,7 +188,7 @@ class H5Store:
             self._lock.release()
             self._lock = None
 
-    def __enter__(self) -> "H5Store":
+    def __enter__(self) -> H5Store:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -235,7 +236,7 @@ class H5Store:
             raise ValueError(f"'{self.path}' exists but HDF5 cannot read it ({first_line(exc)}): remove it or "
                              f"pass --overwrite (overwrite=True)") from None
 
-    def _part_files(self) -> List[Tuple[int, Path]]:
+    def _part_files(self) -> list[tuple[int, Path]]:
         if not self.parts.is_dir():
             return []
         found = ((_PART_RE.fullmatch(p.name), p) for p in self.parts.iterdir())
@@ -278,7 +279,7 @@ class H5Store:
         """Leave the (stale) entries ``names`` out of the merge; one written again in a part keeps that version."""
         self._drop.update(names)
 
-    def write(self, entries: Mapping[str, Entry], index: Optional[int] = None) -> Optional[Path]:
+    def write(self, entries: Mapping[str, Entry], index: int | None = None) -> Path | None:
         """Store ``entries`` durably as the next part file and return its path (None: no entries); then a kill
         cannot lose them. ``index``: the part's number instead (a sharded run's processes number their parts
         from one base, so the merge follows the work's order). Raises

@@ -10,8 +10,6 @@ All keypoints are (x, y) pixels with the centre of the top-left pixel at (0, 0).
 
 from __future__ import annotations
 
-from typing import Optional, Union
-
 import torch
 
 from .aliked import ALIKED
@@ -24,9 +22,9 @@ EXTRACTORS = {"aliked": ALIKED, "disk": DISK, "superpoint": SuperPoint}
 
 def extractor(
     name: str = "aliked",
-    weights: Optional[PathLike] = None,
-    max_keypoints: Optional[int] = 2048,
-    device: Optional[Union[str, torch.device]] = None,
+    weights: PathLike | None = None,
+    max_keypoints: int | None = 2048,
+    device: str | torch.device | None = None,
     **kwargs,
 ) -> Extractor:
     """Build a point-feature extractor.

@@ -10,8 +10,6 @@ already the package convention (identity conversion), and extra points are norma
 
 from __future__ import annotations
 
-from typing import Optional, Tuple
-
 import torch
 
 from ..weights import FEATURE_TYPES, resolve
@@ -52,9 +50,9 @@ class ALIKED(Extractor):
     name = "aliked"
     min_size = 8
 
-    def __init__(self, weights: Optional[PathLike] = None, max_keypoints: Optional[int] = 2048,
+    def __init__(self, weights: PathLike | None = None, max_keypoints: int | None = 2048,
                  detection_threshold: float = 0.2, nms_radius: int = 2, min_score: float = 0.05,
-                 model_name: str = "aliked-n16", device: Optional[torch.device] = None) -> None:
+                 model_name: str = "aliked-n16", device: torch.device | None = None) -> None:
         super().__init__()
         from kornia.feature import ALIKED as KorniaALIKED
 
@@ -76,8 +74,8 @@ class ALIKED(Extractor):
         self._load_weights(resolve(weights if weights is not None else FEATURE_TYPES["aliked"].extractor_weights),
                            device)
 
-    def _extract(self, image: torch.Tensor, points: Optional[torch.Tensor]
-                 ) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor, Optional[torch.Tensor]]:
+    def _extract(self, image: torch.Tensor, points: torch.Tensor | None
+                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
         img = to_rgb(image)
         h, w = img.shape[-2:]
         fmap, smap = self.net.extract_dense_map(img, channels_last=_channels_last(img))

@@ -10,13 +10,12 @@ from __future__ import annotations
 import abc
 import os
 from pathlib import Path
-from typing import Dict, Optional, Tuple, Union
 
 import torch
 
 from ..types import Features
 
-PathLike = Union[str, os.PathLike]
+PathLike = str | os.PathLike
 
 
 class Extractor(torch.nn.Module, abc.ABC):
@@ -38,7 +37,7 @@ class Extractor(torch.nn.Module, abc.ABC):
 
     # ------------------------------------------------------------------ public API
     def extract(self, image: torch.Tensor,
-                extra_points: Optional[torch.Tensor] = None) -> Tuple[Features, Optional[torch.Tensor]]:
+                extra_points: torch.Tensor | None = None) -> tuple[Features, torch.Tensor | None]:
         """Detect and describe keypoints; describe ``extra_points`` in the same forward pass.
 
         Args:
@@ -67,11 +66,11 @@ class Extractor(torch.nn.Module, abc.ABC):
         return extra
 
     def forward(self, image: torch.Tensor,
-                extra_points: Optional[torch.Tensor] = None) -> Tuple[Features, Optional[torch.Tensor]]:
+                extra_points: torch.Tensor | None = None) -> tuple[Features, torch.Tensor | None]:
         """Same as :meth:`extract`."""
         return self.extract(image, extra_points)
 
-    def train(self, mode: bool = True) -> "Extractor":  # noqa: D401
+    def train(self, mode: bool = True) -> Extractor:  # noqa: D401
         """Frozen extractor: stays in evaluation mode whatever ``mode`` is."""
         return super().train(False)
 
@@ -91,12 +90,12 @@ class Extractor(torch.nn.Module, abc.ABC):
 
     # ------------------------------------------------------------------ to implement
     @abc.abstractmethod
-    def _extract(self, image: torch.Tensor, points: Optional[torch.Tensor]
-                 ) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor, Optional[torch.Tensor]]:
+    def _extract(self, image: torch.Tensor, points: torch.Tensor | None
+                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """Keypoints ``[N, 2]``, scores ``[N]`` (descending), descriptors ``[N, D]`` and the descriptors of
         ``points`` ``[M, D]`` (or None) of ``image`` ``[1, C, H, W]`` (validated, model dtype and device)."""
 
-    def _load_weights(self, path, device: Optional[torch.device], key: Optional[str] = None) -> None:
+    def _load_weights(self, path, device: torch.device | None, key: str | None = None) -> None:
         """Load the state dict at ``path`` (``ckpt[key]`` if given) into ``self.net``, move to ``device``
         (None: CPU) and freeze."""
         load_into(self.net, load_state_dict(path, key=key), path)
@@ -105,7 +104,7 @@ class Extractor(torch.nn.Module, abc.ABC):
         self.eval()
 
     # ------------------------------------------------------------------ input checks
-    def _point_bounds(self, w: int, h: int) -> Tuple[float, float, float, float]:
+    def _point_bounds(self, w: int, h: int) -> tuple[float, float, float, float]:
         """Accepted ``(x_min, x_max, y_min, y_max)`` of extra points (inclusive)."""
         return -0.5, w - 0.5, -0.5, h - 0.5
 
@@ -139,7 +138,7 @@ class Extractor(torch.nn.Module, abc.ABC):
             raise ValueError(f"image values must lie in [0, 1] (got min {lo:.4g}, max {hi:.4g}); divide uint8 by 255")
         return img.to(self.dtype)
 
-    def _check_points(self, points: Optional[torch.Tensor], w: int, h: int) -> Optional[torch.Tensor]:
+    def _check_points(self, points: torch.Tensor | None, w: int, h: int) -> torch.Tensor | None:
         if points is None:
             return None
         if not isinstance(points, torch.Tensor):
@@ -164,7 +163,7 @@ class Extractor(torch.nn.Module, abc.ABC):
 
 
 # ---------------------------------------------------------------------- helpers shared by the extractors
-def check_max_keypoints(max_keypoints: Optional[int], unlimited: Optional[int]) -> Optional[int]:
+def check_max_keypoints(max_keypoints: int | None, unlimited: int | None) -> int | None:
     """``max_keypoints`` if > 0, else ``unlimited`` (the extractor's spelling of "no limit"); TypeError unless
     an int or None."""
     if max_keypoints is not None and not isinstance(max_keypoints, int):
@@ -205,7 +204,7 @@ def bilinear_sample_pixels(dense: torch.Tensor, points: torch.Tensor) -> torch.T
     return (top * (1 - ay) + bot * ay).t()
 
 
-def load_state_dict(path: PathLike, key: Optional[str] = None) -> Dict[str, torch.Tensor]:
+def load_state_dict(path: PathLike, key: str | None = None) -> dict[str, torch.Tensor]:
     """Read a checkpoint on the CPU (``weights_only``); take ``ckpt[key]`` if present; float -> float32.
     A ValueError names the file when it holds no state dict of tensors, or a tensor with NaN or infinity."""
     path = Path(path)
@@ -224,7 +223,7 @@ def load_state_dict(path: PathLike, key: Optional[str] = None) -> Dict[str, torc
     return {k: (v.float() if v.is_floating_point() else v) for k, v in ckpt.items()}
 
 
-def load_into(module: torch.nn.Module, state: Dict[str, torch.Tensor], path: PathLike) -> None:
+def load_into(module: torch.nn.Module, state: dict[str, torch.Tensor], path: PathLike) -> None:
     """``module.load_state_dict(state, strict=True)`` with an error naming the file and the keys."""
     own = module.state_dict()
     missing = [k for k in own if k not in state]
@@ -238,7 +237,7 @@ def load_into(module: torch.nn.Module, state: Dict[str, torch.Tensor], path: Pat
     module.load_state_dict(state, strict=True)
 
 
-def sort_by_score(*tensors: torch.Tensor, scores: torch.Tensor) -> Tuple[torch.Tensor, ...]:
+def sort_by_score(*tensors: torch.Tensor, scores: torch.Tensor) -> tuple[torch.Tensor, ...]:
     """Reorder ``scores`` and each of ``tensors`` (first dim) by descending score (stable)."""
     order = torch.argsort(scores, descending=True, stable=True)
     return (scores[order],) + tuple(t[order] for t in tensors)

@@ -12,8 +12,6 @@ and right and the maps cropped back before detection (as kornia's ``pad_if_not_d
 
 from __future__ import annotations
 
-from typing import Optional, Tuple
-
 import torch
 import torch.nn.functional as F
 
@@ -41,8 +39,8 @@ class DISK(Extractor):
     name = "disk"
     min_size = 8
 
-    def __init__(self, weights: Optional[PathLike] = None, max_keypoints: Optional[int] = 2048,
-                 detection_threshold: float = 0.0, nms_window: int = 5, device: Optional[torch.device] = None) -> None:
+    def __init__(self, weights: PathLike | None = None, max_keypoints: int | None = 2048,
+                 detection_threshold: float = 0.0, nms_window: int = 5, device: torch.device | None = None) -> None:
         super().__init__()
         from kornia.feature import DISK as KorniaDISK
 
@@ -56,7 +54,7 @@ class DISK(Extractor):
         self.descriptor_dim = int(self.net.desc_dim)
         self._load_weights(path, device, key="extractor")
 
-    def dense(self, image: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+    def dense(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Heatmap ``[1, 1, H, W]`` and unnormalised dense descriptors ``[1, D, H, W]`` of a validated image."""
         img = to_rgb(image)
         h, w = img.shape[-2:]
@@ -68,8 +66,8 @@ class DISK(Extractor):
         heat, desc = self.net.heatmap_and_dense_descriptors(img)
         return heat[..., :h, :w], desc[..., :h, :w]
 
-    def _extract(self, image: torch.Tensor, points: Optional[torch.Tensor]
-                 ) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor, Optional[torch.Tensor]]:
+    def _extract(self, image: torch.Tensor, points: torch.Tensor | None
+                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
         from kornia.feature.disk.detector import heatmap_to_keypoints
 
         heat, dense = self.dense(image)

@@ -14,7 +14,6 @@ integer index itself, i.e. official − 0.5; ``official_coordinates=True`` retur
 from __future__ import annotations
 
 import os
-from typing import Optional, Tuple
 
 import torch
 import torch.nn.functional as F
@@ -44,7 +43,7 @@ class SuperPointNet(nn.Module):
         self.convPa, self.convPb = conv(c4, c5, 3), conv(c5, 65, 1)
         self.convDa, self.convDb = conv(c4, c5, 3), conv(c5, descriptor_dim, 1)
 
-    def forward(self, gray: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, gray: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``gray`` ``[B, 1, H, W]`` -> dense scores ``[B, 8h, 8w]`` and descriptors ``[B, D, h, w]``,
         ``h = floor(H / 8)``, ``w = floor(W / 8)``; descriptors L2-normalised over channels."""
         x = gray
@@ -163,11 +162,11 @@ class SuperPoint(Extractor):
     name = "superpoint"
     min_size = 8
 
-    def __init__(self, weights: Optional[PathLike] = None, max_keypoints: Optional[int] = 2048,
+    def __init__(self, weights: PathLike | None = None, max_keypoints: int | None = 2048,
                  detection_threshold: float = 0.005, nms_radius: int = 4, remove_borders: int = 4,
                  official_coordinates: bool = False, junction_sampling: str = "legacy",
                  border_from_image_size: bool = False, download: bool = False,
-                 device: Optional[torch.device] = None) -> None:
+                 device: torch.device | None = None) -> None:
         super().__init__()
         if weights is None:
             spec = REGISTRY[FEATURE_TYPES["superpoint"].extractor_weights]
@@ -194,8 +193,9 @@ class SuperPoint(Extractor):
         if w.startswith(("http://", "https://")):
             if not download:
                 raise ValueError(f"weights is a URL ({w}): pass download=True to fetch it, or a local path")
-            import torch.hub
             from pathlib import Path
+
+            import torch.hub
 
             cache = Path(torch.hub.get_dir()) / "lightgluestick"
             cache.mkdir(parents=True, exist_ok=True)
@@ -206,12 +206,12 @@ class SuperPoint(Extractor):
         return resolve(weights, download=download)
 
     # ------------------------------------------------------------------ dense and sparse outputs
-    def dense_outputs(self, image: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+    def dense_outputs(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Dense scores ``[1, 8h, 8w]`` and L2-normalised descriptors ``[1, 256, h, w]`` of a validated
         ``[1, C, H, W]`` image (``h = floor(H/8)``); RGB is converted to gray first."""
         return self.net(to_gray(image))
 
-    def _detect(self, scores: torch.Tensor, image_hw: Tuple[int, int]) -> Tuple[torch.Tensor, torch.Tensor]:
+    def _detect(self, scores: torch.Tensor, image_hw: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
         """Official sparse detection on dense scores ``[1, Hs, Ws]`` -> integer (x, y) ``[N, 2]``, scores ``[N]``."""
         s = simple_nms(scores, self.nms_radius) if self.nms_radius > 0 else scores.clone()
         rb = self.remove_borders
@@ -234,13 +234,13 @@ class SuperPoint(Extractor):
             kp = kp[idx]
         return torch.flip(kp, [1]).to(scores.dtype), sc
 
-    def _point_bounds(self, w: int, h: int) -> Tuple[float, float, float, float]:
+    def _point_bounds(self, w: int, h: int) -> tuple[float, float, float, float]:
         if self.official_coordinates:
             return 0.0, float(w), 0.0, float(h)
         return super()._point_bounds(w, h)
 
-    def _extract(self, image: torch.Tensor, points: Optional[torch.Tensor]
-                 ) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor, Optional[torch.Tensor]]:
+    def _extract(self, image: torch.Tensor, points: torch.Tensor | None
+                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
         h, w = int(image.shape[-2]), int(image.shape[-1])
         scores, dense = self.dense_outputs(image)
         kp, sc = self._detect(scores, (h, w))

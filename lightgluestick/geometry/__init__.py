@@ -9,8 +9,16 @@
 * :mod:`.pose`: :func:`pose_from_homography`, :func:`relative_pose_error`.
 """
 
-from .homography import (corner_error, line_transfer_error, normalize_points, point_transfer_error,
-                         solve_homography_dlt, sym_transfer_error, warp_lines, warp_points)
+from .homography import (
+                         corner_error,
+                         line_transfer_error,
+                         normalize_points,
+                         point_transfer_error,
+                         solve_homography_dlt,
+                         sym_transfer_error,
+                         warp_lines,
+                         warp_points,
+)
 from .pose import pose_from_homography, relative_pose_error, rotation_error, translation_angle_error
 from .ransac import estimate_homography
 

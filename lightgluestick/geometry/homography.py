@@ -23,12 +23,12 @@ independent rows (a 2-D null space), see :mod:`.ransac`; with 5 or more correspo
 
 from __future__ import annotations
 
-from typing import Optional, Sequence, Tuple, Union
+from collections.abc import Sequence
 
 import numpy as np
 import torch
 
-Array = Union[np.ndarray, torch.Tensor]
+Array = np.ndarray | torch.Tensor
 
 __all__ = [
     "warp_points", "warp_lines", "hartley_normalization", "normalize_points", "line_through_segments",
@@ -134,7 +134,7 @@ def hartley_normalization(points: np.ndarray) -> np.ndarray:
     return T
 
 
-def normalize_points(points: Array) -> Tuple[Array, Array]:
+def normalize_points(points: Array) -> tuple[Array, Array]:
     """``(points_n [N, 2], T [3, 3])``, ``points_n = T * points`` Hartley-normalised (type of ``points``)."""
     _check_last(points, 2, "points")
     T = hartley_normalization(as_float64(points, "points"))
@@ -162,8 +162,8 @@ def line_through_segments(segments: np.ndarray) -> np.ndarray:
     return out
 
 
-def incidence_rows(points0: Optional[np.ndarray], points1: Optional[np.ndarray],
-                   lines0: Optional[np.ndarray] = None, lines1: Optional[np.ndarray] = None) -> np.ndarray:
+def incidence_rows(points0: np.ndarray | None, points1: np.ndarray | None,
+                   lines0: np.ndarray | None = None, lines1: np.ndarray | None = None) -> np.ndarray:
     """The two DLT rows (module docstring) of every point match ``[N, 2]`` and segment match
     ``[M, 2, 2]`` (each pair numpy or None): ``[N + M, 2, 9]`` float64, points first; ``nan`` rows for
     zero-length segments of image 1."""
@@ -210,7 +210,7 @@ def normalize_h(H: np.ndarray) -> np.ndarray:
         return H / denom[..., None, None]
 
 
-def solve_minimal_batched(A: np.ndarray, rank_tol: float = 1e-9) -> Tuple[np.ndarray, np.ndarray]:
+def solve_minimal_batched(A: np.ndarray, rank_tol: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
     """Null vectors of a batch of DLT systems ``A`` ``[S, R >= 8, 9]`` (normalised coordinates):
     ``(H [S, 3, 3] unit-norm least-squares null vector, ok [S] bool)``. ``ok`` is False for non-finite
     systems and rank-deficient ones (degenerate samples): 8th singular value (minimal systems: smallest
@@ -249,9 +249,9 @@ def homography_is_degenerate(H: np.ndarray, cond_tol: float = 1e-7) -> np.ndarra
     return ~finite | (sv[..., 2] <= cond_tol * sv[..., 0])
 
 
-def solve_homography_dlt(points0: Optional[Array] = None, points1: Optional[Array] = None,
-                         lines0: Optional[Array] = None, lines1: Optional[Array] = None,
-                         weights: Optional[Array] = None, normalize: bool = True) -> Optional[Array]:
+def solve_homography_dlt(points0: Array | None = None, points1: Array | None = None,
+                         lines0: Array | None = None, lines1: Array | None = None,
+                         weights: Array | None = None, normalize: bool = True) -> Array | None:
     """Linear (DLT) homography from any mix of >= 4 point and line correspondences: minimal (4, i.e. 8
     equations) or least squares on the algebraic incidence error.
 
@@ -315,7 +315,7 @@ def validate_pairs(points0, points1, lines0, lines1):
     return p0, p1, l0, l1
 
 
-def pair_normalizations(p0, p1, l0, l1) -> Tuple[np.ndarray, np.ndarray]:
+def pair_normalizations(p0, p1, l0, l1) -> tuple[np.ndarray, np.ndarray]:
     """Hartley transforms of image 0 and image 1 computed on points and segment endpoints together."""
     T0 = hartley_normalization(np.concatenate([p0, l0.reshape(-1, 2)], 0))
     T1 = hartley_normalization(np.concatenate([p1, l1.reshape(-1, 2)], 0))
@@ -405,7 +405,7 @@ def sym_transfer_error(H: Array, points0: Array, points1: Array) -> Array:
     return err
 
 
-def corner_error(H_est: Optional[Array], H_gt: Array, image_size: Sequence[float]) -> float:
+def corner_error(H_est: Array | None, H_gt: Array, image_size: Sequence[float]) -> float:
     """Mean distance (pixels) between the image-0 corners ``(0,0), (W,0), (W,H), (0,H)`` mapped by ``H_est``
     and by ``H_gt`` (docs/reference.md §3.1); ``inf`` when ``H_est`` is ``None`` (failed) or maps a corner
     to infinity."""

@@ -7,8 +7,6 @@ induces ``H ~ K1 (R + t n^T / d) K0^-1`` from image 0 to image 1, so ``t`` is kn
 
 from __future__ import annotations
 
-from typing import Dict, Tuple, Union
-
 import cv2
 import numpy as np
 import torch
@@ -17,7 +15,7 @@ from .homography import as_float64
 
 __all__ = ["pose_from_homography", "relative_pose_error", "rotation_error", "translation_angle_error"]
 
-Array = Union[np.ndarray, torch.Tensor]
+Array = np.ndarray | torch.Tensor
 
 
 def _mat3(x, name: str) -> np.ndarray:
@@ -29,7 +27,7 @@ def _mat3(x, name: str) -> np.ndarray:
     return a
 
 
-def _depths(R: np.ndarray, t: np.ndarray, m0: np.ndarray, m1: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+def _depths(R: np.ndarray, t: np.ndarray, m0: np.ndarray, m1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Least-squares depths ``(z0, z1)`` with ``z0 R m0 + t = z1 m1`` for rays ``m0, m1 [N, 3]``."""
     a = m0 @ R.T  # R m0
     b = -m1
@@ -43,7 +41,7 @@ def _depths(R: np.ndarray, t: np.ndarray, m0: np.ndarray, m1: np.ndarray) -> Tup
 
 
 def pose_from_homography(H: Array, K0: Array, K1: Array, points0: Array, points1: Array,
-                         ) -> Tuple[np.ndarray, np.ndarray, Dict]:
+                         ) -> tuple[np.ndarray, np.ndarray, dict]:
     """Relative pose from a plane-induced homography ``H`` ``[3, 3]`` (image 0 -> 1, pixels), intrinsics
     ``K0``, ``K1`` ``[3, 3]`` and ``[N >= 1, 2]`` inlier matches (pixels).
 
@@ -104,7 +102,7 @@ def pose_from_homography(H: Array, K0: Array, K1: Array, points0: Array, points1
     return R, t_unit, info
 
 
-def translation_angle_error(t: Array, t_gt: Array) -> Union[float, np.ndarray]:
+def translation_angle_error(t: Array, t_gt: Array) -> float | np.ndarray:
     """Angle between translation directions in degrees, folded to ``min(e, 180 - e)`` (sign-free, as in
     docs/reference.md §3.3). ``[..., 3]`` inputs; zero-length vectors give ``inf``."""
     a, b = as_float64(t, "t"), as_float64(t_gt, "t_gt")
@@ -119,7 +117,7 @@ def translation_angle_error(t: Array, t_gt: Array) -> Union[float, np.ndarray]:
     return float(e) if e.ndim == 0 else e
 
 
-def rotation_error(R: Array, R_gt: Array) -> Union[float, np.ndarray]:
+def rotation_error(R: Array, R_gt: Array) -> float | np.ndarray:
     """Rotation angle of ``R^T R_gt`` in degrees: ``arccos(clip((tr - 1) / 2, -1, 1))`` (§3.3)."""
     a, b = as_float64(R, "R"), as_float64(R_gt, "R_gt")
     if a.shape[-2:] != (3, 3) or b.shape[-2:] != (3, 3):
@@ -131,7 +129,7 @@ def rotation_error(R: Array, R_gt: Array) -> Union[float, np.ndarray]:
 
 
 def relative_pose_error(R: Array, t: Array, R_gt: Array, t_gt: Array
-                        ) -> Tuple[Union[float, np.ndarray], Union[float, np.ndarray]]:
+                        ) -> tuple[float | np.ndarray, float | np.ndarray]:
     """Relative pose error of docs/reference.md §3.3 (GF ``geometry/epipolar.py``, ``eval/utils.py``) of
     rotations ``[..., 3, 3]`` and translations ``[..., 3]`` (any scale): ``(t_err_deg, R_err_deg)``, floats
     or arrays; the pose AUC uses ``max(t_err, R_err)``."""

@@ -18,7 +18,6 @@ with an analytic Jacobian (:func:`ml_residuals`, :func:`ml_jacobian`).
 from __future__ import annotations
 
 import math
-from typing import Optional, Tuple
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -78,7 +77,7 @@ class HomographyProblem:
         self._sub = None
 
     # -------------------------------------------------------------------------------- residuals
-    def _scoring_matrices(self, dtype) -> Tuple[np.ndarray, np.ndarray]:
+    def _scoring_matrices(self, dtype) -> tuple[np.ndarray, np.ndarray]:
         """``(Sp [9, 3N], Sl [9, 4M])`` so that the residuals of a hypothesis are bilinear products.
 
         Points, against ``vec(H)`` (row-major): the columns ``kron((1, 0, -u), x0)``, ``kron((0, 1, -v), x0)``
@@ -105,7 +104,7 @@ class HomographyProblem:
         return self._smat[dtype]
 
     @staticmethod
-    def _residuals2_from(Hn: np.ndarray, Sp: np.ndarray, Sl: np.ndarray, dtype) -> Tuple[np.ndarray, np.ndarray]:
+    def _residuals2_from(Hn: np.ndarray, Sp: np.ndarray, Sl: np.ndarray, dtype) -> tuple[np.ndarray, np.ndarray]:
         B = Hn.shape[0]
         n, m = Sp.shape[1] // 3, Sl.shape[1] // 4
         rp, rl = np.zeros((B, 0), dtype), np.zeros((B, 0), dtype)
@@ -124,7 +123,7 @@ class HomographyProblem:
                 rl = (C[:, :m] * C[:, :m] + C[:, m:2 * m] * C[:, m:2 * m]) / (a * a + b * b)
         return rp, rl
 
-    def residuals2(self, Hn: np.ndarray, dtype=np.float64) -> Tuple[np.ndarray, np.ndarray]:
+    def residuals2(self, Hn: np.ndarray, dtype=np.float64) -> tuple[np.ndarray, np.ndarray]:
         """Squared residuals (normalised units) of a batch ``Hn [B, 3, 3]``: ``([B, N], [B, M])``, point =
         squared transfer error ``||x1 - H x0||^2``, line = ``d1^2 + d2^2`` (image-1 endpoints to the mapped
         image-0 line). Both are ``sigma^2 chi^2_2`` for Gaussian noise of ``sigma`` per coordinate in
@@ -133,7 +132,7 @@ class HomographyProblem:
         Sp, Sl = self._scoring_matrices(dtype)
         return self._residuals2_from(Hn, Sp, Sl, dtype)
 
-    def cost(self, Hn: np.ndarray, dtype=np.float64, thr2: Optional[float] = None) -> np.ndarray:
+    def cost(self, Hn: np.ndarray, dtype=np.float64, thr2: float | None = None) -> np.ndarray:
         """MSAC cost ``[B]`` (normalised units) of a batch of hypotheses (threshold ``thr2``, default tau^2)."""
         rp, rl = self.residuals2(Hn, dtype)
         t = self.thr2 if thr2 is None else thr2
@@ -159,13 +158,13 @@ class HomographyProblem:
         self._sub = (np.ascontiguousarray(Sp[:, cp]), np.ascontiguousarray(Sl[:, cl]))
         return True
 
-    def inliers(self, Hn: np.ndarray, thr2: Optional[float] = None) -> Tuple[np.ndarray, np.ndarray]:
+    def inliers(self, Hn: np.ndarray, thr2: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         rp, rl = self.residuals2(Hn[None])
         t = self.thr2 if thr2 is None else thr2
         return rp[0] < t, rl[0] < t
 
     # ------------------------------------------------------------------------------ least squares
-    def lsq(self, inl_p: np.ndarray, inl_l: np.ndarray) -> Optional[np.ndarray]:
+    def lsq(self, inl_p: np.ndarray, inl_l: np.ndarray) -> np.ndarray | None:
         """Linear least squares (DLT) on the inliers of both types; ``None`` if degenerate."""
         rows = np.concatenate([self.rows[: self.N][inl_p], self.rows[self.N:][inl_l & self.line_ok]], 0)
         if rows.shape[0] < 4:
@@ -175,7 +174,7 @@ class HomographyProblem:
             return None
         return H
 
-    def refine(self, Hn: np.ndarray, inl_p: np.ndarray, inl_l: np.ndarray) -> Optional[np.ndarray]:
+    def refine(self, Hn: np.ndarray, inl_p: np.ndarray, inl_l: np.ndarray) -> np.ndarray | None:
         """Levenberg-Marquardt on the inliers' maximum-likelihood residuals (image 1, normalised units):
         the 2-D transfer error of every inlier point and the signed distances of both image-1 endpoints
         of every inlier line to its mapped image-0 line. ``H`` has 8 free entries (the largest one of the
@@ -283,7 +282,7 @@ def ml_jacobian(H: np.ndarray, x0: np.ndarray, L0: np.ndarray, E1: np.ndarray) -
     return np.concatenate(blocks, 0) if blocks else np.zeros((0, 9))
 
 
-def null_vector_normal(A: np.ndarray, rank_tol: float = 1e-6) -> Optional[np.ndarray]:
+def null_vector_normal(A: np.ndarray, rank_tol: float = 1e-6) -> np.ndarray | None:
     """Least-squares null vector of a tall ``A [R, 9]`` through the 9 x 9 normal matrix (well conditioned
     in Hartley-normalised coordinates, and cheaper than a thin SVD of a few thousand rows). ``None`` when
     the system is rank-deficient: second-smallest singular value < ``rank_tol`` x largest (squared, this

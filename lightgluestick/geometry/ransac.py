@@ -17,7 +17,6 @@ definition and success rule; docs/results.md ("Hybrid RANSAC") compares the two.
 from __future__ import annotations
 
 import math
-from typing import Dict, Optional, Tuple, Union
 
 import numpy as np
 import torch
@@ -31,10 +30,10 @@ __all__ = ["estimate_homography", "SOLVERS", "SOLVER_NAMES", "ESTIMATORS"]
 
 #: values of ``estimate_homography(solver=...)``: "hybrid" (default: one estimator, residual and inlier
 #: rule for points, lines and both, independent of the OpenCV build) or "opencv" (points only)
-ESTIMATORS: Tuple[str, ...] = ("hybrid", "opencv")
+ESTIMATORS: tuple[str, ...] = ("hybrid", "opencv")
 
 
-def _to_output(H: Optional[np.ndarray], info: dict, like: Optional[torch.Tensor]):
+def _to_output(H: np.ndarray | None, info: dict, like: torch.Tensor | None):
     if like is None:
         return H, info
     dtype = like.dtype if like.dtype.is_floating_point else torch.float64
@@ -50,21 +49,21 @@ def estimate_homography(
     lines0=None,
     lines1=None,
     threshold: float = 2.0,
-    seed: Union[int, np.random.Generator, None] = None,
+    seed: int | np.random.Generator | None = None,
     max_iters: int = 10000,
     min_iters: int = 100,
     confidence: float = 0.9999,
     refine: bool = True,
     batch_size: int = 256,
     lo_iters: int = 10,
-    solvers: Optional[Tuple[str, ...]] = None,
-    degeneracy_px: Optional[float] = None,
+    solvers: tuple[str, ...] | None = None,
+    degeneracy_px: float | None = None,
     preemptive: int = 256,
     refine_scale: float = 1.5,
-    min_inliers: Optional[int] = None,
+    min_inliers: int | None = None,
     allow_reflection: bool = False,
     solver: str = "hybrid",
-) -> Tuple[Optional[Union[np.ndarray, torch.Tensor]], Dict]:
+) -> tuple[np.ndarray | torch.Tensor | None, dict]:
     """Robust homography from point and/or line-segment matches (hybrid LO-MSAC, see the module doc).
 
     ``H`` is returned (``info["success"]``) only when a model was found and passes the success rule of
@@ -147,7 +146,7 @@ def _is_count(v, lo: int) -> bool:
 
 
 def _check_options(threshold, confidence, max_iters, min_iters, batch_size, lo_iters, preemptive, min_inliers,
-                   allow_reflection, solver, solvers, refine_scale, degeneracy_px) -> Tuple[np.ndarray, float, int]:
+                   allow_reflection, solver, solvers, refine_scale, degeneracy_px) -> tuple[np.ndarray, float, int]:
     """Validate the options of :func:`estimate_homography` (ValueError / TypeError naming the first bad one).
 
     Returns:
@@ -237,7 +236,7 @@ def _search_opencv(p0, p1, l0, l1, info: dict, threshold: float, max_iters: int,
 
 
 def _verified(prob: HomographyProblem, Hn: np.ndarray, info: dict, n_per_solver: np.ndarray, min_inliers: int,
-              tol_px: float, allow_reflection: bool, max_iters: int, confidence: float) -> Optional[np.ndarray]:
+              tol_px: float, allow_reflection: bool, max_iters: int, confidence: float) -> np.ndarray | None:
     """The success rule on a found model: the pixel-space H on success (``info`` filled), else None with
     ``info["reason"]``."""
     inl_p, inl_l = prob.inliers(Hn)
@@ -267,7 +266,7 @@ def _verified(prob: HomographyProblem, Hn: np.ndarray, info: dict, n_per_solver:
 
 
 def _opencv_magsac(p0: np.ndarray, p1: np.ndarray, prob: HomographyProblem, threshold: float, max_iters: int,
-                   confidence: float, seed: int) -> Optional[np.ndarray]:
+                   confidence: float, seed: int) -> np.ndarray | None:
     """``cv2.findHomography`` with the USAC_MAGSAC preset (OpenCV's ``setParameters``: uniform sampling,
     MAGSAC++ score, sigma-consensus LO with 75-point samples and 15 iterations), through ``UsacParams``
     so that ``seed`` sets the generator state. Returns ``Hn`` in ``prob``'s normalised coordinates."""

@@ -33,7 +33,6 @@ constraints; ``tests/geometry/test_homography.py`` checks the 2-D null space). 3
 from __future__ import annotations
 
 import math
-from typing import Optional, Tuple
 
 import numpy as np
 
@@ -44,8 +43,8 @@ __all__ = ["SOLVERS", "SOLVER_NAMES", "hybrid_search", "local_optimisation", "sa
            "point_triples_ok", "points_off_lines", "line_triples_ok"]
 
 #: minimal solvers as (number of points, number of lines)
-SOLVERS: Tuple[Tuple[int, int], ...] = ((4, 0), (3, 1), (1, 3), (0, 4))
-SOLVER_NAMES: Tuple[str, ...] = ("4P", "3P1L", "1P3L", "4L")
+SOLVERS: tuple[tuple[int, int], ...] = ((4, 0), (3, 1), (1, 3), (0, 4))
+SOLVER_NAMES: tuple[str, ...] = ("4P", "3P1L", "1P3L", "4L")
 _TRIPLES = {3: np.array([[0, 1, 2]]), 4: np.array([[0, 1, 2], [0, 1, 3], [0, 2, 3], [1, 2, 3]])}
 _SQRT2 = math.sqrt(2.0)
 #: share of each batch drawn uniformly over the feasible solvers. Without it a first model supported by
@@ -55,7 +54,7 @@ _EXPLORE = 0.1
 
 
 def sample_indices(rng: np.random.Generator, n: int, k: int, count: int,
-            p: Optional[np.ndarray] = None) -> np.ndarray:
+            p: np.ndarray | None = None) -> np.ndarray:
     """``[count, k]`` indices in ``[0, n)``, distinct within each row, uniform or with weights ``p``.
 
     Small populations use Efraimidis–Spirakis keys (weighted sampling without replacement); large ones
@@ -136,7 +135,7 @@ def line_triples_ok(U0: np.ndarray, U1: np.ndarray, tol: float) -> np.ndarray:
 
 def hybrid_search(prob: HomographyProblem, rng: np.random.Generator, info: dict, enabled: np.ndarray, tol_px: float, *,
                    max_iters: int, min_iters: int, confidence: float, batch_size: int, lo_iters: int,
-                   preemptive: int, refine: bool, refine_scale: float) -> Optional[np.ndarray]:
+                   preemptive: int, refine: bool, refine_scale: float) -> np.ndarray | None:
     """The hybrid LO-MSAC loop and the final refinement. Returns the best normalised ``Hn`` (or ``None``
     with ``info["reason"]`` set) and fills the search statistics of ``info``."""
     N = prob.N
@@ -295,7 +294,7 @@ def _refined(prob: HomographyProblem, best_H: np.ndarray, refine_scale: float, i
     return best_H
 
 
-def local_optimisation(prob: HomographyProblem, Hn: np.ndarray, cost: float, steps: int) -> Tuple[np.ndarray, float]:
+def local_optimisation(prob: HomographyProblem, Hn: np.ndarray, cost: float, steps: int) -> tuple[np.ndarray, float]:
     """LO-MSAC (Lebeda et al. 2012; docs/reference.md §4 "Options"): iterated least squares on the inliers
     of both types, squared threshold ``sqrt(2) tau^2`` shrinking linearly to ``tau^2`` at the 4th step."""
     best_H, best_c = Hn, cost

@@ -28,7 +28,6 @@ Rule 1 (a model was found at all) is the search's.
 from __future__ import annotations
 
 import math
-from typing import Tuple
 
 import numpy as np
 from scipy.special import gammainc
@@ -102,7 +101,7 @@ def found_confidence(prob: HomographyProblem, inl_p: np.ndarray, inl_l: np.ndarr
 
 
 def verify(prob: HomographyProblem, Hn: np.ndarray, inl_p: np.ndarray, inl_l: np.ndarray, n_per_solver: np.ndarray,
-            min_inliers: int, tol_px: float, allow_reflection: bool, searched_out: bool) -> Tuple[str, int]:
+            min_inliers: int, tol_px: float, allow_reflection: bool, searched_out: bool) -> tuple[str, int]:
     """Rules 2-5 of :func:`estimate_homography`'s success rule. Returns ``(reason, required)``,
     ``reason == ""`` when ``Hn`` (normalised coordinates) passes. ``searched_out``: the search stopped at
     ``max_iters`` (or its convergence is unknown), which enables rule 4."""

@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
-from typing import Any, Dict, Optional, Sequence, Tuple, Union
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import torch
 
 from ..weights import FEATURE_DIMS
 
-ArrayLike = Union[np.ndarray, torch.Tensor]
+ArrayLike = np.ndarray | torch.Tensor
 
 
 def _tensor(x: ArrayLike, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
@@ -18,8 +19,8 @@ def _tensor(x: ArrayLike, dtype: torch.dtype, device: torch.device) -> torch.Ten
 
 
 def view_inputs(i: int, nodes: ArrayLike, node_scores: ArrayLike, descriptors: ArrayLike,
-                lines_junc_idx: ArrayLike, line_scores: ArrayLike, image_size: Optional[Sequence[float]],
-                device: torch.device) -> Dict[str, Any]:
+                lines_junc_idx: ArrayLike, line_scores: ArrayLike, image_size: Sequence[float] | None,
+                device: torch.device) -> dict[str, Any]:
     """The matcher input keys of view ``i`` (batch size 1), as :meth:`Wireframe.matcher_inputs` builds them,
     from ``nodes`` ``[N, 2]`` (x, y) pixels as the matcher sees them (junctions first), ``node_scores`` ``[N]``,
     ``descriptors`` ``[N, D]``, ``lines_junc_idx`` ``[L, 2]`` (node of each endpoint; any integer or integral
@@ -40,7 +41,7 @@ def view_inputs(i: int, nodes: ArrayLike, node_scores: ArrayLike, descriptors: A
     desc = _tensor(descriptors, torch.float32, device)
     if desc.ndim != 2 or desc.shape[0] != n:
         raise ValueError(f"descriptors of view {i} must be [N, D] with N = {n} nodes, got {tuple(desc.shape)}")
-    view: Dict[str, torch.Tensor] = {}
+    view: dict[str, torch.Tensor] = {}
     if image_size is not None:
         w, h = (float(v) for v in image_size)
         view["image_size"] = torch.tensor([[w, h]], device=device)
@@ -59,8 +60,8 @@ def view_inputs(i: int, nodes: ArrayLike, node_scores: ArrayLike, descriptors: A
 DESCRIPTOR_DIM = FEATURE_DIMS
 
 
-def build_matcher(weights: Any = None, features: str = "aliked", input_dim: Optional[int] = None,
-                  device: Optional[Union[str, torch.device]] = None, **options: Any) -> torch.nn.Module:
+def build_matcher(weights: Any = None, features: str = "aliked", input_dim: int | None = None,
+                  device: str | torch.device | None = None, **options: Any) -> torch.nn.Module:
     """A LightGlueStick in eval mode on ``device`` (None: CUDA when available): ``weights`` (a name, a path;
     None: the package's default for ``features``), ``options`` (``depth_confidence``, ``width_confidence``,
     ``filter_threshold``; None values are left to the checkpoint)."""
@@ -76,7 +77,7 @@ def build_matcher(weights: Any = None, features: str = "aliked", input_dim: Opti
     return LightGlueStick(weights=weights, input_dim=dim, **opts).to(resolve_device(device)).eval()
 
 
-def extract_with_segments(frontend: Any, image: Any, segments: Any) -> Tuple[Any, Tuple[int, int]]:
+def extract_with_segments(frontend: Any, image: Any, segments: Any) -> tuple[Any, tuple[int, int]]:
     """``(wireframe, (W, H))``: the :class:`~lightgluestick.types.Wireframe` of ``image`` on the given
     ``segments`` ``[L, 2, 2]`` (original pixels, the package convention; scores: the front-end's default
     ``sqrt(length)``) and the original image's size."""

@@ -35,9 +35,10 @@ Outputs: ``matches0`` [B, N0] int64 (-1 = unmatched), ``matching_scores0`` [B, N
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from copy import copy
 from pathlib import Path
-from typing import Any, Dict, List, Mapping, Optional, Union
+from typing import Any
 
 import torch
 from torch import nn
@@ -46,7 +47,7 @@ from ..collection.checks import check_hloc_view
 from .common import DESCRIPTOR_DIM, build_matcher
 
 #: entries for ``hloc.match_features.confs`` (``output``: the matches file's stem, ``model``: the conf)
-confs: Dict[str, Dict[str, Any]] = {
+confs: dict[str, dict[str, Any]] = {
     "lightgluestick": {"output": "matches-lightgluestick", "model": {"name": "lightgluestick", "features": "aliked"}},
     "lightgluestick-disk": {"output": "matches-lightgluestick-disk",
                             "model": {"name": "lightgluestick", "features": "disk"}},
@@ -73,10 +74,10 @@ class HlocModel(nn.Module):
     """The call contract of hloc's ``BaseModel`` (``hloc/utils/base_model.py``) without hloc; a missing input
     key is a ``KeyError`` naming it (hloc asserts)."""
 
-    default_conf: Dict[str, Any] = {}
-    required_inputs: List[str] = []
+    default_conf: dict[str, Any] = {}
+    required_inputs: list[str] = []
 
-    def __init__(self, conf: Optional[Mapping[str, Any]] = None) -> None:
+    def __init__(self, conf: Mapping[str, Any] | None = None) -> None:
         nn.Module.__init__(self)  # not super(): with hloc's BaseModel mixed in, its __init__ would run twice
         if conf is not None and not isinstance(conf, Mapping):
             raise TypeError(f"conf must be a dict, got {type(conf).__name__}")
@@ -84,16 +85,16 @@ class HlocModel(nn.Module):
         self.required_inputs = copy(self.required_inputs)
         self._init(conf)
 
-    def forward(self, data: Mapping[str, Any]) -> Dict[str, Any]:
+    def forward(self, data: Mapping[str, Any]) -> dict[str, Any]:
         missing = [k for k in self.required_inputs if k not in data]
         if missing:
             raise KeyError(f"missing input key(s) {missing} (hloc's features file must hold them)")
         return self._forward(data)
 
-    def _init(self, conf: Dict[str, Any]) -> None:
+    def _init(self, conf: dict[str, Any]) -> None:
         raise NotImplementedError
 
-    def _forward(self, data: Mapping[str, Any]) -> Dict[str, Any]:
+    def _forward(self, data: Mapping[str, Any]) -> dict[str, Any]:
         raise NotImplementedError
 
 
@@ -108,14 +109,14 @@ class LightGlueStickHloc(HlocModel):
     SuperPoint front-end does), ``device`` (None: where hloc moves the model).
     """
 
-    default_conf: Dict[str, Any] = {
+    default_conf: dict[str, Any] = {
         "name": "lightgluestick", "features": "aliked", "weights": None, "input_dim": None,
         "depth_confidence": -1.0, "width_confidence": -1.0, "filter_threshold": None, "lines": True,
         "official_frontend": False, "device": "cpu",
     }
-    required_inputs: List[str] = ["keypoints0", "descriptors0", "keypoints1", "descriptors1"]
+    required_inputs: list[str] = ["keypoints0", "descriptors0", "keypoints1", "descriptors1"]
 
-    def _init(self, conf: Dict[str, Any]) -> None:
+    def _init(self, conf: dict[str, Any]) -> None:
         unknown = sorted(set(conf) - set(self.default_conf))
         if unknown:
             raise ValueError(f"unknown conf key(s) {unknown}; known: {sorted(self.default_conf)}")
@@ -125,7 +126,7 @@ class LightGlueStickHloc(HlocModel):
         #: the descriptor size the weights take
         self.input_dim = int(self.net.conf.input_dim)
 
-    def _view(self, data: Mapping[str, Any], i: int) -> Dict[str, Any]:
+    def _view(self, data: Mapping[str, Any], i: int) -> dict[str, Any]:
         check_hloc_view(data, i)  # shapes, dtypes and index ranges of what hloc read from the features file
         desc = data[f"descriptors{i}"]
         kp = data[f"keypoints{i}"]
@@ -146,7 +147,7 @@ class LightGlueStickHloc(HlocModel):
             size = torch.tensor([[float(w), float(h)]] * B)
         elif not self.conf["official_frontend"]:
             raise KeyError(f"image{i} or image_size{i} is needed for the matcher's normalisation")
-        out: Dict[str, Any] = {
+        out: dict[str, Any] = {
             f"keypoints{i}": kp.to(dev, torch.float32),
             f"descriptors{i}": desc.to(dev, torch.float32).transpose(1, 2).contiguous(),
         }
@@ -167,7 +168,7 @@ class LightGlueStickHloc(HlocModel):
             out[f"lines_junc_idx{i}"] = torch.zeros((B, 0, 2), dtype=torch.long, device=dev)
             out[f"line_scores{i}"] = torch.zeros((B, 0), device=dev)
             out[f"lines{i}"] = torch.zeros((B, 0, 2, 2), device=dev)
-        view: Dict[str, Any] = {}
+        view: dict[str, Any] = {}
         if size is not None and not self.conf["official_frontend"]:
             view["image_size"] = size.to(dev, torch.float32)
         out[f"view{i}"] = view
@@ -194,7 +195,7 @@ class LightGlueStickHloc(HlocModel):
                                  f"descriptors{i}", hint=f": {hint}")
 
     @torch.inference_mode()
-    def _forward(self, data: Mapping[str, Any]) -> Dict[str, Any]:
+    def _forward(self, data: Mapping[str, Any]) -> dict[str, Any]:
         for i in (0, 1):
             self._check_features(data, i)
         inputs = self._view(data, 0)
@@ -203,7 +204,7 @@ class LightGlueStickHloc(HlocModel):
         return {k: pred[k] for k in _OUTPUT_KEYS if k in pred}
 
 
-def install_hloc_shim(matchers_dir: Union[str, os.PathLike], name: str = "lightgluestick",
+def install_hloc_shim(matchers_dir: str | os.PathLike, name: str = "lightgluestick",
                       overwrite: bool = False) -> Path:
     """Write :data:`HLOC_SHIM` as ``<matchers_dir>/<name>.py`` (``matchers_dir``: hloc's ``hloc/matchers``
     folder; ``name``: what ``conf["model"]["name"]`` says). A different file already there is refused

@@ -63,9 +63,10 @@ import io
 import os
 import pickle
 import shutil
+from collections.abc import Callable, Iterable, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import Any, Callable, Dict, Iterable, List, Mapping, NamedTuple, Optional, Union
+from typing import Any, NamedTuple, Union
 
 import numpy as np
 import torch
@@ -94,7 +95,7 @@ class ExtractorOptions(NamedTuple):
     max_num_2d_segs: int = 3000
     do_merge_lines: bool = False
     visualize: bool = False
-    weight_path: Optional[Path] = None
+    weight_path: Path | None = None
 
 
 class MatcherOptions(NamedTuple):
@@ -106,7 +107,7 @@ class MatcherOptions(NamedTuple):
     topk: int = 0
     n_neighbors: int = 20
     n_jobs: int = 1
-    weight_path: Optional[Path] = None
+    weight_path: Path | None = None
 
 
 # ---------------------------------------------------------------------------------------------- helpers
@@ -187,7 +188,7 @@ class _ArraysOnlyUnpickler(pickle.Unpickler):
                                      f"numpy arrays in a dict")
 
 
-def read_matches_npy(fname: PathLike) -> Dict[int, np.ndarray]:
+def read_matches_npy(fname: PathLike) -> dict[int, np.ndarray]:
     """``{neighbour id: [n, 2] int64}`` from a matches file in LIMAP's format (``limapio.save_npy`` of a
     dict: a ``.npy`` of one pickled object), without executing code: the pickle may name only numpy's
     array constructors (:class:`_ArraysOnlyUnpickler`); anything else, or another layout, is a ValueError
@@ -211,7 +212,7 @@ def read_matches_npy(fname: PathLike) -> Dict[int, np.ndarray]:
     item = obj.item() if isinstance(obj, np.ndarray) and obj.dtype == object and obj.shape == () else obj
     if not isinstance(item, dict):
         raise ValueError(f"'{path}' does not hold a dict of matches (got {type(item).__name__})")
-    out: Dict[int, np.ndarray] = {}
+    out: dict[int, np.ndarray] = {}
     for k, v in item.items():
         if isinstance(k, bool) or not isinstance(k, (int, np.integer)):
             raise ValueError(f"'{path}': key {k!r} is not an image id")
@@ -257,7 +258,7 @@ class LightGlueStickExtractor:
             ``max_keypoints``, ``resize``, ...). ``max_lines`` does not apply: given segments are all used.
     """
 
-    def __init__(self, options: Any = None, device: Optional[Union[str, torch.device]] = None,
+    def __init__(self, options: Any = None, device: str | torch.device | None = None,
                  frontend: Any = None, pixel_offset: float = LSD_PIXEL_OFFSET, **frontend_options: Any) -> None:
         from ..frontend import Frontend
 
@@ -281,13 +282,13 @@ class LightGlueStickExtractor:
     def get_module_name(self) -> str:
         return MODULE_NAME
 
-    def extract(self, image_path: PathLike, segs: Any) -> Dict[str, np.ndarray]:
+    def extract(self, image_path: PathLike, segs: Any) -> dict[str, np.ndarray]:
         """The descinfo of ``segs`` ``[N, 4]`` or ``[N, 5]`` (x1, y1, x2, y2[, score] in LIMAP's detector
         pixels) in the image at ``image_path``."""
         arr = _segments(segs)  # checked before the image is decoded
         return self.compute_descinfo(read_image_as_limap(image_path), arr)
 
-    def compute_descinfo(self, image: Any, segs: Any) -> Dict[str, np.ndarray]:
+    def compute_descinfo(self, image: Any, segs: Any) -> dict[str, np.ndarray]:
         """The descinfo (module docstring) of ``segs`` in ``image`` (``[H, W]`` or ``[H, W, 3]`` RGB array,
         or anything :meth:`Frontend.extract` reads), ``segs`` in the pixels LIMAP's detector gives."""
         arr = _segments(segs)
@@ -330,7 +331,7 @@ class LightGlueStickExtractor:
         _write_beside(fname, fname.with_name(f".{fname.stem}.{os.getpid()}.tmp.npz"),
                       lambda tmp: np.savez(tmp, **{k: np.asarray(v) for k, v in descinfo.items()}))
 
-    def read_descinfo(self, descinfo_folder: PathLike, img_id: int) -> Dict[str, np.ndarray]:
+    def read_descinfo(self, descinfo_folder: PathLike, img_id: int) -> dict[str, np.ndarray]:
         fname = self.get_descinfo_fname(descinfo_folder, img_id)
         if not fname.is_file():
             raise FileNotFoundError(f"no descinfo for image {img_id!r}: '{fname}'")
@@ -389,9 +390,9 @@ class LightGlueStickLineMatcher:
             checkpoint's). Defaults: no early exit, no pruning (reproducible).
     """
 
-    def __init__(self, extractor: Any, options: Any = None, device: Optional[Union[str, torch.device]] = None,
-                 weights: Any = None, matcher: Optional[torch.nn.Module] = None, depth_confidence: Optional[float] = -1.0,
-                 width_confidence: Optional[float] = -1.0, filter_threshold: Optional[float] = None) -> None:
+    def __init__(self, extractor: Any, options: Any = None, device: str | torch.device | None = None,
+                 weights: Any = None, matcher: torch.nn.Module | None = None, depth_confidence: float | None = -1.0,
+                 width_confidence: float | None = -1.0, filter_threshold: float | None = None) -> None:
         options = MatcherOptions() if options is None else options
         self.extractor = extractor
         for name, allowed, ok in (("topk", " >= 0", lambda v: v >= 0), ("n_neighbors", "", lambda v: True)):
@@ -425,10 +426,10 @@ class LightGlueStickLineMatcher:
     def check_compatibility(self, extractor: Any) -> bool:
         return extractor.get_module_name() == MODULE_NAME
 
-    def _inputs(self, d0: Mapping[str, Any], d1: Mapping[str, Any]) -> Dict[str, Any]:
+    def _inputs(self, d0: Mapping[str, Any], d1: Mapping[str, Any]) -> dict[str, Any]:
         _check_descinfo(d0, "descinfo1")
         _check_descinfo(d1, "descinfo2")
-        data: Dict[str, Any] = {}
+        data: dict[str, Any] = {}
         for i, d in enumerate((d0, d1)):
             size = np.asarray(d["matcher_image_size"]).reshape(-1)
             data.update(view_inputs(i, d["junctions"], d["junc_scores"], np.asarray(d["junc_desc"]).T,
@@ -474,7 +475,7 @@ class LightGlueStickLineMatcher:
     def get_matches_folder(self, output_folder: PathLike) -> Path:
         return _path(output_folder, "output_folder") / f"{self.get_module_name()}_n{self.n_neighbors}_top{self.topk}"
 
-    def read_descinfo(self, descinfo_folder: PathLike, idx: int) -> Dict[str, np.ndarray]:
+    def read_descinfo(self, descinfo_folder: PathLike, idx: int) -> dict[str, np.ndarray]:
         return self.extractor.read_descinfo(descinfo_folder, idx)
 
     def get_match_filename(self, matches_folder: PathLike, idx: int) -> Path:
@@ -486,12 +487,12 @@ class LightGlueStickLineMatcher:
         folder.mkdir(parents=True, exist_ok=True)
         save_matches_npy(self.get_match_filename(folder, idx), matches)
 
-    def read_match(self, matches_folder: PathLike, idx: int) -> Dict[int, np.ndarray]:
+    def read_match(self, matches_folder: PathLike, idx: int) -> dict[int, np.ndarray]:
         """The matches :meth:`save_match` (or LIMAP) wrote for image ``idx``, read without running code
         (:func:`read_matches_npy`)."""
         return read_matches_npy(self.get_match_filename(matches_folder, idx))
 
-    def _match_lists(self, output_folder: PathLike, lists: Mapping[int, List[int]], descinfo_folder: PathLike,
+    def _match_lists(self, output_folder: PathLike, lists: Mapping[int, list[int]], descinfo_folder: PathLike,
                      skip_exists: bool) -> Path:
         from tqdm import tqdm
 
@@ -520,7 +521,7 @@ class LightGlueStickLineMatcher:
                 pass
         return folder
 
-    def match_all_neighbors(self, output_folder: PathLike, image_ids: Iterable[int], neighbors: Mapping[int, List[int]],
+    def match_all_neighbors(self, output_folder: PathLike, image_ids: Iterable[int], neighbors: Mapping[int, list[int]],
                             descinfo_folder: PathLike, skip_exists: bool = False) -> Path:
         """LIMAP's ``BaseMatcher.match_all_neighbors``: each image against its ``neighbors[img_id]``, one
         ``matches_<id>.npy`` each in the returned ``get_matches_folder(output_folder)`` (module docstring: Folders)."""
@@ -540,11 +541,11 @@ class LightGlueStickLineMatcher:
 
 # ------------------------------------------------------------------------------------ LIMAP's registry
 #: what :func:`register` replaced: ``{(module name, attribute): original}``; restored by :func:`unregister`
-_PATCHED: Dict[tuple, Callable[..., Any]] = {}
-_CONFIG: Dict[str, Any] = {}
+_PATCHED: dict[tuple, Callable[..., Any]] = {}
+_CONFIG: dict[str, Any] = {}
 
 
-def _limap_line_modules() -> Dict[str, Any]:
+def _limap_line_modules() -> dict[str, Any]:
     """LIMAP 2's line modules (``limap.image.line``, its ``register_*`` and ``line_ops``), or an ImportError
     saying what was found instead."""
     import importlib
@@ -566,7 +567,7 @@ def _limap_line_modules() -> Dict[str, Any]:
     return mods
 
 
-def register(*, device: Optional[Union[str, torch.device]] = None, weights: Any = None,
+def register(*, device: str | torch.device | None = None, weights: Any = None,
              pixel_offset: float = LSD_PIXEL_OFFSET, **frontend_options: Any) -> None:
     """Add ``"lightgluestick"`` to LIMAP 2's extractor and matcher registries.
 

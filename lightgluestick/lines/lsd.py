@@ -37,14 +37,15 @@ from __future__ import annotations
 
 import math
 import threading
-from typing import Any, Dict, Optional, Sequence, Tuple, Union
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import torch
 
 from ..types import ImageSize, Lines
 
-ImageLike = Union[torch.Tensor, np.ndarray]
+ImageLike = torch.Tensor | np.ndarray
 
 METHODS = ("opencv", "pytlsd")
 
@@ -54,7 +55,7 @@ _REFINE = {"none": 0, "std": 1, "adv": 2}
 #: OpenCV presets. ``"pytlsd_like"`` (the default) = pytlsd's parameters (docs/reference.md §5.1,
 #: TLSD PYAPI.cpp): advanced refinement, density_th 0, log_eps 0; ``"opencv_default"`` =
 #: ``cv2.createLineSegmentDetector()``'s defaults (REFINE_STD, density_th 0.7).
-OPENCV_PRESETS: Dict[str, Dict[str, Any]] = {
+OPENCV_PRESETS: dict[str, dict[str, Any]] = {
     "pytlsd_like": dict(refine="adv", scale=0.8, sigma_scale=0.6, quant=2.0, ang_th=22.5, log_eps=0.0,
                         density_th=0.0, n_bins=1024),
     "opencv_default": dict(refine="std", scale=0.8, sigma_scale=0.6, quant=2.0, ang_th=22.5, log_eps=0.0,
@@ -63,11 +64,11 @@ OPENCV_PRESETS: Dict[str, Dict[str, Any]] = {
 DEFAULT_OPENCV_PRESET = "pytlsd_like"
 
 # pytlsd 0.0.2 ``lsd(img, scale, sigma_scale, density_th)`` defaults (TLSD src/PYAPI.cpp#L39-52).
-PYTLSD_DEFAULTS: Dict[str, Any] = dict(scale=0.8, sigma_scale=0.6, density_th=0.0)
+PYTLSD_DEFAULTS: dict[str, Any] = dict(scale=0.8, sigma_scale=0.6, density_th=0.0)
 
 
 # ---------------------------------------------------------------------------------------------- image handling
-def to_gray_float(image: ImageLike) -> Tuple[torch.Tensor, ImageSize, torch.device]:
+def to_gray_float(image: ImageLike) -> tuple[torch.Tensor, ImageSize, torch.device]:
     """``(gray [H, W] float32 in [0, 1] on CPU, (W, H), the device results go back to)`` of a checked image.
 
     Accepted: float tensor ``[H, W]``, ``[C, H, W]`` or ``[1, C, H, W]`` (C = 1 or 3, values in [0, 1]);
@@ -133,7 +134,7 @@ def lsd_input_uint8(gray: torch.Tensor) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------------- ranking rule
-def rank_segments(raw: np.ndarray, min_length: float, max_lines: Optional[int]) -> Tuple[np.ndarray, np.ndarray]:
+def rank_segments(raw: np.ndarray, min_length: float, max_lines: int | None) -> tuple[np.ndarray, np.ndarray]:
     """Official LSD filter (docs/reference.md §5.1; LGS ``lsd.py#L53-68``) on ``raw`` ``[n, 5]`` float32
     ``x1, y1, x2, y2, precision`` (the detector's coordinates): ``(order, scores)``, int64 rows of ``raw``
     (best first, stable for ties) and their float32 ``precision * sqrt(length)``."""
@@ -147,7 +148,7 @@ def rank_segments(raw: np.ndarray, min_length: float, max_lines: Optional[int]) 
     return keep[order].astype(np.int64), scores[order].astype(np.float32)
 
 
-def clip_segments(segments: np.ndarray, image_size: ImageSize) -> Tuple[np.ndarray, np.ndarray]:
+def clip_segments(segments: np.ndarray, image_size: ImageSize) -> tuple[np.ndarray, np.ndarray]:
     """Clip ``segments`` ``[n, 2, 2]`` (x, y, package convention) to the pixel centres ``[0, W - 1] x
     [0, H - 1]`` of ``image_size`` ``(W, H)`` along their own line (Liang-Barsky: the direction is kept;
     LSD's rectangles can reach a few pixels past the border). Returns ``(clipped [n, 2, 2] float32, valid
@@ -218,7 +219,7 @@ class LineDetector:
     See the module docstring for the coordinate conversions and the tie rule.
     """
 
-    def __init__(self, method: str = "opencv", max_lines: Optional[int] = 250, min_length: float = 15.0,
+    def __init__(self, method: str = "opencv", max_lines: int | None = 250, min_length: float = 15.0,
                  official_coordinates: bool = False, clip: bool = True, **options: Any) -> None:
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")
@@ -263,12 +264,12 @@ class LineDetector:
         # safe to share (two threads on one detector corrupted the heap or returned wrong segments)
         self._local = threading.local()
 
-    def __getstate__(self) -> Dict[str, Any]:  # picklable (worker processes): the OpenCV objects stay behind
+    def __getstate__(self) -> dict[str, Any]:  # picklable (worker processes): the OpenCV objects stay behind
         state = dict(self.__dict__)
         state.pop("_local", None)
         return state
 
-    def __setstate__(self, state: Dict[str, Any]) -> None:
+    def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
         self._local = threading.local()
 
@@ -345,7 +346,7 @@ class LineDetector:
         )
 
 
-def detect_lines(image: ImageLike, method: str = "opencv", max_lines: Optional[int] = 250, min_length: float = 15.0,
+def detect_lines(image: ImageLike, method: str = "opencv", max_lines: int | None = 250, min_length: float = 15.0,
                  **options: Any) -> Lines:
     """``LineDetector(method, max_lines, min_length, **options)(image)``: :class:`Lines` of ``image`` (as
     :func:`to_gray_float` takes it); ``method`` ``"opencv"`` (default, permissive) or ``"pytlsd"`` (optional,
@@ -353,9 +354,9 @@ def detect_lines(image: ImageLike, method: str = "opencv", max_lines: Optional[i
     return LineDetector(method=method, max_lines=max_lines, min_length=min_length, **options)(image)
 
 
-def lines_from_segments(segments: Union[torch.Tensor, np.ndarray, Sequence],
-                        scores: Optional[Union[torch.Tensor, np.ndarray, Sequence]] = None,
-                        image_size: Optional[ImageSize] = None) -> Lines:
+def lines_from_segments(segments: torch.Tensor | np.ndarray | Sequence,
+                        scores: torch.Tensor | np.ndarray | Sequence | None = None,
+                        image_size: ImageSize | None = None) -> Lines:
     """Wrap user-given segments as :class:`Lines` (no reordering: row ``l`` stays row ``l``).
 
     Args:

@@ -18,8 +18,8 @@ Coordinates come out in whatever convention the lines and keypoints share (packa
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable, Optional
 
 import numpy as np
 import torch
@@ -158,7 +158,7 @@ def keypoints_near_endpoints(points: torch.Tensor, segments: torch.Tensor, radiu
 
 
 def assemble_wireframe(features: Features, lines: Lines, junctions: Junctions, junction_descriptors: torch.Tensor,
-                       radius: float = 3.0, keypoint_removal_points: Optional[torch.Tensor] = None) -> Wireframe:
+                       radius: float = 3.0, keypoint_removal_points: torch.Tensor | None = None) -> Wireframe:
     """Join junctions and keypoints into a :class:`Wireframe` (docs/reference.md §5.1 items 2, 7).
 
     Args:
@@ -222,7 +222,7 @@ def assemble_wireframe(features: Features, lines: Lines, junctions: Junctions, j
 
 
 def build_wireframe(features: Features, lines: Lines, describe: Callable[[torch.Tensor], torch.Tensor],
-                    radius: float = 3.0, keypoint_removal_points: Optional[torch.Tensor] = None) -> Wireframe:
+                    radius: float = 3.0, keypoint_removal_points: torch.Tensor | None = None) -> Wireframe:
     """:func:`merge_endpoints` + ``describe(junctions [J, 2]) -> [J, D]`` (the features' ``D``; not called
     when ``J = 0``) + :func:`assemble_wireframe`."""
     if not callable(describe):

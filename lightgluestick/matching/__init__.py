@@ -11,8 +11,7 @@
 from __future__ import annotations
 
 from .checkpoints import load_weights_into, read_checkpoint, save_checkpoint
-from .lightgluestick import (FEATURE_DIMS, LightGlueStick, LightGlueStickConfig, convert_lightglue, pad_batch,
-                             split_batch)
+from .lightgluestick import FEATURE_DIMS, LightGlueStick, LightGlueStickConfig, convert_lightglue, pad_batch, split_batch
 from .validate import check_descriptor_dim, validate_inputs
 
 __all__ = ["LightGlueStick", "LightGlueStickConfig", "FEATURE_DIMS", "pad_batch", "split_batch", "validate_inputs",

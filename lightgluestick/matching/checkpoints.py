@@ -48,9 +48,10 @@ import math
 import os
 import pickle
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Dict, List, Mapping, Optional, Tuple, Union
+from typing import Any
 
 import torch
 from torch import nn
@@ -64,7 +65,7 @@ FORMAT_VERSION = 1
 #: Architecture entries of the config that must agree between a checkpoint and a model.
 ARCH_KEYS = ("input_dim", "descriptor_dim", "n_layers", "num_heads")
 
-WeightsArg = Union[str, os.PathLike, Mapping[str, Any]]
+WeightsArg = str | os.PathLike | Mapping[str, Any]
 
 _LINE_LAYER = re.compile(r"^transformers\.(\d+)\.line_layer\.(.+)$")
 _LINE_HEAD = re.compile(r"^log_assignment\.(\d+)\.(final_proj_line|endp_matchability)\.(.+)$")
@@ -88,10 +89,10 @@ class LoadInfo:
 
     format: str
     layout: str
-    filled: Tuple[str, ...] = ()
-    ignored: Tuple[str, ...] = ()
-    config: Dict[str, Any] = field(default_factory=dict)
-    meta: Dict[str, Any] = field(default_factory=dict)
+    filled: tuple[str, ...] = ()
+    ignored: tuple[str, ...] = ()
+    config: dict[str, Any] = field(default_factory=dict)
+    meta: dict[str, Any] = field(default_factory=dict)
     source: str = "<dict>"
 
 
@@ -105,7 +106,7 @@ def confidence_thresholds(n_layers: int) -> torch.Tensor:
     return torch.tensor(vals, dtype=torch.float64).float()
 
 
-def _listing(items: List[str]) -> str:
+def _listing(items: list[str]) -> str:
     items = list(items)
     head = ", ".join(items[:_MAX_LISTED])
     if len(items) > _MAX_LISTED:
@@ -117,7 +118,7 @@ def _shape(t: torch.Tensor) -> str:
     return "[" + ", ".join(str(s) for s in t.shape) + "]"
 
 
-def _model_conf(model: nn.Module) -> Dict[str, Any]:
+def _model_conf(model: nn.Module) -> dict[str, Any]:
     conf = getattr(model, "conf", None)
     if conf is None:
         return {}
@@ -136,7 +137,7 @@ def _n_layers(model: nn.Module, expected: Mapping[str, torch.Tensor]) -> int:
     return int(n)
 
 
-def _read(weights: Union[str, os.PathLike], download: bool, allow_pickle: bool) -> Tuple[Any, str]:
+def _read(weights: str | os.PathLike, download: bool, allow_pickle: bool) -> tuple[Any, str]:
     """Load a checkpoint file given a registry name or a path (CPU, ``weights_only`` unless allowed)."""
     from lightgluestick.weights import resolve
 
@@ -221,7 +222,7 @@ def check_finite(state: Mapping[str, Any], what: str) -> None:
                          f"are damaged or come from a diverged training")
 
 
-def _unwrap(obj: Any) -> Tuple[str, Dict[str, Any], Tuple[str, ...], Dict[str, Any]]:
+def _unwrap(obj: Any) -> tuple[str, dict[str, Any], tuple[str, ...], dict[str, Any]]:
     """``(kind, flat state dict, ignored keys, own-format record)`` of a loaded checkpoint; kind
     ``"lightgluestick"`` (ours) or ``"named"`` (official or LightGlue names, prefix stripped)."""
     if not isinstance(obj, Mapping):
@@ -233,7 +234,7 @@ def _unwrap(obj: Any) -> Tuple[str, Dict[str, Any], Tuple[str, ...], Dict[str, A
         return "lightgluestick", dict(sd), (), dict(obj)
     if "format" in obj and isinstance(obj.get("format"), str):
         raise ValueError(f"unknown checkpoint format {obj['format']!r} (expected {FORMAT_NAME!r})")
-    ignored: Tuple[str, ...] = ()
+    ignored: tuple[str, ...] = ()
     if "model" in obj and isinstance(obj["model"], Mapping):
         # glue-factory experiment: {"model": TwoViewPipeline.state_dict(), "optimizer", "conf", ...}
         ignored = tuple(f"<top>.{k}" for k in obj if k != "model")
@@ -268,8 +269,8 @@ def _is_lightglue(sd: Mapping[str, Any]) -> bool:
 _LEGACY_UNUSED = re.compile(r"^log_assignment\.\d+\.r$")
 
 
-def _rename_lightglue(sd: Mapping[str, torch.Tensor]) -> Dict[str, torch.Tensor]:
-    out: Dict[str, torch.Tensor] = {}
+def _rename_lightglue(sd: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    out: dict[str, torch.Tensor] = {}
     for k, v in sd.items():
         if _LEGACY_UNUSED.match(k):
             continue
@@ -281,7 +282,7 @@ def _rename_lightglue(sd: Mapping[str, torch.Tensor]) -> Dict[str, torch.Tensor]
     return out
 
 
-def _validate(sd: Mapping[str, torch.Tensor], expected: Mapping[str, torch.Tensor], optional: Tuple[str, ...],
+def _validate(sd: Mapping[str, torch.Tensor], expected: Mapping[str, torch.Tensor], optional: tuple[str, ...],
               what: str) -> None:
     """Unknown keys, missing keys (beyond ``optional``) and wrong shapes -> one ValueError naming them."""
     unknown = sorted(k for k in sd if k not in expected)
@@ -315,8 +316,8 @@ def _load_exact(model: nn.Module, full: Mapping[str, torch.Tensor]) -> None:
 
 
 def _complete_official(
-    sd: Dict[str, torch.Tensor], expected: Mapping[str, torch.Tensor], n_layers: int, what: str
-) -> Tuple[Dict[str, torch.Tensor], str, Tuple[str, ...]]:
+    sd: dict[str, torch.Tensor], expected: Mapping[str, torch.Tensor], n_layers: int, what: str
+) -> tuple[dict[str, torch.Tensor], str, tuple[str, ...]]:
     last = f"token_confidence.{n_layers - 1}.token.0."
     last_keys = tuple(k for k in expected if k.startswith(last))
     buffer_keys = tuple(k for k in ("confidence_thresholds",) if k in expected)
@@ -336,10 +337,10 @@ def _complete_official(
 
 
 def _filled_confidence(
-    expected: Mapping[str, torch.Tensor], n_layers: int, keys: Tuple[str, ...]
-) -> Dict[str, torch.Tensor]:
+    expected: Mapping[str, torch.Tensor], n_layers: int, keys: tuple[str, ...]
+) -> dict[str, torch.Tensor]:
     """Zero head for a missing last confidence head, the formula for a missing threshold buffer."""
-    out: Dict[str, torch.Tensor] = {}
+    out: dict[str, torch.Tensor] = {}
     for k in keys:
         if k == "confidence_thresholds":
             out[k] = confidence_thresholds(n_layers).reshape(expected[k].shape)
@@ -349,8 +350,8 @@ def _filled_confidence(
 
 
 def _complete_lightglue(
-    sd: Dict[str, torch.Tensor], expected: Mapping[str, torch.Tensor], n_layers: int, what: str
-) -> Tuple[Dict[str, torch.Tensor], Tuple[str, ...]]:
+    sd: dict[str, torch.Tensor], expected: Mapping[str, torch.Tensor], n_layers: int, what: str
+) -> tuple[dict[str, torch.Tensor], tuple[str, ...]]:
     sd = _rename_lightglue(sd)
     line_keys = tuple(k for k in expected if _LINE_LAYER.match(k) or _LINE_HEAD.match(k))
     last = f"token_confidence.{n_layers - 1}.token.0."
@@ -364,7 +365,7 @@ def _complete_lightglue(
     if last_present and len(last_present) != len([k for k in conf_keys if k.startswith(last)]):
         raise ValueError(f"{what}: incomplete confidence head {last}*: only {_listing(last_present)}")
     full = dict(sd)
-    filled: List[str] = []
+    filled: list[str] = []
     conf_absent = tuple(k for k in conf_keys if k not in sd)
     full.update(_filled_confidence(expected, n_layers, conf_absent))
     filled += conf_absent
@@ -399,7 +400,7 @@ def _check_config(stored: Mapping[str, Any], model: nn.Module, what: str) -> Non
 
 
 def load_weights_into(model: nn.Module, weights: WeightsArg, *, download: bool = False, allow_pickle: bool = False,
-                      source: Optional[str] = None) -> LoadInfo:
+                      source: str | None = None) -> LoadInfo:
     """Fill ``model`` (a LightGlueStick, whose ``state_dict()`` is the reference) from a checkpoint, after
     checking every key and shape; returns the :class:`LoadInfo`.
 
@@ -458,7 +459,7 @@ def load_weights_into(model: nn.Module, weights: WeightsArg, *, download: bool =
     return LoadInfo("official", layout, filled, ignored, {}, {}, source)
 
 
-def _config_for_saving(model: nn.Module) -> Dict[str, Any]:
+def _config_for_saving(model: nn.Module) -> dict[str, Any]:
     conf = _model_conf(model)
     conf.pop("weights", None)  # a path or a name is not part of the architecture
     bad = {k: type(v).__name__ for k, v in conf.items() if not isinstance(v, (bool, int, float, str, type(None)))}
@@ -467,7 +468,7 @@ def _config_for_saving(model: nn.Module) -> Dict[str, Any]:
     return conf
 
 
-def save_checkpoint(model: nn.Module, path: Union[str, os.PathLike], meta: Optional[Mapping[str, Any]] = None,
+def save_checkpoint(model: nn.Module, path: str | os.PathLike, meta: Mapping[str, Any] | None = None,
                     half: bool = True) -> Path:
     """Write ``model`` in our format (``conf`` as ``config``, without ``weights``) to ``path`` (through a
     temporary name) and return it. ``meta``: free JSON-like information. ``half``: parameters in float16
@@ -475,8 +476,8 @@ def save_checkpoint(model: nn.Module, path: Union[str, os.PathLike], meta: Optio
     from lightgluestick import __version__
 
     params = {name for name, _ in model.named_parameters()}
-    unique: Dict[Tuple[Any, ...], torch.Tensor] = {}
-    state: Dict[str, torch.Tensor] = {}
+    unique: dict[tuple[Any, ...], torch.Tensor] = {}
+    state: dict[str, torch.Tensor] = {}
     for k, v in model.state_dict().items():
         t = v.detach().to("cpu")
         if t.is_floating_point():
@@ -500,7 +501,7 @@ def save_checkpoint(model: nn.Module, path: Union[str, os.PathLike], meta: Optio
     return path
 
 
-def read_checkpoint(weights: Union[str, os.PathLike], *, download: bool = False) -> Dict[str, Any]:
+def read_checkpoint(weights: str | os.PathLike, *, download: bool = False) -> dict[str, Any]:
     """The record of a file in our format (checked: format name and version), without building a model."""
     obj, source = _read(weights, download, allow_pickle=False)
     if not isinstance(obj, Mapping) or obj.get("format") != FORMAT_NAME:
@@ -510,7 +511,7 @@ def read_checkpoint(weights: Union[str, os.PathLike], *, download: bool = False)
     return dict(obj)
 
 
-def read_weights(weights: WeightsArg, *, download: bool = False, allow_pickle: bool = False) -> Tuple[Any, str]:
+def read_weights(weights: WeightsArg, *, download: bool = False, allow_pickle: bool = False) -> tuple[Any, str]:
     """``(checkpoint object, source)`` of a registry name, a path (read on the CPU, ``weights_only`` unless
     ``allow_pickle``) or an already loaded dict (returned as it is, source ``"<dict>"``)."""
     if isinstance(weights, Mapping):
@@ -525,7 +526,7 @@ def is_own_format(obj: Any) -> bool:
     return isinstance(obj, Mapping) and obj.get("format") == FORMAT_NAME
 
 
-def own_record(obj: Mapping[str, Any]) -> Dict[str, Any]:
+def own_record(obj: Mapping[str, Any]) -> dict[str, Any]:
     """A loaded checkpoint of our format, checked (a ValueError names the top-level keys otherwise)."""
     if not is_own_format(obj):
         raise ValueError(f"not a {FORMAT_NAME} checkpoint: top-level keys {_listing(sorted(map(str, obj)))}")
@@ -533,7 +534,7 @@ def own_record(obj: Mapping[str, Any]) -> Dict[str, Any]:
     return dict(obj)
 
 
-def checkpoint_input_dim(obj: Any) -> Optional[int]:
+def checkpoint_input_dim(obj: Any) -> int | None:
     """The descriptor size a loaded checkpoint expects: the stored ``input_dim`` of our format, the input
     projection's width of a LightGlue file, else None (official files: the model's default)."""
     if not isinstance(obj, Mapping):
@@ -550,11 +551,11 @@ def checkpoint_input_dim(obj: Any) -> Optional[int]:
 TRAINED_FRONTEND_KEYS = ("merge_radius",)
 
 
-def trained_frontend(meta: Optional[Mapping[str, Any]]) -> Dict[str, Any]:
+def trained_frontend(meta: Mapping[str, Any] | None) -> dict[str, Any]:
     """The front-end settings stored in a checkpoint's ``meta`` (our format): ``{"merge_radius": 4.0}`` for
     weights trained at radius 4, ``{}`` when the file says nothing (then the front-end's defaults apply).
     A stored value that is not a positive number is a ValueError naming it."""
-    out: Dict[str, Any] = {}
+    out: dict[str, Any] = {}
     if not isinstance(meta, Mapping):
         return out
     for source in ("recipe", "frontend"):  # "frontend" (explicit) wins over the training recipe
@@ -571,7 +572,7 @@ def trained_frontend(meta: Optional[Mapping[str, Any]]) -> Dict[str, Any]:
     return out
 
 
-def lightglue_input_dim(sd: Mapping[str, torch.Tensor]) -> Optional[int]:
+def lightglue_input_dim(sd: Mapping[str, torch.Tensor]) -> int | None:
     """Descriptor size of a LightGlue state dict (``input_proj`` in), or None when it has no input_proj."""
     w = sd.get("input_proj.weight")
     if w is None:

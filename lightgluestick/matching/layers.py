@@ -16,7 +16,7 @@ Masks: ``True`` means "a real entry". ``node_mask`` ``[B, N]`` and ``line_mask``
 from __future__ import annotations
 
 import math
-from typing import List, NamedTuple, Optional, Tuple
+from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
@@ -36,7 +36,7 @@ __all__ = [
 
 
 def normalize_keypoints(
-    kpts: torch.Tensor, size: Optional[torch.Tensor] = None, mask: Optional[torch.Tensor] = None
+    kpts: torch.Tensor, size: torch.Tensor | None = None, mask: torch.Tensor | None = None
 ) -> torch.Tensor:
     """``kpts`` ``[B, N, 2]`` (x, y) pixels mapped to roughly ``[-1, 1]``, dtype kept:
     ``k' = (k - size / 2) / (max(size) / 2)`` (docs/reference.md §5.2, LGS #L33-44).
@@ -84,7 +84,7 @@ class LearnableFourierPositionalEncoding(nn.Module):
     (``c0, c0, c1, c1, ...``) to the head dimension, shared by all heads.
     """
 
-    def __init__(self, M: int, dim: int, F_dim: Optional[int] = None, gamma: float = 1.0) -> None:
+    def __init__(self, M: int, dim: int, F_dim: int | None = None, gamma: float = 1.0) -> None:
         super().__init__()
         F_dim = F_dim if F_dim is not None else dim
         self.gamma = gamma
@@ -112,7 +112,7 @@ class TokenConfidence(nn.Module):
         """``[B, N, D]`` -> ``[B, N]`` logits before the sigmoid (descriptors detached)."""
         return self.token[0](desc.detach()).squeeze(-1)
 
-    def forward(self, desc0: torch.Tensor, desc1: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, desc0: torch.Tensor, desc1: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return self.token(desc0.detach()).squeeze(-1), self.token(desc1.detach()).squeeze(-1)
 
 
@@ -163,7 +163,7 @@ class SelfBlock(nn.Module):
         return x + self.ffn(torch.cat([x, message], -1))
 
     def forward(
-        self, x: torch.Tensor, encoding: torch.Tensor, key_mask: Optional[torch.Tensor] = None
+        self, x: torch.Tensor, encoding: torch.Tensor, key_mask: torch.Tensor | None = None
     ) -> torch.Tensor:
         """``x`` ``[B, N, D]``, ``encoding`` ``[2, B, 1, N, d]``, ``key_mask`` ``[B, 1, 1, N]`` bool."""
         q, k, v = self.qkv(x, encoding)
@@ -183,12 +183,12 @@ class LineGraph(NamedTuple):
     """
 
     num_rows: int
-    nbr: Optional[torch.Tensor]
-    nbr_mask: Optional[torch.Tensor]
-    dense_mask: Optional[torch.Tensor]
-    row_mask: Optional[torch.Tensor]
+    nbr: torch.Tensor | None
+    nbr_mask: torch.Tensor | None
+    dense_mask: torch.Tensor | None
+    row_mask: torch.Tensor | None
 
-    def index_batch(self, index: torch.Tensor) -> "LineGraph":
+    def index_batch(self, index: torch.Tensor) -> LineGraph:
         """The graph of the pairs ``index`` (a 1-D int64 tensor)."""
 
         def sel(t):
@@ -198,7 +198,7 @@ class LineGraph(NamedTuple):
 
 
 def build_line_graph(
-    lines_junc_idx: torch.Tensor, line_mask: Optional[torch.Tensor] = None, dense: bool = False,
+    lines_junc_idx: torch.Tensor, line_mask: torch.Tensor | None = None, dense: bool = False,
     dense_below: int = 0,
 ) -> LineGraph:
     """Neighbourhoods of the ALMP line layer (docs/reference.md §5.4, LGS #L57-69): a junction attends to
@@ -285,7 +285,7 @@ class LineLayer(SelfBlock):
     neighbours (docs/reference.md §5.4, LGS #L186-220, #L300-306). Same rotary encoding as the
     self block, restricted to the junction rows."""
 
-    _zero_update: Optional[bool] = None  # the kept zero test of is_identity (None: not made yet)
+    _zero_update: bool | None = None  # the kept zero test of is_identity (None: not made yet)
 
     def is_identity(self) -> bool:
         """True when the layer cannot change its input: the last linear layer of the update MLP is all
@@ -305,7 +305,7 @@ class LineLayer(SelfBlock):
             self._zero_update = all(not bool(p.any()) for p in params)
         return self._zero_update
 
-    def update_weights(self) -> List[torch.Tensor]:
+    def update_weights(self) -> list[torch.Tensor]:
         """The parameters of the last linear layer of the update MLP (weight, then bias if any)."""
         lin = self.ffn[-1]
         return [lin.weight] + ([lin.bias] if lin.bias is not None else [])
@@ -314,7 +314,7 @@ class LineLayer(SelfBlock):
         """Drop the kept zero test of :meth:`is_identity` (the next call reads the weights again)."""
         self._zero_update = None
 
-    def train(self, mode: bool = True) -> "LineLayer":
+    def train(self, mode: bool = True) -> LineLayer:
         self.forget_identity()
         return super().train(mode)
 
@@ -378,9 +378,9 @@ class CrossBlock(nn.Module):
         self,
         x0: torch.Tensor,
         x1: torch.Tensor,
-        key_mask0: Optional[torch.Tensor] = None,
-        key_mask1: Optional[torch.Tensor] = None,
-    ) -> Tuple[torch.Tensor, torch.Tensor]:
+        key_mask0: torch.Tensor | None = None,
+        key_mask1: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """``x0`` ``[B, N0, D]``, ``x1`` ``[B, N1, D]``; key masks ``[B, 1, 1, N_i]`` bool."""
 
         def heads(t):
@@ -425,9 +425,9 @@ class TransformerLayer(nn.Module):
         encoding1: torch.Tensor,
         graph0: LineGraph,
         graph1: LineGraph,
-        key_mask0: Optional[torch.Tensor] = None,
-        key_mask1: Optional[torch.Tensor] = None,
-    ) -> Tuple[torch.Tensor, torch.Tensor]:
+        key_mask0: torch.Tensor | None = None,
+        key_mask1: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         desc0 = self.self_attn(desc0, encoding0, key_mask0)
         desc1 = self.self_attn(desc1, encoding1, key_mask1)
         desc0 = self.line_layer(desc0, encoding0, graph0)
@@ -440,7 +440,7 @@ class TransformerLayer(nn.Module):
 # ---------------------------------------------------------------------------------------------
 
 
-def _pair_masks(mask0: Optional[torch.Tensor], mask1: Optional[torch.Tensor], like: torch.Tensor):
+def _pair_masks(mask0: torch.Tensor | None, mask1: torch.Tensor | None, like: torch.Tensor):
     """``(m0 [B, M], m1 [B, N], valid [B, M, N])`` for ``like`` ``[B, M, N]``: None masks as all True."""
     b, m, n = like.shape
     m0 = mask0 if mask0 is not None else like.new_ones((b, m), dtype=torch.bool)
@@ -449,8 +449,8 @@ def _pair_masks(mask0: Optional[torch.Tensor], mask1: Optional[torch.Tensor], li
 
 
 def sigmoid_log_double_softmax(sim: torch.Tensor, z0: torch.Tensor, z1: torch.Tensor,
-                               mask0: Optional[torch.Tensor] = None,
-                               mask1: Optional[torch.Tensor] = None) -> torch.Tensor:
+                               mask0: torch.Tensor | None = None,
+                               mask1: torch.Tensor | None = None) -> torch.Tensor:
     """Log assignment ``[B, M + 1, N + 1]`` (dustbins last) from similarities ``sim`` ``[B, M, N]`` and
     matchability logits ``z0`` ``[B, M, 1]``, ``z1`` ``[B, N, 1]`` (LGS #L311-323):
     ``P[:M, :N] = log_softmax_rows(S) + log_softmax_cols(S) + logsigmoid(z0_i) + logsigmoid(z1_j)``,
@@ -490,8 +490,8 @@ class MatchAssignment(nn.Module):
         self.final_proj = nn.Linear(dim, dim, bias=True)
         self.final_proj_line = nn.Linear(dim, dim, bias=True)
 
-    def forward(self, desc0: torch.Tensor, desc1: torch.Tensor, mask0: Optional[torch.Tensor] = None,
-                mask1: Optional[torch.Tensor] = None) -> torch.Tensor:
+    def forward(self, desc0: torch.Tensor, desc1: torch.Tensor, mask0: torch.Tensor | None = None,
+                mask1: torch.Tensor | None = None) -> torch.Tensor:
         """Point log assignment ``[B, N0 + 1, N1 + 1]`` over all nodes (junctions included).
 
         ``S = (final_proj(x0) / D^0.25) (final_proj(x1) / D^0.25)^T``, ``z = matchability(x)``.
@@ -504,8 +504,8 @@ class MatchAssignment(nn.Module):
         return sigmoid_log_double_softmax(sim, z0, z1, mask0, mask1)
 
     def line_assignment(self, desc0: torch.Tensor, desc1: torch.Tensor, lines_junc_idx0: torch.Tensor,
-                        lines_junc_idx1: torch.Tensor, line_mask0: Optional[torch.Tensor] = None,
-                        line_mask1: Optional[torch.Tensor] = None) -> Tuple[torch.Tensor, torch.Tensor]:
+                        lines_junc_idx1: torch.Tensor, line_mask0: torch.Tensor | None = None,
+                        line_mask1: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Line log assignment ``[B, L0 + 1, L1 + 1]`` and raw line scores ``[B, L0, L1]`` (LGS #L349-393).
 
         Endpoint similarity ``s = final_proj_line(x0[a]) . final_proj_line(x1[b]) / sqrt(D)``; line score
@@ -541,8 +541,8 @@ class MatchAssignment(nn.Module):
         return torch.sigmoid(self.matchability(desc)).squeeze(-1)
 
 
-def filter_matches(scores: torch.Tensor, th: float, mask0: Optional[torch.Tensor] = None,
-                   mask1: Optional[torch.Tensor] = None):
+def filter_matches(scores: torch.Tensor, th: float, mask0: torch.Tensor | None = None,
+                   mask1: torch.Tensor | None = None):
     """Mutual-nearest-neighbour matches from a log assignment ``scores`` ``[B, M + 1, N + 1]`` (dustbins
     last), kept when ``exp(score) > th`` (docs/reference.md §5.5, LGS #L426-444); ``mask0`` / ``mask1``
     ``[B, M]`` / ``[B, N]`` bool real entries, or None. Returns ``matches0`` ``[B, M]`` int64 (-1 = none),

@@ -48,8 +48,9 @@ import hashlib
 import os
 import tempfile
 import warnings
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Dict, Mapping, Optional, Sequence, Tuple, Union
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -91,7 +92,7 @@ EXPORT_PRECISIONS = ("fp32",)
 # ---------------------------------------------------------------------------------------------
 
 
-def export_filter_matches(scores: torch.Tensor, th: float) -> Tuple[torch.Tensor, ...]:
+def export_filter_matches(scores: torch.Tensor, th: float) -> tuple[torch.Tensor, ...]:
     """:func:`~lightgluestick.matching.layers.filter_matches` (no masks) of ``scores`` ``[B, M + 1, N + 1]``
     (dustbins last), threshold ``th``, without a reduction over an empty axis (``M`` or ``N`` may be 0):
     the dustbins are set to ``-inf`` and kept, so both argmaxes run over ``N + 1`` / ``M + 1`` entries and
@@ -130,7 +131,7 @@ class ExportableMatcher(nn.Module):
     in fp32). ``layers``: layers to run (1..n_layers; None: all), the last one's head gives the output, as
     an early exit after that layer would."""
 
-    def __init__(self, matcher: nn.Module, layers: Optional[int] = None) -> None:
+    def __init__(self, matcher: nn.Module, layers: int | None = None) -> None:
         super().__init__()
         n = int(matcher.conf.n_layers)
         if layers is None:
@@ -224,7 +225,7 @@ def _log_sigmoid_symbolic(g, x):
     return g.op("Sub", g.op("Min", x, zero), tail)
 
 
-def _example_inputs(input_dim: int, n: int = 48, lines: int = 12) -> Tuple[torch.Tensor, ...]:
+def _example_inputs(input_dim: int, n: int = 48, lines: int = 12) -> tuple[torch.Tensor, ...]:
     """Tracing inputs: ``n`` nodes, ``lines`` lines over the first junctions (values do not matter)."""
     g = torch.Generator().manual_seed(0)
     kp = torch.rand(1, n, 2, generator=g) * 500
@@ -236,10 +237,10 @@ def _example_inputs(input_dim: int, n: int = 48, lines: int = 12) -> Tuple[torch
 
 def export_onnx(
     matcher: nn.Module,
-    path: Union[str, os.PathLike],
+    path: str | os.PathLike,
     *,
     features: str = "aliked",
-    layers: Optional[int] = None,
+    layers: int | None = None,
     precision: str = "fp32",
     weights: str = "",
     opset: int = ONNX_OPSET,
@@ -339,7 +340,7 @@ def require_onnxruntime():
     return onnxruntime
 
 
-def read_metadata(path: Union[str, os.PathLike]) -> Dict[str, str]:
+def read_metadata(path: str | os.PathLike) -> dict[str, str]:
     """The ``metadata_props`` of an ONNX file written by :func:`export_onnx` (ValueError otherwise)."""
     ort = require_onnxruntime()
     path = Path(path)
@@ -352,7 +353,7 @@ def read_metadata(path: Union[str, os.PathLike]) -> Dict[str, str]:
     return _checked_metadata(sess, path)
 
 
-def _checked_metadata(sess, path: Path) -> Dict[str, str]:
+def _checked_metadata(sess, path: Path) -> dict[str, str]:
     meta = dict(sess.get_modelmeta().custom_metadata_map)
     if meta.get("lightgluestick_format") != FORMAT:
         raise ValueError(f"'{path}' is not a LightGlueStick matcher exported by 'lightgluestick export onnx' "
@@ -383,9 +384,9 @@ class OnnxMatcher:
             value filters the line matches again from ``line_log_assignment``, as the PyTorch matcher does.
     """
 
-    def __init__(self, path: Union[str, os.PathLike], *, features: Optional[str] = None,
-                 input_dim: Optional[int] = None, threads: Optional[int] = None,
-                 providers: Optional[Sequence[str]] = None, device: Union[str, torch.device] = "cpu",
+    def __init__(self, path: str | os.PathLike, *, features: str | None = None,
+                 input_dim: int | None = None, threads: int | None = None,
+                 providers: Sequence[str] | None = None, device: str | torch.device = "cpu",
                  line_filter_threshold: float | None = None) -> None:
         if line_filter_threshold is not None:
             if isinstance(line_filter_threshold, bool) or not isinstance(line_filter_threshold, (int, float)):
@@ -430,7 +431,7 @@ class OnnxMatcher:
         return (f"OnnxMatcher('{self.path}', features={self.features!r}, input_dim={self.input_dim}, "
                 f"n_layers={self.n_layers}, precision={self.precision!r})")
 
-    def feeds(self, data: Mapping[str, Any]) -> Dict[str, Any]:
+    def feeds(self, data: Mapping[str, Any]) -> dict[str, Any]:
         """The onnxruntime feed (numpy arrays) for an input dictionary of one pair (validated)."""
         import numpy as np
 
@@ -444,7 +445,7 @@ class OnnxMatcher:
                 mask = data.get(key)
                 if mask is not None and not bool(torch.as_tensor(mask).all()):
                     raise ValueError(f"the onnxruntime matcher takes unpadded pairs: {key!r} masks entries")
-        feed: Dict[str, Any] = {}
+        feed: dict[str, Any] = {}
         for i in (0, 1):
             kp = data[f"keypoints{i}"].detach().float().cpu()
             feed[f"keypoints{i}"] = np.ascontiguousarray(kp.numpy())
@@ -460,7 +461,7 @@ class OnnxMatcher:
                 torch.as_tensor(size).detach().float().cpu().reshape(1, 2).numpy())
         return feed
 
-    def __call__(self, data: Mapping[str, Any]) -> Dict[str, Any]:
+    def __call__(self, data: Mapping[str, Any]) -> dict[str, Any]:
         feed = self.feeds(data)
         m, n = feed["keypoints0"].shape[1], feed["keypoints1"].shape[1]
         L0, L1 = feed["lines_junc_idx0"].shape[1], feed["lines_junc_idx1"].shape[1]
@@ -470,7 +471,7 @@ class OnnxMatcher:
 
             return no_node_output(1, m, n, L0, L1, torch.float32, dev)
         values = self.session.run(list(OUTPUT_NAMES), feed)
-        out: Dict[str, Any] = {k: torch.from_numpy(v) for k, v in zip(OUTPUT_NAMES, values, strict=True)}
+        out: dict[str, Any] = {k: torch.from_numpy(v) for k, v in zip(OUTPUT_NAMES, values, strict=True)}
         if self.line_filter_threshold != self.graph_line_filter_threshold:
             lm = filter_matches(out["line_log_assignment"], self.line_filter_threshold)
             keys = ("line_matches0", "line_matches1", "line_matching_scores0", "line_matching_scores1")
@@ -497,7 +498,7 @@ def _cache_dir() -> Path:
     return Path(xdg) / "lightgluestick" / "onnx"
 
 
-def _cache_key(matcher: nn.Module, features: str, layers: Optional[int], precision: str) -> str:
+def _cache_key(matcher: nn.Module, features: str, layers: int | None, precision: str) -> str:
     """The export's key: a SHA-256 (16 hex digits) of the weights, the config, the export options and the
     package, torch and opset versions."""
     from .. import __version__
@@ -511,14 +512,14 @@ def _cache_key(matcher: nn.Module, features: str, layers: Optional[int], precisi
     return h.hexdigest()[:16]
 
 
-def default_cache_path(matcher: nn.Module, features: str, layers: Optional[int] = None,
+def default_cache_path(matcher: nn.Module, features: str, layers: int | None = None,
                        precision: str = "fp32") -> Path:
     """Where :func:`cached_export` keeps the export of ``matcher``: named by a SHA-256 of its weights,
     its config, the export options and the package and torch versions (a change of any makes a new file)."""
     return _cache_dir() / f"matcher-{features}-{_cache_key(matcher, features, layers, precision)}.onnx"
 
 
-def _cache_mismatch(path: Path, expected: Mapping[str, str]) -> Optional[str]:
+def _cache_mismatch(path: Path, expected: Mapping[str, str]) -> str | None:
     """Why the file in a cache slot is not the export ``expected`` (its metadata), or None when it is."""
     try:
         meta = read_metadata(path)
@@ -530,7 +531,7 @@ def _cache_mismatch(path: Path, expected: Mapping[str, str]) -> Optional[str]:
     return None
 
 
-def cached_export(matcher: nn.Module, features: str, layers: Optional[int] = None, precision: str = "fp32",
+def cached_export(matcher: nn.Module, features: str, layers: int | None = None, precision: str = "fp32",
                   weights: str = "") -> Path:
     """The ONNX file of ``matcher`` in the cache (:func:`default_cache_path`), exported on first use.
 

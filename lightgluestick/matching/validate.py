@@ -22,7 +22,8 @@ from __future__ import annotations
 
 import math
 import os
-from typing import Any, Mapping, Optional, Tuple
+from collections.abc import Mapping
+from typing import Any
 
 import torch
 
@@ -40,7 +41,7 @@ def check_descriptor_dim(expected: Any, given: Any, matcher: str = "the matcher"
     raise ValueError(f"{matcher} expect {int(expected)}-d descriptors, {features} give {int(given)}-d{hint}")
 
 
-def _tensor(data: Mapping[str, Any], key: str, required: bool = True) -> Optional[torch.Tensor]:
+def _tensor(data: Mapping[str, Any], key: str, required: bool = True) -> torch.Tensor | None:
     if key not in data or data[key] is None:
         if required:
             raise ValueError(f"missing key {key!r} in the matcher input")
@@ -63,7 +64,7 @@ BYTES_PER_PAIR = 16
 _CHECK_FROM_BYTES = 1 << 30
 
 
-def free_memory(device: Optional[torch.device] = None) -> Optional[int]:
+def free_memory(device: torch.device | None = None) -> int | None:
     """Bytes free for the matcher on ``device``: the GPU's free memory for CUDA, the memory the system says
     is available (``MemAvailable`` of ``/proc/meminfo``, else the physical memory) otherwise; None if
     unknown."""
@@ -85,8 +86,8 @@ def free_memory(device: Optional[torch.device] = None) -> Optional[int]:
         return None
 
 
-def check_matcher_memory(nodes: Tuple[int, int], lines: Tuple[int, int], batch: int = 1,
-                         device: Optional[torch.device] = None) -> None:
+def check_matcher_memory(nodes: tuple[int, int], lines: tuple[int, int], batch: int = 1,
+                         device: torch.device | None = None) -> None:
     """The matcher's score matrices of ``nodes`` (N0, N1) and ``lines`` (L0, L1) fit in the free memory
     (:func:`free_memory`, :data:`BYTES_PER_PAIR`); else a ValueError naming the counts, the bytes needed,
     the limit and ``--max-lines`` / ``--max-keypoints``, before any of the work."""
@@ -111,7 +112,7 @@ KEYPOINT_TOLERANCE_PX = 2.0
 KEYPOINT_TOLERANCE_FRACTION = 0.02
 
 
-def _inside(key: str, kpts: torch.Tensor, size: torch.Tensor, kmask: Optional[torch.Tensor], i: int) -> None:
+def _inside(key: str, kpts: torch.Tensor, size: torch.Tensor, kmask: torch.Tensor | None, i: int) -> None:
     """Every real keypoint lies inside ``(W, H)`` up to the tolerance (one vectorised check)."""
     if kpts.shape[1] == 0:
         return

@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import pytest
 import torch
+from _parity import assert_same_point_set
 
 from lightgluestick.features import SuperPoint, sample_descriptors_corner, sample_descriptors_legacy
 from lightgluestick.features.superpoint import simple_nms
-
-from _parity import assert_same_point_set
 
 
 @pytest.fixture(scope="module")

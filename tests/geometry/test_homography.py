@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from _geometry_synth import apply, make_matches, random_homography, random_segments
 
 from lightgluestick.geometry.homography import (
     corner_error,
@@ -25,8 +26,6 @@ from lightgluestick.geometry.homography import (
     warp_lines,
     warp_points,
 )
-
-from _geometry_synth import apply, make_matches, random_homography, random_segments
 
 MIXES = [(4, 0), (3, 1), (1, 3), (0, 4)]
 

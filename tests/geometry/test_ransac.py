@@ -7,11 +7,10 @@ import math
 import numpy as np
 import pytest
 import torch
+from _geometry_synth import apply, make_matches, random_homography
 
 from lightgluestick.geometry import corner_error, estimate_homography
 from lightgluestick.geometry.ransac import SOLVER_NAMES
-
-from _geometry_synth import apply, make_matches, random_homography
 
 SIZE = (640, 480)
 

@@ -10,12 +10,11 @@ import re
 import numpy as np
 import pytest
 import torch
+from _geometry_synth import HH, W, apply, make_matches, random_homography
 
 from lightgluestick.geometry import corner_error, estimate_homography
 from lightgluestick.geometry.problem import HomographyProblem
 from lightgluestick.geometry.success import found_confidence, verify
-
-from _geometry_synth import W, HH, apply, make_matches, random_homography
 
 SIZE = (W, HH)
 

@@ -281,8 +281,8 @@ def test_converted_lightglue_equals_kornia_lightglue(converted_and_kornia, monke
     and its line head == the LightGlue endpoint similarity paired as 0.5 * max(s00 + s11, s01 + s10)."""
     from kornia.feature.lightglue import sigmoid_log_double_softmax
 
-    from lightgluestick_lab.bench.matcher import kornia_inputs, synthetic_wireframe_pair
     from lightgluestick.matching.layers import LineLayer
+    from lightgluestick_lab.bench.matcher import kornia_inputs, synthetic_wireframe_pair
 
     ours, lg = converted_and_kornia
     with torch.no_grad():  # inference skips such an ALMP (tests/matching/test_model.py); here it runs

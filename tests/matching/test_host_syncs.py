@@ -11,8 +11,8 @@ import pytest
 import torch
 from torch.overrides import TorchFunctionMode
 
-from lightgluestick_lab.bench.matcher import synthetic_wireframe_pair
 from lightgluestick.matching import LightGlueStick
+from lightgluestick_lab.bench.matcher import synthetic_wireframe_pair
 
 SYNCS = {"__bool__", "item", "tolist", "cpu", "nonzero", "__int__", "__float__", "__index__", "numpy", "argwhere"}
 

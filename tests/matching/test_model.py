@@ -8,8 +8,8 @@ import copy
 
 import pytest
 import torch
-
 from _models import active_line_path
+
 from lightgluestick.matching import LightGlueStick, pad_batch, split_batch
 from lightgluestick.matching.layers import (
     LineLayer,
@@ -519,8 +519,8 @@ def test_bench_matcher_real_pairs_refuses_bad_adaptive_options(flag, capsys):
 def test_identity_almp_is_skipped_with_the_same_outputs(monkeypatch):
     """The default weights ("LightGlue on endpoints") have an ALMP whose update MLP ends in zeros: in
     inference the layer is skipped (no line work at all) and every output is bitwise what running it gives."""
-    from lightgluestick_lab.bench.matcher import synthetic_wireframe_pair
     from lightgluestick.matching.layers import LineLayer
+    from lightgluestick_lab.bench.matcher import synthetic_wireframe_pair
 
     m = LightGlueStick(weights="aliked-lightglue-endpoints", input_dim=128).eval()
     data = synthetic_wireframe_pair(200, 40, seed=3)

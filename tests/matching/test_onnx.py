@@ -19,9 +19,8 @@ pytest.importorskip("onnx")
 ort = pytest.importorskip("onnxruntime")
 
 from _models import active_line_path  # noqa: E402
+
 from lightgluestick import cli  # noqa: E402
-from lightgluestick_lab.bench.matcher import synthetic_wireframe_pair  # noqa: E402
-from lightgluestick_lab.train.model import TrainableLightGlueStick  # noqa: E402
 from lightgluestick.matching import LightGlueStick, save_checkpoint  # noqa: E402
 from lightgluestick.matching.layers import filter_matches  # noqa: E402
 from lightgluestick.matching.onnx import (  # noqa: E402
@@ -33,6 +32,8 @@ from lightgluestick.matching.onnx import (  # noqa: E402
 )
 from lightgluestick.paths import DEMO_PAIR  # noqa: E402
 from lightgluestick.weights import DEFAULT_MATCHER  # noqa: E402
+from lightgluestick_lab.bench.matcher import synthetic_wireframe_pair  # noqa: E402
+from lightgluestick_lab.train.model import TrainableLightGlueStick  # noqa: E402
 
 RESIZE = 480  # the demo pair downscaled (about 1000 nodes and 250 lines per image) to keep the tests quick
 

@@ -25,8 +25,9 @@ import argparse
 import json
 import os
 import sys
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import Any
 
 OFF = -1.0
 DEFAULT_DEPTHS = (OFF, 0.9, 0.95, 0.98)
@@ -43,9 +44,9 @@ def _fmt(v: float) -> str:
     return "off" if v == OFF else f"{v:g}"
 
 
-def parse_grid(text: str, name: str) -> Tuple[float, ...]:
+def parse_grid(text: str, name: str) -> tuple[float, ...]:
     """``"off,0.9,0.95"`` -> ``(-1.0, 0.9, 0.95)``; each value ``off`` / ``-1`` or in (0, 1]."""
-    vals: List[float] = []
+    vals: list[float] = []
     for item in [t.strip() for t in text.split(",") if t.strip()]:
         if item.lower() == "off":
             vals.append(OFF)
@@ -64,8 +65,8 @@ def parse_grid(text: str, name: str) -> Tuple[float, ...]:
     return tuple(vals)
 
 
-def summarise(results: Dict[str, Any], grid: Sequence[Tuple[float, float]], ap_tolerance: float = 0.5
-              ) -> Dict[str, Any]:
+def summarise(results: dict[str, Any], grid: Sequence[tuple[float, float]], ap_tolerance: float = 0.5
+              ) -> dict[str, Any]:
     """Per configuration: per-dataset APs, precisions, layers, node-layer share, ms; which pass the
     AP rule against ``(off, off)`` (which must be in ``grid``), and the chosen one.
 
@@ -74,18 +75,18 @@ def summarise(results: Dict[str, Any], grid: Sequence[Tuple[float, float]], ap_t
     if (OFF, OFF) not in grid:
         raise ValueError("the grid must contain (off, off), the reference of the AP rule")
     ref = config_label(OFF, OFF)
-    rows: List[Dict[str, Any]] = []
+    rows: list[dict[str, Any]] = []
     datasets = results["datasets"]
     for d, w in grid:
         label = config_label(d, w)
-        row: Dict[str, Any] = {"label": label, "depth_confidence": d, "width_confidence": w, "datasets": {},
+        row: dict[str, Any] = {"label": label, "depth_confidence": d, "width_confidence": w, "datasets": {},
                                "passes": True, "worst_ap_drop": 0.0}
         total_ms = total_ref = 0.0
         work = []
         for name, ds in datasets.items():
             m, r = ds["methods"][label], ds["methods"][ref]
             n = ds["num_pairs"]
-            cell: Dict[str, Any] = {"ms": m["ms_mean"], "ms_ratio": m["ms_mean"] / r["ms_mean"],
+            cell: dict[str, Any] = {"ms": m["ms_mean"], "ms_ratio": m["ms_mean"] / r["ms_mean"],
                                     "layers": m.get("layers_mean"), "node_layers": m.get("node_layers_mean")}
             for kind, _ in AP_KINDS:
                 a, b = (m.get(kind) or {}).get("ap"), (r.get(kind) or {}).get("ap")
@@ -112,9 +113,9 @@ def summarise(results: Dict[str, Any], grid: Sequence[Tuple[float, float]], ap_t
     return {"rows": rows, "passing": [r["label"] for r in passing], "chosen": chosen, "ap_tolerance": ap_tolerance}
 
 
-def format_table(summary: Dict[str, Any]) -> str:
+def format_table(summary: dict[str, Any]) -> str:
     """Markdown: one row per dataset x configuration, then one row per configuration overall."""
-    def f(v: Optional[float], digits: int = 1) -> str:
+    def f(v: float | None, digits: int = 1) -> str:
         return "–" if v is None else f"{v:.{digits}f}"
 
     head = ("dataset", "depth", "width", "point AP", "kp AP", "line AP", "kp P", "line P", "layers",
@@ -141,7 +142,7 @@ def format_table(summary: Dict[str, Any]) -> str:
     return "\n".join(out) + "\n"
 
 
-def plot(summary: Dict[str, Any], path: str) -> None:
+def plot(summary: dict[str, Any], path: str) -> None:
     """AP change against relative matcher time, one panel per AP kind, a colour per dataset (the
     paper's Fig. 1 trade-off); the dashed line is the tolerance of the choice rule."""
     import matplotlib
@@ -179,10 +180,10 @@ def plot(summary: Dict[str, Any], path: str) -> None:
     fig.savefig(path, dpi=110)
 
 
-def merge_runs(folders: Sequence[str]) -> Dict[str, Any]:
+def merge_runs(folders: Sequence[str]) -> dict[str, Any]:
     """The datasets of several runs' ``suite.json`` in one result (runs split over processes); a
     dataset present twice is a ValueError. ``settings`` are the first run's, ``elapsed_s`` summed."""
-    merged: Dict[str, Any] = {}
+    merged: dict[str, Any] = {}
     for f in folders:
         r = json.loads((Path(f.strip()) / "suite.json").read_text())
         if not merged:
@@ -198,7 +199,7 @@ def merge_runs(folders: Sequence[str]) -> Dict[str, Any]:
     return merged
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     from lightgluestick.options import add_weights
 
     p = argparse.ArgumentParser(prog="python -m lightgluestick_lab.bench adaptivity",

@@ -27,7 +27,7 @@ import copy
 import statistics
 import sys
 import time
-from typing import Callable, Dict, List, Optional, Sequence
+from collections.abc import Callable, Sequence
 
 import torch
 
@@ -87,16 +87,16 @@ class Budget:
 
 
 def run(device: torch.device, sizes, precisions: Sequence[str], repeats: int, warmup: int, compile_layers: bool,
-        budget: Budget, pipeline: bool = True, smoke: bool = False) -> Dict[str, List[dict]]:
+        budget: Budget, pipeline: bool = True, smoke: bool = False) -> dict[str, list[dict]]:
     """Matcher rows (size x precision) and pipeline rows (precision); ``None`` entries were skipped."""
     base = ours("sparse").to(device)
     lightglue = kornia_lightglue().to(device)
-    models: Dict[str, torch.nn.Module] = {}
+    models: dict[str, torch.nn.Module] = {}
     for p in precisions:
         models[f"{p}/eager"] = copy.deepcopy(base).set_precision(p)
         if compile_layers:
             models[f"{p}/compiled"] = copy.deepcopy(base).set_precision(p).compile_layers()
-    rows: List[dict] = []
+    rows: list[dict] = []
     for k, n_lines in sizes:
         data = _to(synthetic_wireframe_pair(k, n_lines, seed=k + n_lines), device)
         kdata = kornia_inputs(data)
@@ -122,7 +122,7 @@ def run(device: torch.device, sizes, precisions: Sequence[str], repeats: int, wa
             else:
                 row["lightglue"] = None
             rows.append(row)
-    prow: List[dict] = []
+    prow: list[dict] = []
     if pipeline:
         from lightgluestick.paths import DEMO_PAIR
         from lightgluestick.pipeline import Pipeline
@@ -134,7 +134,7 @@ def run(device: torch.device, sizes, precisions: Sequence[str], repeats: int, wa
             small = dict(resize=320, max_keypoints=256, max_lines=50) if smoke else {}
             pipe = Pipeline(device=str(device), precision=p, **small)
             pipe.match(*map(str, DEMO_PAIR))  # warm-up
-            stats: Dict[str, List[float]] = {}
+            stats: dict[str, list[float]] = {}
             for _ in range(repeats):
                 r = pipe.match(*map(str, DEMO_PAIR))
                 for key, v in r.timings_ms.items():
@@ -144,15 +144,15 @@ def run(device: torch.device, sizes, precisions: Sequence[str], repeats: int, wa
     return {"matcher": rows, "pipeline": prow}
 
 
-def _ms(v: Optional[float]) -> str:
+def _ms(v: float | None) -> str:
     return "skipped" if v is None else f"{v:.2f}"
 
 
-def _ratio(a: Optional[float], b: Optional[float]) -> str:
+def _ratio(a: float | None, b: float | None) -> str:
     return "-" if a is None or b is None or b == 0 else f"{a / b:.2f}"
 
 
-def format_table(res: Dict[str, List[dict]], device: torch.device, repeats: int, seconds: float, skipped: int) -> str:
+def format_table(res: dict[str, list[dict]], device: torch.device, repeats: int, seconds: float, skipped: int) -> str:
     name = torch.cuda.get_device_name(device) if device.type == "cuda" else "CPU"
     lines = [f"{name}, torch {torch.__version__}, median of {repeats} per cell (CUDA events), ms per pair; "
              f"early exit and pruning off (9 layers); {seconds:.0f} s"
@@ -179,7 +179,7 @@ def format_table(res: Dict[str, List[dict]], device: torch.device, repeats: int,
     return "\n".join(lines)
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     from lightgluestick.options import add_device
 
     p = argparse.ArgumentParser(prog="python -m lightgluestick_lab.bench gpu", description=__doc__.split("\n")[0])

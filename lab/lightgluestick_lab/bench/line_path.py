@@ -17,14 +17,14 @@ from __future__ import annotations
 import argparse
 import os
 import warnings
-from typing import Dict, List, Optional, Sequence
+from collections.abc import Sequence
 
 import torch
 
 __all__ = ["main"]
 
 
-def _ks(text: str) -> List[int]:
+def _ks(text: str) -> list[int]:
     try:
         ks = sorted({int(v) for v in text.split(",") if v.strip()})
     except ValueError:
@@ -44,7 +44,7 @@ def _positive(text: str) -> int:
     return v
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     from ..train.config import load_config
     from ..train.examples import collate
     from ..train.loop import Trainer
@@ -76,7 +76,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         idx = list(range(args.batch))
         peer_batch = None
         singles = [pair_example(peer_tr.train_set, i, cfg.max_keypoints_range, cfg.seed) for i in idx]
-        rows: Dict[str, tuple] = {}
+        rows: dict[str, tuple] = {}
         nodes = None
         for k in args.ks:
             tr = Trainer(load_config(None, {**cfg.to_dict(), "line_path_layers": k, "output_dir": tmp}))

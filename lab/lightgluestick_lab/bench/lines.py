@@ -19,7 +19,6 @@ import argparse
 import importlib.util
 import time
 from pathlib import Path
-from typing import Dict, List
 
 import numpy as np
 
@@ -28,7 +27,7 @@ from lightgluestick.paths import data_root
 IMAGE_EXT = (".png", ".jpg", ".jpeg", ".ppm", ".pgm")
 
 
-def image_sets(root: Path) -> Dict[str, List[Path]]:
+def image_sets(root: Path) -> dict[str, list[Path]]:
     sets = {}
     oxford = root / "oxford_affine"
     if oxford.is_dir():

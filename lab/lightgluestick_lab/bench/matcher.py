@@ -30,7 +30,7 @@ import argparse
 import os
 import statistics
 import time
-from typing import Callable, Dict, List, Optional, Sequence, Tuple
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import torch
@@ -47,9 +47,9 @@ def synthetic_wireframe_pair(
     num_lines: int,
     seed: int = 0,
     descriptor_dim: int = 128,
-    image_size: Tuple[int, int] = (1024, 768),
+    image_size: tuple[int, int] = (1024, 768),
     dtype: torch.dtype = torch.float32,
-) -> Dict[str, torch.Tensor]:
+) -> dict[str, torch.Tensor]:
     """A matcher input dict (official keys, batch size 1) for a synthetic pair of wireframes.
 
     Image 0: ``round(1.6 * num_lines)`` candidate junctions uniform in the image; line ``i`` joins candidate ``i``
@@ -100,7 +100,7 @@ def synthetic_wireframe_pair(
     perm = np.concatenate([np.arange(n_j), n_j + rng.permutation(num_keypoints)])
     nodes1, desc1 = nodes1[perm], desc1[perm]
 
-    out: Dict[str, torch.Tensor] = {}
+    out: dict[str, torch.Tensor] = {}
     for i, (nodes, desc) in enumerate([(nodes0, desc0), (nodes1, desc1)]):
         kp = torch.tensor(nodes, dtype=dtype)[None]
         jidx = torch.tensor(junc_idx, dtype=torch.int64)[None]
@@ -114,7 +114,7 @@ def synthetic_wireframe_pair(
     return out
 
 
-def kornia_inputs(data: Dict[str, torch.Tensor]) -> Dict[str, Dict[str, torch.Tensor]]:
+def kornia_inputs(data: dict[str, torch.Tensor]) -> dict[str, dict[str, torch.Tensor]]:
     """The same nodes in kornia LightGlue's input format ``{"image0": {keypoints, descriptors, image_size}}``."""
     return {
         f"image{i}": {
@@ -177,7 +177,7 @@ CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
 
 def time_interleaved(
     fns: Sequence[Callable[[], object]], repeats: int, warmup: int = 1, clock: str = "wall"
-) -> List[List[float]]:
+) -> list[list[float]]:
     """Run ``fns`` round-robin ``warmup`` times untimed, then ``repeats`` times timed; ms per call for each.
 
     ``clock="wall"``: elapsed time (``time.perf_counter``). ``clock="cpu"``: CPU time of this process
@@ -188,7 +188,7 @@ def time_interleaved(
     for _ in range(warmup):
         for f in fns:
             f()
-    times: List[List[float]] = [[] for _ in fns]
+    times: list[list[float]] = [[] for _ in fns]
     for _ in range(repeats):
         for j, f in enumerate(fns):
             t0 = tick()
@@ -197,7 +197,7 @@ def time_interleaved(
     return times
 
 
-def parse_sizes(text: str) -> List[Tuple[int, int]]:
+def parse_sizes(text: str) -> list[tuple[int, int]]:
     sizes = []
     for item in text.split(","):
         try:
@@ -209,9 +209,9 @@ def parse_sizes(text: str) -> List[Tuple[int, int]]:
 
 
 def run(
-    sizes: Sequence[Tuple[int, int]], repeats: int, threads: int, warmup: int = 1, clock: str = "wall",
+    sizes: Sequence[tuple[int, int]], repeats: int, threads: int, warmup: int = 1, clock: str = "wall",
     precisions: Sequence[str] = (),
-) -> List[Dict[str, float]]:
+) -> list[dict[str, float]]:
     """Median ms per pair of ours (sparse, dense ALMP), kornia LightGlue and, for each of ``precisions``
     (besides fp32), ours with :meth:`LightGlueStick.set_precision`; all interleaved in one run."""
     torch.set_num_threads(threads)
@@ -255,7 +255,7 @@ def run(
 REAL_PAIRS = ("demo", "oxford", "evd")
 
 
-def real_pair_sources(which: str, root: Optional[str] = None) -> Tuple[str, object, object]:
+def real_pair_sources(which: str, root: str | None = None) -> tuple[str, object, object]:
     """``(name, image0, image1)`` of one of :data:`REAL_PAIRS` (paths; data from ``../shared/data`` or ``root``)."""
     if which == "demo":
         from lightgluestick.paths import DEMO_PAIR
@@ -274,8 +274,8 @@ def real_pair_sources(which: str, root: Optional[str] = None) -> Tuple[str, obje
 
 
 def run_real(pairs: Sequence[str], repeats: int, threads: int, warmup: int = 1, clock: str = "wall",
-             root: Optional[str] = None, depth_confidence: Optional[float] = None,
-             width_confidence: Optional[float] = None) -> List[Dict[str, float]]:
+             root: str | None = None, depth_confidence: float | None = None,
+             width_confidence: float | None = None) -> list[dict[str, float]]:
     """Ours at the :class:`~lightgluestick.pipeline.Pipeline`'s defaults (weights, early exit, pruning,
     threshold: whatever ``Pipeline()`` builds; ``depth_confidence`` / ``width_confidence`` override its
     early exit and pruning, -1 = off) against ``kornia.feature.LightGlue`` with **its own**
@@ -321,7 +321,7 @@ def run_real(pairs: Sequence[str], repeats: int, threads: int, warmup: int = 1, 
     return rows
 
 
-def format_real_table(rows: Sequence[Dict[str, float]], threads: int, repeats: int, clock: str = "wall") -> str:
+def format_real_table(rows: Sequence[dict[str, float]], threads: int, repeats: int, clock: str = "wall") -> str:
     what = "wall-clock" if clock == "wall" else "process CPU time"
     r0 = rows[0] if rows else {}
     lines = [
@@ -350,7 +350,7 @@ def _load() -> str:
         return "n/a"
 
 
-def format_table(rows: Sequence[Dict[str, float]], threads: int, repeats: int, clock: str = "wall") -> str:
+def format_table(rows: Sequence[dict[str, float]], threads: int, repeats: int, clock: str = "wall") -> str:
     what = "wall-clock" if clock == "wall" else "process CPU time"
     lines = [
         f"CPU, {threads} thread(s), {what}, median of {repeats} interleaved runs per method, ms per pair "
@@ -372,7 +372,7 @@ def format_table(rows: Sequence[Dict[str, float]], threads: int, repeats: int, c
     return "\n".join(lines)
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     from lightgluestick.options import add_depth_confidence, add_width_confidence
 
     p = argparse.ArgumentParser(prog="python -m lightgluestick_lab.bench matcher", description=__doc__.split("\n")[0])

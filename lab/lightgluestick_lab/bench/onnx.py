@@ -21,8 +21,8 @@ import os
 import statistics
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence, Tuple
 
 import torch
 
@@ -31,8 +31,8 @@ from .matcher import CLOCKS, parse_sizes, synthetic_wireframe_pair, time_interle
 DEFAULT_SIZES = "1024:150,2048:250"
 
 
-def run(sizes: Sequence[Tuple[int, int]], repeats: int, threads: int, warmup: int = 1, clock: str = "wall",
-        weights: Optional[str] = None) -> Tuple[List[Dict[str, float]], float]:
+def run(sizes: Sequence[tuple[int, int]], repeats: int, threads: int, warmup: int = 1, clock: str = "wall",
+        weights: str | None = None) -> tuple[list[dict[str, float]], float]:
     """Rows of median ms per pair (PyTorch, onnxruntime) and the export time in seconds."""
     from lightgluestick.matching import LightGlueStick
     from lightgluestick.matching.onnx import OnnxMatcher, export_onnx
@@ -71,7 +71,7 @@ def run(sizes: Sequence[Tuple[int, int]], repeats: int, threads: int, warmup: in
     return rows, export_s
 
 
-def format_table(rows: Sequence[Dict[str, float]], threads: int, repeats: int, clock: str, export_s: float) -> str:
+def format_table(rows: Sequence[dict[str, float]], threads: int, repeats: int, clock: str, export_s: float) -> str:
     import onnxruntime
 
     what = "wall-clock" if clock == "wall" else "process CPU time"
@@ -91,7 +91,7 @@ def format_table(rows: Sequence[Dict[str, float]], threads: int, repeats: int, c
     return "\n".join(lines)
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     from lightgluestick.options import add_weights
 
     p = argparse.ArgumentParser(prog="python -m lightgluestick_lab.bench onnx", description=__doc__.split("\n")[0])

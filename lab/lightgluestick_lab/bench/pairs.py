@@ -18,13 +18,13 @@ import argparse
 import os
 import statistics
 import time
-from typing import Dict, List, Optional, Sequence, Tuple
+from collections.abc import Sequence
 
 import numpy as np
 import torch
 
 #: (batch size, node cap of one matcher call: 0 = none, concurrent calls)
-Config = Tuple[int, int, int]
+Config = tuple[int, int, int]
 
 
 def _load() -> str:
@@ -34,10 +34,10 @@ def _load() -> str:
         return "n/a"
 
 
-def configs_for(batch_sizes: Sequence[int], cap: int, threads: int) -> List[Config]:
+def configs_for(batch_sizes: Sequence[int], cap: int, threads: int) -> list[Config]:
     """The timed configurations: the first batch size alone, then each other one without ``cap``, with it,
     and with it and ``threads`` concurrent calls (match-pairs' CPU default)."""
-    out: List[Config] = [(batch_sizes[0], 0, 1)]
+    out: list[Config] = [(batch_sizes[0], 0, 1)]
     for b in batch_sizes[1:]:
         out.append((b, 0, 1))
         if cap:
@@ -48,9 +48,10 @@ def configs_for(batch_sizes: Sequence[int], cap: int, threads: int) -> List[Conf
 
 
 def run(batch_sizes: Sequence[int] = (1, 8), keypoints: int = 1024, lines: int = 150, pairs: int = 16,
-        repeats: int = 3, threads: int = 2, batch_nodes: Optional[int] = None) -> Dict[str, object]:
+        repeats: int = 3, threads: int = 2, batch_nodes: int | None = None) -> dict[str, object]:
     from lightgluestick.collection.match import CPU_BATCH_NODES, batch_groups, match_items
     from lightgluestick.matching import LightGlueStick
+
     from .matcher import synthetic_wireframe_pair
 
     torch.set_num_threads(threads)
@@ -61,9 +62,9 @@ def run(batch_sizes: Sequence[int] = (1, 8), keypoints: int = 1024, lines: int =
     nodes = [int(it["keypoints0"].shape[1]) for it in items]
     configs = configs_for(batch_sizes, cap, threads)
 
-    def run_all(c: Config) -> List[Dict[str, np.ndarray]]:
+    def run_all(c: Config) -> list[dict[str, np.ndarray]]:
         b, n, w = c
-        out: List[Dict[str, np.ndarray]] = []
+        out: list[dict[str, np.ndarray]] = []
         for s in range(0, len(items), b):
             out.extend(match_items(matcher, items[s:s + b], n, w))
         return out
@@ -80,7 +81,7 @@ def run(batch_sizes: Sequence[int] = (1, 8), keypoints: int = 1024, lines: int =
                    for r, o in zip(ref, results[c], strict=True))
         dmax = max(float(np.abs(r["matching_scores0"] - o["matching_scores0"]).max()) for r, o in zip(ref, results[c], strict=True))
         agree[c] = (same, dmax)
-    times: Dict[Config, List[float]] = {c: [] for c in configs}
+    times: dict[Config, list[float]] = {c: [] for c in configs}
     for _ in range(repeats):
         for c in configs:
             t0 = time.perf_counter()
@@ -92,8 +93,8 @@ def run(batch_sizes: Sequence[int] = (1, 8), keypoints: int = 1024, lines: int =
             "calls": {c: calls(c) for c in configs}}
 
 
-def format_table(res: Dict[str, object]) -> str:
-    med: Dict[Config, float] = res["median_s"]  # type: ignore[assignment]
+def format_table(res: dict[str, object]) -> str:
+    med: dict[Config, float] = res["median_s"]  # type: ignore[assignment]
     cs = list(med)
     base = res["pairs"] / med[cs[0]]  # type: ignore[operator]
     cap = torch.backends.cpu.get_cpu_capability() if hasattr(torch.backends, "cpu") else "n/a"
@@ -118,7 +119,7 @@ def format_table(res: Dict[str, object]) -> str:
     return "\n".join(rows)
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m lightgluestick_lab.bench pairs", description=__doc__.split("\n")[0])
     p.add_argument("--batch-sizes", default="1,8", help="comma-separated, the first is the reference (default 1,8)")
     p.add_argument("--batch-nodes", type=int, default=None,

@@ -11,14 +11,13 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
-from typing import Dict, List, Optional
 
 import torch
 
 
-def _pair(path0: Optional[str], path1: Optional[str]):
-    from lightgluestick.paths import DEMO_PAIR
+def _pair(path0: str | None, path1: str | None):
     from lightgluestick.io import load_image
+    from lightgluestick.paths import DEMO_PAIR
 
     ims = []
     for p in (path0 or DEMO_PAIR[0], path1 or DEMO_PAIR[1]):
@@ -29,9 +28,9 @@ def _pair(path0: Optional[str], path1: Optional[str]):
     return ims
 
 
-def run(features: str = "aliked", lines: List[str] = ("opencv", "pytlsd"), repeats: int = 5,
+def run(features: str = "aliked", lines: list[str] = ("opencv", "pytlsd"), repeats: int = 5,
         threads: int = 2, max_keypoints: int = 2048, max_lines: int = 250,
-        image0: Optional[str] = None, image1: Optional[str] = None) -> str:
+        image0: str | None = None, image1: str | None = None) -> str:
     from lightgluestick.pipeline import Pipeline
 
     torch.set_num_threads(threads)
@@ -45,7 +44,7 @@ def run(features: str = "aliked", lines: List[str] = ("opencv", "pytlsd"), repea
             print(f"skipping lines={det}: {exc}")
     if not pipes:
         raise SystemExit("no pipeline could be built")
-    stats: Dict[str, Dict[str, List[float]]] = {d: {} for d in pipes}
+    stats: dict[str, dict[str, list[float]]] = {d: {} for d in pipes}
     counts = {}
     for p in pipes.values():  # warm-up
         p.match(im0, im1)
@@ -70,7 +69,7 @@ def run(features: str = "aliked", lines: List[str] = ("opencv", "pytlsd"), repea
     return "\n".join(rows)
 
 
-def run_real(pairs: List[str], repeats: int = 3, threads: int = 2, root: Optional[str] = None) -> str:
+def run_real(pairs: list[str], repeats: int = 3, threads: int = 2, root: str | None = None) -> str:
     """Whole pipeline on real pairs at the defaults, against kornia ALIKED + LightGlue at its defaults.
 
     Ours: ``Pipeline()`` (every default: resize, keypoints, lines, weights, early exit, pruning),
@@ -83,6 +82,7 @@ def run_real(pairs: List[str], repeats: int = 3, threads: int = 2, root: Optiona
     import kornia.feature as KF
 
     from lightgluestick.pipeline import Pipeline
+
     from .matcher import kornia_lightglue, real_pair_sources
 
     torch.set_num_threads(threads)

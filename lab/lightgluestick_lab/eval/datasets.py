@@ -14,15 +14,16 @@ segment indices, for both detectors shipped with it (LSD and EDLines), in :class
 from __future__ import annotations
 
 import re
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple, Union
+from typing import Any
 
 import numpy as np
 
 from lightgluestick.paths import data_root
 
-PathLike = Union[str, Path]
+PathLike = str | Path
 
 #: HPatches sequences left out of the standard protocol because of their size (docs/reference.md §3.1).
 HPATCHES_LARGE = (
@@ -48,7 +49,7 @@ class LineGT:
     detector: str
     segments0: np.ndarray
     segments1: np.ndarray
-    groups: List[Tuple[np.ndarray, np.ndarray]]
+    groups: list[tuple[np.ndarray, np.ndarray]]
     matches: np.ndarray
     num_gt: int
 
@@ -78,18 +79,18 @@ class EvalPair:
     """
 
     name: str
-    image0_path: Optional[Path]
-    image1_path: Optional[Path]
-    H_0to1: Optional[np.ndarray] = None
-    K0: Optional[np.ndarray] = None
-    K1: Optional[np.ndarray] = None
-    T_0to1: Optional[np.ndarray] = None
-    gt_line_matches: Optional[LineGT] = None
-    meta: Dict[str, Any] = field(default_factory=dict)
-    image0: Optional[np.ndarray] = field(default=None, repr=False)
-    image1: Optional[np.ndarray] = field(default=None, repr=False)
+    image0_path: Path | None
+    image1_path: Path | None
+    H_0to1: np.ndarray | None = None
+    K0: np.ndarray | None = None
+    K1: np.ndarray | None = None
+    T_0to1: np.ndarray | None = None
+    gt_line_matches: LineGT | None = None
+    meta: dict[str, Any] = field(default_factory=dict)
+    image0: np.ndarray | None = field(default=None, repr=False)
+    image1: np.ndarray | None = field(default=None, repr=False)
 
-    def images(self) -> Tuple[Any, Any]:
+    def images(self) -> tuple[Any, Any]:
         """What :func:`lightgluestick.io.load_image` should read: the arrays if present (generated
         on demand for synthetic pairs), else the paths."""
         if self.image0 is None and self.image1 is None and callable(self.meta.get("make")):
@@ -105,14 +106,14 @@ class DatasetNotFoundError(FileNotFoundError):
 
 
 # ----------------------------------------------------------------------------- helpers
-def _root(root: Optional[PathLike], name: str) -> Path:
+def _root(root: PathLike | None, name: str) -> Path:
     path = Path(root) if root is not None else data_root() / name
     if not path.is_dir():
         raise DatasetNotFoundError(f"dataset {name!r}: root folder not found: {path}")
     return path
 
 
-def read_matrix(path: PathLike, shape: Tuple[int, int] = (3, 3)) -> np.ndarray:
+def read_matrix(path: PathLike, shape: tuple[int, int] = (3, 3)) -> np.ndarray:
     """Read a whitespace-separated text matrix (``float64``) and check its shape."""
     path = Path(path)
     try:
@@ -133,7 +134,7 @@ def _normalise_h(H: np.ndarray, path: PathLike = "") -> np.ndarray:
     return H / H[2, 2] if abs(H[2, 2]) > 1e-12 else H
 
 
-def _find_image(folder: Path, stem: str) -> Optional[Path]:
+def _find_image(folder: Path, stem: str) -> Path | None:
     for ext in IMAGE_EXTS:
         for cand in (folder / f"{stem}{ext}", folder / f"{stem}{ext.upper()}"):
             if cand.is_file():
@@ -141,15 +142,15 @@ def _find_image(folder: Path, stem: str) -> Optional[Path]:
     return None
 
 
-def _need_pairs(pairs: List[EvalPair], name: str, root: Path, what: str) -> List[EvalPair]:
+def _need_pairs(pairs: list[EvalPair], name: str, root: Path, what: str) -> list[EvalPair]:
     if not pairs:
         raise DatasetNotFoundError(f"dataset {name!r}: no pairs found in {root} (expected {what})")
     return pairs
 
 
 # ----------------------------------------------------------------------------- HPatches layout
-def _hpatches_layout(root: Path, name: str, skip: Sequence[str]) -> List[EvalPair]:
-    pairs: List[EvalPair] = []
+def _hpatches_layout(root: Path, name: str, skip: Sequence[str]) -> list[EvalPair]:
+    pairs: list[EvalPair] = []
     for seq in sorted(p for p in root.iterdir() if p.is_dir()):
         if seq.name in skip:
             continue
@@ -170,7 +171,7 @@ def _hpatches_layout(root: Path, name: str, skip: Sequence[str]) -> List[EvalPai
     return _need_pairs(pairs, name, root, "<seq>/1.ppm..6.ppm and <seq>/H_1_2..H_1_6")
 
 
-def hpatches(root: Optional[PathLike] = None, skip_large: bool = True) -> List[EvalPair]:
+def hpatches(root: PathLike | None = None, skip_large: bool = True) -> list[EvalPair]:
     """HPatches sequences: ``<seq>/1.ppm .. 6.ppm`` and ``<seq>/H_1_k``, pairs (1, k) for k = 2..6.
 
     The 8 large sequences of the standard protocol are skipped when ``skip_large``
@@ -180,17 +181,17 @@ def hpatches(root: Optional[PathLike] = None, skip_large: bool = True) -> List[E
     return _hpatches_layout(root_p, "hpatches", HPATCHES_LARGE if skip_large else ())
 
 
-def hpatches_illum_240x320(root: Optional[PathLike] = None) -> List[EvalPair]:
+def hpatches_illum_240x320(root: PathLike | None = None) -> list[EvalPair]:
     """The 240x320 illumination subset of HPatches (same layout as :func:`hpatches`)."""
     root_p = _root(root, "hpatches_illum_240x320")
     return _hpatches_layout(root_p, "hpatches_illum_240x320", ())
 
 
 # ----------------------------------------------------------------------------- Oxford affine
-def oxford_affine(root: Optional[PathLike] = None) -> List[EvalPair]:
+def oxford_affine(root: PathLike | None = None) -> list[EvalPair]:
     """Oxford affine sequences ``<seq>/img1..img6`` with ``H1toNp``: pairs (1, N), N = 2..6."""
     root_p = _root(root, "oxford_affine")
-    pairs: List[EvalPair] = []
+    pairs: list[EvalPair] = []
     for seq in sorted(p for p in root_p.iterdir() if p.is_dir()):
         ref = _find_image(seq, "img1")
         if ref is None:
@@ -208,10 +209,10 @@ def oxford_affine(root: Optional[PathLike] = None) -> List[EvalPair]:
 
 
 # ----------------------------------------------------------------------------- EVD
-def evd(root: Optional[PathLike] = None) -> List[EvalPair]:
+def evd(root: PathLike | None = None) -> list[EvalPair]:
     """Extreme View Dataset: ``1/<name>.png``, ``2/<name>.png``, ``h/<name>.txt`` (H maps 1 -> 2)."""
     root_p = _root(root, "evd")
-    pairs: List[EvalPair] = []
+    pairs: list[EvalPair] = []
     hdir = root_p / "h"
     if hdir.is_dir():
         for hfile in sorted(hdir.glob("*.txt")):
@@ -224,8 +225,8 @@ def evd(root: Optional[PathLike] = None) -> List[EvalPair]:
 
 
 # ----------------------------------------------------------------------------- ScanNet sample
-def scannet_sample(root: Optional[PathLike] = None,
-                   pairs_file: str = "scannet_sample_pairs_with_gt.txt") -> List[EvalPair]:
+def scannet_sample(root: PathLike | None = None,
+                   pairs_file: str = "scannet_sample_pairs_with_gt.txt") -> list[EvalPair]:
     """ScanNet sample pairs (SuperGlue): K0, K1 (``[3, 3]``) and T_0to1 (``[4, 4]``, ``X1 = R X0 + t``).
 
     No depth maps. The EXIF rotation codes are kept in ``meta["rotation"]``; images are not rotated
@@ -235,7 +236,7 @@ def scannet_sample(root: Optional[PathLike] = None,
     txt = root_p / pairs_file
     if not txt.is_file():
         raise DatasetNotFoundError(f"dataset 'scannet_sample': pairs file not found: {txt}")
-    pairs: List[EvalPair] = []
+    pairs: list[EvalPair] = []
     for lineno, line in enumerate(txt.read_text().splitlines(), 1):
         tok = line.split()
         if not tok:
@@ -275,7 +276,7 @@ def read_segments(path: PathLike) -> np.ndarray:
     return np.array(rows, dtype=np.float64).reshape(-1, 2, 2)
 
 
-def read_line_groups(path: PathLike, n0: int, n1: int) -> List[Tuple[np.ndarray, np.ndarray]]:
+def read_line_groups(path: PathLike, n0: int, n1: int) -> list[tuple[np.ndarray, np.ndarray]]:
     """Ground-truth file ``(i1,i2,...) (j1,j2,...)`` per row (0-based) -> list of index arrays.
 
     Raises ValueError for a malformed row or an index outside ``[0, n0)`` / ``[0, n1)``.
@@ -314,7 +315,7 @@ def _line_gt(folder: Path, detector: str, second: str) -> LineGT:
     return LineGT(detector, seg0, seg1, groups, matches.astype(np.int64), num_gt)
 
 
-def line_matching_benchmark(root: Optional[PathLike] = None, detector: str = "auto") -> List[EvalPair]:
+def line_matching_benchmark(root: PathLike | None = None, detector: str = "auto") -> list[EvalPair]:
     """Li et al.'s line segment matching benchmark (WACV 2016): 15 pairs with real line GT.
 
     Args:
@@ -329,7 +330,7 @@ def line_matching_benchmark(root: Optional[PathLike] = None, detector: str = "au
     if detector not in ("auto", "lsd", "ed"):
         raise ValueError(f"detector must be 'auto', 'lsd' or 'ed', got {detector!r}")
     root_p = _root(root, "line_matching_benchmark")
-    pairs: List[EvalPair] = []
+    pairs: list[EvalPair] = []
     for folder in sorted(p for p in root_p.iterdir() if p.is_dir()):
         if _find_image(folder, "img1") is not None:
             im0, im1, second = _find_image(folder, "img1"), _find_image(folder, "img6"), "6"
@@ -357,7 +358,7 @@ def line_matching_benchmark(root: Optional[PathLike] = None, detector: str = "au
 
 
 # ----------------------------------------------------------------------------- synthetic homographies
-def _list_images(folder: Path, split: Optional[str], name: str = "synthetic_homography") -> List[Path]:
+def _list_images(folder: Path, split: str | None, name: str = "synthetic_homography") -> list[Path]:
     if split is not None:
         listing = folder / f"{split}.txt"
         if not listing.is_file():
@@ -378,13 +379,13 @@ class _SyntheticImages:
     :func:`~lightgluestick_lab.sampling.sample_rotation_homographies`).
     """
 
-    def __init__(self, path: Path, seed: Sequence[int], patch_shape: Tuple[int, int], cfg: Dict[str, Any],
+    def __init__(self, path: Path, seed: Sequence[int], patch_shape: tuple[int, int], cfg: dict[str, Any],
                  kind: str = "homography"):
         if kind not in ("homography", "zoom", "rotation"):
             raise ValueError(f"unknown synthetic kind {kind!r}")
         self.path, self.seed, self.patch_shape, self.cfg, self.kind = path, tuple(seed), patch_shape, cfg, kind
 
-    def params(self, shape: Tuple[int, int]) -> Tuple[np.ndarray, np.ndarray, float]:
+    def params(self, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, float]:
         """``(H0, H1, value)`` of a zoom/rotation pair for a source of ``shape`` ``(W, H)``; value = scale or angle."""
         from lightgluestick_lab import sampling
 
@@ -392,9 +393,9 @@ class _SyntheticImages:
         fn = sampling.sample_zoom_homographies if self.kind == "zoom" else sampling.sample_rotation_homographies
         return fn(shape, self.patch_shape, rng, **self.cfg)
 
-    def __call__(self) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-        from lightgluestick_lab.sampling import sample_homography_pair, warp_pair
+    def __call__(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         from lightgluestick.io import load_image
+        from lightgluestick_lab.sampling import sample_homography_pair, warp_pair
 
         img, _ = load_image(self.path)
         hwc = img.permute(1, 2, 0).numpy()
@@ -412,7 +413,7 @@ def _check_count_seed(n_pairs: Any, seed: Any) -> None:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
 
 
-def _synthetic_files(folder: Optional[PathLike], split: Optional[str], name: str) -> Tuple[Path, List[Path]]:
+def _synthetic_files(folder: PathLike | None, split: str | None, name: str) -> tuple[Path, list[Path]]:
     root_p = _root(folder, "line_images")
     if split == "auto":
         split = "val" if (root_p / "val.txt").is_file() else None
@@ -422,9 +423,9 @@ def _synthetic_files(folder: Optional[PathLike], split: Optional[str], name: str
     return root_p, files
 
 
-def synthetic_homography(folder: Optional[PathLike] = None, n_pairs: int = 100, seed: int = 0,
-                         patch_shape: Tuple[int, int] = (640, 480), split: Optional[str] = "auto",
-                         **homography_cfg: Any) -> List[EvalPair]:
+def synthetic_homography(folder: PathLike | None = None, n_pairs: int = 100, seed: int = 0,
+                         patch_shape: tuple[int, int] = (640, 480), split: str | None = "auto",
+                         **homography_cfg: Any) -> list[EvalPair]:
     """Synthetic homography pairs from a folder of images (sampler of docs/reference.md §1.1).
 
     Pair ``k`` takes image ``order[k % n_images]`` (``order`` = a permutation drawn with ``seed``)
@@ -447,7 +448,7 @@ def synthetic_homography(folder: Optional[PathLike] = None, n_pairs: int = 100, 
     _, files = _synthetic_files(folder, split, "synthetic_homography")
     pw, ph = (int(v) for v in patch_shape)
     order = np.random.default_rng(seed).permutation(len(files))
-    pairs: List[EvalPair] = []
+    pairs: list[EvalPair] = []
     for k in range(n_pairs):
         path = files[int(order[k % len(files)])]
         make = _SyntheticImages(path, (seed, k), (pw, ph), dict(homography_cfg))
@@ -458,7 +459,7 @@ def synthetic_homography(folder: Optional[PathLike] = None, n_pairs: int = 100, 
     return pairs
 
 
-def _similarity_pairs(kind: str, name: str, folder, n_pairs, seed, patch_shape, split, cfg) -> List[EvalPair]:
+def _similarity_pairs(kind: str, name: str, folder, n_pairs, seed, patch_shape, split, cfg) -> list[EvalPair]:
     from lightgluestick.io import read_image_array
 
     _check_count_seed(n_pairs, seed)
@@ -466,7 +467,7 @@ def _similarity_pairs(kind: str, name: str, folder, n_pairs, seed, patch_shape, 
     pw, ph = (int(v) for v in patch_shape)
     order = np.random.default_rng(seed).permutation(len(files))
     key = "scale" if kind == "zoom" else "angle"
-    pairs: List[EvalPair] = []
+    pairs: list[EvalPair] = []
     for k in range(n_pairs):
         path = files[int(order[k % len(files)])]
         make = _SyntheticImages(path, (seed, k), (pw, ph), dict(cfg), kind=kind)
@@ -479,9 +480,9 @@ def _similarity_pairs(kind: str, name: str, folder, n_pairs, seed, patch_shape, 
     return pairs
 
 
-def synthetic_large_scale(folder: Optional[PathLike] = None, n_pairs: int = 20, seed: int = 0,
-                          patch_shape: Tuple[int, int] = (640, 480), split: Optional[str] = "auto",
-                          min_scale: float = 2.0, max_scale: float = 8.0) -> List[EvalPair]:
+def synthetic_large_scale(folder: PathLike | None = None, n_pairs: int = 20, seed: int = 0,
+                          patch_shape: tuple[int, int] = (640, 480), split: str | None = "auto",
+                          min_scale: float = 2.0, max_scale: float = 8.0) -> list[EvalPair]:
     """Large scale changes: view 1 is a region of view 0 that is ``s`` times smaller, scaled up (zoom in).
 
     ``s`` log-uniform in ``[min_scale, max_scale]`` (default 2x to 8x, linear), stored in
@@ -493,9 +494,9 @@ def synthetic_large_scale(folder: Optional[PathLike] = None, n_pairs: int = 20, 
                              {"min_scale": min_scale, "max_scale": max_scale})
 
 
-def synthetic_large_rotation(folder: Optional[PathLike] = None, n_pairs: int = 20, seed: int = 0,
-                             patch_shape: Tuple[int, int] = (640, 480), split: Optional[str] = "auto",
-                             max_angle: float = 180.0) -> List[EvalPair]:
+def synthetic_large_rotation(folder: PathLike | None = None, n_pairs: int = 20, seed: int = 0,
+                             patch_shape: tuple[int, int] = (640, 480), split: str | None = "auto",
+                             max_angle: float = 180.0) -> list[EvalPair]:
     """Large in-plane rotations: view 1 is view 0 rotated about the patch centre by ``angle``.
 
     ``angle`` uniform in ``[-max_angle, max_angle]`` degrees (default ±180, both directions), stored in
@@ -508,7 +509,7 @@ def synthetic_large_rotation(folder: Optional[PathLike] = None, n_pairs: int = 2
                              {"max_angle": max_angle})
 
 
-DATASETS: Dict[str, Callable[..., List[EvalPair]]] = {
+DATASETS: dict[str, Callable[..., list[EvalPair]]] = {
     "hpatches": hpatches,
     "hpatches_illum_240x320": hpatches_illum_240x320,
     "oxford_affine": oxford_affine,
@@ -523,7 +524,7 @@ DATASETS: Dict[str, Callable[..., List[EvalPair]]] = {
 SYNTHETIC_DATASETS = ("synthetic_homography", "synthetic_large_scale", "synthetic_large_rotation")
 
 
-def load_dataset(name: str, root: Optional[PathLike] = None, **kwargs: Any) -> List[EvalPair]:
+def load_dataset(name: str, root: PathLike | None = None, **kwargs: Any) -> list[EvalPair]:
     """``DATASETS[name](root, **kwargs)`` with a clear error for an unknown name."""
     if name not in DATASETS:
         raise ValueError(f"unknown dataset {name!r}; choose one of {', '.join(sorted(DATASETS))}")

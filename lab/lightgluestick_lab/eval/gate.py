@@ -8,7 +8,7 @@ the opt-in rule :data:`OPT_IN`, :func:`format_gate` writes the tables.
 from __future__ import annotations
 
 import math
-from typing import Any, Dict, List, Optional, Tuple
+from typing import Any
 
 from .suite_methods import REFERENCE
 
@@ -33,15 +33,15 @@ OPT_IN = {"line_ap_gain": 3.0, "line_precision_drop": 0.0, "point_ratio": 0.95}
 GATE_POINT_COUNTS = ("keypoints", "keypoints_j")
 
 
-def _ratio_delta(mine: Optional[Dict[str, Any]], ref: Optional[Dict[str, Any]]) -> Tuple[Optional[float], Optional[float]]:
+def _ratio_delta(mine: dict[str, Any] | None, ref: dict[str, Any] | None) -> tuple[float | None, float | None]:
     if not mine or not ref or not ref.get("correct"):
         return None, None
     dp = mine["precision"] - ref["precision"]
     return mine["correct"] / ref["correct"], (float(dp) if math.isfinite(dp) else None)
 
 
-def gate(results: Dict[str, Any], method: str, points: str = "keypoints",
-         line_reference: str = GATE_LINE_REFERENCE) -> Dict[str, Dict[str, Any]]:
+def gate(results: dict[str, Any], method: str, points: str = "keypoints",
+         line_reference: str = GATE_LINE_REFERENCE) -> dict[str, dict[str, Any]]:
     """The shipping gate (:data:`GATE`) of ``method`` on every dataset of a suite result.
 
     Args:
@@ -60,7 +60,7 @@ def gate(results: Dict[str, Any], method: str, points: str = "keypoints",
     """
     if points not in GATE_POINT_COUNTS:
         raise ValueError(f"points must be one of {GATE_POINT_COUNTS}, got {points!r}")
-    out: Dict[str, Dict[str, Any]] = {}
+    out: dict[str, dict[str, Any]] = {}
     for name, d in results["datasets"].items():
         ms = d["methods"]
         for label in (method, REFERENCE, line_reference):
@@ -72,7 +72,7 @@ def gate(results: Dict[str, Any], method: str, points: str = "keypoints",
                              "from an older version): rerun the suite")
         pr, pd = _ratio_delta(m.get(points), ms[REFERENCE].get("keypoints"))
         lr, ld = _ratio_delta(m.get("lines"), ms[line_reference].get("lines"))
-        checks: Dict[str, bool] = {}
+        checks: dict[str, bool] = {}
         if pr is not None:
             checks["points"] = pr >= GATE["point_ratio"]
             checks["point_precision"] = pd is not None and pd >= -GATE["point_precision_drop"]
@@ -93,7 +93,7 @@ def gate(results: Dict[str, Any], method: str, points: str = "keypoints",
     return out
 
 
-def opt_in(results: Dict[str, Any], method: str, line_reference: str = GATE_LINE_REFERENCE) -> Dict[str, Dict[str, Any]]:
+def opt_in(results: dict[str, Any], method: str, line_reference: str = GATE_LINE_REFERENCE) -> dict[str, dict[str, Any]]:
     """The opt-in rule (:data:`OPT_IN`) of ``method`` on every dataset of a suite result.
 
     Returns:
@@ -102,7 +102,7 @@ def opt_in(results: Dict[str, Any], method: str, line_reference: str = GATE_LINE
         without its counts on a dataset is left out, as in :func:`gate`.
     """
     g = gate(results, method, "keypoints_j", line_reference)
-    out: Dict[str, Dict[str, Any]] = {}
+    out: dict[str, dict[str, Any]] = {}
     for name, d in results["datasets"].items():
         ms = d["methods"]
         mine, ref = ms[method].get("lines") or {}, ms[line_reference].get("lines") or {}
@@ -110,7 +110,7 @@ def opt_in(results: Dict[str, Any], method: str, line_reference: str = GATE_LINE
         if mine.get("ap") is not None and ref.get("ap") is not None:
             gain = float(mine["ap"] - ref["ap"])
         r = g[name]
-        checks: Dict[str, bool] = {}
+        checks: dict[str, bool] = {}
         if gain is not None:
             checks["line_ap"] = gain >= OPT_IN["line_ap_gain"]
         if r["line_ratio"] is not None:
@@ -133,7 +133,7 @@ MIN_SAMPLE_POINTS = 4
 TRUNK_COLUMNS = (REFERENCE, GATE_LINE_REFERENCE, GATE_AUC_REFERENCE)
 
 
-def line_reach(results: Dict[str, Any], line_reference: str = GATE_LINE_REFERENCE) -> Dict[str, Dict[str, Any]]:
+def line_reach(results: dict[str, Any], line_reference: str = GATE_LINE_REFERENCE) -> dict[str, dict[str, Any]]:
     """What any matcher built on the same point matcher can reach on lines, per dataset of a suite result.
 
     The point matcher is judged by the columns that run it unchanged, :data:`TRUNK_COLUMNS` (LightGlue, LG+E,
@@ -154,7 +154,7 @@ def line_reach(results: Dict[str, Any], line_reference: str = GATE_LINE_REFERENC
     """
     # each bound leaves out the pairs where the trunk's best column has fewer correct points than the tier's
     tiers = {"": 1, "_h": MIN_SAMPLE_POINTS}
-    out: Dict[str, Dict[str, Any]] = {}
+    out: dict[str, dict[str, Any]] = {}
     for name, d in results["datasets"].items():
         rows = d.get("per_pair") or []
         ref = d["methods"].get(line_reference, {}).get("lines")
@@ -176,7 +176,7 @@ def line_reach(results: Dict[str, Any], line_reference: str = GATE_LINE_REFERENC
                 else:
                     reach[tier] += lines["positives"]
         c = ref["correct"]
-        r: Dict[str, Any] = {"pairs": len(rows), "beyond": left_out[""], "below_h": left_out["_h"], "positives": pos,
+        r: dict[str, Any] = {"pairs": len(rows), "beyond": left_out[""], "below_h": left_out["_h"], "positives": pos,
                              "reference_correct": c, "reference_ap": ref.get("ap")}
         for tier in tiers:
             r[f"reachable{tier}"] = reach[tier]
@@ -186,7 +186,7 @@ def line_reach(results: Dict[str, Any], line_reference: str = GATE_LINE_REFERENC
     return out
 
 
-def gate_verdicts(results: Dict[str, Any]) -> Dict[str, Any]:
+def gate_verdicts(results: dict[str, Any]) -> dict[str, Any]:
     """The gate of every ``ours`` column of a suite result, under both point counts, and its opt-in rule:
     ``{label: {"keypoints": gate(...), "keypoints_j": gate(...), "opt_in": opt_in(...), "passed":
     {"keypoints": bool, "keypoints_j": bool, "opt_in": bool}}}`` (what ``gate.json`` holds; ``{}`` when the
@@ -195,7 +195,7 @@ def gate_verdicts(results: Dict[str, Any]) -> Dict[str, Any]:
     first = next(iter(results["datasets"].values()), {"methods": {}})["methods"]
     if not cols or REFERENCE not in first or GATE_LINE_REFERENCE not in first:
         return {}
-    out: Dict[str, Any] = {}
+    out: dict[str, Any] = {}
     for label in cols:
         per = {pts: gate(results, label, pts) for pts in GATE_POINT_COUNTS}
         try:
@@ -210,7 +210,7 @@ def gate_verdicts(results: Dict[str, Any]) -> Dict[str, Any]:
 _EXTRA_DIGITS = 3
 
 
-def _mark(v: Optional[float], ok: Optional[bool], fmt: str, bound: Optional[float] = None) -> str:
+def _mark(v: float | None, ok: bool | None, fmt: str, bound: float | None = None) -> str:
     """``v`` as ``fmt`` (``".2f"``, ``"+.1f"``) with its verdict. Every check reads ``v >= bound``; a failing
     value that would round onto its bound (+2.998 against +3 as "+3.0") gets more decimals, so that the
     printed number fails the rule as the value does."""
@@ -228,7 +228,7 @@ def _mark(v: Optional[float], ok: Optional[bool], fmt: str, bound: Optional[floa
     return text + ("" if ok is None else (" ✔" if ok else " ✘"))
 
 
-def format_gate(results: Dict[str, Any]) -> str:
+def format_gate(results: dict[str, Any]) -> str:
     """Markdown gate tables of every ``ours`` column (empty when the reference columns are missing)."""
     cols = [lbl for lbl, info in results.get("settings", {}).get("methods", {}).items() if info.get("kind") == "ours"]
     first = next(iter(results["datasets"].values()), {"methods": {}})["methods"]
@@ -295,7 +295,7 @@ def format_gate(results: Dict[str, Any]) -> str:
     return "\n".join(out) + "\n"
 
 
-def format_line_reach(results: Dict[str, Any]) -> List[str]:
+def format_line_reach(results: dict[str, Any]) -> list[str]:
     """The markdown lines of the line-reach table (:func:`line_reach`), a blank line first; ``[]`` when no
     dataset has per-pair line counts of the line reference. Each bound is given twice: over the pairs with at
     least one correct point match in a trunk column, and over those with :data:`MIN_SAMPLE_POINTS`."""

@@ -28,23 +28,43 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
+from typing import Any
 
 import numpy as np
 import torch
 
 from .datasets import DATASETS, EvalPair, LineGT
 from .metrics import APAccumulator
-from .protocol import (AUC_THRESHOLDS, DEFAULT_METHODS, LINE_METHODS, POINT_METHODS, RANSAC_KINDS, EvalImage,
-                       EvalUsageError, add_pipeline_arguments, add_scored_matches, auc_percent, build_methods,
-                       build_pipeline, check_methods, extract_image, load_pairs, pipeline_config, pipeline_kwargs,
-                       ransac_homography, scaled_h, summarise, to_numpy)
+from .protocol import (
+    AUC_THRESHOLDS,
+    DEFAULT_METHODS,
+    LINE_METHODS,
+    POINT_METHODS,
+    RANSAC_KINDS,
+    EvalImage,
+    EvalUsageError,
+    add_pipeline_arguments,
+    add_scored_matches,
+    auc_percent,
+    build_methods,
+    build_pipeline,
+    check_methods,
+    extract_image,
+    load_pairs,
+    pipeline_config,
+    pipeline_kwargs,
+    ransac_homography,
+    scaled_h,
+    summarise,
+    to_numpy,
+)
 from .report import format_markdown, save_results
 
 
 # ----------------------------------------------------------------------------- ground truth
-def keypoint_only(pred_matches0: np.ndarray, gt_kp: np.ndarray, j0: int, j1: int) -> Tuple[np.ndarray, np.ndarray]:
+def keypoint_only(pred_matches0: np.ndarray, gt_kp: np.ndarray, j0: int, j1: int) -> tuple[np.ndarray, np.ndarray]:
     """Node-level predictions ``[J0 + K0]`` restricted to keypoint rows, in keypoint indices of image 1.
 
     A keypoint predicted to match a junction of image 1 stays a prediction, and a wrong one (an index
@@ -60,7 +80,7 @@ def keypoint_only(pred_matches0: np.ndarray, gt_kp: np.ndarray, j0: int, j1: int
 
 
 def keypoint_rows_junction_gt(pred_matches0: np.ndarray, gt_kp: np.ndarray, gt_all: np.ndarray, j0: int,
-                              j1: int) -> Tuple[np.ndarray, np.ndarray]:
+                              j1: int) -> tuple[np.ndarray, np.ndarray]:
     """Keypoint rows judged with junction targets allowed (the suite's **kp+j** count).
 
     The wireframe drops every keypoint closer than the merge radius to a line endpoint (GlueStick's
@@ -111,20 +131,20 @@ def gt_homography(im0: EvalImage, im1: EvalImage, H: np.ndarray):
 
 # ----------------------------------------------------------------------------- homography evaluation
 def evaluate_homography(
-    dataset: Union[str, Sequence[EvalPair]] = "oxford_affine",
-    root: Optional[Union[str, Path]] = None,
-    methods: Union[str, Sequence[str]] = DEFAULT_METHODS,
-    out: Optional[Union[str, Path]] = None,
-    pipeline_kwargs: Optional[Dict[str, Any]] = None,
+    dataset: str | Sequence[EvalPair] = "oxford_affine",
+    root: str | Path | None = None,
+    methods: str | Sequence[str] = DEFAULT_METHODS,
+    out: str | Path | None = None,
+    pipeline_kwargs: dict[str, Any] | None = None,
     seed: int = 0,
     progress: bool = True,
     ransac_threshold: float = 2.0,
-    max_pairs: Optional[int] = None,
-    dataset_kwargs: Optional[Dict[str, Any]] = None,
-    baseline_kwargs: Optional[Dict[str, Dict[str, Any]]] = None,
-    max_given_lines: Optional[int] = 1000,
+    max_pairs: int | None = None,
+    dataset_kwargs: dict[str, Any] | None = None,
+    baseline_kwargs: dict[str, dict[str, Any]] | None = None,
+    max_given_lines: int | None = 1000,
     pipeline: Any = None,
-) -> Dict[str, Any]:
+) -> dict[str, Any]:
     """Evaluate matchers on a homography dataset (protocol in the module docstring).
 
     Args:
@@ -161,8 +181,8 @@ def evaluate_homography(
     pools = {m: {"points": APAccumulator(), "keypoints": APAccumulator(), "lines": APAccumulator()} for m in methods}
     errors = {m: {k: [] for k in RANSAC_KINDS} for m in methods}
     times = {m: [] for m in methods}
-    per_pair: List[Dict[str, Any]] = []
-    warnings: List[str] = []
+    per_pair: list[dict[str, Any]] = []
+    warnings: list[str] = []
 
     from tqdm.auto import tqdm
 
@@ -179,12 +199,12 @@ def evaluate_homography(
 
         data = pair_inputs(im0.wf, im1.wf)
         data["orig_lines0"], data["orig_lines1"] = im0.wf.orig_lines[None], im1.wf.orig_lines[None]
-        row: Dict[str, Any] = {"name": pair.name, "nodes": (im0.wf.num_nodes, im1.wf.num_nodes),
+        row: dict[str, Any] = {"name": pair.name, "nodes": (im0.wf.num_nodes, im1.wf.num_nodes),
                                "lines": (im0.wf.num_lines, im1.wf.num_lines)}
         for m, fn in fns.items():
             res, ms = fn(data, im0, im1)
             times[m].append(ms)
-            entry: Dict[str, Any] = {"ms": ms}
+            entry: dict[str, Any] = {"ms": ms}
             if m in POINT_METHODS and gt_pts is not None:
                 m0, s0 = to_numpy(res["matches0"][0]), to_numpy(res["matching_scores0"][0])
                 pools[m]["points"].add(m0, s0, gt_pts)
@@ -214,13 +234,13 @@ def evaluate_homography(
             row[m] = entry
         per_pair.append(row)
 
-    results: Dict[str, Any] = {"dataset": name, "num_pairs": len(pairs), "methods": {}, "per_pair": per_pair,
+    results: dict[str, Any] = {"dataset": name, "num_pairs": len(pairs), "methods": {}, "per_pair": per_pair,
                                "warnings": warnings,
                                "config": {"methods": list(methods), "seed": seed, "ransac_threshold": ransac_threshold,
                                           "max_given_lines": max_given_lines,
                                           "pipeline": pipeline_config(pipe, pipeline_kwargs)}}
     for m in methods:
-        r: Dict[str, Any] = {"ms": float(np.median(times[m])) if times[m] else float("nan")}
+        r: dict[str, Any] = {"ms": float(np.median(times[m])) if times[m] else float("nan")}
         if m in POINT_METHODS and pools[m]["points"].num_pos:
             r["points"] = summarise(pools[m]["points"])
         if m in POINT_METHODS and pools[m]["keypoints"].num_pos:
@@ -268,7 +288,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """``lightgluestick eval homography``: the table on stdout, files in ``--out``; bad input raises
     :class:`EvalUsageError` (a ValueError)."""
-    dkw: Dict[str, Any] = {}
+    dkw: dict[str, Any] = {}
     if args.n_pairs is not None:
         dkw["n_pairs"] = args.n_pairs
     if args.detector is not None:

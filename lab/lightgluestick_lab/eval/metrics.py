@@ -13,7 +13,7 @@ Inputs may be torch tensors (any device) or numpy arrays; results are Python flo
 
 from __future__ import annotations
 
-from typing import Dict, Iterable, List, Optional, Sequence, Tuple, Union
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 import torch
@@ -31,7 +31,7 @@ __all__ = [
     "pose_auc",
 ]
 
-ArrayLike = Union[np.ndarray, torch.Tensor, Sequence[float]]
+ArrayLike = np.ndarray | torch.Tensor | Sequence[float]
 
 _IGNORE = -2  # lightgluestick_lab.gt.IGNORE (eval may import gt, but keep the metric self-contained)
 _UNMATCHED = -1
@@ -58,7 +58,7 @@ def _labels(x, name: str, min_value: int) -> np.ndarray:
     return a.astype(np.int64)
 
 
-def _pair(pred, gt) -> Tuple[np.ndarray, np.ndarray]:
+def _pair(pred, gt) -> tuple[np.ndarray, np.ndarray]:
     p = _labels(pred, "pred_matches0", _UNMATCHED)
     g = _labels(gt, "gt_matches0", _IGNORE)
     if p.shape != g.shape:
@@ -125,8 +125,8 @@ class APAccumulator:
     """
 
     def __init__(self) -> None:
-        self._tp: List[np.ndarray] = []
-        self._scores: List[np.ndarray] = []
+        self._tp: list[np.ndarray] = []
+        self._scores: list[np.ndarray] = []
         self.num_pos = 0
         self.num_pairs = 0
 
@@ -157,7 +157,7 @@ class APAccumulator:
         self._scores.append(s[pos])
         self.num_pairs += n_pairs
 
-    def compute(self) -> Dict[str, object]:
+    def compute(self) -> dict[str, object]:
         """Pooled metrics, **all in percent**.
 
         Returns:
@@ -221,14 +221,14 @@ def _errors(errors, name: str = "errors") -> np.ndarray:
     return e
 
 
-def _thresholds(thresholds) -> List[float]:
+def _thresholds(thresholds) -> list[float]:
     ts = [float(t) for t in np.atleast_1d(to_numpy(thresholds, "thresholds")).reshape(-1)]
     if not ts or any(not np.isfinite(t) or t <= 0 for t in ts):
         raise ValueError(f"thresholds must be positive finite numbers, got {thresholds!r}")
     return ts
 
 
-def error_auc(errors, thresholds: Iterable[float]) -> Dict[str, float]:
+def error_auc(errors, thresholds: Iterable[float]) -> dict[str, float]:
     """Area under the cumulative error curve up to each threshold, normalised by it (GF
     ``utils/tools.py`` ``cal_error_auc``, §3.1).
 
@@ -248,7 +248,7 @@ def error_auc(errors, thresholds: Iterable[float]) -> Dict[str, float]:
     recall = np.arange(1, e.size + 1, dtype=np.float64) / e.size
     e = np.concatenate(([0.0], e))
     recall = np.concatenate(([0.0], recall))
-    out: Dict[str, float] = {}
+    out: dict[str, float] = {}
     for t in _thresholds(thresholds):
         last = int(np.searchsorted(e, t))  # "left": errors equal to t are outside
         r = np.concatenate((recall[:last], [recall[last - 1]]))
@@ -260,11 +260,11 @@ def error_auc(errors, thresholds: Iterable[float]) -> Dict[str, float]:
 
 
 def homography_auc(
-    H_est: Sequence[Optional[ArrayLike]],
+    H_est: Sequence[ArrayLike | None],
     H_gt: Sequence[ArrayLike],
     image_size,
     thresholds: Iterable[float] = (1.0, 3.0, 5.0),
-) -> Dict[str, object]:
+) -> dict[str, object]:
     """Corner-error AUC of estimated homographies (§3.1).
 
     Args:
@@ -296,13 +296,13 @@ def homography_auc(
                 h = None
         errs.append(corner_error(h, to_numpy(g, "H_gt").astype(np.float64), tuple(float(v) for v in s)))
     errors = np.asarray(errs, dtype=np.float64)
-    out: Dict[str, object] = dict(error_auc(errors, thresholds))
+    out: dict[str, object] = dict(error_auc(errors, thresholds))
     out["errors"] = errors
     out["median_error"] = float(np.median(errors))
     return out
 
 
-def pose_error(R, t, R_gt, t_gt) -> Union[float, np.ndarray]:
+def pose_error(R, t, R_gt, t_gt) -> float | np.ndarray:
     """Relative pose error in degrees: ``max(t_err, R_err)`` (§3.3), with the errors of
     :func:`lightgluestick.geometry.pose.relative_pose_error` (translation angle folded to
     ``min(e, 180 - e)``). ``R`` may be ``None`` (failure) → ``inf``."""
@@ -313,7 +313,7 @@ def pose_error(R, t, R_gt, t_gt) -> Union[float, np.ndarray]:
     return float(e) if np.ndim(e) == 0 else e
 
 
-def pose_auc(errors, thresholds: Iterable[float] = (5.0, 10.0, 20.0)) -> Dict[str, float]:
+def pose_auc(errors, thresholds: Iterable[float] = (5.0, 10.0, 20.0)) -> dict[str, float]:
     """Pose AUC (degrees, default 5/10/20; the paper's ScanNet plane table uses 10/20/30):
     :func:`error_auc` on per-pair :func:`pose_error` values."""
     return error_auc(errors, thresholds)

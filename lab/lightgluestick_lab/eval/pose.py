@@ -10,33 +10,52 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
+from typing import Any
 
 import numpy as np
 
 from .datasets import EvalPair
-from .protocol import (DEFAULT_METHODS, LINE_METHODS, POINT_METHODS, POSE_THRESHOLDS, RANSAC_KINDS, EvalImage,
-                       EvalUsageError, add_pipeline_arguments, auc_percent, build_methods, build_pipeline,
-                       check_methods, extract_image, load_pairs, matched_indices, pipeline_config, pipeline_kwargs,
-                       ransac_homography, scale_matrix, to_numpy)
+from .protocol import (
+    DEFAULT_METHODS,
+    LINE_METHODS,
+    POINT_METHODS,
+    POSE_THRESHOLDS,
+    RANSAC_KINDS,
+    EvalImage,
+    EvalUsageError,
+    add_pipeline_arguments,
+    auc_percent,
+    build_methods,
+    build_pipeline,
+    check_methods,
+    extract_image,
+    load_pairs,
+    matched_indices,
+    pipeline_config,
+    pipeline_kwargs,
+    ransac_homography,
+    scale_matrix,
+    to_numpy,
+)
 from .report import format_markdown, save_results
 
 
 def evaluate_pose(
-    dataset: Union[str, Sequence[EvalPair]] = "scannet_sample",
-    root: Optional[Union[str, Path]] = None,
-    methods: Union[str, Sequence[str]] = DEFAULT_METHODS,
-    out: Optional[Union[str, Path]] = None,
-    pipeline_kwargs: Optional[Dict[str, Any]] = None,
+    dataset: str | Sequence[EvalPair] = "scannet_sample",
+    root: str | Path | None = None,
+    methods: str | Sequence[str] = DEFAULT_METHODS,
+    out: str | Path | None = None,
+    pipeline_kwargs: dict[str, Any] | None = None,
     seed: int = 0,
     progress: bool = True,
     ransac_threshold: float = 2.0,
     thresholds: Sequence[float] = POSE_THRESHOLDS,
-    max_pairs: Optional[int] = None,
-    baseline_kwargs: Optional[Dict[str, Dict[str, Any]]] = None,
+    max_pairs: int | None = None,
+    baseline_kwargs: dict[str, dict[str, Any]] | None = None,
     pipeline: Any = None,
-) -> Dict[str, Any]:
+) -> dict[str, Any]:
     """Relative pose through a homography ("dominant plane", paper's ScanNet table), AUC at ``thresholds``°.
 
     For each method and each of points / lines / points+lines: H by :func:`estimate_homography`,
@@ -55,8 +74,8 @@ def evaluate_pose(
     fns = build_methods(methods, pipe, baseline_kwargs)
     errors = {m: {k: [] for k in RANSAC_KINDS} for m in methods}
     times = {m: [] for m in methods}
-    per_pair: List[Dict[str, Any]] = []
-    warnings: List[str] = []
+    per_pair: list[dict[str, Any]] = []
+    warnings: list[str] = []
     from tqdm.auto import tqdm
 
     from lightgluestick.types import pair_inputs
@@ -68,11 +87,11 @@ def evaluate_pose(
         R_gt, t_gt = pair.T_0to1[:3, :3], pair.T_0to1[:3, 3]
         data = pair_inputs(im0.wf, im1.wf)
         data["orig_lines0"], data["orig_lines1"] = im0.wf.orig_lines[None], im1.wf.orig_lines[None]
-        row: Dict[str, Any] = {"name": pair.name}
+        row: dict[str, Any] = {"name": pair.name}
         for m, fn in fns.items():
             res, ms = fn(data, im0, im1)
             times[m].append(ms)
-            entry: Dict[str, Any] = {"ms": ms}
+            entry: dict[str, Any] = {"ms": ms}
             for kind in RANSAC_KINDS:
                 if (kind != "lines" and m not in POINT_METHODS) or (kind != "points" and m not in LINE_METHODS):
                     continue
@@ -94,7 +113,7 @@ def evaluate_pose(
                 entry[f"err_{kind}"] = err
             row[m] = entry
         per_pair.append(row)
-    results: Dict[str, Any] = {"task": "pose", "dataset": name, "num_pairs": len(pairs), "thresholds": list(thresholds),
+    results: dict[str, Any] = {"task": "pose", "dataset": name, "num_pairs": len(pairs), "thresholds": list(thresholds),
                                "methods": {}, "per_pair": per_pair, "warnings": warnings,
                                "config": {"methods": list(methods), "seed": seed, "ransac_threshold": ransac_threshold,
                                           "pipeline": pipeline_config(pipe, pipeline_kwargs)}}
@@ -110,7 +129,7 @@ def evaluate_pose(
     return results
 
 
-def _pose_points(kind, res, info, im0: EvalImage, im1: EvalImage, H: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+def _pose_points(kind, res, info, im0: EvalImage, im1: EvalImage, H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Inlier point matches for the cheirality test of the decomposition (endpoints + H for lines only)."""
     if kind != "lines":
         i, j = matched_indices(res["matches0"])

@@ -15,8 +15,9 @@ from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple, Union
+from typing import Any
 
 import numpy as np
 import torch
@@ -63,13 +64,13 @@ def add_scored_matches(acc: APAccumulator, scores: np.ndarray, correct: np.ndarr
     acc.add(pred, np.concatenate([scores, np.zeros(extra)]), gt)
 
 
-def summarise(acc: APAccumulator) -> Dict[str, float]:
+def summarise(acc: APAccumulator) -> dict[str, float]:
     r = acc.compute()
     return {"precision": r["precision"], "recall": r["recall"], "ap": r["ap"],
             "num_predicted": r["num_pred"], "num_correct": r["num_tp"], "num_positives": r["num_pos"]}
 
 
-def auc_percent(errors: Sequence[float], thresholds: Sequence[float]) -> List[float]:
+def auc_percent(errors: Sequence[float], thresholds: Sequence[float]) -> list[float]:
     out = error_auc(errors, thresholds)
     return [100.0 * out[f"auc@{float(t):g}"] for t in thresholds]
 
@@ -77,22 +78,20 @@ def auc_percent(errors: Sequence[float], thresholds: Sequence[float]) -> List[fl
 @dataclass
 class EvalImage:
     tensor: torch.Tensor  # [C, H, W] float in [0, 1], in the pipeline's (possibly resized) frame
-    size: Tuple[int, int]  # (W, H) as loaded
+    size: tuple[int, int]  # (W, H) as loaded
     wf: Any  # Wireframe, in the pipeline's (possibly resized) frame
-    scale: Tuple[float, float]  # wireframe px per loaded px (x, y)
-    bench_index: Optional[np.ndarray] = None  # wireframe line -> row of the benchmark's segments
+    scale: tuple[float, float]  # wireframe px per loaded px (x, y)
+    bench_index: np.ndarray | None = None  # wireframe line -> row of the benchmark's segments
 
 
-def _scale_of(wf, size: Tuple[int, int]) -> Tuple[float, float]:
+def _scale_of(wf, size: tuple[int, int]) -> tuple[float, float]:
     w, h = wf.image_size
     return float(w) / size[0], float(h) / size[1]
 
 
-def extract_image(pipe, image: Any, segments: Optional[np.ndarray] = None, max_given_lines: Optional[int] = 1000) -> EvalImage:
+def extract_image(pipe, image: Any, segments: np.ndarray | None = None, max_given_lines: int | None = 1000) -> EvalImage:
     """Wireframe of one image with the pipeline; with ``segments`` (``[L, 2, 2]``) use those lines."""
-    from lightgluestick.io import load_image
-
-    from lightgluestick.io import resize_image
+    from lightgluestick.io import load_image, resize_image
 
     tensor, size = load_image(image)
     frame, _ = resize_image(tensor, getattr(pipe, "resize", None))  # what the pipeline sees
@@ -124,14 +123,14 @@ def extract_image(pipe, image: Any, segments: Optional[np.ndarray] = None, max_g
     return EvalImage(frame, size, wf, (sx, sy), bench)
 
 
-def scale_matrix(s: Tuple[float, float]) -> np.ndarray:
+def scale_matrix(s: tuple[float, float]) -> np.ndarray:
     """``[3, 3]`` map from loaded pixels to resized pixels, pixel centres at integers:
     ``x_new = (x_old + 0.5) * s - 0.5`` (the inverse of :func:`lightgluestick.io.unscale_points`)."""
     sx, sy = s
     return np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]])
 
 
-def scaled_h(H: np.ndarray, s0: Tuple[float, float], s1: Tuple[float, float]) -> np.ndarray:
+def scaled_h(H: np.ndarray, s0: tuple[float, float], s1: tuple[float, float]) -> np.ndarray:
     """H in loaded pixels -> H between the two wireframe frames."""
     if tuple(s0) == (1.0, 1.0) and tuple(s1) == (1.0, 1.0):
         return H
@@ -143,7 +142,7 @@ class Method:
     def __init__(self, name: str, fn: Callable, needs_images: bool, device: torch.device):
         self.name, self.fn, self.needs_images, self.device = name, fn, needs_images, device
 
-    def __call__(self, data: Dict[str, Any], im0: EvalImage, im1: EvalImage) -> Tuple[Dict[str, Any], float]:
+    def __call__(self, data: dict[str, Any], im0: EvalImage, im1: EvalImage) -> tuple[dict[str, Any], float]:
         sync = self.device.type == "cuda"
         if sync:
             torch.cuda.synchronize(self.device)
@@ -158,7 +157,7 @@ class Method:
         return out, (time.perf_counter() - t) * 1e3
 
 
-def check_names(value: Union[str, Sequence[str]], allowed: Sequence[str], what: str) -> Tuple[str, ...]:
+def check_names(value: str | Sequence[str], allowed: Sequence[str], what: str) -> tuple[str, ...]:
     """A comma-separated string or a sequence of names, each in ``allowed``, none twice; ``what`` is the
     singular noun for the messages ("method", "dataset"). Raises :class:`EvalUsageError`."""
     if isinstance(value, str):
@@ -174,12 +173,12 @@ def check_names(value: Union[str, Sequence[str]], allowed: Sequence[str], what: 
     return names
 
 
-def check_methods(methods: Union[str, Sequence[str]]) -> Tuple[str, ...]:
+def check_methods(methods: str | Sequence[str]) -> tuple[str, ...]:
     return check_names(methods, METHODS, "method")
 
 
-def build_methods(methods: Sequence[str], pipe, baseline_kwargs: Optional[Dict[str, Dict[str, Any]]] = None
-                  ) -> Dict[str, Method]:
+def build_methods(methods: Sequence[str], pipe, baseline_kwargs: dict[str, dict[str, Any]] | None = None
+                  ) -> dict[str, Method]:
     """The callables of ``methods`` (``"ours"`` = ``pipe.matcher``), on the pipeline's device."""
     from lightgluestick_lab.baselines import NEEDS_IMAGES, build_baseline
 
@@ -196,14 +195,14 @@ def build_methods(methods: Sequence[str], pipe, baseline_kwargs: Optional[Dict[s
     return out
 
 
-def build_pipeline(pipeline_kwargs: Optional[Dict[str, Any]]):
+def build_pipeline(pipeline_kwargs: dict[str, Any] | None):
     """A :class:`~lightgluestick.pipeline.Pipeline` with ``pipeline_kwargs`` (its own defaults otherwise)."""
     from lightgluestick.pipeline import Pipeline
 
     return Pipeline(**(pipeline_kwargs or {}))
 
 
-def load_pairs(dataset: Union[str, Sequence[EvalPair]], root, dataset_kwargs, max_pairs) -> Tuple[str, List[EvalPair]]:
+def load_pairs(dataset: str | Sequence[EvalPair], root, dataset_kwargs, max_pairs) -> tuple[str, list[EvalPair]]:
     if isinstance(dataset, str):
         if dataset not in DATASETS:
             raise EvalUsageError(f"unknown dataset {dataset!r}; choose one of {', '.join(sorted(DATASETS))}")
@@ -227,7 +226,7 @@ def to_numpy(t: torch.Tensor) -> np.ndarray:
     return t.detach().float().cpu().numpy() if t.is_floating_point() else t.detach().cpu().numpy()
 
 
-def matched_indices(m0: torch.Tensor) -> Tuple[np.ndarray, np.ndarray]:
+def matched_indices(m0: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
     m = m0.reshape(-1).cpu().numpy()
     i = np.flatnonzero(m >= 0)
     return i, m[i]
@@ -254,7 +253,7 @@ def ransac_homography(kind: str, out, im0: EvalImage, im1: EvalImage, threshold:
 
 AUC_THRESHOLDS = (1.0, 3.0, 5.0)
 POSE_THRESHOLDS = (5.0, 10.0, 20.0)
-def pipeline_config(pipe, kwargs) -> Dict[str, Any]:
+def pipeline_config(pipe, kwargs) -> dict[str, Any]:
     cfg = {k: v for k, v in (kwargs or {}).items() if isinstance(v, (int, float, str, type(None)))}
     cfg.update(features=getattr(pipe, "features_name", None), max_lines=getattr(pipe, "max_lines", None),
                device=str(getattr(pipe, "device", "")))
@@ -287,7 +286,7 @@ def default_of(fn: Callable, name: str) -> Any:
     return inspect.signature(fn).parameters[name].default
 
 
-def pipeline_kwargs(args: argparse.Namespace) -> Dict[str, Any]:
+def pipeline_kwargs(args: argparse.Namespace) -> dict[str, Any]:
     """The :class:`~lightgluestick.pipeline.Pipeline` options of :func:`add_pipeline_arguments`' values
     (None entries left out, so the pipeline's defaults apply, except the limits: ``--max-keypoints -1`` is None,
     no limit)."""

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from typing import Any, Dict, Optional
+from typing import Any
 
 import numpy as np
 
@@ -13,13 +13,13 @@ from .metrics import APAccumulator
 from .protocol import AUC_THRESHOLDS, POSE_THRESHOLDS, RANSAC_KINDS
 
 
-def _fmt(v: Optional[float], digits: int = 1) -> str:
+def _fmt(v: float | None, digits: int = 1) -> str:
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "–"
     return f"{v:.{digits}f}"
 
 
-def format_markdown(results: Dict[str, Any]) -> str:
+def format_markdown(results: dict[str, Any]) -> str:
     """Markdown table(s) of :func:`evaluate_homography` or :func:`evaluate_pose` results."""
     if results.get("task") == "pose":
         th = results.get("thresholds", POSE_THRESHOLDS)
@@ -75,7 +75,7 @@ def json_default(o):
     return str(o)
 
 
-def save_results(results: Dict[str, Any], pools: Optional[Dict[str, Dict[str, APAccumulator]]], out: Path) -> None:
+def save_results(results: dict[str, Any], pools: dict[str, dict[str, APAccumulator]] | None, out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     (out / "results.json").write_text(json.dumps(results, indent=1, default=json_default))
     (out / "table.md").write_text(results["markdown"])

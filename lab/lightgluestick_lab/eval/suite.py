@@ -55,31 +55,56 @@ import inspect
 import json
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
+from typing import Any
 
 import numpy as np
 import torch
 
 from lightgluestick import options
 from lightgluestick.argtypes import count_arg
+
 from .datasets import SYNTHETIC_DATASETS, DatasetNotFoundError, EvalPair, LineGT, load_dataset
-from .metrics import APAccumulator
-from .homography import gt_homography, keypoint_only, keypoint_rows_junction_gt
-from .protocol import (AUC_THRESHOLDS, RANSAC_KINDS, EvalUsageError, add_scored_matches, extract_image,
-                       ransac_homography, scaled_h, to_numpy)
-from .report import json_default
-
 from .gate import GATE, format_gate, gate, gate_verdicts
-from .suite_methods import (RANSAC_THRESHOLD, ALLOWED_DATASETS, BASE_METHODS, COLLAPSE_MIN_CORRECT, COLLAPSE_RATIO, DEFAULT_N_PAIRS,
-                            MAX_GIVEN_LINES, METHOD_OPTIONS, REFERENCE, SUITE_DATASETS, SUITE_METHODS, MethodSpec,
-                            check_positive, build_suite_methods, check_datasets, frontend_variants, method_radii,
-                            parse_methods)
-from .suite_table import dataset_summary, collapsed, format_suite, match_counts, precision
+from .homography import gt_homography, keypoint_only, keypoint_rows_junction_gt
+from .metrics import APAccumulator
+from .protocol import (
+    AUC_THRESHOLDS,
+    RANSAC_KINDS,
+    EvalUsageError,
+    add_scored_matches,
+    extract_image,
+    ransac_homography,
+    scaled_h,
+    to_numpy,
+)
+from .report import json_default
+from .suite_methods import (
+    ALLOWED_DATASETS,
+    BASE_METHODS,
+    COLLAPSE_MIN_CORRECT,
+    COLLAPSE_RATIO,
+    DEFAULT_N_PAIRS,
+    MAX_GIVEN_LINES,
+    METHOD_OPTIONS,
+    RANSAC_THRESHOLD,
+    REFERENCE,
+    SUITE_DATASETS,
+    SUITE_METHODS,
+    MethodSpec,
+    build_suite_methods,
+    check_datasets,
+    check_positive,
+    frontend_variants,
+    method_radii,
+    parse_methods,
+)
+from .suite_table import collapsed, dataset_summary, format_suite, match_counts, precision
 
 
-def _line_counts(lm: np.ndarray, ls: np.ndarray, im0, im1, given: Optional[LineGT], gt_lines: Optional[np.ndarray],
-                 pool: APAccumulator) -> Optional[Dict[str, int]]:
+def _line_counts(lm: np.ndarray, ls: np.ndarray, im0, im1, given: LineGT | None, gt_lines: np.ndarray | None,
+                 pool: APAccumulator) -> dict[str, int] | None:
     if given is not None:
         i = np.flatnonzero(lm >= 0)
         rows = np.stack([im0.bench_index[i], im1.bench_index[lm[i]]], 1) if len(i) else np.zeros((0, 2), np.int64)
@@ -92,14 +117,14 @@ def _line_counts(lm: np.ndarray, ls: np.ndarray, im0, im1, given: Optional[LineG
     return match_counts(lm, gt_lines)
 
 
-def _corner_errors(spec: MethodSpec, res: Dict[str, Any], im0, im1, H_0to1: np.ndarray, seed: int) -> Dict[str, float]:
+def _corner_errors(spec: MethodSpec, res: dict[str, Any], im0, im1, H_0to1: np.ndarray, seed: int) -> dict[str, float]:
     """Mean corner error (px, image 0's frame; inf = no model) of the homography that the hybrid RANSAC
     (:func:`lightgluestick_lab.eval.protocol.ransac_homography`, threshold :data:`RANSAC_THRESHOLD`) finds from the
     method's point matches, line matches and both, for the kinds the method returns."""
     from lightgluestick.geometry.homography import corner_error
 
     H = scaled_h(H_0to1, im0.scale, im1.scale)
-    out: Dict[str, float] = {}
+    out: dict[str, float] = {}
     for kind in RANSAC_KINDS:
         if (kind != "lines" and not spec.points) or (kind != "points" and not spec.lines):
             continue
@@ -116,17 +141,17 @@ class ImageCache:
     never cached: they are regenerated per pair). A file given with other segments is another entry.
     """
 
-    def __init__(self, extract, sources: Sequence[Tuple[Any, Any]]):
+    def __init__(self, extract, sources: Sequence[tuple[Any, Any]]):
         self.extract, self.calls = extract, 0
-        self._left: Dict[Any, int] = {}
+        self._left: dict[Any, int] = {}
         for src, seg in sources:
             key = self._key(src, seg)
             if key is not None:
                 self._left[key] = self._left.get(key, 0) + 1
-        self._kept: Dict[Any, Any] = {}
+        self._kept: dict[Any, Any] = {}
 
     @staticmethod
-    def _key(src: Any, seg: Any) -> Optional[Tuple[str, int]]:
+    def _key(src: Any, seg: Any) -> tuple[str, int] | None:
         return (str(Path(src).resolve()), id(seg)) if isinstance(src, (str, Path)) else None
 
     def get(self, src: Any, seg: Any = None) -> Any:
@@ -145,8 +170,8 @@ class ImageCache:
         return im
 
 
-def _load_pairs(name: str, root: Optional[Path], n_pairs: int, seed: int, max_pairs: Optional[int]) -> List[EvalPair]:
-    kw: Dict[str, Any] = {"n_pairs": n_pairs, "seed": seed} if name in SYNTHETIC_DATASETS else {}
+def _load_pairs(name: str, root: Path | None, n_pairs: int, seed: int, max_pairs: int | None) -> list[EvalPair]:
+    kw: dict[str, Any] = {"n_pairs": n_pairs, "seed": seed} if name in SYNTHETIC_DATASETS else {}
     if name == "line_matching_benchmark":
         kw["detector"] = "auto"
     folder = None
@@ -164,17 +189,17 @@ def _load_pairs(name: str, root: Optional[Path], n_pairs: int, seed: int, max_pa
 
 
 def run_suite(
-    methods: Union[str, Sequence[str]] = SUITE_METHODS,
-    datasets: Union[str, Sequence[str]] = SUITE_DATASETS,
-    out: Optional[Union[str, Path]] = None,
-    root: Optional[Union[str, Path]] = None,
+    methods: str | Sequence[str] = SUITE_METHODS,
+    datasets: str | Sequence[str] = SUITE_DATASETS,
+    out: str | Path | None = None,
+    root: str | Path | None = None,
     n_pairs: int = DEFAULT_N_PAIRS,
-    max_pairs: Optional[int] = None,
+    max_pairs: int | None = None,
     seed: int = 0,
-    pipeline_kwargs: Optional[Dict[str, Any]] = None,
+    pipeline_kwargs: dict[str, Any] | None = None,
     pipeline: Any = None,
     progress: bool = True,
-) -> Dict[str, Any]:
+) -> dict[str, Any]:
     """Run the no-regression suite; return (and with ``out`` write) the results.
 
     Args:
@@ -249,14 +274,14 @@ def run_suite(
     from lightgluestick.types import pair_inputs
 
     t_start, cpu_start = time.perf_counter(), time.process_time()
-    results: Dict[str, Any] = {"task": "suite", "settings": settings, "datasets": {}}
+    results: dict[str, Any] = {"task": "suite", "settings": settings, "datasets": {}}
     bar = tqdm(total=sum(len(p) for p in loaded.values()), desc="suite", disable=not progress)
     for name, pairs in loaded.items():
         bar.set_description(f"suite {name}")
         pools = {s.label: {k: APAccumulator() for k in ("points", "keypoints", "lines")} for s in specs}
-        per_pair: List[Dict[str, Any]] = []
+        per_pair: list[dict[str, Any]] = []
 
-        def segments(p: EvalPair, i: int) -> Optional[np.ndarray]:
+        def segments(p: EvalPair, i: int) -> np.ndarray | None:
             g = p.gt_line_matches
             return None if g is None else (g.segments0 if i == 0 else g.segments1)
 
@@ -267,11 +292,11 @@ def run_suite(
         for k, pair in enumerate(pairs):
             given = pair.gt_line_matches
             src0, src1 = pair.images()
-            views: Dict[float, Dict[str, Any]] = {}
+            views: dict[float, dict[str, Any]] = {}
             stage_ms = {"extract": 0.0, "gt": 0.0}
             for r, cache in caches.items():  # the pipeline's front-end first, then the others (method_radii)
                 t0 = time.perf_counter()
-                v: Dict[str, Any] = {"im": (cache.get(src0, segments(pair, 0)), cache.get(src1, segments(pair, 1)))}
+                v: dict[str, Any] = {"im": (cache.get(src0, segments(pair, 0)), cache.get(src1, segments(pair, 1)))}
                 t1 = time.perf_counter()
                 im0, im1 = v["im"]
                 H = None if pair.H_0to1 is None else scaled_h(pair.H_0to1, im0.scale, im1.scale)
@@ -282,7 +307,7 @@ def run_suite(
                 v["data"]["orig_lines0"], v["data"]["orig_lines1"] = im0.wf.orig_lines[None], im1.wf.orig_lines[None]
                 views[r] = v
             im0, im1 = views[pipe.merge_radius]["im"]
-            row: Dict[str, Any] = {"name": pair.name, "nodes": [im0.wf.num_nodes, im1.wf.num_nodes],
+            row: dict[str, Any] = {"name": pair.name, "nodes": [im0.wf.num_nodes, im1.wf.num_nodes],
                                    "junctions": [im0.wf.num_junctions, im1.wf.num_junctions],
                                    "lines": [im0.wf.num_lines, im1.wf.num_lines], "stage_ms": stage_ms,
                                    "methods": {}}
@@ -300,7 +325,7 @@ def run_suite(
                 (im0, im1), (gt_pts, gt_kps, gt_lines), data = v["im"], v["gt"], v["data"]
                 j0, j1 = im0.wf.num_junctions, im1.wf.num_junctions
                 res, ms = fns[s.label](data, im0, im1)
-                entry: Dict[str, Any] = {"ms": ms}
+                entry: dict[str, Any] = {"ms": ms}
                 if "early_exit_layers" in res:  # adaptive depth / width: layers run, node-layers kept
                     entry["layers"] = int(res["early_exit_layers"][0])
                     p0, p1 = res.get("prune0"), res.get("prune1")
@@ -378,7 +403,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
-def _check_device(device: Optional[str]) -> None:
+def _check_device(device: str | None) -> None:
     """``--device`` names a device of this machine (:func:`lightgluestick.frontend.resolve_device`)."""
     from lightgluestick.frontend import resolve_device
 

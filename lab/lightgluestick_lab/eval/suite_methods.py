@@ -5,9 +5,10 @@ from __future__ import annotations
 
 import copy
 import inspect
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
+from typing import Any
 
 import torch
 
@@ -38,9 +39,9 @@ class MethodSpec:
 
     label: str
     kind: str
-    weights: Optional[str] = None
+    weights: str | None = None
     #: matcher options of an ``ours`` (or LightGlue baseline) column (``(("depth_confidence", 0.95), ...)``)
-    options: Tuple[Tuple[str, float], ...] = ()
+    options: tuple[tuple[str, float], ...] = ()
 
     @property
     def points(self) -> bool:
@@ -59,7 +60,7 @@ _OPTION_ALIASES = {"depth": "depth_confidence", "width": "width_confidence", "th
 _BASELINE_OPTIONS = {"lightglue": ("depth_confidence", "width_confidence"), "lg-endpoints": ("depth_confidence",)}
 
 
-def _split_methods(text: str) -> List[str]:
+def _split_methods(text: str) -> list[str]:
     """Split at commas outside parentheses: ``"ours(depth=0.9;width=-1),nn"`` -> 2 names."""
     out, depth, cur = [], 0, ""
     for ch in text:
@@ -73,7 +74,7 @@ def _split_methods(text: str) -> List[str]:
     return [m.strip() for m in out if m.strip()]
 
 
-def _parse_options(m: str) -> Tuple[str, Tuple[Tuple[str, float], ...]]:
+def _parse_options(m: str) -> tuple[str, tuple[tuple[str, float], ...]]:
     """``"ours@W(depth=0.95;width=0.99)"`` -> ``("ours@W", (("depth_confidence", 0.95), ...))``."""
     if "(" not in m:
         if ")" in m:
@@ -82,7 +83,7 @@ def _parse_options(m: str) -> Tuple[str, Tuple[Tuple[str, float], ...]]:
     if not m.endswith(")") or m.count("(") != 1 or m.count(")") != 1:
         raise EvalUsageError(f"method {m!r}: options go in one trailing '(key=value;...)'")
     base, body = m[:-1].split("(", 1)
-    opts: Dict[str, float] = {}
+    opts: dict[str, float] = {}
     for item in [x.strip() for x in body.split(";") if x.strip()]:
         if "=" not in item:
             raise EvalUsageError(f"method {m!r}: option {item!r} is not key=value")
@@ -102,7 +103,7 @@ def _parse_options(m: str) -> Tuple[str, Tuple[Tuple[str, float], ...]]:
     return base.strip(), tuple(sorted(opts.items()))
 
 
-def parse_methods(methods: Union[str, Sequence[str]]) -> List[MethodSpec]:
+def parse_methods(methods: str | Sequence[str]) -> list[MethodSpec]:
     """``"ours,lg-endpoints,ours@PATH"`` -> :class:`MethodSpec` list; ``ours@X`` is labelled
     ``ours@<registry name>`` or ``ours@<file name>``. ``ours`` and ``ours@X`` take matcher options
     in a trailing ``(key=value;...)`` (keys :data:`METHOD_OPTIONS`, or ``depth`` / ``width`` /
@@ -115,7 +116,7 @@ def parse_methods(methods: Union[str, Sequence[str]]) -> List[MethodSpec]:
         methods = _split_methods(methods)
     if not methods:
         raise EvalUsageError("no methods given")
-    specs: List[MethodSpec] = []
+    specs: list[MethodSpec] = []
     for m in methods:
         if not isinstance(m, str):
             raise TypeError(f"method names must be strings, got {type(m).__name__}")
@@ -160,17 +161,17 @@ def parse_methods(methods: Union[str, Sequence[str]]) -> List[MethodSpec]:
     return specs
 
 
-def check_datasets(datasets: Union[str, Sequence[str]]) -> Tuple[str, ...]:
+def check_datasets(datasets: str | Sequence[str]) -> tuple[str, ...]:
     """Comma-separated or sequence of dataset names, each among :data:`ALLOWED_DATASETS`."""
     return check_names(datasets, ALLOWED_DATASETS, "dataset")
 
 
-def check_positive(name: str, v: Optional[int]) -> None:
+def check_positive(name: str, v: int | None) -> None:
     if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
         raise EvalUsageError(f"{name} must be a positive integer, got {v!r}")
 
 
-def _file_info(weights: Union[str, Path]) -> Dict[str, Any]:
+def _file_info(weights: str | Path) -> dict[str, Any]:
     from lightgluestick.weights import REGISTRY, file_sha256, resolve
 
     path = resolve(weights)
@@ -179,8 +180,8 @@ def _file_info(weights: Union[str, Path]) -> Dict[str, Any]:
 
 
 def build_suite_methods(specs: Sequence[MethodSpec], pipe, ours_weights: Any = None,
-                        matcher_options: Optional[Dict[str, Any]] = None
-                        ) -> Tuple[Dict[str, Method], Dict[str, Dict[str, Any]]]:
+                        matcher_options: dict[str, Any] | None = None
+                        ) -> tuple[dict[str, Method], dict[str, dict[str, Any]]]:
     """Callables of ``specs`` on ``pipe``'s device, and what each one runs (weights, thresholds).
 
     ``ours_weights``: what ``pipe`` was built with, for the record (None: the pipeline's default).
@@ -197,8 +198,8 @@ def build_suite_methods(specs: Sequence[MethodSpec], pipe, ours_weights: Any = N
 
     conf = pipe.matcher.conf
     th = float(conf.filter_threshold)
-    fns: Dict[str, Method] = {}
-    info: Dict[str, Dict[str, Any]] = {}
+    fns: dict[str, Method] = {}
+    info: dict[str, dict[str, Any]] = {}
     for s in specs:
         if s.kind == "ours":
             if s.weights is None and not s.options:
@@ -230,7 +231,7 @@ def build_suite_methods(specs: Sequence[MethodSpec], pipe, ours_weights: Any = N
             info[s.label]["width_confidence"] = float(model.conf.width_confidence)
             fns[s.label] = Method(s.label, model, False, pipe.device)
             continue
-        kw: Dict[str, Any] = {}
+        kw: dict[str, Any] = {}
         if s.kind in ("lg-endpoints", "lightglue"):
             kw = {"filter_threshold": th} if s.kind == "lightglue" else {"filter_threshold": th, "line_threshold": th}
             kw.update(dict(s.options))
@@ -244,22 +245,22 @@ def build_suite_methods(specs: Sequence[MethodSpec], pipe, ours_weights: Any = N
     return fns, info
 
 
-def method_radii(specs: Sequence[MethodSpec], fns: Dict[str, Method], pipe, radius_given: bool = False
-                 ) -> Dict[str, float]:
+def method_radii(specs: Sequence[MethodSpec], fns: dict[str, Method], pipe, radius_given: bool = False
+                 ) -> dict[str, float]:
     """The junction merge radius each method's wireframes are built with, as a user would get them:
     ``ours@W`` at the radius W was trained with (``trained_frontend``, as ``Pipeline(weights=W)`` does),
     every other method at the pipeline's; with ``radius_given`` (the suite's pipeline was given a radius)
     every method at the pipeline's."""
     from lightgluestick.pipeline import trained_merge_radius
 
-    out: Dict[str, float] = {}
+    out: dict[str, float] = {}
     for s in specs:
         trained = trained_merge_radius(fns[s.label].fn) if s.kind == "ours" and s.weights is not None else None
         out[s.label] = float(pipe.merge_radius) if radius_given or trained is None else trained
     return out
 
 
-def frontend_variants(pipe, radii) -> Dict[float, Any]:
+def frontend_variants(pipe, radii) -> dict[float, Any]:
     """``{radius: pipeline}``: ``pipe`` for its own radius (first), and for every other radius a pipeline
     with ``pipe``'s front-end settings but that merge radius (same matcher object; only its
     ``extract`` is used)."""
@@ -268,14 +269,14 @@ def frontend_variants(pipe, radii) -> Dict[float, Any]:
     from lightgluestick.frontend import Frontend
     from lightgluestick.pipeline import Pipeline
 
-    out: Dict[float, Any] = {float(pipe.merge_radius): pipe}
+    out: dict[float, Any] = {float(pipe.merge_radius): pipe}
     for r in sorted({float(x) for x in radii} - set(out)):
         fe = Frontend(dataclasses.replace(pipe.frontend.config, merge_radius=r))
         out[r] = Pipeline(fe, pipe.matcher)
     return out
 
 
-def pipe_weights(pipe, weights: Any = None) -> Dict[str, Any]:
+def pipe_weights(pipe, weights: Any = None) -> dict[str, Any]:
     """Registry name, file and hash of ``weights`` (None: the pipeline's default matcher weights)."""
     from lightgluestick.weights import matcher_weights
 

@@ -4,19 +4,19 @@ per-pair rows and the markdown table. Used by :mod:`.suite`."""
 from __future__ import annotations
 
 import math
-from typing import Any, Dict, List, Optional, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
 from .datasets import EvalPair
+from .gate import format_gate
 from .metrics import APAccumulator
 from .protocol import AUC_THRESHOLDS, auc_percent
-
-from .gate import format_gate
 from .suite_methods import COLLAPSE_MIN_CORRECT, COLLAPSE_RATIO, REFERENCE, MethodSpec
 
 
-def match_counts(pred: np.ndarray, gt: np.ndarray) -> Dict[str, int]:
+def match_counts(pred: np.ndarray, gt: np.ndarray) -> dict[str, int]:
     """Counts of one pair's predictions ``pred`` (``[N]``, index or -1) against GT labels ``gt``.
 
     ``returned`` = ``#(pred >= 0)``; ``judged`` = those whose GT is not ``-2`` (ignore);
@@ -36,7 +36,7 @@ def precision(correct: int, judged: int) -> float:
 
 
 def collapsed(reference_correct: Sequence[int], method_correct: Sequence[int],
-              min_correct: int = COLLAPSE_MIN_CORRECT, ratio: float = COLLAPSE_RATIO) -> List[int]:
+              min_correct: int = COLLAPSE_MIN_CORRECT, ratio: float = COLLAPSE_RATIO) -> list[int]:
     """Indices of the pairs where the reference has ``>= min_correct`` correct matches and the
     method fewer than ``ratio`` times as many (``method < ratio * reference``)."""
     r, m = np.asarray(reference_correct, np.float64), np.asarray(method_correct, np.float64)
@@ -45,7 +45,7 @@ def collapsed(reference_correct: Sequence[int], method_correct: Sequence[int],
     return [int(i) for i in np.flatnonzero((r >= min_correct) & (m < ratio * r))]
 
 
-def _sum_counts(rows: Sequence[Dict[str, int]]) -> Dict[str, Any]:
+def _sum_counts(rows: Sequence[dict[str, int]]) -> dict[str, Any]:
     out = {k: int(sum(r[k] for r in rows)) for k in ("returned", "judged", "correct", "positives")}
     out["precision"] = precision(out["correct"], out["judged"])
     out["pairs"] = len(rows)
@@ -54,20 +54,20 @@ def _sum_counts(rows: Sequence[Dict[str, int]]) -> Dict[str, Any]:
 
 # ----------------------------------------------------------------------------- methods
 
-def _ap(pool: APAccumulator) -> Optional[float]:
+def _ap(pool: APAccumulator) -> float | None:
     return float(pool.compute()["ap"]) if pool.num_pos else None
 
 
-def dataset_summary(pairs: Sequence[EvalPair], per_pair: List[Dict[str, Any]],
-                     pools: Dict[str, Dict[str, APAccumulator]], specs: Sequence[MethodSpec]) -> Dict[str, Any]:
+def dataset_summary(pairs: Sequence[EvalPair], per_pair: list[dict[str, Any]],
+                     pools: dict[str, dict[str, APAccumulator]], specs: Sequence[MethodSpec]) -> dict[str, Any]:
     with_points = [r for r in per_pair if "points" in r["methods"].get(REFERENCE, {})]
     ref = [r["methods"][REFERENCE]["keypoints"]["correct"] for r in with_points]
-    out: Dict[str, Any] = {"num_pairs": len(pairs), "num_pairs_with_homography": len(with_points),
+    out: dict[str, Any] = {"num_pairs": len(pairs), "num_pairs_with_homography": len(with_points),
                            "extract_ms_mean": float(np.mean([r.get("stage_ms", {}).get("extract", np.nan) for r in per_pair])),
                            "methods": {}, "per_pair": per_pair}
     for s in specs:
         times = [r["methods"][s.label]["ms"] for r in per_pair]
-        m: Dict[str, Any] = {"ms_mean": float(np.mean(times)), "ms_median": float(np.median(times))}
+        m: dict[str, Any] = {"ms_mean": float(np.mean(times)), "ms_median": float(np.median(times))}
         layers = [r["methods"][s.label]["layers"] for r in per_pair if "layers" in r["methods"][s.label]]
         if layers:
             m["layers_mean"] = float(np.mean(layers))
@@ -77,7 +77,7 @@ def dataset_summary(pairs: Sequence[EvalPair], per_pair: List[Dict[str, Any]],
             rows = [r["methods"][s.label][kind] for r in per_pair if kind in r["methods"][s.label]]
             if rows:
                 m[kind] = {**_sum_counts(rows), "ap": _ap(pools[s.label][kind])}
-        errs: Dict[str, List[float]] = {}
+        errs: dict[str, list[float]] = {}
         for r in per_pair:
             for kind, e in r["methods"][s.label].get("corner_error", {}).items():
                 errs.setdefault(kind, []).append(e)
@@ -97,21 +97,21 @@ def dataset_summary(pairs: Sequence[EvalPair], per_pair: List[Dict[str, Any]],
 
 
 # ----------------------------------------------------------------------------- table
-def _f(v: Optional[float], digits: int = 1) -> str:
+def _f(v: float | None, digits: int = 1) -> str:
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "–"
     return f"{v:.{digits}f}"
 
 
-def _counts_cell(c: Optional[Dict[str, Any]]) -> str:
+def _counts_cell(c: dict[str, Any] | None) -> str:
     return f"{c['returned']} / {c['correct']} / {_f(c['precision'])}" if c else "–"
 
 
-def _auc_cell(v: Optional[Sequence[float]]) -> str:
+def _auc_cell(v: Sequence[float] | None) -> str:
     return " / ".join(_f(x) for x in v) if v else "–"
 
 
-def _auc5(m: Dict[str, Any], kind: str) -> str:
+def _auc5(m: dict[str, Any], kind: str) -> str:
     v = m.get("auc", {}).get(kind)
     return _f(v[-1]) if v else "–"
 
@@ -121,7 +121,7 @@ TABLE_HEAD = ("dataset", "method", "pairs", "point AP / kp AP", "kp returned / c
               "H AUC@1/3/5 both", "H AUC@5 pts / lines", "matcher ms")
 
 
-def format_suite(results: Dict[str, Any]) -> str:
+def format_suite(results: dict[str, Any]) -> str:
     """The suite's markdown table (rows dataset x method) and its legend."""
     st = results["settings"]
     lines = ["| " + " | ".join(TABLE_HEAD) + " |", "|" + "---|" * len(TABLE_HEAD)]

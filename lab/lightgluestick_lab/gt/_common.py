@@ -6,7 +6,7 @@ Label convention (``docs/reference.md`` §2): a match index ``>= 0``,
 
 from __future__ import annotations
 
-from typing import Optional, Sequence, Tuple, Union
+from collections.abc import Sequence
 
 import numpy as np
 import torch
@@ -17,7 +17,7 @@ from lightgluestick.geometry.homography import warp_points
 UNMATCHED: int = -1
 IGNORE: int = -2
 
-SizeLike = Union[Sequence[float], torch.Tensor]
+SizeLike = Sequence[float] | torch.Tensor
 
 # Upper bound on the elements of one [k, n] block of (candidate line pair, sample) in the line
 # overlap counts: the candidate pairs are processed in chunks so that memory stays bounded.
@@ -27,7 +27,7 @@ _MAX_BLOCK = 1 << 23
 # --------------------------------------------------------------------------------------------
 # validation
 # --------------------------------------------------------------------------------------------
-def check_tensor(x, name: str, shape_tail: Tuple[int, ...], ndim: int) -> torch.Tensor:
+def check_tensor(x, name: str, shape_tail: tuple[int, ...], ndim: int) -> torch.Tensor:
     """``x`` must be a floating tensor of ``ndim`` dims whose trailing dims are ``shape_tail``."""
     if not isinstance(x, torch.Tensor):
         raise TypeError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
@@ -40,7 +40,7 @@ def check_tensor(x, name: str, shape_tail: Tuple[int, ...], ndim: int) -> torch.
     return x
 
 
-def check_batch(name_sizes: Sequence[Tuple[str, torch.Tensor]]) -> int:
+def check_batch(name_sizes: Sequence[tuple[str, torch.Tensor]]) -> int:
     """All tensors share the batch size (dim 0) and device."""
     (n0, t0) = name_sizes[0]
     for n, t in name_sizes[1:]:
@@ -51,7 +51,7 @@ def check_batch(name_sizes: Sequence[Tuple[str, torch.Tensor]]) -> int:
     return int(t0.shape[0])
 
 
-def check_mask(mask, name: str, shape: Tuple[int, ...], device) -> torch.Tensor:
+def check_mask(mask, name: str, shape: tuple[int, ...], device) -> torch.Tensor:
     """``None`` → all True; otherwise a bool tensor of exactly ``shape``."""
     if mask is None:
         return torch.ones(shape, dtype=torch.bool, device=device)
@@ -237,7 +237,7 @@ def outside(points: torch.Tensor, size: torch.Tensor) -> torch.Tensor:
 
 
 def close_counts(
-    segs: torch.Tensor, samples: torch.Tensor, perp_th: float, sample_mask: Optional[torch.Tensor] = None
+    segs: torch.Tensor, samples: torch.Tensor, perp_th: float, sample_mask: torch.Tensor | None = None
 ) -> torch.Tensor:
     """For each segment ``i`` of ``segs`` ``[B, Ls, 2, 2]`` and each sampled line ``j`` of
     ``samples`` ``[B, Lq, n, 2]`` (already in the image of ``segs``): how many samples lie closer

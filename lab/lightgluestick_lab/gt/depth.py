@@ -21,8 +21,6 @@ Differences from the reference, all on purpose:
 
 from __future__ import annotations
 
-from typing import Dict, Optional, Tuple
-
 import torch
 import torch.nn.functional as F
 
@@ -71,7 +69,7 @@ def _check_depth(depth, name: str, batch: int) -> torch.Tensor:
     return depth
 
 
-def sample_depth(points: torch.Tensor, depth: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+def sample_depth(points: torch.Tensor, depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Depth at ``points`` ``[B, N, 2]`` from ``depth`` ``[B, H, W]`` (0 or negative = missing).
 
     Bilinear interpolation of the four pixel centres around each point; where one of them is
@@ -105,7 +103,7 @@ def project_with_depth(
     K_j: torch.Tensor,
     T_itoj: torch.Tensor,
     size_j: torch.Tensor,
-) -> Tuple[torch.Tensor, torch.Tensor]:
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Lift ``points`` ``[B, N, 2]`` of view i with depth ``d`` ``[B, N]``, move them with
     ``T_itoj`` ``[B, 4, 4]`` and project with ``K_j``. Returns ``(p_j [B, N, 2], in_view [B, N])``;
     points behind camera j (``z <= 1e-4``) come out as ``inf``."""
@@ -159,11 +157,11 @@ def gt_point_matches_depth(
     T_0to1: torch.Tensor,
     pos_th: float = 3.0,
     neg_th: float = 5.0,
-    mask0: Optional[torch.Tensor] = None,
-    mask1: Optional[torch.Tensor] = None,
-    image_size0: Optional[SizeLike] = None,
-    image_size1: Optional[SizeLike] = None,
-) -> Dict[str, torch.Tensor]:
+    mask0: torch.Tensor | None = None,
+    mask1: torch.Tensor | None = None,
+    image_size0: SizeLike | None = None,
+    image_size1: SizeLike | None = None,
+) -> dict[str, torch.Tensor]:
     """Point labels from depth and pose (§2.3).
 
     Each keypoint is lifted with its sampled depth and reprojected into the other view. A node
@@ -244,11 +242,11 @@ def gt_line_matches_depth(
     perp_th: float = 5.0,
     overlap_th: float = 0.2,
     min_visibility: float = 0.5,
-    valid0: Optional[torch.Tensor] = None,
-    valid1: Optional[torch.Tensor] = None,
-    image_size0: Optional[SizeLike] = None,
-    image_size1: Optional[SizeLike] = None,
-) -> Dict[str, torch.Tensor]:
+    valid0: torch.Tensor | None = None,
+    valid1: torch.Tensor | None = None,
+    image_size0: SizeLike | None = None,
+    image_size1: SizeLike | None = None,
+) -> dict[str, torch.Tensor]:
     """Line-segment labels from depth and pose (§2.3, lines).
 
     As :func:`lightgluestick_lab.gt.gt_line_matches_homography`, with these rules:

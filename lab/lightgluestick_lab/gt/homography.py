@@ -15,8 +15,6 @@ Differences from the reference, all on purpose:
 
 from __future__ import annotations
 
-from typing import Dict, Optional
-
 import torch
 
 from ._common import (
@@ -60,9 +58,9 @@ def gt_point_matches_homography(
     H_0to1: torch.Tensor,
     pos_th: float = 3.0,
     neg_th: float = 5.0,
-    mask0: Optional[torch.Tensor] = None,
-    mask1: Optional[torch.Tensor] = None,
-) -> Dict[str, torch.Tensor]:
+    mask0: torch.Tensor | None = None,
+    mask1: torch.Tensor | None = None,
+) -> dict[str, torch.Tensor]:
     """Point labels from a homography (§2.1).
 
     With ``p0->1 = H p0`` and ``p1->0 = H^-1 p1``: ``dist0[i, j] = |p0->1_i - p1_j|²``,
@@ -148,9 +146,9 @@ def gt_line_matches_homography(
     perp_th: float = 5.0,
     overlap_th: float = 0.2,
     min_visibility: float = 0.5,
-    valid0: Optional[torch.Tensor] = None,
-    valid1: Optional[torch.Tensor] = None,
-) -> Dict[str, torch.Tensor]:
+    valid0: torch.Tensor | None = None,
+    valid1: torch.Tensor | None = None,
+) -> dict[str, torch.Tensor]:
     """Line-segment labels from a homography (§2.2).
 
     1. Segments are clipped to ``[0, W-1] x [0, H-1]`` of their own image.

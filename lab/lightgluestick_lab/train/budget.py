@@ -10,7 +10,8 @@ whose match was dropped may now be unmatched, docs/reference.md §2.1).
 
 from __future__ import annotations
 
-from typing import Any, Dict, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 import torch
@@ -33,7 +34,7 @@ def batch_budget(seed: int, step: int, lo: int, hi: int) -> int:
     return int(rng.integers(int(lo), int(hi) + 1))
 
 
-def apply_keypoint_budget(batch: Mapping[str, Any], budget: int) -> Dict[str, Any]:
+def apply_keypoint_budget(batch: Mapping[str, Any], budget: int) -> dict[str, Any]:
     """``batch`` with at most ``budget`` keypoints per view (a new dict; the input is not modified).
 
     Each pair keeps all its junction rows (``row < num_junctions{i}``: lines index them, they stay at

@@ -29,8 +29,9 @@ from __future__ import annotations
 import argparse
 import math
 import tempfile
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
+from typing import Any
 
 import numpy as np
 import torch
@@ -39,7 +40,7 @@ __all__ = ["DEFAULT_GRID", "DEFAULT_INIT", "MatchRecord", "precision_at", "selec
            "calibrate_thresholds", "write_calibrated", "add_arguments", "run"]
 
 #: thresholds searched, ascending
-DEFAULT_GRID: Tuple[float, ...] = tuple(round(0.05 * k, 2) for k in range(1, 20))
+DEFAULT_GRID: tuple[float, ...] = tuple(round(0.05 * k, 2) for k in range(1, 20))
 #: the network whose precision is the bar (the package's default matcher, LightGlue-ALIKED on endpoints)
 DEFAULT_INIT = "aliked-lightglue-endpoints"
 _IGNORE = -2
@@ -65,7 +66,7 @@ class MatchRecord:
         return int(self.scores.size)
 
 
-def precision_at(scores: np.ndarray, correct: np.ndarray, threshold: float) -> Tuple[float, int, int]:
+def precision_at(scores: np.ndarray, correct: np.ndarray, threshold: float) -> tuple[float, int, int]:
     """``(precision, matches, correct matches)`` of the matches with ``score > threshold`` (strict, as the
     matcher's filter); precision is NaN without a match."""
     s = np.asarray(scores, dtype=np.float64).reshape(-1)
@@ -77,7 +78,7 @@ def precision_at(scores: np.ndarray, correct: np.ndarray, threshold: float) -> T
     return (tp / n if n else float("nan")), n, tp
 
 
-def _check_grid(grid: Sequence[float]) -> Tuple[float, ...]:
+def _check_grid(grid: Sequence[float]) -> tuple[float, ...]:
     try:
         g = tuple(float(v) for v in grid)
     except (TypeError, ValueError):
@@ -88,7 +89,7 @@ def _check_grid(grid: Sequence[float]) -> Tuple[float, ...]:
 
 
 def select_threshold(scores: np.ndarray, correct: np.ndarray, target: float,
-                     grid: Sequence[float] = DEFAULT_GRID) -> Dict[str, Any]:
+                     grid: Sequence[float] = DEFAULT_GRID) -> dict[str, Any]:
     """The smallest threshold of ``grid`` whose precision (:func:`precision_at`) is at least ``target``.
 
     Thresholds without any match do not qualify. When none qualifies, the threshold of the highest
@@ -114,15 +115,15 @@ def select_threshold(scores: np.ndarray, correct: np.ndarray, target: float,
             "target": float(target)}
 
 
-def _records(pred_m0: torch.Tensor, pred_s0: torch.Tensor, gt0: torch.Tensor) -> Tuple[np.ndarray, np.ndarray]:
+def _records(pred_m0: torch.Tensor, pred_s0: torch.Tensor, gt0: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
     p, s, g = pred_m0.reshape(-1).cpu(), pred_s0.reshape(-1).float().cpu(), gt0.reshape(-1).cpu()
     keep = (p >= 0) & (g != _IGNORE)
     return s[keep].double().numpy(), (p[keep] == g[keep]).numpy()
 
 
 @torch.no_grad()
-def collect_matches(model: torch.nn.Module, dataset, batch_size: int = 4, device: Union[str, torch.device] = "cpu",
-                    max_pairs: Optional[int] = None, progress: bool = True) -> Dict[str, MatchRecord]:
+def collect_matches(model: torch.nn.Module, dataset, batch_size: int = 4, device: str | torch.device = "cpu",
+                    max_pairs: int | None = None, progress: bool = True) -> dict[str, MatchRecord]:
     """Every candidate match of ``model`` on ``dataset`` (threshold 0: its filter thresholds are set to 0
     for the pass and restored after).
 
@@ -148,7 +149,7 @@ def collect_matches(model: torch.nn.Module, dataset, batch_size: int = 4, device
     was_training = model.training
     model.eval()
     conf.filter_threshold, conf.line_filter_threshold = 0.0, 0.0
-    out: Dict[str, List[Tuple[np.ndarray, np.ndarray]]] = {"point": [], "line": []}
+    out: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {"point": [], "line": []}
     loader = DataLoader(torch.utils.data.Subset(dataset, range(n)), batch_size=batch_size, collate_fn=collate)
     bar = None
     if progress:
@@ -171,15 +172,15 @@ def collect_matches(model: torch.nn.Module, dataset, batch_size: int = 4, device
     return {k: MatchRecord(np.concatenate([a for a, _ in v]), np.concatenate([b for _, b in v])) for k, v in out.items()}
 
 
-def _thresholds(model: torch.nn.Module) -> Dict[str, float]:
+def _thresholds(model: torch.nn.Module) -> dict[str, float]:
     c = model.conf
     return {"point": float(c.filter_threshold),
             "line": float(c.filter_threshold if c.line_filter_threshold is None else c.line_filter_threshold)}
 
 
 def calibrate_thresholds(weights: Any, dataset, init: Any = DEFAULT_INIT, grid: Sequence[float] = DEFAULT_GRID,
-                         batch_size: int = 4, device: Union[str, torch.device] = "cpu",
-                         max_pairs: Optional[int] = None, progress: bool = True) -> Dict[str, Any]:
+                         batch_size: int = 4, device: str | torch.device = "cpu",
+                         max_pairs: int | None = None, progress: bool = True) -> dict[str, Any]:
     """Choose the point and line thresholds of ``weights`` on ``dataset`` (the module docstring's rule).
 
     Args:
@@ -205,7 +206,7 @@ def calibrate_thresholds(weights: Any, dataset, init: Any = DEFAULT_INIT, grid: 
     rec_ref = collect_matches(ref, dataset, batch_size, device, n, progress)
     rec = collect_matches(model, dataset, batch_size, device, n, progress)
     ref_th = _thresholds(ref)
-    result: Dict[str, Any] = {"grid": list(g), "pairs": int(n), "init": {}}
+    result: dict[str, Any] = {"grid": list(g), "pairs": int(n), "init": {}}
     for kind in ("point", "line"):
         p, m, tp = precision_at(rec_ref[kind].scores, rec_ref[kind].correct, ref_th[kind])
         if m == 0:
@@ -216,9 +217,9 @@ def calibrate_thresholds(weights: Any, dataset, init: Any = DEFAULT_INIT, grid: 
     return result
 
 
-def write_calibrated(weights: Union[str, Path], out: Union[str, Path], point_threshold: float,
-                     line_threshold: float, meta: Optional[Dict[str, Any]] = None,
-                     merge_radius: Optional[float] = None) -> Path:
+def write_calibrated(weights: str | Path, out: str | Path, point_threshold: float,
+                     line_threshold: float, meta: dict[str, Any] | None = None,
+                     merge_radius: float | None = None) -> Path:
     """Write ``weights`` to ``out`` (our checkpoint format) with the thresholds in its config.
 
     The parameters are stored as they were read: float16 when the source is one of our float16 files
@@ -256,7 +257,7 @@ def write_calibrated(weights: Union[str, Path], out: Union[str, Path], point_thr
 
 
 # ------------------------------------------------------------------------------------------ CLI
-def _grid_arg(text: str) -> Tuple[float, ...]:
+def _grid_arg(text: str) -> tuple[float, ...]:
     """``LO:HI:STEP`` or a comma list."""
     try:
         if ":" in text:
@@ -270,7 +271,7 @@ def _grid_arg(text: str) -> Tuple[float, ...]:
         raise ValueError(f"--grid must be LO:HI:STEP or a comma list of thresholds, got {text!r}") from None
 
 
-def _radius_arg(text: str) -> Optional[float]:
+def _radius_arg(text: str) -> float | None:
     """``trained`` (None: no entry) or a positive number of pixels."""
     if text.strip().lower() == "trained":
         return None
@@ -309,6 +310,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Calibrate, print one table, and write ``--out`` when given. Raises ``ValueError`` for bad input."""
     from lightgluestick.matching.checkpoints import read_checkpoint
+
     from .checkpoint import is_train_checkpoint, weights_from_train_checkpoint
     from .config import load_config
     from .dataset import CachedPairs
@@ -338,8 +340,8 @@ def run(args: argparse.Namespace) -> int:
         return _calibrate_and_report(args, weights, ds, cache, grid, radius)
 
 
-def _calibrate_and_report(args: argparse.Namespace, weights: str, ds: Any, cache: Any, grid: Tuple[float, ...],
-                          radius: Optional[float]) -> int:
+def _calibrate_and_report(args: argparse.Namespace, weights: str, ds: Any, cache: Any, grid: tuple[float, ...],
+                          radius: float | None) -> int:
     res = calibrate_thresholds(weights, ds, args.init, grid, args.batch_size, args.device, args.max_pairs,
                                progress=not args.no_progress)
     print(f"calibrated on {res['pairs']} validation pairs of '{cache}' (grid {grid[0]:g}..{grid[-1]:g}, "

@@ -18,7 +18,7 @@ import json
 import math
 import os
 from pathlib import Path
-from typing import Any, Dict, Optional, Union
+from typing import Any
 
 import torch
 
@@ -30,8 +30,8 @@ __all__ = ["CANDIDATE_FORMAT", "save_candidate", "read_candidate", "load_candida
 CANDIDATE_FORMAT = "lightgluestick-line-path-candidate-v1"
 
 
-def save_candidate(model: torch.nn.Module, k: int, path: Union[str, os.PathLike],
-                   meta: Optional[Dict[str, Any]] = None) -> Path:
+def save_candidate(model: torch.nn.Module, k: int, path: str | os.PathLike,
+                   meta: dict[str, Any] | None = None) -> Path:
     """Write the line path of the last ``k`` layers of ``model`` (float16) and ``meta`` (JSON-able) to ``path``
     (a temporary file, renamed). Returns ``path``."""
     from .trunk import line_path_parameters
@@ -53,7 +53,7 @@ def save_candidate(model: torch.nn.Module, k: int, path: Union[str, os.PathLike]
     return path
 
 
-def read_candidate(path: Union[str, os.PathLike]) -> Dict[str, Any]:
+def read_candidate(path: str | os.PathLike) -> dict[str, Any]:
     """The record of a candidate file (``meta`` decoded); ValueError naming the file and the problem."""
     path = Path(path)
     if not path.is_file():
@@ -80,7 +80,7 @@ def read_candidate(path: Union[str, os.PathLike]) -> Dict[str, Any]:
     return rec
 
 
-def load_candidate(model: torch.nn.Module, path: Union[str, os.PathLike]) -> Dict[str, Any]:
+def load_candidate(model: torch.nn.Module, path: str | os.PathLike) -> dict[str, Any]:
     """Copy a candidate's parameters into ``model`` (in place, cast to its dtype). Every name must be one of
     the model's line-path parameters with the same shape. Returns the candidate's ``meta``."""
     from .trunk import line_path_parameters
@@ -103,11 +103,12 @@ def load_candidate(model: torch.nn.Module, path: Union[str, os.PathLike]) -> Dic
     return rec["meta"]
 
 
-def candidate_weights(path: Union[str, os.PathLike], out: Union[str, os.PathLike],
-                      init: Optional[str] = None) -> Path:
+def candidate_weights(path: str | os.PathLike, out: str | os.PathLike,
+                      init: str | None = None) -> Path:
     """``init`` (default: the candidate's recipe's) with the candidate's parameters, as a weights file in the
     package's format (fp16; meta: the candidate's). Returns ``out``."""
     from lightgluestick.matching.checkpoints import save_checkpoint
+
     from .checkpoint import build_model
     from .config import load_config
 
@@ -161,7 +162,7 @@ def run(args: argparse.Namespace) -> int:
     if not cfg.line_path_layers:
         raise ValueError(f"'{args.source}' is not a line-path run (line_path_layers is 0)")
     model = model_from_train_checkpoint(st)
-    meta: Dict[str, Any] = {"recipe": cfg.to_dict(), "step": int(st["step"])}
+    meta: dict[str, Any] = {"recipe": cfg.to_dict(), "step": int(st["step"])}
     if gate is not None:
         meta["gate"] = gate
     save_candidate(model, cfg.line_path_layers, out, meta)

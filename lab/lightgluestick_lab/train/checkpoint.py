@@ -7,7 +7,7 @@ from __future__ import annotations
 import os
 import random
 from pathlib import Path
-from typing import Any, Dict
+from typing import Any
 
 import numpy as np
 import torch
@@ -28,7 +28,7 @@ def is_train_checkpoint(path: str) -> bool:
     return isinstance(obj, dict) and obj.get("format") == TRAIN_FORMAT
 
 
-def read_train_checkpoint(path: os.PathLike) -> Dict[str, Any]:
+def read_train_checkpoint(path: os.PathLike) -> dict[str, Any]:
     """The dict of a training checkpoint of this loop (``format == TRAIN_FORMAT``); ValueError naming
     the file when it is missing, unreadable or something else."""
     path = Path(path)
@@ -43,7 +43,7 @@ def read_train_checkpoint(path: os.PathLike) -> Dict[str, Any]:
     return st
 
 
-def _run_options(cfg: TrainConfig) -> Dict[str, Any]:
+def _run_options(cfg: TrainConfig) -> dict[str, Any]:
     """Matcher options of a run's model: early exit and pruning off, the run's threshold."""
     return dict(depth_confidence=-1, width_confidence=-1, filter_threshold=cfg.filter_threshold,
                 checkpointed=cfg.checkpointed)
@@ -57,8 +57,9 @@ def build_model(cfg: TrainConfig) -> torch.nn.Module:
     checkpoint of this loop (``last.pt`` / ``best.pt``: its model weights), or ``"none"`` (random init,
     ``n_layers`` / ``input_dim`` from the config). Early exit and pruning are off.
     """
-    from .model import TrainableLightGlueStick
     from lightgluestick.matching import checkpoints
+
+    from .model import TrainableLightGlueStick
 
     opts = _run_options(cfg)
     init = cfg.init
@@ -80,7 +81,7 @@ def build_model(cfg: TrainConfig) -> torch.nn.Module:
     return TrainableLightGlueStick(weights=init, input_dim=cfg.input_dim, **kw, **opts)
 
 
-def _model_of(rec: Dict[str, Any], opts: Dict[str, Any]) -> torch.nn.Module:
+def _model_of(rec: dict[str, Any], opts: dict[str, Any]) -> torch.nn.Module:
     """The matcher stored in a loaded training checkpoint (its model config, ``opts`` on top; strict)."""
     from .model import TrainableLightGlueStick
 
@@ -90,7 +91,7 @@ def _model_of(rec: Dict[str, Any], opts: Dict[str, Any]) -> torch.nn.Module:
     return model
 
 
-def model_from_train_checkpoint(st: Dict[str, Any]) -> torch.nn.Module:
+def model_from_train_checkpoint(st: dict[str, Any]) -> torch.nn.Module:
     """The matcher of a loaded training checkpoint (:func:`read_train_checkpoint`), with its run's options
     (early exit and pruning off, the run's threshold)."""
     from .config import load_config
@@ -104,11 +105,12 @@ def weights_from_train_checkpoint(path: os.PathLike, out: os.PathLike) -> Path:
     suite or ``train calibrate``. Its meta holds the step and the run's config (``recipe``), as
     ``best_weights.pth``'s does; the validation numbers are there only when the step was validated."""
     from lightgluestick.matching.checkpoints import save_checkpoint
+
     from .config import load_config
 
     st = read_train_checkpoint(path)  # read once; the model is built from this record
     model = _model_of(st, _run_options(load_config(None, dict(st["config"]))))
-    meta: Dict[str, Any] = {"step": int(st["step"]), "recipe": dict(st["config"]),
+    meta: dict[str, Any] = {"step": int(st["step"]), "recipe": dict(st["config"]),
                             "train_checkpoint": Path(path).name}
     best = dict(st.get("best") or {})
     if best.get("step") == int(st["step"]):
@@ -117,7 +119,7 @@ def weights_from_train_checkpoint(path: os.PathLike, out: os.PathLike) -> Path:
 
 
 # ------------------------------------------------------------------------------------------ RNG states
-def rng_state() -> Dict[str, Any]:
+def rng_state() -> dict[str, Any]:
     # numpy's state array travels as a tensor, so the checkpoint loads with torch.load(weights_only=True)
     name, keys, pos, has_gauss, gauss = np.random.get_state()
     st = {"python": random.getstate(), "numpy": [name, torch.from_numpy(keys.astype(np.int64)), int(pos),
@@ -127,7 +129,7 @@ def rng_state() -> Dict[str, Any]:
     return st
 
 
-def set_rng_state(st: Dict[str, Any]) -> None:
+def set_rng_state(st: dict[str, Any]) -> None:
     py = st["python"]
     random.setstate((py[0], tuple(py[1]), py[2]))
     name, keys, pos, has_gauss, gauss = st["numpy"]

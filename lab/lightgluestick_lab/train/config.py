@@ -17,9 +17,10 @@ import dataclasses
 import math
 import os
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence, Union
+from typing import Any
 
 import yaml
 
@@ -38,16 +39,16 @@ HOMOGRAPHY_KINDS = ("perspective", "zoom", "rotation")
 class TrainConfig:
     # ---- data -------------------------------------------------------------------------------
     #: HDF5 feature caches written by ``lightgluestick train export`` (the CPU path).
-    train_cache: Optional[str] = None
-    val_cache: Optional[str] = None
+    train_cache: str | None = None
+    val_cache: str | None = None
     #: image sources (folder / .txt list) for online extraction (``online: true``, the GPU path).
-    train_images: Optional[str] = None
-    val_images: Optional[str] = None
+    train_images: str | None = None
+    val_images: str | None = None
     online: bool = False
-    n_train_pairs: Optional[int] = None  # online: default one pair per image
-    n_val_pairs: Optional[int] = None
+    n_train_pairs: int | None = None  # online: default one pair per image
+    n_val_pairs: int | None = None
     data_seed: int = 0  # pair list seed (val pairs use data_seed + 1)
-    patch_shape: List[int] = field(default_factory=lambda: [640, 480])
+    patch_shape: list[int] = field(default_factory=lambda: [640, 480])
     augment: bool = True
     resample_each_epoch: bool = False
     # front-end (online, and what the cache must have been made with)
@@ -58,12 +59,12 @@ class TrainConfig:
     #: uniform in ``lo..hi`` (seeded by ``seed`` and the step, so a resumed run draws the same); each pair
     #: keeps its junctions and its ``budget`` highest-scoring keypoints. ``hi <= max_keypoints`` (the cache
     #: must hold the largest budget). Empty: every batch uses all cached keypoints.
-    max_keypoints_range: Optional[List[int]] = None
+    max_keypoints_range: list[int] | None = None
     #: homography sampler mixture (:func:`lightgluestick_lab.train.data.sample_training_homographies`):
     #: weights of ``perspective`` (§1.1, the reference's), ``zoom`` (a region ``s`` times smaller,
     #: ``s`` log-uniform in ``zoom_range``) and ``rotation`` (in-plane, uniform in +-``max_rotation`` deg).
-    homography_mix: Dict[str, float] = field(default_factory=lambda: {"perspective": 1.0})
-    zoom_range: List[float] = field(default_factory=lambda: [2.0, 8.0])
+    homography_mix: dict[str, float] = field(default_factory=lambda: {"perspective": 1.0})
+    zoom_range: list[float] = field(default_factory=lambda: [2.0, 8.0])
     max_rotation: float = 180.0
     max_lines: int = 250
     merge_radius: float = 4.0  # wireframe endpoint merge / keypoint removal radius (§1.3: 4 in training)
@@ -73,7 +74,7 @@ class TrainConfig:
     #: a registry name (default: the converted LightGlue-ALIKED = "LightGlue on endpoints"), a
     #: checkpoint in our format, or a training checkpoint of this loop (model weights only).
     init: str = "aliked-lightglue"
-    n_layers: Optional[int] = None  # only for a fresh model (init: none), e.g. tiny tests
+    n_layers: int | None = None  # only for a fresh model (init: none), e.g. tiny tests
     input_dim: int = 128  # descriptor size of the features (ALIKED: 128)
     checkpointed: bool = False  # gradient checkpointing of every transformer layer
     filter_threshold: float = 0.1  # match threshold at validation
@@ -81,23 +82,23 @@ class TrainConfig:
     # ---- optimisation ---------------------------------------------------------------------------
     batch_size: int = 4  # global; divided by the number of processes under torchrun
     epochs: int = 10
-    max_steps: Optional[int] = None  # stop early (counts optimiser steps)
+    max_steps: int | None = None  # stop early (counts optimiser steps)
     #: wall-clock budget of this process's training loop in seconds: after the step that reaches it, the
     #: last checkpoint is written and the run stops (``--resume auto`` goes on later); empty = no budget.
     #: The lr schedule still counts steps: pick ``max_steps`` and the decay for the steps the budget buys.
-    max_seconds: Optional[float] = None
+    max_seconds: float | None = None
     lr: float = 1e-4
     lr_schedule: str = "exp"  # "exp" (§1.2) or "constant"
     lr_unit: str = "epoch"  # "epoch" or "step"
-    lr_decay_start: Optional[float] = None
-    lr_exp_div_10: Optional[float] = None
+    lr_decay_start: float | None = None
+    lr_exp_div_10: float | None = None
     #: per-parameter lr factors, ``[[factor, [regex, ...]], ...]``: a parameter whose name matches one of
     #: the regexes (``re.search``) of the first such rule trains at ``lr * factor``; ``factor: 0`` freezes
     #: it (no gradient, not in the optimiser). As glue-factory's ``train.lr_scaling``. Names are those of
     #: the model's ``state_dict`` (``transformers.3.self_attn.Wqkv.weight``, ``log_assignment.0.final_proj_line.bias``);
     #: ``"@lightglue"`` stands for :data:`LIGHTGLUE_LAYERS`, e.g. ``[[0.1, ["@lightglue"]]]``.
-    lr_scaling: List[Any] = field(default_factory=list)
-    clip_grad: Optional[float] = None  # max gradient norm; the reference uses none
+    lr_scaling: list[Any] = field(default_factory=list)
+    clip_grad: float | None = None  # max gradient norm; the reference uses none
     amp: bool = False  # mixed precision (CUDA only)
     amp_dtype: str = "float16"  # "float16" (with GradScaler) or "bfloat16"
     nll_balancing: float = 0.5
@@ -111,16 +112,16 @@ class TrainConfig:
     #: other parameter frozen and deep supervision on those ``k`` layers; 0 = off (train from the cache).
     line_path_layers: int = 0
     #: the folder of trunk states written by ``train export-trunk`` (read when ``line_path_layers > 0``)
-    trunk_cache: Optional[str] = None
+    trunk_cache: str | None = None
     #: the ``k`` whose entering states ``train export-trunk`` stores
-    trunk_splits: List[int] = field(default_factory=lambda: [1, 3, 9])
+    trunk_splits: list[int] = field(default_factory=lambda: [1, 3, 9])
     trunk_dtype: str = "float32"  # "float32" or "float16" states
     #: the first this many pairs of the training cache get trunk states (the export costs one forward of the
     #: trunk per pair); empty = every pair
-    trunk_pairs: Optional[int] = None
+    trunk_pairs: int | None = None
     #: a candidate file (``train candidate``) whose parameters replace the initial model's at the start of a
     #: new run (a fresh optimiser), e.g. ``candidates/line_path.pth``; empty = none
-    init_from: Optional[str] = None
+    init_from: str | None = None
     #: linear lr warm-up over this many steps (a run continued from ``init_from`` with a fresh optimiser)
     lr_warmup: int = 0
 
@@ -128,7 +129,7 @@ class TrainConfig:
     output_dir: str = "runs/train"
     seed: int = 0
     device: str = "auto"  # "auto", "cpu", "cuda", "cuda:1", ...
-    num_threads: Optional[int] = None  # torch CPU threads
+    num_threads: int | None = None  # torch CPU threads
     log_every: int = 10
     val_every: int = 200  # steps; 0 = only at the end
     save_every: int = 200  # steps; the last checkpoint is also written at the end
@@ -138,7 +139,7 @@ class TrainConfig:
     #: ALMP work, the last confidence head is never supervised), so unused parameters are searched for
     ddp_find_unused_parameters: bool = True
 
-    def validate(self) -> "TrainConfig":
+    def validate(self) -> TrainConfig:
         def need(cond: bool, msg: str) -> None:
             if not cond:
                 raise ValueError(msg)
@@ -208,11 +209,11 @@ class TrainConfig:
                                                "or set online: true with train_images")
         return self
 
-    def to_dict(self) -> Dict[str, Any]:
+    def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
     # ---- learning rate ---------------------------------------------------------------------------
-    def lr_params(self, steps_per_epoch: int, total_steps: int) -> Dict[str, float]:
+    def lr_params(self, steps_per_epoch: int, total_steps: int) -> dict[str, float]:
         """``start`` and ``exp_div_10`` in units of ``lr_unit``, filled from the run length when empty."""
         total_units = (total_steps / max(steps_per_epoch, 1)) if self.lr_unit == "epoch" else total_steps
         total_units = max(1.0, float(math.ceil(total_units)))
@@ -230,14 +231,14 @@ LIGHTGLUE_LAYERS = ("^input_proj", "^posenc", r"\.self_attn\.", r"\.cross_attn\.
                     r"^log_assignment\.\d+\.(final_proj|matchability)\.")
 
 
-def parse_lr_scaling(rules: Any) -> List[List[Any]]:
+def parse_lr_scaling(rules: Any) -> list[list[Any]]:
     """Check ``lr_scaling`` (``[[factor, [regex, ...]], ...]``; a single regex string is accepted) and
     return it normalised to ``[[float, [str, ...]], ...]``; a clear ``ValueError`` otherwise."""
     if rules is None:
         return []
     if not isinstance(rules, (list, tuple)):
         raise ValueError(f"lr_scaling must be a list of [factor, [regex, ...]] rules, got {rules!r}")
-    out: List[List[Any]] = []
+    out: list[list[Any]] = []
     for i, rule in enumerate(rules):
         if not (isinstance(rule, (list, tuple)) and len(rule) == 2):
             raise ValueError(f"lr_scaling[{i}] must be [factor, [regex, ...]], got {rule!r}")
@@ -248,7 +249,7 @@ def parse_lr_scaling(rules: Any) -> List[List[Any]]:
             pats = [pats]
         if not (isinstance(pats, (list, tuple)) and pats and all(isinstance(q, str) and q for q in pats)):
             raise ValueError(f"lr_scaling[{i}]: the patterns must be a non-empty list of regex strings, got {pats!r}")
-        expanded: List[str] = []
+        expanded: list[str] = []
         for q in pats:
             if q == "@lightglue":
                 expanded.extend(LIGHTGLUE_LAYERS)
@@ -264,7 +265,7 @@ def parse_lr_scaling(rules: Any) -> List[List[Any]]:
     return out
 
 
-def recipe_path(recipe: Union[str, os.PathLike]) -> Path:
+def recipe_path(recipe: str | os.PathLike) -> Path:
     """A shipped recipe name (``"cpu"``, ``"gpu"``) or a YAML path."""
     p = Path(recipe)
     if p.suffix in (".yaml", ".yml"):
@@ -291,7 +292,7 @@ def _yaml(text: str) -> Any:
     return yaml.load(text, Loader=_Loader)
 
 
-def parse_overrides(overrides: Sequence[str]) -> Dict[str, Any]:
+def parse_overrides(overrides: Sequence[str]) -> dict[str, Any]:
     """``key=value`` strings as a dict, each value read as YAML (``1e-3`` as the number)."""
     out = {}
     for item in overrides:
@@ -322,7 +323,7 @@ def config_help() -> str:
     return ("key=value overrides: every TrainConfig field; defaults before the recipe: " + ", ".join(items))
 
 
-def _recipe_values(recipe: Union[str, os.PathLike], seen: List[Path]) -> Dict[str, Any]:
+def _recipe_values(recipe: str | os.PathLike, seen: list[Path]) -> dict[str, Any]:
     """A recipe's keys; ``base: NAME|FILE`` first loads that recipe (a relative file is relative to this
     one), whose keys this recipe then overrides."""
     path = recipe_path(recipe)
@@ -346,10 +347,10 @@ def _recipe_values(recipe: Union[str, os.PathLike], seen: List[Path]) -> Dict[st
     return values
 
 
-def load_config(recipe: Union[str, os.PathLike, None] = None,
-                overrides: Union[Sequence[str], Dict[str, Any], None] = None) -> TrainConfig:
+def load_config(recipe: str | os.PathLike | None = None,
+                overrides: Sequence[str] | dict[str, Any] | None = None) -> TrainConfig:
     """Defaults, then the recipe, then the overrides (``["key=value", ...]`` or a dict); validated."""
-    values: Dict[str, Any] = {}
+    values: dict[str, Any] = {}
     if recipe is not None:
         values.update(_recipe_values(recipe, []))
     if overrides:

@@ -13,17 +13,23 @@ Images of ``../shared/data/line_images`` are split by scene into ``train.txt`` /
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from lightgluestick_lab.sampling import (sample_homography_corners, sample_homography_pair, sample_rotation_homographies,
-                                 sample_zoom_homographies, warp_pair)
 from lightgluestick.io import load_image
 from lightgluestick.paths import data_root
+from lightgluestick_lab.sampling import (
+    sample_homography_corners,
+    sample_homography_pair,
+    sample_rotation_homographies,
+    sample_zoom_homographies,
+    warp_pair,
+)
+
 from .augment import Identity, LGAugmentation
 from .config import HOMOGRAPHY_KINDS
 
@@ -39,10 +45,10 @@ DEFAULT_HOMOGRAPHY = {"difficulty": 0.7, "translation": 1.0, "max_angle": 45.0, 
 #: kinds of :func:`sample_training_homographies` (``TrainConfig.homography_mix`` keys)
 SAMPLER_KINDS = HOMOGRAPHY_KINDS
 
-PathLike = Union[str, os.PathLike]
+PathLike = str | os.PathLike
 
 
-def _check_mix(mix: Dict[str, float]) -> Tuple[Tuple[str, ...], np.ndarray]:
+def _check_mix(mix: dict[str, float]) -> tuple[tuple[str, ...], np.ndarray]:
     if not isinstance(mix, dict) or not mix or set(mix) - set(SAMPLER_KINDS):
         raise ValueError(f"mix must map some of {list(SAMPLER_KINDS)} to weights, got {mix!r}")
     kinds = tuple(k for k in SAMPLER_KINDS if k in mix)
@@ -53,14 +59,14 @@ def _check_mix(mix: Dict[str, float]) -> Tuple[Tuple[str, ...], np.ndarray]:
 
 
 def sample_training_homographies(
-    shape: Tuple[float, float],
-    patch_shape: Tuple[int, int],
+    shape: tuple[float, float],
+    patch_shape: tuple[int, int],
     rng: np.random.Generator,
-    mix: Dict[str, float],
+    mix: dict[str, float],
     zoom_range: Sequence[float] = (2.0, 8.0),
     max_rotation: float = 180.0,
-    perspective: Optional[Dict] = None,
-) -> Tuple[np.ndarray, np.ndarray, str, float]:
+    perspective: dict | None = None,
+) -> tuple[np.ndarray, np.ndarray, str, float]:
     """Two views of one source image for training at inference conditions.
 
     One kind is drawn with the ``mix`` weights, then:
@@ -101,7 +107,7 @@ def sample_training_homographies(
     return H0, H1, kind, float(value)
 
 
-def sampler_settings(cfg) -> Dict[str, object]:
+def sampler_settings(cfg) -> dict[str, object]:
     """The sampler entries of a :class:`~lightgluestick_lab.train.config.TrainConfig` that an export must record:
     empty for the reference's sampler alone, so that its caches, which record no sampler entry, keep matching."""
     mix = {k: float(v) for k, v in dict(cfg.homography_mix).items() if float(v) > 0}
@@ -111,14 +117,14 @@ def sampler_settings(cfg) -> Dict[str, object]:
             "max_rotation": float(cfg.max_rotation)}
 
 
-def pairs_options(cfg) -> Dict[str, object]:
+def pairs_options(cfg) -> dict[str, object]:
     """:class:`HomographyPairs` keyword arguments of a config (patch shape, augmentation, sampler)."""
     st = sampler_settings(cfg)
     return {"patch_shape": tuple(cfg.patch_shape), "augment": cfg.augment, "mix": st.get("homography_mix"),
             "zoom_range": tuple(cfg.zoom_range), "max_rotation": float(cfg.max_rotation)}
 
 
-def image_list(source: Union[PathLike, Sequence[PathLike]]) -> List[Path]:
+def image_list(source: PathLike | Sequence[PathLike]) -> list[Path]:
     """Image paths from a folder (its image files, sorted), a ``.txt`` list (one path per line, relative
     to the list's folder; blank lines and ``#`` comments skipped) or a sequence of paths.
 
@@ -191,14 +197,14 @@ class HomographyPairs(Dataset):
 
     def __init__(
         self,
-        images: Union[PathLike, Sequence[PathLike]],
-        n_pairs: Optional[int] = None,
+        images: PathLike | Sequence[PathLike],
+        n_pairs: int | None = None,
         seed: int = 0,
-        patch_shape: Tuple[int, int] = (640, 480),
-        augment: Union[bool, object] = True,
-        homography: Optional[Dict] = None,
+        patch_shape: tuple[int, int] = (640, 480),
+        augment: bool | object = True,
+        homography: dict | None = None,
         resample_each_epoch: bool = False,
-        mix: Optional[Dict[str, float]] = None,
+        mix: dict[str, float] | None = None,
         zoom_range: Sequence[float] = (2.0, 8.0),
         max_rotation: float = 180.0,
     ):
@@ -260,7 +266,7 @@ class HomographyPairs(Dataset):
         key = [self.seed, int(index)] + ([self.epoch] if self.resample_each_epoch else [])
         return np.random.default_rng(np.random.SeedSequence(key))
 
-    def __getitem__(self, index: int) -> Dict[str, torch.Tensor]:
+    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
         if not -self.n_pairs <= index < self.n_pairs:
             raise IndexError(f"pair {index} out of range [0, {self.n_pairs})")
         index = index % self.n_pairs

@@ -5,8 +5,9 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Dict, Optional, Sequence, Union
+from typing import Any
 
 import numpy as np
 import torch
@@ -20,7 +21,7 @@ _QUICK_CHECK = ("H_0to1",) + tuple(f"{n}{i}" for i in (0, 1) for n in (
     "image_size", "keypoint_mask", "num_junctions", "line_mask", "lines_junc_idx", "gt_matches", "gt_line_matches"))
 
 
-def _invalid_message(path: Path, bad: Dict[int, str]) -> str:
+def _invalid_message(path: Path, bad: dict[int, str]) -> str:
     return (f"feature cache '{path}': invalid data in {describe_rows(bad)} (an interrupted export?): run "
             f"'lightgluestick train export' with the same settings again, it exports such rows again")
 
@@ -40,7 +41,7 @@ class CachedPairs(Dataset):
         in_memory: read the whole file at construction (fast epochs for small caches).
     """
 
-    def __init__(self, path: Union[str, os.PathLike], indices: Optional[Sequence[int]] = None, in_memory: bool = False):
+    def __init__(self, path: str | os.PathLike, indices: Sequence[int] | None = None, in_memory: bool = False):
         import h5py
 
         self.path = Path(path)
@@ -59,7 +60,7 @@ class CachedPairs(Dataset):
                                      f"run the export again to finish it")
                 # every row, on the small datasets (all of them when in memory); items check their whole row
                 keys = self.names if in_memory else [n for n in _QUICK_CHECK if n in f]
-                bad: Dict[int, str] = {}
+                bad: dict[int, str] = {}
                 for a in range(0, len(done), 512):
                     src = self._mem if in_memory else f
                     block = {n: src[n][a:a + 512] for n in keys}
@@ -91,14 +92,14 @@ class CachedPairs(Dataset):
         state["_file"] = None
         return state
 
-    def __getitem__(self, i: int) -> Dict[str, torch.Tensor]:
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         k = self.indices[i]
         src = self._mem if self._mem is not None else self._h5()
         row = {n: np.array(src[n][k]) for n in self.names}
         bad = invalid_rows({n: a[None] for n, a in row.items()})
         if bad:
             raise ValueError(_invalid_message(self.path, {k: bad[0]}))
-        ex: Dict[str, torch.Tensor] = {}
+        ex: dict[str, torch.Tensor] = {}
         for n in self.names:
             t = torch.from_numpy(row[n])
             if t.dtype in (torch.float16,):
@@ -116,13 +117,13 @@ class OnlineExamples:
     """Online extraction for GPU runs: turns a batch of :class:`HomographyPairs` items into a training batch
     with a (frozen) pipeline on its device. Call ``online(batch) -> batch`` in the main process."""
 
-    def __init__(self, pipeline, n_nodes: Optional[int] = None, n_lines: Optional[int] = None):
+    def __init__(self, pipeline, n_nodes: int | None = None, n_lines: int | None = None):
         self.pipeline = pipeline
         self.n_lines = int(n_lines if n_lines is not None else pipeline.max_lines)
         kp = getattr(getattr(pipeline, "extractor", None), "max_keypoints", None)
         self.n_nodes = int(n_nodes if n_nodes is not None else default_n_nodes(int(kp), self.n_lines))
 
-    def __call__(self, batch: Dict[str, Any]) -> Dict[str, Any]:
+    def __call__(self, batch: dict[str, Any]) -> dict[str, Any]:
         dev = self.pipeline.device
         items = []
         for b in range(batch["image0"].shape[0]):
@@ -137,7 +138,7 @@ class OnlineExamples:
 
 
 # ------------------------------------------------------------------------------------------ front-end
-def make_pipeline(cfg: Any, device: Optional[str] = None):
+def make_pipeline(cfg: Any, device: str | None = None):
     """The frozen front-end (a :class:`~lightgluestick.frontend.Frontend`: no matcher is built) with
     the config's feature / line settings."""
     from lightgluestick.frontend import Frontend

@@ -9,7 +9,8 @@ log-assignments with the teacher's.
 
 from __future__ import annotations
 
-from typing import Any, Dict, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import torch
 from torch import nn
@@ -20,7 +21,7 @@ __all__ = ["LINE_KEYS", "without_lines", "Teacher"]
 LINE_KEYS = tuple(f"{k}{i}" for k in ("lines", "lines_junc_idx", "line_scores", "line_mask") for i in (0, 1))
 
 
-def without_lines(batch: Mapping[str, Any]) -> Dict[str, Any]:
+def without_lines(batch: Mapping[str, Any]) -> dict[str, Any]:
     """A shallow copy of ``batch`` without its line keys (:data:`LINE_KEYS`): the matcher then sees
     ``L = 0`` lines per image (no ALMP messages, empty line assignment). Tensors are shared, not copied."""
     return {k: v for k, v in batch.items() if k not in LINE_KEYS}
@@ -45,11 +46,11 @@ class Teacher:
         for prm in self.model.parameters():
             prm.requires_grad_(False)
 
-    def to(self, device: torch.device) -> "Teacher":
+    def to(self, device: torch.device) -> Teacher:
         self.model.to(device)
         return self
 
     @torch.no_grad()
-    def __call__(self, batch: Mapping[str, Any]) -> Dict[str, Any]:
+    def __call__(self, batch: Mapping[str, Any]) -> dict[str, Any]:
         self.model.eval()
         return self.model(without_lines(batch), return_all_layers=True)

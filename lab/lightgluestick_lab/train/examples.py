@@ -9,7 +9,8 @@ the GT (§2.1, §2.2 with masks). :func:`collate` batches examples (trimmed to t
 
 from __future__ import annotations
 
-from typing import Any, Dict, Sequence, Union
+from collections.abc import Sequence
+from typing import Any
 
 import torch
 
@@ -24,7 +25,7 @@ def default_n_nodes(max_keypoints: int, max_lines: int) -> int:
     return 2 * int(max_lines) + int(max_keypoints)
 
 
-def pad_wireframe(wf: Wireframe, n_nodes: int, n_lines: int) -> Dict[str, torch.Tensor]:
+def pad_wireframe(wf: Wireframe, n_nodes: int, n_lines: int) -> dict[str, torch.Tensor]:
     """One view padded to fixed sizes (new tensors on the wireframe's device; the input is not modified).
 
     Keypoint rows beyond ``n_nodes`` (the lowest keypoints, never junctions) and lines beyond ``n_lines``
@@ -68,7 +69,7 @@ def pad_wireframe(wf: Wireframe, n_nodes: int, n_lines: int) -> Dict[str, torch.
     return out
 
 
-def add_ground_truth(ex: Dict[str, torch.Tensor], pos_th: float = 3.0, neg_th: float = 5.0) -> Dict[str, torch.Tensor]:
+def add_ground_truth(ex: dict[str, torch.Tensor], pos_th: float = 3.0, neg_th: float = 5.0) -> dict[str, torch.Tensor]:
     """GT labels of one padded pair (unbatched ``ex`` from :func:`make_example`), returned as a new dict.
 
     Points: §2.1 on all node slots (3 / 5 px), lines: §2.2 on the snapped lines; padded slots are IGNORE.
@@ -90,9 +91,9 @@ def add_ground_truth(ex: Dict[str, torch.Tensor], pos_th: float = 3.0, neg_th: f
 
 
 def make_example(wf0: Wireframe, wf1: Wireframe, H_0to1: torch.Tensor, n_nodes: int, n_lines: int,
-                 with_gt: bool = True) -> Dict[str, torch.Tensor]:
+                 with_gt: bool = True) -> dict[str, torch.Tensor]:
     """A training example (one pair, unbatched; the matcher's input keys plus GT) from two wireframes."""
-    ex: Dict[str, Any] = {}
+    ex: dict[str, Any] = {}
     for i, wf in enumerate((wf0, wf1)):
         v = pad_wireframe(wf, n_nodes, n_lines)
         for key in VIEW_KEYS:
@@ -116,7 +117,7 @@ _NODE_AXIS = {"keypoints": 0, "keypoint_scores": 0, "descriptors": 0, "keypoint_
 _LINE_AXIS = {"lines": 0, "lines_junc_idx": 0, "line_scores": 0, "line_mask": 0, "gt_line_matches": 0}
 
 
-def trim_batch(batch: Dict[str, Any]) -> Dict[str, Any]:
+def trim_batch(batch: dict[str, Any]) -> dict[str, Any]:
     """Cut the padded tail that no pair of the batch uses (real slots are a prefix, see :func:`pad_wireframe`).
 
     The fixed slot counts keep every batch stackable; most slots are padding (junction slots are reserved
@@ -144,14 +145,14 @@ def trim_batch(batch: Dict[str, Any]) -> Dict[str, Any]:
     return out
 
 
-def collate(items: Sequence[Dict[str, Any]], trim: bool = True) -> Dict[str, Any]:
+def collate(items: Sequence[dict[str, Any]], trim: bool = True) -> dict[str, Any]:
     """Stack examples into a batch and add the matcher's ``view{i}``.
 
     With ``trim`` (default) the slots that no pair of the batch uses are cut (:func:`trim_batch`).
     """
     if not items:
         raise ValueError("cannot collate an empty list of examples")
-    batch: Dict[str, Any] = {}
+    batch: dict[str, Any] = {}
     for key in items[0]:
         vals = [it[key] for it in items]
         if isinstance(vals[0], torch.Tensor):
@@ -164,7 +165,7 @@ def collate(items: Sequence[Dict[str, Any]], trim: bool = True) -> Dict[str, Any
     return trim_batch(batch) if trim else batch
 
 
-def to_device(batch: Dict[str, Any], device: Union[str, torch.device], non_blocking: bool = False) -> Dict[str, Any]:
+def to_device(batch: dict[str, Any], device: str | torch.device, non_blocking: bool = False) -> dict[str, Any]:
     """Move every tensor of a (nested) batch to ``device``."""
     out = {}
     for k, v in batch.items():

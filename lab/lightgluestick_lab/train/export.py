@@ -18,20 +18,33 @@ import argparse
 import os
 import sys
 import warnings
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, Callable, Dict, List, Optional, Sequence, Union
+from typing import Any
 
 import numpy as np
 import torch
 
 from .dataset import make_pipeline
 from .examples import default_n_nodes, make_example
-from .rows import (CacheWarning, finish_cache, invalid_rows, plan_export, row_arrays, row_file, row_specs, rows_dir,
-                   scan_rows, settings_json, write_row)
+from .rows import (
+    CacheWarning,
+    finish_cache,
+    invalid_rows,
+    plan_export,
+    row_arrays,
+    row_file,
+    row_specs,
+    rows_dir,
+    scan_rows,
+    settings_json,
+    write_row,
+)
 
-def _export_rows(pairs, pipeline, path: Path, todo: Sequence[int], config_json: str, specs: Dict[str, tuple],
+
+def _export_rows(pairs, pipeline, path: Path, todo: Sequence[int], config_json: str, specs: dict[str, tuple],
                  n_nodes: int, n_lines: int, progress: bool = True, progress_position: int = 0,
-                 stop: Optional[Callable[[], bool]] = None) -> List[int]:
+                 stop: Callable[[], bool] | None = None) -> list[int]:
     """Extract, pad and label the pairs ``todo``, each stored durably as a row file of ``<path>.rows`` as soon
     as it is done. ``stop()`` (optional) is asked between pairs; True ends the loop (a worker whose parent
     died). Returns the rows stored."""
@@ -41,7 +54,7 @@ def _export_rows(pairs, pipeline, path: Path, todo: Sequence[int], config_json: 
     folder.mkdir(parents=True, exist_ok=True)
     bar = tqdm(todo, desc=f"export {path.name}", unit="pair", disable=not progress, dynamic_ncols=True,
                position=progress_position)
-    stored: List[int] = []
+    stored: list[int] = []
     for k in bar:
         if stop is not None and stop():
             break
@@ -61,15 +74,15 @@ def _export_rows(pairs, pipeline, path: Path, todo: Sequence[int], config_json: 
 
 def export_cache(
     pairs,
-    path: Union[str, os.PathLike],
+    path: str | os.PathLike,
     pipeline,
-    n_nodes: Optional[int] = None,
-    n_lines: Optional[int] = None,
+    n_nodes: int | None = None,
+    n_lines: int | None = None,
     half_descriptors: bool = True,
     progress: bool = True,
-    settings: Optional[Dict[str, Any]] = None,
+    settings: dict[str, Any] | None = None,
     overwrite: bool = False,
-    rows: Optional[Sequence[int]] = None,
+    rows: Sequence[int] | None = None,
     progress_position: int = 0,
 ) -> Path:
     """Extract, pad, label and store every pair of ``pairs`` in an HDF5 file (see the module docstring).
@@ -101,7 +114,7 @@ def export_cache(
     """
     path = Path(path)
     if n_lines is None:
-        n_lines = int(getattr(pipeline, "max_lines"))
+        n_lines = int(pipeline.max_lines)
     if n_nodes is None:
         kp = getattr(getattr(pipeline, "extractor", None), "max_keypoints", None)
         if kp is None:
@@ -128,7 +141,7 @@ def export_cache(
 
 
 
-def _export_settings(images: str, n_pairs: int, seed: int, cfg, augment: bool) -> Dict[str, Any]:
+def _export_settings(images: str, n_pairs: int, seed: int, cfg, augment: bool) -> dict[str, Any]:
     from .data import DEFAULT_HOMOGRAPHY, sampler_settings
 
     return {"images": str(images), "seed": int(seed), "patch_shape": list(cfg.patch_shape),
@@ -138,8 +151,8 @@ def _export_settings(images: str, n_pairs: int, seed: int, cfg, augment: bool) -
             **sampler_settings(cfg)}  # empty for the reference's sampler: older caches stay valid
 
 
-def export_split(cfg, split: str, images: Optional[str] = None, out: Optional[str] = None,
-                 n_pairs: Optional[int] = None, seed: Optional[int] = None, pipeline=None,
+def export_split(cfg, split: str, images: str | None = None, out: str | None = None,
+                 n_pairs: int | None = None, seed: int | None = None, pipeline=None,
                  progress: bool = True, overwrite: bool = False, half_descriptors: bool = True,
                  workers: int = 1) -> Path:
     """Export the ``train`` or ``val`` cache described by a :class:`~lightgluestick_lab.train.config.TrainConfig`
@@ -178,8 +191,8 @@ def export_split(cfg, split: str, images: Optional[str] = None, out: Optional[st
     return export_cache(pairs, out, pipeline, progress=progress, overwrite=overwrite, **kw)
 
 
-def _export_worker(cfg_dict: Dict[str, Any], split: str, images: str, out: str, n_pairs: int, seed: int,
-                   rows: List[int], kw: Dict[str, Any], threads: int, position: int, progress: bool) -> None:
+def _export_worker(cfg_dict: dict[str, Any], split: str, images: str, out: str, n_pairs: int, seed: int,
+                   rows: list[int], kw: dict[str, Any], threads: int, position: int, progress: bool) -> None:
     import multiprocessing as mp
 
     from .config import TrainConfig
@@ -209,7 +222,7 @@ def _export_sharded(cfg, split, images, out: Path, n_pairs, seed, pairs, kw, wor
     out.parent.mkdir(parents=True, exist_ok=True)
     plan = plan_export(out, config_json, specs, overwrite, P)
     todo = [int(k) for k in np.nonzero(~plan.covered())[0]]
-    failed: List[Optional[int]] = []
+    failed: list[int | None] = []
     if todo:
         threads = max(1, (cfg.num_threads or workers) // workers)
         ctx = mp.get_context("spawn")  # no forked torch/OpenMP state

@@ -26,8 +26,9 @@ import math
 import os
 import random
 import time
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, Dict, Iterator, List, Optional
+from typing import Any
 
 import numpy as np
 import torch
@@ -36,11 +37,12 @@ from torch.utils.data.distributed import DistributedSampler
 
 from lightgluestick.durable import replace_durably
 from lightgluestick.pipeline import resolve_device
-from .checkpoint import TRAIN_FORMAT, build_model, read_train_checkpoint, rng_state, set_rng_state
+
 from .budget import apply_keypoint_budget, batch_budget, check_cache_budget
+from .checkpoint import TRAIN_FORMAT, build_model, read_train_checkpoint, rng_state, set_rng_state
 from .config import TrainConfig
-from .distill import Teacher
 from .dataset import CachedPairs, OnlineExamples, make_pipeline
+from .distill import Teacher
 from .examples import collate, to_device
 from .loss import add_distillation, matcher_loss, matcher_val_loss
 from .optim import ExpLR, lr_factors, param_groups
@@ -52,7 +54,7 @@ _ALL_KEYS = ("all_log_assignment", "all_line_log_assignment", "all_confidence_lo
 
 # ------------------------------------------------------------------------------------------ data order
 class _ListSampler(Sampler):
-    def __init__(self, indices: List[int]):
+    def __init__(self, indices: list[int]):
         self.indices = indices
 
     def __iter__(self) -> Iterator[int]:
@@ -99,8 +101,8 @@ class Trainer:
         pipeline: a front-end for online extraction (default: :func:`make_pipeline`).
     """
 
-    def __init__(self, cfg: TrainConfig, train_set: Optional[Dataset] = None, val_set: Optional[Dataset] = None,
-                 model: Optional[torch.nn.Module] = None, pipeline=None):
+    def __init__(self, cfg: TrainConfig, train_set: Dataset | None = None, val_set: Dataset | None = None,
+                 model: torch.nn.Module | None = None, pipeline=None):
         self.cfg = cfg
         self.dist = _Dist()
         if cfg.device == "auto":
@@ -206,7 +208,7 @@ class Trainer:
             raise ValueError(f"no {split} cache configured")
         return CachedPairs(path)
 
-    def epoch_indices(self, epoch: int) -> List[int]:
+    def epoch_indices(self, epoch: int) -> list[int]:
         """This rank's sample order of ``epoch`` (whole batches only)."""
         sampler = DistributedSampler(self.train_set, num_replicas=self.dist.world, rank=self.dist.rank,
                                      shuffle=True, seed=self.cfg.seed, drop_last=True)
@@ -214,12 +216,12 @@ class Trainer:
         idx = list(iter(sampler))
         return idx[: self.steps_per_epoch * self.local_batch]
 
-    def _loader(self, indices: List[int], dataset: Dataset, batch_size: int) -> DataLoader:
+    def _loader(self, indices: list[int], dataset: Dataset, batch_size: int) -> DataLoader:
         return DataLoader(dataset, batch_size=batch_size, sampler=_ListSampler(indices),
                           num_workers=self.cfg.num_workers, drop_last=False, collate_fn=collate,
                           pin_memory=self.device.type == "cuda")
 
-    def batches(self) -> Iterator[Dict[str, Any]]:
+    def batches(self) -> Iterator[dict[str, Any]]:
         """Batches from the current step on, epoch after epoch (resumes mid-epoch exactly)."""
         while self.step < self.total_steps:
             epoch, offset = divmod(self.step, self.steps_per_epoch)
@@ -231,14 +233,14 @@ class Trainer:
                 if self.step >= self.total_steps:
                     return
 
-    def _prepare(self, batch: Dict[str, Any]) -> Dict[str, Any]:
+    def _prepare(self, batch: dict[str, Any]) -> dict[str, Any]:
         batch = to_device(batch, self.device, non_blocking=True)
         if self.online is not None and "keypoints0" not in batch:
             batch = self.online(batch)
         return batch
 
     # ---- one step ------------------------------------------------------------------------------
-    def train_step(self, batch: Dict[str, Any]) -> Dict[str, float]:
+    def train_step(self, batch: dict[str, Any]) -> dict[str, float]:
         """One optimiser step on ``batch``; returns the batch-mean losses (before the step) and lr."""
         cfg = self.cfg
         self.model.train()
@@ -279,7 +281,7 @@ class Trainer:
         out.update({"lr": lr, "grad_norm": float(gnorm), "skipped": float(not finite)})
         return out
 
-    def _forward(self, batch: Dict[str, Any]) -> Dict[str, Any]:
+    def _forward(self, batch: dict[str, Any]) -> dict[str, Any]:
         """The training forward: every layer, or with ``line_path_layers`` the last ones from the batch's
         trunk states (``trunk_states0/1``)."""
         if self.cfg.line_path_layers:
@@ -288,7 +290,7 @@ class Trainer:
         return self.net(batch, return_all_layers=True)
 
     @torch.no_grad()
-    def batch_loss(self, batch: Dict[str, Any]) -> float:
+    def batch_loss(self, batch: dict[str, Any]) -> float:
         """Training loss (all layers + confidence) of ``batch`` in training mode, without a step."""
         self.model.train()
         batch = self._prepare(batch)
@@ -298,7 +300,7 @@ class Trainer:
 
     # ---- validation ------------------------------------------------------------------------------
     @torch.no_grad()
-    def validate(self, dataset: Optional[Dataset] = None, max_batches: Optional[int] = None) -> Dict[str, float]:
+    def validate(self, dataset: Dataset | None = None, max_batches: int | None = None) -> dict[str, float]:
         """Point and line AP / precision / recall (§3.2, pooled over pairs) and the validation loss
         (final layer, no confidence term) on the validation set, in eval mode."""
         from ..eval.metrics import APAccumulator
@@ -309,7 +311,7 @@ class Trainer:
         was_training = self.model.training
         self.model.eval()
         pt, ln = APAccumulator(), APAccumulator()
-        losses: List[torch.Tensor] = []
+        losses: list[torch.Tensor] = []
         loader = self._loader(list(range(len(ds))), ds, self.local_batch)
         for bi, batch in enumerate(loader):
             if max_batches is not None and bi >= max_batches:
@@ -331,7 +333,7 @@ class Trainer:
                 "line_precision": float(lns["precision"]), "line_recall": float(lns["recall"])}
 
     # ---- checkpoints -----------------------------------------------------------------------------
-    def state_dict(self) -> Dict[str, Any]:
+    def state_dict(self) -> dict[str, Any]:
         return {
             "format": TRAIN_FORMAT, "version": 1,
             "config": self.cfg.to_dict(),
@@ -369,14 +371,14 @@ class Trainer:
         self.best = dict(st["best"])
         set_rng_state(st["rng"])
 
-    def save_weights(self, path: os.PathLike, meta: Optional[Dict[str, Any]] = None) -> Path:
+    def save_weights(self, path: os.PathLike, meta: dict[str, Any] | None = None) -> Path:
         """The model alone, in the package's checkpoint format (fp16), for shipping / ``Pipeline(weights=...)``."""
         from lightgluestick.matching.checkpoints import save_checkpoint
 
         return save_checkpoint(self.model, path, meta=meta, half=True)
 
     # ---- logging ---------------------------------------------------------------------------------
-    def _log_csv(self, name: str, row: Dict[str, Any]) -> None:
+    def _log_csv(self, name: str, row: dict[str, Any]) -> None:
         path = self.out / name
         if name not in self._csv_ready and path.exists():
             self._trim_csv(path)
@@ -423,7 +425,7 @@ class Trainer:
                 self._writer = SummaryWriter(str(self.out / "tb"))
         return self._writer or None
 
-    def _log(self, prefix: str, values: Dict[str, float]) -> None:
+    def _log(self, prefix: str, values: dict[str, float]) -> None:
         w = self._tb()
         if w is not None:
             for k, v in values.items():
@@ -431,7 +433,7 @@ class Trainer:
                     w.add_scalar(f"{prefix}/{k}", v, self.step)
 
     # ---- the run ---------------------------------------------------------------------------------
-    def fit(self) -> Dict[str, Any]:
+    def fit(self) -> dict[str, Any]:
         """Train to ``total_steps``, or until ``max_seconds`` have passed (validating and saving on the way);
         returns the last metrics, with ``stopped_by_time`` True when the budget ended the run early."""
         cfg = self.cfg
@@ -447,9 +449,9 @@ class Trainer:
 
             bar = tqdm(total=self.total_steps, initial=self.step, desc="train", unit="step", dynamic_ncols=True)
         self._start_step = self.step  # 0, or the step of the checkpoint this run resumed from
-        last_val: Dict[str, float] = {}
+        last_val: dict[str, float] = {}
         t_last = t_begin = time.perf_counter()
-        acc: Dict[str, List[float]] = {}
+        acc: dict[str, list[float]] = {}
         out_of_time = False
         for batch in self.batches():
             t0 = time.perf_counter()

@@ -16,7 +16,7 @@ Every function returns per-batch-element values ``[B]``; the loop takes the mean
 
 from __future__ import annotations
 
-from typing import Dict, Optional, Sequence
+from collections.abc import Sequence
 
 import torch
 import torch.nn.functional as F
@@ -92,8 +92,8 @@ def nll_loss(
     gt_matches1: torch.Tensor,
     gt_assignment: torch.Tensor,
     balance: float = 0.5,
-    weights: Optional[torch.Tensor] = None,
-) -> Dict[str, torch.Tensor]:
+    weights: torch.Tensor | None = None,
+) -> dict[str, torch.Tensor]:
     """Balanced NLL of one assignment (§1.4).
 
     ``nll = b * nll_pos + (1 - b) * nll_neg`` with ``nll_pos = -sum(P * W)[:m, :n] / max(num_pos, 1)`` and
@@ -128,7 +128,7 @@ def nll_loss(
             "num_neg": (num_neg0 + num_neg1) / 2.0}
 
 
-def _masked_mean(x: torch.Tensor, mask: Optional[torch.Tensor]) -> torch.Tensor:
+def _masked_mean(x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
     if mask is None:
         return x.mean(-1)
     m = mask.to(x.dtype)
@@ -139,8 +139,8 @@ def confidence_loss(
     confidence_logits0: Sequence[torch.Tensor],
     confidence_logits1: Sequence[torch.Tensor],
     all_log_assignment: Sequence[torch.Tensor],
-    mask0: Optional[torch.Tensor] = None,
-    mask1: Optional[torch.Tensor] = None,
+    mask0: torch.Tensor | None = None,
+    mask1: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Confidence-classifier loss ``[B]`` (§1.4), averaged over layers ``0 .. n_layers - 2``.
 
@@ -189,7 +189,7 @@ def confidence_loss(
     return total / (L - 1)
 
 
-def _layers_nll(layers: Sequence[torch.Tensor], m0, m1, assignment, balance) -> Dict[str, torch.Tensor]:
+def _layers_nll(layers: Sequence[torch.Tensor], m0, m1, assignment, balance) -> dict[str, torch.Tensor]:
     for la in layers:
         _check_labels(la, m0, m1, assignment)
     W = nll_weights(m0, m1, assignment, layers[-1].dtype)  # computed once, reused for every layer (§1.4)
@@ -200,7 +200,7 @@ def _layers_nll(layers: Sequence[torch.Tensor], m0, m1, assignment, balance) -> 
     return {"mean": mean, "last": per_layer[-1], "last_pos": last["nll_pos"], "last_neg": last["nll_neg"]}
 
 
-def matcher_loss(pred: Dict, batch: Dict, balance: float = 0.5, with_confidence: bool = True) -> Dict[str, torch.Tensor]:
+def matcher_loss(pred: dict, batch: dict, balance: float = 0.5, with_confidence: bool = True) -> dict[str, torch.Tensor]:
     """Training loss of a LightGlueStick forward with ``return_all_layers=True`` (§1.4).
 
     Args:
@@ -234,7 +234,7 @@ def matcher_loss(pred: Dict, batch: Dict, balance: float = 0.5, with_confidence:
     return out
 
 
-def matcher_val_loss(pred: Dict, batch: Dict, balance: float = 0.5) -> torch.Tensor:
+def matcher_val_loss(pred: dict, batch: dict, balance: float = 0.5) -> torch.Tensor:
     """Validation loss ``[B]``: ``(point + line) / 2`` of the final layer only, no confidence term, as the
     reference's eval-mode loss (docs/reference.md §1 addenda; its best-checkpoint key)."""
     la = pred["all_log_assignment"][-1] if "all_log_assignment" in pred else pred["log_assignment"]
@@ -246,8 +246,8 @@ def matcher_val_loss(pred: Dict, batch: Dict, balance: float = 0.5) -> torch.Ten
 
 
 # ------------------------------------------------------------------------------------------ distillation
-def assignment_kl(student: torch.Tensor, teacher: torch.Tensor, row_mask: Optional[torch.Tensor] = None,
-                  col_mask: Optional[torch.Tensor] = None) -> torch.Tensor:
+def assignment_kl(student: torch.Tensor, teacher: torch.Tensor, row_mask: torch.Tensor | None = None,
+                  col_mask: torch.Tensor | None = None) -> torch.Tensor:
     """Mean over rows of KL(teacher row || student row), ``[B]``.
 
     A row ``i < m`` of a LightGlue log-assignment is not a distribution (double softmax times the two
@@ -287,7 +287,7 @@ def assignment_kl(student: torch.Tensor, teacher: torch.Tensor, row_mask: Option
     return _masked_mean(kl_rows, row_mask)
 
 
-def keypoint_rows(batch: Dict, i: int, n: int) -> Optional[torch.Tensor]:
+def keypoint_rows(batch: dict, i: int, n: int) -> torch.Tensor | None:
     """``[B, n]`` bool: real node slots of image ``i`` that are keypoints, not junctions (rows
     ``>= num_junctions{i}``); None when the batch has neither a mask nor junction counts."""
     mask = batch.get(f"keypoint_mask{i}")
@@ -303,7 +303,7 @@ def keypoint_rows(batch: Dict, i: int, n: int) -> Optional[torch.Tensor]:
 
 
 def distillation_loss(student_layers: Sequence[torch.Tensor], teacher_layers: Sequence[torch.Tensor],
-                      batch: Dict, symmetric: bool = True) -> torch.Tensor:
+                      batch: dict, symmetric: bool = True) -> torch.Tensor:
     """The distillation term ``[B]``: the mean over layers of :func:`assignment_kl` of the student's and
     the teacher's point log-assignment of that layer.
 
@@ -332,8 +332,8 @@ def distillation_loss(student_layers: Sequence[torch.Tensor], teacher_layers: Se
     return torch.stack(per_layer, 0).mean(0)
 
 
-def add_distillation(losses: Dict[str, torch.Tensor], pred: Dict, teacher_pred: Dict, batch: Dict,
-                     weight: float) -> Dict[str, torch.Tensor]:
+def add_distillation(losses: dict[str, torch.Tensor], pred: dict, teacher_pred: dict, batch: dict,
+                     weight: float) -> dict[str, torch.Tensor]:
     """``losses`` (from :func:`matcher_loss`) with ``distill`` ``[B]`` added and ``total += weight * distill``;
     a new dict."""
     d = distillation_loss(pred["all_log_assignment"], [t.float() for t in teacher_pred["all_log_assignment"]],

@@ -12,7 +12,8 @@ node: no early exit, no pruning.
 
 from __future__ import annotations
 
-from typing import Any, Dict, Mapping, Optional, Sequence, Tuple, Union
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import torch
 
@@ -21,7 +22,7 @@ from lightgluestick.matching.lightgluestick import MatchState
 
 __all__ = ["TrainableLightGlueStick", "check_states"]
 
-States = Tuple[torch.Tensor, torch.Tensor]
+States = tuple[torch.Tensor, torch.Tensor]
 
 
 class TrainableLightGlueStick(LightGlueStick):
@@ -29,7 +30,7 @@ class TrainableLightGlueStick(LightGlueStick):
     weights as the product's)."""
 
     def forward(self, data: Mapping[str, Any], return_all_layers: bool = False, *, start_layer: int = 0,
-                states: Optional[States] = None) -> Dict[str, Any]:
+                states: States | None = None) -> dict[str, Any]:
         """The product's forward, or a training forward over every layer.
 
         Args:
@@ -75,7 +76,7 @@ class TrainableLightGlueStick(LightGlueStick):
             pred["all_confidence_logits1"] = layers["logits1"]
         return pred
 
-    def trunk_states(self, data: Mapping[str, Any], n: Union[int, Sequence[int]]):
+    def trunk_states(self, data: Mapping[str, Any], n: int | Sequence[int]):
         """The node states after the first ``n`` layers, ``([B, N0, D], [B, N1, D])`` (``n = 0``: the
         projected, masked descriptors), with early exit and pruning off. ``forward(data,
         start_layer=n, states=trunk_states(data, n))`` equals ``forward(data)`` without them. With a
@@ -96,7 +97,7 @@ class TrainableLightGlueStick(LightGlueStick):
         return out if many else out[ns[0]]
 
     def run_layers(self, st: MatchState, start: int, stop: int, *, heads: bool = False,
-                   capture: Sequence[int] = ()) -> Dict[str, Any]:
+                   capture: Sequence[int] = ()) -> dict[str, Any]:
         """Run layers ``start .. stop - 1`` on ``st`` (its node states are updated).
 
         Args:
@@ -105,7 +106,7 @@ class TrainableLightGlueStick(LightGlueStick):
             capture: layer indices whose entering node states are recorded (``"states"``: ``{j: (desc0,
                 desc1)}``); the state entering ``stop`` is recorded when asked for.
         """
-        out: Dict[str, Any] = {"heads": [], "logits0": [], "logits1": [], "states": {}}
+        out: dict[str, Any] = {"heads": [], "logits0": [], "logits1": [], "states": {}}
         skip_almp = self.identity_almp_layers()
         for i in range(start, stop):
             if i in capture:

@@ -5,12 +5,13 @@ from __future__ import annotations
 
 import math
 import re
-from typing import Any, Dict, List, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import torch
 
 
-def lr_factors(model: torch.nn.Module, rules: Sequence[Any]) -> Dict[str, float]:
+def lr_factors(model: torch.nn.Module, rules: Sequence[Any]) -> dict[str, float]:
     """The lr factor of every named parameter under ``lr_scaling`` rules (first matching rule; 1 if none).
 
     Raises ``ValueError`` for a rule that matches no parameter (a typo must not silently train all)."""
@@ -28,7 +29,7 @@ def lr_factors(model: torch.nn.Module, rules: Sequence[Any]) -> Dict[str, float]
     return out
 
 
-def param_groups(model: torch.nn.Module, factors: Dict[str, float], lr: float) -> List[Dict[str, Any]]:
+def param_groups(model: torch.nn.Module, factors: dict[str, float], lr: float) -> list[dict[str, Any]]:
     """Optimiser groups, one per non-zero factor in a fixed order (factor 1 first), frozen parameters left
     out; each group keeps its ``lr_factor`` so the schedule and checkpoints stay per group."""
     order = sorted({f for f in factors.values() if f > 0}, key=lambda f: (f != 1.0, -f))

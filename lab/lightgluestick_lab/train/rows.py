@@ -53,12 +53,13 @@ import os
 import re
 import warnings
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Union
+from typing import Any
 
 import numpy as np
 import torch
 
 from lightgluestick.durable import replace_durably, storage_error, temp_name
+
 
 class CacheWarning(UserWarning):
     """Work of an interrupted export that could not be used (it is done again); the CLI prints it on one line."""
@@ -83,7 +84,7 @@ def _not_mutual(m0: np.ndarray, m1: np.ndarray, valid1: np.ndarray) -> np.ndarra
     return (pos & ~ok).any(1)
 
 
-def invalid_rows(block: Dict[str, np.ndarray]) -> Dict[int, str]:
+def invalid_rows(block: dict[str, np.ndarray]) -> dict[int, str]:
     """Rows of a block of cache rows whose content cannot come from an export (e.g. never written: zeros).
 
     ``block`` maps dataset names (any subset of the module docstring's table) to arrays with a leading
@@ -98,7 +99,7 @@ def invalid_rows(block: Dict[str, np.ndarray]) -> Dict[int, str]:
     if not block:
         return {}
     B = len(next(iter(block.values())))
-    bad: Dict[int, str] = {}
+    bad: dict[int, str] = {}
 
     def flag(rows: np.ndarray, why: str) -> None:
         for b in np.nonzero(rows)[0]:
@@ -173,7 +174,7 @@ def invalid_rows(block: Dict[str, np.ndarray]) -> Dict[int, str]:
     return dict(sorted(bad.items()))
 
 
-def describe_rows(bad: Dict[int, str], limit: int = 8) -> str:
+def describe_rows(bad: dict[int, str], limit: int = 8) -> str:
     """``rows 3, 7 (image_size0 is not finite and positive)``: the rows and the reason of the first."""
     rows = list(bad)
     shown = ", ".join(str(r) for r in rows[:limit]) + (f", ... ({len(rows)} rows)" if len(rows) > limit else "")
@@ -181,7 +182,7 @@ def describe_rows(bad: Dict[int, str], limit: int = 8) -> str:
 
 
 # ------------------------------------------------------------------------------------------------- layout
-def row_specs(P: int, N: int, L: int, D: int, desc_dtype) -> Dict[str, tuple]:
+def row_specs(P: int, N: int, L: int, D: int, desc_dtype) -> dict[str, tuple]:
     s = {}
     for i in (0, 1):
         s[f"keypoints{i}"] = ((P, N, 2), np.float32)
@@ -203,7 +204,7 @@ def row_specs(P: int, N: int, L: int, D: int, desc_dtype) -> Dict[str, tuple]:
 
 
 def settings_json(n_pairs: int, n_nodes: int, n_lines: int, half_descriptors: bool,
-                 settings: Optional[Dict[str, Any]]) -> str:
+                 settings: dict[str, Any] | None) -> str:
     """The JSON stored in ``attrs["config"]``: what a resumed export must match."""
     config = {"n_pairs": int(n_pairs), "n_nodes": int(n_nodes), "n_lines": int(n_lines),
               "half_descriptors": bool(half_descriptors), **(settings or {})}
@@ -214,7 +215,7 @@ FORMAT = "lightgluestick-train-cache-v1"
 _ROW_RE = re.compile(r"row_(\d+)\.npz")
 
 
-def rows_dir(path: Union[str, os.PathLike]) -> Path:
+def rows_dir(path: str | os.PathLike) -> Path:
     """The folder ``<path>.rows`` where an export keeps its finished rows until the cache is complete."""
     path = Path(path)
     return path.with_name(path.name + ".rows")
@@ -229,7 +230,7 @@ def row_file(path: Path, k: int) -> Path:
     return rows_dir(path) / _row_name(k)
 
 
-def row_arrays(ex: Dict[str, torch.Tensor], source: int, specs: Dict[str, tuple]) -> Dict[str, np.ndarray]:
+def row_arrays(ex: dict[str, torch.Tensor], source: int, specs: dict[str, tuple]) -> dict[str, np.ndarray]:
     """One row (the shapes of ``specs`` without the row axis) in the stored dtypes."""
     row = {name: ex[name].detach().cpu().numpy().astype(dt) for name, (_, dt) in specs.items()
            if name not in ("source", "done")}
@@ -237,7 +238,7 @@ def row_arrays(ex: Dict[str, torch.Tensor], source: int, specs: Dict[str, tuple]
     return row
 
 
-def write_row(folder: Path, k: int, row: Dict[str, np.ndarray], config_json: str) -> Path:
+def write_row(folder: Path, k: int, row: dict[str, np.ndarray], config_json: str) -> Path:
     """Store row ``k`` durably as ``row_<k>.npz``: written to a temporary name, fsynced, then renamed, so
     the file either does not exist or holds the whole row (a kill at any moment cannot leave half a row).
     A full disk is a :class:`~lightgluestick.durable.StorageError` naming the file."""
@@ -263,7 +264,7 @@ class _OtherSettings(Exception):
     pass
 
 
-def _read_row(file: Path, config_json: str, specs: Dict[str, tuple]) -> Dict[str, np.ndarray]:
+def _read_row(file: Path, config_json: str, specs: dict[str, tuple]) -> dict[str, np.ndarray]:
     """A row file, checked: same settings (else ``_OtherSettings``), every dataset with its shape and dtype
     and a valid content (else ``_BadRow``)."""
     import zipfile
@@ -300,7 +301,7 @@ class ExportPlan:
 
     def __init__(self, P: int):
         self.have = np.zeros(P, dtype=bool)
-        self.rows: Dict[int, Path] = {}
+        self.rows: dict[int, Path] = {}
 
     def covered(self) -> np.ndarray:
         c = self.have.copy()
@@ -326,7 +327,7 @@ def _check_cache(path: Path, config_json: str, overwrite: bool, plan: ExportPlan
                 else:  # check every row marked done (older exports marked rows before writing them)
                     names = [n for n in f if n not in ("done", "source")]
                     have = done.copy()
-                    bad: Dict[int, str] = {}
+                    bad: dict[int, str] = {}
                     for a in range(0, len(done), 256):
                         b = min(a + 256, len(done))
                         if not done[a:b].any():
@@ -353,7 +354,7 @@ def _check_cache(path: Path, config_json: str, overwrite: bool, plan: ExportPlan
         path.unlink()
 
 
-def scan_rows(path: Path, config_json: str, specs: Dict[str, tuple], overwrite: bool, plan: ExportPlan) -> None:
+def scan_rows(path: Path, config_json: str, specs: dict[str, tuple], overwrite: bool, plan: ExportPlan) -> None:
     """Fill ``plan.rows`` with the finished row files of ``<path>.rows``. Temporary files of a killed writer
     are removed; a damaged row file is warned about, removed and exported again; rows made with other
     settings are an error naming the folder (removed when ``overwrite``)."""
@@ -362,7 +363,7 @@ def scan_rows(path: Path, config_json: str, specs: Dict[str, tuple], overwrite: 
     folder = rows_dir(path)
     if not folder.is_dir():
         return
-    damaged: List[str] = []
+    damaged: list[str] = []
     for file in sorted(folder.iterdir()):
         if file.name.startswith("."):  # .row_*.tmp<pid>, .merge.h5.tmp<pid>: a writer killed before its rename
             file.unlink()
@@ -389,7 +390,7 @@ def scan_rows(path: Path, config_json: str, specs: Dict[str, tuple], overwrite: 
                       + (" ..." if len(damaged) > 1 else ""), CacheWarning, stacklevel=3)
 
 
-def _recover_parts(path: Path, config_json: str, specs: Dict[str, tuple], overwrite: bool, plan: ExportPlan) -> None:
+def _recover_parts(path: Path, config_json: str, specs: dict[str, tuple], overwrite: bool, plan: ExportPlan) -> None:
     """Take the valid finished rows of ``<path>.part<k>.h5`` (left by sharded exports of earlier versions)
     into row files, then remove the part. An unreadable part (its writer was killed) is warned about and
     removed: its pairs are exported again. A readable part with other settings is an error naming it."""
@@ -406,7 +407,7 @@ def _recover_parts(path: Path, config_json: str, specs: Dict[str, tuple], overwr
                 elif "done" in g:
                     names = [n for n in g if n != "done"]
                     done = g["done"][:].astype(bool)
-                    bad: Dict[int, str] = {}
+                    bad: dict[int, str] = {}
                     for k in np.nonzero(done & ~plan.covered())[0]:
                         row = {n: g[n][k] for n in names}
                         why = invalid_rows({n: np.asarray(a)[None] for n, a in row.items()})
@@ -425,7 +426,7 @@ def _recover_parts(path: Path, config_json: str, specs: Dict[str, tuple], overwr
         part.unlink()
 
 
-def plan_export(path: Path, config_json: str, specs: Dict[str, tuple], overwrite: bool, P: int) -> ExportPlan:
+def plan_export(path: Path, config_json: str, specs: dict[str, tuple], overwrite: bool, P: int) -> ExportPlan:
     """Everything an (interrupted) export left for ``path``, checked (see the module docstring)."""
     plan = ExportPlan(P)
     _check_cache(path, config_json, overwrite, plan)
@@ -434,7 +435,7 @@ def plan_export(path: Path, config_json: str, specs: Dict[str, tuple], overwrite
     return plan
 
 
-def finish_cache(path: Path, config_json: str, specs: Dict[str, tuple], plan: ExportPlan) -> bool:
+def finish_cache(path: Path, config_json: str, specs: dict[str, tuple], plan: ExportPlan) -> bool:
     """Write the cache once every row is covered: the rows of the existing file and the row files go into a
     temporary file, which is fsynced and renamed onto ``path``; then ``<path>.rows`` is removed. Returns
     whether the cache is complete. A kill at any moment leaves either the old state or the finished file."""

@@ -26,7 +26,7 @@ import statistics
 import tempfile
 import time
 from pathlib import Path
-from typing import Any, Dict, Tuple
+from typing import Any
 
 import torch
 
@@ -36,7 +36,7 @@ __all__ = ["plan_steps", "probe_step_seconds", "run_sitting", "add_arguments", "
 RESERVE_S = 30.0
 
 
-def plan_steps(seconds: float, step_seconds: float, steps_per_epoch: int, reserve: float = RESERVE_S) -> Dict[str, Any]:
+def plan_steps(seconds: float, step_seconds: float, steps_per_epoch: int, reserve: float = RESERVE_S) -> dict[str, Any]:
     """The run that ``seconds`` buy at ``step_seconds`` a step.
 
     Args:
@@ -65,7 +65,7 @@ def plan_steps(seconds: float, step_seconds: float, steps_per_epoch: int, reserv
             "lr_decay_start": max(1, n // 2), "lr_exp_div_10": max(1.0, n / 3.0)}
 
 
-def probe_step_seconds(cfg, steps: int) -> Tuple[float, int]:
+def probe_step_seconds(cfg, steps: int) -> tuple[float, int]:
     """``(seconds, steps_per_epoch)``: the median cost of a training step of ``cfg`` over ``steps`` steps of a
     throwaway run (its first step, which pays for allocations and kernel selection, left out), and the
     steps of one pass over its training pairs."""
@@ -94,6 +94,7 @@ def _build_caches(cfg, progress: bool) -> None:
     import os
 
     from lightgluestick.frontend import resolve_device
+
     from .checkpoint import build_model
     from .dataset import CachedPairs
     from .export import export_split
@@ -117,7 +118,7 @@ def _check_caches(cfg) -> None:
 
 
 def run_sitting(cfg, seconds: float, out: Path, probe: int = 5, build: bool = False,
-                progress: bool = True) -> Dict[str, Any]:
+                progress: bool = True) -> dict[str, Any]:
     """Steps 1-5 of the module docstring; returns the plan, the steps done and the candidate's path."""
     from .candidate import save_candidate
     from .checkpoint import model_from_train_checkpoint, read_train_checkpoint

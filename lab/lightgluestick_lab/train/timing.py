@@ -20,8 +20,8 @@ import argparse
 import tempfile
 import time
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence
 
 import torch
 
@@ -44,7 +44,7 @@ VARIANTS = {"all": {}, "frozen": {"lr_scaling": [[0, ["@lightglue"]]]}, "distill
             "lowlr": {"lr_scaling": [[0.1, ["@lightglue"]]]}}
 
 
-def step_phases(tr, batch) -> Dict[str, float]:
+def step_phases(tr, batch) -> dict[str, float]:
     """Wall seconds of one training step of ``tr`` (a :class:`~lightgluestick_lab.train.loop.Trainer`) on a
     prepared ``batch``, by phase: ``forward`` (student, teacher, losses), ``backward``, ``optimiser``.
     The same calls as ``Trainer.train_step`` (CPU, no AMP), timed apart; it steps the optimiser."""
@@ -69,14 +69,14 @@ def step_phases(tr, batch) -> Dict[str, float]:
     return {"forward": t1 - t0, "backward": t2 - t1, "optimiser": t3 - t2, "step": t3 - t0}
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
+    from lightgluestick.options import add_device
+
+    from .config import load_config
     from .dataset import CachedPairs, make_pipeline
     from .examples import collate
     from .export import export_split
-    from .config import load_config
     from .loop import Trainer
-
-    from lightgluestick.options import add_device
 
     p = argparse.ArgumentParser(prog="python -m lightgluestick_lab.train.timing", description=__doc__.splitlines()[0])
     p.add_argument("--threads", type=int, default=2)
@@ -131,7 +131,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             runs = [step_phases(tv, batch) for _ in range(args.repeats)]
             phases[v] = {k: min(r[k] for r in runs) for k in runs[0]}
             del tv
-    rows: List[tuple] = [
+    rows: list[tuple] = [
         (f"matcher inference forward, batch {args.batch} (peer)", peer_t),
         (f"training step, batch {args.batch} (all layers + backward + Adam)", step_t),
         ("export, per pair (2 views: ALIKED + LSD + wireframe, GT)", export),

@@ -32,8 +32,9 @@ import hashlib
 import json
 import os
 import re
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence, Union
+from typing import Any
 
 import numpy as np
 import torch
@@ -52,7 +53,7 @@ _PER_IMAGE = ("keypoints", "keypoint_mask", "num_junctions", "image_size", "line
               "gt_matches", "gt_line_matches")
 
 
-def line_path_parameters(model: torch.nn.Module, k: int) -> List[str]:
+def line_path_parameters(model: torch.nn.Module, k: int) -> list[str]:
     """Names of the parameters of the line path of the last ``k`` layers: their ALMP layers
     (``transformers.j.line_layer``) and their line heads (``log_assignment.j.final_proj_line``, the line
     matchability ``log_assignment.j.endp_matchability``), ``j >= n_layers - k``."""
@@ -92,7 +93,7 @@ def check_trunk_identity(model: torch.nn.Module, start_layer: int) -> None:
                              f"{start_layer} ALMP layers at their zero initialisation)")
 
 
-def pair_example(base, p: int, budget_range: Optional[Sequence[int]], seed: int) -> Dict[str, Any]:
+def pair_example(base, p: int, budget_range: Sequence[int] | None, seed: int) -> dict[str, Any]:
     """Pair ``p`` of the training cache as a batch of one, at its keypoint budget."""
     batch = collate([base[p]])
     if budget_range:
@@ -100,8 +101,8 @@ def pair_example(base, p: int, budget_range: Optional[Sequence[int]], seed: int)
     return batch
 
 
-def _config(base, n_pairs: int, fingerprints: Dict[int, str], splits: Sequence[int], budget_range, seed: int,
-            dtype: str) -> Dict[str, Any]:
+def _config(base, n_pairs: int, fingerprints: dict[int, str], splits: Sequence[int], budget_range, seed: int,
+            dtype: str) -> dict[str, Any]:
     return {"format": TRUNK_FORMAT, "base_cache": base.config, "n_pairs": int(n_pairs),
             "splits": sorted(int(s) for s in splits), "fingerprints": {str(s): f for s, f in sorted(fingerprints.items())},
             "max_keypoints_range": list(budget_range) if budget_range else None, "seed": int(seed),
@@ -135,7 +136,7 @@ def _part_size(folder: Path, part: int) -> int:
         return -1
 
 
-def _write_part(folder: Path, part: int, rows: List[Dict[str, np.ndarray]]) -> None:
+def _write_part(folder: Path, part: int, rows: list[dict[str, np.ndarray]]) -> None:
     import h5py
 
     from lightgluestick.durable import replace_durably, storage_error, temp_name
@@ -157,9 +158,9 @@ def _write_part(folder: Path, part: int, rows: List[Dict[str, np.ndarray]]) -> N
             tmp.unlink()
 
 
-def export_trunk(base, model: torch.nn.Module, out: Union[str, os.PathLike], splits: Sequence[int],
-                 budget_range: Optional[Sequence[int]] = None, seed: int = 0, dtype: str = "float32",
-                 overwrite: bool = False, progress: bool = True, n_pairs: Optional[int] = None) -> Path:
+def export_trunk(base, model: torch.nn.Module, out: str | os.PathLike, splits: Sequence[int],
+                 budget_range: Sequence[int] | None = None, seed: int = 0, dtype: str = "float32",
+                 overwrite: bool = False, progress: bool = True, n_pairs: int | None = None) -> Path:
     """Store the node states entering layer ``n_layers - k`` of every pair of ``base``, for each ``k`` of
     ``splits`` (module docstring for the layout and the resume rule).
 
@@ -239,7 +240,7 @@ def export_trunk(base, model: torch.nn.Module, out: Union[str, os.PathLike], spl
                     if "view0" in batch:
                         data["view0"] = {"image_size": batch["image_size0"].to(dev)}
                         data["view1"] = {"image_size": batch["image_size1"].to(dev)}
-                    row: Dict[str, np.ndarray] = {"index": np.asarray(p, np.int64),
+                    row: dict[str, np.ndarray] = {"index": np.asarray(p, np.int64),
                                                   "H_0to1": batch["H_0to1"][0].numpy().astype(np.float64)}
                     for i in (0, 1):
                         for key in _PER_IMAGE:
@@ -278,8 +279,8 @@ class TrunkPairs(Dataset):
             (:func:`trunk_fingerprint` of the model being trained).
     """
 
-    def __init__(self, path: Union[str, os.PathLike], start_layer: int, input_dim: int = 128,
-                 fingerprint: Optional[str] = None):
+    def __init__(self, path: str | os.PathLike, start_layer: int, input_dim: int = 128,
+                 fingerprint: str | None = None):
         import h5py
 
         self.path = Path(path)
@@ -314,7 +315,7 @@ class TrunkPairs(Dataset):
         with h5py.File(self.path / "part_00000.h5", "r") as f:
             self.n_nodes = int(f["keypoints0"].shape[1])
             self.n_lines = int(f["line_mask0"].shape[1])
-        self._files: Dict[int, Any] = {}
+        self._files: dict[int, Any] = {}
 
     def __len__(self) -> int:
         return self.n_pairs
@@ -331,12 +332,12 @@ class TrunkPairs(Dataset):
             self._files[q] = h5py.File(self.path / f"part_{q:05d}.h5", "r")
         return self._files[q]
 
-    def __getitem__(self, idx: int) -> Dict[str, torch.Tensor]:
+    def __getitem__(self, idx: int) -> dict[str, torch.Tensor]:
         if not 0 <= int(idx) < self.n_pairs:
             raise IndexError(idx)
         q, r = divmod(int(idx), self.part_size)
         f = self._part(q)
-        ex: Dict[str, torch.Tensor] = {"index": torch.tensor(int(f["index"][r])),
+        ex: dict[str, torch.Tensor] = {"index": torch.tensor(int(f["index"][r])),
                                        "H_0to1": torch.from_numpy(np.asarray(f["H_0to1"][r]))}
         for i in (0, 1):
             for key in _PER_IMAGE:

@@ -7,8 +7,8 @@ import re
 
 import numpy as np
 
-from lightgluestick_lab.bench import ransac as bench
 from lightgluestick.geometry import corner_error
+from lightgluestick_lab.bench import ransac as bench
 
 
 def test_bench_ransac_prints_a_table(capsys):

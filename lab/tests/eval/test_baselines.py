@@ -186,8 +186,8 @@ def _lbd_data(seg0, seg1):
 
 @needs_lbd
 def test_lbd_same_lines_identity(data_dir):
-    from lightgluestick_lab.eval.datasets import read_segments
     from lightgluestick.io import load_image
+    from lightgluestick_lab.eval.datasets import read_segments
 
     folder = data_dir / "line_matching_benchmark" / "building_rotation"
     if not folder.is_dir():
@@ -247,8 +247,8 @@ def test_lbd_needs_images():
 @needs_lbd
 def test_lbd_orientation_invariant(data_dir):
     """Endpoint order does not matter with orient=True (EDLines segments have no consistent order)."""
-    from lightgluestick_lab.eval.datasets import read_segments
     from lightgluestick.io import load_image
+    from lightgluestick_lab.eval.datasets import read_segments
 
     folder = data_dir / "line_matching_benchmark" / "building_rotation"
     if not folder.is_dir():

@@ -10,10 +10,10 @@ import pytest
 import torch
 
 from lightgluestick.cli import main
+from lightgluestick_lab.baselines import lbd_available
 from lightgluestick_lab.eval import homography, pose, protocol, report
 from lightgluestick_lab.eval.datasets import LineGT
 from lightgluestick_lab.eval.metrics import APAccumulator
-from lightgluestick_lab.baselines import lbd_available
 
 needs_lbd = pytest.mark.skipif(not lbd_available(), reason="the LBD baseline needs OpenCV's contrib modules "
                                "(cv2.line_descriptor); opencv-python has none")

@@ -5,8 +5,8 @@ from __future__ import annotations
 import cv2
 import pytest
 import torch
-
 from _train_helpers import N_LAYERS, SMALL, _synthetic
+
 from lightgluestick_lab.train import CachedPairs, build_model, export_split
 from lightgluestick_lab.train.config import load_config
 from lightgluestick_lab.train.trunk import export_trunk
@@ -40,8 +40,8 @@ def tiny(tmp_path_factory):
 
 def _init(tmp_path_factory) -> str:
     """A random 4-layer matcher whose ALMP updates are zero (as LightGlue on endpoints), saved as a file."""
-    from lightgluestick.matching.checkpoints import save_checkpoint
     from lightgluestick.matching import LightGlueStick
+    from lightgluestick.matching.checkpoints import save_checkpoint
 
     torch.manual_seed(0)
     model = LightGlueStick(weights=None, input_dim=128, n_layers=N_LAYERS)

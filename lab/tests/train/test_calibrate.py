@@ -8,13 +8,18 @@ import math
 import numpy as np
 import pytest
 import torch
-
 from _train_helpers import _cfg
+
+from lightgluestick.cli import main as cli_main
 from lightgluestick.matching import LightGlueStick, save_checkpoint
 from lightgluestick.matching.layers import filter_matches
-from lightgluestick.cli import main as cli_main
-from lightgluestick_lab.train.calibrate import (DEFAULT_GRID, calibrate_thresholds, precision_at,
-                                            select_threshold, write_calibrated)
+from lightgluestick_lab.train.calibrate import (
+    DEFAULT_GRID,
+    calibrate_thresholds,
+    precision_at,
+    select_threshold,
+    write_calibrated,
+)
 
 # 8 matches by descending score; correct: yes yes yes no yes no no no
 SCORES = np.array([0.95, 0.85, 0.75, 0.65, 0.55, 0.45, 0.35, 0.25])

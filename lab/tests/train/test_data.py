@@ -2,17 +2,16 @@
 
 from __future__ import annotations
 
-
 import cv2
 import numpy as np
 import pytest
 import torch
 
 from lightgluestick.cli import main
+from lightgluestick_lab.train import ExpLR
 from lightgluestick_lab.train.augment import LGAugmentation
 from lightgluestick_lab.train.config import TrainConfig, load_config
 from lightgluestick_lab.train.data import HomographyPairs, image_list
-from lightgluestick_lab.train import ExpLR
 
 
 def _folder(tmp_path, n=3, w=200, h=150):

@@ -21,7 +21,7 @@ import pytest
 import torch
 
 from lightgluestick.cli import main
-from lightgluestick_lab.train import CacheWarning, CachedPairs, export_split, invalid_rows, make_pipeline
+from lightgluestick_lab.train import CachedPairs, CacheWarning, export_split, invalid_rows, make_pipeline
 from lightgluestick_lab.train.config import load_config
 from lightgluestick_lab.train.rows import rows_dir
 

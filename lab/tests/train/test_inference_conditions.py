@@ -9,13 +9,19 @@ import cv2
 import numpy as np
 import pytest
 import torch
-
 from _train_helpers import SMALL
-from lightgluestick_lab.sampling import warp_points_np
+
 from lightgluestick_lab.gt import gt_point_matches_homography
+from lightgluestick_lab.sampling import warp_points_np
 from lightgluestick_lab.train.budget import apply_keypoint_budget, batch_budget, check_cache_budget
 from lightgluestick_lab.train.config import HOMOGRAPHY_KINDS, load_config
-from lightgluestick_lab.train.data import SAMPLER_KINDS, HomographyPairs, pairs_options, sample_training_homographies, sampler_settings
+from lightgluestick_lab.train.data import (
+    SAMPLER_KINDS,
+    HomographyPairs,
+    pairs_options,
+    sample_training_homographies,
+    sampler_settings,
+)
 
 pytestmark = pytest.mark.usefixtures("_one_thread")
 

@@ -9,12 +9,11 @@ import h5py
 import numpy as np
 import pytest
 import torch
-
 from _train_helpers import SMALL, _cfg
+
 from lightgluestick.cli import main
-from lightgluestick_lab.train import CachedPairs, collate, export_split
+from lightgluestick_lab.train import CachedPairs, Trainer, build_model, collate, export_split
 from lightgluestick_lab.train.config import load_config
-from lightgluestick_lab.train import Trainer, build_model
 
 pytestmark = pytest.mark.usefixtures("_one_thread")
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 import torch
-
 from _train_helpers import N_LAYERS
+
 from lightgluestick.cli import main
 from lightgluestick_lab.train import sitting as sitting_mod
 from lightgluestick_lab.train.candidate import read_candidate

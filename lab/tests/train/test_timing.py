@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import pytest
 import torch
-
 from _train_helpers import _cfg
 
 pytestmark = pytest.mark.usefixtures("_one_thread")

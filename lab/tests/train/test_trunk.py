@@ -3,19 +3,17 @@ only the line path of the last layers trains, and candidates carry it between ru
 
 from __future__ import annotations
 
-
 import pytest
 import torch
-
 from _train_helpers import N_LAYERS
+
 from lightgluestick.cli import main
 from lightgluestick_lab.train import Trainer, build_model
 from lightgluestick_lab.train.candidate import candidate_weights, load_candidate, read_candidate
 from lightgluestick_lab.train.config import load_config
 from lightgluestick_lab.train.examples import collate
 from lightgluestick_lab.train.loss import matcher_loss
-from lightgluestick_lab.train.trunk import (TrunkPairs, pair_example, export_trunk, line_path_parameters,
-                                        trunk_fingerprint)
+from lightgluestick_lab.train.trunk import TrunkPairs, export_trunk, line_path_parameters, pair_example, trunk_fingerprint
 
 pytestmark = pytest.mark.usefixtures("_one_thread")
 
