@@ -1,60 +1,16 @@
 """LightGlueStick as a line extractor and matcher of LIMAP 2 (PyPI ``pylimap``, import name ``limap``).
 
-LIMAP detects segments with its own detector (LSD, DeepLSD, ...; at most ``max_num_2d_segs`` = 3000 per
-image), then asks an *extractor* to describe exactly those segments and a *matcher* for line matches between
-neighbouring images, as row indices into the segments. This module provides both, with the methods and
-options of LIMAP 2's ``BaseDetector`` / ``BaseMatcher`` (``limap/image/line/base_detector.py``,
-``base_matcher.py``) that its ``line_ops`` call; :func:`register` makes LIMAP's ``get_extractor`` /
-``get_matcher`` return them for the method name ``"lightgluestick"``:
+LIMAP detects segments itself, then asks an *extractor* to describe exactly those segments and a *matcher*
+for line matches between neighbouring images (row indices into the segments). This module provides both,
+with the methods and options of LIMAP 2's ``BaseDetector`` / ``BaseMatcher``; :func:`register` makes
+LIMAP's ``get_extractor`` / ``get_matcher`` return them for the method name ``"lightgluestick"``
+(LIMAP >= 2; LIMAP 1.x is refused). The classes work without LIMAP.
 
->>> from lightgluestick.integrations import limap as lgs_limap
->>> lgs_limap.register(max_keypoints=1024)               # front-end options for every extractor LIMAP builds
->>> # then LIMAP's own limap.image.line.line_detection / line_matching with
->>> # extractor_method="lightgluestick" and matcher method="lightgluestick" (docs/integrations.md)
-
-The classes work without LIMAP (:class:`ExtractorOptions` / :class:`MatcherOptions` carry its option fields
-and defaults); :func:`register` needs LIMAP >= 2 and refuses LIMAP 1.x (``limap.line2d``) with a message.
-
-Conventions
------------
-* Calls as LIMAP 2 makes them: ``extract(image_path, segs)``; folder and file methods take and return
-  ``pathlib.Path`` (LIMAP's ``line_ops`` are ``@typechecked``).
-* The image is read as LIMAP's detectors read it, ``cv2.imread(path)`` (8-bit BGR, EXIF applied), then made
-  RGB: segments and descriptors see the same pixels.
-* Pixel offset: LIMAP 2's ``lsd`` detector returns raw ``pytlsd.lsd`` at its default ``scale`` 0.8, which is
-  the package convention (centre of the top-left pixel = (0, 0)) plus ``0.5 / scale`` on both axes
-  (:mod:`lightgluestick.lines.lsd`); given segments are shifted by ``-pixel_offset``, default
-  :data:`LSD_PIXEL_OFFSET` = 0.625 px (measured by ``tests/integrations/test_limap_real.py`` with LIMAP's
-  detector on an image and its 180-degree rotation). ``pixel_offset=0`` for a detector counting pixel
-  centres from 0.
-* Segment scores: the front-end's rule for given segments (``sqrt(length)``), for 4 columns (LIMAP's batch
-  flow) or 5 (its localization runner; the 5th is ignored), so a segment scores the same in both flows.
-* Every given segment becomes one wireframe line, in order (only segments whose endpoints coincide are left
-  out, with a warning); ``descinfo["line_index"]`` keeps the map, and matches are translated through it.
-* Folders: as in LIMAP, ``extract_all_images`` and ``match_all_*`` delete their output folder
-  (``descinfos/lightgluestick``, ``lightgluestick_n{n_neighbors}_top{topk}``) first unless ``skip_exists``
-  (then existing files are kept); a folder holding an input is refused instead of deleted.
-* ``n_jobs``: threads matching images at once on the one network (``-1``: one per CPU); same files for any.
-* Matches files are LIMAP's format (``limapio.save_npy`` of ``{neighbour id: [n, 2] int64}``), read without
-  running code by :func:`read_matches_npy`.
-
-``descinfo`` keys (numpy arrays, saved with ``np.savez`` as LIMAP's ``limapio.save_npz`` does):
-
-=========================  ==========  ========  ===========================================================
-key                        shape       dtype     meaning
-=========================  ==========  ========  ===========================================================
-``image_shape``            [2]         int64     (H, W) of the image as ``cv2.imread`` decodes it
-``num_segs``               scalar      int64     number of given segments (rows the matches index)
-``junctions``              [N, 2]      float32   all nodes (junctions first), processed-image pixels
-``junc_scores``            [N]         float32   node scores
-``junc_desc``              [D, N]      float32   node descriptors (the GlueStick wrapper's D x N layout)
-``num_junctions``          scalar      int64     ``J``
-``lines``                  [L, 2, 2]   float32   the segments as given (LIMAP's pixels)
-``line_scores``            [L]         float32   the normalised line scores the matcher reads
-``lines_junc_idx``         [L, 2]      int64     node index of each endpoint
-``line_index``             [L]         int64     row of ``segs`` of each wireframe line
-``matcher_image_size``     [2]         int64     (W, H) of the processed image ([-1, -1]: official front-end)
-=========================  ==========  ========  ===========================================================
+Conventions (details and the ``descinfo`` keys: docs/integrations.md "LIMAP 2"): images are read with
+``cv2.imread`` as LIMAP's detectors read them; given segments are shifted by ``-pixel_offset`` (default
+:data:`LSD_PIXEL_OFFSET` = 0.625 px, LIMAP's ``lsd`` at scale 0.8; ``0`` for a detector counting pixel
+centres from 0); every given segment is one wireframe line, mapped back by ``descinfo["line_index"]``;
+``n_jobs`` threads share one network; matches files are LIMAP's, read safely by :func:`read_matches_npy`.
 """
 
 from __future__ import annotations
