@@ -4,55 +4,15 @@
 >>> report = extract_features("images/", "features.h5", max_keypoints=1024, resize=1024)
 >>> report.failed                                       # {name: reason} of the images that could not be read
 
-Layout of ``features.h5``: one group per image, named by its path relative to the images folder (``'/'``
-separators, nested groups; hloc's naming). Coordinates are ``(x, y)`` pixels of the **original** image, the
-centre of the top-left pixel = (0, 0) (hloc's convention too; COLMAP's adds 0.5). ``N`` nodes = ``J``
-junctions first, then the kept keypoints; ``L`` lines; ``D`` descriptor channels.
+The layout of ``features.h5`` (one group per image, hloc's keys plus ``lines``, ``matcher_*``, attributes)
+is documented in docs/collections.md. Coordinates are ``(x, y)`` pixels of the **original** image, centre
+of the top-left pixel = (0, 0); ``N`` nodes = ``J`` junctions first, then keypoints.
 
-==========================  ==========  ========  ==========================================================
-dataset / attribute         shape       dtype     meaning
-==========================  ==========  ========  ==========================================================
-``keypoints``               [N, 2]      float32   every node (hloc key), original pixels, junctions first
-``descriptors``             [D, N]      float32   hloc's D x N layout
-``scores``                  [N]         float32   node scores (hloc key)
-``image_size``              [2]         int32     (W, H) of the original image (hloc key)
-``lines``                   [L, 2, 2]   float32   detected segments, original pixels, ``lines[l, e]`` = (x, y)
-``line_scores``             [L]         float32   the normalised line scores the matcher reads
-``lines_junc_idx``          [L, 2]      int32     node index of each endpoint (``< num_junctions``)
-``matcher_keypoints``       [N, 2]      float32   the nodes as the matcher sees them: pixels of the processed
-                                                  (resized) image, the official frame's offsets kept
-``matcher_image_size``      [2]         int32     (W, H) of the processed image (the matcher's normalisation;
-                                                  also a dataset so that hloc's loader, which reads datasets
-                                                  only, passes it to :mod:`lightgluestick.integrations.hloc`)
-attr ``num_junctions``      scalar      int       ``J``
-attr ``matcher_image_size`` [2]         int32     the same (W, H), as read by ``match-pairs``
-attr ``scale``              [2]         float64   processed px per original px (x, y)
-attr ``rotation``           scalar      int       with ``rotations``: the counter-clockwise quarter turn
-                                                  (degrees) the image was extracted at (``matcher_*`` are
-                                                  in the turned processed image's pixels; ``keypoints``,
-                                                  ``lines`` and ``image_size`` stay in the image as given)
-==========================  ==========  ========  ==========================================================
-
-Each group also carries ``image_fingerprint`` (:func:`image_fingerprint`: the file's size, modification
-time and content hash): a rerun extracts again an image whose file changed, and its new keypoints make
-``match-pairs`` match its pairs again (their keypoint fingerprints differ).
-
-Rotation search (``rotations=(0, 90, 180, 270)``, CLI ``--rotations``): each image's quarter turn is decided
-once, at extraction, against the **reference image** (the collection's first name, kept at 0; the file's
-``config`` names it ``rotation_reference``) by the rule of :meth:`lightgluestick.Pipeline.match` with
-``rotations``, with the default matcher. Features are stored in the given image's pixels, so the matches
-of ``match-pairs`` stay valid for hloc's readers and ``to-colmap``.
-
-An image that cannot be read (too small, over the size limits) gets an empty group with the attribute
-``error`` (the reason; hloc's readers, which list groups holding datasets, do not see it), tried again on a
-rerun. File attributes: ``format`` (``lightgluestick-features-v1``), ``config`` (JSON: the front-end
-configuration, ``descriptor_dim``, ``official``), ``lightgluestick_version``.
-
-Resumable and crash-safe (:mod:`lightgluestick.collection.store`): unchanged images already in the file are
-skipped, finished ones stored every ``flush_every`` images (a kill loses at most those in flight). One
-process writes an output at a time (lock ``<out>.lock``); ``overwrite`` keeps the old file until the new one
-is whole. The output is never an input (an image, by path or inode, or the image list); folder entries
-named like images that are no image file (folders, looping or broken links) are in ``ExtractReport.ignored``.
+With ``rotations``, each image's quarter turn is decided once, against the collection's first image, by
+the rule of :meth:`lightgluestick.Pipeline.match`; features stay in the given image's pixels. Unreadable
+images get an empty group with an ``error`` attribute and are tried again on a rerun. Resumable and
+crash-safe (:mod:`lightgluestick.collection.store`): unchanged images (:func:`image_fingerprint`) are
+skipped, finished ones stored every ``flush_every`` images; one writer per output (lock ``<out>.lock``).
 """
 
 from __future__ import annotations

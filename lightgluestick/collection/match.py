@@ -3,39 +3,13 @@
 >>> from lightgluestick.collection import match_pairs
 >>> report = match_pairs("features.h5", "pairs.txt", "matches.h5")   # or "exhaustive", "sequential:5"
 
-Layout of ``matches.h5``: one group per pair, ``names_to_pair(name0, name1)`` (hloc's: each name with its
-``'/'`` replaced by ``'-'``, joined by ``'/'``, i.e. the nested groups ``name0`` then ``name1``; the real
-names are the group's attributes ``name0``, ``name1``). A pair already present in either order is not
-matched again (hloc's ``find_pair`` reads both orders; swap the roles when you find ``name1/name0``).
-
-==========================  ======  ========  ===========================================================
-dataset                     shape   dtype     meaning
-==========================  ======  ========  ===========================================================
-``matches0``                [N0]    int32     node of image 1 matched to node ``i`` of image 0, -1 = none
-``matching_scores0``        [N0]    float32   its score in [0, 1] (0 when unmatched)
-``line_matches0``           [L0]    int32     line of image 1 matched to line ``l`` of image 0, -1 = none
-``line_matching_scores0``   [L0]    float32
-==========================  ======  ========  ===========================================================
-
-Nodes and lines index the ``keypoints`` and ``lines`` of ``features.h5`` (junctions first). Each pair group
-carries ``fingerprint0`` / ``fingerprint1``, the node count and keypoint hash of the features it was matched
-from (:func:`~lightgluestick.collection.checks.keypoints_fingerprint`): a rerun matches again each listed
-pair whose fingerprints changed (an image extracted again) and drops the stale group; ``to-colmap`` refuses
-such a pair. File attributes: ``format`` (``lightgluestick-matches-v1``), ``config`` (JSON: the features'
-configuration, the matcher's options, the SHA-256 of its weights), ``lightgluestick_version``.
-
-The matcher reads each image's ``matcher_keypoints`` and ``matcher_image_size``, exactly what
-:meth:`Pipeline.match` feeds it, so the matches equal ``Pipeline.match``'s with the same options. Pairs are
-stored ``B`` at a time and matched in calls of up to ``B`` pairs (padded with masks:
-:func:`~lightgluestick.matching.lightgluestick.pad_batch` / ``split_batch``), capped on the CPU at
-``CPU_BATCH_NODES`` padded nodes per call; batched results equal single ones (same matches, scores within
-1e-4). Point pruning is off (``width_confidence = -1``, the Pipeline's default).
-
-Resumable and crash-safe (:mod:`lightgluestick.collection.store`): each batch is stored durably when done,
-a kill loses at most the batch in flight, and a rerun forms the same batches for the rest. One process
-writes an output at a time (lock ``<out>.lock``); ``overwrite`` keeps the old file until the new one is
-whole. Checked before any work: the output is neither the features nor the pairs file, the pairs file names
-a pair, every image to match has well-formed datasets (shapes, dtypes, index ranges: :mod:`.checks`).
+The layout of ``matches.h5`` (one group per pair named by hloc's ``names_to_pair``; ``matches0``,
+``matching_scores0``, ``line_matches0``, ``line_matching_scores0``; fingerprints of the features matched)
+is documented in docs/collections.md. The matcher reads ``matcher_keypoints`` / ``matcher_image_size``,
+what :meth:`Pipeline.match` feeds it, so the matches equal its own; pairs are matched ``B`` at a time,
+padded with masks (:func:`~lightgluestick.matching.lightgluestick.pad_batch`), capped on the CPU at
+``CPU_BATCH_NODES`` padded nodes per call; point pruning is off. Resumable and crash-safe
+(:mod:`lightgluestick.collection.store`), one writer per output; inputs are checked first (:mod:`.checks`).
 """
 
 from __future__ import annotations
