@@ -3,41 +3,20 @@
 :func:`load_weights_into` fills a :class:`~lightgluestick.matching.lightgluestick.LightGlueStick` from
 three formats, recognised by content (never by file name):
 
-1. **Official** glue-factory checkpoints ``{"model": {"matcher.<key>": tensor, "extractor.<key>": ...}}``
-   (the release ``lightgluestick.tar``; docs/reference.md §5.5) or a flat state dict with the official
-   names: the ``matcher.`` entries are kept, prefix stripped, the rest is ignored. Two layouts:
-   *inference* (``n_layers`` heads ``token_confidence.{0..n-1}`` and the buffer ``confidence_thresholds``)
-   and *training* (``n_layers - 1`` heads, no buffer). A missing last head is set to **zero**: confidence
-   ``sigmoid(0) = 0.5``, below every threshold (all >= 0.80), so the last layer has no effective exit
-   check (as in glue-factory / LightGlue) and pruning's confidence gate keeps every token. The buffer
-   comes from the official formula ``clip(0.8 + 0.1 exp(-4 i / n), 0, 1)`` (docs/reference.md §5.5).
+1. **Official** glue-factory checkpoints ``{"model": {"matcher.<key>": ...}}`` (``lightgluestick.tar``;
+   docs/reference.md §5.5) or a flat state dict of official names; ``matcher.`` entries are kept. In the
+   *training* layout (``n_layers - 1`` confidence heads) the last head is set to zero (confidence 0.5,
+   below every threshold) and ``confidence_thresholds`` comes from the official formula
+   ``clip(0.8 + 0.1 exp(-4 i / n), 0, 1)`` (docs/reference.md §5.5).
+2. **LightGlue** checkpoints (``"aliked-lightglue"``, ``"disk-lightglue"``), made exactly "LightGlue on
+   endpoints": attention renamed, ALMP copies ``self_attn`` with its last Linear zero (descriptors pass
+   unchanged), ``final_proj_line`` = ``final_proj`` and ``endp_matchability`` = ``matchability``; the
+   descriptor size must agree (``input_dim=128``).
+3. **Our own** format from :func:`save_checkpoint`: ``{"format": "lightgluestick", "version": 1,
+   "config", "state_dict", "meta"}``, float16 parameters by default; ``LightGlueStick(weights=path)``.
 
-2. **LightGlue** checkpoints (cvg/LightGlue ``aliked_lightglue.pth`` / ``disk_lightglue.pth``; registry
-   ``"aliked-lightglue"``, ``"disk-lightglue"``): ``self_attn.{i}.*`` / ``cross_attn.{i}.*`` are renamed
-   ``transformers.{i}.self_attn.*`` / ``...cross_attn.*`` (the new naming is accepted as is), and the line
-   parts make the network exactly **"LightGlue on endpoints"**:
-
-   * ALMP (``transformers.{l}.line_layer``): ``Wqkv``, ``out_proj``, ``ffn.0``, ``ffn.1`` copy the layer's
-     ``self_attn`` (a start for training); the last Linear ``ffn.3`` is **zero**, so ``x + ffn([x, msg])``
-     is ``x``: ALMP leaves every descriptor unchanged.
-   * ``log_assignment.{l}.final_proj_line`` = ``final_proj``: the point head computes
-     ``(P x0 / D^(1/4)) . (P x1 / D^(1/4))``, the line head ``(P x0) . (P x1) / sqrt(D)``, the same scaling
-     (``(D^(-1/4))^2 = D^(-1/2)``), so the endpoint similarity equals the point similarity.
-   * ``log_assignment.{l}.endp_matchability`` = ``matchability``; a missing last confidence head is zero
-     and ``confidence_thresholds`` comes from the formula, as above.
-
-   The descriptor size must agree (ALIKED / DISK: ``input_proj`` 128 -> 256, so ``input_dim=128``; a
-   mismatch is a ``ValueError`` naming both shapes).
-
-3. **Our own** format, written by :func:`save_checkpoint`::
-
-       {"format": "lightgluestick", "version": 1, "config": {...}, "state_dict": {...}, "meta": {...}}
-
-   Parameters in float16 by default (buffers float32), identical tensors stored once;
-   ``LightGlueStick(weights=path)`` rebuilds the model from the stored config.
-
-Every format is checked completely: an unknown, missing (beyond the optional keys above) or wrongly shaped
-key raises a ``ValueError`` naming keys and shapes; nothing is loaded with ``strict=False``.
+Every format is checked completely: an unknown, missing or wrongly shaped key raises a ``ValueError``
+naming keys and shapes; nothing is loaded with ``strict=False``.
 """
 
 from __future__ import annotations

@@ -1,44 +1,15 @@
 """ONNX export of the LightGlueStick matcher and an onnxruntime matcher with the PyTorch matcher's interface.
 
-The exported graph runs a **fixed depth** (``n_layers``, or fewer with ``layers``): early exit and point
-pruning are off (both make shapes and control flow depend on the data). The rest is the PyTorch model's
-computation, node for node: keypoint normalisation with the image size, rotary encoding, per layer
-self-attention, ALMP on the junction rows, cross-attention, then the last layer's point and line heads
-and the mutual-nearest-neighbour filter. ALMP uses the dense masked form, its ``[J, J]`` mask built in the
-graph from ``lines_junc_idx`` with two one-hot matrix products (the values of the sparse neighbour table,
-:func:`lightgluestick.matching.layers.build_line_graph`); :func:`export_filter_matches` gives the values of
-:func:`lightgluestick.matching.layers.filter_matches` without a reduction over an empty axis, so graphs
-with zero lines in one or both images run too.
-
-Graph signature (batch size 1; ``N`` nodes = the ``J`` junctions first, then the keypoints;
-``L`` lines; every ``N`` and ``L`` is a dynamic axis, opset 17):
-
-===========================  ======================  ==============================================
-input                        shape / dtype           meaning
-===========================  ======================  ==============================================
-``keypoints0`` / ``1``       ``[1, N, 2]`` float32   node (x, y) pixels (centre of the top-left
-                                                     pixel = (0, 0)), as the PyTorch matcher takes
-``descriptors0`` / ``1``     ``[1, N, D]`` float32   one row per node (``D`` = the features' size)
-``lines_junc_idx0`` / ``1``  ``[1, L, 2]`` int64     node index of each line's endpoints (< J)
-``image_size0`` / ``1``      ``[1, 2]`` float32      ``(W, H)`` used to normalise the keypoints
-===========================  ======================  ==============================================
-
-Outputs, in :data:`OUTPUT_NAMES` order, as the PyTorch matcher's: ``log_assignment`` ``[1, N0 + 1, N1 + 1]``
-and ``line_log_assignment`` ``[1, L0 + 1, L1 + 1]`` (float32, dustbins last), ``matches0/1`` (int64, -1 =
-none), ``matching_scores0/1``, ``line_matches0/1``, ``line_matching_scores0/1``. The filters' thresholds
-are fixed at export (metadata ``filter_threshold``; ``line_filter_threshold``, the point threshold when the
-matcher's is None); :class:`OnnxMatcher` refilters the line matches from ``line_log_assignment`` for
-another line threshold, and answers an image with **no node** (which cannot go through attention) itself
-with the PyTorch model's empty output.
-
-Metadata (``metadata_props``): ``lightgluestick_format`` (= ``"matcher"``), ``features``, ``input_dim``,
-``descriptor_dim``, ``n_layers``, ``precision``, ``filter_threshold``, ``line_filter_threshold``,
-``weights``, ``opset``, ``version`` (the package's).
-
-Exporter: TorchScript (``torch.onnx.export(..., dynamo=False)``), needing only torch and onnx (dynamo
-needs ``onnxscript``, not a dependency). The traced graph has no Python control flow left to freeze (the
-junction count is a tensor, slices use ``torch.arange`` of tensors); the parity tests run it at other
-sizes than the tracing inputs, zero lines included.
+The graph (opset 17, batch 1, dynamic ``N`` nodes = ``J`` junctions first, and ``L`` lines) takes
+``keypoints0/1`` ``[1, N, 2]`` pixels, ``descriptors0/1`` ``[1, N, D]``, ``lines_junc_idx0/1`` ``[1, L, 2]``
+int64 and ``image_size0/1`` ``[1, 2]`` ``(W, H)``, and returns the PyTorch matcher's outputs in
+:data:`OUTPUT_NAMES` order (docs/onnx.md). It runs a **fixed depth** (``n_layers``, or ``layers``): early
+exit and point pruning are off; ALMP uses the dense masked form, its mask built in the graph from
+``lines_junc_idx``; :func:`export_filter_matches` avoids reductions over empty axes, so zero lines work.
+Thresholds are fixed at export (metadata ``filter_threshold``, ``line_filter_threshold``, with
+``lightgluestick_format``, ``features``, ``input_dim``, ``descriptor_dim``, ``n_layers``, ``precision``,
+``weights``, ``opset``, ``version``); :class:`OnnxMatcher` refilters lines for another threshold and
+answers an image with no node itself. Exporter: TorchScript (``torch.onnx.export(..., dynamo=False)``).
 """
 
 from __future__ import annotations
