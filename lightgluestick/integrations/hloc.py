@@ -1,35 +1,19 @@
 """LightGlueStick as a matcher of hloc (cvg/Hierarchical-Localization), in the shape of its ``matchers/``.
 
-hloc's ``match_features`` builds a matcher with ``dynamic_load(hloc.matchers, conf["model"]["name"])`` (the one
-``hloc.utils.base_model.BaseModel`` subclass defined in ``hloc/matchers/<name>.py``), calls it with
-``conf["model"]`` and feeds it one pair at a time: every dataset of the two images' feature groups, as float
-tensors with a batch dimension and the suffix ``0`` / ``1``, plus ``image0`` / ``image1``, empty ``[1, 1, H, W]``
-tensors carrying the image size (``FeaturePairsDataset``). It stores ``matches0`` (int16) and
-``matching_scores0`` (float16) under the pair's name.
+hloc's ``match_features`` loads the ``BaseModel`` subclass of ``hloc/matchers/<name>.py`` and feeds it one
+pair at a time: every dataset of both feature groups with the suffix ``0`` / ``1`` (batch dimension, float),
+plus ``image0/1`` carrying the image size; it stores ``matches0`` and ``matching_scores0``.
+:class:`LightGlueStickHloc` follows that contract without importing hloc; put :data:`HLOC_SHIM` into
+``hloc/matchers/`` (:func:`install_hloc_shim`) and use :data:`confs` ``["lightgluestick"]``
+(docs/integrations.md). Descriptor sizes the weights do not take, and DoG features (SIFT / SOSNet), are
+refused with a ValueError naming the conf that matches them.
 
-:class:`LightGlueStickHloc` follows that contract (``default_conf``, ``required_inputs``, ``_init``,
-``_forward``) without importing hloc. To make hloc find it, put :data:`HLOC_SHIM` into ``hloc/matchers/``
-(:func:`install_hloc_shim`) and use :data:`confs` ``["lightgluestick"]``; see docs/integrations.md. Refused,
-with a ValueError naming the conf that matches them: descriptors of a size the weights do not take, and hloc's
-DoG features (SIFT / SOSNet: ``scales`` / ``oris`` datasets, 128-d descriptors like ALIKED's).
-
-Lines: hloc has none, but passes every dataset of a group, so a ``features.h5`` of ``lightgluestick extract``
-brings ``lines_junc_idx{i}`` ``[1, L, 2]`` (cast to float by hloc, back to integers here) and
-``line_scores{i}`` ``[1, L]``; points and lines are then matched jointly and ``line_matches0`` /
-``line_matching_scores0`` returned too (hloc does not store them: ``lightgluestick match-pairs`` does).
-Without them (hloc's own extractors), points only.
-
-Coordinates: ``matcher_keypoints{i}`` and ``matcher_image_size{i}`` (processed-image pixels and size, in our
-``features.h5``) when both are present, so the matches equal ``match-pairs``'; else ``keypoints{i}`` (original
-pixels; hloc's convention is ours: centre of the top-left pixel = (0, 0)) with the size of ``image{i}`` (or
-``image_size{i}``).
-
-Inputs (``[B, ...]``; hloc uses B = 1): ``keypoints0/1`` [B, N, 2], ``descriptors0/1`` [B, D, N] (hloc's
-layout), ``image0/1`` [B, C, H, W] or ``image_size0/1`` [B, 2] (W, H) unless ``official_frontend``;
-optional ``scores0/1`` [B, N], ``lines_junc_idx0/1``, ``line_scores0/1``, ``matcher_keypoints0/1``,
-``matcher_image_size0/1``.
-Outputs: ``matches0`` [B, N0] int64 (-1 = unmatched), ``matching_scores0`` [B, N0], ``matches1``,
-``matching_scores1``, ``line_matches0/1`` [B, L], ``line_matching_scores0/1``.
+Inputs (``[B, ...]``): ``keypoints0/1`` [B, N, 2], ``descriptors0/1`` [B, D, N], ``image0/1`` or
+``image_size0/1`` [B, 2] (W, H) unless ``official_frontend``; optional ``scores0/1``, and from a
+``features.h5`` of ``lightgluestick extract``: ``lines_junc_idx0/1``, ``line_scores0/1`` (points and lines
+then matched jointly) and ``matcher_keypoints0/1`` / ``matcher_image_size0/1`` (used when both present, so
+the matches equal ``match-pairs``'). Outputs: ``matches0/1`` [B, N] int64 (-1 = unmatched),
+``matching_scores0/1``, ``line_matches0/1`` [B, L], ``line_matching_scores0/1``.
 """
 
 from __future__ import annotations

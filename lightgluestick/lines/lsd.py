@@ -1,36 +1,17 @@
 """Line-segment detection (LSD) with one interface for OpenCV's LSD and pytlsd (layer: lines).
 
 ``method="opencv"`` (default): ``cv2.createLineSegmentDetector`` (Apache-2.0 since OpenCV 4.5.4);
-``method="pytlsd"``: the binding the official front-end uses (optional extra; its ``src/lsd.cpp`` is
-AGPL-3.0, so it is imported only when asked for). Both return :class:`lightgluestick.types.Lines` in the
-package convention (x, y pixels, centre of the top-left pixel = (0, 0)), ranked by the official rule
-(docs/reference.md §5.1 "LSD"): length >= ``min_length``, score = precision x sqrt(length), the
-``max_lines`` best first.
+``method="pytlsd"``: the official front-end's binding (optional, AGPL-3.0, imported only when asked for).
+Both return :class:`lightgluestick.types.Lines` in the package convention (x, y pixels, centre of the
+top-left pixel = (0, 0)), ranked by the official rule (docs/reference.md §5.1 "LSD"): length >=
+``min_length``, score = precision x sqrt(length), the ``max_lines`` best first (stable sort, float32).
 
-Coordinate conversions (checked by ``tests/lines/test_lines_lsd.py::test_step_edge_position``)
-------------------------------------------------------------------------------------------
-For the LSD sub-sampling ``scale`` (0.8 by default) and a step edge at ``x0`` (package convention):
-
-* pytlsd returns ``x0 + 0.5 / scale`` on both axes (it omits LSD's output shift, docs/reference.md §5.1,
-  and its gradient sits half a pixel after the edge): we subtract ``0.5 / scale`` (0.625 px at 0.8).
-  ``official_coordinates=True`` returns pytlsd's raw numbers, what the official pipeline feeds its matcher.
-* OpenCV returns ``x0 - (0.5 / scale - 0.5)`` across the segment (its ``cv::resize`` uses the half-pixel
-  mapping): we add ``0.5 / scale - 0.5`` (0.125 px at 0.8), and swap the endpoints (OpenCV's direction is
-  reversed w.r.t. pytlsd's, whose brighter-side convention then holds). ``official_coordinates=True``
-  gives pytlsd's raw frame (package convention + ``0.5 / scale`` = OpenCV raw + ``1 / scale - 0.5``).
-
-So the raw outputs differ by ``1 / scale - 0.5`` across a segment (endpoints reversed) and by pytlsd's
-``0.5 / scale`` along it, the single shift of docs/reference.md §5.1; converted, both put a synthetic
-step edge at its true position within 0.12 px (the test asserts it).
-
-Ranking and ties
-----------------
-Lengths and scores are float32 (as the official ``LSD.filter_lines``; float64 moves scores by one ulp),
-computed on the returned segments (converted, clipped), or on pytlsd's raw output with
-``official_coordinates=True`` (bitwise the official selection). Ties: a **stable** sort of ``-score``
-(equal scores keep the detector's order; the official code uses numpy's unstable quicksort). With OpenCV's
-``LSD_REFINE_STD`` the precision is constant (ang_th / 180): the rule ranks by length. ``max_lines=None``
-keeps every segment, still sorted (the official code does not reorder then).
+Coordinates, for the sub-sampling ``scale`` (0.8 by default): pytlsd's raw output is ours +
+``0.5 / scale`` (it omits LSD's output shift, docs/reference.md §5.1), so we subtract it; OpenCV's is ours
+- ``(0.5 / scale - 0.5)`` across the segment with reversed endpoints, so we add it and swap them. Raw
+outputs thus differ by the single shift of docs/reference.md §5.1. ``official_coordinates=True`` returns
+pytlsd's raw frame and ranks on it (bitwise the official selection). ``tests/lines/test_lines_lsd.py``
+checks the conversions on a step edge.
 """
 
 from __future__ import annotations
