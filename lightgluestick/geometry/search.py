@@ -2,32 +2,20 @@
 
 The four minimal solvers (4 points, 3 points + 1 line, 1 point + 3 lines, 4 lines) share the 8 x 9
 incidence DLT (:mod:`.homography`). **There is no 2-point + 2-line solver**, although the paper lists one
-(docs/reference.md §4): with ``p`` the lines' intersection, the points and ``p`` fix H up to
-``diag(alpha, beta, gamma)`` in the basis ``(x_a, x_b, p)``, a line through ``p`` is mapped by
-``alpha / beta`` alone, so the second line repeats the first's constraint and ``gamma`` stays free (7
-constraints; ``tests/geometry/test_homography.py`` checks the 2-D null space). 3 + 1 and 1 + 3 are minimal
-(three points fix H up to ``diag``, a general line the two ratios; dually for three lines and a point).
+(docs/reference.md §4): a line through the lines' intersection adds no constraint beyond the first, so H
+keeps a free parameter (``tests/geometry/test_homography.py`` checks the 2-D null space).
 
-* sampling: points uniform, lines with probability proportional to ``sqrt(length)`` of the image-1
-  segment, without repetition inside a sample; zero-length segments are never sampled (§4 "Sampling");
-* solver choice (Camposeco et al., CVPR 2018): each batch draws its solvers with probability
-  proportional to ``P_s``, the chance that solver ``s`` draws an all-inlier sample given the inlier
-  counts of the best model so far (uniform until a model exists). ``P_s`` is hypergeometric
-  (``prod_j (I_t - j) / (n_t - j)`` over the ``k_t(s)`` members of each type, exact for sampling without
-  replacement), and the inlier counts ``I_t`` discount the members of the minimal sample the best model
-  came from (they fit it whether or not it is right). 10 % of every batch is spread uniformly over the
-  feasible solvers, so a first model supported by one type does not starve the other type's solvers.
-  Stop once ``prod_s (1 - P_s)^{n_s} <= 1 - confidence`` and at least ``min_iters`` hypotheses were
-  drawn; the last batch is sized to what the bound still needs;
-* sample checks before solving: no point within ``degeneracy_px`` of the line through two others (either
-  image), the oriented constraint for 4 points, no three (nearly) concurrent lines, no sample point on a
-  sample line; after solving: rank of the 8 x 9 system, conditioning of H, finiteness;
-* LO-MSAC à la Lebeda (§4 "Options"): whenever a batch yields a new best model, iterated least squares
-  on the inliers of *both* types, with the squared threshold starting at ``sqrt(2) tau^2`` and shrinking
-  linearly to ``tau^2`` at the 4th step;
-* preemptive scoring: with many correspondences a batch is first ranked on a fixed random subset;
-* final non-linear refinement of all inliers, kept only if the MSAC cost improves (§4 "Refinement"),
-  by default on the inliers at ``1.5 tau`` and judged at that threshold (``refine_scale``).
+* sampling: points uniform, lines proportional to ``sqrt(length)`` in image 1, no repetition within a
+  sample, zero-length segments never (§4 "Sampling");
+* solver choice (Camposeco et al., CVPR 2018): solvers drawn proportionally to ``P_s``, the hypergeometric
+  chance of an all-inlier sample given the best model's inlier counts (its own sample discounted), with
+  10 % of each batch uniform over feasible solvers; stop once ``prod_s (1 - P_s)^{n_s} <= 1 - confidence``
+  after at least ``min_iters`` hypotheses;
+* sample checks: collinear points (``degeneracy_px``), the oriented constraint, concurrent lines, points
+  on sample lines; after solving, rank, conditioning and finiteness of H;
+* LO-MSAC à la Lebeda (§4 "Options"): on each new best model, iterated least squares on the inliers of
+  both types, threshold shrinking from ``sqrt(2) tau^2`` to ``tau^2``; preemptive scoring on a subset;
+* final non-linear refinement, kept only if the MSAC cost improves (§4 "Refinement"; ``refine_scale``).
 """
 
 from __future__ import annotations

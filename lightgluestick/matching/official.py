@@ -6,29 +6,7 @@ dict, ``LightGlueStick({"weights": path, "depth_confidence": 0.95})``, and reads
 checks such a dict and splits it for our constructor, :class:`OfficialConfView` (a base of
 :class:`~lightgluestick.matching.LightGlueStickConfig`) makes ``model.conf`` answer the official keys while
 ``dataclasses.asdict(conf)`` stays our fields, and :class:`OfficialModel` (a base of the matcher) holds the
-official class attributes and ``eye_mask``.
-
-What each official key does here:
-
-===============================  ==========================================================================
-key (official default)           here
-===============================  ==========================================================================
-``input_dim`` (256), ``descriptor_dim`` (256), ``n_layers`` (9), ``num_heads`` (4)
-                                 architecture; when not given, the checkpoint's own values (our format,
-                                 LightGlue files) or these defaults
-``depth_confidence`` (-1), ``width_confidence`` (-1), ``filter_threshold`` (0.1)
-                                 as in the official forward (read at forward time, ``conf`` is writable)
-``weights`` (None)               a path (official glue-factory checkpoint, LightGlue file or ours) or a
-                                 registry name; None or a path that does not exist: the official release
-                                 from torch hub's checkpoint folder, downloaded there when absent
-                                 (:func:`lightgluestick.weights.official_release`)
-``max_num_lines`` (600)          only the size of ``eye_mask`` (``2 * max_num_lines``); no line limit
-``trainable`` (True)             False: every parameter gets ``requires_grad = False``
-``add_scale_ori`` (False)        True is refused (no official weights use it)
-``name``, ``flash``, ``freeze_batch_normalization``, ``timeit``, ``loss``
-                                 stored and reported, no effect (attention picks its kernel itself; the
-                                 model has no batch norm; the loss is the lab's)
-===============================  ==========================================================================
+official class attributes and ``eye_mask``. What each official key does here: docs/official.md.
 """
 
 from __future__ import annotations
