@@ -20,12 +20,9 @@ SuperPoint's weights (non-commercial) are never shipped: give ``point_extractor[
 "aliked"}`` (shipped BSD-3 weights; the matcher then defaults to ours). With SuperPoint the front-end is
 the official one (its coordinate frame, as the official pipeline; pytlsd for the lines when installed).
 
-Output (batch size 1; ``i`` = 0, 1): the wireframe of each image, ``keypoints{i}`` ``[1, N, 2]`` (the
-``num_junctions{i}`` junctions first), ``keypoint_scores{i}`` ``[1, N]``, ``descriptors{i}`` ``[1, N, D]``,
-``lines{i}`` ``[1, L, 2, 2]`` (snapped to the junctions), ``orig_lines{i}`` (as detected), ``line_scores{i}``
-``[1, L]``, ``valid_lines{i}`` ``[1, L]`` bool, ``lines_junc_idx{i}`` ``[1, L, 2]``, ``num_junctions{i}``
-``[1]`` int64, ``pl_associativity{i}`` ``[1, N, N]`` bool (identity plus junction pairs joined by a line),
-then every matcher output (``matches0``, ``line_matches0``, ...; :mod:`lightgluestick.matching.lightgluestick`).
+Output (batch size 1; ``i`` = 0, 1): the official keys, ``keypoints{i}`` ``[1, N, 2]`` (junctions first),
+``lines{i}``, ``lines_junc_idx{i}``, ``pl_associativity{i}``, ... (docs/official.md), then every matcher output
+(:mod:`lightgluestick.matching.lightgluestick`).
 """
 
 from __future__ import annotations

@@ -5,25 +5,12 @@
 >>> summary = reconstruct("images/", "rec/", pairs="sequential:5")   # extract, match, to_colmap, mapping
 >>> print(summary.table())
 
-:func:`to_colmap` writes what ``extract`` and ``match-pairs`` stored into a COLMAP database (pycolmap):
-
-* **cameras**: one per image size and EXIF focal length (``camera_mode="auto"``; same-size images without
-  EXIF share one, as frames of one device do), one for all (``"single"``, one size) or one per image
-  (``"per_image"``); model ``camera_model`` (default ``SIMPLE_RADIAL``), principal point at the centre,
-  focal length from EXIF with ``image_dir`` (``pycolmap.infer_camera_from_image``, marked as a prior,
-  which the mapper trusts more), else ``focal_factor * max(W, H)`` (COLMAP's 1.2).
-* **images**: every image extract could read, named as in the features file, in sorted order (ids 1, 2, ...).
-* **keypoints**: all ``N`` nodes (``keypoints [N, 2]``, junctions first) **plus 0.5**: ours put the centre
-  of the top-left pixel at (0, 0), COLMAP at (0.5, 0.5) (its "Output format": the upper-left image corner
-  is (0, 0)).
-* **matches**: the point matches of ``matches0``. Junctions are nodes, so a matched junction reaches COLMAP
-  as a point match; ``line_matches0`` has no COLMAP counterpart. Pairs under ``min_matches`` are left out
-  (COLMAP's ``min_num_inliers`` is 15). A pair is stored once, ``pair_id = 2147483647 * min(id1, id2) +
-  max(id1, id2)``, columns in that order (pycolmap swaps them when needed).
-* **two-view geometries** (``verify=True``): ``pycolmap.verify_matches`` (F, E or H by RANSAC with
-  ``max_error`` px); the mapper uses only verified inliers.
-
-The database is written under a temporary name and renamed at the end (no half database after a failure).
+:func:`to_colmap` writes the stored features and matches into a COLMAP database (cameras by
+``camera_mode``, EXIF focal length as a prior when ``image_dir`` is given, else ``focal_factor * max(W, H)``;
+images in sorted order, ids 1, 2, ...; keypoints = all nodes **plus 0.5**, COLMAP's pixel convention; the
+point matches of ``matches0`` with at least ``min_matches``, each pair once under
+``pair_id = 2147483647 * min(id1, id2) + max(id1, id2)``; with ``verify``, ``pycolmap.verify_matches``).
+The database is written under a temporary name and renamed at the end. Details: docs/collections.md.
 :func:`reconstruct` chains :func:`~lightgluestick.collection.extract_features`, the pairs,
 :func:`~lightgluestick.collection.match_pairs`, :func:`to_colmap` and ``pycolmap.incremental_mapping``.
 """
