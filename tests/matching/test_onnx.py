@@ -185,7 +185,9 @@ def _close_as_fp32(a, b, c, key):
     """``b`` (onnxruntime) is as close to ``c`` (float64) as ``a`` (PyTorch fp32) is, in log and probability."""
     assert a.shape == b.shape == c.shape, key
     assert (b - c).abs().max() <= 2 * (a - c).abs().max() + 1e-5, key
-    assert (b.exp() - c.exp()).abs().max() <= max(1e-4, 2 * (a.exp() - c.exp()).abs().max()), key
+    # probabilities: the floor is the bound PyTorch and onnxruntime keep to each other (3e-4), since the
+    # two runtimes' fp32 kernels sum in other orders on other CPU instruction sets (AVX2, AVX-512)
+    assert (b.exp() - c.exp()).abs().max() <= max(3e-4, 2 * (a.exp() - c.exp()).abs().max()), key
 
 
 @pytest.mark.parametrize("lines", [(0, 0), (0, 40), (40, 0), (1, 1), (40, 40)])
