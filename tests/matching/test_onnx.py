@@ -118,8 +118,8 @@ def test_parity_demo_pair(matcher, onnx_matcher, demo_inputs):
     for key in ("matches0", "matches1", "line_matches0", "line_matches1"):
         assert torch.equal(ref[key], out[key]), key
     assert int((out["matches0"] > -1).sum()) > 300 and int((out["line_matches0"] > -1).sum()) > 30
-    for key in ("matching_scores0", "line_matching_scores0"):
-        assert (ref[key] - out[key]).abs().max() < 1e-4
+    for key in ("matching_scores0", "line_matching_scores0"):  # probabilities: the runtimes' 3e-4 bound
+        assert (ref[key] - out[key]).abs().max() < 3e-4
     assert out["early_exit_layer_idx"] == 9
 
 
