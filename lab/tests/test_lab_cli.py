@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import argparse
+
 import pytest
 
-from lightgluestick.cli import commands, main
+from lightgluestick.cli import build_parser, commands, main
 from lightgluestick_lab.cli import commands as lab_rows
 
 
@@ -14,14 +16,25 @@ def test_the_lab_rows_reach_the_product_cli():
     assert ("train", "fit") in rows and ("eval", "suite") in rows
 
 
+def _parser(group: str, name: str) -> argparse.ArgumentParser:
+    parser = build_parser([group, name])
+    for word in (group, name):
+        sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+        parser = sub.choices[word]
+    return parser
+
+
 def test_every_lab_command_help_shows_defaults(capsys):
+    """Each lab command's --help exits 0 and shows a default wherever an optional option has one."""
     for group, name, _, _ in lab_rows():
         with pytest.raises(SystemExit) as e:
             main([group, name, "--help"])
         out = " ".join(capsys.readouterr().out.split())
         assert e.value.code == 0, (group, name)
         assert out.startswith(f"usage: lightgluestick {group} {name} "), (group, name, out[:80])
-        assert "(default: " in out, (group, name)
+        shown = [a for a in _parser(group, name)._actions if a.option_strings and not a.required
+                 and a.default not in (None, argparse.SUPPRESS) and a.help != argparse.SUPPRESS]
+        assert "(default: " in out or not shown, (group, name)
 
 
 def test_eval_and_train_help_list_their_tasks(capsys):

@@ -114,7 +114,7 @@ def test_cli_errors_exit_2(tmp_path, capsys):
     assert main(["eval", "pose", "--root", str(missing)]) == 2
     assert str(missing) in capsys.readouterr().err
     assert main(["eval", "homography", "--max-keypoints", "many"]) == 2
-    assert "invalid int value" in capsys.readouterr().err
+    assert "--max-keypoints must be an integer, got 'many'" in capsys.readouterr().err
 
 
 def test_pose_needs_calibration(tmp_path):
