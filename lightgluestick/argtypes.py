@@ -64,11 +64,4 @@ def rotations_arg() -> Callable[[str], tuple]:
     return parse
 
 
-def add_rotations_argument(p, what: str) -> None:
-    """``--rotations`` of ``match``, ``extract``, ``match-pairs`` and ``reconstruct`` (one declaration);
-    ``what``: the sentence of the help that says what the command does with the turns."""
-    p.add_argument("--rotations", type=rotations_arg(), default=None, metavar="0,90,180,270|all",
-                   help=f"counter-clockwise quarter turns in degrees ('all': the four): {what}")
-
-
-__all__ = ["count_arg", "limit_arg", "confidence_arg", "rotations_arg", "add_rotations_argument"]
+__all__ = ["count_arg", "limit_arg", "confidence_arg", "rotations_arg"]

@@ -17,7 +17,8 @@ import sys
 from pathlib import Path
 
 PROG = "lightgluestick"
-from .argtypes import add_rotations_argument, count_arg  # noqa: E402  (light: argparse only)
+from . import options  # noqa: E402  (light: argparse and the stdlib only)
+from .argtypes import count_arg  # noqa: E402  (light: argparse only)
 from .durable import check_output_file, same_file, storage_error, write_atomically  # noqa: E402  (light: stdlib only)
 from .paths import ASSETS, DEMO_PAIR  # noqa: E402,F401  (DEMO_PAIR: part of the CLI module's API)
 
@@ -68,7 +69,6 @@ class _VersionAction(argparse.Action):
 
 def _add_match_options(p: argparse.ArgumentParser) -> None:
     """Options of ``match`` / ``demo``; defaults are read from :class:`FrontendConfig` (one place)."""
-    from . import options
     from .frontend import FrontendConfig
 
     d = FrontendConfig()
@@ -86,7 +86,7 @@ def _add_match_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--onnx", default=None, metavar="FILE",
                    help="ONNX matcher from 'lightgluestick export onnx' (default with --backend onnxruntime: "
                         "export the matcher once into the cache)")
-    add_rotations_argument(p, "also match image 1 after each of these turns and keep the best (None: image 1 "
+    options.add_rotations(p, "also match image 1 after each of these turns and keep the best (None: image 1 "
                               "as given, one pass); results stay in image 1's pixels as given")
 
 
@@ -101,7 +101,7 @@ def _add_extract_options(p: argparse.ArgumentParser) -> None:
     add_frontend_arguments(p, num_workers=True)
     p.add_argument("--flush-every", type=count_arg("--flush-every", 1), default=8,
                    help="images per durable write: a killed run loses at most these")
-    add_rotations_argument(p, "decide each image's turn once, against the first image (kept at 0), and store "
+    options.add_rotations(p, "decide each image's turn once, against the first image (kept at 0), and store "
                               "its features in the given image's pixels with the turn recorded (None: as given)")
     p.add_argument("--overwrite", action="store_true", help="replace an output written with another configuration")
     _add_rank_options(p)
@@ -132,7 +132,7 @@ def _add_match_pairs_options(p: argparse.ArgumentParser) -> None:
     add_weights(p)
     add_depth_confidence(p, inspect.signature(match_pairs).parameters["depth_confidence"].default, none="off")
     add_device(p, more="; cuda:LOCAL_RANK under torchrun")
-    add_rotations_argument(p, "the turns the features were extracted with ('extract --rotations'): checked, "
+    options.add_rotations(p, "the turns the features were extracted with ('extract --rotations'): checked, "
                               "the turns themselves are decided by extract")
     p.add_argument("--overwrite", action="store_true", help="replace an output written with another configuration")
     _add_rank_options(p)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from .argtypes import confidence_arg, count_arg, limit_arg
+from .argtypes import confidence_arg, count_arg, limit_arg, rotations_arg
 from .weights import FEATURE_TYPES
 
 #: the line detectors of the front-end (``FrontendConfig.lines``)
@@ -100,6 +100,13 @@ def add_frontend_options(p: Any, config: Any, num_workers: bool = False) -> None
     add_device(p, config.device)
     if num_workers:
         add_num_workers(p)
+
+
+def add_rotations(p: Any, what: str) -> None:
+    """``--rotations`` of ``match``, ``extract``, ``match-pairs`` and ``reconstruct`` (one declaration);
+    ``what``: the sentence of the help that says what the command does with the turns."""
+    p.add_argument("--rotations", type=rotations_arg(), default=None, metavar="0,90,180,270|all",
+                   help=f"counter-clockwise quarter turns in degrees ('all': the four): {what}")
 
 
 def given(value: Any) -> bool:

@@ -451,9 +451,9 @@ class Pipeline:
         if turns is None:
             wf1 = fe.extract_processed(small1, scale1, size1, segments=segments1, timings=timings)
         else:
-            wf1s = {a: self._extract_turned(small1, scale1, size1, segments1, a, timings) for a in turns}
+            wf1s = {a: self.extract_turned(small1, scale1, size1, segments1, a, timings) for a in turns}
             if len(turns) > 1:
-                search = self._rank_turns(wf0, wf1s, timings)
+                search = self.rank_turns(wf0, wf1s, timings)
                 angle = rot.choose((t["rotation"], t["score"]) for t in search)
             else:
                 angle = turns[0]
@@ -494,7 +494,7 @@ class Pipeline:
             rotation_rule=rot.DEFAULT_RULE if search else None,
         )
 
-    def _extract_turned(self, small: torch.Tensor, scale: tuple[float, float], size: tuple[int, int],
+    def extract_turned(self, small: torch.Tensor, scale: tuple[float, float], size: tuple[int, int],
                         segments: Any, angle: int, timings: dict[str, float]) -> Wireframe:
         """The wireframe of a processed image ``small [C, h, w]`` turned by ``angle`` degrees (exact
         ``torch.rot90``), in the turned image's pixels: ``to_original`` of it gives the turned original
@@ -512,7 +512,7 @@ class Pipeline:
         return self.frontend.extract_processed(rot.turn_image(small, angle), turned_scale,
                                                rot.turned_size(size, angle), segments=segments, timings=timings)
 
-    def _rank_turns(self, wf0: Wireframe, wf1s: dict[int, Wireframe], timings: dict[str, float]) -> list:
+    def rank_turns(self, wf0: Wireframe, wf1s: dict[int, Wireframe], timings: dict[str, float]) -> list:
         """The search stage: every turn of ``wf1s`` (angle -> wireframe) matched with ``wf0``, each side cut
         to its :data:`~lightgluestick.rotation.SEARCH_KEYPOINTS` strongest keypoints; one dict per turn
         (``rotation``, ``point_matches``, ``line_matches``, ``score`` by the default rule)."""

@@ -151,9 +151,9 @@ class _Turner:
 
         if name == self.reference or len(self.rotations) == 1:
             angle = 0 if name == self.reference else self.rotations[0]
-            return self.pipe._extract_turned(image, tuple(scale), tuple(size), None, angle, {}), angle
-        wfs = {a: self.pipe._extract_turned(image, tuple(scale), tuple(size), None, a, {}) for a in self.rotations}
-        rows = self.pipe._rank_turns(self.reference_wireframe(), wfs, {})
+            return self.pipe.extract_turned(image, tuple(scale), tuple(size), None, angle, {}), angle
+        wfs = {a: self.pipe.extract_turned(image, tuple(scale), tuple(size), None, a, {}) for a in self.rotations}
+        rows = self.pipe.rank_turns(self.reference_wireframe(), wfs, {})
         angle = choose((r["rotation"], r["score"]) for r in rows)
         return wfs[angle], angle
 

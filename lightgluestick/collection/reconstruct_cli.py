@@ -10,7 +10,8 @@ import os
 import sys
 from pathlib import Path
 
-from ..argtypes import add_rotations_argument, count_arg
+from .. import options
+from ..argtypes import count_arg
 from ..durable import check_output_file, same_file, write_atomically
 from .colmap import reconstruct
 from .to_colmap_cli import add_colmap_arguments, colmap_config
@@ -29,7 +30,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="which pairs to match: all, each image with its next N (sorted names), or a pairs file")
     g = p.add_argument_group("front-end (as in 'extract')")
     add_frontend_arguments(g, num_workers=True)
-    add_rotations_argument(g, "decide each image's turn once, against the first image (kept at 0), as "
+    options.add_rotations(g, "decide each image's turn once, against the first image (kept at 0), as "
                               "'extract --rotations' (None: every image as given)")
     m = p.add_argument_group("matching (as in 'match-pairs')")
     add_weights(m)
